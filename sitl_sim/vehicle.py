@@ -17,6 +17,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from swarm_ctl.core.model import lambda_matrix, unicycle_step
+
+__all__ = [
+    "VehicleLimits",
+    "VehicleState",
+    "initial_state",
+    "lambda_matrix",
+    "saturate",
+    "step",
+]
+
 
 @dataclass(frozen=True)
 class VehicleLimits:
@@ -51,27 +62,6 @@ class VehicleState:
 
     pose: np.ndarray
     vel: np.ndarray
-
-
-def lambda_matrix(theta: np.ndarray) -> np.ndarray:
-    """Λ(θ) of (5): (N, 3, 2) with columns (cos θ, sin θ, 0) and (0, 0, 1)."""
-    theta = np.asarray(theta, dtype=float)
-    lam = np.zeros((*theta.shape, 3, 2))
-    lam[..., 0, 0] = np.cos(theta)
-    lam[..., 1, 0] = np.sin(theta)
-    lam[..., 2, 1] = 1.0
-    return lam
-
-
-def unicycle_increment(pose: np.ndarray, u: np.ndarray, dt_s: float) -> np.ndarray:
-    """T Λ(θ) u for a batch: pose (N, 3), u (N, 2) -> (N, 3) increment in metres / radians."""
-    th = pose[:, 2]
-    s = dt_s * u[:, 0]
-    out = np.empty_like(pose)
-    out[:, 0] = s * np.cos(th)
-    out[:, 1] = s * np.sin(th)
-    out[:, 2] = dt_s * u[:, 1]
-    return out
 
 
 def initial_state(pose: np.ndarray) -> VehicleState:
@@ -111,5 +101,5 @@ def step(
             vel = state.vel + a * (cmd - state.vel)
         else:
             vel = cmd
-    pose = state.pose + unicycle_increment(state.pose, vel + d, dt_s)
+    pose = unicycle_step(state.pose, vel + d, dt_s)
     return VehicleState(pose=pose, vel=vel)
