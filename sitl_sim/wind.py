@@ -58,8 +58,12 @@ class Wind:
     _phase: np.ndarray = field(default=None, repr=False)
 
     @classmethod
-    def build(cls, spec: WindSpec, n: int, dt_s: float) -> Wind:
-        """Construct, drawing turbulence phases from ``spec.seed`` (one stream per vehicle)."""
+    def build(
+        cls, spec: WindSpec, n: int, dt_s: float, ids: tuple[int, ...] | None = None
+    ) -> Wind:
+        """Construct for n vehicles. Turbulence phases of vehicle ``ids[r]`` (default r) come
+        from the stream ``default_rng([spec.seed, id])``: a vehicle sees the same turbulence
+        whether it is simulated alone or in a batch."""
         if spec.kind not in WIND_KINDS:
             raise ValueError(f"wind kind {spec.kind!r} not one of {WIND_KINDS}")
         omega = amp = phase = None
@@ -77,8 +81,13 @@ class Wind:
             sig = np.asarray(spec.sigma, dtype=float)
             amp = np.broadcast_to(sig[None, :, None] * a[None, None, :], (n, 2, m)).copy()
             omega = np.broadcast_to(wc, (n, 2, m)).copy()
-            rng = np.random.default_rng(spec.seed)
-            phase = rng.uniform(0.0, 2.0 * math.pi, size=(n, 2, m))
+            vids = range(n) if ids is None else ids
+            phase = np.stack(
+                [
+                    np.random.default_rng([spec.seed, int(v)]).uniform(0.0, 2.0 * math.pi, (2, m))
+                    for v in vids
+                ]
+            )
         return cls(spec=spec, n=n, dt_s=dt_s, _omega=omega, _amp=amp, _phase=phase)
 
     def at(self, k: int | np.ndarray) -> np.ndarray:

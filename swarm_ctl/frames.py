@@ -60,3 +60,23 @@ def ned_velocity_to_body(v_north: float, v_east: float, yaw_rad: float) -> tuple
     """LOCAL_NED (v_north, v_east) -> body (forward, right) at heading yaw (cw from north)."""
     c, s = math.cos(yaw_rad), math.sin(yaw_rad)
     return c * v_north + s * v_east, -s * v_north + c * v_east
+
+
+def wire_pose(pose: np.ndarray) -> np.ndarray:
+    """What an agent measures over MAVLink, for a batch of true paper-frame poses (N, 3).
+
+    Goes the way the bytes go: paper -> NED -> float32 (LOCAL_POSITION_NED x, y; ATTITUDE yaw)
+    -> float64 -> paper, with the same operations as ``paper_to_ned`` / ``ned_to_paper``, so
+    that the reference simulation's wire model and a MAVLink agent see identical numbers.
+    """
+    out = np.empty_like(pose)
+    out[:, 0] = pose[:, 0].astype(np.float32)  # x_paper = east = LOCAL_POSITION_NED.y
+    out[:, 1] = pose[:, 1].astype(np.float32)  # y_paper = north = LOCAL_POSITION_NED.x
+    yaw = wrap_pi(math.pi / 2.0 - pose[:, 2]).astype(np.float32).astype(np.float64)
+    out[:, 2] = wrap_pi(math.pi / 2.0 - yaw)
+    return out
+
+
+def wire_command(u: np.ndarray) -> np.ndarray:
+    """Commands (N, 2) (v m/s, w rad/s) as the vehicle receives them: float32 on the wire."""
+    return u.astype(np.float32).astype(np.float64)
