@@ -1,0 +1,472 @@
+"""Scenario configuration: TOML -> frozen dataclasses, with errors a person can act on.
+
+Every table is checked against a schema: an unknown key, a missing key, a wrong type or an
+out-of-range value raises ``ConfigError`` naming the file, the key, the value and what is
+allowed. ``[controller] preset`` ("corrected" or "literal") supplies the defaults of every
+option that PAPER.md §2/§4 discusses; any option written explicitly overrides the preset.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarm_ctl.core.graph import Graph, GraphError
+from swarm_ctl.core.learning import FEATURES, OPTIMIZERS, LearnerParams
+from swarm_ctl.core.observer import INNER_GAINS, KINDS, SCHEMES, ObserverParams
+
+SCHEMA_VERSION = 1
+PRESETS = ("corrected", "literal")
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+DEFAULT_CONFIG = CONFIG_DIR / "paper.toml"
+WIND_KINDS = ("none", "paper", "paper_alt", "constant", "gust", "turbulence")
+PERSONALITIES = ("ardupilot", "px4")
+
+# Option defaults per preset (PAPER.md §2 observer scheme, §4 actor–critic corrections).
+PRESET_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
+    "corrected": {
+        "observer": {"scheme": "semi_implicit"},
+        "learning": {
+            "normalized_gradient": True,
+            "feedforward": True,
+            "features": "body",
+            "probe_amplitude": [0.05, 0.05],
+            "probe_decay_s": 5.0,
+            "init": "riccati",
+        },
+    },
+    "literal": {
+        "observer": {"scheme": "explicit"},
+        "learning": {
+            "normalized_gradient": False,
+            "feedforward": False,
+            "features": "global",
+            "probe_amplitude": [0.0, 0.0],
+            "probe_decay_s": 5.0,
+            "init": "zero",
+        },
+    },
+}
+
+
+class ConfigError(ValueError):
+    """A configuration mistake; the message is one line meant for the user."""
+
+
+@dataclass(frozen=True)
+class WindConfig:
+    """Input-channel disturbance (d1 m/s along heading, d2 rad/s yaw); see sitl_sim.wind."""
+
+    kind: str = "paper"
+    mean: tuple[float, float] = (0.0, 0.0)
+    amplitude: tuple[float, float] = (0.0, 0.0)
+    frequency_hz: tuple[float, float] = (0.0, 0.0)
+    phase_rad: tuple[float, float] = (0.0, 0.0)
+    sigma: tuple[float, float] = (0.0, 0.0)
+    length_m: float = 50.0
+    airspeed_m_s: float = 5.0
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """Actuator limits and flight settings shared by all vehicles."""
+
+    max_speed_m_s: float = math.inf
+    max_yaw_rate_rad_s: float = math.inf
+    velocity_lag_s: float = 0.0
+    altitude_m: float = 10.0
+    personality: str = "ardupilot"
+
+
+@dataclass(frozen=True)
+class LearningConfig:
+    """Actor–critic options (names as in the TOML [learning] table)."""
+
+    optimizer: str
+    rho_critic: float
+    rho_actor: float
+    momentum_beta: float
+    normalized_gradient: bool
+    feedforward: bool
+    features: str
+    probe_amplitude: tuple[float, float]
+    probe_decay_s: float
+    init: str
+    applied: str
+    learn: bool
+    mu: float
+    state_weight: tuple
+    input_weight: tuple
+    neighbour_input_weight: tuple
+
+
+@dataclass(frozen=True)
+class TrialsConfig:
+    """Seeded randomisation of the initial states for ``reproduce``."""
+
+    count: int = 10
+    seed: int = 2026
+    position_spread_m: float = 0.2
+    heading_spread_rad: float = 0.1
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A whole scenario: swarm, graph, wind, controller, vehicle and run settings."""
+
+    name: str
+    description: str
+    preset: str
+    dt_s: float
+    duration_s: float
+    leader_initial: tuple[float, float, float]
+    leader_command: tuple[float, float]
+    follower_ids: tuple[int, ...]
+    follower_initial: tuple[tuple[float, float, float], ...]
+    graph: Graph
+    wind: WindConfig
+    observer: ObserverParams
+    compensate: bool
+    learning: LearningConfig
+    vehicle: VehicleConfig
+    wire_float32: bool
+    trials: TrialsConfig
+    source: str = ""
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        """Number of followers."""
+        return len(self.follower_ids)
+
+    @property
+    def steps(self) -> int:
+        """Number of control steps in the run."""
+        return int(round(self.duration_s / self.dt_s))
+
+    def learner_params(self) -> LearnerParams:
+        """Core learner parameters from the [learning] table."""
+        lc = self.learning
+        return LearnerParams(
+            rho_critic=lc.rho_critic,
+            rho_actor=lc.rho_actor,
+            optimizer=lc.optimizer,
+            momentum_beta=lc.momentum_beta,
+            normalized=lc.normalized_gradient,
+            features=lc.features,
+            mu=lc.mu,
+            s_ii=np.array(lc.state_weight, dtype=float),
+            r_ii=np.array(lc.input_weight, dtype=float),
+            r_ij=np.array(lc.neighbour_input_weight, dtype=float),
+        )
+
+
+# --------------------------------------------------------------------------- schema helpers
+
+_REQUIRED = object()
+
+
+class _Table:
+    """Reads one TOML table, tracking which keys were used, raising ConfigError on misuse."""
+
+    def __init__(self, src: str, name: str, data: Any) -> None:
+        if not isinstance(data, dict):
+            raise ConfigError(f"{src}: [{name}] must be a table, got {type(data).__name__}")
+        self.src, self.name, self.data, self.used = src, name, data, set()
+
+    def _where(self, key: str) -> str:
+        return f"{self.src}: {self.name + '.' if self.name else ''}{key}"
+
+    def get(
+        self,
+        key: str,
+        kind: type | tuple,
+        default: Any = _REQUIRED,
+        *,
+        lo: float | None = None,
+        hi: float | None = None,
+        lo_open: bool = False,
+        choices: tuple | None = None,
+        length: int | None = None,
+    ) -> Any:
+        self.used.add(key)
+        if key not in self.data:
+            if default is _REQUIRED:
+                raise ConfigError(f"{self._where(key)} is missing (required)")
+            return default
+        v = self.data[key]
+        where = self._where(key)
+        if length is not None:
+            if not isinstance(v, list) or len(v) != length:
+                raise ConfigError(f"{where} = {v!r}: must be a list of {length} numbers")
+            return tuple(self._scalar(where, x, kind, lo, hi, lo_open, None) for x in v)
+        return self._scalar(where, v, kind, lo, hi, lo_open, choices)
+
+    @staticmethod
+    def _scalar(where, v, kind, lo, hi, lo_open, choices):
+        if kind is float and isinstance(v, int) and not isinstance(v, bool):
+            v = float(v)
+        if kind is int and isinstance(v, bool) or not isinstance(v, kind):
+            names = kind.__name__ if isinstance(kind, type) else "/".join(k.__name__ for k in kind)
+            raise ConfigError(f"{where} = {v!r}: must be of type {names}")
+        if isinstance(v, float) and math.isnan(v):
+            raise ConfigError(f"{where} = nan: must be a number")
+        if choices is not None and v not in choices:
+            raise ConfigError(f"{where} = {v!r}: must be one of {', '.join(map(str, choices))}")
+        if lo is not None and (v <= lo if lo_open else v < lo):
+            raise ConfigError(f"{where} = {v!r}: must be {'>' if lo_open else '>='} {lo}")
+        if hi is not None and v > hi:
+            raise ConfigError(f"{where} = {v!r}: must be <= {hi}")
+        return v
+
+    def matrix(self, key: str, n: int, default: Any) -> tuple:
+        self.used.add(key)
+        v = self.data.get(key, default)
+        where = self._where(key)
+        ok = isinstance(v, list) and len(v) == n
+        ok = ok and all(isinstance(r, list) and len(r) == n for r in v)
+        ok = ok and all(isinstance(x, int | float) and not isinstance(x, bool) for r in v for x in r)
+        if not ok:
+            raise ConfigError(f"{where} = {v!r}: must be a {n}x{n} matrix of numbers")
+        m = np.array(v, dtype=float)
+        if not np.allclose(m, m.T) or np.any(np.linalg.eigvalsh(m) < -1e-12):
+            raise ConfigError(f"{where} = {v!r}: must be symmetric positive semi-definite")
+        return tuple(tuple(float(x) for x in r) for r in v)
+
+    def table(self, key: str, required: bool = True) -> _Table:
+        self.used.add(key)
+        if key not in self.data:
+            if required:
+                raise ConfigError(f"{self._where(key)} is missing (required table)")
+            return _Table(self.src, key, {})
+        return _Table(self.src, f"{self.name + '.' if self.name else ''}{key}", self.data[key])
+
+    def done(self) -> None:
+        unknown = sorted(set(self.data) - self.used)
+        if unknown:
+            allowed = ", ".join(sorted(self.used))
+            raise ConfigError(
+                f"{self._where(unknown[0])}: unknown key (allowed here: {allowed})"
+            )
+
+
+def _pose(t: _Table, key: str) -> tuple[float, float, float]:
+    return t.get(key, float, length=3)
+
+
+def _wind(t: _Table) -> WindConfig:
+    w = WindConfig(
+        kind=t.get("kind", str, "paper", choices=WIND_KINDS),
+        mean=t.get("mean", float, (0.0, 0.0), length=2),
+        amplitude=t.get("amplitude", float, (0.0, 0.0), length=2),
+        frequency_hz=t.get("frequency_hz", float, (0.0, 0.0), length=2, lo=0.0),
+        phase_rad=t.get("phase_rad", float, (0.0, 0.0), length=2),
+        sigma=t.get("sigma", float, (0.0, 0.0), length=2, lo=0.0),
+        length_m=t.get("length_m", float, 50.0, lo=0.0, lo_open=True),
+        airspeed_m_s=t.get("airspeed_m_s", float, 5.0, lo=0.0, lo_open=True),
+        seed=t.get("seed", int, 0, lo=0),
+    )
+    t.done()
+    return w
+
+
+def parse(data: dict, src: str = "<config>") -> Scenario:
+    """Validate a parsed TOML document and build the Scenario."""
+    top = _Table(src, "", data)
+    ver = top.get("schema_version", int)
+    if ver != SCHEMA_VERSION:
+        raise ConfigError(f"{src}: schema_version = {ver!r}: must be {SCHEMA_VERSION}")
+    name = top.get("name", str)
+    description = top.get("description", str, "")
+
+    ctl = top.table("controller", required=False)
+    preset = ctl.get("preset", str, "corrected", choices=PRESETS)
+    applied = ctl.get("applied", str, "actor", choices=("actor", "critic"))
+    compensate = ctl.get("compensate", bool, True)
+    learn = ctl.get("learn", bool, True)
+    ctl.done()
+    pdef = PRESET_DEFAULTS[preset]
+
+    tim = top.table("timing")
+    dt_s = tim.get("dt_s", float, lo=0.0, lo_open=True, hi=1.0)
+    duration_s = tim.get("duration_s", float, lo=0.0, lo_open=True, hi=86400.0)
+    tim.done()
+
+    ld = top.table("leader")
+    leader_initial = _pose(ld, "initial")
+    leader_command = ld.get("command", float, length=2)
+    ld.done()
+
+    fl = top.get("followers", list)
+    if not fl:
+        raise ConfigError(f"{src}: followers = []: must list at least one [[followers]] table")
+    ids, inits = [], []
+    for idx, f in enumerate(fl):
+        ft = _Table(src, f"followers[{idx}]", f)
+        fid = ft.get("id", int, lo=1)
+        ids.append(fid)
+        inits.append(_pose(ft, "initial"))
+        ft.done()
+    if ids != list(range(1, len(ids) + 1)):
+        raise ConfigError(f"{src}: followers ids = {ids}: must be 1..{len(ids)} in order")
+
+    gt = top.table("graph")
+    edges = gt.get("edges", list)
+    pins = gt.get("pins", list)
+    gt.done()
+    try:
+        for e in edges:
+            if not (isinstance(e, list) and len(e) == 3):
+                raise GraphError(f"edge {e!r}: must be [i, j, a_ij] (i receives from j)")
+        for pn in pins:
+            if not (isinstance(pn, list) and len(pn) == 2):
+                raise GraphError(f"pin {pn!r}: must be [i, a_i0]")
+        graph = Graph.from_edges(
+            len(ids),
+            [(int(i), int(j), float(w)) for i, j, w in edges],
+            [(int(i), float(w)) for i, w in pins],
+        )
+    except (GraphError, TypeError, ValueError) as exc:
+        raise ConfigError(f"{src}: graph: {exc}") from None
+
+    wind = _wind(top.table("wind", required=False))
+
+    ot = top.table("observer", required=False)
+    od = ObserverParams()
+    obs = ObserverParams(
+        alpha=ot.get("alpha", float, od.alpha, lo=0.0, lo_open=True),
+        zeta=ot.get("zeta", float, od.zeta, lo=0.0, lo_open=True),
+        gamma=ot.get("gamma", float, od.gamma, lo=0.0, lo_open=True, hi=1.0),
+        varsigma=ot.get("varsigma", float, od.varsigma, lo=0.0, lo_open=True),
+        lam=ot.get("lambda", float, od.lam, lo=0.0, lo_open=True),
+        beta=ot.get("beta", float, od.beta, lo=0.0),
+        chi=ot.get("chi", float, od.chi, lo=0.0),
+        eta=ot.get("eta", float, od.eta, lo=0.0, lo_open=True, hi=1.0),
+        kind=ot.get("kind", str, "ineso", choices=KINDS),
+        scheme=ot.get("scheme", str, pdef["observer"]["scheme"], choices=SCHEMES),
+        inner_gain=ot.get("inner_gain", str, "gamma_minus_1", choices=INNER_GAINS),
+    )
+    ot.done()
+
+    lt = top.table("learning", required=False)
+    ldef = pdef["learning"]
+    learning = LearningConfig(
+        optimizer=lt.get("optimizer", str, "paper_momentum", choices=OPTIMIZERS),
+        rho_critic=lt.get("rho_critic", float, 0.1, lo=0.0),
+        rho_actor=lt.get("rho_actor", float, 0.1, lo=0.0),
+        momentum_beta=lt.get("momentum_beta", float, 0.5, lo=0.0, hi=0.999),
+        normalized_gradient=lt.get("normalized_gradient", bool, ldef["normalized_gradient"]),
+        feedforward=lt.get("feedforward", bool, ldef["feedforward"]),
+        features=lt.get("features", str, ldef["features"], choices=FEATURES),
+        probe_amplitude=lt.get("probe_amplitude", float, tuple(ldef["probe_amplitude"]),
+                               length=2, lo=0.0),
+        probe_decay_s=lt.get("probe_decay_s", float, ldef["probe_decay_s"], lo=0.0,
+                             lo_open=True),
+        init=lt.get("init", str, ldef["init"], choices=("zero", "riccati")),
+        applied=applied,
+        learn=learn,
+        mu=lt.get("mu", float, 0.99, lo=0.0, lo_open=True, hi=1.0),
+        state_weight=lt.matrix("state_weight", 3, np.eye(3).tolist()),
+        input_weight=lt.matrix("input_weight", 2, np.eye(2).tolist()),
+        neighbour_input_weight=lt.matrix("neighbour_input_weight", 2, np.eye(2).tolist()),
+    )
+    lt.done()
+    if np.any(np.linalg.eigvalsh(np.array(learning.input_weight)) <= 0):
+        raise ConfigError(f"{src}: learning.input_weight: must be positive definite (R_ii⁻¹)")
+
+    vt = top.table("vehicle", required=False)
+    veh = VehicleConfig(
+        max_speed_m_s=vt.get("max_speed_m_s", float, math.inf, lo=0.0, lo_open=True),
+        max_yaw_rate_rad_s=vt.get("max_yaw_rate_rad_s", float, math.inf, lo=0.0, lo_open=True),
+        velocity_lag_s=vt.get("velocity_lag_s", float, 0.0, lo=0.0),
+        altitude_m=vt.get("altitude_m", float, 10.0, lo=0.0, lo_open=True),
+        personality=vt.get("personality", str, "ardupilot", choices=PERSONALITIES),
+    )
+    vt.done()
+
+    wt = top.table("wire", required=False)
+    wire = wt.get("float32", bool, False)
+    wt.done()
+
+    tt = top.table("trials", required=False)
+    trials = TrialsConfig(
+        count=tt.get("count", int, 10, lo=1, hi=10000),
+        seed=tt.get("seed", int, 2026, lo=0),
+        position_spread_m=tt.get("position_spread_m", float, 0.2, lo=0.0),
+        heading_spread_rad=tt.get("heading_spread_rad", float, 0.1, lo=0.0),
+    )
+    tt.done()
+    extra = {}
+    for key in ("sitl", "swarm"):
+        if key in data:
+            top.used.add(key)
+            extra[key] = data[key]
+    top.done()
+
+    return Scenario(
+        name=name,
+        description=description,
+        preset=preset,
+        dt_s=dt_s,
+        duration_s=duration_s,
+        leader_initial=leader_initial,
+        leader_command=leader_command,
+        follower_ids=tuple(ids),
+        follower_initial=tuple(inits),
+        graph=graph,
+        wind=wind,
+        observer=obs,
+        compensate=compensate,
+        learning=learning,
+        vehicle=veh,
+        wire_float32=wire,
+        trials=trials,
+        source=src,
+        extra=extra,
+    )
+
+
+def resolve(path: str | Path | None) -> Path:
+    """A config path as given, or a bare name looked up in configs/ (``paper`` -> paper.toml)."""
+    if path is None:
+        return DEFAULT_CONFIG
+    p = Path(path)
+    if p.exists():
+        return p
+    for cand in (CONFIG_DIR / p, CONFIG_DIR / f"{p}.toml"):
+        if cand.exists():
+            return cand
+    raise ConfigError(f"{path}: no such config file (looked in . and {CONFIG_DIR})")
+
+
+def load(path: str | Path | None = None, overrides: dict | None = None) -> Scenario:
+    """Load and validate a scenario TOML file (default configs/paper.toml).
+
+    ``overrides`` is a nested dict merged over the file's tables before validation, so that
+    ``reproduce`` can vary one option while keeping the checks.
+    """
+    p = resolve(path)
+    try:
+        with open(p, "rb") as fh:
+            data = tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read: {exc.strerror}") from None
+    if overrides:
+        data = merge(data, overrides)
+    return parse(data, str(p))
+
+
+def merge(base: dict, over: dict) -> dict:
+    """Recursive dict merge (over wins); lists and scalars are replaced."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out

@@ -1,0 +1,224 @@
+"""One control step for a batch of followers: consensus error → observer → learning → command.
+
+The same function serves the in-process reference simulation (all followers in one batch)
+and an agent process (a batch of one). Everything an agent knows at tick k arrives in
+``Inputs``; everything it remembers is in ``ControllerState``; nothing else is read.
+
+Command (34): u(k) = u_nom(k) − d̂(k), with u_nom = u_ff + u_learned + probe, where
+- u_learned is the actor output û = W_aᵀ z(k) (``applied = "actor"``), or the critic-derived
+  u* of (33) evaluated at e(k) as the stand-in for the unknown e(k+1) (``applied = "critic"``);
+- u_ff is the weighted mean of the in-neighbours' (and the leader's) last nominal commands when
+  ``feedforward`` is on (PAPER.md §4.2), else 0;
+- probe is a decaying sum of sines (PAPER.md §4.3), a deterministic function of the agent id.
+The stage cost C_i (30) used for learning charges the inputs relative to u_ff (with
+feed-forward off this is exactly (30)); the cost reported by the metrics is (30) as printed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from swarm_ctl.core import learning, observer
+from swarm_ctl.core.consensus import consensus_error, stage_cost
+from swarm_ctl.core.learning import LearnerParams, LearnerState
+from swarm_ctl.core.observer import ObserverParams, ObserverState
+
+APPLIED = ("actor", "critic")
+_PROBE_W = np.array([0.7, 1.9, 3.7, 6.1])  # rad/s, incommensurate
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """Static settings of the followers' controllers (same for every follower of a batch)."""
+
+    dt_s: float
+    observer: ObserverParams = field(default_factory=ObserverParams)
+    learner: LearnerParams = field(default_factory=LearnerParams)
+    compensate: bool = True
+    applied: str = "actor"
+    feedforward: bool = True
+    learn: bool = True
+    probe_amplitude: tuple[float, float] = (0.0, 0.0)
+    probe_decay_s: float = 5.0
+    command_float32: bool = False
+
+
+@dataclass(frozen=True)
+class ControllerState:
+    """Per-follower memory between ticks (arrays have a leading agent axis N)."""
+
+    k: int
+    agent_id: np.ndarray  # (N,) int, 1..n
+    gain: np.ndarray  # (N,) d_i + a_i0
+    obs: ObserverState
+    learner: LearnerState
+    w_c0: np.ndarray  # initial weights, kept for resets
+    w_a0: np.ndarray
+    z_prev: np.ndarray  # (N, 3) features at k−1
+    theta_prev: np.ndarray  # (N,) θ(k−1)
+    cost_prev: np.ndarray  # (N,) C_i(k−1) except the neighbours' term
+    uff_prev: np.ndarray  # (N, 2) feed-forward used at k−1
+    has_prev: bool
+
+
+@dataclass(frozen=True)
+class Inputs:
+    """What follower i knows at tick k.
+
+    pose (N, 3): own measured X(k), paper frame (x east m, y north m, θ rad).
+    nbr_pose (N, K, 3): in-neighbours' X_j(k) (the leader included if pinned).
+    nbr_u (N, K, 2): in-neighbours' last nominal commands u_j(k−1) (leader: u_0(k−1)).
+    nbr_weight (N, K): a_ij / a_i0 (0 for padding or for a neighbour treated as missing).
+    nbr_follower (N, K) bool: which entries are followers (j ∈ N_i, charged in the cost).
+    """
+
+    pose: np.ndarray
+    nbr_pose: np.ndarray
+    nbr_u: np.ndarray
+    nbr_weight: np.ndarray
+    nbr_follower: np.ndarray
+
+
+@dataclass(frozen=True)
+class Output:
+    """u_applied (N, 2): command sent to the vehicle (v m/s, w rad/s); u_nominal (N, 2): the
+    consensus command before compensation; plus the per-step log record."""
+
+    u_applied: np.ndarray
+    u_nominal: np.ndarray
+    e: np.ndarray
+    d_hat: np.ndarray
+    x_hat: np.ndarray
+    j_hat: np.ndarray
+    wc_norm: np.ndarray
+    wa_norm: np.ndarray
+
+
+def init_state(
+    agent_id: np.ndarray,
+    gain: np.ndarray,
+    pose0: np.ndarray,
+    w_c0: np.ndarray,
+    w_a0: np.ndarray,
+) -> ControllerState:
+    """Controller state at tick 0 from the measured initial poses (N, 3) and initial weights."""
+    n = pose0.shape[0]
+    return ControllerState(
+        k=0,
+        agent_id=np.asarray(agent_id),
+        gain=np.asarray(gain, dtype=float),
+        obs=observer.init_observer(pose0),
+        learner=learning.init_learner(w_c0, w_a0),
+        w_c0=np.array(w_c0, dtype=float),
+        w_a0=np.array(w_a0, dtype=float),
+        z_prev=np.zeros((n, 3)),
+        theta_prev=np.array(pose0[:, 2], dtype=float),
+        cost_prev=np.zeros(n),
+        uff_prev=np.zeros((n, 2)),
+        has_prev=False,
+    )
+
+
+def probe_signal(t_s: float, agent_id: np.ndarray, amplitude: tuple, decay_s: float) -> np.ndarray:
+    """Decaying exploration: A e^(−t/τ) Σ_m sin(ω_m t + φ_im) / 2 per channel, (N, 2).
+
+    Phases are a fixed function of the agent id (golden-ratio sequence): no hidden randomness.
+    """
+    if amplitude[0] == 0.0 and amplitude[1] == 0.0:
+        return np.zeros((agent_id.shape[0], 2))
+    m = np.arange(_PROBE_W.size)
+    ph = 2 * np.pi * np.mod(
+        agent_id[:, None, None] * 0.6180339887498949 + (m + 2 * np.arange(2)[:, None]) * 0.41421356,
+        1.0,
+    )
+    s = np.sin(_PROBE_W * t_s + ph).sum(axis=-1) * 0.5
+    return np.asarray(amplitude) * np.exp(-t_s / decay_s) * s
+
+
+def step(
+    st: ControllerState, inp: Inputs, p: ControllerParams
+) -> tuple[ControllerState, Output]:
+    """Tick k for all N followers of the batch (see the module docstring for the law)."""
+    dt = p.dt_s
+    lp = p.learner
+    pose = inp.pose
+    theta = pose[:, 2]
+
+    e = consensus_error(pose, inp.nbr_pose, inp.nbr_weight)
+    z = learning.features(e, theta, lp.features)
+
+    wsum = inp.nbr_weight.sum(axis=1)
+    if p.feedforward:
+        uff = np.einsum("nk,nkj->nj", inp.nbr_weight, inp.nbr_u) / np.where(wsum > 0, wsum, 1.0)[
+            :, None
+        ]
+    else:
+        uff = np.zeros((pose.shape[0], 2))
+
+    learner = st.learner
+    if p.learn and st.has_prev:
+        nbr_du = inp.nbr_u - st.uff_prev[:, None, :]  # u_j(k−1) relative to i's reference
+        cost_prev = st.cost_prev + np.sum(
+            np.einsum("nki,ij,nkj->nk", nbr_du, lp.r_ij, nbr_du) * inp.nbr_follower, axis=1
+        )
+        learner, _ = learning.update(
+            learner, st.z_prev, z, st.theta_prev, theta, cost_prev, st.gain, lp, dt
+        )
+
+    if p.applied == "actor":
+        u_learned = learning.actor(learner.w_a, z)
+    else:
+        u_learned = learning.optimal_command(learner.w_c, z, theta, theta, st.gain, lp, dt)
+    du = u_learned + probe_signal(st.k * dt, st.agent_id, p.probe_amplitude, p.probe_decay_s)
+    u_nom = uff + du
+
+    obs, xi = observer.correct(st.obs, pose, p.observer, dt)
+    x_hat = obs.x_hat
+    u_app = u_nom - obs.d_hat if p.compensate else u_nom.copy()
+    if p.command_float32:
+        u_app = u_app.astype(np.float32).astype(np.float64)
+    obs = observer.predict(obs, pose, u_app, xi, p.observer, dt)
+
+    own_cost = np.einsum("ni,ij,nj->n", e, lp.s_ii, e) + np.einsum(
+        "ni,ij,nj->n", du, lp.r_ii, du
+    )
+    new = ControllerState(
+        k=st.k + 1,
+        agent_id=st.agent_id,
+        gain=st.gain,
+        obs=obs,
+        learner=learner,
+        w_c0=st.w_c0,
+        w_a0=st.w_a0,
+        z_prev=z,
+        theta_prev=theta.copy(),
+        cost_prev=own_cost,
+        uff_prev=uff,
+        has_prev=True,
+    )
+    out = Output(
+        u_applied=u_app,
+        u_nominal=u_nom,
+        e=e,
+        d_hat=obs.d_hat,
+        x_hat=x_hat,
+        j_hat=learning.value(learner.w_c, z),
+        wc_norm=np.linalg.norm(learner.w_c, axis=1),
+        wa_norm=np.linalg.norm(learner.w_a.reshape(-1, 6), axis=1),
+    )
+    return new, out
+
+
+__all__ = [
+    "APPLIED",
+    "ControllerParams",
+    "ControllerState",
+    "Inputs",
+    "Output",
+    "init_state",
+    "probe_signal",
+    "stage_cost",
+    "step",
+]

@@ -1,0 +1,259 @@
+"""The in-process reference simulation: leader and followers stepped in one process.
+
+All followers of all trials form one batch for ``swarm_ctl.core.controller.step``; the plant
+is ``sitl_sim.vehicle.step`` (the SITL's own model) with the scenario's wind. Agent 0 is the
+leader. With ``wire_float32`` the measurements and the vehicle commands are rounded as MAVLink
+rounds them (``swarm_ctl.frames.wire_pose`` / ``wire_command``), which is what the launched
+swarm sees; the neighbour transport carries float64.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from sitl_sim import vehicle
+from sitl_sim.wind import Wind, WindSpec
+from swarm_ctl.config import Scenario
+from swarm_ctl.core import controller, learning
+from swarm_ctl.frames import wire_command, wire_pose
+
+
+@dataclass
+class SimResult:
+    """Recorded run. Shapes: S steps, M trials, n followers; agent axis n+1 has the leader at 0.
+
+    t_s (S,); pose (S, M, n+1, 3) true X(k); u (S, M, n+1, 2) command applied to the vehicle
+    (before the disturbance); d (S, M, n+1, 2) disturbance (0 for the leader); x_hat, d_hat,
+    e (S, M, n, ·); u_nom (S, M, n, 2); j_hat, wc_norm, wa_norm (S, M, n);
+    diverged_step (M,): first step with a non-finite value, −1 if none; loop_s: wall time of the
+    stepping loop alone.
+    """
+
+    scenario: Scenario
+    t_s: np.ndarray
+    pose: np.ndarray
+    u: np.ndarray
+    d: np.ndarray
+    x_hat: np.ndarray
+    d_hat: np.ndarray
+    e: np.ndarray
+    u_nom: np.ndarray
+    j_hat: np.ndarray
+    wc_norm: np.ndarray
+    wa_norm: np.ndarray
+    diverged_step: np.ndarray
+    loop_s: float
+    final_w_c: np.ndarray
+    final_w_a: np.ndarray
+
+
+class Progress:
+    """A stderr progress bar that appears only once a run has taken more than a second."""
+
+    def __init__(self, total: int, label: str, enabled: bool = True) -> None:
+        self.total, self.label, self.enabled = total, label, enabled
+        self.t0 = time.perf_counter()
+        self.next = self.t0 + 1.0
+        self.shown = False
+
+    def update(self, done: int) -> None:
+        """Redraw at most 5 times a second."""
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        if now < self.next:
+            return
+        self.next = now + 0.2
+        self.shown = True
+        frac = done / self.total
+        bar = "#" * int(30 * frac)
+        sys.stderr.write(f"\r{self.label} [{bar:<30}] {100 * frac:5.1f}% {now - self.t0:5.1f}s")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        """Finish the line if the bar was shown."""
+        if self.shown:
+            sys.stderr.write(f"\r{self.label} [{'#' * 30}] 100.0% {time.perf_counter() - self.t0:5.1f}s\n")
+
+
+def controller_params(sc: Scenario, wire_float32: bool | None = None) -> controller.ControllerParams:
+    """The followers' ControllerParams for a scenario (shared with the agent process)."""
+    lc = sc.learning
+    return controller.ControllerParams(
+        dt_s=sc.dt_s,
+        observer=sc.observer,
+        learner=sc.learner_params(),
+        compensate=sc.compensate,
+        applied=lc.applied,
+        feedforward=lc.feedforward,
+        learn=lc.learn,
+        probe_amplitude=lc.probe_amplitude,
+        probe_decay_s=lc.probe_decay_s,
+        command_float32=sc.wire_float32 if wire_float32 is None else wire_float32,
+    )
+
+
+def initial_weights(sc: Scenario, ids: np.ndarray, theta0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Initial (w_c (N, 6), w_a (N, 3, 2)) for followers ``ids`` with initial headings theta0."""
+    n = ids.shape[0]
+    if sc.learning.init == "zero":
+        return np.zeros((n, 6)), np.zeros((n, 3, 2))
+    gain = sc.graph.gain[ids - 1]
+    v0, w0 = sc.leader_command
+    return learning.riccati_init(gain, v0, w0, theta0, sc.learner_params(), sc.dt_s)
+
+
+def wind_spec(sc: Scenario) -> WindSpec:
+    """The scenario's wind as the plant's WindSpec."""
+    w = sc.wind
+    return WindSpec(
+        kind=w.kind, mean=w.mean, amplitude=w.amplitude, frequency_hz=w.frequency_hz,
+        phase_rad=w.phase_rad, sigma=w.sigma, length_m=w.length_m,
+        airspeed_m_s=w.airspeed_m_s, seed=w.seed,
+    )
+
+
+def vehicle_limits(sc: Scenario) -> vehicle.VehicleLimits:
+    """The scenario's actuator limits."""
+    v = sc.vehicle
+    return vehicle.VehicleLimits(v.max_speed_m_s, v.max_yaw_rate_rad_s, v.velocity_lag_s)
+
+
+def initial_poses(sc: Scenario, trials: int = 1, randomise: bool = False) -> np.ndarray:
+    """(M, n+1, 3) initial poses, leader first; trials after the first are perturbed uniformly
+    by ± position_spread_m and ± heading_spread_rad (seeded; the leader is not perturbed)."""
+    base = np.array([sc.leader_initial, *sc.follower_initial], dtype=float)
+    out = np.repeat(base[None], trials, axis=0)
+    if randomise and trials > 1:
+        rng = np.random.default_rng(sc.trials.seed)
+        tc = sc.trials
+        spread = np.array([tc.position_spread_m, tc.position_spread_m, tc.heading_spread_rad])
+        out[1:, 1:, :] += rng.uniform(-1.0, 1.0, size=(trials - 1, sc.n, 3)) * spread
+    return out
+
+
+def simulate(
+    sc: Scenario,
+    poses0: np.ndarray | None = None,
+    *,
+    steps: int | None = None,
+    wire_float32: bool | None = None,
+    record: bool = True,
+    progress: bool = False,
+) -> SimResult:
+    """Run the scenario for ``steps`` (default duration/T) from poses0 (M, n+1, 3).
+
+    Every trial is an independent copy of the swarm; all their followers are one batch.
+    """
+    if poses0 is None:
+        poses0 = initial_poses(sc)
+    poses0 = np.asarray(poses0, dtype=float)
+    m, na = poses0.shape[0], sc.n + 1
+    n = sc.n
+    steps = sc.steps if steps is None else steps
+    wire = sc.wire_float32 if wire_float32 is None else wire_float32
+    params = controller_params(sc, wire)
+    dt = sc.dt_s
+
+    # flat agent index: trial * (n+1) + id
+    base = np.arange(m)[:, None] * na
+    fol = (base + np.arange(1, na)[None, :]).ravel()  # (M n,)
+    lead = base[:, 0]  # (M,)
+    idx, w, isf = sc.graph.neighbour_table()
+    nbr = (base[:, :, None] + idx[None, :, :]).reshape(m * n, -1)
+    nbr_w = np.tile(w, (m, 1))
+    nbr_f = np.tile(isf, (m, 1))
+    ids = np.tile(np.arange(1, na), m)
+
+    plant = vehicle.initial_state(poses0.reshape(m * na, 3))
+    limits = vehicle_limits(sc)
+    wind = Wind.build(wind_spec(sc), m * n, dt, ids=tuple(ids - 1))
+    meas0 = wire_pose(plant.pose) if wire else plant.pose
+    w_c0, w_a0 = initial_weights(sc, ids, meas0[fol, 2])
+    st = controller.init_state(ids, sc.graph.gain[ids - 1], meas0[fol], w_c0, w_a0)
+
+    u0 = np.array(sc.leader_command, dtype=float)
+    u0_app = wire_command(u0[None])[0] if wire else u0
+    u_nom_all = np.zeros((m * na, 2))  # last nominal command of every agent (k−1)
+    u_all = np.zeros((m * na, 2))
+    d_all = np.zeros((m * na, 2))
+
+    s_rec = steps if record else 1
+    rec = {
+        "pose": np.empty((s_rec, m * na, 3)),
+        "u": np.empty((s_rec, m * na, 2)),
+        "d": np.empty((s_rec, m * na, 2)),
+        "x_hat": np.empty((s_rec, m * n, 3)),
+        "d_hat": np.empty((s_rec, m * n, 2)),
+        "e": np.empty((s_rec, m * n, 3)),
+        "u_nom": np.empty((s_rec, m * n, 2)),
+        "j_hat": np.empty((s_rec, m * n)),
+        "wc_norm": np.empty((s_rec, m * n)),
+        "wa_norm": np.empty((s_rec, m * n)),
+    }
+    bar = Progress(steps, sc.name, enabled=progress)
+    t0 = time.perf_counter()
+    with np.errstate(all="ignore"):
+        for k in range(steps):
+            pose = plant.pose
+            meas = wire_pose(pose) if wire else pose
+            inp = controller.Inputs(
+                pose=meas[fol],
+                nbr_pose=meas[nbr],
+                nbr_u=u_nom_all[nbr],
+                nbr_weight=nbr_w,
+                nbr_follower=nbr_f,
+            )
+            st, out = controller.step(st, inp, params)
+            u_all[fol] = out.u_applied
+            u_all[lead] = u0_app
+            d_all[fol] = wind.at(k)
+            r = k if record else 0
+            rp = rec["pose"]
+            rp[r] = pose
+            rec["u"][r] = u_all
+            rec["d"][r] = d_all
+            rec["x_hat"][r] = out.x_hat
+            rec["d_hat"][r] = out.d_hat
+            rec["e"][r] = out.e
+            rec["u_nom"][r] = out.u_nominal
+            rec["j_hat"][r] = out.j_hat
+            rec["wc_norm"][r] = out.wc_norm
+            rec["wa_norm"][r] = out.wa_norm
+            plant = vehicle.step(plant, u_all, d_all, dt, limits)
+            u_nom_all[fol] = out.u_nominal
+            u_nom_all[lead] = u0
+            if k % 256 == 0:
+                bar.update(k)
+    loop_s = time.perf_counter() - t0
+    bar.close()
+
+    def shape(a: np.ndarray, agents: int) -> np.ndarray:
+        return a.reshape(a.shape[0], m, agents, *a.shape[2:])
+
+    pose_r = shape(rec["pose"], na)
+    finite = np.isfinite(pose_r).all(axis=(2, 3))  # (S, M)
+    bad = ~finite
+    diverged = np.where(bad.any(axis=0), bad.argmax(axis=0), -1)
+    return SimResult(
+        scenario=sc,
+        t_s=np.arange(s_rec) * dt,
+        pose=pose_r,
+        u=shape(rec["u"], na),
+        d=shape(rec["d"], na),
+        x_hat=shape(rec["x_hat"], n),
+        d_hat=shape(rec["d_hat"], n),
+        e=shape(rec["e"], n),
+        u_nom=shape(rec["u_nom"], n),
+        j_hat=shape(rec["j_hat"], n),
+        wc_norm=shape(rec["wc_norm"], n),
+        wa_norm=shape(rec["wa_norm"], n),
+        diverged_step=diverged,
+        loop_s=loop_s,
+        final_w_c=st.learner.w_c.reshape(m, n, 6),
+        final_w_a=st.learner.w_a.reshape(m, n, 3, 2),
+    )
