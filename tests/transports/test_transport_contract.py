@@ -1,0 +1,165 @@
+"""One contract suite, run over every Transport implementation (memory, zenoh, degraded)."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+from transports import StateMsg, Transport, TransportClosed, make_transport
+
+pytestmark = pytest.mark.timeout(30)
+
+# 0 -> 1, 2 -> 1, 0 -> 2, 1 -> 3 ; agent 3 is not an in-neighbour of 1.
+TOPOLOGY = {0: set(), 1: {0, 2}, 2: {0}, 3: {1}}
+MARGIN_S = 2.0  # generous: bounded waits are checked for an upper bound only
+
+
+def st(agent: int, tick: int, x: float = 0.0) -> StateMsg:
+    return StateMsg(agent, tick, tick * 0.005, x, -x, 0.1 * agent, 1.0, 0.2, 0.9, 0.1)
+
+
+def test_is_a_transport(make_swarm) -> None:
+    sw = make_swarm(TOPOLOGY)
+    assert all(isinstance(t, Transport) for t in sw.values())
+    assert sw[1].agent_id == 1 and sw[1].in_neighbours == frozenset({0, 2})
+
+
+def test_publish_receive_newest(make_swarm) -> None:
+    sw = make_swarm(TOPOLOGY)
+    t_before = time.monotonic()
+    for k in range(3):
+        sw[0].publish(st(0, k, x=float(k)))
+    sw[2].publish(st(2, 2))
+    got = sw[1].wait_for_tick(2, timeout_s=5.0)
+    assert got == {0: st(0, 2, x=2.0), 2: st(2, 2)}
+    rec = sw[1].latest()[0]
+    assert rec.msg == st(0, 2, x=2.0)
+    assert t_before <= rec.rx_monotonic_s <= time.monotonic()
+    assert sw[1].stats.received >= 2
+    assert sw[0].stats.published == 3
+    # agent 2 hears 0 as well; agent 3 does not
+    assert sw[2].wait_for_tick(2, timeout_s=5.0)[0].tick == 2
+    assert 0 not in sw[3].latest()
+
+
+def test_only_in_neighbours_delivered(make_swarm) -> None:
+    sw = make_swarm(TOPOLOGY)
+    sw[3].publish(st(3, 7))
+    sw[0].publish(st(0, 7))
+    sw[2].publish(st(2, 7))
+    got = sw[1].wait_for_tick(7, timeout_s=5.0)
+    assert set(got) == {0, 2}
+    assert set(sw[1].latest()) == {0, 2}
+    assert sw[0].latest() == {}
+
+
+def test_wait_for_tick_returns_early_when_all_arrived(make_swarm) -> None:
+    sw = make_swarm(TOPOLOGY)
+    result: dict = {}
+
+    def waiter() -> None:
+        t0 = time.monotonic()
+        result["got"] = sw[1].wait_for_tick(5, timeout_s=20.0)
+        result["elapsed"] = time.monotonic() - t0
+
+    th = threading.Thread(target=waiter)
+    th.start()
+    sw[0].publish(st(0, 5))
+    sw[2].publish(st(2, 6))  # newer than asked also counts
+    th.join(timeout=25.0)
+    assert not th.is_alive()
+    assert {j: m.tick for j, m in result["got"].items()} == {0: 5, 2: 6}
+    assert result["elapsed"] < 20.0 - MARGIN_S  # woken by the arrival, not by the timeout
+
+
+def test_wait_for_tick_partial_at_timeout(make_swarm) -> None:
+    sw = make_swarm(TOPOLOGY)
+    sw[0].publish(st(0, 5))
+    sw[2].publish(st(2, 5))
+    assert set(sw[1].wait_for_tick(5, timeout_s=5.0)) == {0, 2}
+    sw[0].publish(st(0, 6))
+    sw[1].wait_for_tick(6, timeout_s=0.0)  # no wait: just a snapshot
+    timeout = 0.3
+    t0 = time.monotonic()
+    got = sw[1].wait_for_tick(6, timeout_s=timeout)
+    elapsed = time.monotonic() - t0
+    assert elapsed < timeout + MARGIN_S
+    assert got[0].tick == 6  # arrived
+    assert got[2].tick == 5  # what it has: older than asked; the caller decides
+    # nobody heard from at all: empty, still bounded
+    t0 = time.monotonic()
+    assert sw[2].wait_for_tick(99, timeout_s=0.2).keys() <= {0}
+    assert time.monotonic() - t0 < 0.2 + MARGIN_S
+
+
+def test_out_of_order_dropped(make_swarm) -> None:
+    sw = make_swarm(TOPOLOGY)
+    sw[0].publish(st(0, 5))
+    assert sw[2].wait_for_tick(5, timeout_s=5.0)[0].tick == 5
+    sw[0].publish(st(0, 3))  # older: dropped and counted
+    sw[0].publish(st(0, 6))  # same link, FIFO: when 6 is in, 3 was seen
+    assert sw[2].wait_for_tick(6, timeout_s=5.0)[0].tick == 6
+    sw[0].publish(st(0, 4))
+    sw[0].publish(st(0, 7, x=1.5))
+    assert sw[2].wait_for_tick(7, timeout_s=5.0)[0] == st(0, 7, x=1.5)
+    assert sw[2].stats.dropped.get("stale") == 2
+    assert sw[2].latest()[0].msg.tick == 7
+
+
+def test_publish_checks_own_id(make_swarm) -> None:
+    sw = make_swarm(TOPOLOGY)
+    with pytest.raises(ValueError, match="publish agent 2"):
+        sw[0].publish(st(2, 0))
+
+
+def test_alive_and_close_seen_by_neighbours(make_swarm) -> None:
+    sw = make_swarm(TOPOLOGY)
+    assert sw[1].alive() == {0, 2}
+    assert sw[3].alive() == {1}
+    sw[2].close()
+    assert sw[1].wait_for_peers({2}, timeout_s=5.0, alive=False) == set()
+    assert sw[1].alive() == {0}
+
+
+def test_close_idempotent(make_swarm) -> None:
+    sw = make_swarm(TOPOLOGY)
+    t = sw[0]
+    t.close()
+    t.close()
+    with pytest.raises(TransportClosed):
+        t.publish(st(0, 1))
+    t0 = time.monotonic()
+    t.wait_for_tick(1, timeout_s=10.0)  # a closed transport does not make anyone wait
+    t.wait_for_peers({1}, timeout_s=10.0)
+    assert time.monotonic() - t0 < MARGIN_S
+
+
+def test_close_wakes_a_waiter(make_swarm) -> None:
+    sw = make_swarm(TOPOLOGY)
+    done = threading.Event()
+
+    def waiter() -> None:
+        sw[1].wait_for_tick(1, timeout_s=20.0)
+        done.set()
+
+    th = threading.Thread(target=waiter)
+    th.start()
+    sw[1].close()
+    assert done.wait(timeout=5.0)
+    th.join(timeout=5.0)
+
+
+def test_context_manager(make_swarm) -> None:
+    sw = make_swarm(TOPOLOGY)
+    with sw[3] as t:
+        assert t is sw[3]
+        t.publish(st(3, 0))
+    with pytest.raises(TransportClosed):
+        sw[3].publish(st(3, 1))
+
+
+def test_factory_unknown_kind() -> None:
+    with pytest.raises(ValueError, match="allowed: memory, zenoh, degraded"):
+        make_transport("carrier-pigeon")

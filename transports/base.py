@@ -1,0 +1,249 @@
+"""The ``Transport`` protocol and the neighbour store every implementation shares.
+
+A transport carries ``StateMsg`` values between swarm agents over a directed graph: an agent
+publishes its own state and receives only its in-neighbours' states. The guards (impersonation,
+non-neighbour, stale tick) and the bounded waits live once, in ``NeighbourStore``; the
+implementations only move bytes and liveliness events into it.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from types import TracebackType
+from typing import Protocol, Self, runtime_checkable
+
+from transports.codec import DecodeStats, DropReason, StateMsg, decode
+
+
+class TransportClosed(RuntimeError):
+    """Raised by ``publish`` on a closed transport."""
+
+
+@dataclass(frozen=True, slots=True)
+class Received:
+    """A neighbour's newest state and when it arrived (``time.monotonic()`` seconds, local)."""
+
+    msg: StateMsg
+    rx_monotonic_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class TransportStats:
+    """A snapshot of a transport's counters.
+
+    ``received``: messages accepted into the store; ``published``: own messages sent;
+    ``dropped``: drops by ``DropReason`` value (codec and transport reasons together).
+    """
+
+    received: int = 0
+    published: int = 0
+    dropped: dict[str, int] = field(default_factory=dict)
+
+    def dropped_total(self) -> int:
+        """All drops over all reasons."""
+        return sum(self.dropped.values())
+
+
+@runtime_checkable
+class Transport(Protocol):
+    """Neighbour state exchange for one agent. Implementations: memory, zenoh, degraded."""
+
+    @property
+    def agent_id(self) -> int:
+        """This agent's id."""
+        ...
+
+    @property
+    def in_neighbours(self) -> frozenset[int]:
+        """The agents whose state this agent receives."""
+        ...
+
+    def publish(self, msg: StateMsg) -> None:
+        """Send own state (``msg.agent_id`` must be ``agent_id``) to the out-neighbours."""
+        ...
+
+    def latest(self) -> dict[int, Received]:
+        """Newest state per in-neighbour heard from so far, with its local receive time."""
+        ...
+
+    def wait_for_tick(self, tick: int, timeout_s: float) -> dict[int, StateMsg]:
+        """Wait until every in-neighbour has a state with ``msg.tick >= tick``, at most
+        ``timeout_s`` seconds; return the newest state of each neighbour heard from (possibly
+        partial, possibly older than ``tick``; the caller decides what missing means)."""
+        ...
+
+    def alive(self) -> set[int]:
+        """In-neighbours whose process is known alive (liveliness)."""
+        ...
+
+    def wait_for_peers(self, ids: Iterable[int], timeout_s: float, alive: bool = True) -> set[int]:
+        """Wait until all ``ids`` (any agents of the swarm) are alive (``alive=False``: all
+        gone), at most ``timeout_s`` seconds; return those of ``ids`` that are alive."""
+        ...
+
+    @property
+    def stats(self) -> TransportStats:
+        """A snapshot of the counters."""
+        ...
+
+    def close(self) -> None:
+        """Release everything; idempotent."""
+        ...
+
+    def __enter__(self) -> Self: ...
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None: ...
+
+
+class NeighbourStore:
+    """Thread-safe newest-state-per-neighbour store with the guards and the bounded waits.
+
+    ``offer_payload`` is what a transport callback calls: decode (outside the lock), check, store
+    under the lock, notify. It never blocks beyond the short critical section and never raises.
+    """
+
+    def __init__(self, agent_id: int, in_neighbours: Iterable[int]) -> None:
+        self.agent_id = int(agent_id)
+        self.in_neighbours = frozenset(int(j) for j in in_neighbours)
+        if self.agent_id in self.in_neighbours:
+            raise ValueError(f"agent {self.agent_id} lists itself as an in-neighbour")
+        self._cond = threading.Condition(threading.Lock())
+        self._latest: dict[int, Received] = {}
+        self._alive: set[int] = set()
+        self._received = 0
+        self._published = 0
+        self.drops = DecodeStats()
+
+    # -- producer side (transport callbacks) ----------------------------------------------
+    def offer_payload(self, key_id: int | None, payload: object) -> StateMsg | None:
+        """Decode ``payload`` received under the key of agent ``key_id`` (``None``: the key did
+        not name a valid agent) and store it if it passes the guards. Returns the stored msg."""
+        rx = time.monotonic()
+        msg = decode(payload, self.drops)
+        if msg is None:
+            return None
+        return self.offer(key_id, msg, rx)
+
+    def offer(self, key_id: int | None, msg: StateMsg, rx_monotonic_s: float) -> StateMsg | None:
+        """Store an already decoded ``msg`` if it passes the guards; count it otherwise."""
+        if key_id is None:
+            self.drops.count(DropReason.BAD_KEY)
+            return None
+        if msg.agent_id != key_id:
+            self.drops.count(DropReason.ID_MISMATCH)
+            return None
+        if key_id not in self.in_neighbours:
+            self.drops.count(DropReason.NOT_NEIGHBOUR)
+            return None
+        with self._cond:
+            old = self._latest.get(key_id)
+            if old is not None and msg.tick < old.msg.tick:
+                stale = True
+            else:
+                stale = False
+                self._latest[key_id] = Received(msg, rx_monotonic_s)
+                self._received += 1
+                self._cond.notify_all()
+        if stale:
+            self.drops.count(DropReason.STALE)
+            return None
+        return msg
+
+    def count_drop(self, reason: DropReason) -> None:
+        """Count a drop decided by the transport itself (e.g. a malformed key)."""
+        self.drops.count(reason)
+
+    def set_alive(self, agent: int, alive: bool) -> None:
+        """Record a liveliness change of any agent of the swarm."""
+        with self._cond:
+            if alive:
+                self._alive.add(agent)
+            else:
+                self._alive.discard(agent)
+            self._cond.notify_all()
+
+    def count_published(self) -> None:
+        """Count one own message sent."""
+        with self._cond:
+            self._published += 1
+
+    def wake(self) -> None:
+        """Wake every waiter (used on close so that no one waits on a dead transport)."""
+        with self._cond:
+            self._cond.notify_all()
+
+    # -- consumer side (the agent's control loop) ------------------------------------------
+    def latest(self) -> dict[int, Received]:
+        with self._cond:
+            return dict(self._latest)
+
+    def wait_for_tick(
+        self, tick: int, timeout_s: float, closed: threading.Event | None = None
+    ) -> dict[int, StateMsg]:
+        deadline = time.monotonic() + max(0.0, timeout_s)
+
+        def done() -> bool:
+            if closed is not None and closed.is_set():
+                return True
+            return all(
+                (r := self._latest.get(j)) is not None and r.msg.tick >= tick
+                for j in self.in_neighbours
+            )
+
+        with self._cond:
+            while not done():
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    break
+                self._cond.wait(remaining)
+            return {j: r.msg for j, r in self._latest.items()}
+
+    def alive_neighbours(self) -> set[int]:
+        with self._cond:
+            return self._alive & self.in_neighbours
+
+    def alive_all(self) -> set[int]:
+        with self._cond:
+            return set(self._alive)
+
+    def wait_for_peers(
+        self,
+        ids: Iterable[int],
+        timeout_s: float,
+        alive: bool = True,
+        closed: threading.Event | None = None,
+    ) -> set[int]:
+        wanted = {int(i) for i in ids}
+        deadline = time.monotonic() + max(0.0, timeout_s)
+
+        def done() -> bool:
+            if closed is not None and closed.is_set():
+                return True
+            return wanted <= self._alive if alive else not (wanted & self._alive)
+
+        with self._cond:
+            while not done():
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    break
+                self._cond.wait(remaining)
+            return wanted & self._alive
+
+    def stats(self) -> TransportStats:
+        with self._cond:
+            received, published = self._received, self._published
+        return TransportStats(received=received, published=published, dropped=self.drops.snapshot())
+
+
+def check_own(agent_id: int, msg: StateMsg) -> None:
+    """Refuse to publish another agent's state (a wiring bug at the sender)."""
+    if msg.agent_id != agent_id:
+        raise ValueError(f"transport of agent {agent_id} asked to publish agent {msg.agent_id}")

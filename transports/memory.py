@@ -1,0 +1,134 @@
+"""In-memory transport: a ``MemoryBus`` shared by the transports of one process.
+
+Used by tests and in-process runs. Messages go through the real codec (encode on publish,
+decode on delivery), so the memory path carries exactly the bytes the Zenoh path does. An
+attached, open transport counts as alive, as a liveliness token would.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Iterable
+from types import TracebackType
+from typing import Self
+
+from transports.base import (
+    NeighbourStore,
+    Received,
+    TransportClosed,
+    TransportStats,
+    check_own,
+)
+from transports.codec import StateMsg, encode
+
+
+class MemoryBus:
+    """A thread-safe in-process broadcast bus keyed by publisher id."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._members: dict[int, MemoryTransport] = {}
+
+    def _attach(self, t: MemoryTransport) -> None:
+        with self._lock:
+            if t.agent_id in self._members:
+                raise ValueError(f"agent {t.agent_id} is already attached to this bus")
+            self._members[t.agent_id] = t
+            members = list(self._members.values())
+            alive = list(self._members)
+        # Liveliness: the newcomer learns who is there (history), the others learn of it.
+        for m in members:
+            if m is t:
+                for a in alive:
+                    if a != t.agent_id:
+                        t._store.set_alive(a, True)
+            else:
+                m._store.set_alive(t.agent_id, True)
+
+    def _detach(self, t: MemoryTransport) -> None:
+        with self._lock:
+            if self._members.get(t.agent_id) is not t:
+                return
+            del self._members[t.agent_id]
+            members = list(self._members.values())
+        for m in members:
+            m._store.set_alive(t.agent_id, False)
+
+    def send(self, key_id: int, payload: bytes) -> None:
+        """Deliver ``payload`` published under agent ``key_id``'s key to every other member.
+
+        Also the hook for tests that inject forged or malformed payloads.
+        """
+        with self._lock:
+            members = [m for a, m in self._members.items() if a != key_id]
+        for m in members:
+            m._deliver(key_id, payload)
+
+
+class MemoryTransport:
+    """``Transport`` over a ``MemoryBus``. Non-neighbour messages are dropped and counted."""
+
+    def __init__(self, bus: MemoryBus, agent_id: int, in_neighbours: Iterable[int]) -> None:
+        self._bus = bus
+        self._store = NeighbourStore(agent_id, in_neighbours)
+        self._closed = threading.Event()
+        self._close_lock = threading.Lock()
+        bus._attach(self)
+
+    @property
+    def agent_id(self) -> int:
+        return self._store.agent_id
+
+    @property
+    def in_neighbours(self) -> frozenset[int]:
+        return self._store.in_neighbours
+
+    def _deliver(self, key_id: int, payload: bytes) -> None:
+        if self._closed.is_set():
+            return
+        self._store.offer_payload(key_id, payload)
+
+    def publish(self, msg: StateMsg) -> None:
+        """Encode ``msg`` and broadcast it on the bus."""
+        if self._closed.is_set():
+            raise TransportClosed(f"transport of agent {self.agent_id} is closed")
+        check_own(self.agent_id, msg)
+        payload = encode(msg)
+        self._store.count_published()
+        self._bus.send(self.agent_id, payload)
+
+    def latest(self) -> dict[int, Received]:
+        return self._store.latest()
+
+    def wait_for_tick(self, tick: int, timeout_s: float) -> dict[int, StateMsg]:
+        return self._store.wait_for_tick(tick, timeout_s, self._closed)
+
+    def alive(self) -> set[int]:
+        return self._store.alive_neighbours()
+
+    def wait_for_peers(self, ids: Iterable[int], timeout_s: float, alive: bool = True) -> set[int]:
+        return self._store.wait_for_peers(ids, timeout_s, alive, self._closed)
+
+    @property
+    def stats(self) -> TransportStats:
+        return self._store.stats()
+
+    def close(self) -> None:
+        """Detach from the bus (neighbours see this agent die); idempotent."""
+        with self._close_lock:
+            if self._closed.is_set():
+                return
+            self._closed.set()
+        self._bus._detach(self)
+        self._store.wake()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
