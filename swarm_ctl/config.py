@@ -212,7 +212,7 @@ class _Table:
     def _scalar(where, v, kind, lo, hi, lo_open, choices):
         if kind is float and isinstance(v, int) and not isinstance(v, bool):
             v = float(v)
-        if kind is int and isinstance(v, bool) or not isinstance(v, kind):
+        if (kind is int and isinstance(v, bool)) or not isinstance(v, kind):
             names = kind.__name__ if isinstance(kind, type) else "/".join(k.__name__ for k in kind)
             raise ConfigError(f"{where} = {v!r}: must be of type {names}")
         if isinstance(v, float) and math.isnan(v):
@@ -231,7 +231,9 @@ class _Table:
         where = self._where(key)
         ok = isinstance(v, list) and len(v) == n
         ok = ok and all(isinstance(r, list) and len(r) == n for r in v)
-        ok = ok and all(isinstance(x, int | float) and not isinstance(x, bool) for r in v for x in r)
+        ok = ok and all(
+            isinstance(x, int | float) and not isinstance(x, bool) for r in v for x in r
+        )
         if not ok:
             raise ConfigError(f"{where} = {v!r}: must be a {n}x{n} matrix of numbers")
         m = np.array(v, dtype=float)
@@ -251,9 +253,7 @@ class _Table:
         unknown = sorted(set(self.data) - self.used)
         if unknown:
             allowed = ", ".join(sorted(self.used))
-            raise ConfigError(
-                f"{self._where(unknown[0])}: unknown key (allowed here: {allowed})"
-            )
+            raise ConfigError(f"{self._where(unknown[0])}: unknown key (allowed here: {allowed})")
 
 
 def _pose(t: _Table, key: str) -> tuple[float, float, float]:
@@ -364,10 +364,10 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
         normalized_gradient=lt.get("normalized_gradient", bool, ldef["normalized_gradient"]),
         feedforward=lt.get("feedforward", bool, ldef["feedforward"]),
         features=lt.get("features", str, ldef["features"], choices=FEATURES),
-        probe_amplitude=lt.get("probe_amplitude", float, tuple(ldef["probe_amplitude"]),
-                               length=2, lo=0.0),
-        probe_decay_s=lt.get("probe_decay_s", float, ldef["probe_decay_s"], lo=0.0,
-                             lo_open=True),
+        probe_amplitude=lt.get(
+            "probe_amplitude", float, tuple(ldef["probe_amplitude"]), length=2, lo=0.0
+        ),
+        probe_decay_s=lt.get("probe_decay_s", float, ldef["probe_decay_s"], lo=0.0, lo_open=True),
         init=lt.get("init", str, ldef["init"], choices=("zero", "riccati")),
         applied=applied,
         learn=learn,

@@ -77,10 +77,14 @@ class Progress:
     def close(self) -> None:
         """Finish the line if the bar was shown."""
         if self.shown:
-            sys.stderr.write(f"\r{self.label} [{'#' * 30}] 100.0% {time.perf_counter() - self.t0:5.1f}s\n")
+            sys.stderr.write(
+                f"\r{self.label} [{'#' * 30}] 100.0% {time.perf_counter() - self.t0:5.1f}s\n"
+            )
 
 
-def controller_params(sc: Scenario, wire_float32: bool | None = None) -> controller.ControllerParams:
+def controller_params(
+    sc: Scenario, wire_float32: bool | None = None
+) -> controller.ControllerParams:
     """The followers' ControllerParams for a scenario (shared with the agent process)."""
     lc = sc.learning
     return controller.ControllerParams(
@@ -97,7 +101,9 @@ def controller_params(sc: Scenario, wire_float32: bool | None = None) -> control
     )
 
 
-def initial_weights(sc: Scenario, ids: np.ndarray, theta0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def initial_weights(
+    sc: Scenario, ids: np.ndarray, theta0: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Initial (w_c (N, 6), w_a (N, 3, 2)) for followers ``ids`` with initial headings theta0."""
     n = ids.shape[0]
     if sc.learning.init == "zero":
@@ -111,9 +117,15 @@ def wind_spec(sc: Scenario) -> WindSpec:
     """The scenario's wind as the plant's WindSpec."""
     w = sc.wind
     return WindSpec(
-        kind=w.kind, mean=w.mean, amplitude=w.amplitude, frequency_hz=w.frequency_hz,
-        phase_rad=w.phase_rad, sigma=w.sigma, length_m=w.length_m,
-        airspeed_m_s=w.airspeed_m_s, seed=w.seed,
+        kind=w.kind,
+        mean=w.mean,
+        amplitude=w.amplitude,
+        frequency_hz=w.frequency_hz,
+        phase_rad=w.phase_rad,
+        sigma=w.sigma,
+        length_m=w.length_m,
+        airspeed_m_s=w.airspeed_m_s,
+        seed=w.seed,
     )
 
 

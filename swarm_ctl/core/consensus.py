@@ -19,7 +19,7 @@ def consensus_error(pose: np.ndarray, nbr_pose: np.ndarray, nbr_weight: np.ndarr
     """
     diff = pose[:, None, :] - nbr_pose
     diff[..., 2] = wrap_angle(diff[..., 2])
-    return np.einsum("nk,nkc->nc", nbr_weight, diff)
+    return (nbr_weight[:, :, None] * diff).sum(axis=1)
 
 
 def stage_cost(

@@ -56,7 +56,9 @@ class ControllerState:
     learner: LearnerState
     w_c0: np.ndarray  # initial weights, kept for resets
     w_a0: np.ndarray
+    probe_phase: np.ndarray  # (N, 2, M) phases of the probing sines
     z_prev: np.ndarray  # (N, 3) features at k−1
+    f_prev: np.ndarray  # (N, 6) critic features φ_c(z(k−1))
     theta_prev: np.ndarray  # (N,) θ(k−1)
     cost_prev: np.ndarray  # (N,) C_i(k−1) except the neighbours' term
     uff_prev: np.ndarray  # (N, 2) feed-forward used at k−1
@@ -113,7 +115,9 @@ def init_state(
         learner=learning.init_learner(w_c0, w_a0),
         w_c0=np.array(w_c0, dtype=float),
         w_a0=np.array(w_a0, dtype=float),
+        probe_phase=probe_phases(np.asarray(agent_id)),
         z_prev=np.zeros((n, 3)),
+        f_prev=np.zeros((n, 6)),
         theta_prev=np.array(pose0[:, 2], dtype=float),
         cost_prev=np.zeros(n),
         uff_prev=np.zeros((n, 2)),
@@ -121,25 +125,28 @@ def init_state(
     )
 
 
-def probe_signal(t_s: float, agent_id: np.ndarray, amplitude: tuple, decay_s: float) -> np.ndarray:
-    """Decaying exploration: A e^(−t/τ) Σ_m sin(ω_m t + φ_im) / 2 per channel, (N, 2).
-
-    Phases are a fixed function of the agent id (golden-ratio sequence): no hidden randomness.
-    """
-    if amplitude[0] == 0.0 and amplitude[1] == 0.0:
-        return np.zeros((agent_id.shape[0], 2))
+def probe_phases(agent_id: np.ndarray) -> np.ndarray:
+    """Phases (N, 2, M) of the probing sines: a fixed function of the agent id (golden-ratio
+    sequence), so that the reference simulation and an agent process probe identically."""
     m = np.arange(_PROBE_W.size)
-    ph = 2 * np.pi * np.mod(
-        agent_id[:, None, None] * 0.6180339887498949 + (m + 2 * np.arange(2)[:, None]) * 0.41421356,
-        1.0,
+    return (
+        2
+        * np.pi
+        * np.mod(
+            agent_id[:, None, None] * 0.6180339887498949
+            + (m + 2 * np.arange(2)[:, None]) * 0.41421356,
+            1.0,
+        )
     )
-    s = np.sin(_PROBE_W * t_s + ph).sum(axis=-1) * 0.5
-    return np.asarray(amplitude) * np.exp(-t_s / decay_s) * s
 
 
-def step(
-    st: ControllerState, inp: Inputs, p: ControllerParams
-) -> tuple[ControllerState, Output]:
+def probe_signal(t_s: float, phase: np.ndarray, amplitude: tuple, decay_s: float) -> np.ndarray:
+    """Decaying exploration A e^(−t/τ) Σ_m sin(ω_m t + φ_im) / 2 per channel, shape (N, 2)."""
+    s = np.sin(_PROBE_W * t_s + phase).sum(axis=-1)
+    return (0.5 * np.exp(-t_s / decay_s)) * np.asarray(amplitude) * s
+
+
+def step(st: ControllerState, inp: Inputs, p: ControllerParams) -> tuple[ControllerState, Output]:
     """Tick k for all N followers of the batch (see the module docstring for the law)."""
     dt = p.dt_s
     lp = p.learner
@@ -148,10 +155,11 @@ def step(
 
     e = consensus_error(pose, inp.nbr_pose, inp.nbr_weight)
     z = learning.features(e, theta, lp.features)
+    f = learning.phi_c(z)
 
     wsum = inp.nbr_weight.sum(axis=1)
     if p.feedforward:
-        uff = np.einsum("nk,nkj->nj", inp.nbr_weight, inp.nbr_u) / np.where(wsum > 0, wsum, 1.0)[
+        uff = (inp.nbr_weight[:, :, None] * inp.nbr_u).sum(axis=1) / np.where(wsum > 0, wsum, 1.0)[
             :, None
         ]
     else:
@@ -160,18 +168,21 @@ def step(
     learner = st.learner
     if p.learn and st.has_prev:
         nbr_du = inp.nbr_u - st.uff_prev[:, None, :]  # u_j(k−1) relative to i's reference
-        cost_prev = st.cost_prev + np.sum(
-            np.einsum("nki,ij,nkj->nk", nbr_du, lp.r_ij, nbr_du) * inp.nbr_follower, axis=1
-        )
+        cost_prev = st.cost_prev + (
+            ((nbr_du @ lp.r_ij) * nbr_du).sum(axis=2) * inp.nbr_follower
+        ).sum(axis=1)
         learner, _ = learning.update(
-            learner, st.z_prev, z, st.theta_prev, theta, cost_prev, st.gain, lp, dt
+            learner, st.z_prev, z, st.theta_prev, theta, cost_prev, st.gain, lp, dt, st.f_prev, f
         )
 
     if p.applied == "actor":
         u_learned = learning.actor(learner.w_a, z)
     else:
         u_learned = learning.optimal_command(learner.w_c, z, theta, theta, st.gain, lp, dt)
-    du = u_learned + probe_signal(st.k * dt, st.agent_id, p.probe_amplitude, p.probe_decay_s)
+    if p.probe_amplitude[0] != 0.0 or p.probe_amplitude[1] != 0.0:
+        du = u_learned + probe_signal(st.k * dt, st.probe_phase, p.probe_amplitude, p.probe_decay_s)
+    else:
+        du = u_learned
     u_nom = uff + du
 
     obs, xi = observer.correct(st.obs, pose, p.observer, dt)
@@ -181,9 +192,7 @@ def step(
         u_app = u_app.astype(np.float32).astype(np.float64)
     obs = observer.predict(obs, pose, u_app, xi, p.observer, dt)
 
-    own_cost = np.einsum("ni,ij,nj->n", e, lp.s_ii, e) + np.einsum(
-        "ni,ij,nj->n", du, lp.r_ii, du
-    )
+    own_cost = ((e @ lp.s_ii) * e).sum(axis=1) + ((du @ lp.r_ii) * du).sum(axis=1)
     new = ControllerState(
         k=st.k + 1,
         agent_id=st.agent_id,
@@ -192,7 +201,9 @@ def step(
         learner=learner,
         w_c0=st.w_c0,
         w_a0=st.w_a0,
+        probe_phase=st.probe_phase,
         z_prev=z,
+        f_prev=f,
         theta_prev=theta.copy(),
         cost_prev=own_cost,
         uff_prev=uff,
@@ -204,9 +215,9 @@ def step(
         e=e,
         d_hat=obs.d_hat,
         x_hat=x_hat,
-        j_hat=learning.value(learner.w_c, z),
-        wc_norm=np.linalg.norm(learner.w_c, axis=1),
-        wa_norm=np.linalg.norm(learner.w_a.reshape(-1, 6), axis=1),
+        j_hat=(learner.w_c * f).sum(axis=1),
+        wc_norm=np.sqrt((learner.w_c * learner.w_c).sum(axis=1)),
+        wa_norm=np.sqrt((learner.w_a * learner.w_a).sum(axis=(1, 2))),
     )
     return new, out
 
@@ -218,6 +229,7 @@ __all__ = [
     "Inputs",
     "Output",
     "init_state",
+    "probe_phases",
     "probe_signal",
     "stage_cost",
     "step",

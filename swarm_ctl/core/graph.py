@@ -127,7 +127,10 @@ class Graph:
     def in_neighbours(self, i: int) -> list[tuple[int, float]]:
         """[(agent id, weight)] that follower i receives from; the leader is id 0."""
         out = [(0, float(self.pins[i - 1]))] if self.pins[i - 1] > 0 else []
-        out += [(int(j) + 1, float(self.adjacency[i - 1, j])) for j in np.nonzero(self.adjacency[i - 1])[0]]
+        out += [
+            (int(j) + 1, float(self.adjacency[i - 1, j]))
+            for j in np.nonzero(self.adjacency[i - 1])[0]
+        ]
         return out
 
     def out_neighbours(self, agent: int) -> list[int]:

@@ -23,8 +23,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swarm_ctl.core.model import apply_lambda_t
-
 OPTIMIZERS = ("sgd", "paper_momentum", "heavy_ball")
 FEATURES = ("global", "body")
 
@@ -68,11 +66,16 @@ def init_learner(w_c: np.ndarray, w_a: np.ndarray) -> LearnerState:
     return LearnerState(w_c=w_c, w_a=w_a, m_c=np.zeros_like(w_c), m_a=np.zeros_like(w_a))
 
 
-def features(e: np.ndarray, theta: np.ndarray, kind: str) -> np.ndarray:
-    """z from e (N, 3): unchanged for "global", rotated by −θ (the agent's heading) for "body"."""
+def features(
+    e: np.ndarray, theta: np.ndarray, kind: str, cs: tuple[np.ndarray, np.ndarray] | None = None
+) -> np.ndarray:
+    """z from e (N, 3): unchanged for "global", rotated by −θ (the agent's heading) for "body".
+
+    cs optionally carries (cos θ, sin θ) already computed by the caller.
+    """
     if kind == "global":
         return e
-    c, s = np.cos(theta), np.sin(theta)
+    c, s = (np.cos(theta), np.sin(theta)) if cs is None else cs
     z = np.empty_like(e)
     z[:, 0] = c * e[:, 0] + s * e[:, 1]
     z[:, 1] = -s * e[:, 0] + c * e[:, 1]
@@ -80,21 +83,22 @@ def features(e: np.ndarray, theta: np.ndarray, kind: str) -> np.ndarray:
     return z
 
 
+_PI = np.array([0, 1, 2, 0, 0, 1])
+_PJ = np.array([0, 1, 2, 1, 2, 2])
+# ∂Ĵ/∂z = M z with M symmetric: M = [[2w1, w4, w5], [w4, 2w2, w6], [w5, w6, 2w3]]
+_MI = np.array([0, 3, 4, 3, 1, 5, 4, 5, 2])
+_MS = np.array([2.0, 1.0, 1.0, 1.0, 2.0, 1.0, 1.0, 1.0, 2.0])
+
+
 def phi_c(z: np.ndarray) -> np.ndarray:
-    """Critic features (35): (N, 3) -> (N, 6)."""
-    z1, z2, z3 = z[:, 0], z[:, 1], z[:, 2]
-    return np.stack([z1 * z1, z2 * z2, z3 * z3, z1 * z2, z1 * z3, z2 * z3], axis=1)
+    """Critic features (35): (N, 3) -> (N, 6) = (z1², z2², z3², z1z2, z1z3, z2z3)."""
+    return z[:, _PI] * z[:, _PJ]
 
 
 def critic_grad_z(w_c: np.ndarray, z: np.ndarray) -> np.ndarray:
     """∂Ĵ/∂z = (∂φ_c/∂z)ᵀ W_c, shape (N, 3)."""
-    z1, z2, z3 = z[:, 0], z[:, 1], z[:, 2]
-    w = w_c
-    out = np.empty_like(z)
-    out[:, 0] = 2 * w[:, 0] * z1 + w[:, 3] * z2 + w[:, 4] * z3
-    out[:, 1] = 2 * w[:, 1] * z2 + w[:, 3] * z1 + w[:, 5] * z3
-    out[:, 2] = 2 * w[:, 2] * z3 + w[:, 4] * z1 + w[:, 5] * z2
-    return out
+    m = (w_c[:, _MI] * _MS).reshape(-1, 3, 3)
+    return np.matmul(m, z[:, :, None])[:, :, 0]
 
 
 def critic_grad_e(w_c: np.ndarray, z: np.ndarray, theta: np.ndarray, kind: str) -> np.ndarray:
@@ -113,12 +117,12 @@ def critic_grad_e(w_c: np.ndarray, z: np.ndarray, theta: np.ndarray, kind: str) 
 
 def value(w_c: np.ndarray, z: np.ndarray) -> np.ndarray:
     """Ĵ = W_cᵀ φ_c(z), shape (N,)."""
-    return np.einsum("ni,ni->n", w_c, phi_c(z))
+    return (w_c * phi_c(z)).sum(axis=1)
 
 
 def actor(w_a: np.ndarray, z: np.ndarray) -> np.ndarray:
     """û = W_aᵀ z, shape (N, 2)."""
-    return np.einsum("nij,ni->nj", w_a, z)
+    return (w_a * z[:, :, None]).sum(axis=1)
 
 
 def optimal_command(
@@ -135,9 +139,15 @@ def optimal_command(
     z_next, theta_next: features and heading at k+1 (the critic is evaluated there); theta: θ(k),
     the heading through which u(k) acted; gain (N,) = d_i + a_i0.
     """
-    grad = critic_grad_e(w_c, z_next, theta_next, p.features)
-    lt = apply_lambda_t(theta, grad)
-    return (-0.5 * p.mu * dt_s) * gain[:, None] * (lt @ p.r_ii_inv.T)
+    gz = critic_grad_z(w_c, z_next)
+    # Λ(θ)ᵀ ∂Ĵ/∂e; with body features ∂Ĵ/∂e_xy = R(θ_next) ∂Ĵ/∂z_xy, so the product only needs
+    # the angle θ − θ_next.
+    a = theta - theta_next if p.features == "body" else theta
+    c, s = np.cos(a), np.sin(a)
+    lt = np.empty((gz.shape[0], 2))
+    lt[:, 0] = c * gz[:, 0] + s * gz[:, 1]
+    lt[:, 1] = gz[:, 2]
+    return ((-0.5 * p.mu * dt_s) * gain)[:, None] * (lt @ p.r_ii_inv.T)
 
 
 @dataclass(frozen=True)
@@ -159,23 +169,27 @@ def update(
     gain: np.ndarray,
     p: LearnerParams,
     dt_s: float,
+    f_prev: np.ndarray | None = None,
+    f: np.ndarray | None = None,
 ) -> tuple[LearnerState, UpdateInfo]:
     """One critic and one actor step for step k−1, run at tick k.
 
     z_prev = z(k−1), z = z(k); theta_prev = θ(k−1), theta = θ(k); cost_prev = C_i(k−1) (N,).
-    Both gradients use the weights before this update.
+    f_prev, f: φ_c(z_prev), φ_c(z) if the caller has them. Both gradients use the weights
+    before this update.
     """
-    f_prev = phi_c(z_prev)
-    j_prev = np.einsum("ni,ni->n", s.w_c, f_prev)
-    j_next = value(s.w_c, z)
+    f_prev = phi_c(z_prev) if f_prev is None else f_prev
+    f = phi_c(z) if f is None else f
+    j_prev = (s.w_c * f_prev).sum(axis=1)
+    j_next = (s.w_c * f).sum(axis=1)
     e_c = j_prev - (cost_prev + p.mu * j_next)
     g_c = e_c[:, None] * f_prev
     u_star = optimal_command(s.w_c, z, theta, theta_prev, gain, p, dt_s)
     e_a = actor(s.w_a, z_prev) - u_star
     g_a = z_prev[:, :, None] * e_a[:, None, :]
     if p.normalized:
-        g_c = g_c / (1.0 + np.einsum("ni,ni->n", f_prev, f_prev))[:, None]
-        g_a = g_a / (1.0 + np.einsum("ni,ni->n", z_prev, z_prev))[:, None, None]
+        g_c = g_c / (1.0 + (f_prev * f_prev).sum(axis=1))[:, None]
+        g_a = g_a / (1.0 + (z_prev * z_prev).sum(axis=1))[:, None, None]
     if p.optimizer == "sgd":
         w_c = s.w_c - p.rho_critic * g_c
         w_a = s.w_a - p.rho_actor * g_a

@@ -100,10 +100,10 @@ def correct(
     p = p.effective()
     xi = residual(state, pose)
     xs = state.xi_prev if p.scheme == "explicit" else xi
-    r = np.sqrt(np.einsum("ni,ni->n", xs, xs))
+    r = np.sqrt((xs * xs).sum(axis=1))
     g = gain(r, p.eta, p.lam, p.chi, p.inner_gain)
     d_hat = state.d_hat + (dt_s * p.zeta) * g[:, None] * apply_lambda_t(state.theta_prev, xs)
-    return replace(state, d_hat=d_hat), xi
+    return ObserverState(state.x_hat, d_hat, state.theta_prev, state.xi_prev), xi
 
 
 def predict(
@@ -116,7 +116,7 @@ def predict(
 ) -> ObserverState:
     """Tick k, after the command u(k) (as applied, before the disturbance) is known: X̂(k+1)."""
     p = p.effective()
-    r = np.sqrt(np.einsum("ni,ni->n", xi, xi))
+    r = np.sqrt((xi * xi).sum(axis=1))
     h = gain(r, p.gamma, p.varsigma, p.beta, p.inner_gain)
     theta = pose[:, 2]
     x_hat = (

@@ -1,0 +1,130 @@
+"""The metrics of Tables 1 and 2 (PAPER.md §5; the paper does not define them, these are ours).
+
+Table 1 (observer, one follower, e = d − d̂ over both channels, ‖·‖ the 2-norm):
+- MSE: mean ‖e‖² over the whole run (0–60 s);
+- maximum: max ‖e‖ after 10 s;
+- steady-state: RMS ‖e‖ after 10 s;
+- convergence time: the last time ‖e‖ is above 5 % of ‖e(0)‖.
+
+Table 2 (consensus, X_i − X_0 with the angle wrapped):
+- convergence time (and steps): the last time the largest position error ‖(x_i−x_0, y_i−y_0)‖
+  or the largest orientation error |θ_i−θ_0| over the followers is above 5 % of its initial
+  value (the later of the two);
+- steady-state position / orientation error: mean over the last 10 s, averaged over followers;
+- overshoot: per component (x, y, θ of each follower) the largest excursion past zero relative
+  to the initial error (components that start at zero are skipped), averaged, in %;
+- cost (30) summed over followers along the closed-loop run, discounted (μ^k) and undiscounted,
+  with u_i the nominal command u* (the disturbance-free system's input) and u_j the
+  in-neighbours'; peak |v| and |w| of the commands sent to the vehicles.
+A run whose state became non-finite has no metrics: every value is NaN and ``diverged`` is set.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from swarm_ctl.core.model import wrap_angle
+
+CONV_FRACTION = 0.05
+STEADY_AFTER_S = 10.0
+STEADY_LAST_S = 10.0
+
+
+def last_time_above(t_s: np.ndarray, x: np.ndarray, threshold: float) -> float:
+    """The last time x(t) > threshold (0 if never, the end time if x is non-finite)."""
+    if not np.all(np.isfinite(x)):
+        return math.nan
+    above = np.nonzero(x > threshold)[0]
+    if above.size == 0:
+        return 0.0
+    k = above[-1]
+    return float(t_s[min(k + 1, t_s.size - 1)])
+
+
+def observer_metrics(t_s: np.ndarray, d: np.ndarray, d_hat: np.ndarray) -> dict[str, float]:
+    """Table 1 metrics for one follower: d, d_hat (S, 2) true and estimated disturbance."""
+    err = np.linalg.norm(d - d_hat, axis=-1)
+    late = t_s >= STEADY_AFTER_S
+    if not np.all(np.isfinite(err)):
+        return {"mse": math.nan, "max": math.nan, "steady": math.nan, "conv_s": math.nan}
+    return {
+        "mse": float(np.mean(err**2)),
+        "max": float(np.max(err[late])) if late.any() else math.nan,
+        "steady": float(np.sqrt(np.mean(err[late] ** 2))) if late.any() else math.nan,
+        "conv_s": last_time_above(t_s, err, CONV_FRACTION * err[0]),
+    }
+
+
+def consensus_metrics(
+    t_s: np.ndarray,
+    pose: np.ndarray,
+    u: np.ndarray,
+    e: np.ndarray,
+    u_nom: np.ndarray,
+    nbr_index: np.ndarray,
+    nbr_follower: np.ndarray,
+    s_ii: np.ndarray,
+    r_ii: np.ndarray,
+    r_ij: np.ndarray,
+    mu: float,
+    dt_s: float,
+) -> dict[str, float]:
+    """Table 2 metrics for one run.
+
+    pose (S, n+1, 3) with the leader at 0; u (S, n+1, 2) applied commands; e (S, n, 3)
+    consensus errors (7); u_nom (S, n, 2) nominal commands; nbr_index / nbr_follower from
+    ``Graph.neighbour_table`` (agent ids, follower mask).
+    """
+    keys = (
+        "conv_s",
+        "conv_steps",
+        "ss_pos_m",
+        "ss_ori_rad",
+        "overshoot_pct",
+        "J_disc",
+        "J_undisc",
+        "peak_v",
+        "peak_w",
+    )
+    if not (np.all(np.isfinite(pose)) and np.all(np.isfinite(u))):
+        return {**dict.fromkeys(keys, math.nan), "diverged": 1.0}
+    rel = pose[:, 1:, :] - pose[:, :1, :]
+    rel[..., 2] = wrap_angle(rel[..., 2])
+    pos = np.linalg.norm(rel[..., :2], axis=-1)  # (S, n)
+    ori = np.abs(rel[..., 2])
+    pmax, omax = pos.max(axis=1), ori.max(axis=1)
+    t_conv = max(
+        last_time_above(t_s, pmax, CONV_FRACTION * pmax[0]),
+        last_time_above(t_s, omax, CONV_FRACTION * omax[0]),
+    )
+    last = t_s >= t_s[-1] - STEADY_LAST_S + 0.5 * dt_s
+    e0 = rel[0]  # (n, 3)
+    over = []
+    for i in range(rel.shape[1]):
+        for c in range(3):
+            if abs(e0[i, c]) > 1e-9:
+                past = -np.sign(e0[i, c]) * rel[:, i, c]
+                over.append(max(0.0, float(past.max())) / abs(e0[i, c]))
+    # cost (30) per follower and step, with u_i = u_nom and u_j the neighbours' u_nom
+    u_all_nom = np.concatenate([u[:, :1, :], u_nom], axis=1)  # leader's command at index 0
+    nbr_u = u_all_nom[:, nbr_index, :]  # (S, n, K, 2)
+    c = (
+        np.einsum("sni,ij,snj->sn", e, s_ii, e)
+        + np.einsum("sni,ij,snj->sn", u_nom, r_ii, u_nom)
+        + np.sum(np.einsum("snki,ij,snkj->snk", nbr_u, r_ij, nbr_u) * nbr_follower, axis=2)
+    ).sum(axis=1)
+    disc = mu ** np.arange(c.shape[0])
+    return {
+        "conv_s": t_conv,
+        "conv_steps": t_conv / dt_s,
+        "ss_pos_m": float(pos[last].mean()),
+        "ss_ori_rad": float(ori[last].mean()),
+        "overshoot_pct": 100.0 * float(np.mean(over)) if over else 0.0,
+        "J_disc": float(np.sum(disc * c)),
+        "J_undisc": float(np.sum(c)),
+        "peak_v": float(np.abs(u[:, 1:, 0]).max()),
+        "peak_w": float(np.abs(u[:, 1:, 1]).max()),
+        "diverged": 0.0,
+    }

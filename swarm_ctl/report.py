@@ -1,0 +1,272 @@
+"""Run outputs: trajectory CSV, metrics JSON, text/CSV tables and the figures.
+
+Shared by ``simulate``, ``reproduce`` and the launcher, so that every run directory has the
+same shape. Figures are written with matplotlib's Agg backend (no display needed).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from swarm_ctl import metrics
+from swarm_ctl.core.model import wrap_angle
+
+TRAJECTORY_COLUMNS = (
+    "step", "t_s", "agent", "x", "y", "theta", "v", "w", "d1", "d2", "x_hat", "y_hat",
+    "theta_hat", "d1_hat", "d2_hat", "e_x", "e_y", "e_theta", "J_hat", "wc_norm", "wa_norm",
+)  # fmt: skip
+
+
+def trajectory_table(res, trial: int = 0) -> np.ndarray:
+    """(S·(n+1), 21) array in TRAJECTORY_COLUMNS order; the leader's estimator columns are NaN."""
+    s, na = res.pose.shape[0], res.pose.shape[2]
+    out = np.full((s, na, len(TRAJECTORY_COLUMNS)), np.nan)
+    out[:, :, 0] = np.arange(s)[:, None]
+    out[:, :, 1] = res.t_s[:, None]
+    out[:, :, 2] = np.arange(na)[None, :]
+    out[:, :, 3:6] = res.pose[:, trial]
+    out[:, :, 6:8] = res.u[:, trial]
+    out[:, :, 8:10] = res.d[:, trial]
+    out[:, 1:, 10:13] = res.x_hat[:, trial]
+    out[:, 1:, 13:15] = res.d_hat[:, trial]
+    out[:, 1:, 15:18] = res.e[:, trial]
+    out[:, 1:, 18] = res.j_hat[:, trial]
+    out[:, 1:, 19] = res.wc_norm[:, trial]
+    out[:, 1:, 20] = res.wa_norm[:, trial]
+    return out.reshape(s * na, -1)
+
+
+def write_trajectory_csv(table: np.ndarray, path: Path) -> None:
+    """Write the trajectory with floats at round-trip precision (repr), integers as integers."""
+    tmp = Path(str(path) + ".part")
+    with open(tmp, "w", newline="") as fh:
+        fh.write(",".join(TRAJECTORY_COLUMNS) + "\n")
+        fmt = "%d,%r,%d" + ",%r" * (len(TRAJECTORY_COLUMNS) - 3) + "\n"
+        rows = table.tolist()
+        fh.writelines(fmt % (int(r[0]), r[1], int(r[2]), *r[3:]) for r in rows)
+    os.replace(tmp, path)
+
+
+def read_trajectory_csv(path: Path) -> np.ndarray:
+    """Read a trajectory CSV back into the (rows, 21) array (exact round trip)."""
+    return np.genfromtxt(path, delimiter=",", skip_header=1)
+
+
+def run_metrics(res, trial: int = 0) -> dict:
+    """Table-1 metrics for every follower and Table-2 metrics of one trial of a SimResult."""
+    sc = res.scenario
+    idx, _, isf = sc.graph.neighbour_table()
+    lp = sc.learner_params()
+    obs = {
+        str(i + 1): metrics.observer_metrics(
+            res.t_s, res.d[:, trial, i + 1], res.d_hat[:, trial, i]
+        )
+        for i in range(sc.n)
+    }
+    cons = metrics.consensus_metrics(
+        res.t_s, res.pose[:, trial], res.u[:, trial], res.e[:, trial], res.u_nom[:, trial],
+        idx, isf, lp.s_ii, lp.r_ii, lp.r_ij, lp.mu, sc.dt_s,
+    )  # fmt: skip
+    div = int(res.diverged_step[trial])
+    return {
+        "scenario": sc.name,
+        "preset": sc.preset,
+        "observer": {"kind": sc.observer.kind, "scheme": sc.observer.scheme},
+        "optimizer": sc.learning.optimizer,
+        "steps": int(res.t_s.size),
+        "dt_s": sc.dt_s,
+        "diverged_at_s": None if div < 0 else div * sc.dt_s,
+        "observer_metrics": obs,
+        "consensus_metrics": cons,
+        "loop_s": res.loop_s,
+    }
+
+
+def write_json(obj: dict, path: Path) -> None:
+    """Write JSON atomically (a crash leaves the old file or the new one, never half)."""
+
+    def clean(x):
+        if isinstance(x, float) and not math.isfinite(x):
+            return None
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items()}
+        if isinstance(x, list | tuple):
+            return [clean(v) for v in x]
+        if isinstance(x, np.generic):
+            return clean(x.item())
+        return x
+
+    tmp = Path(str(path) + ".part")
+    tmp.write_text(json.dumps(clean(obj), indent=2) + "\n")
+    os.replace(tmp, path)
+
+
+def format_table(title: str, header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    """A plain-text table with aligned columns."""
+    cols = [header, *rows]
+    widths = [max(len(str(r[c])) for r in cols) for c in range(len(header))]
+    line = "  ".join("-" * w for w in widths)
+    out = [title, line]
+    out.append("  ".join(str(h).ljust(w) for h, w in zip(header, widths, strict=True)))
+    out.append(line)
+    out += ["  ".join(str(v).ljust(w) for v, w in zip(r, widths, strict=True)) for r in rows]
+    out.append(line)
+    return "\n".join(out)
+
+
+def write_csv(path: Path, header: Sequence[str], rows: Sequence[Sequence]) -> None:
+    """Write rows as CSV."""
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(header)
+        w.writerows(rows)
+
+
+# ----------------------------------------------------------------------------------- figures
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def fig_disturbance(t, d, d_hat, path: Path, title: str) -> None:
+    """Figure 3: true disturbance vs estimate per channel, every follower. d, d_hat (S, n, 2)."""
+    plt = _plt()
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    labels = ("d1 (m/s, speed channel)", "d2 (rad/s, yaw-rate channel)")
+    for c, ax in enumerate(axes):
+        ax.plot(t, d[:, 0, c], "k-", lw=2.5, label="d (all followers)")
+        for i in range(d_hat.shape[1]):
+            ax.plot(t, d_hat[:, i, c], "--", lw=1.2, label=f"d̂ UAV{i + 1}")
+        ax.set_ylabel(labels[c])
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8, ncol=2)
+    axes[-1].set_xlabel("t (s)")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def fig_observer_compare(t, curves: dict[str, np.ndarray], path: Path, title: str) -> None:
+    """Figure 4: ‖d − d̂‖ of UAV1 for several observers (log scale)."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    for label, err in curves.items():
+        ax.semilogy(t, np.maximum(err, 1e-6), lw=1.2, label=label)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("‖d − d̂‖ (UAV1)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def fig_weights(t, wc, wa, path: Path, title: str) -> None:
+    """Figure 5: ‖W_c‖ and ‖W_a‖ per follower. wc, wa (S, n)."""
+    plt = _plt()
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    for i in range(wc.shape[1]):
+        axes[0].plot(t, wc[:, i], label=f"UAV{i + 1}")
+        axes[1].plot(t, wa[:, i], label=f"UAV{i + 1}")
+    axes[0].set_ylabel("‖W_c‖ (critic)")
+    axes[1].set_ylabel("‖W_a‖ (actor)")
+    axes[1].set_xlabel("t (s)")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def fig_cost(t, j_hat, path: Path, title: str) -> None:
+    """Figure 6: the critic's estimate Ĵ_i(e_i(k)) per follower. j_hat (S, n)."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    for i in range(j_hat.shape[1]):
+        ax.plot(t, j_hat[:, i], label=f"Ĵ UAV{i + 1}")
+    ax.set_yscale("symlog", linthresh=1e-3)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("Ĵ_i = W_cᵀ φ_c(e_i)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def fig_state_errors(t, pose, path: Path, title: str) -> None:
+    """Figure 7: x_i − x_0, y_i − y_0, θ_i − θ_0 (wrapped). pose (S, n+1, 3)."""
+    plt = _plt()
+    rel = pose[:, 1:] - pose[:, :1]
+    rel[..., 2] = wrap_angle(rel[..., 2])
+    fig, axes = plt.subplots(3, 1, figsize=(9, 7.5), sharex=True)
+    names = ("x_i − x_0 (m)", "y_i − y_0 (m)", "θ_i − θ_0 (rad)")
+    for c, ax in enumerate(axes):
+        for i in range(rel.shape[1]):
+            ax.plot(t, rel[:, i, c], label=f"UAV{i + 1}")
+        ax.axhline(0, color="k", lw=0.6)
+        ax.set_ylabel(names[c])
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    axes[-1].set_xlabel("t (s)")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def fig_trajectories(runs: dict[str, np.ndarray], path: Path, title: str) -> None:
+    """Figure 8: 2-D trajectories, one panel per run. Each value: pose (S, n+1, 3)."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(runs), figsize=(6 * len(runs), 5.5), squeeze=False)
+    for ax, (label, pose) in zip(axes[0], runs.items(), strict=True):
+        ok = np.isfinite(pose).all(axis=(1, 2))
+        p = pose[ok]
+        ax.plot(p[:, 0, 0], p[:, 0, 1], "k-", lw=2.5, label="leader")
+        for i in range(1, p.shape[1]):
+            ax.plot(p[:, i, 0], p[:, i, 1], lw=1.2, label=f"UAV{i}")
+            ax.plot(p[0, i, 0], p[0, i, 1], "o", ms=5, color=ax.lines[-1].get_color())
+        ax.plot(p[0, 0, 0], p[0, 0, 1], "ks", ms=6)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("x (m, east)")
+        ax.set_ylabel("y (m, north)")
+        note = "" if ok.all() else f" (non-finite after {ok.sum()} steps)"
+        ax.set_title(label + note, fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def run_figures(res, out: Path, trial: int = 0, prefix: str = "") -> list[Path]:
+    """The standard figures of one run (disturbance, weights, cost, errors, trajectory)."""
+    t = res.t_s
+    name = res.scenario.name
+    paths = [out / f"{prefix}{stem}.png" for stem in
+             ("disturbance", "weights", "cost", "state_errors", "trajectory")]  # fmt: skip
+    fig_disturbance(t, res.d[:, trial, 1:], res.d_hat[:, trial], paths[0], f"{name}: d vs d̂")
+    fig_weights(t, res.wc_norm[:, trial], res.wa_norm[:, trial], paths[1], f"{name}: weights")
+    fig_cost(t, res.j_hat[:, trial], paths[2], f"{name}: critic cost estimate")
+    fig_state_errors(t, res.pose[:, trial], paths[3], f"{name}: errors to the leader")
+    fig_trajectories({name: res.pose[:, trial]}, paths[4], f"{name}: trajectories")
+    return paths
