@@ -22,7 +22,8 @@ under a lock and notify: a slow callback would stall the session's receive threa
 
 Pitfalls handled (DESIGN.md §7): sessions are opened inside the process that uses them (use
 the ``spawn`` start method); every open transport is closed by ``close()``, the context manager,
-or at interpreter exit (a session with callback subscribers left open hangs the exit);
+or at interpreter exit before non-daemon threads are joined (a session with callback
+subscribers left open hangs the exit, see ``_install_exit_hook``);
 multicast scouting is off and endpoints are explicit 127.0.0.1 in ``local_peer_config``; the
 link lease is 1000 ms so a hung process loses its token in about 1 s (a killed one in ms).
 """
@@ -52,6 +53,7 @@ from transports.base import (
 from transports.codec import DropReason, StateMsg, encode
 
 DEFAULT_LEASE_MS = 1000
+OPEN_TIMEOUT_MS = 2000  # handshake bound on loopback; the default is 10 s
 Subscription = Literal["per_neighbour", "wildcard"]
 
 _SWARM_ID_RE = re.compile(r"^[A-Za-z0-9_.\-]+$")
@@ -129,6 +131,10 @@ def local_peer_config(
         json.dumps({"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2}),
     )
     conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
+    # A handshake with a hung peer (its kernel still accepts TCP) must not stall for the 10 s
+    # default: session.close() waits for pending handshakes.
+    conf.insert_json5("transport/unicast/open_timeout", str(OPEN_TIMEOUT_MS))
+    conf.insert_json5("transport/unicast/accept_timeout", str(OPEN_TIMEOUT_MS))
     return conf
 
 
@@ -146,13 +152,36 @@ def load_config(path: str | Path, *, lease_ms: int | None = DEFAULT_LEASE_MS) ->
 
 # Every open transport of this process, closed at interpreter exit (see module docstring).
 _OPEN: weakref.WeakSet[ZenohTransport] = weakref.WeakSet()
+_exit_hook_lock = threading.Lock()
+_exit_hook_installed = False
 
 
-@atexit.register
 def close_all() -> None:
     """Close every Zenoh transport still open in this process."""
     for t in list(_OPEN):
         t.close()
+
+
+def _install_exit_hook() -> None:
+    """Close leftover sessions at exit, *before* the interpreter joins non-daemon threads.
+
+    zenoh-python runs callback subscribers on non-daemon Python threads, and Python joins those
+    before it runs ``atexit`` handlers: an open session therefore hangs the exit forever
+    (reproduced). ``threading._register_atexit`` (what ``concurrent.futures`` uses) runs before
+    that join. Installed on the first open, not at import (no import-time side effects).
+    """
+    global _exit_hook_installed
+    with _exit_hook_lock:
+        if _exit_hook_installed:
+            return
+        register = getattr(threading, "_register_atexit", None)
+        try:
+            if register is None:
+                raise RuntimeError("no threading._register_atexit")
+            register(close_all)
+        except RuntimeError:  # interpreter already shutting down, or another Python
+            atexit.register(close_all)
+        _exit_hook_installed = True
 
 
 class ZenohTransport:
@@ -176,6 +205,8 @@ class ZenohTransport:
         self._closed = threading.Event()
         self._close_lock = threading.Lock()
         self._entities: list[Any] = []  # undeclared in reverse order on close
+        self.close_error: Exception | None = None  # what session.close() raised, if anything
+        _install_exit_hook()
         self._session = zenoh.open(config)
         try:
             # Order matters: state subscribers before the token, so that a peer that has seen
@@ -304,7 +335,10 @@ class ZenohTransport:
                     e.undeclare()
             self._entities.clear()
         finally:
-            self._session.close()
+            try:
+                self._session.close()
+            except Exception as e:  # e.g. "close operation timed out" with a hung peer
+                self.close_error = e
             self._store.wake()
 
     def __enter__(self) -> Self:
