@@ -1,0 +1,25 @@
+"""sitl_sim: the plant (vehicle, wind) and a MAVLink 2 SITL for N vehicles.
+
+The plant modules (``sitl_sim.vehicle``, ``sitl_sim.wind``) import numpy only. The SITL API
+is loaded lazily so that importing the plant does not pull in pymavlink:
+``from sitl_sim import Sitl, SitlConfig, SitlCore, VehicleConfig, load_config``.
+"""
+
+_LAZY = {
+    "Sitl": "sitl_sim.server",
+    "SitlCore": "sitl_sim.core",
+    "SitlConfig": "sitl_sim.config",
+    "VehicleConfig": "sitl_sim.config",
+    "ConfigError": "sitl_sim.config",
+    "load_config": "sitl_sim.config",
+}
+
+__all__ = sorted(_LAZY)
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'sitl_sim' has no attribute {name!r}")

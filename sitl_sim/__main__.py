@@ -1,0 +1,7 @@
+"""``python -m sitl_sim`` = ``sitl-sim``."""
+
+import sys
+
+from sitl_sim.cli import main
+
+sys.exit(main())

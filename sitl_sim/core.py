@@ -1,0 +1,234 @@
+"""The socket-free simulator: N autopilots, one batched plant, one clock.
+
+Lock-step protocol (what an agent can rely on):
+
+1. At tick n the simulator emits every vehicle's due telemetry (``telemetry()``);
+   LOCAL_POSITION_NED and ATTITUDE carry ``time_boot_ms = round(n·T·1000)`` and the pose
+   *before* tick n's command is applied.
+2. A vehicle that is armed, airborne and under velocity control (ArduCopter GUIDED with
+   velocity setpoints, PX4 OFFBOARD) is *gated*: it must send a SET_POSITION_TARGET_LOCAL_NED
+   stamped with that same time_boot_ms. A setpoint with another stamp still updates the
+   command but does not release the tick (counted as ``sp_stale_stamp``).
+3. When every gated vehicle has answered (``released()``), ``advance()`` integrates one
+   period T with ``sitl_sim.vehicle.step`` (tick n's command, tick n's wind) for all vehicles
+   at once and moves to n+1. The UDP loop calls ``advance(timed_out=True)`` after
+   ``lockstep_timeout_s`` of wall time instead (counted); a vehicle that misses
+   ``lockstep_drop_after`` consecutive ticks is no longer waited for until it sends again.
+4. With no gated vehicle (setup: arming, takeoff climb) the UDP loop advances at wall-clock
+   pace, so setup flows behave as in real time.
+
+Plant semantics per tick: under velocity control u = command, d = wind_i(k) with
+k = n − (tick of the first velocity-controlled step) (``wind_epoch = "first_setpoint"``) or
+k = n (``"boot"``). Hovering in any other mode holds position (u = 0, d = 0: the position
+controller rejects the wind); disarmed or landed vehicles do not move at all; RTL translates
+straight to the launch point. Altitude is outside the paper's model and handled per vehicle.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from sitl_sim.autopilot import FROZEN, RTL, SimVehicle
+from sitl_sim.config import SitlConfig
+from sitl_sim.logs import PlantLog, TlogWriter
+from sitl_sim.mav import Channel, stamp_ms, stamp_us
+from sitl_sim.vehicle import VehicleState, initial_state, step
+
+
+class SitlCore:
+    """All vehicles and the clock, below the sockets. Tests drive it directly."""
+
+    def __init__(self, config: SitlConfig) -> None:
+        self.cfg = config
+        self.dt_s = float(config.dt_s)
+        self.lockstep = config.clock == "lockstep"
+        self.tick = 0
+        self.t_us = 0
+        self.stamp_ms = 0
+        start = config.start_unix_s if config.start_unix_s is not None else time.time()
+        self.start_unix_us = round(start * 1e6)
+        poses = np.array([v.pose for v in config.vehicles], dtype=float)
+        self.state: VehicleState = initial_state(poses)
+        self.last_increment = np.zeros_like(self.state.pose)
+        self.vehicles = [SimVehicle(i, v, config, self) for i, v in enumerate(config.vehicles)]
+        self.counters: Counter = Counter()
+        self.gcs_channel = Channel(
+            0, 0, config.signing_key, config.signing_allow_unsigned, link_id=2
+        )
+        limits = [v.limits for v in config.vehicles]
+        self._limit_groups = (
+            None
+            if all(lim == limits[0] for lim in limits)
+            else {lim: np.array([i for i, x in enumerate(limits) if x == lim]) for lim in limits}
+        )
+        self._limits = limits[0]
+        self._plant_log: PlantLog | None = None
+        self._tlogs: list[TlogWriter] = []
+        if config.log_dir:
+            self.open_logs(config.log_dir)
+
+    # ------------------------------------------------------------------ logs
+    def open_logs(self, log_dir: str | Path) -> None:
+        d = Path(log_dir)
+        d.mkdir(parents=True, exist_ok=True)
+        clock = self.sim_unix_us if self.cfg.tlog_timestamps == "sim" else None
+        for v in self.vehicles:
+            v.tlog = TlogWriter(d / f"vehicle{v.sysid}.tlog", clock)
+            self._tlogs.append(v.tlog)
+        self._plant_log = PlantLog(d / "plant.csv")
+
+    def sim_unix_us(self) -> int:
+        return self.start_unix_us + self.t_us
+
+    def close(self) -> None:
+        for t in self._tlogs:
+            t.close()
+        if self._plant_log is not None:
+            self._plant_log.close()
+
+    # ------------------------------------------------------------------ input
+    def handle(self, index: int, data: bytes, link: str = "api") -> list[bytes]:
+        """A datagram for vehicle ``index`` on its own link -> replies for that link."""
+        return self.vehicles[index].handle(data, link)
+
+    def handle_gcs(self, data: bytes) -> list[bytes]:
+        """A datagram on the shared GCS link, routed by target_system (0 = every vehicle)."""
+        res = self.gcs_channel.parse(data)
+        for reason, n in res.dropped.items():
+            self.counters[f"gcs_rx_{reason}"] += n
+        out: list[bytes] = []
+        n_veh = len(self.vehicles)
+        for m in res.messages:
+            tgt = getattr(m, "target_system", 0) or 0
+            if tgt == 0:
+                for v in self.vehicles:
+                    out.extend(v.handle_message(m, "gcs"))
+            elif 1 <= tgt <= n_veh:
+                out.extend(self.vehicles[tgt - 1].handle_message(m, "gcs"))
+            else:
+                self.counters["gcs_rx_wrong_target"] += 1
+        return out
+
+    # ------------------------------------------------------------------ output
+    def telemetry(self) -> tuple[list[list[bytes]], list[bytes]]:
+        """(per-vehicle API frames, GCS frames) due at the current tick."""
+        api = [v.telemetry("api") for v in self.vehicles]
+        gcs: list[bytes] = []
+        if self.cfg.gcs_enabled:
+            for v in self.vehicles:
+                gcs.extend(v.telemetry("gcs"))
+        return api, gcs
+
+    # ------------------------------------------------------------------ clock
+    def gated(self) -> list[int]:
+        """Indices of the vehicles the lock-step clock waits for."""
+        return [v.index for v in self.vehicles if v.gated]
+
+    def waiting(self) -> list[int]:
+        """Gated vehicles that have not yet answered the current tick."""
+        n = self.tick
+        return [v.index for v in self.vehicles if v.gated and v.answered_tick != n]
+
+    def released(self) -> bool:
+        """True when at least one vehicle is gated and every gated vehicle has answered."""
+        any_gated = False
+        n = self.tick
+        for v in self.vehicles:
+            if v.gated:
+                any_gated = True
+                if v.answered_tick != n:
+                    return False
+        return any_gated
+
+    def advance(self, timed_out: bool = False) -> None:
+        """Integrate tick n (command and wind of tick n) and move to n + 1."""
+        n = self.tick
+        if timed_out:
+            self.counters["lockstep_timeouts"] += 1
+            drop_after = self.cfg.lockstep_drop_after
+            for v in self.vehicles:
+                if v.gated and v.answered_tick != n:
+                    v.misses += 1
+                    v.counters["lockstep_missed"] += 1
+                    if drop_after and v.misses >= drop_after:
+                        v.dropped = True
+                        v.counters["lockstep_dropped"] += 1
+        plans = [v.plan(n) for v in self.vehicles]
+        u = np.array([(p[1], p[2]) for p in plans], dtype=float)
+        d = np.array([(p[3], p[4]) for p in plans], dtype=float)
+        old = self.state
+        if self._limit_groups is None:
+            new = step(old, u, d, self.dt_s, self._limits)
+            pose, vel = new.pose, np.array(new.vel, dtype=float)
+        else:
+            pose = old.pose.copy()
+            vel = old.vel.copy()
+            for lim, idx in self._limit_groups.items():
+                part = VehicleState(old.pose[idx], old.vel[idx])
+                sub = step(part, u[idx], d[idx], self.dt_s, lim)
+                pose[idx] = sub.pose
+                vel[idx] = sub.vel
+        for i, p in enumerate(plans):
+            kind = p[0]
+            if kind == FROZEN:
+                pose[i] = old.pose[i]
+                vel[i] = 0.0
+            elif kind == RTL:
+                x, y = self.vehicles[i].rtl_step(old.pose[i, 0], old.pose[i, 1], self.dt_s)
+                pose[i, 0] = x
+                pose[i, 1] = y
+                pose[i, 2] = old.pose[i, 2]
+                vel[i] = 0.0
+        if self._plant_log is not None:
+            self._log_rows(n, old, u, vel, d)
+        self.last_increment = pose - old.pose
+        self.state = VehicleState(pose=pose, vel=vel)
+        for v in self.vehicles:
+            v.update_altitude(self.dt_s)
+        for t in self._tlogs:
+            t.flush()
+        self.tick = n + 1
+        self.t_us = stamp_us(self.tick, self.dt_s)
+        self.stamp_ms = stamp_ms(self.tick, self.dt_s)
+        self.counters["ticks"] += 1
+
+    def _log_rows(self, n, old, u, vel, d) -> None:
+        t_s = n * self.dt_s
+        rows = []
+        for v in self.vehicles:
+            i = v.index
+            rows.append(
+                (
+                    n,
+                    t_s,
+                    i,
+                    v.sysid,
+                    v.mode,
+                    v.armed,
+                    float(old.pose[i, 0]),
+                    float(old.pose[i, 1]),
+                    float(old.pose[i, 2]),
+                    v.alt_m,
+                    float(u[i, 0]),
+                    float(u[i, 1]),
+                    float(vel[i, 0]),
+                    float(vel[i, 1]),
+                    float(d[i, 0]),
+                    float(d[i, 1]),
+                    v.last_k if v.velocity_controlled else -1,
+                )
+            )
+        self._plant_log.write_rows(rows)
+
+    # ------------------------------------------------------------------ stats
+    def stats(self) -> dict:
+        """Fleet counters plus every vehicle's counters, for reports and tests."""
+        return {
+            "tick": self.tick,
+            "fleet": dict(self.counters),
+            "vehicles": [dict(v.counters) for v in self.vehicles],
+        }

@@ -1,0 +1,89 @@
+"""Simulator logs: one MAVProxy-format .tlog per vehicle and a plant-state CSV.
+
+.tlog (as MAVProxy writes it, read by ``pymavlink.mavutil.mavlink_connection(path)``): for
+every frame sent or received, an 8-byte big-endian unsigned timestamp in microseconds since
+the Unix epoch, then the raw frame. ``tlog_timestamps = "wall"`` stamps with the wall clock
+(MAVProxy's behaviour); ``"sim"`` with start time + simulated time (reproducible files).
+
+plant.csv: one row per vehicle per tick, written when the tick is integrated: the true state
+at tick n (before the step), the command and achieved velocity of the step and the wind of
+tick n; floats are ``repr`` (round-trip exact). Both files are flushed every tick, so a
+``kill -9`` leaves complete records up to the last line.
+"""
+
+from __future__ import annotations
+
+import struct
+import time
+from pathlib import Path
+
+_TS = struct.Struct(">Q")
+
+PLANT_COLUMNS = (
+    "tick",
+    "t_s",
+    "vehicle",
+    "sysid",
+    "mode",
+    "armed",
+    "x_m",
+    "y_m",
+    "theta_rad",
+    "alt_m",
+    "v_cmd_m_s",
+    "w_cmd_rad_s",
+    "v_m_s",
+    "w_rad_s",
+    "d1_m_s",
+    "d2_rad_s",
+    "wind_k",
+)
+
+
+class TlogWriter:
+    """Append frames to a .tlog file."""
+
+    def __init__(self, path: str | Path, clock=None) -> None:
+        self.path = Path(path)
+        self._fh = self.path.open("wb")
+        self._clock = clock  # callable -> µs since epoch, or None for wall time
+
+    def write(self, raw: bytes) -> None:
+        ts = self._clock() if self._clock is not None else time.time_ns() // 1000
+        self._fh.write(_TS.pack(ts) + raw)
+
+    def flush(self) -> None:
+        self._fh.flush()
+
+    def close(self) -> None:
+        if not self._fh.closed:
+            self._fh.flush()
+            self._fh.close()
+
+
+class PlantLog:
+    """The plant CSV: header, then ``write_rows`` once per tick."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self._fh = self.path.open("w", encoding="ascii", newline="")
+        self._fh.write(",".join(PLANT_COLUMNS) + "\n")
+        self._fh.flush()
+
+    def write_rows(self, rows: list[tuple]) -> None:
+        text = "".join(",".join(_fmt(x) for x in row) + "\n" for row in rows)
+        self._fh.write(text)
+        self._fh.flush()
+
+    def close(self) -> None:
+        if not self._fh.closed:
+            self._fh.flush()
+            self._fh.close()
+
+
+def _fmt(x) -> str:
+    if isinstance(x, bool):
+        return "1" if x else "0"
+    if isinstance(x, float):
+        return repr(x)
+    return str(x)

@@ -1,0 +1,117 @@
+"""MAVLink 2 codec glue over pymavlink (one datagram in -> accepted messages out).
+
+pymavlink's dialect is imported as a module (never through the MAVLINK_DIALECT environment
+variable). ``Channel`` is one MAVLink channel of one vehicle: its own sequence numbers, its own
+parser and, when a key is configured, MAVLink 2 signing.
+
+Signing pitfall handled here: pymavlink's ``allow_unsigned_callback`` is consulted not only
+for unsigned frames but also for frames whose signature is *wrong*; returning True for an
+"allowed unsigned" id therefore lets a forged signed frame through. ``Channel.parse`` rejects
+any frame that carries the signed flag but did not verify, whatever the callback said.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+M = mavlink2  # short alias used by the rest of the package
+SIGNING_EPOCH_UNIX_S = 1420070400  # MAVLink signing timestamps count 10 µs since 2015-01-01
+
+
+def message_id(name: str) -> int | None:
+    """MAVLink message id for a name such as "HEARTBEAT", or None."""
+    return getattr(M, f"MAVLINK_MSG_ID_{name.upper()}", None)
+
+
+def signing_timestamp_now() -> int:
+    """The current MAVLink signing timestamp (10 µs units since 2015-01-01)."""
+    return int(max(time.time() - SIGNING_EPOCH_UNIX_S, 0.0) * 100_000)
+
+
+@dataclass
+class ParseResult:
+    """Messages accepted from one datagram plus what was dropped, by reason."""
+
+    messages: list
+    dropped: Counter
+
+
+class Channel:
+    """One MAVLink channel (encoder + parser) of system ``sysid`` component ``compid``."""
+
+    def __init__(
+        self,
+        sysid: int,
+        compid: int = 1,
+        signing_key: bytes | None = None,
+        allow_unsigned: tuple[str, ...] = (),
+        link_id: int = 0,
+    ) -> None:
+        self.mav = M.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.mav.robust_parsing = True
+        self.signing = signing_key is not None
+        if signing_key is not None:
+            allowed = {message_id(n) for n in allow_unsigned}
+            self.mav.signing.secret_key = signing_key
+            self.mav.signing.sign_outgoing = True
+            self.mav.signing.link_id = link_id
+            self.mav.signing.timestamp = signing_timestamp_now()
+            self.mav.signing.allow_unsigned_callback = lambda _mav, msg_id: msg_id in allowed
+
+    def pack(self, msg) -> bytes:
+        """Serialise one message (advances this channel's sequence number)."""
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return buf
+
+    def parse(self, data: bytes) -> ParseResult:
+        """Parse one datagram. Partial frames left at the end are dropped as truncated."""
+        dropped: Counter = Counter()
+        out = []
+        mav = self.mav
+        try:
+            msgs = mav.parse_buffer(data) or []
+        except Exception:  # robust_parsing should prevent this; never let input crash us
+            msgs = []
+            dropped["malformed"] += 1
+        for m in msgs:
+            t = m.get_type()
+            if t == "BAD_DATA":
+                reason = str(getattr(m, "reason", ""))
+                if "signature" in reason.lower():
+                    raw = m.get_msgbuf()
+                    signed = len(raw) > 2 and raw[0] == 253 and raw[2] & M.MAVLINK_IFLAG_SIGNED
+                    dropped["bad_signature" if signed else "unsigned"] += 1
+                elif "CRC" in reason:
+                    dropped["bad_crc"] += 1
+                else:
+                    dropped["malformed"] += 1
+                continue
+            if t == "UNKNOWN" or isinstance(m, M.MAVLink_unknown):
+                dropped["unknown_id"] += 1
+                continue
+            if self.signing and not m.get_signed() and (m._header.incompat_flags & 1):
+                # the allow-unsigned callback passed a frame whose signature is wrong
+                dropped["bad_signature"] += 1
+                continue
+            out.append(m)
+        if mav.buf_len() > 0:
+            dropped["truncated"] += 1
+            mav.buf = bytearray()
+            mav.buf_index = 0
+            mav.expected_length = M.HEADER_LEN_V1 + 2
+        return ParseResult(out, dropped)
+
+
+def stamp_ms(tick: int, dt_s: float) -> int:
+    """time_boot_ms of tick n: round(n · T · 1000) (Python's round, half to even)."""
+    return round(tick * dt_s * 1000.0)
+
+
+def stamp_us(tick: int, dt_s: float) -> int:
+    """Simulated time of tick n in integer microseconds: round(n · T · 1e6)."""
+    return round(tick * dt_s * 1_000_000.0)

@@ -1,0 +1,252 @@
+"""The thin UDP loop around SitlCore, and the public ``Sitl`` API.
+
+Port scheme (PX4 multi-vehicle convention, every number configurable, see sitl_sim.config):
+
+- API link of vehicle i (0-based; sysid i + 1, compid 1): the SITL binds
+  ``host:(api_local_port_base + i)`` (default 127.0.0.1:14580 + i; 0 = OS-chosen) and sends
+  to ``api_remote_host:(api_remote_port_base + i)`` (default 127.0.0.1:14540 + i), so an agent
+  connects with pymavlink ``udpin:127.0.0.1:14540+i``. Whoever sends to the vehicle's local
+  port becomes its peer: replies and telemetry then go to that address (like PX4's and
+  ArduPilot's UDP links).
+- GCS link: one socket for all vehicles, bound to ``host:gcs_local_port`` (default 18570),
+  sending to ``gcs_remote_host:gcs_remote_port`` (default 127.0.0.1:14550); incoming messages
+  are routed by target_system (0 = every vehicle); the sender becomes the peer.
+
+Use in-process::
+
+    with Sitl(SitlConfig.fleet(2)) as sitl:   # binds and runs in a background thread
+        print(sitl.endpoints())
+    # or: sitl = Sitl(cfg); sitl.run()  (blocks; sitl.stop() from another thread/signal)
+"""
+
+from __future__ import annotations
+
+import contextlib
+import selectors
+import socket
+import threading
+import time
+
+from sitl_sim.config import SitlConfig
+from sitl_sim.core import SitlCore
+
+_RCVBUF = 1 << 20
+
+
+class Sitl:
+    """N simulated autopilots on UDP. ``run()`` blocks until ``stop()`` or ``max_ticks``."""
+
+    def __init__(self, config: SitlConfig) -> None:
+        self.config = config
+        self.core = SitlCore(config)
+        self._stop = threading.Event()
+        self._bound = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.api_socks: list[socket.socket] = []
+        self.api_peers: list[tuple[str, int]] = []
+        self.gcs_sock: socket.socket | None = None
+        self.gcs_peer: tuple[str, int] | None = None
+        self.error: BaseException | None = None
+
+    # ------------------------------------------------------------------ sockets
+    def bind(self) -> None:
+        """Create and bind every socket (idempotent)."""
+        if self._bound.is_set():
+            return
+        cfg = self.config
+        for i, v in enumerate(cfg.vehicles):
+            if v.api_local_port is not None:
+                local = v.api_local_port
+            else:
+                local = cfg.api_local_port_base + i if cfg.api_local_port_base else 0
+            remote = (
+                v.api_remote_port
+                if v.api_remote_port is not None
+                else (cfg.api_remote_port_base + i)
+            )
+            self.api_socks.append(_udp(cfg.host, local))
+            self.api_peers.append((cfg.api_remote_host, remote))
+        if cfg.gcs_enabled:
+            self.gcs_sock = _udp(cfg.host, cfg.gcs_local_port)
+            self.gcs_peer = (cfg.gcs_remote_host, cfg.gcs_remote_port)
+        self._bound.set()
+
+    def api_address(self, index: int) -> tuple[str, int]:
+        """The (host, port) vehicle ``index``'s API socket is bound to."""
+        return self.api_socks[index].getsockname()[:2]
+
+    def gcs_address(self) -> tuple[str, int] | None:
+        return self.gcs_sock.getsockname()[:2] if self.gcs_sock is not None else None
+
+    def endpoints(self) -> list[str]:
+        """Human-readable endpoint lines (printed by the CLI on start)."""
+        self.bind()
+        cfg = self.config
+        lines = [
+            f"sitl-sim: {cfg.count} vehicle(s), clock {cfg.clock}, T = {cfg.dt_s} s"
+            + (f", logs in {cfg.log_dir}" if cfg.log_dir else "")
+            + (", signing on" if cfg.signing_key else "")
+        ]
+        for i, v in enumerate(cfg.vehicles):
+            h, p = self.api_address(i)
+            rh, rp = self.api_peers[i]
+            lines.append(
+                f"  vehicle {i} sysid {i + 1} {v.personality}: api {h}:{p} -> {rh}:{rp}"
+                f"  (agent: udpin:{rh}:{rp})"
+            )
+        if self.gcs_sock is not None:
+            h, p = self.gcs_address()
+            rh, rp = self.gcs_peer
+            lines.append(f"  gcs (all vehicles): {h}:{p} -> {rh}:{rp}  (gcs: udpin:{rh}:{rp})")
+        return lines
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> Sitl:
+        """Bind, then run in a daemon thread; returns once the sockets are bound."""
+        self.bind()
+        self._thread = threading.Thread(target=self._run_guarded, name="sitl", daemon=True)
+        self._thread.start()
+        return self
+
+    def _run_guarded(self) -> None:
+        try:
+            self.run()
+        except BaseException as exc:  # surfaced through .error for in-process users
+            self.error = exc
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Ask the loop to finish (safe from signal handlers and other threads)."""
+        self._stop.set()
+        if self._thread is not None and threading.current_thread() is not self._thread:
+            self._thread.join(timeout)
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def __enter__(self) -> Sitl:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def close(self) -> None:
+        for s in self.api_socks:
+            s.close()
+        if self.gcs_sock is not None:
+            self.gcs_sock.close()
+        self.core.close()
+
+    # ------------------------------------------------------------------ the loop
+    def run(self) -> None:
+        """Serve until stop() or max_ticks; always closes sockets and logs."""
+        self.bind()
+        try:
+            self._loop()
+        finally:
+            self.close()
+
+    def _send_telemetry(self) -> None:
+        api, gcs = self.core.telemetry()
+        for i, frames in enumerate(api):
+            sock, peer = self.api_socks[i], self.api_peers[i]
+            for f in frames:
+                _sendto(sock, f, peer)
+        if self.gcs_sock is not None:
+            for f in gcs:
+                _sendto(self.gcs_sock, f, self.gcs_peer)
+
+    def _drain(self, key) -> None:
+        sock = key.fileobj
+        index = key.data
+        core = self.core
+        while True:
+            try:
+                data, addr = sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # e.g. ICMP port unreachable reported on the socket
+                core.counters["socket_errors"] += 1
+                return
+            if index < 0:
+                self.gcs_peer = addr[:2]
+                replies = core.handle_gcs(data)
+            else:
+                self.api_peers[index] = addr[:2]
+                replies = core.handle(index, data, "api")
+            for r in replies:
+                _sendto(sock, r, addr)
+
+    def _loop(self) -> None:
+        cfg = self.config
+        core = self.core
+        lockstep = core.lockstep
+        sel = selectors.DefaultSelector()
+        for i, s in enumerate(self.api_socks):
+            sel.register(s, selectors.EVENT_READ, i)
+        if self.gcs_sock is not None:
+            sel.register(self.gcs_sock, selectors.EVENT_READ, -1)
+        period = cfg.dt_s if lockstep else cfg.dt_s / cfg.speed_factor
+        timeout_s = cfg.lockstep_timeout_s
+        max_ticks = cfg.max_ticks
+        mono = time.monotonic
+        next_wall = mono() + period
+        tick_start = mono()
+        self._send_telemetry()
+        try:
+            while not self._stop.is_set():
+                gated = lockstep and bool(core.gated())
+                deadline = tick_start + timeout_s if gated else next_wall
+                released = lockstep and core.released()
+                while not released:
+                    now = mono()
+                    if now >= deadline:
+                        break
+                    for key, _ in sel.select(min(deadline - now, 0.05)):
+                        self._drain(key)
+                    if self._stop.is_set():
+                        return
+                    if lockstep:
+                        released = core.released()
+                        if not gated and core.gated():
+                            # a vehicle came under velocity control: now wait for it
+                            gated = True
+                            deadline = tick_start + timeout_s
+                now = mono()
+                if released:
+                    core.advance()
+                elif gated:
+                    core.advance(timed_out=bool(core.waiting()))
+                else:
+                    core.advance()
+                if not released:
+                    next_wall += period
+                    if now - next_wall > period:
+                        if not lockstep:
+                            core.counters["late_ticks"] += 1
+                        if now - next_wall > 10 * period:
+                            core.counters["clock_resyncs"] += 1
+                            next_wall = now + period
+                else:
+                    next_wall = now + period
+                tick_start = mono()
+                self._send_telemetry()
+                if max_ticks and core.tick >= max_ticks:
+                    return
+        finally:
+            sel.close()
+
+
+def _udp(host: str, port: int) -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    with contextlib.suppress(OSError):
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RCVBUF)
+    s.bind((host, port))
+    s.setblocking(False)
+    return s
+
+
+def _sendto(sock: socket.socket, data: bytes, addr) -> None:
+    # a full buffer or an absent peer loses the frame, as UDP does
+    with contextlib.suppress(OSError):
+        sock.sendto(data, addr)
