@@ -53,9 +53,8 @@ def simulate_main(
             f"  UAV1 observer: MSE {o['mse']:.4f}, steady RMS {o['steady']:.4f}, "
             f"converged {o['conv_s']:.2f} s"
         )
-    print(
-        f"  wrote {out}/ (trajectory.csv, metrics.json, figures) in {time.perf_counter() - t0:.1f} s"
-    )
+    dt = time.perf_counter() - t0
+    print(f"  wrote {out}/ (trajectory.csv, metrics.json, figures) in {dt:.1f} s")
     return m
 
 

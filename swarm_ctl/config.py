@@ -148,7 +148,7 @@ class Scenario:
     @property
     def steps(self) -> int:
         """Number of control steps in the run."""
-        return int(round(self.duration_s / self.dt_s))
+        return round(self.duration_s / self.dt_s)
 
     def learner_params(self) -> LearnerParams:
         """Core learner parameters from the [learning] table."""

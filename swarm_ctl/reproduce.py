@@ -4,7 +4,9 @@ Table 1 (INESO vs LESO, UAV1): the observer as printed (explicit scheme, "litera
 the semi-implicit fix ("corrected"), each closing the loop with the corrected controller (the
 estimation-error dynamics do not depend on u, only on the heading trajectory).
 Table 2 (SGACN vs MAACN): the whole algorithm as printed ("literal" preset) and corrected, plus
-the two controls PAPER.md §3 asks for: standard gradient at 2ρ and heavy-ball momentum.
+the two controls PAPER.md §3 asks for: standard gradient at 2ρ and heavy-ball momentum, and
+the corrected algorithm started from zero weights instead of the Riccati solution (to show
+what the learning itself achieves).
 Every configuration runs over the same seeded, randomised initial states (all trials in one
 batch); a cell is mean ± standard deviation over the trials that stayed finite, and says how
 many diverged. Nothing is tuned toward the paper's values.
@@ -119,6 +121,10 @@ def reproduce(
                                             "rho_actor": 2 * rho[1]}},
         "corrected/heavy_ball": {"controller": {"preset": "corrected"},
                                  "learning": {"optimizer": "heavy_ball"}},
+        "zero_init/sgd": {"controller": {"preset": "corrected"},
+                          "learning": {"optimizer": "sgd", "init": "zero"}},
+        "zero_init/paper_momentum": {"controller": {"preset": "corrected"},
+                                     "learning": {"optimizer": "paper_momentum", "init": "zero"}},
     }  # fmt: skip
     for key, ov in t2.items():
         run(f"t2/{key}", ov)
@@ -145,7 +151,10 @@ def reproduce(
     # ---- Table 2
     cols = [("literal/sgd", "literal SGACN"), ("literal/paper_momentum", "literal MAACN"),
             ("corrected/sgd", "corrected SGACN"), ("corrected/paper_momentum", "corrected MAACN"),
-            ("corrected/sgd_2rho", "corrected SG 2ρ"), ("corrected/heavy_ball", "corrected heavy-ball")]  # fmt: skip
+            ("corrected/sgd_2rho", "corrected SG 2ρ"),
+            ("corrected/heavy_ball", "corrected heavy-ball"),
+            ("zero_init/sgd", "corr. zero-init SGACN"),
+            ("zero_init/paper_momentum", "corr. zero-init MAACN")]  # fmt: skip
     t2_header = ["metric", "paper SGACN", "paper MAACN", *[c[1] for c in cols]]
     t2_rows, t2_csv = [], []
     for key, label in T2_ROWS:
