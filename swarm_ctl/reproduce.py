@@ -187,8 +187,8 @@ def reproduce(
         ["observer", "metric", "variant", "mean", "std", "n_ok", "n", "paper"],
         t1_csv,
     )
-    report.write_csv(out / "table2.csv",
-                     ["metric", "variant", "mean", "std", "n_ok", "n", "paper"], t2_csv)  # fmt: skip
+    t2_cols = ["metric", "variant", "mean", "std", "n_ok", "n", "paper"]
+    report.write_csv(out / "table2.csv", t2_cols, t2_csv)
     (out / "tables.txt").write_text(t1_text + "\n\n" + t2_text + "\n")
 
     # ---- Figures 3–8 (trial 0 = the paper's initial states)

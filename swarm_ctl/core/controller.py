@@ -16,6 +16,7 @@ feed-forward off this is exactly (30)); the cost reported by the metrics is (30)
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -56,7 +57,7 @@ class ControllerState:
     learner: LearnerState
     w_c0: np.ndarray  # initial weights, kept for resets
     w_a0: np.ndarray
-    probe_phase: np.ndarray  # (N, 2, M) phases of the probing sines
+    probe_cs: tuple[np.ndarray, np.ndarray]  # cos, sin of the probing phases, (N, 2, M) each
     z_prev: np.ndarray  # (N, 3) features at k−1
     f_prev: np.ndarray  # (N, 6) critic features φ_c(z(k−1))
     theta_prev: np.ndarray  # (N,) θ(k−1)
@@ -115,7 +116,7 @@ def init_state(
         learner=learning.init_learner(w_c0, w_a0),
         w_c0=np.array(w_c0, dtype=float),
         w_a0=np.array(w_a0, dtype=float),
-        probe_phase=probe_phases(np.asarray(agent_id)),
+        probe_cs=(np.cos(ph := probe_phases(np.asarray(agent_id))), np.sin(ph)),
         z_prev=np.zeros((n, 3)),
         f_prev=np.zeros((n, 6)),
         theta_prev=np.array(pose0[:, 2], dtype=float),
@@ -140,10 +141,17 @@ def probe_phases(agent_id: np.ndarray) -> np.ndarray:
     )
 
 
-def probe_signal(t_s: float, phase: np.ndarray, amplitude: tuple, decay_s: float) -> np.ndarray:
-    """Decaying exploration A e^(−t/τ) Σ_m sin(ω_m t + φ_im) / 2 per channel, shape (N, 2)."""
-    s = np.sin(_PROBE_W * t_s + phase).sum(axis=-1)
-    return (0.5 * np.exp(-t_s / decay_s)) * np.asarray(amplitude) * s
+def probe_signal(
+    t_s: float, phase_cs: tuple[np.ndarray, np.ndarray], amplitude: tuple, decay_s: float
+) -> np.ndarray:
+    """Decaying exploration A e^(−t/τ) Σ_m sin(ω_m t + φ_im) / 2 per channel, shape (N, 2).
+
+    phase_cs = (cos φ, sin φ); computed as Σ_m [cos φ sin ω_m t + sin φ cos ω_m t], so that
+    only M sines are evaluated per step, whatever N.
+    """
+    wt = _PROBE_W * t_s
+    s = phase_cs[0] @ np.sin(wt) + phase_cs[1] @ np.cos(wt)
+    return (0.5 * math.exp(-t_s / decay_s)) * np.asarray(amplitude) * s
 
 
 def step(st: ControllerState, inp: Inputs, p: ControllerParams) -> tuple[ControllerState, Output]:
@@ -157,20 +165,21 @@ def step(st: ControllerState, inp: Inputs, p: ControllerParams) -> tuple[Control
     z = learning.features(e, theta, lp.features)
     f = learning.phi_c(z)
 
-    wsum = inp.nbr_weight.sum(axis=1)
+    n, kk = pose.shape[0], inp.nbr_u.shape[1]  # K is small: loop over it, (N, ·) operations
+    uff = np.zeros((n, 2))
     if p.feedforward:
-        uff = (inp.nbr_weight[:, :, None] * inp.nbr_u).sum(axis=1) / np.where(wsum > 0, wsum, 1.0)[
-            :, None
-        ]
-    else:
-        uff = np.zeros((pose.shape[0], 2))
+        wsum = inp.nbr_weight.sum(axis=1)
+        for k in range(kk):
+            uff += inp.nbr_weight[:, k, None] * inp.nbr_u[:, k]
+        uff /= np.where(wsum > 0, wsum, 1.0)[:, None]
 
     learner = st.learner
     if p.learn and st.has_prev:
-        nbr_du = inp.nbr_u - st.uff_prev[:, None, :]  # u_j(k−1) relative to i's reference
-        cost_prev = st.cost_prev + (
-            ((nbr_du @ lp.r_ij) * nbr_du).sum(axis=2) * inp.nbr_follower
-        ).sum(axis=1)
+        # + Σ_{j∈N_i} (u_j(k−1) − u_ff(k−1))ᵀ R_ij (…): neighbours' inputs relative to i's reference
+        cost_prev = st.cost_prev.copy()
+        for k in range(kk):
+            du_j = inp.nbr_u[:, k] - st.uff_prev
+            cost_prev += ((du_j @ lp.r_ij) * du_j).sum(axis=1) * inp.nbr_follower[:, k]
         learner, _ = learning.update(
             learner, st.z_prev, z, st.theta_prev, theta, cost_prev, st.gain, lp, dt, st.f_prev, f
         )
@@ -180,7 +189,7 @@ def step(st: ControllerState, inp: Inputs, p: ControllerParams) -> tuple[Control
     else:
         u_learned = learning.optimal_command(learner.w_c, z, theta, theta, st.gain, lp, dt)
     if p.probe_amplitude[0] != 0.0 or p.probe_amplitude[1] != 0.0:
-        du = u_learned + probe_signal(st.k * dt, st.probe_phase, p.probe_amplitude, p.probe_decay_s)
+        du = u_learned + probe_signal(st.k * dt, st.probe_cs, p.probe_amplitude, p.probe_decay_s)
     else:
         du = u_learned
     u_nom = uff + du
@@ -201,7 +210,7 @@ def step(st: ControllerState, inp: Inputs, p: ControllerParams) -> tuple[Control
         learner=learner,
         w_c0=st.w_c0,
         w_a0=st.w_a0,
-        probe_phase=st.probe_phase,
+        probe_cs=st.probe_cs,
         z_prev=z,
         f_prev=f,
         theta_prev=theta.copy(),

@@ -122,7 +122,7 @@ def value(w_c: np.ndarray, z: np.ndarray) -> np.ndarray:
 
 def actor(w_a: np.ndarray, z: np.ndarray) -> np.ndarray:
     """û = W_aᵀ z, shape (N, 2)."""
-    return (w_a * z[:, :, None]).sum(axis=1)
+    return z[:, 0, None] * w_a[:, 0] + z[:, 1, None] * w_a[:, 1] + z[:, 2, None] * w_a[:, 2]
 
 
 def optimal_command(

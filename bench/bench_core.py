@@ -1,0 +1,94 @@
+"""Reference-simulation throughput: agent-steps/s for N = 3, 100 and 1,000 followers, and the
+share of time per part (observer, learner, plant).
+
+Run: python bench/bench_core.py [--steps S]
+The swarm for N followers: follower 1 pinned to the leader, follower i receives from i−1 and
+from one seeded random earlier follower (redundant paths), paper wind, corrected preset.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from sitl_sim import vehicle
+from swarm_ctl import config, sim
+from swarm_ctl.config import DEFAULT_CONFIG
+from swarm_ctl.core import learning, observer
+
+
+def scenario(n: int) -> config.Scenario:
+    """The paper's settings with n followers on a chain plus random redundant edges."""
+    import tomllib
+
+    with open(DEFAULT_CONFIG, "rb") as fh:
+        d = tomllib.load(fh)
+    rng = np.random.default_rng(n)
+    d["followers"] = [
+        {"id": i, "initial": [float(-i), float(rng.uniform(-2, 2)), float(rng.uniform(-0.5, 0.5))]}
+        for i in range(1, n + 1)
+    ]
+    edges = [[i, i - 1, 1.0] for i in range(2, n + 1)]
+    edges += [[i, int(rng.integers(1, i - 1)), 0.5] for i in range(3, n + 1)]
+    d["graph"] = {"edges": edges, "pins": [[1, 1.0]]}
+    return config.parse(d, f"bench-{n}")
+
+
+def time_parts(sc: config.Scenario, reps: int) -> dict[str, float]:
+    """Seconds per call of each part at this batch size (same data every call)."""
+    n = sc.n
+    rng = np.random.default_rng(0)
+    p = sim.controller_params(sc)
+    pose = rng.normal(size=(n, 3))
+    z = rng.normal(size=(n, 3))
+    th = pose[:, 2]
+    obs = observer.init_observer(pose + 0.01)
+    ls = learning.init_learner(rng.normal(size=(n, 6)), rng.normal(size=(n, 3, 2)))
+    f = learning.phi_c(z)
+    vs = vehicle.initial_state(np.vstack([pose, pose[:1]]))
+    u = rng.normal(size=(n + 1, 2))
+    out = {}
+
+    def run(name, fn):
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            fn()
+        out[name] = (time.perf_counter() - t0) / reps
+
+    def obs_step():
+        s, xi = observer.correct(obs, pose, p.observer, sc.dt_s)
+        observer.predict(s, pose, u[:n], xi, p.observer, sc.dt_s)
+
+    def learn_step():
+        learning.update(ls, z, z, th, th, th, np.ones(n), p.learner, sc.dt_s, f, f)
+        learning.actor(ls.w_a, z)
+
+    run("observer", obs_step)
+    run("learner", learn_step)
+    run("plant", lambda: vehicle.step(vs, u, u, sc.dt_s))
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=2000)
+    args = ap.parse_args()
+    print(f"reference simulation, corrected preset, {args.steps} steps per size, no recording")
+    print(f"{'N':>6} {'agent-steps/s':>15} {'us/step':>9} {'observer':>9} {'learner':>8} "
+          f"{'plant':>6} {'rest':>6}")  # fmt: skip
+    for n in (3, 100, 1000):
+        sc = scenario(n)
+        res = sim.simulate(sc, steps=args.steps, record=False)
+        per_step = res.loop_s / args.steps
+        parts = time_parts(sc, max(200, args.steps // 4))
+        share = {k: v / per_step for k, v in parts.items()}
+        rest = 1 - sum(share.values())
+        print(f"{n:>6} {args.steps * (n + 1) / res.loop_s:>15,.0f} {per_step * 1e6:>9.1f} "
+              f"{share['observer']:>8.0%} {share['learner']:>8.0%} {share['plant']:>6.0%} "
+              f"{rest:>6.0%}")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
