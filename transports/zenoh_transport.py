@@ -104,10 +104,13 @@ def local_peer_config(
     """Zenoh config for agent ``agent_id`` of a swarm whose agents all run on ``host``.
 
     Peer mode, multicast scouting and gossip off (the topology is explicit), agent ``i``
-    listens on ``tcp/<host>:<base_port + i>`` and connects to every other agent's endpoint
-    (a full mesh: peers do not forward for each other, ``wait_for_peers`` of all agents needs
-    a link to each, and either side of a pair can re-establish it after a restart). Connect
-    retries start at 50 ms so that start-up order does not matter, and the scouting delay is 0
+    listens on ``tcp/<host>:<base_port + i>`` and connects to the endpoint of every agent with
+    a lower id: a full mesh (peers do not forward for each other, and ``wait_for_peers`` of
+    all agents needs a link to each) with exactly one link per pair, opened by the higher id.
+    Both sides dialling each other races two handshakes for one pair, and a state published
+    into the losing link is lost (seen as a missing tick-0 state under load). The higher id
+    re-dials a restarted lower one (measured: within ms). Connect retries start at 50 ms so
+    that start-up order does not matter, and the scouting delay is 0
     (``open()`` returns at once; then ``wait_for_peers``). ``swarm_id`` is checked here so that
     a bad id fails before a session is opened.
     """
@@ -124,7 +127,7 @@ def local_peer_config(
     conf.insert_json5("listen/endpoints", json.dumps([f"tcp/{host}:{base_port + agent_id}"]))
     conf.insert_json5(
         "connect/endpoints",
-        json.dumps([f"tcp/{host}:{base_port + j}" for j in ids if j != agent_id]),
+        json.dumps([f"tcp/{host}:{base_port + j}" for j in ids if j < agent_id]),
     )
     conf.insert_json5(
         "connect/retry",

@@ -66,7 +66,7 @@ def test_local_peer_config_is_explicit_loopback() -> None:
     assert json.loads(c.get_json("scouting/multicast/enabled")) is False
     assert json.loads(c.get_json("listen/endpoints")) == ["tcp/127.0.0.1:30002"]
     assert json.loads(c.get_json("connect/endpoints")) == [
-        f"tcp/127.0.0.1:{p}" for p in (30000, 30001, 30003)
+        f"tcp/127.0.0.1:{p}" for p in (30000, 30001)
     ]
     assert json.loads(c.get_json("transport/link/tx/lease")) == 1000
 
