@@ -1,0 +1,49 @@
+"""Memory transport specifics: the bus hook for forged and malformed payloads."""
+
+from __future__ import annotations
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from transports import MemoryBus, StateMsg, encode, make_transport
+
+pytestmark = pytest.mark.timeout(30)
+
+
+def test_forged_and_malformed_are_counted() -> None:
+    bus = MemoryBus()
+    with make_transport("memory", bus=bus, agent_id=1, in_neighbours=[0]) as t:
+        good = StateMsg(0, 4, 0.02, 1.0, 2.0, 0.0)
+        bus.send(0, encode(StateMsg(5, 4, 0.0, 0.0, 0.0, 0.0)))  # key 0, payload claims 5
+        bus.send(3, encode(StateMsg(3, 4, 0.0, 0.0, 0.0, 0.0)))  # not an in-neighbour
+        bus.send(3, encode(StateMsg(0, 4, 0.0, 0.0, 0.0, 0.0)))  # non-neighbour key claims 0
+        bus.send(0, b"SWST")
+        bus.send(0, encode(good))
+        assert t.latest()[0].msg == good
+        assert t.stats.dropped == {"id_mismatch": 2, "not_neighbour": 1, "bad_length": 1}
+        assert t.stats.received == 1
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.binary(max_size=120), st.integers(0, 5))
+def test_fuzzed_payloads_never_raise(payload: bytes, key: int) -> None:
+    bus = MemoryBus()
+    with make_transport("memory", bus=bus, agent_id=1, in_neighbours=[0, 2]) as t:
+        bus.send(key, payload)
+        assert t.stats.received + t.stats.dropped_total() <= 1
+        assert set(t.latest()) <= {0, 2}
+
+
+def test_duplicate_agent_on_bus_refused() -> None:
+    bus = MemoryBus()
+    with (
+        make_transport("memory", bus=bus, agent_id=1, in_neighbours=[]),
+        pytest.raises(ValueError, match="already attached"),
+    ):
+        make_transport("memory", bus=bus, agent_id=1, in_neighbours=[])
+
+
+def test_self_neighbour_refused() -> None:
+    with pytest.raises(ValueError, match="itself"):
+        make_transport("memory", bus=MemoryBus(), agent_id=1, in_neighbours=[1])
