@@ -318,6 +318,9 @@ class SimVehicle:
         now = self._now_us()
         self.sp = (v, w, -m.vz)
         self.last_sp_us = now
+        stamped = self.sim.lockstep and m.time_boot_ms == self.sim.stamp_ms
+        if stamped:  # answers this tick even if a mode change makes it active only now
+            self.answered_tick = self.sim.tick
         if self.is_px4:
             self.sp_times.append(now)
             apply = self.mode == "OFFBOARD"
@@ -333,12 +336,10 @@ class SimVehicle:
         self.cmd_climb = -m.vz
         c["sp_accepted"] += 1
         self.dropped = False
-        if self.sim.lockstep:
-            if m.time_boot_ms == self.sim.stamp_ms:
-                self.answered_tick = self.sim.tick
-                self.misses = 0
-            else:
-                c["sp_stale_stamp"] += 1
+        if stamped:
+            self.misses = 0
+        elif self.sim.lockstep:
+            c["sp_stale_stamp"] += 1
         return []
 
     def _on_param_request_list(self, m, link):
