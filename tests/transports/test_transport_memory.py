@@ -47,3 +47,14 @@ def test_duplicate_agent_on_bus_refused() -> None:
 def test_self_neighbour_refused() -> None:
     with pytest.raises(ValueError, match="itself"):
         make_transport("memory", bus=MemoryBus(), agent_id=1, in_neighbours=[1])
+
+
+def test_bench_ping_pong_smoke() -> None:
+    from transports.bench import ping_pong
+
+    bus = MemoryBus()
+    with (
+        make_transport("memory", bus=bus, agent_id=0, in_neighbours=[1]) as a,
+        make_transport("memory", bus=bus, agent_id=1, in_neighbours=[0]) as b,
+    ):
+        assert len(ping_pong(a, b, 20)) == 20

@@ -16,7 +16,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from conftest import free_base_port, unique_swarm_id
+from transport_testutil import free_base_port, unique_swarm_id
 
 from transports import StateMsg, encode, make_transport
 from transports.zenoh_transport import (
