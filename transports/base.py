@@ -118,6 +118,7 @@ class NeighbourStore:
         self._cond = threading.Condition(threading.Lock())
         self._latest: dict[int, Received] = {}
         self._alive: set[int] = set()
+        self._new_incarnation: set[int] = set()
         self._received = 0
         self._published = 0
         self.drops = DecodeStats()
@@ -145,6 +146,11 @@ class NeighbourStore:
             return None
         with self._cond:
             old = self._latest.get(key_id)
+            if key_id in self._new_incarnation:
+                # First message after the neighbour's liveliness was lost: a restarted process
+                # may count ticks afresh, so the previous incarnation's tick is no floor.
+                self._new_incarnation.discard(key_id)
+                old = None
             if old is not None and msg.tick < old.msg.tick:
                 stale = True
             else:
@@ -168,6 +174,9 @@ class NeighbourStore:
                 self._alive.add(agent)
             else:
                 self._alive.discard(agent)
+                if agent in self._latest:
+                    # Keep its last state (the caller sees its age) but not as a tick floor.
+                    self._new_incarnation.add(agent)
             self._cond.notify_all()
 
     def count_published(self) -> None:
@@ -193,8 +202,12 @@ class NeighbourStore:
         def done() -> bool:
             if closed is not None and closed.is_set():
                 return True
+            # A state from a neighbour's previous incarnation (liveliness lost since) does not
+            # count as arrived: its tick says nothing about the new process.
             return all(
-                (r := self._latest.get(j)) is not None and r.msg.tick >= tick
+                (r := self._latest.get(j)) is not None
+                and r.msg.tick >= tick
+                and j not in self._new_incarnation
                 for j in self.in_neighbours
             )
 

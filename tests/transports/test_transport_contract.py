@@ -118,9 +118,18 @@ def test_alive_and_close_seen_by_neighbours(make_swarm) -> None:
     sw = make_swarm(TOPOLOGY)
     assert sw[1].alive() == {0, 2}
     assert sw[3].alive() == {1}
+    sw[0].publish(st(0, 3))
+    sw[2].publish(st(2, 3))
+    assert set(sw[1].wait_for_tick(3, timeout_s=5.0)) == {0, 2}
     sw[2].close()
     assert sw[1].wait_for_peers({2}, timeout_s=5.0, alive=False) == set()
     assert sw[1].alive() == {0}
+    # A dead neighbour's last state stays visible (with its age) but no longer counts as
+    # arrived: wait_for_tick runs to its (bounded) timeout and returns what it has.
+    t0 = time.monotonic()
+    got = sw[1].wait_for_tick(3, timeout_s=0.2)
+    assert time.monotonic() - t0 >= 0.2 - 0.05
+    assert got[2] == st(2, 3) and sw[1].latest()[2].msg == st(2, 3)
 
 
 def test_close_idempotent(make_swarm) -> None:

@@ -58,3 +58,21 @@ def test_bench_ping_pong_smoke() -> None:
         make_transport("memory", bus=bus, agent_id=1, in_neighbours=[0]) as b,
     ):
         assert len(ping_pong(a, b, 20)) == 20
+
+
+def test_restarted_neighbour_may_count_ticks_afresh() -> None:
+    """After a neighbour's liveliness is lost its last state stays visible (with its age), and
+    its next incarnation is not judged stale against the old tick."""
+    bus = MemoryBus()
+    with make_transport("memory", bus=bus, agent_id=1, in_neighbours=[0]) as rx:
+        with make_transport("memory", bus=bus, agent_id=0, in_neighbours=[]) as a:
+            a.publish(StateMsg(0, 100, 0.5, 0.0, 0.0, 0.0))
+            a.publish(StateMsg(0, 99, 0.5, 0.0, 0.0, 0.0))
+        assert rx.stats.dropped == {"stale": 1}
+        assert rx.alive() == set() and rx.latest()[0].msg.tick == 100
+        with make_transport("memory", bus=bus, agent_id=0, in_neighbours=[]) as a:
+            assert rx.wait_for_peers({0}, 1.0) == {0}
+            a.publish(StateMsg(0, 0, 0.0, 1.0, 0.0, 0.0))
+            a.publish(StateMsg(0, 1, 0.0, 1.0, 0.0, 0.0))
+            assert rx.wait_for_tick(1, 1.0)[0].tick == 1
+        assert rx.stats.dropped == {"stale": 1}

@@ -140,6 +140,49 @@ def test_impersonation_and_malformed_dropped(subscription: str) -> None:
             t.close()
 
 
+def test_restarted_neighbour_is_redialled() -> None:
+    """Agent 1 dials agent 0 (lower id); when 0 closes and comes back on its port, agent 1
+    re-establishes the link, sees the token again and accepts the new incarnation's ticks."""
+    swarm, base = unique_swarm_id(), free_base_port(2)
+    with open_local(swarm, 1, [0], base, [0, 1]) as b:
+        with open_local(swarm, 0, [], base, [0, 1]) as a:
+            assert b.wait_for_peers({0}, 10.0) == {0} and a.wait_for_peers({1}, 10.0) == {1}
+            a.publish(st(0, 50))
+            assert b.wait_for_tick(50, 5.0)[0].tick == 50
+        assert b.wait_for_peers({0}, 5.0, alive=False) == set()
+        with open_local(swarm, 0, [], base, [0, 1]) as a:
+            assert b.wait_for_peers({0}, 10.0) == {0} and a.wait_for_peers({1}, 10.0) == {1}
+            a.publish(st(0, 0))
+            assert b.wait_for_tick(0, 5.0)[0] == st(0, 0)
+        assert b.stats.dropped == {}
+
+
+def test_factory_with_config_file(tmp_path: Path) -> None:
+    base = free_base_port(2)
+    for i in (0, 1):
+        conf = {
+            "mode": "peer",
+            "listen": {"endpoints": [f"tcp/127.0.0.1:{base + i}"]},
+            "connect": {"endpoints": [f"tcp/127.0.0.1:{base}"] if i else []},
+            "scouting": {"multicast": {"enabled": False}, "delay": 0},
+        }
+        (tmp_path / f"p{i}.json5").write_text(json.dumps(conf))
+    swarm = unique_swarm_id()
+    common = {"swarm_id": swarm}
+    with (
+        make_transport(
+            "zenoh", agent_id=0, in_neighbours=[], config_file=tmp_path / "p0.json5", **common
+        ) as a,
+        make_transport(
+            "zenoh", agent_id=1, in_neighbours=[0], config_file=tmp_path / "p1.json5", **common
+        ) as b,
+    ):
+        assert isinstance(b, ZenohTransport)
+        assert b.wait_for_peers({0}, 10.0) == {0} and a.wait_for_peers({1}, 10.0) == {1}
+        a.publish(st(0, 2))
+        assert b.wait_for_tick(2, 5.0) == {0: st(0, 2)}
+
+
 def test_wait_for_peers_times_out_bounded() -> None:
     base = free_base_port(3)
     with open_local(unique_swarm_id(), 0, [1], base, [0, 1, 2]) as t:
