@@ -72,7 +72,9 @@ class Transport(Protocol):
     def wait_for_tick(self, tick: int, timeout_s: float) -> dict[int, StateMsg]:
         """Wait until every in-neighbour has a state with ``msg.tick >= tick``, at most
         ``timeout_s`` seconds; return the newest state of each neighbour heard from (possibly
-        partial, possibly older than ``tick``; the caller decides what missing means)."""
+        partial, possibly older than ``tick``; the caller decides what missing means). The
+        last state of a neighbour whose liveliness was lost stays in the result but does not
+        count as arrived until its next incarnation publishes."""
         ...
 
     def alive(self) -> set[int]:
