@@ -58,6 +58,82 @@ def simulate_main(
     return m
 
 
+def agent_main(
+    cfg: str, agent_id: int, vehicle_url: str | None, run_dir: Path | None, realtime: bool
+) -> int:
+    """One agent process: its vehicle link, its Zenoh transport, its control loop."""
+    import json
+    import signal
+    import threading
+    from dataclasses import asdict
+
+    from swarm_ctl import config
+    from swarm_ctl.agent import Agent, AgentError
+    from swarm_ctl.vehicle_link import LinkError, MavlinkVehicleLink
+    from transports import make_transport
+
+    sc = config.load(cfg)
+    if not 0 <= agent_id <= sc.n:
+        raise ConfigError(f"--id = {agent_id}: must be 0 (leader) .. {sc.n} for {sc.name}")
+    sw = sc.swarm
+    url = vehicle_url or f"udpin:127.0.0.1:{sw.api_port_base + agent_id}"
+    in_nb = [j for j, _ in sc.graph.in_neighbours(agent_id)] if agent_id > 0 else []
+    tkw: dict = {"swarm_id": sw.swarm_id, "agent_id": agent_id, "in_neighbours": in_nb}
+    if sw.zenoh_config:
+        tkw["config_file"] = sw.zenoh_config
+    else:
+        tkw.update(base_port=sw.zenoh_base_port, agent_ids=list(range(sc.n + 1)))
+    stop = threading.Event()
+
+    def on_signal(signum, frame):
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    link = MavlinkVehicleLink(url, target_system=agent_id + 1 if vehicle_url is None else None,
+                              source_system=agent_id + 1, source_component=191)  # fmt: skip
+    agent = None
+    try:
+        with make_transport("zenoh", **tkw) as tr:
+            agent = Agent(sc, agent_id, link, tr, realtime=realtime, log_dir=run_dir, stop=stop)
+            summary = agent.run()
+            summary_d = asdict(summary)
+            summary_d["transport"] = {"received": tr.stats.received,
+                                      "dropped": tr.stats.dropped}  # fmt: skip
+            summary_d["link"] = dict(getattr(link, "stats", {}))
+    except (AgentError, LinkError) as exc:
+        print(f"agent {agent_id}: error: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        link.close()
+    if run_dir is not None:
+        (run_dir / f"agent{agent_id}.json").write_text(json.dumps(summary_d, indent=2) + "\n")
+    print(f"agent {agent_id}: {summary.steps} steps, missing-neighbour ticks "
+          f"{summary.missing_neighbour_ticks}, latency p50 {summary.latency_p50_s * 1e3:.2f} ms")  # fmt: skip
+    return 0
+
+
+def launch_main(args: argparse.Namespace) -> int:
+    """The launcher command; exit status 1 if any process failed (and which)."""
+    from swarm_ctl.launch import describe_failure, launch
+
+    m = launch(args.config, args.out, realtime=args.realtime, duration_s=args.duration,
+               port_offset=args.port_offset, personality=args.personality,
+               figures=not args.no_figures)  # fmt: skip
+    if m["failed"]:
+        print(f"swarm-ctl launch: failed: {', '.join(m['failed'])}", file=sys.stderr)
+        print(describe_failure(m, args.out), file=sys.stderr)
+        return 1
+    c = m["consensus_metrics"]
+    o = m["observer_metrics"]["1"]
+    print(f"{m['scenario']}: {m['steps']} steps in {m['wall_s']:.1f} s wall"
+          + (f" (control loop RTF {m['real_time_factor']:.2f}x)" if m.get("real_time_factor") else ""))  # fmt: skip
+    print(f"  consensus time {c['conv_s']:.2f} s, steady error {c['ss_pos_m']:.4f} m / "
+          f"{c['ss_ori_rad']:.4f} rad; UAV1 observer steady RMS {o['steady']:.4f}")  # fmt: skip
+    print(f"  wrote {args.out}/ (trajectory.csv, metrics.json, figures, logs/, sitl/)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every sub-command."""
     ap = argparse.ArgumentParser(
@@ -79,6 +155,22 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", type=Path, default=Path("runs/reproduce"), help="output directory")
     r.add_argument("--trials", type=int, help="number of seeded trials (default from config)")
     r.add_argument("--duration", type=float, help="override the run length (s)")
+    a = sub.add_parser("agent", help="one agent process (follower or, with --id 0, leader)")
+    a.add_argument("config", help="scenario TOML")
+    a.add_argument("--id", type=int, required=True, help="agent id: 0 = leader, 1..n followers")
+    a.add_argument("--vehicle", help="MAVLink connection string (default udpin:127.0.0.1:"
+                   "<swarm.api_port_base + id>), e.g. udpin:0.0.0.0:14550, /dev/ttyACM0,57600")  # fmt: skip
+    a.add_argument("--run-dir", type=Path, help="write agent<ID>.csv/.json here")
+    a.add_argument("--realtime", action="store_true", help="act on the newest data, never wait")
+
+    la = sub.add_parser("launch", help="SITL + one process per agent over Zenoh (main job)")
+    la.add_argument("config", nargs="?", help="scenario TOML (default configs/paper.toml)")
+    la.add_argument("--out", type=Path, default=Path("runs/launch"), help="run directory")
+    la.add_argument("--realtime", action="store_true", help="wall-clock SITL instead of lock-step")
+    la.add_argument("--duration", type=float, help="override the run length (s)")
+    la.add_argument("--personality", choices=("ardupilot", "px4"), help="override the autopilot")
+    la.add_argument("--port-offset", type=int, default=0, help="shift every port (parallel runs)")
+    la.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     return ap
 
 
@@ -96,6 +188,10 @@ def main(argv: list[str] | None = None) -> int:
             if args.trials is not None and args.trials < 1:
                 raise ConfigError(f"--trials = {args.trials}: must be >= 1")
             reproduce(args.config, args.out, args.trials, duration_s=args.duration)
+        elif args.cmd == "agent":
+            return agent_main(args.config, args.id, args.vehicle, args.run_dir, args.realtime)
+        elif args.cmd == "launch":
+            return launch_main(args)
     except ConfigError as exc:
         print(f"swarm-ctl: error: {exc}", file=sys.stderr)
         return 2

@@ -9,6 +9,7 @@ option that PAPER.md §2/§4 discusses; any option written explicitly overrides 
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -117,6 +118,31 @@ class TrialsConfig:
 
 
 @dataclass(frozen=True)
+class SwarmConfig:
+    """How the launched swarm runs: transport, ports, start time and data-age limits.
+
+    Ports on 127.0.0.1 unless a Zenoh config file says otherwise: agent i talks MAVLink on
+    udpin api_port_base + i (the SITL's vehicle i sends there, PX4's convention), the SITL
+    binds sitl_port_base + i, the shared GCS stream goes to gcs_port, and agent i's Zenoh peer
+    listens on zenoh_base_port + i. start_s: simulated time at which every vehicle starts
+    velocity control (all must hover by then; the SITL holds the clock there until each has
+    answered, so the run is deterministic).
+    """
+
+    swarm_id: str = "swarm"
+    zenoh_config: str = ""
+    zenoh_base_port: int = 7450
+    api_port_base: int = 14540
+    sitl_port_base: int = 14580
+    gcs_port: int = 14550
+    start_s: float = 4.0
+    max_neighbour_age_s: float = 0.05
+    neighbour_wait_s: float = 2.0
+    sample_timeout_s: float = 5.0
+    setup_timeout_s: float = 60.0
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A whole scenario: swarm, graph, wind, controller, vehicle and run settings."""
 
@@ -137,6 +163,7 @@ class Scenario:
     vehicle: VehicleConfig
     wire_float32: bool
     trials: TrialsConfig
+    swarm: SwarmConfig = field(default_factory=SwarmConfig)
     source: str = ""
     extra: dict = field(default_factory=dict)
 
@@ -402,8 +429,52 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
         heading_spread_rad=tt.get("heading_spread_rad", float, 0.1, lo=0.0),
     )
     tt.done()
+    st = top.table("swarm", required=False)
+    sd = SwarmConfig()
+    port = {"lo": 1, "hi": 65535}
+    swarm = SwarmConfig(
+        swarm_id=st.get("swarm_id", str, name),
+        zenoh_config=st.get("zenoh_config", str, ""),
+        zenoh_base_port=st.get("zenoh_base_port", int, sd.zenoh_base_port, **port),
+        api_port_base=st.get("api_port_base", int, sd.api_port_base, **port),
+        sitl_port_base=st.get("sitl_port_base", int, sd.sitl_port_base, **port),
+        gcs_port=st.get("gcs_port", int, sd.gcs_port, **port),
+        start_s=st.get("start_s", float, sd.start_s, lo=0.0, lo_open=True, hi=3600.0),
+        max_neighbour_age_s=st.get("max_neighbour_age_s", float, sd.max_neighbour_age_s,
+                                   lo=0.0, lo_open=True),
+        neighbour_wait_s=st.get("neighbour_wait_s", float, sd.neighbour_wait_s, lo=0.0,
+                                lo_open=True),
+        sample_timeout_s=st.get("sample_timeout_s", float, sd.sample_timeout_s, lo=0.0,
+                                lo_open=True),
+        setup_timeout_s=st.get("setup_timeout_s", float, sd.setup_timeout_s, lo=0.0,
+                               lo_open=True),
+    )  # fmt: skip
+    st.done()
+    if not re.fullmatch(r"[A-Za-z0-9_\-]+", swarm.swarm_id):
+        raise ConfigError(
+            f"{src}: swarm.swarm_id = {swarm.swarm_id!r}: must be letters, digits, _ or -"
+        )
+    n_agents = len(ids) + 1
+    ranges = {
+        "swarm.api_port_base": (swarm.api_port_base, n_agents),
+        "swarm.sitl_port_base": (swarm.sitl_port_base, n_agents),
+        "swarm.zenoh_base_port": (swarm.zenoh_base_port, n_agents),
+        "swarm.gcs_port": (swarm.gcs_port, 1),
+    }
+    names = list(ranges)
+    for a_i, a in enumerate(names):
+        if ranges[a][0] + ranges[a][1] - 1 > 65535:
+            raise ConfigError(f"{src}: {a} = {ranges[a][0]}: ports up to {a} + {n_agents - 1} "
+                              "must be <= 65535")  # fmt: skip
+        for b in names[a_i + 1 :]:
+            (p0, c0), (p1, c1) = ranges[a], ranges[b]
+            if p0 < p1 + c1 and p1 < p0 + c0:
+                raise ConfigError(
+                    f"{src}: {a} = {p0} and {b} = {p1}: port ranges overlap "
+                    f"({n_agents} agents need {a} .. {p0 + c0 - 1}, {b} .. {p1 + c1 - 1})"
+                )
     extra = {}
-    for key in ("sitl", "swarm"):
+    for key in ("sitl",):
         if key in data:
             top.used.add(key)
             extra[key] = data[key]
@@ -427,6 +498,7 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
         vehicle=veh,
         wire_float32=wire,
         trials=trials,
+        swarm=swarm,
         source=src,
         extra=extra,
     )
@@ -470,3 +542,54 @@ def merge(base: dict, over: dict) -> dict:
     for k, v in over.items():
         out[k] = merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
     return out
+
+
+def dump_toml(data: dict) -> str:
+    """Serialise a parsed scenario (nested dicts, lists, scalars) back to TOML.
+
+    Enough for what ``tomllib`` gives for our files: tables, arrays of tables, arrays of
+    numbers/strings/arrays, strings, booleans, integers and floats (inf and nan included).
+    """
+
+    def scalar(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, int):
+            return str(v)
+        if isinstance(v, float):
+            if math.isnan(v):
+                return "nan"
+            if math.isinf(v):
+                return "inf" if v > 0 else "-inf"
+            return repr(v)
+        if isinstance(v, str):
+            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        if isinstance(v, list | tuple):
+            return "[" + ", ".join(scalar(x) for x in v) + "]"
+        if isinstance(v, dict):
+            return "{ " + ", ".join(f"{k} = {scalar(x)}" for k, x in v.items()) + " }"
+        raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+    def is_table_array(v: Any) -> bool:
+        return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
+
+    lines: list[str] = []
+
+    def emit(table: dict, path: str) -> None:
+        plain = {
+            k: v for k, v in table.items() if not isinstance(v, dict) and not is_table_array(v)
+        }
+        for k, v in plain.items():
+            lines.append(f"{k} = {scalar(v)}")
+        for k, v in table.items():
+            name = f"{path}.{k}" if path else k
+            if isinstance(v, dict):
+                lines.append(f"\n[{name}]")
+                emit(v, name)
+            elif is_table_array(v):
+                for item in v:
+                    lines.append(f"\n[[{name}]]")
+                    emit(item, name)
+
+    emit(data, "")
+    return "\n".join(lines).lstrip("\n") + "\n"

@@ -183,7 +183,8 @@ def simulate(
 
     plant = vehicle.initial_state(poses0.reshape(m * na, 3))
     limits = vehicle_limits(sc)
-    wind = Wind.build(wind_spec(sc), m * n, dt, ids=tuple(ids - 1))
+    # vehicle index = agent id (the SITL's vehicle i is agent i; 0 is the windless leader)
+    wind = Wind.build(wind_spec(sc), m * n, dt, ids=tuple(int(i) for i in ids))
     meas0 = wire_pose(plant.pose) if wire else plant.pose
     w_c0, w_a0 = initial_weights(sc, ids, meas0[fol, 2])
     st = controller.init_state(ids, sc.graph.gain[ids - 1], meas0[fol], w_c0, w_a0)

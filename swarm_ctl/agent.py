@@ -1,0 +1,266 @@
+"""The agent process: one vehicle, one controller, neighbour state over a Transport.
+
+Per tick (DESIGN.md §2): read own state from the vehicle → publish it → wait for the
+in-neighbours' states of this tick (lock-step) or take the newest (real time) →
+``controller.step`` with a batch of one → velocity + yaw-rate setpoint stamped for the tick.
+The leader (agent 0) flies the scenario's leader command and publishes its state.
+
+Neighbour data older than ``swarm.max_neighbour_age_s`` (simulated time, by tick stamps) is
+treated as missing: its weight is 0 this tick, and the tick's log row counts it. With no
+usable neighbour at all the agent holds (nominal command 0, wind still compensated) and says
+so in its flags. Nothing here imports sitl_sim: the same code flies a real autopilot.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from swarm_ctl import sim
+from swarm_ctl.config import Scenario
+from swarm_ctl.core import controller
+from swarm_ctl.logio import CsvLog
+from transports import Flags, StateMsg, Transport
+
+AGENT_LOG_COLUMNS = (
+    "tick", "k", "t_s", "x", "y", "theta", "v", "w", "v_nom", "w_nom", "x_hat", "y_hat",
+    "theta_hat", "d1_hat", "d2_hat", "e_x", "e_y", "e_theta", "J_hat", "wc_norm", "wa_norm",
+    "n_missing", "max_nbr_age_s", "latency_s", "flags",
+)  # fmt: skip
+
+
+class AgentError(RuntimeError):
+    """A failure the agent cannot fly through (no vehicle, not ready by the start time...)."""
+
+
+@dataclass
+class AgentSummary:
+    """What one agent run did (written as JSON beside its log)."""
+
+    agent_id: int
+    steps: int = 0
+    start_tick: int = -1
+    missing_neighbour_ticks: int = 0
+    hold_ticks: int = 0
+    missed_ticks: int = 0
+    sample_timeouts: int = 0
+    latency_p50_s: float = math.nan
+    latency_p99_s: float = math.nan
+    age_p50_s: float = math.nan
+    age_p99_s: float = math.nan
+    setup_s: float = math.nan
+    loop_s: float = math.nan
+
+
+def tick_of(time_boot_ms: int, dt_s: float) -> int:
+    """The SITL tick index of a stamp (time_boot_ms = round(n · T · 1000))."""
+    return round(time_boot_ms / (1000.0 * dt_s))
+
+
+class Agent:
+    """One agent's control loop; ``run()`` blocks until the scenario's duration has flown."""
+
+    def __init__(
+        self,
+        sc: Scenario,
+        agent_id: int,
+        link,
+        transport: Transport,
+        *,
+        realtime: bool = False,
+        log_dir: Path | None = None,
+        stop: threading.Event | None = None,
+    ) -> None:
+        if not 0 <= agent_id <= sc.n:
+            raise AgentError(f"--id {agent_id}: must be 0 (leader) .. {sc.n}")
+        self.sc = sc
+        self.id = agent_id
+        self.link = link
+        self.tr = transport
+        self.realtime = realtime
+        self.stop = stop or threading.Event()
+        self.log_dir = log_dir
+        self.summary = AgentSummary(agent_id)
+        self.params = sim.controller_params(sc, wire_float32=True)  # MAVLink rounds commands
+        self.nbrs = sc.graph.in_neighbours(agent_id) if agent_id > 0 else []
+        self.age_limit_ticks = max(1, round(sc.swarm.max_neighbour_age_s / sc.dt_s))
+
+    # ------------------------------------------------------------------ setup
+    def setup(self) -> None:
+        """Connect, stream at the control rate, hover at altitude, wait for the neighbours."""
+        sw = self.sc.swarm
+        t0 = time.monotonic()
+        self.link.connect(timeout_s=sw.setup_timeout_s)
+        self.link.request_streams(1.0 / self.sc.dt_s)
+        self.link.prepare(self.sc.vehicle.altitude_m, timeout_s=sw.setup_timeout_s)
+        ids = [j for j, _ in self.nbrs]
+        if ids:
+            alive = self.tr.wait_for_peers(ids, timeout_s=sw.setup_timeout_s)
+            missing = sorted(set(ids) - alive)
+            if missing:
+                raise AgentError(f"agent {self.id}: neighbours {missing} never came alive")
+        self.summary.setup_s = time.monotonic() - t0
+
+    def wait_for_start(self):
+        """The sample of the start tick (simulated time swarm.start_s)."""
+        start_ms = round(self.sc.swarm.start_s * 1000.0)
+        s = None
+        deadline = time.monotonic() + self.sc.swarm.setup_timeout_s
+        while True:
+            if self.stop.is_set():
+                return None
+            s = self.link.next_sample(None if s is None else s.time_boot_ms, 1.0)
+            if s is not None and s.time_boot_ms >= start_ms:
+                break
+            if time.monotonic() > deadline:
+                raise AgentError(f"agent {self.id}: no telemetry reached t = {start_ms} ms")
+        if not self.realtime and s.time_boot_ms != start_ms:
+            raise AgentError(
+                f"agent {self.id}: ready only at t = {s.time_boot_ms} ms, after the swarm's "
+                f"start time swarm.start_s = {self.sc.swarm.start_s} s; raise swarm.start_s"
+            )
+        return s
+
+    # ------------------------------------------------------------------ loop
+    def run(self) -> AgentSummary:
+        """Set up, fly the scenario for its duration, hold, land."""
+        self.setup()
+        s = self.wait_for_start()
+        if s is None:
+            return self.summary
+        self.link.begin_velocity_control()
+        log = None
+        if self.log_dir is not None:
+            log = CsvLog(self.log_dir / f"agent{self.id}.csv", AGENT_LOG_COLUMNS)
+        try:
+            self._loop(s, log)
+        finally:
+            if log is not None:
+                log.close()
+            try:
+                self.link.hold()
+                self.link.land()
+            except Exception as exc:  # the vehicle may be gone; the log is what matters now
+                print(f"agent {self.id}: hold/land failed: {exc}", flush=True)
+        return self.summary
+
+    def _loop(self, s, log: CsvLog | None) -> None:
+        sc, dt = self.sc, self.sc.dt_s
+        steps = sc.steps
+        n0 = tick_of(s.time_boot_ms, dt)
+        self.summary.start_tick = n0
+        u_last = np.zeros(2)  # last applied command
+        u_nom_last = np.zeros(2)
+        st = None
+        lat, ages = [], []
+        leader_u = np.array(sc.leader_command, dtype=float)
+        t_loop = time.monotonic()
+        for k in range(steps):
+            if self.stop.is_set():
+                break
+            n = tick_of(s.time_boot_ms, dt)
+            pose = np.array([[s.x_m, s.y_m, s.theta_rad]])
+            flags = Flags.LEADER if self.id == 0 else Flags.NONE
+            self.tr.publish(
+                StateMsg(self.id, n, (n - n0) * dt, s.x_m, s.y_m, s.theta_rad,
+                         float(u_last[0]), float(u_last[1]), float(u_nom_last[0]),
+                         float(u_nom_last[1]), int(flags))
+            )  # fmt: skip
+            n_missing, max_age = 0, 0.0
+            if self.id == 0:
+                u_app = u_nom = leader_u
+                out = None
+            else:
+                inp, n_missing, max_age = self._inputs(pose, n)
+                if st is None:
+                    w_c0, w_a0 = sim.initial_weights(sc, np.array([self.id]), pose[:, 2])
+                    st = controller.init_state(
+                        np.array([self.id]), sc.graph.gain[self.id - 1 : self.id], pose, w_c0,
+                        w_a0,
+                    )  # fmt: skip
+                if n_missing == len(self.nbrs):  # nobody to follow: hold, still reject wind
+                    flags |= Flags.HOLDING
+                    self.summary.hold_ticks += 1
+                    inp = replace(inp, nbr_weight=np.zeros_like(inp.nbr_weight))
+                st, out = controller.step(st, inp, self.params)
+                if flags & Flags.HOLDING:
+                    u_nom = np.zeros(2)
+                    u_app = -out.d_hat[0] if self.params.compensate else np.zeros(2)
+                else:
+                    u_nom, u_app = out.u_nominal[0], out.u_applied[0]
+            self.link.send_velocity(float(u_app[0]), float(u_app[1]), s.time_boot_ms)
+            latency = time.monotonic() - s.received_s
+            lat.append(latency)
+            ages.append(max_age)
+            if n_missing:
+                self.summary.missing_neighbour_ticks += 1
+            u_last, u_nom_last = np.asarray(u_app, float), np.asarray(u_nom, float)
+            if log is not None:
+                log.row(self._row(n, k, k * dt, pose[0], u_app, u_nom, out, n_missing, max_age,
+                                  latency, int(flags)))  # fmt: skip
+            self.summary.steps = k + 1
+            if k == steps - 1:
+                break
+            nxt = self.link.next_sample(s.time_boot_ms, sc.swarm.sample_timeout_s)
+            if nxt is None:
+                self.summary.sample_timeouts += 1
+                raise AgentError(
+                    f"agent {self.id}: no telemetry for {sc.swarm.sample_timeout_s} s after "
+                    f"t = {s.time_boot_ms} ms (vehicle or SITL gone?)"
+                )
+            gap = tick_of(nxt.time_boot_ms, dt) - n
+            if gap > 1:
+                self.summary.missed_ticks += gap - 1
+            s = nxt
+        self.summary.loop_s = time.monotonic() - t_loop
+        if lat:
+            self.summary.latency_p50_s = float(np.percentile(lat, 50))
+            self.summary.latency_p99_s = float(np.percentile(lat, 99))
+            self.summary.age_p50_s = float(np.percentile(ages, 50))
+            self.summary.age_p99_s = float(np.percentile(ages, 99))
+
+    def _inputs(self, pose: np.ndarray, n: int) -> tuple[controller.Inputs, int, float]:
+        """Controller inputs from the neighbours' newest states; stale ones get weight 0."""
+        sc, dt = self.sc, self.sc.dt_s
+        if self.realtime:
+            got = {j: r.msg for j, r in self.tr.latest().items()}
+        else:
+            got = self.tr.wait_for_tick(n, sc.swarm.neighbour_wait_s)
+        k = len(self.nbrs)
+        nbr_pose = np.zeros((1, k, 3))
+        nbr_u = np.zeros((1, k, 2))
+        w = np.zeros((1, k))
+        fol = np.zeros((1, k), dtype=bool)
+        missing, max_age = 0, 0.0
+        for slot, (j, a) in enumerate(self.nbrs):
+            fol[0, slot] = j != 0
+            m = got.get(j)
+            if m is None or n - m.tick >= self.age_limit_ticks or m.tick > n + self.age_limit_ticks:
+                missing += 1
+                if m is not None:
+                    max_age = max(max_age, (n - m.tick) * dt)
+                nbr_pose[0, slot] = pose[0]  # harmless placeholder, weight 0
+                continue
+            max_age = max(max_age, (n - m.tick) * dt)
+            nbr_pose[0, slot] = (m.x_m, m.y_m, m.theta_rad)
+            nbr_u[0, slot] = (m.v_nominal_m_s, m.w_nominal_rad_s)
+            w[0, slot] = a
+        inp = controller.Inputs(pose=pose, nbr_pose=nbr_pose, nbr_u=nbr_u, nbr_weight=w,
+                                nbr_follower=fol)  # fmt: skip
+        return inp, missing, max_age
+
+    @staticmethod
+    def _row(n, k, t_s, pose, u_app, u_nom, out, n_missing, max_age, latency, flags) -> list:
+        if out is None:
+            est = [math.nan] * 11
+        else:
+            est = [*out.x_hat[0], *out.d_hat[0], *out.e[0], out.j_hat[0], out.wc_norm[0],
+                   out.wa_norm[0]]  # fmt: skip
+        return [n, k, float(t_s), *map(float, pose), float(u_app[0]), float(u_app[1]),
+                float(u_nom[0]), float(u_nom[1]), *map(float, est), n_missing, float(max_age),
+                float(latency), flags]  # fmt: skip

@@ -1,0 +1,349 @@
+"""``swarm-ctl launch``: the SITL and one process per agent on loopback, one run directory.
+
+The launcher writes the resolved scenario (``scenario.toml``) and the SITL's configuration
+(``sitl.toml``) into the run directory, starts ``python -m sitl_sim`` and ``swarm-ctl agent``
+for agents 0..n, shows progress (simulated time, real-time factor, worst consensus error),
+and at the end merges the SITL's plant log and the agents' logs into ``trajectory.csv`` (the
+reference simulation's format), ``metrics.json`` and the figures. Every child dies with the
+launcher (SIGTERM on Ctrl-C or SIGTERM, and the kernel's parent-death signal if the launcher
+itself is killed), so no process is left behind.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from swarm_ctl import config, report
+from swarm_ctl.config import ConfigError, Scenario
+from swarm_ctl.logio import read_csv
+
+PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent() -> None:  # runs in the child between fork and exec
+    with contextlib.suppress(OSError):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
+def shifted(data: dict, offset: int) -> dict:
+    """The scenario dict with every port of [swarm] moved by ``offset`` (parallel runs)."""
+    if not offset:
+        return data
+    sw = dict(data.get("swarm", {}))
+    defaults = config.SwarmConfig()
+    for key in ("zenoh_base_port", "api_port_base", "sitl_port_base", "gcs_port"):
+        sw[key] = int(sw.get(key, getattr(defaults, key))) + offset
+    return {**data, "swarm": sw}
+
+
+def sitl_config(sc: Scenario, log_dir: Path, realtime: bool) -> dict:
+    """The [sitl] table for this scenario: vehicle i = agent i (0 the windless leader)."""
+    w = sc.wind
+    wind = {
+        "kind": w.kind, "mean": list(w.mean), "amplitude": list(w.amplitude),
+        "frequency_hz": list(w.frequency_hz), "phase_rad": list(w.phase_rad),
+        "sigma": list(w.sigma), "length_m": w.length_m, "airspeed_m_s": w.airspeed_m_s,
+        "seed": w.seed,
+    }  # fmt: skip
+    v = sc.vehicle
+    limits = {"max_speed_m_s": v.max_speed_m_s, "max_yaw_rate_rad_s": v.max_yaw_rate_rad_s,
+              "velocity_lag_s": v.velocity_lag_s}  # fmt: skip
+    vehicles = [{"pose": list(sc.leader_initial), "personality": v.personality,
+                 "wind": {"kind": "none"}, "limits": limits}]  # fmt: skip
+    vehicles += [{"pose": list(p), "personality": v.personality, "wind": wind, "limits": limits}
+                 for p in sc.follower_initial]  # fmt: skip
+    sw = sc.swarm
+    table = {
+        "schema_version": 1,
+        "dt_s": sc.dt_s,
+        "clock": "realtime" if realtime else "lockstep",
+        "lockstep_timeout_s": 2.0,
+        "lockstep_drop_after": 0,
+        "wind_epoch": "first_setpoint",
+        "log_dir": str(log_dir),
+        "tlog_timestamps": "sim",
+        "start_barrier_s": sw.start_s,
+        "ports": {"host": "127.0.0.1", "api_local_base": sw.sitl_port_base,
+                  "api_remote_host": "127.0.0.1", "api_remote_base": sw.api_port_base,
+                  "gcs": True, "gcs_local": 0, "gcs_remote_host": "127.0.0.1",
+                  "gcs_remote": sw.gcs_port},
+        "vehicle": vehicles,
+    }  # fmt: skip
+    return {"sitl": table}
+
+
+@dataclass
+class Child:
+    """One child process of the run."""
+
+    name: str
+    proc: subprocess.Popen
+    log: Path
+
+
+def _tail_row(path: Path) -> list[str] | None:
+    """The last complete line of a CSV (cheap: reads the end of the file)."""
+    try:
+        with open(path, "rb") as fh:
+            fh.seek(0, os.SEEK_END)
+            size = fh.tell()
+            fh.seek(max(0, size - 4096))
+            lines = fh.read().decode(errors="replace").split("\n")
+    except OSError:
+        return None
+    complete = [ln for ln in lines[:-1] if ln]
+    if len(complete) < 1 or complete[-1].startswith("tick"):
+        return None
+    return complete[-1].split(",")
+
+
+class Launcher:
+    """Starts, watches and stops the processes of one launched run."""
+
+    def __init__(self, sc_path: Path, sc: Scenario, out: Path, realtime: bool, quiet: bool):
+        self.sc_path, self.sc, self.out = sc_path, sc, out
+        self.realtime, self.quiet = realtime, quiet
+        self.children: list[Child] = []
+        self.t0 = time.monotonic()
+
+    def spawn(self, name: str, cmd: list[str]) -> Child:
+        log = self.out / "logs" / f"{name}.log"
+        fh = open(log, "wb")  # noqa: SIM115 - owned by the child
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env,
+                                preexec_fn=_die_with_parent)  # fmt: skip
+        fh.close()
+        child = Child(name, proc, log)
+        self.children.append(child)
+        return child
+
+    def start(self) -> None:
+        py = sys.executable
+        self.sitl = self.spawn("sitl", [py, "-m", "sitl_sim", str(self.out / "sitl.toml")])
+        self.agents = []
+        for i in range(self.sc.n + 1):
+            cmd = [py, "-m", "swarm_ctl", "agent", str(self.sc_path), "--id", str(i),
+                   "--run-dir", str(self.out)]  # fmt: skip
+            if self.realtime:
+                cmd.append("--realtime")
+            self.agents.append(self.spawn(f"agent{i}", cmd))
+
+    def stop_all(self, grace_s: float = 5.0) -> None:
+        """SIGTERM every live child, SIGKILL what is left after the grace period."""
+        for c in self.children:
+            if c.proc.poll() is None:
+                c.proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + grace_s
+        for c in self.children:
+            try:
+                c.proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                c.proc.kill()
+                c.proc.wait()
+
+    def progress(self) -> str:
+        worst, k_min = 0.0, None
+        for i in range(1, self.sc.n + 1):
+            row = _tail_row(self.out / f"agent{i}.csv")
+            if row is None:
+                return f"setting up ({time.monotonic() - self.t0:.0f} s)"
+            k = int(row[1])
+            k_min = k if k_min is None else min(k_min, k)
+            try:
+                e = math.hypot(float(row[15]), float(row[16]))
+            except (ValueError, IndexError):
+                e = math.nan
+            worst = max(worst, e) if math.isfinite(e) else math.inf
+        t_sim = (k_min or 0) * self.sc.dt_s
+        wall = time.monotonic() - self.t_run if hasattr(self, "t_run") else 0.0
+        rtf = t_sim / wall if wall > 0 else 0.0
+        return f"t = {t_sim:6.2f} / {self.sc.duration_s:g} s  RTF {rtf:5.2f}x  worst |e_xy| {worst:.3f} m"
+
+    def watch(self) -> list[str]:
+        """Wait for the agents; returns the names of children that failed."""
+        failed: list[str] = []
+        last = 0.0
+        while True:
+            states = [(c, c.proc.poll()) for c in self.agents]
+            bad = [c.name for c, rc in states if rc not in (None, 0)]
+            if self.sitl.proc.poll() is not None:
+                bad.append("sitl")
+            if bad:
+                failed = bad
+                break
+            if all(rc == 0 for _, rc in states):
+                break
+            now = time.monotonic()
+            if not hasattr(self, "t_run") and (self.out / "agent1.csv").exists():
+                self.t_run = now
+            if not self.quiet and now - last > 0.5:
+                sys.stderr.write("\r" + self.progress().ljust(78))
+                sys.stderr.flush()
+                last = now
+            time.sleep(0.05)  # a watch loop over child processes, not a synchronisation
+        if not self.quiet:
+            sys.stderr.write("\n")
+        return failed
+
+
+def merge(sc: Scenario, out: Path):
+    """Plant log + agent logs -> a SimResult (one trial) in the reference's layout."""
+    from swarm_ctl.sim import SimResult
+
+    pcols, plant = read_csv(out / "sitl" / "plant.csv")
+    pc = {c: i for i, c in enumerate(pcols)}
+    logs = []
+    for i in range(sc.n + 1):
+        cols, a = read_csv(out / f"agent{i}.csv")
+        logs.append(({c: j for j, c in enumerate(cols)}, a))
+    n0 = int(logs[0][1][0, logs[0][0]["tick"]])
+    steps = min(len(a) for _, a in logs)
+    na, n = sc.n + 1, sc.n
+    ticks = plant[:, pc["tick"]].astype(int)
+    veh = plant[:, pc["vehicle"]].astype(int)
+    pose = np.full((steps, 1, na, 3), np.nan)
+    u = np.full((steps, 1, na, 2), np.nan)
+    d = np.full((steps, 1, na, 2), np.nan)
+    sel = (ticks >= n0) & (ticks < n0 + steps)
+    k = ticks[sel] - n0
+    vv = veh[sel]
+    rows = plant[sel]
+    pose[k, 0, vv] = rows[:, [pc["x_m"], pc["y_m"], pc["theta_rad"]]]
+    u[k, 0, vv] = rows[:, [pc["v_cmd_m_s"], pc["w_cmd_rad_s"]]]
+    d[k, 0, vv] = rows[:, [pc["d1_m_s"], pc["d2_rad_s"]]]
+
+    def fol(names):
+        arr = np.stack([a[:steps, [c[x] for x in names]] for c, a in logs[1:]], axis=1)
+        return arr[:, None]  # (S, 1, n, len(names))
+
+    res = SimResult(
+        scenario=sc,
+        t_s=np.arange(steps) * sc.dt_s,
+        pose=pose,
+        u=u,
+        d=d,
+        x_hat=fol(["x_hat", "y_hat", "theta_hat"]),
+        d_hat=fol(["d1_hat", "d2_hat"]),
+        e=fol(["e_x", "e_y", "e_theta"]),
+        u_nom=fol(["v_nom", "w_nom"]),
+        j_hat=fol(["J_hat"])[..., 0],
+        wc_norm=fol(["wc_norm"])[..., 0],
+        wa_norm=fol(["wa_norm"])[..., 0],
+        diverged_step=np.array([-1]),
+        loop_s=math.nan,
+        final_w_c=np.zeros((1, n, 6)),
+        final_w_a=np.zeros((1, n, 3, 2)),
+    )
+    bad = ~np.isfinite(pose).all(axis=(1, 2, 3))
+    if bad.any():
+        res.diverged_step = np.array([int(np.argmax(bad))])
+    return res
+
+
+def launch(
+    cfg: str | Path | None = None,
+    out: Path = Path("runs/launch"),
+    *,
+    realtime: bool = False,
+    duration_s: float | None = None,
+    port_offset: int = 0,
+    personality: str | None = None,
+    overrides: dict | None = None,
+    figures: bool = True,
+    quiet: bool = False,
+) -> dict:
+    """Run the swarm; returns the run's metrics (with ``failed`` listing failed processes)."""
+    src = config.resolve(cfg)
+    with open(src, "rb") as fh:
+        data = tomllib.load(fh)
+    over = dict(overrides or {})
+    if duration_s is not None:
+        over = config.merge(over, {"timing": {"duration_s": duration_s}})
+    if personality is not None:
+        over = config.merge(over, {"vehicle": {"personality": personality}})
+    data = shifted(config.merge(data, over), port_offset)
+    sc = config.parse(data, str(src))  # validate before anything starts
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "logs").mkdir(exist_ok=True)
+    for stale in [*out.glob("agent*.csv"), *out.glob("agent*.json")]:
+        stale.unlink()
+    sc_path = out / "scenario.toml"
+    sc_path.write_text(f"# resolved from {src}\n" + config.dump_toml(data))
+    (out / "sitl.toml").write_text(config.dump_toml(sitl_config(sc, out / "sitl", realtime)))
+
+    runner = Launcher(sc_path, sc, out, realtime, quiet)
+    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def on_signal(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_signal)
+    t0 = time.monotonic()
+    failed: list[str] = []
+    try:
+        runner.start()
+        if not quiet:
+            print(f"launched SITL + {sc.n + 1} agents ({'real time' if realtime else 'lock-step'}"
+                  f", {sc.vehicle.personality}); logs in {out}/logs", file=sys.stderr)  # fmt: skip
+        failed = runner.watch()
+    except KeyboardInterrupt:
+        failed = ["interrupted"]
+    finally:
+        runner.stop_all()
+        for s, h in old.items():
+            signal.signal(s, h)
+    wall = time.monotonic() - t0
+    status = {c.name: c.proc.returncode for c in runner.children}
+    result: dict = {"failed": failed, "exit_codes": status, "wall_s": wall}
+    agents = {}
+    for i in range(sc.n + 1):
+        p = out / f"agent{i}.json"
+        if p.exists():
+            agents[str(i)] = json.loads(p.read_text())
+    result["agents"] = agents
+    if not failed:
+        res = merge(sc, out)
+        report.write_trajectory_csv(report.trajectory_table(res), out / "trajectory.csv")
+        m = report.run_metrics(res)
+        m.update(result)
+        m["realtime"] = realtime
+        m["sim_s"] = res.t_s.size * sc.dt_s
+        m["loop_wall_s"] = max((a.get("loop_s") or 0) for a in agents.values()) if agents else None
+        if m["loop_wall_s"]:
+            m["real_time_factor"] = m["sim_s"] / m["loop_wall_s"]
+        report.write_json(m, out / "metrics.json")
+        if figures:
+            report.run_figures(res, out)
+        return m
+    report.write_json(result, out / "metrics.json")
+    return result
+
+
+def describe_failure(result: dict, out: Path) -> str:
+    """One line per failed process with the last line of its log."""
+    lines = []
+    for name in result["failed"]:
+        log = out / "logs" / f"{name}.log"
+        tail = ""
+        if log.exists():
+            txt = [ln for ln in log.read_text(errors="replace").splitlines() if ln.strip()]
+            tail = txt[-1] if txt else ""
+        code = result["exit_codes"].get(name)
+        lines.append(f"  {name} (exit {code}): {tail}")
+    return "\n".join(lines)
+
+
+__all__ = ["ConfigError", "describe_failure", "launch", "merge", "sitl_config"]
