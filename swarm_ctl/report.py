@@ -236,9 +236,16 @@ def fig_state_errors(t, pose, path: Path, title: str) -> None:
 def fig_trajectories(runs: dict[str, np.ndarray], path: Path, title: str) -> None:
     """Figure 8: 2-D trajectories, one panel per run. Each value: pose (S, n+1, 3)."""
     plt = _plt()
-    fig, axes = plt.subplots(1, len(runs), figsize=(6 * len(runs), 5.5), squeeze=False)
-    for ax, (label, pose) in zip(axes[0], runs.items(), strict=True):
-        ok = np.isfinite(pose).all(axis=(1, 2))
+    cols = 2 if len(runs) > 2 else len(runs)
+    rows = (len(runs) + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(6.5 * cols, 5.5 * rows), squeeze=False)
+    for ax in axes.flat[len(runs) :]:
+        ax.set_visible(False)
+    for ax, (label, pose) in zip(axes.flat, runs.items(), strict=False):
+        # draw up to the first step that is non-finite or runs away (> 1 km): a diverged run
+        good = np.isfinite(pose).all(axis=(1, 2)) & (np.abs(pose[..., :2]) < 1e3).all(axis=(1, 2))
+        stop = good.size if good.all() else int(np.argmin(good))
+        ok = np.arange(good.size) < stop
         p = pose[ok]
         ax.plot(p[:, 0, 0], p[:, 0, 1], "k-", lw=2.5, label="leader")
         for i in range(1, p.shape[1]):
@@ -248,7 +255,7 @@ def fig_trajectories(runs: dict[str, np.ndarray], path: Path, title: str) -> Non
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_xlabel("x (m, east)")
         ax.set_ylabel("y (m, north)")
-        note = "" if ok.all() else f" (non-finite after {ok.sum()} steps)"
+        note = "" if ok.all() else f" (diverged after {ok.sum()} steps)"
         ax.set_title(label + note, fontsize=10)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
