@@ -49,7 +49,6 @@ from swarm_ctl.frames import (
     body_velocity_to_paper,
     ned_velocity_to_body,
     paper_to_ned,
-    wrap_pi,
     yaw_rate_to_w,
 )
 
@@ -88,6 +87,7 @@ class Streams:
         self.default = {n: round(1e6 / r) for n, r in hz.items()}
         self.interval = dict(self.default)
         self.next_due = dict.fromkeys(self.interval, 0)
+        self.next_any = 0  # earliest next_due of any enabled stream
 
     def set(self, name: str, interval_us: int, now_us: int) -> None:
         """MAVLink semantics: -1 disable, 0 default rate, > 0 interval in µs."""
@@ -99,17 +99,27 @@ class Streams:
             iv = interval_us
         self.interval[name] = iv
         self.next_due[name] = now_us
+        self.next_any = min(self.next_any, now_us)
 
     def get(self, name: str) -> int:
         return self.interval.get(name, 0)
 
     def due(self, now_us: int) -> list[str]:
+        if now_us < self.next_any:
+            return []
         out = []
+        nxt_any = None
+        next_due = self.next_due
         for name, iv in self.interval.items():
-            if iv > 0 and now_us >= self.next_due[name]:
+            if iv <= 0:
+                continue
+            if now_us >= next_due[name]:
                 out.append(name)
-                nxt = self.next_due[name] + iv
-                self.next_due[name] = nxt if nxt > now_us else now_us + iv
+                nxt = next_due[name] + iv
+                next_due[name] = nxt if nxt > now_us else now_us + iv
+            if nxt_any is None or next_due[name] < nxt_any:
+                nxt_any = next_due[name]
+        self.next_any = nxt_any if nxt_any is not None else 1 << 62
         return out
 
 
@@ -139,6 +149,7 @@ class SimVehicle:
         self.param_names = list(self.params)
         self.wind = vehicle_wind(vcfg.wind, index, cfg.dt_s)
         self.counters: Counter = Counter()
+        self._rx_dropped: Counter = Counter()
         self.tlog = None  # set by the simulator: object with write(raw: bytes)
         # autopilot state
         self.mode = self.p.boot_mode
@@ -161,6 +172,9 @@ class SimVehicle:
         self.epoch_tick: int | None = None
         self.last_k = -1
         self.launch_xy = (float(vcfg.pose[0]), float(vcfg.pose[1]))
+        self._ned_tick = -1
+        self._ned_cached = (0.0, 0.0, 0.0)
+        self._ned_vel_cached = (0.0, 0.0, 0.0)
 
     # ------------------------------------------------------------------ state queries
     @property
@@ -186,9 +200,11 @@ class SimVehicle:
     # ------------------------------------------------------------------ input
     def handle(self, data: bytes, link: str = "api") -> list[bytes]:
         """One datagram in, reply frames (same link) out. Never raises on bad input."""
-        res = self.channels[link].parse(data)
-        for reason, n in res.dropped.items():
-            self.counters[f"rx_{reason}"] += n
+        res = self.channels[link].parse(data, self._rx_dropped)
+        if res.dropped:
+            for reason, n in res.dropped.items():
+                self.counters[f"rx_{reason}"] += n
+            res.dropped.clear()
         out: list[bytes] = []
         for m in res.messages:
             out.extend(self.handle_message(m, link))
@@ -598,13 +614,21 @@ class SimVehicle:
         return round(lat * 1e7), round(lon * 1e7)
 
     def _ned(self):
-        x, y, th = self.sim.state.pose[self.index]
-        return paper_to_ned(float(x), float(y), float(th))
+        """(north, east, yaw) of the current tick (cached: the state changes only per tick)."""
+        tick = self.sim.tick
+        if self._ned_tick != tick:
+            x, y, th = self.sim.state.pose[self.index].tolist()
+            self._ned_cached = paper_to_ned(x, y, th)
+            inc = self.sim.last_increment[self.index].tolist()
+            dt = self.cfg.dt_s
+            self._ned_vel_cached = (inc[1] / dt, inc[0] / dt, -inc[2] / dt)
+            self._ned_tick = tick
+        return self._ned_cached
 
     def _ned_velocity(self) -> tuple[float, float, float]:
-        inc = self.sim.last_increment[self.index]
-        dt = self.cfg.dt_s
-        return float(inc[1]) / dt, float(inc[0]) / dt, -float(inc[2]) / dt
+        """(v_north, v_east, yaw rate) over the last step: the true increment / T."""
+        self._ned()
+        return self._ned_vel_cached
 
     def _msg_heartbeat(self):
         base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -642,7 +666,7 @@ class SimVehicle:
         north, east, yaw = self._ned()
         vn, ve, _ = self._ned_velocity()
         lat, lon = self._local_to_global(north, east)
-        hdg = round(math.degrees(float(wrap_pi(yaw))) % 360.0 * 100.0) % 36000
+        hdg = round(math.degrees(yaw) % 360.0 * 100.0) % 36000
         return M.MAVLink_global_position_int_message(
             self.sim.stamp_ms,
             lat,

@@ -158,8 +158,11 @@ class SitlCore:
                         v.dropped = True
                         v.counters["lockstep_dropped"] += 1
         plans = [v.plan(n) for v in self.vehicles]
-        u = np.array([(p[1], p[2]) for p in plans], dtype=float)
-        d = np.array([(p[3], p[4]) for p in plans], dtype=float)
+        u = np.empty((len(plans), 2))
+        d = np.empty((len(plans), 2))
+        for i, p in enumerate(plans):
+            u[i] = p[1:3]
+            d[i] = p[3:5]
         old = self.state
         if self._limit_groups is None:
             new = step(old, u, d, self.dt_s, self._limits)

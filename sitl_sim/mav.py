@@ -68,15 +68,23 @@ class Channel:
         self.mav.seq = (self.mav.seq + 1) % 256
         return buf
 
-    def parse(self, data: bytes) -> ParseResult:
-        """Parse one datagram. Partial frames left at the end are dropped as truncated."""
-        dropped: Counter = Counter()
+    def parse(self, data: bytes, dropped: Counter | None = None) -> ParseResult:
+        """Parse one datagram. Partial frames left at the end are dropped as truncated.
+
+        Drop reasons are added to ``dropped`` (a fresh Counter if None)."""
+        if dropped is None:
+            dropped = Counter()
         out = []
         mav = self.mav
+        msgs = []
         try:
-            msgs = mav.parse_buffer(data) or []
+            m = mav.parse_char(data)
+            while m is not None:
+                msgs.append(m)
+                if mav.buf_len() == 0:
+                    break
+                m = mav.parse_char(b"")
         except Exception:  # robust_parsing should prevent this; never let input crash us
-            msgs = []
             dropped["malformed"] += 1
         for m in msgs:
             t = m.get_type()
