@@ -1,0 +1,116 @@
+"""The vehicle-link contract, over real UDP against the in-process SITL, for both autopilots.
+
+connect → detect → request_streams(200) → prepare (hover at altitude, no planar motion) →
+begin_velocity_control → ~200 lock-step ticks (next_sample / send_velocity with the sample's
+stamp) checked against a float64 recomputation of the unicycle from the samples themselves
+(within float32 rounding) → hold (no motion) → land (disarmed on the ground). With wind on,
+the disturbance shows up in exactly the model's input channels, and the calm model misses.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from link_testlib import T, angle_diff, predict, sitl_and_link
+
+from sitl_sim.wind import WindSpec
+from swarm_ctl.frames import wire_pose
+from swarm_ctl.vehicle_link import MavlinkVehicleLink
+
+pytestmark = pytest.mark.timeout(30)
+
+POSE0 = (2.0, -1.0, 0.4)  # paper frame: x east, y north, θ ccw from east
+ALT_M = 1.0
+TICKS = 200
+POS_TOL_M = 2e-6  # float32 rounding of |x| < 8 m is <= 4.8e-7 per sample
+ANG_TOL_RAD = 1e-6
+LAND_SPEED = {"ardupilot": ("LAND_SPEED", 300.0), "px4": ("MPC_LAND_SPEED", 3.0)}
+
+
+def _command(k: int) -> tuple[float, float]:
+    """A command that changes every tick: a wrong stamp-to-tick pairing would show."""
+    return 1.0 + 0.5 * math.sin(0.05 * k), 0.3 * math.cos(0.03 * k) - 0.1
+
+
+def _fly(link: MavlinkVehicleLink, personality: str):
+    info = link.connect(timeout_s=5.0)
+    assert (info.autopilot, info.sysid, info.compid) == (personality, 1, 1)
+    assert not info.armed
+    link.request_streams(200.0)
+    link.set_param(*LAND_SPEED[personality])  # a quick landing keeps the suite short
+    link.prepare(ALT_M, timeout_s=10.0)
+    hover = link.next_sample(None, timeout_s=2.0)
+    assert hover is not None and abs(hover.alt_m - ALT_M) <= 0.3
+    assert link.autopilot.armed
+    assert link.autopilot.mode == ("GUIDED" if personality == "ardupilot" else "AUTO.LOITER")
+    # did not move in the plane: the exact float32 image of the initial pose
+    assert (hover.x_m, hover.y_m, hover.theta_rad) == tuple(wire_pose(np.array([POSE0]))[0])
+    link.begin_velocity_control()
+    records = []
+    s = link.next_sample(None, timeout_s=2.0)
+    for k in range(TICKS):
+        v, w = _command(k)
+        link.send_velocity(v, w, s.time_boot_ms)
+        records.append((s, v, w))
+        s = link.next_sample(s.time_boot_ms, timeout_s=2.0)
+        assert s is not None, f"no sample after tick {k}"
+    records.append((s, None, None))
+    link.hold()
+    held = [link.next_sample(None, 2.0)]
+    held.append(link.next_sample(held[0].time_boot_ms + 50, 2.0))  # 50 ms later, wall clock
+    link.land(timeout_s=10.0)
+    ground = link.next_sample(None, 2.0)
+    return records, held, ground
+
+
+def _residuals(records, d1=0.0, d2=0.0):
+    """(pairs checked, max position error, max heading error) from the first tick that moved."""
+    pairs = list(zip(records, records[1:], strict=False))
+    start = next(i for i, (a, b) in enumerate(pairs) if (a[0].x_m, a[0].y_m) != (b[0].x_m, b[0].y_m))
+    worst_p = worst_a = 0.0
+    n = 0
+    for (a, v, w), (b, _, _) in pairs[start:]:
+        assert b.time_boot_ms - a.time_boot_ms == round(T * 1000)  # one tick, no skipped tick
+        x, y, th = predict(a.x_m, a.y_m, a.theta_rad, v, w, d1, d2)
+        worst_p = max(worst_p, abs(x - b.x_m), abs(y - b.y_m))
+        worst_a = max(worst_a, abs(angle_diff(th, b.theta_rad)))
+        n += 1
+    return n, worst_p, worst_a
+
+
+@pytest.mark.parametrize("personality", ["ardupilot", "px4"])
+def test_contract_flight_follows_the_unicycle(personality):
+    with sitl_and_link(personality, poses=[POSE0]) as (sitl, link):
+        records, held, ground = _fly(link, personality)
+        stats = sitl.core.stats()
+    n, err_p, err_a = _residuals(records)
+    assert n >= TICKS - 2
+    assert err_p <= POS_TOL_M and err_a <= ANG_TOL_RAD, (err_p, err_a)
+    # the vehicle moved, as commanded (about 1 m in 1 s)
+    first, last = records[0][0], records[-1][0]
+    assert math.hypot(last.x_m - first.x_m, last.y_m - first.y_m) > 0.8
+    # hold: hovering in place
+    assert (held[0].x_m, held[0].y_m) == (held[1].x_m, held[1].y_m) == (last.x_m, last.y_m)
+    assert held[1].time_boot_ms > held[0].time_boot_ms
+    # land: disarmed on the ground
+    assert not link.autopilot.armed and ground.alt_m == 0.0
+    assert stats["fleet"].get("lockstep_timeouts", 0) == 0
+    veh = stats["vehicles"][0]
+    assert veh.get("sp_stale_stamp", 0) <= 1  # at most the first, before the vehicle is gated
+    assert link.stats["bad_data"] == 0 and link.stats["wrong_system"] == 0
+    assert link.stats["ack_MAV_RESULT_ACCEPTED"] == link.stats["commands"]
+
+
+@pytest.mark.parametrize("personality", ["ardupilot", "px4"])
+def test_contract_wind_is_visible_with_negative_control(personality):
+    d1, d2 = 0.2, -0.1  # m/s along the heading, rad/s on the yaw rate
+    wind = WindSpec(kind="constant", mean=(d1, d2))
+    with sitl_and_link(personality, poses=[POSE0], wind=wind) as (_, link):
+        records, _, _ = _fly(link, personality)
+    n, err_p, err_a = _residuals(records, d1, d2)
+    assert n >= TICKS - 2
+    assert err_p <= POS_TOL_M and err_a <= ANG_TOL_RAD  # the wind reached the plant ...
+    _, calm_p, calm_a = _residuals(records)
+    assert calm_p > 100 * POS_TOL_M and calm_a > 100 * ANG_TOL_RAD  # ... the calm model misses
