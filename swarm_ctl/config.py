@@ -31,6 +31,7 @@ PERSONALITIES = ("ardupilot", "px4")
 # Option defaults per preset (PAPER.md §2 observer scheme, §4 actor–critic corrections).
 PRESET_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
     "corrected": {
+        "controller": {"guard": True},
         "observer": {"scheme": "semi_implicit"},
         "learning": {
             "normalized_gradient": True,
@@ -42,6 +43,7 @@ PRESET_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
         },
     },
     "literal": {
+        "controller": {"guard": False},
         "observer": {"scheme": "explicit"},
         "learning": {
             "normalized_gradient": False,
@@ -159,6 +161,7 @@ class Scenario:
     wind: WindConfig
     observer: ObserverParams
     compensate: bool
+    guard: bool
     learning: LearningConfig
     vehicle: VehicleConfig
     wire_float32: bool
@@ -317,8 +320,9 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
     applied = ctl.get("applied", str, "actor", choices=("actor", "critic"))
     compensate = ctl.get("compensate", bool, True)
     learn = ctl.get("learn", bool, True)
-    ctl.done()
     pdef = PRESET_DEFAULTS[preset]
+    guard = ctl.get("guard", bool, pdef["controller"]["guard"])
+    ctl.done()
 
     tim = top.table("timing")
     dt_s = tim.get("dt_s", float, lo=0.0, lo_open=True, hi=1.0)
@@ -494,6 +498,7 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
         wind=wind,
         observer=obs,
         compensate=compensate,
+        guard=guard,
         learning=learning,
         vehicle=veh,
         wire_float32=wire,

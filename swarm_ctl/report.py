@@ -85,6 +85,7 @@ def run_metrics(res, trial: int = 0) -> dict:
         "diverged_at_s": None if div < 0 else div * sc.dt_s,
         "observer_metrics": obs,
         "consensus_metrics": cons,
+        "guard_resets": None if res.guard_count is None else res.guard_count[trial].tolist(),
         "loop_s": res.loop_s,
     }
 

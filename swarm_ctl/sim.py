@@ -49,6 +49,8 @@ class SimResult:
     loop_s: float
     final_w_c: np.ndarray
     final_w_a: np.ndarray
+    guard_count: np.ndarray | None = None  # (M, n) numerical-guard resets per follower
+    first_guard_step: np.ndarray | None = None  # (M, n) first step the guard fired, −1 never
 
 
 class Progress:
@@ -98,6 +100,8 @@ def controller_params(
         probe_amplitude=lc.probe_amplitude,
         probe_decay_s=lc.probe_decay_s,
         command_float32=sc.wire_float32 if wire_float32 is None else wire_float32,
+        guard=sc.guard,
+        u_max=(sc.vehicle.max_speed_m_s, sc.vehicle.max_yaw_rate_rad_s),
     )
 
 
@@ -208,6 +212,7 @@ def simulate(
         "wc_norm": np.empty((s_rec, m * n)),
         "wa_norm": np.empty((s_rec, m * n)),
     }
+    first_guard = np.full(m * n, -1)
     bar = Progress(steps, sc.name, enabled=progress)
     t0 = time.perf_counter()
     with np.errstate(all="ignore"):
@@ -222,6 +227,8 @@ def simulate(
                 nbr_follower=nbr_f,
             )
             st, out = controller.step(st, inp, params)
+            if out.guard.any():
+                first_guard[(first_guard < 0) & out.guard] = k
             u_all[fol] = out.u_applied
             u_all[lead] = u0_app
             d_all[fol] = wind.at(k)
@@ -269,4 +276,6 @@ def simulate(
         loop_s=loop_s,
         final_w_c=st.learner.w_c.reshape(m, n, 6),
         final_w_a=st.learner.w_a.reshape(m, n, 3, 2),
+        guard_count=st.guard_count.reshape(m, n),
+        first_guard_step=first_guard.reshape(m, n),
     )

@@ -10,7 +10,11 @@ Command (34): u(k) = u_nom(k) − d̂(k), with u_nom = u_ff + u_learned + probe,
 - u_ff is the weighted mean of the in-neighbours' (and the leader's) last nominal commands when
   ``feedforward`` is on (PAPER.md §4.2), else 0;
 - probe is a decaying sum of sines (PAPER.md §4.3), a deterministic function of the agent id.
-The stage cost C_i (30) used for learning charges the inputs relative to u_ff (with
+Numerical guard (``guard``): a weight whose norm exceeds ``guard_weight_max``, a learned command
+above ``guard_command_max`` or anything non-finite resets that agent's learner to its initial
+weights at the step it appears (a non-finite observer state re-initialises the observer); the
+event is flagged in the output and counted in the state. The applied command is saturated to
+``u_max`` (the vehicle's limits). The stage cost C_i (30) used for learning charges the inputs relative to u_ff (with
 feed-forward off this is exactly (30)); the cost reported by the metrics is (30) as printed.
 """
 
@@ -44,6 +48,10 @@ class ControllerParams:
     probe_amplitude: tuple[float, float] = (0.0, 0.0)
     probe_decay_s: float = 5.0
     command_float32: bool = False
+    guard: bool = True
+    guard_weight_max: float = 1e6
+    guard_command_max: float = 1e3
+    u_max: tuple[float, float] = (math.inf, math.inf)
 
 
 @dataclass(frozen=True)
@@ -64,6 +72,7 @@ class ControllerState:
     cost_prev: np.ndarray  # (N,) C_i(k−1) except the neighbours' term
     uff_prev: np.ndarray  # (N, 2) feed-forward used at k−1
     has_prev: bool
+    guard_count: np.ndarray  # (N,) int: times the numerical guard reset this agent
 
 
 @dataclass(frozen=True)
@@ -97,6 +106,7 @@ class Output:
     j_hat: np.ndarray
     wc_norm: np.ndarray
     wa_norm: np.ndarray
+    guard: np.ndarray  # (N,) bool: the numerical guard fired this tick
 
 
 def init_state(
@@ -123,6 +133,7 @@ def init_state(
         cost_prev=np.zeros(n),
         uff_prev=np.zeros((n, 2)),
         has_prev=False,
+        guard_count=np.zeros(n, dtype=np.int64),
     )
 
 
@@ -152,6 +163,15 @@ def probe_signal(
     wt = _PROBE_W * t_s
     s = phase_cs[0] @ np.sin(wt) + phase_cs[1] @ np.cos(wt)
     return (0.5 * math.exp(-t_s / decay_s)) * np.asarray(amplitude) * s
+
+
+def _learned_command(
+    learner: LearnerState, z: np.ndarray, theta: np.ndarray, gain: np.ndarray, p: ControllerParams
+) -> np.ndarray:
+    """û = W_aᵀ z ("actor"), or u* of (33) with the critic's gradient at e(k) ("critic")."""
+    if p.applied == "actor":
+        return learning.actor(learner.w_a, z)
+    return learning.optimal_command(learner.w_c, z, theta, theta, gain, p.learner, p.dt_s)
 
 
 def step(st: ControllerState, inp: Inputs, p: ControllerParams) -> tuple[ControllerState, Output]:
@@ -184,10 +204,28 @@ def step(st: ControllerState, inp: Inputs, p: ControllerParams) -> tuple[Control
             learner, st.z_prev, z, st.theta_prev, theta, cost_prev, st.gain, lp, dt, st.f_prev, f
         )
 
-    if p.applied == "actor":
-        u_learned = learning.actor(learner.w_a, z)
-    else:
-        u_learned = learning.optimal_command(learner.w_c, z, theta, theta, st.gain, lp, dt)
+    u_learned = _learned_command(learner, z, theta, st.gain, p)
+    wc_norm = np.sqrt((learner.w_c * learner.w_c).sum(axis=1))
+    wa_norm = np.sqrt((learner.w_a * learner.w_a).sum(axis=(1, 2)))
+    guard = np.zeros(pose.shape[0], dtype=bool)
+    guard_count = st.guard_count
+    if p.guard:
+        # a non-finite or exploding weight or command: reset that agent's learner to its
+        # initial weights (and its observer if its estimate is non-finite), count it
+        ok = (wc_norm <= p.guard_weight_max) & (wa_norm <= p.guard_weight_max)
+        ok &= (np.abs(u_learned) <= p.guard_command_max).all(axis=1)  # False for NaN too
+        if not ok.all():
+            guard = ~ok
+            bad = guard[:, None]
+            learner = LearnerState(
+                w_c=np.where(bad, st.w_c0, learner.w_c),
+                w_a=np.where(bad[:, :, None], st.w_a0, learner.w_a),
+                m_c=np.where(bad, 0.0, learner.m_c),
+                m_a=np.where(bad[:, :, None], 0.0, learner.m_a),
+            )
+            u_learned = _learned_command(learner, z, theta, st.gain, p)
+            wc_norm = np.sqrt((learner.w_c * learner.w_c).sum(axis=1))
+            wa_norm = np.sqrt((learner.w_a * learner.w_a).sum(axis=(1, 2)))
     if p.probe_amplitude[0] != 0.0 or p.probe_amplitude[1] != 0.0:
         du = u_learned + probe_signal(st.k * dt, st.probe_cs, p.probe_amplitude, p.probe_decay_s)
     else:
@@ -195,8 +233,24 @@ def step(st: ControllerState, inp: Inputs, p: ControllerParams) -> tuple[Control
     u_nom = uff + du
 
     obs, xi = observer.correct(st.obs, pose, p.observer, dt)
+    if p.guard and not (np.isfinite(obs.d_hat).all() and np.isfinite(obs.x_hat).all()):
+        bad = ~np.isfinite(obs.d_hat).all(axis=1) | ~np.isfinite(obs.x_hat).all(axis=1)
+        fresh = observer.init_observer(pose)
+        obs = observer.ObserverState(
+            x_hat=np.where(bad[:, None], fresh.x_hat, obs.x_hat),
+            d_hat=np.where(bad[:, None], 0.0, obs.d_hat),
+            theta_prev=np.where(bad, fresh.theta_prev, obs.theta_prev),
+            xi_prev=np.where(bad[:, None], 0.0, obs.xi_prev),
+        )
+        xi = np.where(bad[:, None], 0.0, xi)
+        guard = guard | bad
+        u_nom = np.where(np.isfinite(u_nom), u_nom, 0.0)
+    if p.guard:
+        guard_count = guard_count + guard
     x_hat = obs.x_hat
     u_app = u_nom - obs.d_hat if p.compensate else u_nom.copy()
+    if p.u_max[0] != math.inf or p.u_max[1] != math.inf:
+        u_app = np.clip(u_app, -np.asarray(p.u_max), np.asarray(p.u_max))
     if p.command_float32:
         u_app = u_app.astype(np.float32).astype(np.float64)
     obs = observer.predict(obs, pose, u_app, xi, p.observer, dt)
@@ -217,6 +271,7 @@ def step(st: ControllerState, inp: Inputs, p: ControllerParams) -> tuple[Control
         cost_prev=own_cost,
         uff_prev=uff,
         has_prev=True,
+        guard_count=guard_count,
     )
     out = Output(
         u_applied=u_app,
@@ -225,8 +280,9 @@ def step(st: ControllerState, inp: Inputs, p: ControllerParams) -> tuple[Control
         d_hat=obs.d_hat,
         x_hat=x_hat,
         j_hat=(learner.w_c * f).sum(axis=1),
-        wc_norm=np.sqrt((learner.w_c * learner.w_c).sum(axis=1)),
-        wa_norm=np.sqrt((learner.w_a * learner.w_a).sum(axis=(1, 2))),
+        wc_norm=wc_norm,
+        wa_norm=wa_norm,
+        guard=guard,
     )
     return new, out
 
