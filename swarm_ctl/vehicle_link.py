@@ -203,6 +203,8 @@ class MavlinkVehicleLink:
             self._tx.signing.sign_outgoing = True
             self._tx.signing.link_id = signing_link_id & 0xFF
         self._fd = self._fileno()
+        # UDP: a frame never spans datagrams, so a truncated tail is dropped, not carried over
+        self._datagrams = isinstance(self._conn, mavutil.mavudp)
         self._tx_lock = threading.Lock()
         self._closed = False
         # state fed by the receive path
@@ -630,6 +632,11 @@ class MavlinkVehicleLink:
             if not data:
                 return
             msgs = self._rx.parse_buffer(data)
+            if self._datagrams and self._rx.buf_len() > 0:
+                self.stats["truncated"] += 1
+                self._rx.buf = bytearray()
+                self._rx.buf_index = 0
+                self._rx.expected_length = M.HEADER_LEN_V1 + 2
             if msgs:
                 now = time.monotonic()
                 for m in msgs:

@@ -130,9 +130,7 @@ class FakeAutopilot:
         return None
 
     def commands(self, command: int) -> list:
-        return [
-            m for m in self.received if m.get_type() == "COMMAND_LONG" and m.command == command
-        ]
+        return [m for m in self.received if m.get_type() == "COMMAND_LONG" and m.command == command]
 
     def _run(self) -> None:
         next_hb = 0.0

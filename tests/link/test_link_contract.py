@@ -9,6 +9,7 @@ the disturbance shows up in exactly the model's input channels, and the calm mod
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -24,8 +25,8 @@ pytestmark = pytest.mark.timeout(30)
 POSE0 = (2.0, -1.0, 0.4)  # paper frame: x east, y north, θ ccw from east
 ALT_M = 1.0
 TICKS = 200
-POS_TOL_M = 2e-6  # float32 rounding of |x| < 8 m is <= 4.8e-7 per sample
-ANG_TOL_RAD = 1e-6
+POS_TOL_M = 1e-6  # 2 × half a float32 ulp for |x| < 4 m is 4.8e-7; a 0.1 % speed error gives 7e-6
+ANG_TOL_RAD = 5e-7  # 2 × half a float32 ulp of yaw near π is 2.4e-7
 LAND_SPEED = {"ardupilot": ("LAND_SPEED", 300.0), "px4": ("MPC_LAND_SPEED", 3.0)}
 
 
@@ -67,8 +68,10 @@ def _fly(link: MavlinkVehicleLink, personality: str):
 
 def _residuals(records, d1=0.0, d2=0.0):
     """(pairs checked, max position error, max heading error) from the first tick that moved."""
-    pairs = list(zip(records, records[1:], strict=False))
-    start = next(i for i, (a, b) in enumerate(pairs) if (a[0].x_m, a[0].y_m) != (b[0].x_m, b[0].y_m))
+    pairs = list(itertools.pairwise(records))
+    start = next(
+        i for i, (a, b) in enumerate(pairs) if (a[0].x_m, a[0].y_m) != (b[0].x_m, b[0].y_m)
+    )
     worst_p = worst_a = 0.0
     n = 0
     for (a, v, w), (b, _, _) in pairs[start:]:
