@@ -469,10 +469,13 @@ class SimVehicle:
             self.cmd_climb = climb
 
     def _offboard_stream_ok(self) -> bool:
-        """PX4: setpoints streaming at > 2 Hz (3 within the last second, newest < 0.5 s old)."""
+        """PX4: setpoints are streaming at > 2 Hz: the last two arrived < 0.5 s apart and the
+        newest is < 0.5 s old (simulated time). Real PX4 checks only the newest's age against
+        COM_OF_LOSS_T; the stricter rule follows PX4's documented requirement."""
+        if len(self.sp_times) < 2:
+            return False
         now = self._now_us()
-        recent = [t for t in self.sp_times if now - t <= 1_000_000]
-        return len(recent) >= 3 and now - recent[-1] <= 500_000
+        return now - self.sp_times[-1] < 500_000 and self.sp_times[-1] - self.sp_times[-2] < 500_000
 
     def _takeoff(self, p7: float) -> int:
         if self.is_px4:

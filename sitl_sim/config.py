@@ -23,6 +23,10 @@ TOML (a scenario file may hold other tables; only ``[sitl]`` is read, every key 
     signing_key = ""              # "" = no signing; else 64 hex digits (32-byte key)
     signing_allow_unsigned = ["RADIO_STATUS"]  # message names accepted unsigned
     max_ticks = 0                 # stop after this many ticks (0 = run until stopped)
+    start_barrier_s = -1.0        # lock-step: at this simulated time hold the clock until
+                                  # EVERY vehicle has sent a setpoint stamped for that tick
+                                  # (a swarm's common start; < 0 = no barrier)
+    start_barrier_timeout_s = 60.0  # wall time the barrier waits before giving up (counted)
     home = { lat_deg = 47.397742, lon_deg = 8.545594, alt_m = 488.0 }
     limits = { max_speed_m_s = inf, max_yaw_rate_rad_s = inf, velocity_lag_s = 0.0 }
     wind = { kind = "none" }      # sitl_sim.wind.WindSpec fields; default of every vehicle
@@ -108,6 +112,8 @@ class SitlConfig:
     signing_key: bytes | None = None
     signing_allow_unsigned: tuple[str, ...] = ("RADIO_STATUS",)
     max_ticks: int = 0
+    start_barrier_s: float | None = None
+    start_barrier_timeout_s: float = 60.0
     start_unix_s: float | None = None  # SYSTEM_TIME epoch; None = wall time at construction
 
     def __post_init__(self) -> None:
@@ -207,6 +213,14 @@ def validate(cfg: SitlConfig) -> None:
         raise _err("sitl.lockstep_timeout_s", cfg.lockstep_timeout_s, "seconds in (0, 60]")
     if not isinstance(cfg.lockstep_drop_after, int) or cfg.lockstep_drop_after < 0:
         raise _err("sitl.lockstep_drop_after", cfg.lockstep_drop_after, "an integer >= 0")
+    if cfg.start_barrier_s is not None and not (
+        isinstance(cfg.start_barrier_s, int | float) and 0 <= cfg.start_barrier_s < 1e6
+    ):
+        raise _err("sitl.start_barrier_s", cfg.start_barrier_s, "a time in s >= 0 (or < 0: off)")
+    if not (
+        isinstance(cfg.start_barrier_timeout_s, int | float) and cfg.start_barrier_timeout_s > 0
+    ):
+        raise _err("sitl.start_barrier_timeout_s", cfg.start_barrier_timeout_s, "> 0 s")
     if not isinstance(cfg.max_ticks, int) or cfg.max_ticks < 0:
         raise _err("sitl.max_ticks", cfg.max_ticks, "an integer >= 0 (0 = unlimited)")
     if not -90.0 <= cfg.home_lat_deg <= 90.0:
@@ -274,6 +288,8 @@ _TOP_KEYS = {
     "signing_key",
     "signing_allow_unsigned",
     "max_ticks",
+    "start_barrier_s",
+    "start_barrier_timeout_s",
     "home",
     "limits",
     "wind",
@@ -356,9 +372,12 @@ def config_from_dict(doc: dict, source: str = "config") -> SitlConfig:
     if version != SCHEMA_VERSION:
         raise _err("sitl.schema_version", version, str(SCHEMA_VERSION))
     kw: dict[str, Any] = {}
-    for k in ("dt_s", "speed_factor", "lockstep_timeout_s"):
+    for k in ("dt_s", "speed_factor", "lockstep_timeout_s", "start_barrier_timeout_s"):
         if k in sitl:
             kw[k] = _number(f"sitl.{k}", sitl[k])
+    if "start_barrier_s" in sitl:
+        b = _number("sitl.start_barrier_s", sitl["start_barrier_s"])
+        kw["start_barrier_s"] = None if b < 0 else b
     for k in ("lockstep_drop_after", "max_ticks"):
         if k in sitl:
             if not isinstance(sitl[k], int) or isinstance(sitl[k], bool):

@@ -16,6 +16,11 @@ Lock-step protocol (what an agent can rely on):
    ``lockstep_drop_after`` consecutive ticks is no longer waited for until it sends again.
 4. With no gated vehicle (setup: arming, takeoff climb) the UDP loop advances at wall-clock
    pace, so setup flows behave as in real time.
+5. Start barrier (``start_barrier_s``, optional): at that tick every vehicle is gated, whatever
+   its mode, and the clock waits (up to ``start_barrier_timeout_s`` of wall time, counted as
+   ``barrier_timeouts``) until each has sent a setpoint stamped for it. A swarm whose agents
+   all begin velocity control at that tick therefore starts in the same tick, with the same
+   wind index, however long each took to set up: the launched run is deterministic.
 
 Plant semantics per tick: under velocity control u = command, d = wind_i(k) with
 k = n − (tick of the first velocity-controlled step) (``wind_epoch = "first_setpoint"``) or
@@ -56,6 +61,11 @@ class SitlCore:
         self.last_increment = np.zeros_like(self.state.pose)
         self.vehicles = [SimVehicle(i, v, config, self) for i, v in enumerate(config.vehicles)]
         self.counters: Counter = Counter()
+        self.barrier_tick = (
+            None
+            if config.start_barrier_s is None or not self.lockstep
+            else round(config.start_barrier_s / self.dt_s)
+        )
         self.gcs_channel = Channel(
             0, 0, config.signing_key, config.signing_allow_unsigned, link_id=2
         )
@@ -124,19 +134,29 @@ class SitlCore:
         return api, gcs
 
     # ------------------------------------------------------------------ clock
+    def at_barrier(self) -> bool:
+        """True while the clock stands at the start barrier's tick."""
+        return self.tick == self.barrier_tick
+
     def gated(self) -> list[int]:
         """Indices of the vehicles the lock-step clock waits for."""
+        if self.at_barrier():
+            return [v.index for v in self.vehicles]
         return [v.index for v in self.vehicles if v.gated]
 
     def waiting(self) -> list[int]:
         """Gated vehicles that have not yet answered the current tick."""
         n = self.tick
+        if self.at_barrier():
+            return [v.index for v in self.vehicles if v.answered_tick != n]
         return [v.index for v in self.vehicles if v.gated and v.answered_tick != n]
 
     def released(self) -> bool:
         """True when at least one vehicle is gated and every gated vehicle has answered."""
-        any_gated = False
         n = self.tick
+        if self.at_barrier():
+            return all(v.answered_tick == n for v in self.vehicles)
+        any_gated = False
         for v in self.vehicles:
             if v.gated:
                 any_gated = True
@@ -147,7 +167,9 @@ class SitlCore:
     def advance(self, timed_out: bool = False) -> None:
         """Integrate tick n (command and wind of tick n) and move to n + 1."""
         n = self.tick
-        if timed_out:
+        if timed_out and self.at_barrier():
+            self.counters["barrier_timeouts"] += 1
+        elif timed_out:
             self.counters["lockstep_timeouts"] += 1
             drop_after = self.cfg.lockstep_drop_after
             for v in self.vehicles:

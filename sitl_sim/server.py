@@ -196,7 +196,8 @@ class Sitl:
         try:
             while not self._stop.is_set():
                 gated = lockstep and bool(core.gated())
-                deadline = tick_start + timeout_s if gated else next_wall
+                wait_s = cfg.start_barrier_timeout_s if core.at_barrier() else timeout_s
+                deadline = tick_start + wait_s if gated else next_wall
                 released = lockstep and core.released()
                 while not released:
                     now = mono()

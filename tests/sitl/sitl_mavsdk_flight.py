@@ -1,0 +1,74 @@
+"""MAVSDK (an independent client) flies the SITL: arm, takeoff, offboard velocity, stop.
+
+Run as a script (the test starts it in a subprocess so MAVSDK's threads die with it):
+``python sitl_mavsdk_flight.py ardupilot|px4``; prints one JSON line with the results.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import sys
+import time
+
+from mavsdk import ComponentType, Configuration, Mavsdk
+from mavsdk.plugins.action import Action
+from mavsdk.plugins.offboard import Offboard, VelocityBodyYawspeed
+from mavsdk.plugins.telemetry import Telemetry
+
+from sitl_sim.config import SitlConfig
+from sitl_sim.server import Sitl
+
+
+def wait(cond, timeout=10.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.05)  # polling MAVSDK's cached telemetry: there is no event to wait on
+    return False
+
+
+def main(personality: str) -> dict:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    cfg = SitlConfig.fleet(
+        1,
+        personality,
+        clock="realtime",
+        api_local_port_base=0,
+        api_remote_port_base=port,
+        gcs_enabled=False,
+    )
+    sitl = Sitl(cfg).start()
+    out: dict = {}
+    try:
+        m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        m.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = m.first_autopilot(10.0)
+        out["connected"] = system is not None
+        act, tel, off = Action(system), Telemetry(system), Offboard(system)
+        act.set_takeoff_altitude(1.0)
+        act.arm()
+        act.takeoff()
+        out["climbed"] = wait(lambda: tel.position().relative_altitude_m > 0.95)
+        out["in_air"] = bool(tel.in_air())
+        off.set_velocity_body(VelocityBodyYawspeed(1.0, 0.0, 0.0, 20.0))
+        time.sleep(0.3)  # let the setpoint stream run before switching (PX4's > 2 Hz rule)
+        off.start()
+        h0 = tel.heading().heading_deg
+        out["turned"] = wait(lambda: abs(tel.heading().heading_deg - h0) > 10.0)
+        off.stop()
+        v = sitl.core.vehicles[0]
+        out["mode_after_stop"] = v.mode
+        out["east_m"] = float(sitl.core.state.pose[0, 0])
+        out["accepted"] = v.counters["sp_accepted"]
+    finally:
+        sitl.stop()
+    return out
+
+
+if __name__ == "__main__":
+    print(json.dumps(main(sys.argv[1])), flush=True)
