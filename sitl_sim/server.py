@@ -196,10 +196,19 @@ class Sitl:
         try:
             while not self._stop.is_set():
                 gated = lockstep and bool(core.gated())
-                wait_s = cfg.start_barrier_timeout_s if core.at_barrier() else timeout_s
-                deadline = tick_start + wait_s if gated else next_wall
-                released = lockstep and core.released()
-                while not released:
+                deadline = tick_start + timeout_s if gated else next_wall
+                released = False
+                while True:
+                    if lockstep:
+                        released = core.released()
+                        if released:
+                            break
+                        now_gated = bool(core.gated())
+                        if now_gated != gated:
+                            # a vehicle came under / left velocity control during this tick:
+                            # wait for setpoints, or fall back to the wall-clock pace
+                            gated = now_gated
+                            deadline = tick_start + timeout_s if gated else next_wall
                     now = mono()
                     if now >= deadline:
                         break
@@ -207,19 +216,11 @@ class Sitl:
                         self._drain(key)
                     if self._stop.is_set():
                         return
-                    if lockstep:
-                        released = core.released()
-                        if not gated and core.gated():
-                            # a vehicle came under velocity control: now wait for it
-                            gated = True
-                            deadline = tick_start + timeout_s
                 now = mono()
                 if released:
                     core.advance()
-                elif gated:
-                    core.advance(timed_out=bool(core.waiting()))
                 else:
-                    core.advance()
+                    core.advance(timed_out=gated and bool(core.waiting()))
                 if not released:
                     next_wall += period
                     if now - next_wall > period:

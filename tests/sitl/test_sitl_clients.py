@@ -103,3 +103,44 @@ def test_lockstep_timeout_over_udp_is_counted():
     finally:
         sitl.stop()
         conn.close()
+
+
+@pytest.mark.timeout(30)
+def test_leaving_velocity_control_mid_tick_resumes_wall_pace():
+    """A vehicle switched to BRAKE while gated must not make the tick wait for a setpoint."""
+    conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255)
+    port = conn.port.getsockname()[1]
+    cfg = SitlConfig.fleet(
+        1,
+        api_local_port_base=0,
+        api_remote_port_base=port,
+        gcs_enabled=False,
+        lockstep_timeout_s=2.0,
+    )
+    sitl = Sitl(cfg).start()
+    try:
+        assert conn.wait_heartbeat(timeout=5)
+        conn.mav.command_long_send(1, 1, 511, 0, 32, 5000, 0, 0, 0, 0, 0)
+        for command, p in ((176, (1, 4)), (400, (1,)), (22, (0, 0, 0, 0, 0, 0, 0.2))):
+            p = [*p, *([0.0] * (7 - len(p)))]
+            conn.mav.command_long_send(1, 1, command, 0, *p)
+        while True:
+            m = conn.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=5)
+            if m.z <= -0.2 + 1e-6:
+                break
+        for _ in range(5):  # lock-step: answer the newest tick
+            conn.mav.set_position_target_local_ned_send(
+                m.time_boot_ms, 1, 1, 8, 1479, 0, 0, 0, 0.5, 0, 0, 0, 0, 0, 0, 0.0
+            )
+            m = conn.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=5)
+        assert sitl.core.gated() == [0]
+        t0 = time.monotonic()
+        conn.mav.command_long_send(1, 1, 176, 0, 1, 17, 0, 0, 0, 0, 0)  # BRAKE, no setpoint
+        stamp = m.time_boot_ms
+        while m.time_boot_ms <= stamp + 5:
+            m = conn.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=5)
+        assert time.monotonic() - t0 < 0.5
+        assert sitl.core.counters["lockstep_timeouts"] == 0
+    finally:
+        sitl.stop()
+        conn.close()
