@@ -65,6 +65,7 @@ MAV_COMP_ID_ONBOARD_COMPUTER = 191
 HEARTBEAT_PERIOD_S = 1.0
 KEEPALIVE_PERIOD_S = 0.05  # 20 Hz, as MAVSDK's offboard plugin resends setpoints
 KEEPALIVE_MIN_SENT = 10  # setpoints streamed (0.5 s at 20 Hz) before OFFBOARD is requested
+GROUND_OFFBOARD_CLIMB_M_S = 1.0  # px4_ground_offboard climb rate
 IN_PROGRESS_TIMEOUT_S = 10.0  # how long an IN_PROGRESS ack keeps us waiting for the final one
 AUX_STREAMS_HZ = {"HEARTBEAT": 4.0, "EXTENDED_SYS_STATE": 4.0}  # best effort
 _NOT_AUTOPILOT_TYPES = frozenset(
@@ -284,19 +285,32 @@ class MavlinkVehicleLink:
             except LinkError:
                 self.stats["aux_stream_refused"] += 1
 
-    def prepare(self, altitude_m: float, timeout_s: float = 60.0) -> None:
+    def prepare(
+        self, altitude_m: float, timeout_s: float = 60.0, *, px4_ground_offboard: bool = False
+    ) -> None:
         """Take off to a hover ``altitude_m`` metres above home without velocity control (the
         vehicle stays put in the plane). ArduPilot ends in GUIDED, PX4 in AUTO.LOITER with a
-        zero-velocity setpoint stream running (see the module docstring)."""
+        zero-velocity setpoint stream running (see the module docstring).
+
+        ``px4_ground_offboard=True`` (PX4 only) is the ground-start order instead: stream
+        setpoints, OFFBOARD, arm, then climb with stamped vz setpoints answering every sample
+        (the lock-step SITL gates the vehicle from lift-off on). It ends hovering in OFFBOARD
+        with the zero-velocity stream running; call ``begin_velocity_control`` soon, since a
+        lock-step SITL waits up to its lockstep_timeout_s per tick until stamped setpoints come.
+        """
         info = self._need_autopilot()
         if not altitude_m > 0:
             raise ValueError(f"altitude_m = {altitude_m!r}: expected > 0")
         deadline = time.monotonic() + timeout_s
         if info.autopilot == "ardupilot":
+            if px4_ground_offboard:
+                raise ValueError("px4_ground_offboard applies to PX4 autopilots only")
             self.set_mode("GUIDED")
             self.arm()
             self.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, altitude_m)
             self._wait_altitude(altitude_m, deadline, mode=None)
+        elif px4_ground_offboard:
+            self._ground_offboard_climb(altitude_m, deadline)
         else:
             self.set_param("MIS_TAKEOFF_ALT", altitude_m)
             self.arm()
@@ -304,12 +318,46 @@ class MavlinkVehicleLink:
             self._wait_altitude(altitude_m, deadline, mode="AUTO.LOITER")
             self._set_keepalive(True)
 
+    def _ground_offboard_climb(self, altitude_m: float, deadline: float) -> None:
+        self._set_keepalive(True)
+        if not self._keepalive_ready.wait(KEEPALIVE_PERIOD_S * KEEPALIVE_MIN_SENT * 4 + 1.0):
+            raise LinkError("OFFBOARD: the setpoint keep-alive stream did not start")
+        try:
+            self.set_mode("OFFBOARD")
+            self.arm()
+        except LinkError:
+            self._set_keepalive(False)
+            raise
+        self._set_keepalive(False)  # from here every sample is answered with a stamped setpoint
+        after = None
+        while True:
+            s = self.next_sample(after, max(deadline - time.monotonic(), 0.0))
+            if s is None:
+                raise LinkError(
+                    f"OFFBOARD climb: sysid {self.autopilot.sysid} did not reach {altitude_m:g} m"
+                    f" in time (mode {self.autopilot.mode})" + self._statustext_hint()
+                )
+            left_m = altitude_m - s.alt_m
+            climb = GROUND_OFFBOARD_CLIMB_M_S
+            if after is not None and s.time_boot_ms > after:  # arrive on the target, no overshoot
+                climb = min(climb, left_m / ((s.time_boot_ms - after) / 1000.0))
+            if left_m <= 1e-3:
+                climb = 0.0
+            self._send_setpoint(0.0, 0.0, s.time_boot_ms, climb)
+            if climb == 0.0:
+                break
+            after = s.time_boot_ms
+        self._set_keepalive(True)
+
     def begin_velocity_control(self) -> None:
         """Hand the vehicle to velocity setpoints. ArduPilot: nothing to do (GUIDED). PX4:
         with the setpoint stream running, DO_SET_MODE OFFBOARD (ack checked); then the stream
         stops and the caller's stamped setpoints take over (the lock-step SITL gates now)."""
         info = self._need_autopilot()
         if info.autopilot != "px4":
+            return
+        if info.mode == "OFFBOARD":  # px4_ground_offboard: already there
+            self._set_keepalive(False)
             return
         if not self._keepalive:
             self._set_keepalive(True)
@@ -342,11 +390,14 @@ class MavlinkVehicleLink:
         ``time_boot_ms`` of the sample this answers (float32 on the wire)."""
         if not (math.isfinite(v_m_s) and math.isfinite(w_rad_s)):
             raise ValueError(f"non-finite velocity command v={v_m_s!r} w={w_rad_s!r}")
-        sysid = self._need_autopilot().sysid
+        self._send_setpoint(v_m_s, w_rad_s, time_boot_ms, 0.0)
+        self.stats["setpoints"] += 1
+
+    def _send_setpoint(self, v_m_s: float, w_rad_s: float, stamp_ms: int, climb_m_s: float):
         self._send(
             M.MAVLink_set_position_target_local_ned_message(
-                int(time_boot_ms) & 0xFFFFFFFF,
-                sysid,
+                int(stamp_ms) & 0xFFFFFFFF,
+                self._need_autopilot().sysid,
                 self._compid,
                 M.MAV_FRAME_BODY_NED,
                 TYPE_MASK_VEL_YAWRATE,
@@ -355,7 +406,7 @@ class MavlinkVehicleLink:
                 0.0,
                 v_m_s,
                 0.0,
-                0.0,
+                -climb_m_s,
                 0.0,
                 0.0,
                 0.0,
@@ -363,7 +414,6 @@ class MavlinkVehicleLink:
                 w_to_yaw_rate(w_rad_s),
             )
         )
-        self.stats["setpoints"] += 1
 
     def hold(self) -> None:
         """Stop velocity control and hover: ArduPilot BRAKE (17), PX4 AUTO.LOITER (4, 3)."""

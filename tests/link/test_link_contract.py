@@ -117,3 +117,30 @@ def test_contract_wind_is_visible_with_negative_control(personality):
     assert err_p <= POS_TOL_M and err_a <= ANG_TOL_RAD  # the wind reached the plant ...
     _, calm_p, calm_a = _residuals(records)
     assert calm_p > 100 * POS_TOL_M and calm_a > 100 * ANG_TOL_RAD  # ... the calm model misses
+
+
+def test_px4_ground_offboard_order_climbs_in_offboard_then_flies():
+    """The issue's ground-start order: stream setpoints, OFFBOARD, arm, climb with vz."""
+    with sitl_and_link("px4", poses=[POSE0]) as (sitl, link):
+        link.connect(timeout_s=5.0)
+        link.request_streams(200.0)
+        link.prepare(ALT_M, timeout_s=10.0, px4_ground_offboard=True)
+        hover = link.latest_sample()
+        assert link.autopilot.mode == "OFFBOARD" and link.autopilot.armed
+        assert abs(hover.alt_m - ALT_M) <= 1e-3
+        assert (hover.x_m, hover.y_m, hover.theta_rad) == tuple(wire_pose(np.array([POSE0]))[0])
+        link.begin_velocity_control()
+        records = []
+        s = link.next_sample(None, timeout_s=2.0)
+        for k in range(50):
+            v, w = _command(k)
+            link.send_velocity(v, w, s.time_boot_ms)
+            records.append((s, v, w))
+            s = link.next_sample(s.time_boot_ms, timeout_s=2.0)
+        records.append((s, None, None))
+        link.hold()
+        link.land()
+        veh = sitl.core.stats()["vehicles"][0]
+    n, err_p, err_a = _residuals(records)
+    assert n >= 49 and err_p <= POS_TOL_M and err_a <= ANG_TOL_RAD
+    assert veh.get("offboard_loss", 0) == 0
