@@ -196,7 +196,8 @@ class Sitl:
         try:
             while not self._stop.is_set():
                 gated = lockstep and bool(core.gated())
-                deadline = tick_start + timeout_s if gated else next_wall
+                wait_s = cfg.start_barrier_timeout_s if core.at_barrier() else timeout_s
+                deadline = tick_start + wait_s if gated else next_wall
                 released = False
                 while True:
                     if lockstep:
@@ -208,7 +209,7 @@ class Sitl:
                             # a vehicle came under / left velocity control during this tick:
                             # wait for setpoints, or fall back to the wall-clock pace
                             gated = now_gated
-                            deadline = tick_start + timeout_s if gated else next_wall
+                            deadline = tick_start + wait_s if gated else next_wall
                     now = mono()
                     if now >= deadline:
                         break
