@@ -99,11 +99,10 @@ def test_udpout_link_becomes_the_vehicles_peer():
             sitl.stop()
 
 
-@pytest.mark.xfail(strict=True, reason="SITL bug: leaving velocity control stalls one tick")
 def test_sitl_resumes_wall_clock_pace_right_after_hold():
-    """sitl_sim/server.py Sitl._loop: ``gated`` is computed once per tick and only ever
-    switched on inside the wait, so a vehicle that leaves velocity control mid-tick (hold,
-    land) makes the loop wait the whole lockstep_timeout_s for a setpoint nobody owes."""
+    """Regression (found with this link, fixed in sitl_sim 1d92871): a vehicle leaving
+    velocity control mid-tick (hold, land) made Sitl._loop wait the whole
+    lockstep_timeout_s for a setpoint nobody owed any more."""
     with sitl_and_link("ardupilot", lockstep_timeout_s=1.0) as (_, link):
         link.connect(timeout_s=5.0)
         link.request_streams(200.0)
