@@ -13,7 +13,8 @@ TOML (a scenario file may hold other tables; only ``[sitl]`` is read, every key 
     personality = "ardupilot"     # default of every vehicle: "ardupilot" | "px4"
     dt_s = 0.005                  # plant / lock-step period T, 0.001 .. 1.0 s
     clock = "lockstep"            # "lockstep" | "realtime"
-    speed_factor = 1.0            # real-time speed-up, > 0
+    speed_factor = 1.0            # real-time speed-up, > 0; in lock-step the pace of the
+                                  # ticks no vehicle is gated on (setup)
     lockstep_timeout_s = 0.5      # wall time a lock-step tick waits for setpoints, > 0
     lockstep_drop_after = 20      # stop waiting for a vehicle after this many consecutive
                                   # timed-out ticks until it sends again (0 = never)

@@ -186,7 +186,9 @@ class Sitl:
             sel.register(s, selectors.EVENT_READ, i)
         if self.gcs_sock is not None:
             sel.register(self.gcs_sock, selectors.EVENT_READ, -1)
-        period = cfg.dt_s if lockstep else cfg.dt_s / cfg.speed_factor
+        # real time: ticks at speed_factor x wall clock; lock-step: the pace of ticks nobody
+        # is gated on (setup: arming, takeoff), so a swarm's setup can run faster than real time
+        period = cfg.dt_s / cfg.speed_factor
         timeout_s = cfg.lockstep_timeout_s
         max_ticks = cfg.max_ticks
         mono = time.monotonic

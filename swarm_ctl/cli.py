@@ -69,7 +69,7 @@ def agent_main(
 
     from swarm_ctl import config
     from swarm_ctl.agent import Agent, AgentError
-    from swarm_ctl.vehicle_link import LinkError, MavlinkVehicleLink
+    from swarm_ctl.vehicle_link import LinkError, MavlinkVehicleLink, agent_source_system
     from transports import make_transport
 
     sc = config.load(cfg)
@@ -91,7 +91,7 @@ def agent_main(
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     link = MavlinkVehicleLink(url, target_system=agent_id + 1 if vehicle_url is None else None,
-                              source_system=agent_id + 1, source_component=191)  # fmt: skip
+                              source_system=agent_source_system(agent_id))  # fmt: skip
     agent = None
     try:
         with make_transport("zenoh", **tkw) as tr:

@@ -128,7 +128,8 @@ class SwarmConfig:
     binds sitl_port_base + i, the shared GCS stream goes to gcs_port, and agent i's Zenoh peer
     listens on zenoh_base_port + i. start_s: simulated time at which every vehicle starts
     velocity control (all must hover by then; the SITL holds the clock there until each has
-    answered, so the run is deterministic).
+    answered, so the run is deterministic). setup_speed_factor: how much faster than real time
+    the lock-step SITL runs the setup (arming, takeoff) before anyone is under velocity control.
     """
 
     swarm_id: str = "swarm"
@@ -137,11 +138,12 @@ class SwarmConfig:
     api_port_base: int = 14540
     sitl_port_base: int = 14580
     gcs_port: int = 14550
-    start_s: float = 4.0
+    start_s: float = 8.0
     max_neighbour_age_s: float = 0.05
     neighbour_wait_s: float = 2.0
     sample_timeout_s: float = 5.0
     setup_timeout_s: float = 60.0
+    setup_speed_factor: float = 5.0
 
 
 @dataclass(frozen=True)
@@ -452,6 +454,8 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
                                 lo_open=True),
         setup_timeout_s=st.get("setup_timeout_s", float, sd.setup_timeout_s, lo=0.0,
                                lo_open=True),
+        setup_speed_factor=st.get("setup_speed_factor", float, sd.setup_speed_factor, lo=0.0,
+                                  lo_open=True, hi=100.0),
     )  # fmt: skip
     st.done()
     if not re.fullmatch(r"[A-Za-z0-9_\-]+", swarm.swarm_id):

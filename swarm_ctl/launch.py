@@ -70,6 +70,7 @@ def sitl_config(sc: Scenario, log_dir: Path, realtime: bool) -> dict:
         "schema_version": 1,
         "dt_s": sc.dt_s,
         "clock": "realtime" if realtime else "lockstep",
+        "speed_factor": 1.0 if realtime else sw.setup_speed_factor,
         "lockstep_timeout_s": 2.0,
         "lockstep_drop_after": 0,
         "wind_epoch": "first_setpoint",
