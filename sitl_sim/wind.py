@@ -58,9 +58,7 @@ class Wind:
     _phase: np.ndarray = field(default=None, repr=False)
 
     @classmethod
-    def build(
-        cls, spec: WindSpec, n: int, dt_s: float, ids: tuple[int, ...] | None = None
-    ) -> Wind:
+    def build(cls, spec: WindSpec, n: int, dt_s: float, ids: tuple[int, ...] | None = None) -> Wind:
         """Construct for n vehicles. Turbulence phases of vehicle ``ids[r]`` (default r) come
         from the stream ``default_rng([spec.seed, id])``: a vehicle sees the same turbulence
         whether it is simulated alone or in a batch."""
