@@ -30,7 +30,7 @@ from transports import Flags, StateMsg, Transport
 AGENT_LOG_COLUMNS = (
     "tick", "k", "t_s", "x", "y", "theta", "v", "w", "v_nom", "w_nom", "x_hat", "y_hat",
     "theta_hat", "d1_hat", "d2_hat", "e_x", "e_y", "e_theta", "J_hat", "wc_norm", "wa_norm",
-    "n_missing", "max_nbr_age_s", "latency_s", "flags",
+    "n_missing", "max_nbr_age_s", "latency_s", "flags", "guard", "nbr_ages_s",
 )  # fmt: skip
 
 
@@ -133,6 +133,9 @@ class Agent:
         s = self.wait_for_start()
         if s is None:
             return self.summary
+        if self.id > 0:  # the Riccati initialisation takes tens of ms: not inside the first tick
+            pose0 = np.array([[s.x_m, s.y_m, s.theta_rad]])
+            self._w0 = sim.initial_weights(self.sc, np.array([self.id]), pose0[:, 2])
         self.link.begin_velocity_control()
         log = None
         if self.log_dir is not None:
@@ -160,10 +163,12 @@ class Agent:
         lat, ages = [], []
         leader_u = np.array(sc.leader_command, dtype=float)
         t_loop = time.monotonic()
-        for k in range(steps):
+        k = 0  # ticks since the start: k = n − n0 (lock-step: every tick; real time: may skip)
+        while k < steps:
             if self.stop.is_set():
                 break
             n = tick_of(s.time_boot_ms, dt)
+            k = n - n0
             pose = np.array([[s.x_m, s.y_m, s.theta_rad]])
             flags = Flags.LEADER if self.id == 0 else Flags.NONE
             self.tr.publish(
@@ -171,14 +176,14 @@ class Agent:
                          float(u_last[0]), float(u_last[1]), float(u_nom_last[0]),
                          float(u_nom_last[1]), int(flags))
             )  # fmt: skip
-            n_missing, max_age = 0, 0.0
+            n_missing, max_age, ages_txt = 0, 0.0, ""
             if self.id == 0:
                 u_app = u_nom = leader_u
                 out = None
             else:
-                inp, n_missing, max_age = self._inputs(pose, n)
+                inp, n_missing, max_age, ages_txt = self._inputs(pose, n)
                 if st is None:
-                    w_c0, w_a0 = sim.initial_weights(sc, np.array([self.id]), pose[:, 2])
+                    w_c0, w_a0 = self._w0
                     st = controller.init_state(
                         np.array([self.id]), sc.graph.gain[self.id - 1 : self.id], pose, w_c0,
                         w_a0,
@@ -202,9 +207,9 @@ class Agent:
             u_last, u_nom_last = np.asarray(u_app, float), np.asarray(u_nom, float)
             if log is not None:
                 log.row(self._row(n, k, k * dt, pose[0], u_app, u_nom, out, n_missing, max_age,
-                                  latency, int(flags)))  # fmt: skip
-            self.summary.steps = k + 1
-            if k == steps - 1:
+                                  latency, int(flags), ages_txt))  # fmt: skip
+            self.summary.steps += 1
+            if k >= steps - 1:
                 break
             nxt = self.link.next_sample(s.time_boot_ms, sc.swarm.sample_timeout_s)
             if nxt is None:
@@ -224,8 +229,12 @@ class Agent:
             self.summary.age_p50_s = float(np.percentile(ages, 50))
             self.summary.age_p99_s = float(np.percentile(ages, 99))
 
-    def _inputs(self, pose: np.ndarray, n: int) -> tuple[controller.Inputs, int, float]:
-        """Controller inputs from the neighbours' newest states; stale ones get weight 0."""
+    def _inputs(self, pose: np.ndarray, n: int) -> tuple[controller.Inputs, int, float, str]:
+        """Controller inputs from the neighbours' newest states; stale ones get weight 0.
+
+        Also returns the number missing, the largest age used and every in-neighbour's age
+        ("j:age_s" joined by ";", age = own tick time − the neighbour's tick time, "j:-" if
+        never heard from)."""
         sc, dt = self.sc, self.sc.dt_s
         if self.realtime:
             got = {j: r.msg for j, r in self.tr.latest().items()}
@@ -237,9 +246,11 @@ class Agent:
         w = np.zeros((1, k))
         fol = np.zeros((1, k), dtype=bool)
         missing, max_age = 0, 0.0
+        ages = []
         for slot, (j, a) in enumerate(self.nbrs):
             fol[0, slot] = j != 0
             m = got.get(j)
+            ages.append(f"{j}:-" if m is None else f"{j}:{(n - m.tick) * dt:.3f}")
             if m is None or n - m.tick >= self.age_limit_ticks or m.tick > n + self.age_limit_ticks:
                 missing += 1
                 if m is not None:
@@ -252,10 +263,10 @@ class Agent:
             w[0, slot] = a
         inp = controller.Inputs(pose=pose, nbr_pose=nbr_pose, nbr_u=nbr_u, nbr_weight=w,
                                 nbr_follower=fol)  # fmt: skip
-        return inp, missing, max_age
+        return inp, missing, max_age, ";".join(ages)
 
     @staticmethod
-    def _row(n, k, t_s, pose, u_app, u_nom, out, n_missing, max_age, latency, flags) -> list:
+    def _row(n, k, t_s, pose, u_app, u_nom, out, n_missing, max_age, latency, flags, ages) -> list:
         if out is None:
             est = [math.nan] * 11
         else:
@@ -263,4 +274,4 @@ class Agent:
                    out.wa_norm[0]]  # fmt: skip
         return [n, k, float(t_s), *map(float, pose), float(u_app[0]), float(u_app[1]),
                 float(u_nom[0]), float(u_nom[1]), *map(float, est), n_missing, float(max_age),
-                float(latency), flags]  # fmt: skip
+                float(latency), flags, 0 if out is None else int(out.guard[0]), ages]  # fmt: skip

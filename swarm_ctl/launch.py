@@ -211,7 +211,7 @@ def merge(sc: Scenario, out: Path):
         cols, a = read_csv(out / f"agent{i}.csv")
         logs.append(({c: j for j, c in enumerate(cols)}, a))
     n0 = int(logs[0][1][0, logs[0][0]["tick"]])
-    steps = min(len(a) for _, a in logs)
+    steps = sc.steps
     na, n = sc.n + 1, sc.n
     ticks = plant[:, pc["tick"]].astype(int)
     veh = plant[:, pc["vehicle"]].astype(int)
@@ -227,7 +227,12 @@ def merge(sc: Scenario, out: Path):
     d[k, 0, vv] = rows[:, [pc["d1_m_s"], pc["d2_rad_s"]]]
 
     def fol(names):
-        arr = np.stack([a[:steps, [c[x] for x in names]] for c, a in logs[1:]], axis=1)
+        # rows keyed by k (real time may skip ticks: those rows stay NaN)
+        arr = np.full((steps, n, len(names)), np.nan)
+        for i, (c, a) in enumerate(logs[1:]):
+            ks = a[:, c["k"]].astype(int)
+            ok = (ks >= 0) & (ks < steps)
+            arr[ks[ok], i] = a[ok][:, [c[x] for x in names]]
         return arr[:, None]  # (S, 1, n, len(names))
 
     res = SimResult(
