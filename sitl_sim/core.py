@@ -31,6 +31,7 @@ straight to the launch point. Altitude is outside the paper's model and handled 
 
 from __future__ import annotations
 
+import sys
 import time
 from collections import Counter
 from pathlib import Path
@@ -169,6 +170,17 @@ class SitlCore:
         n = self.tick
         if timed_out and self.at_barrier():
             self.counters["barrier_timeouts"] += 1
+            late = ", ".join(
+                f"vehicle {v.index} ({v.mode}, {'armed' if v.armed else 'disarmed'}, "
+                f"alt {v.alt_m:.2f} m)"
+                for v in self.vehicles
+                if v.answered_tick != n
+            )
+            print(
+                f"sitl-sim: start barrier at t = {n * self.dt_s:g} s timed out waiting for {late}",
+                file=sys.stderr,
+                flush=True,
+            )
         elif timed_out:
             self.counters["lockstep_timeouts"] += 1
             drop_after = self.cfg.lockstep_drop_after

@@ -138,7 +138,7 @@ class SwarmConfig:
     api_port_base: int = 14540
     sitl_port_base: int = 14580
     gcs_port: int = 14550
-    start_s: float = 8.0
+    start_s: float = 12.0
     max_neighbour_age_s: float = 0.05
     neighbour_wait_s: float = 2.0
     sample_timeout_s: float = 5.0

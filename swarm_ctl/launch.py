@@ -49,6 +49,15 @@ def shifted(data: dict, offset: int) -> dict:
     return {**data, "swarm": sw}
 
 
+CLIMB_RATE_M_S = {"ardupilot": 2.5, "px4": 1.5}  # the SITL's default WPNAV_SPEED_UP, MPC_TKO_SPEED
+
+
+def min_start_s(sc: Scenario) -> float:
+    """Simulated time the setup needs before the common start: connect and arm (~2 s), climb to
+    the altitude at the personality's takeoff rate, 1 s to settle in hover."""
+    return 2.0 + sc.vehicle.altitude_m / CLIMB_RATE_M_S[sc.vehicle.personality] + 1.0
+
+
 def sitl_config(sc: Scenario, log_dir: Path, realtime: bool) -> dict:
     """The [sitl] table for this scenario: vehicle i = agent i (0 the windless leader)."""
     w = sc.wind
@@ -132,8 +141,9 @@ class Launcher:
         return child
 
     def start(self) -> None:
+        # agents first: their imports take a while, and the SITL's setup clock runs as soon as
+        # it starts (an agent's link simply waits for the first HEARTBEAT)
         py = sys.executable
-        self.sitl = self.spawn("sitl", [py, "-m", "sitl_sim", str(self.out / "sitl.toml")])
         self.agents = []
         for i in range(self.sc.n + 1):
             cmd = [py, "-m", "swarm_ctl", "agent", str(self.sc_path), "--id", str(i),
@@ -141,6 +151,7 @@ class Launcher:
             if self.realtime:
                 cmd.append("--realtime")
             self.agents.append(self.spawn(f"agent{i}", cmd))
+        self.sitl = self.spawn("sitl", [py, "-m", "sitl_sim", str(self.out / "sitl.toml")])
 
     def stop_all(self, grace_s: float = 5.0) -> None:
         """SIGTERM every live child, SIGKILL what is left after the grace period."""
@@ -282,6 +293,13 @@ def launch(
         over = config.merge(over, {"vehicle": {"personality": personality}})
     data = shifted(config.merge(data, over), port_offset)
     sc = config.parse(data, str(src))  # validate before anything starts
+    need = min_start_s(sc)
+    if sc.swarm.start_s < need:
+        raise ConfigError(
+            f"{src}: swarm.start_s = {sc.swarm.start_s}: must be >= {need:.1f} s for a "
+            f"{sc.vehicle.personality} climb to vehicle.altitude_m = {sc.vehicle.altitude_m} m "
+            "(every vehicle must hover before the common start)"
+        )
     out.mkdir(parents=True, exist_ok=True)
     (out / "logs").mkdir(exist_ok=True)
     for stale in [*out.glob("agent*.csv"), *out.glob("agent*.json")]:

@@ -1,0 +1,131 @@
+"""The launched swarm: SITL + one process per agent over MAVLink/UDP and Zenoh.
+
+Parity with the reference simulation, consensus with the observer tracking the injected wind
+and its negative control, both autopilot personalities, real time, and no orphan process.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import FAST_SETUP
+
+from swarm_ctl import config, sim
+from swarm_ctl.launch import launch, merge
+from swarm_ctl.logio import read_csv
+
+pytestmark = pytest.mark.timeout(180)
+
+
+def run(tmp_path: Path, port_offset: int, **kw) -> tuple[dict, config.Scenario]:
+    over = config.merge(FAST_SETUP, kw.pop("overrides", {}))
+    m = launch("paper", tmp_path, port_offset=port_offset, overrides=over, figures=False,
+               quiet=True, **kw)  # fmt: skip
+    assert not m["failed"], m
+    return m, config.load(tmp_path / "scenario.toml")
+
+
+@pytest.mark.parametrize("personality", ["ardupilot", "px4"])
+def test_lockstep_launch_reproduces_the_reference_simulation(tmp_path, port_offset, personality):
+    """The same agent code flies both personalities, and the MAVLink + Zenoh run equals the
+    in-process reference with the float32 wire model (≤ 1e-6) and the float64 one (≤ 1e-3)."""
+    m, sc = run(tmp_path, port_offset, duration_s=1.5, personality=personality)
+    got = merge(sc, tmp_path)
+    assert got.pose.shape[0] == sc.steps == 300 and np.isfinite(got.pose).all()
+    ref32 = sim.simulate(sc, wire_float32=True)
+    ref64 = sim.simulate(sc, wire_float32=False)
+    assert np.max(np.abs(got.pose - ref32.pose)) <= 1e-6
+    assert np.max(np.abs(got.d_hat - ref32.d_hat)) <= 1e-6
+    assert np.max(np.abs(got.pose - ref64.pose)) <= 1e-3
+    # premise: the vehicles moved and the wind was on
+    assert np.abs(got.pose[-1, 0, 1:, :2] - got.pose[0, 0, 1:, :2]).max() > 0.5
+    assert np.abs(got.d[:, 0, 1:]).max() > 1.0
+    # the run directory holds what it should
+    for f in ("trajectory.csv", "metrics.json", "scenario.toml", "sitl.toml", "sitl/plant.csv"):
+        assert (tmp_path / f).exists(), f
+    assert len(list((tmp_path / "sitl").glob("vehicle*.tlog"))) == sc.n + 1
+    assert set(m["agents"]) == {"0", "1", "2", "3"}
+
+
+def test_launched_swarm_reaches_consensus_and_its_negative_control_does_not(tmp_path, port_offset):
+    """μ = 0.999 (a 1 s horizon) converges within the run; without the wind compensation the
+    followers trail the leader by most of a metre."""
+    fast = {"learning": {"mu": 0.999}}
+    _, sc = run(tmp_path / "on", port_offset, duration_s=12.0, overrides=fast)
+    res = merge(sc, tmp_path / "on")
+    rel = res.pose[-1, 0, 1:, :2] - res.pose[-1, 0, :1, :2]
+    assert np.linalg.norm(rel, axis=1).max() < 0.05
+    # the INESO tracks the wind that the SITL injected (plant log), after its transient
+    late = res.t_s > 5.0
+    err = np.linalg.norm(res.d[late, 0, 1:] - res.d_hat[late, 0], axis=-1)
+    assert np.abs(res.d[:, 0, 1:]).max() > 1.0  # premise: the disturbance was applied
+    assert np.sqrt(np.mean(err**2)) < 0.02
+    off = config.merge(fast, {"controller": {"compensate": False}})
+    _, sc2 = run(tmp_path / "off", port_offset + 100, duration_s=12.0, overrides=off)
+    res2 = merge(sc2, tmp_path / "off")
+    rel2 = res2.pose[-1, 0, 1:, :2] - res2.pose[-1, 0, :1, :2]
+    assert np.linalg.norm(rel2, axis=1).min() > 0.3
+
+
+def test_realtime_launch_records_latency_ages_and_missed_ticks(tmp_path, port_offset):
+    m, sc = run(tmp_path, port_offset, duration_s=2.0, realtime=True)
+    assert m["realtime"] is True
+    for i in range(1, sc.n + 1):
+        a = m["agents"][str(i)]
+        assert a["steps"] > 0.5 * sc.steps  # real time may skip ticks, never most of them
+        assert a["missed_ticks"] >= 0 and a["latency_p50_s"] > 0 and a["age_p99_s"] >= 0
+        cols, rows = read_csv(tmp_path / f"agent{i}.csv")
+        assert {"latency_s", "max_nbr_age_s", "nbr_ages_s"} <= set(cols)
+        assert np.all(rows[:, cols.index("latency_s")] > 0)
+    assert np.isfinite(merge(sc, tmp_path).pose[:, 0, 0]).any()
+
+
+def _processes_with(marker: str) -> list[int]:
+    pids = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            except OSError:
+                continue
+            if marker in cmd and int(d.name) != os.getpid() and " launch " not in cmd:
+                pids.append(int(d.name))
+    return pids
+
+
+def _wait(cond, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.05)  # polling the process table: no event to wait on
+    return cond()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
+def test_killing_the_launcher_leaves_no_process_behind(tmp_path, port_offset, sig):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "swarm_ctl", "launch", "paper", "--out", str(out),
+           "--duration", "60", "--port-offset", str(port_offset), "--no-figures"]  # fmt: skip
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        assert _wait(lambda: (out / "agent1.csv").exists(), 60), "the run never started"
+        assert len(_processes_with(str(out))) == 5  # SITL + 4 agents (the launcher excluded)
+        proc.send_signal(sig)
+        proc.wait(30)
+        assert _wait(lambda: not _processes_with(str(out)), 15), _processes_with(str(out))
+        if sig == signal.SIGTERM:
+            assert proc.returncode == 1  # interrupted: reported as a failure
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        for pid in _processes_with(str(out)):
+            os.kill(pid, signal.SIGKILL)
