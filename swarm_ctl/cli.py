@@ -63,6 +63,7 @@ def agent_main(
 ) -> int:
     """One agent process: its vehicle link, its Zenoh transport, its control loop."""
     import json
+    import os
     import signal
     import threading
     from dataclasses import asdict
@@ -90,13 +91,23 @@ def agent_main(
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
+    # a real autopilot (and the real-time SITL) stamps ATTITUDE and LOCAL_POSITION_NED apart
     link = MavlinkVehicleLink(url, target_system=agent_id + 1 if vehicle_url is None else None,
-                              source_system=agent_source_system(agent_id))  # fmt: skip
+                              source_system=agent_source_system(agent_id),
+                              pair_tolerance_ms=20 if realtime else 0)  # fmt: skip
     agent = None
     try:
         with make_transport("zenoh", **tkw) as tr:
             agent = Agent(sc, agent_id, link, tr, realtime=realtime, log_dir=run_dir, stop=stop)
-            summary = agent.run()
+            prof_dir = os.environ.get("SWARM_CTL_PROFILE_DIR")  # developer aid: cProfile dumps
+            if prof_dir:
+                import cProfile
+
+                with cProfile.Profile() as prof:
+                    summary = agent.run()
+                prof.dump_stats(Path(prof_dir) / f"agent{agent_id}.prof")
+            else:
+                summary = agent.run()
             summary_d = asdict(summary)
             summary_d["transport"] = {"received": tr.stats.received,
                                       "dropped": tr.stats.dropped}  # fmt: skip
