@@ -74,7 +74,8 @@ class Transport(Protocol):
         ``timeout_s`` seconds; return the newest state of each neighbour heard from (possibly
         partial, possibly older than ``tick``; the caller decides what missing means). The
         last state of a neighbour whose liveliness was lost stays in the result but does not
-        count as arrived until its next incarnation publishes."""
+        count as arrived until its next incarnation publishes, and such a neighbour is not
+        waited for."""
         ...
 
     def alive(self) -> set[int]:
@@ -121,6 +122,7 @@ class NeighbourStore:
         self._latest: dict[int, Received] = {}
         self._alive: set[int] = set()
         self._new_incarnation: set[int] = set()
+        self._gone: set[int] = set()  # agents whose liveliness was seen and then lost
         self._received = 0
         self._published = 0
         self.drops = DecodeStats()
@@ -174,8 +176,10 @@ class NeighbourStore:
         with self._cond:
             if alive:
                 self._alive.add(agent)
+                self._gone.discard(agent)
             else:
                 self._alive.discard(agent)
+                self._gone.add(agent)
                 if agent in self._latest:
                     # Keep its last state (the caller sees its age) but not as a tick floor.
                     self._new_incarnation.add(agent)
@@ -205,12 +209,15 @@ class NeighbourStore:
             if closed is not None and closed.is_set():
                 return True
             # A state from a neighbour's previous incarnation (liveliness lost since) does not
-            # count as arrived: its tick says nothing about the new process.
+            # count as arrived: its tick says nothing about the new process. A neighbour known
+            # to be gone (its liveliness token lost) is not waited for at all: there is nobody
+            # to wait for, and a lock-step swarm must not stall on a dead process.
             return all(
                 (r := self._latest.get(j)) is not None
                 and r.msg.tick >= tick
                 and j not in self._new_incarnation
                 for j in self.in_neighbours
+                if j in self._alive or j not in self._gone
             )
 
         with self._cond:

@@ -124,12 +124,17 @@ def test_alive_and_close_seen_by_neighbours(make_swarm) -> None:
     sw[2].close()
     assert sw[1].wait_for_peers({2}, timeout_s=5.0, alive=False) == set()
     assert sw[1].alive() == {0}
-    # A dead neighbour's last state stays visible (with its age) but no longer counts as
-    # arrived: wait_for_tick runs to its (bounded) timeout and returns what it has.
+    # A dead neighbour's last state stays visible (with its age), and the dead neighbour is not
+    # waited for: a lock-step swarm must not stall a whole timeout per tick on a dead process.
     t0 = time.monotonic()
-    got = sw[1].wait_for_tick(3, timeout_s=0.2)
-    assert time.monotonic() - t0 >= 0.2 - 0.05
+    got = sw[1].wait_for_tick(4, timeout_s=0.5)  # neighbour 0 alive but silent: waits for it
+    assert time.monotonic() - t0 >= 0.5 - 0.05
     assert got[2] == st(2, 3) and sw[1].latest()[2].msg == st(2, 3)
+    sw[0].publish(st(0, 4))
+    t0 = time.monotonic()
+    got = sw[1].wait_for_tick(4, timeout_s=5.0)  # only the live neighbour is waited for
+    assert time.monotonic() - t0 < MARGIN_S
+    assert got[0] == st(0, 4) and got[2] == st(2, 3)
 
 
 def test_close_idempotent(make_swarm) -> None:
