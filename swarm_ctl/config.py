@@ -462,25 +462,6 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
         raise ConfigError(
             f"{src}: swarm.swarm_id = {swarm.swarm_id!r}: must be letters, digits, _ or -"
         )
-    n_agents = len(ids) + 1
-    ranges = {
-        "swarm.api_port_base": (swarm.api_port_base, n_agents),
-        "swarm.sitl_port_base": (swarm.sitl_port_base, n_agents),
-        "swarm.zenoh_base_port": (swarm.zenoh_base_port, n_agents),
-        "swarm.gcs_port": (swarm.gcs_port, 1),
-    }
-    names = list(ranges)
-    for a_i, a in enumerate(names):
-        if ranges[a][0] + ranges[a][1] - 1 > 65535:
-            raise ConfigError(f"{src}: {a} = {ranges[a][0]}: ports up to {a} + {n_agents - 1} "
-                              "must be <= 65535")  # fmt: skip
-        for b in names[a_i + 1 :]:
-            (p0, c0), (p1, c1) = ranges[a], ranges[b]
-            if p0 < p1 + c1 and p1 < p0 + c0:
-                raise ConfigError(
-                    f"{src}: {a} = {p0} and {b} = {p1}: port ranges overlap "
-                    f"({n_agents} agents need {a} .. {p0 + c0 - 1}, {b} .. {p1 + c1 - 1})"
-                )
     extra = {}
     for key in ("sitl",):
         if key in data:
@@ -602,3 +583,29 @@ def dump_toml(data: dict) -> str:
 
     emit(data, "")
     return "\n".join(lines).lstrip("\n") + "\n"
+
+
+def check_ports(sc: Scenario) -> None:
+    """The [swarm] port ranges of a launched swarm must fit in 1..65535 and not overlap
+    (checked when a swarm is launched, not for the in-process simulation)."""
+    src, swarm = sc.source, sc.swarm
+    n_agents = sc.n + 1
+    ranges = {
+        "swarm.api_port_base": (swarm.api_port_base, n_agents),
+        "swarm.sitl_port_base": (swarm.sitl_port_base, n_agents),
+        "swarm.zenoh_base_port": (swarm.zenoh_base_port, n_agents),
+        "swarm.gcs_port": (swarm.gcs_port, 1),
+    }
+    names = list(ranges)
+    for a_i, a in enumerate(names):
+        if ranges[a][0] + ranges[a][1] - 1 > 65535:
+            raise ConfigError(
+                f"{src}: {a} = {ranges[a][0]}: ports up to {a} + {n_agents - 1} must be <= 65535"
+            )
+        for b in names[a_i + 1 :]:
+            (p0, c0), (p1, c1) = ranges[a], ranges[b]
+            if p0 < p1 + c1 and p1 < p0 + c0:
+                raise ConfigError(
+                    f"{src}: {a} = {p0} and {b} = {p1}: port ranges overlap "
+                    f"({n_agents} agents need {a} .. {p0 + c0 - 1}, {b} .. {p1 + c1 - 1})"
+                )

@@ -293,6 +293,7 @@ def launch(
         over = config.merge(over, {"vehicle": {"personality": personality}})
     data = shifted(config.merge(data, over), port_offset)
     sc = config.parse(data, str(src))  # validate before anything starts
+    config.check_ports(sc)
     need = min_start_s(sc)
     if sc.swarm.start_s < need:
         raise ConfigError(
