@@ -184,10 +184,7 @@ class Agent:
                 inp, n_missing, max_age, ages_txt = self._inputs(pose, n)
                 if st is None:
                     w_c0, w_a0 = self._w0
-                    st = controller.init_state(
-                        np.array([self.id]), sc.graph.gain[self.id - 1 : self.id], pose, w_c0,
-                        w_a0,
-                    )  # fmt: skip
+                    st = controller.init_state(np.array([self.id]), pose, w_c0, w_a0)
                 if n_missing == len(self.nbrs):  # nobody to follow: hold, still reject wind
                     flags |= Flags.HOLDING
                     self.summary.hold_ticks += 1

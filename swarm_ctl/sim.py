@@ -191,7 +191,7 @@ def simulate(
     wind = Wind.build(wind_spec(sc), m * n, dt, ids=tuple(int(i) for i in ids))
     meas0 = wire_pose(plant.pose) if wire else plant.pose
     w_c0, w_a0 = initial_weights(sc, ids, meas0[fol, 2])
-    st = controller.init_state(ids, sc.graph.gain[ids - 1], meas0[fol], w_c0, w_a0)
+    st = controller.init_state(ids, meas0[fol], w_c0, w_a0)
 
     u0 = np.array(sc.leader_command, dtype=float)
     u0_app = wire_command(u0[None])[0] if wire else u0

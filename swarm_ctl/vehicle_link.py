@@ -302,6 +302,16 @@ class MavlinkVehicleLink:
         if not altitude_m > 0:
             raise ValueError(f"altitude_m = {altitude_m!r}: expected > 0")
         deadline = time.monotonic() + timeout_s
+        if self._already_hovering(altitude_m):
+            # an agent restarted mid-flight (or a vehicle already in the air): no arming, no
+            # takeoff (ArduCopter refuses NAV_TAKEOFF in flight); just the hover mode
+            self.stats["resumed_in_air"] += 1
+            if info.autopilot == "ardupilot":
+                self.set_mode("GUIDED")
+            else:
+                self.set_mode("AUTO.LOITER")
+                self._set_keepalive(True)
+            return
         if info.autopilot == "ardupilot":
             if px4_ground_offboard:
                 raise ValueError("px4_ground_offboard applies to PX4 autopilots only")
@@ -537,6 +547,14 @@ class MavlinkVehicleLink:
         if self.autopilot is None:
             raise LinkError("not connected: call connect() first")
         return self.autopilot
+
+    def _already_hovering(self, altitude_m: float, wait_s: float = 2.0) -> bool:
+        """True if the vehicle is armed and at the altitude (waits briefly for a sample)."""
+        self._pump(wait_s, lambda: self._sample is not None and self.autopilot is not None)
+        s, info = self._sample, self.autopilot
+        if s is None or info is None or not info.armed:
+            return False
+        return s.alt_m >= altitude_m - self.alt_tol_m
 
     def _wait_altitude(self, altitude_m: float, deadline: float, mode: str | None) -> None:
         info = self._need_autopilot()

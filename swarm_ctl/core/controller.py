@@ -60,7 +60,7 @@ class ControllerState:
 
     k: int
     agent_id: np.ndarray  # (N,) int, 1..n
-    gain: np.ndarray  # (N,) d_i + a_i0
+    gain_prev: np.ndarray  # (N,) d_i + a_i0 at k−1 (the weights the neighbours had then)
     obs: ObserverState
     learner: LearnerState
     w_c0: np.ndarray  # initial weights, kept for resets
@@ -111,17 +111,17 @@ class Output:
 
 def init_state(
     agent_id: np.ndarray,
-    gain: np.ndarray,
     pose0: np.ndarray,
     w_c0: np.ndarray,
     w_a0: np.ndarray,
 ) -> ControllerState:
-    """Controller state at tick 0 from the measured initial poses (N, 3) and initial weights."""
+    """Controller state at tick 0 from the measured initial poses (N, 3) and initial weights
+    (N, 6) / (N, 3, 2). d_i + a_i0 is taken from the inputs' weights at every tick."""
     n = pose0.shape[0]
     return ControllerState(
         k=0,
         agent_id=np.asarray(agent_id),
-        gain=np.asarray(gain, dtype=float),
+        gain_prev=np.zeros(n),
         obs=observer.init_observer(pose0),
         learner=learning.init_learner(w_c0, w_a0),
         w_c0=np.array(w_c0, dtype=float),
@@ -201,10 +201,22 @@ def step(st: ControllerState, inp: Inputs, p: ControllerParams) -> tuple[Control
             du_j = inp.nbr_u[:, k] - st.uff_prev
             cost_prev += ((du_j @ lp.r_ij) * du_j).sum(axis=1) * inp.nbr_follower[:, k]
         learner, _ = learning.update(
-            learner, st.z_prev, z, st.theta_prev, theta, cost_prev, st.gain, lp, dt, st.f_prev, f
+            learner,
+            st.z_prev,
+            z,
+            st.theta_prev,
+            theta,
+            cost_prev,
+            st.gain_prev,
+            lp,
+            dt,
+            st.f_prev,
+            f,
         )
 
-    u_learned = _learned_command(learner, z, theta, st.gain, p)
+    # d_i + a_i0 from the weights in use: a neighbour treated as missing does not count
+    gain = inp.nbr_weight.sum(axis=1)
+    u_learned = _learned_command(learner, z, theta, gain, p)
     wc_norm = np.sqrt((learner.w_c * learner.w_c).sum(axis=1))
     wa_norm = np.sqrt((learner.w_a * learner.w_a).sum(axis=(1, 2)))
     guard = np.zeros(pose.shape[0], dtype=bool)
@@ -223,7 +235,7 @@ def step(st: ControllerState, inp: Inputs, p: ControllerParams) -> tuple[Control
                 m_c=np.where(bad, 0.0, learner.m_c),
                 m_a=np.where(bad[:, :, None], 0.0, learner.m_a),
             )
-            u_learned = _learned_command(learner, z, theta, st.gain, p)
+            u_learned = _learned_command(learner, z, theta, gain, p)
             wc_norm = np.sqrt((learner.w_c * learner.w_c).sum(axis=1))
             wa_norm = np.sqrt((learner.w_a * learner.w_a).sum(axis=(1, 2)))
     if p.probe_amplitude[0] != 0.0 or p.probe_amplitude[1] != 0.0:
@@ -259,7 +271,7 @@ def step(st: ControllerState, inp: Inputs, p: ControllerParams) -> tuple[Control
     new = ControllerState(
         k=st.k + 1,
         agent_id=st.agent_id,
-        gain=st.gain,
+        gain_prev=gain,
         obs=obs,
         learner=learner,
         w_c0=st.w_c0,

@@ -33,12 +33,11 @@ def test_batched_core_equals_single_agent_calls(preset):
     rng = np.random.default_rng(7)
     n, k = 5, 3
     ids = np.arange(1, n + 1)
-    gain = rng.uniform(0.5, 3, size=n)
     pose0 = rng.normal(size=(n, 3))
     wc0, wa0 = rng.normal(size=(n, 6)), 0.1 * rng.normal(size=(n, 3, 2))
-    batch = controller.init_state(ids, gain, pose0, wc0, wa0)
+    batch = controller.init_state(ids, pose0, wc0, wa0)
     singles = [
-        controller.init_state(ids[i : i + 1], gain[i : i + 1], pose0[i : i + 1], wc0[i : i + 1],
+        controller.init_state(ids[i : i + 1], pose0[i : i + 1], wc0[i : i + 1],
                               wa0[i : i + 1])
         for i in range(n)
     ]  # fmt: skip
@@ -63,7 +62,7 @@ def test_command_is_nominal_minus_estimate():
     sc = config.load("paper")
     p = sim.controller_params(sc)
     rng = np.random.default_rng(0)
-    st = controller.init_state(np.arange(1, 4), np.ones(3), rng.normal(size=(3, 3)),
+    st = controller.init_state(np.arange(1, 4), rng.normal(size=(3, 3)),
                                rng.normal(size=(3, 6)), rng.normal(size=(3, 3, 2)))  # fmt: skip
     st = replace(st, obs=replace(st.obs, d_hat=np.array([[1.0, 2.0], [0.0, 0.5], [-1, 0]])))
     inp = replace(random_inputs(rng, 3, 2), pose=st.obs.x_hat.copy())
@@ -76,7 +75,7 @@ def test_command_is_nominal_minus_estimate():
 def test_feedforward_is_the_weighted_mean_of_neighbour_commands():
     sc = config.load("paper")
     p = replace(sim.controller_params(sc), learn=False)
-    st = controller.init_state(np.array([1]), np.ones(1), np.zeros((1, 3)), np.zeros((1, 6)),
+    st = controller.init_state(np.array([1]), np.zeros((1, 3)), np.zeros((1, 6)),
                                np.zeros((1, 3, 2)))  # fmt: skip
     inp = controller.Inputs(
         pose=np.zeros((1, 3)), nbr_pose=np.zeros((1, 2, 3)),

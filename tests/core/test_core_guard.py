@@ -10,7 +10,7 @@ from swarm_ctl.core import controller
 
 def one_agent(p):
     st = controller.init_state(
-        np.array([1]), np.ones(1), np.zeros((1, 3)), np.full((1, 6), 2.0), np.full((1, 3, 2), 0.1)
+        np.array([1]), np.zeros((1, 3)), np.full((1, 6), 2.0), np.full((1, 3, 2), 0.1)
     )
     inp = controller.Inputs(
         pose=np.zeros((1, 3)), nbr_pose=np.array([[[1.0, 0.5, 0.2]]]), nbr_u=np.zeros((1, 1, 2)),
