@@ -15,7 +15,12 @@ BODY_OFFSET_NED (9) on ArduPilot. The unicycle's command is v = vx for body fram
 local frames, the forward component of (vn, ve) at the vehicle's current heading (the
 lateral part is dropped: a unicycle cannot move sideways); w = −yaw_rate; vz drives the
 altitude. Position, acceleration or yaw-angle targets, other frames and non-finite values are
-dropped and counted (this SITL models velocity control only).
+dropped and counted (this SITL models velocity control only). In lock-step, once the current
+tick is answered by a setpoint stamped for it, setpoints with any other stamp are dropped
+until the tick advances (``sp_late_stale``): a replayed or duplicated old frame cannot override
+the answer. Command parameters that are NaN or ±inf never raise: they are refused with the
+personality's result (ArduPilot and PX4 compare floats, so a non-finite value simply matches
+nothing).
 
 Parameters (PARAM_SET / PARAM_REQUEST_*; all REAL32). Wind at run time, in the paper's
 input-channel model (d1 m/s along the heading, d2 rad/s on the yaw rate):
@@ -135,10 +140,13 @@ class SimVehicle:
         self.sim = sim
         self.p = PERSONALITY[vcfg.personality]
         self.is_px4 = self.p.name == "px4"
-        key, allow = cfg.signing_key, cfg.signing_allow_unsigned
+        # signing: the API link uses this vehicle's own key (else the fleet key); the shared
+        # GCS link always the fleet key (its datagrams are parsed before the target is known)
+        allow = cfg.signing_allow_unsigned
+        api_key = vcfg.api_signing_key(cfg.signing_key)
         self.channels = {
-            "api": Channel(self.sysid, self.compid, key, allow, link_id=0),
-            "gcs": Channel(self.sysid, self.compid, key, allow, link_id=1),
+            "api": Channel(self.sysid, self.compid, api_key, allow, link_id=0),
+            "gcs": Channel(self.sysid, self.compid, cfg.signing_key, allow, link_id=1),
         }
         self.streams = {
             "api": Streams(self.p.stream_hz_api),
@@ -268,7 +276,7 @@ class SimVehicle:
         elif command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             result = self._set_interval(link, p[0], p[1])
         elif command == M.MAV_CMD_GET_MESSAGE_INTERVAL:
-            name = _ID_TO_NAME.get(int(p[0]) if p[0] == p[0] else -1)
+            name = _ID_TO_NAME.get(_finite_int(p[0]))
             if name in STREAMABLE:
                 iv = self.streams[link].get(name)
                 extra.append(M.MAVLink_message_interval_message(int(p[0]), iv if iv else -1))
@@ -276,7 +284,7 @@ class SimVehicle:
             else:
                 result = FAILED
         elif command == M.MAV_CMD_REQUEST_MESSAGE:
-            name = _ID_TO_NAME.get(int(p[0]) if p[0] == p[0] else -1)
+            name = _ID_TO_NAME.get(_finite_int(p[0]))
             if name is None:
                 result = FAILED
             else:
@@ -323,6 +331,12 @@ class SimVehicle:
         vals = (m.vx, m.vy, m.vz, yaw_rate)
         if not all(math.isfinite(x) for x in vals):
             c["sp_nonfinite"] += 1
+            return []
+        sim = self.sim
+        if sim.lockstep and self.answered_tick == sim.tick and m.time_boot_ms != sim.stamp_ms:
+            # Tick n is answered: a setpoint of another tick arriving now (a late duplicate, a
+            # replay, a flood) must not override the answer the plant will integrate.
+            c["sp_late_stale"] += 1
             return []
         theta = float(self.sim.state.pose[self.index, 2])
         if frame in _FRAMES_LOCAL:
@@ -380,9 +394,15 @@ class SimVehicle:
         if name == "SIM_WIND_TYPE" and int(m.param_value) not in _WIND_TYPES:
             self.counters["param_rejected"] += 1
             return [self._param_value(name)]
+        old = self.params[name]
         self.params[name] = float(m.param_value)
         if name.startswith("SIM_WIND_"):
-            self._rebuild_wind()
+            try:
+                self._rebuild_wind()
+            except (ValueError, OverflowError):  # e.g. a negative SIM_WIND_SEED: keep the old
+                self.params[name] = old
+                self._rebuild_wind()
+                self.counters["param_rejected"] += 1
         return [self._param_value(name)]
 
     def _on_timesync(self, m, link):
@@ -408,7 +428,7 @@ class SimVehicle:
 
     # ------------------------------------------------------------------ command logic
     def _arm_disarm(self, p1: float, p2: float) -> int:
-        force = p2 == p2 and int(p2) == FORCE_MAGIC
+        force = _finite_int(p2) == FORCE_MAGIC
         if p1 == 1.0:
             if self.armed:
                 return ACCEPTED
@@ -438,7 +458,8 @@ class SimVehicle:
         self.cmd_climb = 0.0
 
     def _do_set_mode(self, p1: float, p2: float, p3: float) -> int:
-        if not (p1 == p1 and int(p1) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
+        base = _finite_int(p1)
+        if base is None or not base & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return DENIED
         return self._set_mode(self.p.mode_from_command(p2, p3))
 
@@ -498,10 +519,11 @@ class SimVehicle:
         return ACCEPTED
 
     def _set_interval(self, link: str, p1: float, p2: float) -> int:
-        name = _ID_TO_NAME.get(int(p1) if p1 == p1 else -1)
-        if name not in STREAMABLE or p2 != p2:
+        name = _ID_TO_NAME.get(_finite_int(p1))
+        interval_us = _finite_int(p2)
+        if name not in STREAMABLE or interval_us is None:
             return FAILED
-        self.streams[link].set(name, int(p2), self._now_us())
+        self.streams[link].set(name, interval_us, self._now_us())
         return ACCEPTED
 
     def _rebuild_wind(self) -> None:
@@ -747,6 +769,11 @@ def vehicle_wind(spec: WindSpec, index: int, dt_s: float) -> Wind:
     """Vehicle ``index``'s own wind: its turbulence stream is ``default_rng([seed, index])``,
     the same row a batched reference simulation draws for that vehicle (Wind.build ids)."""
     return Wind.build(spec, 1, dt_s, ids=(index,))
+
+
+def _finite_int(x: float) -> int | None:
+    """int(x) for a finite float parameter, None for NaN / ±inf (which int() cannot take)."""
+    return int(x) if math.isfinite(x) else None
 
 
 def _clip16(x: float) -> int:

@@ -8,7 +8,8 @@ Lock-step protocol (what an agent can rely on):
 2. A vehicle that is armed, airborne and under velocity control (ArduCopter GUIDED with
    velocity setpoints, PX4 OFFBOARD) is *gated*: it must send a SET_POSITION_TARGET_LOCAL_NED
    stamped with that same time_boot_ms. A setpoint with another stamp still updates the
-   command but does not release the tick (counted as ``sp_stale_stamp``).
+   command but does not release the tick (counted as ``sp_stale_stamp``); once the tick is
+   answered, setpoints with another stamp are dropped (``sp_late_stale``) until it advances.
 3. When every gated vehicle has answered (``released()``), ``advance()`` integrates one
    period T with ``sitl_sim.vehicle.step`` (tick n's command, tick n's wind) for all vehicles
    at once and moves to n+1. The UDP loop calls ``advance(timed_out=True)`` after

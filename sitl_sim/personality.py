@@ -23,6 +23,7 @@ arming, mode changes and takeoff with TEMPORARILY_REJECTED. Unknown commands: UN
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from sitl_sim.mav import M
@@ -71,12 +72,12 @@ class Personality:
     def mode_from_command(self, p2: float, p3: float) -> str | None:
         """DO_SET_MODE param2 (custom mode / PX4 main mode) and param3 (PX4 sub mode)."""
         if self.name == "px4":
-            main = int(p2) if p2 == p2 else 0
-            sub = int(p3) if p3 == p3 else 0
+            main = int(p2) if math.isfinite(p2) else 0
+            sub = int(p3) if math.isfinite(p3) else 0
             if main != 4:
                 sub = 0  # only AUTO has sub modes
             return self.mode_from_custom(px4_custom_mode(main, sub))
-        if p2 != p2:
+        if not math.isfinite(p2):
             return None
         return self.mode_from_custom(int(p2))
 

@@ -23,6 +23,15 @@ and component, and addressed to us; it is re-sent (``confirmation`` + 1) on time
 refusal raises ``LinkError``. All reading goes through one receive path (``_pump``) that
 dispatches every message it reads, so telemetry that arrives while an ack is awaited is kept.
 
+Hostile input: every frame that is not used is counted in ``stats`` (``bad_data``,
+``bad_signature``, ``truncated``, ``unknown_id``, ``wrong_system``, ``other_component``,
+``ack_not_for_us``, ``nonfinite_telemetry``, ``ignored_before_connect``). A udpin link accepts
+datagrams from any sender: before ``connect`` identifies the autopilot every sender also
+receives our frames (pymavlink's rule); afterwards only the autopilot's address does
+(``peer_address``) and datagrams from elsewhere are counted as ``foreign_datagrams``. Without
+signing, anyone who can reach the port can still forge the vehicle's sysid; with a signing key
+on both sides forged frames are dropped as ``bad_signature``/``bad_data``.
+
 Frames: samples are in the paper's frame (x east, y north, θ ccw from east), converted by
 ``swarm_ctl.frames`` only; setpoints are MAV_FRAME_BODY_NED (vx forward = v, yaw rate = −w).
 """
@@ -206,6 +215,12 @@ class MavlinkVehicleLink:
         self._fd = self._fileno()
         # UDP: a frame never spans datagrams, so a truncated tail is dropped, not carried over
         self._datagrams = isinstance(self._conn, mavutil.mavudp)
+        # udpin: pymavlink sends every frame to *every* address it ever received a datagram
+        # from; we read the datagrams ourselves and, once the autopilot is identified, send
+        # only to the address its HEARTBEAT came from (see _recv_udpin).
+        self._udpin = self._datagrams and bool(getattr(self._conn, "udp_server", False))
+        self._rx_addr: tuple | None = None
+        self.peer_address: tuple | None = None
         self._tx_lock = threading.Lock()
         self._closed = False
         # state fed by the receive path
@@ -694,7 +709,7 @@ class MavlinkVehicleLink:
         conn = self._conn
         for _ in range(_MAX_READS_PER_DRAIN):
             try:
-                data = conn.recv(4096)
+                data = self._recv_udpin() if self._udpin else conn.recv(4096)
             except OSError as exc:
                 raise LinkError(f"connection {self.url!r} failed: {exc}") from exc
             if not data:
@@ -710,6 +725,26 @@ class MavlinkVehicleLink:
                 for m in msgs:
                     self._dispatch(m, now)
 
+    def _recv_udpin(self) -> bytes:
+        """One datagram of a udpin connection (b"" if none), noting its sender. Before the
+        autopilot is known every sender is a destination, as in pymavlink; afterwards
+        datagrams from other addresses are still parsed (the sysid and signing checks
+        apply) but counted as ``foreign_datagrams`` and never become destinations."""
+        conn = self._conn
+        try:
+            data, addr = conn.port.recvfrom(65535)
+        except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+            return b""
+        self._rx_addr = addr
+        if self.peer_address is None:
+            if addr not in conn.clients:
+                with self._tx_lock:  # the sender thread iterates conn.clients
+                    conn.clients = {*conn.clients, addr}
+                    conn.clients_last_alive[addr] = time.time()
+        elif addr != self.peer_address:
+            self.stats["foreign_datagrams"] += 1
+        return data
+
     def _dispatch(self, m, now: float) -> None:
         stats = self.stats
         mtype = m.get_type()
@@ -717,6 +752,9 @@ class MavlinkVehicleLink:
             stats["bad_data"] += 1
             if "signature" in str(getattr(m, "reason", "")).lower():
                 stats["bad_signature"] += 1
+            return
+        if isinstance(m, M.MAVLink_unknown):  # a message id the dialect lacks
+            stats["unknown_id"] += 1
             return
         src = m.get_srcSystem()
         if self._sysid is None:
@@ -732,9 +770,15 @@ class MavlinkVehicleLink:
             stats["other_component"] += 1
             return
         if mtype == "LOCAL_POSITION_NED":
+            if not (math.isfinite(m.x) and math.isfinite(m.y) and math.isfinite(m.z)):
+                stats["nonfinite_telemetry"] += 1
+                return
             self._lpn = m
             self._pair(now)
         elif mtype == "ATTITUDE":
+            if not math.isfinite(m.yaw):
+                stats["nonfinite_telemetry"] += 1
+                return
             self._att = m
             self._pair(now)
         elif mtype == "COMMAND_ACK":
@@ -775,6 +819,11 @@ class MavlinkVehicleLink:
         self._sysid = src
         self._compid = m.get_srcComponent()
         self._hb_count = 1
+        if self._udpin and self._rx_addr is not None:
+            self.peer_address = self._rx_addr
+            with self._tx_lock:
+                self._conn.clients = {self._rx_addr}
+                self._conn.clients_last_alive = {self._rx_addr: time.time()}
         self.autopilot = AutopilotInfo(
             autopilot=kind,
             sysid=src,
