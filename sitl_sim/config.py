@@ -47,9 +47,18 @@ TOML (a scenario file may hold other tables; only ``[sitl]`` is read, every key 
     limits = { max_speed_m_s = 5.0 }
     api_local_port = 0            # overrides api_local_base + i
     api_remote_port = 14540       # overrides api_remote_base + i
+    signing_key = "<64 hex>"      # this vehicle's API-link key (default: sitl.signing_key);
+                                  # see swarm_ctl.keys for per-vehicle keys from one secret
 
 Errors (unknown, missing or out-of-range keys) raise ``ConfigError`` with one line naming the
-key, the value and what is allowed.
+key, the value and what is allowed (signing keys: never the value).
+
+Signing: vehicle i's API link verifies and signs with ``vehicle[i].signing_key`` if set, else
+with ``signing_key`` (the fleet key). The shared GCS link always uses the fleet key, so per-vehicle
+keys with the GCS link on need a fleet key too (else ``ConfigError``: the GCS port would take
+unsigned commands). ``Sitl`` accepts a new API/GCS peer address only from a datagram that held a
+correctly signed message when signing is on (an unsigned sender cannot divert the telemetry).
+Keys are left out of ``repr()``.
 """
 
 from __future__ import annotations
@@ -84,6 +93,11 @@ class VehicleConfig:
     limits: VehicleLimits = field(default_factory=VehicleLimits)
     api_local_port: int | None = None
     api_remote_port: int | None = None
+    signing_key: bytes | None = field(default=None, repr=False)  # None = the fleet key
+
+    def api_signing_key(self, fleet_key: bytes | None) -> bytes | None:
+        """The key of this vehicle's API link: its own, else the fleet key (None = unsigned)."""
+        return self.signing_key if self.signing_key is not None else fleet_key
 
 
 @dataclass(frozen=True)
@@ -110,7 +124,7 @@ class SitlConfig:
     gcs_remote_port: int = 14550
     log_dir: str | None = None
     tlog_timestamps: str = "wall"
-    signing_key: bytes | None = None
+    signing_key: bytes | None = field(default=None, repr=False)
     signing_allow_unsigned: tuple[str, ...] = ("RADIO_STATUS",)
     max_ticks: int = 0
     start_barrier_s: float | None = None
@@ -165,8 +179,10 @@ class SitlConfig:
             if count < 1:
                 raise ConfigError(f"--count = {count!r}: expected an integer >= 1")
             template = vehicles[-1]
-            while len(vehicles) < count:
-                vehicles.append(replace(template, pose=default_pose(len(vehicles))))
+            while len(vehicles) < count:  # a vehicle's own signing key is never copied
+                vehicles.append(
+                    replace(template, pose=default_pose(len(vehicles)), signing_key=None)
+                )
             vehicles = vehicles[:count]
         if personality is not None:
             vehicles = [replace(v, personality=personality) for v in vehicles]
@@ -242,10 +258,23 @@ def validate(cfg: SitlConfig) -> None:
         raise _err("sitl.ports.api_local_base", cfg.api_local_port_base, f"<= {65536 - n}")
     if cfg.api_remote_port_base + n - 1 > 65535:
         raise _err("sitl.ports.api_remote_base", cfg.api_remote_port_base, f"<= {65536 - n}")
-    if cfg.signing_key is not None and (
-        not isinstance(cfg.signing_key, bytes) or len(cfg.signing_key) != 32
+    _check_key("sitl.signing_key", cfg.signing_key)
+    if (
+        cfg.signing_key is None
+        and cfg.gcs_enabled
+        and any(v.signing_key is not None for v in cfg.vehicles)
     ):
-        raise _err("sitl.signing_key", cfg.signing_key, "32 bytes (64 hex digits)")
+        raise ConfigError(
+            "sitl.signing_key: needed for the shared GCS link when vehicles have their own "
+            "signing_key (or set sitl.ports.gcs = false)"
+        )
+    if cfg.signing_key is None and any(v.signing_key is not None for v in cfg.vehicles):
+        for i, v in enumerate(cfg.vehicles):
+            if v.signing_key is None:
+                raise ConfigError(
+                    f"sitl.vehicle[{i}].signing_key: missing while other vehicles sign (give "
+                    "every vehicle a key, or set sitl.signing_key as the default)"
+                )
     from sitl_sim.mav import message_id  # local import: keeps config light
 
     for name in cfg.signing_allow_unsigned:
@@ -270,6 +299,16 @@ def validate(cfg: SitlConfig) -> None:
             _check_port(f"{key}.api_local_port", v.api_local_port)
         if v.api_remote_port is not None:
             _check_port(f"{key}.api_remote_port", v.api_remote_port)
+        _check_key(f"{key}.signing_key", v.signing_key)
+
+
+def _check_key(key: str, value: Any) -> None:
+    """None or 32 bytes; the error never shows the value (it may be a real key)."""
+    if value is None:
+        return
+    if not isinstance(value, bytes) or len(value) != 32:
+        got = f"{len(value)} bytes" if isinstance(value, bytes) else type(value).__name__
+        raise ConfigError(f"{key}: {got} (value not shown): expected 32 bytes (64 hex digits)")
 
 
 # --------------------------------------------------------------------------- TOML loading
@@ -308,7 +347,15 @@ _PORT_KEYS = {
     "gcs_remote_host": "gcs_remote_host",
     "gcs_remote": "gcs_remote_port",
 }
-_VEHICLE_KEYS = {"pose", "personality", "wind", "limits", "api_local_port", "api_remote_port"}
+_VEHICLE_KEYS = {
+    "pose",
+    "personality",
+    "wind",
+    "limits",
+    "api_local_port",
+    "api_remote_port",
+    "signing_key",
+}
 
 
 def _unknown(table: dict, allowed: set[str] | dict, prefix: str) -> None:
@@ -364,6 +411,16 @@ def _limits(key: str, table: Any, base: VehicleLimits | None = None) -> VehicleL
     return replace(base or VehicleLimits(), **kw)
 
 
+def _hex_key(key: str, text: Any) -> bytes:
+    """64 hex digits -> 32 bytes (the error never shows the value)."""
+    try:
+        return bytes.fromhex(text)
+    except (TypeError, ValueError):
+        raise ConfigError(
+            f"{key}: not hex digits (value not shown): expected 64 hex digits"
+        ) from None
+
+
 def config_from_dict(doc: dict, source: str = "config") -> SitlConfig:
     """Build a SitlConfig from a parsed TOML document (uses only its ``sitl`` table)."""
     sitl = doc.get("sitl", {})
@@ -392,12 +449,7 @@ def config_from_dict(doc: dict, source: str = "config") -> SitlConfig:
             raise _err("sitl.log_dir", sitl["log_dir"], "a path string")
         kw["log_dir"] = sitl["log_dir"] or None
     if sitl.get("signing_key"):
-        key_hex = sitl["signing_key"]
-        try:
-            key = bytes.fromhex(key_hex)
-        except (TypeError, ValueError):
-            raise _err("sitl.signing_key", key_hex, "64 hex digits") from None
-        kw["signing_key"] = key
+        kw["signing_key"] = _hex_key("sitl.signing_key", sitl["signing_key"])
     if "signing_allow_unsigned" in sitl:
         names = sitl["signing_allow_unsigned"]
         if not isinstance(names, list) or not all(isinstance(s, str) for s in names):
@@ -453,6 +505,8 @@ def config_from_dict(doc: dict, source: str = "config") -> SitlConfig:
             if k in vt:
                 _check_port(f"{key}.{k}", vt[k])
                 vkw[k] = vt[k]
+        if vt.get("signing_key"):
+            vkw["signing_key"] = _hex_key(f"{key}.signing_key", vt["signing_key"])
         vehicles.append(VehicleConfig(pose=pose, personality=pers, wind=vwind, limits=vlim, **vkw))
     kw["vehicles"] = tuple(vehicles)
     try:

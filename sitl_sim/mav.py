@@ -8,6 +8,10 @@ Signing pitfall handled here: pymavlink's ``allow_unsigned_callback`` is consult
 for unsigned frames but also for frames whose signature is *wrong*; returning True for an
 "allowed unsigned" id therefore lets a forged signed frame through. ``Channel.parse`` rejects
 any frame that carries the signed flag but did not verify, whatever the callback said.
+
+``Channel.last_authenticated`` counts the messages of the latest datagram whose signature
+verified (with signing off: every accepted message). The UDP loop lets only such a datagram
+change a link's peer address, so an unsigned sender cannot divert the replies and telemetry.
 """
 
 from __future__ import annotations
@@ -38,6 +42,7 @@ class ParseResult:
 
     messages: list
     dropped: Counter
+    authenticated: int = 0  # messages whose signature verified (signing off: all accepted)
 
 
 class Channel:
@@ -54,6 +59,7 @@ class Channel:
         self.mav = M.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
         self.signing = signing_key is not None
+        self.last_authenticated = 0  # of the latest parse(), see the module docstring
         if signing_key is not None:
             allowed = {message_id(n) for n in allow_unsigned}
             self.mav.signing.secret_key = signing_key
@@ -107,12 +113,14 @@ class Channel:
                 dropped["bad_signature"] += 1
                 continue
             out.append(m)
+        authenticated = sum(1 for m in out if m.get_signed()) if self.signing else len(out)
+        self.last_authenticated = authenticated
         if mav.buf_len() > 0:
             dropped["truncated"] += 1
             mav.buf = bytearray()
             mav.buf_index = 0
             mav.expected_length = M.HEADER_LEN_V1 + 2
-        return ParseResult(out, dropped)
+        return ParseResult(out, dropped, authenticated)
 
 
 def stamp_ms(tick: int, dt_s: float) -> int:

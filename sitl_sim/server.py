@@ -85,7 +85,11 @@ class Sitl:
         lines = [
             f"sitl-sim: {cfg.count} vehicle(s), clock {cfg.clock}, T = {cfg.dt_s} s"
             + (f", logs in {cfg.log_dir}" if cfg.log_dir else "")
-            + (", signing on" if cfg.signing_key else "")
+            + (
+                ", signing on"
+                if cfg.signing_key or any(v.signing_key for v in cfg.vehicles)
+                else ""
+            )
         ]
         for i, v in enumerate(cfg.vehicles):
             h, p = self.api_address(i)
@@ -168,12 +172,17 @@ class Sitl:
             except OSError:  # e.g. ICMP port unreachable reported on the socket
                 core.counters["socket_errors"] += 1
                 return
+            # with signing on, only a datagram holding a correctly signed message may move
+            # the peer (else any unsigned sender could divert the replies and telemetry)
             if index < 0:
-                self.gcs_peer = addr[:2]
                 replies = core.handle_gcs(data)
+                if core.gcs_channel.last_authenticated or not core.gcs_channel.signing:
+                    self.gcs_peer = addr[:2]
             else:
-                self.api_peers[index] = addr[:2]
                 replies = core.handle(index, data, "api")
+                ch = core.vehicles[index].channels["api"]
+                if ch.last_authenticated or not ch.signing:
+                    self.api_peers[index] = addr[:2]
             for r in replies:
                 _sendto(sock, r, addr)
 

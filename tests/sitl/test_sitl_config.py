@@ -80,8 +80,9 @@ def test_empty_document_gives_defaults():
         ("[sitl]\ncount = 0", "sitl.count = 0: expected an integer >= 1"),
         ("[sitl]\nschema_version = 2", "sitl.schema_version = 2: expected 1"),
         ("[sitl.ports]\ngcs_remote = 70000", "sitl.ports.gcs_remote = 70000"),
-        ("[sitl]\nsigning_key = 'zz'", "sitl.signing_key = 'zz': expected 64 hex digits"),
-        ("[sitl]\nsigning_key = '00'", "sitl.signing_key = b'\\x00': expected 32 bytes"),
+        # signing keys: the message never shows the value (it may be a real key)
+        ("[sitl]\nsigning_key = 'zz'", "sitl.signing_key: not hex digits (value not shown)"),
+        ("[sitl]\nsigning_key = '00'", "sitl.signing_key: 1 bytes (value not shown): expected 32"),
         ("[[sitl.vehicle]]\npersonality = 'inav'", "sitl.vehicle[0].personality = 'inav'"),
         ("[[sitl.vehicle]]\nwind = { kind = 'storm' }", "sitl.vehicle[0].wind.kind = 'storm'"),
         ("[[sitl.vehicle]]\nwind = { gusts = 1 }", "sitl.vehicle[0].wind.gusts: unknown key"),
