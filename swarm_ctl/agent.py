@@ -14,6 +14,7 @@ so in its flags. Nothing here imports sitl_sim: the same code flies a real autop
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 from dataclasses import dataclass, replace
@@ -23,7 +24,7 @@ import numpy as np
 
 from swarm_ctl import sim
 from swarm_ctl.config import Scenario
-from swarm_ctl.core import controller
+from swarm_ctl.core import controller, learning
 from swarm_ctl.logio import CsvLog
 from transports import Flags, StateMsg, Transport
 
@@ -75,6 +76,7 @@ class Agent:
         realtime: bool = False,
         log_dir: Path | None = None,
         stop: threading.Event | None = None,
+        rejoin: bool = False,
     ) -> None:
         if not 0 <= agent_id <= sc.n:
             raise AgentError(f"--id {agent_id}: must be 0 (leader) .. {sc.n}")
@@ -89,6 +91,50 @@ class Agent:
         self.params = sim.controller_params(sc, wire_float32=True)  # MAVLink rounds commands
         self.nbrs = sc.graph.in_neighbours(agent_id) if agent_id > 0 else []
         self.age_limit_ticks = max(1, round(sc.swarm.max_neighbour_age_s / sc.dt_s))
+        self.rejoin = rejoin
+        self.start_tick = round(sc.swarm.start_s / sc.dt_s)  # the swarm's common k = 0
+        self._seen_alive: set[int] = set()
+        self._dead: frozenset[int] = frozenset()
+        self.cut_off = False  # no path to the leader left
+
+    def checkpoint_path(self) -> Path | None:
+        """Where this agent keeps its latest learned weights (restored on --rejoin)."""
+        return None if self.log_dir is None else self.log_dir / f"agent{self.id}.weights.npz"
+
+    def _save_weights(self, st) -> None:
+        path = self.checkpoint_path()
+        if path is None or st is None:
+            return
+        tmp = path.with_suffix(".part.npz")
+        np.savez(tmp, w_c=st.learner.w_c, w_a=st.learner.w_a, k=st.k)
+        os.replace(tmp, path)  # a crash leaves the previous checkpoint or this one, whole
+
+    def _restored_weights(self):
+        path = self.checkpoint_path()
+        if not self.rejoin or path is None or not path.exists():
+            return None
+        with np.load(path) as z:
+            return z["w_c"], z["w_a"]
+
+    def _update_liveness(self) -> None:
+        """Track which agents of the swarm have gone (seen alive, then lost) and whether this
+        agent still has a path to the leader through the live ones."""
+        alive_fn = getattr(self.tr, "alive_agents", None) or self.tr.alive
+        alive = set(alive_fn())
+        self._seen_alive |= alive
+        dead = frozenset(self._seen_alive - alive - {self.id})
+        if dead == self._dead:
+            return
+        self._dead = dead
+        cut = self.id > 0 and self.id in self.sc.graph.unreachable(removed=dead)
+        gone = sorted(dead)
+        if cut and not self.cut_off:
+            print(f"agent {self.id}: no path to the leader (gone: {gone}); holding", flush=True)
+        elif self.cut_off and not cut:
+            print(f"agent {self.id}: path to the leader restored (gone: {gone})", flush=True)
+        elif gone:
+            print(f"agent {self.id}: agents {gone} gone; a path to the leader remains", flush=True)
+        self.cut_off = cut
 
     # ------------------------------------------------------------------ setup
     def setup(self) -> None:
@@ -128,18 +174,37 @@ class Agent:
 
     # ------------------------------------------------------------------ loop
     def run(self) -> AgentSummary:
-        """Set up, fly the scenario for its duration, hold, land."""
+        """Set up, fly the scenario for its duration, hold, land.
+
+        With ``rejoin`` (a restarted agent) the vehicle may already be in the air: the link
+        resumes it, the agent restores its last weight checkpoint if there is one (else it
+        re-learns from the initial weights), appends to its log, and joins at the current tick
+        instead of the common start."""
         self.setup()
-        s = self.wait_for_start()
+        if self.rejoin:
+            s = self.link.next_sample(None, self.sc.swarm.sample_timeout_s)
+            if s is None:
+                raise AgentError(f"agent {self.id}: no telemetry after reconnecting")
+            if tick_of(s.time_boot_ms, self.sc.dt_s) < self.start_tick:
+                s = self.wait_for_start()
+        else:
+            s = self.wait_for_start()
         if s is None:
             return self.summary
         if self.id > 0:  # the Riccati initialisation takes tens of ms: not inside the first tick
             pose0 = np.array([[s.x_m, s.y_m, s.theta_rad]])
             self._w0 = sim.initial_weights(self.sc, np.array([self.id]), pose0[:, 2])
+            restored = self._restored_weights()
+            self._w_start = self._w0 if restored is None else restored
+            if restored is not None:
+                print(
+                    f"agent {self.id}: restored weights from {self.checkpoint_path()}", flush=True
+                )
         self.link.begin_velocity_control()
         log = None
         if self.log_dir is not None:
-            log = CsvLog(self.log_dir / f"agent{self.id}.csv", AGENT_LOG_COLUMNS)
+            log = CsvLog(self.log_dir / f"agent{self.id}.csv", AGENT_LOG_COLUMNS,
+                         append=self.rejoin)  # fmt: skip
         try:
             self._loop(s, log)
         finally:
@@ -155,7 +220,7 @@ class Agent:
     def _loop(self, s, log: CsvLog | None) -> None:
         sc, dt = self.sc, self.sc.dt_s
         steps = sc.steps
-        n0 = tick_of(s.time_boot_ms, dt)
+        n0 = self.start_tick  # k counts from the swarm's common start, for every agent
         self.summary.start_tick = n0
         u_last = np.zeros(2)  # last applied command
         u_nom_last = np.zeros(2)
@@ -183,8 +248,12 @@ class Agent:
             else:
                 inp, n_missing, max_age, ages_txt = self._inputs(pose, n)
                 if st is None:
-                    w_c0, w_a0 = self._w0
-                    st = controller.init_state(np.array([self.id]), pose, w_c0, w_a0)
+                    st = controller.init_state(np.array([self.id]), pose, *self._w0)
+                    if self._w_start is not self._w0:
+                        st = replace(st, learner=learning.init_learner(*self._w_start))
+                self._update_liveness()
+                if self.cut_off:
+                    n_missing = len(self.nbrs)  # chasing stale data is worse than holding
                 if n_missing == len(self.nbrs):  # nobody to follow: hold, still reject wind
                     flags |= Flags.HOLDING
                     self.summary.hold_ticks += 1
@@ -206,6 +275,8 @@ class Agent:
                 log.row(self._row(n, k, k * dt, pose[0], u_app, u_nom, out, n_missing, max_age,
                                   latency, int(flags), ages_txt))  # fmt: skip
             self.summary.steps += 1
+            if st is not None and k % 200 == 0:
+                self._save_weights(st)
             if k >= steps - 1:
                 break
             nxt = self.link.next_sample(s.time_boot_ms, sc.swarm.sample_timeout_s)

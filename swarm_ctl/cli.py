@@ -59,7 +59,12 @@ def simulate_main(
 
 
 def agent_main(
-    cfg: str, agent_id: int, vehicle_url: str | None, run_dir: Path | None, realtime: bool
+    cfg: str,
+    agent_id: int,
+    vehicle_url: str | None,
+    run_dir: Path | None,
+    realtime: bool,
+    rejoin: bool = False,
 ) -> int:
     """One agent process: its vehicle link, its Zenoh transport, its control loop."""
     import json
@@ -98,7 +103,8 @@ def agent_main(
     agent = None
     try:
         with make_transport("zenoh", **tkw) as tr:
-            agent = Agent(sc, agent_id, link, tr, realtime=realtime, log_dir=run_dir, stop=stop)
+            agent = Agent(sc, agent_id, link, tr, realtime=realtime, log_dir=run_dir, stop=stop,
+                          rejoin=rejoin)  # fmt: skip
             prof_dir = os.environ.get("SWARM_CTL_PROFILE_DIR")  # developer aid: cProfile dumps
             if prof_dir:
                 import cProfile
@@ -173,6 +179,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "<swarm.api_port_base + id>), e.g. udpin:0.0.0.0:14550, /dev/ttyACM0,57600")  # fmt: skip
     a.add_argument("--run-dir", type=Path, help="write agent<ID>.csv/.json here")
     a.add_argument("--realtime", action="store_true", help="act on the newest data, never wait")
+    a.add_argument("--rejoin", action="store_true",
+                   help="restarted agent: resume the vehicle in the air, restore the last weight "
+                   "checkpoint, append to the log, join at the current tick")  # fmt: skip
 
     la = sub.add_parser("launch", help="SITL + one process per agent over Zenoh (main job)")
     la.add_argument("config", nargs="?", help="scenario TOML (default configs/paper.toml)")
@@ -200,7 +209,9 @@ def main(argv: list[str] | None = None) -> int:
                 raise ConfigError(f"--trials = {args.trials}: must be >= 1")
             reproduce(args.config, args.out, args.trials, duration_s=args.duration)
         elif args.cmd == "agent":
-            return agent_main(args.config, args.id, args.vehicle, args.run_dir, args.realtime)
+            return agent_main(
+                args.config, args.id, args.vehicle, args.run_dir, args.realtime, args.rejoin
+            )
         elif args.cmd == "launch":
             return launch_main(args)
     except ConfigError as exc:

@@ -80,8 +80,10 @@ def sitl_config(sc: Scenario, log_dir: Path, realtime: bool) -> dict:
         "dt_s": sc.dt_s,
         "clock": "realtime" if realtime else "lockstep",
         "speed_factor": 1.0 if realtime else sw.setup_speed_factor,
-        "lockstep_timeout_s": 2.0,
-        "lockstep_drop_after": 0,
+        # a dead agent costs 3 timed-out ticks, then its vehicle is no longer waited for (its
+        # failsafe stops it); a live agent answers within milliseconds
+        "lockstep_timeout_s": 1.0,
+        "lockstep_drop_after": 3,
         "wind_epoch": "first_setpoint",
         "log_dir": str(log_dir),
         "tlog_timestamps": "sim",
@@ -185,18 +187,32 @@ class Launcher:
         return f"t = {t_sim:6.2f} / {self.sc.duration_s:g} s  RTF {rtf:5.2f}x  worst |e_xy| {worst:.3f} m"
 
     def watch(self) -> list[str]:
-        """Wait for the agents; returns the names of children that failed."""
+        """Wait for the agents; returns the names of children that failed.
+
+        A failure during setup stops the run at once. Once the run has started, an agent that
+        dies is reported at once and the others fly on (the swarm is built to survive it);
+        the SITL dying ends the run.
+        """
         failed: list[str] = []
         last = 0.0
         while True:
             states = [(c, c.proc.poll()) for c in self.agents]
-            bad = [c.name for c, rc in states if rc not in (None, 0)]
+            bad = [c for c, rc in states if rc not in (None, 0) and c.name not in failed]
+            running = hasattr(self, "t_run")
+            for c in bad:
+                failed.append(c.name)
+                rc = c.proc.returncode
+                how = f"signal {-rc}" if rc < 0 else f"exit {rc}"
+                sys.stderr.write(f"\nlaunch: {c.name} died ({how}) after "
+                                 f"{time.monotonic() - self.t0:.1f} s"
+                                 + ("; the swarm flies on\n" if running else "\n"))  # fmt: skip
+                sys.stderr.flush()
             if self.sitl.proc.poll() is not None:
-                bad.append("sitl")
-            if bad:
-                failed = bad
+                failed.append("sitl")
                 break
-            if all(rc == 0 for _, rc in states):
+            if bad and not running:
+                break
+            if all(rc is not None for _, rc in states):
                 break
             now = time.monotonic()
             if not hasattr(self, "t_run") and (self.out / "agent1.csv").exists():
@@ -221,7 +237,7 @@ def merge(sc: Scenario, out: Path):
     for i in range(sc.n + 1):
         cols, a = read_csv(out / f"agent{i}.csv")
         logs.append(({c: j for j, c in enumerate(cols)}, a))
-    n0 = int(logs[0][1][0, logs[0][0]["tick"]])
+    n0 = round(sc.swarm.start_s / sc.dt_s)  # the common start tick (k = 0)
     steps = sc.steps
     na, n = sc.n + 1, sc.n
     ticks = plant[:, pc["tick"]].astype(int)
@@ -333,13 +349,19 @@ def launch(
     wall = time.monotonic() - t0
     status = {c.name: c.proc.returncode for c in runner.children}
     result: dict = {"failed": failed, "exit_codes": status, "wall_s": wall}
+    # which processes ended abnormally, written whatever happens next
+    report.write_json({"exit_codes": status, "abnormal": sorted(set(failed))},
+                      out / "processes.json")  # fmt: skip
     agents = {}
     for i in range(sc.n + 1):
         p = out / f"agent{i}.json"
         if p.exists():
             agents[str(i)] = json.loads(p.read_text())
     result["agents"] = agents
-    if not failed:
+    ran = (out / "sitl" / "plant.csv").exists() and all(
+        (out / f"agent{i}.csv").exists() for i in range(sc.n + 1)
+    )
+    if ran and "sitl" not in failed and "interrupted" not in failed:
         res = merge(sc, out)
         report.write_trajectory_csv(report.trajectory_table(res), out / "trajectory.csv")
         m = report.run_metrics(res)

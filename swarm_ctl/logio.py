@@ -17,13 +17,26 @@ import numpy as np
 class CsvLog:
     """Append-only CSV with a header; floats written with ``repr`` (round-trip exact)."""
 
-    def __init__(self, path: str | Path, columns: Sequence[str], flush_every: int = 64) -> None:
+    def __init__(
+        self, path: str | Path, columns: Sequence[str], flush_every: int = 64, append: bool = False
+    ) -> None:
+        """Create (truncate) the file, or with ``append`` continue an existing one (a restarted
+        process): the header is written only to an empty file, and a last line left without its
+        newline by a killed writer is terminated first so that it cannot merge with new rows."""
         self.path = Path(path)
         self.columns = tuple(columns)
         self.flush_every = flush_every
-        self._fd: int | None = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        flags = os.O_WRONLY | os.O_CREAT | (os.O_APPEND if append else os.O_TRUNC)
+        self._fd: int | None = os.open(self.path, flags, 0o644)
         self._buf: list[str] = []
-        self._write(",".join(self.columns) + "\n")
+        size = os.fstat(self._fd).st_size
+        if size == 0:
+            self._write(",".join(self.columns) + "\n")
+        else:
+            with open(self.path, "rb") as fh:
+                fh.seek(size - 1)
+                if fh.read(1) != b"\n":
+                    self._write("\n")
 
     def _write(self, text: str) -> None:
         data = text.encode()

@@ -1,0 +1,121 @@
+"""Process faults on the 6-follower scenario (redundant paths): a follower killed with SIGKILL
+mid-run, a second one killed so that a third loses every path to the leader, and the first
+restarted with --rejoin. Real processes, lock-step, Zenoh liveliness, PX4 failsafes."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import FAST_SETUP
+from test_system_launch import _processes_with, _wait
+
+from swarm_ctl import config
+from swarm_ctl.launch import merge
+from swarm_ctl.logio import read_csv
+
+pytestmark = pytest.mark.timeout(240)
+
+
+def last_k(out: Path, i: int) -> int:
+    cols, rows = read_csv(out / f"agent{i}.csv")
+    return int(rows[-1, cols.index("k")]) if len(rows) else -1
+
+
+def agent_pid(out: Path, i: int) -> int | None:
+    for pid in _processes_with(f"{out}/scenario.toml --id {i} "):
+        return pid
+    return None
+
+
+def test_kill_follower_cut_off_another_restart_and_regain_consensus(tmp_path, port_offset):
+    out = tmp_path / "run"
+    with open(config.resolve("six_followers"), "rb") as fh:
+        data = config.merge(tomllib.load(fh), FAST_SETUP)  # 2 m altitude, start at 5 s
+    scenario = tmp_path / "six_fast.toml"
+    scenario.write_text(config.dump_toml(data))
+    cmd = [sys.executable, "-m", "swarm_ctl", "launch", str(scenario), "--out", str(out),
+           "--duration", "30", "--port-offset", str(port_offset), "--no-figures"]  # fmt: skip
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    launcher = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True)  # fmt: skip
+    lines: list[tuple[float, str]] = []
+
+    def pump() -> None:
+        assert launcher.stderr is not None
+        buf = ""
+        while True:
+            ch = launcher.stderr.read(1)
+            if not ch:
+                return
+            buf += ch
+            if ch in "\n\r":
+                lines.append((time.monotonic(), buf.strip()))
+                buf = ""
+
+    threading.Thread(target=pump, daemon=True).start()
+    rejoined = None
+    try:
+        assert _wait(lambda: (out / "agent6.csv").exists() and last_k(out, 6) >= 2000, 120)
+        # 1. kill -9 follower 4 (3 and 5 still reach the leader without it; 6 through 5)
+        pid4 = agent_pid(out, 4)
+        assert pid4 is not None
+        os.kill(pid4, signal.SIGKILL)
+        t_kill = time.monotonic()
+        assert _wait(lambda: any("agent4 died" in ln for _, ln in lines), 5), lines[-3:]
+        t_rep = next(t for t, ln in lines if "agent4 died" in ln)
+        assert t_rep - t_kill < 1.0  # reported within a second
+        k_kill = last_k(out, 6)
+        assert _wait(lambda: last_k(out, 6) >= k_kill + 1000, 60)  # the others fly on
+        # 2. kill follower 5 too: follower 6 (in-neighbours 4 and 5) has no path left
+        os.kill(agent_pid(out, 5), signal.SIGKILL)
+        assert _wait(lambda: "no path to the leader" in (out / "logs" / "agent6.log").read_text(),
+                     10)  # fmt: skip
+        k_cut = last_k(out, 6)
+        assert _wait(lambda: last_k(out, 6) >= k_cut + 400, 60)
+        cols, rows = read_csv(out / "agent6.csv")
+        held = rows[rows[:, cols.index("k")] > k_cut + 50]
+        assert np.all(held[:, cols.index("flags")].astype(int) & 2)  # HOLDING
+        # 3. restart follower 4: it resumes its vehicle in the air and rejoins
+        rejoin = [sys.executable, "-m", "swarm_ctl", "agent", str(out / "scenario.toml"),
+                  "--id", "4", "--run-dir", str(out), "--rejoin"]  # fmt: skip
+        with open(out / "logs" / "agent4.rejoin.log", "wb") as fh:
+            rejoined = subprocess.Popen(rejoin, env=env, stdout=fh, stderr=subprocess.STDOUT)
+        assert _wait(lambda: "path to the leader restored"
+                     in (out / "logs" / "agent6.log").read_text(), 30)  # fmt: skip
+        launcher.wait(150)
+        rejoined.wait(60)
+    finally:
+        for p in (launcher, rejoined):
+            if p is not None and p.poll() is None:
+                p.kill()
+        for pid in _processes_with(str(out)):
+            os.kill(pid, signal.SIGKILL)
+    assert launcher.returncode == 1  # processes died: reported as a failure
+    assert rejoined.returncode == 0
+    procs = json.loads((out / "processes.json").read_text())
+    assert procs["abnormal"] == ["agent4", "agent5"]
+    assert "restored weights" in (out / "logs" / "agent4.rejoin.log").read_text()
+    # vehicle 4's failsafe (PX4: offboard lost > 1 s -> Hold) stopped it while its agent was dead
+    with open(out / "sitl" / "plant.csv") as fh:
+        modes4 = [row["mode"] for row in csv.DictReader(fh) if row["vehicle"] == "4"]
+    i_hold = modes4.index("AUTO.LOITER", modes4.index("OFFBOARD"))
+    assert "OFFBOARD" in modes4[i_hold:]  # and the rejoined agent took it back
+    sc = config.load(out / "scenario.toml")
+    res = merge(sc, out)
+    rel = res.pose[-1, 0, 1:, :2] - res.pose[-1, 0, :1, :2]
+    err = np.linalg.norm(rel, axis=1)
+    # consensus regained by everyone but the dead follower 5
+    alive = [0, 1, 2, 3, 5]  # followers 1, 2, 3, 4, 6 (index = id - 1)
+    assert err[alive].max() < 0.1, err
+    assert err[4] > 0.5  # follower 5 stayed behind, its vehicle in Hold
