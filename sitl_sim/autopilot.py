@@ -310,6 +310,8 @@ class SimVehicle:
             result = DENIED
         else:
             result = self._set_mode(self.p.mode_from_custom(m.custom_mode))
+        if result != ACCEPTED:
+            self.counters["commands_refused"] += 1
         command = M.MAV_CMD_DO_SET_MODE if self.is_px4 else M.MAVLINK_MSG_ID_SET_MODE
         return [
             M.MAVLink_command_ack_message(
@@ -379,6 +381,7 @@ class SimVehicle:
         name = m.param_id
         if m.param_index >= 0:
             if m.param_index >= len(self.param_names):
+                self.counters["param_unknown"] += 1
                 return []
             name = self.param_names[m.param_index]
         if name not in self.params:
@@ -416,10 +419,12 @@ class SimVehicle:
         return [M.MAVLink_ping_message(m.time_usec, m.seq, m.get_srcSystem(), m.get_srcComponent())]
 
     def _on_request_data_stream(self, m, link):
-        if self.is_px4:
+        if self.is_px4:  # PX4 does not implement REQUEST_DATA_STREAM
+            self.counters["rx_ignored"] += 1
             return []
         names = STREAMABLE[1:] if m.req_stream_id == 0 else _DATA_STREAMS.get(m.req_stream_id)
         if not names:
+            self.counters["stream_unknown"] += 1
             return []
         rate = m.req_message_rate if m.start_stop else 0
         for n in names:
