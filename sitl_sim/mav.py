@@ -8,6 +8,9 @@ Signing pitfall handled here: pymavlink's ``allow_unsigned_callback`` is consult
 for unsigned frames but also for frames whose signature is *wrong*; returning True for an
 "allowed unsigned" id therefore lets a forged signed frame through. ``Channel.parse`` rejects
 any frame that carries the signed flag but did not verify, whatever the callback said.
+Second pitfall: pymavlink records a frame's signing timestamp before it checks the signature,
+so one forged frame with a far-future timestamp would lock the genuine sender out; every
+signing ``Channel`` is hardened with ``swarm_ctl.keys.harden_signing``.
 
 ``Channel.last_authenticated`` counts the messages of the latest datagram whose signature
 verified (with signing off: every accepted message). The UDP loop lets only such a datagram
@@ -21,6 +24,8 @@ from collections import Counter
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from swarm_ctl.keys import harden_signing
 
 M = mavlink2  # short alias used by the rest of the package
 SIGNING_EPOCH_UNIX_S = 1420070400  # MAVLink signing timestamps count 10 µs since 2015-01-01
@@ -67,6 +72,7 @@ class Channel:
             self.mav.signing.link_id = link_id
             self.mav.signing.timestamp = signing_timestamp_now()
             self.mav.signing.allow_unsigned_callback = lambda _mav, msg_id: msg_id in allowed
+            harden_signing(self.mav)
 
     def pack(self, msg) -> bytes:
         """Serialise one message (advances this channel's sequence number)."""

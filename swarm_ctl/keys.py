@@ -19,6 +19,13 @@ Files:
 
 Keys are never logged: errors name the file and the line, never the value; log
 ``fingerprint(key)`` (8 hex digits of SHA-256) to tell keys apart.
+
+pymavlink pitfall (2.4.x, reproduced in tests/security): ``MAVLink.check_signature`` stores a
+frame's timestamp as the stream's "latest" *before* it compares the signature, so one wrongly
+signed frame with a far-future timestamp (and the spoofed link id / sysid / compid) makes every
+later genuine frame of that stream "old" -- a denial of service by anyone who can send one
+datagram. ``harden_signing(mav)`` restores the stream's timestamp when the check fails; apply it
+to every signing codec that parses input (the SITL's channels do).
 """
 
 from __future__ import annotations
@@ -27,7 +34,9 @@ import hashlib
 import hmac
 import os
 import stat
+import types
 from pathlib import Path
+from typing import Any
 
 KEY_LEN = 32
 MIN_SECRET_LEN = 32
@@ -131,3 +140,27 @@ def _read_private(path: Path, require_private: bool) -> str:
         raise SigningKeyError(f"key file {str(path)!r}: not found") from None
     except UnicodeDecodeError:
         raise SigningKeyError(f"key file {str(path)!r}: not ASCII text") from None
+
+
+def harden_signing(mav: Any) -> Any:
+    """Make ``mav.check_signature`` (a pymavlink ``MAVLink``) leave the stream timestamps alone
+    when a frame fails the check (see the module docstring); returns ``mav``. Idempotent."""
+    if getattr(mav, "_swarm_ctl_hardened", False):
+        return mav
+    original = type(mav).check_signature
+
+    def check_signature(self: Any, msgbuf: Any, src_system: int, src_component: int) -> bool:
+        stream = (msgbuf[-13], src_system, src_component)
+        stamps = self.signing.stream_timestamps
+        had, old = stream in stamps, stamps.get(stream)
+        if original(self, msgbuf, src_system, src_component):
+            return True
+        if had:
+            stamps[stream] = old
+        else:
+            stamps.pop(stream, None)
+        return False
+
+    mav.check_signature = types.MethodType(check_signature, mav)
+    mav._swarm_ctl_hardened = True
+    return mav

@@ -65,7 +65,8 @@ def per_vehicle_config(n: int = 3, **kw) -> SitlConfig:
         for i in range(n)
     )
     kw.setdefault("signing_key", FLEET)
-    return SitlConfig(vehicles=vehicles, gcs_enabled=True, start_unix_s=1.7e9, **kw)
+    kw.setdefault("gcs_enabled", True)
+    return SitlConfig(vehicles=vehicles, start_unix_s=1.7e9, **kw)
 
 
 # ----------------------------------------------------------------------------- key helper
@@ -248,3 +249,40 @@ def test_gcs_link_keeps_the_fleet_key():
     v_key.signing.timestamp = signing_timestamp_now()
     frame = M.MAVLink_command_long_message(2, 1, ARM, 0, 1, 0, 0, 0, 0, 0, 0).pack(v_key)
     assert core.handle_gcs(frame) == [] and core.counters["gcs_rx_bad_signature"] == 1
+
+
+def _signed_codec(key: bytes, sysid: int = 245, ts: int | None = None):
+    mav = M.MAVLink(None, srcSystem=sysid, srcComponent=191)
+    mav.signing.secret_key, mav.signing.sign_outgoing = key, True
+    mav.signing.timestamp = signing_timestamp_now() if ts is None else ts
+    return mav
+
+
+@pytest.mark.parametrize("hardened", [False, True])
+def test_forged_far_future_timestamp_locks_out_the_owner_unless_hardened(hardened):
+    """pymavlink stores the stream timestamp before checking the signature (a one-frame DoS)."""
+    k1 = keys.vehicle_key(SECRET, 1)
+    rx = M.MAVLink(None, srcSystem=1, srcComponent=1)
+    rx.robust_parsing = True
+    rx.signing.secret_key = k1
+    rx.signing.timestamp = signing_timestamp_now()
+    if hardened:
+        assert keys.harden_signing(keys.harden_signing(rx)) is rx  # idempotent
+    owner = _signed_codec(k1)
+    forger = _signed_codec(b"\x66" * 32, ts=(1 << 48) - 2)  # same stream key, wrong key
+    hb = M.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)
+    assert [m.get_type() for m in rx.parse_buffer(hb.pack(owner)) or []] == ["HEARTBEAT"]
+    assert [m.get_type() for m in rx.parse_buffer(hb.pack(forger)) or []] == ["BAD_DATA"]
+    got = [m.get_type() for m in rx.parse_buffer(hb.pack(owner)) or []]
+    assert got == (["HEARTBEAT"] if hardened else ["BAD_DATA"])
+
+
+def test_sitl_channels_are_hardened_against_the_timestamp_lockout():
+    core = SitlCore(per_vehicle_config(1, signing_key=None, gcs_enabled=False))
+    owner = Client(core, 0, keys.vehicle_key(SECRET, 1))
+    assert owner.command(M.MAV_CMD_DO_SET_MODE, 1, GUIDED) == M.MAV_RESULT_ACCEPTED
+    forger = Client(core, 0, keys.vehicle_key(SECRET, 2))
+    forger.mav.signing.timestamp = (1 << 48) - 2
+    forger.mav.srcSystem, forger.mav.srcComponent = owner.mav.srcSystem, owner.mav.srcComponent
+    assert forger.command(ARM, 1) is None
+    assert owner.command(ARM, 1) == M.MAV_RESULT_ACCEPTED and core.vehicles[0].armed
