@@ -46,6 +46,12 @@ from sitl_sim.mav import Channel, stamp_ms, stamp_us
 from sitl_sim.vehicle import VehicleState, initial_state, step
 
 
+def _log_paths(d: Path, life: int, vehicles) -> list[Path]:
+    """[plant log, one .tlog per vehicle] of the simulator's ``life``-th start in ``d``."""
+    sfx = "" if life == 0 else f".{life}"
+    return [d / f"plant{sfx}.csv", *(d / f"vehicle{v.sysid}{sfx}.tlog" for v in vehicles)]
+
+
 class SitlCore:
     """All vehicles and the clock, below the sockets. Tests drive it directly."""
 
@@ -88,10 +94,17 @@ class SitlCore:
         d = Path(log_dir)
         d.mkdir(parents=True, exist_ok=True)
         clock = self.sim_unix_us if self.cfg.tlog_timestamps == "sim" else None
-        for v in self.vehicles:
-            v.tlog = TlogWriter(d / f"vehicle{v.sysid}.tlog", clock)
+        # a restarted simulator never overwrites the logs of the previous one: its files get
+        # the first free suffix (plant.csv, plant.1.csv, ...; vehicle2.tlog, vehicle2.1.tlog)
+        life = 0
+        while any(p.exists() for p in _log_paths(d, life, self.vehicles)):
+            life += 1
+        self.life = life
+        plant, tlogs = _log_paths(d, life, self.vehicles)[0], _log_paths(d, life, self.vehicles)[1:]
+        for v, path in zip(self.vehicles, tlogs, strict=True):
+            v.tlog = TlogWriter(path, clock)
             self._tlogs.append(v.tlog)
-        self._plant_log = PlantLog(d / "plant.csv")
+        self._plant_log = PlantLog(plant)
 
     def sim_unix_us(self) -> int:
         return self.start_unix_us + self.t_us

@@ -24,14 +24,14 @@ import numpy as np
 
 from swarm_ctl import sim
 from swarm_ctl.config import Scenario
-from swarm_ctl.core import controller, learning
+from swarm_ctl.core import controller, learning, observer
 from swarm_ctl.logio import CsvLog
 from transports import Flags, StateMsg, Transport
 
 AGENT_LOG_COLUMNS = (
     "tick", "k", "t_s", "x", "y", "theta", "v", "w", "v_nom", "w_nom", "x_hat", "y_hat",
     "theta_hat", "d1_hat", "d2_hat", "e_x", "e_y", "e_theta", "J_hat", "wc_norm", "wa_norm",
-    "n_missing", "max_nbr_age_s", "latency_s", "flags", "guard", "nbr_ages_s",
+    "n_missing", "max_nbr_age_s", "latency_s", "flags", "guard", "nbr_ages_s", "epoch",
 )  # fmt: skip
 
 
@@ -50,6 +50,7 @@ class AgentSummary:
     hold_ticks: int = 0
     missed_ticks: int = 0
     sample_timeouts: int = 0
+    reconnects: int = 0
     latency_p50_s: float = math.nan
     latency_p99_s: float = math.nan
     age_p50_s: float = math.nan
@@ -96,6 +97,7 @@ class Agent:
         self._seen_alive: set[int] = set()
         self._dead: frozenset[int] = frozenset()
         self.cut_off = False  # no path to the leader left
+        self.epoch = 0  # vehicle lives seen (0; +1 after every reconnect to a restarted vehicle)
 
     def checkpoint_path(self) -> Path | None:
         """Where this agent keeps its latest learned weights (restored on --rejoin)."""
@@ -272,20 +274,28 @@ class Agent:
                 self.summary.missing_neighbour_ticks += 1
             u_last, u_nom_last = np.asarray(u_app, float), np.asarray(u_nom, float)
             if log is not None:
-                log.row(self._row(n, k, k * dt, pose[0], u_app, u_nom, out, n_missing, max_age,
-                                  latency, int(flags), ages_txt))  # fmt: skip
+                log.row([*self._row(n, k, k * dt, pose[0], u_app, u_nom, out, n_missing, max_age,
+                                    latency, int(flags), ages_txt), self.epoch])  # fmt: skip
             self.summary.steps += 1
             if st is not None and k % 200 == 0:
                 self._save_weights(st)
             if k >= steps - 1:
                 break
+            resets = self.link.stats["time_reset"]
             nxt = self.link.next_sample(s.time_boot_ms, sc.swarm.sample_timeout_s)
+            if self.link.stats["time_reset"] != resets:  # the vehicle rebooted: its clock restarted
+                nxt = None
             if nxt is None:
                 self.summary.sample_timeouts += 1
-                raise AgentError(
-                    f"agent {self.id}: no telemetry for {sc.swarm.sample_timeout_s} s after "
-                    f"t = {s.time_boot_ms} ms (vehicle or SITL gone?)"
-                )
+                nxt = self._recover(s)
+                if nxt is None:
+                    break
+                self.epoch += 1
+                n = tick_of(nxt.time_boot_ms, dt) - 1  # a new clock: no missed ticks to count
+                u_last, u_nom_last = np.zeros(2), np.zeros(2)
+                if st is not None:  # keep what was learned; the observer starts afresh
+                    pose1 = np.array([[nxt.x_m, nxt.y_m, nxt.theta_rad]])
+                    st = replace(st, obs=observer.init_observer(pose1), has_prev=False)
             gap = tick_of(nxt.time_boot_ms, dt) - n
             if gap > 1:
                 self.summary.missed_ticks += gap - 1
@@ -296,6 +306,34 @@ class Agent:
             self.summary.latency_p99_s = float(np.percentile(lat, 99))
             self.summary.age_p50_s = float(np.percentile(ages, 50))
             self.summary.age_p99_s = float(np.percentile(ages, 99))
+
+    def _recover(self, last):
+        """The vehicle went silent (autopilot reboot, SITL restart): wait for its heartbeat,
+        set it up again, and return the first sample to fly on (None if stopped)."""
+        sw = self.sc.swarm
+        print(f"agent {self.id}: vehicle silent for {sw.sample_timeout_s} s or rebooted after "
+              f"t = {last.time_boot_ms} ms; waiting for the vehicle to come back", flush=True)  # fmt: skip
+        deadline = time.monotonic() + sw.setup_timeout_s
+        while not self.stop.is_set():
+            try:
+                self.link.reconnect(timeout_s=max(0.1, min(5.0, deadline - time.monotonic())))
+                break
+            except Exception as exc:
+                if time.monotonic() > deadline:
+                    raise AgentError(f"agent {self.id}: vehicle lost: {exc}") from exc
+        else:
+            return None
+        self.summary.reconnects += 1
+        self.link.request_streams(1.0 / self.sc.dt_s)
+        self.link.prepare(self.sc.vehicle.altitude_m, timeout_s=sw.setup_timeout_s)
+        s = self.link.next_sample(None, sw.sample_timeout_s)
+        if s is not None and tick_of(s.time_boot_ms, self.sc.dt_s) < self.start_tick:
+            s = self.wait_for_start()  # a restarted SITL holds its start barrier again
+        if s is None:
+            return None
+        self.link.begin_velocity_control()
+        print(f"agent {self.id}: vehicle back at t = {s.time_boot_ms} ms; flying on", flush=True)
+        return s
 
     def _inputs(self, pose: np.ndarray, n: int) -> tuple[controller.Inputs, int, float, str]:
         """Controller inputs from the neighbours' newest states; stale ones get weight 0.

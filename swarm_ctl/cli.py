@@ -136,7 +136,7 @@ def launch_main(args: argparse.Namespace) -> int:
 
     m = launch(args.config, args.out, realtime=args.realtime, duration_s=args.duration,
                port_offset=args.port_offset, personality=args.personality,
-               figures=not args.no_figures)  # fmt: skip
+               figures=not args.no_figures, restart_sitl=args.restart_sitl)  # fmt: skip
     if m["failed"]:
         print(f"swarm-ctl launch: failed: {', '.join(m['failed'])}", file=sys.stderr)
         print(describe_failure(m, args.out), file=sys.stderr)
@@ -191,6 +191,8 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--personality", choices=("ardupilot", "px4"), help="override the autopilot")
     la.add_argument("--port-offset", type=int, default=0, help="shift every port (parallel runs)")
     la.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    la.add_argument("--restart-sitl", type=int, default=0, metavar="N",
+                    help="restart the SITL up to N times if it dies mid-run (agents reconnect)")  # fmt: skip
     return ap
 
 

@@ -125,9 +125,18 @@ def _tail_row(path: Path) -> list[str] | None:
 class Launcher:
     """Starts, watches and stops the processes of one launched run."""
 
-    def __init__(self, sc_path: Path, sc: Scenario, out: Path, realtime: bool, quiet: bool):
+    def __init__(
+        self,
+        sc_path: Path,
+        sc: Scenario,
+        out: Path,
+        realtime: bool,
+        quiet: bool,
+        restart_sitl: int = 0,
+    ):
         self.sc_path, self.sc, self.out = sc_path, sc, out
         self.realtime, self.quiet = realtime, quiet
+        self.sitl_restarts_left = restart_sitl
         self.children: list[Child] = []
         self.t0 = time.monotonic()
 
@@ -208,8 +217,28 @@ class Launcher:
                                  + ("; the swarm flies on\n" if running else "\n"))  # fmt: skip
                 sys.stderr.flush()
             if self.sitl.proc.poll() is not None:
-                failed.append("sitl")
-                break
+                rc = self.sitl.proc.returncode
+                if (
+                    running
+                    and self.sitl_restarts_left > 0
+                    and not all(r is not None for _, r in states)
+                ):
+                    self.sitl_restarts_left -= 1
+                    sys.stderr.write(f"\nlaunch: the SITL died (exit {rc}); restarting it: the "
+                                     "agents reconnect\n")  # fmt: skip
+                    failed.append("sitl")
+                    # no start barrier after a crash: the agents come back one by one and each
+                    # joins when its vehicle is up again (the run is no longer deterministic)
+                    restart = self.out / "sitl.restart.toml"
+                    doc = tomllib.loads((self.out / "sitl.toml").read_text())
+                    doc["sitl"]["start_barrier_s"] = -1.0
+                    restart.write_text(config.dump_toml(doc))
+                    self.sitl = self.spawn(
+                        "sitl.restart", [sys.executable, "-m", "sitl_sim", str(restart)]
+                    )
+                else:
+                    failed.append("sitl")
+                    break
             if bad and not running:
                 break
             if all(rc is not None for _, rc in states):
@@ -231,11 +260,16 @@ def merge(sc: Scenario, out: Path):
     """Plant log + agent logs -> a SimResult (one trial) in the reference's layout."""
     from swarm_ctl.sim import SimResult
 
-    pcols, plant = read_csv(out / "sitl" / "plant.csv")
+    # a restarted SITL logs to plant.1.csv, ...; the agents count the same lives as "epoch":
+    # the merged run is the last life
+    lives = sorted((out / "sitl").glob("plant*.csv"), key=lambda p: (len(p.name), p.name))
+    pcols, plant = read_csv(lives[-1])
     pc = {c: i for i, c in enumerate(pcols)}
     logs = []
     for i in range(sc.n + 1):
         cols, a = read_csv(out / f"agent{i}.csv")
+        if "epoch" in cols and len(a):
+            a = a[a[:, cols.index("epoch")] == a[:, cols.index("epoch")].max()]
         logs.append(({c: j for j, c in enumerate(cols)}, a))
     n0 = round(sc.swarm.start_s / sc.dt_s)  # the common start tick (k = 0)
     steps = sc.steps
@@ -297,6 +331,7 @@ def launch(
     overrides: dict | None = None,
     figures: bool = True,
     quiet: bool = False,
+    restart_sitl: int = 0,
 ) -> dict:
     """Run the swarm; returns the run's metrics (with ``failed`` listing failed processes)."""
     src = config.resolve(cfg)
@@ -325,7 +360,7 @@ def launch(
     sc_path.write_text(f"# resolved from {src}\n" + config.dump_toml(data))
     (out / "sitl.toml").write_text(config.dump_toml(sitl_config(sc, out / "sitl", realtime)))
 
-    runner = Launcher(sc_path, sc, out, realtime, quiet)
+    runner = Launcher(sc_path, sc, out, realtime, quiet, restart_sitl)
     old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
 
     def on_signal(signum, frame):
@@ -361,7 +396,8 @@ def launch(
     ran = (out / "sitl" / "plant.csv").exists() and all(
         (out / f"agent{i}.csv").exists() for i in range(sc.n + 1)
     )
-    if ran and "sitl" not in failed and "interrupted" not in failed:
+    sitl_lost = "sitl" in failed and runner.sitl.proc.returncode != 0
+    if ran and not sitl_lost and "interrupted" not in failed:
         res = merge(sc, out)
         report.write_trajectory_csv(report.trajectory_table(res), out / "trajectory.csv")
         m = report.run_metrics(res)

@@ -265,6 +265,21 @@ class MavlinkVehicleLink:
         assert self.autopilot is not None
         return self.autopilot
 
+    def reconnect(self, timeout_s: float = 30.0) -> AutopilotInfo:
+        """After the vehicle went silent (autopilot reboot, SITL restart): forget its telemetry
+        and any keep-alive stream, then wait for a fresh HEARTBEAT from it."""
+        self._set_keepalive(False)
+        self._lpn = self._att = self._sample = None
+        start = self._hb_count
+        if not self._pump(timeout_s, lambda: self._hb_count > start):
+            raise LinkError(
+                f"vehicle on {self.url!r} did not come back within {timeout_s:g} s"
+                + self._rx_hint()
+            )
+        self.stats["reconnects"] += 1
+        assert self.autopilot is not None
+        return self.autopilot
+
     def close(self) -> None:
         """Stop the sender thread and close the connection (idempotent)."""
         if self._closed:
@@ -841,8 +856,8 @@ class MavlinkVehicleLink:
             return
         last = self._sample
         if last is not None and t <= last.time_boot_ms:
-            if t >= last.time_boot_ms - 10_000:
-                return  # already have it (or older)
+            if t >= last.time_boot_ms - 2_000:
+                return  # already have it (or older: UDP may reorder, never by seconds)
             self.stats["time_reset"] += 1  # the autopilot rebooted: its clock went back
         x, y, theta = ned_to_paper(lpn.x, lpn.y, att.yaw)
         self._sample = VehicleSample(t, x, y, theta, -lpn.z, now)

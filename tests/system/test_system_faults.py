@@ -119,3 +119,44 @@ def test_kill_follower_cut_off_another_restart_and_regain_consensus(tmp_path, po
     alive = [0, 1, 2, 3, 5]  # followers 1, 2, 3, 4, 6 (index = id - 1)
     assert err[alive].max() < 0.1, err
     assert err[4] > 0.5  # follower 5 stayed behind, its vehicle in Hold
+
+
+def test_sitl_restart_agents_reconnect_and_fly_on(tmp_path, port_offset):
+    """kill -9 of the SITL mid-run: the launcher restarts it (--restart-sitl), every agent sees
+    its vehicle go silent, waits, reconnects, sets up again and flies the run; the first
+    SITL's logs stay intact and the restarted one writes new files beside them."""
+    out = tmp_path / "run"
+    with open(config.resolve("paper"), "rb") as fh:
+        data = config.merge(tomllib.load(fh), FAST_SETUP)
+    data["swarm"] = {**data["swarm"], "sample_timeout_s": 2.0}
+    scenario = tmp_path / "paper_fast.toml"
+    scenario.write_text(config.dump_toml(data))
+    cmd = [sys.executable, "-m", "swarm_ctl", "launch", str(scenario), "--out", str(out),
+           "--duration", "8", "--port-offset", str(port_offset), "--no-figures",
+           "--restart-sitl", "1"]  # fmt: skip
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    launcher = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        assert _wait(lambda: (out / "agent3.csv").exists() and last_k(out, 3) >= 400, 90)
+        sitl = [p for p in _processes_with(str(out / "sitl.toml"))]
+        assert len(sitl) == 1
+        os.kill(sitl[0], signal.SIGKILL)
+        launcher.wait(150)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+        for pid in _processes_with(str(out)):
+            os.kill(pid, signal.SIGKILL)
+    assert launcher.returncode == 1  # the SITL died: reported
+    assert json.loads((out / "processes.json").read_text())["abnormal"] == ["sitl"]
+    for i in range(4):
+        log = (out / "logs" / f"agent{i}.log").read_text()
+        assert "waiting for the vehicle to come back" in log and "vehicle back" in log, log
+        cols, rows = read_csv(out / f"agent{i}.csv")
+        assert set(rows[:, cols.index("epoch")].astype(int)) == {0, 1}
+    # the killed SITL's plant log is complete up to its last line; the new one is separate
+    pcols, first = read_csv(out / "sitl" / "plant.csv")
+    assert len(first) > 4 * 400 and np.isfinite(first[:, pcols.index("x_m")]).all()
+    assert (out / "sitl" / "plant.1.csv").exists() and (out / "sitl" / "vehicle2.1.tlog").exists()
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["steps"] == 1600 and m["consensus_metrics"]["peak_v"] is not None
