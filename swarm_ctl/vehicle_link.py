@@ -47,6 +47,7 @@ import time
 from dataclasses import dataclass, replace
 
 from swarm_ctl.frames import ned_to_paper, w_to_yaw_rate
+from swarm_ctl.keys import harden_signing
 from swarm_ctl.mavlink_util import (
     ARDUCOPTER_MODES,
     PX4_MODES,
@@ -212,6 +213,7 @@ class MavlinkVehicleLink:
                 codec.signing.allow_unsigned_callback = None
             self._tx.signing.sign_outgoing = True
             self._tx.signing.link_id = signing_link_id & 0xFF
+            harden_signing(self._rx)  # pymavlink lets a forged timestamp lock out the vehicle
         self._fd = self._fileno()
         # UDP: a frame never spans datagrams, so a truncated tail is dropped, not carried over
         self._datagrams = isinstance(self._conn, mavutil.mavudp)
