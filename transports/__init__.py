@@ -38,7 +38,9 @@ def make_transport(kind: str, **params: Any) -> Transport:
     - ``"memory"``: ``bus: MemoryBus, agent_id, in_neighbours``.
     - ``"zenoh"``: ``swarm_id, agent_id, in_neighbours`` and one of ``config`` (a
       ``zenoh.Config``), ``config_file`` (JSON5 path; ``lease_ms`` optional) or
-      ``base_port`` + ``agent_ids`` (local 127.0.0.1 peer mesh); optional ``subscription``.
+      ``base_port`` + ``agent_ids`` (local 127.0.0.1 peer mesh); optional ``subscription``;
+      with ``base_port``, ``tls=TlsFiles(...)`` (``transports.zenoh_security``) makes the mesh
+      mutual TLS with the swarm ACL (``acl=False`` to leave the ACL out).
     - ``"degraded"``: ``inner: Transport`` and ``loss_prob, delay_s, jitter_s, reorder_prob,
       seed``.
     """
@@ -52,6 +54,10 @@ def make_transport(kind: str, **params: Any) -> Transport:
         lease_ms = params.pop("lease_ms", zt.DEFAULT_LEASE_MS)
         base_port = params.pop("base_port", None)
         agent_ids = params.pop("agent_ids", None)
+        tls = params.pop("tls", None)
+        acl = params.pop("acl", True)
+        if tls is not None and base_port is None:
+            raise ValueError("zenoh transport: tls= goes with base_port (else put it in config)")
         given = [
             n
             for n, v in (("config", config), ("config_file", config_file), ("base_port", base_port))
@@ -66,9 +72,17 @@ def make_transport(kind: str, **params: Any) -> Transport:
         elif base_port is not None:
             if agent_ids is None:
                 raise ValueError("zenoh transport with base_port needs agent_ids")
-            config = zt.local_peer_config(
-                params["swarm_id"], params["agent_id"], base_port, agent_ids, lease_ms=lease_ms
-            )
+            if tls is not None:
+                from transports.zenoh_security import local_tls_config
+
+                config = local_tls_config(
+                    params["swarm_id"], params["agent_id"], base_port, agent_ids, tls,
+                    acl=acl, lease_ms=lease_ms,
+                )  # fmt: skip
+            else:
+                config = zt.local_peer_config(
+                    params["swarm_id"], params["agent_id"], base_port, agent_ids, lease_ms=lease_ms
+                )
         return zt.ZenohTransport(config=config, **params)
     if kind == "degraded":
         from transports.degraded import DegradedTransport

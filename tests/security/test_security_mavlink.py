@@ -254,13 +254,10 @@ def test_negative_control_without_signing_the_attacker_is_obeyed_and_hijacks_tel
         sitl.stop()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="swarm_ctl.vehicle_link does not apply swarm_ctl.keys.harden_signing to its codecs "
-    "yet: one forged frame with a far-future signing timestamp locks the vehicle's genuine "
-    "telemetry out (pymavlink stores the timestamp before checking the signature)",
-)
 def test_link_survives_one_forged_far_future_frame():
+    """pymavlink stores the signing timestamp before it checks the signature: without
+    ``swarm_ctl.keys.harden_signing`` on the link's parser one forged far-future frame locks the
+    vehicle's genuine telemetry out (reproduced; vehicle_link applies it since 12b1dc1)."""
     link = MavlinkVehicleLink("udpin:127.0.0.1:0", signing_key=KEY, ack_timeout_s=0.5)
     sitl = _sitl(link, signed=True)
     try:
