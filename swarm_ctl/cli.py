@@ -102,7 +102,13 @@ def agent_main(
                               pair_tolerance_ms=20 if realtime else 0)  # fmt: skip
     agent = None
     try:
-        with make_transport("zenoh", **tkw) as tr:
+        with make_transport("zenoh", **tkw) as zt:
+            tr = zt
+            if sw.degraded:  # an experiment on a bad network (closing it closes zt too)
+                tr = make_transport("degraded", inner=zt, loss_prob=sw.link_loss,
+                                    delay_s=sw.link_delay_s, jitter_s=sw.link_jitter_s,
+                                    reorder_prob=sw.link_reorder,
+                                    seed=sw.link_seed * 1000 + agent_id)  # fmt: skip
             agent = Agent(sc, agent_id, link, tr, realtime=realtime, log_dir=run_dir, stop=stop,
                           rejoin=rejoin)  # fmt: skip
             prof_dir = os.environ.get("SWARM_CTL_PROFILE_DIR")  # developer aid: cProfile dumps

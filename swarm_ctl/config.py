@@ -130,6 +130,9 @@ class SwarmConfig:
     velocity control (all must hover by then; the SITL holds the clock there until each has
     answered, so the run is deterministic). setup_speed_factor: how much faster than real time
     the lock-step SITL runs the setup (arming, takeoff) before anyone is under velocity control.
+    link_*: a degraded network for experiments: each agent's published states are lost with
+    probability link_loss, delayed by link_delay_s + U[0, link_jitter_s] (wall clock) and
+    reordered with probability link_reorder, seeded by link_seed (and the agent id).
     """
 
     swarm_id: str = "swarm"
@@ -144,6 +147,16 @@ class SwarmConfig:
     sample_timeout_s: float = 5.0
     setup_timeout_s: float = 60.0
     setup_speed_factor: float = 5.0
+    link_loss: float = 0.0
+    link_delay_s: float = 0.0
+    link_jitter_s: float = 0.0
+    link_reorder: float = 0.0
+    link_seed: int = 0
+
+    @property
+    def degraded(self) -> bool:
+        """True if the experiment degrades the neighbour links (transports.degraded)."""
+        return bool(self.link_loss or self.link_delay_s or self.link_jitter_s or self.link_reorder)
 
 
 @dataclass(frozen=True)
@@ -456,6 +469,11 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
                                lo_open=True),
         setup_speed_factor=st.get("setup_speed_factor", float, sd.setup_speed_factor, lo=0.0,
                                   lo_open=True, hi=100.0),
+        link_loss=st.get("link_loss", float, 0.0, lo=0.0, hi=1.0),
+        link_delay_s=st.get("link_delay_s", float, 0.0, lo=0.0, hi=10.0),
+        link_jitter_s=st.get("link_jitter_s", float, 0.0, lo=0.0, hi=10.0),
+        link_reorder=st.get("link_reorder", float, 0.0, lo=0.0, hi=1.0),
+        link_seed=st.get("link_seed", int, 0, lo=0),
     )  # fmt: skip
     st.done()
     if not re.fullmatch(r"[A-Za-z0-9_\-]+", swarm.swarm_id):

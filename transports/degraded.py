@@ -124,6 +124,10 @@ class DegradedTransport:
     def alive(self) -> set[int]:
         return self._inner.alive()
 
+    def alive_agents(self) -> set[int]:
+        """Every agent of the swarm known alive, if the inner transport tracks them all."""
+        return getattr(self._inner, "alive_agents", self._inner.alive)()
+
     def wait_for_peers(self, ids: Iterable[int], timeout_s: float, alive: bool = True) -> set[int]:
         return self._inner.wait_for_peers(ids, timeout_s, alive)
 
