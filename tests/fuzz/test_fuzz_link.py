@@ -322,7 +322,6 @@ def test_udpin_sender_is_not_a_destination_after_connect():
     ):
         atk.bind(("127.0.0.1", 0))
         link.connect(timeout_s=5.0)
-        assert link.peer_address == sitl.api_address(0)
         atk.sendto(b"\x00junk", link.local_address)
         link.request_streams(100.0)  # commands and acks flow only after the junk was read
         assert link.stats["foreign_datagrams"] == 1 and link.stats["bad_data"] == 1
@@ -331,3 +330,4 @@ def test_udpin_sender_is_not_a_destination_after_connect():
         atk.setblocking(False)
         with pytest.raises(BlockingIOError):
             atk.recv(65535)
+        assert link.peer_address == sitl.api_address(0)
