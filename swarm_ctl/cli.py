@@ -89,6 +89,20 @@ def agent_main(
         tkw["config_file"] = sw.zenoh_config
     else:
         tkw.update(base_port=sw.zenoh_base_port, agent_ids=list(range(sc.n + 1)))
+        if sw.zenoh_tls:
+            from transports.zenoh_security import TlsFiles
+
+            d = Path(sw.zenoh_tls_dir)
+            tkw["tls"] = TlsFiles(str(d / "ca.crt"), str(d / f"agent{agent_id}.crt"),
+                                  str(d / f"agent{agent_id}.key"))  # fmt: skip
+    signing_key = None
+    if sw.signing_secret_file:
+        from swarm_ctl import keys
+
+        try:
+            signing_key = keys.vehicle_key(keys.load_secret(sw.signing_secret_file), agent_id + 1)
+        except (keys.SigningKeyError, OSError) as exc:
+            raise ConfigError(f"swarm.signing_secret_file: {exc}") from None
     stop = threading.Event()
 
     def on_signal(signum, frame):
@@ -99,7 +113,8 @@ def agent_main(
     # a real autopilot (and the real-time SITL) stamps ATTITUDE and LOCAL_POSITION_NED apart
     link = MavlinkVehicleLink(url, target_system=agent_id + 1 if vehicle_url is None else None,
                               source_system=agent_source_system(agent_id),
-                              pair_tolerance_ms=20 if realtime else 0)  # fmt: skip
+                              pair_tolerance_ms=20 if realtime else 0,
+                              signing_key=signing_key)  # fmt: skip
     agent = None
     try:
         with make_transport("zenoh", **tkw) as zt:

@@ -130,6 +130,11 @@ class SwarmConfig:
     velocity control (all must hover by then; the SITL holds the clock there until each has
     answered, so the run is deterministic). setup_speed_factor: how much faster than real time
     the lock-step SITL runs the setup (arming, takeoff) before anyone is under velocity control.
+    signing_secret_file: MAVLink 2 signing for every vehicle, with per-vehicle keys derived from
+    the swarm secret in this file (hex, readable by its owner only; swarm_ctl.keys).
+    zenoh_tls: mutual TLS between agents with an access-control list letting each agent publish
+    only its own keys; the certificates come from zenoh_tls_dir (ca.crt, agent<i>.crt/.key) or,
+    if that is empty, a throw-away CA the launcher makes in the run directory.
     link_*: a degraded network for experiments: each agent's published states are lost with
     probability link_loss, delayed by link_delay_s + U[0, link_jitter_s] (wall clock) and
     reordered with probability link_reorder, seeded by link_seed (and the agent id).
@@ -152,6 +157,9 @@ class SwarmConfig:
     link_jitter_s: float = 0.0
     link_reorder: float = 0.0
     link_seed: int = 0
+    signing_secret_file: str = ""
+    zenoh_tls: bool = False
+    zenoh_tls_dir: str = ""
 
     @property
     def degraded(self) -> bool:
@@ -474,6 +482,9 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
         link_jitter_s=st.get("link_jitter_s", float, 0.0, lo=0.0, hi=10.0),
         link_reorder=st.get("link_reorder", float, 0.0, lo=0.0, hi=1.0),
         link_seed=st.get("link_seed", int, 0, lo=0),
+        signing_secret_file=st.get("signing_secret_file", str, ""),
+        zenoh_tls=st.get("zenoh_tls", bool, False),
+        zenoh_tls_dir=st.get("zenoh_tls_dir", str, ""),
     )  # fmt: skip
     st.done()
     if not re.fullmatch(r"[A-Za-z0-9_\-]+", swarm.swarm_id):

@@ -356,9 +356,32 @@ def launch(
     (out / "logs").mkdir(exist_ok=True)
     for stale in [*out.glob("agent*.csv"), *out.glob("agent*.json")]:
         stale.unlink()
+    if sc.swarm.zenoh_tls and not sc.swarm.zenoh_tls_dir:
+        from transports.zenoh_security import make_local_pki
+
+        try:
+            make_local_pki(out / "pki", sc.swarm.swarm_id, range(sc.n + 1))
+        except (RuntimeError, OSError) as exc:
+            raise ConfigError(f"swarm.zenoh_tls = true: cannot make certificates: {exc}") from None
+        data = config.merge(data, {"swarm": {"zenoh_tls_dir": str(out / "pki")}})
+        sc = config.parse(data, str(src))
     sc_path = out / "scenario.toml"
     sc_path.write_text(f"# resolved from {src}\n" + config.dump_toml(data))
-    (out / "sitl.toml").write_text(config.dump_toml(sitl_config(sc, out / "sitl", realtime)))
+    sitl_doc = sitl_config(sc, out / "sitl", realtime)
+    if sc.swarm.signing_secret_file:
+        from swarm_ctl import keys
+
+        try:
+            secret = keys.load_secret(sc.swarm.signing_secret_file)
+        except (keys.SigningKeyError, OSError) as exc:
+            raise ConfigError(f"swarm.signing_secret_file: {exc}") from None
+        sitl_doc["sitl"]["signing_key"] = keys.gcs_key(secret).hex()
+        for i, v in enumerate(sitl_doc["sitl"]["vehicle"]):
+            v["signing_key"] = keys.vehicle_key(secret, i + 1).hex()
+    sitl_path = out / "sitl.toml"
+    sitl_path.touch(mode=0o600)
+    os.chmod(sitl_path, 0o600)  # it may hold signing keys
+    sitl_path.write_text(config.dump_toml(sitl_doc))
 
     runner = Launcher(sc_path, sc, out, realtime, quiet, restart_sitl)
     old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
