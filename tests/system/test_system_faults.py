@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import FAST_SETUP
+from pymavlink import mavutil
 from test_system_launch import _processes_with, _wait
 
 from swarm_ctl import config
@@ -83,6 +84,10 @@ def test_kill_follower_cut_off_another_restart_and_regain_consensus(tmp_path, po
                      10)  # fmt: skip
         k_cut = last_k(out, 6)
         assert _wait(lambda: last_k(out, 6) >= k_cut + 400, 60)
+        # the killed agents' logs are readable up to their last complete row
+        for dead in (4, 5):
+            dcols, drows = read_csv(out / f"agent{dead}.csv")
+            assert len(drows) > 1000 and np.isfinite(drows[:, dcols.index("x")]).all()
         cols, rows = read_csv(out / "agent6.csv")
         held = rows[rows[:, cols.index("k")] > k_cut + 50]
         assert np.all(held[:, cols.index("flags")].astype(int) & 2)  # HOLDING
@@ -154,9 +159,19 @@ def test_sitl_restart_agents_reconnect_and_fly_on(tmp_path, port_offset):
         assert "waiting for the vehicle to come back" in log and "vehicle back" in log, log
         cols, rows = read_csv(out / f"agent{i}.csv")
         assert set(rows[:, cols.index("epoch")].astype(int)) == {0, 1}
-    # the killed SITL's plant log is complete up to its last line; the new one is separate
+    # the killed SITL's logs are readable up to their last complete record; the new SITL wrote
+    # beside them: plant.csv whole lines only, every .tlog frame parses
     pcols, first = read_csv(out / "sitl" / "plant.csv")
     assert len(first) > 4 * 400 and np.isfinite(first[:, pcols.index("x_m")]).all()
+    text = (out / "sitl" / "plant.csv").read_text()
+    assert text.endswith("\n") or len(text.rsplit("\n", 1)[-1].split(",")) < len(pcols)
+    for sysid in range(1, 5):
+        tlog = mavutil.mavlink_connection(str(out / "sitl" / f"vehicle{sysid}.tlog"))
+        n_msgs = 0
+        while tlog.recv_match() is not None:
+            n_msgs += 1
+        assert n_msgs > 800  # telemetry and setpoints of the first life
+        tlog.close()
     assert (out / "sitl" / "plant.1.csv").exists() and (out / "sitl" / "vehicle2.1.tlog").exists()
     m = json.loads((out / "metrics.json").read_text())
     assert m["steps"] == 1600 and m["consensus_metrics"]["peak_v"] is not None
