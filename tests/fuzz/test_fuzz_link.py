@@ -201,7 +201,9 @@ class Attacker(threading.Thread):
 
 def _fly(ticks: int | None, hostile: bool):
     """Fly until ``ticks`` (or, with the attacker, until it is done and MIN_TICKS passed)."""
-    with sitl_and_link("ardupilot") as (sitl, link):
+    # alt_tol_m = 0: the climb is over before velocity control (a setpoint during the climb ends
+    # ArduCopter's takeoff wherever it is, which would make the two flights differ in altitude)
+    with sitl_and_link("ardupilot", link_kw={"alt_tol_m": 0.0}) as (sitl, link):
         link.connect(timeout_s=5.0)
         link.request_streams(200.0)
         link.prepare(0.5, timeout_s=10.0)

@@ -76,6 +76,7 @@ def test_kill_follower_cut_off_another_restart_and_regain_consensus(tmp_path, po
         assert _wait(lambda: any("agent4 died" in ln for _, ln in lines), 5), lines[-3:]
         t_rep = next(t for t, ln in lines if "agent4 died" in ln)
         assert t_rep - t_kill < 1.0  # reported within a second
+        print(f"\n[recovery] kill -9 agent4 -> launcher report: {1e3 * (t_rep - t_kill):.0f} ms")
         k_kill = last_k(out, 6)
         assert _wait(lambda: last_k(out, 6) >= k_kill + 1000, 60)  # the others fly on
         # 2. kill follower 5 too: follower 6 (in-neighbours 4 and 5) has no path left
@@ -94,10 +95,15 @@ def test_kill_follower_cut_off_another_restart_and_regain_consensus(tmp_path, po
         # 3. restart follower 4: it resumes its vehicle in the air and rejoins
         rejoin = [sys.executable, "-m", "swarm_ctl", "agent", str(out / "scenario.toml"),
                   "--id", "4", "--run-dir", str(out), "--rejoin"]  # fmt: skip
+        t_restart = time.monotonic()
         with open(out / "logs" / "agent4.rejoin.log", "wb") as fh:
             rejoined = subprocess.Popen(rejoin, env=env, stdout=fh, stderr=subprocess.STDOUT)
         assert _wait(lambda: "path to the leader restored"
                      in (out / "logs" / "agent6.log").read_text(), 30)  # fmt: skip
+        print(
+            f"[recovery] restart of agent4 -> agent6's path restored: "
+            f"{time.monotonic() - t_restart:.2f} s (process start, link, Zenoh)"
+        )
         launcher.wait(150)
         rejoined.wait(60)
     finally:
@@ -146,6 +152,12 @@ def test_sitl_restart_agents_reconnect_and_fly_on(tmp_path, port_offset):
         sitl = [p for p in _processes_with(str(out / "sitl.toml"))]
         assert len(sitl) == 1
         os.kill(sitl[0], signal.SIGKILL)
+        t_kill = time.monotonic()
+        assert _wait(lambda: "vehicle back" in (out / "logs" / "agent3.log").read_text(), 60)
+        print(
+            f"\n[recovery] kill -9 SITL -> agent3 flying again: {time.monotonic() - t_kill:.2f} s"
+            " (2 s silence timeout, restart, setup)"
+        )
         launcher.wait(150)
     finally:
         if launcher.poll() is None:
