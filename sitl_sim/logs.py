@@ -70,20 +70,16 @@ class PlantLog:
         self._fh.write(",".join(PLANT_COLUMNS) + "\n")
         self._fh.flush()
 
+    # tick, t_s, vehicle, sysid, mode, armed, then 10 floats (repr: round-trip exact), wind_k
+    _ROW = "%d,%r,%d,%d,%s,%d," + ",".join(["%r"] * 10) + ",%d\n"
+
     def write_rows(self, rows: list[tuple]) -> None:
-        text = "".join(",".join(_fmt(x) for x in row) + "\n" for row in rows)
-        self._fh.write(text)
+        """One tick's rows (PLANT_COLUMNS order), written and flushed as whole lines."""
+        fmt = self._ROW
+        self._fh.write("".join([fmt % row for row in rows]))
         self._fh.flush()
 
     def close(self) -> None:
         if not self._fh.closed:
             self._fh.flush()
             self._fh.close()
-
-
-def _fmt(x) -> str:
-    if isinstance(x, bool):
-        return "1" if x else "0"
-    if isinstance(x, float):
-        return repr(x)
-    return str(x)

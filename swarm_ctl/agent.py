@@ -35,6 +35,10 @@ AGENT_LOG_COLUMNS = (
 )  # fmt: skip
 
 
+# the row format of AGENT_LOG_COLUMNS (floats %r: round-trip exact)
+AGENT_LOG_FMT = "%d,%d," + "%r," * 19 + "%d,%r,%r,%d,%d,%s,%d"
+
+
 class AgentError(RuntimeError):
     """A failure the agent cannot fly through (no vehicle, not ready by the start time...)."""
 
@@ -206,7 +210,7 @@ class Agent:
         log = None
         if self.log_dir is not None:
             log = CsvLog(self.log_dir / f"agent{self.id}.csv", AGENT_LOG_COLUMNS,
-                         append=self.rejoin)  # fmt: skip
+                         append=self.rejoin, fmt=AGENT_LOG_FMT)  # fmt: skip
         try:
             self._loop(s, log)
         finally:

@@ -18,11 +18,19 @@ class CsvLog:
     """Append-only CSV with a header; floats written with ``repr`` (round-trip exact)."""
 
     def __init__(
-        self, path: str | Path, columns: Sequence[str], flush_every: int = 64, append: bool = False
+        self,
+        path: str | Path,
+        columns: Sequence[str],
+        flush_every: int = 64,
+        append: bool = False,
+        fmt: str | None = None,
     ) -> None:
         """Create (truncate) the file, or with ``append`` continue an existing one (a restarted
         process): the header is written only to an empty file, and a last line left without its
-        newline by a killed writer is terminated first so that it cannot merge with new rows."""
+        newline by a killed writer is terminated first so that it cannot merge with new rows.
+        ``fmt``: a %-format of one row (e.g. "%d,%r,%s"), faster than the generic formatting;
+        floats must be formatted with %r to stay round-trip exact."""
+        self.fmt = fmt
         self.path = Path(path)
         self.columns = tuple(columns)
         self.flush_every = flush_every
@@ -46,7 +54,10 @@ class CsvLog:
 
     def row(self, values: Sequence) -> None:
         """Queue one row (len(values) == len(columns))."""
-        self._buf.append(",".join(repr(v) if isinstance(v, float) else str(v) for v in values))
+        if self.fmt is not None:
+            self._buf.append(self.fmt % tuple(values))
+        else:
+            self._buf.append(",".join(repr(v) if isinstance(v, float) else str(v) for v in values))
         if len(self._buf) >= self.flush_every:
             self.flush()
 
