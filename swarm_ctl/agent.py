@@ -22,8 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm_ctl import sim
-from swarm_ctl.config import Scenario
+from swarm_ctl.config import Scenario, controller_params, initial_weights
 from swarm_ctl.core import controller, learning, observer
 from swarm_ctl.logio import CsvLog
 from transports import Flags, StateMsg, Transport
@@ -93,7 +92,7 @@ class Agent:
         self.stop = stop or threading.Event()
         self.log_dir = log_dir
         self.summary = AgentSummary(agent_id)
-        self.params = sim.controller_params(sc, wire_float32=True)  # MAVLink rounds commands
+        self.params = controller_params(sc, wire_float32=True)  # MAVLink rounds commands
         self.nbrs = sc.graph.in_neighbours(agent_id) if agent_id > 0 else []
         self.age_limit_ticks = max(1, round(sc.swarm.max_neighbour_age_s / sc.dt_s))
         self.rejoin = rejoin
@@ -199,7 +198,7 @@ class Agent:
             return self.summary
         if self.id > 0:  # the Riccati initialisation takes tens of ms: not inside the first tick
             pose0 = np.array([[s.x_m, s.y_m, s.theta_rad]])
-            self._w0 = sim.initial_weights(self.sc, np.array([self.id]), pose0[:, 2])
+            self._w0 = initial_weights(self.sc, np.array([self.id]), pose0[:, 2])
             restored = self._restored_weights()
             self._w_start = self._w0 if restored is None else restored
             if restored is not None:

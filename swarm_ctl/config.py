@@ -17,8 +17,9 @@ from typing import Any
 
 import numpy as np
 
+from swarm_ctl.core.controller import ControllerParams
 from swarm_ctl.core.graph import Graph, GraphError
-from swarm_ctl.core.learning import FEATURES, OPTIMIZERS, LearnerParams
+from swarm_ctl.core.learning import FEATURES, OPTIMIZERS, LearnerParams, riccati_init
 from swarm_ctl.core.observer import INNER_GAINS, KINDS, SCHEMES, ObserverParams
 
 SCHEMA_VERSION = 1
@@ -638,3 +639,37 @@ def check_ports(sc: Scenario) -> None:
                     f"{src}: {a} = {p0} and {b} = {p1}: port ranges overlap "
                     f"({n_agents} agents need {a} .. {p0 + c0 - 1}, {b} .. {p1 + c1 - 1})"
                 )
+
+
+# ------------------------------------------------------- from a scenario to the controller
+
+
+def controller_params(sc: Scenario, wire_float32: bool | None = None) -> ControllerParams:
+    """The followers' ControllerParams for a scenario (shared with the agent process)."""
+    lc = sc.learning
+    return ControllerParams(
+        dt_s=sc.dt_s,
+        observer=sc.observer,
+        learner=sc.learner_params(),
+        compensate=sc.compensate,
+        applied=lc.applied,
+        feedforward=lc.feedforward,
+        learn=lc.learn,
+        probe_amplitude=lc.probe_amplitude,
+        probe_decay_s=lc.probe_decay_s,
+        command_float32=sc.wire_float32 if wire_float32 is None else wire_float32,
+        guard=sc.guard,
+        u_max=(sc.vehicle.max_speed_m_s, sc.vehicle.max_yaw_rate_rad_s),
+    )
+
+
+def initial_weights(
+    sc: Scenario, ids: np.ndarray, theta0: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Initial (w_c (N, 6), w_a (N, 3, 2)) for followers ``ids`` with initial headings theta0."""
+    n = ids.shape[0]
+    if sc.learning.init == "zero":
+        return np.zeros((n, 6)), np.zeros((n, 3, 2))
+    gain = sc.graph.gain[ids - 1]
+    v0, w0 = sc.leader_command
+    return riccati_init(gain, v0, w0, theta0, sc.learner_params(), sc.dt_s)

@@ -21,7 +21,7 @@ import subprocess
 import sys
 import time
 import tomllib
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -60,13 +60,7 @@ def min_start_s(sc: Scenario) -> float:
 
 def sitl_config(sc: Scenario, log_dir: Path, realtime: bool) -> dict:
     """The [sitl] table for this scenario: vehicle i = agent i (0 the windless leader)."""
-    w = sc.wind
-    wind = {
-        "kind": w.kind, "mean": list(w.mean), "amplitude": list(w.amplitude),
-        "frequency_hz": list(w.frequency_hz), "phase_rad": list(w.phase_rad),
-        "sigma": list(w.sigma), "length_m": w.length_m, "airspeed_m_s": w.airspeed_m_s,
-        "seed": w.seed,
-    }  # fmt: skip
+    wind = {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(sc.wind).items()}
     v = sc.vehicle
     limits = {"max_speed_m_s": v.max_speed_m_s, "max_yaw_rate_rad_s": v.max_yaw_rate_rad_s,
               "velocity_lag_s": v.velocity_lag_s}  # fmt: skip

@@ -11,15 +11,17 @@ from __future__ import annotations
 
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
 from sitl_sim import vehicle
 from sitl_sim.wind import Wind, WindSpec
-from swarm_ctl.config import Scenario
-from swarm_ctl.core import controller, learning
+from swarm_ctl.config import Scenario, controller_params, initial_weights
+from swarm_ctl.core import controller
 from swarm_ctl.frames import wire_command, wire_pose
+
+__all__ = ["Progress", "SimResult", "controller_params", "initial_weights", "simulate"]
 
 
 @dataclass
@@ -84,53 +86,10 @@ class Progress:
             )
 
 
-def controller_params(
-    sc: Scenario, wire_float32: bool | None = None
-) -> controller.ControllerParams:
-    """The followers' ControllerParams for a scenario (shared with the agent process)."""
-    lc = sc.learning
-    return controller.ControllerParams(
-        dt_s=sc.dt_s,
-        observer=sc.observer,
-        learner=sc.learner_params(),
-        compensate=sc.compensate,
-        applied=lc.applied,
-        feedforward=lc.feedforward,
-        learn=lc.learn,
-        probe_amplitude=lc.probe_amplitude,
-        probe_decay_s=lc.probe_decay_s,
-        command_float32=sc.wire_float32 if wire_float32 is None else wire_float32,
-        guard=sc.guard,
-        u_max=(sc.vehicle.max_speed_m_s, sc.vehicle.max_yaw_rate_rad_s),
-    )
-
-
-def initial_weights(
-    sc: Scenario, ids: np.ndarray, theta0: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Initial (w_c (N, 6), w_a (N, 3, 2)) for followers ``ids`` with initial headings theta0."""
-    n = ids.shape[0]
-    if sc.learning.init == "zero":
-        return np.zeros((n, 6)), np.zeros((n, 3, 2))
-    gain = sc.graph.gain[ids - 1]
-    v0, w0 = sc.leader_command
-    return learning.riccati_init(gain, v0, w0, theta0, sc.learner_params(), sc.dt_s)
-
-
 def wind_spec(sc: Scenario) -> WindSpec:
-    """The scenario's wind as the plant's WindSpec."""
-    w = sc.wind
-    return WindSpec(
-        kind=w.kind,
-        mean=w.mean,
-        amplitude=w.amplitude,
-        frequency_hz=w.frequency_hz,
-        phase_rad=w.phase_rad,
-        sigma=w.sigma,
-        length_m=w.length_m,
-        airspeed_m_s=w.airspeed_m_s,
-        seed=w.seed,
-    )
+    """The scenario's wind as the plant's WindSpec (the same fields: config.WindConfig mirrors
+    WindSpec so that the agent's import path never needs sitl_sim)."""
+    return WindSpec(**asdict(sc.wind))
 
 
 def vehicle_limits(sc: Scenario) -> vehicle.VehicleLimits:
