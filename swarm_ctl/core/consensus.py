@@ -17,12 +17,9 @@ def consensus_error(pose: np.ndarray, nbr_pose: np.ndarray, nbr_weight: np.ndarr
 
     Units: metres for e1, e2 (paper frame, x east, y north), radians for e3.
     """
-    e = np.zeros_like(pose)
-    for k in range(nbr_pose.shape[1]):  # K is small (in-degree); (N, 3) operations are cheap
-        diff = pose - nbr_pose[:, k]
-        diff[:, 2] = wrap_angle(diff[:, 2])
-        e += nbr_weight[:, k, None] * diff
-    return e
+    diff = pose[:, None, :] - nbr_pose
+    diff[..., 2] = wrap_angle(diff[..., 2])
+    return np.einsum("nk,nkc->nc", nbr_weight, diff)
 
 
 def stage_cost(

@@ -185,21 +185,21 @@ def step(st: ControllerState, inp: Inputs, p: ControllerParams) -> tuple[Control
     z = learning.features(e, theta, lp.features)
     f = learning.phi_c(z)
 
-    n, kk = pose.shape[0], inp.nbr_u.shape[1]  # K is small: loop over it, (N, ·) operations
-    uff = np.zeros((n, 2))
+    # d_i + a_i0 from the weights in use: a neighbour treated as missing does not count
+    gain = inp.nbr_weight.sum(axis=1)
     if p.feedforward:
-        wsum = inp.nbr_weight.sum(axis=1)
-        for k in range(kk):
-            uff += inp.nbr_weight[:, k, None] * inp.nbr_u[:, k]
-        uff /= np.where(wsum > 0, wsum, 1.0)[:, None]
+        uff = np.einsum("nk,nkj->nj", inp.nbr_weight, inp.nbr_u)
+        uff /= np.where(gain > 0, gain, 1.0)[:, None]
+    else:
+        uff = np.zeros((pose.shape[0], 2))
 
     learner = st.learner
     if p.learn and st.has_prev:
         # + Σ_{j∈N_i} (u_j(k−1) − u_ff(k−1))ᵀ R_ij (…): neighbours' inputs relative to i's reference
-        cost_prev = st.cost_prev.copy()
-        for k in range(kk):
-            du_j = inp.nbr_u[:, k] - st.uff_prev
-            cost_prev += ((du_j @ lp.r_ij) * du_j).sum(axis=1) * inp.nbr_follower[:, k]
+        du_j = inp.nbr_u - st.uff_prev[:, None, :]
+        cost_prev = st.cost_prev + np.einsum(
+            "nki,ij,nkj,nk->n", du_j, lp.r_ij, du_j, inp.nbr_follower
+        )
         learner, _ = learning.update(
             learner,
             st.z_prev,
@@ -214,8 +214,6 @@ def step(st: ControllerState, inp: Inputs, p: ControllerParams) -> tuple[Control
             f,
         )
 
-    # d_i + a_i0 from the weights in use: a neighbour treated as missing does not count
-    gain = inp.nbr_weight.sum(axis=1)
     u_learned = _learned_command(learner, z, theta, gain, p)
     wc_norm = np.sqrt((learner.w_c * learner.w_c).sum(axis=1))
     wa_norm = np.sqrt((learner.w_a * learner.w_a).sum(axis=(1, 2)))
