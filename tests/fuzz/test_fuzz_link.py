@@ -213,6 +213,12 @@ def _fly(ticks: int | None, hostile: bool):
             counting = Counting(link)
             att = Attacker(link.local_address[1], counting)
         s = link.next_sample(None, 2.0)
+        # two zero-velocity warm-up ticks: the first setpoint is what makes the SITL gate the
+        # vehicle, and until then its clock runs on the wall clock, so where the first command
+        # lands depends on timing; from here on every tick waits for our answer
+        for _ in range(2):
+            link.send_velocity(0.0, 0.0, s.time_boot_ms)
+            s = link.next_sample(s.time_boot_ms, 2.0)
         t0 = s.time_boot_ms
         samples, snap = [], None
         if att:
@@ -293,22 +299,26 @@ def test_spoofed_vehicle_sysid_injects_a_pose_only_without_signing(signed):
         wrong_key.mav.signing.secret_key = b"\x07" * 32
         wrong_key.mav.signing.sign_outgoing = True
         wrong_key.mav.signing.timestamp = link._tx.signing.timestamp + 10**6
-        forged = [*_forged_pair(Packer(1, 1), s.time_boot_ms + 5)]
-        forged += _forged_pair(wrong_key, s.time_boot_ms + 5)  # signed with the wrong key
+        # stamped 1 s ahead, so that the vehicle's own next samples (every 20 ms) do not
+        # supersede the forged one before it is read (the unsigned case)
+        ahead = s.time_boot_ms + 1000
+        forged = [*_forged_pair(Packer(1, 1), ahead)]
+        forged += _forged_pair(wrong_key, ahead)  # signed with the wrong key
         for f in forged:
             atk.sendto(f, link.local_address)
         deadline = time.monotonic() + 3.0
         while link.stats["foreign_datagrams"] < len(forged) and time.monotonic() < deadline:
             link.next_sample(s.time_boot_ms, 0.1)
         assert link.stats["foreign_datagrams"] == len(forged)
-        got = link.next_sample(s.time_boot_ms, 2.0)
+        got = link.next_sample(s.time_boot_ms, 5.0)
+        assert got is not None, dict(link.stats)
         if signed:  # every forged frame refused: the next sample is the vehicle's own
             assert link.stats["bad_data"] == len(forged)
             assert link.stats["bad_signature"] >= 2
             assert (got.x_m, got.y_m, got.alt_m) == (s.x_m, s.y_m, 0.0)
         else:  # the unsigned link believes the forged pose (shown, not endorsed)
             assert (got.time_boot_ms, got.x_m, got.y_m, got.alt_m) == (
-                s.time_boot_ms + 5,
+                ahead,
                 300.0,
                 400.0,
                 9.0,
