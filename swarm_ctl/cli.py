@@ -67,7 +67,6 @@ def agent_main(
     rejoin: bool = False,
 ) -> int:
     """One agent process: its vehicle link, its Zenoh transport, its control loop."""
-    import json
     import os
     import signal
     import threading
@@ -145,7 +144,9 @@ def agent_main(
     finally:
         link.close()
     if run_dir is not None:
-        (run_dir / f"agent{agent_id}.json").write_text(json.dumps(summary_d, indent=2) + "\n")
+        from swarm_ctl.report import write_json
+
+        write_json(summary_d, run_dir / f"agent{agent_id}.json")  # atomic: never half a file
     print(f"agent {agent_id}: {summary.steps} steps, missing-neighbour ticks "
           f"{summary.missing_neighbour_ticks}, latency p50 {summary.latency_p50_s * 1e3:.2f} ms")  # fmt: skip
     return 0

@@ -14,13 +14,12 @@ import math
 
 import numpy as np
 
-TWO_PI = 2.0 * math.pi
+from swarm_ctl.core.model import wrap_angle
 
 
 def wrap_pi(angle: np.ndarray | float) -> np.ndarray | float:
-    """Wrap radians to (−π, π]."""
-    a = np.asarray(angle, dtype=float)
-    w = np.pi - np.mod(np.pi - a, TWO_PI)
+    """Wrap radians to (−π, π] (the core's ``wrap_angle``; a float for a scalar)."""
+    w = wrap_angle(np.asarray(angle, dtype=float))
     return float(w) if np.ndim(w) == 0 else w
 
 
