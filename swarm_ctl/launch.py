@@ -348,8 +348,13 @@ def launch(
         )
     out.mkdir(parents=True, exist_ok=True)
     (out / "logs").mkdir(exist_ok=True)
-    for stale in [*out.glob("agent*.csv"), *out.glob("agent*.json")]:
-        stale.unlink()
+    # a new run in an old directory: nothing of the previous run may be mistaken for this one's
+    # (a weight checkpoint would be restored by --rejoin, an old plant log merged)
+    stale = [*out.glob("agent*.csv"), *out.glob("agent*.json"), *out.glob("agent*.weights.npz")]
+    stale += [*(out / "sitl").glob("plant*.csv"), *(out / "sitl").glob("vehicle*.tlog")]
+    stale += [out / "processes.json", out / "metrics.json", out / "sitl.restart.toml"]
+    for path in stale:
+        path.unlink(missing_ok=True)
     if sc.swarm.zenoh_tls and not sc.swarm.zenoh_tls_dir:
         from transports.zenoh_security import make_local_pki
 
