@@ -269,3 +269,60 @@ def check_own(agent_id: int, msg: StateMsg) -> None:
     """Refuse to publish another agent's state (a wiring bug at the sender)."""
     if msg.agent_id != agent_id:
         raise ValueError(f"transport of agent {agent_id} asked to publish agent {msg.agent_id}")
+
+
+class ClosingContext:
+    """``with t:`` closes ``t`` on exit (every Transport implementation is a context manager)."""
+
+    def close(self) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+class StoreTransport(ClosingContext):
+    """The receive side every transport shares: a ``NeighbourStore`` (``self._store``) and a
+    closed flag (``self._closed``, a ``threading.Event``). Subclasses move the bytes:
+    ``publish`` and ``close``."""
+
+    _store: NeighbourStore
+    _closed: threading.Event
+
+    @property
+    def agent_id(self) -> int:
+        return self._store.agent_id
+
+    @property
+    def in_neighbours(self) -> frozenset[int]:
+        return self._store.in_neighbours
+
+    def latest(self) -> dict[int, Received]:
+        return self._store.latest()
+
+    def wait_for_tick(self, tick: int, timeout_s: float) -> dict[int, StateMsg]:
+        return self._store.wait_for_tick(tick, timeout_s, self._closed)
+
+    def alive(self) -> set[int]:
+        return self._store.alive_neighbours()
+
+    def alive_agents(self) -> set[int]:
+        """Every agent of the swarm (not only in-neighbours) known alive."""
+        return self._store.alive_all()
+
+    def wait_for_peers(self, ids: Iterable[int], timeout_s: float, alive: bool = True) -> set[int]:
+        """Wait for the liveliness of ``ids`` (a peer's ``open()`` may return before anyone is
+        connected): wait for in- and out-neighbours before the first tick."""
+        return self._store.wait_for_peers(ids, timeout_s, alive, self._closed)
+
+    @property
+    def stats(self) -> TransportStats:
+        return self._store.stats()

@@ -17,14 +17,19 @@ import threading
 import time
 from collections.abc import Iterable
 from dataclasses import replace
-from types import TracebackType
-from typing import Self
 
-from transports.base import Received, Transport, TransportClosed, TransportStats, check_own
+from transports.base import (
+    ClosingContext,
+    Received,
+    Transport,
+    TransportClosed,
+    TransportStats,
+    check_own,
+)
 from transports.codec import StateMsg
 
 
-class DegradedTransport:
+class DegradedTransport(ClosingContext):
     """Wraps ``inner``: each published message is lost with probability ``loss_prob``, held
     back behind the next one with probability ``reorder_prob``, and sent after ``delay_s`` plus
     a uniform ``[0, jitter_s]`` (seconds, wall clock). ``seed`` makes the pattern repeatable."""
@@ -150,14 +155,3 @@ class DegradedTransport:
         if self._worker is not None and self._worker is not threading.current_thread():
             self._worker.join(timeout=2.0)
         self._inner.close()
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()

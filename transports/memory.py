@@ -9,14 +9,11 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Iterable
-from types import TracebackType
-from typing import Self
 
 from transports.base import (
     NeighbourStore,
-    Received,
+    StoreTransport,
     TransportClosed,
-    TransportStats,
     check_own,
 )
 from transports.codec import StateMsg, encode
@@ -65,7 +62,7 @@ class MemoryBus:
             m._deliver(key_id, payload)
 
 
-class MemoryTransport:
+class MemoryTransport(StoreTransport):
     """``Transport`` over a ``MemoryBus``. Non-neighbour messages are dropped and counted."""
 
     def __init__(self, bus: MemoryBus, agent_id: int, in_neighbours: Iterable[int]) -> None:
@@ -74,14 +71,6 @@ class MemoryTransport:
         self._closed = threading.Event()
         self._close_lock = threading.Lock()
         bus._attach(self)
-
-    @property
-    def agent_id(self) -> int:
-        return self._store.agent_id
-
-    @property
-    def in_neighbours(self) -> frozenset[int]:
-        return self._store.in_neighbours
 
     def _deliver(self, key_id: int, payload: bytes) -> None:
         if self._closed.is_set():
@@ -97,22 +86,6 @@ class MemoryTransport:
         self._store.count_published()
         self._bus.send(self.agent_id, payload)
 
-    def latest(self) -> dict[int, Received]:
-        return self._store.latest()
-
-    def wait_for_tick(self, tick: int, timeout_s: float) -> dict[int, StateMsg]:
-        return self._store.wait_for_tick(tick, timeout_s, self._closed)
-
-    def alive(self) -> set[int]:
-        return self._store.alive_neighbours()
-
-    def wait_for_peers(self, ids: Iterable[int], timeout_s: float, alive: bool = True) -> set[int]:
-        return self._store.wait_for_peers(ids, timeout_s, alive, self._closed)
-
-    @property
-    def stats(self) -> TransportStats:
-        return self._store.stats()
-
     def close(self) -> None:
         """Detach from the bus (neighbours see this agent die); idempotent."""
         with self._close_lock:
@@ -121,14 +94,3 @@ class MemoryTransport:
             self._closed.set()
         self._bus._detach(self)
         self._store.wake()
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()

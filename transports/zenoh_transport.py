@@ -38,16 +38,14 @@ import threading
 import weakref
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from types import TracebackType
-from typing import Any, Literal, Self
+from typing import Any, Literal
 
 import zenoh
 
 from transports.base import (
     NeighbourStore,
-    Received,
+    StoreTransport,
     TransportClosed,
-    TransportStats,
     check_own,
 )
 from transports.codec import DropReason, StateMsg, encode
@@ -187,7 +185,7 @@ def _install_exit_hook() -> None:
         _exit_hook_installed = True
 
 
-class ZenohTransport:
+class ZenohTransport(StoreTransport):
     """``Transport`` over a Zenoh session opened by (and owned by) this object."""
 
     def __init__(
@@ -282,14 +280,6 @@ class ZenohTransport:
 
     # -- Transport -------------------------------------------------------------------------
     @property
-    def agent_id(self) -> int:
-        return self._store.agent_id
-
-    @property
-    def in_neighbours(self) -> frozenset[int]:
-        return self._store.in_neighbours
-
-    @property
     def session(self) -> zenoh.Session:
         """The underlying session (tests and tools; the controller never touches it)."""
         return self._session
@@ -302,28 +292,6 @@ class ZenohTransport:
         check_own(self.agent_id, msg)
         self._publisher.put(encode(msg))
         self._store.count_published()
-
-    def latest(self) -> dict[int, Received]:
-        return self._store.latest()
-
-    def wait_for_tick(self, tick: int, timeout_s: float) -> dict[int, StateMsg]:
-        return self._store.wait_for_tick(tick, timeout_s, self._closed)
-
-    def alive(self) -> set[int]:
-        return self._store.alive_neighbours()
-
-    def alive_agents(self) -> set[int]:
-        """Every agent of the swarm (not only in-neighbours) whose token is seen."""
-        return self._store.alive_all()
-
-    def wait_for_peers(self, ids: Iterable[int], timeout_s: float, alive: bool = True) -> set[int]:
-        """Wait for the liveliness of ``ids`` (a peer's ``open()`` returns before anyone is
-        connected). Wait for in- and out-neighbours before the first tick."""
-        return self._store.wait_for_peers(ids, timeout_s, alive, self._closed)
-
-    @property
-    def stats(self) -> TransportStats:
-        return self._store.stats()
 
     def close(self) -> None:
         """Undeclare everything and close the session; idempotent, safe from any thread."""
@@ -343,17 +311,6 @@ class ZenohTransport:
             except Exception as e:  # e.g. "close operation timed out" with a hung peer
                 self.close_error = e
             self._store.wake()
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
 
 def open_local(
