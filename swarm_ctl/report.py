@@ -142,6 +142,15 @@ def _plt():
     return plt
 
 
+def _save(plt, fig, path: Path, suptitle: str | None = None) -> None:
+    """Title, lay out, write the PNG and free the figure."""
+    if suptitle is not None:
+        fig.suptitle(suptitle)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def fig_disturbance(t, d, d_hat, path: Path, title: str) -> None:
     """Figure 3: true disturbance vs estimate per channel, every follower. d, d_hat (S, n, 2)."""
     plt = _plt()
@@ -155,10 +164,7 @@ def fig_disturbance(t, d, d_hat, path: Path, title: str) -> None:
         ax.grid(alpha=0.3)
         ax.legend(loc="upper right", fontsize=8, ncol=2)
     axes[-1].set_xlabel("t (s)")
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(plt, fig, path, suptitle=title)
 
 
 def fig_observer_compare(t, curves: dict[str, np.ndarray], path: Path, title: str) -> None:
@@ -172,9 +178,7 @@ def fig_observer_compare(t, curves: dict[str, np.ndarray], path: Path, title: st
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
     ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(plt, fig, path)
 
 
 def fig_weights(t, wc, wa, path: Path, title: str) -> None:
@@ -190,10 +194,7 @@ def fig_weights(t, wc, wa, path: Path, title: str) -> None:
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(plt, fig, path, suptitle=title)
 
 
 def fig_cost(t, j_hat, path: Path, title: str) -> None:
@@ -208,9 +209,7 @@ def fig_cost(t, j_hat, path: Path, title: str) -> None:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(plt, fig, path)
 
 
 def fig_state_errors(t, pose, path: Path, title: str) -> None:
@@ -228,10 +227,7 @@ def fig_state_errors(t, pose, path: Path, title: str) -> None:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     axes[-1].set_xlabel("t (s)")
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(plt, fig, path, suptitle=title)
 
 
 def fig_trajectories(runs: dict[str, np.ndarray], path: Path, title: str) -> None:
@@ -260,10 +256,7 @@ def fig_trajectories(runs: dict[str, np.ndarray], path: Path, title: str) -> Non
         ax.set_title(label + note, fontsize=10)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(plt, fig, path, suptitle=title)
 
 
 def run_figures(res, out: Path, trial: int = 0, prefix: str = "") -> list[Path]:
