@@ -64,7 +64,10 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class WindConfig:
-    """Input-channel disturbance (d1 m/s along heading, d2 rad/s yaw); see sitl_sim.wind."""
+    """Input-channel disturbance (d1 m/s along heading, d2 rad/s yaw); see sitl_sim.wind.
+
+    A mirror of ``sitl_sim.wind.WindSpec`` (same fields, same defaults) because the agent's
+    import path may not import the SITL; tests/app/test_boundaries.py pins the two together."""
 
     kind: str = "paper"
     mean: tuple[float, float] = (0.0, 0.0)

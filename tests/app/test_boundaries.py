@@ -32,3 +32,16 @@ def test_sitl_plant_uses_the_core_model():
     from swarm_ctl.core import model
 
     assert vehicle.unicycle_step is model.unicycle_step
+
+
+def test_scenario_wind_mirrors_the_plants_wind_spec():
+    """config.WindConfig mirrors sitl_sim.wind.WindSpec (the agent path may not import the
+    SITL); this pins the two against drifting apart."""
+    from dataclasses import fields
+
+    from sitl_sim import wind
+    from swarm_ctl import config
+
+    assert [f.name for f in fields(config.WindConfig)] == [f.name for f in fields(wind.WindSpec)]
+    assert config.WIND_KINDS == wind.WIND_KINDS
+    assert config.WindConfig() == config.WindConfig(**vars(wind.WindSpec()))
