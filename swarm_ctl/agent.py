@@ -304,6 +304,11 @@ class Agent:
                 self.summary.missed_ticks += gap - 1
             s = nxt
         self.summary.loop_s = time.monotonic() - t_loop
+        if not self.stop.is_set():
+            # the last command is integrated once the tick after it is stamped: only then may
+            # the mode change (a hold arriving before the last tick is integrated would make
+            # that tick a hover, depending on how fast the other agents answer)
+            self.link.next_sample(s.time_boot_ms, sc.swarm.sample_timeout_s)
         if lat:
             self.summary.latency_p50_s = float(np.percentile(lat, 50))
             self.summary.latency_p99_s = float(np.percentile(lat, 99))
