@@ -86,7 +86,11 @@ FROZEN, PLANT, HOLD, RTL = 0, 1, 2, 3  # what the plane position does this tick
 
 
 class Streams:
-    """Per-link message intervals on simulated time (integer microseconds)."""
+    """Per-link message intervals on simulated time (integer microseconds).
+
+    Every stream is due on the grid of its interval (t = 0, iv, 2 iv, ...), whenever it was
+    requested: two streams at the same rate carry the same time_boot_ms, so a client can pair
+    LOCAL_POSITION_NED and ATTITUDE of one instant whatever the order its requests arrived in."""
 
     def __init__(self, hz: dict[str, float]) -> None:
         self.default = {n: round(1e6 / r) for n, r in hz.items()}
@@ -103,8 +107,9 @@ class Streams:
         else:
             iv = interval_us
         self.interval[name] = iv
-        self.next_due[name] = now_us
-        self.next_any = min(self.next_any, now_us)
+        due = now_us if iv <= 0 else -(-now_us // iv) * iv  # the next grid point, now included
+        self.next_due[name] = due
+        self.next_any = min(self.next_any, due)
 
     def get(self, name: str) -> int:
         return self.interval.get(name, 0)
@@ -121,7 +126,7 @@ class Streams:
             if now_us >= next_due[name]:
                 out.append(name)
                 nxt = next_due[name] + iv
-                next_due[name] = nxt if nxt > now_us else now_us + iv
+                next_due[name] = nxt if nxt > now_us else (now_us // iv + 1) * iv
             if nxt_any is None or next_due[name] < nxt_any:
                 nxt_any = next_due[name]
         self.next_any = nxt_any if nxt_any is not None else 1 << 62
