@@ -8,8 +8,9 @@ imports ``sitl_sim``: it flies a real autopilot exactly as it flies the bundled 
 Recipes (``prepare`` then ``begin_velocity_control``):
 
 - ArduPilot (ArduCopter): DO_SET_MODE GUIDED (1, 4) → arm → NAV_TAKEOFF (param7 = altitude,
-  metres above home) → wait until LOCAL_POSITION_NED altitude is within ``alt_tol_m`` and
-  EXTENDED_SYS_STATE (if streamed) no longer says TAKEOFF. No setpoint is sent during the
+  metres above home) → wait until LOCAL_POSITION_NED altitude is within ``alt_tol_m``, a
+  HEARTBEAT received after the command shows the vehicle armed, and EXTENDED_SYS_STATE (if
+  streamed) received after it no longer says TAKEOFF. No setpoint is sent during the
   climb: ArduCopter ends a GUIDED takeoff on the first velocity setpoint. Velocity control
   needs no mode change: GUIDED accepts velocity + yaw-rate setpoints.
 - PX4: PARAM_SET MIS_TAKEOFF_ALT (confirmed by the PARAM_VALUE echo of the exact float32) →
@@ -233,6 +234,7 @@ class MavlinkVehicleLink:
         self._params: dict[str, tuple[int, float]] = {}
         self._param_seq = 0
         self._landed_state: int | None = None
+        self._esys_count = 0
         self._lpn = None
         self._att = None
         self._sample: VehicleSample | None = None
@@ -590,12 +592,22 @@ class MavlinkVehicleLink:
 
     def _wait_altitude(self, altitude_m: float, deadline: float, mode: str | None) -> None:
         info = self._need_autopilot()
+        # Only state reported after the takeoff command counts: a HEARTBEAT or
+        # EXTENDED_SYS_STATE stored before it (disarmed, on the ground) says nothing about the
+        # climb, and an altitude sample can arrive before the first armed heartbeat does.
+        hb_start, esys_start = self._hb_count, self._esys_count
+        esys_streamed = esys_start > 0
 
         def reached() -> bool:
             s = self._sample
             if s is None or s.alt_m < altitude_m - self.alt_tol_m:
                 return False
-            if self._landed_state == M.MAV_LANDED_STATE_TAKEOFF:
+            if self._hb_count <= hb_start or not self.autopilot.armed:
+                return False
+            if esys_streamed and (
+                self._esys_count <= esys_start
+                or self._landed_state == M.MAV_LANDED_STATE_TAKEOFF
+            ):
                 return False
             return mode is None or self.autopilot.mode == mode
 
@@ -815,6 +827,7 @@ class MavlinkVehicleLink:
             self._param_seq += 1
             self._params[m.param_id] = (self._param_seq, m.param_value)
         elif mtype == "EXTENDED_SYS_STATE":
+            self._esys_count += 1
             self._landed_state = m.landed_state
         elif mtype == "STATUSTEXT":
             self.statustexts.append((m.severity, m.text))
