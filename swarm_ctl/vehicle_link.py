@@ -605,8 +605,7 @@ class MavlinkVehicleLink:
             if self._hb_count <= hb_start or not self.autopilot.armed:
                 return False
             if esys_streamed and (
-                self._esys_count <= esys_start
-                or self._landed_state == M.MAV_LANDED_STATE_TAKEOFF
+                self._esys_count <= esys_start or self._landed_state == M.MAV_LANDED_STATE_TAKEOFF
             ):
                 return False
             return mode is None or self.autopilot.mode == mode
