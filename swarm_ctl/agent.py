@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import os
+import resource
 import threading
 import time
 from dataclasses import dataclass, replace
@@ -60,6 +61,8 @@ class AgentSummary:
     age_p99_s: float = math.nan
     setup_s: float = math.nan
     loop_s: float = math.nan
+    loop_cpu_s: float = math.nan  # process CPU time (user + system, all threads) in the loop
+    loop_wakeups: int = -1  # voluntary context switches of the process (all threads) in the loop
 
 
 def tick_of(time_boot_ms: int, dt_s: float) -> int:
@@ -233,6 +236,7 @@ class Agent:
         lat, ages = [], []
         leader_u = np.array(sc.leader_command, dtype=float)
         t_loop = time.monotonic()
+        ru0 = resource.getrusage(resource.RUSAGE_SELF)
         k = 0  # ticks since the start: k = n − n0 (lock-step: every tick; real time: may skip)
         while k < steps:
             if self.stop.is_set():
@@ -304,6 +308,9 @@ class Agent:
                 self.summary.missed_ticks += gap - 1
             s = nxt
         self.summary.loop_s = time.monotonic() - t_loop
+        ru1 = resource.getrusage(resource.RUSAGE_SELF)
+        self.summary.loop_cpu_s = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
+        self.summary.loop_wakeups = ru1.ru_nvcsw - ru0.ru_nvcsw
         if not self.stop.is_set():
             # the last command is integrated once the tick after it is stamped: only then may
             # the mode change (a hold arriving before the last tick is integrated would make

@@ -200,25 +200,40 @@ class NeighbourStore:
         with self._cond:
             return dict(self._latest)
 
+    def _awaited(self, tick: int) -> list[int]:
+        # A state from a neighbour's previous incarnation (liveliness lost since) does not
+        # count as arrived: its tick says nothing about the new process. A neighbour known to
+        # be gone (its liveliness token lost) is not waited for at all: there is nobody to wait
+        # for, and a lock-step swarm must not stall on a dead process. Call under the lock.
+        return [
+            j
+            for j in sorted(self.in_neighbours)
+            if (j in self._alive or j not in self._gone)
+            and (
+                (r := self._latest.get(j)) is None
+                or r.msg.tick < tick
+                or j in self._new_incarnation
+            )
+        ]
+
+    def awaited(self, tick: int) -> list[int]:
+        """The in-neighbours ``wait_for_tick(tick)`` still waits for (ascending ids)."""
+        with self._cond:
+            return self._awaited(tick)
+
+    def snapshot(self) -> dict[int, StateMsg]:
+        """The newest state of every neighbour heard from."""
+        with self._cond:
+            return {j: r.msg for j, r in self._latest.items()}
+
     def wait_for_tick(
         self, tick: int, timeout_s: float, closed: threading.Event | None = None
     ) -> dict[int, StateMsg]:
+        """Block on the store's condition (for transports whose producers call ``offer``)."""
         deadline = time.monotonic() + max(0.0, timeout_s)
 
         def done() -> bool:
-            if closed is not None and closed.is_set():
-                return True
-            # A state from a neighbour's previous incarnation (liveliness lost since) does not
-            # count as arrived: its tick says nothing about the new process. A neighbour known
-            # to be gone (its liveliness token lost) is not waited for at all: there is nobody
-            # to wait for, and a lock-step swarm must not stall on a dead process.
-            return all(
-                (r := self._latest.get(j)) is not None
-                and r.msg.tick >= tick
-                and j not in self._new_incarnation
-                for j in self.in_neighbours
-                if j in self._alive or j not in self._gone
-            )
+            return (closed is not None and closed.is_set()) or not self._awaited(tick)
 
         with self._cond:
             while not done():

@@ -9,7 +9,7 @@ Subscriptions (``subscription=``):
 
 - ``"per_neighbour"`` (default): one subscriber per in-neighbour key. Zenoh routes only the
   keys an agent asked for, so non-neighbour traffic never reaches it (N agents x d neighbours
-  of traffic instead of N x N). The callback still checks the sample's concrete key against the
+  of traffic instead of N x N). The receiver still checks the sample's concrete key against the
   subscribed one, because a ``put`` on a wildcard key (``.../agent/*/state``) matches every
   subscription.
 - ``"wildcard"``: one subscriber on ``swarm/<swarm_id>/agent/*/state``; the id is parsed from the
@@ -17,8 +17,9 @@ Subscriptions (``subscription=``):
   to count stray publishers.
 
 Either way a payload whose ``agent_id`` differs from the id in its key is dropped and counted
-(impersonation guard), as is a tick older than the stored one. Callbacks only decode, store
-under a lock and notify: a slow callback would stall the session's receive thread.
+(impersonation guard), as is a tick older than the stored one. States are read from Zenoh ring
+channels by the consumer's own thread (no Python callback on the hot path, see
+``ZenohTransport``); only liveliness uses a callback, which stores and returns at once.
 
 Pitfalls handled (DESIGN.md §7): sessions are opened inside the process that uses them (use
 the ``spawn`` start method); every open transport is closed by ``close()``, the context manager,
@@ -33,8 +34,11 @@ from __future__ import annotations
 import atexit
 import contextlib
 import json
+import math
+import os
 import re
 import threading
+import time
 import weakref
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -44,14 +48,18 @@ import zenoh
 
 from transports.base import (
     NeighbourStore,
+    Received,
     StoreTransport,
     TransportClosed,
+    TransportStats,
     check_own,
 )
 from transports.codec import DropReason, StateMsg, encode
 
 DEFAULT_LEASE_MS = 1000
 OPEN_TIMEOUT_MS = 2000  # handshake bound on loopback; the default is 10 s
+RING_CAPACITY = 4096  # newest samples kept per state subscription until the consumer reads
+WATCHDOG_PERIOD_S = 0.02  # how late past its deadline a blocked wait_for_tick may return
 Subscription = Literal["per_neighbour", "wildcard"]
 
 _SWARM_ID_RE = re.compile(r"^[A-Za-z0-9_.\-]+$")
@@ -186,7 +194,21 @@ def _install_exit_hook() -> None:
 
 
 class ZenohTransport(StoreTransport):
-    """``Transport`` over a Zenoh session opened by (and owned by) this object."""
+    """``Transport`` over a Zenoh session opened by (and owned by) this object.
+
+    State samples are received without a Python callback: each state subscriber has a Zenoh
+    ring channel (``RING_CAPACITY`` newest samples) that the consumer's own thread reads.
+    ``wait_for_tick`` takes what is queued and then blocks in the channel's ``recv()`` of a
+    neighbour it still waits for (the GIL is released there), so a sample reaches the control
+    loop with one hand-off (Zenoh's receive thread -> the waiting thread) instead of three
+    (Zenoh's thread -> a Python callback thread -> a condition variable -> the waiter).
+    ``recv()`` has no timeout: a daemon watchdog (``WATCHDOG_PERIOD_S``) and the liveliness
+    callback end a wait that is due (deadline, a neighbour gone, ``close``) by putting a
+    session-local wake-up sample (empty, with this object's random attachment token) on the
+    key being waited on; it never leaves the session and is not counted as a drop.
+    Receive times (``Received.rx_monotonic_s``) are when the consumer took the sample.
+    Liveliness stays a callback subscriber (rare events).
+    """
 
     def __init__(
         self,
@@ -205,6 +227,15 @@ class ZenohTransport(StoreTransport):
         self._store = NeighbourStore(agent_id, in_neighbours)
         self._closed = threading.Event()
         self._close_lock = threading.Lock()
+        self._pull_lock = threading.Lock()  # one taker at a time: per-key FIFO order kept
+        self._recv_lock = threading.Lock()  # held while a consumer is blocked in recv()
+        self._wake_token = os.urandom(16)
+        self._blocked_key: str | None = None  # the key a consumer is blocked on, if any
+        self._blocked_deadline = math.inf
+        self._wildcard = subscription == "wildcard"
+        # (subscriber, neighbour id (None: wildcard), its key); neighbour id -> subscriber
+        self._subs: list[tuple[Any, int | None, str]] = []
+        self._sub_of: dict[int | None, tuple[Any, int | None, str]] = {}
         self._entities: list[Any] = []  # undeclared in reverse order on close
         self.close_error: Exception | None = None  # what session.close() raised, if anything
         _install_exit_hook()
@@ -214,17 +245,17 @@ class ZenohTransport(StoreTransport):
             # our token has also seen our subscriptions (declarations travel in order), and its
             # first publish after wait_for_peers reaches us.
             if subscription == "per_neighbour":
-                for j in sorted(self._store.in_neighbours):
-                    key = state_key(swarm_id, j)
-                    self._entities.append(
-                        self._session.declare_subscriber(key, self._make_state_cb(j, key))
-                    )
+                keys = [(j, state_key(swarm_id, j)) for j in sorted(self._store.in_neighbours)]
             else:
-                self._entities.append(
-                    self._session.declare_subscriber(
-                        f"swarm/{swarm_id}/agent/*/state", self._on_state_wildcard
-                    )
+                keys = [(None, f"swarm/{swarm_id}/agent/*/state")]
+            for j, key in keys:
+                sub = self._session.declare_subscriber(
+                    key, zenoh.handlers.RingChannel(RING_CAPACITY)
                 )
+                entry = (sub, j, key if j is not None else state_key(swarm_id, agent_id))
+                self._subs.append(entry)
+                self._sub_of[j] = entry
+                self._entities.append(sub)
             self._entities.append(
                 self._session.liveliness().declare_subscriber(
                     f"swarm/{swarm_id}/agent/*/alive", self._on_alive, history=True
@@ -242,32 +273,88 @@ class ZenohTransport(StoreTransport):
         except BaseException:
             self._session.close()
             raise
+        if self._subs:
+            threading.Thread(
+                target=self._watchdog, name=f"zenoh-wake-{agent_id}", daemon=True
+            ).start()
         _OPEN.add(self)
 
-    # -- callbacks: decode, store under a lock, notify; never block, never raise -----------
-    def _make_state_cb(self, j: int, key: str) -> Any:
-        def on_state(sample: zenoh.Sample) -> None:
-            try:
-                if sample.kind != zenoh.SampleKind.PUT or str(sample.key_expr) != key:
+    # -- receiving: the consumer's thread takes samples from the channels ------------------
+    def _take(self, sample: zenoh.Sample, j: int | None, key: str) -> None:
+        """Judge one sample of the subscription of neighbour ``j`` (None: wildcard)."""
+        try:
+            payload = sample.payload.to_bytes()
+            if not payload:
+                att = sample.attachment
+                if att is not None and att.to_bytes() == self._wake_token:
+                    return  # our own wake-up
+            if sample.kind != zenoh.SampleKind.PUT:
+                self._store.count_drop(DropReason.BAD_KEY)
+                return
+            if j is not None:
+                if str(sample.key_expr) != key:  # a put on a wildcard key matches us too
                     self._store.count_drop(DropReason.BAD_KEY)
                     return
-                self._store.offer_payload(j, sample.payload.to_bytes())
-            except Exception:  # a Zenoh receive thread must never see an exception
-                self._store.count_drop(DropReason.BAD_TYPE)
-
-        return on_state
-
-    def _on_state_wildcard(self, sample: zenoh.Sample) -> None:
-        try:
+                self._store.offer_payload(j, payload)
+                return
             key_id = parse_agent_key(str(sample.key_expr), self._swarm_id, "state")
-            if sample.kind != zenoh.SampleKind.PUT or key_id is None:
+            if key_id is None:
                 self._store.count_drop(DropReason.BAD_KEY)
                 return
             if key_id == self._store.agent_id:
                 return  # our own publication, if the session delivers it locally
-            self._store.offer_payload(key_id, sample.payload.to_bytes())
-        except Exception:
+            self._store.offer_payload(key_id, payload)
+        except Exception:  # a hostile sample must never break the consumer
             self._store.count_drop(DropReason.BAD_TYPE)
+
+    def _pull(self) -> None:
+        """Take every queued sample into the store (never blocks)."""
+        if self._closed.is_set():
+            return
+        with self._pull_lock:
+            for sub, j, key in self._subs:
+                while (sample := sub.try_recv()) is not None:
+                    self._take(sample, j, key)
+
+    def _wake(self) -> None:
+        key = self._blocked_key
+        if key is None:
+            return
+        with contextlib.suppress(Exception):  # the session may be closing
+            self._session.put(
+                key,
+                b"",
+                attachment=self._wake_token,
+                allowed_destination=zenoh.Locality.SESSION_LOCAL,
+            )
+
+    def _watchdog(self) -> None:
+        """End a blocked wait once its deadline has passed (see the class docstring)."""
+        while not self._closed.wait(WATCHDOG_PERIOD_S):
+            if self._blocked_key is not None and time.monotonic() >= self._blocked_deadline:
+                self._wake()
+
+    def _block_once(self, tick: int, deadline: float) -> bool:
+        """Block in the channel of the first neighbour still awaited; False if none is."""
+        with self._recv_lock:
+            awaited = self._store.awaited(tick)
+            if not awaited or self._closed.is_set() or time.monotonic() >= deadline:
+                return False
+            sub, j, key = self._sub_of[None if self._wildcard else awaited[0]]
+            self._blocked_deadline = deadline
+            self._blocked_key = key
+            try:
+                # re-checked after publishing the blocked key: a liveliness change or close
+                # that came before it is seen here, one after it wakes the recv()
+                if self._closed.is_set() or not self._store.awaited(tick):
+                    return False
+                sample = sub.recv()
+            finally:
+                self._blocked_key = None
+                self._blocked_deadline = math.inf
+        with self._pull_lock:
+            self._take(sample, j, key)
+        return True
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         try:
@@ -275,6 +362,7 @@ class ZenohTransport(StoreTransport):
             if a is None or a == self._store.agent_id:
                 return
             self._store.set_alive(a, sample.kind == zenoh.SampleKind.PUT)
+            self._wake()  # a waiter may no longer have to wait for ``a``
         except Exception:
             return
 
@@ -283,6 +371,22 @@ class ZenohTransport(StoreTransport):
     def session(self) -> zenoh.Session:
         """The underlying session (tests and tools; the controller never touches it)."""
         return self._session
+
+    def latest(self) -> dict[int, Received]:
+        self._pull()
+        return self._store.latest()
+
+    def wait_for_tick(self, tick: int, timeout_s: float) -> dict[int, StateMsg]:
+        deadline = time.monotonic() + max(0.0, timeout_s)
+        self._pull()
+        while self._block_once(tick, deadline):
+            self._pull()
+        return self._store.snapshot()
+
+    @property
+    def stats(self) -> TransportStats:
+        self._pull()
+        return self._store.stats()
 
     def publish(self, msg: StateMsg) -> None:
         """Encode ``msg`` and put it on this agent's state key (non-blocking, DROP on
@@ -294,18 +398,23 @@ class ZenohTransport(StoreTransport):
         self._store.count_published()
 
     def close(self) -> None:
-        """Undeclare everything and close the session; idempotent, safe from any thread."""
+        """Undeclare everything and close the session; idempotent, safe from any thread (a
+        consumer blocked in ``wait_for_tick`` is woken first)."""
         with self._close_lock:
             if self._closed.is_set():
                 return
             self._closed.set()
         _OPEN.discard(self)
+        self._wake()
+        got = self._recv_lock.acquire(timeout=5.0)  # the woken consumer leaves recv()
         try:
             for e in reversed(self._entities):
                 with contextlib.suppress(Exception):
                     e.undeclare()
             self._entities.clear()
         finally:
+            if got:
+                self._recv_lock.release()
             try:
                 self._session.close()
             except Exception as e:  # e.g. "close operation timed out" with a hung peer
