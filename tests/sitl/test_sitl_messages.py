@@ -200,11 +200,20 @@ def test_truncated_bad_crc_unknown_id_garbage_counted():
 @settings(max_examples=150, deadline=None)
 @given(st.binary(max_size=300))
 def test_random_bytes_never_raise(data):
+    """Garbage is dropped by the parser and counted; it never reaches a handler that fails
+    (handle_message swallows handler exceptions, so a failing handler shows only as a count),
+    never changes the vehicle, and leaves the parser able to read the next good frame."""
     core = SitlCore(lockstep_config(1))
+    before = core.state.pose.copy()
     core.handle(0, data)
     core.handle_gcs(data)
+    cnt = core.vehicles[0].counters
+    assert cnt["rx_handler_error"] == 0
+    assert not core.vehicles[0].armed
     core.telemetry()
     core.advance()
+    assert np.array_equal(core.state.pose, before)
+    assert Client(core).send_raw(_frame(Client(core)))[0].result == ACC
 
 
 @settings(max_examples=100, deadline=None)
@@ -215,4 +224,5 @@ def test_bit_flipped_frames_never_raise(pos, flip):
     f = bytearray(_frame(c))
     f[pos % len(f)] ^= flip
     core.handle(0, bytes(f))
+    assert core.vehicles[0].counters["rx_handler_error"] == 0
     assert np.isfinite(core.state.pose).all()

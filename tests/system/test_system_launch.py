@@ -52,6 +52,7 @@ def test_lockstep_launch_reproduces_the_reference_simulation(tmp_path, port_offs
         assert (tmp_path / f).exists(), f
     assert len(list((tmp_path / "sitl").glob("vehicle*.tlog"))) == sc.n + 1
     assert set(m["agents"]) == {"0", "1", "2", "3"}
+    assert all(a["missed_ticks"] == 0 and a["steps"] == sc.steps for a in m["agents"].values())
 
 
 def test_launched_swarm_reaches_consensus_and_its_negative_control_does_not(tmp_path, port_offset):
@@ -80,10 +81,15 @@ def test_realtime_launch_records_latency_ages_and_missed_ticks(tmp_path, port_of
     for i in range(1, sc.n + 1):
         a = m["agents"][str(i)]
         assert a["steps"] > 0.5 * sc.steps  # real time may skip ticks, never most of them
-        assert a["missed_ticks"] >= 0 and a["latency_p50_s"] > 0 and a["age_p99_s"] >= 0
+        assert a["latency_p50_s"] > 0 and a["age_p99_s"] >= 0
         cols, rows = read_csv(tmp_path / f"agent{i}.csv")
         assert {"latency_s", "max_nbr_age_s", "nbr_ages_s"} <= set(cols)
         assert np.all(rows[:, cols.index("latency_s")] > 0)
+        # the summary's counts are the log's: one row per tick acted on, a missed tick per
+        # gap in the vehicle's tick stamps
+        ticks = rows[:, cols.index("tick")].astype(int)
+        assert a["steps"] == len(ticks)
+        assert a["missed_ticks"] == int(np.sum(np.diff(ticks) - 1))
     assert np.isfinite(merge(sc, tmp_path).pose[:, 0, 0]).any()
 
 
