@@ -54,7 +54,9 @@ def main(personality: str) -> dict:
         act.arm()
         act.takeoff()
         out["climbed"] = wait(lambda: tel.position().relative_altitude_m > 0.95)
-        out["in_air"] = bool(tel.in_air())
+        # MAVSDK's in_air comes from EXTENDED_SYS_STATE (1 Hz): its cached value can still be
+        # the pre-takeoff ON_GROUND when the altitude arrives, so wait for it like the altitude
+        out["in_air"] = wait(lambda: bool(tel.in_air()), 5.0)
         off.set_velocity_body(VelocityBodyYawspeed(1.0, 0.0, 0.0, 20.0))
         time.sleep(0.3)  # let the setpoint stream run before switching (PX4's > 2 Hz rule)
         off.start()
