@@ -26,6 +26,7 @@ import numpy as np
 from swarm_ctl.config import Scenario, controller_params, initial_weights
 from swarm_ctl.core import controller, learning, observer
 from swarm_ctl.logio import CsvLog
+from swarm_ctl.vehicle_link import LinkError
 from transports import Flags, StateMsg, Transport
 
 AGENT_LOG_COLUMNS = (
@@ -63,6 +64,13 @@ class AgentSummary:
     loop_s: float = math.nan
     loop_cpu_s: float = math.nan  # process CPU time (user + system, all threads) in the loop
     loop_wakeups: int = -1  # voluntary context switches of the process (all threads) in the loop
+
+
+def setup_retries(vehicles: int) -> int:
+    """Command re-sends during setup for a fleet of ``vehicles`` (leader included): 3, plus
+    one per two vehicles beyond four. Measured: with 16 vehicles setting up at once on 2 cores
+    an ack can take more than 4 attempts of 1 s."""
+    return 3 + max(0, vehicles - 4) // 2
 
 
 def tick_of(time_boot_ms: int, dt_s: float) -> int:
@@ -145,19 +153,69 @@ class Agent:
         self.cut_off = cut
 
     # ------------------------------------------------------------------ setup
+    def ready_path(self) -> Path | None:
+        """The file this agent creates once its neighbours are alive and before it talks to
+        its vehicle (the launcher starts the SITL when every agent has one: a fleet set up in
+        parallel on few cores must not let the SITL's setup clock run ahead of slow agents)."""
+        return None if self.log_dir is None else self.log_dir / f"agent{self.id}.ready"
+
+    def setup_rate_hz(self) -> float:
+        """The telemetry rate during setup: about 20 Hz, on a grid that contains the start
+        tick (a stream's samples fall on multiples of its interval, and the start tick's
+        sample must come whatever the rate when the clock reaches it)."""
+        m_max = max(1, int(0.05 / self.sc.dt_s))
+        m = next(m for m in range(m_max, 0, -1) if self.start_tick % m == 0)
+        return 1.0 / (m * self.sc.dt_s)
+
+    def _setup_step(self, name: str, fn, t0: float):
+        """Run one setup step; a failure names the agent, its vehicle and the step."""
+        try:
+            return fn()
+        except (LinkError, AgentError) as exc:
+            raise AgentError(
+                f"agent {self.id} (vehicle sysid {self.id + 1}): setup step '{name}' failed "
+                f"{time.monotonic() - t0:.1f} s into the setup: {exc}"
+            ) from exc
+
     def setup(self) -> None:
-        """Connect, stream at the control rate, hover at altitude, wait for the neighbours."""
+        """Wait for the neighbours, connect, stream at the control rate, hover at altitude.
+
+        Every vehicle of the fleet sets up at once on the same cores, so the command retries
+        scale with the fleet (``setup_retries``); each step's failure names the step."""
         sw = self.sc.swarm
         t0 = time.monotonic()
-        self.link.connect(timeout_s=sw.setup_timeout_s)
-        self.link.request_streams(1.0 / self.sc.dt_s)
-        self.link.prepare(self.sc.vehicle.altitude_m, timeout_s=sw.setup_timeout_s)
+        if hasattr(self.link, "retries"):
+            self.link.retries = max(self.link.retries, setup_retries(self.sc.n + 1))
         ids = [j for j, _ in self.nbrs]
         if ids:
             alive = self.tr.wait_for_peers(ids, timeout_s=sw.setup_timeout_s)
             missing = sorted(set(ids) - alive)
             if missing:
-                raise AgentError(f"agent {self.id}: neighbours {missing} never came alive")
+                raise AgentError(
+                    f"agent {self.id}: setup step 'wait for the neighbours': neighbours "
+                    f"{missing} never came alive within swarm.setup_timeout_s = "
+                    f"{sw.setup_timeout_s:g} s"
+                )
+        ready = self.ready_path()
+        if ready is not None:
+            ready.touch()
+        alt = self.sc.vehicle.altitude_m
+        self._setup_step("connect", lambda: self.link.connect(timeout_s=sw.setup_timeout_s), t0)
+        # the climb is watched at a low rate: N vehicles streaming at the control rate while
+        # the SITL runs the setup faster than real time would swamp the cores
+        self._setup_step(
+            "request streams", lambda: self.link.request_streams(self.setup_rate_hz()), t0
+        )
+        self._setup_step(
+            f"take off to {alt:g} m",
+            lambda: self.link.prepare(alt, timeout_s=sw.setup_timeout_s),
+            t0,
+        )
+        self._setup_step(
+            "control-rate streams",
+            lambda: self.link.request_streams(1.0 / self.sc.dt_s, aux=False),
+            t0,
+        )
         self.summary.setup_s = time.monotonic() - t0
 
     def wait_for_start(self):

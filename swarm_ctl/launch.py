@@ -156,7 +156,23 @@ class Launcher:
             if self.realtime:
                 cmd.append("--realtime")
             self.agents.append(self.spawn(f"agent{i}", cmd))
+        self.wait_agents_ready()
         self.sitl = self.spawn("sitl", [py, "-m", "sitl_sim", str(self.out / "sitl.toml")])
+
+    def wait_agents_ready(self) -> list[int]:
+        """Pace the start-up: the SITL starts once every agent has imported, opened its
+        transport and seen its neighbours alive (``agent<i>.ready``), so that its setup clock
+        (faster than real time in lock-step) cannot run ahead of agents still starting on a
+        busy machine. Stops waiting when an agent dies (``watch`` reports it) or after
+        swarm.setup_timeout_s + 1 s per agent; returns the ids not ready."""
+        deadline = time.monotonic() + self.sc.swarm.setup_timeout_s + 1.0 * len(self.agents)
+        waiting = list(range(len(self.agents)))
+        while waiting and time.monotonic() < deadline:
+            waiting = [i for i in waiting if not (self.out / f"agent{i}.ready").exists()]
+            if any(c.proc.poll() is not None for c in self.agents):
+                break
+            time.sleep(0.05)  # polling child files, not a synchronisation of the run itself
+        return waiting
 
     def stop_all(self, grace_s: float = 5.0) -> None:
         """SIGTERM every live child, SIGKILL what is left after the grace period."""
@@ -351,6 +367,7 @@ def launch(
     # a new run in an old directory: nothing of the previous run may be mistaken for this one's
     # (a weight checkpoint would be restored by --rejoin, an old plant log merged)
     stale = [*out.glob("agent*.csv"), *out.glob("agent*.json"), *out.glob("agent*.weights.npz")]
+    stale += [*out.glob("agent*.ready")]
     stale += [*(out / "sitl").glob("plant*.csv"), *(out / "sitl").glob("vehicle*.tlog")]
     stale += [out / "processes.json", out / "metrics.json", out / "sitl.restart.toml"]
     for path in stale:

@@ -303,16 +303,17 @@ class MavlinkVehicleLink:
         self.close()
 
     # ------------------------------------------------------------------ setup
-    def request_streams(self, rate_hz: float) -> None:
+    def request_streams(self, rate_hz: float, *, aux: bool = True) -> None:
         """SET_MESSAGE_INTERVAL: LOCAL_POSITION_NED and ATTITUDE at ``rate_hz`` (acks checked,
-        a refusal raises), HEARTBEAT and EXTENDED_SYS_STATE at a few Hz (best effort)."""
+        a refusal raises), and with ``aux`` HEARTBEAT and EXTENDED_SYS_STATE at a few Hz (best
+        effort)."""
         if not rate_hz > 0:
             raise ValueError(f"rate_hz = {rate_hz!r}: expected > 0")
         interval_us = round(1e6 / rate_hz)
         for name in ("LOCAL_POSITION_NED", "ATTITUDE"):
             msg_id = getattr(M, f"MAVLINK_MSG_ID_{name}")
             self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
-        for name, hz in AUX_STREAMS_HZ.items():
+        for name, hz in AUX_STREAMS_HZ.items() if aux else ():
             msg_id = getattr(M, f"MAVLINK_MSG_ID_{name}")
             try:
                 self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, round(1e6 / hz))
