@@ -1,26 +1,49 @@
 """The launched swarm (SITL + one process per agent over MAVLink/UDP and Zenoh) on this machine.
 
-Prints the lock-step real-time factor for 4, 8 and 16 vehicles (leader included), and for 8
-agents in real-time mode the missed ticks and the p50/p99 neighbour-data age and control
-latency. Run: python bench/bench_swarm.py [--duration S]
+One table (printed, and written as CSV with ``--csv``): for each mode and fleet size the
+launches tried and set up, the real-time factor of the control loop (simulated s / wall s of
+the slowest agent's loop, start-up excluded), ticks/s, control latency p50/p99 (vehicle sample
+received -> setpoint sent, every follower tick), missed ticks (real time: agent-ticks skipped;
+lock-step: must be 0), neighbour-data age p99 (simulated time between an agent's tick and the
+newest neighbour state it used), and per follower tick the process CPU time and voluntary
+context switches (wake-ups) of the agent processes. Default: lock-step 4, 8, 16, 32 vehicles and
+real time 8, 16, each flying a few simulated seconds.
+
+    python bench/bench_swarm.py [--duration S] [--lockstep 4,8,16,32] [--realtime 8,16]
+                                [--csv bench_swarm.csv]
+    python bench/bench_swarm.py --launches 20 [--vehicles 16]   # consecutive launches
+
+``--launches N`` starts N consecutive short lock-step launches of ``--vehicles`` vehicles and
+prints how many set up and flew (with the failing process and its last log line otherwise).
 
 The swarm with N vehicles: the paper's settings, followers on a chain from the pinned
 follower 1 plus one seeded redundant edge each (as bench_core.py), 2 m flight altitude.
+Figures depend on the machine's load: print ``uptime`` beside them.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
+import math
+import os
 import sys
 import tempfile
+import time
 import tomllib
 from pathlib import Path
 
 import numpy as np
 
 from swarm_ctl import config
-from swarm_ctl.launch import launch
+from swarm_ctl.launch import describe_failure, launch
 from swarm_ctl.logio import read_csv
+
+COLUMNS = (
+    "mode", "vehicles", "launches", "set_up", "rtf", "wall_s", "ticks_per_s", "latency_p50_ms",
+    "latency_p99_ms", "missed_ticks", "missed_pct", "age_p99_ms", "cpu_us_per_tick",
+    "wakeups_per_tick", "setup_s",
+)  # fmt: skip
 
 
 def scenario_file(vehicles: int, directory: Path) -> Path:
@@ -46,49 +69,129 @@ def scenario_file(vehicles: int, directory: Path) -> Path:
     return p
 
 
+def _ports(step: int = 100):
+    """Port offsets for consecutive launches (a fresh block each, away from the tests')."""
+    base = 20000 + (os.getpid() % 40) * 1000
+    i = 0
+    while True:
+        yield base + i * step
+        i = (i + 1) % 10
+
+
+def run_one(nv: int, realtime: bool, duration: float, tmpd: Path, offset: int) -> dict:
+    """One launch; returns its row (``set_up`` 0 with ``error`` if it failed)."""
+    sc_path = scenario_file(nv, tmpd)
+    out = tmpd / f"{'rt' if realtime else 'ls'}{nv}"
+    m = launch(sc_path, out, duration_s=duration, realtime=realtime, port_offset=offset,
+               figures=False, quiet=True)  # fmt: skip
+    row: dict = {"mode": "realtime" if realtime else "lockstep", "vehicles": nv, "launches": 1}
+    if m["failed"]:
+        row["set_up"] = 0
+        row["error"] = describe_failure(m, out)
+        return row
+    agents = m["agents"]
+    followers = [a for k, a in agents.items() if k != "0"]
+    lat, age = [], []
+    for i in range(1, nv):
+        cols, rows = read_csv(out / f"agent{i}.csv")
+        lat.append(rows[:, cols.index("latency_s")])
+        age.append(rows[:, cols.index("max_nbr_age_s")])
+    lat, age = np.concatenate(lat), np.concatenate(age)
+    steps = sum(a["steps"] for a in followers)
+    missed = sum(a["missed_ticks"] for a in followers)
+    cpu = [a["loop_cpu_s"] / max(1, a["steps"]) for a in followers]
+    wake = [a["loop_wakeups"] / max(1, a["steps"]) for a in followers]
+    row.update(
+        set_up=1,
+        rtf=m.get("real_time_factor", math.nan),
+        wall_s=m["loop_wall_s"],
+        ticks_per_s=m["steps"] / m["loop_wall_s"],
+        latency_p50_ms=np.percentile(lat, 50) * 1e3,
+        latency_p99_ms=np.percentile(lat, 99) * 1e3,
+        missed_ticks=missed,
+        missed_pct=100.0 * missed / max(1, missed + steps),
+        age_p99_ms=np.percentile(age, 99) * 1e3,
+        cpu_us_per_tick=float(np.median(cpu)) * 1e6,
+        wakeups_per_tick=float(np.median(wake)),
+        setup_s=float(np.median([a["setup_s"] for a in agents.values()])),
+    )
+    return row
+
+
+def _fmt(row: dict) -> str:
+    head = f"{row['mode']:>8} {row['vehicles']:>3} {row['set_up']:>2}/{row['launches']:<2}"
+    if not row["set_up"]:
+        return head + "  failed"
+    return (
+        f"{head} {row['rtf']:>6.2f}x {row['wall_s']:>6.1f} {row['ticks_per_s']:>7.0f} "
+        f"{row['latency_p50_ms']:>7.2f} {row['latency_p99_ms']:>7.2f} "
+        f"{row['missed_ticks']:>6d} {row['missed_pct']:>6.2f} {row['age_p99_ms']:>7.1f} "
+        f"{row['cpu_us_per_tick']:>7.0f} {row['wakeups_per_tick']:>6.1f} {row['setup_s']:>6.1f}"
+    )
+
+
+HEADER = (
+    f"{'mode':>8} {'N':>3} {'ok':>5} {'RTF':>7} {'wall s':>6} {'ticks/s':>7} "
+    f"{'lat p50':>7} {'lat p99':>7} {'missed':>6} {'miss %':>6} {'age p99':>7} "
+    f"{'cpu us':>7} {'wakes':>6} {'setup':>6}\n"
+    f"{'':>8} {'':>3} {'':>5} {'':>7} {'':>6} {'':>7} {'ms':>7} {'ms':>7} {'ticks':>6} "
+    f"{'':>6} {'ms':>7} {'/tick':>7} {'/tick':>6} {'s':>6}"
+)
+
+
+def _ints(text: str) -> list[int]:
+    return [int(x) for x in text.split(",") if x.strip()]
+
+
+def launches(n: int, nv: int, duration: float) -> int:
+    """``n`` consecutive lock-step launches of ``nv`` vehicles; prints each and the count."""
+    ok = 0
+    ports = _ports()
+    for i in range(n):
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.monotonic()
+            row = run_one(nv, False, duration, Path(tmp), next(ports))
+            wall = time.monotonic() - t0
+        ok += row["set_up"]
+        what = "ok" if row["set_up"] else "FAILED\n" + row["error"]
+        print(f"launch {i + 1:>2}/{n}: {nv} vehicles, {wall:5.1f} s: {what}", flush=True)
+    print(f"{ok} of {n} launches of {nv} vehicles set up and flew")
+    return ok
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=5.0, help="simulated seconds per run")
+    ap.add_argument("--duration", type=float, default=3.0, help="simulated seconds per run")
+    ap.add_argument("--lockstep", type=_ints, default=[4, 8, 16, 32], help="fleet sizes")
+    ap.add_argument("--realtime", type=_ints, default=[8, 16], help="fleet sizes")
+    ap.add_argument("--csv", type=Path, help="also write the table here")
+    ap.add_argument("--launches", type=int, default=0, help="N consecutive launches instead")
+    ap.add_argument("--vehicles", type=int, default=16, help="fleet size for --launches")
     args = ap.parse_args()
+    if args.launches:
+        ok = launches(args.launches, args.vehicles, min(args.duration, 1.0))
+        return 0 if ok == args.launches else 1
+    print(f"{args.duration:g} s simulated per run, T = 5 ms; load {os.getloadavg()[0]:.2f}")
+    print(HEADER, flush=True)
+    rows = []
+    ports = _ports()
     with tempfile.TemporaryDirectory() as tmp:
         tmpd = Path(tmp)
-        print(f"lock-step, {args.duration:g} s simulated per run, T = 5 ms")
-        print(f"{'vehicles':>8} {'RTF':>7} {'wall s':>7} {'ticks/s':>8} {'p50 lat ms':>10}")
-        for i, nv in enumerate((4, 8, 16)):
-            sc_path = scenario_file(nv, tmpd)
-            m = launch(sc_path, tmpd / f"run{nv}", duration_s=args.duration,
-                       port_offset=3000 + 100 * i, figures=False, quiet=True)  # fmt: skip
-            if m["failed"]:
-                print(f"{nv:>8} failed: {m['failed']}", file=sys.stderr)
-                continue
-            lat = np.median([a["latency_p50_s"] for a in m["agents"].values()]) * 1e3
-            ticks = m["steps"] / m["loop_wall_s"]
-            print(f"{nv:>8} {m['real_time_factor']:>6.2f}x {m['loop_wall_s']:>7.1f} "
-                  f"{ticks:>8.0f} {lat:>10.2f}")  # fmt: skip
-        print(f"\nreal time, 8 vehicles, {args.duration:g} s")
-        sc_path = scenario_file(8, tmpd)
-        out = tmpd / "rt8"
-        m = launch(sc_path, out, duration_s=args.duration, realtime=True, port_offset=3500,
-                   figures=False, quiet=True)  # fmt: skip
-        if m["failed"]:
-            print(f"failed: {m['failed']}", file=sys.stderr)
-            return 1
-        missed = sum(a["missed_ticks"] for a in m["agents"].values())
-        steps = sum(a["steps"] for a in m["agents"].values())
-        ages, lats = [], []
-        for i in range(1, 8):
-            cols, rows = read_csv(out / f"agent{i}.csv")
-            ages.append(rows[:, cols.index("max_nbr_age_s")])
-            lats.append(rows[:, cols.index("latency_s")])
-        ages, lats = np.concatenate(ages), np.concatenate(lats)
-        print(f"  missed ticks {missed} of {missed + steps} agent-ticks "
-              f"({100 * missed / max(1, missed + steps):.2f} %)")  # fmt: skip
-        print(f"  neighbour-data age p50 {np.percentile(ages, 50) * 1e3:.1f} ms, "
-              f"p99 {np.percentile(ages, 99) * 1e3:.1f} ms (simulated time between the "
-              "agent's tick and the newest neighbour state used)")  # fmt: skip
-        print(f"  control latency p50 {np.percentile(lats, 50) * 1e3:.2f} ms, "
-              f"p99 {np.percentile(lats, 99) * 1e3:.2f} ms (sample received -> setpoint sent)")  # fmt: skip
-    return 0
+        plan = [(nv, False) for nv in args.lockstep] + [(nv, True) for nv in args.realtime]
+        for nv, realtime in plan:
+            row = run_one(nv, realtime, args.duration, tmpd, next(ports))
+            rows.append(row)
+            print(_fmt(row), flush=True)
+            if not row["set_up"]:
+                print(row["error"], file=sys.stderr)
+    print(f"load {os.getloadavg()[0]:.2f} at the end")
+    if args.csv is not None:
+        with open(args.csv, "w", newline="") as fh:
+            w = csv.DictWriter(fh, COLUMNS, extrasaction="ignore")
+            w.writeheader()
+            w.writerows(rows)
+        print(f"wrote {args.csv}")
+    return 0 if all(r["set_up"] for r in rows) else 1
 
 
 if __name__ == "__main__":
