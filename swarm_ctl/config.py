@@ -491,6 +491,15 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
         zenoh_tls_dir=st.get("zenoh_tls_dir", str, ""),
     )  # fmt: skip
     st.done()
+    if swarm.zenoh_config and (swarm.zenoh_tls or swarm.zenoh_tls_dir):
+        # the Zenoh config file then decides endpoints, TLS and access control: silently
+        # dropping the TLS settings would run a deployment without the security asked for
+        key = "swarm.zenoh_tls = true" if swarm.zenoh_tls else "swarm.zenoh_tls_dir"
+        raise ConfigError(
+            f"{src}: {key} with swarm.zenoh_config = {swarm.zenoh_config!r}: not supported "
+            "together; put TLS (transport/link/tls) and access_control in that Zenoh config "
+            "file, or leave swarm.zenoh_config empty for the launcher's local mTLS mesh"
+        )
     if not re.fullmatch(r"[A-Za-z0-9_\-]+", swarm.swarm_id):
         raise ConfigError(
             f"{src}: swarm.swarm_id = {swarm.swarm_id!r}: must be letters, digits, _ or -"

@@ -70,6 +70,14 @@ def test_preset_supplies_defaults_and_explicit_keys_win():
         ),
         (lambda d: d.update(schema_version=9), r"schema_version = 9: must be 1"),
         (lambda d: d["followers"][1].update(id=5), r"followers ids = \[1, 5, 3\]"),
+        (  # a router deployment must not silently lose the mTLS it asked for
+            lambda d: d.setdefault("swarm", {}).update(zenoh_config="r.json5", zenoh_tls=True),
+            r"swarm\.zenoh_tls = true with swarm\.zenoh_config = 'r\.json5': not supported",
+        ),
+        (
+            lambda d: d.setdefault("swarm", {}).update(zenoh_config="r.json5", zenoh_tls_dir="p"),
+            r"swarm\.zenoh_tls_dir with swarm\.zenoh_config = 'r\.json5': not supported",
+        ),
     ],
 )
 def test_bad_configs_name_key_value_and_allowed(mutate, pattern):
