@@ -154,7 +154,9 @@ class MavlinkVehicleLink:
     of re-sends of a command. pair_tolerance_ms: how far apart the LOCAL_POSITION_NED and
     ATTITUDE stamps of one sample may be (0 = identical, as the lock-step SITL sends them;
     a real autopilot stamps them separately, use ~20). alt_tol_m: altitude reached when within
-    this of the target.
+    this of the target. wire: instead of ``url``, a socket-free connection object with
+    ``write(frame)``, ``recv() -> datagram | b""``, ``select(timeout)`` and ``close()``
+    (``swarm_ctl.sim_link`` puts the SITL core behind one); ``url`` is then only its label.
     """
 
     def __init__(
@@ -171,6 +173,7 @@ class MavlinkVehicleLink:
         pair_tolerance_ms: int = 0,
         alt_tol_m: float = 0.3,
         baud: int = 57600,
+        wire=None,
     ) -> None:
         if signing_key is not None and len(signing_key) != 32:
             raise ValueError("signing_key must be 32 bytes")
@@ -188,15 +191,25 @@ class MavlinkVehicleLink:
         self.autopilot: AutopilotInfo | None = None
         self.statustexts: collections.deque[tuple[int, str]] = collections.deque(maxlen=8)
 
-        from pymavlink import mavutil  # lazy: mavutil's import sets MAVLINK_DIALECT in environ
+        if wire is not None:
+            # a socket-free byte pipe (e.g. swarm_ctl.sim_link.SimWire): write(frame),
+            # recv() -> one datagram or b"", select(timeout), close(); ``url`` is its label
+            self._conn = wire
+            datagrams = True
+        else:
+            from pymavlink import mavutil  # lazy: mavutil's import sets MAVLINK_DIALECT
 
-        device, baud = split_serial_url(url, baud)
-        try:
-            self._conn = mavutil.mavlink_connection(
-                device, baud=baud, source_system=source_system, source_component=source_component
-            )
-        except (OSError, ValueError) as exc:
-            raise LinkError(f"cannot open {url!r}: {exc}") from exc
+            device, baud = split_serial_url(url, baud)
+            try:
+                self._conn = mavutil.mavlink_connection(
+                    device,
+                    baud=baud,
+                    source_system=source_system,
+                    source_component=source_component,
+                )
+            except (OSError, ValueError) as exc:
+                raise LinkError(f"cannot open {url!r}: {exc}") from exc
+            datagrams = isinstance(self._conn, mavutil.mavudp)
         # Our own MAVLink 2 codecs (never mavutil's environment-selected one): one to send
         # (shared by two threads under a lock), one to parse (receive path only).
         self._tx = M.MAVLink(self._conn, srcSystem=source_system, srcComponent=source_component)
@@ -217,7 +230,7 @@ class MavlinkVehicleLink:
             harden_signing(self._rx)  # pymavlink lets a forged timestamp lock out the vehicle
         self._fd = self._fileno()
         # UDP: a frame never spans datagrams, so a truncated tail is dropped, not carried over
-        self._datagrams = isinstance(self._conn, mavutil.mavudp)
+        self._datagrams = datagrams
         # udpin: pymavlink sends every frame to *every* address it ever received a datagram
         # from; we read the datagrams ourselves and, once the autopilot is identified, send
         # only to the address its HEARTBEAT came from (see _recv_udpin).

@@ -16,16 +16,34 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 from sitl_sim.config import SitlConfig
 from sitl_sim.server import Sitl
 from swarm_ctl.mavlink_util import float32
+from swarm_ctl.sim_link import SimWorld
 from swarm_ctl.vehicle_link import MavlinkVehicleLink
 
 T = 0.005  # the SITL's dt_s, kept at its default
 
 
+BACKENDS = ("udp", "sim")  # every link contract runs over both
+
+
 @contextlib.contextmanager
 def sitl_and_link(
-    personality: str, *, link_kw: dict | None = None, **sitl_kw
-) -> Iterator[tuple[Sitl, MavlinkVehicleLink]]:
-    """A one-vehicle lock-step SITL sending to a link bound on udpin:127.0.0.1:<OS port>."""
+    personality: str, *, backend: str = "udp", link_kw: dict | None = None, **sitl_kw
+) -> Iterator[tuple[Sitl | SimWorld, MavlinkVehicleLink]]:
+    """A one-vehicle lock-step SITL and a link to it: ``"udp"``, the SITL server sending to a
+    link bound on udpin:127.0.0.1:<OS port>; ``"sim"``, the same SITL core in-process behind
+    a socket-free wire (``swarm_ctl.sim_link``). Either has ``.core`` (the ``SitlCore``)."""
+    if backend == "sim":
+        sitl_kw.pop("gcs_enabled", None)
+        cfg = SitlConfig.fleet(1, personality, dt_s=T, gcs_enabled=False, **sitl_kw)
+        world = SimWorld(cfg).start()
+        link = world.link(0, **{"ack_timeout_s": 0.5, **(link_kw or {})})
+        try:
+            yield world, link
+        finally:
+            link.close()
+            world.stop()
+        assert world.error is None, world.error
+        return
     link = MavlinkVehicleLink("udpin:127.0.0.1:0", **{"ack_timeout_s": 0.5, **(link_kw or {})})
     port = link.local_address[1]
     sitl_kw.setdefault("gcs_enabled", False)

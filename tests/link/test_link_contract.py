@@ -1,4 +1,5 @@
-"""The vehicle-link contract, over real UDP against the in-process SITL, for both autopilots.
+"""The vehicle-link contract, for both autopilots and over both links: real UDP against the
+SITL server, and the socket-free in-process link to the same SITL core (``backend``).
 
 connect → detect → request_streams(200) → prepare (hover at altitude, no planar motion) →
 begin_velocity_control → ~200 lock-step ticks (next_sample / send_velocity with the sample's
@@ -14,13 +15,19 @@ import math
 
 import numpy as np
 import pytest
-from link_testlib import T, angle_diff, predict, sitl_and_link
+from link_testlib import BACKENDS, T, angle_diff, predict, sitl_and_link
 
 from sitl_sim.wind import WindSpec
 from swarm_ctl.frames import wire_pose
 from swarm_ctl.vehicle_link import MavlinkVehicleLink
 
 pytestmark = pytest.mark.timeout(30)
+
+
+@pytest.fixture(params=BACKENDS)
+def backend(request: pytest.FixtureRequest) -> str:
+    return request.param
+
 
 POSE0 = (2.0, -1.0, 0.4)  # paper frame: x east, y north, θ ccw from east
 ALT_M = 1.0
@@ -84,8 +91,8 @@ def _residuals(records, d1=0.0, d2=0.0):
 
 
 @pytest.mark.parametrize("personality", ["ardupilot", "px4"])
-def test_contract_flight_follows_the_unicycle(personality):
-    with sitl_and_link(personality, poses=[POSE0]) as (sitl, link):
+def test_contract_flight_follows_the_unicycle(personality, backend):
+    with sitl_and_link(personality, backend=backend, poses=[POSE0]) as (sitl, link):
         records, held, ground = _fly(link, personality)
         stats = sitl.core.stats()
     n, err_p, err_a = _residuals(records)
@@ -107,10 +114,10 @@ def test_contract_flight_follows_the_unicycle(personality):
 
 
 @pytest.mark.parametrize("personality", ["ardupilot", "px4"])
-def test_contract_wind_is_visible_with_negative_control(personality):
+def test_contract_wind_is_visible_with_negative_control(personality, backend):
     d1, d2 = 0.2, -0.1  # m/s along the heading, rad/s on the yaw rate
     wind = WindSpec(kind="constant", mean=(d1, d2))
-    with sitl_and_link(personality, poses=[POSE0], wind=wind) as (_, link):
+    with sitl_and_link(personality, backend=backend, poses=[POSE0], wind=wind) as (_, link):
         records, _, _ = _fly(link, personality)
     n, err_p, err_a = _residuals(records, d1, d2)
     assert n >= TICKS - 2
@@ -119,9 +126,9 @@ def test_contract_wind_is_visible_with_negative_control(personality):
     assert calm_p > 100 * POS_TOL_M and calm_a > 100 * ANG_TOL_RAD  # ... the calm model misses
 
 
-def test_px4_ground_offboard_order_climbs_in_offboard_then_flies():
+def test_px4_ground_offboard_order_climbs_in_offboard_then_flies(backend):
     """The issue's ground-start order: stream setpoints, OFFBOARD, arm, climb with vz."""
-    with sitl_and_link("px4", poses=[POSE0]) as (sitl, link):
+    with sitl_and_link("px4", backend=backend, poses=[POSE0]) as (sitl, link):
         link.connect(timeout_s=5.0)
         link.request_streams(200.0)
         link.prepare(ALT_M, timeout_s=10.0, px4_ground_offboard=True)
