@@ -26,7 +26,7 @@ import numpy as np
 from swarm_ctl.config import Scenario, controller_params, initial_weights
 from swarm_ctl.core import controller, learning, observer
 from swarm_ctl.logio import CsvLog
-from swarm_ctl.vehicle_link import LinkError
+from swarm_ctl.vehicle_link import LinkError, VehicleLink
 from transports import Flags, StateMsg, Transport
 
 AGENT_LOG_COLUMNS = (
@@ -85,7 +85,7 @@ class Agent:
         self,
         sc: Scenario,
         agent_id: int,
-        link,
+        link: VehicleLink,
         transport: Transport,
         *,
         realtime: bool = False,
@@ -347,7 +347,10 @@ class Agent:
             if k >= steps - 1:
                 break
             resets = self.link.stats["time_reset"]
-            nxt = self.link.next_sample(s.time_boot_ms, sc.swarm.sample_timeout_s)
+            # the SITL holds the clock at the common start until every vehicle has answered
+            # it: on a busy machine the slowest agent's setup, not a silent vehicle
+            wait_s = sc.swarm.setup_timeout_s if n == n0 else sc.swarm.sample_timeout_s
+            nxt = self.link.next_sample(s.time_boot_ms, wait_s)
             if self.link.stats["time_reset"] != resets:  # the vehicle rebooted: its clock restarted
                 nxt = None
             if nxt is None:

@@ -46,6 +46,7 @@ import select
 import threading
 import time
 from dataclasses import dataclass, replace
+from typing import Protocol, runtime_checkable
 
 from swarm_ctl.frames import ned_to_paper, w_to_yaw_rate
 from swarm_ctl.keys import harden_signing
@@ -66,6 +67,7 @@ __all__ = [
     "AutopilotInfo",
     "LinkError",
     "MavlinkVehicleLink",
+    "VehicleLink",
     "VehicleSample",
     "agent_source_system",
 ]
@@ -129,6 +131,56 @@ class VehicleSample:
     theta_rad: float
     alt_m: float
     received_s: float
+
+
+@runtime_checkable
+class VehicleLink(Protocol):
+    """What the agent needs of a vehicle (``swarm_ctl.agent``). Implementations:
+    ``MavlinkVehicleLink`` over any pymavlink connection (UDP, TCP, serial), and the same class
+    over the socket-free wire of ``swarm_ctl.sim_link`` (the SITL core in-process); both pass
+    the contract suite in ``tests/link``. Samples are in the paper frame (``VehicleSample``)."""
+
+    stats: collections.Counter
+
+    def connect(self, timeout_s: float = 10.0) -> AutopilotInfo:
+        """Wait for the autopilot's HEARTBEAT."""
+        ...
+
+    def reconnect(self, timeout_s: float = 30.0) -> AutopilotInfo:
+        """After the vehicle went silent: forget its telemetry, wait for a fresh HEARTBEAT."""
+        ...
+
+    def request_streams(self, rate_hz: float, *, aux: bool = True) -> None:
+        """Position and attitude at ``rate_hz``."""
+        ...
+
+    def prepare(self, altitude_m: float, timeout_s: float = 60.0) -> None:
+        """Take off and hover at ``altitude_m`` (m above home), no planar motion."""
+        ...
+
+    def begin_velocity_control(self) -> None:
+        """Hand the vehicle to velocity setpoints."""
+        ...
+
+    def next_sample(self, after_ms: int | None, timeout_s: float) -> VehicleSample | None:
+        """The newest sample stamped after ``after_ms`` (blocks up to ``timeout_s``)."""
+        ...
+
+    def send_velocity(self, v_m_s: float, w_rad_s: float, time_boot_ms: int) -> None:
+        """Forward speed v (m/s) and turn rate w (rad/s, ccw) answering sample ``time_boot_ms``."""
+        ...
+
+    def hold(self) -> None:
+        """Stop velocity control and hover."""
+        ...
+
+    def land(self, timeout_s: float | None = None) -> None:
+        """Land (and with ``timeout_s`` wait until disarmed)."""
+        ...
+
+    def close(self) -> None:
+        """Release the connection (idempotent)."""
+        ...
 
 
 def agent_source_system(agent_id: int) -> int:

@@ -1,0 +1,200 @@
+"""The agent's loop in one process: the real ``Agent`` per vehicle in threads, each flying its
+vehicle of one in-process SITL core (``swarm_ctl.sim_link``) and talking to its neighbours over
+the in-memory transport (the Zenoh codec's bytes). No sockets, no subprocesses.
+
+Parity with the reference simulation, holding with no neighbour left (wind still compensated),
+neighbour data past the age limit counted as missing, and recovery from a vehicle that went
+silent mid-flight.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sitl_sim.config import load_config
+from swarm_ctl import config, sim
+from swarm_ctl.agent import Agent, AgentSummary
+from swarm_ctl.launch import merge, sitl_config
+from swarm_ctl.logio import read_csv
+from swarm_ctl.sim_link import SimWorld
+from swarm_ctl.vehicle_link import VehicleLink, agent_source_system
+from transports import Flags, MemoryBus, MemoryTransport, make_transport
+
+pytestmark = pytest.mark.timeout(60)
+
+# in-process the setup is quick: a 1 m climb (0.4 s) well before a 2 s common start
+FAST = {"vehicle": {"altitude_m": 1.0}, "swarm": {"start_s": 2.0, "setup_speed_factor": 10.0}}
+
+
+def scenario(tmp_path: Path, duration_s: float, **over) -> config.Scenario:
+    data = config.merge(config.merge(FAST, over), {"timing": {"duration_s": duration_s}})
+    with open(config.resolve("paper"), "rb") as fh:
+        import tomllib
+
+        base = tomllib.load(fh)
+    path = tmp_path / "scenario.toml"
+    path.write_text(config.dump_toml(config.merge(base, data)))
+    return config.load(path)
+
+
+def world_for(sc: config.Scenario, tmp_path: Path, realtime: bool = False, **sitl) -> SimWorld:
+    doc = sitl_config(sc, tmp_path / "sitl", realtime)
+    doc["sitl"].update(sitl)
+    path = tmp_path / "sitl.toml"
+    path.write_text(config.dump_toml(doc))
+    return SimWorld(load_config(path))
+
+
+def fly(
+    sc: config.Scenario,
+    tmp_path: Path,
+    world: SimWorld,
+    *,
+    skip: tuple[int, ...] = (),
+    wrap=None,
+    realtime: bool = False,
+) -> dict[int, AgentSummary]:
+    """Run every agent not in ``skip`` in a thread until its run ends; returns summaries.
+    An agent in ``skip`` never flies: its transport is alive through the setup and closes
+    once the clock has passed the common start (seen alive, then gone)."""
+    bus = MemoryBus()
+    nbrs = {i: [j for j, _ in sc.graph.in_neighbours(i)] if i else [] for i in range(sc.n + 1)}
+    summaries: dict[int, AgentSummary] = {}
+    errors: list[BaseException] = []
+    threads, closers = [], []
+    transports = {i: MemoryTransport(bus, i, nbrs[i]) for i in range(sc.n + 1)}
+    start = round(sc.swarm.start_s / sc.dt_s)
+    chained = world.on_tick
+
+    def on_tick(core) -> None:
+        if core.tick > start:
+            for i in skip:
+                transports[i].close()
+        if chained is not None:
+            chained(core)
+
+    world.on_tick = on_tick
+    with world:
+        for i in range(sc.n + 1):
+            if i in skip:
+                continue
+            link = world.link(i, target_system=i + 1, source_system=agent_source_system(i))
+            assert isinstance(link, VehicleLink)
+            tr = transports[i] if wrap is None else wrap(i, transports[i])
+            closers += [link.close, tr.close]
+            agent = Agent(sc, i, link, tr, realtime=realtime, log_dir=tmp_path)
+
+            def run(agent=agent, i=i) -> None:
+                try:
+                    summaries[i] = agent.run()
+                except BaseException as exc:
+                    errors.append(exc)
+
+            threads.append(threading.Thread(target=run, name=f"agent{i}"))
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(45.0)
+        for close in closers:
+            close()
+        assert world.error is None, world.error
+    assert not errors, errors
+    assert not any(t.is_alive() for t in threads)
+    return summaries
+
+
+def test_inprocess_lockstep_swarm_equals_the_reference_simulation(tmp_path):
+    sc = scenario(tmp_path, 0.5)
+    summaries = fly(sc, tmp_path, world_for(sc, tmp_path))
+    assert all(s.steps == sc.steps and s.missed_ticks == 0 for s in summaries.values())
+    got = merge(sc, tmp_path)
+    ref = sim.simulate(sc, wire_float32=True)
+    assert np.isfinite(got.pose).all()
+    assert np.max(np.abs(got.pose - ref.pose)) <= 1e-6
+    assert np.max(np.abs(got.d_hat - ref.d_hat)) <= 1e-6
+    # premise: the swarm moved and the wind was on
+    assert np.abs(got.pose[-1, 0, 1:, :2] - got.pose[0, 0, 1:, :2]).max() > 0.3
+    assert np.abs(got.d[:, 0, 1:]).max() > 1.0
+
+
+def test_follower_without_neighbours_holds_and_still_compensates_the_wind(tmp_path):
+    """Agent 2's only in-neighbour (agent 3) is gone at the start: agent 2 holds every tick
+    (nominal command 0, applied −d̂); agent 1, who hears the leader, flies on."""
+    sc = scenario(tmp_path, 1.0, swarm={"neighbour_wait_s": 0.05})
+    assert [j for j, _ in sc.graph.in_neighbours(2)] == [3]  # premise of the paper's graph
+    world = world_for(sc, tmp_path, start_barrier_timeout_s=0.5)  # vehicle 4 has no agent
+    summaries = fly(sc, tmp_path, world, skip=(3,))
+    s2 = summaries[2]
+    assert s2.steps == sc.steps and s2.hold_ticks == sc.steps
+    cols, rows = read_csv(tmp_path / "agent2.csv")
+    c = {name: i for i, name in enumerate(cols)}
+    assert (rows[:, c["flags"]].astype(int) & int(Flags.HOLDING)).all()
+    assert (rows[:, c["v_nom"]] == 0).all() and (rows[:, c["w_nom"]] == 0).all()
+    assert np.array_equal(rows[:, c["v"]], -rows[:, c["d1_hat"]])
+    assert np.array_equal(rows[:, c["w"]], -rows[:, c["d2_hat"]])
+    assert np.abs(rows[-1, [c["d1_hat"], c["d2_hat"]]]).max() > 0.1  # the estimate is not 0
+    assert (rows[:, c["n_missing"]] == 1).all()
+    # negative control: agent 1 still hears the leader and does not hold
+    assert summaries[1].hold_ticks == 0 and summaries[1].steps == sc.steps
+
+
+def test_neighbour_data_past_the_age_limit_is_missing(tmp_path):
+    """Real time: agent 3's in-neighbour's states reach it 0.5 s late (wall) with a 50 ms age
+    limit, so it counts the neighbour missing and holds; agent 1, whose neighbours are on time,
+    uses them."""
+    sc = scenario(tmp_path, 1.0, swarm={"max_neighbour_age_s": 0.05})
+
+    def wrap(i, tr):
+        if i != 1:
+            return tr
+        return make_transport("degraded", inner=tr, loss_prob=0.0, delay_s=0.5, seed=1)
+
+    world = world_for(sc, tmp_path, realtime=True)
+    summaries = fly(sc, tmp_path, world, wrap=wrap, realtime=True)
+    cols, rows = read_csv(tmp_path / "agent3.csv")
+    c = {name: i for i, name in enumerate(cols)}
+    missing = rows[:, c["n_missing"]] == 1
+    assert missing.mean() > 0.9, missing.mean()
+    assert summaries[3].hold_ticks == int(missing.sum())
+    heard = rows[missing & (rows[:, c["max_nbr_age_s"]] > 0), c["max_nbr_age_s"]]
+    assert len(heard) and (heard >= 0.05).all()  # what it heard was older than the limit
+    cols1, rows1 = read_csv(tmp_path / "agent1.csv")
+    assert (rows1[:, cols1.index("n_missing")] == 0).mean() > 0.5  # negative control
+
+
+def test_agent_recovers_from_a_silent_vehicle(tmp_path):
+    """Vehicle 3's link goes silent mid-flight until its agent (2) has timed out: agent 2
+    waits for the vehicle's heartbeat, sets it up again and flies to the end; the others fly
+    through without reconnecting."""
+    sc = scenario(
+        tmp_path,
+        1.5,
+        swarm={"sample_timeout_s": 0.5, "neighbour_wait_s": 0.05, "setup_timeout_s": 20.0},
+    )
+    start = round(sc.swarm.start_s / sc.dt_s)
+    world = world_for(sc, tmp_path, lockstep_timeout_s=0.05)
+    muted_at: list[float] = []
+
+    def on_tick(core) -> None:
+        wire = world.wires[2]
+        if core.tick == start + 100:
+            wire.muted = True
+            wire.inbox.clear()
+            muted_at.append(time.monotonic())
+        elif wire.muted and time.monotonic() - muted_at[0] > 2 * sc.swarm.sample_timeout_s:
+            wire.muted = False
+
+    world.on_tick = on_tick
+    summaries = fly(sc, tmp_path, world)
+    s2 = summaries[2]
+    assert s2.sample_timeouts >= 1 and s2.reconnects == 1
+    cols, rows = read_csv(tmp_path / "agent2.csv")
+    c = {name: i for i, name in enumerate(cols)}
+    assert set(rows[:, c["epoch"]].astype(int)) == {0, 1}
+    assert rows[-1, c["k"]] == sc.steps - 1  # flew to the end after the gap
+    assert all(summaries[i].reconnects == 0 for i in (0, 1, 3))
