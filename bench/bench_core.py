@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from sitl_sim import vehicle
+from swarm_common import vehicle
 from swarm_ctl import config, sim
 from swarm_ctl.config import DEFAULT_CONFIG
 from swarm_ctl.core import learning, observer

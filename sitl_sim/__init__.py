@@ -1,7 +1,7 @@
-"""sitl_sim: the plant (vehicle, wind) and a MAVLink 2 SITL for N vehicles.
+"""sitl_sim: a MAVLink 2 SITL for N vehicles (ArduPilot and PX4 personalities).
 
-The plant modules (``sitl_sim.vehicle``, ``sitl_sim.wind``) import numpy only. The SITL API
-is loaded lazily so that importing the plant does not pull in pymavlink:
+The plant (the paper's unicycle) and the wind models live in the neutral layer
+``swarm_common``; sitl_sim never imports ``swarm_ctl``. The SITL API is loaded lazily:
 ``from sitl_sim import Sitl, SitlConfig, SitlCore, VehicleConfig, load_config``.
 """
 

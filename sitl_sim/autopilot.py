@@ -4,7 +4,7 @@
 frames for the same link; ``SimVehicle.telemetry(link) -> list[bytes]`` returns the streamed
 messages due at the simulator's current tick (streams run on simulated time). The plant state
 itself lives in the simulator (``SitlCore``), batched over vehicles, and is integrated by
-``sitl_sim.vehicle.step``; this class decides the command and disturbance each tick and keeps
+``swarm_common.vehicle.step``; this class decides the command and disturbance each tick and keeps
 the autopilot's state (mode, arming, altitude, timeouts).
 
 Velocity setpoints (SET_POSITION_TARGET_LOCAL_NED). Accepted type_masks: position and
@@ -49,13 +49,13 @@ from sitl_sim.personality import (
     PERSONALITY,
     UNSUPPORTED,
 )
-from sitl_sim.wind import WIND_KINDS, Wind, WindSpec
-from swarm_ctl.frames import (
+from swarm_common.frames import (
     body_velocity_to_paper,
     ned_velocity_to_body,
     paper_to_ned,
     yaw_rate_to_w,
 )
+from swarm_common.wind import WIND_KINDS, Wind, WindSpec
 
 if TYPE_CHECKING:
     from sitl_sim.core import SitlCore

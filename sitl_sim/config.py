@@ -30,7 +30,7 @@ TOML (a scenario file may hold other tables; only ``[sitl]`` is read, every key 
     start_barrier_timeout_s = 60.0  # wall time the barrier waits before giving up (counted)
     home = { lat_deg = 47.397742, lon_deg = 8.545594, alt_m = 488.0 }
     limits = { max_speed_m_s = inf, max_yaw_rate_rad_s = inf, velocity_lag_s = 0.0 }
-    wind = { kind = "none" }      # sitl_sim.wind.WindSpec fields; default of every vehicle
+    wind = { kind = "none" }      # swarm_common.wind.WindSpec fields; default of every vehicle
     [sitl.ports]
     host = "127.0.0.1"            # address the SITL binds
     api_local_base = 14580        # vehicle i binds host:(api_local_base + i); 0 = OS-chosen
@@ -48,7 +48,7 @@ TOML (a scenario file may hold other tables; only ``[sitl]`` is read, every key 
     api_local_port = 0            # overrides api_local_base + i
     api_remote_port = 14540       # overrides api_remote_base + i
     signing_key = "<64 hex>"      # this vehicle's API-link key (default: sitl.signing_key);
-                                  # see swarm_ctl.keys for per-vehicle keys from one secret
+                                  # see swarm_common.keys for per-vehicle keys from one secret
 
 Errors (unknown, missing or out-of-range keys) raise ``ConfigError`` with one line naming the
 key, the value and what is allowed (signing keys: never the value).
@@ -69,10 +69,9 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from sitl_sim.vehicle import VehicleLimits
-from sitl_sim.wind import WIND_KINDS, WindSpec
+from swarm_common.vehicle import PERSONALITIES, VehicleLimits
+from swarm_common.wind import WIND_KINDS, WindSpec
 
-PERSONALITIES = ("ardupilot", "px4")
 CLOCKS = ("lockstep", "realtime")
 WIND_EPOCHS = ("first_setpoint", "boot")
 TLOG_TIMESTAMPS = ("wall", "sim")

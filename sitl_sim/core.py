@@ -11,7 +11,7 @@ Lock-step protocol (what an agent can rely on):
    command but does not release the tick (counted as ``sp_stale_stamp``); once the tick is
    answered, setpoints with another stamp are dropped (``sp_late_stale``) until it advances.
 3. When every gated vehicle has answered (``released()``), ``advance()`` integrates one
-   period T with ``sitl_sim.vehicle.step`` (tick n's command, tick n's wind) for all vehicles
+   period T with ``swarm_common.vehicle.step`` (tick n's command, tick n's wind) for all vehicles
    at once and moves to n+1. The UDP loop calls ``advance(timed_out=True)`` after
    ``lockstep_timeout_s`` of wall time instead (counted); a vehicle that misses
    ``lockstep_drop_after`` consecutive ticks is no longer waited for until it sends again.
@@ -43,7 +43,7 @@ from sitl_sim.autopilot import FROZEN, RTL, SimVehicle
 from sitl_sim.config import SitlConfig
 from sitl_sim.logs import PlantLog, TlogWriter
 from sitl_sim.mav import Channel, stamp_ms, stamp_us
-from sitl_sim.vehicle import VehicleState, initial_state, step
+from swarm_common.vehicle import VehicleState, initial_state, step
 
 
 def _log_paths(d: Path, life: int, vehicles) -> list[Path]:

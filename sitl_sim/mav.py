@@ -10,7 +10,7 @@ for unsigned frames but also for frames whose signature is *wrong*; returning Tr
 any frame that carries the signed flag but did not verify, whatever the callback said.
 Second pitfall: pymavlink records a frame's signing timestamp before it checks the signature,
 so one forged frame with a far-future timestamp would lock the genuine sender out; every
-signing ``Channel`` is hardened with ``swarm_ctl.keys.harden_signing``.
+signing ``Channel`` is hardened with ``swarm_common.keys.harden_signing``.
 
 ``Channel.last_authenticated`` counts the messages of the latest datagram whose signature
 verified (with signing off: every accepted message). The UDP loop lets only such a datagram
@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from swarm_ctl.keys import harden_signing
+from swarm_common.keys import harden_signing
 
 M = mavlink2  # short alias used by the rest of the package
 SIGNING_EPOCH_UNIX_S = 1420070400  # MAVLink signing timestamps count 10 µs since 2015-01-01

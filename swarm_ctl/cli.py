@@ -96,7 +96,7 @@ def agent_main(
                                   str(d / f"agent{agent_id}.key"))  # fmt: skip
     signing_key = None
     if sw.signing_secret_file:
-        from swarm_ctl import keys
+        from swarm_common import keys
 
         try:
             signing_key = keys.vehicle_key(keys.load_secret(sw.signing_secret_file), agent_id + 1)

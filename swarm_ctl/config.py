@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from swarm_common.vehicle import PERSONALITIES, VehicleLimits
+from swarm_common.wind import WIND_KINDS, WindSpec
 from swarm_ctl.core.controller import ControllerParams
 from swarm_ctl.core.graph import Graph, GraphError
 from swarm_ctl.core.learning import FEATURES, OPTIMIZERS, LearnerParams, riccati_init
@@ -26,8 +28,6 @@ SCHEMA_VERSION = 1
 PRESETS = ("corrected", "literal")
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 DEFAULT_CONFIG = CONFIG_DIR / "paper.toml"
-WIND_KINDS = ("none", "paper", "paper_alt", "constant", "gust", "turbulence")
-PERSONALITIES = ("ardupilot", "px4")
 
 # Option defaults per preset (PAPER.md §2 observer scheme, §4 actor–critic corrections).
 PRESET_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
@@ -63,30 +63,11 @@ class ConfigError(ValueError):
 
 
 @dataclass(frozen=True)
-class WindConfig:
-    """Input-channel disturbance (d1 m/s along heading, d2 rad/s yaw); see sitl_sim.wind.
+class VehicleSpec:
+    """The scenario's vehicles (all alike): actuator limits (the plant's own ``VehicleLimits``),
+    the hover altitude the agents climb to (m) and the autopilot personality they expect."""
 
-    A mirror of ``sitl_sim.wind.WindSpec`` (same fields, same defaults) because the agent's
-    import path may not import the SITL; tests/app/test_boundaries.py pins the two together."""
-
-    kind: str = "paper"
-    mean: tuple[float, float] = (0.0, 0.0)
-    amplitude: tuple[float, float] = (0.0, 0.0)
-    frequency_hz: tuple[float, float] = (0.0, 0.0)
-    phase_rad: tuple[float, float] = (0.0, 0.0)
-    sigma: tuple[float, float] = (0.0, 0.0)
-    length_m: float = 50.0
-    airspeed_m_s: float = 5.0
-    seed: int = 0
-
-
-@dataclass(frozen=True)
-class VehicleConfig:
-    """Actuator limits and flight settings shared by all vehicles."""
-
-    max_speed_m_s: float = math.inf
-    max_yaw_rate_rad_s: float = math.inf
-    velocity_lag_s: float = 0.0
+    limits: VehicleLimits = field(default_factory=VehicleLimits)
     altitude_m: float = 10.0
     personality: str = "ardupilot"
 
@@ -135,7 +116,7 @@ class SwarmConfig:
     answered, so the run is deterministic). setup_speed_factor: how much faster than real time
     the lock-step SITL runs the setup (arming, takeoff) before anyone is under velocity control.
     signing_secret_file: MAVLink 2 signing for every vehicle, with per-vehicle keys derived from
-    the swarm secret in this file (hex, readable by its owner only; swarm_ctl.keys).
+    the swarm secret in this file (hex, readable by its owner only; swarm_common.keys).
     zenoh_tls: mutual TLS between agents with an access-control list letting each agent publish
     only its own keys; the certificates come from zenoh_tls_dir (ca.crt, agent<i>.crt/.key) or,
     if that is empty, a throw-away CA the launcher makes in the run directory.
@@ -185,12 +166,12 @@ class Scenario:
     follower_ids: tuple[int, ...]
     follower_initial: tuple[tuple[float, float, float], ...]
     graph: Graph
-    wind: WindConfig
+    wind: WindSpec
     observer: ObserverParams
     compensate: bool
     guard: bool
     learning: LearningConfig
-    vehicle: VehicleConfig
+    vehicle: VehicleSpec
     wire_float32: bool
     trials: TrialsConfig
     swarm: SwarmConfig = field(default_factory=SwarmConfig)
@@ -317,8 +298,8 @@ def _pose(t: _Table, key: str) -> tuple[float, float, float]:
     return t.get(key, float, length=3)
 
 
-def _wind(t: _Table) -> WindConfig:
-    w = WindConfig(
+def _wind(t: _Table) -> WindSpec:
+    w = WindSpec(
         kind=t.get("kind", str, "paper", choices=WIND_KINDS),
         mean=t.get("mean", float, (0.0, 0.0), length=2),
         amplitude=t.get("amplitude", float, (0.0, 0.0), length=2),
@@ -439,10 +420,12 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
         raise ConfigError(f"{src}: learning.input_weight: must be positive definite (R_ii⁻¹)")
 
     vt = top.table("vehicle", required=False)
-    veh = VehicleConfig(
-        max_speed_m_s=vt.get("max_speed_m_s", float, math.inf, lo=0.0, lo_open=True),
-        max_yaw_rate_rad_s=vt.get("max_yaw_rate_rad_s", float, math.inf, lo=0.0, lo_open=True),
-        velocity_lag_s=vt.get("velocity_lag_s", float, 0.0, lo=0.0),
+    veh = VehicleSpec(
+        limits=VehicleLimits(
+            max_speed_m_s=vt.get("max_speed_m_s", float, math.inf, lo=0.0, lo_open=True),
+            max_yaw_rate_rad_s=vt.get("max_yaw_rate_rad_s", float, math.inf, lo=0.0, lo_open=True),
+            velocity_lag_s=vt.get("velocity_lag_s", float, 0.0, lo=0.0),
+        ),
         altitude_m=vt.get("altitude_m", float, 10.0, lo=0.0, lo_open=True),
         personality=vt.get("personality", str, "ardupilot", choices=PERSONALITIES),
     )
@@ -662,7 +645,7 @@ def controller_params(sc: Scenario, wire_float32: bool | None = None) -> Control
         probe_decay_s=lc.probe_decay_s,
         command_float32=sc.wire_float32 if wire_float32 is None else wire_float32,
         guard=sc.guard,
-        u_max=(sc.vehicle.max_speed_m_s, sc.vehicle.max_yaw_rate_rad_s),
+        u_max=(sc.vehicle.limits.max_speed_m_s, sc.vehicle.limits.max_yaw_rate_rad_s),
     )
 
 

@@ -62,8 +62,7 @@ def sitl_config(sc: Scenario, log_dir: Path, realtime: bool) -> dict:
     """The [sitl] table for this scenario: vehicle i = agent i (0 the windless leader)."""
     wind = {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(sc.wind).items()}
     v = sc.vehicle
-    limits = {"max_speed_m_s": v.max_speed_m_s, "max_yaw_rate_rad_s": v.max_yaw_rate_rad_s,
-              "velocity_lag_s": v.velocity_lag_s}  # fmt: skip
+    limits = asdict(v.limits)
     vehicles = [{"pose": list(sc.leader_initial), "personality": v.personality,
                  "wind": {"kind": "none"}, "limits": limits}]  # fmt: skip
     vehicles += [{"pose": list(p), "personality": v.personality, "wind": wind, "limits": limits}
@@ -368,7 +367,7 @@ def launch(
     sc_path.write_text(f"# resolved from {src}\n" + config.dump_toml(data))
     sitl_doc = sitl_config(sc, out / "sitl", realtime)
     if sc.swarm.signing_secret_file:
-        from swarm_ctl import keys
+        from swarm_common import keys
 
         try:
             secret = keys.load_secret(sc.swarm.signing_secret_file)

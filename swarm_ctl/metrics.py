@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from swarm_ctl.core.model import wrap_angle
+from swarm_common.model import wrap_angle
 
 CONV_FRACTION = 0.05
 STEADY_AFTER_S = 10.0

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from swarm_common.model import wrap_angle
 from swarm_ctl import metrics
-from swarm_ctl.core.model import wrap_angle
 
 TRAJECTORY_COLUMNS = (
     "step", "t_s", "agent", "x", "y", "theta", "v", "w", "d1", "d2", "x_hat", "y_hat",

@@ -1,9 +1,9 @@
 """The in-process reference simulation: leader and followers stepped in one process.
 
 All followers of all trials form one batch for ``swarm_ctl.core.controller.step``; the plant
-is ``sitl_sim.vehicle.step`` (the SITL's own model) with the scenario's wind. Agent 0 is the
+is ``swarm_common.vehicle.step`` (the SITL's own model) with the scenario's wind. Agent 0 is the
 leader. With ``wire_float32`` the measurements and the vehicle commands are rounded as MAVLink
-rounds them (``swarm_ctl.frames.wire_pose`` / ``wire_command``), which is what the launched
+rounds them (``swarm_common.frames.wire_pose`` / ``wire_command``), which is what the launched
 swarm sees; the neighbour transport carries float64.
 """
 
@@ -11,15 +11,15 @@ from __future__ import annotations
 
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
-from sitl_sim import vehicle
-from sitl_sim.wind import Wind, WindSpec
+from swarm_common import vehicle
+from swarm_common.frames import wire_command, wire_pose
+from swarm_common.wind import Wind
 from swarm_ctl.config import Scenario, controller_params, initial_weights
 from swarm_ctl.core import controller
-from swarm_ctl.frames import wire_command, wire_pose
 
 __all__ = ["Progress", "SimResult", "controller_params", "initial_weights", "simulate"]
 
@@ -86,18 +86,6 @@ class Progress:
             )
 
 
-def wind_spec(sc: Scenario) -> WindSpec:
-    """The scenario's wind as the plant's WindSpec (the same fields: config.WindConfig mirrors
-    WindSpec so that the agent's import path never needs sitl_sim)."""
-    return WindSpec(**asdict(sc.wind))
-
-
-def vehicle_limits(sc: Scenario) -> vehicle.VehicleLimits:
-    """The scenario's actuator limits."""
-    v = sc.vehicle
-    return vehicle.VehicleLimits(v.max_speed_m_s, v.max_yaw_rate_rad_s, v.velocity_lag_s)
-
-
 def initial_poses(sc: Scenario, trials: int = 1, randomise: bool = False) -> np.ndarray:
     """(M, n+1, 3) initial poses, leader first; trials after the first are perturbed uniformly
     by ± position_spread_m and ± heading_spread_rad (seeded; the leader is not perturbed)."""
@@ -145,9 +133,9 @@ def simulate(
     ids = np.tile(np.arange(1, na), m)
 
     plant = vehicle.initial_state(poses0.reshape(m * na, 3))
-    limits = vehicle_limits(sc)
+    limits = sc.vehicle.limits
     # vehicle index = agent id (the SITL's vehicle i is agent i; 0 is the windless leader)
-    wind = Wind.build(wind_spec(sc), m * n, dt, ids=tuple(int(i) for i in ids))
+    wind = Wind.build(sc.wind, m * n, dt, ids=tuple(int(i) for i in ids))
     meas0 = wire_pose(plant.pose) if wire else plant.pose
     w_c0, w_a0 = initial_weights(sc, ids, meas0[fol, 2])
     st = controller.init_state(ids, meas0[fol], w_c0, w_a0)

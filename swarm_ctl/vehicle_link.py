@@ -34,7 +34,7 @@ signing, anyone who can reach the port can still forge the vehicle's sysid; with
 on both sides forged frames are dropped as ``bad_signature``/``bad_data``.
 
 Frames: samples are in the paper's frame (x east, y north, θ ccw from east), converted by
-``swarm_ctl.frames`` only; setpoints are MAV_FRAME_BODY_NED (vx forward = v, yaw rate = −w).
+``swarm_common.frames`` only; setpoints are MAV_FRAME_BODY_NED (vx forward = v, yaw rate = −w).
 """
 
 from __future__ import annotations
@@ -47,8 +47,8 @@ import threading
 import time
 from dataclasses import dataclass, replace
 
-from swarm_ctl.frames import ned_to_paper, w_to_yaw_rate
-from swarm_ctl.keys import harden_signing
+from swarm_common.frames import ned_to_paper, w_to_yaw_rate
+from swarm_common.keys import harden_signing
 from swarm_ctl.mavlink_util import (
     ARDUCOPTER_MODES,
     PX4_MODES,

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from swarm_ctl.core.model import wrap_angle
+from swarm_common.model import wrap_angle
 
 
 def consensus_error(pose: np.ndarray, nbr_pose: np.ndarray, nbr_weight: np.ndarray) -> np.ndarray:

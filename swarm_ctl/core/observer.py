@@ -25,7 +25,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from swarm_ctl.core.model import apply_lambda, apply_lambda_t, wrap_angle
+from swarm_common.model import apply_lambda, apply_lambda_t, wrap_angle
 
 SCHEMES = ("explicit", "semi_implicit")
 INNER_GAINS = ("gamma_minus_1", "one_minus_gamma")

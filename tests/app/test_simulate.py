@@ -5,8 +5,8 @@ import math
 
 import numpy as np
 
+from swarm_common.frames import ned_to_paper, paper_to_ned, wire_pose
 from swarm_ctl import cli, config, report, sim
-from swarm_ctl.frames import ned_to_paper, paper_to_ned, wire_pose
 
 
 def test_simulate_writes_exact_trajectory_metrics_and_figures(tmp_path):

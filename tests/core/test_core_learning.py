@@ -6,8 +6,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from swarm_common.model import lambda_matrix
 from swarm_ctl.core import learning as L
-from swarm_ctl.core.model import lambda_matrix
 
 T = 0.005
 P = L.LearnerParams(normalized=False, features="global", optimizer="sgd")

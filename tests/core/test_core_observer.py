@@ -6,9 +6,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from sitl_sim.wind import Wind, WindSpec
+from swarm_common.model import unicycle_step
+from swarm_common.wind import Wind, WindSpec
 from swarm_ctl.core import observer as ob
-from swarm_ctl.core.model import unicycle_step
 
 PAPER = ob.ObserverParams()  # the paper's gains
 T = 0.005

@@ -22,7 +22,7 @@ from sitl_testlib import Client, ardupilot_airborne, lockstep_config, px4_offboa
 
 from sitl_sim.core import SitlCore
 from sitl_sim.mav import M
-from sitl_sim.vehicle import VehicleLimits
+from swarm_common.vehicle import VehicleLimits
 
 pytestmark = pytest.mark.timeout(30)
 

@@ -10,7 +10,7 @@ import pytest
 from link_testlib import FakeAutopilot
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from swarm_ctl.frames import ned_to_paper
+from swarm_common.frames import ned_to_paper
 from swarm_ctl.mavlink_util import float32
 from swarm_ctl.vehicle_link import LinkError, MavlinkVehicleLink
 

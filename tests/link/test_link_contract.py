@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 from link_testlib import T, angle_diff, predict, sitl_and_link
 
-from sitl_sim.wind import WindSpec
-from swarm_ctl.frames import wire_pose
+from swarm_common.frames import wire_pose
+from swarm_common.wind import WindSpec
 from swarm_ctl.vehicle_link import MavlinkVehicleLink
 
 pytestmark = pytest.mark.timeout(30)

@@ -21,7 +21,7 @@ import pytest
 from sitl_sim.config import SitlConfig, VehicleConfig
 from sitl_sim.mav import M, signing_timestamp_now
 from sitl_sim.server import Sitl
-from swarm_ctl import keys
+from swarm_common import keys
 from swarm_ctl.vehicle_link import MavlinkVehicleLink
 
 pytestmark = pytest.mark.timeout(40)
@@ -256,7 +256,7 @@ def test_negative_control_without_signing_the_attacker_is_obeyed_and_hijacks_tel
 
 def test_link_survives_one_forged_far_future_frame():
     """pymavlink stores the signing timestamp before it checks the signature: without
-    ``swarm_ctl.keys.harden_signing`` on the link's parser one forged far-future frame locks the
+    ``swarm_common.keys.harden_signing`` on the link's parser one forged far-future frame locks the
     vehicle's genuine telemetry out (reproduced; vehicle_link applies it since 12b1dc1)."""
     link = MavlinkVehicleLink("udpin:127.0.0.1:0", signing_key=KEY, ack_timeout_s=0.5)
     sitl = _sitl(link, signed=True)

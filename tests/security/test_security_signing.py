@@ -13,7 +13,7 @@ import pytest
 from sitl_sim.config import ConfigError, SitlConfig, VehicleConfig, config_from_dict
 from sitl_sim.core import SitlCore
 from sitl_sim.mav import M, signing_timestamp_now
-from swarm_ctl import keys
+from swarm_common import keys
 
 SECRET = bytes.fromhex("5a" * 16 + "c3" * 16)  # a test swarm secret (32 bytes)
 FLEET = b"\x11" * 32  # the fleet (GCS) key of the tests

@@ -8,7 +8,7 @@ from sitl_testlib import ardupilot_airborne, lockstep_config, px4_airborne, run_
 from sitl_sim.config import ConfigError, config_from_dict
 from sitl_sim.core import SitlCore
 from sitl_sim.mav import M
-from sitl_sim.wind import WindSpec
+from swarm_common.wind import WindSpec
 
 
 def test_barrier_holds_the_clock_until_every_vehicle_answers():

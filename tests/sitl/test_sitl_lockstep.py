@@ -1,4 +1,4 @@
-"""Lock-step gate, plant parity with sitl_sim.vehicle.step, wind epoch and wind at run time."""
+"""Lock-step gate, plant parity with swarm_common.vehicle.step, wind epoch and wind at run time."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from sitl_testlib import Client, ardupilot_airborne, lockstep_config, px4_offboa
 
 from sitl_sim.core import SitlCore
 from sitl_sim.mav import M, stamp_ms
-from sitl_sim.vehicle import initial_state, step
-from sitl_sim.wind import Wind, WindSpec
+from swarm_common.vehicle import initial_state, step
+from swarm_common.wind import Wind, WindSpec
 
 PAPER = WindSpec(kind="paper")
 
@@ -157,7 +157,7 @@ def test_param_set_wind_at_run_time():
 
 def test_velocity_lag_and_limits_per_vehicle():
     from sitl_sim.config import SitlConfig, VehicleConfig
-    from sitl_sim.vehicle import VehicleLimits
+    from swarm_common.vehicle import VehicleLimits
 
     lim = VehicleLimits(max_speed_m_s=0.5, velocity_lag_s=0.1)
     cfg = SitlConfig(

@@ -3,7 +3,7 @@
 The client connects exactly as an agent does (``udpin`` on the port the vehicle sends to),
 arms, takes off, switches to velocity control and answers every tick's telemetry with a
 velocity + yaw-rate setpoint stamped with that tick's time_boot_ms. The received float32
-positions and headings must equal the model's prediction (sitl_sim.vehicle.step from the
+positions and headings must equal the model's prediction (swarm_common.vehicle.step from the
 initial pose) to the last float32 digit; with wind on, the prediction that includes the wind
 matches and the one without it misses (the negative control).
 """
@@ -18,9 +18,9 @@ from pymavlink import mavutil
 
 from sitl_sim.config import SitlConfig
 from sitl_sim.server import Sitl
-from sitl_sim.vehicle import initial_state, step
-from sitl_sim.wind import Wind, WindSpec
-from swarm_ctl.frames import paper_to_ned
+from swarm_common.frames import paper_to_ned
+from swarm_common.vehicle import initial_state, step
+from swarm_common.wind import Wind, WindSpec
 
 pytestmark = pytest.mark.timeout(60)
 M = mavutil.mavlink

@@ -17,9 +17,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swarm_ctl.core.model import lambda_matrix, unicycle_step
+from swarm_common.model import lambda_matrix, unicycle_step
 
 __all__ = [
+    "PERSONALITIES",
+    "VEHICLE_FRAMES",
     "VehicleLimits",
     "VehicleState",
     "initial_state",
@@ -27,6 +29,13 @@ __all__ = [
     "saturate",
     "step",
 ]
+
+
+PERSONALITIES = ("ardupilot", "px4")  # autopilot emulations (and what a link expects of one)
+# how a simulated vehicle moves: "unicycle" is the paper's plant (5) (body-forward speed and yaw
+# rate only, wind in the input channels); "multicopter" is what ArduCopter GUIDED / PX4
+# OFFBOARD give a client (velocity in x, y, z, yaw, position targets; wind as air velocity)
+VEHICLE_FRAMES = ("unicycle", "multicopter")
 
 
 @dataclass(frozen=True)

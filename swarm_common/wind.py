@@ -1,7 +1,7 @@
 """Wind (input-channel disturbance) models, as pure functions of the step index.
 
 The paper's disturbance d = (d1, d2) acts on the (v, w) input channels: d1 in m/s along the
-heading, d2 in rad/s on the yaw rate (see sitl_sim.vehicle). Every model here maps
+heading, d2 in rad/s on the yaw rate (see swarm_common.vehicle). Every model here maps
 (k, dt_s) -> (N, 2) deterministically; "random" models draw their parameters once from a
 seeded generator at construction, so two runs with the same seed see the same wind.
 

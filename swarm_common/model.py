@@ -1,7 +1,7 @@
 """The unicycle model of the paper, (5)/(6), in the paper's planar frame.
 
 x east, y north in metres; θ counter-clockwise from +x in radians; u = (v m/s along the
-heading, w rad/s). Shapes carry a leading agent axis N. The plant in ``sitl_sim.vehicle``
+heading, w rad/s). Shapes carry a leading agent axis N. The plant in ``swarm_common.vehicle``
 integrates with these very functions, so the controller's model and the simulated vehicle
 cannot drift apart.
 """

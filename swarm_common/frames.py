@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from swarm_ctl.core.model import wrap_angle
+from swarm_common.model import wrap_angle
 
 
 def wrap_pi(angle: np.ndarray | float) -> np.ndarray | float:
