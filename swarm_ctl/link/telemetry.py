@@ -1,0 +1,147 @@
+"""Telemetry state: every received message dispatched into the link's state; samples."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import replace
+
+from swarm_common.frames import ned_to_paper
+from swarm_ctl.link.common import (
+    _AUTOPILOTS,
+    _NOT_AUTOPILOT_TYPES,
+    AutopilotInfo,
+    VehicleSample,
+)
+from swarm_ctl.mavlink_util import (
+    M,
+    result_name,
+)
+
+
+class TelemetryMixin:
+    """Received-message dispatch and sample pairing of ``MavlinkVehicleLink``."""
+
+    def next_sample(self, after_ms: int | None, timeout_s: float) -> VehicleSample | None:
+        """Lock-step: the newest complete sample (LOCAL_POSITION_NED + ATTITUDE of one stamp)
+        with time_boot_ms > ``after_ms`` (any, if None); blocks up to ``timeout_s``, else None."""
+
+        def ready() -> bool:
+            s = self._sample
+            return s is not None and (after_ms is None or s.time_boot_ms > after_ms)
+
+        return self._sample if self._pump(timeout_s, ready) else None
+
+    def latest_sample(self) -> VehicleSample | None:
+        """Real time: read what is queued, return the newest complete sample (or None)."""
+        self._pump(0.0, lambda: False)
+        return self._sample
+
+    def _dispatch(self, m, now: float) -> None:
+        stats = self.stats
+        mtype = m.get_type()
+        if mtype == "BAD_DATA":
+            stats["bad_data"] += 1
+            if "signature" in str(getattr(m, "reason", "")).lower():
+                stats["bad_signature"] += 1
+            return
+        if isinstance(m, M.MAVLink_unknown):  # a message id the dialect lacks
+            stats["unknown_id"] += 1
+            return
+        src = m.get_srcSystem()
+        if self._sysid is None:
+            if mtype == "HEARTBEAT":
+                self._consider_heartbeat(m)
+            else:
+                stats["ignored_before_connect"] += 1
+            return
+        if src != self._sysid:
+            stats["wrong_system"] += 1
+            return
+        if m.get_srcComponent() != self._compid:
+            stats["other_component"] += 1
+            return
+        if mtype == "LOCAL_POSITION_NED":
+            if not (math.isfinite(m.x) and math.isfinite(m.y) and math.isfinite(m.z)):
+                stats["nonfinite_telemetry"] += 1
+                return
+            self._lpn = m
+            self._pair(now)
+        elif mtype == "ATTITUDE":
+            if not math.isfinite(m.yaw):
+                stats["nonfinite_telemetry"] += 1
+                return
+            self._att = m
+            self._pair(now)
+        elif mtype == "COMMAND_ACK":
+            if m.target_system not in (0, self.source_system) or m.target_component not in (
+                0,
+                self.source_component,
+            ):
+                stats["ack_not_for_us"] += 1
+                return
+            stats[f"ack_{result_name(m.result)}"] += 1
+            self._acks[m.command] = m
+        elif mtype == "HEARTBEAT":
+            self._hb_count += 1
+            armed = bool(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+            self.autopilot = replace(self.autopilot, custom_mode=m.custom_mode, armed=armed)
+        elif mtype == "PARAM_VALUE":
+            self._param_seq += 1
+            self._params[m.param_id] = (self._param_seq, m.param_value)
+        elif mtype == "EXTENDED_SYS_STATE":
+            self._esys_count += 1
+            self._landed_state = m.landed_state
+        elif mtype == "STATUSTEXT":
+            self.statustexts.append((m.severity, m.text))
+
+    def _consider_heartbeat(self, m) -> None:
+        src = m.get_srcSystem()
+        if m.type in _NOT_AUTOPILOT_TYPES or m.autopilot == M.MAV_AUTOPILOT_INVALID:
+            self.stats["ignored_heartbeats"] += 1
+            return
+        if (self.target_system is not None and src != self.target_system) or (
+            src == self.source_system
+        ):
+            self.stats["wrong_system"] += 1
+            return
+        kind = _AUTOPILOTS.get(m.autopilot)
+        if kind is None:
+            self.stats["unsupported_autopilot"] += 1
+            return
+        self._sysid = src
+        self._compid = m.get_srcComponent()
+        self._hb_count = 1
+        if self._udpin and self._rx_addr is not None:
+            self.peer_address = self._rx_addr
+            with self._tx_lock:
+                self._conn.clients = {self._rx_addr}
+                self._conn.clients_last_alive = {self._rx_addr: time.time()}
+        self.autopilot = AutopilotInfo(
+            autopilot=kind,
+            sysid=src,
+            compid=self._compid,
+            custom_mode=m.custom_mode,
+            armed=bool(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED),
+        )
+
+    def _pair(self, now: float) -> None:
+        lpn, att = self._lpn, self._att
+        if lpn is None or att is None:
+            return
+        t = lpn.time_boot_ms
+        if abs(t - att.time_boot_ms) > self.pair_tolerance_ms:
+            return
+        last = self._sample
+        if last is not None and t <= last.time_boot_ms:
+            if t >= last.time_boot_ms - 2_000:
+                return  # already have it (or older: UDP may reorder, never by seconds)
+            self.stats["time_reset"] += 1  # the autopilot rebooted: its clock went back
+        x, y, theta = ned_to_paper(lpn.x, lpn.y, att.yaw)
+        self._sample = VehicleSample(t, x, y, theta, -lpn.z, now)
+        self.stats["samples"] += 1
+
+    def _statustext_hint(self) -> str:
+        if not self.statustexts:
+            return ""
+        return f" (autopilot said: {self.statustexts[-1][1]!r})"

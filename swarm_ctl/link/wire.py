@@ -1,0 +1,128 @@
+"""The wire: the connection, sending under a lock, and the one receive path."""
+
+from __future__ import annotations
+
+import contextlib
+import select
+import threading
+import time
+
+from swarm_ctl.link.common import (
+    _MAX_READS_PER_DRAIN,
+    LinkError,
+)
+from swarm_ctl.mavlink_util import (
+    M,
+)
+
+
+class WireMixin:
+    """Connection, send lock and receive path of ``MavlinkVehicleLink``."""
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        """The (host, port) our UDP/TCP socket is bound to, if it is a socket."""
+        port = getattr(self._conn, "port", None)
+        try:
+            return port.getsockname()[:2]
+        except (AttributeError, OSError):
+            return None
+
+    def close(self) -> None:
+        """Stop the sender thread and close the connection (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._stop.set()
+        self._wake.set()
+        if self._sender is not None and self._sender is not threading.current_thread():
+            self._sender.join(2.0)
+        with contextlib.suppress(OSError):
+            self._conn.close()
+
+    def _fileno(self) -> int | None:
+        fd = getattr(self._conn, "fd", None)
+        if fd is None:
+            try:
+                fd = self._conn.port.fileno()
+            except (AttributeError, OSError):
+                fd = None
+        return fd
+
+    def _send(self, msg) -> None:
+        with self._tx_lock:
+            if self._closed:
+                return
+            self._tx.send(msg)
+
+    def _pump(self, timeout_s: float, until) -> bool:
+        """Read and dispatch everything that arrives until ``until()`` holds (True) or
+        ``timeout_s`` passes (False). Blocks in select(), never sleeps or spins."""
+        if self._closed:
+            raise LinkError("the vehicle link is closed")
+        deadline = time.monotonic() + max(timeout_s, 0.0)
+        while True:
+            self._drain()
+            if until():
+                return True
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return False
+            self._wait_readable(remaining)
+
+    def _wait_readable(self, timeout_s: float) -> None:
+        if self._fd is None:  # no selectable descriptor (e.g. some serial drivers)
+            self._conn.select(min(timeout_s, 0.01))
+            return
+        try:
+            select.select([self._fd], [], [], timeout_s)
+        except (OSError, ValueError) as exc:
+            raise LinkError(f"connection {self.url!r} failed: {exc}") from exc
+
+    def _drain(self) -> None:
+        conn = self._conn
+        for _ in range(_MAX_READS_PER_DRAIN):
+            try:
+                data = self._recv_udpin() if self._udpin else conn.recv(4096)
+            except OSError as exc:
+                raise LinkError(f"connection {self.url!r} failed: {exc}") from exc
+            if not data:
+                return
+            msgs = self._rx.parse_buffer(data)
+            if self._datagrams and self._rx.buf_len() > 0:
+                self.stats["truncated"] += 1
+                self._rx.buf = bytearray()
+                self._rx.buf_index = 0
+                self._rx.expected_length = M.HEADER_LEN_V1 + 2
+            if msgs:
+                now = time.monotonic()
+                for m in msgs:
+                    self._dispatch(m, now)
+
+    def _recv_udpin(self) -> bytes:
+        """One datagram of a udpin connection (b"" if none), noting its sender. Before the
+        autopilot is known every sender is a destination, as in pymavlink; afterwards
+        datagrams from other addresses are still parsed (the sysid and signing checks
+        apply) but counted as ``foreign_datagrams`` and never become destinations."""
+        conn = self._conn
+        try:
+            data, addr = conn.port.recvfrom(65535)
+        except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+            return b""
+        self._rx_addr = addr
+        if self.peer_address is None:
+            if addr not in conn.clients:
+                with self._tx_lock:  # the sender thread iterates conn.clients
+                    conn.clients = {*conn.clients, addr}
+                    conn.clients_last_alive[addr] = time.time()
+        elif addr != self.peer_address:
+            self.stats["foreign_datagrams"] += 1
+        return data
+
+    def _rx_hint(self) -> str:
+        bad = self.stats["bad_signature"]
+        if bad:
+            return f" ({bad} frames failed the signature check: wrong signing key?)"
+        if self._signing:
+            return " (signing is on: does the vehicle use the same key?)"
+        return ""
