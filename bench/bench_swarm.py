@@ -69,13 +69,14 @@ def scenario_file(vehicles: int, directory: Path) -> Path:
     return p
 
 
-def _ports(step: int = 100):
-    """Port offsets for consecutive launches (a fresh block each, away from the tests')."""
-    base = 20000 + (os.getpid() % 40) * 1000
+def _ports(step: int = 250):
+    """Port offsets for consecutive launches: a block per bench process and a fresh one per
+    launch (4 in turn), every port below the ephemeral range (32768)."""
+    base = 14000 + (os.getpid() % 4) * 1000
     i = 0
     while True:
         yield base + i * step
-        i = (i + 1) % 10
+        i = (i + 1) % 4
 
 
 def run_one(nv: int, realtime: bool, duration: float, tmpd: Path, offset: int) -> dict:
