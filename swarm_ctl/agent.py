@@ -110,6 +110,7 @@ class Agent:
         self.start_tick = round(sc.swarm.start_s / sc.dt_s)  # the swarm's common k = 0
         self._seen_alive: set[int] = set()
         self._dead: frozenset[int] = frozenset()
+        self._liveness_seen: int | None = None
         self.cut_off = False  # no path to the leader left
         self.epoch = 0  # vehicle lives seen (0; +1 after every reconnect to a restarted vehicle)
 
@@ -134,7 +135,12 @@ class Agent:
 
     def _update_liveness(self) -> None:
         """Track which agents of the swarm have gone (seen alive, then lost) and whether this
-        agent still has a path to the leader through the live ones."""
+        agent still has a path to the leader through the live ones. Cheap when nothing
+        changed (the transport's ``liveness_version``, where it has one)."""
+        version = getattr(self.tr, "liveness_version", None)
+        if version is not None and version == self._liveness_seen:
+            return
+        self._liveness_seen = version
         alive_fn = getattr(self.tr, "alive_agents", None) or self.tr.alive
         alive = set(alive_fn())
         self._seen_alive |= alive

@@ -126,6 +126,7 @@ class NeighbourStore:
         self._received = 0
         self._published = 0
         self.drops = DecodeStats()
+        self.liveness_version = 0  # +1 on every liveliness change (cheap "anything new?")
 
     # -- producer side (transport callbacks) ----------------------------------------------
     def offer_payload(self, key_id: int | None, payload: object) -> StateMsg | None:
@@ -174,6 +175,7 @@ class NeighbourStore:
     def set_alive(self, agent: int, alive: bool) -> None:
         """Record a liveliness change of any agent of the swarm."""
         with self._cond:
+            self.liveness_version += 1
             if alive:
                 self._alive.add(agent)
                 self._gone.discard(agent)
@@ -332,6 +334,11 @@ class StoreTransport(ClosingContext):
     def alive_agents(self) -> set[int]:
         """Every agent of the swarm (not only in-neighbours) known alive."""
         return self._store.alive_all()
+
+    @property
+    def liveness_version(self) -> int:
+        """Changes whenever any agent's liveliness does (a per-tick check without a copy)."""
+        return self._store.liveness_version
 
     def wait_for_peers(self, ids: Iterable[int], timeout_s: float, alive: bool = True) -> set[int]:
         """Wait for the liveliness of ``ids`` (a peer's ``open()`` may return before anyone is

@@ -133,6 +133,11 @@ class DegradedTransport(ClosingContext):
         """Every agent of the swarm known alive, if the inner transport tracks them all."""
         return getattr(self._inner, "alive_agents", self._inner.alive)()
 
+    @property
+    def liveness_version(self) -> int | None:
+        """The inner transport's liveliness version, if it has one."""
+        return getattr(self._inner, "liveness_version", None)
+
     def wait_for_peers(self, ids: Iterable[int], timeout_s: float, alive: bool = True) -> set[int]:
         return self._inner.wait_for_peers(ids, timeout_s, alive)
 
