@@ -144,27 +144,27 @@ def test_follower_without_neighbours_holds_and_still_compensates_the_wind(tmp_pa
 
 
 def test_neighbour_data_past_the_age_limit_is_missing(tmp_path):
-    """Real time: agent 3's in-neighbour's states reach it 0.5 s late (wall) with a 50 ms age
-    limit, so it counts the neighbour missing and holds; agent 1, whose neighbours are on time,
-    uses them."""
-    sc = scenario(tmp_path, 1.0, swarm={"max_neighbour_age_s": 0.05})
+    """Real time: agent 3's only in-neighbour's states reach it 1 s late (wall) with a 0.1 s
+    age limit, so it counts the neighbour missing and holds on every tick; agent 1, whose
+    neighbours are on time, mostly uses them (generous bounds: threads of one busy process)."""
+    sc = scenario(tmp_path, 2.0, swarm={"max_neighbour_age_s": 0.1, "start_s": 1.0})
 
     def wrap(i, tr):
         if i != 1:
             return tr
-        return make_transport("degraded", inner=tr, loss_prob=0.0, delay_s=0.5, seed=1)
+        return make_transport("degraded", inner=tr, loss_prob=0.0, delay_s=1.0, seed=1)
 
     world = world_for(sc, tmp_path, realtime=True)
     summaries = fly(sc, tmp_path, world, wrap=wrap, realtime=True)
     cols, rows = read_csv(tmp_path / "agent3.csv")
     c = {name: i for i, name in enumerate(cols)}
     missing = rows[:, c["n_missing"]] == 1
-    assert missing.mean() > 0.9, missing.mean()
-    assert summaries[3].hold_ticks == int(missing.sum())
-    heard = rows[missing & (rows[:, c["max_nbr_age_s"]] > 0), c["max_nbr_age_s"]]
-    assert len(heard) and (heard >= 0.05).all()  # what it heard was older than the limit
+    assert missing.all()
+    assert summaries[3].hold_ticks == len(rows)
+    heard = rows[rows[:, c["max_nbr_age_s"]] > 0, c["max_nbr_age_s"]]
+    assert len(heard) and (heard >= 0.1).all()  # what it heard was older than the limit
     cols1, rows1 = read_csv(tmp_path / "agent1.csv")
-    assert (rows1[:, cols1.index("n_missing")] == 0).mean() > 0.5  # negative control
+    assert (rows1[:, cols1.index("n_missing")] > 0).mean() < 0.5  # negative control
 
 
 def test_agent_recovers_from_a_silent_vehicle(tmp_path):
