@@ -159,6 +159,8 @@ class SimVehicle:
         }
         self.params: dict[str, float] = dict(self.p.params)
         self.params["MAV_SYS_ID" if self.is_px4 else "SYSID_THISMAV"] = float(self.sysid)
+        self.lockstep = vcfg.opted_into_lockstep(cfg.clock)  # the client's lock-step contract
+        self.params["SIM_LOCKSTEP"] = 1.0 if self.lockstep else 0.0
         self.param_names = list(self.params)
         self.wind = vehicle_wind(vcfg.wind, index, cfg.dt_s)
         self.counters: Counter = Counter()
@@ -204,8 +206,8 @@ class SimVehicle:
 
     @property
     def gated(self) -> bool:
-        """The lock-step clock waits for this vehicle's setpoint."""
-        return self.velocity_controlled and not self.dropped
+        """The lock-step clock waits for this vehicle's setpoint (its client opted in)."""
+        return self.lockstep and self.velocity_controlled and not self.dropped
 
     def _now_us(self) -> int:
         return self.sim.t_us
@@ -340,7 +342,7 @@ class SimVehicle:
             c["sp_nonfinite"] += 1
             return []
         sim = self.sim
-        if sim.lockstep and self.answered_tick == sim.tick and m.time_boot_ms != sim.stamp_ms:
+        if self.lockstep and self.answered_tick == sim.tick and m.time_boot_ms != sim.stamp_ms:
             # Tick n is answered: a setpoint of another tick arriving now (a late duplicate, a
             # replay, a flood) must not override the answer the plant will integrate.
             c["sp_late_stale"] += 1
@@ -355,7 +357,7 @@ class SimVehicle:
         now = self._now_us()
         self.sp = (v, w, -m.vz)
         self.last_sp_us = now
-        stamped = self.sim.lockstep and m.time_boot_ms == self.sim.stamp_ms
+        stamped = self.lockstep and m.time_boot_ms == self.sim.stamp_ms
         if stamped:  # answers this tick even if a mode change makes it active only now
             self.answered_tick = self.sim.tick
         if self.is_px4:
@@ -375,7 +377,7 @@ class SimVehicle:
         self.dropped = False
         if stamped:
             self.misses = 0
-        elif self.sim.lockstep:
+        elif self.lockstep:
             c["sp_stale_stamp"] += 1
         return []
 
@@ -404,6 +406,9 @@ class SimVehicle:
             return [self._param_value(name)]
         old = self.params[name]
         self.params[name] = float(m.param_value)
+        if name == "SIM_LOCKSTEP":
+            self.lockstep = m.param_value >= 0.5
+            self.params[name] = 1.0 if self.lockstep else 0.0
         if name.startswith("SIM_WIND_"):
             try:
                 self._rebuild_wind()

@@ -1,4 +1,8 @@
-"""``sitl-sim [CONFIG] [--count N] [--personality ardupilot|px4] [--lockstep|--realtime]``.
+"""``sitl-sim [CONFIG] [--count N] [--personality ardupilot|px4] [--speedup S] [--lockstep]``.
+
+The clock free-runs at S x real time (default 1); ``--lockstep`` opts every vehicle into the
+lock-step contract (the clock waits for their stamped setpoints, see sitl_sim.core);
+``--realtime`` is the same as the default free-running clock.
 
 CONFIG is a TOML file whose ``[sitl]`` table is described in sitl_sim.config. Prints the
 endpoints on start; Ctrl-C or SIGTERM stops the loop and closes the logs cleanly. Bad
@@ -23,7 +27,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--personality", choices=PERSONALITIES, help="autopilot of every vehicle")
     clock = ap.add_mutually_exclusive_group()
     clock.add_argument("--lockstep", dest="clock", action="store_const", const="lockstep")
-    clock.add_argument("--realtime", dest="clock", action="store_const", const="realtime")
+    clock.add_argument("--realtime", dest="clock", action="store_const", const="free")
+    ap.add_argument(
+        "--speedup", type=float, metavar="S", help="free-running pace, S x real time (default 1)"
+    )
     ap.add_argument("--log-dir", help="write one .tlog per vehicle and plant.csv here")
     ap.add_argument("--max-ticks", type=int, help="stop after this many ticks")
     return ap
@@ -35,6 +42,7 @@ def make_config(args: argparse.Namespace) -> SitlConfig:
         count=args.count,
         personality=args.personality,
         clock=args.clock,
+        speed_factor=args.speedup,
         log_dir=args.log_dir,
         max_ticks=args.max_ticks,
     )

@@ -12,9 +12,10 @@ TOML (a scenario file may hold other tables; only ``[sitl]`` is read, every key 
     count = 4                     # vehicles; default len([[sitl.vehicle]]) or 1
     personality = "ardupilot"     # default of every vehicle: "ardupilot" | "px4"
     dt_s = 0.005                  # plant / lock-step period T, 0.001 .. 1.0 s
-    clock = "lockstep"            # "lockstep" | "realtime"
-    speed_factor = 1.0            # real-time speed-up, > 0; in lock-step the pace of the
-                                  # ticks no vehicle is gated on (setup)
+    clock = "free"                # "free" (= "realtime") | "lockstep": the default of every
+                                  # vehicle's lock-step opt-in (see "Clock" below)
+    speed_factor = 1.0            # --speedup S: the wall-clock pace S x real time of every tick
+                                  # no lock-step vehicle holds, > 0
     lockstep_timeout_s = 0.5      # wall time a lock-step tick waits for setpoints, > 0
     lockstep_drop_after = 20      # stop waiting for a vehicle after this many consecutive
                                   # timed-out ticks until it sends again (0 = never)
@@ -42,6 +43,7 @@ TOML (a scenario file may hold other tables; only ``[sitl]`` is read, every key 
     gcs_remote = 14550
     [[sitl.vehicle]]              # optional, one table per vehicle, in order
     pose = [0.0, 0.0, 0.0]        # paper frame x_m (east), y_m (north), theta_rad (ccw from east)
+    lockstep = false              # this vehicle's client opts into lock-step (default: clock)
     personality = "px4"
     wind = { kind = "constant", mean = [0.5, 0.0] }
     limits = { max_speed_m_s = 5.0 }
@@ -49,6 +51,14 @@ TOML (a scenario file may hold other tables; only ``[sitl]`` is read, every key 
     api_remote_port = 14540       # overrides api_remote_base + i
     signing_key = "<64 hex>"      # this vehicle's API-link key (default: sitl.signing_key);
                                   # see swarm_common.keys for per-vehicle keys from one secret
+
+Clock: the simulator free-runs at ``speed_factor`` x real time, as ArduPilot's SITL runs at
+``--speedup``; no client can stall it. Lock-step is a contract a vehicle's client opts into
+(``lockstep = true``, ``clock = "lockstep"`` for every vehicle, or PARAM_SET ``SIM_LOCKSTEP`` =
+1 at run time): while such a vehicle is under velocity control the clock waits for its
+setpoint stamped for the tick (sitl_sim.core). Both kinds at once: the opted-in vehicles hold
+the clock, and while any other vehicle is armed the ticks also keep at most the S x real-time
+pace, so a plain client's setpoint stream and timeouts stay meaningful.
 
 Errors (unknown, missing or out-of-range keys) raise ``ConfigError`` with one line naming the
 key, the value and what is allowed (signing keys: never the value).
@@ -72,7 +82,7 @@ from typing import Any
 from swarm_common.vehicle import PERSONALITIES, VehicleLimits
 from swarm_common.wind import WIND_KINDS, WindSpec
 
-CLOCKS = ("lockstep", "realtime")
+CLOCKS = ("free", "realtime", "lockstep")  # "realtime" is the old name of "free"
 WIND_EPOCHS = ("first_setpoint", "boot")
 TLOG_TIMESTAMPS = ("wall", "sim")
 SCHEMA_VERSION = 1
@@ -93,10 +103,15 @@ class VehicleConfig:
     api_local_port: int | None = None
     api_remote_port: int | None = None
     signing_key: bytes | None = field(default=None, repr=False)  # None = the fleet key
+    lockstep: bool | None = None  # None = the simulator's clock ("lockstep": opted in)
 
     def api_signing_key(self, fleet_key: bytes | None) -> bytes | None:
         """The key of this vehicle's API link: its own, else the fleet key (None = unsigned)."""
         return self.signing_key if self.signing_key is not None else fleet_key
+
+    def opted_into_lockstep(self, clock: str) -> bool:
+        """Whether this vehicle's client opted into lock-step (its own flag, else the clock)."""
+        return self.lockstep if self.lockstep is not None else clock == "lockstep"
 
 
 @dataclass(frozen=True)
@@ -105,7 +120,7 @@ class SitlConfig:
 
     vehicles: tuple[VehicleConfig, ...] = (VehicleConfig(),)
     dt_s: float = 0.005
-    clock: str = "lockstep"
+    clock: str = "free"
     speed_factor: float = 1.0
     lockstep_timeout_s: float = 0.5
     lockstep_drop_after: int = 20
@@ -169,6 +184,7 @@ class SitlConfig:
         count: int | None = None,
         personality: str | None = None,
         clock: str | None = None,
+        speed_factor: float | None = None,
         log_dir: str | None = None,
         max_ticks: int | None = None,
     ) -> SitlConfig:
@@ -188,6 +204,8 @@ class SitlConfig:
         kw: dict[str, Any] = {"vehicles": tuple(vehicles)}
         if clock is not None:
             kw["clock"] = clock
+        if speed_factor is not None:
+            kw["speed_factor"] = speed_factor
         if log_dir is not None:
             kw["log_dir"] = log_dir or None
         if max_ticks is not None:
@@ -348,6 +366,7 @@ _PORT_KEYS = {
 }
 _VEHICLE_KEYS = {
     "pose",
+    "lockstep",
     "personality",
     "wind",
     "limits",
@@ -504,6 +523,10 @@ def config_from_dict(doc: dict, source: str = "config") -> SitlConfig:
             if k in vt:
                 _check_port(f"{key}.{k}", vt[k])
                 vkw[k] = vt[k]
+        if "lockstep" in vt:
+            if not isinstance(vt["lockstep"], bool):
+                raise _err(f"{key}.lockstep", vt["lockstep"], "true or false")
+            vkw["lockstep"] = vt["lockstep"]
         if vt.get("signing_key"):
             vkw["signing_key"] = _hex_key(f"{key}.signing_key", vt["signing_key"])
         vehicles.append(VehicleConfig(pose=pose, personality=pers, wind=vwind, limits=vlim, **vkw))

@@ -1,11 +1,18 @@
 """The socket-free simulator: N autopilots, one batched plant, one clock.
 
-Lock-step protocol (what an agent can rely on):
+Clock. The simulator free-runs at ``speed_factor`` x real time: a plain client (MAVSDK,
+DroneKit, MAVProxy, a GCS) never stalls it, as ArduPilot's and PX4's SITLs never wait for an
+API client. Lock-step is a contract a vehicle's client opts into (``VehicleConfig.lockstep``,
+``clock = "lockstep"``, or PARAM_SET SIM_LOCKSTEP = 1); our agents do, through the launcher.
+Only opted-in vehicles are ever *gated*; while any armed vehicle has a plain client the ticks
+also keep at most the wall-clock pace (``paced()``), so both kinds can share one simulator.
+
+Lock-step protocol (what an opted-in agent can rely on):
 
 1. At tick n the simulator emits every vehicle's due telemetry (``telemetry()``);
    LOCAL_POSITION_NED and ATTITUDE carry ``time_boot_ms = round(n·T·1000)`` and the pose
    *before* tick n's command is applied.
-2. A vehicle that is armed, airborne and under velocity control (ArduCopter GUIDED with
+2. An opted-in vehicle that is armed, airborne and under velocity control (ArduCopter GUIDED with
    velocity setpoints, PX4 OFFBOARD) is *gated*: it must send a SET_POSITION_TARGET_LOCAL_NED
    stamped with that same time_boot_ms. A setpoint with another stamp still updates the
    command but does not release the tick (counted as ``sp_stale_stamp``); once the tick is
@@ -17,7 +24,7 @@ Lock-step protocol (what an agent can rely on):
    ``lockstep_drop_after`` consecutive ticks is no longer waited for until it sends again.
 4. With no gated vehicle (setup: arming, takeoff climb) the UDP loop advances at wall-clock
    pace, so setup flows behave as in real time.
-5. Start barrier (``start_barrier_s``, optional): at that tick every vehicle is gated, whatever
+5. Start barrier (``start_barrier_s``, optional): at that tick every opted-in vehicle is gated, whatever
    its mode, and the clock waits (up to ``start_barrier_timeout_s`` of wall time, counted as
    ``barrier_timeouts``) until each has sent a setpoint stamped for it. A swarm whose agents
    all begin velocity control at that tick therefore starts in the same tick, with the same
@@ -58,7 +65,6 @@ class SitlCore:
     def __init__(self, config: SitlConfig) -> None:
         self.cfg = config
         self.dt_s = float(config.dt_s)
-        self.lockstep = config.clock == "lockstep"
         self.tick = 0
         self.t_us = 0
         self.stamp_ms = 0
@@ -70,9 +76,7 @@ class SitlCore:
         self.vehicles = [SimVehicle(i, v, config, self) for i, v in enumerate(config.vehicles)]
         self.counters: Counter = Counter()
         self.barrier_tick = (
-            None
-            if config.start_barrier_s is None or not self.lockstep
-            else round(config.start_barrier_s / self.dt_s)
+            None if config.start_barrier_s is None else round(config.start_barrier_s / self.dt_s)
         )
         self.gcs_channel = Channel(
             0, 0, config.signing_key, config.signing_allow_unsigned, link_id=2
@@ -149,28 +153,38 @@ class SitlCore:
         return api, gcs
 
     # ------------------------------------------------------------------ clock
+    @property
+    def lockstep(self) -> bool:
+        """True when any vehicle's client opted into lock-step (they may change at run time)."""
+        return any(v.lockstep for v in self.vehicles)
+
+    def paced(self) -> bool:
+        """True when an armed vehicle has a plain (not lock-step) client: the ticks then keep
+        at most the wall-clock pace, whoever else holds the clock."""
+        return any(v.armed and not v.lockstep for v in self.vehicles)
+
     def at_barrier(self) -> bool:
-        """True while the clock stands at the start barrier's tick."""
-        return self.tick == self.barrier_tick
+        """True while the clock stands at the start barrier's tick (lock-step vehicles only)."""
+        return self.tick == self.barrier_tick and self.lockstep
 
     def gated(self) -> list[int]:
         """Indices of the vehicles the lock-step clock waits for."""
         if self.at_barrier():
-            return [v.index for v in self.vehicles]
+            return [v.index for v in self.vehicles if v.lockstep]
         return [v.index for v in self.vehicles if v.gated]
 
     def waiting(self) -> list[int]:
         """Gated vehicles that have not yet answered the current tick."""
         n = self.tick
         if self.at_barrier():
-            return [v.index for v in self.vehicles if v.answered_tick != n]
+            return [v.index for v in self.vehicles if v.lockstep and v.answered_tick != n]
         return [v.index for v in self.vehicles if v.gated and v.answered_tick != n]
 
     def released(self) -> bool:
         """True when at least one vehicle is gated and every gated vehicle has answered."""
         n = self.tick
         if self.at_barrier():
-            return all(v.answered_tick == n for v in self.vehicles)
+            return all(v.answered_tick == n for v in self.vehicles if v.lockstep)
         any_gated = False
         for v in self.vehicles:
             if v.gated:
@@ -188,7 +202,7 @@ class SitlCore:
                 f"vehicle {v.index} ({v.mode}, {'armed' if v.armed else 'disarmed'}, "
                 f"alt {v.alt_m:.2f} m)"
                 for v in self.vehicles
-                if v.answered_tick != n
+                if v.lockstep and v.answered_tick != n
             )
             print(
                 f"sitl-sim: start barrier at t = {n * self.dt_s:g} s timed out waiting for {late}",

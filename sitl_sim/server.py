@@ -83,7 +83,7 @@ class Sitl:
         self.bind()
         cfg = self.config
         lines = [
-            f"sitl-sim: {cfg.count} vehicle(s), clock {cfg.clock}, T = {cfg.dt_s} s"
+            f"sitl-sim: {cfg.count} vehicle(s), clock {_clock_text(cfg)}, T = {cfg.dt_s} s"
             + (f", logs in {cfg.log_dir}" if cfg.log_dir else "")
             + (
                 ", signing on"
@@ -189,14 +189,14 @@ class Sitl:
     def _loop(self) -> None:
         cfg = self.config
         core = self.core
-        lockstep = core.lockstep
         sel = selectors.DefaultSelector()
         for i, s in enumerate(self.api_socks):
             sel.register(s, selectors.EVENT_READ, i)
         if self.gcs_sock is not None:
             sel.register(self.gcs_sock, selectors.EVENT_READ, -1)
-        # real time: ticks at speed_factor x wall clock; lock-step: the pace of ticks nobody
-        # is gated on (setup: arming, takeoff), so a swarm's setup can run faster than real time
+        # the wall-clock pace (speed_factor x real time) of every tick no lock-step vehicle
+        # holds; a tick released by its lock-step vehicles goes at once unless a plain client
+        # flies too (paced): then it still waits for its wall-clock slot
         period = cfg.dt_s / cfg.speed_factor
         timeout_s = cfg.lockstep_timeout_s
         max_ticks = cfg.max_ticks
@@ -206,21 +206,16 @@ class Sitl:
         self._send_telemetry()
         try:
             while not self._stop.is_set():
-                gated = lockstep and bool(core.gated())
                 wait_s = cfg.start_barrier_timeout_s if core.at_barrier() else timeout_s
-                deadline = tick_start + wait_s if gated else next_wall
-                released = False
+                gated = released = paced = False
                 while True:
-                    if lockstep:
-                        released = core.released()
-                        if released:
-                            break
-                        now_gated = bool(core.gated())
-                        if now_gated != gated:
-                            # a vehicle came under / left velocity control during this tick:
-                            # wait for setpoints, or fall back to the wall-clock pace
-                            gated = now_gated
-                            deadline = tick_start + wait_s if gated else next_wall
+                    released = core.released()
+                    paced = core.paced()
+                    if released and not paced:
+                        break
+                    # gating may start or end during the tick (a mode change, SIM_LOCKSTEP)
+                    gated = bool(core.gated())
+                    deadline = next_wall if released or not gated else tick_start + wait_s
                     now = mono()
                     if now >= deadline:
                         break
@@ -233,22 +228,30 @@ class Sitl:
                     core.advance()
                 else:
                     core.advance(timed_out=gated and bool(core.waiting()))
-                if not released:
+                if released and not paced:
+                    next_wall = now + period
+                else:
                     next_wall += period
                     if now - next_wall > period:
-                        if not lockstep:
+                        if not gated:
                             core.counters["late_ticks"] += 1
                         if now - next_wall > 10 * period:
                             core.counters["clock_resyncs"] += 1
                             next_wall = now + period
-                else:
-                    next_wall = now + period
                 tick_start = mono()
                 self._send_telemetry()
                 if max_ticks and core.tick >= max_ticks:
                     return
         finally:
             sel.close()
+
+
+def _clock_text(cfg: SitlConfig) -> str:
+    n_lock = sum(v.opted_into_lockstep(cfg.clock) for v in cfg.vehicles)
+    text = f"free {cfg.speed_factor:g}x real time"
+    if n_lock:
+        text = f"lockstep ({n_lock} vehicle(s) opted in; else {text})"
+    return text
 
 
 def _udp(host: str, port: int) -> socket.socket:

@@ -29,6 +29,7 @@ def sitl_and_link(
     link = MavlinkVehicleLink("udpin:127.0.0.1:0", **{"ack_timeout_s": 0.5, **(link_kw or {})})
     port = link.local_address[1]
     sitl_kw.setdefault("gcs_enabled", False)
+    sitl_kw.setdefault("clock", "lockstep")
     cfg = SitlConfig.fleet(
         1, personality, dt_s=T, api_local_port_base=0, api_remote_port_base=port, **sitl_kw
     )

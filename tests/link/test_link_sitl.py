@@ -86,6 +86,7 @@ def test_udpout_link_becomes_the_vehicles_peer():
             api_local_port_base=0,
             api_remote_port_base=sink.getsockname()[1],
             gcs_enabled=False,
+            clock="lockstep",
         )
         sitl = Sitl(cfg).start()
         try:

@@ -124,6 +124,7 @@ def _sitl(link: MavlinkVehicleLink, signed: bool) -> Sitl:
         api_local_port_base=0,
         api_remote_port_base=port,
         gcs_enabled=False,
+        clock="lockstep",
         speed_factor=4.0,  # setup faster than real time; the velocity flight is lock-step
         start_unix_s=1_700_000_000.0,
     )

@@ -66,6 +66,7 @@ def per_vehicle_config(n: int = 3, **kw) -> SitlConfig:
     )
     kw.setdefault("signing_key", FLEET)
     kw.setdefault("gcs_enabled", True)
+    kw.setdefault("clock", "lockstep")
     return SitlConfig(vehicles=vehicles, start_unix_s=1.7e9, **kw)
 
 
@@ -201,7 +202,7 @@ def test_attacker_commands_and_setpoints_are_rejected_and_counted(attacker):
 
 
 def test_negative_control_without_signing_the_attacker_disarms_the_vehicle():
-    cfg = SitlConfig.fleet(3, gcs_enabled=True, start_unix_s=1.7e9)
+    cfg = SitlConfig.fleet(3, gcs_enabled=True, start_unix_s=1.7e9, clock="lockstep")
     core = SitlCore(cfg)
     _airborne_guided(core, 1, None)
     assert Client(core, 1, None, link_id=7).command(ARM, 0, 21196) == M.MAV_RESULT_ACCEPTED

@@ -37,7 +37,7 @@ def main(personality: str) -> dict:
     cfg = SitlConfig.fleet(
         1,
         personality,
-        clock="realtime",
+        clock="free",
         api_local_port_base=0,
         api_remote_port_base=port,
         gcs_enabled=False,
@@ -54,7 +54,7 @@ def main(personality: str) -> dict:
         act.arm()
         act.takeoff()
         out["climbed"] = wait(lambda: tel.position().relative_altitude_m > 0.95)
-        out["in_air"] = bool(tel.in_air())
+        out["in_air"] = wait(lambda: bool(tel.in_air()), 5.0)  # EXTENDED_SYS_STATE is 1 Hz
         off.set_velocity_body(VelocityBodyYawspeed(1.0, 0.0, 0.0, 20.0))
         time.sleep(0.3)  # let the setpoint stream run before switching (PX4's > 2 Hz rule)
         off.start()

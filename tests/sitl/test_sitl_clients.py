@@ -77,6 +77,7 @@ def test_lockstep_timeout_over_udp_is_counted():
         api_local_port_base=0,
         api_remote_port_base=port,
         gcs_enabled=False,
+        clock="lockstep",
         lockstep_timeout_s=0.05,
         lockstep_drop_after=0,
     )
@@ -115,6 +116,7 @@ def test_leaving_velocity_control_mid_tick_resumes_wall_pace():
         api_local_port_base=0,
         api_remote_port_base=port,
         gcs_enabled=False,
+        clock="lockstep",
         lockstep_timeout_s=2.0,
     )
     sitl = Sitl(cfg).start()

@@ -75,7 +75,10 @@ def test_empty_document_gives_defaults():
     ("snippet", "message"),
     [
         ("[sitl]\nfoo = 1", "sitl.foo: unknown key"),
-        ("[sitl]\nclock = 'fast'", "sitl.clock = 'fast': expected one of 'lockstep', 'realtime'"),
+        (
+            "[sitl]\nclock = 'fast'",
+            "sitl.clock = 'fast': expected one of 'free', 'realtime', 'lockstep'",
+        ),
         ("[sitl]\ndt_s = 0.0", "sitl.dt_s = 0.0: expected a number of seconds in 0.001 .. 1.0"),
         ("[sitl]\ncount = 0", "sitl.count = 0: expected an integer >= 1"),
         ("[sitl]\nschema_version = 2", "sitl.schema_version = 2: expected 1"),

@@ -137,7 +137,7 @@ def test_cli_sigterm_closes_cleanly(tmp_path):
     )
     try:
         first = proc.stdout.readline()
-        assert first.startswith("sitl-sim: 1 vehicle(s), clock realtime")
+        assert first.startswith("sitl-sim: 1 vehicle(s), clock free 1x real time")
         sink.settimeout(10)
         sink.recvfrom(1024)  # the vehicle is live
         proc.send_signal(signal.SIGTERM)
