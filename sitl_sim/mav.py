@@ -19,6 +19,7 @@ change a link's peer address, so an unsigned sender cannot divert the replies an
 
 from __future__ import annotations
 
+import math
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -127,6 +128,11 @@ class Channel:
             mav.buf_index = 0
             mav.expected_length = M.HEADER_LEN_V1 + 2
         return ParseResult(out, dropped, authenticated)
+
+
+def finite_int(x: float) -> int | None:
+    """int(x) for a finite float parameter, None for NaN / ±inf (which int() cannot take)."""
+    return int(x) if math.isfinite(x) else None
 
 
 def stamp_ms(tick: int, dt_s: float) -> int:

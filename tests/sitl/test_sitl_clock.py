@@ -99,7 +99,8 @@ def test_plain_client_streaming_velocity_does_not_stall_the_clock():
         wall_s = time.monotonic() - t0_wall
         sim_s = (m.time_boot_ms - t0_sim) / 1000.0
         assert sitl.core.vehicles[0].velocity_controlled  # premise: flown by velocity
-        assert sim_s > 0.5 * wall_s, (sim_s, wall_s)  # was 0.02 x; real time under load
+        # was 0.02 x; about 1 x here, ~0.5 x at load 20 on 2 cores (the loop resyncs when late)
+        assert sim_s > 0.2 * wall_s, (sim_s, wall_s)
         assert sitl.core.counters["lockstep_timeouts"] == 0
     finally:
         sitl.stop()

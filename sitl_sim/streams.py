@@ -1,0 +1,79 @@
+"""Message streams on simulated time: what each link streams, at which interval.
+
+``Streams`` keeps one link's message intervals in integer microseconds of simulated time;
+SET_MESSAGE_INTERVAL and REQUEST_DATA_STREAM change them. The personality gives the default
+rates (sitl_sim.personality).
+"""
+
+from __future__ import annotations
+
+from sitl_sim.mav import M
+
+STREAMABLE = (
+    "HEARTBEAT",
+    "SYS_STATUS",
+    "SYSTEM_TIME",
+    "ATTITUDE",
+    "LOCAL_POSITION_NED",
+    "GLOBAL_POSITION_INT",
+    "EXTENDED_SYS_STATE",
+    "HOME_POSITION",
+)
+ID_TO_NAME = {getattr(M, f"MAVLINK_MSG_ID_{n}"): n for n in (*STREAMABLE, "AUTOPILOT_VERSION")}
+# REQUEST_DATA_STREAM groups (ArduPilot) -> our streams
+DATA_STREAMS = {
+    M.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS",),
+    M.MAV_DATA_STREAM_POSITION: ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"),
+    M.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE",),
+    M.MAV_DATA_STREAM_EXTRA3: ("SYSTEM_TIME", "EXTENDED_SYS_STATE"),
+}
+
+FROZEN, PLANT, HOLD, RTL = 0, 1, 2, 3  # what the plane position does this tick
+
+
+class Streams:
+    """Per-link message intervals on simulated time (integer microseconds).
+
+    Every stream is due on the grid of its interval (t = 0, iv, 2 iv, ...), whenever it was
+    requested: two streams at the same rate carry the same time_boot_ms, so a client can pair
+    LOCAL_POSITION_NED and ATTITUDE of one instant whatever the order its requests arrived in."""
+
+    def __init__(self, hz: dict[str, float]) -> None:
+        self.default = {n: round(1e6 / r) for n, r in hz.items()}
+        self.interval = dict(self.default)
+        self.next_due = dict.fromkeys(self.interval, 0)
+        self.next_any = 0  # earliest next_due of any enabled stream
+
+    def set(self, name: str, interval_us: int, now_us: int) -> None:
+        """MAVLink semantics: -1 disable, 0 default rate, > 0 interval in µs."""
+        if interval_us == 0:
+            iv = self.default.get(name, 0)
+        elif interval_us < 0:
+            iv = 0
+        else:
+            iv = interval_us
+        self.interval[name] = iv
+        due = now_us if iv <= 0 else -(-now_us // iv) * iv  # the next grid point, now included
+        self.next_due[name] = due
+        self.next_any = min(self.next_any, due)
+
+    def get(self, name: str) -> int:
+        return self.interval.get(name, 0)
+
+    def due(self, now_us: int) -> list[str]:
+        if now_us < self.next_any:
+            return []
+        out = []
+        nxt_any = None
+        next_due = self.next_due
+        for name, iv in self.interval.items():
+            if iv <= 0:
+                continue
+            if now_us >= next_due[name]:
+                out.append(name)
+                nxt = next_due[name] + iv
+                next_due[name] = nxt if nxt > now_us else (now_us // iv + 1) * iv
+            if nxt_any is None or next_due[name] < nxt_any:
+                nxt_any = next_due[name]
+        self.next_any = nxt_any if nxt_any is not None else 1 << 62
+        return out
