@@ -7,7 +7,12 @@ itself lives in the simulator (``SitlCore``), batched over vehicles, and is inte
 ``swarm_common.vehicle.step``; this class decides the command and disturbance each tick and keeps
 the autopilot's state (mode, arming, altitude, timeouts).
 
-Velocity setpoints (SET_POSITION_TARGET_LOCAL_NED). Accepted type_masks: position and
+Frames. A vehicle flies one of two frames (``VehicleConfig.frame``): ``multicopter`` (the
+default: what ArduCopter GUIDED / PX4 OFFBOARD give a client, sitl_sim.multicopter; the
+setpoint rules are in sitl_sim.guidance) or ``unicycle`` (the paper's plant (5), exact, for the
+paper's scenarios; the rules below).
+
+Unicycle velocity setpoints (SET_POSITION_TARGET_LOCAL_NED). Accepted type_masks: position and
 acceleration ignored, yaw angle ignored, velocity used; yaw rate used unless its ignore bit
 (2048) is set (then w = 0). So 1479 (0x05C7, velocity + yaw rate) and 3527 (velocity only).
 Frames: LOCAL_NED (1) and BODY_NED (8) on both personalities, plus LOCAL_OFFSET_NED (7) and
@@ -44,8 +49,11 @@ from collections import Counter, deque
 from typing import TYPE_CHECKING
 
 from sitl_sim.config import SitlConfig, VehicleConfig
-from sitl_sim.handlers import HANDLERS, Handlers, vehicle_wind
-from sitl_sim.mav import Channel
+from sitl_sim.guidance import Guidance
+from sitl_sim.handlers import HANDLERS as _BASE_HANDLERS
+from sitl_sim.handlers import Handlers, vehicle_wind
+from sitl_sim.mav import Channel, M
+from sitl_sim.mission import MISSION_HANDLERS, Missions
 from sitl_sim.modes import ModeMachine
 from sitl_sim.personality import PERSONALITY
 from sitl_sim.streams import Streams
@@ -54,10 +62,13 @@ from sitl_sim.telemetry import Telemetry
 if TYPE_CHECKING:
     from sitl_sim.core import SitlCore
 
-FROZEN, PLANT, HOLD, RTL = 0, 1, 2, 3  # what the plane position does this tick
+# what the planar position does this tick: frozen (landed), the unicycle plant, hold in
+# place, translate toward a target (unicycle RTL / mission), the multicopter frame
+FROZEN, PLANT, HOLD, RTL, MULTICOPTER = 0, 1, 2, 3, 4
+HANDLERS = {**_BASE_HANDLERS, **MISSION_HANDLERS}
 
 
-class SimVehicle(Handlers, ModeMachine, Telemetry):
+class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry):
     """Vehicle ``index`` (sysid index + 1, compid 1) of a SitlCore."""
 
     def __init__(self, index: int, vcfg: VehicleConfig, cfg: SitlConfig, sim: SitlCore) -> None:
@@ -68,7 +79,7 @@ class SimVehicle(Handlers, ModeMachine, Telemetry):
         self.vcfg = vcfg
         self.sim = sim
         self.p = PERSONALITY[vcfg.personality]
-        self.is_px4 = self.p.name == "px4"
+        self.multicopter = vcfg.frame == "multicopter"
         # signing: the API link uses this vehicle's own key (else the fleet key); the shared
         # GCS link always the fleet key (its datagrams are parsed before the target is known)
         allow = cfg.signing_allow_unsigned
@@ -81,11 +92,14 @@ class SimVehicle(Handlers, ModeMachine, Telemetry):
             "api": Streams(self.p.stream_hz_api),
             "gcs": Streams(self.p.stream_hz_gcs),
         }
-        self.params: dict[str, float] = dict(self.p.params)
-        self.params["MAV_SYS_ID" if self.is_px4 else "SYSID_THISMAV"] = float(self.sysid)
+        self.outbox: dict[str, list] = {"api": [], "gcs": []}  # STATUSTEXT for every link
+        self.params: dict[str, float] = {n: v for n, (v, _) in self.p.params.items()}
+        self.param_types: dict[str, int] = {n: t for n, (_, t) in self.p.params.items()}
+        self.params[self.p.sysid_param] = float(self.sysid)
         self.lockstep = vcfg.opted_into_lockstep(cfg.clock)  # the client's lock-step contract
         self.params["SIM_LOCKSTEP"] = 1.0 if self.lockstep else 0.0
         self.param_names = list(self.params)
+        self.param_index = {n: i for i, n in enumerate(self.param_names)}
         self.wind = vehicle_wind(vcfg.wind, index, cfg.dt_s)
         self.counters: Counter = Counter()
         self._rx_dropped: Counter = Counter()
@@ -96,13 +110,14 @@ class SimVehicle(Handlers, ModeMachine, Telemetry):
         self.alt_m = 0.0
         self.alt_target_m = 0.0
         self.climb_m_s = 0.0
+        self.energy_mah = 0.0  # battery charge used
         self.in_air = False
         self.takeoff_active = False
-        self.vel_ctrl = False  # ArduCopter GUIDED velocity sub-mode active
+        self.vel_ctrl = False  # under setpoint control (GUIDED setpoints / OFFBOARD)
         self.rtl_landing = False
-        self.cmd = (0.0, 0.0)  # (v m/s, w rad/s) being flown
+        self.cmd = (0.0, 0.0)  # unicycle: (v m/s, w rad/s) being flown
         self.cmd_climb = 0.0  # m/s up
-        self.sp = None  # latest decoded setpoint (v, w, climb)
+        self.sp = None  # unicycle: latest decoded setpoint (v, w, climb)
         self.last_sp_us: int | None = None
         self.sp_times: deque[int] = deque(maxlen=8)
         self.answered_tick = -1
@@ -114,6 +129,8 @@ class SimVehicle(Handlers, ModeMachine, Telemetry):
         self._ned_tick = -1
         self._ned_cached = (0.0, 0.0, 0.0)
         self._ned_vel_cached = (0.0, 0.0, 0.0)
+        self.init_guidance()
+        self.init_missions()
 
     # ------------------------------------------------------------------ state queries
     @property
@@ -122,7 +139,7 @@ class SimVehicle(Handlers, ModeMachine, Telemetry):
 
     @property
     def velocity_controlled(self) -> bool:
-        """Armed, airborne and flown by velocity setpoints (GUIDED velocity / OFFBOARD)."""
+        """Armed, airborne and flown by setpoints (GUIDED setpoints / OFFBOARD)."""
         if not (self.armed and self.in_air):
             return False
         b = self.behaviour
@@ -152,7 +169,7 @@ class SimVehicle(Handlers, ModeMachine, Telemetry):
     def handle_message(self, m, link: str = "api") -> list[bytes]:
         """One decoded message (already signature-checked) -> reply frames."""
         if self.tlog is not None:
-            self.tlog.write(bytes(m.get_msgbuf()))
+            self.tlog.write(link, bytes(m.get_msgbuf()))
         self.counters["rx_messages"] += 1
         tgt = getattr(m, "target_system", None)
         if tgt is not None and tgt not in (0, self.sysid):
@@ -171,20 +188,38 @@ class SimVehicle(Handlers, ModeMachine, Telemetry):
         except Exception:  # a message we cannot interpret must not take the simulator down
             self.counters["rx_handler_error"] += 1
             return []
-        return [self._pack(link, r) for r in replies]
+        out = []
+        if self.outbox[link]:  # STATUSTEXT raised by this message: before its answer, as
+            out = [self._pack(link, t) for t in self.outbox[link]]  # ArduPilot sends them
+            self.outbox[link].clear()
+        out.extend(self._pack(link, r) for r in replies)
+        return out
 
     def _pack(self, link: str, msg) -> bytes:
         buf = self.channels[link].pack(msg)
         if self.tlog is not None:
-            self.tlog.write(buf)
+            self.tlog.write(link, buf)
         return buf
 
-    # ------------------------------------------------------------------ handlers
+    def say(self, severity: int, key: str, **kw) -> None:
+        """Queue the personality's STATUSTEXT ``key`` for every link (nothing if it has none)."""
+        fmt = self.p.texts.get(key, "")
+        if not fmt:
+            return
+        text = fmt.format(**kw)[:50]
+        for box in self.outbox.values():
+            if len(box) < 16:  # a link nobody reads does not grow without bound
+                box.append(M.MAVLink_statustext_message(severity, text.encode()))
+
+    # ------------------------------------------------------------------ per tick
     def plan(self, tick: int) -> tuple[int, float, float, float, float]:
         """Failsafes, then (kind, v, w, d1, d2) for integrating tick ``tick``."""
         self._failsafes()
+        self.mission_tick()
         if not (self.armed and self.in_air):
             return FROZEN, 0.0, 0.0, 0.0, 0.0
+        if self.multicopter:
+            return MULTICOPTER, 0.0, 0.0, 0.0, 0.0
         if self.velocity_controlled:
             if self.epoch_tick is None:
                 self.epoch_tick = tick
@@ -192,6 +227,6 @@ class SimVehicle(Handlers, ModeMachine, Telemetry):
             self.last_k = k
             d = self.wind.at(k)[0]
             return PLANT, self.cmd[0], self.cmd[1], float(d[0]), float(d[1])
-        if self.behaviour == "rtl" and not self.rtl_landing:
+        if self.translate_target() is not None:
             return RTL, 0.0, 0.0, 0.0, 0.0
         return HOLD, 0.0, 0.0, 0.0, 0.0

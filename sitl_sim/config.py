@@ -11,6 +11,8 @@ TOML (a scenario file may hold other tables; only ``[sitl]`` is read, every key 
     schema_version = 1            # must be 1
     count = 4                     # vehicles; default len([[sitl.vehicle]]) or 1
     personality = "ardupilot"     # default of every vehicle: "ardupilot" | "px4"
+    frame = "multicopter"         # default of every vehicle: "multicopter" | "unicycle" (the
+                                  # paper's plant (5); its scenarios say so, see docs/sitl.md)
     dt_s = 0.005                  # plant / lock-step period T, 0.001 .. 1.0 s
     clock = "free"                # "free" (= "realtime") | "lockstep": the default of every
                                   # vehicle's lock-step opt-in (see "Clock" below)
@@ -44,6 +46,7 @@ TOML (a scenario file may hold other tables; only ``[sitl]`` is read, every key 
     [[sitl.vehicle]]              # optional, one table per vehicle, in order
     pose = [0.0, 0.0, 0.0]        # paper frame x_m (east), y_m (north), theta_rad (ccw from east)
     lockstep = false              # this vehicle's client opts into lock-step (default: clock)
+    frame = "unicycle"            # overrides sitl.frame
     personality = "px4"
     wind = { kind = "constant", mean = [0.5, 0.0] }
     limits = { max_speed_m_s = 5.0 }
@@ -79,7 +82,7 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from swarm_common.vehicle import PERSONALITIES, VehicleLimits
+from swarm_common.vehicle import PERSONALITIES, VEHICLE_FRAMES, VehicleLimits
 from swarm_common.wind import WIND_KINDS, WindSpec
 
 CLOCKS = ("free", "realtime", "lockstep")  # "realtime" is the old name of "free"
@@ -98,6 +101,7 @@ class VehicleConfig:
 
     pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
     personality: str = "ardupilot"
+    frame: str = "multicopter"  # "multicopter" | "unicycle" (VEHICLE_FRAMES)
     wind: WindSpec = field(default_factory=lambda: WindSpec(kind="none"))
     limits: VehicleLimits = field(default_factory=VehicleLimits)
     api_local_port: int | None = None
@@ -160,6 +164,7 @@ class SitlConfig:
         poses: list[tuple[float, float, float]] | None = None,
         wind: WindSpec | None = None,
         limits: VehicleLimits | None = None,
+        frame: str = "multicopter",
         **kwargs: Any,
     ) -> SitlConfig:
         """N identical vehicles; default poses on a line 5 m apart along +x, heading east."""
@@ -172,6 +177,7 @@ class SitlConfig:
             VehicleConfig(
                 pose=tuple(float(a) for a in p),
                 personality=personality,
+                frame=frame,
                 wind=wind or WindSpec(kind="none"),
                 limits=limits or VehicleLimits(),
             )
@@ -300,6 +306,7 @@ def validate(cfg: SitlConfig) -> None:
     for i, v in enumerate(cfg.vehicles):
         key = f"sitl.vehicle[{i}]"
         _check_choice(f"{key}.personality", v.personality, PERSONALITIES)
+        _check_choice(f"{key}.frame", v.frame, VEHICLE_FRAMES)
         if len(v.pose) != 3 or not all(math.isfinite(float(a)) for a in v.pose):
             raise _err(f"{key}.pose", v.pose, "[x_m, y_m, theta_rad], finite numbers")
         _check_choice(f"{key}.wind.kind", v.wind.kind, WIND_KINDS)
@@ -334,6 +341,7 @@ _TOP_KEYS = {
     "schema_version",
     "count",
     "personality",
+    "frame",
     "dt_s",
     "clock",
     "speed_factor",
@@ -367,6 +375,7 @@ _PORT_KEYS = {
 _VEHICLE_KEYS = {
     "pose",
     "lockstep",
+    "frame",
     "personality",
     "wind",
     "limits",
@@ -494,6 +503,8 @@ def config_from_dict(doc: dict, source: str = "config") -> SitlConfig:
 
     personality = sitl.get("personality", "ardupilot")
     _check_choice("sitl.personality", personality, PERSONALITIES)
+    frame = sitl.get("frame", "multicopter")
+    _check_choice("sitl.frame", frame, VEHICLE_FRAMES)
     wind = _wind_spec("sitl.wind", sitl["wind"]) if "wind" in sitl else WindSpec(kind="none")
     limits = _limits("sitl.limits", sitl["limits"]) if "limits" in sitl else VehicleLimits()
     vtables = sitl.get("vehicle", [])
@@ -516,6 +527,8 @@ def config_from_dict(doc: dict, source: str = "config") -> SitlConfig:
         pose = tuple(_number(f"{key}.pose", a) for a in pose)
         pers = vt.get("personality", personality)
         _check_choice(f"{key}.personality", pers, PERSONALITIES)
+        vframe = vt.get("frame", frame)
+        _check_choice(f"{key}.frame", vframe, VEHICLE_FRAMES)
         vwind = _wind_spec(f"{key}.wind", vt["wind"], wind) if "wind" in vt else wind
         vlim = _limits(f"{key}.limits", vt["limits"], limits) if "limits" in vt else limits
         vkw: dict[str, Any] = {}
@@ -529,7 +542,9 @@ def config_from_dict(doc: dict, source: str = "config") -> SitlConfig:
             vkw["lockstep"] = vt["lockstep"]
         if vt.get("signing_key"):
             vkw["signing_key"] = _hex_key(f"{key}.signing_key", vt["signing_key"])
-        vehicles.append(VehicleConfig(pose=pose, personality=pers, wind=vwind, limits=vlim, **vkw))
+        vehicles.append(
+            VehicleConfig(pose=pose, personality=pers, frame=vframe, wind=vwind, limits=vlim, **vkw)
+        )
     kw["vehicles"] = tuple(vehicles)
     try:
         return SitlConfig(**kw)

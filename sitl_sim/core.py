@@ -46,17 +46,22 @@ from pathlib import Path
 
 import numpy as np
 
-from sitl_sim.autopilot import FROZEN, RTL, SimVehicle
+from sitl_sim.autopilot import FROZEN, MULTICOPTER, RTL, SimVehicle
 from sitl_sim.config import SitlConfig
-from sitl_sim.logs import PlantLog, TlogWriter
+from sitl_sim.logs import LinkTlogs, PlantLog
 from sitl_sim.mav import Channel, stamp_ms, stamp_us
 from swarm_common.vehicle import VehicleState, initial_state, step
 
 
 def _log_paths(d: Path, life: int, vehicles) -> list[Path]:
-    """[plant log, one .tlog per vehicle] of the simulator's ``life``-th start in ``d``."""
+    """[plant log, one .tlog per vehicle (API link), one per vehicle (GCS link)] of the
+    simulator's ``life``-th start in ``d``."""
     sfx = "" if life == 0 else f".{life}"
-    return [d / f"plant{sfx}.csv", *(d / f"vehicle{v.sysid}{sfx}.tlog" for v in vehicles)]
+    return [
+        d / f"plant{sfx}.csv",
+        *(d / f"vehicle{v.sysid}{sfx}.tlog" for v in vehicles),
+        *(d / f"gcs_vehicle{v.sysid}{sfx}.tlog" for v in vehicles),
+    ]
 
 
 class SitlCore:
@@ -89,7 +94,7 @@ class SitlCore:
         )
         self._limits = limits[0]
         self._plant_log: PlantLog | None = None
-        self._tlogs: list[TlogWriter] = []
+        self._tlogs: list[LinkTlogs] = []
         if config.log_dir:
             self.open_logs(config.log_dir)
 
@@ -104,9 +109,12 @@ class SitlCore:
         while any(p.exists() for p in _log_paths(d, life, self.vehicles)):
             life += 1
         self.life = life
-        plant, tlogs = _log_paths(d, life, self.vehicles)[0], _log_paths(d, life, self.vehicles)[1:]
-        for v, path in zip(self.vehicles, tlogs, strict=True):
-            v.tlog = TlogWriter(path, clock)
+        paths = _log_paths(d, life, self.vehicles)
+        n = len(self.vehicles)
+        plant, api, gcs = paths[0], paths[1 : 1 + n], paths[1 + n :]
+        for v, a, g in zip(self.vehicles, api, gcs, strict=True):
+            links = {"api": a, "gcs": g} if self.cfg.gcs_enabled else {"api": a}
+            v.tlog = LinkTlogs(links, clock)
             self._tlogs.append(v.tlog)
         self._plant_log = PlantLog(plant)
 
@@ -248,6 +256,11 @@ class SitlCore:
                 pose[i, 1] = y
                 pose[i, 2] = old.pose[i, 2]
                 vel[i] = 0.0
+            elif kind == MULTICOPTER:
+                pose[i], fwd = self.vehicles[i].mc_advance(self.dt_s, n)
+                vel[i] = (fwd, pose[i, 2] - old.pose[i, 2])
+                vel[i, 1] /= self.dt_s
+                d[i] = self.vehicles[i].wind.at(n)[0]
         if self._plant_log is not None:
             self._log_rows(n, old, u, vel, d)
         self.last_increment = pose - old.pose

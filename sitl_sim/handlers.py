@@ -3,16 +3,24 @@
 Each ``_on_<message>`` takes one decoded, signature-checked message and returns the reply
 messages (unpacked); ``HANDLERS`` maps message names to them. Commands (COMMAND_LONG /
 COMMAND_INT) are dispatched by ``_command``; what they do to modes and arming lives in
-``sitl_sim.modes``.
+``sitl_sim.modes``, to targets in ``sitl_sim.guidance``, to missions in ``sitl_sim.mission``.
+
+Parameters: PARAM_VALUE carries each parameter's own MAV_PARAM_TYPE; integer parameters are
+encoded as the personality does (ArduPilot: the value cast to float; PX4: the int32's bytes
+in the float, MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE), and PARAM_SET is decoded alike.
+MAVFTP (FILE_TRANSFER_PROTOCOL): no file system here; every request is answered at once with a
+NAK (FileNotFound for opens, else UnknownCommand; sessions reset with an ACK), so a client
+such as MAVProxy falls back to the parameter protocol without waiting for timeouts.
 """
 
 from __future__ import annotations
 
 import math
+import struct
 
 from sitl_sim.mav import M, finite_int
 from sitl_sim.personality import ACCEPTED, DENIED, FAILED, UNSUPPORTED
-from sitl_sim.streams import DATA_STREAMS, ID_TO_NAME, STREAMABLE
+from sitl_sim.streams import ALL_DATA_STREAMS, DATA_STREAMS, ID_TO_NAME, STREAMABLE
 from swarm_common.frames import (
     body_velocity_to_paper,
     ned_velocity_to_body,
@@ -23,6 +31,11 @@ from swarm_common.wind import WIND_KINDS, Wind, WindSpec
 
 _WIND_TYPES = {-1: None, **dict(enumerate(WIND_KINDS))}  # 0 none, 1 paper, ... 5 turbulence
 _FRAMES_LOCAL = (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_OFFSET_NED)
+_REAL32 = M.MAV_PARAM_TYPE_REAL32
+# MAVFTP (mavlink.io/en/services/ftp.html): opcodes and NAK error codes
+_FTP_TERMINATE, _FTP_RESET, _FTP_LIST, _FTP_OPEN_RO = 1, 2, 3, 4
+_FTP_OPEN_WO, _FTP_CREATE, _FTP_ACK, _FTP_NAK = 11, 6, 128, 129
+_FTP_ERR_UNKNOWN_COMMAND, _FTP_ERR_FILE_NOT_FOUND = 7, 10
 
 
 class Handlers:
@@ -36,47 +49,15 @@ class Handlers:
         return self._command(m, m.command, params, link)
 
     def _on_command_int(self, m, link):
-        params = (m.param1, m.param2, m.param3, m.param4, float(m.x), float(m.y), m.z)
+        # x, y are lat, lon in 1e-7 degrees where a command takes a position (DO_REPOSITION)
+        params = (m.param1, m.param2, m.param3, m.param4, m.x / 1e7, m.y / 1e7, m.z)
         return self._command(m, m.command, params, link)
 
     def _command(self, m, command: int, p: tuple, link: str):
         self.counters["commands"] += 1
         extra: list = []
-        if command == M.MAV_CMD_COMPONENT_ARM_DISARM:
-            result = self._arm_disarm(p[0], p[1])
-        elif command == M.MAV_CMD_DO_SET_MODE:
-            result = self._do_set_mode(p[0], p[1], p[2])
-        elif command == M.MAV_CMD_NAV_TAKEOFF:
-            result = self._takeoff(p[6])
-        elif command == M.MAV_CMD_NAV_LAND:
-            result = self._set_mode(self.p.land_mode)
-        elif command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            result = self._set_mode(self.p.rtl_mode)
-        elif command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
-            result = self._set_interval(link, p[0], p[1])
-        elif command == M.MAV_CMD_GET_MESSAGE_INTERVAL:
-            name = ID_TO_NAME.get(finite_int(p[0]))
-            if name in STREAMABLE:
-                iv = self.streams[link].get(name)
-                extra.append(M.MAVLink_message_interval_message(int(p[0]), iv if iv else -1))
-                result = ACCEPTED
-            else:
-                result = FAILED
-        elif command == M.MAV_CMD_REQUEST_MESSAGE:
-            name = ID_TO_NAME.get(finite_int(p[0]))
-            if name is None:
-                result = FAILED
-            else:
-                extra.append(self._message(name))
-                result = ACCEPTED
-        elif command == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            extra.append(self._message("AUTOPILOT_VERSION"))
-            result = ACCEPTED
-        elif command == M.MAV_CMD_GET_HOME_POSITION:
-            extra.append(self._message("HOME_POSITION"))
-            result = ACCEPTED
-        else:
-            result = UNSUPPORTED
+        handler = _COMMANDS.get(command)
+        result = UNSUPPORTED if handler is None else handler(self, p, link, extra)
         if result != ACCEPTED:
             self.counters["commands_refused"] += 1
         ack = M.MAVLink_command_ack_message(
@@ -84,6 +65,100 @@ class Handlers:
         )
         return [ack, *extra]
 
+    # ------------------------------------------------------------------ commands
+    def _cmd_arm(self, p, link, extra):
+        return self._arm_disarm(p[0], p[1])
+
+    def _cmd_set_mode(self, p, link, extra):
+        return self._do_set_mode(p[0], p[1], p[2])
+
+    def _cmd_takeoff(self, p, link, extra):
+        return self._takeoff(p[6])
+
+    def _cmd_land(self, p, link, extra):
+        return self._set_mode(self.p.land_mode)
+
+    def _cmd_rtl(self, p, link, extra):
+        return self._set_mode(self.p.rtl_mode)
+
+    def _cmd_set_interval(self, p, link, extra):
+        name = ID_TO_NAME.get(finite_int(p[0]))
+        interval_us = finite_int(p[1])
+        if name not in STREAMABLE or interval_us is None:
+            return FAILED
+        self.streams[link].set(name, interval_us, self._now_us())
+        return ACCEPTED
+
+    def _cmd_get_interval(self, p, link, extra):
+        name = ID_TO_NAME.get(finite_int(p[0]))
+        if name not in STREAMABLE:
+            return FAILED
+        iv = self.streams[link].get(name)
+        extra.append(M.MAVLink_message_interval_message(int(p[0]), iv if iv else -1))
+        return ACCEPTED
+
+    def _cmd_request_message(self, p, link, extra):
+        name = ID_TO_NAME.get(finite_int(p[0]))
+        if name is None:
+            return FAILED
+        extra.append(self._message(name))
+        return ACCEPTED
+
+    def _cmd_capabilities(self, p, link, extra):
+        extra.append(self._message("AUTOPILOT_VERSION"))
+        return ACCEPTED
+
+    def _cmd_home(self, p, link, extra):
+        extra.append(self._message("HOME_POSITION"))
+        return ACCEPTED
+
+    def _cmd_protocol_version(self, p, link, extra):
+        extra.append(self._message("PROTOCOL_VERSION"))
+        return ACCEPTED
+
+    def _cmd_condition_yaw(self, p, link, extra):
+        if not self.multicopter or not (self.armed and self.in_air):
+            return self.p.refuse if self.multicopter else UNSUPPORTED
+        if not all(math.isfinite(x) for x in p[:4]):
+            return self.p.refuse
+        self.condition_yaw(p[0], p[1], p[2], p[3])
+        return ACCEPTED
+
+    def _cmd_change_speed(self, p, link, extra):
+        speed = p[1]
+        if not math.isfinite(speed):
+            return self.p.refuse
+        if speed > 0:
+            self.speed_sp = speed
+        elif speed != -1:  # -1 = no change
+            return self.p.refuse
+        return ACCEPTED
+
+    def _cmd_reposition(self, p, link, extra):
+        """PX4 DO_REPOSITION (MAVSDK goto_location): hold at lat, lon (param5/6), alt AMSL."""
+        if not (self.multicopter and self.armed and self.in_air):
+            return self.p.refuse
+        lat, lon, alt = p[4], p[5], p[6]
+        if not (math.isfinite(lat) and math.isfinite(lon)):
+            return self.p.refuse
+        self._enter_mode(self.p.hold_mode)
+        self.hold_xy = self.global_to_paper(lat, lon)
+        if math.isfinite(alt):
+            self.alt_sp = max(alt - self.cfg.home_alt_m, 0.0)
+        if math.isfinite(p[0]) and p[0] > 0:
+            self.speed_sp = p[0]
+        return ACCEPTED
+
+    def _cmd_mission_start(self, p, link, extra):
+        if not self.mission_startable():
+            return self.p.refuse
+        return self._set_mode(self.p.mission_mode)
+
+    def _cmd_mission_current(self, p, link, extra):
+        seq = finite_int(p[0])
+        return ACCEPTED if seq is not None and self.set_mission_current(seq) else DENIED
+
+    # ------------------------------------------------------------------ messages
     def _on_set_mode(self, m, link):
         if not m.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             result = DENIED
@@ -91,14 +166,42 @@ class Handlers:
             result = self._set_mode(self.p.mode_from_custom(m.custom_mode))
         if result != ACCEPTED:
             self.counters["commands_refused"] += 1
-        command = M.MAV_CMD_DO_SET_MODE if self.is_px4 else M.MAVLINK_MSG_ID_SET_MODE
         return [
             M.MAVLink_command_ack_message(
-                command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()
+                self.p.set_mode_ack_command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()
             )
         ]
 
+    def _lockstep_stale(self, m) -> bool:
+        """Tick n is answered: a setpoint of another tick arriving now (a late duplicate, a
+        replay, a flood) must not override the answer the plant will integrate."""
+        sim = self.sim
+        return self.lockstep and self.answered_tick == sim.tick and m.time_boot_ms != sim.stamp_ms
+
+    def _after_setpoint(self, m, taken: bool) -> None:
+        """Book-keeping common to both frames: timeouts, the lock-step answer."""
+        now = self._now_us()
+        self.last_sp_us = now
+        self.sp_times.append(now)
+        stamped = self.lockstep and m.time_boot_ms == self.sim.stamp_ms
+        if stamped:  # answers this tick even if a mode change makes it active only now
+            self.answered_tick = self.sim.tick
+        if taken:
+            self.dropped = False
+            if stamped:
+                self.misses = 0
+            elif self.lockstep:
+                self.counters["sp_stale_stamp"] += 1
+
     def _on_setpoint(self, m, link):
+        if self._lockstep_stale(m):
+            self.counters["sp_late_stale"] += 1
+            return []
+        if self.multicopter:
+            taken = self.setpoint_local(m)
+            if taken is not None:
+                self._after_setpoint(m, taken)
+            return []
         c = self.counters
         frame = m.coordinate_frame
         if frame not in self.p.velocity_frames:
@@ -113,12 +216,6 @@ class Handlers:
         if not all(math.isfinite(x) for x in vals):
             c["sp_nonfinite"] += 1
             return []
-        sim = self.sim
-        if self.lockstep and self.answered_tick == sim.tick and m.time_boot_ms != sim.stamp_ms:
-            # Tick n is answered: a setpoint of another tick arriving now (a late duplicate, a
-            # replay, a flood) must not override the answer the plant will integrate.
-            c["sp_late_stale"] += 1
-            return []
         theta = float(self.sim.state.pose[self.index, 2])
         if frame in _FRAMES_LOCAL:
             yaw = paper_to_ned(0.0, 0.0, theta)[2]
@@ -126,31 +223,27 @@ class Handlers:
         else:
             v = body_velocity_to_paper(m.vx, m.vy)
         w = yaw_rate_to_w(yaw_rate)
-        now = self._now_us()
         self.sp = (v, w, -m.vz)
-        self.last_sp_us = now
-        stamped = self.lockstep and m.time_boot_ms == self.sim.stamp_ms
-        if stamped:  # answers this tick even if a mode change makes it active only now
-            self.answered_tick = self.sim.tick
-        if self.is_px4:
-            self.sp_times.append(now)
-            apply = self.mode == "OFFBOARD"
-        else:
-            apply = self.mode == "GUIDED" and self.armed and (self.in_air or self.takeoff_active)
-        if not apply:
+        if not self.setpoints_apply():
             c["sp_not_applied"] += 1
+            self._after_setpoint(m, False)
             return []
-        if not self.is_px4:
-            self.vel_ctrl = True
-            self.takeoff_active = False  # a velocity setpoint ends the takeoff (ArduCopter)
         self.cmd = (v, w)
         self.cmd_climb = -m.vz
         c["sp_accepted"] += 1
-        self.dropped = False
-        if stamped:
-            self.misses = 0
-        elif self.lockstep:
-            c["sp_stale_stamp"] += 1
+        self._after_setpoint(m, True)
+        return []
+
+    def _on_setpoint_global(self, m, link):
+        if self._lockstep_stale(m):
+            self.counters["sp_late_stale"] += 1
+            return []
+        if not self.multicopter:
+            self.counters["sp_bad_frame"] += 1  # the unicycle flies body velocity only
+            return []
+        taken = self.setpoint_global(m)
+        if taken is not None:
+            self._after_setpoint(m, taken)
         return []
 
     def _on_param_request_list(self, m, link):
@@ -170,16 +263,20 @@ class Handlers:
 
     def _on_param_set(self, m, link):
         name = m.param_id
-        if name not in self.params or not math.isfinite(m.param_value):
+        if name not in self.params:
             self.counters["param_unknown"] += 1
             return []
-        if name == "SIM_WIND_TYPE" and int(m.param_value) not in _WIND_TYPES:
+        value = self._decode_param(name, m.param_value)
+        if value is None:  # NaN / inf: ignored, no answer (as before the parameter existed)
+            self.counters["param_unknown"] += 1
+            return []
+        if name == "SIM_WIND_TYPE" and int(value) not in _WIND_TYPES:
             self.counters["param_rejected"] += 1
             return [self._param_value(name)]
         old = self.params[name]
-        self.params[name] = float(m.param_value)
+        self.params[name] = value
         if name == "SIM_LOCKSTEP":
-            self.lockstep = m.param_value >= 0.5
+            self.lockstep = value >= 0.5
             self.params[name] = 1.0 if self.lockstep else 0.0
         if name.startswith("SIM_WIND_"):
             try:
@@ -189,6 +286,22 @@ class Handlers:
                 self._rebuild_wind()
                 self.counters["param_rejected"] += 1
         return [self._param_value(name)]
+
+    def _decode_param(self, name: str, wire: float) -> float | None:
+        """A PARAM_SET value in this personality's encoding -> the value (None: not valid)."""
+        ptype = self.param_types[name]
+        if ptype == _REAL32:
+            return float(wire) if math.isfinite(wire) else None
+        if self.p.param_bytewise:
+            return float(struct.unpack("<i", struct.pack("<f", wire))[0])
+        return float(round(wire)) if math.isfinite(wire) else None
+
+    def encode_param(self, name: str) -> float:
+        """The float PARAM_VALUE carries for parameter ``name`` (see the module docstring)."""
+        value = self.params[name]
+        if self.param_types[name] != _REAL32 and self.p.param_bytewise:
+            return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+        return value
 
     def _on_timesync(self, m, link):
         if m.tc1 != 0:
@@ -201,10 +314,10 @@ class Handlers:
         return [M.MAVLink_ping_message(m.time_usec, m.seq, m.get_srcSystem(), m.get_srcComponent())]
 
     def _on_request_data_stream(self, m, link):
-        if self.is_px4:  # PX4 does not implement REQUEST_DATA_STREAM
+        if not self.p.data_streams:  # PX4 does not implement REQUEST_DATA_STREAM
             self.counters["rx_ignored"] += 1
             return []
-        names = STREAMABLE[1:] if m.req_stream_id == 0 else DATA_STREAMS.get(m.req_stream_id)
+        names = ALL_DATA_STREAMS if m.req_stream_id == 0 else DATA_STREAMS.get(m.req_stream_id)
         if not names:
             self.counters["stream_unknown"] += 1
             return []
@@ -213,15 +326,44 @@ class Handlers:
             self.streams[link].set(n, round(1e6 / rate) if rate > 0 else -1, self._now_us())
         return []
 
-    # ------------------------------------------------------------------ command logic
-    def _set_interval(self, link: str, p1: float, p2: float) -> int:
-        name = ID_TO_NAME.get(finite_int(p1))
-        interval_us = finite_int(p2)
-        if name not in STREAMABLE or interval_us is None:
-            return FAILED
-        self.streams[link].set(name, interval_us, self._now_us())
-        return ACCEPTED
+    def _on_file_transfer_protocol(self, m, link):
+        """MAVFTP: an immediate NAK (or ACK for session resets), see the module docstring."""
+        payload = bytes(m.payload)
+        if len(payload) < 12:
+            self.counters["ftp_malformed"] += 1
+            return []
+        seq = payload[0] | payload[1] << 8
+        session, opcode = payload[2], payload[3]
+        if opcode in (_FTP_TERMINATE, _FTP_RESET):
+            reply, data = _FTP_ACK, b""
+        elif opcode in (_FTP_OPEN_RO, _FTP_LIST, _FTP_OPEN_WO, _FTP_CREATE):
+            reply, data = _FTP_NAK, bytes([_FTP_ERR_FILE_NOT_FOUND])
+        else:
+            reply, data = _FTP_NAK, bytes([_FTP_ERR_UNKNOWN_COMMAND])
+        rseq = (seq + 1) & 0xFFFF
+        header = struct.pack("<HBBBBBBI", rseq, session, reply, len(data), opcode, 0, 0, 0)
+        body = (header + data).ljust(251, b"\0")
+        self.counters["ftp_nak" if reply == _FTP_NAK else "ftp_ack"] += 1
+        return [
+            M.MAVLink_file_transfer_protocol_message(
+                0, m.get_srcSystem(), m.get_srcComponent(), list(body)
+            )
+        ]
 
+    def _on_setup_signing(self, m, link):
+        """SETUP_SIGNING on this vehicle's own link: accepted when the link does not sign yet
+        or the message itself was signed with the current key; an all-zero key turns signing
+        off. The shared GCS link keeps its configured key (refused, counted)."""
+        ch = self.channels[link]
+        if link != "api" or (ch.signing and not m.get_signed()):
+            self.counters["setup_signing_refused"] += 1
+            return []
+        key = bytes(m.secret_key)
+        ch.configure_signing(None if not any(key) else key, m.initial_timestamp)
+        self.counters["setup_signing"] += 1
+        return []
+
+    # ------------------------------------------------------------------ wind
     def _rebuild_wind(self) -> None:
         kind = _WIND_TYPES.get(int(self.params["SIM_WIND_TYPE"]))
         if kind is None:
@@ -239,8 +381,6 @@ class Handlers:
             )
         self.wind = vehicle_wind(spec, self.index, self.cfg.dt_s)
 
-    # ------------------------------------------------------------------ per tick
-
 
 def vehicle_wind(spec: WindSpec, index: int, dt_s: float) -> Wind:
     """Vehicle ``index``'s own wind: its turbulence stream is ``default_rng([seed, index])``,
@@ -248,16 +388,38 @@ def vehicle_wind(spec: WindSpec, index: int, dt_s: float) -> Wind:
     return Wind.build(spec, 1, dt_s, ids=(index,))
 
 
+_COMMANDS = {
+    M.MAV_CMD_COMPONENT_ARM_DISARM: Handlers._cmd_arm,
+    M.MAV_CMD_DO_SET_MODE: Handlers._cmd_set_mode,
+    M.MAV_CMD_NAV_TAKEOFF: Handlers._cmd_takeoff,
+    M.MAV_CMD_NAV_LAND: Handlers._cmd_land,
+    M.MAV_CMD_NAV_RETURN_TO_LAUNCH: Handlers._cmd_rtl,
+    M.MAV_CMD_SET_MESSAGE_INTERVAL: Handlers._cmd_set_interval,
+    M.MAV_CMD_GET_MESSAGE_INTERVAL: Handlers._cmd_get_interval,
+    M.MAV_CMD_REQUEST_MESSAGE: Handlers._cmd_request_message,
+    M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: Handlers._cmd_capabilities,
+    M.MAV_CMD_GET_HOME_POSITION: Handlers._cmd_home,
+    M.MAV_CMD_REQUEST_PROTOCOL_VERSION: Handlers._cmd_protocol_version,
+    M.MAV_CMD_CONDITION_YAW: Handlers._cmd_condition_yaw,
+    M.MAV_CMD_DO_CHANGE_SPEED: Handlers._cmd_change_speed,
+    M.MAV_CMD_DO_REPOSITION: Handlers._cmd_reposition,
+    M.MAV_CMD_MISSION_START: Handlers._cmd_mission_start,
+    M.MAV_CMD_DO_SET_MISSION_CURRENT: Handlers._cmd_mission_current,
+}
+
 HANDLERS = {
     "HEARTBEAT": Handlers._on_heartbeat,
     "COMMAND_LONG": Handlers._on_command_long,
     "COMMAND_INT": Handlers._on_command_int,
     "SET_MODE": Handlers._on_set_mode,
     "SET_POSITION_TARGET_LOCAL_NED": Handlers._on_setpoint,
+    "SET_POSITION_TARGET_GLOBAL_INT": Handlers._on_setpoint_global,
     "PARAM_REQUEST_LIST": Handlers._on_param_request_list,
     "PARAM_REQUEST_READ": Handlers._on_param_request_read,
     "PARAM_SET": Handlers._on_param_set,
     "TIMESYNC": Handlers._on_timesync,
     "PING": Handlers._on_ping,
     "REQUEST_DATA_STREAM": Handlers._on_request_data_stream,
+    "FILE_TRANSFER_PROTOCOL": Handlers._on_file_transfer_protocol,
+    "SETUP_SIGNING": Handlers._on_setup_signing,
 }

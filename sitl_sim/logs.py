@@ -1,9 +1,17 @@
-"""Simulator logs: one MAVProxy-format .tlog per vehicle and a plant-state CSV.
+"""Simulator logs: one MAVProxy-format .tlog per vehicle and link, and a plant-state CSV.
+
+One file per vehicle *and link* (``vehicle<sysid>.tlog``: the API link; ``gcs_vehicle<sysid>.tlog``:
+that vehicle's traffic on the shared GCS link), because each link numbers its frames with its
+own sequence counter: a file mixing two links makes ``mavloss.py`` count the jumps as loss.
 
 .tlog (as MAVProxy writes it, read by ``pymavlink.mavutil.mavlink_connection(path)``): for
 every frame sent or received, an 8-byte big-endian unsigned timestamp in microseconds since
 the Unix epoch, then the raw frame. ``tlog_timestamps = "wall"`` stamps with the wall clock
-(MAVProxy's behaviour); ``"sim"`` with start time + simulated time (reproducible files).
+(MAVProxy's behaviour: what a free-running SITL should write); ``"sim"`` with start time +
+simulated time (reproducible files: the launcher's lock-step runs use it). Convention in
+lock-step: the "sim" stamps are simulated time, so they run ahead of the wall clock when the
+agents are faster than real time and behind it when they are slower; a tool that replays the
+file at its stamps replays simulated time.
 
 plant.csv: one row per vehicle per tick, written when the tick is integrated: the true state
 at tick n (before the step), the command and achieved velocity of the step and the wind of
@@ -59,6 +67,26 @@ class TlogWriter:
         if not self._fh.closed:
             self._fh.flush()
             self._fh.close()
+
+
+class LinkTlogs:
+    """The .tlog files of one vehicle, one per link: ``write(link, raw)``."""
+
+    def __init__(self, paths: dict[str, Path], clock=None) -> None:
+        self.files = {link: TlogWriter(path, clock) for link, path in paths.items()}
+
+    def write(self, link: str, raw: bytes) -> None:
+        f = self.files.get(link)
+        if f is not None:
+            f.write(raw)
+
+    def flush(self) -> None:
+        for f in self.files.values():
+            f.flush()
+
+    def close(self) -> None:
+        for f in self.files.values():
+            f.close()
 
 
 class PlantLog:

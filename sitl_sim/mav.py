@@ -20,20 +20,56 @@ change a link's peer address, so an unsigned sender cannot divert the replies an
 from __future__ import annotations
 
 import math
+import struct
 import time
 from collections import Counter
 from dataclasses import dataclass
+from typing import ClassVar
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from swarm_common.keys import harden_signing
 
 M = mavlink2  # short alias used by the rest of the package
+EARTH_RADIUS_M = 6378137.0  # WGS-84 equatorial radius: the flat-earth local <-> global map
 SIGNING_EPOCH_UNIX_S = 1420070400  # MAVLink signing timestamps count 10 µs since 2015-01-01
+
+
+MAVLINK_MSG_ID_PROTOCOL_VERSION = 300
+
+
+class ProtocolVersionMessage(M.MAVLink_message):
+    """PROTOCOL_VERSION (id 300), which pymavlink 2.4.50's dialects lack; the fields and
+    CRC extra (217, from the message definition) are MAVLink's."""
+
+    id = MAVLINK_MSG_ID_PROTOCOL_VERSION
+    msgname = "PROTOCOL_VERSION"
+    fieldnames: ClassVar[list[str]] = [
+        "version", "min_version", "max_version", "spec_version_hash", "library_version_hash"
+    ]  # fmt: skip
+    crc_extra = 217
+    unpacker = struct.Struct("<HHH8B8B")
+
+    def __init__(self, version: int, min_version: int, max_version: int) -> None:
+        M.MAVLink_message.__init__(self, self.id, self.msgname)
+        self._fieldnames = self.fieldnames
+        self._instance_field, self._instance_offset = None, -1
+        self.version, self.min_version, self.max_version = version, min_version, max_version
+        self.spec_version_hash = [0] * 8
+        self.library_version_hash = [0] * 8
+
+    def pack(self, mav, force_mavlink1: bool = False) -> bytes:
+        body = self.unpacker.pack(
+            self.version, self.min_version, self.max_version,
+            *self.spec_version_hash, *self.library_version_hash,
+        )  # fmt: skip
+        return self._pack(mav, self.crc_extra, body, force_mavlink1=force_mavlink1)
 
 
 def message_id(name: str) -> int | None:
     """MAVLink message id for a name such as "HEARTBEAT", or None."""
+    if name.upper() == "PROTOCOL_VERSION":
+        return MAVLINK_MSG_ID_PROTOCOL_VERSION
     return getattr(M, f"MAVLINK_MSG_ID_{name.upper()}", None)
 
 
@@ -66,14 +102,29 @@ class Channel:
         self.mav.robust_parsing = True
         self.signing = signing_key is not None
         self.last_authenticated = 0  # of the latest parse(), see the module docstring
+        self._allowed = {message_id(n) for n in allow_unsigned}
+        self._link_id = link_id
         if signing_key is not None:
-            allowed = {message_id(n) for n in allow_unsigned}
-            self.mav.signing.secret_key = signing_key
-            self.mav.signing.sign_outgoing = True
-            self.mav.signing.link_id = link_id
-            self.mav.signing.timestamp = signing_timestamp_now()
-            self.mav.signing.allow_unsigned_callback = lambda _mav, msg_id: msg_id in allowed
-            harden_signing(self.mav)
+            self.configure_signing(signing_key)
+
+    def configure_signing(self, key: bytes | None, timestamp: int | None = None) -> None:
+        """Sign and verify with ``key`` from now on (None: signing off). SETUP_SIGNING and the
+        configured keys both come here; ``timestamp`` (10 µs units) starts the outgoing count."""
+        sig = self.mav.signing
+        if key is None:
+            self.signing = False
+            sig.secret_key = None
+            sig.sign_outgoing = False
+            sig.allow_unsigned_callback = None
+            return
+        self.signing = True
+        allowed = self._allowed
+        sig.secret_key = key
+        sig.sign_outgoing = True
+        sig.link_id = self._link_id
+        sig.timestamp = max(timestamp or 0, signing_timestamp_now())
+        sig.allow_unsigned_callback = lambda _mav, msg_id: msg_id in allowed
+        harden_signing(self.mav)
 
     def pack(self, msg) -> bytes:
         """Serialise one message (advances this channel's sequence number)."""

@@ -1,12 +1,15 @@
-"""The mode / arming state machine and the vertical and RTL motion of one autopilot (a mixin
-of ``SimVehicle``). What differs between ArduCopter and PX4 is data in sitl_sim.personality."""
+"""The mode / arming state machine, takeoff, failsafes and the vertical motion of one
+autopilot (a mixin of ``SimVehicle``). What differs between ArduCopter and PX4 is data in
+sitl_sim.personality; this code reads it and never asks which autopilot it is."""
 
 from __future__ import annotations
 
 import math
 
 from sitl_sim.mav import M, finite_int
-from sitl_sim.personality import ACCEPTED, DENIED, FAILED, FORCE_MAGIC, UNSUPPORTED
+from sitl_sim.personality import ACCEPTED, DENIED, FORCE_MAGIC
+
+_CRITICAL, _WARNING, _INFO = M.MAV_SEVERITY_CRITICAL, M.MAV_SEVERITY_WARNING, M.MAV_SEVERITY_INFO
 
 
 class ModeMachine:
@@ -18,8 +21,10 @@ class ModeMachine:
             if self.armed:
                 return ACCEPTED
             if not force and self.mode not in self.p.arm_modes:
+                self.say(_CRITICAL, "arm_mode", mode=self.mode)
                 return self.p.refuse
-            if not force and self.mode == "OFFBOARD" and not self._offboard_stream_ok():
+            if not force and self.behaviour == "offboard" and not self._offboard_stream_ok():
+                self.say(_CRITICAL, "arm_mode", mode=self.mode)
                 return self.p.refuse
             self.armed = True
             return ACCEPTED
@@ -27,10 +32,11 @@ class ModeMachine:
             if not self.armed:
                 return ACCEPTED
             if self.in_air and not force:
+                self.say(_CRITICAL, "disarm_in_air")
                 return self.p.refuse
             self._disarm()
             return ACCEPTED
-        return DENIED if self.is_px4 else UNSUPPORTED
+        return self.p.bad_arm_param
 
     def _disarm(self) -> None:
         self.armed = False
@@ -41,6 +47,8 @@ class ModeMachine:
         self.rtl_landing = False
         self.cmd = (0.0, 0.0)
         self.cmd_climb = 0.0
+        self.mc_vel = (0.0, 0.0)
+        self.clear_targets()
 
     def _do_set_mode(self, p1: float, p2: float, p3: float) -> int:
         base = finite_int(p1)
@@ -51,7 +59,11 @@ class ModeMachine:
     def _set_mode(self, mode: str | None) -> int:
         if mode is None:
             return self.p.refuse
-        if mode == "OFFBOARD" and not self._offboard_stream_ok():
+        if self.p.behaviour[mode] == "offboard" and not self._offboard_stream_ok():
+            self.say(_CRITICAL, "mode_failed", mode=mode, reason="no setpoints")
+            return self.p.refuse
+        if self.p.behaviour[mode] == "mission" and not self.mission_startable():
+            self.say(_WARNING, "mode_failed", mode=mode, reason="no mission")
             return self.p.refuse
         self._enter_mode(mode)
         return ACCEPTED
@@ -65,14 +77,19 @@ class ModeMachine:
         self.takeoff_active = False
         self.cmd = (0.0, 0.0)
         self.cmd_climb = 0.0
+        self.clear_targets()
         b = self.behaviour
         if b == "takeoff":
-            self.alt_target_m = max(self.params["MIS_TAKEOFF_ALT"], self.alt_m)
+            self.alt_target_m = max(self.params[self.p.takeoff_alt_param], self.alt_m)
             self.takeoff_active = True
+        elif b == "offboard" and self.multicopter and self.pending_sp is not None:
+            self.apply_setpoint(self.pending_sp)
         elif b == "offboard" and self.sp is not None:
             v, w, climb = self.sp
             self.cmd = (v, w)
             self.cmd_climb = climb
+        elif b == "mission":
+            self.mission_begin()
 
     def _offboard_stream_ok(self) -> bool:
         """PX4: setpoints are streaming at > 2 Hz: the last two arrived < 0.5 s apart and the
@@ -84,55 +101,58 @@ class ModeMachine:
         return now - self.sp_times[-1] < 500_000 and self.sp_times[-1] - self.sp_times[-2] < 500_000
 
     def _takeoff(self, p7: float) -> int:
-        if self.is_px4:
-            if p7 == p7 and math.isfinite(p7):
-                alt = p7 - self.cfg.home_alt_m  # PX4: param7 is AMSL
+        """NAV_TAKEOFF. PX4 (``takeoff_mode``): from any mode to AUTO.TAKEOFF, param7 AMSL,
+        never below MIS_TAKEOFF_ALT above home (navigator/takeoff.cpp: says so, critical when
+        the request was more than 0.1 m lower, info when there was none). ArduCopter: in a
+        takeoff mode, armed and landed, param7 above home, > 0 (else FAILED)."""
+        p = self.p
+        if p.takeoff_mode is not None:
+            if self.behaviour in ("land", "rtl") and self.in_air:
+                return p.refuse
+            floor = self.params[p.takeoff_alt_param]
+            if math.isfinite(p7):
+                alt = p7 - self.cfg.home_alt_m if p.takeoff_alt_amsl else p7
+                if alt < floor - 0.1:
+                    self.say(_CRITICAL, "takeoff_min_alt", alt=floor)
+                alt = max(alt, floor)
             else:
-                alt = self.params["MIS_TAKEOFF_ALT"]
-            if self.mode in (self.p.land_mode, self.p.rtl_mode) and self.in_air:
-                return self.p.refuse
-            self._enter_mode("AUTO.TAKEOFF")
-            self.alt_target_m = max(alt, self.alt_m, 0.5)
+                self.say(_INFO, "takeoff_min_alt", alt=floor)
+                alt = floor
+            self._enter_mode(p.takeoff_mode)
+            self.alt_target_m = max(alt, self.alt_m)
             self.takeoff_active = True
             return ACCEPTED
-        if not (self.armed and self.mode in self.p.takeoff_modes and not self.in_air):
-            return FAILED
-        if not (p7 == p7 and p7 > 0):
-            return FAILED
+        if not (self.armed and self.mode in p.takeoff_modes and not self.in_air):
+            reason = "not armed" if not self.armed else "already flying" if self.in_air else "mode"
+            self.say(_WARNING, "takeoff_failed", reason=reason)
+            return p.refuse
+        if not (math.isfinite(p7) and p7 > 0):
+            self.say(_WARNING, "takeoff_failed", reason="bad altitude")
+            return p.refuse
         self.alt_target_m = float(p7)
         self.takeoff_active = True
         return ACCEPTED
 
     def _failsafes(self) -> None:
+        """Setpoint loss: OFFBOARD -> the hold mode (PX4 COM_OF_LOSS_T); GUIDED velocity
+        control -> stop and hold (ArduCopter GUID_TIMEOUT; a position target never expires)."""
         now = self._now_us()
-        if self.is_px4:
-            if self.mode == "OFFBOARD":
-                lost = self.params["COM_OF_LOSS_T"] * 1e6
-                if self.last_sp_us is None or now - self.last_sp_us > lost:
-                    self.counters["offboard_loss"] += 1
-                    self._enter_mode(self.p.hold_mode)
-        elif self.vel_ctrl and self.mode == "GUIDED":
-            timeout = self.params["GUID_TIMEOUT"] * 1e6
-            if self.last_sp_us is None or now - self.last_sp_us > timeout:
-                self.counters["guided_timeout"] += 1
-                self.vel_ctrl = False
-                self.cmd = (0.0, 0.0)
-                self.cmd_climb = 0.0
-
-    def rtl_step(self, x: float, y: float, dt_s: float) -> tuple[float, float]:
-        """RTL navigation (not the unicycle: a multicopter translates home, heading held)."""
-        if self.is_px4:
-            speed = self.params["MPC_XY_CRUISE"]
-        else:
-            speed = (self.params["RTL_SPEED"] or self.params["WPNAV_SPEED"]) / 100.0
-        hx, hy = self.launch_xy
-        dx, dy = hx - x, hy - y
-        dist = math.hypot(dx, dy)
-        step = speed * dt_s
-        if dist <= step:
-            self.rtl_landing = True
-            return hx, hy
-        return x + dx / dist * step, y + dy / dist * step
+        b = self.behaviour
+        timeout = self.params[self.p.setpoint_timeout_param] * 1e6
+        lost = self.last_sp_us is None or now - self.last_sp_us > timeout
+        if b == "offboard" and lost:
+            self.counters["offboard_loss"] += 1
+            self.say(_CRITICAL, "offboard_loss")
+            self._enter_mode(self.p.hold_mode)
+        elif b == "guided" and self.vel_ctrl and lost:
+            if self.multicopter and self.vel_sp is None and self.pos_sp is not None:
+                return  # flying to a position target
+            self.counters["guided_timeout"] += 1
+            self.vel_ctrl = False
+            self.cmd = (0.0, 0.0)
+            self.cmd_climb = 0.0
+            self.vel_sp = None
+            self.hold_xy = None
 
     def update_altitude(self, dt_s: float) -> None:
         """Vertical motion of one tick (after the planar step)."""
@@ -140,28 +160,27 @@ class ModeMachine:
         if self.armed:
             b = self.behaviour
             if self.takeoff_active:
-                rate = (
-                    self.params["MPC_TKO_SPEED"]
-                    if self.is_px4
-                    else self.params["WPNAV_SPEED_UP"] / 100.0
-                )
+                rate = self.p.speed(self.params, "climb")
                 self.alt_m = min(self.alt_m + rate * dt_s, self.alt_target_m)
                 if self.alt_m >= self.alt_target_m:
                     self.takeoff_active = False
                     if b == "takeoff":
                         self._enter_mode(self.p.hold_mode)
-            elif b == "land" or (b == "rtl" and self.rtl_landing):
-                rate = (
-                    self.params["MPC_LAND_SPEED"]
-                    if self.is_px4
-                    else self.params["LAND_SPEED"] / 100.0
-                )
+                    elif b == "mission":
+                        self.mission_arrived()
+            elif b == "land" or (b == "rtl" and self.rtl_landing) or self.mission_landing():
+                rate = self.p.speed(self.params, "land")
                 self.alt_m = max(self.alt_m - rate * dt_s, 0.0)
                 if self.alt_m <= 0.0:
                     self._disarm()  # touchdown: both autopilots disarm after landing
+                    self.mission_landed()
+            elif self.alt_sp is not None and b in ("guided", "offboard", "mission"):
+                up = self.p.speed(self.params, "climb")
+                down = self.p.speed(self.params, "descent")
+                rate = max(-down, min(up, (self.alt_sp - self.alt_m) * 1.0))
+                self.alt_m = max(self.alt_m + rate * dt_s, 0.0)
             elif b == "offboard" or (b == "guided" and self.vel_ctrl):
                 self.alt_m = max(self.alt_m + self.cmd_climb * dt_s, 0.0)
             self.in_air = self.armed and self.alt_m > 0.0
         self.climb_m_s = (self.alt_m - alt0) / dt_s
-
-    # ------------------------------------------------------------------ telemetry
+        self.energy_mah += (12.0 if self.armed else 0.5) * dt_s / 3.6  # A s -> mAh

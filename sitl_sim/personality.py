@@ -15,6 +15,10 @@ RTL 6, LAND 9, POSHOLD 16, BRAKE 17). PX4 custom_mode packs main mode in bits 16
 mode in bits 24-31 (px4_custom_mode.h): POSCTL (3,0), ALTCTL (2,0), OFFBOARD (6,0),
 AUTO.TAKEOFF (4,2), AUTO.LOITER "Hold" (4,3), AUTO.RTL (4,5), AUTO.LAND (4,6).
 
+Every difference between the two is data here (fields of ``Personality``), not branches in the
+autopilot code: parameter names and types, speeds, takeoff semantics, failsafe timeout, the
+HEARTBEAT flags of each mode, the estimator message, STATUSTEXT wording, stream rates.
+
 Results follow the real code paths: ArduPilot answers a refused mode change, arming or
 takeoff with MAV_RESULT_FAILED (GCS_Common.cpp ``_set_mode_common``, arming, ``do_user_takeoff``)
 and a DO_SET_MODE without the custom-mode flag with DENIED; PX4's commander answers refused
@@ -41,21 +45,47 @@ TYPE_MASK_VEL_YAWRATE = 0b0000_0101_1100_0111  # 1479 = 0x05C7
 TYPE_MASK_VEL_ONLY = TYPE_MASK_VEL_YAWRATE | 2048  # yaw rate ignored too: 3527
 
 
+REAL32 = M.MAV_PARAM_TYPE_REAL32
+INT8 = M.MAV_PARAM_TYPE_INT8
+INT16 = M.MAV_PARAM_TYPE_INT16
+INT32 = M.MAV_PARAM_TYPE_INT32
+
+
 @dataclass(frozen=True)
 class Personality:
+    """What one autopilot does, as data (see the module docstring)."""
+
     name: str
     autopilot: int  # MAV_AUTOPILOT_*
     boot_mode: str
     modes: dict[str, int]  # name -> custom_mode
+    px4_mode_scheme: bool  # DO_SET_MODE param2/param3 are PX4 main/sub modes (else the number)
     behaviour: dict[str, str]  # name -> behaviour
+    mode_flags: dict[str, int]  # name -> HEARTBEAT base_mode flags (without SAFETY_ARMED)
     arm_modes: frozenset[str]
-    takeoff_modes: frozenset[str]
+    takeoff_modes: frozenset[str]  # modes where NAV_TAKEOFF climbs in place (ArduCopter)
+    takeoff_mode: str | None  # mode NAV_TAKEOFF switches to from any mode (PX4), else None
+    takeoff_alt_amsl: bool  # NAV_TAKEOFF param7 is AMSL (PX4) rather than above home
+    takeoff_alt_param: str | None  # the minimum / default takeoff height parameter (m)
+    mission_mode: str  # AUTO (ArduCopter) / AUTO.MISSION (PX4)
+    mission_home_item: bool  # mission item 0 is home (ArduPilot)
+    mission_end_mode: str | None  # mode a mission that ends in the air switches to (PX4)
     velocity_frames: frozenset[int]
     refuse: int  # result for a refused mode change / arm / takeoff
+    bad_arm_param: int  # result for an ARM_DISARM param1 that is neither 0 nor 1
+    set_mode_ack_command: int  # the command id of the COMMAND_ACK answering a SET_MODE
+    data_streams: bool  # honours REQUEST_DATA_STREAM (ArduPilot) or ignores it (PX4)
     land_mode: str
     rtl_mode: str
     hold_mode: str  # where PX4's offboard failsafe / takeoff completion goes
-    params: dict[str, float]  # default parameter values
+    sysid_param: str
+    setpoint_timeout_param: str  # s without setpoints before the failsafe
+    speed_params: dict[str, tuple[str, float]]  # role -> (parameter, scale to m/s or rad/s)
+    fence_param: str  # non-zero: the geofence is enabled (SYS_STATUS bit)
+    params: dict[str, tuple[float, int]]  # name -> (default value, MAV_PARAM_TYPE)
+    param_bytewise: bool  # integer params travel bytewise in the float (PX4), else C cast
+    estimator_message: str  # EKF_STATUS_REPORT (ArduPilot) / ESTIMATOR_STATUS (PX4)
+    texts: dict[str, str]  # event -> STATUSTEXT format (the autopilot's wording where known)
     flight_sw_version: int
     stream_hz_api: dict[str, float]
     stream_hz_gcs: dict[str, float]
@@ -71,15 +101,21 @@ class Personality:
 
     def mode_from_command(self, p2: float, p3: float) -> str | None:
         """DO_SET_MODE param2 (custom mode / PX4 main mode) and param3 (PX4 sub mode)."""
-        if self.name == "px4":
-            main = int(p2) if math.isfinite(p2) else 0
-            sub = int(p3) if math.isfinite(p3) else 0
-            if main != 4:
-                sub = 0  # only AUTO has sub modes
-            return self.mode_from_custom(px4_custom_mode(main, sub))
         if not math.isfinite(p2):
             return None
+        if self.px4_mode_scheme:
+            main = int(p2)
+            sub = int(p3) if math.isfinite(p3) and main == 4 else 0  # only AUTO has sub modes
+            return self.mode_from_custom(px4_custom_mode(main, sub))
         return self.mode_from_custom(int(p2))
+
+    def speed(self, params: dict[str, float], role: str) -> float:
+        """A speed (m/s; yaw: rad/s) from its parameter; 0 falls back to ``cruise``."""
+        name, scale = self.speed_params[role]
+        v = params[name] * scale
+        if v <= 0.0 and role != "cruise":
+            return self.speed(params, "cruise")
+        return v
 
 
 def px4_custom_mode(main: int, sub: int = 0) -> int:
@@ -87,20 +123,23 @@ def px4_custom_mode(main: int, sub: int = 0) -> int:
     return (main & 0xFF) << 16 | (sub & 0xFF) << 24
 
 
-_SIM_WIND_DEFAULTS = {
-    "SIM_WIND_TYPE": -1.0,
-    "SIM_WIND_D1": 0.0,
-    "SIM_WIND_D2": 0.0,
-    "SIM_WIND_A1": 0.0,
-    "SIM_WIND_A2": 0.0,
-    "SIM_WIND_F1": 0.0,
-    "SIM_WIND_F2": 0.0,
-    "SIM_WIND_T1": 0.0,
-    "SIM_WIND_T2": 0.0,
-    "SIM_WIND_TLEN": 50.0,
-    "SIM_WIND_SEED": 0.0,
+_SIM_PARAMS = {
+    "SIM_LOCKSTEP": (0.0, INT8),  # 1: this vehicle's client holds the clock (sitl_sim.core)
+    "SIM_WIND_TYPE": (-1.0, INT8),
+    "SIM_WIND_D1": (0.0, REAL32),
+    "SIM_WIND_D2": (0.0, REAL32),
+    "SIM_WIND_A1": (0.0, REAL32),
+    "SIM_WIND_A2": (0.0, REAL32),
+    "SIM_WIND_F1": (0.0, REAL32),
+    "SIM_WIND_F2": (0.0, REAL32),
+    "SIM_WIND_T1": (0.0, REAL32),
+    "SIM_WIND_T2": (0.0, REAL32),
+    "SIM_WIND_TLEN": (50.0, REAL32),
+    "SIM_WIND_SEED": (0.0, INT32),
 }
 
+# streams every link gets besides the ones below (slow, both autopilots send them)
+_COMMON = {"BATTERY_STATUS": 1.0, "MISSION_CURRENT": 1.0}
 # ArduCopter: approximates SITL streams at MAVProxy's default stream-rate request (4 Hz)
 _AP_STREAMS = {
     "HEARTBEAT": 1.0,
@@ -109,7 +148,11 @@ _AP_STREAMS = {
     "ATTITUDE": 4.0,
     "LOCAL_POSITION_NED": 4.0,
     "GLOBAL_POSITION_INT": 4.0,
+    "GPS_RAW_INT": 2.0,
+    "VFR_HUD": 4.0,
+    "EKF_STATUS_REPORT": 2.0,
     "EXTENDED_SYS_STATE": 1.0,
+    **_COMMON,
 }
 # PX4 mavlink_main.cpp configure_streams_to_default: ONBOARD mode (the 14540 API link in
 # multi-vehicle SITL) and NORMAL mode (the 14550 GCS link)
@@ -120,8 +163,12 @@ _PX4_ONBOARD = {
     "ATTITUDE": 100.0,
     "LOCAL_POSITION_NED": 30.0,
     "GLOBAL_POSITION_INT": 50.0,
+    "GPS_RAW_INT": 5.0,
+    "VFR_HUD": 10.0,
+    "ESTIMATOR_STATUS": 1.0,
     "EXTENDED_SYS_STATE": 5.0,
     "HOME_POSITION": 0.5,
+    **_COMMON,
 }
 _PX4_NORMAL = {
     "HEARTBEAT": 1.0,
@@ -130,27 +177,38 @@ _PX4_NORMAL = {
     "ATTITUDE": 15.0,
     "LOCAL_POSITION_NED": 1.0,
     "GLOBAL_POSITION_INT": 5.0,
+    "GPS_RAW_INT": 1.0,
+    "VFR_HUD": 4.0,
+    "ESTIMATOR_STATUS": 1.0,
     "EXTENDED_SYS_STATE": 1.0,
     "HOME_POSITION": 0.5,
+    **_COMMON,
 }
+
+_F = M  # flag names below
+_AP_MODES = {
+    "STABILIZE": 0,
+    "ALT_HOLD": 2,
+    "AUTO": 3,
+    "GUIDED": 4,
+    "LOITER": 5,
+    "RTL": 6,
+    "LAND": 9,
+    "POSHOLD": 16,
+    "BRAKE": 17,
+}
+_AP_GUIDED_FLAG = {"AUTO", "GUIDED", "LOITER", "RTL", "POSHOLD", "BRAKE"}  # GCS_Mavlink.cpp
 
 ARDUPILOT = Personality(
     name="ardupilot",
     autopilot=M.MAV_AUTOPILOT_ARDUPILOTMEGA,
     boot_mode="STABILIZE",
-    modes={
-        "STABILIZE": 0,
-        "ALT_HOLD": 2,
-        "GUIDED": 4,
-        "LOITER": 5,
-        "RTL": 6,
-        "LAND": 9,
-        "POSHOLD": 16,
-        "BRAKE": 17,
-    },
+    modes=_AP_MODES,
+    px4_mode_scheme=False,
     behaviour={
         "STABILIZE": "hold",
         "ALT_HOLD": "hold",
+        "AUTO": "mission",
         "GUIDED": "guided",
         "LOITER": "hold",
         "RTL": "rtl",
@@ -158,8 +216,21 @@ ARDUPILOT = Personality(
         "POSHOLD": "hold",
         "BRAKE": "hold",
     },
+    mode_flags={
+        m: _F.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        | _F.MAV_MODE_FLAG_STABILIZE_ENABLED
+        | _F.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        | (_F.MAV_MODE_FLAG_GUIDED_ENABLED if m in _AP_GUIDED_FLAG else 0)
+        for m in _AP_MODES
+    },
     arm_modes=frozenset({"STABILIZE", "ALT_HOLD", "GUIDED", "LOITER", "POSHOLD"}),
     takeoff_modes=frozenset({"GUIDED", "LOITER", "ALT_HOLD", "POSHOLD"}),
+    takeoff_mode=None,
+    takeoff_alt_amsl=False,
+    takeoff_alt_param=None,
+    mission_mode="AUTO",
+    mission_home_item=True,
+    mission_end_mode=None,
     velocity_frames=frozenset(
         {
             M.MAV_FRAME_LOCAL_NED,
@@ -169,60 +240,153 @@ ARDUPILOT = Personality(
         }
     ),
     refuse=FAILED,
+    bad_arm_param=UNSUPPORTED,
+    set_mode_ack_command=M.MAVLINK_MSG_ID_SET_MODE,
+    data_streams=True,
     land_mode="LAND",
     rtl_mode="RTL",
     hold_mode="LOITER",
+    sysid_param="SYSID_THISMAV",
+    setpoint_timeout_param="GUID_TIMEOUT",
+    speed_params={
+        "climb": ("WPNAV_SPEED_UP", 0.01),
+        "descent": ("WPNAV_SPEED_DN", 0.01),
+        "land": ("LAND_SPEED", 0.01),
+        "cruise": ("WPNAV_SPEED", 0.01),
+        "rtl": ("RTL_SPEED", 0.01),
+        "yaw": ("ATC_SLEW_YAW", math.radians(0.01)),
+        "accept_radius": ("WPNAV_RADIUS", 0.01),
+    },
+    fence_param="FENCE_ENABLE",
     params={
-        "SYSID_THISMAV": 1.0,
-        "GUID_TIMEOUT": 3.0,  # s
-        "WPNAV_SPEED_UP": 250.0,  # cm/s takeoff climb
-        "LAND_SPEED": 50.0,  # cm/s
-        "RTL_SPEED": 0.0,  # cm/s, 0 = WPNAV_SPEED
-        "WPNAV_SPEED": 500.0,  # cm/s
-        **_SIM_WIND_DEFAULTS,
+        "SYSID_THISMAV": (1.0, INT16),
+        "FENCE_ENABLE": (0.0, INT8),
+        "GUID_TIMEOUT": (3.0, REAL32),  # s
+        "WPNAV_SPEED": (500.0, REAL32),  # cm/s (guided goto, AUTO, RTL if RTL_SPEED = 0)
+        "WPNAV_SPEED_UP": (250.0, REAL32),  # cm/s takeoff climb
+        "WPNAV_SPEED_DN": (150.0, REAL32),  # cm/s
+        "WPNAV_RADIUS": (200.0, REAL32),  # cm, waypoint reached
+        "LAND_SPEED": (50.0, INT16),  # cm/s
+        "RTL_SPEED": (0.0, INT16),  # cm/s, 0 = WPNAV_SPEED
+        "ATC_SLEW_YAW": (6000.0, REAL32),  # cdeg/s, yaw-angle targets
+        **_SIM_PARAMS,
+    },
+    param_bytewise=False,
+    estimator_message="EKF_STATUS_REPORT",
+    texts={
+        "arm_mode": "Arm: {mode} mode not armable",  # AP_Arming_Copter
+        "mode_failed": "Mode change to {mode} failed: {reason}",  # Copter::mode_change_failed
+        "takeoff_failed": "Takeoff failed: {reason}",
+        "disarm_in_air": "Disarm: vehicle is flying",
+        "mission_done": "Mission: {seq} complete",
+        "reached": "Reached command #{seq}",  # AP_Mission / mode_auto.cpp
+        "guided_timeout": "",
     },
     flight_sw_version=(4 << 24) | (5 << 16) | (0 << 8) | 255,
     stream_hz_api=_AP_STREAMS,
     stream_hz_gcs=_AP_STREAMS,
 )
 
+_PX4_MODES = {
+    "ALTCTL": px4_custom_mode(2),
+    "POSCTL": px4_custom_mode(3),
+    "AUTO.TAKEOFF": px4_custom_mode(4, 2),
+    "AUTO.LOITER": px4_custom_mode(4, 3),
+    "AUTO.MISSION": px4_custom_mode(4, 4),
+    "AUTO.RTL": px4_custom_mode(4, 5),
+    "AUTO.LAND": px4_custom_mode(4, 6),
+    "OFFBOARD": px4_custom_mode(6),
+}
+_PX4_AUTO_FLAG = {
+    "AUTO.TAKEOFF",
+    "AUTO.LOITER",
+    "AUTO.MISSION",
+    "AUTO.RTL",
+    "AUTO.LAND",
+    "OFFBOARD",
+}
+
 PX4 = Personality(
     name="px4",
     autopilot=M.MAV_AUTOPILOT_PX4,
     boot_mode="AUTO.LOITER",
-    modes={
-        "ALTCTL": px4_custom_mode(2),
-        "POSCTL": px4_custom_mode(3),
-        "AUTO.TAKEOFF": px4_custom_mode(4, 2),
-        "AUTO.LOITER": px4_custom_mode(4, 3),
-        "AUTO.RTL": px4_custom_mode(4, 5),
-        "AUTO.LAND": px4_custom_mode(4, 6),
-        "OFFBOARD": px4_custom_mode(6),
-    },
+    modes=_PX4_MODES,
+    px4_mode_scheme=True,
     behaviour={
         "ALTCTL": "hold",
         "POSCTL": "hold",
         "AUTO.TAKEOFF": "takeoff",
         "AUTO.LOITER": "hold",
+        "AUTO.MISSION": "mission",
         "AUTO.RTL": "rtl",
         "AUTO.LAND": "land",
         "OFFBOARD": "offboard",
     },
-    arm_modes=frozenset({"ALTCTL", "POSCTL", "AUTO.TAKEOFF", "AUTO.LOITER", "OFFBOARD"}),
-    takeoff_modes=frozenset(),  # PX4's NAV_TAKEOFF switches to AUTO.TAKEOFF from any mode
+    mode_flags={  # commander.cpp: AUTO modes set AUTO|GUIDED, the others MANUAL_INPUT
+        m: _F.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        | _F.MAV_MODE_FLAG_STABILIZE_ENABLED
+        | _F.MAV_MODE_FLAG_GUIDED_ENABLED
+        | (
+            _F.MAV_MODE_FLAG_AUTO_ENABLED
+            if m in _PX4_AUTO_FLAG
+            else _F.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        )
+        for m in _PX4_MODES
+    },
+    arm_modes=frozenset(
+        {"ALTCTL", "POSCTL", "AUTO.TAKEOFF", "AUTO.LOITER", "AUTO.MISSION", "OFFBOARD"}
+    ),
+    takeoff_modes=frozenset(),
+    takeoff_mode="AUTO.TAKEOFF",
+    takeoff_alt_amsl=True,
+    takeoff_alt_param="MIS_TAKEOFF_ALT",
+    mission_mode="AUTO.MISSION",
+    mission_home_item=False,
+    mission_end_mode="AUTO.LOITER",
     velocity_frames=frozenset({M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_NED}),
     refuse=TEMPORARILY_REJECTED,
+    bad_arm_param=DENIED,
+    set_mode_ack_command=M.MAV_CMD_DO_SET_MODE,
+    data_streams=False,
     land_mode="AUTO.LAND",
     rtl_mode="AUTO.RTL",
     hold_mode="AUTO.LOITER",
+    sysid_param="MAV_SYS_ID",
+    setpoint_timeout_param="COM_OF_LOSS_T",
+    speed_params={
+        "climb": ("MPC_TKO_SPEED", 1.0),
+        "descent": ("MPC_Z_VEL_MAX_DN", 1.0),
+        "land": ("MPC_LAND_SPEED", 1.0),
+        "cruise": ("MPC_XY_CRUISE", 1.0),
+        "rtl": ("MPC_XY_CRUISE", 1.0),
+        "yaw": ("MPC_YAWRAUTO_MAX", math.radians(1.0)),
+        "accept_radius": ("NAV_ACC_RAD", 1.0),
+    },
+    fence_param="GF_ACTION",
     params={
-        "MAV_SYS_ID": 1.0,
-        "MIS_TAKEOFF_ALT": 2.5,  # m
-        "MPC_TKO_SPEED": 1.5,  # m/s
-        "MPC_LAND_SPEED": 0.7,  # m/s
-        "MPC_XY_CRUISE": 5.0,  # m/s (RTL speed)
-        "COM_OF_LOSS_T": 1.0,  # s
-        **_SIM_WIND_DEFAULTS,
+        "MAV_SYS_ID": (1.0, INT32),
+        "GF_ACTION": (0.0, INT32),  # 0 = geofence off (SYS_STATUS bit not present)
+        "MIS_TAKEOFF_ALT": (2.5, REAL32),  # m
+        "MPC_TKO_SPEED": (1.5, REAL32),  # m/s
+        "MPC_LAND_SPEED": (0.7, REAL32),  # m/s
+        "MPC_Z_VEL_MAX_DN": (1.5, REAL32),  # m/s
+        "MPC_XY_CRUISE": (5.0, REAL32),  # m/s (missions, RTL, goto)
+        "MPC_YAWRAUTO_MAX": (45.0, REAL32),  # deg/s, yaw-angle targets
+        "NAV_ACC_RAD": (2.0, REAL32),  # m, waypoint reached
+        "COM_OF_LOSS_T": (1.0, REAL32),  # s
+        **_SIM_PARAMS,
+    },
+    param_bytewise=True,
+    estimator_message="ESTIMATOR_STATUS",
+    texts={
+        "arm_mode": "Arming denied: {mode} not allowed",  # approximated (commander)
+        "mode_failed": "Switching to {mode} is currently not possible",  # approximated
+        "takeoff_failed": "Takeoff denied: {reason}",  # approximated
+        "disarm_in_air": "Disarming denied: not landed",  # approximated
+        "takeoff_min_alt": "Using minimum takeoff altitude: {alt:.2f} m",  # navigator/takeoff.cpp
+        "mission_done": "Mission finished",
+        "reached": "",
+        "offboard_loss": "Failsafe activated: no offboard signal",  # approximated
     },
     flight_sw_version=(1 << 24) | (14 << 16) | (0 << 8) | 255,
     stream_hz_api=_PX4_ONBOARD,

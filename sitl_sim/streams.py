@@ -7,7 +7,7 @@ rates (sitl_sim.personality).
 
 from __future__ import annotations
 
-from sitl_sim.mav import M
+from sitl_sim.mav import MAVLINK_MSG_ID_PROTOCOL_VERSION, M
 
 STREAMABLE = (
     "HEARTBEAT",
@@ -16,19 +16,32 @@ STREAMABLE = (
     "ATTITUDE",
     "LOCAL_POSITION_NED",
     "GLOBAL_POSITION_INT",
+    "GPS_RAW_INT",
+    "VFR_HUD",
+    "BATTERY_STATUS",
+    "EKF_STATUS_REPORT",
+    "ESTIMATOR_STATUS",
+    "MISSION_CURRENT",
     "EXTENDED_SYS_STATE",
     "HOME_POSITION",
 )
+# what REQUEST_MESSAGE / SET_MESSAGE_INTERVAL can name (streams, plus one-shot messages)
 ID_TO_NAME = {getattr(M, f"MAVLINK_MSG_ID_{n}"): n for n in (*STREAMABLE, "AUTOPILOT_VERSION")}
-# REQUEST_DATA_STREAM groups (ArduPilot) -> our streams
+ID_TO_NAME[MAVLINK_MSG_ID_PROTOCOL_VERSION] = "PROTOCOL_VERSION"
+# REQUEST_DATA_STREAM groups (ArduPilot's GCS_Common.cpp grouping) -> our streams
 DATA_STREAMS = {
-    M.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS",),
+    M.MAV_DATA_STREAM_EXTENDED_STATUS: (
+        "SYS_STATUS",
+        "GPS_RAW_INT",
+        "MISSION_CURRENT",
+        "EXTENDED_SYS_STATE",
+    ),
     M.MAV_DATA_STREAM_POSITION: ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"),
     M.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE",),
-    M.MAV_DATA_STREAM_EXTRA3: ("SYSTEM_TIME", "EXTENDED_SYS_STATE"),
+    M.MAV_DATA_STREAM_EXTRA2: ("VFR_HUD",),
+    M.MAV_DATA_STREAM_EXTRA3: ("SYSTEM_TIME", "BATTERY_STATUS", "EKF_STATUS_REPORT"),
 }
-
-FROZEN, PLANT, HOLD, RTL = 0, 1, 2, 3  # what the plane position does this tick
+ALL_DATA_STREAMS = tuple(n for g in DATA_STREAMS.values() for n in g)
 
 
 class Streams:

@@ -5,19 +5,64 @@ from __future__ import annotations
 
 import math
 
-from sitl_sim.mav import M
+from sitl_sim.mav import EARTH_RADIUS_M, M, ProtocolVersionMessage
 from swarm_common.frames import paper_to_ned
 
-EARTH_RADIUS_M = 6378137.0
+# SYS_STATUS sensors (present = enabled = healthy here): gyro, accel, mag, baro, GPS, angular
+# rate / attitude / yaw / z / xy control, motor outputs, AHRS, battery, prearm check
+_SENSORS = (
+    M.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | M.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | M.MAV_SYS_STATUS_SENSOR_GPS
+    | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+    | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | M.MAV_SYS_STATUS_AHRS
+    | M.MAV_SYS_STATUS_SENSOR_BATTERY
+    | M.MAV_SYS_STATUS_PREARM_CHECK
+)
+_FENCE = M.MAV_SYS_STATUS_GEOFENCE
+# EKF_STATUS_REPORT flags of a healthy, GPS-aided EKF (what DroneKit's is_armable reads)
+_EKF_FLAGS = (
+    M.EKF_ATTITUDE
+    | M.EKF_VELOCITY_HORIZ
+    | M.EKF_VELOCITY_VERT
+    | M.EKF_POS_HORIZ_REL
+    | M.EKF_POS_HORIZ_ABS
+    | M.EKF_POS_VERT_ABS
+    | M.EKF_PRED_POS_HORIZ_REL
+    | M.EKF_PRED_POS_HORIZ_ABS
+)
+_ESTIMATOR_FLAGS = (
+    M.ESTIMATOR_ATTITUDE
+    | M.ESTIMATOR_VELOCITY_HORIZ
+    | M.ESTIMATOR_VELOCITY_VERT
+    | M.ESTIMATOR_POS_HORIZ_REL
+    | M.ESTIMATOR_POS_HORIZ_ABS
+    | M.ESTIMATOR_POS_VERT_ABS
+    | M.ESTIMATOR_PRED_POS_HORIZ_REL
+    | M.ESTIMATOR_PRED_POS_HORIZ_ABS
+)
+BATTERY_CELLS, CELL_V, CAPACITY_MAH, HOVER_A = 3, 4.2, 5000.0, 12.0  # a 3S pack, 12 A hover
 
 
 class Telemetry:
     """Message builders ``_msg_<name>``; expects ``SimVehicle``'s state attributes."""
 
     def telemetry(self, link: str) -> list[bytes]:
-        """Streamed messages due at the current tick on ``link``."""
+        """Streamed messages due at the current tick on ``link``, then pending STATUSTEXT."""
         names = self.streams[link].due(self._now_us())
-        return [self._pack(link, self._message(n)) for n in names]
+        out = [self._pack(link, self._message(n)) for n in names]
+        box = self.outbox[link]
+        if box:
+            out.extend(self._pack(link, t) for t in box)
+            box.clear()
+        return out
 
     def _message(self, name: str):
         return getattr(self, "_msg_" + name.lower())()
@@ -48,18 +93,7 @@ class Telemetry:
         return self._ned_vel_cached
 
     def _msg_heartbeat(self):
-        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        b = self.behaviour
-        if self.is_px4:
-            if b in ("takeoff", "land", "rtl", "offboard") or self.mode == "AUTO.LOITER":
-                base |= M.MAV_MODE_FLAG_AUTO_ENABLED | M.MAV_MODE_FLAG_GUIDED_ENABLED
-            else:
-                base |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | M.MAV_MODE_FLAG_GUIDED_ENABLED
-            base |= M.MAV_MODE_FLAG_STABILIZE_ENABLED
-        else:
-            base |= M.MAV_MODE_FLAG_STABILIZE_ENABLED | M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-            if self.mode in ("GUIDED", "LOITER", "RTL", "POSHOLD", "BRAKE"):
-                base |= M.MAV_MODE_FLAG_GUIDED_ENABLED
+        base = self.p.mode_flags[self.mode]
         if self.armed:
             base |= M.MAV_MODE_FLAG_SAFETY_ARMED
         status = M.MAV_STATE_ACTIVE if self.armed else M.MAV_STATE_STANDBY
@@ -97,10 +131,77 @@ class Telemetry:
         )
 
     def _msg_sys_status(self):
-        sensors = 1 | 2 | 4 | 8 | 32  # gyro, accel, mag, baro, GPS
+        """Every sensor present, enabled and healthy; the geofence bit only while the fence
+        is enabled (FENCE_ENABLE / GF_ACTION), healthy (no breach is simulated)."""
+        sensors = _SENSORS | (_FENCE if self.params[self.p.fence_param] else 0)
+        v_mv, a_ca, pct = self._battery()
         return M.MAVLink_sys_status_message(
-            sensors, sensors, sensors, 0, 12600, -1, 100, 0, 0, 0, 0, 0, 0
+            sensors, sensors, sensors, 0, v_mv, a_ca, pct, 0, 0, 0, 0, 0, 0
         )
+
+    def _battery(self) -> tuple[int, int, int]:
+        """(voltage mV, current cA, remaining %): a 3S pack drawing HOVER_A while armed."""
+        used_mah = self.energy_mah
+        pct = max(0, round(100.0 * (1.0 - used_mah / CAPACITY_MAH)))
+        volts = BATTERY_CELLS * (3.5 + (CELL_V - 3.5) * pct / 100.0)
+        amps = HOVER_A if self.armed else 0.5
+        return round(volts * 1000), round(amps * 100), pct
+
+    def _msg_battery_status(self):
+        v_mv, a_ca, pct = self._battery()
+        cells = [v_mv // BATTERY_CELLS] * BATTERY_CELLS + [65535] * (10 - BATTERY_CELLS)
+        return M.MAVLink_battery_status_message(
+            0,
+            M.MAV_BATTERY_FUNCTION_ALL,
+            M.MAV_BATTERY_TYPE_LIPO,
+            32767,
+            cells,
+            a_ca,
+            round(self.energy_mah),
+            -1,
+            pct,
+        )
+
+    def _msg_gps_raw_int(self):
+        """A 3D fix with 10 satellites at the true position (HDOP 0.8, VDOP 1.2)."""
+        north, east, _ = self._ned()
+        vn, ve, _ = self._ned_velocity()
+        lat, lon = self._local_to_global(north, east)
+        cog = math.degrees(math.atan2(ve, vn)) % 360.0 if math.hypot(vn, ve) > 0.1 else 0.0
+        return M.MAVLink_gps_raw_int_message(
+            self._now_us(),
+            M.GPS_FIX_TYPE_3D_FIX,
+            lat,
+            lon,
+            round((self.cfg.home_alt_m + self.alt_m) * 1000.0),
+            80,
+            120,
+            round(math.hypot(vn, ve) * 100.0),
+            round(cog * 100.0) % 36000,
+            10,
+        )
+
+    def _msg_vfr_hud(self):
+        """Air speed = ground speed (no air-data model), heading degrees, throttle %."""
+        _, _, yaw = self._ned()
+        vn, ve, _ = self._ned_velocity()
+        speed = math.hypot(vn, ve)
+        heading = round(math.degrees(yaw)) % 360
+        throttle = 50 if self.in_air else 0
+        return M.MAVLink_vfr_hud_message(
+            speed, speed, heading, throttle, self.cfg.home_alt_m + self.alt_m, self.climb_m_s
+        )
+
+    def _msg_ekf_status_report(self):
+        return M.MAVLink_ekf_status_report_message(_EKF_FLAGS, 0.02, 0.02, 0.02, 0.01, 0.0)
+
+    def _msg_estimator_status(self):
+        return M.MAVLink_estimator_status_message(
+            self._now_us(), _ESTIMATOR_FLAGS, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.5, 0.5
+        )
+
+    def _msg_protocol_version(self):
+        return ProtocolVersionMessage(200, 100, 200)  # MAVLink 2 spoken, 1 understood
 
     def _msg_system_time(self):
         return M.MAVLink_system_time_message(
@@ -141,7 +242,15 @@ class Telemetry:
             M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
             | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
             | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-            | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+            | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+            | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+            | M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+            | M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
+            | (
+                M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+                if self.p.param_bytewise
+                else M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+            )
         )
         return M.MAVLink_autopilot_version_message(
             caps, self.p.flight_sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.sysid
@@ -150,10 +259,10 @@ class Telemetry:
     def _param_value(self, name: str):
         return M.MAVLink_param_value_message(
             name.encode(),
-            self.params[name],
-            M.MAV_PARAM_TYPE_REAL32,
+            self.encode_param(name),
+            self.param_types[name],
             len(self.param_names),
-            self.param_names.index(name),
+            self.param_index[name],
         )
 
 

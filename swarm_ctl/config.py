@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from swarm_common.vehicle import PERSONALITIES, VehicleLimits
+from swarm_common.vehicle import PERSONALITIES, VEHICLE_FRAMES, VehicleLimits
 from swarm_common.wind import WIND_KINDS, WindSpec
 from swarm_ctl.core.controller import ControllerParams
 from swarm_ctl.core.graph import Graph, GraphError
@@ -65,11 +65,13 @@ class ConfigError(ValueError):
 @dataclass(frozen=True)
 class VehicleSpec:
     """The scenario's vehicles (all alike): actuator limits (the plant's own ``VehicleLimits``),
-    the hover altitude the agents climb to (m) and the autopilot personality they expect."""
+    the hover altitude the agents climb to (m), the autopilot personality they expect and the
+    SITL frame that flies them ("unicycle": the paper's plant (5); "multicopter")."""
 
     limits: VehicleLimits = field(default_factory=VehicleLimits)
     altitude_m: float = 10.0
     personality: str = "ardupilot"
+    frame: str = "unicycle"  # how the SITL flies them (VEHICLE_FRAMES); the paper's: unicycle
 
 
 @dataclass(frozen=True)
@@ -428,6 +430,7 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
         ),
         altitude_m=vt.get("altitude_m", float, 10.0, lo=0.0, lo_open=True),
         personality=vt.get("personality", str, "ardupilot", choices=PERSONALITIES),
+        frame=vt.get("frame", str, "unicycle", choices=VEHICLE_FRAMES),
     )
     vt.done()
 

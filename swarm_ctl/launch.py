@@ -64,9 +64,9 @@ def sitl_config(sc: Scenario, log_dir: Path, realtime: bool) -> dict:
     v = sc.vehicle
     limits = asdict(v.limits)
     vehicles = [{"pose": list(sc.leader_initial), "personality": v.personality,
-                 "wind": {"kind": "none"}, "limits": limits}]  # fmt: skip
-    vehicles += [{"pose": list(p), "personality": v.personality, "wind": wind, "limits": limits}
-                 for p in sc.follower_initial]  # fmt: skip
+                 "frame": v.frame, "wind": {"kind": "none"}, "limits": limits}]  # fmt: skip
+    vehicles += [{"pose": list(p), "personality": v.personality, "frame": v.frame, "wind": wind,
+                  "limits": limits} for p in sc.follower_initial]  # fmt: skip
     sw = sc.swarm
     table = {
         "schema_version": 1,

@@ -147,6 +147,7 @@ class Hostile:
             self.expected.update(expect)
         if ack is not None:
             msgs = [m for r in replies for m in (self.decoder.parse_buffer(r) or [])]
+            msgs = [m for m in msgs if m.get_type() != "STATUSTEXT"]  # a refusal's reason
             assert [(m.get_type(), m.result) for m in msgs] == [("COMMAND_ACK", ack)], msgs
             self.acks[ack] += 1
 

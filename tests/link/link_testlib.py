@@ -30,6 +30,7 @@ def sitl_and_link(
     port = link.local_address[1]
     sitl_kw.setdefault("gcs_enabled", False)
     sitl_kw.setdefault("clock", "lockstep")
+    sitl_kw.setdefault("frame", "unicycle")  # the contract compares with the paper's unicycle
     cfg = SitlConfig.fleet(
         1, personality, dt_s=T, api_local_port_base=0, api_remote_port_base=port, **sitl_kw
     )

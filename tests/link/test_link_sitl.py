@@ -24,7 +24,9 @@ def test_ardupilot_refuses_arming_in_brake():
         with pytest.raises(LinkError) as exc:
             link.arm()
         assert link.stats["retries"] == 0
-    assert str(exc.value) == "MAV_CMD_COMPONENT_ARM_DISARM refused by sysid 1: MAV_RESULT_FAILED"
+    msg = str(exc.value)  # the SITL's STATUSTEXT reaches the error, as ArduCopter's does
+    assert msg.startswith("MAV_CMD_COMPONENT_ARM_DISARM refused by sysid 1: MAV_RESULT_FAILED")
+    assert "Arm: BRAKE mode not armable" in msg
 
 
 def test_ardupilot_refuses_takeoff_while_disarmed():

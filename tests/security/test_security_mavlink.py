@@ -117,7 +117,7 @@ class Attacker:
 
 def _sitl(link: MavlinkVehicleLink, signed: bool) -> Sitl:
     port = link.local_address[1]
-    vehicle = VehicleConfig(pose=POSE0, signing_key=KEY if signed else None)
+    vehicle = VehicleConfig(pose=POSE0, signing_key=KEY if signed else None, frame="unicycle")
     cfg = SitlConfig(
         vehicles=(vehicle,),
         dt_s=T,

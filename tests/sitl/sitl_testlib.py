@@ -118,5 +118,6 @@ def px4_offboard(core: SitlCore, index: int = 0, alt: float = 1.0) -> Client:
 def lockstep_config(n: int = 1, personality: str = "ardupilot", **kw) -> SitlConfig:
     kw.setdefault("gcs_enabled", True)
     kw.setdefault("clock", "lockstep")
+    kw.setdefault("frame", "unicycle")  # the paper's plant: the parity tests' model
     kw.setdefault("start_unix_s", 1_700_000_000.0)
     return SitlConfig.fleet(n, personality=personality, **kw)

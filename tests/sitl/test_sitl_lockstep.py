@@ -161,7 +161,10 @@ def test_velocity_lag_and_limits_per_vehicle():
 
     lim = VehicleLimits(max_speed_m_s=0.5, velocity_lag_s=0.1)
     cfg = SitlConfig(
-        vehicles=(VehicleConfig(), VehicleConfig(pose=(5.0, 0.0, 0.0), limits=lim)),
+        vehicles=(
+            VehicleConfig(frame="unicycle"),
+            VehicleConfig(pose=(5.0, 0.0, 0.0), limits=lim, frame="unicycle"),
+        ),
         start_unix_s=0.0,
     )
     core = SitlCore(cfg)

@@ -21,10 +21,23 @@ from sitl_sim.mav import M
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def test_tlog_roundtrip_every_message_intact(tmp_path):
+def _read_tlog(path):
+    log = mavutil.mavlink_connection(str(path))
+    got, stamps = [], []
+    while (m := log.recv_match()) is not None:
+        got.append(bytes(m.get_msgbuf()))
+        stamps.append(m._timestamp)
+    log.close()
+    return got, stamps
+
+
+def test_tlog_roundtrip_every_message_intact_one_file_per_link(tmp_path):
+    """Each link's frames in its own file, in order, and each file's outgoing sequence
+    numbers consecutive (what mavloss.py checks: mixing two links' counters read as loss)."""
     core = SitlCore(lockstep_config(1, log_dir=str(tmp_path), tlog_timestamps="sim"))
     c = Client(core)
     expected: list[bytes] = []
+    expected_gcs: list[bytes] = []
 
     def send(msg):
         frame = c.pack(msg)
@@ -37,7 +50,8 @@ def test_tlog_roundtrip_every_message_intact(tmp_path):
     send(M.MAVLink_command_long_message(1, 1, 22, 0, 0, 0, 0, 0, 0, 0, 1.0))
     for _ in range(100):
         api, gcs = core.telemetry()
-        expected.extend(api[0] + gcs)  # the tlog records both links of the vehicle
+        expected.extend(api[0])
+        expected_gcs.extend(gcs)
         send(
             M.MAVLink_set_position_target_local_ned_message(
                 core.stamp_ms, 1, 1, 8, 1479, 0, 0, 0, 0.5, 0, 0, 0, 0, 0, 0, 0.1
@@ -45,14 +59,15 @@ def test_tlog_roundtrip_every_message_intact(tmp_path):
         )
         core.advance()
     core.close()
-    log = mavutil.mavlink_connection(str(tmp_path / "vehicle1.tlog"))
-    got, stamps = [], []
-    while (m := log.recv_match()) is not None:
-        got.append(bytes(m.get_msgbuf()))
-        stamps.append(m._timestamp)
+    got, stamps = _read_tlog(tmp_path / "vehicle1.tlog")
     assert got == expected
     assert len({bytes(g[7:10]) for g in got}) >= 5  # several message types
     assert stamps == sorted(stamps) and abs(stamps[0] - 1_700_000_000.0) < 1.0
+    got_gcs, _ = _read_tlog(tmp_path / "gcs_vehicle1.tlog")
+    assert got_gcs == expected_gcs and len(got_gcs) > 10
+    for frames in (got, got_gcs):
+        seqs = [f[4] for f in frames if f[5] == 1]  # the vehicle's own frames (sysid 1)
+        assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:])), "a gap mavloss counts"
 
 
 def test_plant_csv_full_precision(tmp_path):

@@ -62,6 +62,8 @@ def _fly(personality, wind):
         api_remote_port_base=port,
         gcs_enabled=False,
         lockstep_timeout_s=2.0,
+        clock="lockstep",
+        frame="unicycle",
     )
     sitl = Sitl(cfg).start()
     try:
