@@ -61,7 +61,9 @@ class Client:
 def per_vehicle_config(n: int = 3, **kw) -> SitlConfig:
     """n ArduPilot vehicles, vehicle i signed with keys.vehicle_key(SECRET, i + 1); GCS: FLEET."""
     vehicles = tuple(
-        VehicleConfig(pose=(5.0 * i, 0.0, 0.0), signing_key=keys.vehicle_key(SECRET, i + 1))
+        VehicleConfig(
+            pose=(5.0 * i, 0.0, 0.0), signing_key=keys.vehicle_key(SECRET, i + 1), frame="unicycle"
+        )
         for i in range(n)
     )
     kw.setdefault("signing_key", FLEET)
