@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import itertools
 import os
 import signal
 import socket
@@ -67,7 +68,8 @@ def test_tlog_roundtrip_every_message_intact_one_file_per_link(tmp_path):
     assert got_gcs == expected_gcs and len(got_gcs) > 10
     for frames in (got, got_gcs):
         seqs = [f[4] for f in frames if f[5] == 1]  # the vehicle's own frames (sysid 1)
-        assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:])), "a gap mavloss counts"
+        gaps = [(b - a) % 256 for a, b in itertools.pairwise(seqs)]
+        assert set(gaps) == {1}, "a gap mavloss would count"
 
 
 def test_plant_csv_full_precision(tmp_path):
