@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from swarm_ctl.config import Scenario, controller_params, initial_weights
-from swarm_ctl.core import controller, learning, observer
+from swarm_ctl.core import controller
 from swarm_ctl.logio import CsvLog
 from transports import Flags, StateMsg, Transport
 
@@ -255,20 +255,17 @@ class Agent:
                 if st is None:
                     st = controller.init_state(np.array([self.id]), pose, *self._w0)
                     if self._w_start is not self._w0:
-                        st = replace(st, learner=learning.init_learner(*self._w_start))
+                        st = controller.restart(st, weights=self._w_start)
                 self._update_liveness()
                 if self.cut_off:
                     n_missing = len(self.nbrs)  # chasing stale data is worse than holding
-                if n_missing == len(self.nbrs):  # nobody to follow: hold, still reject wind
+                # nobody to follow: the core holds (u_nom = 0, still rejecting the wind)
+                inp = replace(inp, hold=np.array([n_missing == len(self.nbrs)]))
+                st, out = controller.step(st, inp, self.params)
+                if out.held[0]:
                     flags |= Flags.HOLDING
                     self.summary.hold_ticks += 1
-                    inp = replace(inp, nbr_weight=np.zeros_like(inp.nbr_weight))
-                st, out = controller.step(st, inp, self.params)
-                if flags & Flags.HOLDING:
-                    u_nom = np.zeros(2)
-                    u_app = -out.d_hat[0] if self.params.compensate else np.zeros(2)
-                else:
-                    u_nom, u_app = out.u_nominal[0], out.u_applied[0]
+                u_nom, u_app = out.u_nominal[0], out.u_applied[0]
             self.link.send_velocity(float(u_app[0]), float(u_app[1]), s.time_boot_ms)
             latency = time.monotonic() - s.received_s
             lat.append(latency)
@@ -298,7 +295,7 @@ class Agent:
                 u_last, u_nom_last = np.zeros(2), np.zeros(2)
                 if st is not None:  # keep what was learned; the observer starts afresh
                     pose1 = np.array([[nxt.x_m, nxt.y_m, nxt.theta_rad]])
-                    st = replace(st, obs=observer.init_observer(pose1), has_prev=False)
+                    st = controller.restart(st, pose=pose1, keep_learner=True)
             gap = tick_of(nxt.time_boot_ms, dt) - n
             if gap > 1:
                 self.summary.missed_ticks += gap - 1

@@ -17,9 +17,16 @@ from typing import Any
 
 import numpy as np
 
-from swarm_ctl.core.controller import ControllerParams
+from swarm_ctl.core.controller import FEEDFORWARDS, ControllerParams
 from swarm_ctl.core.graph import Graph, GraphError
-from swarm_ctl.core.learning import FEATURES, OPTIMIZERS, LearnerParams, riccati_init
+from swarm_ctl.core.learning import (
+    CRITICS,
+    FEATURES,
+    INITS,
+    OPTIMIZERS,
+    LearnerParams,
+    initial_policy,
+)
 from swarm_ctl.core.observer import INNER_GAINS, KINDS, SCHEMES, ObserverParams
 
 SCHEMA_VERSION = 1
@@ -36,7 +43,7 @@ PRESET_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
         "observer": {"scheme": "semi_implicit"},
         "learning": {
             "normalized_gradient": True,
-            "feedforward": True,
+            "feedforward": "neighbours",
             "features": "body",
             "probe_amplitude": [0.05, 0.05],
             "probe_decay_s": 5.0,
@@ -48,7 +55,7 @@ PRESET_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
         "observer": {"scheme": "explicit"},
         "learning": {
             "normalized_gradient": False,
-            "feedforward": False,
+            "feedforward": "off",
             "features": "global",
             "probe_amplitude": [0.0, 0.0],
             "probe_decay_s": 5.0,
@@ -100,7 +107,7 @@ class LearningConfig:
     rho_actor: float
     momentum_beta: float
     normalized_gradient: bool
-    feedforward: bool
+    feedforward: str
     features: str
     probe_amplitude: tuple[float, float]
     probe_decay_s: float
@@ -111,6 +118,13 @@ class LearningConfig:
     state_weight: tuple
     input_weight: tuple
     neighbour_input_weight: tuple
+    actor_gain_scale: float = 1.0
+    critic_scale: float = 1.0
+    critic: str = "gradient"
+    actor_eps: float = 1.0
+    lstd_window_s: float = 1.0
+    lstd_eps: float = 1e-4
+    lstd_reg: float = 1e-3
 
 
 @dataclass(frozen=True)
@@ -221,6 +235,11 @@ class Scenario:
             s_ii=np.array(lc.state_weight, dtype=float),
             r_ii=np.array(lc.input_weight, dtype=float),
             r_ij=np.array(lc.neighbour_input_weight, dtype=float),
+            critic=lc.critic,
+            actor_eps=lc.actor_eps,
+            lstd_window=max(1, round(lc.lstd_window_s / self.dt_s)),
+            lstd_eps=lc.lstd_eps,
+            lstd_reg=lc.lstd_reg,
         )
 
 
@@ -346,7 +365,6 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
     preset = ctl.get("preset", str, "corrected", choices=PRESETS)
     applied = ctl.get("applied", str, "actor", choices=("actor", "critic"))
     compensate = ctl.get("compensate", bool, True)
-    learn = ctl.get("learn", bool, True)
     pdef = PRESET_DEFAULTS[preset]
     guard = ctl.get("guard", bool, pdef["controller"]["guard"])
     ctl.done()
@@ -420,20 +438,35 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
         rho_actor=lt.get("rho_actor", float, 0.1, lo=0.0),
         momentum_beta=lt.get("momentum_beta", float, 0.5, lo=0.0, hi=0.999),
         normalized_gradient=lt.get("normalized_gradient", bool, ldef["normalized_gradient"]),
-        feedforward=lt.get("feedforward", bool, ldef["feedforward"]),
+        feedforward=lt.get("feedforward", str, ldef["feedforward"], choices=FEEDFORWARDS),
         features=lt.get("features", str, ldef["features"], choices=FEATURES),
         probe_amplitude=lt.get(
             "probe_amplitude", float, tuple(ldef["probe_amplitude"]), length=2, lo=0.0
         ),
         probe_decay_s=lt.get("probe_decay_s", float, ldef["probe_decay_s"], lo=0.0, lo_open=True),
-        init=lt.get("init", str, ldef["init"], choices=("zero", "riccati")),
+        init=lt.get("init", str, ldef["init"], choices=INITS),
         applied=applied,
-        learn=learn,
+        learn=lt.get("enabled", bool, True),
         mu=lt.get("mu", float, 0.99, lo=0.0, lo_open=True, hi=1.0),
         state_weight=lt.matrix("state_weight", 3, np.eye(3).tolist()),
         input_weight=lt.matrix("input_weight", 2, np.eye(2).tolist()),
         neighbour_input_weight=lt.matrix("neighbour_input_weight", 2, np.eye(2).tolist()),
-    )
+        actor_gain_scale=lt.get("actor_gain_scale", float, 1.0, lo=0.0, hi=1e3),
+        critic_scale=lt.get("critic_scale", float, 1.0, lo=0.0, hi=1e3),
+        critic=lt.get("critic", str, ldef.get("critic", "gradient"), choices=CRITICS),
+        actor_eps=lt.get("actor_eps", float, ldef.get("actor_eps", 1.0), lo=0.0, lo_open=True),
+        lstd_window_s=lt.get("lstd_window_s", float, ldef.get("lstd_window_s", 1.0), lo=0.0,
+                             lo_open=True, hi=3600.0),
+        lstd_eps=lt.get("lstd_eps", float, ldef.get("lstd_eps", 1e-4), lo=0.0, lo_open=True),
+        lstd_reg=lt.get("lstd_reg", float, ldef.get("lstd_reg", 1e-3), lo=0.0),
+    )  # fmt: skip
+    if learning.init == "zero":
+        for key in ("actor_gain_scale", "critic_scale"):
+            if key in lt.data and lt.data[key] != 1.0:
+                raise ConfigError(
+                    f"{src}: learning.{key} = {lt.data[key]!r}: has no effect with "
+                    'init = "zero" (use init = "riccati" or "own_value")'
+                )
     lt.done()
     if np.any(np.linalg.eigvalsh(np.array(learning.input_weight)) <= 0):
         raise ConfigError(f"{src}: learning.input_weight: must be positive definite (R_ii⁻¹)")
@@ -657,6 +690,7 @@ def controller_params(sc: Scenario, wire_float32: bool | None = None) -> Control
         compensate=sc.compensate,
         applied=lc.applied,
         feedforward=lc.feedforward,
+        leader_command=tuple(sc.leader_command),
         learn=lc.learn,
         probe_amplitude=lc.probe_amplitude,
         probe_decay_s=lc.probe_decay_s,
@@ -669,10 +703,19 @@ def controller_params(sc: Scenario, wire_float32: bool | None = None) -> Control
 def initial_weights(
     sc: Scenario, ids: np.ndarray, theta0: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Initial (w_c (N, 6), w_a (N, 3, 2)) for followers ``ids`` with initial headings theta0."""
-    n = ids.shape[0]
-    if sc.learning.init == "zero":
-        return np.zeros((n, 6)), np.zeros((n, 3, 2))
+    """Initial (w_c (N, 6), w_a (N, 3, 2)) for followers ``ids`` with initial headings theta0,
+    from ``[learning] init``, ``actor_gain_scale`` and ``critic_scale`` (learning.initial_policy).
+    """
+    lc = sc.learning
     gain = sc.graph.gain[ids - 1]
     v0, w0 = sc.leader_command
-    return riccati_init(gain, v0, w0, theta0, sc.learner_params(), sc.dt_s)
+    try:
+        return initial_policy(
+            lc.init, gain, v0, w0, theta0, sc.learner_params(), sc.dt_s,
+            lc.actor_gain_scale, lc.critic_scale,
+        )  # fmt: skip
+    except ValueError as exc:
+        raise ConfigError(
+            f"{sc.source}: learning.actor_gain_scale = {lc.actor_gain_scale!r} with "
+            f'init = "{lc.init}": {exc}'
+        ) from None

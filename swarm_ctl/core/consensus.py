@@ -31,11 +31,13 @@ def stage_cost(
     r_ii: np.ndarray,
     r_ij: np.ndarray,
 ) -> np.ndarray:
-    """C_i of (30): eᵀ S e + uᵀ R_ii u + Σ_{j∈N_i} u_jᵀ R_ij u_j, shape (N,).
+    """C_i of (30): eᵀ S e + uᵀ R_ii u + Σ_{j∈N_i} u_jᵀ R_ij u_j, shape (...,).
 
-    e (N, 3); u (N, 2); nbr_u (N, K, 2) the in-neighbours' commands; nbr_mask (N, K) selects the
-    follower neighbours j ∈ N_i (the leader is not in N_i).
+    e (..., 3); u (..., 2); nbr_u (..., K, 2) the in-neighbours' commands; nbr_mask (..., K)
+    selects the follower neighbours j ∈ N_i (the leader is not in N_i). The one implementation
+    of the stage cost: the learner passes inputs relative to its feed-forward, the metrics
+    pass them as printed (both in m, rad, m/s, rad/s).
     """
-    c = np.einsum("ni,ij,nj->n", e, s_ii, e) + np.einsum("ni,ij,nj->n", u, r_ii, u)
-    cj = np.einsum("nki,ij,nkj->nk", nbr_u, r_ij, nbr_u)
-    return c + np.sum(cj * nbr_mask, axis=1)
+    c = np.einsum("...i,ij,...j->...", e, s_ii, e) + np.einsum("...i,ij,...j->...", u, r_ii, u)
+    cj = np.einsum("...ki,ij,...kj->...k", nbr_u, r_ij, nbr_u)
+    return c + np.sum(cj * nbr_mask, axis=-1)

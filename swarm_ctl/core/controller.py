@@ -7,21 +7,27 @@ and an agent process (a batch of one). Everything an agent knows at tick k arriv
 Command (34): u(k) = u_nom(k) − d̂(k), with u_nom = u_ff + u_learned + probe, where
 - u_learned is the actor output û = W_aᵀ z(k) (``applied = "actor"``), or the critic-derived
   u* of (33) evaluated at e(k) as the stand-in for the unknown e(k+1) (``applied = "critic"``);
-- u_ff is the weighted mean of the in-neighbours' (and the leader's) last nominal commands when
-  ``feedforward`` is on (PAPER.md §4.2), else 0;
+- u_ff is, by ``feedforward``: "neighbours", the weighted mean of the in-neighbours' (and the
+  leader's) last nominal commands (PAPER.md §4.2); "leader", the leader's command u0 (known to
+  every follower from the scenario); "off", 0;
 - probe is a decaying sum of sines (PAPER.md §4.3), a deterministic function of the agent id.
 Numerical guard (``guard``): a weight whose norm exceeds ``guard_weight_max``, a learned command
 above ``guard_command_max`` or anything non-finite resets that agent's learner to its initial
 weights at the step it appears (a non-finite observer state re-initialises the observer); the
 event is flagged in the output and counted in the state. The applied command is saturated to
-``u_max`` (the vehicle's limits). The stage cost C_i (30) used for learning charges the inputs relative to u_ff (with
-feed-forward off this is exactly (30)); the cost reported by the metrics is (30) as printed.
+``u_max`` (the vehicle's limits). The stage cost C_i (30) used for learning charges the inputs
+relative to u_ff (with feed-forward off this is exactly (30)); the metrics report (30) as printed
+and this one, with the same function (``consensus.stage_cost``).
+Holding: an agent with no usable neighbour (every weight 0) or told to hold (``Inputs.hold``)
+flies u_nom = 0, u = −d̂ (still rejecting the disturbance), saturated and rounded like any
+command; the observer is told exactly that command, and the learner does not learn from a
+transition that involves a held tick.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -31,6 +37,7 @@ from swarm_ctl.core.learning import LearnerParams, LearnerState
 from swarm_ctl.core.observer import ObserverParams, ObserverState
 
 APPLIED = ("actor", "critic")
+FEEDFORWARDS = ("neighbours", "leader", "off")
 _PROBE_W = np.array([0.7, 1.9, 3.7, 6.1])  # rad/s, incommensurate
 
 
@@ -43,7 +50,8 @@ class ControllerParams:
     learner: LearnerParams = field(default_factory=LearnerParams)
     compensate: bool = True
     applied: str = "actor"
-    feedforward: bool = True
+    feedforward: str = "neighbours"
+    leader_command: tuple[float, float] = (0.0, 0.0)  # u0 (v m/s, w rad/s), "leader" feed-forward
     learn: bool = True
     probe_amplitude: tuple[float, float] = (0.0, 0.0)
     probe_decay_s: float = 5.0
@@ -69,10 +77,12 @@ class ControllerState:
     z_prev: np.ndarray  # (N, 3) features at k−1
     f_prev: np.ndarray  # (N, 6) critic features φ_c(z(k−1))
     theta_prev: np.ndarray  # (N,) θ(k−1)
-    cost_prev: np.ndarray  # (N,) C_i(k−1) except the neighbours' term
+    e_prev: np.ndarray  # (N, 3) e(k−1), for the stage cost C_i(k−1)
+    du_prev: np.ndarray  # (N, 2) u_nom(k−1) − u_ff(k−1)
     uff_prev: np.ndarray  # (N, 2) feed-forward used at k−1
-    has_prev: bool
+    has_prev: bool | np.ndarray  # scalar or (N,): a transition k−1 → k exists to learn from
     guard_count: np.ndarray  # (N,) int: times the numerical guard reset this agent
+    held_prev: np.ndarray | None = None  # (N,) bool: the agent held at k−1
 
 
 @dataclass(frozen=True)
@@ -84,6 +94,8 @@ class Inputs:
     nbr_u (N, K, 2): in-neighbours' last nominal commands u_j(k−1) (leader: u_0(k−1)).
     nbr_weight (N, K): a_ij / a_i0 (0 for padding or for a neighbour treated as missing).
     nbr_follower (N, K) bool: which entries are followers (j ∈ N_i, charged in the cost).
+    hold (N,) bool or None: hold this tick whatever the neighbours (an agent with every weight
+    0 holds anyway).
     """
 
     pose: np.ndarray
@@ -91,6 +103,7 @@ class Inputs:
     nbr_u: np.ndarray
     nbr_weight: np.ndarray
     nbr_follower: np.ndarray
+    hold: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -107,6 +120,8 @@ class Output:
     wc_norm: np.ndarray
     wa_norm: np.ndarray
     guard: np.ndarray  # (N,) bool: the numerical guard fired this tick
+    u_ff: np.ndarray | None = None  # (N, 2) feed-forward in u_nominal
+    held: np.ndarray | None = None  # (N,) bool: the agent held this tick
 
 
 def init_state(
@@ -130,10 +145,54 @@ def init_state(
         z_prev=np.zeros((n, 3)),
         f_prev=np.zeros((n, 6)),
         theta_prev=np.array(pose0[:, 2], dtype=float),
-        cost_prev=np.zeros(n),
+        e_prev=np.zeros((n, 3)),
+        du_prev=np.zeros((n, 2)),
         uff_prev=np.zeros((n, 2)),
         has_prev=False,
         guard_count=np.zeros(n, dtype=np.int64),
+        held_prev=np.zeros(n, dtype=bool),
+    )
+
+
+def restart(
+    st: ControllerState,
+    mask: np.ndarray | None = None,
+    *,
+    weights: tuple[np.ndarray, np.ndarray] | None = None,
+    pose: np.ndarray | None = None,
+    keep_learner: bool = False,
+) -> ControllerState:
+    """Reset or restore agents ``mask`` (N,) bool (default all): the one helper shared by the
+    numerical guard (learner and observer resets) and the agent runtime (checkpoint restore,
+    autopilot reboot).
+
+    The learner is set to ``weights`` (w_c (N, 6), w_a (N, 3, 2), e.g. a checkpoint) or to
+    the initial weights if None, with its optimiser memory emptied, unless ``keep_learner``.
+    pose (N, 3): also restart the observer there (X̂ = X, d̂ = 0) and forget the last
+    transition (a new clock: nothing to learn across it).
+    """
+    n = st.agent_id.shape[0]
+    mask = np.ones(n, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+    new = st
+    if not keep_learner:
+        w_c, w_a = (st.w_c0, st.w_a0) if weights is None else weights
+        new = replace(new, learner=learning.restore(st.learner, mask, w_c, w_a))
+    if pose is not None:
+        hp = np.broadcast_to(np.asarray(new.has_prev, dtype=bool), (n,))
+        new = replace(new, obs=_restore_observer(new.obs, mask, pose), has_prev=hp & ~mask)
+    return new
+
+
+def _restore_observer(
+    obs: observer.ObserverState, mask: np.ndarray, pose: np.ndarray
+) -> observer.ObserverState:
+    """The observer of agents ``mask`` restarted at ``pose`` (X̂ = X, d̂ = 0, ξ = 0)."""
+    fresh = observer.init_observer(pose)
+    return observer.ObserverState(
+        x_hat=np.where(mask[:, None], fresh.x_hat, obs.x_hat),
+        d_hat=np.where(mask[:, None], 0.0, obs.d_hat),
+        theta_prev=np.where(mask, fresh.theta_prev, obs.theta_prev),
+        xi_prev=np.where(mask[:, None], 0.0, obs.xi_prev),
     )
 
 
@@ -180,6 +239,7 @@ def step(st: ControllerState, inp: Inputs, p: ControllerParams) -> tuple[Control
     lp = p.learner
     pose = inp.pose
     theta = pose[:, 2]
+    n = pose.shape[0]
 
     e = consensus_error(pose, inp.nbr_pose, inp.nbr_weight)
     z = learning.features(e, theta, lp.features)
@@ -187,20 +247,33 @@ def step(st: ControllerState, inp: Inputs, p: ControllerParams) -> tuple[Control
 
     # d_i + a_i0 from the weights in use: a neighbour treated as missing does not count
     gain = inp.nbr_weight.sum(axis=1)
-    if p.feedforward:
+    held = gain <= 0.0
+    if inp.hold is not None:
+        held = held | inp.hold
+    any_held = bool(held.any())
+    if p.feedforward == "neighbours":
         uff = np.einsum("nk,nkj->nj", inp.nbr_weight, inp.nbr_u)
         uff /= np.where(gain > 0, gain, 1.0)[:, None]
+    elif p.feedforward == "leader":
+        uff = np.broadcast_to(np.asarray(p.leader_command, dtype=float), (n, 2)).copy()
     else:
-        uff = np.zeros((pose.shape[0], 2))
+        uff = np.zeros((n, 2))
 
     learner = st.learner
-    if p.learn and st.has_prev:
-        # + Σ_{j∈N_i} (u_j(k−1) − u_ff(k−1))ᵀ R_ij (…): neighbours' inputs relative to i's reference
-        du_j = inp.nbr_u - st.uff_prev[:, None, :]
-        cost_prev = st.cost_prev + np.einsum(
-            "nki,ij,nkj,nk->n", du_j, lp.r_ij, du_j, inp.nbr_follower
+    held_prev = st.held_prev if st.held_prev is not None else np.zeros(n, dtype=bool)
+    can_learn = np.asarray(st.has_prev, dtype=bool) & ~held_prev & ~held
+    if p.learn and can_learn.any():
+        # C_i(k−1) of (30), inputs relative to i's feed-forward u_ff(k−1)
+        cost_prev = stage_cost(
+            st.e_prev,
+            st.du_prev,
+            inp.nbr_u - st.uff_prev[:, None, :],
+            inp.nbr_follower,
+            lp.s_ii,
+            lp.r_ii,
+            lp.r_ij,
         )
-        learner, _ = learning.update(
+        new_learner, _ = learning.update(
             learner,
             st.z_prev,
             z,
@@ -213,11 +286,12 @@ def step(st: ControllerState, inp: Inputs, p: ControllerParams) -> tuple[Control
             st.f_prev,
             f,
         )
+        learner = new_learner if can_learn.all() else _select(can_learn, new_learner, learner)
 
     u_learned = _learned_command(learner, z, theta, gain, p)
     wc_norm = np.sqrt((learner.w_c * learner.w_c).sum(axis=1))
     wa_norm = np.sqrt((learner.w_a * learner.w_a).sum(axis=(1, 2)))
-    guard = np.zeros(pose.shape[0], dtype=bool)
+    guard = np.zeros(n, dtype=bool)
     guard_count = st.guard_count
     if p.guard:
         # a non-finite or exploding weight or command: reset that agent's learner to its
@@ -226,13 +300,7 @@ def step(st: ControllerState, inp: Inputs, p: ControllerParams) -> tuple[Control
         ok &= (np.abs(u_learned) <= p.guard_command_max).all(axis=1)  # False for NaN too
         if not ok.all():
             guard = ~ok
-            bad = guard[:, None]
-            learner = LearnerState(
-                w_c=np.where(bad, st.w_c0, learner.w_c),
-                w_a=np.where(bad[:, :, None], st.w_a0, learner.w_a),
-                m_c=np.where(bad, 0.0, learner.m_c),
-                m_a=np.where(bad[:, :, None], 0.0, learner.m_a),
-            )
+            learner = learning.restore(learner, guard, st.w_c0, st.w_a0)
             u_learned = _learned_command(learner, z, theta, gain, p)
             wc_norm = np.sqrt((learner.w_c * learner.w_c).sum(axis=1))
             wa_norm = np.sqrt((learner.w_a * learner.w_a).sum(axis=(1, 2)))
@@ -240,18 +308,15 @@ def step(st: ControllerState, inp: Inputs, p: ControllerParams) -> tuple[Control
         du = u_learned + probe_signal(st.k * dt, st.probe_cs, p.probe_amplitude, p.probe_decay_s)
     else:
         du = u_learned
+    if any_held:
+        du = np.where(held[:, None], 0.0, du)
+        uff = np.where(held[:, None], 0.0, uff)
     u_nom = uff + du
 
     obs, xi = observer.correct(st.obs, pose, p.observer, dt)
     if p.guard and not (np.isfinite(obs.d_hat).all() and np.isfinite(obs.x_hat).all()):
         bad = ~np.isfinite(obs.d_hat).all(axis=1) | ~np.isfinite(obs.x_hat).all(axis=1)
-        fresh = observer.init_observer(pose)
-        obs = observer.ObserverState(
-            x_hat=np.where(bad[:, None], fresh.x_hat, obs.x_hat),
-            d_hat=np.where(bad[:, None], 0.0, obs.d_hat),
-            theta_prev=np.where(bad, fresh.theta_prev, obs.theta_prev),
-            xi_prev=np.where(bad[:, None], 0.0, obs.xi_prev),
-        )
+        obs = _restore_observer(obs, bad, pose)
         xi = np.where(bad[:, None], 0.0, xi)
         guard = guard | bad
         u_nom = np.where(np.isfinite(u_nom), u_nom, 0.0)
@@ -265,7 +330,6 @@ def step(st: ControllerState, inp: Inputs, p: ControllerParams) -> tuple[Control
         u_app = u_app.astype(np.float32).astype(np.float64)
     obs = observer.predict(obs, pose, u_app, xi, p.observer, dt)
 
-    own_cost = ((e @ lp.s_ii) * e).sum(axis=1) + ((du @ lp.r_ii) * du).sum(axis=1)
     new = ControllerState(
         k=st.k + 1,
         agent_id=st.agent_id,
@@ -278,10 +342,12 @@ def step(st: ControllerState, inp: Inputs, p: ControllerParams) -> tuple[Control
         z_prev=z,
         f_prev=f,
         theta_prev=theta.copy(),
-        cost_prev=own_cost,
+        e_prev=e,
+        du_prev=du,
         uff_prev=uff,
         has_prev=True,
         guard_count=guard_count,
+        held_prev=held,
     )
     out = Output(
         u_applied=u_app,
@@ -293,12 +359,32 @@ def step(st: ControllerState, inp: Inputs, p: ControllerParams) -> tuple[Control
         wc_norm=wc_norm,
         wa_norm=wa_norm,
         guard=guard,
+        u_ff=uff,
+        held=held,
     )
     return new, out
 
 
+def _select(mask: np.ndarray, a: LearnerState, b: LearnerState) -> LearnerState:
+    """Per agent: a where mask, else b."""
+
+    def pick(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return np.where(mask.reshape(-1, *([1] * (x.ndim - 1))), x, y)
+
+    return LearnerState(
+        w_c=pick(a.w_c, b.w_c),
+        w_a=pick(a.w_a, b.w_a),
+        m_c=pick(a.m_c, b.m_c),
+        m_a=pick(a.m_a, b.m_a),
+        lm=pick(a.lm, b.lm),
+        lb=pick(a.lb, b.lb),
+        ln=pick(a.ln, b.ln),
+    )
+
+
 __all__ = [
     "APPLIED",
+    "FEEDFORWARDS",
     "ControllerParams",
     "ControllerState",
     "Inputs",
@@ -306,6 +392,7 @@ __all__ = [
     "init_state",
     "probe_phases",
     "probe_signal",
+    "restart",
     "stage_cost",
     "step",
 ]

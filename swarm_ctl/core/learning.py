@@ -25,6 +25,7 @@ import numpy as np
 
 OPTIMIZERS = ("sgd", "paper_momentum", "heavy_ball")
 FEATURES = ("global", "body")
+CRITICS = ("gradient", "lstd")
 
 
 @dataclass(frozen=True)
@@ -41,6 +42,11 @@ class LearnerParams:
     s_ii: np.ndarray = None  # (3, 3)
     r_ii: np.ndarray = None  # (2, 2)
     r_ij: np.ndarray = None  # (2, 2)
+    critic: str = "gradient"  # "gradient": (36)–(38) step; "lstd": windowed least squares
+    actor_eps: float = 1.0  # actor gradient normalised by actor_eps + ‖z‖² (m²)
+    lstd_window: int = 200  # steps per LSTD policy-evaluation window
+    lstd_eps: float = 1e-4  # sample weight 1/(lstd_eps + ‖φ_c‖²) (m⁴)
+    lstd_reg: float = 1e-3  # ridge toward the previous critic, per sample of the window
 
     def __post_init__(self) -> None:
         for name, n in (("s_ii", 3), ("r_ii", 2), ("r_ij", 2)):
@@ -57,13 +63,43 @@ class LearnerState:
     w_a: np.ndarray
     m_c: np.ndarray
     m_a: np.ndarray
+    # LSTD accumulators of the current evaluation window (critic = "lstd"):
+    # lm (N, 6, 6) = Σ ω φ(k)(φ(k) − μ φ(k+1))ᵀ, lb (N, 6) = Σ ω φ(k) C(k), ln (N,) samples
+    lm: np.ndarray | None = None
+    lb: np.ndarray | None = None
+    ln: np.ndarray | None = None
 
 
 def init_learner(w_c: np.ndarray, w_a: np.ndarray) -> LearnerState:
     """A learner with the given initial weights and empty optimiser memory."""
     w_c = np.array(w_c, dtype=float)
     w_a = np.array(w_a, dtype=float)
-    return LearnerState(w_c=w_c, w_a=w_a, m_c=np.zeros_like(w_c), m_a=np.zeros_like(w_a))
+    n = w_c.shape[0]
+    return LearnerState(
+        w_c=w_c,
+        w_a=w_a,
+        m_c=np.zeros_like(w_c),
+        m_a=np.zeros_like(w_a),
+        lm=np.zeros((n, 6, 6)),
+        lb=np.zeros((n, 6)),
+        ln=np.zeros(n, dtype=np.int64),
+    )
+
+
+def restore(s: LearnerState, mask: np.ndarray, w_c: np.ndarray, w_a: np.ndarray) -> LearnerState:
+    """The learner with agents ``mask`` (N,) bool set to weights w_c (N, 6), w_a (N, 3, 2) and
+    their optimiser memory and LSTD window emptied (the others unchanged)."""
+    fresh = init_learner(w_c, w_a)
+    m1, m2, m3 = mask[:, None], mask[:, None, None], mask
+    return LearnerState(
+        w_c=np.where(m1, fresh.w_c, s.w_c),
+        w_a=np.where(m2, fresh.w_a, s.w_a),
+        m_c=np.where(m1, 0.0, s.m_c),
+        m_a=np.where(m2, 0.0, s.m_a),
+        lm=np.where(m2, 0.0, s.lm),
+        lb=np.where(m1, 0.0, s.lb),
+        ln=np.where(m3, 0, s.ln),
+    )
 
 
 def features(
@@ -189,7 +225,11 @@ def update(
     g_a = z_prev[:, :, None] * e_a[:, None, :]
     if p.normalized:
         g_c = g_c / (1.0 + (f_prev * f_prev).sum(axis=1))[:, None]
-        g_a = g_a / (1.0 + (z_prev * z_prev).sum(axis=1))[:, None, None]
+        g_a = g_a / (p.actor_eps + (z_prev * z_prev).sum(axis=1))[:, None, None]
+    lm, lb, ln = s.lm, s.lb, s.ln
+    if p.critic == "lstd":
+        # no critic gradient: the critic jumps to the window's least-squares solution below
+        g_c = np.zeros_like(g_c)
     if p.optimizer == "sgd":
         w_c = s.w_c - p.rho_critic * g_c
         w_a = s.w_a - p.rho_actor * g_a
@@ -203,7 +243,144 @@ def update(
         m_a = p.momentum_beta * s.m_a + g_a
         w_c = s.w_c - p.rho_critic * m_c
         w_a = s.w_a - p.rho_actor * m_a
-    return LearnerState(w_c=w_c, w_a=w_a, m_c=m_c, m_a=m_a), UpdateInfo(e_c, e_a, u_star)
+    if p.critic == "lstd":
+        w_c, lm, lb, ln = _lstd_step(s, f_prev, f, cost_prev, p)
+    new = LearnerState(w_c=w_c, w_a=w_a, m_c=m_c, m_a=m_a, lm=lm, lb=lb, ln=ln)
+    return new, UpdateInfo(e_c, e_a, u_star)
+
+
+def _lstd_step(
+    s: LearnerState, f_prev: np.ndarray, f: np.ndarray, cost_prev: np.ndarray, p: LearnerParams
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Accumulate one LSTD sample; at the end of a window solve for the critic.
+
+    Policy evaluation of the actor flown during the window: W_c solves
+    Σ ω φ(k) (φ(k) − μ φ(k+1))ᵀ W_c = Σ ω φ(k) C(k)  (the Bellman equation (31) projected on
+    the features, LSTD), with the sample weight ω = 1/(ε + ‖φ(k)‖²) so that small and large
+    errors count alike, plus a ridge δ (W_c − W_c,old) that keeps a window without excitation
+    from moving the critic. Returns (w_c, lm, lb, ln).
+    """
+    om = 1.0 / (p.lstd_eps + (f_prev * f_prev).sum(axis=1))
+    psi = f_prev - p.mu * f
+    wf = om[:, None] * f_prev
+    lm = s.lm + wf[:, :, None] * psi[:, None, :]
+    lb = s.lb + wf * cost_prev[:, None]
+    ln = s.ln + 1
+    done = ln >= p.lstd_window
+    if not done.any():
+        return s.w_c, lm, lb, ln
+    delta = p.lstd_reg * ln[:, None, None] * np.eye(6)
+    w_new = np.linalg.solve(lm + delta, (lb + (delta @ s.w_c[:, :, None])[:, :, 0])[:, :, None])
+    w_new = w_new[:, :, 0]
+    ok = done & np.isfinite(w_new).all(axis=1)
+    w_c = np.where(ok[:, None], w_new, s.w_c)
+    lm = np.where(done[:, None, None], 0.0, lm)
+    lb = np.where(done[:, None], 0.0, lb)
+    ln = np.where(done, 0, ln)
+    return w_c, lm, lb, ln
+
+
+INITS = ("riccati", "zero", "own_value")
+_E32 = np.array([[1.0, 0.0], [0.0, 0.0], [0.0, 1.0]])
+
+
+def linear_model(gain: float, v0_m_s: float, w0_rad_s: float, dt_s: float):
+    """(A, B) of the error dynamics linearised about the leader's motion (v0, w0), body frame.
+
+    z(k+1) = A z(k) + B δu(k), A = I + T[[0, w0, 0], [−w0, 0, v0], [0, 0, 0]],
+    B = (d_i + a_i0) T [[1, 0], [0, 0], [0, 1]]; δu is the input relative to the feed-forward.
+    """
+    a = np.eye(3) + dt_s * np.array([[0.0, w0_rad_s, 0.0], [-w0_rad_s, 0.0, v0_m_s], [0, 0, 0]])
+    return a, gain * dt_s * _E32
+
+
+def riccati(a: np.ndarray, b: np.ndarray, p: LearnerParams) -> tuple[np.ndarray, np.ndarray]:
+    """Discounted LQR: P* and K* (u = −K* z) for Σ μ^k (zᵀ S z + uᵀ R u).
+
+    ``scipy.linalg.solve_discrete_are`` with the discount folded into the model (√μ A, √μ B);
+    K* = μ (R + μ BᵀP*B)⁻¹ BᵀP*A.
+    """
+    import scipy.linalg  # only the initialisation and reports need it, not the control step
+
+    sq = np.sqrt(p.mu)
+    pm = scipy.linalg.solve_discrete_are(sq * a, sq * b, p.s_ii, p.r_ii)
+    pm = 0.5 * (pm + pm.T)
+    k = p.mu * np.linalg.solve(p.r_ii + p.mu * b.T @ pm @ b, b.T @ pm @ a)
+    return pm, k
+
+
+def policy_value(a: np.ndarray, b: np.ndarray, k: np.ndarray, p: LearnerParams) -> np.ndarray:
+    """P_K: the exact discounted value zᵀ P_K z of the linear policy u = −K z on (A, B).
+
+    P_K = S + KᵀRK + μ (A − BK)ᵀ P_K (A − BK) (``scipy.linalg.solve_discrete_lyapunov``).
+    Raises ValueError if the policy is not admissible (√μ ρ(A − BK) ≥ 1: infinite cost).
+    """
+    import scipy.linalg
+
+    ac = np.sqrt(p.mu) * (a - b @ k)
+    if np.max(np.abs(np.linalg.eigvals(ac))) >= 1.0:
+        raise ValueError("policy not admissible: sqrt(mu) * spectral radius(A - BK) >= 1")
+    pk = scipy.linalg.solve_discrete_lyapunov(ac.T, p.s_ii + k.T @ p.r_ii @ k)
+    return 0.5 * (pk + pk.T)
+
+
+def p_to_wc(pm: np.ndarray) -> np.ndarray:
+    """Critic weights (6,) of the quadratic zᵀ P z in the basis φ_c (35)."""
+    return np.array([pm[0, 0], pm[1, 1], pm[2, 2], 2 * pm[0, 1], 2 * pm[0, 2], 2 * pm[1, 2]])
+
+
+def wc_to_p(w_c: np.ndarray) -> np.ndarray:
+    """The symmetric P (..., 3, 3) with Ĵ = zᵀ P z for critic weights (..., 6)."""
+    return 0.5 * (w_c[..., _MI] * _MS).reshape(*w_c.shape[:-1], 3, 3)
+
+
+def _rotation(theta: float) -> np.ndarray:
+    """z = rot e for body features (x, y rotated by −θ)."""
+    ct, st = np.cos(theta), np.sin(theta)
+    return np.array([[ct, st, 0.0], [-st, ct, 0.0], [0.0, 0.0, 1.0]])
+
+
+def initial_policy(
+    kind: str,
+    gain: np.ndarray,
+    v0_m_s: float,
+    w0_rad_s: float,
+    thetas: np.ndarray,
+    p: LearnerParams,
+    dt_s: float,
+    actor_gain_scale: float = 1.0,
+    critic_scale: float = 1.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Initial critic (N, 6) and actor (N, 3, 2) weights on the linearised model.
+
+    "riccati": critic = critic_scale · P*, actor = actor_gain_scale · K* (u = −K z);
+    "own_value": actor = actor_gain_scale · K*, critic = critic_scale · P_K, the exact value
+    of that actor (Lyapunov); "zero": both 0. For "global" features P and K are rotated by the
+    initial heading θ_i(0) (exact at t = 0 only). Raises ValueError if "own_value" is asked of
+    a non-admissible actor.
+    """
+    n = gain.shape[0]
+    w_c = np.zeros((n, 6))
+    w_a = np.zeros((n, 3, 2))
+    if kind == "zero":
+        return w_c, w_a
+    cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+    for i in range(n):
+        c = float(gain[i])
+        if c not in cache:
+            a, b = linear_model(c, v0_m_s, w0_rad_s, dt_s)
+            pm, k = riccati(a, b, p)
+            k = actor_gain_scale * k
+            pm = policy_value(a, b, k, p) if kind == "own_value" else pm
+            cache[c] = (critic_scale * pm, k)
+        pm, k = cache[c]
+        if p.features == "global":
+            rot = _rotation(thetas[i])
+            pm = rot.T @ pm @ rot
+            k = k @ rot
+        w_c[i] = p_to_wc(pm)
+        w_a[i] = -k.T
+    return w_c, w_a
 
 
 def riccati_init(
@@ -213,46 +390,57 @@ def riccati_init(
     thetas: np.ndarray,
     p: LearnerParams,
     dt_s: float,
-    tol: float = 1e-12,
-    max_iter: int = 200_000,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Critic and actor weights from the discounted LQR of the linearised error dynamics.
+    """Critic and actor at the discounted Riccati optimum (``initial_policy("riccati", …)``)."""
+    return initial_policy("riccati", gain, v0_m_s, w0_rad_s, thetas, p, dt_s)
 
-    Linearised about the leader's motion (v0, w0) in the follower's body frame (PAPER.md §3):
-    z(k+1) = A z + B δu, A = I + T[[0, w0, 0], [−w0, 0, v0], [0, 0, 0]], B = (d_i+a_i0) T
-    [[1, 0], [0, 0], [0, 1]], cost Σ μ^k (zᵀ S z + δuᵀ R δu). P solves the discounted Riccati
-    equation, K = μ (R + μ BᵀPB)⁻¹ BᵀPA. For "global" features P and K are rotated by the
-    initial heading θ_i(0) (a global-frame quadratic cannot follow the rotation; it is exact at
-    t = 0 only). Returns w_c (N, 6) and w_a (N, 3, 2).
+
+@dataclass(frozen=True)
+class PolicyReport:
+    """How far learned weights are from the optimum of the linearised model, per follower.
+
+    actor_dist, critic_dist (N,): ‖W − W*‖_F / ‖W*‖_F; excess_cost (N,): λmax(P*⁻¹ P_K) − 1
+    of the actor (the worst-case relative cost increase over initial errors; inf if the actor
+    is not admissible).
     """
+
+    actor_dist: np.ndarray
+    critic_dist: np.ndarray
+    excess_cost: np.ndarray
+
+
+def policy_report(
+    w_c: np.ndarray,
+    w_a: np.ndarray,
+    gain: np.ndarray,
+    v0_m_s: float,
+    w0_rad_s: float,
+    thetas: np.ndarray,
+    p: LearnerParams,
+    dt_s: float,
+) -> PolicyReport:
+    """Distances of w_c (N, 6), w_a (N, 3, 2) to the Riccati weights and the actor's excess
+    cost; thetas (N,) the headings at which "global" weights are compared (body: ignored)."""
+    import scipy.linalg
+
+    w_cs, w_as = initial_policy("riccati", gain, v0_m_s, w0_rad_s, thetas, p, dt_s)
     n = gain.shape[0]
-    w_c = np.zeros((n, 6))
-    w_a = np.zeros((n, 3, 2))
-    a = np.eye(3) + dt_s * np.array([[0.0, w0_rad_s, 0.0], [-w0_rad_s, 0.0, v0_m_s], [0, 0, 0]])
-    e32 = np.array([[1.0, 0.0], [0.0, 0.0], [0.0, 1.0]])
-    cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+    ad = np.linalg.norm((w_a - w_as).reshape(n, -1), axis=1) / np.linalg.norm(
+        w_as.reshape(n, -1), axis=1
+    )
+    cd = np.linalg.norm(w_c - w_cs, axis=1) / np.linalg.norm(w_cs, axis=1)
+    exc = np.full(n, np.inf)
     for i in range(n):
-        c = float(gain[i])
-        if c not in cache:
-            b = c * dt_s * e32
-            pm = np.array(p.s_ii, dtype=float)
-            for _ in range(max_iter):
-                bpb = p.r_ii + p.mu * b.T @ pm @ b
-                k = p.mu * np.linalg.solve(bpb, b.T @ pm @ a)
-                pn = p.s_ii + p.mu * a.T @ pm @ (a - b @ k)
-                pn = 0.5 * (pn + pn.T)
-                if np.max(np.abs(pn - pm)) <= tol * max(1.0, np.max(np.abs(pn))):
-                    pm = pn
-                    break
-                pm = pn
-            k = p.mu * np.linalg.solve(p.r_ii + p.mu * b.T @ pm @ b, b.T @ pm @ a)
-            cache[c] = (pm, k)
-        pm, k = cache[c]
+        a, b = linear_model(float(gain[i]), v0_m_s, w0_rad_s, dt_s)
+        pstar, _ = riccati(a, b, p)
+        k = -w_a[i].T
         if p.features == "global":
-            ct, st = np.cos(thetas[i]), np.sin(thetas[i])
-            rot = np.array([[ct, st, 0.0], [-st, ct, 0.0], [0.0, 0.0, 1.0]])  # z = rot e
-            pm = rot.T @ pm @ rot
-            k = k @ rot
-        w_c[i] = [pm[0, 0], pm[1, 1], pm[2, 2], 2 * pm[0, 1], 2 * pm[0, 2], 2 * pm[1, 2]]
-        w_a[i] = -k.T
-    return w_c, w_a
+            k = k @ _rotation(thetas[i]).T
+        if not np.all(np.isfinite(k)):
+            continue
+        try:
+            pk = policy_value(a, b, k, p)
+        except ValueError:
+            continue
+        exc[i] = float(np.max(scipy.linalg.eigvals(pk, pstar).real)) - 1.0
+    return PolicyReport(ad, cd, exc)

@@ -20,7 +20,7 @@ def test_shipped_configs_load():
     assert config.load("paper_literal").observer.scheme == "explicit"
     lit = config.load("paper_literal").learning
     assert (lit.normalized_gradient, lit.feedforward, lit.features, lit.init) == (
-        False, False, "global", "zero")  # fmt: skip
+        False, "off", "global", "zero")  # fmt: skip
     assert config.load("six_followers").graph.unreachable(removed=[1]) == []
 
 
@@ -32,7 +32,7 @@ def test_preset_supplies_defaults_and_explicit_keys_win():
     sc = config.parse(d)
     assert sc.observer.scheme == "explicit"  # from the preset
     assert sc.learning.features == "body"  # written explicitly
-    assert sc.learning.feedforward is False
+    assert sc.learning.feedforward == "off"
 
 
 @pytest.mark.parametrize(

@@ -20,7 +20,10 @@ def random_inputs(rng, n, k):
 
 
 def take(inp, i):
-    return controller.Inputs(*(getattr(inp, f)[i : i + 1] for f in inp.__dataclass_fields__))
+    def one(x):
+        return None if x is None else x[i : i + 1]
+
+    return controller.Inputs(*(one(getattr(inp, f)) for f in inp.__dataclass_fields__))
 
 
 @pytest.mark.parametrize("preset", ["corrected", "literal"])
@@ -85,8 +88,10 @@ def test_feedforward_is_the_weighted_mean_of_neighbour_commands():
     p = replace(p, probe_amplitude=(0.0, 0.0))
     _, out = controller.step(st, inp, p)
     np.testing.assert_allclose(out.u_nominal, [[(1.0 + 3 * 0.4) / 4, (0.2 - 3 * 0.4) / 4]])
-    _, out = controller.step(st, inp, replace(p, feedforward=False))
+    _, out = controller.step(st, inp, replace(p, feedforward="off"))
     np.testing.assert_array_equal(out.u_nominal, 0.0)
+    _, out = controller.step(st, inp, replace(p, feedforward="leader", leader_command=(0.5, 0.05)))
+    np.testing.assert_array_equal(out.u_nominal, [[0.5, 0.05]])
 
 
 def short(sc_name="paper", steps=6000, **over):
