@@ -53,6 +53,21 @@ def simulate_main(
             f"  UAV1 observer: MSE {o['mse']:.4f}, steady RMS {o['steady']:.4f}, "
             f"converged {o['conv_s']:.2f} s"
         )
+        print(
+            f"  cost (30): paper's discounted {c['J_disc']:.1f}, undiscounted {c['J_undisc']:.1f}"
+            f"; relative to the feed-forward {c['J_ff_disc']:.1f} / {c['J_ff_undisc']:.1f}"
+        )
+        lm = m["learning_metrics"]
+        lc = m["learning"]
+        print(
+            f"  learning {'on' if lc['enabled'] else 'off (frozen)'}, init {lc['init']} "
+            f"(actor x{lc['actor_gain_scale']:g}, critic x{lc['critic_scale']:g}); final distance"
+            " to Riccati actor/critic, excess cost: "
+            + ", ".join(
+                f"UAV{i} {v['actor_dist']:.2f}/{v['critic_dist']:.2f}, {v['excess_cost']:.3f}"
+                for i, v in lm.items()
+            )
+        )
     dt = time.perf_counter() - t0
     print(f"  wrote {out}/ (trajectory.csv, metrics.json, figures) in {dt:.1f} s")
     return m

@@ -15,7 +15,14 @@ Table 2 (consensus, X_i − X_0 with the angle wrapped):
   to the initial error (components that start at zero are skipped), averaged, in %;
 - cost (30) summed over followers along the closed-loop run, discounted (μ^k) and undiscounted,
   with u_i the nominal command u* (the disturbance-free system's input) and u_j the
-  in-neighbours'; peak |v| and |w| of the commands sent to the vehicles.
+  in-neighbours' ("J_disc" is the paper's discounted (30)); the same cost with every input
+  taken relative to the follower's feed-forward u_ff (what the learner minimises; with
+  feed-forward off the two agree): "J_ff_disc", "J_ff_undisc"; peak |v| and |w| of the
+  commands sent to the vehicles.
+Learning (per follower, ``learning_metrics``): relative distance ‖W − W*‖_F/‖W*‖_F of the final
+actor and critic weights to the discounted Riccati weights of the linearised model, the final
+actor's excess cost λmax(P*⁻¹ P_K) − 1 on that model (inf if it is not admissible), and the
+per-follower costs above.
 A run whose state became non-finite has no metrics: every value is NaN and ``diverged`` is set.
 """
 
@@ -25,6 +32,7 @@ import math
 
 import numpy as np
 
+from swarm_ctl.core.consensus import stage_cost
 from swarm_ctl.core.model import wrap_angle
 
 CONV_FRACTION = 0.05
@@ -57,6 +65,37 @@ def observer_metrics(t_s: np.ndarray, d: np.ndarray, d_hat: np.ndarray) -> dict[
     }
 
 
+def follower_costs(
+    e: np.ndarray,
+    u_nom: np.ndarray,
+    u_lead: np.ndarray,
+    nbr_index: np.ndarray,
+    nbr_follower: np.ndarray,
+    s_ii: np.ndarray,
+    r_ii: np.ndarray,
+    r_ij: np.ndarray,
+    mu: float,
+    u_ff: np.ndarray | None = None,
+) -> dict[str, np.ndarray]:
+    """Cost (30) per follower over the run (``consensus.stage_cost``, the learner's function).
+
+    e (S, n, 3); u_nom (S, n, 2); u_lead (S, 2) the leader's command; u_ff (S, n, 2) or None.
+    Returns J_disc, J_undisc (inputs as printed) and, with u_ff, J_ff_disc, J_ff_undisc (every
+    input relative to the follower's feed-forward), each (n,).
+    """
+    u_all = np.concatenate([u_lead[:, None, :], u_nom], axis=1)  # leader at index 0
+    nbr_u = u_all[:, nbr_index, :]  # (S, n, K, 2)
+    disc = mu ** np.arange(e.shape[0])
+    c = stage_cost(e, u_nom, nbr_u, nbr_follower, s_ii, r_ii, r_ij)  # (S, n)
+    out = {"J_disc": disc @ c, "J_undisc": c.sum(axis=0)}
+    if u_ff is not None:
+        cf = stage_cost(
+            e, u_nom - u_ff, nbr_u - u_ff[:, :, None, :], nbr_follower, s_ii, r_ii, r_ij
+        )
+        out["J_ff_disc"], out["J_ff_undisc"] = disc @ cf, cf.sum(axis=0)
+    return out
+
+
 def consensus_metrics(
     t_s: np.ndarray,
     pose: np.ndarray,
@@ -70,12 +109,13 @@ def consensus_metrics(
     r_ij: np.ndarray,
     mu: float,
     dt_s: float,
+    u_ff: np.ndarray | None = None,
 ) -> dict[str, float]:
     """Table 2 metrics for one run.
 
     pose (S, n+1, 3) with the leader at 0; u (S, n+1, 2) applied commands; e (S, n, 3)
     consensus errors (7); u_nom (S, n, 2) nominal commands; nbr_index / nbr_follower from
-    ``Graph.neighbour_table`` (agent ids, follower mask).
+    ``Graph.neighbour_table`` (agent ids, follower mask); u_ff (S, n, 2) the feed-forward.
     """
     keys = (
         "conv_s",
@@ -85,6 +125,8 @@ def consensus_metrics(
         "overshoot_pct",
         "J_disc",
         "J_undisc",
+        "J_ff_disc",
+        "J_ff_undisc",
         "peak_v",
         "peak_w",
     )
@@ -107,24 +149,18 @@ def consensus_metrics(
             if abs(e0[i, c]) > 1e-9:
                 past = -np.sign(e0[i, c]) * rel[:, i, c]
                 over.append(max(0.0, float(past.max())) / abs(e0[i, c]))
-    # cost (30) per follower and step, with u_i = u_nom and u_j the neighbours' u_nom
-    u_all_nom = np.concatenate([u[:, :1, :], u_nom], axis=1)  # leader's command at index 0
-    nbr_u = u_all_nom[:, nbr_index, :]  # (S, n, K, 2)
-    c = (
-        np.einsum("sni,ij,snj->sn", e, s_ii, e)
-        + np.einsum("sni,ij,snj->sn", u_nom, r_ii, u_nom)
-        + np.sum(np.einsum("snki,ij,snkj->snk", nbr_u, r_ij, nbr_u) * nbr_follower, axis=2)
-    ).sum(axis=1)
-    disc = mu ** np.arange(c.shape[0])
-    return {
+    costs = follower_costs(
+        e, u_nom, u[:, 0, :], nbr_index, nbr_follower, s_ii, r_ii, r_ij, mu, u_ff
+    )
+    out = {
         "conv_s": t_conv,
         "conv_steps": t_conv / dt_s,
         "ss_pos_m": float(pos[last].mean()),
         "ss_ori_rad": float(ori[last].mean()),
         "overshoot_pct": 100.0 * float(np.mean(over)) if over else 0.0,
-        "J_disc": float(np.sum(disc * c)),
-        "J_undisc": float(np.sum(c)),
+        **{k: float(v.sum()) for k, v in costs.items()},
         "peak_v": float(np.abs(u[:, 1:, 0]).max()),
         "peak_w": float(np.abs(u[:, 1:, 1]).max()),
         "diverged": 0.0,
     }
+    return out

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from swarm_ctl import metrics
+from swarm_ctl.core import learning
 from swarm_ctl.core.model import wrap_angle
 
 TRAJECTORY_COLUMNS = (
@@ -59,8 +60,53 @@ def read_trajectory_csv(path: Path) -> np.ndarray:
     return np.genfromtxt(path, delimiter=",", skip_header=1)
 
 
+def learning_metrics(res, trial: int = 0) -> dict[str, dict[str, float]]:
+    """Per follower: final actor/critic distance to the Riccati weights, the final actor's
+    excess cost λmax(P*⁻¹P_K) − 1 on the linearised model, and the run's cost (30) discounted
+    and undiscounted, as printed and relative to the feed-forward (metrics module docstring).
+    Empty for a result without recorded weights (a launched run)."""
+    sc = res.scenario
+    if getattr(res, "wc_dist", None) is None:
+        return {}
+    idx, _, isf = sc.graph.neighbour_table()
+    lp = sc.learner_params()
+    v0, w0 = sc.leader_command
+    finite = bool(np.isfinite(res.pose[:, trial]).all())
+    costs = (
+        metrics.follower_costs(
+            res.e[:, trial],
+            res.u_nom[:, trial],
+            res.u[:, trial, 0],
+            idx,
+            isf,
+            lp.s_ii,
+            lp.r_ii,
+            lp.r_ij,
+            lp.mu,
+            res.u_ff[:, trial],
+        )
+        if finite
+        else {}
+    )
+    with np.errstate(all="ignore"):
+        pr = learning.policy_report(
+            res.final_w_c[trial], res.final_w_a[trial], sc.graph.gain, v0, w0,
+            res.pose[-1, trial, 1:, 2], lp, sc.dt_s,
+        )  # fmt: skip
+    out = {}
+    for i in range(sc.n):
+        out[str(i + 1)] = {
+            "actor_dist": float(pr.actor_dist[i]),
+            "critic_dist": float(pr.critic_dist[i]),
+            "excess_cost": float(pr.excess_cost[i]),
+            **{k: float(v[i]) for k, v in costs.items()},
+        }
+    return out
+
+
 def run_metrics(res, trial: int = 0) -> dict:
-    """Table-1 metrics for every follower and Table-2 metrics of one trial of a SimResult."""
+    """Table-1 metrics for every follower, Table-2 metrics and the learning metrics of one
+    trial of a SimResult."""
     sc = res.scenario
     idx, _, isf = sc.graph.neighbour_table()
     lp = sc.learner_params()
@@ -70,21 +116,33 @@ def run_metrics(res, trial: int = 0) -> dict:
         )
         for i in range(sc.n)
     }
+    u_ff = getattr(res, "u_ff", None)
     cons = metrics.consensus_metrics(
         res.t_s, res.pose[:, trial], res.u[:, trial], res.e[:, trial], res.u_nom[:, trial],
         idx, isf, lp.s_ii, lp.r_ii, lp.r_ij, lp.mu, sc.dt_s,
+        None if u_ff is None else u_ff[:, trial],
     )  # fmt: skip
     div = int(res.diverged_step[trial])
+    lc = sc.learning
     return {
         "scenario": sc.name,
         "preset": sc.preset,
         "observer": {"kind": sc.observer.kind, "scheme": sc.observer.scheme},
         "optimizer": sc.learning.optimizer,
+        "learning": {
+            "enabled": lc.learn,
+            "init": lc.init,
+            "actor_gain_scale": lc.actor_gain_scale,
+            "critic_scale": lc.critic_scale,
+            "critic": lc.critic,
+            "feedforward": lc.feedforward,
+        },
         "steps": int(res.t_s.size),
         "dt_s": sc.dt_s,
         "diverged_at_s": None if div < 0 else div * sc.dt_s,
         "observer_metrics": obs,
         "consensus_metrics": cons,
+        "learning_metrics": learning_metrics(res, trial),
         "guard_resets": None if res.guard_count is None else res.guard_count[trial].tolist(),
         "loop_s": res.loop_s,
     }
@@ -197,6 +255,29 @@ def fig_weights(t, wc, wa, path: Path, title: str) -> None:
     _save(plt, fig, path, suptitle=title)
 
 
+def fig_weight_distance(
+    t, curves: dict[str, tuple[np.ndarray, np.ndarray]], path: Path, title: str
+) -> None:
+    """Relative distance of the actor and critic weights to the Riccati weights over time.
+
+    curves: label -> (actor distance (S,), critic distance (S,)), e.g. the mean over followers.
+    """
+    plt = _plt()
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True)
+    for label, (ad, cd) in curves.items():
+        axes[0].plot(t, ad, lw=1.2, label=label)
+        axes[1].plot(t, cd, lw=1.2, label=label)
+    axes[0].set_ylabel("‖W_a − W_a*‖ / ‖W_a*‖")
+    axes[1].set_ylabel("‖W_c − W_c*‖ / ‖W_c*‖")
+    axes[1].set_xlabel("t (s)")
+    for ax in axes:
+        ax.axhline(0.1, color="k", lw=0.6, ls=":")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3, which="both")
+    axes[0].legend(fontsize=7, ncol=2)
+    _save(plt, fig, path, suptitle=title)
+
+
 def fig_cost(t, j_hat, path: Path, title: str) -> None:
     """Figure 6: the critic's estimate Ĵ_i(e_i(k)) per follower. j_hat (S, n)."""
     plt = _plt()
@@ -265,6 +346,11 @@ def run_figures(res, out: Path, trial: int = 0, prefix: str = "") -> list[Path]:
     name = res.scenario.name
     paths = [out / f"{prefix}{stem}.png" for stem in
              ("disturbance", "weights", "cost", "state_errors", "trajectory")]  # fmt: skip
+    if getattr(res, "wa_dist", None) is not None:
+        paths.append(out / f"{prefix}weight_distance.png")
+        curves = {f"UAV{i + 1}": (res.wa_dist[:, trial, i], res.wc_dist[:, trial, i])
+                  for i in range(res.wa_dist.shape[2])}  # fmt: skip
+        fig_weight_distance(t, curves, paths[-1], f"{name}: weights vs Riccati optimum")
     fig_disturbance(t, res.d[:, trial, 1:], res.d_hat[:, trial], paths[0], f"{name}: d vs d̂")
     fig_weights(t, res.wc_norm[:, trial], res.wa_norm[:, trial], paths[1], f"{name}: weights")
     fig_cost(t, res.j_hat[:, trial], paths[2], f"{name}: critic cost estimate")

@@ -18,7 +18,7 @@ import numpy as np
 from sitl_sim import vehicle
 from sitl_sim.wind import Wind, WindSpec
 from swarm_ctl.config import Scenario, controller_params, initial_weights
-from swarm_ctl.core import controller
+from swarm_ctl.core import controller, learning
 from swarm_ctl.frames import wire_command, wire_pose
 
 __all__ = ["Progress", "SimResult", "controller_params", "initial_weights", "simulate"]
@@ -32,7 +32,9 @@ class SimResult:
     (before the disturbance); d (S, M, n+1, 2) disturbance (0 for the leader); x_hat, d_hat,
     e (S, M, n, ·); u_nom (S, M, n, 2); j_hat, wc_norm, wa_norm (S, M, n);
     diverged_step (M,): first step with a non-finite value, −1 if none; loop_s: wall time of the
-    stepping loop alone.
+    stepping loop alone. u_ff (S, M, n, 2): the feed-forward part of u_nom; wc_dist, wa_dist
+    (S, M, n): relative distance ‖W − W*‖/‖W*‖ of the critic and actor weights to the discounted
+    Riccati weights of the linearised model (learning.initial_policy("riccati", …)).
     """
 
     scenario: Scenario
@@ -53,6 +55,9 @@ class SimResult:
     final_w_a: np.ndarray
     guard_count: np.ndarray | None = None  # (M, n) numerical-guard resets per follower
     first_guard_step: np.ndarray | None = None  # (M, n) first step the guard fired, −1 never
+    u_ff: np.ndarray | None = None
+    wc_dist: np.ndarray | None = None
+    wa_dist: np.ndarray | None = None
 
 
 class Progress:
@@ -151,6 +156,12 @@ def simulate(
     meas0 = wire_pose(plant.pose) if wire else plant.pose
     w_c0, w_a0 = initial_weights(sc, ids, meas0[fol, 2])
     st = controller.init_state(ids, meas0[fol], w_c0, w_a0)
+    v0, w0 = sc.leader_command
+    w_cs, w_as = learning.initial_policy(
+        "riccati", sc.graph.gain[ids - 1], v0, w0, meas0[fol, 2], params.learner, dt
+    )
+    w_cs_n = np.linalg.norm(w_cs, axis=1)
+    w_as_n = np.linalg.norm(w_as.reshape(m * n, 6), axis=1)
 
     u0 = np.array(sc.leader_command, dtype=float)
     u0_app = wire_command(u0[None])[0] if wire else u0
@@ -170,6 +181,9 @@ def simulate(
         "j_hat": np.empty((s_rec, m * n)),
         "wc_norm": np.empty((s_rec, m * n)),
         "wa_norm": np.empty((s_rec, m * n)),
+        "u_ff": np.empty((s_rec, m * n, 2)),
+        "wc_dist": np.empty((s_rec, m * n)),
+        "wa_dist": np.empty((s_rec, m * n)),
     }
     first_guard = np.full(m * n, -1)
     bar = Progress(steps, sc.name, enabled=progress)
@@ -203,6 +217,11 @@ def simulate(
             rec["j_hat"][r] = out.j_hat
             rec["wc_norm"][r] = out.wc_norm
             rec["wa_norm"][r] = out.wa_norm
+            rec["u_ff"][r] = out.u_ff
+            dc = st.learner.w_c - w_cs
+            rec["wc_dist"][r] = np.sqrt((dc * dc).sum(axis=1)) / w_cs_n
+            da = st.learner.w_a - w_as
+            rec["wa_dist"][r] = np.sqrt((da * da).sum(axis=(1, 2))) / w_as_n
             plant = vehicle.step(plant, u_all, d_all, dt, limits)
             u_nom_all[fol] = out.u_nominal
             u_nom_all[lead] = u0
@@ -237,4 +256,7 @@ def simulate(
         final_w_a=st.learner.w_a.reshape(m, n, 3, 2),
         guard_count=st.guard_count.reshape(m, n),
         first_guard_step=first_guard.reshape(m, n),
+        u_ff=shape(rec["u_ff"], n),
+        wc_dist=shape(rec["wc_dist"], n),
+        wa_dist=shape(rec["wa_dist"], n),
     )
