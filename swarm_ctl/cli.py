@@ -209,6 +209,15 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", type=Path, default=Path("runs/reproduce"), help="output directory")
     r.add_argument("--trials", type=int, help="number of seeded trials (default from config)")
     r.add_argument("--duration", type=float, help="override the run length (s)")
+    r.add_argument("--scheduler", help="Dask scheduler address, or 'serial' (default: a local "
+                   "cluster)")  # fmt: skip
+    r.add_argument("--workers", type=int, help="local Dask workers (default: the CPU count)")
+    sw = sub.add_parser("sweep", help="a grid of reference simulations on Dask, one CSV")
+    sw.add_argument("spec", help="sweep spec TOML (see swarm_ctl/sweep.py)")
+    sw.add_argument("--out", type=Path, default=Path("runs/sweep"), help="output directory")
+    sw.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786), or 'serial' "
+                    "(default: a local cluster)")  # fmt: skip
+    sw.add_argument("--workers", type=int, help="local Dask workers (default: the CPU count)")
     a = sub.add_parser("agent", help="one agent process (follower or, with --id 0, leader)")
     a.add_argument("config", help="scenario TOML")
     a.add_argument("--id", type=int, required=True, help="agent id: 0 = leader, 1..n followers")
@@ -246,7 +255,16 @@ def main(argv: list[str] | None = None) -> int:
 
             if args.trials is not None and args.trials < 1:
                 raise ConfigError(f"--trials = {args.trials}: must be >= 1")
-            reproduce(args.config, args.out, args.trials, duration_s=args.duration)
+            if args.workers is not None and args.workers < 1:
+                raise ConfigError(f"--workers = {args.workers}: must be >= 1")
+            reproduce(args.config, args.out, args.trials, duration_s=args.duration,
+                      scheduler=args.scheduler, workers=args.workers)  # fmt: skip
+        elif args.cmd == "sweep":
+            from swarm_ctl.sweep import sweep
+
+            if args.workers is not None and args.workers < 1:
+                raise ConfigError(f"--workers = {args.workers}: must be >= 1")
+            sweep(args.spec, args.out, args.scheduler, args.workers)
         elif args.cmd == "agent":
             return agent_main(
                 args.config, args.id, args.vehicle, args.run_dir, args.realtime, args.rejoin

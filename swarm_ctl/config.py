@@ -2,8 +2,9 @@
 
 Every table is checked against a schema: an unknown key, a missing key, a wrong type or an
 out-of-range value raises ``ConfigError`` naming the file, the key, the value and what is
-allowed. ``[controller] preset`` ("corrected" or "literal") supplies the defaults of every
-option that PAPER.md §2/§4 discusses; any option written explicitly overrides the preset.
+allowed. ``[controller] preset`` ("policy_iteration", "corrected" or "literal") supplies the defaults of
+every option that PAPER.md §2/§4 discusses; any option written explicitly overrides the preset
+(docs/learning.md says what each preset learns).
 """
 
 from __future__ import annotations
@@ -17,9 +18,10 @@ from typing import Any
 
 import numpy as np
 
-from swarm_ctl.core.controller import FEEDFORWARDS, ControllerParams
+from swarm_ctl.core.controller import APPLIED, FEEDFORWARDS, ControllerParams
 from swarm_ctl.core.graph import Graph, GraphError
 from swarm_ctl.core.learning import (
+    ACTORS,
     CRITICS,
     FEATURES,
     INITS,
@@ -30,7 +32,7 @@ from swarm_ctl.core.learning import (
 from swarm_ctl.core.observer import INNER_GAINS, KINDS, SCHEMES, ObserverParams
 
 SCHEMA_VERSION = 1
-PRESETS = ("corrected", "literal")
+PRESETS = ("policy_iteration", "corrected", "literal")
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 DEFAULT_CONFIG = CONFIG_DIR / "paper.toml"
 WIND_KINDS = ("none", "paper", "paper_alt", "constant", "gust", "turbulence")
@@ -48,6 +50,23 @@ PRESET_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
             "probe_amplitude": [0.05, 0.05],
             "probe_decay_s": 5.0,
             "init": "riccati",
+        },
+    },
+    # the corrected algorithm with a critic that evaluates (scale-invariant TD step) and an
+    # actor that is the critic's greedy policy, from an admissible non-optimal start
+    "policy_iteration": {
+        "controller": {"guard": True},
+        "observer": {"scheme": "semi_implicit"},
+        "learning": {
+            "normalized_gradient": True,
+            "feedforward": "neighbours",
+            "features": "body",
+            "probe_amplitude": [0.05, 0.05],
+            "probe_decay_s": 5.0,
+            "init": "own_value",
+            "actor_gain_scale": 0.3,
+            "actor": "greedy",
+            "critic_eps": 1e-4,
         },
     },
     "literal": {
@@ -121,6 +140,8 @@ class LearningConfig:
     actor_gain_scale: float = 1.0
     critic_scale: float = 1.0
     critic: str = "gradient"
+    actor: str = "gradient"
+    critic_eps: float = 1.0
     actor_eps: float = 1.0
     lstd_window_s: float = 1.0
     lstd_eps: float = 1e-4
@@ -208,6 +229,7 @@ class Scenario:
     wire_float32: bool
     trials: TrialsConfig
     swarm: SwarmConfig = field(default_factory=SwarmConfig)
+    kanayama_gains: tuple[float, float, float] = (1.0, 1.0, 2.0)
     source: str = ""
     extra: dict = field(default_factory=dict)
 
@@ -236,6 +258,8 @@ class Scenario:
             r_ii=np.array(lc.input_weight, dtype=float),
             r_ij=np.array(lc.neighbour_input_weight, dtype=float),
             critic=lc.critic,
+            actor=lc.actor,
+            critic_eps=lc.critic_eps,
             actor_eps=lc.actor_eps,
             lstd_window=max(1, round(lc.lstd_window_s / self.dt_s)),
             lstd_eps=lc.lstd_eps,
@@ -363,7 +387,8 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
 
     ctl = top.table("controller", required=False)
     preset = ctl.get("preset", str, "corrected", choices=PRESETS)
-    applied = ctl.get("applied", str, "actor", choices=("actor", "critic"))
+    applied = ctl.get("applied", str, "actor", choices=APPLIED)
+    kanayama_gains = ctl.get("kanayama_gains", float, (1.0, 1.0, 2.0), length=2 + 1, lo=0.0)
     compensate = ctl.get("compensate", bool, True)
     pdef = PRESET_DEFAULTS[preset]
     guard = ctl.get("guard", bool, pdef["controller"]["guard"])
@@ -451,15 +476,25 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
         state_weight=lt.matrix("state_weight", 3, np.eye(3).tolist()),
         input_weight=lt.matrix("input_weight", 2, np.eye(2).tolist()),
         neighbour_input_weight=lt.matrix("neighbour_input_weight", 2, np.eye(2).tolist()),
-        actor_gain_scale=lt.get("actor_gain_scale", float, 1.0, lo=0.0, hi=1e3),
-        critic_scale=lt.get("critic_scale", float, 1.0, lo=0.0, hi=1e3),
+        actor_gain_scale=lt.get("actor_gain_scale", float, ldef.get("actor_gain_scale", 1.0),
+                                lo=0.0, hi=1e3),
+        critic_scale=lt.get("critic_scale", float, ldef.get("critic_scale", 1.0), lo=0.0,
+                            hi=1e3),
         critic=lt.get("critic", str, ldef.get("critic", "gradient"), choices=CRITICS),
+        actor=lt.get("actor", str, ldef.get("actor", "gradient"), choices=ACTORS),
         actor_eps=lt.get("actor_eps", float, ldef.get("actor_eps", 1.0), lo=0.0, lo_open=True),
+        critic_eps=lt.get("critic_eps", float, ldef.get("critic_eps", 1.0), lo=0.0,
+                          lo_open=True),
         lstd_window_s=lt.get("lstd_window_s", float, ldef.get("lstd_window_s", 1.0), lo=0.0,
                              lo_open=True, hi=3600.0),
         lstd_eps=lt.get("lstd_eps", float, ldef.get("lstd_eps", 1e-4), lo=0.0, lo_open=True),
         lstd_reg=lt.get("lstd_reg", float, ldef.get("lstd_reg", 1e-3), lo=0.0),
     )  # fmt: skip
+    if learning.actor == "greedy" and learning.features != "body":
+        raise ConfigError(
+            f'{src}: learning.actor = "greedy": needs features = "body" '
+            f"(got {learning.features!r})"
+        )
     if learning.init == "zero":
         for key in ("actor_gain_scale", "critic_scale"):
             if key in lt.data and lt.data[key] != 1.0:
@@ -555,6 +590,7 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
         wire_float32=wire,
         trials=trials,
         swarm=swarm,
+        kanayama_gains=kanayama_gains,
         source=src,
         extra=extra,
     )
@@ -697,6 +733,7 @@ def controller_params(sc: Scenario, wire_float32: bool | None = None) -> Control
         command_float32=sc.wire_float32 if wire_float32 is None else wire_float32,
         guard=sc.guard,
         u_max=(sc.vehicle.max_speed_m_s, sc.vehicle.max_yaw_rate_rad_s),
+        kanayama_gains=sc.kanayama_gains,
     )
 
 

@@ -5,8 +5,12 @@ the semi-implicit fix ("corrected"), each closing the loop with the corrected co
 estimation-error dynamics do not depend on u, only on the heading trajectory).
 Table 2 (SGACN vs MAACN): the whole algorithm as printed ("literal" preset) and corrected, plus
 the two controls PAPER.md §3 asks for: standard gradient at 2ρ and heavy-ball momentum, and
-the corrected algorithm started from zero weights instead of the Riccati solution (to show
-what the learning itself achieves).
+the corrected algorithm started from zero weights instead of the Riccati solution.
+Learning table: five starts (the optimum, two admissible non-optimal actors with their own
+value, the optimal critic with a zero actor, zero with probing) × learned/frozen × the
+neighbours' or the leader's feed-forward, with a Kanayama-type tracking law as the classical
+baseline; and the optimiser ablation from a non-optimal start (docs/learning.md).
+All configurations run on ``sweep.run_configs`` (a local Dask cluster by default).
 Every configuration runs over the same seeded, randomised initial states (all trials in one
 batch); a cell is mean ± standard deviation over the trials that stayed finite, and says how
 many diverged. Nothing is tuned toward the paper's values.
@@ -21,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm_ctl import config, report, sim
+from swarm_ctl import config, report
 
 PAPER_T1 = {
     "leso": {"mse": 0.041, "max": 0.072, "steady": 0.046, "conv_s": 4.95},
@@ -71,12 +75,126 @@ def cell(values: list[float]) -> Cell:
     return Cell(float(v.mean()), float(v.std()), int(v.size), len(values))
 
 
-def run_batch(
-    sc: config.Scenario, poses0: np.ndarray, progress: bool
-) -> tuple[sim.SimResult, list[dict]]:
-    """Simulate all trials in one batch; per-trial metrics."""
-    res = sim.simulate(sc, poses0, progress=progress)
-    return res, [report.run_metrics(res, m) for m in range(poses0.shape[0])]
+def _stat(rows: list[dict], key: str) -> Cell:
+    return cell([r[key] for r in rows])
+
+
+# Learning table: starts × {learned, frozen} × feed-forward (docs/learning.md)
+STARTS = {
+    "riccati": {"init": "riccati", "actor_gain_scale": 1.0},
+    "own_x0.3": {"init": "own_value", "actor_gain_scale": 0.3},
+    "own_x3": {"init": "own_value", "actor_gain_scale": 3.0},
+    "critic*_actor0": {"init": "riccati", "actor_gain_scale": 0.0},
+    "zero_probe": {"init": "zero", "probe_amplitude": [0.2, 0.2]},
+}
+START_LABELS = {
+    "riccati": "Riccati (optimum)", "own_x0.3": "actor ×0.3, own value",
+    "own_x3": "actor ×3, own value", "critic*_actor0": "critic at optimum, actor 0",
+    "zero_probe": "zero, probing 0.2",
+}  # fmt: skip
+FEEDFORWARD_ROWS = ("neighbours", "leader")
+ABLATION = {
+    "sgd": {"optimizer": "sgd"},
+    "sgd_2rho": {"optimizer": "sgd", "rho_critic": 0.2, "rho_actor": 0.2},
+    "paper_momentum": {"optimizer": "paper_momentum"},
+    "heavy_ball": {"optimizer": "heavy_ball"},
+}
+L_COLS = (
+    ("conv_s", "consensus (s)"), ("ss_pos_m", "steady pos (m)"), ("ss_ori_rad", "steady ori (rad)"),
+    ("J_undisc", "J undisc."), ("J_disc", "J (30) disc."), ("actor_dist_mean", "actor dist"),
+    ("critic_dist_mean", "critic dist"), ("excess_cost_max", "excess cost (max)"),
+)  # fmt: skip
+
+
+def learning_configs(base_preset: str) -> dict[str, dict]:
+    """Overrides of the learning table, the optimiser ablation and the Kanayama baseline."""
+    out: dict[str, dict] = {}
+    for ff in FEEDFORWARD_ROWS:
+        for start, ov in STARTS.items():
+            for mode in ("learned", "frozen"):
+                lo = {**ov, "feedforward": ff, "enabled": mode == "learned"}
+                out[f"L/{ff}/{start}/{mode}"] = {"learning": lo}
+        out[f"L/{ff}/kanayama/baseline"] = {
+            "controller": {"applied": "kanayama"},
+            "learning": {"feedforward": ff, "enabled": False},
+        }
+    # the optimiser ablation, from a non-optimal start, with the gradient actor where the
+    # optimiser acts on both critic and actor ("corrected"), and with the default preset
+    for preset in dict.fromkeys(("corrected", base_preset)):
+        for name, ov in ABLATION.items():
+            out[f"A/{preset}/{name}"] = {
+                "controller": {"preset": preset},
+                "learning": {**STARTS["own_x0.3"], **ov},
+            }
+    return out
+
+
+def within(rows: list[dict], ref: list[dict], frac: float = 0.10) -> tuple[int, int]:
+    """Trials whose consensus time and undiscounted cost are both within ``frac`` of (or
+    better than) the reference configuration's same trial (same initial state)."""
+    ok = 0
+    for r, q in zip(rows, ref, strict=True):
+        good = all(
+            math.isfinite(r[k]) and math.isfinite(q[k]) and r[k] <= (1 + frac) * q[k]
+            for k in ("conv_s", "J_undisc")
+        )
+        ok += good
+    return ok, len(rows)
+
+
+def learning_table(results: dict[str, dict], n_trials: int) -> tuple[str, list[list]]:
+    """The learning table (text) and its CSV rows."""
+    header = ["feed-forward", "start", "mode", *[c[1] for c in L_COLS], "converged",
+              "≤10 % of frozen Riccati"]  # fmt: skip
+    rows, csv_rows = [], []
+    for ff in FEEDFORWARD_ROWS:
+        ref = results[f"L/{ff}/riccati/frozen"]["rows"]
+        keys = [(s, m) for s in STARTS for m in ("learned", "frozen")] + [("kanayama", "baseline")]
+        for start, mode in keys:
+            rs = results[f"L/{ff}/{start}/{mode}"]["rows"]
+            label = START_LABELS.get(start, "Kanayama-type tracking law")
+            row = [ff, label, mode]
+            for k, _ in L_COLS:
+                c = _stat(rs, k)
+                row.append("—" if (k.endswith(("_mean", "_max")) and start == "kanayama")
+                           else c.text())  # fmt: skip
+                csv_rows.append([ff, start, mode, k, c.mean, c.std, c.n_ok, c.n])
+            conv = sum(bool(r["converged"]) for r in rs)
+            w_ok, w_n = within(rs, ref)
+            row += [f"{conv}/{len(rs)}", f"{w_ok}/{w_n}"]
+            csv_rows.append([ff, start, mode, "converged", conv, math.nan, len(rs), len(rs)])
+            csv_rows.append([ff, start, mode, "within10_of_frozen_riccati", w_ok, math.nan,
+                             w_n, w_n])  # fmt: skip
+            rows.append(row)
+    text = report.format_table(
+        f"Learning — starts × learned/frozen × feed-forward ({n_trials} trials, mean ± std; "
+        "distances ‖W − W*‖/‖W*‖ at the end, mean over followers; excess cost "
+        "λmax(P*⁻¹P_K) − 1 of the final actor, worst follower)",
+        header, rows,
+    )  # fmt: skip
+    return text, csv_rows
+
+
+def ablation_table(results: dict[str, dict], n_trials: int) -> tuple[str, list[list]]:
+    """The optimiser ablation from actor ×0.3 with its own value (text, CSV rows)."""
+    header = ["preset", "optimiser", *[c[1] for c in L_COLS], "converged"]
+    rows, csv_rows = [], []
+    for key in (k for k in results if k.startswith("A/")):
+        _, preset, opt = key.split("/")
+        rs = results[key]["rows"]
+        row = [preset, opt]
+        for k, _ in L_COLS:
+            c = _stat(rs, k)
+            row.append(c.text())
+            csv_rows.append(["ablation", preset, opt, k, c.mean, c.std, c.n_ok, c.n])
+        row.append(f"{sum(bool(r['converged']) for r in rs)}/{len(rs)}")
+        rows.append(row)
+    text = report.format_table(
+        f"Optimiser ablation — from actor ×0.3 with its own value, learning on ({n_trials} "
+        "trials; SG at 2ρ is the paper's momentum at steady state)",
+        header, rows,
+    )  # fmt: skip
+    return text, csv_rows
 
 
 def reproduce(
@@ -85,8 +203,14 @@ def reproduce(
     trials: int | None = None,
     progress: bool = True,
     duration_s: float | None = None,
+    scheduler: str | None = None,
+    workers: int | None = None,
 ) -> dict:
-    """Run both comparisons, print and write Tables 1–2 (text + CSV) and Figures 3–8."""
+    """Run every comparison (on ``sweep.run_configs``: a local Dask cluster by default), print
+    and write Tables 1–2, the learning table and its ablation (text + CSV), Figures 3–8 and the
+    weight-distance figure."""
+    from swarm_ctl import sweep
+
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     over: dict = {}
@@ -94,17 +218,12 @@ def reproduce(
         over["timing"] = {"duration_s": duration_s}
     base = config.load(cfg, over)
     n_trials = trials or base.trials.count
-    poses0 = sim.initial_poses(base, n_trials, randomise=True)
-    results: dict[str, tuple] = {}
 
-    def run(key: str, overrides: dict) -> None:
-        sc = config.load(cfg, config.merge(over, overrides))
-        results[key] = run_batch(sc, poses0, progress)
-
+    configs: dict[str, dict] = {}
     # Table 1: observer kind × scheme (corrected controller closes the loop)
     for kind in ("leso", "ineso"):
         for variant, scheme in (("literal", "explicit"), ("corrected", "semi_implicit")):
-            run(f"t1/{kind}/{variant}", {"observer": {"kind": kind, "scheme": scheme}})
+            configs[f"t1/{kind}/{variant}"] = {"observer": {"kind": kind, "scheme": scheme}}
     # Table 2: whole algorithm, literal and corrected, and the controls
     rho = base.learning.rho_critic, base.learning.rho_actor
     t2 = {
@@ -127,7 +246,18 @@ def reproduce(
                                      "learning": {"optimizer": "paper_momentum", "init": "zero"}},
     }  # fmt: skip
     for key, ov in t2.items():
-        run(f"t2/{key}", ov)
+        configs[f"t2/{key}"] = ov
+    for key, ov in learning_configs(base.preset).items():
+        configs[key] = ov
+    keep = {"t1/ineso/corrected", "t1/ineso/literal", "t1/leso/literal", "t1/leso/corrected",
+            "t2/literal/sgd", "t2/literal/paper_momentum", "t2/corrected/sgd",
+            "t2/corrected/paper_momentum"}  # fmt: skip
+    results = sweep.run_configs(
+        None if cfg is None else str(cfg),
+        [(k, config.merge(over, v)) for k, v in configs.items()],
+        n_trials, scheduler=scheduler, workers=workers, keep=keep, progress=progress,
+        label="reproduce",
+    )  # fmt: skip
     sim_s = time.perf_counter() - t_start
 
     # ---- Table 1
@@ -137,9 +267,7 @@ def reproduce(
         for key, label in T1_ROWS:
             row = [kind.upper(), label, f"{PAPER_T1[kind][key]:g}"]
             for variant in ("literal", "corrected"):
-                c = cell(
-                    [m["observer_metrics"]["1"][key] for m in results[f"t1/{kind}/{variant}"][1]]
-                )
+                c = _stat(results[f"t1/{kind}/{variant}"]["rows"], f"uav1_obs_{key}")
                 row.append(c.text())
                 t1_csv.append([kind, key, variant, c.mean, c.std, c.n_ok, c.n, PAPER_T1[kind][key]])
             t1_rows.append(row)
@@ -163,16 +291,16 @@ def reproduce(
             pv = PAPER_T2[opt].get(key)
             row.append("—" if pv is None else f"{pv:g}")
         for ck, _ in cols:
-            c = cell([m["consensus_metrics"][key] for m in results[f"t2/{ck}"][1]])
+            c = _stat(results[f"t2/{ck}"]["rows"], key)
             row.append(c.text())
             pv = PAPER_T2.get(ck.split("/")[1], {}).get(key)
             t2_csv.append([key, ck, c.mean, c.std, c.n_ok, c.n, pv])
         t2_rows.append(row)
     div_row = ["trials diverged (non-finite)", "—", "—"]
     for ck, _ in cols:
-        ms = results[f"t2/{ck}"][1]
-        first = [m["diverged_at_s"] for m in ms if m["diverged_at_s"] is not None]
-        txt = f"{len(first)}/{len(ms)}"
+        rs = results[f"t2/{ck}"]["rows"]
+        first = [r["diverged_at_s"] for r in rs if r["diverged_at_s"] is not None]
+        txt = f"{len(first)}/{len(rs)}"
         if first:
             txt += f" (first at {min(first):.1f} s)"
         div_row.append(txt)
@@ -182,6 +310,10 @@ def reproduce(
         t2_header, t2_rows,
     )  # fmt: skip
 
+    # ---- learning table and ablation
+    l_text, l_csv = learning_table(results, n_trials)
+    a_text, a_csv = ablation_table(results, n_trials)
+
     report.write_csv(
         out / "table1.csv",
         ["observer", "metric", "variant", "mean", "std", "n_ok", "n", "paper"],
@@ -189,23 +321,27 @@ def reproduce(
     )
     t2_cols = ["metric", "variant", "mean", "std", "n_ok", "n", "paper"]
     report.write_csv(out / "table2.csv", t2_cols, t2_csv)
-    (out / "tables.txt").write_text(t1_text + "\n\n" + t2_text + "\n")
+    report.write_csv(out / "learning.csv",
+                     ["feedforward", "start", "mode", "metric", "mean", "std", "n_ok", "n"],
+                     l_csv + a_csv)  # fmt: skip
+    sweep.write_rows_csv(results, out / "trials.csv", configs)
+    (out / "tables.txt").write_text("\n\n".join((t1_text, t2_text, l_text, a_text)) + "\n")
 
     # ---- Figures 3–8 (trial 0 = the paper's initial states)
-    r_in = results["t1/ineso/corrected"][0]
+    r_in = results["t1/ineso/corrected"]["result"]
     t = r_in.t_s
     report.fig_disturbance(t, r_in.d[:, 0, 1:], r_in.d_hat[:, 0], out / "fig3_disturbance.png",
                            "Fig. 3 — d and d̂ (INESO, semi-implicit)")  # fmt: skip
     curves = {}
     for kind in ("leso", "ineso"):
         for variant, scheme in (("literal", "explicit"), ("corrected", "semi-implicit")):
-            r = results[f"t1/{kind}/{variant}"][0]
+            r = results[f"t1/{kind}/{variant}"]["result"]
             curves[f"{kind.upper()} {scheme}"] = np.linalg.norm(
                 r.d[:, 0, 1] - r.d_hat[:, 0, 0], axis=-1
             )
     report.fig_observer_compare(t, curves, out / "fig4_ineso_vs_leso.png",
                                 "Fig. 4 — estimation error of UAV1, INESO vs LESO")  # fmt: skip
-    r_ma = results["t2/corrected/paper_momentum"][0]
+    r_ma = results["t2/corrected/paper_momentum"]["result"]
     report.fig_weights(t, r_ma.wc_norm[:, 0], r_ma.wa_norm[:, 0], out / "fig5_weights.png",
                        "Fig. 5 — weight norms (corrected MAACN)")  # fmt: skip
     report.fig_cost(t, r_ma.j_hat[:, 0], out / "fig6_cost.png",
@@ -214,28 +350,44 @@ def reproduce(
                             "Fig. 7 — state errors to the leader (corrected MAACN)")  # fmt: skip
     report.fig_trajectories(
         {
-            "literal SGACN": results["t2/literal/sgd"][0].pose[:, 0],
-            "literal MAACN": results["t2/literal/paper_momentum"][0].pose[:, 0],
-            "corrected SGACN": results["t2/corrected/sgd"][0].pose[:, 0],
+            "literal SGACN": results["t2/literal/sgd"]["result"].pose[:, 0],
+            "literal MAACN": results["t2/literal/paper_momentum"]["result"].pose[:, 0],
+            "corrected SGACN": results["t2/corrected/sgd"]["result"].pose[:, 0],
             "corrected MAACN": r_ma.pose[:, 0],
         },
         out / "fig8_trajectories.png",
         "Fig. 8 — 2-D trajectories, standard gradient vs momentum",
     )
+    wd = {}
+    for ff in FEEDFORWARD_ROWS:
+        for start in STARTS:
+            cv = results[f"L/{ff}/{start}/learned"]["curves"]
+            wd[f"{START_LABELS[start]} ({ff})"] = (cv["actor_dist"], cv["critic_dist"])
+    report.fig_weight_distance(cv["t_s"], wd, out / "fig_weight_distance.png",
+                               "Learned weights vs the Riccati optimum (mean over followers "
+                               "and trials)")  # fmt: skip
     total_s = time.perf_counter() - t_start
     summary = {
         "trials": n_trials,
         "config": str(config.resolve(cfg)),
+        "preset": base.preset,
         "simulation_s": sim_s,
         "total_s": total_s,
         "table1": t1_csv,
         "table2": t2_csv,
+        "learning": l_csv,
+        "ablation": a_csv,
     }
     report.write_json(summary, out / "reproduce.json")
     print(t1_text)
     print()
     print(t2_text)
+    print()
+    print(l_text)
+    print()
+    print(a_text)
     print(f"\n{n_trials} trials, initial states ± {base.trials.position_spread_m} m / "
           f"± {base.trials.heading_spread_rad} rad around the paper's (seed {base.trials.seed}); "
-          f"simulation {sim_s:.1f} s, total {total_s:.1f} s. Written to {out}/")  # fmt: skip
+          f"{len(configs)} configurations, simulation {sim_s:.1f} s, total {total_s:.1f} s. "
+          f"Written to {out}/")  # fmt: skip
     return summary

@@ -6,7 +6,10 @@ and an agent process (a batch of one). Everything an agent knows at tick k arriv
 
 Command (34): u(k) = u_nom(k) − d̂(k), with u_nom = u_ff + u_learned + probe, where
 - u_learned is the actor output û = W_aᵀ z(k) (``applied = "actor"``), or the critic-derived
-  u* of (33) evaluated at e(k) as the stand-in for the unknown e(k+1) (``applied = "critic"``);
+  u* of (33) evaluated at e(k) as the stand-in for the unknown e(k+1) (``applied = "critic"``),
+  or, as a classical baseline, a Kanayama-type tracking law (``applied = "kanayama"``) on the
+  neighbour-mean pose error (x_e, y_e, θ_e) = −z/(d_i + a_i0) in the body frame with the
+  feed-forward (v_r, w_r) = u_ff: δu = (v_r (cos θ_e − 1) + k_x x_e, v_r (k_y y_e + k_θ sin θ_e));
 - u_ff is, by ``feedforward``: "neighbours", the weighted mean of the in-neighbours' (and the
   leader's) last nominal commands (PAPER.md §4.2); "leader", the leader's command u0 (known to
   every follower from the scenario); "off", 0;
@@ -36,7 +39,7 @@ from swarm_ctl.core.consensus import consensus_error, stage_cost
 from swarm_ctl.core.learning import LearnerParams, LearnerState
 from swarm_ctl.core.observer import ObserverParams, ObserverState
 
-APPLIED = ("actor", "critic")
+APPLIED = ("actor", "critic", "kanayama")
 FEEDFORWARDS = ("neighbours", "leader", "off")
 _PROBE_W = np.array([0.7, 1.9, 3.7, 6.1])  # rad/s, incommensurate
 
@@ -60,6 +63,7 @@ class ControllerParams:
     guard_weight_max: float = 1e6
     guard_command_max: float = 1e3
     u_max: tuple[float, float] = (math.inf, math.inf)
+    kanayama_gains: tuple[float, float, float] = (1.0, 1.0, 2.0)  # k_x (1/s), k_y (1/m²), k_θ (1/m)
 
 
 @dataclass(frozen=True)
@@ -225,12 +229,28 @@ def probe_signal(
 
 
 def _learned_command(
-    learner: LearnerState, z: np.ndarray, theta: np.ndarray, gain: np.ndarray, p: ControllerParams
+    learner: LearnerState,
+    z: np.ndarray,
+    theta: np.ndarray,
+    gain: np.ndarray,
+    p: ControllerParams,
+    e: np.ndarray,
+    uff: np.ndarray,
 ) -> np.ndarray:
-    """û = W_aᵀ z ("actor"), or u* of (33) with the critic's gradient at e(k) ("critic")."""
+    """û = W_aᵀ z ("actor"), u* of (33) with the critic's gradient at e(k) ("critic"), or the
+    Kanayama-type baseline ("kanayama", module docstring)."""
     if p.applied == "actor":
         return learning.actor(learner.w_a, z)
-    return learning.optimal_command(learner.w_c, z, theta, theta, gain, p.learner, p.dt_s)
+    if p.applied == "critic":
+        return learning.optimal_command(learner.w_c, z, theta, theta, gain, p.learner, p.dt_s)
+    zb = z if p.learner.features == "body" else learning.features(e, theta, "body")
+    err = -zb / np.where(gain > 0, gain, 1.0)[:, None]
+    kx, ky, kt = p.kanayama_gains
+    vr = uff[:, 0]
+    du = np.empty_like(uff)
+    du[:, 0] = vr * (np.cos(err[:, 2]) - 1.0) + kx * err[:, 0]
+    du[:, 1] = vr * (ky * err[:, 1] + kt * np.sin(err[:, 2]))
+    return du
 
 
 def step(st: ControllerState, inp: Inputs, p: ControllerParams) -> tuple[ControllerState, Output]:
@@ -288,7 +308,7 @@ def step(st: ControllerState, inp: Inputs, p: ControllerParams) -> tuple[Control
         )
         learner = new_learner if can_learn.all() else _select(can_learn, new_learner, learner)
 
-    u_learned = _learned_command(learner, z, theta, gain, p)
+    u_learned = _learned_command(learner, z, theta, gain, p, e, uff)
     wc_norm = np.sqrt((learner.w_c * learner.w_c).sum(axis=1))
     wa_norm = np.sqrt((learner.w_a * learner.w_a).sum(axis=(1, 2)))
     guard = np.zeros(n, dtype=bool)
@@ -301,7 +321,7 @@ def step(st: ControllerState, inp: Inputs, p: ControllerParams) -> tuple[Control
         if not ok.all():
             guard = ~ok
             learner = learning.restore(learner, guard, st.w_c0, st.w_a0)
-            u_learned = _learned_command(learner, z, theta, gain, p)
+            u_learned = _learned_command(learner, z, theta, gain, p, e, uff)
             wc_norm = np.sqrt((learner.w_c * learner.w_c).sum(axis=1))
             wa_norm = np.sqrt((learner.w_a * learner.w_a).sum(axis=(1, 2)))
     if p.probe_amplitude[0] != 0.0 or p.probe_amplitude[1] != 0.0:

@@ -26,6 +26,7 @@ import numpy as np
 OPTIMIZERS = ("sgd", "paper_momentum", "heavy_ball")
 FEATURES = ("global", "body")
 CRITICS = ("gradient", "lstd")
+ACTORS = ("gradient", "greedy")
 
 
 @dataclass(frozen=True)
@@ -44,6 +45,8 @@ class LearnerParams:
     r_ij: np.ndarray = None  # (2, 2)
     critic: str = "gradient"  # "gradient": (36)–(38) step; "lstd": windowed least squares
     actor_eps: float = 1.0  # actor gradient normalised by actor_eps + ‖z‖² (m²)
+    critic_eps: float = 1.0  # critic gradient normalised by critic_eps + ‖φ_c‖² (m⁴)
+    actor: str = "gradient"  # "gradient": regression onto u* (39)–(43); "greedy": see update
     lstd_window: int = 200  # steps per LSTD policy-evaluation window
     lstd_eps: float = 1e-4  # sample weight 1/(lstd_eps + ‖φ_c‖²) (m⁴)
     lstd_reg: float = 1e-3  # ridge toward the previous critic, per sample of the window
@@ -224,7 +227,7 @@ def update(
     e_a = actor(s.w_a, z_prev) - u_star
     g_a = z_prev[:, :, None] * e_a[:, None, :]
     if p.normalized:
-        g_c = g_c / (1.0 + (f_prev * f_prev).sum(axis=1))[:, None]
+        g_c = g_c / (p.critic_eps + (f_prev * f_prev).sum(axis=1))[:, None]
         g_a = g_a / (p.actor_eps + (z_prev * z_prev).sum(axis=1))[:, None, None]
     lm, lb, ln = s.lm, s.lb, s.ln
     if p.critic == "lstd":
@@ -245,8 +248,24 @@ def update(
         w_a = s.w_a - p.rho_actor * m_a
     if p.critic == "lstd":
         w_c, lm, lb, ln = _lstd_step(s, f_prev, f, cost_prev, p)
+    if p.actor == "greedy":
+        # policy improvement in closed form: the actor relaxes (rate ρ_a per step) toward the
+        # critic's greedy linear policy, K = μ (R + μ BᵀP̂B)⁻¹ BᵀP̂ with B = (d_i + a_i0) T E
+        # (the input model (33) already uses; A ≈ I, an O(T v0) approximation)
+        w_a = s.w_a - p.rho_actor * (s.w_a - greedy_actor(w_c, gain, p, dt_s))
+        m_a = s.m_a
     new = LearnerState(w_c=w_c, w_a=w_a, m_c=m_c, m_a=m_a, lm=lm, lb=lb, ln=ln)
     return new, UpdateInfo(e_c, e_a, u_star)
+
+
+def greedy_actor(w_c: np.ndarray, gain: np.ndarray, p: LearnerParams, dt_s: float) -> np.ndarray:
+    """The actor weights (N, 3, 2) of the critic's greedy policy in body features:
+    W_a = −Kᵀ, K = μ (R + μ BᵀP̂B)⁻¹ BᵀP̂, B = (d_i + a_i0) T [[1, 0], [0, 0], [0, 1]]."""
+    pm = wc_to_p(w_c)  # (N, 3, 3)
+    b = (gain * dt_s)[:, None, None] * _E32  # (N, 3, 2)
+    bt_p = np.swapaxes(b, 1, 2) @ pm  # (N, 2, 3)
+    k = p.mu * np.linalg.solve(p.r_ii + p.mu * bt_p @ b, bt_p)
+    return -np.swapaxes(k, 1, 2)
 
 
 def _lstd_step(

@@ -57,7 +57,7 @@ def test_lockstep_launch_reproduces_the_reference_simulation(tmp_path, port_offs
 def test_launched_swarm_reaches_consensus_and_its_negative_control_does_not(tmp_path, port_offset):
     """μ = 0.999 (a 1 s horizon) converges within the run; without the wind compensation the
     followers trail the leader by most of a metre."""
-    fast = {"learning": {"mu": 0.999}}
+    fast = {"learning": {"mu": 0.999, "init": "riccati", "actor_gain_scale": 1.0}}
     _, sc = run(tmp_path / "on", port_offset, duration_s=12.0, overrides=fast)
     res = merge(sc, tmp_path / "on")
     rel = res.pose[-1, 0, 1:, :2] - res.pose[-1, 0, :1, :2]
