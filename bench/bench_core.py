@@ -1,9 +1,10 @@
 """Reference-simulation throughput: agent-steps/s for N = 3, 100 and 1,000 followers, and the
 share of time per part (observer, learner, plant).
 
-Run: python bench/bench_core.py [--steps S]
+Run: python bench/bench_core.py [--steps S] [--preset policy_iteration|corrected|literal]
 The swarm for N followers: follower 1 pinned to the leader, follower i receives from i−1 and
-from one seeded random earlier follower (redundant paths), paper wind, corrected preset.
+from one seeded random earlier follower (redundant paths), paper wind, the paper.toml preset
+(policy_iteration: greedy actor) unless --preset says otherwise.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from swarm_ctl.config import DEFAULT_CONFIG
 from swarm_ctl.core import learning, observer
 
 
-def scenario(n: int) -> config.Scenario:
+def scenario(n: int, preset: str | None = None) -> config.Scenario:
     """The paper's settings with n followers on a chain plus random redundant edges."""
     import tomllib
 
@@ -33,6 +34,8 @@ def scenario(n: int) -> config.Scenario:
     edges = [[i, i - 1, 1.0] for i in range(2, n + 1)]
     edges += [[i, int(rng.integers(1, i - 1)), 0.5] for i in range(3, n + 1)]
     d["graph"] = {"edges": edges, "pins": [[1, 1.0]]}
+    if preset is not None:
+        d["controller"]["preset"] = preset
     return config.parse(d, f"bench-{n}")
 
 
@@ -74,12 +77,14 @@ def time_parts(sc: config.Scenario, reps: int) -> dict[str, float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--preset", choices=config.PRESETS, help="override the paper.toml preset")
     args = ap.parse_args()
-    print(f"reference simulation, corrected preset, {args.steps} steps per size, no recording")
+    preset = args.preset or scenario(3).preset
+    print(f"reference simulation, {preset} preset, {args.steps} steps per size, no recording")
     print(f"{'N':>6} {'agent-steps/s':>15} {'us/step':>9} {'observer':>9} {'learner':>8} "
           f"{'plant':>6} {'rest':>6}")  # fmt: skip
     for n in (3, 100, 1000):
-        sc = scenario(n)
+        sc = scenario(n, preset)
         res = sim.simulate(sc, steps=args.steps, record=False)
         per_step = res.loop_s / args.steps
         parts = time_parts(sc, max(200, args.steps // 4))

@@ -492,8 +492,7 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
     )  # fmt: skip
     if learning.actor == "greedy" and learning.features != "body":
         raise ConfigError(
-            f'{src}: learning.actor = "greedy": needs features = "body" '
-            f"(got {learning.features!r})"
+            f'{src}: learning.actor = "greedy": needs features = "body" (got {learning.features!r})'
         )
     if learning.init == "zero":
         for key in ("actor_gain_scale", "critic_scale"):

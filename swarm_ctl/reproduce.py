@@ -205,10 +205,11 @@ def reproduce(
     duration_s: float | None = None,
     scheduler: str | None = None,
     workers: int | None = None,
+    learning: bool = True,
 ) -> dict:
     """Run every comparison (on ``sweep.run_configs``: a local Dask cluster by default), print
     and write Tables 1–2, the learning table and its ablation (text + CSV), Figures 3–8 and the
-    weight-distance figure."""
+    weight-distance figure (``learning=False``: Tables 1–2 and Figures 3–8 only)."""
     from swarm_ctl import sweep
 
     out.mkdir(parents=True, exist_ok=True)
@@ -247,8 +248,8 @@ def reproduce(
     }  # fmt: skip
     for key, ov in t2.items():
         configs[f"t2/{key}"] = ov
-    for key, ov in learning_configs(base.preset).items():
-        configs[key] = ov
+    if learning:
+        configs.update(learning_configs(base.preset))
     keep = {"t1/ineso/corrected", "t1/ineso/literal", "t1/leso/literal", "t1/leso/corrected",
             "t2/literal/sgd", "t2/literal/paper_momentum", "t2/corrected/sgd",
             "t2/corrected/paper_momentum"}  # fmt: skip
@@ -311,8 +312,8 @@ def reproduce(
     )  # fmt: skip
 
     # ---- learning table and ablation
-    l_text, l_csv = learning_table(results, n_trials)
-    a_text, a_csv = ablation_table(results, n_trials)
+    l_text, l_csv = learning_table(results, n_trials) if learning else ("", [])
+    a_text, a_csv = ablation_table(results, n_trials) if learning else ("", [])
 
     report.write_csv(
         out / "table1.csv",
@@ -321,11 +322,13 @@ def reproduce(
     )
     t2_cols = ["metric", "variant", "mean", "std", "n_ok", "n", "paper"]
     report.write_csv(out / "table2.csv", t2_cols, t2_csv)
-    report.write_csv(out / "learning.csv",
-                     ["feedforward", "start", "mode", "metric", "mean", "std", "n_ok", "n"],
-                     l_csv + a_csv)  # fmt: skip
+    if learning:
+        report.write_csv(out / "learning.csv",
+                         ["feedforward", "start", "mode", "metric", "mean", "std", "n_ok", "n"],
+                         l_csv + a_csv)  # fmt: skip
     sweep.write_rows_csv(results, out / "trials.csv", configs)
-    (out / "tables.txt").write_text("\n\n".join((t1_text, t2_text, l_text, a_text)) + "\n")
+    texts = (t1_text, t2_text, l_text, a_text) if learning else (t1_text, t2_text)
+    (out / "tables.txt").write_text("\n\n".join(texts) + "\n")
 
     # ---- Figures 3–8 (trial 0 = the paper's initial states)
     r_in = results["t1/ineso/corrected"]["result"]
@@ -359,13 +362,14 @@ def reproduce(
         "Fig. 8 — 2-D trajectories, standard gradient vs momentum",
     )
     wd = {}
-    for ff in FEEDFORWARD_ROWS:
+    for ff in FEEDFORWARD_ROWS if learning else ():
         for start in STARTS:
             cv = results[f"L/{ff}/{start}/learned"]["curves"]
             wd[f"{START_LABELS[start]} ({ff})"] = (cv["actor_dist"], cv["critic_dist"])
-    report.fig_weight_distance(cv["t_s"], wd, out / "fig_weight_distance.png",
-                               "Learned weights vs the Riccati optimum (mean over followers "
-                               "and trials)")  # fmt: skip
+    if learning:
+        report.fig_weight_distance(cv["t_s"], wd, out / "fig_weight_distance.png",
+                                   "Learned weights vs the Riccati optimum (mean over "
+                                   "followers and trials)")  # fmt: skip
     total_s = time.perf_counter() - t_start
     summary = {
         "trials": n_trials,
@@ -379,13 +383,7 @@ def reproduce(
         "ablation": a_csv,
     }
     report.write_json(summary, out / "reproduce.json")
-    print(t1_text)
-    print()
-    print(t2_text)
-    print()
-    print(l_text)
-    print()
-    print(a_text)
+    print("\n\n".join(texts))
     print(f"\n{n_trials} trials, initial states ± {base.trials.position_spread_m} m / "
           f"± {base.trials.heading_spread_rad} rad around the paper's (seed {base.trials.seed}); "
           f"{len(configs)} configurations, simulation {sim_s:.1f} s, total {total_s:.1f} s. "

@@ -218,10 +218,11 @@ def simulate(
             rec["wc_norm"][r] = out.wc_norm
             rec["wa_norm"][r] = out.wa_norm
             rec["u_ff"][r] = out.u_ff
-            dc = st.learner.w_c - w_cs
-            rec["wc_dist"][r] = np.sqrt((dc * dc).sum(axis=1)) / w_cs_n
-            da = st.learner.w_a - w_as
-            rec["wa_dist"][r] = np.sqrt((da * da).sum(axis=(1, 2))) / w_as_n
+            if record:
+                dc = st.learner.w_c - w_cs
+                rec["wc_dist"][r] = np.sqrt((dc * dc).sum(axis=1)) / w_cs_n
+                da = st.learner.w_a - w_as
+                rec["wa_dist"][r] = np.sqrt((da * da).sum(axis=(1, 2))) / w_as_n
             plant = vehicle.step(plant, u_all, d_all, dt, limits)
             u_nom_all[fol] = out.u_nominal
             u_nom_all[lead] = u0

@@ -261,10 +261,19 @@ def update(
 def greedy_actor(w_c: np.ndarray, gain: np.ndarray, p: LearnerParams, dt_s: float) -> np.ndarray:
     """The actor weights (N, 3, 2) of the critic's greedy policy in body features:
     W_a = −Kᵀ, K = μ (R + μ BᵀP̂B)⁻¹ BᵀP̂, B = (d_i + a_i0) T [[1, 0], [0, 0], [0, 1]]."""
-    pm = wc_to_p(w_c)  # (N, 3, 3)
-    b = (gain * dt_s)[:, None, None] * _E32  # (N, 3, 2)
-    bt_p = np.swapaxes(b, 1, 2) @ pm  # (N, 2, 3)
-    k = p.mu * np.linalg.solve(p.r_ii + p.mu * bt_p @ b, bt_p)
+    # Bᵀ P̂ / (c T) = rows 1 and 3 of P̂: (w1, w4/2, w5/2) and (w5/2, w6/2, w3)
+    ct = gain * dt_s
+    r0 = np.stack([w_c[:, 0], 0.5 * w_c[:, 3], 0.5 * w_c[:, 4]], axis=1) * ct[:, None]
+    r2 = np.stack([0.5 * w_c[:, 4], 0.5 * w_c[:, 5], w_c[:, 2]], axis=1) * ct[:, None]
+    # M = R + μ BᵀP̂B (2×2), inverted in closed form
+    m00 = p.r_ii[0, 0] + p.mu * ct * r0[:, 0]
+    m01 = p.r_ii[0, 1] + p.mu * ct * r0[:, 2]
+    m10 = p.r_ii[1, 0] + p.mu * ct * r2[:, 0]
+    m11 = p.r_ii[1, 1] + p.mu * ct * r2[:, 2]
+    f = p.mu / (m00 * m11 - m01 * m10)
+    k = np.empty((w_c.shape[0], 2, 3))
+    k[:, 0] = (f * m11)[:, None] * r0 - (f * m01)[:, None] * r2
+    k[:, 1] = (f * m00)[:, None] * r2 - (f * m10)[:, None] * r0
     return -np.swapaxes(k, 1, 2)
 
 

@@ -70,7 +70,8 @@ def test_batched_trials_equal_separate_runs():
 def test_reproduce_short_run_writes_both_tables_and_figures(tmp_path, capsys):
     from swarm_ctl.reproduce import reproduce
 
-    summary = reproduce("paper", tmp_path, trials=2, progress=False, duration_s=12.0)
+    summary = reproduce("paper", tmp_path, trials=2, progress=False, duration_s=12.0,
+                        scheduler="serial", learning=False)  # fmt: skip
     out = capsys.readouterr().out
     assert "Table 1" in out and "Table 2" in out and "heavy-ball" in out and "SG 2ρ" in out
     for f in ("table1.csv", "table2.csv", "tables.txt", "reproduce.json"):
@@ -85,3 +86,23 @@ def test_reproduce_short_run_writes_both_tables_and_figures(tmp_path, capsys):
     t1 = {(r[0], r[1], r[2]): float(r[3]) for r in (x.split(",") for x in rows[1:])}
     assert t1[("ineso", "steady", "literal")] > 10 * t1[("ineso", "steady", "corrected")]
     assert math.isfinite(t1[("leso", "mse", "corrected")])
+
+
+def test_reproduce_learning_table_lists_every_start_mode_and_feedforward(tmp_path, capsys):
+    """The learning table, its CSV and the weight-distance figure (1 trial, 1 s: the shape of
+    the output; the figures themselves are measured in docs/learning.md)."""
+    from swarm_ctl.reproduce import STARTS, reproduce
+
+    reproduce("paper", tmp_path, trials=1, progress=False, duration_s=1.0, scheduler="serial")
+    out = capsys.readouterr().out
+    assert "Learning" in out and "Kanayama" in out and "Optimiser ablation" in out
+    assert (tmp_path / "fig_weight_distance.png").exists()
+    rows = [r.split(",") for r in (tmp_path / "learning.csv").read_text().splitlines()[1:]]
+    starts = {(r[0], r[1], r[2]) for r in rows if r[0] in ("neighbours", "leader")}
+    assert len(starts) == 2 * (2 * len(STARTS) + 1)
+    # frozen starts keep their initial distance: the optimum 0, actor x0.3 exactly 0.7
+    got = {(r[0], r[1], r[2], r[3]): float(r[4]) for r in rows}
+    assert got[("neighbours", "riccati", "frozen", "actor_dist_mean")] == 0.0
+    assert abs(got[("leader", "own_x0.3", "frozen", "actor_dist_mean")] - 0.7) < 1e-9
+    trials = (tmp_path / "trials.csv").read_text().splitlines()
+    assert trials[0].startswith("config,overrides,trial,conv_s")

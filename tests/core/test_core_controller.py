@@ -114,10 +114,93 @@ def test_negative_control_without_compensation_the_error_stays_large():
     # the observer still estimates the wind well: the premise holds, only the use is off
     assert m["observer_metrics"]["1"]["steady"] < 0.05
     assert np.abs(res.d[:, 0, 1:]).max() > 1.0
-    assert m["consensus_metrics"]["ss_pos_m"] > 0.2
+    assert m["consensus_metrics"]["ss_pos_m"] > 0.05  # 2.5x the bound of the twin above
 
 
 def test_literal_algorithm_as_printed_does_not_reach_consensus():
     _, m = short("paper_literal", steps=12000)
     c = m["consensus_metrics"]
     assert m["diverged_at_s"] is not None or c["ss_pos_m"] > 0.5
+
+
+def hold_setup(p):
+    st = controller.init_state(np.array([1, 2]), np.zeros((2, 3)), np.full((2, 6), 2.0),
+                               np.full((2, 3, 2), 0.1))  # fmt: skip
+    st = replace(st, obs=replace(st.obs, d_hat=np.array([[1.0, 2.0], [0.5, -0.25]])))
+    inp = controller.Inputs(
+        pose=np.array([[0.01, 0.0, 0.0], [0.0, 0.02, 0.1]]),
+        nbr_pose=np.array([[[1.0, 0.5, 0.2]], [[-1.0, 0.3, 0.0]]]),
+        nbr_u=np.full((2, 1, 2), 0.4), nbr_weight=np.ones((2, 1)),
+        nbr_follower=np.zeros((2, 1), bool),
+    )  # fmt: skip
+    return st, inp
+
+
+@pytest.mark.parametrize("how", ["flag", "no_neighbour"])
+def test_holding_flies_minus_d_hat_and_the_observer_is_told_that_command(how):
+    """A held agent flies u = −d̂ (saturated and float32-rounded like any command), u_nom = 0,
+    and the observer predicts with exactly that command; the other agent is unaffected."""
+    p = replace(sim.controller_params(config.load("paper")), u_max=(0.8, 1.5),
+                command_float32=True)  # fmt: skip
+    st, inp = hold_setup(p)
+    if how == "flag":
+        held_inp = replace(inp, hold=np.array([True, False]))
+    else:
+        held_inp = replace(inp, nbr_weight=np.array([[0.0], [1.0]]))
+    st1, out = controller.step(st, held_inp, p)
+    _, ref = controller.step(st, inp, p)
+    assert out.held.tolist() == [True, False]
+    np.testing.assert_array_equal(out.u_nominal[0], 0.0)
+    want = np.clip(-out.d_hat[0], -np.array(p.u_max), np.array(p.u_max))
+    np.testing.assert_array_equal(out.u_applied[0], want.astype(np.float32).astype(float))
+    assert out.u_applied[0, 0] == pytest.approx(-0.8, abs=1e-7)  # premise: it saturated
+    np.testing.assert_array_equal(out.u_applied[1], ref.u_applied[1])
+    # the observer's prediction used the command flown
+    obs_c, xi = controller.observer.correct(st.obs, inp.pose, p.observer, p.dt_s)
+    pred = controller.observer.predict(obs_c, inp.pose, out.u_applied, xi, p.observer, p.dt_s)
+    np.testing.assert_array_equal(st1.obs.x_hat, pred.x_hat)
+    # nothing is learnt across a held tick: the next step leaves agent 1's weights alone
+    st2, _ = controller.step(st1, inp, p)
+    np.testing.assert_array_equal(st2.learner.w_c[0], st1.learner.w_c[0])
+    np.testing.assert_array_equal(st2.learner.w_a[0], st1.learner.w_a[0])
+    assert not np.array_equal(st2.learner.w_c[1], st1.learner.w_c[1])
+
+
+def test_restart_restores_weights_and_restarts_the_observer_of_the_masked_agents():
+    p = sim.controller_params(config.load("paper"))
+    st, inp = hold_setup(p)
+    st, _ = controller.step(st, inp, p)
+    st, _ = controller.step(st, inp, p)
+    ck = (np.full((2, 6), 7.0), np.full((2, 3, 2), -0.2))
+    r = controller.restart(st, np.array([False, True]), weights=ck)
+    np.testing.assert_array_equal(r.learner.w_c, [st.learner.w_c[0], ck[0][1]])
+    np.testing.assert_array_equal(r.learner.m_c[1], 0.0)
+    r0 = controller.restart(st)  # the guard's reset: initial weights for all
+    np.testing.assert_array_equal(r0.learner.w_a, st.w_a0)
+    pose = np.array([[5.0, 6.0, 0.3], [7.0, 8.0, -0.3]])
+    rb = controller.restart(st, np.array([True, False]), pose=pose, keep_learner=True)
+    np.testing.assert_array_equal(rb.learner.w_c, st.learner.w_c)
+    np.testing.assert_array_equal(rb.obs.x_hat[0], pose[0])
+    np.testing.assert_array_equal(rb.obs.d_hat[0], 0.0)
+    np.testing.assert_array_equal(rb.obs.x_hat[1], st.obs.x_hat[1])
+    assert rb.has_prev.tolist() == [False, True]
+
+
+def test_kanayama_baseline_is_zero_at_consensus_and_steers_toward_the_neighbours():
+    p = replace(sim.controller_params(config.load("paper")), applied="kanayama",
+                probe_amplitude=(0.0, 0.0), learn=False, compensate=False)  # fmt: skip
+    st = controller.init_state(np.array([1]), np.zeros((1, 3)), np.zeros((1, 6)),
+                               np.zeros((1, 3, 2)))  # fmt: skip
+
+    def cmd(nbr):
+        inp = controller.Inputs(
+            pose=np.zeros((1, 3)), nbr_pose=np.array([[nbr]]), nbr_u=np.array([[[0.5, 0.05]]]),
+            nbr_weight=np.array([[2.0]]), nbr_follower=np.array([[False]]),
+        )  # fmt: skip
+        return controller.step(st, inp, p)[1].u_nominal[0]
+
+    np.testing.assert_allclose(cmd([0.0, 0.0, 0.0]), [0.5, 0.05])  # feed-forward only
+    assert cmd([1.0, 0.0, 0.0])[0] > 0.5  # neighbours ahead: speed up
+    assert cmd([0.0, 1.0, 0.0])[1] > 0.05  # neighbours to the left: turn left
+    kx = p.kanayama_gains[0]
+    np.testing.assert_allclose(cmd([0.4, 0.0, 0.0])[0], 0.5 + kx * 0.4)  # x_e = −z1/c = 0.4

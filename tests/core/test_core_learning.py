@@ -160,3 +160,109 @@ def test_riccati_init_solves_the_discounted_riccati_equation():
     np.testing.assert_allclose(
         L.value(wg, e), L.value(wc, L.features(e, np.array([0.7]), "body")), rtol=1e-12
     )
+
+
+# ------------------------------------------------------------- initial policies and learning
+
+PB = replace(P, features="body")
+V0, W0 = 0.5, 0.05
+
+
+def model(c=2.0):
+    return L.linear_model(c, V0, W0, T)
+
+
+def test_own_value_is_the_exact_value_of_the_scaled_actor():
+    """Lyapunov: P_K = S + KᵀRK + μ(A−BK)ᵀP_K(A−BK); at K* it is P*; it grows as K leaves K*."""
+    a, b = model()
+    pstar, kstar = L.riccati(a, b, PB)
+    for scale in (0.0, 0.3, 1.0, 3.0):
+        k = scale * kstar
+        pk = L.policy_value(a, b, k, PB)
+        ac = a - b @ k
+        rhs = np.eye(3) + k.T @ k + PB.mu * ac.T @ pk @ ac
+        np.testing.assert_allclose(pk, rhs, rtol=1e-9, atol=1e-9)
+        wc, wa = L.initial_policy("own_value", np.array([2.0]), V0, W0, np.zeros(1), PB, T, scale)
+        np.testing.assert_allclose(L.wc_to_p(wc[0]), pk, rtol=1e-12)
+        np.testing.assert_allclose(wa[0], -k.T, rtol=1e-12)
+        gap = np.linalg.eigvalsh(pk - pstar).min()
+        assert gap >= -1e-8 * np.abs(pstar).max()  # P* is the least value
+        if scale != 1.0:
+            assert np.linalg.eigvalsh(pk - pstar).max() > 1e-3
+    with pytest.raises(ValueError, match="not admissible"):
+        L.policy_value(a, b, 1e4 * kstar, PB)
+
+
+def test_policy_report_distance_and_excess_cost():
+    g = np.array([2.0, 1.0])
+    wc, wa = L.riccati_init(g, V0, W0, np.zeros(2), PB, T)
+    r = L.policy_report(wc, wa, g, V0, W0, np.zeros(2), PB, T)
+    np.testing.assert_allclose([r.actor_dist, r.critic_dist, r.excess_cost], 0.0, atol=1e-9)
+    wc3, wa3 = L.initial_policy("own_value", g, V0, W0, np.zeros(2), PB, T, 0.3)
+    r3 = L.policy_report(wc3, wa3, g, V0, W0, np.zeros(2), PB, T)
+    np.testing.assert_allclose(r3.actor_dist, 0.7, rtol=1e-12)
+    a, b = model(2.0)
+    pstar, _ = L.riccati(a, b, PB)
+    pk = L.wc_to_p(wc3[0])
+    want = max(np.linalg.eigvals(np.linalg.solve(pstar, pk)).real) - 1.0
+    assert r3.excess_cost[0] == pytest.approx(want, rel=1e-9) and want > 0.1
+    rb = L.policy_report(wc, -1e4 * wa, g, V0, W0, np.zeros(2), PB, T)  # destabilising actor
+    assert np.isinf(rb.excess_cost).all()
+
+
+def test_greedy_actor_of_the_riccati_critic_is_the_riccati_actor():
+    """Policy improvement in closed form (A ≈ I) lands on K* to O(T v0)."""
+    g = np.array([2.0, 1.0])
+    wc, wa = L.riccati_init(g, V0, W0, np.zeros(2), PB, T)
+    np.testing.assert_allclose(L.greedy_actor(wc, g, PB, T), wa, atol=1e-3 * np.abs(wa).max())
+
+
+def linear_transitions(rng, k, n, c=2.0):
+    """Random states of the linearised closed loop z' = (A − BK) z: fully exciting data."""
+    a, b = model(c)
+    z = rng.normal(size=(n, 3))
+    return z, z @ (a - b @ k).T
+
+
+def test_lstd_evaluates_the_flown_policy_exactly_on_the_linear_model():
+    """Policy evaluation converges: from a critic at half the value, one window of exciting
+    transitions of the linearised loop gives P_K (to 1e-6)."""
+    a, b = model()
+    _, kstar = L.riccati(a, b, PB)
+    k = 0.3 * kstar
+    pk = L.policy_value(a, b, k, PB)
+    p = replace(PB, critic="lstd", lstd_window=50, lstd_reg=0.0)
+    s = L.init_learner(0.5 * L.p_to_wc(pk)[None], -k.T[None])
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        z0, z1 = linear_transitions(rng, k, 1)
+        u = z0 @ (-k.T)
+        cost = (z0 * z0).sum(axis=1) + (u * u).sum(axis=1)
+        s, _ = L.update(s, z0, z1, np.zeros(1), np.zeros(1), cost, np.array([2.0]), p, T)
+    np.testing.assert_allclose(L.wc_to_p(s.w_c[0]), pk, rtol=1e-6)
+    assert s.ln[0] == 0  # the window closed and restarted
+
+
+def test_scaled_td_critic_moves_to_the_flown_policys_value():
+    """The scale-invariant TD step (critic_eps ≪ ‖φ‖²) converges toward P_K; with the
+    paper's normalisation 1 + ‖φ‖² on small errors it barely moves (negative control)."""
+    a, b = model()
+    _, kstar = L.riccati(a, b, PB)
+    k = 0.3 * kstar
+    wk = L.p_to_wc(L.policy_value(a, b, k, PB))
+
+    def dist_after(eps, steps=3000):
+        p = replace(PB, normalized=True, critic_eps=eps, rho_critic=0.5, rho_actor=0.0)
+        s = L.init_learner(0.5 * wk[None], -k.T[None])
+        rng = np.random.default_rng(5)
+        for _ in range(steps):
+            z0, z1 = linear_transitions(rng, k, 1)
+            z0, z1 = 0.05 * z0, 0.05 * z1  # errors of a few cm, as late in a run
+            u = z0 @ (-k.T)
+            cost = (z0 * z0).sum(axis=1) + (u * u).sum(axis=1)
+            s, _ = L.update(s, z0, z1, np.zeros(1), np.zeros(1), cost, np.array([2.0]), p, T)
+        return np.linalg.norm(s.w_c[0] - wk) / np.linalg.norm(wk)
+
+    scaled, paper = dist_after(1e-8), dist_after(1.0)
+    assert scaled < 0.5 * 0.5  # at least halved the initial 50 % error
+    assert paper > 0.45  # the paper's normalisation: almost no step at these errors
