@@ -135,8 +135,10 @@ def test_follower_without_neighbours_holds_and_still_compensates_the_wind(tmp_pa
     c = {name: i for i, name in enumerate(cols)}
     assert (rows[:, c["flags"]].astype(int) & int(Flags.HOLDING)).all()
     assert (rows[:, c["v_nom"]] == 0).all() and (rows[:, c["w_nom"]] == 0).all()
-    assert np.array_equal(rows[:, c["v"]], -rows[:, c["d1_hat"]])
-    assert np.array_equal(rows[:, c["w"]], -rows[:, c["d2_hat"]])
+    # the core holds like any command: u = −d̂, rounded to the float32 the wire carries
+    f32 = lambda x: x.astype(np.float32).astype(np.float64)  # noqa: E731
+    assert np.array_equal(rows[:, c["v"]], f32(-rows[:, c["d1_hat"]]))
+    assert np.array_equal(rows[:, c["w"]], f32(-rows[:, c["d2_hat"]]))
     assert np.abs(rows[-1, [c["d1_hat"], c["d2_hat"]]]).max() > 0.1  # the estimate is not 0
     assert (rows[:, c["n_missing"]] == 1).all()
     # negative control: agent 1 still hears the leader and does not hold
