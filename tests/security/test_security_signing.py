@@ -61,11 +61,14 @@ class Client:
 def per_vehicle_config(n: int = 3, **kw) -> SitlConfig:
     """n ArduPilot vehicles, vehicle i signed with keys.vehicle_key(SECRET, i + 1); GCS: FLEET."""
     vehicles = tuple(
-        VehicleConfig(pose=(5.0 * i, 0.0, 0.0), signing_key=keys.vehicle_key(SECRET, i + 1))
+        VehicleConfig(
+            pose=(5.0 * i, 0.0, 0.0), signing_key=keys.vehicle_key(SECRET, i + 1), frame="unicycle"
+        )
         for i in range(n)
     )
     kw.setdefault("signing_key", FLEET)
     kw.setdefault("gcs_enabled", True)
+    kw.setdefault("clock", "lockstep")
     return SitlConfig(vehicles=vehicles, start_unix_s=1.7e9, **kw)
 
 
@@ -201,7 +204,7 @@ def test_attacker_commands_and_setpoints_are_rejected_and_counted(attacker):
 
 
 def test_negative_control_without_signing_the_attacker_disarms_the_vehicle():
-    cfg = SitlConfig.fleet(3, gcs_enabled=True, start_unix_s=1.7e9)
+    cfg = SitlConfig.fleet(3, gcs_enabled=True, start_unix_s=1.7e9, clock="lockstep")
     core = SitlCore(cfg)
     _airborne_guided(core, 1, None)
     assert Client(core, 1, None, link_id=7).command(ARM, 0, 21196) == M.MAV_RESULT_ACCEPTED

@@ -1,0 +1,270 @@
+"""Telemetry of one simulated autopilot (a mixin of ``SimVehicle``): the messages it streams
+and sends on request, built from the simulator's state of the current tick."""
+
+from __future__ import annotations
+
+import math
+
+from sitl_sim.mav import EARTH_RADIUS_M, M, ProtocolVersionMessage
+from swarm_common.frames import paper_to_ned
+
+# SYS_STATUS sensors (present = enabled = healthy here): gyro, accel, mag, baro, GPS, angular
+# rate / attitude / yaw / z / xy control, motor outputs, AHRS, battery, prearm check
+_SENSORS = (
+    M.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | M.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | M.MAV_SYS_STATUS_SENSOR_GPS
+    | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+    | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | M.MAV_SYS_STATUS_AHRS
+    | M.MAV_SYS_STATUS_SENSOR_BATTERY
+    | M.MAV_SYS_STATUS_PREARM_CHECK
+)
+_FENCE = M.MAV_SYS_STATUS_GEOFENCE
+# EKF_STATUS_REPORT flags of a healthy, GPS-aided EKF (what DroneKit's is_armable reads)
+_EKF_FLAGS = (
+    M.EKF_ATTITUDE
+    | M.EKF_VELOCITY_HORIZ
+    | M.EKF_VELOCITY_VERT
+    | M.EKF_POS_HORIZ_REL
+    | M.EKF_POS_HORIZ_ABS
+    | M.EKF_POS_VERT_ABS
+    | M.EKF_PRED_POS_HORIZ_REL
+    | M.EKF_PRED_POS_HORIZ_ABS
+)
+_ESTIMATOR_FLAGS = (
+    M.ESTIMATOR_ATTITUDE
+    | M.ESTIMATOR_VELOCITY_HORIZ
+    | M.ESTIMATOR_VELOCITY_VERT
+    | M.ESTIMATOR_POS_HORIZ_REL
+    | M.ESTIMATOR_POS_HORIZ_ABS
+    | M.ESTIMATOR_POS_VERT_ABS
+    | M.ESTIMATOR_PRED_POS_HORIZ_REL
+    | M.ESTIMATOR_PRED_POS_HORIZ_ABS
+)
+BATTERY_CELLS, CELL_V, CAPACITY_MAH, HOVER_A = 3, 4.2, 5000.0, 12.0  # a 3S pack, 12 A hover
+
+
+class Telemetry:
+    """Message builders ``_msg_<name>``; expects ``SimVehicle``'s state attributes."""
+
+    def telemetry(self, link: str) -> list[bytes]:
+        """Streamed messages due at the current tick on ``link``, then pending STATUSTEXT."""
+        names = self.streams[link].due(self._now_us())
+        out = [self._pack(link, self._message(n)) for n in names]
+        box = self.outbox[link]
+        if box:
+            out.extend(self._pack(link, t) for t in box)
+            box.clear()
+        return out
+
+    def _message(self, name: str):
+        return getattr(self, "_msg_" + name.lower())()
+
+    def _local_to_global(self, north: float, east: float) -> tuple[int, int]:
+        lat0 = self.cfg.home_lat_deg
+        lat = lat0 + math.degrees(north / EARTH_RADIUS_M)
+        lon = self.cfg.home_lon_deg + math.degrees(
+            east / (EARTH_RADIUS_M * math.cos(math.radians(lat0)))
+        )
+        return round(lat * 1e7), round(lon * 1e7)
+
+    def _ned(self):
+        """(north, east, yaw) of the current tick (cached: the state changes only per tick)."""
+        tick = self.sim.tick
+        if self._ned_tick != tick:
+            x, y, th = self.sim.state.pose[self.index].tolist()
+            self._ned_cached = paper_to_ned(x, y, th)
+            inc = self.sim.last_increment[self.index].tolist()
+            dt = self.cfg.dt_s
+            self._ned_vel_cached = (inc[1] / dt, inc[0] / dt, -inc[2] / dt)
+            self._ned_tick = tick
+        return self._ned_cached
+
+    def _ned_velocity(self) -> tuple[float, float, float]:
+        """(v_north, v_east, yaw rate) over the last step: the true increment / T."""
+        self._ned()
+        return self._ned_vel_cached
+
+    def _msg_heartbeat(self):
+        base = self.p.mode_flags[self.mode]
+        if self.armed:
+            base |= M.MAV_MODE_FLAG_SAFETY_ARMED
+        status = M.MAV_STATE_ACTIVE if self.armed else M.MAV_STATE_STANDBY
+        return M.MAVLink_heartbeat_message(
+            M.MAV_TYPE_QUADROTOR, self.p.autopilot, base, self.p.custom_mode(self.mode), status, 3
+        )
+
+    def _msg_local_position_ned(self):
+        north, east, _ = self._ned()
+        vn, ve, _ = self._ned_velocity()
+        return M.MAVLink_local_position_ned_message(
+            self.sim.stamp_ms, north, east, -self.alt_m, vn, ve, -self.climb_m_s
+        )
+
+    def _msg_attitude(self):
+        _, _, yaw = self._ned()
+        _, _, yawspeed = self._ned_velocity()
+        return M.MAVLink_attitude_message(self.sim.stamp_ms, 0.0, 0.0, yaw, 0.0, 0.0, yawspeed)
+
+    def _msg_global_position_int(self):
+        north, east, yaw = self._ned()
+        vn, ve, _ = self._ned_velocity()
+        lat, lon = self._local_to_global(north, east)
+        hdg = round(math.degrees(yaw) % 360.0 * 100.0) % 36000
+        return M.MAVLink_global_position_int_message(
+            self.sim.stamp_ms,
+            lat,
+            lon,
+            round((self.cfg.home_alt_m + self.alt_m) * 1000.0),
+            round(self.alt_m * 1000.0),
+            _clip16(vn * 100.0),
+            _clip16(ve * 100.0),
+            _clip16(-self.climb_m_s * 100.0),
+            hdg,
+        )
+
+    def _msg_sys_status(self):
+        """Every sensor present, enabled and healthy; the geofence bit only while the fence
+        is enabled (FENCE_ENABLE / GF_ACTION), healthy (no breach is simulated)."""
+        sensors = _SENSORS | (_FENCE if self.params[self.p.fence_param] else 0)
+        v_mv, a_ca, pct = self._battery()
+        return M.MAVLink_sys_status_message(
+            sensors, sensors, sensors, 0, v_mv, a_ca, pct, 0, 0, 0, 0, 0, 0
+        )
+
+    def _battery(self) -> tuple[int, int, int]:
+        """(voltage mV, current cA, remaining %): a 3S pack drawing HOVER_A while armed."""
+        used_mah = self.energy_mah
+        pct = max(0, round(100.0 * (1.0 - used_mah / CAPACITY_MAH)))
+        volts = BATTERY_CELLS * (3.5 + (CELL_V - 3.5) * pct / 100.0)
+        amps = HOVER_A if self.armed else 0.5
+        return round(volts * 1000), round(amps * 100), pct
+
+    def _msg_battery_status(self):
+        v_mv, a_ca, pct = self._battery()
+        cells = [v_mv // BATTERY_CELLS] * BATTERY_CELLS + [65535] * (10 - BATTERY_CELLS)
+        return M.MAVLink_battery_status_message(
+            0,
+            M.MAV_BATTERY_FUNCTION_ALL,
+            M.MAV_BATTERY_TYPE_LIPO,
+            32767,
+            cells,
+            a_ca,
+            round(self.energy_mah),
+            -1,
+            pct,
+        )
+
+    def _msg_gps_raw_int(self):
+        """A 3D fix with 10 satellites at the true position (HDOP 0.8, VDOP 1.2)."""
+        north, east, _ = self._ned()
+        vn, ve, _ = self._ned_velocity()
+        lat, lon = self._local_to_global(north, east)
+        cog = math.degrees(math.atan2(ve, vn)) % 360.0 if math.hypot(vn, ve) > 0.1 else 0.0
+        return M.MAVLink_gps_raw_int_message(
+            self._now_us(),
+            M.GPS_FIX_TYPE_3D_FIX,
+            lat,
+            lon,
+            round((self.cfg.home_alt_m + self.alt_m) * 1000.0),
+            80,
+            120,
+            round(math.hypot(vn, ve) * 100.0),
+            round(cog * 100.0) % 36000,
+            10,
+        )
+
+    def _msg_vfr_hud(self):
+        """Air speed = ground speed (no air-data model), heading degrees, throttle %."""
+        _, _, yaw = self._ned()
+        vn, ve, _ = self._ned_velocity()
+        speed = math.hypot(vn, ve)
+        heading = round(math.degrees(yaw)) % 360
+        throttle = 50 if self.in_air else 0
+        return M.MAVLink_vfr_hud_message(
+            speed, speed, heading, throttle, self.cfg.home_alt_m + self.alt_m, self.climb_m_s
+        )
+
+    def _msg_ekf_status_report(self):
+        return M.MAVLink_ekf_status_report_message(_EKF_FLAGS, 0.02, 0.02, 0.02, 0.01, 0.0)
+
+    def _msg_estimator_status(self):
+        return M.MAVLink_estimator_status_message(
+            self._now_us(), _ESTIMATOR_FLAGS, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.5, 0.5
+        )
+
+    def _msg_protocol_version(self):
+        return ProtocolVersionMessage(200, 100, 200)  # MAVLink 2 spoken, 1 understood
+
+    def _msg_system_time(self):
+        return M.MAVLink_system_time_message(
+            self.sim.start_unix_us + self._now_us(), self.sim.stamp_ms
+        )
+
+    def _msg_extended_sys_state(self):
+        if self.takeoff_active and self.armed:
+            landed = M.MAV_LANDED_STATE_TAKEOFF
+        elif not self.in_air:
+            landed = M.MAV_LANDED_STATE_ON_GROUND
+        elif self.behaviour == "land" or self.rtl_landing:
+            landed = M.MAV_LANDED_STATE_LANDING
+        else:
+            landed = M.MAV_LANDED_STATE_IN_AIR
+        return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, landed)
+
+    def _msg_home_position(self):
+        hx, hy = self.launch_xy
+        north, east, _ = paper_to_ned(hx, hy, 0.0)
+        lat, lon = self._local_to_global(north, east)
+        return M.MAVLink_home_position_message(
+            lat,
+            lon,
+            round(self.cfg.home_alt_m * 1000.0),
+            north,
+            east,
+            0.0,
+            [1.0, 0.0, 0.0, 0.0],
+            0.0,
+            0.0,
+            0.0,
+            self._now_us(),
+        )
+
+    def _msg_autopilot_version(self):
+        caps = (
+            M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+            | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+            | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+            | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+            | M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+            | M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
+            | (
+                M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+                if self.p.param_bytewise
+                else M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+            )
+        )
+        return M.MAVLink_autopilot_version_message(
+            caps, self.p.flight_sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.sysid
+        )
+
+    def _param_value(self, name: str):
+        return M.MAVLink_param_value_message(
+            name.encode(),
+            self.encode_param(name),
+            self.param_types[name],
+            len(self.param_names),
+            self.param_index[name],
+        )
+
+
+def _clip16(x: float) -> int:
+    return max(-32768, min(32767, round(x)))
