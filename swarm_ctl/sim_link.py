@@ -1,9 +1,9 @@
 """In-process vehicles: the SITL's socket-free core behind a MAVLink link, no sockets at all.
 
 ``SimWorld`` owns a ``sitl_sim.SitlCore`` (the very autopilots and plant the UDP SITL serves)
-and drives its clock in a thread with the UDP server's rules: a lock-step tick advances when
-every gated vehicle has answered it (or after ``lockstep_timeout_s`` of wall time), ticks nobody
-is gated on (setup, hover) at ``speed_factor`` × real time. ``SimWorld.link(i)`` is a
+and drives its clock in a thread with the UDP server's rules: a tick held by lock-step
+vehicles advances when every one has answered it (or after ``lockstep_timeout_s`` of wall time),
+ticks nobody holds (setup, hover) at ``speed_factor`` × real time. ``SimWorld.link(i)`` is a
 ``MavlinkVehicleLink`` whose wire is a ``SimWire``: frames the link writes go straight into
 ``SitlCore.handle`` and the replies and telemetry come back as datagrams. The link's recipes,
 acks, retries and sample pairing are therefore the same code as over UDP, and the link contract
@@ -130,36 +130,47 @@ class SimWorld:
                 self.cond.notify_all()
 
     def _loop(self) -> None:
+        # the UDP server's clock (sitl_sim.server.Sitl._loop) without sockets: ticks nobody
+        # holds go at speed_factor x real time; a tick released by its lock-step vehicles
+        # goes at once unless a plain client flies too (paced); a held tick times out
         cfg, core = self.config, self.core
         period = cfg.dt_s / cfg.speed_factor
+        mono = time.monotonic
+        next_wall = mono() + period
+        tick_start = mono()
         with self.cond:
             self._deliver()
             self.cond.notify_all()
             while not self.stopped:
-                gated = core.lockstep and bool(core.gated())
                 wait_s = (
                     cfg.start_barrier_timeout_s if core.at_barrier() else cfg.lockstep_timeout_s
                 )
-                deadline = time.monotonic() + (wait_s if gated else period)
-                released = False
+                gated = released = paced = False
                 while not self.stopped:
-                    if core.lockstep and core.released():
-                        released = True
+                    released = core.released()
+                    paced = core.paced()
+                    if released and not paced:
                         break
-                    now_gated = core.lockstep and bool(core.gated())
-                    if now_gated != gated:  # came under / left velocity control this tick
-                        gated = now_gated
-                        deadline = time.monotonic() + (wait_s if gated else period)
-                    remaining = deadline - time.monotonic()
-                    if remaining <= 0:
+                    gated = bool(core.gated())
+                    deadline = next_wall if released or not gated else tick_start + wait_s
+                    now = mono()
+                    if now >= deadline:
                         break
-                    self.cond.wait(remaining)
+                    self.cond.wait(deadline - now)
                 if self.stopped:
                     return
+                now = mono()
                 if released:
                     core.advance()
                 else:
                     core.advance(timed_out=gated and bool(core.waiting()))
+                if released and not paced:
+                    next_wall = now + period
+                else:
+                    next_wall += period
+                    if now - next_wall > 10 * period:
+                        next_wall = now + period  # fell behind (a busy machine): resync
+                tick_start = mono()
                 if self.on_tick is not None:
                     self.on_tick(core)
                 self._deliver()

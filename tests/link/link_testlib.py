@@ -34,6 +34,8 @@ def sitl_and_link(
     a socket-free wire (``swarm_ctl.sim_link``). Either has ``.core`` (the ``SitlCore``)."""
     if backend == "sim":
         sitl_kw.pop("gcs_enabled", None)
+        sitl_kw.setdefault("clock", "lockstep")
+        sitl_kw.setdefault("frame", "unicycle")  # the contract compares with the unicycle
         cfg = SitlConfig.fleet(1, personality, dt_s=T, gcs_enabled=False, **sitl_kw)
         world = SimWorld(cfg).start()
         link = world.link(0, **{"ack_timeout_s": 0.5, **(link_kw or {})})

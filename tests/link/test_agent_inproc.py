@@ -161,8 +161,9 @@ def test_neighbour_data_past_the_age_limit_is_missing(tmp_path):
     cols, rows = read_csv(tmp_path / "agent3.csv")
     c = {name: i for i, name in enumerate(cols)}
     missing = rows[:, c["n_missing"]] == 1
-    assert missing.all()
-    assert summaries[3].hold_ticks == len(rows)
+    held = (rows[:, c["flags"]].astype(int) & int(Flags.HOLDING)) != 0
+    assert missing.all() and held.all(), (missing.mean(), held.mean())
+    assert summaries[3].hold_ticks == len(rows), (summaries[3], len(rows))
     heard = rows[rows[:, c["max_nbr_age_s"]] > 0, c["max_nbr_age_s"]]
     assert len(heard) and (heard >= 0.1).all()  # what it heard was older than the limit
     cols1, rows1 = read_csv(tmp_path / "agent1.csv")
