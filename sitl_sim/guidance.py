@@ -258,6 +258,7 @@ class Guidance:
         if target is not None:
             v_des = mc.position_to_velocity(x, y, target[0], target[1], target[2])
             if math.hypot(target[0] - x, target[1] - y) < self.accept_radius():
+                self.hold_xy = (target[0], target[1])  # then hold (and land) on the target
                 self.arrived()
         elif self.velocity_controlled and (self.pos_sp is not None or self.vel_sp is not None):
             if self.pos_sp is not None:

@@ -138,7 +138,7 @@ class Missions:
         if m.mission_type not in self.missions:
             return [self._ack(tgt, M.MAV_MISSION_UNSUPPORTED, m.mission_type)]
         n = len(self._wire_items(m.mission_type))
-        return [M.MAVLink_mission_count_message(*tgt, n, m.mission_type, 0)]
+        return [M.MAVLink_mission_count_message(*tgt, n, m.mission_type)]
 
     def _on_mission_request(self, m, link):
         tgt = (m.get_srcSystem(), m.get_srcComponent())

@@ -10,11 +10,12 @@ Model of one tick of length T (exact for a constant command over the tick):
   ``v_des = dir · min(speed, K_POS · distance)`` (a proportional controller with a speed limit,
   the shape of ArduCopter's and PX4's position loops far from the target);
 - the velocity loop is a first-order lag of time constant τ (``velocity_lag_s``; 0 in the
-  scenario means ``DEFAULT_LAG_S`` here) acting on the ground velocity, and the air pushes the
-  airframe through drag with time constant τ_d (``DRAG_TIME_S``):
-  dv/dt = (v_des − v)/τ + (w − v)/τ_d, with w the world-frame air velocity (wind, m/s);
-  so a steady wind leaves a steady ground-velocity error τ/(τ + τ_d) · (w − v_des) (a
-  proportional velocity loop, no integrator) that the position loop then corrects;
+  scenario means ``DEFAULT_LAG_S`` here) on the ground velocity, with a feed-forward for the
+  drag of still air; wind w (world-frame air velocity, m/s) adds the drag it changes, w/τ_d
+  with the drag time constant τ_d (``DRAG_TIME_S``): dv/dt = (v_des − v)/τ + w/τ_d. In still
+  air the vehicle reaches v_des exactly; a steady wind leaves a steady ground-velocity error
+  (τ/τ_d) · w (a proportional velocity loop: no integrator) that a position target corrects
+  down to an offset (τ/τ_d) · w / K_POS downwind;
 - yaw follows a yaw-rate command, or a yaw target through ``K_YAW`` with a rate limit.
 """
 
@@ -68,12 +69,10 @@ def step(
 ) -> tuple[tuple[float, float, float], tuple[float, float]]:
     """One tick: (x, y, θ), (v_east, v_north) -> the same at k+1 (see the module docstring)."""
     lag = lag_s if lag_s > 0.0 else DEFAULT_LAG_S
-    a, b = 1.0 / lag, 1.0 / DRAG_TIME_S
-    c = a + b
-    decay = math.exp(-c * dt_s)
+    decay = math.exp(-dt_s / lag)
     out = []
     for i in range(2):
-        v_ss = (a * v_des[i] + b * wind_m_s[i]) / c
+        v_ss = v_des[i] + wind_m_s[i] * lag / DRAG_TIME_S
         out.append(v_ss + (vel[i] - v_ss) * decay)
     ve, vn = out
     x, y, th = pose
