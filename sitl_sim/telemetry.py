@@ -131,12 +131,14 @@ class Telemetry:
         )
 
     def _msg_sys_status(self):
-        """Every sensor present, enabled and healthy; the geofence bit only while the fence
-        is enabled (FENCE_ENABLE / GF_ACTION), healthy (no breach is simulated)."""
+        """Every sensor present, enabled and healthy. Geofence: present and enabled while the
+        fence is enabled (FENCE_ENABLE / GF_ACTION), and always healthy (no breach here), as
+        ArduPilot reports it (GCS_Common.cpp: health unless the fence failed) -- a health bit
+        missing reads as a breach to MAVProxy."""
         sensors = _SENSORS | (_FENCE if self.params[self.p.fence_param] else 0)
         v_mv, a_ca, pct = self._battery()
         return M.MAVLink_sys_status_message(
-            sensors, sensors, sensors, 0, v_mv, a_ca, pct, 0, 0, 0, 0, 0, 0
+            sensors, sensors, sensors | _FENCE, 0, v_mv, a_ca, pct, 0, 0, 0, 0, 0, 0
         )
 
     def _battery(self) -> tuple[int, int, int]:
