@@ -282,7 +282,9 @@ class Guidance:
         return v_des, w
 
     def accept_radius(self) -> float:
-        return max(self.p.speed(self.params, "accept_radius"), 0.05)
+        """Waypoint reached within: the mission item's param2 if given, else the parameter."""
+        item_r = self.item_accept_radius() if self.behaviour == "mission" else 0.0
+        return max(item_r or self.p.speed(self.params, "accept_radius"), 0.05)
 
     def mc_advance(self, dt_s: float, tick: int) -> tuple[tuple[float, float, float], float]:
         """Integrate one multicopter tick: (new pose, forward speed) (wind: air velocity)."""

@@ -292,6 +292,12 @@ class Missions:
         self._item_reached()
         self._next_item()
 
+    def item_accept_radius(self) -> float:
+        item = self._item()
+        if item is None or item.command != _NAV_WAYPOINT:
+            return 0.0
+        return max(item.params[1], 0.0)
+
     def mission_landing(self) -> bool:
         return self.behaviour == "mission" and self._mission_state == "landing"
 
