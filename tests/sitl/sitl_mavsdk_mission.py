@@ -93,7 +93,7 @@ def main(personality: str) -> dict:
             out["uploaded"] += 1
             missions.append(mis)
         out["connected"] = N
-        for _, _, act, mis in keep:
+        for _, _, act, _ in keep:
             if personality == "ardupilot":
                 act.set_takeoff_altitude(5.0)
                 act.arm()
@@ -111,7 +111,7 @@ def main(personality: str) -> dict:
         start = time.monotonic()
 
         def all_done():
-            for k, v in enumerate(vs):
+            for k in range(N):
                 far[k] = max(far[k], float(sitl.core.state.pose[k, 1]))
             return all(mis.is_mission_finished() for mis in missions)
 
