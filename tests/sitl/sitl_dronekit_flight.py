@@ -75,7 +75,9 @@ def main(personality: str, heading_rad: float) -> dict:
         out["climbed"] = wait(lambda: v.location.global_relative_frame.alt >= 9.5, 20)
         n0 = v.location.local_frame.north or 0.0
         e0 = v.location.local_frame.east or 0.0
+        t_sim0 = sitl.core.t_us
         send_ned_velocity(v, 2, 0, 0, 3)
+        out["velocity_sim_s"] = (sitl.core.t_us - t_sim0) / 1e6  # 3 s unless the host lags
         out["north_m"] = round((v.location.local_frame.north or 0.0) - n0, 2)
         out["east_m"] = round((v.location.local_frame.east or 0.0) - e0, 2)
         here = v.location.global_relative_frame

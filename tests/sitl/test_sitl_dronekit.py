@@ -37,8 +37,13 @@ def test_dronekit_canonical_script_ardupilot():
     assert res["armable"], res  # GPS 3D fix + EKF_STATUS_REPORT pred. horizontal position
     assert res["guided"] and res["armed"] and res["climbed"], res
     # send_ned_velocity(2, 0, 0) for 3 s from a vehicle facing 335 deg: ~6 m north (less the
-    # velocity loop's 0.3 s lag: 5.4 m), nothing east; the SITL moved 0 m
+    # velocity loop's 0.3 s lag: 5.4 m), nothing east; the SITL moved 0 m. The recipe
+    # times itself on the wall clock: on a host too loaded to keep real time the simulator
+    # flies fewer simulated seconds, so compare with the simulated time it flew
     assert res["heading"] == 335
-    assert 4.5 < res["north_m"] < 6.5 and abs(res["east_m"]) < 0.3, res
+    t = res["velocity_sim_s"]
+    assert t > 1.0, res  # premise: the clock ran (the froze at ~2 % of real time)
+    assert 2.0 * (t - 0.3) - 0.8 < res["north_m"] < 2.0 * t + 0.3, res
+    assert abs(res["east_m"]) < 0.3, res
     assert res["goto"] and res["rtl"] and res["returned"] and res["landed"], res
     assert res["stats"]["sp_accepted"] == 3  # premise: the recipe's three messages flew it
