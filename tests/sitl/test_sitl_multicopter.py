@@ -1,0 +1,148 @@
+"""The multicopter frame (the default of plain sitl-sim): what ArduCopter GUIDED / PX4 OFFBOARD
+give a client, below the socket. The unicycle frame stays the paper's exact plant
+(tests/sitl/test_sitl_lockstep.py, tests/sitl/test_sitl_udp.py)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from sitl_testlib import Client, run_until
+
+from sitl_sim import multicopter as mc
+from sitl_sim.config import SitlConfig
+from sitl_sim.core import SitlCore
+from sitl_sim.mav import M
+from swarm_common.wind import WindSpec
+
+LOCAL, BODY, LOCAL_OFFSET, BODY_OFFSET = 1, 8, 7, 9
+VEL = 0b0000_1101_1100_0111  # velocity only (yaw, yaw rate ignored): 3527
+VEL_YAWRATE = 0b0000_0101_1100_0111  # 1479
+POS = 0b0000_1101_1111_1000  # position only: 3576
+POS_YAW = 0b0000_1001_1111_1000  # position + yaw: 2552
+HOME = (47.397742, 8.545594, 488.0)
+
+
+def airborne(personality="ardupilot", heading=0.0, wind=None, alt=5.0):
+    cfg = SitlConfig.fleet(1, personality, poses=[(0.0, 0.0, heading)], start_unix_s=1.7e9,
+                           wind=wind)  # fmt: skip
+    core = SitlCore(cfg)
+    c = Client(core)
+    v = core.vehicles[0]
+    if personality == "ardupilot":
+        assert c.command(M.MAV_CMD_DO_SET_MODE, 1, 4)[0] == 0
+        assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0] == 0
+        assert c.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt)[0] == 0
+    else:
+        v.params["MIS_TAKEOFF_ALT"] = alt
+        assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0] == 0
+        assert c.command(M.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 7)[0] == 0
+    run_until(core, lambda: v.in_air and not v.takeoff_active and v.alt_m >= alt - 1e-6)
+    if personality == "px4":  # stream, then OFFBOARD (PX4's rule)
+        for _ in range(100):
+            c.setpoint(0.0, frame=LOCAL, mask=VEL)
+            core.advance()
+        assert c.command(M.MAV_CMD_DO_SET_MODE, 129, 6)[0] == 0
+    return core, c, v
+
+
+def fly(core, c, seconds, **sp):
+    """Stream one setpoint at 20 Hz for ``seconds`` of simulated time."""
+    every = round(0.05 / core.dt_s)
+    for k in range(round(seconds / core.dt_s)):
+        if k % every == 0:
+            c.setpoint(**sp)
+        core.telemetry()
+        core.advance()
+
+
+def xy(core):
+    x, y, th = core.state.pose[0].tolist()
+    return x, y, th
+
+
+@pytest.mark.parametrize("personality", ["ardupilot", "px4"])
+@pytest.mark.parametrize("heading", [0.0, 2.0, -2.5])
+def test_local_ned_velocity_moves_north_whatever_the_heading(personality, heading):
+    core, c, _ = airborne(personality, heading)
+    x0, y0, th0 = xy(core)
+    fly(core, c, 3.0, vx=2.0, frame=LOCAL, mask=VEL)
+    x, y, th = xy(core)
+    lag = mc.DEFAULT_LAG_S
+    expect = 2.0 * (3.0 - lag * (1 - math.exp(-3.0 / lag)))  # first-order lag from rest
+    assert y - y0 == pytest.approx(expect, abs=0.02) and abs(x - x0) < 1e-9
+    assert th == pytest.approx(th0)  # yaw held (yaw and yaw rate ignored)
+
+
+def test_body_velocity_forward_and_sideways_and_yaw_rate():
+    core, c, _ = airborne("ardupilot", heading=0.0)  # facing east
+    fly(core, c, 3.0, vx=0.0, vy=1.0, frame=BODY, mask=VEL)  # right of east = south
+    x, y, _ = xy(core)
+    assert y < -2.0 and abs(x) < 1e-9
+    fly(core, c, 2.0, vx=0.0, frame=BODY, mask=VEL_YAWRATE, yaw_rate=0.5)  # cw 0.5 rad/s
+    assert xy(core)[2] == pytest.approx(-1.0, abs=1e-6)  # paper θ: ccw, so −0.5 · 2 s
+
+
+def test_position_targets_absolute_offset_and_yaw():
+    core, c, v = airborne("ardupilot")
+    c.send(M.MAVLink_set_position_target_local_ned_message(
+        core.stamp_ms, 1, 1, LOCAL, POS_YAW, 10.0, -4.0, -8.0, 0, 0, 0, 0, 0, 0, math.pi, 0))  # fmt: skip
+    run_until(core, lambda: math.hypot(xy(core)[0] + 4.0, xy(core)[1] - 10.0) < 0.05, 8000)
+    run_until(core, lambda: abs(v.alt_m - 8.0) < 0.01, 4000)  # z = −8 m: 8 m up
+    assert abs(math.remainder(xy(core)[2] - (math.pi / 2 - math.pi), 2 * math.pi)) < 1e-3
+    x0, y0, _ = xy(core)
+    c.send(M.MAVLink_set_position_target_local_ned_message(
+        core.stamp_ms, 1, 1, BODY_OFFSET, POS, 3.0, 0.0, 0.0, 0, 0, 0, 0, 0, 0, 0, 0))  # fmt: skip
+    run_until(core, lambda: math.hypot(xy(core)[0] - x0, xy(core)[1] - y0 + 3.0) < 0.05, 8000)
+    # facing south (yaw π): 3 m "forward" is 3 m south
+
+
+def test_global_int_goto_speed_and_condition_yaw():
+    core, c, v = airborne("ardupilot")
+    lat = HOME[0] + 20.0 / 111_320.0
+    c.send(M.MAVLink_set_position_target_global_int_message(
+        core.stamp_ms, 1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, POS, round(lat * 1e7),
+        round(HOME[1] * 1e7), 5.0, 0, 0, 0, 0, 0, 0, 0, 0))  # fmt: skip
+    assert c.command(M.MAV_CMD_DO_CHANGE_SPEED, 1, 2.0, -1)[0] == 0
+    speeds = []
+    for _ in range(round(4.0 / core.dt_s)):
+        core.telemetry()
+        core.advance()
+        speeds.append(math.hypot(*v.mc_vel))
+    assert max(speeds) == pytest.approx(2.0, abs=0.01)  # DO_CHANGE_SPEED caps the cruise
+    run_until(core, lambda: abs(xy(core)[1] - 20.0) < 0.05, 8000)
+    assert c.command(M.MAV_CMD_CONDITION_YAW, 90.0, 30.0, 1, 0)[0] == 0  # face east
+    run_until(core, lambda: abs(xy(core)[2]) < 1e-3, 4000)
+
+
+def test_setpoint_masks_and_frames_that_are_refused():
+    _, c, v = airborne("px4")
+    before = dict(v.counters)
+    c.setpoint(1.0, frame=LOCAL, mask=0b0000_1101_1100_0110)  # x position alone: partial
+    c.setpoint(1.0, frame=LOCAL, mask=0b0000_1101_1111_1111)  # neither position nor velocity
+    c.setpoint(1.0, frame=LOCAL_OFFSET, mask=VEL)  # PX4: no LOCAL_OFFSET_NED
+    d = {k: v.counters[k] - before.get(k, 0) for k in v.counters}
+    assert d.get("sp_unsupported_mask") == 2 and d.get("sp_bad_frame") == 1
+
+
+@pytest.mark.parametrize("personality", ["ardupilot", "px4"])
+def test_wind_is_air_velocity_with_negative_control(personality):
+    """A 4 m/s east wind: with the vehicle holding a velocity of 0 it drifts east at
+    τ/τ_d · 4 m/s (a proportional velocity loop); still air: no drift at all."""
+    wind = WindSpec(kind="constant", mean=(4.0, 0.0))  # channels: (east, north) m/s
+    drift = {}
+    for name, w in (("wind", wind), ("still", None)):
+        core, c, _ = airborne(personality, wind=w)
+        x0, y0, _ = xy(core)
+        fly(core, c, 4.0, vx=0.0, frame=LOCAL, mask=VEL)
+        drift[name] = (xy(core)[0] - x0, xy(core)[1] - y0)
+    lag, tau_d = mc.DEFAULT_LAG_S, mc.DRAG_TIME_S
+    assert drift["wind"][0] > 0.8 * 4.0 * lag / tau_d * 4.0  # east, at ~0.4 m/s
+    assert abs(drift["wind"][1]) < 1e-9
+    assert drift["still"] == (0.0, 0.0)
+
+
+def test_step_is_exact_first_order_lag():
+    pose, vel = mc.step((0.0, 0.0, 0.0), (0.0, 0.0), (1.0, 0.0), 0.0, (0.0, 0.0), 0.1, 0.2)
+    assert vel[0] == pytest.approx(1.0 - math.exp(-0.5)) and vel[1] == 0.0
+    assert pose[0] == pytest.approx(0.1 * vel[0])
