@@ -89,7 +89,8 @@ def _setpoints(core: SitlCore, clients: list) -> None:
 
 
 def bench_in_process(n: int, ticks: int, personality: str) -> tuple[float, dict]:
-    core = SitlCore(SitlConfig.fleet(n, personality, dt_s=T))
+    # the launcher's configuration: lock-step opted in, the paper's unicycle frame
+    core = SitlCore(SitlConfig.fleet(n, personality, dt_s=T, clock="lockstep", frame="unicycle"))
     clients = _airborne(core, personality)
     # the agents' setpoints are encoded before timing: only the simulator is measured
     pre = [
@@ -146,6 +147,7 @@ def bench_udp(n: int, ticks: int, personality: str) -> tuple[float, dict]:
     )
     cfg_text = (
         f"[sitl]\ncount = {n}\npersonality = '{personality}'\ndt_s = {T}\n"
+        "clock = 'lockstep'\nframe = 'unicycle'\n"
         "lockstep_timeout_s = 1.0\n[sitl.ports]\napi_local_base = 0\ngcs = false\n" + vehicles
     )
     with tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False) as fh:

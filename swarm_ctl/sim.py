@@ -18,7 +18,7 @@ import numpy as np
 from swarm_common import vehicle
 from swarm_common.frames import wire_command, wire_pose
 from swarm_common.wind import Wind
-from swarm_ctl.config import Scenario, controller_params, initial_weights
+from swarm_ctl.config import ConfigError, Scenario, controller_params, initial_weights
 from swarm_ctl.core import controller
 
 __all__ = ["Progress", "SimResult", "controller_params", "initial_weights", "simulate"]
@@ -110,8 +110,15 @@ def simulate(
 ) -> SimResult:
     """Run the scenario for ``steps`` (default duration/T) from poses0 (M, n+1, 3).
 
-    Every trial is an independent copy of the swarm; all their followers are one batch.
+    Every trial is an independent copy of the swarm; all their followers are one batch. The
+    reference plant is the paper's unicycle: a scenario flown in the SITL's multicopter frame
+    has no reference here (``ConfigError``).
     """
+    if sc.vehicle.frame != "unicycle":
+        raise ConfigError(
+            f"vehicle.frame = {sc.vehicle.frame!r}: the reference simulation models only "
+            "'unicycle' (fly 'multicopter' with launch)"
+        )
     if poses0 is None:
         poses0 = initial_poses(sc)
     poses0 = np.asarray(poses0, dtype=float)
