@@ -2,8 +2,9 @@
 
 Every table is checked against a schema: an unknown key, a missing key, a wrong type or an
 out-of-range value raises ``ConfigError`` naming the file, the key, the value and what is
-allowed. ``[controller] preset`` ("corrected" or "literal") supplies the defaults of every
-option that PAPER.md §2/§4 discusses; any option written explicitly overrides the preset.
+allowed. ``[controller] preset`` ("policy_iteration", "corrected" or "literal") supplies the defaults of
+every option that PAPER.md §2/§4 discusses; any option written explicitly overrides the preset
+(docs/learning.md says what each preset learns).
 """
 
 from __future__ import annotations
@@ -19,13 +20,21 @@ import numpy as np
 
 from swarm_common.vehicle import PERSONALITIES, VEHICLE_FRAMES, VehicleLimits
 from swarm_common.wind import WIND_KINDS, WindSpec
-from swarm_ctl.core.controller import ControllerParams
+from swarm_ctl.core.controller import APPLIED, FEEDFORWARDS, ControllerParams
 from swarm_ctl.core.graph import Graph, GraphError
-from swarm_ctl.core.learning import FEATURES, OPTIMIZERS, LearnerParams, riccati_init
+from swarm_ctl.core.learning import (
+    ACTORS,
+    CRITICS,
+    FEATURES,
+    INITS,
+    OPTIMIZERS,
+    LearnerParams,
+    initial_policy,
+)
 from swarm_ctl.core.observer import INNER_GAINS, KINDS, SCHEMES, ObserverParams
 
 SCHEMA_VERSION = 1
-PRESETS = ("corrected", "literal")
+PRESETS = ("policy_iteration", "corrected", "literal")
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 DEFAULT_CONFIG = CONFIG_DIR / "paper.toml"
 
@@ -36,11 +45,28 @@ PRESET_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
         "observer": {"scheme": "semi_implicit"},
         "learning": {
             "normalized_gradient": True,
-            "feedforward": True,
+            "feedforward": "neighbours",
             "features": "body",
             "probe_amplitude": [0.05, 0.05],
             "probe_decay_s": 5.0,
             "init": "riccati",
+        },
+    },
+    # the corrected algorithm with a critic that evaluates (scale-invariant TD step) and an
+    # actor that is the critic's greedy policy, from an admissible non-optimal start
+    "policy_iteration": {
+        "controller": {"guard": True},
+        "observer": {"scheme": "semi_implicit"},
+        "learning": {
+            "normalized_gradient": True,
+            "feedforward": "neighbours",
+            "features": "body",
+            "probe_amplitude": [0.05, 0.05],
+            "probe_decay_s": 5.0,
+            "init": "own_value",
+            "actor_gain_scale": 0.3,
+            "actor": "greedy",
+            "critic_eps": 1e-4,
         },
     },
     "literal": {
@@ -48,7 +74,7 @@ PRESET_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
         "observer": {"scheme": "explicit"},
         "learning": {
             "normalized_gradient": False,
-            "feedforward": False,
+            "feedforward": "off",
             "features": "global",
             "probe_amplitude": [0.0, 0.0],
             "probe_decay_s": 5.0,
@@ -83,7 +109,7 @@ class LearningConfig:
     rho_actor: float
     momentum_beta: float
     normalized_gradient: bool
-    feedforward: bool
+    feedforward: str
     features: str
     probe_amplitude: tuple[float, float]
     probe_decay_s: float
@@ -94,6 +120,15 @@ class LearningConfig:
     state_weight: tuple
     input_weight: tuple
     neighbour_input_weight: tuple
+    actor_gain_scale: float = 1.0
+    critic_scale: float = 1.0
+    critic: str = "gradient"
+    actor: str = "gradient"
+    critic_eps: float = 1.0
+    actor_eps: float = 1.0
+    lstd_window_s: float = 1.0
+    lstd_eps: float = 1e-4
+    lstd_reg: float = 1e-3
 
 
 @dataclass(frozen=True)
@@ -177,6 +212,7 @@ class Scenario:
     wire_float32: bool
     trials: TrialsConfig
     swarm: SwarmConfig = field(default_factory=SwarmConfig)
+    kanayama_gains: tuple[float, float, float] = (1.0, 1.0, 2.0)
     source: str = ""
     extra: dict = field(default_factory=dict)
 
@@ -204,6 +240,13 @@ class Scenario:
             s_ii=np.array(lc.state_weight, dtype=float),
             r_ii=np.array(lc.input_weight, dtype=float),
             r_ij=np.array(lc.neighbour_input_weight, dtype=float),
+            critic=lc.critic,
+            actor=lc.actor,
+            critic_eps=lc.critic_eps,
+            actor_eps=lc.actor_eps,
+            lstd_window=max(1, round(lc.lstd_window_s / self.dt_s)),
+            lstd_eps=lc.lstd_eps,
+            lstd_reg=lc.lstd_reg,
         )
 
 
@@ -327,9 +370,9 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
 
     ctl = top.table("controller", required=False)
     preset = ctl.get("preset", str, "corrected", choices=PRESETS)
-    applied = ctl.get("applied", str, "actor", choices=("actor", "critic"))
+    applied = ctl.get("applied", str, "actor", choices=APPLIED)
+    kanayama_gains = ctl.get("kanayama_gains", float, (1.0, 1.0, 2.0), length=2 + 1, lo=0.0)
     compensate = ctl.get("compensate", bool, True)
-    learn = ctl.get("learn", bool, True)
     pdef = PRESET_DEFAULTS[preset]
     guard = ctl.get("guard", bool, pdef["controller"]["guard"])
     ctl.done()
@@ -403,20 +446,44 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
         rho_actor=lt.get("rho_actor", float, 0.1, lo=0.0),
         momentum_beta=lt.get("momentum_beta", float, 0.5, lo=0.0, hi=0.999),
         normalized_gradient=lt.get("normalized_gradient", bool, ldef["normalized_gradient"]),
-        feedforward=lt.get("feedforward", bool, ldef["feedforward"]),
+        feedforward=lt.get("feedforward", str, ldef["feedforward"], choices=FEEDFORWARDS),
         features=lt.get("features", str, ldef["features"], choices=FEATURES),
         probe_amplitude=lt.get(
             "probe_amplitude", float, tuple(ldef["probe_amplitude"]), length=2, lo=0.0
         ),
         probe_decay_s=lt.get("probe_decay_s", float, ldef["probe_decay_s"], lo=0.0, lo_open=True),
-        init=lt.get("init", str, ldef["init"], choices=("zero", "riccati")),
+        init=lt.get("init", str, ldef["init"], choices=INITS),
         applied=applied,
-        learn=learn,
+        learn=lt.get("enabled", bool, True),
         mu=lt.get("mu", float, 0.99, lo=0.0, lo_open=True, hi=1.0),
         state_weight=lt.matrix("state_weight", 3, np.eye(3).tolist()),
         input_weight=lt.matrix("input_weight", 2, np.eye(2).tolist()),
         neighbour_input_weight=lt.matrix("neighbour_input_weight", 2, np.eye(2).tolist()),
-    )
+        actor_gain_scale=lt.get("actor_gain_scale", float, ldef.get("actor_gain_scale", 1.0),
+                                lo=0.0, hi=1e3),
+        critic_scale=lt.get("critic_scale", float, ldef.get("critic_scale", 1.0), lo=0.0,
+                            hi=1e3),
+        critic=lt.get("critic", str, ldef.get("critic", "gradient"), choices=CRITICS),
+        actor=lt.get("actor", str, ldef.get("actor", "gradient"), choices=ACTORS),
+        actor_eps=lt.get("actor_eps", float, ldef.get("actor_eps", 1.0), lo=0.0, lo_open=True),
+        critic_eps=lt.get("critic_eps", float, ldef.get("critic_eps", 1.0), lo=0.0,
+                          lo_open=True),
+        lstd_window_s=lt.get("lstd_window_s", float, ldef.get("lstd_window_s", 1.0), lo=0.0,
+                             lo_open=True, hi=3600.0),
+        lstd_eps=lt.get("lstd_eps", float, ldef.get("lstd_eps", 1e-4), lo=0.0, lo_open=True),
+        lstd_reg=lt.get("lstd_reg", float, ldef.get("lstd_reg", 1e-3), lo=0.0),
+    )  # fmt: skip
+    if learning.actor == "greedy" and learning.features != "body":
+        raise ConfigError(
+            f'{src}: learning.actor = "greedy": needs features = "body" (got {learning.features!r})'
+        )
+    if learning.init == "zero":
+        for key in ("actor_gain_scale", "critic_scale"):
+            if key in lt.data and lt.data[key] != 1.0:
+                raise ConfigError(
+                    f"{src}: learning.{key} = {lt.data[key]!r}: has no effect with "
+                    'init = "zero" (use init = "riccati" or "own_value")'
+                )
     lt.done()
     if np.any(np.linalg.eigvalsh(np.array(learning.input_weight)) <= 0):
         raise ConfigError(f"{src}: learning.input_weight: must be positive definite (R_ii⁻¹)")
@@ -477,6 +544,15 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
         zenoh_tls_dir=st.get("zenoh_tls_dir", str, ""),
     )  # fmt: skip
     st.done()
+    if swarm.zenoh_config and (swarm.zenoh_tls or swarm.zenoh_tls_dir):
+        # the Zenoh config file then decides endpoints, TLS and access control: silently
+        # dropping the TLS settings would run a deployment without the security asked for
+        key = "swarm.zenoh_tls = true" if swarm.zenoh_tls else "swarm.zenoh_tls_dir"
+        raise ConfigError(
+            f"{src}: {key} with swarm.zenoh_config = {swarm.zenoh_config!r}: not supported "
+            "together; put TLS (transport/link/tls) and access_control in that Zenoh config "
+            "file, or leave swarm.zenoh_config empty for the launcher's local mTLS mesh"
+        )
     if not re.fullmatch(r"[A-Za-z0-9_\-]+", swarm.swarm_id):
         raise ConfigError(
             f"{src}: swarm.swarm_id = {swarm.swarm_id!r}: must be letters, digits, _ or -"
@@ -508,6 +584,7 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
         wire_float32=wire,
         trials=trials,
         swarm=swarm,
+        kanayama_gains=kanayama_gains,
         source=src,
         extra=extra,
     )
@@ -643,22 +720,33 @@ def controller_params(sc: Scenario, wire_float32: bool | None = None) -> Control
         compensate=sc.compensate,
         applied=lc.applied,
         feedforward=lc.feedforward,
+        leader_command=tuple(sc.leader_command),
         learn=lc.learn,
         probe_amplitude=lc.probe_amplitude,
         probe_decay_s=lc.probe_decay_s,
         command_float32=sc.wire_float32 if wire_float32 is None else wire_float32,
         guard=sc.guard,
         u_max=(sc.vehicle.limits.max_speed_m_s, sc.vehicle.limits.max_yaw_rate_rad_s),
+        kanayama_gains=sc.kanayama_gains,
     )
 
 
 def initial_weights(
     sc: Scenario, ids: np.ndarray, theta0: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Initial (w_c (N, 6), w_a (N, 3, 2)) for followers ``ids`` with initial headings theta0."""
-    n = ids.shape[0]
-    if sc.learning.init == "zero":
-        return np.zeros((n, 6)), np.zeros((n, 3, 2))
+    """Initial (w_c (N, 6), w_a (N, 3, 2)) for followers ``ids`` with initial headings theta0,
+    from ``[learning] init``, ``actor_gain_scale`` and ``critic_scale`` (learning.initial_policy).
+    """
+    lc = sc.learning
     gain = sc.graph.gain[ids - 1]
     v0, w0 = sc.leader_command
-    return riccati_init(gain, v0, w0, theta0, sc.learner_params(), sc.dt_s)
+    try:
+        return initial_policy(
+            lc.init, gain, v0, w0, theta0, sc.learner_params(), sc.dt_s,
+            lc.actor_gain_scale, lc.critic_scale,
+        )  # fmt: skip
+    except ValueError as exc:
+        raise ConfigError(
+            f"{sc.source}: learning.actor_gain_scale = {lc.actor_gain_scale!r} with "
+            f'init = "{lc.init}": {exc}'
+        ) from None
