@@ -475,6 +475,17 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
         raise ConfigError(
             f'{src}: learning.actor = "greedy": needs features = "body" (got {learning.features!r})'
         )
+    if learning.init == "own_value":
+        lp = LearnerParams(mu=learning.mu, s_ii=np.array(learning.state_weight),
+                           r_ii=np.array(learning.input_weight), features="body")  # fmt: skip
+        try:
+            initial_policy("own_value", graph.gain, *leader_command, np.zeros(len(ids)), lp,
+                           dt_s, learning.actor_gain_scale)  # fmt: skip
+        except ValueError:
+            raise ConfigError(
+                f"{src}: learning.actor_gain_scale = {learning.actor_gain_scale!r}: this actor "
+                'has no finite value (not admissible); init = "own_value" needs a smaller scale'
+            ) from None
     if learning.init == "zero":
         for key in ("actor_gain_scale", "critic_scale"):
             if key in lt.data and lt.data[key] != 1.0:

@@ -101,7 +101,8 @@ ABLATION = {
 }
 L_COLS = (
     ("conv_s", "consensus (s)"), ("ss_pos_m", "steady pos (m)"), ("ss_ori_rad", "steady ori (rad)"),
-    ("J_undisc", "J undisc."), ("J_disc", "J (30) disc."), ("actor_dist_mean", "actor dist"),
+    ("J_undisc", "J undisc."), ("J_disc", "J (30) disc."), ("J_ff_disc", "J rel. u_ff disc."),
+    ("actor_dist_mean", "actor dist"),
     ("critic_dist_mean", "critic dist"), ("excess_cost_max", "excess cost (max)"),
 )  # fmt: skip
 

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from swarm_ctl import config, report, sim
+from swarm_ctl import config, metrics, report, sim
 from swarm_ctl.config import ConfigError
 
 CONSENSUS_COLUMNS = (
@@ -149,9 +149,14 @@ def _overrides(spec: Spec, over: dict) -> dict:
 
 
 def converged(m: dict, duration_s: float) -> bool:
-    """A trial reached consensus: finite, and the error was inside the 5 % band before the end."""
+    """A trial reached consensus: finite, and inside the 5 % band (metrics.CONV_FRACTION) for
+    at least the last metrics.STEADY_LAST_S of the run."""
     c = m["consensus_metrics"]["conv_s"]
-    return m["diverged_at_s"] is None and math.isfinite(c) and c < duration_s - 1e-9
+    return (
+        m["diverged_at_s"] is None
+        and math.isfinite(c)
+        and c <= duration_s - metrics.STEADY_LAST_S + 1e-9
+    )
 
 
 def run_one(cfg: str | None, name: str, overrides: dict, trials: int | None,

@@ -69,6 +69,38 @@ def test_preset_supplies_defaults_and_explicit_keys_win():
             r"learning\.state_weight = .*: must be a 3x3 matrix",
         ),
         (lambda d: d.update(schema_version=9), r"schema_version = 9: must be 1"),
+        (
+            lambda d: d["learning"].update(init="optimal"),
+            r"learning\.init = 'optimal': must be one of riccati, zero, own_value",
+        ),
+        (
+            lambda d: d["learning"].update(feedforward=True),
+            r"learning\.feedforward = True: must be of type str",
+        ),
+        (
+            lambda d: d["learning"].update(feedforward="mean"),
+            r"learning\.feedforward = 'mean': must be one of neighbours, leader, off",
+        ),
+        (
+            lambda d: d["learning"].update(actor_gain_scale=-1.0),
+            r"learning\.actor_gain_scale = -1\.0: must be >= 0",
+        ),
+        (
+            lambda d: d["learning"].update(init="zero", critic_scale=0.5),
+            r"learning\.critic_scale = 0\.5: has no effect with init = \"zero\"",
+        ),
+        (
+            lambda d: d["learning"].update(actor_gain_scale=900.0),
+            r"learning\.actor_gain_scale = 900\.0: this actor has no finite value",
+        ),
+        (
+            lambda d: d["learning"].update(actor="greedy", features="global"),
+            r"learning\.actor = \"greedy\": needs features = \"body\"",
+        ),
+        (
+            lambda d: d["learning"].update(enabled="no"),
+            r"learning\.enabled = 'no': must be of type bool",
+        ),
         (lambda d: d["followers"][1].update(id=5), r"followers ids = \[1, 5, 3\]"),
     ],
 )
@@ -89,3 +121,27 @@ def test_cli_prints_one_line_and_exits_2_for_user_mistakes(tmp_path, capsys):
     assert "not valid TOML" in capsys.readouterr().err
     assert cli.main(["reproduce", "--trials", "0"]) == 2
     assert "--trials = 0" in capsys.readouterr().err
+
+
+def test_initial_policies_and_switches_reach_the_controller():
+    """init / scales / enabled / feedforward from the TOML reach the weights and the params."""
+    import numpy as np
+
+    from swarm_ctl import sim
+    from swarm_ctl.core import learning
+
+    ids = np.array([1, 2, 3])
+    sc = config.load("paper", {"learning": {"init": "riccati", "actor_gain_scale": 0.0,
+                                            "critic_scale": 2.0, "feedforward": "leader",
+                                            "enabled": False}})  # fmt: skip
+    wc, wa = config.initial_weights(sc, ids, np.zeros(3))
+    ws, _ = learning.riccati_init(sc.graph.gain, 0.5, 0.05, np.zeros(3), sc.learner_params(),
+                                  sc.dt_s)  # fmt: skip
+    np.testing.assert_allclose(wc, 2.0 * ws)
+    assert not wa.any()
+    p = sim.controller_params(sc)
+    assert (p.learn, p.feedforward, p.leader_command) == (False, "leader", (0.5, 0.05))
+    d = config.load("paper")  # the default does not start at the optimum it learns
+    assert (d.preset, d.learning.init, d.learning.actor_gain_scale) == (
+        "policy_iteration", "own_value", 0.3)  # fmt: skip
+    assert config.load("paper", {"controller": {"preset": "corrected"}}).learning.init == "riccati"
