@@ -11,9 +11,9 @@ Command (34): u(k) = u_nom(k) − d̂(k), with u_nom = u_ff + u_learned + probe,
   neighbour-mean pose error (x_e, y_e, θ_e) = −z/(d_i + a_i0) in the body frame with the
   feed-forward (v_r, w_r) = u_ff: δu = (v_r (cos θ_e − 1) + k_x x_e, v_r (k_y y_e + k_θ sin θ_e));
 - u_ff is, by ``feedforward``: "neighbours", the weighted mean of the in-neighbours' (and the
-  leader's) last nominal commands (PAPER.md §4.2); "leader", the leader's command u0 (known to
+  leader's) last nominal commands (docs/paper.md §4.2); "leader", the leader's command u0 (known to
   every follower from the scenario); "off", 0;
-- probe is a decaying sum of sines (PAPER.md §4.3), a deterministic function of the agent id.
+- probe is a decaying sum of sines (docs/paper.md §4.3), a deterministic function of the agent id.
 Numerical guard (``guard``): a weight whose norm exceeds ``guard_weight_max``, a learned command
 above ``guard_command_max`` or anything non-finite resets that agent's learner to its initial
 weights at the step it appears (a non-finite observer state re-initialises the observer); the

@@ -1,4 +1,4 @@
-"""Architecture rules (DESIGN.md §1): the core is pure numpy; the agent path never imports the
+"""Architecture rules (docs/design.md §1): the core is pure numpy; the agent path never imports the
 SITL (it must fly a real autopilot), the controller never imports Zenoh, and the dependency
 between the two packages runs one way through the neutral layer ``swarm_common``
 (``swarm_ctl`` -> ``swarm_common`` <- ``sitl_sim``)."""
