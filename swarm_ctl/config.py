@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from swarm_common.vehicle import PERSONALITIES, VehicleLimits
+from swarm_common.vehicle import PERSONALITIES, VEHICLE_FRAMES, VehicleLimits
 from swarm_common.wind import WIND_KINDS, WindSpec
 from swarm_ctl.core.controller import APPLIED, FEEDFORWARDS, ControllerParams
 from swarm_ctl.core.graph import Graph, GraphError
@@ -91,11 +91,13 @@ class ConfigError(ValueError):
 @dataclass(frozen=True)
 class VehicleSpec:
     """The scenario's vehicles (all alike): actuator limits (the plant's own ``VehicleLimits``),
-    the hover altitude the agents climb to (m) and the autopilot personality they expect."""
+    the hover altitude the agents climb to (m), the autopilot personality they expect and the
+    SITL frame that flies them ("unicycle": the paper's plant (5); "multicopter")."""
 
     limits: VehicleLimits = field(default_factory=VehicleLimits)
     altitude_m: float = 10.0
     personality: str = "ardupilot"
+    frame: str = "unicycle"  # how the SITL flies them (VEHICLE_FRAMES); the paper's: unicycle
 
 
 @dataclass(frozen=True)
@@ -506,6 +508,7 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
         ),
         altitude_m=vt.get("altitude_m", float, 10.0, lo=0.0, lo_open=True),
         personality=vt.get("personality", str, "ardupilot", choices=PERSONALITIES),
+        frame=vt.get("frame", str, "unicycle", choices=VEHICLE_FRAMES),
     )
     vt.done()
 
@@ -552,6 +555,15 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
         zenoh_tls_dir=st.get("zenoh_tls_dir", str, ""),
     )  # fmt: skip
     st.done()
+    if swarm.zenoh_config and (swarm.zenoh_tls or swarm.zenoh_tls_dir):
+        # the Zenoh config file then decides endpoints, TLS and access control: silently
+        # dropping the TLS settings would run a deployment without the security asked for
+        key = "swarm.zenoh_tls = true" if swarm.zenoh_tls else "swarm.zenoh_tls_dir"
+        raise ConfigError(
+            f"{src}: {key} with swarm.zenoh_config = {swarm.zenoh_config!r}: not supported "
+            "together; put TLS (transport/link/tls) and access_control in that Zenoh config "
+            "file, or leave swarm.zenoh_config empty for the launcher's local mTLS mesh"
+        )
     if not re.fullmatch(r"[A-Za-z0-9_\-]+", swarm.swarm_id):
         raise ConfigError(
             f"{src}: swarm.swarm_id = {swarm.swarm_id!r}: must be letters, digits, _ or -"

@@ -37,7 +37,7 @@ def main(personality: str) -> dict:
     cfg = SitlConfig.fleet(
         1,
         personality,
-        clock="realtime",
+        clock="free",
         api_local_port_base=0,
         api_remote_port_base=port,
         gcs_enabled=False,
