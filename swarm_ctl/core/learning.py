@@ -11,10 +11,20 @@ Both updates for step k need e(k+1), so they run at tick k+1 (docs/paper.md §3)
     actor target  u*(k) = −(μT/2)(d_i + a_i0) R_ii⁻¹ Λ(θ(k))ᵀ ∂Ĵ/∂e |_{e(k+1)}       (40)
     actor error   e_a = û(k) − u*(k)                                                 (41)
 Gradients: ∇_{W_c} = e_c φ_c(z(k)), ∇_{W_a} = z(k) e_aᵀ; with ``normalized`` each is divided by
-1 + ‖φ_c‖² resp. 1 + ‖z‖² (docs/paper.md §4.1). Optimisers (m is the stored memory):
+critic_eps + ‖φ_c‖² resp. actor_eps + ‖z‖² (docs/paper.md §4.1 uses 1 for both; a small eps
+makes the step scale-invariant). Optimisers (m is the stored memory):
     sgd:            W ← W − ρ g
     paper_momentum: W ← W − ρ g(k) − ρ g(k−1)   ((38)/(43); doubles ρ at steady state)
     heavy_ball:     m ← β m + g;  W ← W − ρ m
+Alternatives (docs/learning.md says which is used and why): ``critic = "lstd"`` replaces the
+critic step by windowed least-squares policy evaluation; ``actor = "greedy"`` relaxes the actor
+toward the critic's greedy linear policy in closed form (``greedy_actor``) instead of the
+regression onto u*.
+
+Initial policies and the yardsticks of the reports live here too: the discounted Riccati
+solution of the linearised error dynamics (``riccati``), the exact value of a linear policy
+(``policy_value``), and the distance / excess cost of learned weights (``policy_report``);
+those use scipy.linalg, imported only when called (the control step needs numpy alone).
 """
 
 from __future__ import annotations
