@@ -24,6 +24,7 @@ import numpy as np
 
 from swarm_ctl.config import Scenario, controller_params, initial_weights
 from swarm_ctl.core import controller, learning, observer
+from swarm_ctl.core.consensus import formation_frame
 from swarm_ctl.logio import CsvLog
 from transports import Flags, StateMsg, Transport
 
@@ -100,6 +101,7 @@ class Agent:
         self._seen_alive: set[int] = set()
         self._dead: frozenset[int] = frozenset()
         self.cut_off = False  # no path to the leader left
+        self.delta = sc.formation.offset_array(sc.n)  # formation offsets δ (m), leader's 0
         self.epoch = 0  # vehicle lives seen (0; +1 after every reconnect to a restarted vehicle)
 
     def checkpoint_path(self) -> Path | None:
@@ -148,7 +150,7 @@ class Agent:
         t0 = time.monotonic()
         self.link.connect(timeout_s=sw.setup_timeout_s)
         self.link.request_streams(1.0 / self.sc.dt_s)
-        self.link.prepare(self.sc.vehicle.altitude_m, timeout_s=sw.setup_timeout_s)
+        self.link.prepare(self.sc.altitude_of(self.id), timeout_s=sw.setup_timeout_s)
         ids = [j for j, _ in self.nbrs]
         if ids:
             alive = self.tr.wait_for_peers(ids, timeout_s=sw.setup_timeout_s)
@@ -251,9 +253,10 @@ class Agent:
                 u_app = u_nom = leader_u
                 out = None
             else:
-                inp, n_missing, max_age, ages_txt = self._inputs(pose, n)
+                pose_f = formation_frame(pose, self.delta[self.id])  # the controller sees X − δ
+                inp, n_missing, max_age, ages_txt = self._inputs(pose_f, n)
                 if st is None:
-                    st = controller.init_state(np.array([self.id]), pose, *self._w0)
+                    st = controller.init_state(np.array([self.id]), pose_f, *self._w0)
                     if self._w_start is not self._w0:
                         st = replace(st, learner=learning.init_learner(*self._w_start))
                 self._update_liveness()
@@ -278,7 +281,8 @@ class Agent:
             u_last, u_nom_last = np.asarray(u_app, float), np.asarray(u_nom, float)
             if log is not None:
                 log.row([*self._row(n, k, k * dt, pose[0], u_app, u_nom, out, n_missing, max_age,
-                                    latency, int(flags), ages_txt), self.epoch])  # fmt: skip
+                                    latency, int(flags), ages_txt, self.delta[self.id]),
+                         self.epoch])  # fmt: skip
             self.summary.steps += 1
             if st is not None and k % 200 == 0:
                 self._save_weights(st)
@@ -298,6 +302,7 @@ class Agent:
                 u_last, u_nom_last = np.zeros(2), np.zeros(2)
                 if st is not None:  # keep what was learned; the observer starts afresh
                     pose1 = np.array([[nxt.x_m, nxt.y_m, nxt.theta_rad]])
+                    pose1 = formation_frame(pose1, self.delta[self.id])
                     st = replace(st, obs=observer.init_observer(pose1), has_prev=False)
             gap = tick_of(nxt.time_boot_ms, dt) - n
             if gap > 1:
@@ -333,7 +338,7 @@ class Agent:
             return None
         self.summary.reconnects += 1
         self.link.request_streams(1.0 / self.sc.dt_s)
-        self.link.prepare(self.sc.vehicle.altitude_m, timeout_s=sw.setup_timeout_s)
+        self.link.prepare(self.sc.altitude_of(self.id), timeout_s=sw.setup_timeout_s)
         s = self.link.next_sample(None, sw.sample_timeout_s)
         if s is not None and tick_of(s.time_boot_ms, self.sc.dt_s) < self.start_tick:
             s = self.wait_for_start()  # a restarted SITL holds its start barrier again
@@ -372,7 +377,9 @@ class Agent:
                 nbr_pose[0, slot] = pose[0]  # harmless placeholder, weight 0
                 continue
             max_age = max(max_age, (n - m.tick) * dt)
-            nbr_pose[0, slot] = (m.x_m, m.y_m, m.theta_rad)
+            nbr_pose[0, slot] = formation_frame(
+                np.array((m.x_m, m.y_m, m.theta_rad)), self.delta[j]
+            )
             nbr_u[0, slot] = (m.v_nominal_m_s, m.w_nominal_rad_s)
             w[0, slot] = a
         inp = controller.Inputs(pose=pose, nbr_pose=nbr_pose, nbr_u=nbr_u, nbr_weight=w,
@@ -380,11 +387,13 @@ class Agent:
         return inp, missing, max_age, ";".join(ages)
 
     @staticmethod
-    def _row(n, k, t_s, pose, u_app, u_nom, out, n_missing, max_age, latency, flags, ages) -> list:
+    def _row(n, k, t_s, pose, u_app, u_nom, out, n_missing, max_age, latency, flags, ages,
+             delta) -> list:  # fmt: skip
         if out is None:
             est = [math.nan] * 11
         else:
-            est = [*out.x_hat[0], *out.d_hat[0], *out.e[0], out.j_hat[0], out.wc_norm[0],
+            x_hat = out.x_hat[0] + (delta[0], delta[1], 0.0)  # back to the world frame
+            est = [*x_hat, *out.d_hat[0], *out.e[0], out.j_hat[0], out.wc_norm[0],
                    out.wa_norm[0]]  # fmt: skip
         return [n, k, float(t_s), *map(float, pose), float(u_app[0]), float(u_app[1]),
                 float(u_nom[0]), float(u_nom[1]), *map(float, est), n_missing, float(max_age),

@@ -172,6 +172,33 @@ class SwarmConfig:
 
 
 @dataclass(frozen=True)
+class FormationConfig:
+    """Formation offsets, altitude layers and the separation radius ([formation] table).
+
+    offsets: δ_i per follower i = 1..n, metres in the paper frame (x east, y north), fixed in
+    the world (they do not turn with the leader); the followers reach consensus on X_i − δ_i,
+    the standard formation form of (7), so follower i settles at X_0 + δ_i. Empty: δ = 0
+    (every follower onto the leader: the paper's scenario). layers, layer_step_m: vehicle i
+    (0 the leader) flies at vehicle.altitude_m + (i mod layers) · layer_step_m. min_separation_m:
+    the radius below which the run's minimum inter-vehicle distance is reported as a warning.
+    preset: the name of the generator that made the offsets (informative only).
+    """
+
+    offsets: tuple[tuple[float, float], ...] = ()
+    layers: int = 1
+    layer_step_m: float = 0.0
+    min_separation_m: float = 1.0
+    preset: str = "none"
+
+    def offset_array(self, n: int) -> np.ndarray:
+        """(n + 1, 2) δ with the leader's (0, 0) first."""
+        out = np.zeros((n + 1, 2))
+        if self.offsets:
+            out[1:] = np.array(self.offsets, dtype=float)
+        return out
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A whole scenario: swarm, graph, wind, controller, vehicle and run settings."""
 
@@ -194,6 +221,7 @@ class Scenario:
     wire_float32: bool
     trials: TrialsConfig
     swarm: SwarmConfig = field(default_factory=SwarmConfig)
+    formation: FormationConfig = field(default_factory=FormationConfig)
     source: str = ""
     extra: dict = field(default_factory=dict)
 
@@ -206,6 +234,15 @@ class Scenario:
     def steps(self) -> int:
         """Number of control steps in the run."""
         return round(self.duration_s / self.dt_s)
+
+    def altitude_of(self, agent_id: int) -> float:
+        """Flight altitude of agent ``agent_id`` (m above home): its formation layer."""
+        f = self.formation
+        return self.vehicle.altitude_m + (agent_id % f.layers) * f.layer_step_m
+
+    def altitudes(self) -> np.ndarray:
+        """(n + 1,) flight altitudes, leader first (m)."""
+        return np.array([self.altitude_of(i) for i in range(self.n + 1)])
 
     def learner_params(self) -> LearnerParams:
         """Core learner parameters from the [learning] table."""
@@ -495,6 +532,25 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
         raise ConfigError(
             f"{src}: swarm.swarm_id = {swarm.swarm_id!r}: must be letters, digits, _ or -"
         )
+    fo = top.table("formation", required=False)
+    offsets = fo.get("offsets", list, [])
+    if offsets and (
+        len(offsets) != len(ids)
+        or not all(isinstance(o, list) and len(o) == 2 for o in offsets)
+        or not all(isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+                   for o in offsets for x in o)
+    ):  # fmt: skip
+        raise ConfigError(
+            f"{src}: formation.offsets: must be {len(ids)} pairs [dx_m, dy_m] (one per follower)"
+        )
+    formation = FormationConfig(
+        offsets=tuple((float(a), float(b)) for a, b in offsets),
+        layers=fo.get("layers", int, 1, lo=1, hi=100),
+        layer_step_m=fo.get("layer_step_m", float, 0.0, lo=0.0, hi=100.0),
+        min_separation_m=fo.get("min_separation_m", float, 1.0, lo=0.0),
+        preset=fo.get("preset", str, "custom" if offsets else "none"),
+    )
+    fo.done()
     extra = {}
     for key in ("sitl",):
         if key in data:
@@ -522,6 +578,7 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
         wire_float32=wire,
         trials=trials,
         swarm=swarm,
+        formation=formation,
         source=src,
         extra=extra,
     )

@@ -128,3 +128,56 @@ def consensus_metrics(
         "peak_w": float(np.abs(u[:, 1:, 1]).max()),
         "diverged": 0.0,
     }
+
+
+def consensus_verdict(
+    t_s: np.ndarray, pose: np.ndarray, fraction: float = CONV_FRACTION
+) -> dict[str, float | bool | None]:
+    """Whether consensus was reached: the run's last sample is inside the band.
+
+    pose (S, n+1, 3) in the formation frame (X_i − δ_i; the leader at 0). Reached iff at the
+    end the largest position error max_i ‖(x_i − x_0, y_i − y_0)‖ and the largest orientation
+    error max_i |θ_i − θ_0| are both at most ``fraction`` of their initial values; ``at_s`` is
+    then the convergence time of Table 2 (the last time either was above its band), else None.
+    worst_pos_m / worst_ori_rad: the largest errors at the end.
+    """
+    if not np.all(np.isfinite(pose)):
+        return {"reached": False, "at_s": None, "band_pct": 100 * fraction,
+                "worst_pos_m": math.nan, "worst_ori_rad": math.nan}  # fmt: skip
+    rel = pose[:, 1:, :] - pose[:, :1, :]
+    rel[..., 2] = wrap_angle(rel[..., 2])
+    pmax = np.linalg.norm(rel[..., :2], axis=-1).max(axis=1)
+    omax = np.abs(rel[..., 2]).max(axis=1)
+    reached = bool(pmax[-1] <= fraction * pmax[0] and omax[-1] <= fraction * omax[0])
+    at = max(
+        last_time_above(t_s, pmax, fraction * pmax[0]),
+        last_time_above(t_s, omax, fraction * omax[0]),
+    )
+    return {
+        "reached": reached,
+        "at_s": at if reached else None,
+        "band_pct": 100 * fraction,
+        "worst_pos_m": float(pmax[-1]),
+        "worst_ori_rad": float(omax[-1]),
+    }
+
+
+def min_separation(pos: np.ndarray) -> tuple[float, int, tuple[int, int]]:
+    """The smallest distance between any two vehicles over a run.
+
+    pos (S, N, D) positions in metres (D = 2, or 3 with the altitude). Returns (distance m,
+    step index, (i, j) the pair); NaN rows (ticks not recorded) are skipped.
+    """
+    s, n = pos.shape[0], pos.shape[1]
+    if n < 2 or s == 0:
+        return math.inf, 0, (0, 0)
+    i, j = np.triu_indices(n, 1)
+    best, at, pair = math.inf, 0, (0, 0)
+    for k0 in range(0, s, 2000):  # in chunks: S x pairs distances at once can be large
+        d = np.linalg.norm(pos[k0 : k0 + 2000, i] - pos[k0 : k0 + 2000, j], axis=-1)
+        d = np.where(np.isfinite(d), d, np.inf)
+        k = int(np.argmin(d))
+        if d.flat[k] < best:
+            step, p = divmod(k, d.shape[1])
+            best, at, pair = float(d.flat[k]), k0 + step, (int(i[p]), int(j[p]))
+    return best, at, pair

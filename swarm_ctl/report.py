@@ -59,35 +59,102 @@ def read_trajectory_csv(path: Path) -> np.ndarray:
     return np.genfromtxt(path, delimiter=",", skip_header=1)
 
 
+def recorded_ticks(res, trial: int = 0) -> np.ndarray:
+    """(S,) bool: the ticks with every record present. A real-time launch may skip ticks (an
+    agent acted on a later sample): their rows are NaN and the metrics leave them out."""
+    tr = (slice(None), trial)
+    ok = np.ones(res.t_s.size, dtype=bool)
+    for a in (res.pose, res.u, res.d, res.x_hat, res.d_hat, res.e, res.u_nom):
+        ok &= np.isfinite(a[tr]).reshape(res.t_s.size, -1).all(axis=1)
+    return ok
+
+
 def run_metrics(res, trial: int = 0) -> dict:
-    """Table-1 metrics for every follower and Table-2 metrics of one trial of a SimResult."""
+    """Table-1 metrics for every follower and Table-2 metrics of one trial of a SimResult,
+    the consensus verdict, the minimum inter-vehicle distance and the ticks left out.
+
+    Consensus is measured in the formation frame (X_i − δ_i, metrics.consensus_verdict); the
+    separation on the true positions, in 3-D when the vehicles fly at different altitudes."""
     sc = res.scenario
     idx, _, isf = sc.graph.neighbour_table()
     lp = sc.learner_params()
+    div = int(res.diverged_step[trial])
+    # a diverged run keeps every row (its metrics are NaN and say so); otherwise ticks that
+    # were not recorded are skipped and counted
+    ok = np.ones(res.t_s.size, dtype=bool) if div >= 0 else recorded_ticks(res, trial)
+    t = res.t_s[ok]
+    pose = res.pose[ok, trial].copy()
+    pose[:, :, :2] -= sc.formation.offset_array(sc.n)  # the formation frame X − δ
     obs = {
-        str(i + 1): metrics.observer_metrics(
-            res.t_s, res.d[:, trial, i + 1], res.d_hat[:, trial, i]
-        )
+        str(i + 1): metrics.observer_metrics(t, res.d[ok, trial, i + 1], res.d_hat[ok, trial, i])
         for i in range(sc.n)
     }
     cons = metrics.consensus_metrics(
-        res.t_s, res.pose[:, trial], res.u[:, trial], res.e[:, trial], res.u_nom[:, trial],
+        t, pose, res.u[ok, trial], res.e[ok, trial], res.u_nom[ok, trial],
         idx, isf, lp.s_ii, lp.r_ii, lp.r_ij, lp.mu, sc.dt_s,
     )  # fmt: skip
-    div = int(res.diverged_step[trial])
+    verdict = metrics.consensus_verdict(t, pose)
+    alt = getattr(res, "alt_m", None)
+    alt = (
+        np.broadcast_to(sc.altitudes(), (res.pose.shape[0], sc.n + 1))
+        if alt is None
+        else alt[:, trial]
+    )
+    pos = np.concatenate([res.pose[:, trial, :, :2], alt[..., None]], axis=-1)
+    d_min, k_min, pair = metrics.min_separation(pos)
+    radius = sc.formation.min_separation_m
+    guard = res.guard_count[trial].tolist() if res.guard_count is not None else [0] * sc.n
     return {
         "scenario": sc.name,
         "preset": sc.preset,
         "observer": {"kind": sc.observer.kind, "scheme": sc.observer.scheme},
         "optimizer": sc.learning.optimizer,
         "steps": int(res.t_s.size),
+        "missed_ticks": int((~ok).sum()),
         "dt_s": sc.dt_s,
         "diverged_at_s": None if div < 0 else div * sc.dt_s,
+        "consensus": verdict,
+        "formation": {
+            "preset": sc.formation.preset,
+            "offsets_m": [list(o) for o in sc.formation.offsets] or "none (δ = 0)",
+            "layers": sc.formation.layers,
+            "layer_step_m": sc.formation.layer_step_m,
+        },
+        "separation": {
+            "min_m": d_min,
+            "at_s": k_min * sc.dt_s,
+            "pair": list(pair),
+            "radius_m": radius,
+            "below_radius": bool(d_min < radius),
+        },
         "observer_metrics": obs,
         "consensus_metrics": cons,
-        "guard_resets": None if res.guard_count is None else res.guard_count[trial].tolist(),
-        "loop_s": res.loop_s,
+        "guard_resets": guard,
+        "loop_s": float(res.loop_s) if math.isfinite(res.loop_s) else 0.0,
     }
+
+
+def verdict_line(m: dict) -> str:
+    """The run's last line: ``consensus: reached at 22.96 s (band 5 %)`` or ``consensus: NOT
+    reached (worst error 2.4 m at the end)`` (or why there is no verdict)."""
+    if m.get("diverged_at_s") is not None:
+        return (
+            f"consensus: NOT reached (diverged: state non-finite at t = {m['diverged_at_s']:.3f} s)"
+        )
+    v = m["consensus"]
+    if v["reached"]:
+        return f"consensus: reached at {v['at_s']:.2f} s (band {v['band_pct']:g} %)"
+    return f"consensus: NOT reached (worst error {v['worst_pos_m']:.2g} m at the end)"
+
+
+def separation_line(m: dict) -> str:
+    """``min separation 2.31 m (UAV1–UAV3 at 4.20 s), radius 1 m`` with a WARNING below it."""
+    s = m["separation"]
+    i, j = s["pair"]
+    name = lambda a: "leader" if a == 0 else f"UAV{a}"  # noqa: E731
+    line = (f"min separation {s['min_m']:.2f} m ({name(i)}–{name(j)} at {s['at_s']:.2f} s), "
+            f"radius {s['radius_m']:g} m")  # fmt: skip
+    return ("WARNING: " + line + " — below the radius") if s["below_radius"] else line
 
 
 def write_json(obj: dict, path: Path) -> None:

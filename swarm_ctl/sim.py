@@ -19,6 +19,7 @@ from sitl_sim import vehicle
 from sitl_sim.wind import Wind, WindSpec
 from swarm_ctl.config import Scenario, controller_params, initial_weights
 from swarm_ctl.core import controller
+from swarm_ctl.core.consensus import formation_frame
 from swarm_ctl.frames import wire_command, wire_pose
 
 __all__ = ["Progress", "SimResult", "controller_params", "initial_weights", "simulate"]
@@ -53,6 +54,7 @@ class SimResult:
     final_w_a: np.ndarray
     guard_count: np.ndarray | None = None  # (M, n) numerical-guard resets per follower
     first_guard_step: np.ndarray | None = None  # (M, n) first step the guard fired, −1 never
+    alt_m: np.ndarray | None = None  # (S, M, n+1) altitude (m); None: the scenario's layers
 
 
 class Progress:
@@ -149,8 +151,10 @@ def simulate(
     # vehicle index = agent id (the SITL's vehicle i is agent i; 0 is the windless leader)
     wind = Wind.build(wind_spec(sc), m * n, dt, ids=tuple(int(i) for i in ids))
     meas0 = wire_pose(plant.pose) if wire else plant.pose
+    # formation offsets δ of every flat agent (0 for the leaders): the controller sees X − δ
+    delta = np.tile(sc.formation.offset_array(n), (m, 1))
     w_c0, w_a0 = initial_weights(sc, ids, meas0[fol, 2])
-    st = controller.init_state(ids, meas0[fol], w_c0, w_a0)
+    st = controller.init_state(ids, formation_frame(meas0, delta)[fol], w_c0, w_a0)
 
     u0 = np.array(sc.leader_command, dtype=float)
     u0_app = wire_command(u0[None])[0] if wire else u0
@@ -177,7 +181,7 @@ def simulate(
     with np.errstate(all="ignore"):
         for k in range(steps):
             pose = plant.pose
-            meas = wire_pose(pose) if wire else pose
+            meas = formation_frame(wire_pose(pose) if wire else pose, delta)
             inp = controller.Inputs(
                 pose=meas[fol],
                 nbr_pose=meas[nbr],
@@ -197,6 +201,7 @@ def simulate(
             rec["u"][r] = u_all
             rec["d"][r] = d_all
             rec["x_hat"][r] = out.x_hat
+            rec["x_hat"][r, :, :2] += delta[fol]
             rec["d_hat"][r] = out.d_hat
             rec["e"][r] = out.e
             rec["u_nom"][r] = out.u_nominal

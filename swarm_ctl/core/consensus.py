@@ -22,6 +22,19 @@ def consensus_error(pose: np.ndarray, nbr_pose: np.ndarray, nbr_weight: np.ndarr
     return np.einsum("nk,nkc->nc", nbr_weight, diff)
 
 
+def formation_frame(pose: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """X − δ: the pose seen in the formation's frame, so that (7) on these poses is the
+    formation form e_i = Σ_j a_ij ((X_i − δ_i) − (X_j − δ_j)) + a_i0 ((X_i − δ_i) − X_0).
+
+    pose (..., 3) [x_m, y_m, θ_rad]; offset (..., 2) δ in metres (paper frame, fixed in the
+    world; the leader's δ_0 = 0). θ is not offset. The unicycle, the observer and the learner
+    are invariant to a constant translation, so the whole controller runs on these poses.
+    """
+    out = np.array(pose, dtype=float, copy=True)
+    out[..., :2] -= offset
+    return out
+
+
 def stage_cost(
     e: np.ndarray,
     u: np.ndarray,

@@ -1,0 +1,100 @@
+"""Instances and the free-port check of a launched swarm.
+
+``--instance N`` moves every port of the swarm by ``INSTANCE_STEP · N`` (as ArduPilot's
+``sim_vehicle.py -I N`` moves its ports by 10 · N and PX4 its by the instance number; a swarm
+needs a block per instance, hence 100). Before anything starts the launcher binds each port it
+will need on 127.0.0.1 for a moment; a port already taken is a one-line error that names the
+port, the process holding it when /proc says so, and the option to use instead.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import socket
+from pathlib import Path
+
+from swarm_ctl.config import ConfigError, Scenario
+
+INSTANCE_STEP = 100
+
+
+def instance_offset(instance: int) -> int:
+    """The port offset of instance ``instance`` (0 = the default ports)."""
+    if instance < 0:
+        raise ConfigError(f"--instance = {instance}: must be >= 0")
+    return INSTANCE_STEP * instance
+
+
+def needed_ports(sc: Scenario) -> list[tuple[str, str, int]]:
+    """(what, protocol, port) of every local port a launch of ``sc`` binds on 127.0.0.1.
+
+    Agent i listens on UDP api_port_base + i (MAVLink) and TCP zenoh_base_port + i (its Zenoh
+    peer, unless a Zenoh config file says otherwise); the SITL binds UDP sitl_port_base + i.
+    The GCS port is where the SITL sends to (a GCS listens there), not one it binds.
+    """
+    sw, na = sc.swarm, sc.n + 1
+    out = [(f"agent {i} MAVLink", "udp", sw.api_port_base + i) for i in range(na)]
+    out += [(f"SITL vehicle {i}", "udp", sw.sitl_port_base + i) for i in range(na)]
+    if not sw.zenoh_config:
+        out += [(f"agent {i} Zenoh", "tcp", sw.zenoh_base_port + i) for i in range(na)]
+    return out
+
+
+def _inode_of(proto: str, port: int) -> set[str]:
+    """Socket inodes bound to ``port`` (IPv4 and IPv6), from /proc/net/<proto>[6]."""
+    inodes: set[str] = set()
+    for name in (proto, proto + "6"):
+        with contextlib.suppress(OSError):
+            for line in Path(f"/proc/net/{name}").read_text().splitlines()[1:]:
+                f = line.split()
+                if len(f) > 9 and int(f[1].rsplit(":", 1)[1], 16) == port:
+                    inodes.add(f[9])
+    return inodes
+
+
+def holder(proto: str, port: int) -> str | None:
+    """``pid N (command)`` of a process holding ``port``, if /proc tells (else None)."""
+    inodes = _inode_of(proto, port)
+    if not inodes:
+        return None
+    marks = {f"socket:[{i}]" for i in inodes}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            for fd in (d / "fd").iterdir():
+                if os.readlink(fd) in marks:
+                    cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode().strip()
+                    return f"pid {d.name} ({cmd[:80]})"
+        except OSError:
+            continue
+    return None
+
+
+def port_free(proto: str, port: int, host: str = "127.0.0.1") -> bool:
+    """True if ``port`` can be bound on ``host`` right now."""
+    kind = socket.SOCK_DGRAM if proto == "udp" else socket.SOCK_STREAM
+    with socket.socket(socket.AF_INET, kind) as s:
+        if proto == "tcp":
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError:
+            return False
+    return True
+
+
+def check_free(sc: Scenario, instance: int = 0) -> None:
+    """Raise ConfigError for the first port of the launch that is taken (nothing started)."""
+    for what, proto, port in needed_ports(sc):
+        if not port_free(proto, port):
+            who = holder(proto, port)
+            held = f" held by {who}" if who else " already in use"
+            raise ConfigError(
+                f"port {proto} 127.0.0.1:{port} ({what}){held}: another swarm is running? "
+                f"use --instance {instance + 1} (ports + {INSTANCE_STEP}) or --port-offset"
+            )
+
+
+__all__ = ["INSTANCE_STEP", "check_free", "holder", "instance_offset", "needed_ports"]
