@@ -6,6 +6,7 @@ User mistakes (bad config, missing file) print one line and exit with status 2; 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
@@ -15,47 +16,80 @@ from swarm_ctl.config import ConfigError
 
 def simulate_main(
     cfg: str | None,
-    out: Path,
+    out: Path | None,
     wire_float32: bool | None = None,
     duration_s: float | None = None,
     figures: bool = True,
     progress: bool = True,
+    count: int | None = None,
+    topology: str = "random",
+    seed: int = 0,
+    formation: str = "wedge",
 ) -> dict:
-    """Run the reference simulation and write trajectory.csv, metrics.json and figures."""
-    from swarm_ctl import config, report, sim
+    """Run the reference simulation and write trajectory.csv, metrics.json and figures.
 
-    over = {"timing": {"duration_s": duration_s}} if duration_s is not None else None
-    sc = config.load(cfg, over)
-    out.mkdir(parents=True, exist_ok=True)
-    res = sim.simulate(sc, wire_float32=wire_float32, progress=progress)
-    steps = res.t_s.size
-    print(
-        f"{sc.name}: {steps} steps x {sc.n} followers, simulation loop {res.loop_s:.3f} s "
-        f"({steps * (sc.n + 1) / res.loop_s:,.0f} agent-steps/s)"
-    )
-    t0 = time.perf_counter()
-    report.write_trajectory_csv(report.trajectory_table(res), out / "trajectory.csv")
-    m = report.run_metrics(res)
-    m["wire_float32"] = sc.wire_float32 if wire_float32 is None else wire_float32
-    report.write_json(m, out / "metrics.json")
-    if figures:
-        report.run_figures(res, out)
+    ``out`` None: a new ``runs/simulate/<scenario>/<UTC time>/`` folder. Returns the metrics
+    (``out`` the folder); the last line printed is the consensus verdict."""
+    from swarm_ctl import config, report, runs, sim
+    from swarm_ctl.launch import scenario_data
+
+    src, data = scenario_data(cfg, duration_s=duration_s, count=count, topology=topology,
+                              seed=seed, formation=formation)  # fmt: skip
+    sc = config.parse(data, str(src))
+    out, lock = runs.open_run_dir(out, sc.name, root=runs.RUNS_ROOT / "simulate")
+    try:
+        if count is not None:
+            (out / "scenario.toml").write_text(f"# generated from {src}\n" + config.dump_toml(data))
+        res = sim.simulate(sc, wire_float32=wire_float32, progress=progress)
+        steps = res.t_s.size
+        print(
+            f"{sc.name}: {steps} steps x {sc.n} followers, simulation loop {res.loop_s:.3f} s "
+            f"({steps * (sc.n + 1) / res.loop_s:,.0f} agent-steps/s)"
+        )
+        t0 = time.perf_counter()
+        report.write_trajectory_csv(report.trajectory_table(res), out / "trajectory.csv")
+        m = report.run_metrics(res)
+        m["wire_float32"] = sc.wire_float32 if wire_float32 is None else wire_float32
+        m["figures"] = [p.name for p in report.run_figures(res, out)] if figures else []
+        m["out"] = str(out)
+        report.write_json(m, out / "metrics.json")
+    finally:
+        lock.release()
+    print_summary(m)
+    dt = time.perf_counter() - t0
+    wrote = "trajectory.csv, metrics.json" + (", figures" if m["figures"] else ", no figures")
+    print(f"  wrote {out}/ ({wrote}) in {dt:.1f} s")
+    print(report.verdict_line(m))
+    return m
+
+
+def print_summary(m: dict) -> None:
+    """The metric lines of a finished run (simulated or launched), before the verdict."""
+    from swarm_ctl import report
+
     c = m["consensus_metrics"]
     if m["diverged_at_s"] is not None:
         print(f"  DIVERGED: state non-finite at t = {m['diverged_at_s']:.3f} s")
+        return
+    print(f"  steady error {c['ss_pos_m']:.4f} m / {c['ss_ori_rad']:.4f} rad, overshoot "
+          f"{c['overshoot_pct']:.1f} %, guard resets {sum(m['guard_resets'])}")  # fmt: skip
+    o = m["observer_metrics"]["1"]
+    if math.isfinite(o["steady"]):
+        print(f"  UAV1 observer: MSE {o['mse']:.4f}, steady RMS {o['steady']:.4f}, "
+              f"converged {o['conv_s']:.2f} s")  # fmt: skip
     else:
-        print(
-            f"  consensus time {c['conv_s']:.2f} s, steady error {c['ss_pos_m']:.4f} m / "
-            f"{c['ss_ori_rad']:.4f} rad, overshoot {c['overshoot_pct']:.1f} %"
-        )
-        o = m["observer_metrics"]["1"]
-        print(
-            f"  UAV1 observer: MSE {o['mse']:.4f}, steady RMS {o['steady']:.4f}, "
-            f"converged {o['conv_s']:.2f} s"
-        )
-    dt = time.perf_counter() - t0
-    print(f"  wrote {out}/ (trajectory.csv, metrics.json, figures) in {dt:.1f} s")
-    return m
+        print(f"  UAV1 observer: MSE {o['mse']:.4f} (the run is shorter than the 10 s "
+              "after which the steady RMS is taken)")  # fmt: skip
+    if m.get("missed_ticks"):
+        print(f"  {m['missed_ticks']} of {m['steps']} ticks not recorded (real time), left out")
+    f = m["formation"]
+    if f["preset"] == "none":
+        print("  formation: none (δ = 0: every follower converges onto the leader, as in the "
+              "paper)")  # fmt: skip
+    else:
+        print(f"  formation: {f['preset']}, {f['layers']} altitude layer(s) "
+              f"{f['layer_step_m']:g} m apart")  # fmt: skip
+    print("  " + report.separation_line(m))
 
 
 def agent_main(
@@ -152,25 +186,71 @@ def agent_main(
     return 0
 
 
+EXIT_FAILED, EXIT_DIVERGED, EXIT_ATTACKED, EXIT_INTERRUPTED = 1, 3, 4, 130
+
+
 def launch_main(args: argparse.Namespace) -> int:
-    """The launcher command; exit status 1 if any process failed (and which)."""
+    """The launcher command. Exit status: 0 a run that finished (consensus reached or not),
+    1 a process failed, 3 the run diverged, 4 neighbours were locked out, 130 interrupted."""
+    from swarm_ctl import report
     from swarm_ctl.launch import describe_failure, launch
 
     m = launch(args.config, args.out, realtime=args.realtime, duration_s=args.duration,
-               port_offset=args.port_offset, personality=args.personality,
-               figures=not args.no_figures, restart_sitl=args.restart_sitl)  # fmt: skip
-    if m["failed"]:
-        print(f"swarm-ctl launch: failed: {', '.join(m['failed'])}", file=sys.stderr)
-        print(describe_failure(m, args.out), file=sys.stderr)
-        return 1
-    c = m["consensus_metrics"]
-    o = m["observer_metrics"]["1"]
-    print(f"{m['scenario']}: {m['steps']} steps in {m['wall_s']:.1f} s wall"
-          + (f" (control loop RTF {m['real_time_factor']:.2f}x)" if m.get("real_time_factor") else ""))  # fmt: skip
-    print(f"  consensus time {c['conv_s']:.2f} s, steady error {c['ss_pos_m']:.4f} m / "
-          f"{c['ss_ori_rad']:.4f} rad; UAV1 observer steady RMS {o['steady']:.4f}")  # fmt: skip
-    print(f"  wrote {args.out}/ (trajectory.csv, metrics.json, figures, logs/, sitl/)")
+               port_offset=args.port_offset, instance=args.instance,
+               personality=args.personality, figures=not args.no_figures,
+               restart_sitl=args.restart_sitl, count=args.count, topology=args.topology,
+               seed=args.seed, formation=args.formation)  # fmt: skip
+    out = Path(m["out"])
+    if m.get("aborted"):
+        print(f"swarm-ctl launch: stopped at once (second interrupt) at t = "
+              f"{m['interrupted_at_s']:.2f} s; partial logs in {out}/", file=sys.stderr)  # fmt: skip
+        return EXIT_INTERRUPTED
+    interrupted = "interrupted_at_s" in m
+    failed = [f for f in m["failed"] if f != "interrupted"]
+    if failed:
+        print(f"swarm-ctl launch: failed: {', '.join(failed)}", file=sys.stderr)
+        print(describe_failure({**m, "failed": failed}, out), file=sys.stderr)
+    if "consensus" not in m:
+        if interrupted:
+            print(f"interrupted at t = {m['interrupted_at_s']:.2f} s, before the run had "
+                  f"data to merge; logs in {out}/")  # fmt: skip
+            return EXIT_INTERRUPTED
+        return EXIT_FAILED
+    rtf = f" (control loop RTF {m['real_time_factor']:.2f}x)" if m.get("real_time_factor") else ""
+    print(f"{m['scenario']}: {m['steps']} steps in {m['wall_s']:.1f} s wall{rtf}")
+    if interrupted:
+        landed = "all vehicles landed and disarmed" if m.get("landed") else "NOT all seen landed"
+        print(f"  interrupted at t = {m['interrupted_at_s']:.2f} s ({landed}); the metrics "
+              "cover what was flown")  # fmt: skip
+    print_summary(m)
+    locked = report.lockout_line(m)
+    if locked:
+        print("  " + locked)
+    wrote = "trajectory.csv, metrics.json" + (", figures" if m["figures"] else ", no figures")
+    print(f"  wrote {out}/ ({wrote}, logs/, sitl/)")
+    print(report.verdict_line(m))
+    if interrupted:
+        return EXIT_INTERRUPTED
+    if failed:
+        return EXIT_FAILED
+    if m["diverged_at_s"] is not None:
+        return EXIT_DIVERGED
+    if locked:
+        return EXIT_ATTACKED
     return 0
+
+
+def _swarm_args(p: argparse.ArgumentParser) -> None:
+    """--count/--topology/--seed/--formation, shared by simulate and launch."""
+    from swarm_ctl import fleet
+
+    p.add_argument("--count", type=int, metavar="N",
+                   help=f"a swarm of N followers (1..{fleet.MAX_COUNT}) made from the scenario")  # fmt: skip
+    p.add_argument("--topology", choices=fleet.TOPOLOGIES, default="random",
+                   help="graph of a --count swarm (always a spanning tree from the leader)")  # fmt: skip
+    p.add_argument("--seed", type=int, default=0, help="seed of a --count swarm's graph and spawn")
+    p.add_argument("--formation", choices=fleet.FORMATIONS, default="wedge",
+                   help="formation preset of a --count swarm (offsets and altitude layers)")  # fmt: skip
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -183,11 +263,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("simulate", help="in-process reference simulation")
     s.add_argument("config", nargs="?", help="scenario TOML (default configs/paper.toml)")
-    s.add_argument("--out", type=Path, default=Path("runs/simulate"), help="output directory")
+    s.add_argument("--out", type=Path,
+                   help="output folder (default: a new runs/simulate/<scenario>/<UTC time>/)")  # fmt: skip
     s.add_argument("--wire-float32", action="store_true", default=None,
                    help="round measurements and commands to float32 as MAVLink does")  # fmt: skip
     s.add_argument("--duration", type=float, help="override the run length (s)")
     s.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    _swarm_args(s)
 
     r = sub.add_parser("reproduce", help="Tables 1-2 and Figures 3-8 of the paper, beside ours")
     r.add_argument("config", nargs="?", help="scenario TOML (default configs/paper.toml)")
@@ -207,14 +289,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     la = sub.add_parser("launch", help="SITL + one process per agent over Zenoh (main job)")
     la.add_argument("config", nargs="?", help="scenario TOML (default configs/paper.toml)")
-    la.add_argument("--out", type=Path, default=Path("runs/launch"), help="run directory")
+    la.add_argument("--out", type=Path,
+                    help="run folder (default: a new runs/<scenario>/<UTC time>/, see latest)")  # fmt: skip
     la.add_argument("--realtime", action="store_true", help="wall-clock SITL instead of lock-step")
     la.add_argument("--duration", type=float, help="override the run length (s)")
     la.add_argument("--personality", choices=("ardupilot", "px4"), help="override the autopilot")
-    la.add_argument("--port-offset", type=int, default=0, help="shift every port (parallel runs)")
+    la.add_argument("--instance", type=int, default=0, metavar="N",
+                    help="run beside other swarms: every port + 100·N (like sim_vehicle.py -I N)")  # fmt: skip
+    la.add_argument("--port-offset", type=int, default=0, help="shift every port by this much")
     la.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     la.add_argument("--restart-sitl", type=int, default=0, metavar="N",
                     help="restart the SITL up to N times if it dies mid-run (agents reconnect)")  # fmt: skip
+    _swarm_args(la)
     return ap
 
 
@@ -223,9 +309,10 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         if args.cmd == "simulate":
-            simulate_main(
-                args.config, args.out, args.wire_float32, args.duration, not args.no_figures
-            )
+            m = simulate_main(args.config, args.out, args.wire_float32, args.duration,
+                              not args.no_figures, count=args.count, topology=args.topology,
+                              seed=args.seed, formation=args.formation)  # fmt: skip
+            return EXIT_DIVERGED if m["diverged_at_s"] is not None else 0
         elif args.cmd == "reproduce":
             from swarm_ctl.reproduce import reproduce
 
@@ -243,7 +330,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         print("swarm-ctl: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     return 0
 
 

@@ -1,12 +1,19 @@
-"""``swarm-ctl launch``: the SITL and one process per agent on loopback, one run directory.
+"""``swarm-ctl launch``: the SITL and one process per agent on loopback, one run folder.
 
-The launcher writes the resolved scenario (``scenario.toml``) and the SITL's configuration
-(``sitl.toml``) into the run directory, starts ``python -m sitl_sim`` and ``swarm-ctl agent``
-for agents 0..n, shows progress (simulated time, real-time factor, worst consensus error),
-and at the end merges the SITL's plant log and the agents' logs into ``trajectory.csv`` (the
-reference simulation's format), ``metrics.json`` and the figures. Every child dies with the
-launcher (SIGTERM on Ctrl-C or SIGTERM, and the kernel's parent-death signal if the launcher
-itself is killed), so no process is left behind.
+The launcher takes a run folder of its own (``runs/<scenario>/<UTC time>/`` with a ``latest``
+link, or ``--out``; locked, see swarm_ctl.runs), checks that every port it needs is free
+(swarm_ctl.ports), writes the resolved scenario (``scenario.toml``) and the SITL's
+configuration (``sitl.toml``), starts ``python -m sitl_sim`` and ``swarm-ctl agent`` for
+agents 0..n, shows progress (simulated time, real-time factor, worst consensus error), and at
+the end merges the SITL's plant log and the agents' logs into ``trajectory.csv`` (the
+reference simulation's format), ``metrics.json`` and the figures.
+
+Ctrl-C or SIGTERM (docs/launch.md): the children run in process groups of their own, so a
+terminal's Ctrl-C reaches the launcher only. The first signal asks the agents to stop (each
+holds and lands its vehicle) while the SITL keeps flying; once every vehicle is disarmed on
+the ground the SITL stops and what was flown is merged (``interrupted_at_s`` in the
+metrics). A second signal stops everything at once. Every child also dies with the launcher
+(the kernel's parent-death signal), so no process is left behind.
 """
 
 from __future__ import annotations
@@ -26,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm_ctl import config, report
+from swarm_ctl import config, fleet, ports, report, runs
 from swarm_ctl.config import ConfigError, Scenario
 from swarm_ctl.logio import read_csv
 
@@ -55,7 +62,8 @@ CLIMB_RATE_M_S = {"ardupilot": 2.5, "px4": 1.5}  # the SITL's default WPNAV_SPEE
 def min_start_s(sc: Scenario) -> float:
     """Simulated time the setup needs before the common start: connect and arm (~2 s), climb to
     the altitude at the personality's takeoff rate, 1 s to settle in hover."""
-    return 2.0 + sc.vehicle.altitude_m / CLIMB_RATE_M_S[sc.vehicle.personality] + 1.0
+    top = float(sc.altitudes().max())  # the highest formation layer climbs longest
+    return 2.0 + top / CLIMB_RATE_M_S[sc.vehicle.personality] + 1.0
 
 
 def sitl_config(sc: Scenario, log_dir: Path, realtime: bool) -> dict:
@@ -133,13 +141,17 @@ class Launcher:
         self.sitl_restarts_left = restart_sitl
         self.children: list[Child] = []
         self.t0 = time.monotonic()
+        self.interrupted = False  # set by the first Ctrl-C / SIGTERM
+        self.t_sim = 0.0  # simulated time of the swarm's slowest follower (s since the start)
 
     def spawn(self, name: str, cmd: list[str]) -> Child:
         log = self.out / "logs" / f"{name}.log"
         fh = open(log, "wb")  # noqa: SIM115 - owned by the child
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        # a process group of its own: a terminal's Ctrl-C reaches the launcher, which stops
+        # the children in order (agents land first, the SITL flies on until they have)
         proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env,
-                                preexec_fn=_die_with_parent)  # fmt: skip
+                                preexec_fn=_die_with_parent, process_group=0)  # fmt: skip
         fh.close()
         child = Child(name, proc, log)
         self.children.append(child)
@@ -185,6 +197,7 @@ class Launcher:
                 e = math.nan
             worst = max(worst, e) if math.isfinite(e) else math.inf
         t_sim = (k_min or 0) * self.sc.dt_s
+        self.t_sim = t_sim
         wall = time.monotonic() - self.t_run if hasattr(self, "t_run") else 0.0
         rtf = t_sim / wall if wall > 0 else 0.0
         return f"t = {t_sim:6.2f} / {self.sc.duration_s:g} s  RTF {rtf:5.2f}x  worst |e_xy| {worst:.3f} m"
@@ -198,7 +211,7 @@ class Launcher:
         """
         failed: list[str] = []
         last = 0.0
-        while True:
+        while not self.interrupted:
             states = [(c, c.proc.poll()) for c in self.agents]
             bad = [c for c, rc in states if rc not in (None, 0) and c.name not in failed]
             running = hasattr(self, "t_run")
@@ -249,9 +262,66 @@ class Launcher:
             sys.stderr.write("\n")
         return failed
 
+    def land_and_stop(self, agent_grace_s: float = 30.0, land_timeout_s: float = 60.0) -> bool:
+        """After an interrupt: every agent stops (holds, lands), the SITL flies on until every
+        vehicle is disarmed, then stops. True if all vehicles were seen disarmed."""
+        self.progress()  # the simulated time reached, for the summary
+        for c in self.agents:
+            if c.proc.poll() is None:
+                c.proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + agent_grace_s
+        for c in self.agents:
+            try:
+                c.proc.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                c.proc.kill()
+                c.proc.wait()
+        landed = False
+        deadline = time.monotonic() + land_timeout_s
+        while self.sitl.proc.poll() is None and time.monotonic() < deadline:
+            armed = plant_armed(self.out / "sitl" / "plant.csv", self.sc.n + 1)
+            if armed is not None and not any(armed):
+                landed = True
+                break
+            time.sleep(0.1)  # polling a log file the SITL appends to every tick
+        self.stop_all()
+        return landed
 
-def merge(sc: Scenario, out: Path):
-    """Plant log + agent logs -> a SimResult (one trial) in the reference's layout."""
+
+def plant_armed(path: Path, n_vehicles: int) -> list[bool] | None:
+    """The armed flag of every vehicle in the plant log's last complete tick (None: no tick)."""
+    try:
+        with open(path, "rb") as fh:
+            header = fh.readline().decode().strip().split(",")
+            fh.seek(0, os.SEEK_END)
+            size = fh.tell()
+            fh.seek(max(0, size - 512 * (n_vehicles + 2)))
+            lines = fh.read().decode(errors="replace").split("\n")[1:-1]
+    except OSError:
+        return None
+    if "armed" not in header:
+        return None
+    rows = [ln.split(",") for ln in lines if ln and not ln.startswith("tick")]
+    if len(rows) < n_vehicles:
+        return None
+    last = rows[-1][0]
+    tick = [r for r in rows if r[0] == last]
+    if len(tick) < n_vehicles:  # the last tick's rows are written together; take the one before
+        prev = [r for r in rows if r[0] != last]
+        if not prev:
+            return None
+        last = prev[-1][0]
+        tick = [r for r in prev if r[0] == last]
+    col = header.index("armed")
+    return [r[col] not in ("0", "False", "false") for r in tick]
+
+
+def merge(sc: Scenario, out: Path, interrupted: bool = False):
+    """Plant log + agent logs -> a SimResult (one trial) in the reference's layout.
+
+    An interrupted run is cut at the last tick every follower logged (what follows is the
+    hold and the landing); None if no follower logged a tick. guard_count is the sum of the
+    agents' guard column, loop_s the slowest agent's control-loop wall time."""
     from swarm_ctl.sim import SimResult
 
     # a restarted SITL logs to plant.1.csv, ...; the agents count the same lives as "epoch":
@@ -267,12 +337,18 @@ def merge(sc: Scenario, out: Path):
         logs.append(({c: j for j, c in enumerate(cols)}, a))
     n0 = round(sc.swarm.start_s / sc.dt_s)  # the common start tick (k = 0)
     steps = sc.steps
+    if interrupted:
+        last = [int(a[:, c["k"]].max()) if len(a) else -1 for c, a in logs[1:]]
+        steps = min(steps, min(last) + 1)
+        if steps <= 1:
+            return None
     na, n = sc.n + 1, sc.n
     ticks = plant[:, pc["tick"]].astype(int)
     veh = plant[:, pc["vehicle"]].astype(int)
     pose = np.full((steps, 1, na, 3), np.nan)
     u = np.full((steps, 1, na, 2), np.nan)
     d = np.full((steps, 1, na, 2), np.nan)
+    alt = np.full((steps, 1, na), np.nan)
     sel = (ticks >= n0) & (ticks < n0 + steps)
     k = ticks[sel] - n0
     vv = veh[sel]
@@ -280,6 +356,14 @@ def merge(sc: Scenario, out: Path):
     pose[k, 0, vv] = rows[:, [pc["x_m"], pc["y_m"], pc["theta_rad"]]]
     u[k, 0, vv] = rows[:, [pc["v_cmd_m_s"], pc["w_cmd_rad_s"]]]
     d[k, 0, vv] = rows[:, [pc["d1_m_s"], pc["d2_rad_s"]]]
+    alt[k, 0, vv] = rows[:, pc["alt_m"]]
+    guard = np.zeros((1, n), dtype=int)
+    for i, (c, a) in enumerate(logs[1:]):
+        if "guard" in c and len(a):
+            ks = a[:, c["k"]]
+            guard[0, i] = int(np.nansum(a[(ks >= 0) & (ks < steps), c["guard"]]))
+    loop = [json.loads(p.read_text()).get("loop_s") for p in out.glob("agent*.json")]
+    loop_s = max((x for x in loop if isinstance(x, int | float) and math.isfinite(x)), default=0.0)
 
     def fol(names):
         # rows keyed by k (real time may skip ticks: those rows stay NaN)
@@ -304,9 +388,11 @@ def merge(sc: Scenario, out: Path):
         wc_norm=fol(["wc_norm"])[..., 0],
         wa_norm=fol(["wa_norm"])[..., 0],
         diverged_step=np.array([-1]),
-        loop_s=math.nan,
+        loop_s=loop_s,
         final_w_c=np.zeros((1, n, 6)),
         final_w_a=np.zeros((1, n, 3, 2)),
+        guard_count=guard,
+        alt_m=alt,
     )
     bad = ~np.isfinite(pose).all(axis=(1, 2, 3))
     if bad.any():
@@ -314,47 +400,104 @@ def merge(sc: Scenario, out: Path):
     return res
 
 
-def launch(
-    cfg: str | Path | None = None,
-    out: Path = Path("runs/launch"),
+STALE = ("agent*.csv", "agent*.json", "agent*.weights.npz", "agent*.part*", "logs/*.log",
+         "sitl/*", "*.png", "trajectory.csv", "metrics.json", "processes.json", "scenario.toml",
+         "sitl.toml", "sitl.restart.toml", "pki/*")  # fmt: skip
+
+
+def clear_previous_run(out: Path) -> None:
+    """Remove what an earlier run left in ``out``: a folder holds only its run (a weight
+    checkpoint would be restored by --rejoin, an old plant log or agent log merged)."""
+    for pattern in STALE:
+        for path in out.glob(pattern):
+            if path.is_file() or path.is_symlink():
+                path.unlink(missing_ok=True)
+
+
+def scenario_data(
+    cfg: str | Path | None,
     *,
-    realtime: bool = False,
     duration_s: float | None = None,
-    port_offset: int = 0,
     personality: str | None = None,
     overrides: dict | None = None,
-    figures: bool = True,
-    quiet: bool = False,
-    restart_sitl: int = 0,
-) -> dict:
-    """Run the swarm; returns the run's metrics (with ``failed`` listing failed processes)."""
+    port_offset: int = 0,
+    instance: int = 0,
+    count: int | None = None,
+    topology: str = "random",
+    seed: int = 0,
+    formation: str = "wedge",
+) -> tuple[Path, dict]:
+    """The scenario document a launch (or ``simulate``) runs: the file, resized by ``--count``,
+    with the command line's overrides and the instance's ports."""
     src = config.resolve(cfg)
-    with open(src, "rb") as fh:
-        data = tomllib.load(fh)
+    try:
+        data = tomllib.loads(src.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{src}: not valid TOML: {exc}") from None
+    if count is not None:
+        data = fleet.generate(data, count, topology, seed, formation)
     over = dict(overrides or {})
     if duration_s is not None:
         over = config.merge(over, {"timing": {"duration_s": duration_s}})
     if personality is not None:
         over = config.merge(over, {"vehicle": {"personality": personality}})
-    data = shifted(config.merge(data, over), port_offset)
+    return src, shifted(config.merge(data, over), port_offset + ports.instance_offset(instance))
+
+
+def launch(
+    cfg: str | Path | None = None,
+    out: Path | None = None,
+    *,
+    realtime: bool = False,
+    duration_s: float | None = None,
+    port_offset: int = 0,
+    instance: int = 0,
+    personality: str | None = None,
+    overrides: dict | None = None,
+    figures: bool = True,
+    quiet: bool = False,
+    restart_sitl: int = 0,
+    count: int | None = None,
+    topology: str = "random",
+    seed: int = 0,
+    formation: str = "wedge",
+) -> dict:
+    """Run the swarm; returns the run's metrics (``failed`` lists failed processes, ``out``
+    the run folder, ``interrupted_at_s`` is set after Ctrl-C / SIGTERM).
+
+    ``out`` None: a new ``runs/<scenario>/<UTC time>/`` folder (and ``latest``). Raises
+    ConfigError (nothing started) for a bad scenario, a folder in use or a port taken.
+    """
+    src, data = scenario_data(cfg, duration_s=duration_s, personality=personality,
+                              overrides=overrides, port_offset=port_offset, instance=instance,
+                              count=count, topology=topology, seed=seed,
+                              formation=formation)  # fmt: skip
     sc = config.parse(data, str(src))  # validate before anything starts
     config.check_ports(sc)
     need = min_start_s(sc)
     if sc.swarm.start_s < need:
         raise ConfigError(
             f"{src}: swarm.start_s = {sc.swarm.start_s}: must be >= {need:.1f} s for a "
-            f"{sc.vehicle.personality} climb to vehicle.altitude_m = {sc.vehicle.altitude_m} m "
+            f"{sc.vehicle.personality} climb to vehicle.altitude_m = {sc.altitudes().max():g} m "
             "(every vehicle must hover before the common start)"
         )
-    out.mkdir(parents=True, exist_ok=True)
+    port_lock = ports.PortLock(sc, instance).acquire()  # two launches never share a port
+    try:
+        ports.check_free(sc, instance)
+        out, lock = runs.open_run_dir(out, sc.name)
+    except BaseException:
+        port_lock.release()
+        raise
+    try:
+        return _launch_in(out, src, data, sc, realtime, quiet, restart_sitl, figures)
+    finally:
+        lock.release()
+        port_lock.release()
+
+
+def _launch_in(out, src, data, sc, realtime, quiet, restart_sitl, figures) -> dict:
+    clear_previous_run(out)
     (out / "logs").mkdir(exist_ok=True)
-    # a new run in an old directory: nothing of the previous run may be mistaken for this one's
-    # (a weight checkpoint would be restored by --rejoin, an old plant log merged)
-    stale = [*out.glob("agent*.csv"), *out.glob("agent*.json"), *out.glob("agent*.weights.npz")]
-    stale += [*(out / "sitl").glob("plant*.csv"), *(out / "sitl").glob("vehicle*.tlog")]
-    stale += [out / "processes.json", out / "metrics.json", out / "sitl.restart.toml"]
-    for path in stale:
-        path.unlink(missing_ok=True)
     if sc.swarm.zenoh_tls and not sc.swarm.zenoh_tls_dir:
         from transports.zenoh_security import make_local_pki
 
@@ -383,32 +526,54 @@ def launch(
     sitl_path.write_text(config.dump_toml(sitl_doc))
 
     runner = Launcher(sc_path, sc, out, realtime, quiet, restart_sitl)
-    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    signals = (signal.SIGINT, signal.SIGTERM)
+    old = {s: signal.getsignal(s) for s in signals}
+
+    class Abort(BaseException):
+        """The second Ctrl-C / SIGTERM: stop everything at once."""
 
     def on_signal(signum, frame):
-        raise KeyboardInterrupt
+        if runner.interrupted:
+            raise Abort
+        runner.interrupted = True
+        if not quiet:
+            sys.stderr.write("\nlaunch: interrupted: the agents land their vehicles "
+                             "(Ctrl-C again to stop at once)\n")  # fmt: skip
 
-    signal.signal(signal.SIGTERM, on_signal)
+    for s in signals:  # installed even where SIGINT was ignored (a backgrounded launcher)
+        signal.signal(s, on_signal)
     t0 = time.monotonic()
     failed: list[str] = []
+    landed = None
     try:
-        runner.start()
-        if not quiet:
-            print(f"launched SITL + {sc.n + 1} agents ({'real time' if realtime else 'lock-step'}"
-                  f", {sc.vehicle.personality}); logs in {out}/logs", file=sys.stderr)  # fmt: skip
-        failed = runner.watch()
-    except KeyboardInterrupt:
-        failed = ["interrupted"]
+        try:
+            runner.start()
+            if not quiet:
+                print(f"launched SITL + {sc.n + 1} agents ({'real time' if realtime else 'lock-step'}"
+                      f", {sc.vehicle.personality}); run folder {out}", file=sys.stderr)  # fmt: skip
+            failed = runner.watch()
+            if runner.interrupted:
+                landed = runner.land_and_stop()
+        except Abort:
+            runner.stop_all(grace_s=1.0)
+            report.write_json({"failed": ["interrupted"], "aborted": True, "out": str(out)},
+                              out / "metrics.json")  # fmt: skip
+            return {"failed": ["interrupted"], "aborted": True, "out": str(out),
+                    "interrupted_at_s": runner.t_sim, "exit_codes": {}}  # fmt: skip
+        finally:
+            runner.stop_all()
     finally:
-        runner.stop_all()
         for s, h in old.items():
             signal.signal(s, h)
     wall = time.monotonic() - t0
     status = {c.name: c.proc.returncode for c in runner.children}
-    result: dict = {"failed": failed, "exit_codes": status, "wall_s": wall}
+    result: dict = {"failed": failed, "exit_codes": status, "wall_s": wall, "out": str(out)}
+    if runner.interrupted:
+        result["interrupted_at_s"] = runner.t_sim
+        result["landed"] = landed
     # which processes ended abnormally, written whatever happens next
-    report.write_json({"exit_codes": status, "abnormal": sorted(set(failed))},
-                      out / "processes.json")  # fmt: skip
+    report.write_json({"exit_codes": status, "abnormal": sorted(set(failed)),
+                       "interrupted": runner.interrupted}, out / "processes.json")  # fmt: skip
     agents = {}
     for i in range(sc.n + 1):
         p = out / f"agent{i}.json"
@@ -419,20 +584,22 @@ def launch(
         (out / f"agent{i}.csv").exists() for i in range(sc.n + 1)
     )
     sitl_lost = "sitl" in failed and runner.sitl.proc.returncode != 0
-    if ran and not sitl_lost and "interrupted" not in failed:
-        res = merge(sc, out)
-        report.write_trajectory_csv(report.trajectory_table(res), out / "trajectory.csv")
-        m = report.run_metrics(res)
-        m.update(result)
-        m["realtime"] = realtime
-        m["sim_s"] = res.t_s.size * sc.dt_s
-        m["loop_wall_s"] = max((a.get("loop_s") or 0) for a in agents.values()) if agents else None
-        if m["loop_wall_s"]:
-            m["real_time_factor"] = m["sim_s"] / m["loop_wall_s"]
-        report.write_json(m, out / "metrics.json")
-        if figures:
-            report.run_figures(res, out)
-        return m
+    if ran and not sitl_lost:
+        res = merge(sc, out, interrupted=runner.interrupted)
+        if res is not None:
+            report.write_trajectory_csv(report.trajectory_table(res), out / "trajectory.csv")
+            m = report.run_metrics(res)
+            m.update(result)
+            m["realtime"] = realtime
+            m["sim_s"] = res.t_s.size * sc.dt_s
+            m["loop_wall_s"] = (
+                max((a.get("loop_s") or 0) for a in agents.values()) if agents else 0.0
+            )
+            if m["loop_wall_s"]:
+                m["real_time_factor"] = m["sim_s"] / m["loop_wall_s"]
+            m["figures"] = [p.name for p in report.run_figures(res, out)] if figures else []
+            report.write_json(m, out / "metrics.json")
+            return m
     report.write_json(result, out / "metrics.json")
     return result
 

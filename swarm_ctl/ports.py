@@ -10,8 +10,10 @@ port, the process holding it when /proc says so, and the option to use instead.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import os
 import socket
+import tempfile
 from pathlib import Path
 
 from swarm_ctl.config import ConfigError, Scenario
@@ -97,4 +99,52 @@ def check_free(sc: Scenario, instance: int = 0) -> None:
             )
 
 
-__all__ = ["INSTANCE_STEP", "check_free", "holder", "instance_offset", "needed_ports"]
+def lock_dir() -> Path:
+    """Where the per-port lock files live: $XDG_RUNTIME_DIR/swarm-ctl or the temp dir's."""
+    base = os.environ.get("XDG_RUNTIME_DIR") or tempfile.gettempdir()
+    d = Path(base) / f"swarm-ctl-{os.getuid()}"
+    d.mkdir(mode=0o700, exist_ok=True)
+    return d
+
+
+class PortLock:
+    """An exclusive lock on every port of a launch, held for the launch's life.
+
+    The free-port check alone has a race: two launches started together both find the ports
+    free before either has started its children. Each port also has a lock file (flock,
+    released by the kernel when the launcher dies); the second launch is refused at once."""
+
+    def __init__(self, sc: Scenario, instance: int = 0) -> None:
+        self.sc, self.instance = sc, instance
+        self.fds: list[int] = []
+
+    def acquire(self) -> PortLock:
+        """Lock every port or raise ConfigError naming the first one taken (and by whom)."""
+        d = lock_dir()
+        for what, proto, port in needed_ports(self.sc):
+            fd = os.open(d / f"{proto}-{port}.lock", os.O_RDWR | os.O_CREAT, 0o600)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                pid = os.read(fd, 32).decode(errors="replace").strip() or "?"
+                os.close(fd)
+                self.release()
+                raise ConfigError(
+                    f"port {proto} 127.0.0.1:{port} ({what}) is taken by another swarm-ctl "
+                    f"launch (pid {pid}): use --instance {self.instance + 1} "
+                    f"(ports + {INSTANCE_STEP}) or --port-offset"
+                ) from None
+            os.ftruncate(fd, 0)
+            os.write(fd, f"{os.getpid()}\n".encode())
+            self.fds.append(fd)
+        return self
+
+    def release(self) -> None:
+        """Unlock every port."""
+        for fd in self.fds:
+            with contextlib.suppress(OSError):
+                os.close(fd)
+        self.fds = []
+
+
+__all__ = ["INSTANCE_STEP", "PortLock", "check_free", "holder", "instance_offset", "needed_ports"]

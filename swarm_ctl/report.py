@@ -338,3 +338,22 @@ def run_figures(res, out: Path, trial: int = 0, prefix: str = "") -> list[Path]:
     fig_state_errors(t, res.pose[:, trial], paths[3], f"{name}: errors to the leader")
     fig_trajectories({name: res.pose[:, trial]}, paths[4], f"{name}: trajectories")
     return paths
+
+
+LOCKOUT_FRACTION = 0.5  # a follower without fresh neighbour state this often is locked out
+
+
+def lockout_line(m: dict) -> str:
+    """'' or one line naming the followers that flew most ticks without any usable neighbour
+    state (≥ LOCKOUT_FRACTION of their ticks), with the neighbour states dropped by reason."""
+    agents = m.get("agents") or {}
+    locked = []
+    for aid, a in sorted(agents.items(), key=lambda kv: int(kv[0])):
+        steps = a.get("steps") or 0
+        if int(aid) > 0 and steps and a.get("hold_ticks", 0) >= LOCKOUT_FRACTION * steps:
+            locked.append(f"UAV{aid} ({100 * a['hold_ticks'] / steps:.0f} % of ticks)")
+    if not locked:
+        return ""
+    drops = m.get("neighbour_drops") or {}
+    why = ", ".join(f"{k} {v}" for k, v in sorted(drops.items()) if v) or "none counted"
+    return f"WARNING: neighbours locked out: {', '.join(locked)} held without neighbour state; dropped states: {why}"

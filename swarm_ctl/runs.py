@@ -95,10 +95,10 @@ class RunLock:
         self.release()
 
 
-def open_run_dir(out: Path | None, scenario: str) -> tuple[Path, RunLock]:
-    """The run's folder (``out`` or a new timestamped one) with its lock held."""
+def open_run_dir(out: Path | None, scenario: str, root: Path = RUNS_ROOT) -> tuple[Path, RunLock]:
+    """The run's folder (``out`` or a new ``root/<scenario>/<UTC time>/``) with its lock held."""
     if out is None:
-        run_dir = new_run_dir(scenario)
+        run_dir = new_run_dir(scenario, root)
         lock = RunLock(run_dir).acquire()
         point_latest(run_dir)
         return run_dir, lock
