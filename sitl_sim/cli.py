@@ -1,8 +1,11 @@
-"""``sitl-sim [CONFIG] [--count N] [--personality ardupilot|px4] [--lockstep|--realtime]``.
+"""``sitl-sim [CONFIG] [--count N] [--instance N] [--personality ardupilot|px4] [--lockstep|--realtime]``.
 
-CONFIG is a TOML file whose ``[sitl]`` table is described in sitl_sim.config. Prints the
+CONFIG is a TOML file whose ``[sitl]`` table is described in sitl_sim.config. ``--instance N``
+moves every configured port by 100 · N (ArduPilot's ``-I N`` moves its by 10 · N; a swarm
+needs a block per instance), the same step as ``swarm-ctl launch --instance N``. Prints the
 endpoints on start; Ctrl-C or SIGTERM stops the loop and closes the logs cleanly. Bad
-configuration gives a one-line error and exit status 2.
+configuration, or a port that is taken (named in the message), gives a one-line error and
+exit status 2.
 """
 
 from __future__ import annotations
@@ -11,15 +14,20 @@ import argparse
 import json
 import signal
 import sys
+from dataclasses import replace
 
 from sitl_sim.config import PERSONALITIES, ConfigError, SitlConfig, load_config
 from sitl_sim.server import Sitl
+
+INSTANCE_STEP = 100  # = swarm_ctl.ports.INSTANCE_STEP (sitl_sim does not import swarm_ctl)
 
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="sitl-sim", description="MAVLink 2 SITL for N vehicles")
     ap.add_argument("config", nargs="?", help="TOML file with a [sitl] table")
     ap.add_argument("--count", type=int, help="number of vehicles")
+    ap.add_argument("--instance", type=int, default=0, metavar="N",
+                    help=f"run beside other SITLs: every port + {INSTANCE_STEP}·N")  # fmt: skip
     ap.add_argument("--personality", choices=PERSONALITIES, help="autopilot of every vehicle")
     clock = ap.add_mutually_exclusive_group()
     clock.add_argument("--lockstep", dest="clock", action="store_const", const="lockstep")
@@ -31,13 +39,35 @@ def build_parser() -> argparse.ArgumentParser:
 
 def make_config(args: argparse.Namespace) -> SitlConfig:
     base = load_config(args.config) if args.config else SitlConfig()
-    return base.with_overrides(
+    cfg = base.with_overrides(
         count=args.count,
         personality=args.personality,
         clock=args.clock,
         log_dir=args.log_dir,
         max_ticks=args.max_ticks,
     )
+    return with_instance(cfg, args.instance)
+
+
+def with_instance(cfg: SitlConfig, instance: int) -> SitlConfig:
+    """``cfg`` with every port moved by INSTANCE_STEP · instance (0 = OS-chosen stays 0)."""
+    if instance < 0:
+        raise ConfigError(f"--instance = {instance}: must be >= 0")
+    off = INSTANCE_STEP * instance
+    if not off:
+        return cfg
+
+    def mv(port: int | None) -> int | None:
+        return port if not port else port + off
+
+    vehicles = tuple(
+        replace(v, api_local_port=mv(v.api_local_port), api_remote_port=mv(v.api_remote_port))
+        for v in cfg.vehicles
+    )
+    return replace(cfg, vehicles=vehicles, api_local_port_base=mv(cfg.api_local_port_base),
+                   api_remote_port_base=mv(cfg.api_remote_port_base),
+                   gcs_local_port=mv(cfg.gcs_local_port),
+                   gcs_remote_port=mv(cfg.gcs_remote_port))  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -50,7 +80,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sitl-sim: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:
-        print(f"sitl-sim: error: cannot bind: {exc}", file=sys.stderr)
+        print(f"sitl-sim: error: cannot bind {exc.filename or 'a port'}: {exc.strerror}; "
+              f"another SITL running? use --instance {args.instance + 1}", file=sys.stderr)  # fmt: skip
         return 2
 
     def _stop(signum, frame):

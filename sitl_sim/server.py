@@ -255,7 +255,11 @@ def _udp(host: str, port: int) -> socket.socket:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     with contextlib.suppress(OSError):
         s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RCVBUF)
-    s.bind((host, port))
+    try:
+        s.bind((host, port))
+    except OSError as exc:  # name the port: "Address already in use" alone says too little
+        s.close()
+        raise OSError(exc.errno, exc.strerror, f"udp {host}:{port}") from None
     s.setblocking(False)
     return s
 

@@ -552,8 +552,8 @@ def _launch_in(out, src, data, sc, realtime, quiet, restart_sitl, figures) -> di
                 print(f"launched SITL + {sc.n + 1} agents ({'real time' if realtime else 'lock-step'}"
                       f", {sc.vehicle.personality}); run folder {out}", file=sys.stderr)  # fmt: skip
             failed = runner.watch()
-            if runner.interrupted:
-                landed = runner.land_and_stop()
+            if runner.interrupted and hasattr(runner, "t_run"):
+                landed = runner.land_and_stop()  # flying: land first, then stop the SITL
         except Abort:
             runner.stop_all(grace_s=1.0)
             report.write_json({"failed": ["interrupted"], "aborted": True, "out": str(out)},
@@ -592,6 +592,8 @@ def _launch_in(out, src, data, sc, realtime, quiet, restart_sitl, figures) -> di
             m.update(result)
             m["realtime"] = realtime
             m["sim_s"] = res.t_s.size * sc.dt_s
+            if runner.interrupted:
+                m["interrupted_at_s"] = m["sim_s"]  # the last tick every follower flew
             m["loop_wall_s"] = (
                 max((a.get("loop_s") or 0) for a in agents.values()) if agents else 0.0
             )

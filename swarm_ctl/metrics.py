@@ -174,7 +174,8 @@ def min_separation(pos: np.ndarray) -> tuple[float, int, tuple[int, int]]:
     i, j = np.triu_indices(n, 1)
     best, at, pair = math.inf, 0, (0, 0)
     for k0 in range(0, s, 2000):  # in chunks: S x pairs distances at once can be large
-        d = np.linalg.norm(pos[k0 : k0 + 2000, i] - pos[k0 : k0 + 2000, j], axis=-1)
+        with np.errstate(invalid="ignore"):  # a diverged run: inf − inf
+            d = np.linalg.norm(pos[k0 : k0 + 2000, i] - pos[k0 : k0 + 2000, j], axis=-1)
         d = np.where(np.isfinite(d), d, np.inf)
         k = int(np.argmin(d))
         if d.flat[k] < best:

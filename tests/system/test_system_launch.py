@@ -123,7 +123,7 @@ def test_killing_the_launcher_leaves_no_process_behind(tmp_path, port_offset, si
         proc.wait(30)
         assert _wait(lambda: not _processes_with(str(out)), 15), _processes_with(str(out))
         if sig == signal.SIGTERM:
-            assert proc.returncode == 1  # interrupted: reported as a failure
+            assert proc.returncode == 130  # interrupted (the vehicles landed first)
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -1,0 +1,173 @@
+"""Run folders, locks, ports and instances, the generated swarm, verdicts: no process started."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import tomllib
+
+import numpy as np
+import pytest
+
+from swarm_ctl import cli, config, fleet, ports, report, runs, sim
+from swarm_ctl.config import ConfigError
+from swarm_ctl.launch import launch, scenario_data
+
+
+def test_default_run_folders_are_new_timestamped_and_latest_points_at_the_newest(tmp_path):
+    a = runs.new_run_dir("paper", tmp_path)
+    b = runs.new_run_dir("paper", tmp_path)  # same second: a suffix, never the same folder
+    assert a != b and a.parent == b.parent == tmp_path / "paper"
+    assert a.name[:8].isdigit() and a.name.endswith("Z") and b.name.startswith(a.name)
+    runs.point_latest(a)
+    runs.point_latest(b)
+    assert (tmp_path / "paper" / "latest").resolve() == b.resolve()
+
+
+def test_a_locked_run_folder_refuses_a_second_run_in_one_line(tmp_path):
+    with runs.RunLock(tmp_path):
+        with pytest.raises(ConfigError) as exc:
+            runs.RunLock(tmp_path).acquire()
+        msg = str(exc.value)
+        assert "\n" not in msg and f"pid {os.getpid()}" in msg and "--out" in msg
+    runs.RunLock(tmp_path).acquire().release()  # free again once released
+
+
+def test_instances_move_every_port_and_never_overlap():
+    base = config.load("paper")
+    blocks = []
+    for inst in range(3):
+        _, data = scenario_data("paper", instance=inst)
+        sc = config.parse(data)
+        config.check_ports(sc)
+        blocks.append({p for _, _, p in ports.needed_ports(sc)} | {sc.swarm.gcs_port})
+        assert sc.swarm.api_port_base == base.swarm.api_port_base + 100 * inst
+    assert not (blocks[0] & blocks[1]) and not (blocks[1] & blocks[2])
+    with pytest.raises(ConfigError, match=r"--instance = -1: must be >= 0"):
+        ports.instance_offset(-1)
+
+
+def test_a_taken_port_is_named_with_its_holder_and_the_option_before_anything_starts(tmp_path):
+    _, data = scenario_data("paper", port_offset=3300)
+    sc = config.parse(data)
+    port = sc.swarm.sitl_port_base + 2
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", port))
+        with pytest.raises(ConfigError) as exc:
+            launch("paper", tmp_path / "run", port_offset=3300, quiet=True)
+    msg = str(exc.value)
+    assert f"udp 127.0.0.1:{port} (SITL vehicle 2)" in msg
+    assert f"pid {os.getpid()}" in msg and "--instance 1" in msg
+    assert not (tmp_path / "run").exists()  # nothing made, nothing started
+
+
+def test_two_launches_on_the_same_ports_the_second_is_refused_by_the_port_lock():
+    _, data = scenario_data("paper", port_offset=3500)
+    sc = config.parse(data)
+    first = ports.PortLock(sc).acquire()
+    try:
+        with pytest.raises(ConfigError, match=r"taken by another swarm-ctl launch .*--instance 1"):
+            ports.PortLock(sc).acquire()
+    finally:
+        first.release()
+    ports.PortLock(sc).acquire().release()
+
+
+def test_sitl_sim_instance_moves_its_ports_and_a_bind_error_names_the_port(capsys):
+    from sitl_sim import cli as sitl_cli
+    from sitl_sim.config import SitlConfig
+
+    cfg = sitl_cli.with_instance(SitlConfig(), 3)
+    d = SitlConfig()
+    assert cfg.api_local_port_base == d.api_local_port_base + 300
+    assert cfg.gcs_local_port == d.gcs_local_port + 300
+    assert cfg.gcs_remote_port == d.gcs_remote_port + 300
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", cfg.api_local_port_base))
+        assert sitl_cli.main(["--instance", "3", "--max-ticks", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert f"udp 127.0.0.1:{cfg.api_local_port_base}" in err[0] and "--instance 4" in err[0]
+
+
+@pytest.mark.parametrize("topology", fleet.TOPOLOGIES)
+def test_count_makes_a_valid_swarm_with_a_spanning_tree_from_the_leader(topology):
+    base = tomllib.loads(config.resolve("paper").read_text())
+    for n in (1, 2, 5, 12):
+        sc = config.parse(fleet.generate(base, n, topology, seed=3))
+        assert sc.n == n and sc.graph.unreachable() == []
+        assert len(sc.formation.offsets) == n
+        config.check_ports(sc)  # 12 followers: the GCS port moved out of the agents' range
+    a = fleet.generate(base, 6, topology, seed=1)
+    assert a == fleet.generate(base, 6, topology, seed=1)  # seeded: the same swarm again
+    if topology == "random":
+        assert a["graph"] != fleet.generate(base, 6, topology, seed=2)["graph"]
+
+
+def test_count_refuses_bad_numbers_in_one_line(tmp_path, capsys):
+    assert cli.main(["simulate", "--count", "0", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"swarm-ctl: error: --count = 0: must be 1..{fleet.MAX_COUNT} followers"]
+
+
+def test_formation_offsets_are_reached_and_the_paper_keeps_delta_zero():
+    base = tomllib.loads(config.resolve("paper").read_text())
+    sc = config.parse(fleet.generate(base, 4, "chain", seed=0, formation="wedge"))
+    res = sim.simulate(sc)
+    m = report.run_metrics(res)
+    assert m["consensus"]["reached"], m["consensus"]
+    rel = res.pose[-1, 0, 1:, :2] - res.pose[-1, 0, :1, :2]
+    np.testing.assert_allclose(rel, np.array(sc.formation.offsets), atol=0.05)
+    assert m["separation"]["min_m"] > sc.formation.min_separation_m
+    assert not m["separation"]["below_radius"]
+    paper = config.load("paper")
+    assert paper.formation.offsets == () and paper.formation.preset == "none"
+    assert not paper.formation.offset_array(paper.n).any()
+
+
+def test_verdict_lines_and_exit_status_of_simulate(tmp_path, capsys):
+    m = cli.simulate_main("paper", tmp_path / "short", duration_s=2.0, figures=False,
+                          progress=False)  # fmt: skip
+    out = capsys.readouterr().out.strip().splitlines()
+    assert out[-1].startswith("consensus: NOT reached (worst error ") and "at the end" in out[-1]
+    assert "no figures" in out[-2] and not list((tmp_path / "short").glob("*.png"))
+    assert m["consensus"]["worst_pos_m"] > 1.0
+    meta = json.loads((tmp_path / "short" / "metrics.json").read_text())
+    assert isinstance(meta["loop_s"], float) and meta["guard_resets"] == [0, 0, 0]
+    assert meta["separation"]["below_radius"] is True  # δ = 0: the vehicles close in
+    m = cli.simulate_main("paper", tmp_path / "long", duration_s=30.0, figures=False,
+                          progress=False)  # fmt: skip
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    assert last == f"consensus: reached at {m['consensus']['at_s']:.2f} s (band 5 %)"
+    assert 10.0 < m["consensus"]["at_s"] < 30.0
+
+
+def test_a_diverged_simulation_exits_non_zero(tmp_path, capsys):
+    # the printed explicit observer at a 10x longer period blows up within a second
+    bad = config.resolve("paper").read_text().replace("dt_s = 0.005", "dt_s = 0.05")
+    bad = bad.replace('preset = "corrected"', 'preset = "literal"')
+    bad = bad.replace('scheme = "semi_implicit"', 'scheme = "explicit"')
+    path = tmp_path / "bad.toml"
+    path.write_text(bad)
+    rc = cli.main(["simulate", str(path), "--duration", "20", "--no-figures",
+                   "--out", str(tmp_path / "out")])  # fmt: skip
+    out = capsys.readouterr().out.strip().splitlines()
+    assert rc == cli.EXIT_DIVERGED, out
+    assert out[-1].startswith("consensus: NOT reached (diverged")
+
+
+def test_metrics_skip_unrecorded_ticks_and_count_them():
+    sc = config.load("paper", {"timing": {"duration_s": 15.0}})
+    res = sim.simulate(sc)
+    full = report.run_metrics(res)
+    holes = np.zeros(res.t_s.size, dtype=bool)
+    holes[100:1900:7] = True  # a real-time run's skipped ticks: NaN rows
+    for a in (res.x_hat, res.d_hat, res.e, res.u_nom):
+        a[holes] = np.nan
+    m = report.run_metrics(res)
+    assert m["missed_ticks"] == int(holes.sum()) > 0 and full["missed_ticks"] == 0
+    o = m["observer_metrics"]["1"]
+    assert all(np.isfinite(v) for v in o.values())
+    assert abs(o["steady"] - full["observer_metrics"]["1"]["steady"]) < 1e-9  # holes before 10 s
+    assert m["consensus"]["reached"] == full["consensus"]["reached"]
