@@ -1,0 +1,138 @@
+"""A launch people can trust, with real processes: two launches at once, Ctrl-C mid-flight."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import FAST_SETUP
+
+from swarm_ctl import config
+from swarm_ctl.launch import _tail_row
+from swarm_ctl.logio import read_csv
+
+pytestmark = pytest.mark.timeout(240)
+
+
+def fast_scenario(tmp_path: Path) -> Path:
+    """configs/paper.toml with the tests' fast setup, as a file the CLI can take."""
+    import tomllib
+
+    data = config.merge(tomllib.loads(config.resolve("paper").read_text()), FAST_SETUP)
+    path = tmp_path / "fast.toml"
+    path.write_text(config.dump_toml(data))
+    return path
+
+
+def cli(cwd: Path, *args: str, **kw) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    return subprocess.Popen([sys.executable, "-m", "swarm_ctl", *args], cwd=cwd, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)  # fmt: skip
+
+
+def _processes_with(marker: str) -> list[int]:
+    pids = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            except OSError:
+                continue
+            if marker in cmd and int(d.name) != os.getpid():
+                pids.append(int(d.name))
+    return pids
+
+
+def _wait(cond, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.1)  # polling files and the process table: no event to wait on
+    return cond()
+
+
+def test_two_launches_started_together_one_runs_the_other_refuses_at_once(tmp_path, port_offset):
+    """Same defaults (same ports, default run folders): the second is refused in one line
+    naming the port and --instance, before the first has finished; the first's folder is
+    complete and the only one."""
+    sc_file = fast_scenario(tmp_path)
+    args = (str(sc_file), "--duration", "2", "--no-figures", "--port-offset", str(port_offset))
+    a, b = cli(tmp_path, "launch", *args), cli(tmp_path, "launch", *args)
+    t0 = time.monotonic()
+    done = {}
+    while len(done) < 2:
+        for name, p in (("a", a), ("b", b)):
+            if name not in done and p.poll() is not None:
+                done[name] = (time.monotonic() - t0, p.returncode, *p.communicate())
+        time.sleep(0.05)  # polling two child processes
+    codes = sorted(rc for _, rc, _, _ in done.values())
+    assert codes == [0, 2], done
+    (t_ok, _, out_ok, _), (t_no, _, _, err_no) = sorted(done.values(), key=lambda d: d[1])
+    assert t_no < t_ok  # refused at once, not after the first run
+    lines = err_no.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("swarm-ctl: error: port "), lines
+    assert "--instance 1" in lines[0]
+    folders = [p for p in (tmp_path / "runs" / "paper").iterdir() if p.name != "latest"]
+    assert len(folders) == 1
+    run = folders[0]
+    assert (tmp_path / "runs" / "paper" / "latest").resolve() == run.resolve()
+    for f in ("trajectory.csv", "metrics.json", "scenario.toml", "sitl/plant.csv"):
+        assert (run / f).exists(), f
+    m = json.loads((run / "metrics.json").read_text())
+    assert m["steps"] == 400 and not m["failed"]
+    assert out_ok.strip().splitlines()[-1].startswith("consensus: NOT reached")  # 2 s is short
+
+
+def test_ctrl_c_mid_flight_lands_every_vehicle_keeps_partial_results_and_exits_130(
+    tmp_path, port_offset
+):
+    """SIGINT to the launcher's process group (what a terminal sends) at t ≈ 15 s of a 30 s
+    run: the agents hold and land while the SITL flies on, every vehicle ends disarmed on
+    the ground, the partial trajectory, metrics and figures are written, exit status 130,
+    and no process is left."""
+    sc_file = fast_scenario(tmp_path)
+    out = tmp_path / "run"
+    p = cli(tmp_path, "launch", str(sc_file), "--duration", "30", "--out", str(out),
+            "--port-offset", str(port_offset), start_new_session=True)  # fmt: skip
+    try:
+
+        def flown_s() -> float:
+            row = _tail_row(out / "agent1.csv")  # its last tick's k (ticks since the start)
+            return 0.0 if row is None else int(row[1]) * 0.005
+
+        ok = _wait(lambda: flown_s() >= 15.0, 150)
+        assert ok, "the run never reached t = 15 s"
+        os.killpg(p.pid, signal.SIGINT)
+        stdout, stderr = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == 130, stderr
+    lines = stdout.strip().splitlines()
+    assert any(ln.strip().startswith("interrupted at t = ") for ln in lines), lines
+    assert "all vehicles landed and disarmed" in stdout
+    assert lines[-1].startswith("consensus: ")
+    m = json.loads((out / "metrics.json").read_text())
+    assert 14.0 < m["interrupted_at_s"] < 29.0 and m["landed"] is True
+    assert m["steps"] == round(m["interrupted_at_s"] / 0.005)
+    rows = np.genfromtxt(out / "trajectory.csv", delimiter=",", skip_header=1)
+    assert rows.shape[0] == m["steps"] * 4 and np.isfinite(rows[:, 3:5]).all()
+    for png in ("trajectory", "state_errors", "disturbance"):
+        assert (out / f"{png}.png").stat().st_size > 10_000
+    # the plant's last tick: every vehicle disarmed on the ground (the SITL ran until then)
+    cols, plant = read_csv(out / "sitl" / "plant.csv")
+    last = plant[plant[:, cols.index("tick")] == plant[:, cols.index("tick")].max()]
+    assert len(last) == 4
+    assert (last[:, cols.index("armed")] == 0).all()
+    assert (last[:, cols.index("alt_m")] < 0.1).all()
+    for i in range(4):  # every agent ended by itself (hold, land), none was killed
+        assert json.loads((out / f"agent{i}.json").read_text())["steps"] > 0
+    assert _wait(lambda: not _processes_with(str(out)), 15), _processes_with(str(out))
