@@ -223,6 +223,7 @@ def launch_main(args: argparse.Namespace) -> int:
         print(f"  interrupted at t = {m['interrupted_at_s']:.2f} s ({landed}); the metrics "
               "cover what was flown")  # fmt: skip
     print_summary(m)
+    print("  " + report.attacks_line(m))
     locked = report.lockout_line(m)
     if locked:
         print("  " + locked)

@@ -580,6 +580,7 @@ def _launch_in(out, src, data, sc, realtime, quiet, restart_sitl, figures) -> di
         if p.exists():
             agents[str(i)] = json.loads(p.read_text())
     result["agents"] = agents
+    result.update(attack_counters(out, agents))
     ran = (out / "sitl" / "plant.csv").exists() and all(
         (out / f"agent{i}.csv").exists() for i in range(sc.n + 1)
     )
@@ -604,6 +605,52 @@ def _launch_in(out, src, data, sc, realtime, quiet, restart_sitl, figures) -> di
             return m
     report.write_json(result, out / "metrics.json")
     return result
+
+
+SITL_REJECTS = ("unsigned", "bad_signature", "bad_crc", "malformed", "unknown_id", "truncated",
+                "wrong_target")  # fmt: skip
+AGENT_REJECTS = ("bad_signature", "bad_data", "foreign_datagrams", "wrong_system", "unknown_id",
+                 "truncated", "nonfinite_telemetry")  # fmt: skip
+
+
+def sitl_stats(out: Path) -> dict | None:
+    """The SITL's counters from the last ``sitl-sim: stopped {...}`` line of its log."""
+    for name in ("sitl.restart.log", "sitl.log"):
+        log = out / "logs" / name
+        if not log.exists():
+            continue
+        for line in reversed(log.read_text(errors="replace").splitlines()):
+            if line.startswith("sitl-sim: stopped "):
+                with contextlib.suppress(ValueError):
+                    return json.loads(line[len("sitl-sim: stopped ") :])
+    return None
+
+
+def attack_counters(out: Path, agents: dict) -> dict:
+    """What was refused: MAVLink frames rejected by the SITL's vehicles (unsigned, wrong key,
+    foreign target...) and by the agents' links, and neighbour states dropped by reason."""
+    by_sitl: dict[str, int] = {}
+    st = sitl_stats(out)
+    if st is not None:
+        counters = [*st.get("vehicles", []), st.get("fleet", {})]
+        for c in counters:
+            for k, v in c.items():
+                key = k.removeprefix("gcs_rx_").removeprefix("rx_")
+                if key in SITL_REJECTS and (k.startswith("rx_") or k.startswith("gcs_rx_")):
+                    by_sitl[key] = by_sitl.get(key, 0) + int(v)
+    by_agents: dict[str, int] = {}
+    drops: dict[str, int] = {}
+    for a in agents.values():
+        for k, v in (a.get("link") or {}).items():
+            if k in AGENT_REJECTS:
+                by_agents[k] = by_agents.get(k, 0) + int(v)
+        for k, v in ((a.get("transport") or {}).get("dropped") or {}).items():
+            drops[k] = drops.get(k, 0) + int(v)
+    return {
+        "rejected_mavlink": {"by_sitl": by_sitl, "by_agents": by_agents,
+                             "sitl_counted": st is not None},
+        "neighbour_drops": drops,
+    }  # fmt: skip
 
 
 def describe_failure(result: dict, out: Path) -> str:

@@ -357,3 +357,24 @@ def lockout_line(m: dict) -> str:
     drops = m.get("neighbour_drops") or {}
     why = ", ".join(f"{k} {v}" for k, v in sorted(drops.items()) if v) or "none counted"
     return f"WARNING: neighbours locked out: {', '.join(locked)} held without neighbour state; dropped states: {why}"
+
+
+def attacks_line(m: dict) -> str:
+    """``refused: MAVLink frames sitl unsigned 12 …; neighbour states future 5000 …`` (or
+    ``refused: nothing``), from a launch's attack counters."""
+    r = m.get("rejected_mavlink") or {}
+    parts = []
+    for who in ("by_sitl", "by_agents"):
+        got = {k: v for k, v in (r.get(who) or {}).items() if v}
+        if got:
+            name = "SITL" if who == "by_sitl" else "agents"
+            parts.append(
+                f"MAVLink frames at the {name}: "
+                + ", ".join(f"{k} {v}" for k, v in sorted(got.items()))
+            )
+    drops = {k: v for k, v in (m.get("neighbour_drops") or {}).items() if v}
+    if drops:
+        parts.append("neighbour states: " + ", ".join(f"{k} {v}" for k, v in sorted(drops.items())))
+    return "refused: " + (
+        "; ".join(parts) if parts else "nothing (no rejected frame, no dropped state)"
+    )

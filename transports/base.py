@@ -113,8 +113,14 @@ class NeighbourStore:
     under the lock, notify. It never blocks beyond the short critical section and never raises.
     """
 
+    # a genuine neighbour runs on the same clock, at most a few ticks ahead; a state stamped
+    # further ahead of the receiver's own last published tick is forged or from another run,
+    # and stored it would make every genuine state "stale" (locking the neighbour out)
+    MAX_LEAD_TICKS = 1000
+
     def __init__(self, agent_id: int, in_neighbours: Iterable[int]) -> None:
         self.agent_id = int(agent_id)
+        self._own_tick: int | None = None  # the receiver's clock: its last published tick
         self.in_neighbours = frozenset(int(j) for j in in_neighbours)
         if self.agent_id in self.in_neighbours:
             raise ValueError(f"agent {self.agent_id} lists itself as an in-neighbour")
@@ -147,6 +153,11 @@ class NeighbourStore:
             return None
         if key_id not in self.in_neighbours:
             self.drops.count(DropReason.NOT_NEIGHBOUR)
+            return None
+        with self._cond:
+            own = self._own_tick
+        if own is not None and msg.tick > own + self.MAX_LEAD_TICKS:
+            self.drops.count(DropReason.FUTURE)
             return None
         with self._cond:
             old = self._latest.get(key_id)
@@ -185,10 +196,21 @@ class NeighbourStore:
                     self._new_incarnation.add(agent)
             self._cond.notify_all()
 
-    def count_published(self) -> None:
-        """Count one own message sent."""
+    def count_published(self, tick: int | None = None) -> None:
+        """Count one own message sent; ``tick`` (its stamp) is the receiver's clock for the
+        future-stamp guard, and a stored state already implausibly ahead of it (received
+        before this agent's first tick) is dropped and counted."""
+        purged = 0
         with self._cond:
             self._published += 1
+            if tick is not None:
+                self._own_tick = int(tick)
+                limit = self._own_tick + self.MAX_LEAD_TICKS
+                for j in [j for j, r in self._latest.items() if r.msg.tick > limit]:
+                    del self._latest[j]
+                    purged += 1
+        for _ in range(purged):
+            self.drops.count(DropReason.FUTURE)
 
     def wake(self) -> None:
         """Wake every waiter (used on close so that no one waits on a dead transport)."""

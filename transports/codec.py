@@ -105,6 +105,7 @@ class DropReason(enum.StrEnum):
     ID_MISMATCH = "id_mismatch"  # payload agent_id differs from the id in its key
     NOT_NEIGHBOUR = "not_neighbour"  # from an agent that is not an in-neighbour
     STALE = "stale"  # tick older than the newest stored for that neighbour
+    FUTURE = "future"  # tick implausibly far ahead of the receiver's own clock (forged)
 
 
 class DecodeStats:

@@ -83,7 +83,7 @@ class MemoryTransport(StoreTransport):
             raise TransportClosed(f"transport of agent {self.agent_id} is closed")
         check_own(self.agent_id, msg)
         payload = encode(msg)
-        self._store.count_published()
+        self._store.count_published(msg.tick)
         self._bus.send(self.agent_id, payload)
 
     def close(self) -> None:

@@ -291,7 +291,7 @@ class ZenohTransport(StoreTransport):
             raise TransportClosed(f"transport of agent {self.agent_id} is closed")
         check_own(self.agent_id, msg)
         self._publisher.put(encode(msg))
-        self._store.count_published()
+        self._store.count_published(msg.tick)
 
     def close(self) -> None:
         """Undeclare everything and close the session; idempotent, safe from any thread."""

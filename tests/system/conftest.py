@@ -14,7 +14,24 @@ _offsets = itertools.count(start=1000 + (os.getpid() % 50) * 400, step=200)
 FAST_SETUP = {"vehicle": {"altitude_m": 2.0}, "swarm": {"start_s": 5.0}}
 
 
+def _block_free(offset: int) -> bool:
+    """Every port of a paper launch at ``offset`` and ``offset + 100`` (tests that launch
+    twice use both) is free now: another test session on the machine may be using it."""
+    from swarm_ctl import config, ports
+    from swarm_ctl.launch import scenario_data
+
+    for off in (offset, offset + 100):
+        sc = config.parse(scenario_data("paper", port_offset=off)[1])
+        if not all(ports.port_free(proto, p) for _, proto, p in ports.needed_ports(sc)):
+            return False
+    return True
+
+
 @pytest.fixture
 def port_offset() -> int:
-    """A port offset no other launch of this test session uses."""
+    """A port offset no other launch of this test session uses (and free right now)."""
+    for _ in range(20):
+        off = next(_offsets)
+        if _block_free(off):
+            return off
     return next(_offsets)

@@ -81,5 +81,8 @@ def test_signed_tls_swarm_flies_unchanged_under_attack(tmp_path, port_offset):
     # the SITL counted the attacker's frames as rejected (its final stats line)
     stats = log.splitlines()[-1]
     assert "rx_bad_signature" in stats or "rx_unsigned" in stats, stats
+    # ... and the run's metrics say so, by reason (the summary's "refused:" line)
+    rej = m["rejected_mavlink"]["by_sitl"]
+    assert rej.get("unsigned", 0) > 0 and rej.get("bad_signature", 0) > 0, rej
     assert oct(os.stat(tmp_path / "run" / "sitl.toml").st_mode & 0o777) == "0o600"
     assert secret.read_text().strip() not in (tmp_path / "run" / "sitl.toml").read_text()
