@@ -184,11 +184,17 @@ class Launcher:
                 c.proc.wait()
 
     def progress(self) -> str:
+        """The status line: simulated time, real-time factor and the worst consensus error
+        |e_i| (x, y) over the followers' last logged ticks; records ``t_sim``."""
+        return self.status()[1]
+
+    def status(self) -> tuple[int | None, str]:
+        """(the slowest follower's tick k, or None while setting up; the status text)."""
         worst, k_min = 0.0, None
         for i in range(1, self.sc.n + 1):
             row = _tail_row(self.out / f"agent{i}.csv")
             if row is None:
-                return f"setting up ({time.monotonic() - self.t0:.0f} s)"
+                return None, f"setting up ({time.monotonic() - self.t0:.0f} s)"
             k = int(row[1])
             k_min = k if k_min is None else min(k_min, k)
             try:
@@ -200,7 +206,10 @@ class Launcher:
         self.t_sim = t_sim
         wall = time.monotonic() - self.t_run if hasattr(self, "t_run") else 0.0
         rtf = t_sim / wall if wall > 0 else 0.0
-        return f"t = {t_sim:6.2f} / {self.sc.duration_s:g} s  RTF {rtf:5.2f}x  worst |e_xy| {worst:.3f} m"
+        return (
+            k_min,
+            f"t = {t_sim:.2f} / {self.sc.duration_s:g} s, RTF {rtf:.2f}x, worst |e_i| {worst:.3f} m",
+        )
 
     def watch(self) -> list[str]:
         """Wait for the agents; returns the names of children that failed.
@@ -209,8 +218,13 @@ class Launcher:
         dies is reported at once and the others fly on (the swarm is built to survive it);
         the SITL dying ends the run.
         """
+        from tqdm import tqdm
+
         failed: list[str] = []
         last = 0.0
+        bar = tqdm(total=self.sc.steps, desc=f"{self.sc.name}: setting up", unit="tick",
+                   file=sys.stderr, disable=self.quiet, dynamic_ncols=True, leave=True,
+                   bar_format="{desc} |{bar}| {percentage:3.0f}%")  # fmt: skip
         while not self.interrupted:
             states = [(c, c.proc.poll()) for c in self.agents]
             bad = [c for c, rc in states if rc not in (None, 0) and c.name not in failed]
@@ -254,12 +268,13 @@ class Launcher:
             if not hasattr(self, "t_run") and (self.out / "agent1.csv").exists():
                 self.t_run = now
             if not self.quiet and now - last > 0.5:
-                sys.stderr.write("\r" + self.progress().ljust(78))
-                sys.stderr.flush()
+                k, text = self.status()
+                if k is not None:
+                    bar.n = min(k + 1, self.sc.steps)
+                bar.set_description_str(f"{self.sc.name}: {text}")  # redraws
                 last = now
             time.sleep(0.05)  # a watch loop over child processes, not a synchronisation
-        if not self.quiet:
-            sys.stderr.write("\n")
+        bar.close()
         return failed
 
     def land_and_stop(self, agent_grace_s: float = 30.0, land_timeout_s: float = 60.0) -> bool:

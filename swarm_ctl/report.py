@@ -176,17 +176,38 @@ def write_json(obj: dict, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def format_table(title: str, header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
-    """A plain-text table with aligned columns."""
-    cols = [header, *rows]
-    widths = [max(len(str(r[c])) for r in cols) for c in range(len(header))]
-    line = "  ".join("-" * w for w in widths)
-    out = [title, line]
-    out.append("  ".join(str(h).ljust(w) for h, w in zip(header, widths, strict=True)))
-    out.append(line)
-    out += ["  ".join(str(v).ljust(w) for v, w in zip(r, widths, strict=True)) for r in rows]
-    out.append(line)
-    return "\n".join(out)
+def format_table(
+    title: str, header: Sequence[str], rows: Sequence[Sequence[str]], width: int | None = None
+) -> str:
+    """A text table (tabulate) no wider than ``width`` characters (None: as wide as it is).
+
+    A table wider than that is cut into blocks of whole columns, each repeating the first
+    (label) column, as pandas prints a wide frame: no cell is wrapped or truncated. The full
+    table always goes to the CSV beside it."""
+    from tabulate import tabulate
+
+    def render(cols: list[int]) -> str:
+        return tabulate([[r[c] for c in cols] for r in rows], headers=[header[c] for c in cols],
+                        tablefmt="simple", disable_numparse=True)  # fmt: skip
+
+    full = render(list(range(len(header))))
+    if width is None or max(len(ln) for ln in full.splitlines()) <= width:
+        return f"{title}\n{full}"
+    blocks, cur = [], [0]
+    for c in range(1, len(header)):
+        if max(len(ln) for ln in render([*cur, c]).splitlines()) > width and len(cur) > 1:
+            blocks.append(cur)
+            cur = [0]
+        cur.append(c)
+    blocks.append(cur)
+    return "\n\n".join([title, *(render(b) for b in blocks)])
+
+
+def terminal_width() -> int:
+    """The terminal's width in characters (COLUMNS, else the tty's, else 100)."""
+    import shutil
+
+    return shutil.get_terminal_size((100, 24)).columns
 
 
 def write_csv(path: Path, header: Sequence[str], rows: Sequence[Sequence]) -> None:

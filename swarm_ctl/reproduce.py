@@ -72,7 +72,7 @@ def cell(values: list[float]) -> Cell:
 
 
 def run_batch(
-    sc: config.Scenario, poses0: np.ndarray, progress: bool
+    sc: config.Scenario, poses0: np.ndarray, progress: bool | str
 ) -> tuple[sim.SimResult, list[dict]]:
     """Simulate all trials in one batch; per-trial metrics."""
     res = sim.simulate(sc, poses0, progress=progress)
@@ -97,9 +97,12 @@ def reproduce(
     poses0 = sim.initial_poses(base, n_trials, randomise=True)
     results: dict[str, tuple] = {}
 
+    n_configs = 12  # 4 of Table 1, 8 of Table 2
+
     def run(key: str, overrides: dict) -> None:
         sc = config.load(cfg, config.merge(over, overrides))
-        results[key] = run_batch(sc, poses0, progress)
+        label = f"[{len(results) + 1}/{n_configs}] {key}"
+        results[key] = run_batch(sc, poses0, label if progress else False)
 
     # Table 1: observer kind × scheme (corrected controller closes the loop)
     for kind in ("leso", "ineso"):
@@ -143,10 +146,11 @@ def reproduce(
                 row.append(c.text())
                 t1_csv.append([kind, key, variant, c.mean, c.std, c.n_ok, c.n, PAPER_T1[kind][key]])
             t1_rows.append(row)
-    t1_text = report.format_table(
+    t1_args = (
         f"Table 1 — disturbance estimation, UAV1, e = d − d̂ ({n_trials} trials, mean ± std)",
         t1_header, t1_rows,
     )  # fmt: skip
+    t1_text = report.format_table(*t1_args)
 
     # ---- Table 2
     cols = [("literal/sgd", "literal SGACN"), ("literal/paper_momentum", "literal MAACN"),
@@ -177,10 +181,11 @@ def reproduce(
             txt += f" (first at {min(first):.1f} s)"
         div_row.append(txt)
     t2_rows.append(div_row)
-    t2_text = report.format_table(
+    t2_args = (
         f"Table 2 — consensus, X_i − X_0 ({n_trials} trials, mean ± std over finite trials)",
         t2_header, t2_rows,
     )  # fmt: skip
+    t2_text = report.format_table(*t2_args)
 
     report.write_csv(
         out / "table1.csv",
@@ -232,9 +237,10 @@ def reproduce(
         "table2": t2_csv,
     }
     report.write_json(summary, out / "reproduce.json")
-    print(t1_text)
+    width = report.terminal_width()  # the terminal gets blocks that fit; tables.txt all of it
+    print(report.format_table(*t1_args, width=width))
     print()
-    print(t2_text)
+    print(report.format_table(*t2_args, width=width))
     print(f"\n{n_trials} trials, initial states ± {base.trials.position_spread_m} m / "
           f"± {base.trials.heading_spread_rad} rad around the paper's (seed {base.trials.seed}); "
           f"simulation {sim_s:.1f} s, total {total_s:.1f} s. Written to {out}/")  # fmt: skip

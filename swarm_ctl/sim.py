@@ -58,34 +58,26 @@ class SimResult:
 
 
 class Progress:
-    """A stderr progress bar that appears only once a run has taken more than a second."""
+    """A stderr progress bar (tqdm) that appears only once a run has taken more than a second.
+
+    ``label`` names what runs (each of reproduce's configurations has its own)."""
 
     def __init__(self, total: int, label: str, enabled: bool = True) -> None:
-        self.total, self.label, self.enabled = total, label, enabled
-        self.t0 = time.perf_counter()
-        self.next = self.t0 + 1.0
-        self.shown = False
+        from tqdm import tqdm
+
+        self.total, self.done = total, 0
+        self.bar = tqdm(total=total, desc=label, disable=not enabled, delay=1.0, unit="step",
+                        file=sys.stderr, mininterval=0.2, dynamic_ncols=True, leave=True)  # fmt: skip
 
     def update(self, done: int) -> None:
-        """Redraw at most 5 times a second."""
-        if not self.enabled:
-            return
-        now = time.perf_counter()
-        if now < self.next:
-            return
-        self.next = now + 0.2
-        self.shown = True
-        frac = done / self.total
-        bar = "#" * int(30 * frac)
-        sys.stderr.write(f"\r{self.label} [{bar:<30}] {100 * frac:5.1f}% {now - self.t0:5.1f}s")
-        sys.stderr.flush()
+        """Move the bar to ``done`` steps."""
+        self.bar.update(done - self.done)
+        self.done = done
 
     def close(self) -> None:
-        """Finish the line if the bar was shown."""
-        if self.shown:
-            sys.stderr.write(
-                f"\r{self.label} [{'#' * 30}] 100.0% {time.perf_counter() - self.t0:5.1f}s\n"
-            )
+        """Complete and close the bar."""
+        self.update(self.total)
+        self.bar.close()
 
 
 def wind_spec(sc: Scenario) -> WindSpec:
@@ -120,11 +112,12 @@ def simulate(
     steps: int | None = None,
     wire_float32: bool | None = None,
     record: bool = True,
-    progress: bool = False,
+    progress: bool | str = False,
 ) -> SimResult:
     """Run the scenario for ``steps`` (default duration/T) from poses0 (M, n+1, 3).
 
     Every trial is an independent copy of the swarm; all their followers are one batch.
+    ``progress``: show a bar (True: labelled with the scenario's name; a string: that label).
     """
     if poses0 is None:
         poses0 = initial_poses(sc)
@@ -176,7 +169,8 @@ def simulate(
         "wa_norm": np.empty((s_rec, m * n)),
     }
     first_guard = np.full(m * n, -1)
-    bar = Progress(steps, sc.name, enabled=progress)
+    label = progress if isinstance(progress, str) else sc.name
+    bar = Progress(steps, label, enabled=bool(progress))
     t0 = time.perf_counter()
     with np.errstate(all="ignore"):
         for k in range(steps):
