@@ -7,7 +7,7 @@ seeded generator at construction, so two runs with the same seed see the same wi
 
 Models:
 - ``paper``: Section 5, d1 = 3 sin(0.0025k) + 1, d2 = e^(sin(0.0025k)) + 0.5 cos(0.0025k) + 0.5
-  (``paper_alt`` reads d2 = e^(sin(0.0025k) + 0.5 cos(0.0025k)) + 0.5, see PAPER.md §2);
+  (``paper_alt`` reads d2 = e^(sin(0.0025k) + 0.5 cos(0.0025k)) + 0.5, see docs/paper.md §2);
 - ``constant``: fixed (d1, d2);
 - ``gust``: mean + amplitude · sin(2π f t + phase) per channel;
 - ``turbulence``: Dryden-shaped band-limited noise, synthesised as a sum of sinusoids whose

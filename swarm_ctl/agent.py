@@ -1,6 +1,6 @@
 """The agent process: one vehicle, one controller, neighbour state over a Transport.
 
-Per tick (DESIGN.md §2): read own state from the vehicle → publish it → wait for the
+Per tick (docs/design.md §2): read own state from the vehicle → publish it → wait for the
 in-neighbours' states of this tick (lock-step) or take the newest (real time) →
 ``controller.step`` with a batch of one → velocity + yaw-rate setpoint stamped for the tick.
 The leader (agent 0) flies the scenario's leader command and publishes its state.

@@ -3,7 +3,7 @@
 Every table is checked against a schema: an unknown key, a missing key, a wrong type or an
 out-of-range value raises ``ConfigError`` naming the file, the key, the value and what is
 allowed. ``[controller] preset`` ("corrected" or "literal") supplies the defaults of every
-option that PAPER.md §2/§4 discusses; any option written explicitly overrides the preset.
+option that docs/paper.md §2/§4 discusses; any option written explicitly overrides the preset.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ DEFAULT_CONFIG = CONFIG_DIR / "paper.toml"
 WIND_KINDS = ("none", "paper", "paper_alt", "constant", "gust", "turbulence")
 PERSONALITIES = ("ardupilot", "px4")
 
-# Option defaults per preset (PAPER.md §2 observer scheme, §4 actor–critic corrections).
+# Option defaults per preset (docs/paper.md §2 observer scheme, §4 actor–critic corrections).
 PRESET_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
     "corrected": {
         "controller": {"guard": True},

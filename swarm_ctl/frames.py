@@ -1,6 +1,6 @@
 """The one conversion between the paper's planar frame and MAVLink's NED frames.
 
-Paper frame (DESIGN.md §3): x east, y north (metres), heading θ counter-clockwise from +x
+Paper frame (docs/design.md §3): x east, y north (metres), heading θ counter-clockwise from +x
 (east), forward speed v (m/s) along the heading, yaw rate w = dθ/dt (rad/s, counter-clockwise).
 MAVLink LOCAL_NED: x north, y east, z down (metres), yaw clockwise from north (radians).
 Hence x_paper = y_ned, y_paper = x_ned, θ = π/2 − yaw, w = −yaw_rate, altitude = −z_ned.

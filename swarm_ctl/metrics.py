@@ -1,4 +1,4 @@
-"""The metrics of Tables 1 and 2 (PAPER.md §5; the paper does not define them, these are ours).
+"""The metrics of Tables 1 and 2 (docs/paper.md §5; the paper does not define them, these are ours).
 
 Table 1 (observer, one follower, e = d − d̂ over both channels, ‖·‖ the 2-norm):
 - MSE: mean ‖e‖² over the whole run (0–60 s);

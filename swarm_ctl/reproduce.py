@@ -4,7 +4,7 @@ Table 1 (INESO vs LESO, UAV1): the observer as printed (explicit scheme, "litera
 the semi-implicit fix ("corrected"), each closing the loop with the corrected controller (the
 estimation-error dynamics do not depend on u, only on the heading trajectory).
 Table 2 (SGACN vs MAACN): the whole algorithm as printed ("literal" preset) and corrected, plus
-the two controls PAPER.md §3 asks for: standard gradient at 2ρ and heavy-ball momentum, and
+the two controls docs/paper.md §3 asks for: standard gradient at 2ρ and heavy-ball momentum, and
 the corrected algorithm started from zero weights instead of the Riccati solution (to show
 what the learning itself achieves).
 Every configuration runs over the same seeded, randomised initial states (all trials in one

@@ -1,4 +1,4 @@
-"""Neighbour state exchange between swarm agents (see DESIGN.md §1, §2).
+"""Neighbour state exchange between swarm agents (see docs/design.md §1, §2).
 
 ``make_transport(kind, **params)`` picks an implementation by name. Zenoh is imported only
 when a Zenoh transport is made: the controller side never imports it.

@@ -20,7 +20,7 @@ Either way a payload whose ``agent_id`` differs from the id in its key is droppe
 (impersonation guard), as is a tick older than the stored one. Callbacks only decode, store
 under a lock and notify: a slow callback would stall the session's receive thread.
 
-Pitfalls handled (DESIGN.md §7): sessions are opened inside the process that uses them (use
+Pitfalls handled (docs/design.md §7): sessions are opened inside the process that uses them (use
 the ``spawn`` start method); every open transport is closed by ``close()``, the context manager,
 or at interpreter exit before non-daemon threads are joined (a session with callback
 subscribers left open hangs the exit, see ``_install_exit_hook``);

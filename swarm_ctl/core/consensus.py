@@ -1,7 +1,7 @@
 """Consensus error (7)/(29) and the per-step cost C_i of (30).
 
 e_i = Σ_j a_ij (X_i − X_j) + a_i0 (X_i − X_0), with the θ component of every difference
-wrapped to (−π, π] (MAVLink yaw is wrapped, the paper's θ is not; PAPER.md §1). The leader is
+wrapped to (−π, π] (MAVLink yaw is wrapped, the paper's θ is not; docs/paper.md §1). The leader is
 simply an in-neighbour with weight a_i0, so one weighted sum covers both terms.
 """
 

@@ -8,8 +8,8 @@ Command (34): u(k) = u_nom(k) − d̂(k), with u_nom = u_ff + u_learned + probe,
 - u_learned is the actor output û = W_aᵀ z(k) (``applied = "actor"``), or the critic-derived
   u* of (33) evaluated at e(k) as the stand-in for the unknown e(k+1) (``applied = "critic"``);
 - u_ff is the weighted mean of the in-neighbours' (and the leader's) last nominal commands when
-  ``feedforward`` is on (PAPER.md §4.2), else 0;
-- probe is a decaying sum of sines (PAPER.md §4.3), a deterministic function of the agent id.
+  ``feedforward`` is on (docs/paper.md §4.2), else 0;
+- probe is a decaying sum of sines (docs/paper.md §4.3), a deterministic function of the agent id.
 Numerical guard (``guard``): a weight whose norm exceeds ``guard_weight_max``, a learned command
 above ``guard_command_max`` or anything non-finite resets that agent's learner to its initial
 weights at the step it appears (a non-finite observer state re-initialises the observer); the

@@ -1,4 +1,4 @@
-"""Directed communication graph with a pinned leader (paper §2, §3; PAPER.md §1).
+"""Directed communication graph with a pinned leader (paper §2, §3; docs/paper.md §1).
 
 Agents are numbered 0 (leader) and 1..n (followers). a_ij > 0 iff follower i receives from
 follower j (j ≠ i); a_i0 > 0 iff follower i receives the leader ("pinning"). Information

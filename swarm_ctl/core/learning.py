@@ -1,17 +1,17 @@
-"""Actor–critic policy iteration (35)–(43) with the corrections of PAPER.md §4.
+"""Actor–critic policy iteration (35)–(43) with the corrections of docs/paper.md §4.
 
 Critic  Ĵ_i = W_cᵀ φ_c(z),  φ_c(z) = (z1², z2², z3², z1z2, z1z3, z2z3)           (35)
 Actor   û_i = W_aᵀ z,       W_a ∈ R^{3×2}                                          (39)
 
 z is the consensus error e_i (7) in the paper's global frame ("global" features) or rotated
-into the agent's body frame, z = (R(−θ_i) e_xy, e_θ) ("body" features, PAPER.md §4.3).
+into the agent's body frame, z = (R(−θ_i) e_xy, e_θ) ("body" features, docs/paper.md §4.3).
 
-Both updates for step k need e(k+1), so they run at tick k+1 (PAPER.md §3):
+Both updates for step k need e(k+1), so they run at tick k+1 (docs/paper.md §3):
     critic error  e_c = Ĵ(z(k)) − [C_i(k) + μ Ĵ(z(k+1))]                           (36)
     actor target  u*(k) = −(μT/2)(d_i + a_i0) R_ii⁻¹ Λ(θ(k))ᵀ ∂Ĵ/∂e |_{e(k+1)}       (40)
     actor error   e_a = û(k) − u*(k)                                                 (41)
 Gradients: ∇_{W_c} = e_c φ_c(z(k)), ∇_{W_a} = z(k) e_aᵀ; with ``normalized`` each is divided by
-1 + ‖φ_c‖² resp. 1 + ‖z‖² (PAPER.md §4.1). Optimisers (m is the stored memory):
+1 + ‖φ_c‖² resp. 1 + ‖z‖² (docs/paper.md §4.1). Optimisers (m is the stored memory):
     sgd:            W ← W − ρ g
     paper_momentum: W ← W − ρ g(k) − ρ g(k−1)   ((38)/(43); doubles ρ at steady state)
     heavy_ball:     m ← β m + g;  W ← W − ρ m
@@ -218,7 +218,7 @@ def riccati_init(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Critic and actor weights from the discounted LQR of the linearised error dynamics.
 
-    Linearised about the leader's motion (v0, w0) in the follower's body frame (PAPER.md §3):
+    Linearised about the leader's motion (v0, w0) in the follower's body frame (docs/paper.md §3):
     z(k+1) = A z + B δu, A = I + T[[0, w0, 0], [−w0, 0, v0], [0, 0, 0]], B = (d_i+a_i0) T
     [[1, 0], [0, 0], [0, 1]], cost Σ μ^k (zᵀ S z + δuᵀ R δu). P solves the discounted Riccati
     equation, K = μ (R + μ BᵀPB)⁻¹ BᵀPA. For "global" features P and K are rotated by the

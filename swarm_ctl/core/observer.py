@@ -1,6 +1,6 @@
 """Disturbance observers: the INESO (10)–(12) and the LESO (48) as its linear special case.
 
-With ξ = X − X̂ (θ component wrapped) and the signs restored as in PAPER.md §2:
+With ξ = X − X̂ (θ component wrapped) and the signs restored as in docs/paper.md §2:
 
     X̂(k+1) = X̂(k) + T Λ(θ(k)) (u(k) + d̂(k)) + T α h(‖ξ(k)‖) ξ(k)
     d̂(k+1) = d̂(k) + T ζ Λ(θ(k))ᵀ g(‖ξ*‖) ξ*

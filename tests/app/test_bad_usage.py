@@ -1,5 +1,6 @@
-"""Every row of the README's table of bad inputs: the one-line error and exit status 2,
-no traceback, nothing started."""
+"""Every row of the table of bad inputs in docs/configuration.md: the one-line error and exit
+status 2, no traceback, nothing started (the port, folder and --count rows are in
+tests/app/test_runs.py)."""
 
 from __future__ import annotations
 
@@ -40,7 +41,7 @@ def test_bad_input_gives_one_line_and_status_2(tmp_path, capsys, row, cmd, edit,
         path = tmp_path / "nope.toml"
     else:
         old, new = edit
-        assert old in PAPER, f"the README row {row!r} edits text that paper.toml no longer has"
+        assert old in PAPER, f"the docs' row {row!r} edits text that paper.toml no longer has"
         path = tmp_path / "bad.toml"
         path.write_text(PAPER.replace(old, new, 1))
     out = tmp_path / "out"
@@ -66,7 +67,7 @@ def test_unknown_personality_on_the_command_line_is_refused_by_argparse(capsys):
     assert "invalid choice: 'inav'" in capsys.readouterr().err
 
 
-def test_readme_lists_every_row():
-    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+def test_the_docs_list_every_row():
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "configuration.md").read_text()
     for row, *_ in CASES:
-        assert f"| {row} |" in readme, row
+        assert f"| {row} |" in doc, row

@@ -1,4 +1,4 @@
-"""Architecture rules (DESIGN.md §1): the core is pure numpy; the agent path never imports the
+"""Architecture rules (docs/design.md §1): the core is pure numpy; the agent path never imports the
 SITL (it must fly a real autopilot), and the controller never imports Zenoh."""
 
 from __future__ import annotations

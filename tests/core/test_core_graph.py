@@ -1,4 +1,4 @@
-"""Graph validation, degrees, Laplacian and neighbour tables (paper §2, PAPER.md §1)."""
+"""Graph validation, degrees, Laplacian and neighbour tables (paper §2, docs/paper.md §1)."""
 
 import numpy as np
 import pytest

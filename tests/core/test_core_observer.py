@@ -89,7 +89,7 @@ def test_leso_is_ineso_with_unit_gains():
 
 
 def test_spectral_radius_explicit_unstable_semi_implicit_stable():
-    """PAPER.md §2: at the paper's gains and T the printed (explicit) scheme is unstable."""
+    """docs/paper.md §2: at the paper's gains and T the printed (explicit) scheme is unstable."""
     for theta in (0.0, 0.7, 2.0):
         rho_exp = max(
             abs(
