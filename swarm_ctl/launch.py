@@ -544,8 +544,9 @@ def _launch_in(out, src, data, sc, realtime, quiet, restart_sitl, figures) -> di
     signals = (signal.SIGINT, signal.SIGTERM)
     old = {s: signal.getsignal(s) for s in signals}
 
-    class Abort(BaseException):
-        """The second Ctrl-C / SIGTERM: stop everything at once."""
+    class Abort(KeyboardInterrupt):
+        """The second Ctrl-C / SIGTERM: stop everything at once (a KeyboardInterrupt, so that
+        one arriving while the processes are being stopped still ends with status 130)."""
 
     def on_signal(signum, frame):
         if runner.interrupted:

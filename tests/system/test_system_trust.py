@@ -136,3 +136,54 @@ def test_ctrl_c_mid_flight_lands_every_vehicle_keeps_partial_results_and_exits_1
     for i in range(4):  # every agent ended by itself (hold, land), none was killed
         assert json.loads((out / f"agent{i}.json").read_text())["steps"] > 0
     assert _wait(lambda: not _processes_with(str(out)), 15), _processes_with(str(out))
+
+
+def test_a_launched_formation_equals_the_reference_simulation(tmp_path, port_offset):
+    """--count with a formation: the agents' X − δ frame (and their altitude layers) give the
+    same flight as the in-process reference with the float32 wire model."""
+    from swarm_ctl import sim
+    from swarm_ctl.launch import launch, merge
+
+    m = launch("paper", tmp_path, port_offset=port_offset, overrides=FAST_SETUP,
+               duration_s=1.5, figures=False, quiet=True, count=3, topology="ring",
+               seed=4, formation="wedge")  # fmt: skip
+    assert not m["failed"], m
+    sc = config.load(tmp_path / "scenario.toml")
+    assert sc.n == 3 and sc.formation.preset == "wedge" and any(sc.formation.offsets[0])
+    got = merge(sc, tmp_path)
+    ref = sim.simulate(sc, wire_float32=True)
+    assert np.max(np.abs(got.pose - ref.pose)) <= 1e-6
+    assert np.max(np.abs(got.x_hat - ref.x_hat)) <= 1e-6  # logged back in the world frame
+    # each vehicle flew at its layer's altitude (the plant's own altitude)
+    np.testing.assert_allclose(got.alt_m[-1, 0], sc.altitudes(), atol=0.05)
+    assert m["separation"]["min_m"] > 1.0 and len(set(sc.altitudes())) == 3
+
+
+def test_a_second_ctrl_c_stops_everything_at_once(tmp_path, port_offset):
+    sc_file = fast_scenario(tmp_path)
+    out = tmp_path / "run"
+    err = tmp_path / "stderr.txt"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    cmd = [sys.executable, "-m", "swarm_ctl", "launch", str(sc_file), "--duration", "30",
+           "--out", str(out), "--no-figures", "--port-offset", str(port_offset)]  # fmt: skip
+    with open(err, "w") as fh:
+        p = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=fh,
+                             start_new_session=True)  # fmt: skip
+    try:
+        assert _wait(lambda: _tail_row(out / "agent1.csv") is not None, 120), "never started"
+        os.killpg(p.pid, signal.SIGINT)
+        # the launcher has taken the first one (two signals sent at once may merge into one)
+        assert _wait(lambda: "launch: interrupted" in err.read_text(), 30)
+        os.killpg(p.pid, signal.SIGINT)
+        t0 = time.monotonic()
+        p.wait(30)
+        assert time.monotonic() - t0 < 15  # no landing, no merge
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    text = err.read_text()
+    assert p.returncode == 130, text
+    assert "stopped at once (second interrupt)" in text
+    assert json.loads((out / "metrics.json").read_text())["aborted"] is True
+    assert not (out / "trajectory.csv").exists()
+    assert _wait(lambda: not _processes_with(str(out)), 15), _processes_with(str(out))
