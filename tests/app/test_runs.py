@@ -171,3 +171,29 @@ def test_metrics_skip_unrecorded_ticks_and_count_them():
     assert all(np.isfinite(v) for v in o.values())
     assert abs(o["steady"] - full["observer_metrics"]["1"]["steady"]) < 1e-9  # holes before 10 s
     assert m["consensus"]["reached"] == full["consensus"]["reached"]
+
+
+def test_lockout_and_refusals_are_reported_from_the_agents_counters(tmp_path):
+    from swarm_ctl.launch import attack_counters
+
+    (tmp_path / "logs").mkdir()
+    sitl = {"tick": 9, "fleet": {"gcs_rx_unsigned": 2},
+            "vehicles": [{"rx_unsigned": 5, "rx_bad_signature": 7, "rx_messages": 99}, {}]}  # fmt: skip
+    (tmp_path / "logs" / "sitl.log").write_text("x\nsitl-sim: stopped " + json.dumps(sitl) + "\n")
+    agents = {
+        "0": {"steps": 100, "hold_ticks": 0, "link": {"bad_signature": 1, "samples": 100},
+              "transport": {"dropped": {}}},
+        "1": {"steps": 100, "hold_ticks": 90, "link": {},
+              "transport": {"dropped": {"future": 5000, "stale": 1}}},
+        "2": {"steps": 100, "hold_ticks": 10, "link": {}, "transport": {"dropped": {}}},
+    }  # fmt: skip
+    m = {"agents": agents, **attack_counters(tmp_path, agents)}
+    assert m["rejected_mavlink"]["by_sitl"] == {"unsigned": 7, "bad_signature": 7}
+    assert m["rejected_mavlink"]["by_agents"] == {"bad_signature": 1}
+    assert m["neighbour_drops"] == {"future": 5000, "stale": 1}
+    line = report.lockout_line(m)
+    assert line.startswith("WARNING: neighbours locked out: UAV1 (90 % of ticks)")
+    assert "UAV2" not in line and "future 5000" in line
+    text = report.attacks_line(m)
+    assert "unsigned 7" in text and "future 5000" in text
+    assert report.lockout_line({"agents": {"1": {"steps": 100, "hold_ticks": 3}}}) == ""
