@@ -144,7 +144,8 @@ def test_a_launched_formation_equals_the_reference_simulation(tmp_path, port_off
     from swarm_ctl import sim
     from swarm_ctl.launch import launch, merge
 
-    m = launch("paper", tmp_path, port_offset=port_offset, overrides=FAST_SETUP,
+    over = config.merge(FAST_SETUP, {"swarm": {"start_s": 8.0}})  # the top layer climbs 6 m
+    m = launch("paper", tmp_path, port_offset=port_offset, overrides=over,
                duration_s=1.5, figures=False, quiet=True, count=3, topology="ring",
                seed=4, formation="wedge")  # fmt: skip
     assert not m["failed"], m
