@@ -38,8 +38,7 @@ def simulate_main(
     sc = config.parse(data, str(src))
     out, lock = runs.open_run_dir(out, sc.name, root=runs.RUNS_ROOT / "simulate")
     try:
-        if count is not None:
-            (out / "scenario.toml").write_text(f"# generated from {src}\n" + config.dump_toml(data))
+        (out / "scenario.toml").write_text(f"# resolved from {src}\n" + config.dump_toml(data))
         res = sim.simulate(sc, wire_float32=wire_float32, progress=progress)
         steps = res.t_s.size
         print(

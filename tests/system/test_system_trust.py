@@ -160,7 +160,13 @@ def test_a_launched_formation_equals_the_reference_simulation(tmp_path, port_off
     assert m["separation"]["min_m"] > 1.0 and len(set(sc.altitudes())) == 3
 
 
+def _ignore_sigint() -> None:  # runs in the child before exec
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def test_a_second_ctrl_c_stops_everything_at_once(tmp_path, port_offset):
+    """Also for a launcher started in the background (`&` in a script starts it with SIGINT
+    ignored): it takes Ctrl-C all the same."""
     sc_file = fast_scenario(tmp_path)
     out = tmp_path / "run"
     err = tmp_path / "stderr.txt"
@@ -169,7 +175,7 @@ def test_a_second_ctrl_c_stops_everything_at_once(tmp_path, port_offset):
            "--out", str(out), "--no-figures", "--port-offset", str(port_offset)]  # fmt: skip
     with open(err, "w") as fh:
         p = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=fh,
-                             start_new_session=True)  # fmt: skip
+                             start_new_session=True, preexec_fn=_ignore_sigint)  # fmt: skip
     try:
         assert _wait(lambda: _tail_row(out / "agent1.csv") is not None, 120), "never started"
         os.killpg(p.pid, signal.SIGINT)
