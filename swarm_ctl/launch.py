@@ -167,7 +167,22 @@ class Launcher:
             if self.realtime:
                 cmd.append("--realtime")
             self.agents.append(self.spawn(f"agent{i}", cmd))
+        self.wait_agents_listening()
         self.sitl = self.spawn("sitl", [py, "-m", "sitl_sim", str(self.out / "sitl.toml")])
+
+    def wait_agents_listening(self, timeout_s: float = 60.0) -> bool:
+        """Wait (bounded) until every agent has bound its MAVLink port, i.e. has finished its
+        imports: the SITL's setup clock runs from its start at setup_speed_factor × real time,
+        and on a loaded machine an agent still importing would miss the common start."""
+        want = [self.sc.swarm.api_port_base + i for i in range(self.sc.n + 1)]
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and not self.interrupted:
+            if all(ports.bound("udp", p) for p in want):
+                return True
+            if any(c.proc.poll() is not None for c in self.agents):
+                return False  # watch() reports it
+            time.sleep(0.05)  # polling the kernel's socket table: no event to wait on
+        return False
 
     def stop_all(self, grace_s: float = 5.0) -> None:
         """SIGTERM every live child, SIGKILL what is left after the grace period."""

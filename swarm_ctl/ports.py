@@ -55,6 +55,11 @@ def _inode_of(proto: str, port: int) -> set[str]:
     return inodes
 
 
+def bound(proto: str, port: int) -> bool:
+    """True if some process on this machine has a socket bound to ``port`` (/proc/net)."""
+    return bool(_inode_of(proto, port))
+
+
 def holder(proto: str, port: int) -> str | None:
     """``pid N (command)`` of a process holding ``port``, if /proc tells (else None)."""
     inodes = _inode_of(proto, port)
@@ -147,4 +152,12 @@ class PortLock:
         self.fds = []
 
 
-__all__ = ["INSTANCE_STEP", "PortLock", "check_free", "holder", "instance_offset", "needed_ports"]
+__all__ = [
+    "INSTANCE_STEP",
+    "PortLock",
+    "bound",
+    "check_free",
+    "holder",
+    "instance_offset",
+    "needed_ports",
+]

@@ -194,3 +194,49 @@ def test_a_second_ctrl_c_stops_everything_at_once(tmp_path, port_offset):
     assert json.loads((out / "metrics.json").read_text())["aborted"] is True
     assert not (out / "trajectory.csv").exists()
     assert _wait(lambda: not _processes_with(str(out)), 15), _processes_with(str(out))
+
+
+def test_forged_states_stamped_far_ahead_are_dropped_counted_and_the_flight_is_unchanged(
+    tmp_path, port_offset
+):
+    """Without TLS, a peer floods the leader's state key with well-formed states stamped with
+    a tick of 10⁹. They are dropped as "future" and counted in metrics.json; stored, they
+    would have made every genuine leader state "stale" and locked the leader out of agent 1
+    (the flight would hold instead of following): it flies exactly as the reference."""
+    import threading
+
+    import zenoh
+
+    from swarm_ctl import report, sim
+    from swarm_ctl.launch import launch, merge
+    from transports import StateMsg, encode
+    from transports.zenoh_transport import local_peer_config, state_key
+
+    base = config.SwarmConfig().zenoh_base_port + port_offset
+    conf = local_peer_config("paper", 9, base, [0, 1, 2, 3, 9])
+    stop, sent = threading.Event(), []
+
+    def forge() -> None:
+        with zenoh.open(conf) as session:
+            key, k = state_key("paper", 0), 0
+            while not stop.wait(0.001):
+                session.put(key, encode(StateMsg(0, 10**9 + k, 0.0, 5.0, 5.0, 0.0)))
+                k += 1
+            sent.append(k)
+
+    thread = threading.Thread(target=forge, daemon=True)
+    thread.start()
+    try:
+        m = launch("paper", tmp_path, port_offset=port_offset, overrides=FAST_SETUP,
+                   duration_s=1.5, figures=False, quiet=True)  # fmt: skip
+    finally:
+        stop.set()
+        thread.join(10)
+    assert not m["failed"], m
+    assert sent and sent[0] > 1000  # premise: the flood ran
+    assert m["neighbour_drops"].get("future", 0) > 100, m["neighbour_drops"]
+    assert report.lockout_line(m) == ""
+    assert "future" in report.attacks_line(m)
+    sc = config.load(tmp_path / "scenario.toml")
+    got = merge(sc, tmp_path)
+    assert np.max(np.abs(got.pose - sim.simulate(sc, wire_float32=True).pose)) <= 1e-6
