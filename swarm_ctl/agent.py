@@ -188,10 +188,17 @@ class Agent:
         re-learns from the initial weights), appends to its log, and joins at the current tick
         instead of the common start."""
         self.setup()
+        # the receiver's clock for the transport's future-stamp guard: no neighbour state
+        # stamped implausibly far ahead of the swarm's start (forged) is stored from now on
+        set_clock = getattr(self.tr, "set_clock", None)
+        if set_clock is not None:
+            set_clock(self.start_tick)
         if self.rejoin:
             s = self.link.next_sample(None, self.sc.swarm.sample_timeout_s)
             if s is None:
                 raise AgentError(f"agent {self.id}: no telemetry after reconnecting")
+            if set_clock is not None:
+                set_clock(max(self.start_tick, tick_of(s.time_boot_ms, self.sc.dt_s)))
             if tick_of(s.time_boot_ms, self.sc.dt_s) < self.start_tick:
                 s = self.wait_for_start()
         else:

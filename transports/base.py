@@ -154,27 +154,25 @@ class NeighbourStore:
         if key_id not in self.in_neighbours:
             self.drops.count(DropReason.NOT_NEIGHBOUR)
             return None
+        drop: DropReason | None = None
         with self._cond:
             own = self._own_tick
-        if own is not None and msg.tick > own + self.MAX_LEAD_TICKS:
-            self.drops.count(DropReason.FUTURE)
-            return None
-        with self._cond:
             old = self._latest.get(key_id)
             if key_id in self._new_incarnation:
                 # First message after the neighbour's liveliness was lost: a restarted process
                 # may count ticks afresh, so the previous incarnation's tick is no floor.
-                self._new_incarnation.discard(key_id)
                 old = None
-            if old is not None and msg.tick < old.msg.tick:
-                stale = True
+            if own is not None and msg.tick > own + self.MAX_LEAD_TICKS:
+                drop = DropReason.FUTURE
+            elif old is not None and msg.tick < old.msg.tick:
+                drop = DropReason.STALE
             else:
-                stale = False
+                self._new_incarnation.discard(key_id)
                 self._latest[key_id] = Received(msg, rx_monotonic_s)
                 self._received += 1
                 self._cond.notify_all()
-        if stale:
-            self.drops.count(DropReason.STALE)
+        if drop is not None:
+            self.drops.count(drop)
             return None
         return msg
 
@@ -197,18 +195,24 @@ class NeighbourStore:
             self._cond.notify_all()
 
     def count_published(self, tick: int | None = None) -> None:
-        """Count one own message sent; ``tick`` (its stamp) is the receiver's clock for the
-        future-stamp guard, and a stored state already implausibly ahead of it (received
-        before this agent's first tick) is dropped and counted."""
-        purged = 0
+        """Count one own message sent; its stamp ``tick`` is the receiver's clock (set_clock)."""
         with self._cond:
             self._published += 1
-            if tick is not None:
-                self._own_tick = int(tick)
-                limit = self._own_tick + self.MAX_LEAD_TICKS
-                for j in [j for j, r in self._latest.items() if r.msg.tick > limit]:
-                    del self._latest[j]
-                    purged += 1
+        if tick is not None:
+            self.set_clock(tick)
+
+    def set_clock(self, tick: int) -> None:
+        """The receiver's own tick, for the future-stamp guard: a state stamped more than
+        MAX_LEAD_TICKS ahead of it is dropped (and one already stored is removed), counted as
+        ``future``. An agent sets it to the swarm's start tick before its first tick, so that
+        no state forged during the setup is stored; every publish then moves it on."""
+        purged = 0
+        with self._cond:
+            self._own_tick = int(tick)
+            limit = self._own_tick + self.MAX_LEAD_TICKS
+            for j in [j for j, r in self._latest.items() if r.msg.tick > limit]:
+                del self._latest[j]
+                purged += 1
         for _ in range(purged):
             self.drops.count(DropReason.FUTURE)
 
@@ -344,6 +348,10 @@ class StoreTransport(ClosingContext):
         """Wait for the liveliness of ``ids`` (a peer's ``open()`` may return before anyone is
         connected): wait for in- and out-neighbours before the first tick."""
         return self._store.wait_for_peers(ids, timeout_s, alive, self._closed)
+
+    def set_clock(self, tick: int) -> None:
+        """The receiver's own tick for the future-stamp guard (NeighbourStore.set_clock)."""
+        self._store.set_clock(tick)
 
     @property
     def stats(self) -> TransportStats:

@@ -126,6 +126,10 @@ class DegradedTransport(ClosingContext):
     def wait_for_tick(self, tick: int, timeout_s: float) -> dict[int, StateMsg]:
         return self._inner.wait_for_tick(tick, timeout_s)
 
+    def set_clock(self, tick: int) -> None:
+        """The receiver's own tick (the inner transport's future-stamp guard)."""
+        getattr(self._inner, "set_clock", lambda t: None)(tick)
+
     def alive(self) -> set[int]:
         return self._inner.alive()
 

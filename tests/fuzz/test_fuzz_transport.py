@@ -87,6 +87,10 @@ def hostile(
         return 3, encode(st(rng.choice((0, 2)), 10**9)), R.ID_MISMATCH
     if r < 0.88:  # a non-neighbour, honest about its id
         return 3, encode(st(3, 10**9)), R.NOT_NEIGHBOUR
+    if r < 0.91:  # a neighbour's id, stamped implausibly far ahead of the receiver's clock
+        j = rng.choice((0, 2))
+        far = NeighbourStore.MAX_LEAD_TICKS + 1 + rng.randrange(10**9)
+        return j, encode(st(j, newest[j] + far, x=77.0)), R.FUTURE
     # out of order: an older tick of a neighbour, genuine format (a replay or a delayed copy)
     j = rng.choice((0, 2))
     if newest[j] == 0:
@@ -105,6 +109,7 @@ def test_store_drops_100k_hostile_payloads_by_reason_exactly():
     hostile_count = 0
     tick = 0
     while hostile_count < N_HOSTILE:
+        store.set_clock(tick)  # the receiver's own tick (its publish sets it in an agent)
         for j in (0, 2):  # the neighbours publish tick by tick ...
             m = st(j, tick, x=float(j))
             assert store.offer_payload(j, encode(m)) == m
