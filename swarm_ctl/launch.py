@@ -72,9 +72,9 @@ def sitl_config(sc: Scenario, log_dir: Path, realtime: bool) -> dict:
     v = sc.vehicle
     limits = asdict(v.limits)
     vehicles = [{"pose": list(sc.leader_initial), "personality": v.personality,
-                 "wind": {"kind": "none"}, "limits": limits}]  # fmt: skip
-    vehicles += [{"pose": list(p), "personality": v.personality, "wind": wind, "limits": limits}
-                 for p in sc.follower_initial]  # fmt: skip
+                 "frame": v.frame, "wind": {"kind": "none"}, "limits": limits}]  # fmt: skip
+    vehicles += [{"pose": list(p), "personality": v.personality, "frame": v.frame, "wind": wind,
+                  "limits": limits} for p in sc.follower_initial]  # fmt: skip
     sw = sc.swarm
     table = {
         "schema_version": 1,
@@ -167,22 +167,23 @@ class Launcher:
             if self.realtime:
                 cmd.append("--realtime")
             self.agents.append(self.spawn(f"agent{i}", cmd))
-        self.wait_agents_listening()
+        self.wait_agents_ready()
         self.sitl = self.spawn("sitl", [py, "-m", "sitl_sim", str(self.out / "sitl.toml")])
 
-    def wait_agents_listening(self, timeout_s: float = 60.0) -> bool:
-        """Wait (bounded) until every agent has bound its MAVLink port, i.e. has finished its
-        imports: the SITL's setup clock runs from its start at setup_speed_factor × real time,
-        and on a loaded machine an agent still importing would miss the common start."""
-        want = [self.sc.swarm.api_port_base + i for i in range(self.sc.n + 1)]
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline and not self.interrupted:
-            if all(ports.bound("udp", p) for p in want):
-                return True
+    def wait_agents_ready(self) -> list[int]:
+        """Pace the start-up: the SITL starts once every agent has imported, opened its
+        transport and seen its neighbours alive (``agent<i>.ready``), so that its setup clock
+        (faster than real time in lock-step) cannot run ahead of agents still starting on a
+        busy machine. Stops waiting when an agent dies (``watch`` reports it) or after
+        swarm.setup_timeout_s + 1 s per agent; returns the ids not ready."""
+        deadline = time.monotonic() + self.sc.swarm.setup_timeout_s + 1.0 * len(self.agents)
+        waiting = list(range(len(self.agents)))
+        while waiting and time.monotonic() < deadline:
+            waiting = [i for i in waiting if not (self.out / f"agent{i}.ready").exists()]
             if any(c.proc.poll() is not None for c in self.agents):
-                return False  # watch() reports it
-            time.sleep(0.05)  # polling the kernel's socket table: no event to wait on
-        return False
+                break
+            time.sleep(0.05)  # polling child files, not a synchronisation of the run itself
+        return waiting
 
     def stop_all(self, grace_s: float = 5.0) -> None:
         """SIGTERM every live child, SIGKILL what is left after the grace period."""
@@ -429,7 +430,8 @@ def merge(sc: Scenario, out: Path, interrupted: bool = False):
     return res
 
 
-STALE = ("agent*.csv", "agent*.json", "agent*.weights.npz", "agent*.part*", "logs/*.log",
+STALE = ("agent*.csv", "agent*.json", "agent*.weights.npz", "agent*.part*", "agent*.ready",
+         "logs/*.log",
          "sitl/*", "*.png", "trajectory.csv", "metrics.json", "processes.json", "scenario.toml",
          "sitl.toml", "sitl.restart.toml", "pki/*")  # fmt: skip
 

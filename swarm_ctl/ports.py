@@ -55,11 +55,6 @@ def _inode_of(proto: str, port: int) -> set[str]:
     return inodes
 
 
-def bound(proto: str, port: int) -> bool:
-    """True if some process on this machine has a socket bound to ``port`` (/proc/net)."""
-    return bool(_inode_of(proto, port))
-
-
 def holder(proto: str, port: int) -> str | None:
     """``pid N (command)`` of a process holding ``port``, if /proc tells (else None)."""
     inodes = _inode_of(proto, port)
@@ -155,7 +150,6 @@ class PortLock:
 __all__ = [
     "INSTANCE_STEP",
     "PortLock",
-    "bound",
     "check_free",
     "holder",
     "instance_offset",

@@ -17,6 +17,7 @@ import numpy as np
 
 from swarm_common.model import wrap_angle
 from swarm_ctl import metrics
+from swarm_ctl.core import learning
 
 TRAJECTORY_COLUMNS = (
     "step", "t_s", "agent", "x", "y", "theta", "v", "w", "d1", "d2", "x_hat", "y_hat",
@@ -69,9 +70,54 @@ def recorded_ticks(res, trial: int = 0) -> np.ndarray:
     return ok
 
 
+def learning_metrics(res, trial: int = 0) -> dict[str, dict[str, float]]:
+    """Per follower: final actor/critic distance to the Riccati weights, the final actor's
+    excess cost λmax(P*⁻¹P_K) − 1 on the linearised model, and the run's cost (30) discounted
+    and undiscounted, as printed and relative to the feed-forward (metrics module docstring).
+    Empty for a result without recorded weights (a launched run)."""
+    sc = res.scenario
+    if getattr(res, "wc_dist", None) is None:
+        return {}
+    idx, _, isf = sc.graph.neighbour_table()
+    lp = sc.learner_params()
+    v0, w0 = sc.leader_command
+    finite = bool(np.isfinite(res.pose[:, trial]).all())
+    costs = (
+        metrics.follower_costs(
+            res.e[:, trial],
+            res.u_nom[:, trial],
+            res.u[:, trial, 0],
+            idx,
+            isf,
+            lp.s_ii,
+            lp.r_ii,
+            lp.r_ij,
+            lp.mu,
+            res.u_ff[:, trial],
+        )
+        if finite
+        else {}
+    )
+    with np.errstate(all="ignore"):
+        pr = learning.policy_report(
+            res.final_w_c[trial], res.final_w_a[trial], sc.graph.gain, v0, w0,
+            res.pose[-1, trial, 1:, 2], lp, sc.dt_s,
+        )  # fmt: skip
+    out = {}
+    for i in range(sc.n):
+        out[str(i + 1)] = {
+            "actor_dist": float(pr.actor_dist[i]),
+            "critic_dist": float(pr.critic_dist[i]),
+            "excess_cost": float(pr.excess_cost[i]),
+            **{k: float(v[i]) for k, v in costs.items()},
+        }
+    return out
+
+
 def run_metrics(res, trial: int = 0) -> dict:
-    """Table-1 metrics for every follower and Table-2 metrics of one trial of a SimResult,
-    the consensus verdict, the minimum inter-vehicle distance and the ticks left out.
+    """Table-1 metrics for every follower, Table-2 metrics and the learning metrics of one
+    trial of a SimResult, the consensus verdict, the minimum inter-vehicle distance and the
+    ticks left out.
 
     Consensus is measured in the formation frame (X_i − δ_i, metrics.consensus_verdict); the
     separation on the true positions, in 3-D when the vehicles fly at different altitudes."""
@@ -89,9 +135,11 @@ def run_metrics(res, trial: int = 0) -> dict:
         str(i + 1): metrics.observer_metrics(t, res.d[ok, trial, i + 1], res.d_hat[ok, trial, i])
         for i in range(sc.n)
     }
+    u_ff = getattr(res, "u_ff", None)
     cons = metrics.consensus_metrics(
         t, pose, res.u[ok, trial], res.e[ok, trial], res.u_nom[ok, trial],
         idx, isf, lp.s_ii, lp.r_ii, lp.r_ij, lp.mu, sc.dt_s,
+        None if u_ff is None else u_ff[ok, trial],
     )  # fmt: skip
     verdict = metrics.consensus_verdict(t, pose)
     alt = getattr(res, "alt_m", None)
@@ -104,11 +152,20 @@ def run_metrics(res, trial: int = 0) -> dict:
     d_min, k_min, pair = metrics.min_separation(pos)
     radius = sc.formation.min_separation_m
     guard = res.guard_count[trial].tolist() if res.guard_count is not None else [0] * sc.n
+    lc = sc.learning
     return {
         "scenario": sc.name,
         "preset": sc.preset,
         "observer": {"kind": sc.observer.kind, "scheme": sc.observer.scheme},
         "optimizer": sc.learning.optimizer,
+        "learning": {
+            "enabled": lc.learn,
+            "init": lc.init,
+            "actor_gain_scale": lc.actor_gain_scale,
+            "critic_scale": lc.critic_scale,
+            "critic": lc.critic,
+            "feedforward": lc.feedforward,
+        },
         "steps": int(res.t_s.size),
         "missed_ticks": int((~ok).sum()),
         "dt_s": sc.dt_s,
@@ -129,6 +186,7 @@ def run_metrics(res, trial: int = 0) -> dict:
         },
         "observer_metrics": obs,
         "consensus_metrics": cons,
+        "learning_metrics": learning_metrics(res, trial),
         "guard_resets": guard,
         "loop_s": float(res.loop_s) if math.isfinite(res.loop_s) else 0.0,
     }
@@ -176,14 +234,31 @@ def write_json(obj: dict, path: Path) -> None:
     os.replace(tmp, path)
 
 
+class TextTable(str):
+    """A rendered text table (``format_table``'s result) that can render itself again to fit
+    a terminal: ``table.fit(width)``."""
+
+    args: tuple = ()
+
+    def fit(self, width: int | None) -> str:
+        """The same table no wider than ``width`` characters."""
+        return format_table(*self.args, width=width)
+
+
 def format_table(
     title: str, header: Sequence[str], rows: Sequence[Sequence[str]], width: int | None = None
-) -> str:
+) -> TextTable:
     """A text table (tabulate) no wider than ``width`` characters (None: as wide as it is).
 
     A table wider than that is cut into blocks of whole columns, each repeating the first
     (label) column, as pandas prints a wide frame: no cell is wrapped or truncated. The full
     table always goes to the CSV beside it."""
+    table = TextTable(_render_table(title, header, rows, width))
+    table.args = (title, header, rows)
+    return table
+
+
+def _render_table(title, header, rows, width) -> str:
     from tabulate import tabulate
 
     def render(cols: list[int]) -> str:
@@ -285,6 +360,29 @@ def fig_weights(t, wc, wa, path: Path, title: str) -> None:
     _save(plt, fig, path, suptitle=title)
 
 
+def fig_weight_distance(
+    t, curves: dict[str, tuple[np.ndarray, np.ndarray]], path: Path, title: str
+) -> None:
+    """Relative distance of the actor and critic weights to the Riccati weights over time.
+
+    curves: label -> (actor distance (S,), critic distance (S,)), e.g. the mean over followers.
+    """
+    plt = _plt()
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True)
+    for label, (ad, cd) in curves.items():
+        axes[0].plot(t, ad, lw=1.2, label=label)
+        axes[1].plot(t, cd, lw=1.2, label=label)
+    axes[0].set_ylabel("‖W_a − W_a*‖ / ‖W_a*‖")
+    axes[1].set_ylabel("‖W_c − W_c*‖ / ‖W_c*‖")
+    axes[1].set_xlabel("t (s)")
+    for ax in axes:
+        ax.axhline(0.1, color="k", lw=0.6, ls=":")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3, which="both")
+    axes[0].legend(fontsize=7, ncol=2)
+    _save(plt, fig, path, suptitle=title)
+
+
 def fig_cost(t, j_hat, path: Path, title: str) -> None:
     """Figure 6: the critic's estimate Ĵ_i(e_i(k)) per follower. j_hat (S, n)."""
     plt = _plt()
@@ -353,6 +451,11 @@ def run_figures(res, out: Path, trial: int = 0, prefix: str = "") -> list[Path]:
     name = res.scenario.name
     paths = [out / f"{prefix}{stem}.png" for stem in
              ("disturbance", "weights", "cost", "state_errors", "trajectory")]  # fmt: skip
+    if getattr(res, "wa_dist", None) is not None:
+        paths.append(out / f"{prefix}weight_distance.png")
+        curves = {f"UAV{i + 1}": (res.wa_dist[:, trial, i], res.wc_dist[:, trial, i])
+                  for i in range(res.wa_dist.shape[2])}  # fmt: skip
+        fig_weight_distance(t, curves, paths[-1], f"{name}: weights vs Riccati optimum")
     fig_disturbance(t, res.d[:, trial, 1:], res.d_hat[:, trial], paths[0], f"{name}: d vs d̂")
     fig_weights(t, res.wc_norm[:, trial], res.wa_norm[:, trial], paths[1], f"{name}: weights")
     fig_cost(t, res.j_hat[:, trial], paths[2], f"{name}: critic cost estimate")

@@ -20,7 +20,7 @@ def test_shipped_configs_load():
     assert config.load("paper_literal").observer.scheme == "explicit"
     lit = config.load("paper_literal").learning
     assert (lit.normalized_gradient, lit.feedforward, lit.features, lit.init) == (
-        False, False, "global", "zero")  # fmt: skip
+        False, "off", "global", "zero")  # fmt: skip
     assert config.load("six_followers").graph.unreachable(removed=[1]) == []
 
 
@@ -32,7 +32,7 @@ def test_preset_supplies_defaults_and_explicit_keys_win():
     sc = config.parse(d)
     assert sc.observer.scheme == "explicit"  # from the preset
     assert sc.learning.features == "body"  # written explicitly
-    assert sc.learning.feedforward is False
+    assert sc.learning.feedforward == "off"
 
 
 @pytest.mark.parametrize(
@@ -70,6 +70,14 @@ def test_preset_supplies_defaults_and_explicit_keys_win():
         ),
         (lambda d: d.update(schema_version=9), r"schema_version = 9: must be 1"),
         (lambda d: d["followers"][1].update(id=5), r"followers ids = \[1, 5, 3\]"),
+        (  # a router deployment must not silently lose the mTLS it asked for
+            lambda d: d.setdefault("swarm", {}).update(zenoh_config="r.json5", zenoh_tls=True),
+            r"swarm\.zenoh_tls = true with swarm\.zenoh_config = 'r\.json5': not supported",
+        ),
+        (
+            lambda d: d.setdefault("swarm", {}).update(zenoh_config="r.json5", zenoh_tls_dir="p"),
+            r"swarm\.zenoh_tls_dir with swarm\.zenoh_config = 'r\.json5': not supported",
+        ),
     ],
 )
 def test_bad_configs_name_key_value_and_allowed(mutate, pattern):

@@ -144,13 +144,13 @@ def test_verdict_lines_and_exit_status_of_simulate(tmp_path, capsys):
 
 
 def test_a_diverged_simulation_exits_non_zero(tmp_path, capsys):
-    # the printed explicit observer at a 10x longer period blows up within a second
-    bad = config.resolve("paper").read_text().replace("dt_s = 0.005", "dt_s = 0.05")
-    bad = bad.replace('preset = "corrected"', 'preset = "literal"')
-    bad = bad.replace('scheme = "semi_implicit"', 'scheme = "explicit"')
+    # the printed algorithm (raw gradients) with a 50x learning rate blows up at once
+    doc = config.merge(tomllib.loads(config.resolve("paper").read_text()),
+                       {"controller": {"preset": "literal"},
+                        "learning": {"rho_critic": 5.0, "rho_actor": 5.0}})  # fmt: skip
     path = tmp_path / "bad.toml"
-    path.write_text(bad)
-    rc = cli.main(["simulate", str(path), "--duration", "20", "--no-figures",
+    path.write_text(config.dump_toml(doc))
+    rc = cli.main(["simulate", str(path), "--duration", "5", "--no-figures",
                    "--out", str(tmp_path / "out")])  # fmt: skip
     out = capsys.readouterr().out.strip().splitlines()
     assert rc == cli.EXIT_DIVERGED, out

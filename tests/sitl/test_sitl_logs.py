@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import itertools
 import os
 import signal
 import socket
@@ -21,10 +22,23 @@ from sitl_sim.mav import M
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def test_tlog_roundtrip_every_message_intact(tmp_path):
+def _read_tlog(path):
+    log = mavutil.mavlink_connection(str(path))
+    got, stamps = [], []
+    while (m := log.recv_match()) is not None:
+        got.append(bytes(m.get_msgbuf()))
+        stamps.append(m._timestamp)
+    log.close()
+    return got, stamps
+
+
+def test_tlog_roundtrip_every_message_intact_one_file_per_link(tmp_path):
+    """Each link's frames in its own file, in order, and each file's outgoing sequence
+    numbers consecutive (what mavloss.py checks: mixing two links' counters read as loss)."""
     core = SitlCore(lockstep_config(1, log_dir=str(tmp_path), tlog_timestamps="sim"))
     c = Client(core)
     expected: list[bytes] = []
+    expected_gcs: list[bytes] = []
 
     def send(msg):
         frame = c.pack(msg)
@@ -37,7 +51,8 @@ def test_tlog_roundtrip_every_message_intact(tmp_path):
     send(M.MAVLink_command_long_message(1, 1, 22, 0, 0, 0, 0, 0, 0, 0, 1.0))
     for _ in range(100):
         api, gcs = core.telemetry()
-        expected.extend(api[0] + gcs)  # the tlog records both links of the vehicle
+        expected.extend(api[0])
+        expected_gcs.extend(gcs)
         send(
             M.MAVLink_set_position_target_local_ned_message(
                 core.stamp_ms, 1, 1, 8, 1479, 0, 0, 0, 0.5, 0, 0, 0, 0, 0, 0, 0.1
@@ -45,14 +60,16 @@ def test_tlog_roundtrip_every_message_intact(tmp_path):
         )
         core.advance()
     core.close()
-    log = mavutil.mavlink_connection(str(tmp_path / "vehicle1.tlog"))
-    got, stamps = [], []
-    while (m := log.recv_match()) is not None:
-        got.append(bytes(m.get_msgbuf()))
-        stamps.append(m._timestamp)
+    got, stamps = _read_tlog(tmp_path / "vehicle1.tlog")
     assert got == expected
     assert len({bytes(g[7:10]) for g in got}) >= 5  # several message types
     assert stamps == sorted(stamps) and abs(stamps[0] - 1_700_000_000.0) < 1.0
+    got_gcs, _ = _read_tlog(tmp_path / "gcs_vehicle1.tlog")
+    assert got_gcs == expected_gcs and len(got_gcs) > 10
+    for frames in (got, got_gcs):
+        seqs = [f[4] for f in frames if f[5] == 1]  # the vehicle's own frames (sysid 1)
+        gaps = [(b - a) % 256 for a, b in itertools.pairwise(seqs)]
+        assert set(gaps) == {1}, "a gap mavloss would count"
 
 
 def test_plant_csv_full_precision(tmp_path):
@@ -137,7 +154,7 @@ def test_cli_sigterm_closes_cleanly(tmp_path):
     )
     try:
         first = proc.stdout.readline()
-        assert first.startswith("sitl-sim: 1 vehicle(s), clock realtime")
+        assert first.startswith("sitl-sim: 1 vehicle(s), clock free 1x real time")
         sink.settimeout(10)
         sink.recvfrom(1024)  # the vehicle is live
         proc.send_signal(signal.SIGTERM)
