@@ -88,9 +88,10 @@ def print_summary(m: dict) -> None:
     else:
         print(f"  formation: {f['preset']}, {f['layers']} altitude layer(s) "
               f"{f['layer_step_m']:g} m apart")  # fmt: skip
+    ff = (f"; relative to the feed-forward {c['J_ff_disc']:.1f} / {c['J_ff_undisc']:.1f}"
+          if "J_ff_disc" in c else "")  # fmt: skip
     print(f"  cost (30): paper's discounted {c['J_disc']:.1f}, undiscounted "
-          f"{c['J_undisc']:.1f}; relative to the feed-forward {c['J_ff_disc']:.1f} / "
-          f"{c['J_ff_undisc']:.1f}")  # fmt: skip
+          f"{c['J_undisc']:.1f}{ff}")  # fmt: skip
     lm, lc = m.get("learning_metrics") or {}, m["learning"]
     if lm:  # the reference simulation records the weights; a launched run does not
         print(
