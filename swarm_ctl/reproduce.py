@@ -384,7 +384,8 @@ def reproduce(
         "ablation": a_csv,
     }
     report.write_json(summary, out / "reproduce.json")
-    print("\n\n".join(texts))
+    width = report.terminal_width()  # the terminal gets column blocks that fit; the files all
+    print("\n\n".join(t.fit(width) if isinstance(t, report.TextTable) else t for t in texts))
     print(f"\n{n_trials} trials, initial states ± {base.trials.position_spread_m} m / "
           f"± {base.trials.heading_spread_rad} rad around the paper's (seed {base.trials.seed}); "
           f"{len(configs)} configurations, simulation {sim_s:.1f} s, total {total_s:.1f} s. "
