@@ -18,8 +18,9 @@ import numpy as np
 from swarm_common import vehicle
 from swarm_common.frames import wire_command, wire_pose
 from swarm_common.wind import Wind
-from swarm_ctl.config import Scenario, controller_params, initial_weights
+from swarm_ctl.config import ConfigError, Scenario, controller_params, initial_weights
 from swarm_ctl.core import controller, learning
+from swarm_ctl.core.consensus import formation_frame
 
 __all__ = ["Progress", "SimResult", "controller_params", "initial_weights", "simulate"]
 
@@ -58,37 +59,30 @@ class SimResult:
     u_ff: np.ndarray | None = None
     wc_dist: np.ndarray | None = None
     wa_dist: np.ndarray | None = None
+    alt_m: np.ndarray | None = None  # (S, M, n+1) altitude (m); None: the scenario's layers
 
 
 class Progress:
-    """A stderr progress bar that appears only once a run has taken more than a second."""
+    """A stderr progress bar (tqdm) that appears only once a run has taken more than a second.
+
+    ``label`` names what runs (each of reproduce's configurations has its own)."""
 
     def __init__(self, total: int, label: str, enabled: bool = True) -> None:
-        self.total, self.label, self.enabled = total, label, enabled
-        self.t0 = time.perf_counter()
-        self.next = self.t0 + 1.0
-        self.shown = False
+        from tqdm import tqdm
+
+        self.total, self.done = total, 0
+        self.bar = tqdm(total=total, desc=label, disable=not enabled, delay=1.0, unit="step",
+                        file=sys.stderr, mininterval=0.2, dynamic_ncols=True, leave=True)  # fmt: skip
 
     def update(self, done: int) -> None:
-        """Redraw at most 5 times a second."""
-        if not self.enabled:
-            return
-        now = time.perf_counter()
-        if now < self.next:
-            return
-        self.next = now + 0.2
-        self.shown = True
-        frac = done / self.total
-        bar = "#" * int(30 * frac)
-        sys.stderr.write(f"\r{self.label} [{bar:<30}] {100 * frac:5.1f}% {now - self.t0:5.1f}s")
-        sys.stderr.flush()
+        """Move the bar to ``done`` steps."""
+        self.bar.update(done - self.done)
+        self.done = done
 
     def close(self) -> None:
-        """Finish the line if the bar was shown."""
-        if self.shown:
-            sys.stderr.write(
-                f"\r{self.label} [{'#' * 30}] 100.0% {time.perf_counter() - self.t0:5.1f}s\n"
-            )
+        """Complete and close the bar."""
+        self.update(self.total)
+        self.bar.close()
 
 
 def initial_poses(sc: Scenario, trials: int = 1, randomise: bool = False) -> np.ndarray:
@@ -111,12 +105,20 @@ def simulate(
     steps: int | None = None,
     wire_float32: bool | None = None,
     record: bool = True,
-    progress: bool = False,
+    progress: bool | str = False,
 ) -> SimResult:
     """Run the scenario for ``steps`` (default duration/T) from poses0 (M, n+1, 3).
 
-    Every trial is an independent copy of the swarm; all their followers are one batch.
+    Every trial is an independent copy of the swarm; all their followers are one batch. The
+    reference plant is the paper's unicycle: a scenario flown in the SITL's multicopter frame
+    has no reference here (``ConfigError``).
+    ``progress``: show a bar (True: labelled with the scenario's name; a string: that label).
     """
+    if sc.vehicle.frame != "unicycle":
+        raise ConfigError(
+            f"vehicle.frame = {sc.vehicle.frame!r}: the reference simulation models only "
+            "'unicycle' (fly 'multicopter' with launch)"
+        )
     if poses0 is None:
         poses0 = initial_poses(sc)
     poses0 = np.asarray(poses0, dtype=float)
@@ -142,8 +144,10 @@ def simulate(
     # vehicle index = agent id (the SITL's vehicle i is agent i; 0 is the windless leader)
     wind = Wind.build(sc.wind, m * n, dt, ids=tuple(int(i) for i in ids))
     meas0 = wire_pose(plant.pose) if wire else plant.pose
+    # formation offsets δ of every flat agent (0 for the leaders): the controller sees X − δ
+    delta = np.tile(sc.formation.offset_array(n), (m, 1))
     w_c0, w_a0 = initial_weights(sc, ids, meas0[fol, 2])
-    st = controller.init_state(ids, meas0[fol], w_c0, w_a0)
+    st = controller.init_state(ids, formation_frame(meas0, delta)[fol], w_c0, w_a0)
     v0, w0 = sc.leader_command
     w_cs, w_as = learning.initial_policy(
         "riccati", sc.graph.gain[ids - 1], v0, w0, meas0[fol, 2], params.learner, dt
@@ -174,12 +178,13 @@ def simulate(
         "wa_dist": np.empty((s_rec, m * n)),
     }
     first_guard = np.full(m * n, -1)
-    bar = Progress(steps, sc.name, enabled=progress)
+    label = progress if isinstance(progress, str) else sc.name
+    bar = Progress(steps, label, enabled=bool(progress))
     t0 = time.perf_counter()
     with np.errstate(all="ignore"):
         for k in range(steps):
             pose = plant.pose
-            meas = wire_pose(pose) if wire else pose
+            meas = formation_frame(wire_pose(pose) if wire else pose, delta)
             inp = controller.Inputs(
                 pose=meas[fol],
                 nbr_pose=meas[nbr],
@@ -199,6 +204,7 @@ def simulate(
             rec["u"][r] = u_all
             rec["d"][r] = d_all
             rec["x_hat"][r] = out.x_hat
+            rec["x_hat"][r, :, :2] += delta[fol]
             rec["d_hat"][r] = out.d_hat
             rec["e"][r] = out.e
             rec["u_nom"][r] = out.u_nominal
