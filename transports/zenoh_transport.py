@@ -59,7 +59,8 @@ from transports.codec import DropReason, StateMsg, encode
 DEFAULT_LEASE_MS = 1000
 OPEN_TIMEOUT_MS = 2000  # handshake bound on loopback; the default is 10 s
 RING_CAPACITY = 4096  # newest samples kept per state subscription until the consumer reads
-WATCHDOG_PERIOD_S = 0.02  # how late past its deadline a blocked wait_for_tick may return
+WATCHDOG_PERIOD_S = 0.05  # how late past its deadline a blocked wait_for_tick may return (the
+# watchdog wakes 20 times a second whether or not anyone waits: ~1-4 ms of CPU per second)
 Subscription = Literal["per_neighbour", "wildcard"]
 
 _SWARM_ID_RE = re.compile(r"^[A-Za-z0-9_.\-]+$")
