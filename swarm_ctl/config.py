@@ -151,7 +151,8 @@ class SwarmConfig:
     listens on zenoh_base_port + i. start_s: simulated time at which every vehicle starts
     velocity control (all must hover by then; the SITL holds the clock there until each has
     answered, so the run is deterministic). setup_speed_factor: how much faster than real time
-    the lock-step SITL runs the setup (arming, takeoff) before anyone is under velocity control.
+    the lock-step SITL runs the setup (arming, takeoff) before anyone is under velocity control
+    (the launcher slows it in proportion beyond 8 vehicles: ``launch.setup_pace``).
     signing_secret_file: MAVLink 2 signing for every vehicle, with per-vehicle keys derived from
     the swarm secret in this file (hex, readable by its owner only; swarm_common.keys).
     zenoh_tls: mutual TLS between agents with an access-control list letting each agent publish

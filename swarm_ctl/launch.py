@@ -66,6 +66,15 @@ def min_start_s(sc: Scenario) -> float:
     return 2.0 + top / CLIMB_RATE_M_S[sc.vehicle.personality] + 1.0
 
 
+def setup_pace(sc: Scenario) -> float:
+    """The lock-step SITL's pace during the setup (× real time): swarm.setup_speed_factor up to
+    8 vehicles, then slower in proportion (16 vehicles: half), so that a large fleet setting up
+    at once on few cores still hovers before the clock reaches swarm.start_s (where the start
+    barrier holds it, freezing any vehicle still climbing). Measured here: 1 of 20 16-vehicle
+    launches at load ~40 had an agent still climbing when the clock reached the start at 5x."""
+    return sc.swarm.setup_speed_factor * min(1.0, 8.0 / (sc.n + 1))
+
+
 def sitl_config(sc: Scenario, log_dir: Path, realtime: bool) -> dict:
     """The [sitl] table for this scenario: vehicle i = agent i (0 the windless leader)."""
     wind = {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(sc.wind).items()}
@@ -80,7 +89,7 @@ def sitl_config(sc: Scenario, log_dir: Path, realtime: bool) -> dict:
         "schema_version": 1,
         "dt_s": sc.dt_s,
         "clock": "realtime" if realtime else "lockstep",
-        "speed_factor": 1.0 if realtime else sw.setup_speed_factor,
+        "speed_factor": 1.0 if realtime else setup_pace(sc),
         # a dead agent costs 3 timed-out ticks, then its vehicle is no longer waited for (its
         # failsafe stops it); a live agent answers within milliseconds
         "lockstep_timeout_s": 1.0,

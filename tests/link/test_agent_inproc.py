@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import threading
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -31,12 +32,14 @@ pytestmark = pytest.mark.timeout(60)
 FAST = {"vehicle": {"altitude_m": 1.0}, "swarm": {"start_s": 2.0, "setup_speed_factor": 10.0}}
 
 
+def raw_paper() -> dict:
+    with open(config.resolve("paper"), "rb") as fh:
+        return tomllib.load(fh)
+
+
 def scenario(tmp_path: Path, duration_s: float, **over) -> config.Scenario:
     data = config.merge(config.merge(FAST, over), {"timing": {"duration_s": duration_s}})
-    with open(config.resolve("paper"), "rb") as fh:
-        import tomllib
-
-        base = tomllib.load(fh)
+    base = raw_paper()
     path = tmp_path / "scenario.toml"
     path.write_text(config.dump_toml(config.merge(base, data)))
     return config.load(path)
@@ -201,3 +204,23 @@ def test_agent_recovers_from_a_silent_vehicle(tmp_path):
     assert set(rows[:, c["epoch"]].astype(int)) == {0, 1}
     assert rows[-1, c["k"]] == sc.steps - 1  # flew to the end after the gap
     assert all(summaries[i].reconnects == 0 for i in (0, 1, 3))
+
+
+def test_setup_pace_and_retries_scale_with_the_fleet(tmp_path):
+    """Beyond 8 vehicles the launcher slows the SITL's setup clock in proportion, and the
+    agents' command re-sends grow with the fleet (a fleet sets up at once on few cores)."""
+    from swarm_ctl.agent import setup_retries
+    from swarm_ctl.launch import setup_pace
+
+    sc = scenario(tmp_path, 1.0)  # 4 vehicles
+    assert setup_pace(sc) == sc.swarm.setup_speed_factor
+    followers = [{"id": i, "initial": [float(-i), 0.0, 0.0]} for i in range(1, 16)]
+    edges = [[i, i - 1, 1.0] for i in range(2, 16)]
+    big = config.parse(
+        config.merge(
+            tomllib.loads(config.dump_toml(raw_paper())),
+            {"followers": followers, "graph": {"edges": edges, "pins": [[1, 1.0]]}},
+        )
+    )
+    assert setup_pace(big) == big.swarm.setup_speed_factor / 2  # 16 vehicles
+    assert setup_retries(4) == 3 and setup_retries(16) == 9 and setup_retries(32) == 17
