@@ -27,20 +27,23 @@ the answer. Command parameters that are NaN or ±inf never raise: they are refus
 personality's result (ArduPilot and PX4 compare floats, so a non-finite value simply matches
 nothing).
 
-Parameters (PARAM_SET / PARAM_REQUEST_*; all REAL32). Wind at run time, in the paper's
-input-channel model (d1 m/s along the heading, d2 rad/s on the yaw rate):
-SIM_WIND_TYPE (-1 = the scenario's wind, 0 none, 1 paper, 2 paper_alt, 3 constant, 4 gust,
-5 turbulence), SIM_WIND_D1 / SIM_WIND_D2 (mean d1, d2), SIM_WIND_A1 / _A2 (gust amplitude),
-SIM_WIND_F1 / _F2 (gust frequency, Hz), SIM_WIND_T1 / _T2 (turbulence sigma), SIM_WIND_TLEN
-(turbulence scale length, m), SIM_WIND_SEED (turbulence seed; vehicle i draws the stream
-(seed, i)). Any SIM_WIND_* change rebuilds the vehicle's wind from these values (the wind
-index k keeps counting). ArduPilot also has GUID_TIMEOUT, WPNAV_SPEED_UP, LAND_SPEED, WPNAV_SPEED,
-RTL_SPEED; PX4 MIS_TAKEOFF_ALT, MPC_TKO_SPEED, MPC_LAND_SPEED, MPC_XY_CRUISE, COM_OF_LOSS_T.
+Parameters (PARAM_SET / PARAM_REQUEST_*): each personality's typed set (sitl_sim.personality,
+encoding in sitl_sim.handlers). Wind at run time: SIM_WIND_TYPE (-1 = the scenario's wind,
+0 none, 1 paper, 2 paper_alt, 3 constant, 4 gust, 5 turbulence), SIM_WIND_D1 / SIM_WIND_D2
+(mean of channel 1, 2), SIM_WIND_A1 / _A2 (gust amplitude), SIM_WIND_F1 / _F2 (gust frequency,
+Hz), SIM_WIND_T1 / _T2 (turbulence sigma), SIM_WIND_TLEN (turbulence scale length, m),
+SIM_WIND_SEED (turbulence seed; vehicle i draws the stream (seed, i)). Any SIM_WIND_* change
+rebuilds the vehicle's wind from these values (the wind index k keeps counting). The channels
+are the paper's (d1 m/s along the heading, d2 rad/s on the yaw rate) in the unicycle frame and
+the world-frame air velocity (east, north) in m/s in the multicopter frame (docs/sitl.md).
+SIM_LOCKSTEP: this vehicle's client holds the clock (sitl_sim.core).
 
 Module layout (one seam each): ``streams`` (what is streamed when), ``handlers`` (MAVLink
 message handlers), ``modes`` (mode / arming state machine, takeoff, failsafes, vertical
-motion), ``telemetry`` (message builders), ``personality`` (what differs between ArduCopter and
-PX4, as data); this module holds the vehicle's state and its per-tick plan.
+motion), ``guidance`` (setpoints, targets, the motion of both frames), ``multicopter`` (its
+pure model), ``mission`` (mission microservice, AUTO), ``telemetry`` (message builders),
+``personality`` (what differs between ArduCopter and PX4, as data); this module holds the
+vehicle's state and its per-tick plan.
 """
 
 from __future__ import annotations

@@ -30,11 +30,13 @@ Lock-step protocol (what an opted-in agent can rely on):
    all begin velocity control at that tick therefore starts in the same tick, with the same
    wind index, however long each took to set up: the launched run is deterministic.
 
-Plant semantics per tick: under velocity control u = command, d = wind_i(k) with
-k = n − (tick of the first velocity-controlled step) (``wind_epoch = "first_setpoint"``) or
-k = n (``"boot"``). Hovering in any other mode holds position (u = 0, d = 0: the position
-controller rejects the wind); disarmed or landed vehicles do not move at all; RTL translates
-straight to the launch point. Altitude is outside the paper's model and handled per vehicle.
+Plant semantics per tick, unicycle frame: under velocity control u = command, d = wind_i(k)
+with k = n − (tick of the first velocity-controlled step) (``wind_epoch = "first_setpoint"``)
+or k = n (``"boot"``). Hovering in any other mode holds position (u = 0, d = 0: the position
+controller rejects the wind); disarmed or landed vehicles do not move at all; RTL and mission
+legs translate straight to their target. Multicopter frame: every airborne vehicle is stepped
+by ``SimVehicle.mc_advance`` (sitl_sim.multicopter) with the wind of tick n as air velocity.
+Altitude is outside the paper's model and handled per vehicle.
 """
 
 from __future__ import annotations
