@@ -67,3 +67,28 @@ def test_signed_setpoints_on_gcs_link():
     unsigned.target = 2
     assert unsigned.command(M.MAV_CMD_DO_SET_MODE, 1, 5)[0] is None
     assert core.counters["gcs_rx_unsigned"] == 1 and core.vehicles[1].mode == "GUIDED"
+
+
+def test_setup_signing_turns_signing_on_and_off_on_the_link():
+    """SETUP_SIGNING (what MAVProxy's `signing setup` and QGC send) keys the vehicle's link:
+    afterwards unsigned commands are dropped and signed ones answered signed; the all-zero key
+    (sent signed) turns signing off again. The shared GCS link keeps its configured key."""
+    core = SitlCore(lockstep_config(1))
+    v = core.vehicles[0]
+    plain = Client(core)
+    ts = signing_timestamp_now()
+    assert plain.send(M.MAVLink_setup_signing_message(1, 1, list(KEY), ts)) == []
+    assert v.counters["setup_signing"] == 1
+    assert plain.command(ARM, 1)[0] is None and v.counters["rx_unsigned"] == 1
+    signed = _signed_client(core)
+    res, replies = signed.command(ARM, 1)
+    assert res == M.MAV_RESULT_ACCEPTED and replies[0].get_signed() and v.armed
+    # an unsigned SETUP_SIGNING cannot take the link over (it never reaches the handler)
+    plain.send(M.MAVLink_setup_signing_message(1, 1, [7] * 32, ts))
+    assert v.counters["rx_unsigned"] == 2 and v.channels["api"].signing
+    signed.send(M.MAVLink_setup_signing_message(1, 1, [0] * 32, 0))
+    assert not v.channels["api"].signing
+    assert plain.command(ARM, 0)[0] == M.MAV_RESULT_ACCEPTED  # unsigned works again
+    gcs = Client(core, link="gcs")
+    gcs.send(M.MAVLink_setup_signing_message(1, 1, list(KEY), ts))
+    assert v.counters["setup_signing_refused"] == 1 and not v.channels["gcs"].signing
