@@ -32,6 +32,8 @@ def sitl_and_link(
     """A one-vehicle lock-step SITL and a link to it: ``"udp"``, the SITL server sending to a
     link bound on udpin:127.0.0.1:<OS port>; ``"sim"``, the same SITL core in-process behind
     a socket-free wire (``swarm_ctl.sim_link``). Either has ``.core`` (the ``SitlCore``)."""
+    sitl_kw.setdefault("frame", "unicycle")  # the contract compares with the paper's unicycle
+    sitl_kw.setdefault("clock", "lockstep")  # the link opts into lock-step, as the agent does
     if backend == "sim":
         sitl_kw.pop("gcs_enabled", None)
         cfg = SitlConfig.fleet(1, personality, dt_s=T, gcs_enabled=False, **sitl_kw)
@@ -47,8 +49,6 @@ def sitl_and_link(
     link = MavlinkVehicleLink("udpin:127.0.0.1:0", **{"ack_timeout_s": 0.5, **(link_kw or {})})
     port = link.local_address[1]
     sitl_kw.setdefault("gcs_enabled", False)
-    sitl_kw.setdefault("clock", "lockstep")
-    sitl_kw.setdefault("frame", "unicycle")  # the contract compares with the paper's unicycle
     cfg = SitlConfig.fleet(
         1, personality, dt_s=T, api_local_port_base=0, api_remote_port_base=port, **sitl_kw
     )
