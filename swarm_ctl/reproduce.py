@@ -4,7 +4,7 @@ Table 1 (INESO vs LESO, UAV1): the observer as printed (explicit scheme, "litera
 the semi-implicit fix ("corrected"), each closing the loop with the corrected controller (the
 estimation-error dynamics do not depend on u, only on the heading trajectory).
 Table 2 (SGACN vs MAACN): the whole algorithm as printed ("literal" preset) and corrected, plus
-the two controls PAPER.md §3 asks for: standard gradient at 2ρ and heavy-ball momentum, and
+the two controls docs/paper.md §3 asks for: standard gradient at 2ρ and heavy-ball momentum, and
 the corrected algorithm started from zero weights instead of the Riccati solution.
 Learning table: five starts (the optimum, two admissible non-optimal actors with their own
 value, the optimal critic with a zero actor, zero with probing) × learned/frozen × the
@@ -101,7 +101,8 @@ ABLATION = {
 }
 L_COLS = (
     ("conv_s", "consensus (s)"), ("ss_pos_m", "steady pos (m)"), ("ss_ori_rad", "steady ori (rad)"),
-    ("J_undisc", "J undisc."), ("J_disc", "J (30) disc."), ("actor_dist_mean", "actor dist"),
+    ("J_undisc", "J undisc."), ("J_disc", "J (30) disc."), ("J_ff_disc", "J rel. u_ff disc."),
+    ("actor_dist_mean", "actor dist"),
     ("critic_dist_mean", "critic dist"), ("excess_cost_max", "excess cost (max)"),
 )  # fmt: skip
 
@@ -383,7 +384,8 @@ def reproduce(
         "ablation": a_csv,
     }
     report.write_json(summary, out / "reproduce.json")
-    print("\n\n".join(texts))
+    width = report.terminal_width()  # the terminal gets column blocks that fit; the files all
+    print("\n\n".join(t.fit(width) if isinstance(t, report.TextTable) else t for t in texts))
     print(f"\n{n_trials} trials, initial states ± {base.trials.position_spread_m} m / "
           f"± {base.trials.heading_spread_rad} rad around the paper's (seed {base.trials.seed}); "
           f"{len(configs)} configurations, simulation {sim_s:.1f} s, total {total_s:.1f} s. "

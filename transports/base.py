@@ -113,8 +113,14 @@ class NeighbourStore:
     under the lock, notify. It never blocks beyond the short critical section and never raises.
     """
 
+    # a genuine neighbour runs on the same clock, at most a few ticks ahead; a state stamped
+    # further ahead of the receiver's own last published tick is forged or from another run,
+    # and stored it would make every genuine state "stale" (locking the neighbour out)
+    MAX_LEAD_TICKS = 1000
+
     def __init__(self, agent_id: int, in_neighbours: Iterable[int]) -> None:
         self.agent_id = int(agent_id)
+        self._own_tick: int | None = None  # the receiver's clock: its last published tick
         self.in_neighbours = frozenset(int(j) for j in in_neighbours)
         if self.agent_id in self.in_neighbours:
             raise ValueError(f"agent {self.agent_id} lists itself as an in-neighbour")
@@ -126,6 +132,7 @@ class NeighbourStore:
         self._received = 0
         self._published = 0
         self.drops = DecodeStats()
+        self.liveness_version = 0  # +1 on every liveliness change (cheap "anything new?")
 
     # -- producer side (transport callbacks) ----------------------------------------------
     def offer_payload(self, key_id: int | None, payload: object) -> StateMsg | None:
@@ -148,22 +155,25 @@ class NeighbourStore:
         if key_id not in self.in_neighbours:
             self.drops.count(DropReason.NOT_NEIGHBOUR)
             return None
+        drop: DropReason | None = None
         with self._cond:
+            own = self._own_tick
             old = self._latest.get(key_id)
             if key_id in self._new_incarnation:
                 # First message after the neighbour's liveliness was lost: a restarted process
                 # may count ticks afresh, so the previous incarnation's tick is no floor.
-                self._new_incarnation.discard(key_id)
                 old = None
-            if old is not None and msg.tick < old.msg.tick:
-                stale = True
+            if own is not None and msg.tick > own + self.MAX_LEAD_TICKS:
+                drop = DropReason.FUTURE
+            elif old is not None and msg.tick < old.msg.tick:
+                drop = DropReason.STALE
             else:
-                stale = False
+                self._new_incarnation.discard(key_id)
                 self._latest[key_id] = Received(msg, rx_monotonic_s)
                 self._received += 1
                 self._cond.notify_all()
-        if stale:
-            self.drops.count(DropReason.STALE)
+        if drop is not None:
+            self.drops.count(drop)
             return None
         return msg
 
@@ -174,6 +184,7 @@ class NeighbourStore:
     def set_alive(self, agent: int, alive: bool) -> None:
         """Record a liveliness change of any agent of the swarm."""
         with self._cond:
+            self.liveness_version += 1
             if alive:
                 self._alive.add(agent)
                 self._gone.discard(agent)
@@ -185,10 +196,27 @@ class NeighbourStore:
                     self._new_incarnation.add(agent)
             self._cond.notify_all()
 
-    def count_published(self) -> None:
-        """Count one own message sent."""
+    def count_published(self, tick: int | None = None) -> None:
+        """Count one own message sent; its stamp ``tick`` is the receiver's clock (set_clock)."""
         with self._cond:
             self._published += 1
+        if tick is not None:
+            self.set_clock(tick)
+
+    def set_clock(self, tick: int) -> None:
+        """The receiver's own tick, for the future-stamp guard: a state stamped more than
+        MAX_LEAD_TICKS ahead of it is dropped (and one already stored is removed), counted as
+        ``future``. An agent sets it to the swarm's start tick before its first tick, so that
+        no state forged during the setup is stored; every publish then moves it on."""
+        purged = 0
+        with self._cond:
+            self._own_tick = int(tick)
+            limit = self._own_tick + self.MAX_LEAD_TICKS
+            for j in [j for j, r in self._latest.items() if r.msg.tick > limit]:
+                del self._latest[j]
+                purged += 1
+        for _ in range(purged):
+            self.drops.count(DropReason.FUTURE)
 
     def wake(self) -> None:
         """Wake every waiter (used on close so that no one waits on a dead transport)."""
@@ -333,10 +361,19 @@ class StoreTransport(ClosingContext):
         """Every agent of the swarm (not only in-neighbours) known alive."""
         return self._store.alive_all()
 
+    @property
+    def liveness_version(self) -> int:
+        """Changes whenever any agent's liveliness does (a per-tick check without a copy)."""
+        return self._store.liveness_version
+
     def wait_for_peers(self, ids: Iterable[int], timeout_s: float, alive: bool = True) -> set[int]:
         """Wait for the liveliness of ``ids`` (a peer's ``open()`` may return before anyone is
         connected): wait for in- and out-neighbours before the first tick."""
         return self._store.wait_for_peers(ids, timeout_s, alive, self._closed)
+
+    def set_clock(self, tick: int) -> None:
+        """The receiver's own tick for the future-stamp guard (NeighbourStore.set_clock)."""
+        self._store.set_clock(tick)
 
     @property
     def stats(self) -> TransportStats:

@@ -32,8 +32,8 @@ def sitl_and_link(
     """A one-vehicle lock-step SITL and a link to it: ``"udp"``, the SITL server sending to a
     link bound on udpin:127.0.0.1:<OS port>; ``"sim"``, the same SITL core in-process behind
     a socket-free wire (``swarm_ctl.sim_link``). Either has ``.core`` (the ``SitlCore``)."""
-    sitl_kw.setdefault("clock", "lockstep")  # the agents' contract (sitl-sim free-runs)
     sitl_kw.setdefault("frame", "unicycle")  # the contract compares with the paper's unicycle
+    sitl_kw.setdefault("clock", "lockstep")  # the link opts into lock-step, as the agent does
     if backend == "sim":
         sitl_kw.pop("gcs_enabled", None)
         cfg = SitlConfig.fleet(1, personality, dt_s=T, gcs_enabled=False, **sitl_kw)
