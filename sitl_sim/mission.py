@@ -138,7 +138,7 @@ class Missions:
         if m.mission_type not in self.missions:
             return [self._ack(tgt, M.MAV_MISSION_UNSUPPORTED, m.mission_type)]
         n = len(self._wire_items(m.mission_type))
-        return [M.MAVLink_mission_count_message(*tgt, n, m.mission_type, 0)]
+        return [M.MAVLink_mission_count_message(*tgt, n, m.mission_type)]
 
     def _on_mission_request(self, m, link):
         tgt = (m.get_srcSystem(), m.get_srcComponent())
@@ -291,6 +291,12 @@ class Missions:
                 return
         self._item_reached()
         self._next_item()
+
+    def item_accept_radius(self) -> float:
+        item = self._item()
+        if item is None or item.command != _NAV_WAYPOINT:
+            return 0.0
+        return max(item.params[1], 0.0)
 
     def mission_landing(self) -> bool:
         return self.behaviour == "mission" and self._mission_state == "landing"
