@@ -48,14 +48,29 @@ def test_instances_move_every_port_and_never_overlap():
         ports.instance_offset(-1)
 
 
+def free_block(start: int) -> int:
+    """A port offset whose whole paper launch block is free and unlocked now (the machine is
+    shared: other test sessions launch swarms too)."""
+    for off in range(start, start + 20 * 37, 37):
+        sc = config.parse(scenario_data("paper", port_offset=off)[1])
+        if all(ports.port_free(proto, p) for _, proto, p in ports.needed_ports(sc)):
+            try:
+                ports.PortLock(sc).acquire().release()
+            except ConfigError:
+                continue
+            return off
+    raise AssertionError("no free port block")
+
+
 def test_a_taken_port_is_named_with_its_holder_and_the_option_before_anything_starts(tmp_path):
-    _, data = scenario_data("paper", port_offset=3300)
+    off = free_block(3300)
+    _, data = scenario_data("paper", port_offset=off)
     sc = config.parse(data)
     port = sc.swarm.sitl_port_base + 2
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", port))
         with pytest.raises(ConfigError) as exc:
-            launch("paper", tmp_path / "run", port_offset=3300, quiet=True)
+            launch("paper", tmp_path / "run", port_offset=off, quiet=True)
     msg = str(exc.value)
     assert f"udp 127.0.0.1:{port} (SITL vehicle 2)" in msg
     assert f"pid {os.getpid()}" in msg and "--instance 1" in msg
@@ -63,7 +78,7 @@ def test_a_taken_port_is_named_with_its_holder_and_the_option_before_anything_st
 
 
 def test_two_launches_on_the_same_ports_the_second_is_refused_by_the_port_lock():
-    _, data = scenario_data("paper", port_offset=3500)
+    _, data = scenario_data("paper", port_offset=free_block(3500))
     sc = config.parse(data)
     first = ports.PortLock(sc).acquire()
     try:
@@ -78,17 +93,20 @@ def test_sitl_sim_instance_moves_its_ports_and_a_bind_error_names_the_port(capsy
     from sitl_sim import cli as sitl_cli
     from sitl_sim.config import SitlConfig
 
-    cfg = sitl_cli.with_instance(SitlConfig(), 3)
     d = SitlConfig()
+    cfg = sitl_cli.with_instance(d, 3)
     assert cfg.api_local_port_base == d.api_local_port_base + 300
     assert cfg.gcs_local_port == d.gcs_local_port + 300
     assert cfg.gcs_remote_port == d.gcs_remote_port + 300
+    # an instance whose first port is free (the machine is shared), then taken by us
+    inst = next(i for i in range(7, 60) if ports.port_free("udp", d.api_local_port_base + 100 * i))
+    port = sitl_cli.with_instance(d, inst).api_local_port_base
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", cfg.api_local_port_base))
-        assert sitl_cli.main(["--instance", "3", "--max-ticks", "1"]) == 2
+        s.bind(("127.0.0.1", port))
+        assert sitl_cli.main(["--instance", str(inst), "--max-ticks", "1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1
-    assert f"udp 127.0.0.1:{cfg.api_local_port_base}" in err[0] and "--instance 4" in err[0]
+    assert f"udp 127.0.0.1:{port}" in err[0] and f"--instance {inst + 1}" in err[0]
 
 
 @pytest.mark.parametrize("topology", fleet.TOPOLOGIES)
