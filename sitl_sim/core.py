@@ -188,6 +188,17 @@ class SitlCore:
             return [v.index for v in self.vehicles if v.lockstep and v.answered_tick != n]
         return [v.index for v in self.vehicles if v.gated and v.answered_tick != n]
 
+    def resend_to_waiting(self) -> list[tuple[int, list[bytes]]]:
+        """(vehicle index, frames): the current tick's sample again for every lock-step vehicle
+        still owing its answer at the start barrier. A datagram lost there (a client's
+        receive buffer overflowing while the clock ran ahead during set-up) would otherwise
+        stall the swarm until the barrier times out."""
+        if not self.at_barrier():
+            return []
+        out = [(i, self.vehicles[i].resend_sample("api")) for i in self.waiting()]
+        self.counters["barrier_resends"] += len(out)
+        return out
+
     def released(self) -> bool:
         """True when at least one vehicle is gated and every gated vehicle has answered."""
         n = self.tick

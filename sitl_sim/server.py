@@ -31,6 +31,9 @@ from sitl_sim.config import SitlConfig
 from sitl_sim.core import SitlCore
 
 _RCVBUF = 1 << 20
+# while the clock stands at the start barrier, the waiting vehicles get their sample again
+# this often (wall time, s): see SitlCore.resend_to_waiting
+BARRIER_RESEND_S = 0.5
 
 
 class Sitl:
@@ -203,6 +206,7 @@ class Sitl:
         mono = time.monotonic
         next_wall = mono() + period
         tick_start = mono()
+        next_resend = BARRIER_RESEND_S
         self._send_telemetry()
         try:
             while not self._stop.is_set():
@@ -223,6 +227,11 @@ class Sitl:
                         self._drain(key)
                     if self._stop.is_set():
                         return
+                    if gated and not released and mono() - tick_start >= next_resend:
+                        next_resend += BARRIER_RESEND_S
+                        for i, frames in core.resend_to_waiting():
+                            for f in frames:
+                                _sendto(self.api_socks[i], f, self.api_peers[i])
                 now = mono()
                 if released:
                     core.advance()
@@ -239,6 +248,7 @@ class Sitl:
                             core.counters["clock_resyncs"] += 1
                             next_wall = now + period
                 tick_start = mono()
+                next_resend = BARRIER_RESEND_S
                 self._send_telemetry()
                 if max_ticks and core.tick >= max_ticks:
                     return

@@ -51,8 +51,18 @@ _ESTIMATOR_FLAGS = (
 BATTERY_CELLS, CELL_V, CAPACITY_MAH, HOVER_A = 3, 4.2, 5000.0, 12.0  # a 3S pack, 12 A hover
 
 
+SAMPLE_STREAMS = ("LOCAL_POSITION_NED", "ATTITUDE")  # what a lock-step client answers
+
+
 class Telemetry:
     """Message builders ``_msg_<name>``; expects ``SimVehicle``'s state attributes."""
+
+    def resend_sample(self, link: str = "api") -> list[bytes]:
+        """The current tick's LOCAL_POSITION_NED and ATTITUDE once more, for the streams that
+        are on. Packed afresh (new sequence number and signature timestamp), so a signing
+        client does not reject them as a replay."""
+        st = self.streams[link]
+        return [self._pack(link, self._message(n)) for n in SAMPLE_STREAMS if st.get(n) > 0]
 
     def telemetry(self, link: str) -> list[bytes]:
         """Streamed messages due at the current tick on ``link``, then pending STATUSTEXT."""

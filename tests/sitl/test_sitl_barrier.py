@@ -65,3 +65,55 @@ def test_barrier_timeout_is_counted_and_config_is_checked():
         assert "start_barrier_timeout_s" in str(exc)
     else:
         raise AssertionError("expected a ConfigError")
+
+
+def test_waiting_vehicles_get_the_barrier_sample_again():
+    """A sample lost at the barrier must not stall the swarm: the core re-packs the current
+    tick's LOCAL_POSITION_NED and ATTITUDE for the vehicles that still owe an answer."""
+    core = SitlCore(lockstep_config(2, personality="ardupilot", start_barrier_s=1.0))
+    clients = [ardupilot_airborne(core, i) for i in range(2)]
+    assert core.resend_to_waiting() == []  # not at the barrier yet
+    run_until(core, core.at_barrier)
+    clients[0].setpoint(0.2)
+    again = core.resend_to_waiting()
+    assert [i for i, _ in again] == [1]
+    msgs = clients[1].decode(again[0][1])
+    assert sorted(m.get_type() for m in msgs) == ["ATTITUDE", "LOCAL_POSITION_NED"]
+    assert {m.time_boot_ms for m in msgs} == {1000}
+    clients[1].setpoint(0.2)
+    assert core.resend_to_waiting() == [] and core.counters["barrier_resends"] == 1
+
+
+def test_the_server_resends_the_barrier_sample_until_answered():
+    """Over UDP: a client that never answers sees the barrier tick's sample more than once."""
+    import socket
+    import time
+
+    from pymavlink import mavutil
+
+    from sitl_sim.server import BARRIER_RESEND_S, Sitl
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        sock.settimeout(0.2)
+        cfg = lockstep_config(1, gcs_enabled=False, api_local_port_base=0,
+                              api_remote_port_base=sock.getsockname()[1], start_barrier_s=1.0,
+                              start_barrier_timeout_s=30.0)  # fmt: skip
+        sitl = Sitl(cfg).start()
+        mav = mavutil.mavlink.MAVLink(None)
+        mav.robust_parsing = True
+        seen = 0
+        try:
+            end = time.monotonic() + 20 * BARRIER_RESEND_S + 10.0
+            while seen < 3 and time.monotonic() < end:
+                try:
+                    data = sock.recv(65535)
+                except TimeoutError:
+                    continue
+                for m in mav.parse_buffer(data) or []:
+                    if m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms == 1000:
+                        seen += 1
+            resends = sitl.core.counters["barrier_resends"]
+        finally:
+            sitl.stop()
+    assert seen >= 3 and resends >= 2
