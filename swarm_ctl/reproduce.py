@@ -198,140 +198,8 @@ def ablation_table(results: dict[str, dict], n_trials: int) -> tuple[str, list[l
     return text, csv_rows
 
 
-def reproduce(
-    cfg: str | Path | None = None,
-    out: Path = Path("runs/reproduce"),
-    trials: int | None = None,
-    progress: bool = True,
-    duration_s: float | None = None,
-    scheduler: str | None = None,
-    workers: int | None = None,
-    learning: bool = True,
-) -> dict:
-    """Run every comparison (on ``sweep.run_configs``: a local Dask cluster by default), print
-    and write Tables 1–2, the learning table and its ablation (text + CSV), Figures 3–8 and the
-    weight-distance figure (``learning=False``: Tables 1–2 and Figures 3–8 only)."""
-    from swarm_ctl import sweep
-
-    out.mkdir(parents=True, exist_ok=True)
-    t_start = time.perf_counter()
-    over: dict = {}
-    if duration_s is not None:
-        over["timing"] = {"duration_s": duration_s}
-    base = config.load(cfg, over)
-    n_trials = trials or base.trials.count
-
-    configs: dict[str, dict] = {}
-    # Table 1: observer kind × scheme (corrected controller closes the loop)
-    for kind in ("leso", "ineso"):
-        for variant, scheme in (("literal", "explicit"), ("corrected", "semi_implicit")):
-            configs[f"t1/{kind}/{variant}"] = {"observer": {"kind": kind, "scheme": scheme}}
-    # Table 2: whole algorithm, literal and corrected, and the controls
-    rho = base.learning.rho_critic, base.learning.rho_actor
-    t2 = {
-        "literal/sgd": {"controller": {"preset": "literal"}, "learning": {"optimizer": "sgd"},
-                        "observer": {"scheme": "explicit"}},
-        "literal/paper_momentum": {"controller": {"preset": "literal"},
-                                   "learning": {"optimizer": "paper_momentum"},
-                                   "observer": {"scheme": "explicit"}},
-        "corrected/sgd": {"controller": {"preset": "corrected"}, "learning": {"optimizer": "sgd"}},
-        "corrected/paper_momentum": {"controller": {"preset": "corrected"},
-                                     "learning": {"optimizer": "paper_momentum"}},
-        "corrected/sgd_2rho": {"controller": {"preset": "corrected"},
-                               "learning": {"optimizer": "sgd", "rho_critic": 2 * rho[0],
-                                            "rho_actor": 2 * rho[1]}},
-        "corrected/heavy_ball": {"controller": {"preset": "corrected"},
-                                 "learning": {"optimizer": "heavy_ball"}},
-        "zero_init/sgd": {"controller": {"preset": "corrected"},
-                          "learning": {"optimizer": "sgd", "init": "zero"}},
-        "zero_init/paper_momentum": {"controller": {"preset": "corrected"},
-                                     "learning": {"optimizer": "paper_momentum", "init": "zero"}},
-    }  # fmt: skip
-    for key, ov in t2.items():
-        configs[f"t2/{key}"] = ov
-    if learning:
-        configs.update(learning_configs(base.preset))
-    keep = {"t1/ineso/corrected", "t1/ineso/literal", "t1/leso/literal", "t1/leso/corrected",
-            "t2/literal/sgd", "t2/literal/paper_momentum", "t2/corrected/sgd",
-            "t2/corrected/paper_momentum"}  # fmt: skip
-    results = sweep.run_configs(
-        None if cfg is None else str(cfg),
-        [(k, config.merge(over, v)) for k, v in configs.items()],
-        n_trials, scheduler=scheduler, workers=workers, keep=keep, progress=progress,
-        label="reproduce",
-    )  # fmt: skip
-    sim_s = time.perf_counter() - t_start
-
-    # ---- Table 1
-    t1_header = ["observer", "metric", "paper", "literal (explicit)", "corrected (semi-implicit)"]
-    t1_rows, t1_csv = [], []
-    for kind in ("leso", "ineso"):
-        for key, label in T1_ROWS:
-            row = [kind.upper(), label, f"{PAPER_T1[kind][key]:g}"]
-            for variant in ("literal", "corrected"):
-                c = _stat(results[f"t1/{kind}/{variant}"]["rows"], f"uav1_obs_{key}")
-                row.append(c.text())
-                t1_csv.append([kind, key, variant, c.mean, c.std, c.n_ok, c.n, PAPER_T1[kind][key]])
-            t1_rows.append(row)
-    t1_text = report.format_table(
-        f"Table 1 — disturbance estimation, UAV1, e = d − d̂ ({n_trials} trials, mean ± std)",
-        t1_header, t1_rows,
-    )  # fmt: skip
-
-    # ---- Table 2
-    cols = [("literal/sgd", "literal SGACN"), ("literal/paper_momentum", "literal MAACN"),
-            ("corrected/sgd", "corrected SGACN"), ("corrected/paper_momentum", "corrected MAACN"),
-            ("corrected/sgd_2rho", "corrected SG 2ρ"),
-            ("corrected/heavy_ball", "corrected heavy-ball"),
-            ("zero_init/sgd", "corr. zero-init SGACN"),
-            ("zero_init/paper_momentum", "corr. zero-init MAACN")]  # fmt: skip
-    t2_header = ["metric", "paper SGACN", "paper MAACN", *[c[1] for c in cols]]
-    t2_rows, t2_csv = [], []
-    for key, label in T2_ROWS:
-        row = [label]
-        for opt in ("sgd", "paper_momentum"):
-            pv = PAPER_T2[opt].get(key)
-            row.append("—" if pv is None else f"{pv:g}")
-        for ck, _ in cols:
-            c = _stat(results[f"t2/{ck}"]["rows"], key)
-            row.append(c.text())
-            pv = PAPER_T2.get(ck.split("/")[1], {}).get(key)
-            t2_csv.append([key, ck, c.mean, c.std, c.n_ok, c.n, pv])
-        t2_rows.append(row)
-    div_row = ["trials diverged (non-finite)", "—", "—"]
-    for ck, _ in cols:
-        rs = results[f"t2/{ck}"]["rows"]
-        first = [r["diverged_at_s"] for r in rs if r["diverged_at_s"] is not None]
-        txt = f"{len(first)}/{len(rs)}"
-        if first:
-            txt += f" (first at {min(first):.1f} s)"
-        div_row.append(txt)
-    t2_rows.append(div_row)
-    t2_text = report.format_table(
-        f"Table 2 — consensus, X_i − X_0 ({n_trials} trials, mean ± std over finite trials)",
-        t2_header, t2_rows,
-    )  # fmt: skip
-
-    # ---- learning table and ablation
-    l_text, l_csv = learning_table(results, n_trials) if learning else ("", [])
-    a_text, a_csv = ablation_table(results, n_trials) if learning else ("", [])
-
-    report.write_csv(
-        out / "table1.csv",
-        ["observer", "metric", "variant", "mean", "std", "n_ok", "n", "paper"],
-        t1_csv,
-    )
-    t2_cols = ["metric", "variant", "mean", "std", "n_ok", "n", "paper"]
-    report.write_csv(out / "table2.csv", t2_cols, t2_csv)
-    if learning:
-        report.write_csv(out / "learning.csv",
-                         ["feedforward", "start", "mode", "metric", "mean", "std", "n_ok", "n"],
-                         l_csv + a_csv)  # fmt: skip
-    sweep.write_rows_csv(results, out / "trials.csv", configs)
-    texts = (t1_text, t2_text, l_text, a_text) if learning else (t1_text, t2_text)
-    (out / "tables.txt").write_text("\n\n".join(texts) + "\n")
-
-    # ---- Figures 3–8 (trial 0 = the paper's initial states)
+def _paper_figures(results: dict[str, dict], out: Path) -> None:
+    """Figures 3–8 of the paper from the kept trial-0 results."""
     r_in = results["t1/ineso/corrected"]["result"]
     t = r_in.t_s
     report.fig_disturbance(t, r_in.d[:, 0, 1:], r_in.d_hat[:, 0], out / "fig3_disturbance.png",
@@ -362,6 +230,157 @@ def reproduce(
         out / "fig8_trajectories.png",
         "Fig. 8 — 2-D trajectories, standard gradient vs momentum",
     )
+
+
+def reproduce(
+    cfg: str | Path | None = None,
+    out: Path = Path("runs/reproduce"),
+    trials: int | None = None,
+    progress: bool = True,
+    duration_s: float | None = None,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    learning: bool = True,
+    paper: bool = True,
+) -> dict:
+    """Run every comparison (on ``sweep.run_configs``: a local Dask cluster by default), print
+    and write Tables 1–2, the learning table and its ablation (text + CSV), Figures 3–8 and the
+    weight-distance figure (``learning=False``: Tables 1–2 and Figures 3–8 only;
+    ``paper=False``: the learning table, its ablation and figure only)."""
+    from swarm_ctl import sweep
+
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    over: dict = {}
+    if duration_s is not None:
+        over["timing"] = {"duration_s": duration_s}
+    base = config.load(cfg, over)
+    n_trials = trials or base.trials.count
+
+    configs: dict[str, dict] = {}
+    if paper:
+        # Table 1: observer kind × scheme (corrected controller closes the loop)
+        for kind in ("leso", "ineso"):
+            for variant, scheme in (("literal", "explicit"), ("corrected", "semi_implicit")):
+                configs[f"t1/{kind}/{variant}"] = {"observer": {"kind": kind, "scheme": scheme}}
+        # Table 2: whole algorithm, literal and corrected, and the controls
+        rho = base.learning.rho_critic, base.learning.rho_actor
+        t2 = {
+            "literal/sgd": {"controller": {"preset": "literal"}, "learning": {"optimizer": "sgd"},
+                            "observer": {"scheme": "explicit"}},
+            "literal/paper_momentum": {"controller": {"preset": "literal"},
+                                       "learning": {"optimizer": "paper_momentum"},
+                                       "observer": {"scheme": "explicit"}},
+            "corrected/sgd": {"controller": {"preset": "corrected"}, "learning": {"optimizer": "sgd"}},
+            "corrected/paper_momentum": {"controller": {"preset": "corrected"},
+                                         "learning": {"optimizer": "paper_momentum"}},
+            "corrected/sgd_2rho": {"controller": {"preset": "corrected"},
+                                   "learning": {"optimizer": "sgd", "rho_critic": 2 * rho[0],
+                                                "rho_actor": 2 * rho[1]}},
+            "corrected/heavy_ball": {"controller": {"preset": "corrected"},
+                                     "learning": {"optimizer": "heavy_ball"}},
+            "zero_init/sgd": {"controller": {"preset": "corrected"},
+                              "learning": {"optimizer": "sgd", "init": "zero"}},
+            "zero_init/paper_momentum": {"controller": {"preset": "corrected"},
+                                         "learning": {"optimizer": "paper_momentum", "init": "zero"}},
+        }  # fmt: skip
+        for key, ov in t2.items():
+            configs[f"t2/{key}"] = ov
+    if learning:
+        configs.update(learning_configs(base.preset))
+    keep = {"t1/ineso/corrected", "t1/ineso/literal", "t1/leso/literal", "t1/leso/corrected",
+            "t2/literal/sgd", "t2/literal/paper_momentum", "t2/corrected/sgd",
+            "t2/corrected/paper_momentum"}  # fmt: skip
+    results = sweep.run_configs(
+        None if cfg is None else str(cfg),
+        [(k, config.merge(over, v)) for k, v in configs.items()],
+        n_trials, scheduler=scheduler, workers=workers, keep=keep, progress=progress,
+        label="reproduce",
+    )  # fmt: skip
+    sim_s = time.perf_counter() - t_start
+    t1_csv: list = []
+    t2_csv: list = []
+
+    if paper:
+        # ---- Table 1
+        t1_header = [
+            "observer",
+            "metric",
+            "paper",
+            "literal (explicit)",
+            "corrected (semi-implicit)",
+        ]
+        t1_rows, t1_csv = [], []
+        for kind in ("leso", "ineso"):
+            for key, label in T1_ROWS:
+                row = [kind.upper(), label, f"{PAPER_T1[kind][key]:g}"]
+                for variant in ("literal", "corrected"):
+                    c = _stat(results[f"t1/{kind}/{variant}"]["rows"], f"uav1_obs_{key}")
+                    row.append(c.text())
+                    t1_csv.append(
+                        [kind, key, variant, c.mean, c.std, c.n_ok, c.n, PAPER_T1[kind][key]]
+                    )
+                t1_rows.append(row)
+        t1_text = report.format_table(
+            f"Table 1 — disturbance estimation, UAV1, e = d − d̂ ({n_trials} trials, mean ± std)",
+            t1_header, t1_rows,
+        )  # fmt: skip
+
+        # ---- Table 2
+        cols = [("literal/sgd", "literal SGACN"), ("literal/paper_momentum", "literal MAACN"),
+                ("corrected/sgd", "corrected SGACN"), ("corrected/paper_momentum", "corrected MAACN"),
+                ("corrected/sgd_2rho", "corrected SG 2ρ"),
+                ("corrected/heavy_ball", "corrected heavy-ball"),
+                ("zero_init/sgd", "corr. zero-init SGACN"),
+                ("zero_init/paper_momentum", "corr. zero-init MAACN")]  # fmt: skip
+        t2_header = ["metric", "paper SGACN", "paper MAACN", *[c[1] for c in cols]]
+        t2_rows, t2_csv = [], []
+        for key, label in T2_ROWS:
+            row = [label]
+            for opt in ("sgd", "paper_momentum"):
+                pv = PAPER_T2[opt].get(key)
+                row.append("—" if pv is None else f"{pv:g}")
+            for ck, _ in cols:
+                c = _stat(results[f"t2/{ck}"]["rows"], key)
+                row.append(c.text())
+                pv = PAPER_T2.get(ck.split("/")[1], {}).get(key)
+                t2_csv.append([key, ck, c.mean, c.std, c.n_ok, c.n, pv])
+            t2_rows.append(row)
+        div_row = ["trials diverged (non-finite)", "—", "—"]
+        for ck, _ in cols:
+            rs = results[f"t2/{ck}"]["rows"]
+            first = [r["diverged_at_s"] for r in rs if r["diverged_at_s"] is not None]
+            txt = f"{len(first)}/{len(rs)}"
+            if first:
+                txt += f" (first at {min(first):.1f} s)"
+            div_row.append(txt)
+        t2_rows.append(div_row)
+        t2_text = report.format_table(
+            f"Table 2 — consensus, X_i − X_0 ({n_trials} trials, mean ± std over finite trials)",
+            t2_header, t2_rows,
+        )  # fmt: skip
+
+    # ---- learning table and ablation
+    l_text, l_csv = learning_table(results, n_trials) if learning else ("", [])
+    a_text, a_csv = ablation_table(results, n_trials) if learning else ("", [])
+
+    if paper:
+        report.write_csv(
+            out / "table1.csv",
+            ["observer", "metric", "variant", "mean", "std", "n_ok", "n", "paper"],
+            t1_csv,
+        )
+        t2_cols = ["metric", "variant", "mean", "std", "n_ok", "n", "paper"]
+        report.write_csv(out / "table2.csv", t2_cols, t2_csv)
+        _paper_figures(results, out)
+    if learning:
+        report.write_csv(out / "learning.csv",
+                         ["feedforward", "start", "mode", "metric", "mean", "std", "n_ok", "n"],
+                         l_csv + a_csv)  # fmt: skip
+    sweep.write_rows_csv(results, out / "trials.csv", configs)
+    texts = ((t1_text, t2_text) if paper else ()) + ((l_text, a_text) if learning else ())
+    (out / "tables.txt").write_text("\n\n".join(texts) + "\n")
+
     wd = {}
     for ff in FEEDFORWARD_ROWS if learning else ():
         for start in STARTS:

@@ -29,6 +29,7 @@ those use scipy.linalg, imported only when called (the control step needs numpy 
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -347,6 +348,25 @@ def riccati(a: np.ndarray, b: np.ndarray, p: LearnerParams) -> tuple[np.ndarray,
     return pm, k
 
 
+@functools.lru_cache(maxsize=256)
+def _riccati_cached(c: float, v0: float, w0: float, dt_s: float, mu: float, s: tuple, r: tuple):
+    """riccati() of linear_model(c, v0, w0, dt_s), memoised: a pure function of its arguments
+    that every simulation, report and trial asks again (tens of ms per scipy call under load)."""
+    p = LearnerParams(mu=mu, s_ii=np.array(s), r_ii=np.array(r))
+    a, b = linear_model(c, v0, w0, dt_s)
+    pm, k = riccati(a, b, p)
+    pm.flags.writeable = False
+    k.flags.writeable = False
+    return pm, k
+
+
+def riccati_of(c: float, v0_m_s: float, w0_rad_s: float, p: LearnerParams, dt_s: float):
+    """(P*, K*) of the linearised model for gain c = d_i + a_i0 (memoised, read-only arrays)."""
+    s = tuple(map(tuple, np.asarray(p.s_ii, dtype=float)))
+    r = tuple(map(tuple, np.asarray(p.r_ii, dtype=float)))
+    return _riccati_cached(float(c), float(v0_m_s), float(w0_rad_s), float(dt_s), float(p.mu), s, r)
+
+
 def policy_value(a: np.ndarray, b: np.ndarray, k: np.ndarray, p: LearnerParams) -> np.ndarray:
     """P_K: the exact discounted value zᵀ P_K z of the linear policy u = −K z on (A, B).
 
@@ -407,7 +427,7 @@ def initial_policy(
         c = float(gain[i])
         if c not in cache:
             a, b = linear_model(c, v0_m_s, w0_rad_s, dt_s)
-            pm, k = riccati(a, b, p)
+            pm, k = riccati_of(c, v0_m_s, w0_rad_s, p, dt_s)
             k = actor_gain_scale * k
             pm = policy_value(a, b, k, p) if kind == "own_value" else pm
             cache[c] = (critic_scale * pm, k)
@@ -470,7 +490,7 @@ def policy_report(
     exc = np.full(n, np.inf)
     for i in range(n):
         a, b = linear_model(float(gain[i]), v0_m_s, w0_rad_s, dt_s)
-        pstar, _ = riccati(a, b, p)
+        pstar, _ = riccati_of(float(gain[i]), v0_m_s, w0_rad_s, p, dt_s)
         k = -w_a[i].T
         if p.features == "global":
             k = k @ _rotation(thetas[i]).T

@@ -93,10 +93,12 @@ def test_reproduce_learning_table_lists_every_start_mode_and_feedforward(tmp_pat
     the output; the figures themselves are measured in docs/learning.md)."""
     from swarm_ctl.reproduce import STARTS, reproduce
 
-    reproduce("paper", tmp_path, trials=1, progress=False, duration_s=1.0, scheduler="serial")
+    reproduce("paper", tmp_path, trials=1, progress=False, duration_s=0.5, scheduler="serial",
+              paper=False)  # fmt: skip
     out = capsys.readouterr().out
     assert "Learning" in out and "Kanayama" in out and "Optimiser ablation" in out
     assert (tmp_path / "fig_weight_distance.png").exists()
+    assert not (tmp_path / "table1.csv").exists()  # paper=False: the learning part only
     rows = [r.split(",") for r in (tmp_path / "learning.csv").read_text().splitlines()[1:]]
     starts = {(r[0], r[1], r[2]) for r in rows if r[0] in ("neighbours", "leader")}
     assert len(starts) == 2 * (2 * len(STARTS) + 1)
