@@ -60,6 +60,16 @@ def read_trajectory_csv(path: Path) -> np.ndarray:
     return np.genfromtxt(path, delimiter=",", skip_header=1)
 
 
+def recorded_ticks(res, trial: int = 0) -> np.ndarray:
+    """(S,) bool: the ticks with every record present. A real-time launch may skip ticks (an
+    agent acted on a later sample): their rows are NaN and the metrics leave them out."""
+    tr = (slice(None), trial)
+    ok = np.ones(res.t_s.size, dtype=bool)
+    for a in (res.pose, res.u, res.d, res.x_hat, res.d_hat, res.e, res.u_nom):
+        ok &= np.isfinite(a[tr]).reshape(res.t_s.size, -1).all(axis=1)
+    return ok
+
+
 def learning_metrics(res, trial: int = 0) -> dict[str, dict[str, float]]:
     """Per follower: final actor/critic distance to the Riccati weights, the final actor's
     excess cost λmax(P*⁻¹P_K) − 1 on the linearised model, and the run's cost (30) discounted
@@ -106,23 +116,42 @@ def learning_metrics(res, trial: int = 0) -> dict[str, dict[str, float]]:
 
 def run_metrics(res, trial: int = 0) -> dict:
     """Table-1 metrics for every follower, Table-2 metrics and the learning metrics of one
-    trial of a SimResult."""
+    trial of a SimResult, the consensus verdict, the minimum inter-vehicle distance and the
+    ticks left out.
+
+    Consensus is measured in the formation frame (X_i − δ_i, metrics.consensus_verdict); the
+    separation on the true positions, in 3-D when the vehicles fly at different altitudes."""
     sc = res.scenario
     idx, _, isf = sc.graph.neighbour_table()
     lp = sc.learner_params()
+    div = int(res.diverged_step[trial])
+    # a diverged run keeps every row (its metrics are NaN and say so); otherwise ticks that
+    # were not recorded are skipped and counted
+    ok = np.ones(res.t_s.size, dtype=bool) if div >= 0 else recorded_ticks(res, trial)
+    t = res.t_s[ok]
+    pose = res.pose[ok, trial].copy()
+    pose[:, :, :2] -= sc.formation.offset_array(sc.n)  # the formation frame X − δ
     obs = {
-        str(i + 1): metrics.observer_metrics(
-            res.t_s, res.d[:, trial, i + 1], res.d_hat[:, trial, i]
-        )
+        str(i + 1): metrics.observer_metrics(t, res.d[ok, trial, i + 1], res.d_hat[ok, trial, i])
         for i in range(sc.n)
     }
     u_ff = getattr(res, "u_ff", None)
     cons = metrics.consensus_metrics(
-        res.t_s, res.pose[:, trial], res.u[:, trial], res.e[:, trial], res.u_nom[:, trial],
+        t, pose, res.u[ok, trial], res.e[ok, trial], res.u_nom[ok, trial],
         idx, isf, lp.s_ii, lp.r_ii, lp.r_ij, lp.mu, sc.dt_s,
-        None if u_ff is None else u_ff[:, trial],
+        None if u_ff is None else u_ff[ok, trial],
     )  # fmt: skip
-    div = int(res.diverged_step[trial])
+    verdict = metrics.consensus_verdict(t, pose)
+    alt = getattr(res, "alt_m", None)
+    alt = (
+        np.broadcast_to(sc.altitudes(), (res.pose.shape[0], sc.n + 1))
+        if alt is None
+        else alt[:, trial]
+    )
+    pos = np.concatenate([res.pose[:, trial, :, :2], alt[..., None]], axis=-1)
+    d_min, k_min, pair = metrics.min_separation(pos)
+    radius = sc.formation.min_separation_m
+    guard = res.guard_count[trial].tolist() if res.guard_count is not None else [0] * sc.n
     lc = sc.learning
     return {
         "scenario": sc.name,
@@ -138,14 +167,52 @@ def run_metrics(res, trial: int = 0) -> dict:
             "feedforward": lc.feedforward,
         },
         "steps": int(res.t_s.size),
+        "missed_ticks": int((~ok).sum()),
         "dt_s": sc.dt_s,
         "diverged_at_s": None if div < 0 else div * sc.dt_s,
+        "consensus": verdict,
+        "formation": {
+            "preset": sc.formation.preset,
+            "offsets_m": [list(o) for o in sc.formation.offsets] or "none (δ = 0)",
+            "layers": sc.formation.layers,
+            "layer_step_m": sc.formation.layer_step_m,
+        },
+        "separation": {
+            "min_m": d_min,
+            "at_s": k_min * sc.dt_s,
+            "pair": list(pair),
+            "radius_m": radius,
+            "below_radius": bool(d_min < radius),
+        },
         "observer_metrics": obs,
         "consensus_metrics": cons,
         "learning_metrics": learning_metrics(res, trial),
-        "guard_resets": None if res.guard_count is None else res.guard_count[trial].tolist(),
-        "loop_s": res.loop_s,
+        "guard_resets": guard,
+        "loop_s": float(res.loop_s) if math.isfinite(res.loop_s) else 0.0,
     }
+
+
+def verdict_line(m: dict) -> str:
+    """The run's last line: ``consensus: reached at 22.96 s (band 5 %)`` or ``consensus: NOT
+    reached (worst error 2.4 m at the end)`` (or why there is no verdict)."""
+    if m.get("diverged_at_s") is not None:
+        return (
+            f"consensus: NOT reached (diverged: state non-finite at t = {m['diverged_at_s']:.3f} s)"
+        )
+    v = m["consensus"]
+    if v["reached"]:
+        return f"consensus: reached at {v['at_s']:.2f} s (band {v['band_pct']:g} %)"
+    return f"consensus: NOT reached (worst error {v['worst_pos_m']:.2g} m at the end)"
+
+
+def separation_line(m: dict) -> str:
+    """``min separation 2.31 m (UAV1–UAV3 at 4.20 s), radius 1 m`` with a WARNING below it."""
+    s = m["separation"]
+    i, j = s["pair"]
+    name = lambda a: "leader" if a == 0 else f"UAV{a}"  # noqa: E731
+    line = (f"min separation {s['min_m']:.2f} m ({name(i)}–{name(j)} at {s['at_s']:.2f} s), "
+            f"radius {s['radius_m']:g} m")  # fmt: skip
+    return ("WARNING: " + line + " — below the radius") if s["below_radius"] else line
 
 
 def write_json(obj: dict, path: Path) -> None:
@@ -167,17 +234,55 @@ def write_json(obj: dict, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def format_table(title: str, header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
-    """A plain-text table with aligned columns."""
-    cols = [header, *rows]
-    widths = [max(len(str(r[c])) for r in cols) for c in range(len(header))]
-    line = "  ".join("-" * w for w in widths)
-    out = [title, line]
-    out.append("  ".join(str(h).ljust(w) for h, w in zip(header, widths, strict=True)))
-    out.append(line)
-    out += ["  ".join(str(v).ljust(w) for v, w in zip(r, widths, strict=True)) for r in rows]
-    out.append(line)
-    return "\n".join(out)
+class TextTable(str):
+    """A rendered text table (``format_table``'s result) that can render itself again to fit
+    a terminal: ``table.fit(width)``."""
+
+    args: tuple = ()
+
+    def fit(self, width: int | None) -> str:
+        """The same table no wider than ``width`` characters."""
+        return format_table(*self.args, width=width)
+
+
+def format_table(
+    title: str, header: Sequence[str], rows: Sequence[Sequence[str]], width: int | None = None
+) -> TextTable:
+    """A text table (tabulate) no wider than ``width`` characters (None: as wide as it is).
+
+    A table wider than that is cut into blocks of whole columns, each repeating the first
+    (label) column, as pandas prints a wide frame: no cell is wrapped or truncated. The full
+    table always goes to the CSV beside it."""
+    table = TextTable(_render_table(title, header, rows, width))
+    table.args = (title, header, rows)
+    return table
+
+
+def _render_table(title, header, rows, width) -> str:
+    from tabulate import tabulate
+
+    def render(cols: list[int]) -> str:
+        return tabulate([[r[c] for c in cols] for r in rows], headers=[header[c] for c in cols],
+                        tablefmt="simple", disable_numparse=True)  # fmt: skip
+
+    full = render(list(range(len(header))))
+    if width is None or max(len(ln) for ln in full.splitlines()) <= width:
+        return f"{title}\n{full}"
+    blocks, cur = [], [0]
+    for c in range(1, len(header)):
+        if max(len(ln) for ln in render([*cur, c]).splitlines()) > width and len(cur) > 1:
+            blocks.append(cur)
+            cur = [0]
+        cur.append(c)
+    blocks.append(cur)
+    return "\n\n".join([title, *(render(b) for b in blocks)])
+
+
+def terminal_width() -> int:
+    """The terminal's width in characters (COLUMNS, else the tty's, else 100)."""
+    import shutil
+
+    return shutil.get_terminal_size((100, 24)).columns
 
 
 def write_csv(path: Path, header: Sequence[str], rows: Sequence[Sequence]) -> None:
@@ -357,3 +462,43 @@ def run_figures(res, out: Path, trial: int = 0, prefix: str = "") -> list[Path]:
     fig_state_errors(t, res.pose[:, trial], paths[3], f"{name}: errors to the leader")
     fig_trajectories({name: res.pose[:, trial]}, paths[4], f"{name}: trajectories")
     return paths
+
+
+LOCKOUT_FRACTION = 0.5  # a follower without fresh neighbour state this often is locked out
+
+
+def lockout_line(m: dict) -> str:
+    """'' or one line naming the followers that flew most ticks without any usable neighbour
+    state (≥ LOCKOUT_FRACTION of their ticks), with the neighbour states dropped by reason."""
+    agents = m.get("agents") or {}
+    locked = []
+    for aid, a in sorted(agents.items(), key=lambda kv: int(kv[0])):
+        steps = a.get("steps") or 0
+        if int(aid) > 0 and steps and a.get("hold_ticks", 0) >= LOCKOUT_FRACTION * steps:
+            locked.append(f"UAV{aid} ({100 * a['hold_ticks'] / steps:.0f} % of ticks)")
+    if not locked:
+        return ""
+    drops = m.get("neighbour_drops") or {}
+    why = ", ".join(f"{k} {v}" for k, v in sorted(drops.items()) if v) or "none counted"
+    return f"WARNING: neighbours locked out: {', '.join(locked)} held without neighbour state; dropped states: {why}"
+
+
+def attacks_line(m: dict) -> str:
+    """``refused: MAVLink frames sitl unsigned 12 …; neighbour states future 5000 …`` (or
+    ``refused: nothing``), from a launch's attack counters."""
+    r = m.get("rejected_mavlink") or {}
+    parts = []
+    for who in ("by_sitl", "by_agents"):
+        got = {k: v for k, v in (r.get(who) or {}).items() if v}
+        if got:
+            name = "SITL" if who == "by_sitl" else "agents"
+            parts.append(
+                f"MAVLink frames at the {name}: "
+                + ", ".join(f"{k} {v}" for k, v in sorted(got.items()))
+            )
+    drops = {k: v for k, v in (m.get("neighbour_drops") or {}).items() if v}
+    if drops:
+        parts.append("neighbour states: " + ", ".join(f"{k} {v}" for k, v in sorted(drops.items())))
+    return "refused: " + (
+        "; ".join(parts) if parts else "nothing (no rejected frame, no dropped state)"
+    )

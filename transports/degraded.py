@@ -126,12 +126,21 @@ class DegradedTransport(ClosingContext):
     def wait_for_tick(self, tick: int, timeout_s: float) -> dict[int, StateMsg]:
         return self._inner.wait_for_tick(tick, timeout_s)
 
+    def set_clock(self, tick: int) -> None:
+        """The receiver's own tick (the inner transport's future-stamp guard)."""
+        getattr(self._inner, "set_clock", lambda t: None)(tick)
+
     def alive(self) -> set[int]:
         return self._inner.alive()
 
     def alive_agents(self) -> set[int]:
         """Every agent of the swarm known alive, if the inner transport tracks them all."""
         return getattr(self._inner, "alive_agents", self._inner.alive)()
+
+    @property
+    def liveness_version(self) -> int | None:
+        """The inner transport's liveliness version, if it has one."""
+        return getattr(self._inner, "liveness_version", None)
 
     def wait_for_peers(self, ids: Iterable[int], timeout_s: float, alive: bool = True) -> set[int]:
         return self._inner.wait_for_peers(ids, timeout_s, alive)

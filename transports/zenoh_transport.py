@@ -21,7 +21,7 @@ Either way a payload whose ``agent_id`` differs from the id in its key is droppe
 channels by the consumer's own thread (no Python callback on the hot path, see
 ``ZenohTransport``); only liveliness uses a callback, which stores and returns at once.
 
-Pitfalls handled (DESIGN.md §7): sessions are opened inside the process that uses them (use
+Pitfalls handled (docs/design.md §7): sessions are opened inside the process that uses them (use
 the ``spawn`` start method); every open transport is closed by ``close()``, the context manager,
 or at interpreter exit before non-daemon threads are joined (a session with callback
 subscribers left open hangs the exit, see ``_install_exit_hook``);
@@ -395,7 +395,7 @@ class ZenohTransport(StoreTransport):
             raise TransportClosed(f"transport of agent {self.agent_id} is closed")
         check_own(self.agent_id, msg)
         self._publisher.put(encode(msg))
-        self._store.count_published()
+        self._store.count_published(msg.tick)
 
     def close(self) -> None:
         """Undeclare everything and close the session; idempotent, safe from any thread (a
