@@ -257,7 +257,6 @@ def run_configs(
             r = fut.result()
             results[r["name"]] = r
             bar.update(done)
-            bar.next = 0.0  # redraw on every finished configuration
     finally:
         client.close()
         if cluster is not None:
