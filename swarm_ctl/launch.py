@@ -89,6 +89,10 @@ def sitl_config(sc: Scenario, log_dir: Path, realtime: bool) -> dict:
         "log_dir": str(log_dir),
         "tlog_timestamps": "sim",
         "start_barrier_s": sw.start_s,
+        # the barrier is a last resort: every agent gives up on its own set-up steps first
+        # (swarm.setup_timeout_s each) and the launcher reports it; a barrier that timed out
+        # before a slow agent (a busy machine) arrived would start the swarm without it
+        "start_barrier_timeout_s": 2.0 * sw.setup_timeout_s + 1.0 * (sc.n + 1),
         "ports": {"host": "127.0.0.1", "api_local_base": sw.sitl_port_base,
                   "api_remote_host": "127.0.0.1", "api_remote_base": sw.api_port_base,
                   "gcs": True, "gcs_local": 0, "gcs_remote_host": "127.0.0.1",
