@@ -13,6 +13,7 @@ so in its flags. Nothing here imports sitl_sim: the same code flies a real autop
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import threading
@@ -67,6 +68,40 @@ def tick_of(time_boot_ms: int, dt_s: float) -> int:
     return round(time_boot_ms / (1000.0 * dt_s))
 
 
+VIEW_PERIOD_S = 0.1  # the view report's period (simulated time): 10 Hz
+
+
+def view_publisher(tr):
+    """The transport's ``put_aux(suffix, payload)`` (Zenoh; through a degraded wrapper), or None.
+
+    The view report is published whether or not a viewer listens, and nothing reads it back:
+    a lock-step run is the same with and without a viewer attached."""
+    while tr is not None:
+        put = getattr(tr, "put_aux", None)
+        if put is not None:
+            return put
+        tr = getattr(tr, "_inner", None)
+    return None
+
+
+def view_report(tick: int, t_s: float, out, ages_txt: str, flags: int, summary) -> bytes:
+    """The decimated report for monitors (``swarm/<id>/agent/<i>/view``, JSON): time, consensus
+    error e (m, m, rad), INESO estimate d̂ (m/s, rad/s), weight norms, Ĵ, every in-neighbour's
+    data age (s, null if never heard), missed and holding ticks so far."""
+    msg: dict = {"tick": tick, "t_s": t_s, "flags": int(flags), "missed": summary.missed_ticks,
+                 "hold": summary.hold_ticks}  # fmt: skip
+    if out is not None:
+        msg.update(e=[float(v) for v in out.e[0]], d_hat=[float(v) for v in out.d_hat[0]],
+                   wc_norm=float(out.wc_norm[0]), wa_norm=float(out.wa_norm[0]),
+                   J_hat=float(out.j_hat[0]), guard=int(out.guard[0]))  # fmt: skip
+    ages = {}
+    for part in filter(None, ages_txt.split(";")):
+        j, _, age = part.partition(":")
+        ages[j] = None if age == "-" else float(age)
+    msg["ages"] = ages
+    return json.dumps(msg).encode()
+
+
 class Agent:
     """One agent's control loop; ``run()`` blocks until the scenario's duration has flown."""
 
@@ -101,6 +136,8 @@ class Agent:
         self._dead: frozenset[int] = frozenset()
         self.cut_off = False  # no path to the leader left
         self.epoch = 0  # vehicle lives seen (0; +1 after every reconnect to a restarted vehicle)
+        self._view_put = view_publisher(transport)
+        self._view_every = max(1, round(VIEW_PERIOD_S / sc.dt_s))
 
     def checkpoint_path(self) -> Path | None:
         """Where this agent keeps its latest learned weights (restored on --rejoin)."""
@@ -279,6 +316,8 @@ class Agent:
             if log is not None:
                 log.row([*self._row(n, k, k * dt, pose[0], u_app, u_nom, out, n_missing, max_age,
                                     latency, int(flags), ages_txt), self.epoch])  # fmt: skip
+            if self._view_put is not None and k % self._view_every == 0:
+                self._view_put("view", view_report(n, k * dt, out, ages_txt, flags, self.summary))
             self.summary.steps += 1
             if st is not None and k % 200 == 0:
                 self._save_weights(st)

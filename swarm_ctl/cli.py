@@ -158,7 +158,8 @@ def launch_main(args: argparse.Namespace) -> int:
 
     m = launch(args.config, args.out, realtime=args.realtime, duration_s=args.duration,
                port_offset=args.port_offset, personality=args.personality,
-               figures=not args.no_figures, restart_sitl=args.restart_sitl)  # fmt: skip
+               figures=not args.no_figures, restart_sitl=args.restart_sitl,
+               view_port=args.view_port if args.view else None)  # fmt: skip
     if m["failed"]:
         print(f"swarm-ctl launch: failed: {', '.join(m['failed'])}", file=sys.stderr)
         print(describe_failure(m, args.out), file=sys.stderr)
@@ -171,6 +172,19 @@ def launch_main(args: argparse.Namespace) -> int:
           f"{c['ss_ori_rad']:.4f} rad; UAV1 observer steady RMS {o['steady']:.4f}")  # fmt: skip
     print(f"  wrote {args.out}/ (trajectory.csv, metrics.json, figures, logs/, sitl/)")
     return 0
+
+
+def view_main(args: argparse.Namespace) -> int:
+    """The view command: replay RUN_DIR, or attach to a running swarm (blocks until Ctrl-C)."""
+    from swarm_ctl import view
+
+    if not 0 <= args.view_port < 65536:
+        raise ConfigError(f"--view-port = {args.view_port}: must be 0 (OS-chosen) .. 65535")
+    if args.run is not None:
+        return view.replay(args.run, args.view_port)
+    return view.attach(args.config, run_dir=args.run_dir, swarm_id=args.swarm_id,
+                       port_offset=args.port_offset, connect=args.connect,
+                       zenoh_config=args.zenoh_config, port=args.view_port)  # fmt: skip
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -215,6 +229,34 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     la.add_argument("--restart-sitl", type=int, default=0, metavar="N",
                     help="restart the SITL up to N times if it dies mid-run (agents reconnect)")  # fmt: skip
+    la.add_argument("--view", action="store_true",
+                    help="serve a live web view of the swarm on 127.0.0.1 (see docs/view.md)")  # fmt: skip
+    la.add_argument("--view-port", type=int, default=0, metavar="P",
+                    help="the view's port (default 0: an OS-chosen port; the URL is printed)")  # fmt: skip
+
+    vw = sub.add_parser("view", help="web view: attach to a running swarm, or replay RUN_DIR")
+    vw.add_argument("run", nargs="?", type=Path, metavar="RUN_DIR",
+                    help="replay this finished run (with a time slider) instead of attaching")  # fmt: skip
+    vw.add_argument("--config", help="scenario of the running swarm (default configs/paper.toml)")
+    vw.add_argument("--run-dir", type=Path,
+                    help="the running swarm's run directory (its scenario; injected d from its "
+                    "plant log)")  # fmt: skip
+    vw.add_argument("--swarm-id", help="override the scenario's swarm.swarm_id")
+    vw.add_argument("--port-offset", type=int, default=0, help="the swarm's --port-offset")
+    vw.add_argument("--connect", action="append", metavar="ENDPOINT",
+                    help="Zenoh endpoint to connect to, e.g. a router's tcp/10.0.0.1:7447 "
+                    "(repeatable; default: the local agents' listeners)")  # fmt: skip
+    vw.add_argument("--zenoh-config", help="Zenoh JSON5 config of the viewer's session")
+    vw.add_argument("--view-port", type=int, default=0, metavar="P",
+                    help="port on 127.0.0.1 (default 0: OS-chosen; the URL is printed)")  # fmt: skip
+
+    ex = sub.add_parser("export", help="export a finished run (MCAP for Foxglove/PlotJuggler)")
+    ex.add_argument("run", type=Path, metavar="RUN_DIR", help="a run directory (trajectory.csv)")
+    ex.add_argument("--mcap", action="store_true", required=True,
+                    help="write RUN_DIR/run.mcap (or --out)")  # fmt: skip
+    ex.add_argument("--out", type=Path, help="output file (default RUN_DIR/run.mcap)")
+    ex.add_argument("--every", type=int, default=1, metavar="N",
+                    help="keep every N-th control step (default 1: all)")  # fmt: skip
     return ap
 
 
@@ -238,6 +280,13 @@ def main(argv: list[str] | None = None) -> int:
             )
         elif args.cmd == "launch":
             return launch_main(args)
+        elif args.cmd == "view":
+            return view_main(args)
+        elif args.cmd == "export":
+            from swarm_ctl.export import export_mcap
+
+            path = export_mcap(args.run, args.out, every=args.every)
+            print(f"wrote {path}")
     except ConfigError as exc:
         print(f"swarm-ctl: error: {exc}", file=sys.stderr)
         return 2

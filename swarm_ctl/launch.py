@@ -158,6 +158,24 @@ class Launcher:
             self.agents.append(self.spawn(f"agent{i}", cmd))
         self.sitl = self.spawn("sitl", [py, "-m", "sitl_sim", str(self.out / "sitl.toml")])
 
+    def start_view(self, port: int, timeout_s: float = 30.0) -> str | None:
+        """Start ``swarm-ctl view --run-dir OUT`` and print its ``view: <url>`` line once it
+        listens (before the agents start, so the page sees the whole flight). A view that
+        does not come up is reported; the swarm flies anyway (the view is passive)."""
+        cmd = [sys.executable, "-m", "swarm_ctl", "view", "--run-dir", str(self.out),
+               "--view-port", str(port)]  # fmt: skip
+        child = self.spawn("view", cmd)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and child.proc.poll() is None:
+            for ln in child.log.read_text(errors="replace").splitlines():
+                if ln.startswith("view: http://"):
+                    print(ln, flush=True)
+                    return ln.removeprefix("view: ")
+            time.sleep(0.05)  # polling the child's log for a condition, bounded by timeout_s
+        txt = [ln for ln in child.log.read_text(errors="replace").splitlines() if ln.strip()]
+        sys.stderr.write(f"launch: the view did not start: {txt[-1] if txt else 'no output'}\n")
+        return None
+
     def stop_all(self, grace_s: float = 5.0) -> None:
         """SIGTERM every live child, SIGKILL what is left after the grace period."""
         for c in self.children:
@@ -250,6 +268,17 @@ class Launcher:
         return failed
 
 
+def check_view(sc: Scenario, port: int) -> None:
+    """ConfigError if the view cannot serve this swarm on ``port``."""
+    if not 0 <= port < 65536:
+        raise ConfigError(f"--view-port = {port}: must be 0 (OS-chosen) .. 65535")
+    if sc.swarm.zenoh_tls:
+        raise ConfigError(
+            "--view with swarm.zenoh_tls = true: not supported (the swarm's ACL admits agents "
+            "only); attach with swarm-ctl view --zenoh-config instead"
+        )
+
+
 def merge(sc: Scenario, out: Path):
     """Plant log + agent logs -> a SimResult (one trial) in the reference's layout."""
     from swarm_ctl.sim import SimResult
@@ -326,8 +355,12 @@ def launch(
     figures: bool = True,
     quiet: bool = False,
     restart_sitl: int = 0,
+    view_port: int | None = None,
 ) -> dict:
-    """Run the swarm; returns the run's metrics (with ``failed`` listing failed processes)."""
+    """Run the swarm; returns the run's metrics (with ``failed`` listing failed processes).
+
+    ``view_port`` (not None): also serve the live web view on 127.0.0.1 (0: an OS-chosen port)
+    and print ``view: <url>`` before the agents start (``swarm_ctl.view``)."""
     src = config.resolve(cfg)
     with open(src, "rb") as fh:
         data = tomllib.load(fh)
@@ -339,6 +372,8 @@ def launch(
     data = shifted(config.merge(data, over), port_offset)
     sc = config.parse(data, str(src))  # validate before anything starts
     config.check_ports(sc)
+    if view_port is not None:
+        check_view(sc, view_port)
     need = min_start_s(sc)
     if sc.swarm.start_s < need:
         raise ConfigError(
@@ -392,6 +427,8 @@ def launch(
     t0 = time.monotonic()
     failed: list[str] = []
     try:
+        if view_port is not None:
+            runner.start_view(view_port)
         runner.start()
         if not quiet:
             print(f"launched SITL + {sc.n + 1} agents ({'real time' if realtime else 'lock-step'}"

@@ -293,6 +293,18 @@ class ZenohTransport(StoreTransport):
         self._publisher.put(encode(msg))
         self._store.count_published()
 
+    def put_aux(self, suffix: str, payload: bytes) -> None:
+        """Put ``payload`` on ``swarm/<swarm_id>/agent/<own id>/<suffix>`` (auxiliary topics
+        for monitors such as the viewer; best effort, DROP on congestion, never raises)."""
+        if self._closed.is_set() or not suffix.isidentifier():
+            return
+        with contextlib.suppress(Exception):  # an ACL may deny it; the swarm must not care
+            self._session.put(
+                f"swarm/{self._swarm_id}/agent/{self.agent_id}/{suffix}",
+                payload,
+                congestion_control=zenoh.CongestionControl.DROP,
+            )
+
     def close(self) -> None:
         """Undeclare everything and close the session; idempotent, safe from any thread."""
         with self._close_lock:

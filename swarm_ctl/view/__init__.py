@@ -1,0 +1,109 @@
+"""See the swarm: a local web page of a running swarm (live) or of a finished run (replay).
+
+- ``swarm-ctl launch --view`` starts ``swarm-ctl view --run-dir RUN`` beside the swarm;
+- ``swarm-ctl view [--config C] [--swarm-id ID] [--connect ENDPOINT]`` attaches to a running
+  swarm (its agents' Zenoh listeners, or a router's endpoint);
+- ``swarm-ctl view RUN_DIR`` replays a finished run with a time slider.
+
+The page is a Bokeh server document (``page``) drawn from a ``ViewModel`` (``model``) that
+the feeds fill (``live``: Zenoh + plant log; ``replay``: the run's CSVs). See docs/view.md.
+"""
+
+from __future__ import annotations
+
+import signal
+from pathlib import Path
+
+from swarm_ctl.config import ConfigError
+
+__all__ = ["attach", "replay"]
+
+
+def _serve(model, port: int, closers=()) -> int:
+    from swarm_ctl.view.server import ViewServer, announce
+
+    try:
+        srv = ViewServer(model, port)
+    except OSError as exc:
+        raise ConfigError(f"--view-port = {port}: cannot listen on 127.0.0.1: {exc}") from None
+
+    def on_signal(signum, frame):
+        if srv._loop is not None:
+            srv._loop.add_callback_from_signal(srv._loop.stop)
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        srv.run(on_ready=announce)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        for c in closers:
+            c.close()
+    return 0
+
+
+def replay(run_dir: str | Path, port: int = 0) -> int:
+    """Serve the replay page of a finished run until interrupted."""
+    from swarm_ctl.view.replay import load_run
+
+    return _serve(load_run(run_dir), port)
+
+
+def attach(
+    cfg: str | Path | None = None,
+    *,
+    run_dir: Path | None = None,
+    swarm_id: str | None = None,
+    port_offset: int = 0,
+    connect: list[str] | None = None,
+    zenoh_config: str | None = None,
+    port: int = 0,
+) -> int:
+    """Serve the live page of a running swarm until interrupted.
+
+    The scenario (agents, graph, ports, swarm id) comes from ``run_dir/scenario.toml`` when a
+    run directory is given (then its ``sitl/plant.csv`` also gives the injected d), else from
+    ``cfg`` (default the paper's). Zenoh: ``connect`` endpoints (e.g. a router's
+    ``tcp/10.0.0.1:7447``), else ``zenoh_config`` (JSON5), else the scenario's
+    ``swarm.zenoh_config``, else the local agents' listeners (``zenoh_base_port + i``)."""
+    from swarm_ctl import config
+    from swarm_ctl.launch import shifted
+    from swarm_ctl.view.live import PlantTail, ZenohFeed, agent_endpoints, viewer_config
+    from swarm_ctl.view.model import ViewModel
+
+    if run_dir is not None:
+        src = Path(run_dir) / "scenario.toml"
+        if not src.exists():
+            raise ConfigError(f"--run-dir {run_dir}: no scenario.toml (not a run directory)")
+    else:
+        src = config.resolve(cfg)
+    import tomllib
+
+    with open(src, "rb") as fh:
+        data = tomllib.load(fh)
+    if swarm_id is not None:
+        data = config.merge(data, {"swarm": {"swarm_id": swarm_id}})
+    sc = config.parse(shifted(data, port_offset), str(src))
+    sw = sc.swarm
+    if connect:
+        zconf = viewer_config(endpoints=connect)
+    elif zenoh_config or sw.zenoh_config:
+        zconf = viewer_config(config_file=zenoh_config or sw.zenoh_config)
+    elif sw.zenoh_tls:
+        raise ConfigError(
+            "swarm.zenoh_tls = true: the viewer has no certificate of the swarm's CA; pass "
+            "--zenoh-config with a TLS client config the swarm's ACL admits"
+        )
+    else:
+        zconf = viewer_config(endpoints=agent_endpoints(sw.zenoh_base_port, sc.n + 1))
+    model = ViewModel.for_scenario(sc, mode="live")
+    closers = []
+    try:
+        closers.append(ZenohFeed(model, zconf))
+        if run_dir is not None:
+            closers.append(PlantTail(model, Path(run_dir) / "sitl" / "plant.csv"))
+    except BaseException:
+        for c in closers:
+            c.close()
+        raise
+    return _serve(model, port, closers)

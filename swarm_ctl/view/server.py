@@ -1,0 +1,83 @@
+"""The view's web server: a Bokeh server on 127.0.0.1, BokehJS served from the bokeh wheel.
+
+No CDN and nothing fetched from the internet: the page loads ``/static/js/bokeh*.js`` from
+this server (``resources="server"``). The socket is bound before the URL is printed, so
+``--view-port 0`` (an OS-chosen port) prints the real port.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import sys
+import threading
+from collections.abc import Callable
+
+from swarm_ctl.view.model import ViewModel
+
+HOST = "127.0.0.1"
+
+
+class ViewServer:
+    """A Bokeh server for one model; ``run()`` blocks, ``start()`` runs it in a thread."""
+
+    def __init__(self, model: ViewModel, port: int = 0) -> None:
+        from bokeh.server.util import bind_sockets
+
+        self.model = model
+        self._sockets, self.port = bind_sockets(HOST, port)
+        self.url = f"http://{HOST}:{self.port}/"
+        self._loop = None
+        self._thread: threading.Thread | None = None
+        self._ready = threading.Event()
+
+    def run(self, on_ready: Callable[[str], None] | None = None) -> None:
+        """Serve until ``stop()`` (or KeyboardInterrupt); ``on_ready(url)`` once listening."""
+        from bokeh.application import Application
+        from bokeh.application.handlers.function import FunctionHandler
+        from bokeh.server.server import BaseServer
+        from bokeh.server.tornado import BokehTornado
+        from tornado.httpserver import HTTPServer
+        from tornado.ioloop import IOLoop
+
+        from swarm_ctl.view.page import app
+
+        asyncio.set_event_loop(asyncio.new_event_loop())
+        loop = IOLoop.current()
+        origins = [f"{HOST}:{self.port}", f"localhost:{self.port}"]
+        tapp = BokehTornado({"/": Application(FunctionHandler(app(self.model)))},
+                            extra_websocket_origins=origins, use_index=False)  # fmt: skip
+        http = HTTPServer(tapp, xheaders=False)
+        http.add_sockets(self._sockets)
+        server = BaseServer(loop, tapp, http)
+        server.start()
+        self._loop, self._server = loop, server
+        self._ready.set()
+        if on_ready is not None:
+            loop.add_callback(on_ready, self.url)
+        try:
+            loop.start()
+        finally:
+            server.stop()
+            server.unlisten()
+            loop.close(all_fds=False)
+
+    def start(self) -> str:
+        """Serve in a daemon thread; returns the URL once the server accepts connections."""
+        self._thread = threading.Thread(target=self.run, name="view-server", daemon=True)
+        self._thread.start()
+        if not self._ready.wait(30.0):
+            raise RuntimeError("view server did not start within 30 s")
+        return self.url
+
+    def stop(self) -> None:
+        """Stop the server (from any thread)."""
+        if self._loop is not None:
+            self._loop.add_callback(self._loop.stop)
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+
+
+def announce(url: str) -> None:
+    """Print the URL on its own line (the launcher and users look for ``view: <url>``)."""
+    print(f"view: {url}", flush=True)
+    sys.stdout.flush()
