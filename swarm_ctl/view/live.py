@@ -43,7 +43,6 @@ def viewer_config(
     conf.insert_json5("listen/endpoints", "[]")
     conf.insert_json5("connect/endpoints", json.dumps(list(endpoints)))
     # the agents may not be up yet (launch --view starts the viewer first): keep dialling
-    conf.insert_json5("connect/timeout_ms", "0")
     conf.insert_json5("connect/exit_on_failure", "false")
     conf.insert_json5(
         "connect/retry",
