@@ -25,7 +25,7 @@ from bokeh.plotting import figure
 
 from swarm_ctl.view.model import DIST_COLS, FOLLOWER_COLS, TRAIL_COLS, ViewModel
 
-UPDATE_MS = 100  # live refresh period: 10 updates/s
+UPDATE_MS = 125  # live refresh period: 8 updates/s
 EDGE_COLOURS = {"ok": "#7f7f7f", "stale": "#ff7f0e", "missing": "#d62728", "unknown": "#c7c7c7"}
 LEADER_COLOUR = "#000000"
 
@@ -215,11 +215,18 @@ class Page:
                 if i1 > i0:
                     new.append((src, ser.rows(i0, i1)))
                     self.cursor[id(src)] = i1
-        for src, rows in new:
-            src.stream(rows)
-        self.vehicles.data = self._vehicle_data(None)
-        self.edges.data = self._edge_data(None)
-        self.status.text = self._status_html(None)
+        doc = self.layout.document
+        if doc is not None:
+            doc.hold("combine")  # one message to the browser per update, not one per source
+        try:
+            for src, rows in new:
+                src.stream(rows)
+            self.vehicles.data = self._vehicle_data(None)
+            self.edges.data = self._edge_data(None)
+            self.status.text = self._status_html(None)
+        finally:
+            if doc is not None:
+                doc.unhold()
 
     def show_until(self, t: float) -> None:
         """Replay: every series cut at time t."""
