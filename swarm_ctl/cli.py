@@ -181,8 +181,8 @@ def view_main(args: argparse.Namespace) -> int:
     if not 0 <= args.view_port < 65536:
         raise ConfigError(f"--view-port = {args.view_port}: must be 0 (OS-chosen) .. 65535")
     if args.run is not None:
-        return view.replay(args.run, args.view_port)
-    return view.attach(args.config, run_dir=args.run_dir, swarm_id=args.swarm_id,
+        return view.serve_replay(args.run, args.view_port)
+    return view.serve_live(args.config, run_dir=args.run_dir, swarm_id=args.swarm_id,
                        port_offset=args.port_offset, connect=args.connect,
                        zenoh_config=args.zenoh_config, port=args.view_port)  # fmt: skip
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from swarm_ctl.config import ConfigError
 
-__all__ = ["attach", "replay"]
+__all__ = ["serve_live", "serve_replay"]
 
 
 def _serve(model, port: int, closers=()) -> int:
@@ -42,14 +42,14 @@ def _serve(model, port: int, closers=()) -> int:
     return 0
 
 
-def replay(run_dir: str | Path, port: int = 0) -> int:
+def serve_replay(run_dir: str | Path, port: int = 0) -> int:
     """Serve the replay page of a finished run until interrupted."""
     from swarm_ctl.view.replay import load_run
 
     return _serve(load_run(run_dir), port)
 
 
-def attach(
+def serve_live(
     cfg: str | Path | None = None,
     *,
     run_dir: Path | None = None,

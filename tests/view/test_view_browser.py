@@ -120,7 +120,9 @@ def test_launch_view_shows_the_swarm_moving_in_chromium(tmp_path, port_offset, b
             m = re.fullmatch(r"view: (http://127\.0\.0\.1:\d+/)\n", ln)
             if m:
                 url = m.group(1)
-        assert url, f"no view line; stdout {stdout}, stderr {(tmp_path / 'launch.stderr').read_text()}"
+        assert url, (
+            f"no view line; stdout {stdout}, stderr {(tmp_path / 'launch.stderr').read_text()}"
+        )
 
         n = 3
         page = browser.new_page(viewport={"width": 1450, "height": 830})

@@ -1,0 +1,223 @@
+"""The view's data path below the browser: the model, the agents' report, the live feeds over
+real Zenoh sessions and a growing plant log, the replay of a run directory and the page's
+data sources (a Bokeh document built in-process)."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from bokeh.document import Document
+
+from swarm_ctl import config
+from swarm_ctl.agent import AgentSummary, view_publisher, view_report
+from swarm_ctl.cli import simulate_main
+from swarm_ctl.core import controller
+from swarm_ctl.report import TRAJECTORY_COLUMNS, read_trajectory_csv
+from swarm_ctl.view.live import PlantTail, ZenohFeed, agent_endpoints, viewer_config
+from swarm_ctl.view.model import ViewModel
+from swarm_ctl.view.page import Page
+from swarm_ctl.view.replay import load_run
+from transports import StateMsg, make_transport
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "transports"))
+from transport_testutil import free_base_port, unique_swarm_id
+
+pytestmark = pytest.mark.timeout(60)
+COL = {c: i for i, c in enumerate(TRAJECTORY_COLUMNS)}
+
+
+def wait_until(cond, timeout_s: float = 10.0) -> bool:
+    """Poll a condition (never a bare sleep to synchronise)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.01)
+    return cond()
+
+
+@pytest.fixture(scope="module")
+def sim_run(tmp_path_factory) -> Path:
+    """A short reference run directory (trajectory.csv; no scenario.toml, no agent logs)."""
+    out = tmp_path_factory.mktemp("sim")
+    simulate_main(None, out, duration_s=3.0, figures=False, progress=False)
+    return out
+
+
+def test_model_decimates_trails_and_orders_states():
+    sc = config.load(None)
+    m = ViewModel.for_scenario(sc)
+    assert m.edges == [(0, 1), (2, 1), (3, 2), (1, 3)]
+    for tick in range(100):  # 0.5 s at 200 Hz
+        m.on_state(2, 1000 + tick, tick * 0.005, tick * 0.01, 0.0, 0.3, 0)
+    m.on_state(2, 1050, 0.25, 99.0, 99.0, 0.0, 0)  # an old tick arriving late: ignored
+    assert m.latest[2].x == pytest.approx(0.99) and m.latest[2].tick == 1099
+    assert len(m.trail[2]) == 10  # 20 Hz
+    assert m.trail[2].data["t"][:3] == pytest.approx([0.0, 0.05, 0.1])
+    assert m.sim_time() == pytest.approx(0.495)
+
+
+def test_model_edge_status_follows_the_reported_ages():
+    sc = config.load(None)
+    m = ViewModel.for_scenario(sc)
+    assert set(m.edge_status().values()) == {"unknown"}
+    lim = sc.swarm.max_neighbour_age_s
+    base = {"e": [0.3, 0.4, 0.1], "d_hat": [1.0, 2.0], "wc_norm": 1.0, "wa_norm": 2.0, "J_hat": 3.0}
+    m.on_aux(1, {"t_s": 0.0, **base, "ages": {"0": 0.0, "2": None}})
+    m.on_aux(3, {"t_s": 0.0, **base, "ages": {"1": 0.6 * lim}})
+    m.on_aux(2, {"t_s": 0.0, **base, "ages": {"3": 2 * lim}})
+    st = m.edge_status()
+    assert st == {(0, 1): "ok", (2, 1): "missing", (3, 2): "missing", (1, 3): "stale"}
+    m.on_aux(1, {"t_s": 0.1, **base, "ages": {"0": 0.0, "2": 0.0}})
+    assert m.edge_status()[(2, 1)] == "ok" and m.edge_status(0.05)[(2, 1)] == "missing"
+    assert m.follower[1].data["e_xy"] == [0.5, 0.5]
+
+
+def test_agent_view_report_carries_the_controller_outputs():
+    """The report is built from a real controller step and parses back to the same numbers."""
+    sc = config.load(None)
+    from swarm_ctl.config import controller_params, initial_weights
+
+    pose = np.array([[1.0, 0.5, 0.0]])
+    w = initial_weights(sc, np.array([1]), pose[:, 2])
+    st = controller.init_state(np.array([1]), pose, *w)
+    inp = controller.Inputs(pose=pose, nbr_pose=np.array([[[2.0, -1.0, 1.0], [0.0, 1.0, 0.7]]]),
+                            nbr_u=np.zeros((1, 2, 2)), nbr_weight=np.ones((1, 2)),
+                            nbr_follower=np.array([[False, True]]))  # fmt: skip
+    st, out = controller.step(st, inp, controller_params(sc))
+    summ = AgentSummary(1, missed_ticks=4, hold_ticks=2)
+    msg = json.loads(view_report(2400, 0.1, out, "0:0.000;2:-", 0, summ))
+    assert msg["e"] == [float(v) for v in out.e[0]] and msg["d_hat"] == list(
+        map(float, out.d_hat[0])
+    )
+    assert msg["wc_norm"] == float(out.wc_norm[0]) and msg["J_hat"] == float(out.j_hat[0])
+    assert msg["ages"] == {"0": 0.0, "2": None} and (msg["missed"], msg["hold"]) == (4, 2)
+    assert math.hypot(*msg["e"]) > 0.1, msg["e"]  # premise: a real, non-zero error
+    leader = json.loads(view_report(2400, 0.1, None, "", 1, AgentSummary(0)))
+    assert "e" not in leader and leader["ages"] == {}
+
+
+def test_zenoh_feed_receives_states_and_reports_of_a_real_agent_transport():
+    """A viewer session dialled at an agent's listener gets its states and view reports; it
+    started first, so it also shows that the viewer keeps dialling until the agent is up."""
+    sc = config.load(None)
+    swarm_id, base = unique_swarm_id(), free_base_port(2)
+    m = ViewModel.for_scenario(sc)
+    m.swarm_id = swarm_id
+    feed = ZenohFeed(m, viewer_config(endpoints=agent_endpoints(base, 1)))
+    try:
+        with make_transport("zenoh", swarm_id=swarm_id, agent_id=0, in_neighbours=[],
+                            base_port=base, agent_ids=[0, 1]) as tr:  # fmt: skip
+            put = view_publisher(tr)
+            assert put is not None
+
+            def publish(k: int) -> None:
+                tr.publish(StateMsg(0, 1000 + k, k * 0.005, 0.1 * k, -0.2 * k, 0.5, flags=1))
+                put("view", json.dumps({"t_s": k * 0.005, "missed": k, "hold": 0}).encode())
+
+            ks = iter(range(1, 10**6))
+
+            def seen() -> bool:
+                publish(next(ks))
+                return m.received > 0
+
+            # the feed's subscription reaches the agent only once connected: publish until seen
+            assert wait_until(seen, 15.0)
+            k = next(ks) - 1
+            first = m.received
+            for _ in range(20):
+                k += 1
+                publish(k)
+            assert wait_until(lambda: m.received >= first + 20 and m.missed_at(0)[0] == k)
+            assert m.latest[0].x == pytest.approx(0.1 * k) and m.latest[0].tick == 1000 + k
+            assert m.missed_at(0) == (k, 0) and m.dropped == 0
+    finally:
+        feed.close()
+
+
+def test_plant_tail_follows_a_growing_plant_log(tmp_path):
+    """Rows appended while the tail runs reach the model (10 Hz of simulated time)."""
+    sc = config.load(None)
+    m = ViewModel.for_scenario(sc)
+    path = tmp_path / "plant.csv"
+    from sitl_sim.logs import PlantLog
+
+    log = PlantLog(path)
+    tail = PlantTail(m, path, poll_s=0.01)
+    try:
+        n0 = round(sc.swarm.start_s / sc.dt_s)
+        for tick in range(n0 - 10, n0 + 61):  # before the start: ignored
+            log.write_rows([(tick, tick * sc.dt_s, v, v + 1, "GUIDED", 1, 0.0, 0.0, 0.0, 2.0,
+                             0.5, 0.0, 0.5, 0.0, 0.01 * tick, -v, 0) for v in range(4)])  # fmt: skip
+        assert wait_until(lambda: len(m.dist[3]) == 4)
+        assert m.dist[3].data["t"] == pytest.approx([0.0, 0.1, 0.2, 0.3])
+        assert m.dist[3].data["d1"][1] == pytest.approx(0.01 * (n0 + 20))
+        assert m.dist[3].data["d2"] == [-3.0] * 4
+    finally:
+        tail.close()
+        log.close()
+
+
+def test_replay_model_equals_the_trajectory(sim_run):
+    m = load_run(sim_run)
+    tab = read_trajectory_csv(sim_run / "trajectory.csv")
+    assert m.mode == "replay" and m.duration_s == pytest.approx(3.0)
+    rows = tab[(tab[:, COL["agent"]] == 2) & (tab[:, COL["step"]] % 20 == 0)]
+    f = m.follower[2].data
+    assert f["t"] == rows[:, COL["t_s"]].tolist()
+    assert f["e_xy"] == np.hypot(rows[:, COL["e_x"]], rows[:, COL["e_y"]]).tolist()
+    assert f["d1_hat"] == rows[:, COL["d1_hat"]].tolist()
+    assert m.dist[2].data["d2"] == rows[:, COL["d2"]].tolist()
+    lead = tab[(tab[:, COL["agent"]] == 0) & (tab[:, COL["step"]] % 10 == 0)]
+    assert m.trail[0].data["x"] == lead[:, COL["x"]].tolist()
+
+
+def test_replay_page_cuts_every_series_at_the_slider(sim_run):
+    m = load_run(sim_run)
+    page = Page(m)
+    Document().add_root(page.layout)
+    assert page.slider.end == pytest.approx(m.end_time())
+    page.slider.value = 1.0  # what the browser's slider does (on_change runs server-side)
+    page.show_until(1.0)
+    assert max(page.fol[1].data["t"]) == pytest.approx(1.0) and len(page.fol[1].data["t"]) == 11
+    assert len(page.trail[0].data["x"]) == 21
+    v = page.vehicles.data
+    assert v["id"] == ["0", "1", "2", "3"] and v["t"] == [1.0] * 4
+    i = m.trail[3].count_until(1.0) - 1
+    assert v["x"][3] == m.trail[3].data["x"][i]
+    assert v["angle"][3] == pytest.approx(m.trail[3].data["theta"][i] - math.pi / 2)
+    page.show_until(2.5)
+    assert len(page.fol[1].data["t"]) == 26 and "2.50 s" in page.status.text
+
+
+def test_live_page_streams_only_what_is_new():
+    sc = config.load(None)
+    m = ViewModel.for_scenario(sc)
+    page = Page(m)
+    Document().add_root(page.layout)
+    for k in range(40):
+        for a in range(4):
+            m.on_state(a, k, k * 0.005, k * 0.01 + a, 0.0, 0.0, 0)
+    page.update_live()
+    assert len(page.trail[1].data["x"]) == 4 and page.vehicles.data["x"][1] == pytest.approx(1.39)
+    for k in range(40, 60):
+        m.on_state(1, k, k * 0.005, 5.0, 0.0, 0.0, 0)
+    page.update_live()
+    assert len(page.trail[1].data["x"]) == 6 and page.trail[1].data["x"][-1] == 5.0
+    assert "0.20 s" in page.status.text  # the slowest agent's newest state (0.195 s)
+
+
+def test_replay_of_a_non_run_is_a_one_line_error(tmp_path, capsys):
+    from swarm_ctl.cli import main
+
+    assert main(["view", str(tmp_path)]) == 2
+    assert capsys.readouterr().err.strip().count("\n") == 0
+    assert main(["view", "--view-port", "70000"]) == 2
+    err = capsys.readouterr().err
+    assert "--view-port = 70000: must be 0 (OS-chosen) .. 65535" in err
