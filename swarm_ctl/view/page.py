@@ -9,7 +9,11 @@ Data sources carry names, so a test (or a curious user in the browser console) c
 plotted data with ``Bokeh.documents[0].get_model_by_name("vehicles").data``:
 ``vehicles`` (one row per agent: x, y, angle, heading θ), ``edges`` (one row per graph edge:
 status ok / stale / missing / unknown), ``trail<I>``, ``follower<I>`` (t, e_xy, d̂, weight
-norms), ``dist<I>`` (the injected d), and the ``status`` div.
+norms), ``dist<I>`` (the injected d), and ``status`` (one row: sim_t, rtf, text).
+
+The status line is drawn on a canvas (a text glyph), not as an HTML div: changing a div's
+text makes BokehJS lay out the whole page again, which cut the refresh rate to ~1/s on a
+loaded machine (measured: 1 vs 7 updates/s).
 """
 
 from __future__ import annotations
@@ -96,7 +100,13 @@ class Page:
             f.legend.label_text_font_size = "9px"
             f.legend.background_fill_alpha = 0.5
 
-        self.status = Div(text=self._status_html(None), name="status", width=1000)
+        self.status = ColumnDataSource(self._status_data(None), name="status")
+        bar = figure(height=34, width=1400, x_range=(0, 1), y_range=(0, 1), toolbar_location=None,
+                     min_border=0, outline_line_color=None)  # fmt: skip
+        bar.axis.visible = False
+        bar.grid.visible = False
+        bar.text(x=0.003, y=0.5, text="text", source=self.status, text_baseline="middle",
+                 text_font_size="13px")  # fmt: skip
         header = Div(text=f"<h3 style='margin:4px 0'>swarm-ctl view — {model.title} "
                      f"({model.mode})</h3>", width=1000)  # fmt: skip
         legend = Div(text=self._legend_html(), width=1000)
@@ -109,7 +119,7 @@ class Page:
             self.play = Button(label="▶ play", width=90, name="play")
             self.play.on_click(self._toggle_play)
             controls = [row(self.play, self.slider)]
-        self.layout = column(header, self.status, *controls,
+        self.layout = column(header, bar, *controls,
                              row(plane, column(row(err, wts), row(dd1, dd2))), legend)  # fmt: skip
         self._play_cb = None
 
@@ -163,16 +173,18 @@ class Page:
             out["width"].append(3 if st in ("stale", "missing") else 1.5)
         return out
 
-    def _status_html(self, t: float | None) -> str:
+    def _status_data(self, t: float | None) -> dict:
+        """The status line: simulated time, RTF, missed ticks per agent, stale/missing edges."""
         m = self.m
         if t is None:
             t_now, rtf = m.sim_time(), m.rtf()
         else:
             t_now, rtf = t, math.nan
-        t_txt = "waiting for the swarm…" if not math.isfinite(t_now) else f"{t_now:7.2f} s"
-        rtf_txt = (
-            f"RTF {rtf:4.2f}×" if math.isfinite(rtf) else ("replay" if t is not None else "RTF –")
-        )
+        t_txt = "waiting for the swarm…" if not math.isfinite(t_now) else f"{t_now:.2f} s"
+        if t is not None:
+            rtf_txt = "replay"
+        else:
+            rtf_txt = f"RTF {rtf:.2f}×" if math.isfinite(rtf) else "RTF –"
         missed = []
         for a in range(m.n + 1):
             mi, ho = m.missed_at(a, t)
@@ -181,17 +193,12 @@ class Page:
         bad = [f"{j}→{i} {s}" for (j, i), s in st.items() if s in ("stale", "missing")]
         if all(s == "unknown" for s in st.values()):
             bad = ["no neighbour reports"]
-        return (
-            f"<b>sim time</b> <span id='simtime'>{t_txt}</span> / {m.duration_s:g} s &nbsp; "
-            f"<b>{rtf_txt}</b> &nbsp; <b>missed ticks</b> {', '.join(missed)} &nbsp; "
-            f"<b>edges</b> {len(st)} ({', '.join(bad) if bad else 'all fresh'}) &nbsp; "
-            + (
-                f"<span style='color:#888'>msgs {m.received} state / {m.aux_received} reports"
-                f"{f' / {m.dropped} dropped' if m.dropped else ''}</span>"
-                if m.mode == "live"
-                else ""
-            )
-        )
+        text = (f"sim time {t_txt} / {m.duration_s:g} s   ·   {rtf_txt}   ·   missed ticks "
+                f"{', '.join(missed)}   ·   edges {len(st)} ({', '.join(bad) or 'all fresh'})")  # fmt: skip
+        if m.mode == "live":
+            text += f"   ·   msgs {m.received} state / {m.aux_received} reports"
+            text += f" / {m.dropped} dropped" if m.dropped else ""
+        return {"text": [text], "sim_t": [t_now], "rtf": [rtf]}
 
     @staticmethod
     def _legend_html() -> str:
@@ -223,7 +230,7 @@ class Page:
                 src.stream(rows)
             self.vehicles.data = self._vehicle_data(None)
             self.edges.data = self._edge_data(None)
-            self.status.text = self._status_html(None)
+            self.status.data = self._status_data(None)
         finally:
             if doc is not None:
                 doc.unhold()
@@ -240,7 +247,7 @@ class Page:
                 src.data = m.dist[a].rows(0, m.dist[a].count_until(t))
         self.vehicles.data = self._vehicle_data(t)
         self.edges.data = self._edge_data(t)
-        self.status.text = self._status_html(t)
+        self.status.data = self._status_data(t)
 
     def _toggle_play(self) -> None:
         doc = self.layout.document

@@ -38,7 +38,7 @@ SNAPSHOT_JS = """(n) => {
   const v = doc.get_model_by_name('vehicles').data;
   const out = {x: Array.from(v.x), y: Array.from(v.y), ids: Array.from(v.id), err: [], dist: [],
                edges: Array.from(doc.get_model_by_name('edges').data.status),
-               status: doc.get_model_by_name('status').text};
+               status: doc.get_model_by_name('status').data.text[0]};
   for (let i = 1; i <= n; i++) {
     out.err.push(doc.get_model_by_name('follower' + i).data.t.length);
     out.dist.push(doc.get_model_by_name('dist' + i).data.t.length);
@@ -164,7 +164,7 @@ def test_launch_view_shows_the_swarm_moving_in_chromium(tmp_path, port_offset, b
         assert all(c > 0 for c in later["dist"])  # the injected d, from the plant log
         assert len(later["edges"]) == 4 and set(later["edges"]) <= {"ok", "stale", "missing"}
         assert updates >= 3  # live: pushed without reload (the rate is printed, not asserted)
-        assert re.search(r"sim time</b> <span id='simtime'>\s*\d+\.\d\d s", later["status"])
+        assert re.match(r"sim time \d+\.\d\d s / 60 s   ·   RTF \d", later["status"]), later["status"]
         assert (tmp_path / "view.png").stat().st_size > 10_000
         proc.send_signal(signal.SIGINT)  # Ctrl-C: the launcher stops the view and the swarm
         rc = proc.wait(timeout=60)

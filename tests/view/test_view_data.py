@@ -193,7 +193,7 @@ def test_replay_page_cuts_every_series_at_the_slider(sim_run):
     assert v["x"][3] == m.trail[3].data["x"][i]
     assert v["angle"][3] == pytest.approx(m.trail[3].data["theta"][i] - math.pi / 2)
     page.show_until(2.5)
-    assert len(page.fol[1].data["t"]) == 26 and "2.50 s" in page.status.text
+    assert len(page.fol[1].data["t"]) == 26 and "2.50 s" in page.status.data["text"][0]
 
 
 def test_live_page_streams_only_what_is_new():
@@ -210,7 +210,7 @@ def test_live_page_streams_only_what_is_new():
         m.on_state(1, k, k * 0.005, 5.0, 0.0, 0.0, 0)
     page.update_live()
     assert len(page.trail[1].data["x"]) == 6 and page.trail[1].data["x"][-1] == 5.0
-    assert "0.20 s" in page.status.text  # the slowest agent's newest state (0.195 s)
+    assert "0.20 s" in page.status.data["text"][0]  # the slowest agent's newest state (0.195 s)
 
 
 def test_replay_of_a_non_run_is_a_one_line_error(tmp_path, capsys):
