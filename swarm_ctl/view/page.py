@@ -23,13 +23,21 @@ from collections.abc import Callable
 
 from bokeh.document import Document
 from bokeh.layouts import column, row
-from bokeh.models import Button, ColumnDataSource, Div, Slider
+from bokeh.models import Button, ColumnDataSource, CustomJS, Div, Slider
 from bokeh.palettes import Category10_10
 from bokeh.plotting import figure
 
 from swarm_ctl.view.model import DIST_COLS, FOLLOWER_COLS, TRAIL_COLS, ViewModel
 
-UPDATE_MS = 125  # live refresh period: 8 updates/s
+UPDATE_MS = 125  # live refresh period: 8 updates/s (when the browser keeps up)
+
+# The browser acknowledges each update once it has painted it (requestAnimationFrame, then a
+# task after the paint); the server sends the next update only after that acknowledgement. A
+# browser starved of CPU (a lock-step swarm saturates the cores) then gets fewer updates
+# instead of an ever-growing backlog of messages that froze the page (seen under load).
+ACK_JS = """
+requestAnimationFrame(() => setTimeout(() => { ack.data = {seq: [status.data.seq[0]]}; }, 0));
+"""
 EDGE_COLOURS = {"ok": "#7f7f7f", "stale": "#ff7f0e", "missing": "#d62728", "unknown": "#c7c7c7"}
 LEADER_COLOUR = "#000000"
 
@@ -74,11 +82,9 @@ class Page:
         plane.segment("x0", "y0", "x1", "y1", source=self.edges, color="colour",
                       line_width="width", alpha=0.8)  # fmt: skip
         plane.scatter("x", "y", source=self.vehicles, marker="marker", angle="angle",
-                      size="size", color="colour", line_color="black", legend_field="label")  # fmt: skip
+                      size="size", color="colour", line_color="black")  # fmt: skip
         plane.text("x", "y", text="id", source=self.vehicles, x_offset=9, y_offset=-9,
                    text_font_size="11px")  # fmt: skip
-        plane.legend.location = "top_left"
-        plane.legend.label_text_font_size = "10px"
 
         err = _fig("consensus error |e_xy| per follower", "m")
         dd1 = _fig("disturbance d1: estimate d̂ (solid) vs injected d (dashed)", "m/s")
@@ -100,7 +106,9 @@ class Page:
             f.legend.label_text_font_size = "9px"
             f.legend.background_fill_alpha = 0.5
 
+        self.seq = 0  # updates sent; the browser echoes the last one it painted into ``ack``
         self.status = ColumnDataSource(self._status_data(None), name="status")
+        self.ack = ColumnDataSource({"seq": [-1]}, name="ack")
         bar = figure(height=34, width=1400, x_range=(0, 1), y_range=(0, 1), toolbar_location=None,
                      min_border=0, outline_line_color=None)  # fmt: skip
         bar.axis.visible = False
@@ -198,7 +206,7 @@ class Page:
         if m.mode == "live":
             text += f"   ·   msgs {m.received} state / {m.aux_received} reports"
             text += f" / {m.dropped} dropped" if m.dropped else ""
-        return {"text": [text], "sim_t": [t_now], "rtf": [rtf]}
+        return {"text": [text], "sim_t": [t_now], "rtf": [rtf], "seq": [self.seq]}
 
     @staticmethod
     def _legend_html() -> str:
@@ -209,9 +217,17 @@ class Page:
                 f"graph edges j→i: {sw}</small>")  # fmt: skip
 
     # ------------------------------------------------------------------ updates
-    def update_live(self) -> None:
-        """Stream what arrived since the last call; redraw vehicles, edges and status."""
+    def acknowledged(self) -> bool:
+        """True once the browser has painted the last update sent."""
+        return self.ack.data["seq"][0] == self.seq
+
+    def update_live(self, force: bool = False) -> None:
+        """Stream what arrived since the last update; redraw vehicles, edges and status. Does
+        nothing while the browser has not painted the previous update (unless ``force``)."""
+        if not force and not self.acknowledged():
+            return
         m = self.m
+        self.seq += 1
         with m.lock:
             pairs = [*((self.trail[a], m.trail[a]) for a in self.trail),
                      *((self.fol[a], m.follower[a]) for a in self.fol),
@@ -279,7 +295,10 @@ def app(model: ViewModel) -> Callable[[Document], None]:
         if model.mode == "replay":
             page.show_until(page.slider.value)
         else:
-            page.update_live()
+            page.update_live(force=True)
+            ack = CustomJS(args={"ack": page.ack, "status": page.status}, code=ACK_JS)
+            page.status.js_on_change("data", ack)
+            doc.js_on_event("document_ready", ack)
             doc.add_periodic_callback(page.update_live, UPDATE_MS)
 
     return make

@@ -196,7 +196,7 @@ def test_replay_page_cuts_every_series_at_the_slider(sim_run):
     assert len(page.fol[1].data["t"]) == 26 and "2.50 s" in page.status.data["text"][0]
 
 
-def test_live_page_streams_only_what_is_new():
+def test_live_page_streams_only_what_is_new_and_waits_for_the_browser():
     sc = config.load(None)
     m = ViewModel.for_scenario(sc)
     page = Page(m)
@@ -204,12 +204,16 @@ def test_live_page_streams_only_what_is_new():
     for k in range(40):
         for a in range(4):
             m.on_state(a, k, k * 0.005, k * 0.01 + a, 0.0, 0.0, 0)
-    page.update_live()
+    page.update_live(force=True)  # the first update (the session's start)
     assert len(page.trail[1].data["x"]) == 4 and page.vehicles.data["x"][1] == pytest.approx(1.39)
     for k in range(40, 60):
         m.on_state(1, k, k * 0.005, 5.0, 0.0, 0.0, 0)
+    page.update_live()  # the browser has not painted update 1 yet: nothing is sent
+    assert len(page.trail[1].data["x"]) == 4 and page.status.data["seq"] == [1]
+    page.ack.data = {"seq": [1]}  # what the page's ACK_JS does after painting
     page.update_live()
     assert len(page.trail[1].data["x"]) == 6 and page.trail[1].data["x"][-1] == 5.0
+    assert page.status.data["seq"] == [2] and not page.acknowledged()
     assert "0.20 s" in page.status.data["text"][0]  # the slowest agent's newest state (0.195 s)
 
 
