@@ -87,8 +87,8 @@ class Page:
                    text_font_size="11px")  # fmt: skip
 
         err = _fig("consensus error |e_xy| per follower", "m")
-        dd1 = _fig("disturbance d1: estimate d̂ (solid) vs injected d (dashed)", "m/s")
-        dd2 = _fig("disturbance d2: estimate d̂ (solid) vs injected d (dashed)", "rad/s")
+        dd1 = _fig("disturbance d1: estimate d̂ (thin) vs injected d (wide, pale)", "m/s")
+        dd2 = _fig("disturbance d2: estimate d̂ (thin) vs injected d (wide, pale)", "rad/s")
         wts = _fig(
             "learner weight norms: critic (solid), actor (dashed)", "‖W‖ (log)", y_axis_type="log"
         )
@@ -96,9 +96,25 @@ class Page:
             c = colour(a)
             err.line("t", "e_xy", source=self.fol[a], color=c, legend_label=f"UAV{a}")
             dd1.line("t", "d1_hat", source=self.fol[a], color=c, legend_label=f"d̂ UAV{a}")
-            dd1.line("t", "d1", source=self.dist[a], color=c, line_dash="dashed", alpha=0.7)
+            dd1.line(
+                "t",
+                "d1",
+                source=self.dist[a],
+                color=c,
+                line_width=5,
+                alpha=0.25,
+                **({"legend_label": "d injected"} if a == 1 else {}),
+            )
             dd2.line("t", "d2_hat", source=self.fol[a], color=c, legend_label=f"d̂ UAV{a}")
-            dd2.line("t", "d2", source=self.dist[a], color=c, line_dash="dashed", alpha=0.7)
+            dd2.line(
+                "t",
+                "d2",
+                source=self.dist[a],
+                color=c,
+                line_width=5,
+                alpha=0.25,
+                **({"legend_label": "d injected"} if a == 1 else {}),
+            )
             wts.line("t", "wc_norm", source=self.fol[a], color=c, legend_label=f"UAV{a}")
             wts.line("t", "wa_norm", source=self.fol[a], color=c, line_dash="dashed")
         for f in (err, dd1, dd2, wts):

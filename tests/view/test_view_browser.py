@@ -68,18 +68,7 @@ MOVED_JS = """([n, s]) => {
   return true;
 }"""
 
-# distinct updates of the vehicles' data pushed by the server, counted for ~2 s
-RATE_JS = """() => new Promise((resolve) => {
-  const src = Bokeh.documents[0].get_model_by_name('vehicles');
-  let last = src.data, n = 0;
-  const t0 = performance.now();
-  const timer = setInterval(() => {
-    if (src.data !== last) { n += 1; last = src.data; }
-    if (performance.now() - t0 > 2000) {
-      clearInterval(timer); resolve([n, (performance.now() - t0) / 1000]);
-    }
-  }, 10);
-})"""
+SEQ_JS = "() => Bokeh.documents[0].get_model_by_name('status').data.seq[0]"
 
 
 def _scenario(tmp_path: Path) -> Path:
@@ -150,21 +139,25 @@ def test_launch_view_shows_the_swarm_moving_in_chromium(tmp_path, port_offset, b
             print("at timeout:", first, page.evaluate(SNAPSHOT_JS, n))
             raise
         t_moved = time.monotonic() - t0
-        updates, window_s = page.evaluate(RATE_JS)
+        # five more updates pushed (no reload); the rate is printed, not asserted (busy machine)
+        seq0, t1 = page.evaluate(SEQ_JS), time.monotonic()
+        page.wait_for_function(f"() => ({SEQ_JS})() >= {seq0 + 5}", polling=50, timeout=40_000)
+        updates, window_s = page.evaluate(SEQ_JS) - seq0, time.monotonic() - t1
         later = page.evaluate(SNAPSHOT_JS, n)
         page.screenshot(path=str(tmp_path / "view.png"))
         shot = os.environ.get("SWARM_CTL_VIEW_SCREENSHOT")
         if shot:
             page.screenshot(path=shot)
         print(f"view: page loaded {t_load:.1f} s, data {t_ready:.1f} s, moved {t_moved:.1f} s; "
-              f"{updates} vehicle updates in {window_s:.2f} s "
+              f"{updates} updates in {window_s:.2f} s "
               f"({updates / window_s:.1f}/s); status: {later['status']}")  # fmt: skip
         assert offsite == []  # BokehJS and everything else came from the view's own server
         assert all(b > a for a, b in zip(first["err"], later["err"], strict=True))
         assert all(c > 0 for c in later["dist"])  # the injected d, from the plant log
         assert len(later["edges"]) == 4 and set(later["edges"]) <= {"ok", "stale", "missing"}
-        assert updates >= 3  # live: pushed without reload (the rate is printed, not asserted)
-        assert re.match(r"sim time \d+\.\d\d s / 60 s   ·   RTF \d", later["status"]), later["status"]
+        assert re.match(r"sim time \d+\.\d\d s / 60 s   ·   RTF \d", later["status"]), later[
+            "status"
+        ]
         assert (tmp_path / "view.png").stat().st_size > 10_000
         proc.send_signal(signal.SIGINT)  # Ctrl-C: the launcher stops the view and the swarm
         rc = proc.wait(timeout=60)
