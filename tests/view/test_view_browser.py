@@ -181,3 +181,33 @@ def test_launch_view_shows_the_swarm_moving_in_chromium(tmp_path, port_offset, b
                        wire_float32=True)  # fmt: skip
     assert np.array_equal(got.pose[:k], ref.pose) and np.array_equal(got.d_hat[:k], ref.d_hat)
     assert np.array_equal(got.e[:k], ref.e, equal_nan=True)
+
+
+def test_replay_page_follows_its_time_slider_in_chromium(tmp_path, browser):
+    """``swarm-ctl view RUN_DIR``'s page: moving the slider (a browser-side change, sent to
+    the server) cuts every plotted series at that time and puts the markers there."""
+    from swarm_ctl.cli import simulate_main
+    from swarm_ctl.view.replay import load_run
+    from swarm_ctl.view.server import ViewServer
+
+    simulate_main(None, tmp_path, duration_s=4.0, figures=False, progress=False)
+    model = load_run(tmp_path)
+    srv = ViewServer(model, 0)
+    url = srv.start()
+    try:
+        page = browser.new_page(viewport={"width": 1450, "height": 830})
+        page.goto(url, timeout=40_000)
+        page.wait_for_function(READY_JS, arg=3, polling=100, timeout=40_000)
+        full = page.evaluate(SNAPSHOT_JS, 3)
+        assert full["err"] == [len(model.follower[a]) for a in (1, 2, 3)] == [40, 40, 40]
+        assert full["status"].startswith("sim time 3.95 s / 4 s   ·   replay")
+        page.evaluate("() => { Bokeh.documents[0].get_model_by_name('time').value = 1.5; }")
+        page.wait_for_function("() => Bokeh.documents[0].get_model_by_name('follower1')"
+                               ".data.t.length === 16", polling=50, timeout=20_000)  # fmt: skip
+        cut = page.evaluate(SNAPSHOT_JS, 3)
+        assert cut["err"] == [16, 16, 16] and cut["status"].startswith("sim time 1.50 s")
+        i = model.trail[2].count_until(1.5) - 1
+        assert cut["x"][2] == model.trail[2].data["x"][i] != full["x"][2]
+        page.screenshot(path=str(tmp_path / "replay.png"))
+    finally:
+        srv.stop()
