@@ -119,8 +119,11 @@ class PlantTail:
     def __init__(self, model: ViewModel, path: Path, poll_s: float = 0.1) -> None:
         self.model, self.path, self.poll_s = model, Path(path), poll_s
         self._stop = threading.Event()
+        self.rows_read = 0  # data rows seen (tests wait on it)
         self._every = max(1, round(SERIES_DT_S / model.dt_s))
-        self._n0 = round(model.start_s / model.dt_s)
+        self._n0 = round(model.start_s / model.dt_s)  # the common start (k = 0)
+        # after the run the vehicles hold and land, and the plant goes on logging: not the run
+        self._n_end = self._n0 + round(model.duration_s / model.dt_s)
         self._thread = threading.Thread(target=self._run, name="view-plant-tail", daemon=True)
         self._thread.start()
 
@@ -152,9 +155,10 @@ class PlantTail:
             fh.close()
 
     def _row(self, cols: dict[str, int], cells: list[str]) -> None:
+        self.rows_read += 1
         try:
             tick = int(cells[cols["tick"]])
-            if tick < self._n0 or (tick - self._n0) % self._every:
+            if tick < self._n0 or tick >= self._n_end or (tick - self._n0) % self._every:
                 return
             t = (tick - self._n0) * self.model.dt_s
             a = int(cells[cols["vehicle"]])

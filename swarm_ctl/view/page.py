@@ -48,7 +48,7 @@ def colour(agent: int) -> str:
 
 
 def _fig(title: str, y_label: str, **kw) -> figure:
-    f = figure(title=title, height=230, width=470, x_axis_label="t (s)", y_axis_label=y_label,
+    f = figure(title=title, height=230, width=440, x_axis_label="t (s)", y_axis_label=y_label,
                tools="pan,wheel_zoom,box_zoom,reset,save", **kw)  # fmt: skip
     f.toolbar.logo = None
     return f
@@ -72,7 +72,7 @@ class Page:
         self.cursor = {id(s): 0 for s in (*self.trail.values(), *self.fol.values(),
                                           *self.dist.values())}  # fmt: skip
 
-        plane = figure(title="plane (x east, y north, m)", height=470, width=560,
+        plane = figure(title="plane (x east, y north, m)", height=470, width=520,
                        match_aspect=True, x_axis_label="x (m)", y_axis_label="y (m)",
                        tools="pan,wheel_zoom,box_zoom,reset,save")  # fmt: skip
         plane.toolbar.logo = None

@@ -148,17 +148,19 @@ def test_plant_tail_follows_a_growing_plant_log(tmp_path):
     path = tmp_path / "plant.csv"
     from sitl_sim.logs import PlantLog
 
+    m.duration_s = 0.25  # ticks n0 .. n0 + 49; before and after: hover and landing
+    n0 = round(sc.swarm.start_s / sc.dt_s)
     log = PlantLog(path)
     tail = PlantTail(m, path, poll_s=0.01)
     try:
-        n0 = round(sc.swarm.start_s / sc.dt_s)
-        for tick in range(n0 - 10, n0 + 61):  # before the start: ignored
+        for tick in range(n0 - 10, n0 + 81):
             log.write_rows([(tick, tick * sc.dt_s, v, v + 1, "GUIDED", 1, 0.0, 0.0, 0.0, 2.0,
                              0.5, 0.0, 0.5, 0.0, 0.01 * tick, -v, 0) for v in range(4)])  # fmt: skip
-        assert wait_until(lambda: len(m.dist[3]) == 4)
-        assert m.dist[3].data["t"] == pytest.approx([0.0, 0.1, 0.2, 0.3])
+        log.write_rows([(n0 + 81, 0.0, 3, 4, "GUIDED", 1, *[0.0] * 10, 0)])  # a marker row
+        assert wait_until(lambda: tail.rows_read == 4 * 91 + 1)  # (read, and ignored)
+        assert m.dist[3].data["t"] == pytest.approx([0.0, 0.1, 0.2])
         assert m.dist[3].data["d1"][1] == pytest.approx(0.01 * (n0 + 20))
-        assert m.dist[3].data["d2"] == [-3.0] * 4
+        assert m.dist[3].data["d2"] == [-3.0] * 3
     finally:
         tail.close()
         log.close()
