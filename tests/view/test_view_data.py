@@ -227,3 +227,36 @@ def test_replay_of_a_non_run_is_a_one_line_error(tmp_path, capsys):
     assert main(["view", "--view-port", "70000"]) == 2
     err = capsys.readouterr().err
     assert "--view-port = 70000: must be 0 (OS-chosen) .. 65535" in err
+
+
+def test_zenoh_feed_through_a_router_sees_a_client_agent():
+    """Multi-host shape: the agent is a Zenoh client of a router, the viewer dials only the
+    router (``swarm-ctl view --connect tcp/<router>``) and still gets the agent's data."""
+    import zenoh
+
+    from transports.router import router_config
+    from transports.zenoh_transport import load_config
+
+    sc = config.load(None)
+    swarm_id, port = unique_swarm_id(), free_base_port(1)
+    endpoint = f"tcp/127.0.0.1:{port}"
+    m = ViewModel.for_scenario(sc)
+    m.swarm_id = swarm_id
+    repo = Path(__file__).resolve().parents[2]
+    with zenoh.open(router_config([endpoint])):
+        conf = load_config(repo / "configs" / "zenoh" / "client.json5")
+        conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+        feed = ZenohFeed(m, viewer_config(endpoints=[endpoint]))
+        try:
+            with make_transport("zenoh", swarm_id=swarm_id, agent_id=2, in_neighbours=[3],
+                                config=conf) as tr:  # fmt: skip
+                assert tr.session.info.peers_zid() == []  # a client: only the router
+
+                def seen() -> bool:
+                    tr.publish(StateMsg(2, 77, 0.5, 1.0, 2.0, 0.25))
+                    return 2 in m.latest
+
+                assert wait_until(seen, 15.0)
+                assert (m.latest[2].x, m.latest[2].y, m.latest[2].tick) == (1.0, 2.0, 77)
+        finally:
+            feed.close()
