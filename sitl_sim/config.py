@@ -11,10 +11,13 @@ TOML (a scenario file may hold other tables; only ``[sitl]`` is read, every key 
     schema_version = 1            # must be 1
     count = 4                     # vehicles; default len([[sitl.vehicle]]) or 1
     personality = "ardupilot"     # default of every vehicle: "ardupilot" | "px4"
+    frame = "multicopter"         # default of every vehicle: "multicopter" | "unicycle" (the
+                                  # paper's plant (5); its scenarios say so, see docs/sitl.md)
     dt_s = 0.005                  # plant / lock-step period T, 0.001 .. 1.0 s
-    clock = "lockstep"            # "lockstep" | "realtime"
-    speed_factor = 1.0            # real-time speed-up, > 0; in lock-step the pace of the
-                                  # ticks no vehicle is gated on (setup)
+    clock = "free"                # "free" (= "realtime") | "lockstep": the default of every
+                                  # vehicle's lock-step opt-in (see "Clock" below)
+    speed_factor = 1.0            # --speedup S: the wall-clock pace S x real time of every tick
+                                  # no lock-step vehicle holds, > 0
     lockstep_timeout_s = 0.5      # wall time a lock-step tick waits for setpoints, > 0
     lockstep_drop_after = 20      # stop waiting for a vehicle after this many consecutive
                                   # timed-out ticks until it sends again (0 = never)
@@ -42,6 +45,8 @@ TOML (a scenario file may hold other tables; only ``[sitl]`` is read, every key 
     gcs_remote = 14550
     [[sitl.vehicle]]              # optional, one table per vehicle, in order
     pose = [0.0, 0.0, 0.0]        # paper frame x_m (east), y_m (north), theta_rad (ccw from east)
+    lockstep = false              # this vehicle's client opts into lock-step (default: clock)
+    frame = "unicycle"            # overrides sitl.frame
     personality = "px4"
     wind = { kind = "constant", mean = [0.5, 0.0] }
     limits = { max_speed_m_s = 5.0 }
@@ -49,6 +54,14 @@ TOML (a scenario file may hold other tables; only ``[sitl]`` is read, every key 
     api_remote_port = 14540       # overrides api_remote_base + i
     signing_key = "<64 hex>"      # this vehicle's API-link key (default: sitl.signing_key);
                                   # see swarm_common.keys for per-vehicle keys from one secret
+
+Clock: the simulator free-runs at ``speed_factor`` x real time, as ArduPilot's SITL runs at
+``--speedup``; no client can stall it. Lock-step is a contract a vehicle's client opts into
+(``lockstep = true``, ``clock = "lockstep"`` for every vehicle, or PARAM_SET ``SIM_LOCKSTEP`` =
+1 at run time): while such a vehicle is under velocity control the clock waits for its
+setpoint stamped for the tick (sitl_sim.core). Both kinds at once: the opted-in vehicles hold
+the clock, and while any other vehicle is armed the ticks also keep at most the S x real-time
+pace, so a plain client's setpoint stream and timeouts stay meaningful.
 
 Errors (unknown, missing or out-of-range keys) raise ``ConfigError`` with one line naming the
 key, the value and what is allowed (signing keys: never the value).
@@ -69,10 +82,10 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from swarm_common.vehicle import PERSONALITIES, VehicleLimits
+from swarm_common.vehicle import PERSONALITIES, VEHICLE_FRAMES, VehicleLimits
 from swarm_common.wind import WIND_KINDS, WindSpec
 
-CLOCKS = ("lockstep", "realtime")
+CLOCKS = ("free", "realtime", "lockstep")  # "realtime" is the old name of "free"
 WIND_EPOCHS = ("first_setpoint", "boot")
 TLOG_TIMESTAMPS = ("wall", "sim")
 SCHEMA_VERSION = 1
@@ -88,15 +101,21 @@ class VehicleConfig:
 
     pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
     personality: str = "ardupilot"
+    frame: str = "multicopter"  # "multicopter" | "unicycle" (VEHICLE_FRAMES)
     wind: WindSpec = field(default_factory=lambda: WindSpec(kind="none"))
     limits: VehicleLimits = field(default_factory=VehicleLimits)
     api_local_port: int | None = None
     api_remote_port: int | None = None
     signing_key: bytes | None = field(default=None, repr=False)  # None = the fleet key
+    lockstep: bool | None = None  # None = the simulator's clock ("lockstep": opted in)
 
     def api_signing_key(self, fleet_key: bytes | None) -> bytes | None:
         """The key of this vehicle's API link: its own, else the fleet key (None = unsigned)."""
         return self.signing_key if self.signing_key is not None else fleet_key
+
+    def opted_into_lockstep(self, clock: str) -> bool:
+        """Whether this vehicle's client opted into lock-step (its own flag, else the clock)."""
+        return self.lockstep if self.lockstep is not None else clock == "lockstep"
 
 
 @dataclass(frozen=True)
@@ -105,7 +124,7 @@ class SitlConfig:
 
     vehicles: tuple[VehicleConfig, ...] = (VehicleConfig(),)
     dt_s: float = 0.005
-    clock: str = "lockstep"
+    clock: str = "free"
     speed_factor: float = 1.0
     lockstep_timeout_s: float = 0.5
     lockstep_drop_after: int = 20
@@ -145,6 +164,7 @@ class SitlConfig:
         poses: list[tuple[float, float, float]] | None = None,
         wind: WindSpec | None = None,
         limits: VehicleLimits | None = None,
+        frame: str = "multicopter",
         **kwargs: Any,
     ) -> SitlConfig:
         """N identical vehicles; default poses on a line 5 m apart along +x, heading east."""
@@ -157,6 +177,7 @@ class SitlConfig:
             VehicleConfig(
                 pose=tuple(float(a) for a in p),
                 personality=personality,
+                frame=frame,
                 wind=wind or WindSpec(kind="none"),
                 limits=limits or VehicleLimits(),
             )
@@ -169,6 +190,7 @@ class SitlConfig:
         count: int | None = None,
         personality: str | None = None,
         clock: str | None = None,
+        speed_factor: float | None = None,
         log_dir: str | None = None,
         max_ticks: int | None = None,
     ) -> SitlConfig:
@@ -188,6 +210,8 @@ class SitlConfig:
         kw: dict[str, Any] = {"vehicles": tuple(vehicles)}
         if clock is not None:
             kw["clock"] = clock
+        if speed_factor is not None:
+            kw["speed_factor"] = speed_factor
         if log_dir is not None:
             kw["log_dir"] = log_dir or None
         if max_ticks is not None:
@@ -282,6 +306,7 @@ def validate(cfg: SitlConfig) -> None:
     for i, v in enumerate(cfg.vehicles):
         key = f"sitl.vehicle[{i}]"
         _check_choice(f"{key}.personality", v.personality, PERSONALITIES)
+        _check_choice(f"{key}.frame", v.frame, VEHICLE_FRAMES)
         if len(v.pose) != 3 or not all(math.isfinite(float(a)) for a in v.pose):
             raise _err(f"{key}.pose", v.pose, "[x_m, y_m, theta_rad], finite numbers")
         _check_choice(f"{key}.wind.kind", v.wind.kind, WIND_KINDS)
@@ -316,6 +341,7 @@ _TOP_KEYS = {
     "schema_version",
     "count",
     "personality",
+    "frame",
     "dt_s",
     "clock",
     "speed_factor",
@@ -348,6 +374,8 @@ _PORT_KEYS = {
 }
 _VEHICLE_KEYS = {
     "pose",
+    "lockstep",
+    "frame",
     "personality",
     "wind",
     "limits",
@@ -475,6 +503,8 @@ def config_from_dict(doc: dict, source: str = "config") -> SitlConfig:
 
     personality = sitl.get("personality", "ardupilot")
     _check_choice("sitl.personality", personality, PERSONALITIES)
+    frame = sitl.get("frame", "multicopter")
+    _check_choice("sitl.frame", frame, VEHICLE_FRAMES)
     wind = _wind_spec("sitl.wind", sitl["wind"]) if "wind" in sitl else WindSpec(kind="none")
     limits = _limits("sitl.limits", sitl["limits"]) if "limits" in sitl else VehicleLimits()
     vtables = sitl.get("vehicle", [])
@@ -497,6 +527,8 @@ def config_from_dict(doc: dict, source: str = "config") -> SitlConfig:
         pose = tuple(_number(f"{key}.pose", a) for a in pose)
         pers = vt.get("personality", personality)
         _check_choice(f"{key}.personality", pers, PERSONALITIES)
+        vframe = vt.get("frame", frame)
+        _check_choice(f"{key}.frame", vframe, VEHICLE_FRAMES)
         vwind = _wind_spec(f"{key}.wind", vt["wind"], wind) if "wind" in vt else wind
         vlim = _limits(f"{key}.limits", vt["limits"], limits) if "limits" in vt else limits
         vkw: dict[str, Any] = {}
@@ -504,9 +536,15 @@ def config_from_dict(doc: dict, source: str = "config") -> SitlConfig:
             if k in vt:
                 _check_port(f"{key}.{k}", vt[k])
                 vkw[k] = vt[k]
+        if "lockstep" in vt:
+            if not isinstance(vt["lockstep"], bool):
+                raise _err(f"{key}.lockstep", vt["lockstep"], "true or false")
+            vkw["lockstep"] = vt["lockstep"]
         if vt.get("signing_key"):
             vkw["signing_key"] = _hex_key(f"{key}.signing_key", vt["signing_key"])
-        vehicles.append(VehicleConfig(pose=pose, personality=pers, wind=vwind, limits=vlim, **vkw))
+        vehicles.append(
+            VehicleConfig(pose=pose, personality=pers, frame=vframe, wind=vwind, limits=vlim, **vkw)
+        )
     kw["vehicles"] = tuple(vehicles)
     try:
         return SitlConfig(**kw)

@@ -117,13 +117,14 @@ class Attacker:
 
 def _sitl(link: MavlinkVehicleLink, signed: bool) -> Sitl:
     port = link.local_address[1]
-    vehicle = VehicleConfig(pose=POSE0, signing_key=KEY if signed else None)
+    vehicle = VehicleConfig(pose=POSE0, signing_key=KEY if signed else None, frame="unicycle")
     cfg = SitlConfig(
         vehicles=(vehicle,),
         dt_s=T,
         api_local_port_base=0,
         api_remote_port_base=port,
         gcs_enabled=False,
+        clock="lockstep",
         speed_factor=4.0,  # setup faster than real time; the velocity flight is lock-step
         start_unix_s=1_700_000_000.0,
     )
