@@ -28,8 +28,7 @@ def _serve(model, port: int, closers=()) -> int:
         raise ConfigError(f"--view-port = {port}: cannot listen on 127.0.0.1: {exc}") from None
 
     def on_signal(signum, frame):
-        if srv._loop is not None:
-            srv._loop.add_callback_from_signal(srv._loop.stop)
+        srv.stop_from_signal()
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
     try:

@@ -75,6 +75,10 @@ class ZenohFeed:
             self._session.close()
             raise
 
+    def _drop(self) -> None:
+        with self.model.lock:  # callbacks of different subscribers may run concurrently
+            self.model.dropped += 1
+
     def _agent_of(self, key: str, suffix: str) -> int | None:
         rest = key[len(self._prefix) :] if key.startswith(self._prefix) else ""
         num, _, tail = rest.partition("/")
@@ -87,22 +91,22 @@ class ZenohFeed:
             a = self._agent_of(str(sample.key_expr), "state")
             msg = decode(sample.payload.to_bytes())
             if a is None or msg is None or msg.agent_id != a:
-                self.model.dropped += 1
+                self._drop()
                 return
             self.model.on_state(a, msg.tick, msg.t_s, msg.x_m, msg.y_m, msg.theta_rad, msg.flags)
         except Exception:  # a Zenoh receive thread must never see an exception
-            self.model.dropped += 1
+            self._drop()
 
     def _on_view(self, sample) -> None:
         try:
             a = self._agent_of(str(sample.key_expr), "view")
             msg = json.loads(sample.payload.to_bytes())
             if a is None or not isinstance(msg, dict) or "t_s" not in msg:
-                self.model.dropped += 1
+                self._drop()
                 return
             self.model.on_aux(a, msg)
         except Exception:
-            self.model.dropped += 1
+            self._drop()
 
     def close(self) -> None:
         """Undeclare the subscribers and close the session (an open session hangs the exit)."""

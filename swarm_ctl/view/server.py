@@ -69,6 +69,11 @@ class ViewServer:
             raise RuntimeError("view server did not start within 30 s")
         return self.url
 
+    def stop_from_signal(self) -> None:
+        """Stop the server from a signal handler (the loop exits, ``run()`` returns)."""
+        if self._loop is not None:
+            self._loop.add_callback_from_signal(self._loop.stop)
+
     def stop(self) -> None:
         """Stop the server (from any thread)."""
         if self._loop is not None:

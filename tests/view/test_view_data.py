@@ -137,6 +137,12 @@ def test_zenoh_feed_receives_states_and_reports_of_a_real_agent_transport():
             assert wait_until(lambda: m.received >= first + 20 and m.missed_at(0)[0] == k)
             assert m.latest[0].x == pytest.approx(0.1 * k) and m.latest[0].tick == 1000 + k
             assert m.missed_at(0) == (k, 0) and m.dropped == 0
+            # malformed input is dropped and counted, never raised
+            put("view", b"{not json")
+            tr.session.put(f"swarm/{swarm_id}/agent/0/state", b"junk")
+            tr.session.put(f"swarm/{swarm_id}/agent/x/view", b"{}")
+            assert wait_until(lambda: m.dropped == 3)
+            assert m.latest[0].tick == 1000 + k
     finally:
         feed.close()
 
