@@ -233,6 +233,11 @@ def test_replay_of_a_non_run_is_a_one_line_error(tmp_path, capsys):
     assert main(["view", "--view-port", "70000"]) == 2
     err = capsys.readouterr().err
     assert "--view-port = 70000: must be 0 (OS-chosen) .. 65535" in err
+    out = tmp_path / "run"
+    assert main(["launch", "--view", "--view-port", "-1", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--view-port = -1: must be 0 (OS-chosen) .. 65535" in err
+    assert not out.exists()  # refused before anything started
 
 
 def test_zenoh_feed_through_a_router_sees_a_client_agent():
