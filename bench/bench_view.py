@@ -59,7 +59,10 @@ def run(sc: Path, out: Path, view: bool, offset: int) -> dict:
                     break
                 page.wait_for_timeout(250)
             b.close()
-        flying = [s for s in samples if s[2] == s[2] and 0 < s[2] < samples[-1][2]]
+        finite = [s for s in samples if s[2] == s[2]]  # sim_t is NaN before the first state
+        end = max((s[2] for s in finite), default=0.0)
+        flying = [s for s in finite if 0 < s[2] < end]
+        res["samples"] = (len(samples), len(flying))
         if len(flying) > 1:
             (w0, q0, _), (w1, q1, _) = flying[0], flying[-1]
             res["updates_per_s"] = (q1 - q0) / (w1 - w0)
@@ -85,7 +88,8 @@ def main() -> None:
         ).read_bytes()
     print(f"without --view: loop RTF {plain['rtf']:.2f}x, wall {plain['wall_s']:.1f} s")
     print(f"with --view + Chromium: loop RTF {viewed['rtf']:.2f}x, wall {viewed['wall_s']:.1f} s, "
-          f"{viewed.get('updates_per_s', float('nan')):.1f} updates/s painted")  # fmt: skip
+          f"{viewed.get('updates_per_s', float('nan')):.1f} updates/s painted "
+          f"(samples {viewed.get('samples')})")  # fmt: skip
     print(f"trajectory.csv byte-identical with and without the view: {same}")
     print(f"load: {os.getloadavg()}")
 

@@ -196,7 +196,7 @@ def view_main(args: argparse.Namespace) -> int:
     if not 0 <= args.view_port < 65536:
         raise ConfigError(f"--view-port = {args.view_port}: must be 0 (OS-chosen) .. 65535")
     if args.run is not None:
-        return view.serve_replay(args.run, args.view_port)
+        return view.serve_replay(args.run, args.view_port, args.config)
     return view.serve_live(args.config, run_dir=args.run_dir, swarm_id=args.swarm_id,
                        port_offset=args.port_offset, connect=args.connect,
                        zenoh_config=args.zenoh_config, port=args.view_port)  # fmt: skip
@@ -261,7 +261,8 @@ def build_parser() -> argparse.ArgumentParser:
     vw = sub.add_parser("view", help="web view: attach to a running swarm, or replay RUN_DIR")
     vw.add_argument("run", nargs="?", type=Path, metavar="RUN_DIR",
                     help="replay this finished run (with a time slider) instead of attaching")  # fmt: skip
-    vw.add_argument("--config", help="scenario of the running swarm (default configs/paper.toml)")
+    vw.add_argument("--config", help="scenario of the running swarm, or of a RUN_DIR without "
+                    "scenario.toml (default configs/paper.toml)")  # fmt: skip
     vw.add_argument("--run-dir", type=Path,
                     help="the running swarm's run directory (its scenario; injected d from its "
                     "plant log)")  # fmt: skip

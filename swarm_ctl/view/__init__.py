@@ -41,11 +41,12 @@ def _serve(model, port: int, closers=()) -> int:
     return 0
 
 
-def serve_replay(run_dir: str | Path, port: int = 0) -> int:
-    """Serve the replay page of a finished run until interrupted."""
+def serve_replay(run_dir: str | Path, port: int = 0, cfg: str | Path | None = None) -> int:
+    """Serve the replay page of a finished run until interrupted (``cfg``: the scenario of a
+    run directory that has no scenario.toml, e.g. from ``simulate``)."""
     from swarm_ctl.view.replay import load_run
 
-    return _serve(load_run(run_dir), port)
+    return _serve(load_run(run_dir, cfg), port)
 
 
 def serve_live(

@@ -22,8 +22,11 @@ from transports import Flags
 COL = {c: i for i, c in enumerate(TRAJECTORY_COLUMNS)}
 
 
-def load_run(run_dir: str | Path) -> ViewModel:
-    """The model of a finished run (``mode = "replay"``); ConfigError if it is not a run."""
+def load_run(run_dir: str | Path, cfg: str | Path | None = None) -> ViewModel:
+    """The model of a finished run (``mode = "replay"``); ConfigError if it is not a run.
+
+    The scenario is the run's ``scenario.toml`` (a launched run), else ``cfg`` (a
+    ``simulate`` directory has none), else the default; its agent count must match."""
     run = Path(run_dir)
     traj = run / "trajectory.csv"
     scen = run / "scenario.toml"
@@ -31,12 +34,18 @@ def load_run(run_dir: str | Path) -> ViewModel:
         raise ConfigError(f"{run}: no such run directory")
     if not traj.exists():
         raise ConfigError(f"{run}: not a finished run (no trajectory.csv)")
-    sc = config.load(scen) if scen.exists() else config.load(None)
+    sc = config.load(scen) if scen.exists() else config.load(cfg)
     m = ViewModel.for_scenario(sc, mode="replay")
     m.title = f"{sc.name} — {run}"
     tab = read_trajectory_csv(traj)
     if tab.ndim != 2 or tab.shape[1] != len(TRAJECTORY_COLUMNS):
         raise ConfigError(f"{traj}: not a trajectory CSV ({len(TRAJECTORY_COLUMNS)} columns)")
+    agents = {int(a) for a in tab[:, COL["agent"]]} if len(tab) else set()
+    if agents != set(range(sc.n + 1)):
+        raise ConfigError(
+            f"{traj}: agents {sorted(agents)} do not match scenario {sc.name!r} (agents 0.."
+            f"{sc.n}); pass its scenario with --config"
+        )
     if len(tab):
         m.duration_s = (int(np.nanmax(tab[:, COL["step"]])) + 1) * sc.dt_s  # as flown
     trail_every = max(1, round(TRAIL_DT_S / sc.dt_s))

@@ -230,6 +230,13 @@ def test_replay_of_a_non_run_is_a_one_line_error(tmp_path, capsys):
 
     assert main(["view", str(tmp_path)]) == 2
     assert capsys.readouterr().err.strip().count("\n") == 0
+    other = tmp_path / "six"
+    simulate_main("six_followers", other, duration_s=0.1, figures=False, progress=False)
+    capsys.readouterr()
+    assert main(["view", str(other)]) == 2  # a simulate run of another scenario
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "do not match scenario 'paper'" in err and "--config" in err
+    assert load_run(other, "six_followers").n == 6
     assert main(["view", "--view-port", "70000"]) == 2
     err = capsys.readouterr().err
     assert "--view-port = 70000: must be 0 (OS-chosen) .. 65535" in err
