@@ -55,8 +55,8 @@ def run(sc: Path, out: Path, view: bool, offset: int) -> dict:
                 try:
                     st = page.evaluate(SEQ)
                     samples.append((time.monotonic(), st["seq"][0], st["sim_t"][0]))
-                except Exception:  # the page goes away with the launcher at the end
-                    break
+                except Exception:  # not loaded yet, or gone with the launcher at the end
+                    pass
                 page.wait_for_timeout(250)
             b.close()
         finite = [s for s in samples if s[2] == s[2]]  # sim_t is NaN before the first state
@@ -70,16 +70,19 @@ def run(sc: Path, out: Path, view: bool, offset: int) -> dict:
     res["wall_s"] = time.monotonic() - t0
     m = __import__("json").loads((out / "metrics.json").read_text())
     res["rtf"] = m.get("real_time_factor")
+    ag = m.get("agents", {}).values()
+    res["missing_nbr_ticks"] = sum(a.get("missing_neighbour_ticks", 0) for a in ag)
     return res
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--duration", type=float, default=20.0, help="simulated seconds per run")
+    ap.add_argument("--keep", help="write the runs here (kept) instead of a temporary directory")
     a = ap.parse_args()
     print(f"load: {os.getloadavg()}")
     with tempfile.TemporaryDirectory() as tmp:
-        d = Path(tmp)
+        d = Path(a.keep or tmp)
         sc = scenario(d, a.duration)
         plain = run(sc, d / "plain", False, 4200)
         viewed = run(sc, d / "view", True, 4300)
@@ -90,7 +93,8 @@ def main() -> None:
     print(f"with --view + Chromium: loop RTF {viewed['rtf']:.2f}x, wall {viewed['wall_s']:.1f} s, "
           f"{viewed.get('updates_per_s', float('nan')):.1f} updates/s painted "
           f"(samples {viewed.get('samples')})")  # fmt: skip
-    print(f"trajectory.csv byte-identical with and without the view: {same}")
+    print(f"trajectory.csv byte-identical with and without the view: {same} (ticks with a "
+          f"neighbour missing: {plain['missing_nbr_ticks']} / {viewed['missing_nbr_ticks']})")  # fmt: skip
     print(f"load: {os.getloadavg()}")
 
 
