@@ -15,6 +15,30 @@ from collections.abc import Callable
 from swarm_ctl.view.model import ViewModel
 
 HOST = "127.0.0.1"
+# BokehJS bundles the page loads: the core and the widgets (slider, button, divs). A Bokeh
+# server page loads every bundle by default (also the 1.8 MB MathJax one, the tables and the
+# WebGL ones), which a CPU-starved browser spends seconds parsing.
+COMPONENTS = ["bokeh", "bokeh-widgets"]
+
+
+def _tornado_app(applications: dict, origins: list[str]):
+    """A BokehTornado that always serves BokehJS itself (whatever ``BOKEH_RESOURCES`` says:
+    never a CDN) and only the bundles in COMPONENTS."""
+    from urllib.parse import urljoin
+
+    from bokeh.resources import Resources
+    from bokeh.server.tornado import BokehTornado
+    from bokeh.server.views.static_handler import StaticHandler
+
+    class OfflineBokehTornado(BokehTornado):
+        def resources(self, absolute_url: str | bool | None = None) -> Resources:
+            if absolute_url is True:
+                absolute_url = self._absolute_url
+            root = urljoin(absolute_url or "/", self._prefix)
+            return Resources(mode="server", root_url=root, components=list(COMPONENTS),
+                             path_versioner=StaticHandler.append_version)  # fmt: skip
+
+    return OfflineBokehTornado(applications, extra_websocket_origins=origins, use_index=False)
 
 
 class ViewServer:
@@ -35,7 +59,6 @@ class ViewServer:
         from bokeh.application import Application
         from bokeh.application.handlers.function import FunctionHandler
         from bokeh.server.server import BaseServer
-        from bokeh.server.tornado import BokehTornado
         from tornado.httpserver import HTTPServer
         from tornado.ioloop import IOLoop
 
@@ -44,8 +67,7 @@ class ViewServer:
         asyncio.set_event_loop(asyncio.new_event_loop())
         loop = IOLoop.current()
         origins = [f"{HOST}:{self.port}", f"localhost:{self.port}"]
-        tapp = BokehTornado({"/": Application(FunctionHandler(app(self.model)))},
-                            extra_websocket_origins=origins, use_index=False)  # fmt: skip
+        tapp = _tornado_app({"/": Application(FunctionHandler(app(self.model)))}, origins)
         http = HTTPServer(tapp, xheaders=False)
         http.add_sockets(self._sockets)
         server = BaseServer(loop, tapp, http)

@@ -183,9 +183,11 @@ def test_launch_view_shows_the_swarm_moving_in_chromium(tmp_path, port_offset, b
     assert np.array_equal(got.e[:k], ref.e, equal_nan=True)
 
 
-def test_replay_page_follows_its_time_slider_in_chromium(tmp_path, browser):
+def test_replay_page_follows_its_time_slider_in_chromium(tmp_path, browser, monkeypatch):
     """``swarm-ctl view RUN_DIR``'s page: moving the slider (a browser-side change, sent to
-    the server) cuts every plotted series at that time and puts the markers there."""
+    the server) cuts every plotted series at that time and puts the markers there. Bokeh's
+    own setting asks for the CDN here: the page must still load everything from the view."""
+    monkeypatch.setenv("BOKEH_RESOURCES", "cdn")
     from swarm_ctl.cli import simulate_main
     from swarm_ctl.view.replay import load_run
     from swarm_ctl.view.server import ViewServer
@@ -196,8 +198,14 @@ def test_replay_page_follows_its_time_slider_in_chromium(tmp_path, browser):
     url = srv.start()
     try:
         page = browser.new_page(viewport={"width": 1450, "height": 830})
+        loaded: list[str] = []
+        page.on("request", lambda r: loaded.append(r.url))
         page.goto(url, timeout=40_000)
         page.wait_for_function(READY_JS, arg=3, polling=100, timeout=40_000)
+        assert all(u.startswith(url) or u.startswith("ws://127.0.0.1") for u in loaded), loaded
+        paths = [u.split("?")[0].removeprefix(url) for u in loaded]
+        scripts = [u for u in paths if u.endswith(".js")]
+        assert scripts == ["static/js/bokeh.min.js", "static/js/bokeh-widgets.min.js"], scripts
         full = page.evaluate(SNAPSHOT_JS, 3)
         assert full["err"] == [len(model.follower[a]) for a in (1, 2, 3)] == [40, 40, 40]
         assert full["status"].startswith("sim time 3.95 s / 4 s   ·   replay")
