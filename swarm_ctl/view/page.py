@@ -18,6 +18,7 @@ loaded machine (measured: 1 vs 7 updates/s).
 
 from __future__ import annotations
 
+import html
 import math
 from collections.abc import Callable
 
@@ -131,7 +132,7 @@ class Page:
         bar.grid.visible = False
         bar.text(x=0.003, y=0.5, text="text", source=self.status, text_baseline="middle",
                  text_font_size="13px")  # fmt: skip
-        header = Div(text=f"<h3 style='margin:4px 0'>swarm-ctl view — {model.title} "
+        header = Div(text=f"<h3 style='margin:4px 0'>swarm-ctl view — {html.escape(model.title)} "
                      f"({model.mode})</h3>", width=1000)  # fmt: skip
         legend = Div(text=self._legend_html(), width=1000)
         controls = []
