@@ -29,7 +29,7 @@ def port_offset() -> int:
     return next(_offsets)
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def browser():
     """A real headless Chromium driven by playwright (never downloaded: the system's)."""
     try:
