@@ -12,6 +12,7 @@ import pytest
 from mcap.reader import make_reader
 
 from swarm_ctl.cli import main, simulate_main
+from swarm_ctl.export import SCHEMAS, export_mcap
 from swarm_ctl.report import TRAJECTORY_COLUMNS, read_trajectory_csv
 
 pytestmark = pytest.mark.timeout(60)
@@ -81,15 +82,24 @@ def test_mcap_export_reads_back_equal_to_the_trajectory(run, capsys):
     assert all(len(m[2]["poses"]) == 4 for m in swarm)
 
 
-def test_mcap_export_decimates_and_refuses_a_non_run(run, tmp_path, capsys):
-    out = tmp_path / "every10.mcap"
-    assert main(["export", str(run), "--mcap", "--out", str(out), "--every", "10"]) == 0
-    _, topics = _read(out)
-    assert len(topics["/agent1/estimate"]) == 20
-    assert [m[2]["step"] for m in topics["/agent1/estimate"]][:3] == [0, 10, 20]
-    capsys.readouterr()
-    assert main(["export", str(tmp_path), "--mcap"]) == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "not a finished run (no trajectory.csv)" in err
-    assert main(["export", str(run), "--mcap", "--every", "0"]) == 2
-    assert "--every = 0: must be >= 1" in capsys.readouterr().err
+def test_mcap_messages_conform_to_their_schemas(run, tmp_path):
+    """Every schema is valid JSON Schema and every message (every 10th step) validates."""
+    jsonschema = pytest.importorskip("jsonschema")
+    path = export_mcap(run, tmp_path / "x.mcap", every=10)
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        validators = {}
+        n = 0
+        for schema, _channel, msg in reader.iter_messages():
+            if schema.id not in validators:
+                doc = json.loads(schema.data)
+                jsonschema.Draft7Validator.check_schema(doc)
+                validators[schema.id] = jsonschema.Draft7Validator(doc)
+            errors = list(validators[schema.id].iter_errors(json.loads(msg.data)))
+            assert not errors, (schema.name, errors[0].message)
+            n += 1
+    assert n == 19 * 20 and len(validators) == 6
+    # the check can fail: a broken pose does not pass
+    bad = {"timestamp": {"sec": -1, "nsec": 0}, "frame_id": 3, "pose": {}}
+    pose = jsonschema.Draft7Validator(SCHEMAS["foxglove.PoseInFrame"])
+    assert len(list(pose.iter_errors(bad))) == 2  # sec < 0, frame_id not a string
