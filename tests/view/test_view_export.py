@@ -103,3 +103,17 @@ def test_mcap_messages_conform_to_their_schemas(run, tmp_path):
     bad = {"timestamp": {"sec": -1, "nsec": 0}, "frame_id": 3, "pose": {}}
     pose = jsonschema.Draft7Validator(SCHEMAS["foxglove.PoseInFrame"])
     assert len(list(pose.iter_errors(bad))) == 2  # sec < 0, frame_id not a string
+
+
+def test_mcap_export_decimates_and_refuses_a_non_run(run, tmp_path, capsys):
+    out = tmp_path / "every10.mcap"
+    assert main(["export", str(run), "--mcap", "--out", str(out), "--every", "10"]) == 0
+    _, topics = _read(out)
+    assert len(topics["/agent1/estimate"]) == 20
+    assert [m[2]["step"] for m in topics["/agent1/estimate"]][:3] == [0, 10, 20]
+    capsys.readouterr()
+    assert main(["export", str(tmp_path), "--mcap"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "not a finished run (no trajectory.csv)" in err
+    assert main(["export", str(run), "--mcap", "--every", "0"]) == 2
+    assert "--every = 0: must be >= 1" in capsys.readouterr().err
