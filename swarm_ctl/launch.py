@@ -158,7 +158,7 @@ class Launcher:
         self.wait_agents_ready()
         self.sitl = self.spawn("sitl", [py, "-m", "sitl_sim", str(self.out / "sitl.toml")])
 
-    def start_view(self, port: int, timeout_s: float = 30.0) -> str | None:
+    def start_view(self, port: int, timeout_s: float = 60.0) -> str | None:
         """Start ``swarm-ctl view --run-dir OUT`` and print its ``view: <url>`` line once it
         listens (before the agents start, so the page sees the whole flight). A view that
         does not come up is reported; the swarm flies anyway (the view is passive)."""
