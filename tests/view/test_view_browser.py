@@ -216,6 +216,11 @@ def test_replay_page_follows_its_time_slider_in_chromium(tmp_path, browser, monk
         assert cut["err"] == [16, 16, 16] and cut["status"].startswith("sim time 1.50 s")
         i = model.trail[2].count_until(1.5) - 1
         assert cut["x"][2] == model.trail[2].data["x"][i] != full["x"][2]
+        # ▶ play: the server moves the slider on in simulated-time steps (10 frames/s)
+        page.get_by_role("button", name="▶ play").click()
+        page.wait_for_function("() => Bokeh.documents[0].get_model_by_name('follower1')"
+                               ".data.t.length >= 20", polling=50, timeout=30_000)  # fmt: skip
+        assert page.evaluate("() => Bokeh.documents[0].get_model_by_name('time').value") > 1.9
         page.screenshot(path=str(tmp_path / "replay.png"))
     finally:
         srv.stop()
