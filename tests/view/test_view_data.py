@@ -278,3 +278,35 @@ def test_zenoh_feed_through_a_router_sees_a_client_agent():
                 assert (m.latest[2].x, m.latest[2].y, m.latest[2].tick) == (1.0, 2.0, 77)
         finally:
             feed.close()
+
+
+def test_replay_reads_edge_ages_missed_and_holding_ticks_from_agent_logs(tmp_path):
+    """A launched run's agent logs (written by the agent's own row format) give the replay its
+    edge states, missed ticks (gaps in k) and holding ticks."""
+    import shutil
+
+    from swarm_ctl.agent import AGENT_LOG_COLUMNS, AGENT_LOG_FMT, Agent
+    from swarm_ctl.logio import CsvLog
+    from transports import Flags
+
+    run = tmp_path / "run"
+    simulate_main(None, run, duration_s=1.0, figures=False, progress=False)
+    shutil.copy(Path(config.resolve(None)), run / "scenario.toml")
+    sc = config.load(run / "scenario.toml")
+    lim = sc.swarm.max_neighbour_age_s
+    n0 = round(sc.swarm.start_s / sc.dt_s)
+    with CsvLog(run / "agent1.csv", AGENT_LOG_COLUMNS, fmt=AGENT_LOG_FMT) as log:
+        for k in [*range(0, 50), *range(53, 200)]:  # ticks 50..52 missed
+            holding = 100 <= k < 110
+            ages = f"0:0.000;2:{'-' if holding else f'{0.6 * lim:.3f}'}"
+            row = Agent._row(n0 + k, k, k * sc.dt_s, (0.0, 0.0, 0.0), (0.0, 0.0), (0.0, 0.0),
+                             None, int(holding), 0.0, 0.001,
+                             int(Flags.HOLDING) if holding else 0, ages)  # fmt: skip
+            log.row([*row, 0])
+    m = load_run(run)
+    assert m.missed_at(1) == (3, 10)
+    assert m.missed_at(1, 0.2) == (0, 0) and m.missed_at(1, 0.3) == (3, 0)
+    assert m.edge_status(0.4) == {(0, 1): "ok", (2, 1): "stale", (3, 2): "unknown",
+                                  (1, 3): "unknown"}  # fmt: skip
+    assert m.edge_status(0.5)[(2, 1)] == "missing"  # k = 100: holding, 2 never heard
+    assert m.edge_status(0.6)[(2, 1)] == "stale"
