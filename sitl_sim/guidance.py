@@ -258,6 +258,7 @@ class Guidance:
         if target is not None:
             v_des = mc.position_to_velocity(x, y, target[0], target[1], target[2])
             if math.hypot(target[0] - x, target[1] - y) < self.accept_radius():
+                self.hold_xy = (target[0], target[1])  # then hold (and land) on the target
                 self.arrived()
         elif self.velocity_controlled and (self.pos_sp is not None or self.vel_sp is not None):
             if self.pos_sp is not None:
@@ -281,7 +282,9 @@ class Guidance:
         return v_des, w
 
     def accept_radius(self) -> float:
-        return max(self.p.speed(self.params, "accept_radius"), 0.05)
+        """Waypoint reached within: the mission item's param2 if given, else the parameter."""
+        item_r = self.item_accept_radius() if self.behaviour == "mission" else 0.0
+        return max(item_r or self.p.speed(self.params, "accept_radius"), 0.05)
 
     def mc_advance(self, dt_s: float, tick: int) -> tuple[tuple[float, float, float], float]:
         """Integrate one multicopter tick: (new pose, forward speed) (wind: air velocity)."""

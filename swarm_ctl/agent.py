@@ -1,6 +1,6 @@
 """The agent process: one vehicle, one controller, neighbour state over a Transport.
 
-Per tick (DESIGN.md §2): read own state from the vehicle → publish it → wait for the
+Per tick (docs/design.md §2): read own state from the vehicle → publish it → wait for the
 in-neighbours' states of this tick (lock-step) or take the newest (real time) →
 ``controller.step`` with a batch of one → velocity + yaw-rate setpoint stamped for the tick.
 The leader (agent 0) flies the scenario's leader command and publishes its state.
@@ -26,6 +26,7 @@ import numpy as np
 
 from swarm_ctl.config import Scenario, controller_params, initial_weights
 from swarm_ctl.core import controller
+from swarm_ctl.core.consensus import formation_frame
 from swarm_ctl.logio import CsvLog
 from swarm_ctl.vehicle_link import LinkError, VehicleLink
 from transports import Flags, StateMsg, Transport
@@ -145,7 +146,9 @@ class Agent:
         self.start_tick = round(sc.swarm.start_s / sc.dt_s)  # the swarm's common k = 0
         self._seen_alive: set[int] = set()
         self._dead: frozenset[int] = frozenset()
+        self._liveness_seen: int | None = None
         self.cut_off = False  # no path to the leader left
+        self.delta = sc.formation.offset_array(sc.n)  # formation offsets δ (m), leader's 0
         self.epoch = 0  # vehicle lives seen (0; +1 after every reconnect to a restarted vehicle)
         self._view_put = view_publisher(transport)
         self._view_every = max(1, round(VIEW_PERIOD_S / sc.dt_s))
@@ -171,7 +174,12 @@ class Agent:
 
     def _update_liveness(self) -> None:
         """Track which agents of the swarm have gone (seen alive, then lost) and whether this
-        agent still has a path to the leader through the live ones."""
+        agent still has a path to the leader through the live ones. Cheap when nothing
+        changed (the transport's ``liveness_version``, where it has one)."""
+        version = getattr(self.tr, "liveness_version", None)
+        if version is not None and version == self._liveness_seen:
+            return
+        self._liveness_seen = version
         alive_fn = getattr(self.tr, "alive_agents", None) or self.tr.alive
         alive = set(alive_fn())
         self._seen_alive |= alive
@@ -236,7 +244,7 @@ class Agent:
         ready = self.ready_path()
         if ready is not None:
             ready.touch()
-        alt = self.sc.vehicle.altitude_m
+        alt = self.sc.altitude_of(self.id)  # its formation layer
         self._setup_step("connect", lambda: self.link.connect(timeout_s=sw.setup_timeout_s), t0)
         # the climb is watched at a low rate: N vehicles streaming at the control rate while
         # the SITL runs the setup faster than real time would swamp the cores
@@ -284,10 +292,17 @@ class Agent:
         re-learns from the initial weights), appends to its log, and joins at the current tick
         instead of the common start."""
         self.setup()
+        # the receiver's clock for the transport's future-stamp guard: no neighbour state
+        # stamped implausibly far ahead of the swarm's start (forged) is stored from now on
+        set_clock = getattr(self.tr, "set_clock", None)
+        if set_clock is not None:
+            set_clock(self.start_tick)
         if self.rejoin:
             s = self.link.next_sample(None, self.sc.swarm.sample_timeout_s)
             if s is None:
                 raise AgentError(f"agent {self.id}: no telemetry after reconnecting")
+            if set_clock is not None:
+                set_clock(max(self.start_tick, tick_of(s.time_boot_ms, self.sc.dt_s)))
             if tick_of(s.time_boot_ms, self.sc.dt_s) < self.start_tick:
                 s = self.wait_for_start()
         else:
@@ -350,9 +365,10 @@ class Agent:
                 u_app = u_nom = leader_u
                 out = None
             else:
-                inp, n_missing, max_age, ages_txt = self._inputs(pose, n)
+                pose_f = formation_frame(pose, self.delta[self.id])  # the controller sees X − δ
+                inp, n_missing, max_age, ages_txt = self._inputs(pose_f, n)
                 if st is None:
-                    st = controller.init_state(np.array([self.id]), pose, *self._w0)
+                    st = controller.init_state(np.array([self.id]), pose_f, *self._w0)
                     if self._w_start is not self._w0:
                         st = controller.restart(st, weights=self._w_start)
                 self._update_liveness()
@@ -374,7 +390,8 @@ class Agent:
             u_last, u_nom_last = np.asarray(u_app, float), np.asarray(u_nom, float)
             if log is not None:
                 log.row([*self._row(n, k, k * dt, pose[0], u_app, u_nom, out, n_missing, max_age,
-                                    latency, int(flags), ages_txt), self.epoch])  # fmt: skip
+                                    latency, int(flags), ages_txt, self.delta[self.id]),
+                         self.epoch])  # fmt: skip
             if self._view_put is not None and k % self._view_every == 0:
                 self._view_put("view", view_report(n, k * dt, out, ages_txt, flags, self.summary))
             self.summary.steps += 1
@@ -399,6 +416,7 @@ class Agent:
                 u_last, u_nom_last = np.zeros(2), np.zeros(2)
                 if st is not None:  # keep what was learned; the observer starts afresh
                     pose1 = np.array([[nxt.x_m, nxt.y_m, nxt.theta_rad]])
+                    pose1 = formation_frame(pose1, self.delta[self.id])
                     st = controller.restart(st, pose=pose1, keep_learner=True)
             gap = tick_of(nxt.time_boot_ms, dt) - n
             if gap > 1:
@@ -437,7 +455,7 @@ class Agent:
             return None
         self.summary.reconnects += 1
         self.link.request_streams(1.0 / self.sc.dt_s)
-        self.link.prepare(self.sc.vehicle.altitude_m, timeout_s=sw.setup_timeout_s)
+        self.link.prepare(self.sc.altitude_of(self.id), timeout_s=sw.setup_timeout_s)
         s = self.link.next_sample(None, sw.sample_timeout_s)
         if s is not None and tick_of(s.time_boot_ms, self.sc.dt_s) < self.start_tick:
             s = self.wait_for_start()  # a restarted SITL holds its start barrier again
@@ -476,7 +494,9 @@ class Agent:
                 nbr_pose[0, slot] = pose[0]  # harmless placeholder, weight 0
                 continue
             max_age = max(max_age, (n - m.tick) * dt)
-            nbr_pose[0, slot] = (m.x_m, m.y_m, m.theta_rad)
+            nbr_pose[0, slot] = formation_frame(
+                np.array((m.x_m, m.y_m, m.theta_rad)), self.delta[j]
+            )
             nbr_u[0, slot] = (m.v_nominal_m_s, m.w_nominal_rad_s)
             w[0, slot] = a
         inp = controller.Inputs(pose=pose, nbr_pose=nbr_pose, nbr_u=nbr_u, nbr_weight=w,
@@ -484,11 +504,13 @@ class Agent:
         return inp, missing, max_age, ";".join(ages)
 
     @staticmethod
-    def _row(n, k, t_s, pose, u_app, u_nom, out, n_missing, max_age, latency, flags, ages) -> list:
+    def _row(n, k, t_s, pose, u_app, u_nom, out, n_missing, max_age, latency, flags, ages,
+             delta) -> list:  # fmt: skip
         if out is None:
             est = [math.nan] * 11
         else:
-            est = [*out.x_hat[0], *out.d_hat[0], *out.e[0], out.j_hat[0], out.wc_norm[0],
+            x_hat = out.x_hat[0] + (delta[0], delta[1], 0.0)  # back to the world frame
+            est = [*x_hat, *out.d_hat[0], *out.e[0], out.j_hat[0], out.wc_norm[0],
                    out.wa_norm[0]]  # fmt: skip
         return [n, k, float(t_s), *map(float, pose), float(u_app[0]), float(u_app[1]),
                 float(u_nom[0]), float(u_nom[1]), *map(float, est), n_missing, float(max_age),

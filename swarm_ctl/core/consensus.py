@@ -1,7 +1,7 @@
 """Consensus error (7)/(29) and the per-step cost C_i of (30).
 
 e_i = Σ_j a_ij (X_i − X_j) + a_i0 (X_i − X_0), with the θ component of every difference
-wrapped to (−π, π] (MAVLink yaw is wrapped, the paper's θ is not; PAPER.md §1). The leader is
+wrapped to (−π, π] (MAVLink yaw is wrapped, the paper's θ is not; docs/paper.md §1). The leader is
 simply an in-neighbour with weight a_i0, so one weighted sum covers both terms.
 """
 
@@ -20,6 +20,19 @@ def consensus_error(pose: np.ndarray, nbr_pose: np.ndarray, nbr_weight: np.ndarr
     diff = pose[:, None, :] - nbr_pose
     diff[..., 2] = wrap_angle(diff[..., 2])
     return np.einsum("nk,nkc->nc", nbr_weight, diff)
+
+
+def formation_frame(pose: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """X − δ: the pose seen in the formation's frame, so that (7) on these poses is the
+    formation form e_i = Σ_j a_ij ((X_i − δ_i) − (X_j − δ_j)) + a_i0 ((X_i − δ_i) − X_0).
+
+    pose (..., 3) [x_m, y_m, θ_rad]; offset (..., 2) δ in metres (paper frame, fixed in the
+    world; the leader's δ_0 = 0). θ is not offset. The unicycle, the observer and the learner
+    are invariant to a constant translation, so the whole controller runs on these poses.
+    """
+    out = np.array(pose, dtype=float, copy=True)
+    out[..., :2] -= offset
+    return out
 
 
 def stage_cost(

@@ -167,20 +167,20 @@ def test_launch_view_shows_the_swarm_moving_in_chromium(tmp_path, port_offset, b
             proc.wait(timeout=10)
         err.close()
     log = (tmp_path / "launch.stderr").read_text()
-    assert rc == 1 and "failed: interrupted" in log, log
+    assert rc == 130 and "interrupted" in log, log  # Ctrl-C: the swarm landed, then stopped
     codes = json.loads((out / "processes.json").read_text())["exit_codes"]
     assert set(codes) == {"view", "sitl", "agent0", "agent1", "agent2", "agent3"}, codes
     assert all(c is not None for c in codes.values())  # every child, the view too, was stopped
     # the viewer changed nothing: every step flown equals the reference's, bit for bit
     sc = config.load(out / "scenario.toml")
-    got = merge(sc, out)  # the logs of the interrupted run: NaN where no step was flown
-    flown = np.isfinite(got.pose).all(axis=(1, 2, 3))
-    k = int(np.argmin(flown)) if not flown.all() else len(flown)
-    assert k >= 100 and not flown[k:].any(), k  # a prefix of the run was flown, then stopped
+    got = merge(sc, out, interrupted=True)  # cut at the last tick every follower flew
+    k = got.pose.shape[0]
+    assert k >= 100 and np.isfinite(got.pose).all(), k
     ref = sim.simulate(config.load(out / "scenario.toml", {"timing": {"duration_s": k * sc.dt_s}}),
                        wire_float32=True)  # fmt: skip
-    assert np.array_equal(got.pose[:k], ref.pose) and np.array_equal(got.d_hat[:k], ref.d_hat)
-    assert np.array_equal(got.e[:k], ref.e, equal_nan=True)
+    assert ref.pose.shape[0] == k
+    assert np.array_equal(got.pose, ref.pose) and np.array_equal(got.d_hat, ref.d_hat)
+    assert np.array_equal(got.e, ref.e, equal_nan=True)
 
 
 def test_replay_page_follows_its_time_slider_in_chromium(tmp_path, browser, monkeypatch):
