@@ -232,8 +232,9 @@ def test_replay_of_a_non_run_is_a_one_line_error(tmp_path, capsys):
     assert capsys.readouterr().err.strip().count("\n") == 0
     other = tmp_path / "six"
     simulate_main("six_followers", other, duration_s=0.1, figures=False, progress=False)
+    (other / "scenario.toml").unlink(missing_ok=True)  # a run directory without its scenario
     capsys.readouterr()
-    assert main(["view", str(other)]) == 2  # a simulate run of another scenario
+    assert main(["view", str(other)]) == 2  # taken for the default scenario: a mismatch
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "do not match scenario 'paper'" in err and "--config" in err
     assert load_run(other, "six_followers").n == 6
@@ -301,7 +302,7 @@ def test_replay_reads_edge_ages_missed_and_holding_ticks_from_agent_logs(tmp_pat
             ages = f"0:0.000;2:{'-' if holding else f'{0.6 * lim:.3f}'}"
             row = Agent._row(n0 + k, k, k * sc.dt_s, (0.0, 0.0, 0.0), (0.0, 0.0), (0.0, 0.0),
                              None, int(holding), 0.0, 0.001,
-                             int(Flags.HOLDING) if holding else 0, ages)  # fmt: skip
+                             int(Flags.HOLDING) if holding else 0, ages, (0.0, 0.0))  # fmt: skip
             log.row([*row, 0])
     m = load_run(run)
     assert m.missed_at(1) == (3, 10)
