@@ -277,8 +277,11 @@ def view_main(args: argparse.Namespace) -> int:
         raise ConfigError(f"--view-port = {args.view_port}: must be 0 (OS-chosen) .. 65535")
     if args.run is not None:
         return view.serve_replay(args.run, args.view_port, args.config)
+    from swarm_ctl import ports
+
+    offset = args.port_offset + ports.instance_offset(args.instance)
     return view.serve_live(args.config, run_dir=args.run_dir, swarm_id=args.swarm_id,
-                       port_offset=args.port_offset, connect=args.connect,
+                       port_offset=offset, connect=args.connect,
                        zenoh_config=args.zenoh_config, port=args.view_port)  # fmt: skip
 
 
@@ -354,6 +357,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "plant log)")  # fmt: skip
     vw.add_argument("--swarm-id", help="override the scenario's swarm.swarm_id")
     vw.add_argument("--port-offset", type=int, default=0, help="the swarm's --port-offset")
+    vw.add_argument("--instance", type=int, default=0, metavar="N",
+                    help="the swarm's launch --instance (its ports)")  # fmt: skip
     vw.add_argument("--connect", action="append", metavar="ENDPOINT",
                     help="Zenoh endpoint to connect to, e.g. a router's tcp/10.0.0.1:7447 "
                     "(repeatable; default: the local agents' listeners)")  # fmt: skip
