@@ -342,8 +342,8 @@ def check_view(sc: Scenario, port: int) -> None:
         raise ConfigError(f"--view-port = {port}: must be 0 (OS-chosen) .. 65535")
     if sc.swarm.zenoh_tls:
         raise ConfigError(
-            "--view with swarm.zenoh_tls = true: not supported (the swarm's ACL admits agents "
-            "only); attach with swarm-ctl view --zenoh-config instead"
+            "--view with swarm.zenoh_tls = true: not supported (the swarm's mutual-TLS ACL "
+            "admits only its agents)"
         )
 
 

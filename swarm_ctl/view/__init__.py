@@ -91,8 +91,8 @@ def serve_live(
         zconf = viewer_config(config_file=zenoh_config or sw.zenoh_config)
     elif sw.zenoh_tls:
         raise ConfigError(
-            "swarm.zenoh_tls = true: the viewer has no certificate of the swarm's CA; pass "
-            "--zenoh-config with a TLS client config the swarm's ACL admits"
+            "swarm.zenoh_tls = true: not supported by the viewer (the swarm's mutual-TLS ACL "
+            "admits only its agents); --zenoh-config passes a session config of your own"
         )
     else:
         zconf = viewer_config(endpoints=agent_endpoints(sw.zenoh_base_port, sc.n + 1))
