@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import html
 import math
+import time
 from collections.abc import Callable
 
 from bokeh.document import Document
@@ -30,7 +31,15 @@ from bokeh.plotting import figure
 
 from swarm_ctl.view.model import DIST_COLS, FOLLOWER_COLS, TRAIL_COLS, ViewModel
 
-UPDATE_MS = 125  # live refresh period: 8 updates/s (when the browser keeps up)
+UPDATE_MS = 100  # live refresh period of the plane and the status: 10 updates/s
+SERIES_MIN_S = 0.2  # the time-series plots at most every 0.2 s (5/s) ...
+SERIES_PAINTS = 3  # ... and at most once per this many browser round trips
+
+# Why the plots lag behind the plane when the browser is slow: a time-series update repaints
+# four plots and is the bulk of the browser's work. Measured with a CPU-starved Chromium
+# (load average ~20): 1.2 and 0.65 updates/s painted with every update carrying the series,
+# 5.6 and 2.5/s with the series on every 4th. The plane (poses, trails, edges) and the
+# status line stay as live as the browser can paint.
 
 # The browser acknowledges each update once it has painted it (requestAnimationFrame, then a
 # task after the paint); the server sends the next update only after that acknowledgement. A
@@ -124,8 +133,13 @@ class Page:
             f.legend.background_fill_alpha = 0.5
 
         self.seq = 0  # updates sent; the browser echoes the last one it painted into ``ack``
+        self.clock = time.monotonic  # (tests replace it)
+        self._sent_s = 0.0  # when update ``seq`` was sent
+        self._rtt_s = 0.0  # the browser's last send-to-paint round trip
+        self._series_s = -math.inf  # when the series were last sent
         self.status = ColumnDataSource(self._status_data(None), name="status")
         self.ack = ColumnDataSource({"seq": [-1]}, name="ack")
+        self.ack.on_change("data", self._on_ack)
         bar = figure(height=34, width=1400, x_range=(0, 1), y_range=(0, 1), toolbar_location=None,
                      min_border=0, outline_line_color=None)  # fmt: skip
         bar.axis.visible = False
@@ -234,6 +248,11 @@ class Page:
                 f"graph edges j→i: {sw}</small>")  # fmt: skip
 
     # ------------------------------------------------------------------ updates
+    def _on_ack(self, attr, old, new) -> None:
+        """The browser painted update ``seq``: its round trip paces the time series."""
+        if new["seq"][0] == self.seq:
+            self._rtt_s = self.clock() - self._sent_s
+
     def acknowledged(self) -> bool:
         """True once the browser has painted the last update sent."""
         return self.ack.data["seq"][0] == self.seq
@@ -244,11 +263,16 @@ class Page:
         if not force and not self.acknowledged():
             return
         m = self.m
+        now = self.clock()
         self.seq += 1
+        self._sent_s = now
+        series = force or now - self._series_s >= max(SERIES_MIN_S, SERIES_PAINTS * self._rtt_s)
         with m.lock:
-            pairs = [*((self.trail[a], m.trail[a]) for a in self.trail),
-                     *((self.fol[a], m.follower[a]) for a in self.fol),
-                     *((self.dist[a], m.dist[a]) for a in self.dist)]  # fmt: skip
+            pairs = [(self.trail[a], m.trail[a]) for a in self.trail]
+            if series:
+                self._series_s = now
+                pairs += [*((self.fol[a], m.follower[a]) for a in self.fol),
+                          *((self.dist[a], m.dist[a]) for a in self.dist)]  # fmt: skip
             new = []
             for src, ser in pairs:
                 i0, i1 = self.cursor[id(src)], len(ser)

@@ -311,3 +311,53 @@ def test_replay_reads_edge_ages_missed_and_holding_ticks_from_agent_logs(tmp_pat
                                   (1, 3): "unknown"}  # fmt: skip
     assert m.edge_status(0.5)[(2, 1)] == "missing"  # k = 100: holding, 2 never heard
     assert m.edge_status(0.6)[(2, 1)] == "stale"
+
+
+def test_live_page_paces_the_time_series_by_the_browser_round_trip():
+    """The plane goes out with every update; the time series at most every 0.2 s and every
+    3 browser round trips (a slow browser gets the plane first)."""
+    from swarm_ctl.view import page as page_mod
+
+    sc = config.load(None)
+    m = ViewModel.for_scenario(sc)
+    page = Page(m)
+    Document().add_root(page.layout)
+    now = [100.0]
+    page.clock = lambda: now[0]
+    base = {"e": [0.3, 0.4, 0.1], "d_hat": [1.0, 2.0], "wc_norm": 1.0, "wa_norm": 2.0, "J_hat": 3.0}
+    k = 0
+
+    def fly(ticks: int) -> None:
+        nonlocal k
+        for _ in range(ticks):
+            m.on_state(1, k, k * 0.005, k * 0.01, 0.0, 0.0, 0)
+            if k % 20 == 0:
+                m.on_aux(1, {"t_s": k * 0.005, **base, "ages": {}})
+            k += 1
+
+    def painted(after_s: float) -> None:  # the browser's acknowledgement, after_s later
+        now[0] += after_s
+        page.ack.data = {"seq": [page.seq]}
+
+    fly(40)
+    page.update_live(force=True)
+    assert len(page.fol[1].data["t"]) == 2 and len(page.trail[1].data["t"]) == 4
+    painted(0.02)
+    fly(40)
+    now[0] += 0.08
+    page.update_live()  # 0.1 s after the series: the plane only
+    assert len(page.trail[1].data["t"]) == 8 and len(page.fol[1].data["t"]) == 2
+    painted(0.02)
+    now[0] += 0.13
+    page.update_live()  # 0.25 s: the series too
+    assert len(page.fol[1].data["t"]) == 4
+    painted(0.5)  # a slow browser: 0.5 s round trip
+    fly(40)
+    now[0] += 0.1
+    page.update_live()
+    assert len(page.fol[1].data["t"]) == 4  # 0.6 s < 3 × 0.5 s
+    painted(0.5)
+    now[0] += 0.5
+    page.update_live()  # 1.6 s ≥ 3 round trips of 0.5 s
+    assert len(page.fol[1].data["t"]) == 6
+    assert page_mod.SERIES_MIN_S == 0.2 and page_mod.SERIES_PAINTS == 3
