@@ -23,9 +23,23 @@ CHROMIUM_ARGS = [
 _offsets = itertools.count(start=16000 + (os.getpid() % 10) * 150, step=30)
 
 
+def _block_free(offset: int) -> bool:
+    """Every port a paper launch at ``offset`` binds is free now (other test sessions share
+    the machine)."""
+    from swarm_ctl import config, ports
+    from swarm_ctl.launch import scenario_data
+
+    sc = config.parse(scenario_data("paper", port_offset=offset)[1])
+    return all(ports.port_free(proto, p) for _, proto, p in ports.needed_ports(sc))
+
+
 @pytest.fixture
 def port_offset() -> int:
-    """A port offset no other launch of this test session uses."""
+    """A port offset no other launch of this test session uses, and free right now."""
+    for _ in range(30):
+        off = next(_offsets)
+        if _block_free(off):
+            return off
     return next(_offsets)
 
 
