@@ -266,7 +266,9 @@ class Page:
         now = self.clock()
         self.seq += 1
         self._sent_s = now
-        series = force or now - self._series_s >= max(SERIES_MIN_S, SERIES_PAINTS * self._rtt_s)
+        # (half an update period of slack: the periodic callback jitters around its 100 ms)
+        due = max(SERIES_MIN_S, SERIES_PAINTS * self._rtt_s) - UPDATE_MS / 2000.0
+        series = force or now - self._series_s >= due
         with m.lock:
             pairs = [(self.trail[a], m.trail[a]) for a in self.trail]
             if series:

@@ -348,8 +348,8 @@ def test_live_page_paces_the_time_series_by_the_browser_round_trip():
     page.update_live()  # 0.1 s after the series: the plane only
     assert len(page.trail[1].data["t"]) == 8 and len(page.fol[1].data["t"]) == 2
     painted(0.02)
-    now[0] += 0.13
-    page.update_live()  # 0.25 s: the series too
+    now[0] += 0.0799
+    page.update_live()  # 0.1999 s (a jittery 2nd period): the series too
     assert len(page.fol[1].data["t"]) == 4
     painted(0.5)  # a slow browser: 0.5 s round trip
     fly(40)
@@ -357,7 +357,10 @@ def test_live_page_paces_the_time_series_by_the_browser_round_trip():
     page.update_live()
     assert len(page.fol[1].data["t"]) == 4  # 0.6 s < 3 × 0.5 s
     painted(0.5)
-    now[0] += 0.5
-    page.update_live()  # 1.6 s ≥ 3 round trips of 0.5 s
+    now[0] += 0.1
+    page.update_live()
+    assert len(page.fol[1].data["t"]) == 4  # 1.2 s
+    painted(0.5)
+    page.update_live()  # 1.7 s ≥ 3 round trips of 0.5 s (less the slack)
     assert len(page.fol[1].data["t"]) == 6
     assert page_mod.SERIES_MIN_S == 0.2 and page_mod.SERIES_PAINTS == 3
