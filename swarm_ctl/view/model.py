@@ -117,7 +117,9 @@ class ViewModel:
     def on_state(self, agent: int, tick: int, t_s: float, x: float, y: float, theta: float,
                  flags: int) -> None:  # fmt: skip
         """An agent's state message (every tick; the trail keeps one point per TRAIL_DT_S)."""
-        if agent not in self.trail:
+        if agent not in self.trail:  # not an agent of this scenario
+            with self.lock:
+                self.dropped += 1
             return
         now = time.monotonic()
         with self.lock:

@@ -61,6 +61,8 @@ def test_model_decimates_trails_and_orders_states():
     assert len(m.trail[2]) == 10  # 20 Hz
     assert m.trail[2].data["t"][:3] == pytest.approx([0.0, 0.05, 0.1])
     assert m.sim_time() == pytest.approx(0.495)
+    m.on_state(9, 1, 0.0, 0.0, 0.0, 0.0, 0)  # agent 9 is not in the scenario: counted
+    assert m.dropped == 1 and 9 not in m.latest
 
 
 def test_model_edge_status_follows_the_reported_ages():
