@@ -30,11 +30,13 @@ Lock-step protocol (what an opted-in agent can rely on):
    all begin velocity control at that tick therefore starts in the same tick, with the same
    wind index, however long each took to set up: the launched run is deterministic.
 
-Plant semantics per tick: under velocity control u = command, d = wind_i(k) with
-k = n − (tick of the first velocity-controlled step) (``wind_epoch = "first_setpoint"``) or
-k = n (``"boot"``). Hovering in any other mode holds position (u = 0, d = 0: the position
-controller rejects the wind); disarmed or landed vehicles do not move at all; RTL translates
-straight to the launch point. Altitude is outside the paper's model and handled per vehicle.
+Plant semantics per tick, unicycle frame: under velocity control u = command, d = wind_i(k)
+with k = n − (tick of the first velocity-controlled step) (``wind_epoch = "first_setpoint"``)
+or k = n (``"boot"``). Hovering in any other mode holds position (u = 0, d = 0: the position
+controller rejects the wind); disarmed or landed vehicles do not move at all; RTL and mission
+legs translate straight to their target. Multicopter frame: every airborne vehicle is stepped
+by ``SimVehicle.mc_advance`` (sitl_sim.multicopter) with the wind of tick n as air velocity.
+Altitude is outside the paper's model and handled per vehicle.
 """
 
 from __future__ import annotations
@@ -187,6 +189,17 @@ class SitlCore:
         if self.at_barrier():
             return [v.index for v in self.vehicles if v.lockstep and v.answered_tick != n]
         return [v.index for v in self.vehicles if v.gated and v.answered_tick != n]
+
+    def resend_to_waiting(self) -> list[tuple[int, list[bytes]]]:
+        """(vehicle index, frames): the current tick's sample again for every lock-step vehicle
+        still owing its answer at the start barrier. A datagram lost there (a client's
+        receive buffer overflowing while the clock ran ahead during set-up) would otherwise
+        stall the swarm until the barrier times out."""
+        if not self.at_barrier():
+            return []
+        out = [(i, self.vehicles[i].resend_sample("api")) for i in self.waiting()]
+        self.counters["barrier_resends"] += len(out)
+        return out
 
     def released(self) -> bool:
         """True when at least one vehicle is gated and every gated vehicle has answered."""
