@@ -213,7 +213,8 @@ def launch_main(args: argparse.Namespace) -> int:
                port_offset=args.port_offset, instance=args.instance,
                personality=args.personality, figures=not args.no_figures,
                restart_sitl=args.restart_sitl, count=args.count, topology=args.topology,
-               seed=args.seed, formation=args.formation)  # fmt: skip
+               seed=args.seed, formation=args.formation,
+               view_port=args.view_port if args.view else None)  # fmt: skip
     out = Path(m["out"])
     if m.get("aborted"):
         print(f"swarm-ctl launch: stopped at once (second interrupt) at t = "
@@ -266,6 +267,22 @@ def _swarm_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of a --count swarm's graph and spawn")
     p.add_argument("--formation", choices=fleet.FORMATIONS, default="wedge",
                    help="formation preset of a --count swarm (offsets and altitude layers)")  # fmt: skip
+
+
+def view_main(args: argparse.Namespace) -> int:
+    """The view command: replay RUN_DIR, or attach to a running swarm (blocks until Ctrl-C)."""
+    from swarm_ctl import view
+
+    if not 0 <= args.view_port < 65536:
+        raise ConfigError(f"--view-port = {args.view_port}: must be 0 (OS-chosen) .. 65535")
+    if args.run is not None:
+        return view.serve_replay(args.run, args.view_port, args.config)
+    from swarm_ctl import ports
+
+    offset = args.port_offset + ports.instance_offset(args.instance)
+    return view.serve_live(args.config, run_dir=args.run_dir, swarm_id=args.swarm_id,
+                       port_offset=offset, connect=args.connect,
+                       zenoh_config=args.zenoh_config, port=args.view_port)  # fmt: skip
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -325,6 +342,37 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--restart-sitl", type=int, default=0, metavar="N",
                     help="restart the SITL up to N times if it dies mid-run (agents reconnect)")  # fmt: skip
     _swarm_args(la)
+    la.add_argument("--view", action="store_true",
+                    help="serve a live web view of the swarm on 127.0.0.1 (see docs/view.md)")  # fmt: skip
+    la.add_argument("--view-port", type=int, default=0, metavar="P",
+                    help="the view's port (default 0: an OS-chosen port; the URL is printed)")  # fmt: skip
+
+    vw = sub.add_parser("view", help="web view: attach to a running swarm, or replay RUN_DIR")
+    vw.add_argument("run", nargs="?", type=Path, metavar="RUN_DIR",
+                    help="replay this finished run (with a time slider) instead of attaching")  # fmt: skip
+    vw.add_argument("--config", help="scenario of the running swarm, or of a RUN_DIR without "
+                    "scenario.toml (default configs/paper.toml)")  # fmt: skip
+    vw.add_argument("--run-dir", type=Path,
+                    help="the running swarm's run directory (its scenario; injected d from its "
+                    "plant log)")  # fmt: skip
+    vw.add_argument("--swarm-id", help="override the scenario's swarm.swarm_id")
+    vw.add_argument("--port-offset", type=int, default=0, help="the swarm's --port-offset")
+    vw.add_argument("--instance", type=int, default=0, metavar="N",
+                    help="the swarm's launch --instance (its ports)")  # fmt: skip
+    vw.add_argument("--connect", action="append", metavar="ENDPOINT",
+                    help="Zenoh endpoint to connect to, e.g. a router's tcp/10.0.0.1:7447 "
+                    "(repeatable; default: the local agents' listeners)")  # fmt: skip
+    vw.add_argument("--zenoh-config", help="Zenoh JSON5 config of the viewer's session")
+    vw.add_argument("--view-port", type=int, default=0, metavar="P",
+                    help="port on 127.0.0.1 (default 0: OS-chosen; the URL is printed)")  # fmt: skip
+
+    ex = sub.add_parser("export", help="export a finished run (MCAP for Foxglove/PlotJuggler)")
+    ex.add_argument("run", type=Path, metavar="RUN_DIR", help="a run directory (trajectory.csv)")
+    ex.add_argument("--mcap", action="store_true", required=True,
+                    help="write RUN_DIR/run.mcap (or --out)")  # fmt: skip
+    ex.add_argument("--out", type=Path, help="output file (default RUN_DIR/run.mcap)")
+    ex.add_argument("--every", type=int, default=1, metavar="N",
+                    help="keep every N-th control step (default 1: all)")  # fmt: skip
     return ap
 
 
@@ -358,6 +406,13 @@ def main(argv: list[str] | None = None) -> int:
             )
         elif args.cmd == "launch":
             return launch_main(args)
+        elif args.cmd == "view":
+            return view_main(args)
+        elif args.cmd == "export":
+            from swarm_ctl.export import export_mcap
+
+            path = export_mcap(args.run, args.out, every=args.every)
+            print(f"wrote {path}")
     except ConfigError as exc:
         print(f"swarm-ctl: error: {exc}", file=sys.stderr)
         return 2

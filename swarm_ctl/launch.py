@@ -183,6 +183,24 @@ class Launcher:
         self.wait_agents_ready()
         self.sitl = self.spawn("sitl", [py, "-m", "sitl_sim", str(self.out / "sitl.toml")])
 
+    def start_view(self, port: int, timeout_s: float = 60.0) -> str | None:
+        """Start ``swarm-ctl view --run-dir OUT`` and print its ``view: <url>`` line once it
+        listens (before the agents start, so the page sees the whole flight). A view that
+        does not come up is reported; the swarm flies anyway (the view is passive)."""
+        cmd = [sys.executable, "-m", "swarm_ctl", "view", "--run-dir", str(self.out),
+               "--view-port", str(port)]  # fmt: skip
+        child = self.spawn("view", cmd)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and child.proc.poll() is None:
+            for ln in child.log.read_text(errors="replace").splitlines():
+                if ln.startswith("view: http://"):
+                    print(ln, flush=True)
+                    return ln.removeprefix("view: ")
+            time.sleep(0.05)  # polling the child's log for a condition, bounded by timeout_s
+        txt = [ln for ln in child.log.read_text(errors="replace").splitlines() if ln.strip()]
+        sys.stderr.write(f"launch: the view did not start: {txt[-1] if txt else 'no output'}\n")
+        return None
+
     def wait_agents_ready(self) -> list[int]:
         """Pace the start-up: the SITL starts once every agent has imported, opened its
         transport and seen its neighbours alive (``agent<i>.ready``), so that its setup clock
@@ -329,6 +347,17 @@ class Launcher:
             time.sleep(0.1)  # polling a log file the SITL appends to every tick
         self.stop_all()
         return landed
+
+
+def check_view(sc: Scenario, port: int) -> None:
+    """ConfigError if the view cannot serve this swarm on ``port``."""
+    if not 0 <= port < 65536:
+        raise ConfigError(f"--view-port = {port}: must be 0 (OS-chosen) .. 65535")
+    if sc.swarm.zenoh_tls:
+        raise ConfigError(
+            "--view with swarm.zenoh_tls = true: not supported (the swarm's mutual-TLS ACL "
+            "admits only its agents)"
+        )
 
 
 def plant_armed(path: Path, n_vehicles: int) -> list[bool] | None:
@@ -505,12 +534,15 @@ def launch(
     topology: str = "random",
     seed: int = 0,
     formation: str = "wedge",
+    view_port: int | None = None,
 ) -> dict:
     """Run the swarm; returns the run's metrics (``failed`` lists failed processes, ``out``
     the run folder, ``interrupted_at_s`` is set after Ctrl-C / SIGTERM).
 
     ``out`` None: a new ``runs/<scenario>/<UTC time>/`` folder (and ``latest``). Raises
     ConfigError (nothing started) for a bad scenario, a folder in use or a port taken.
+    ``view_port`` (not None): also serve the live web view on 127.0.0.1 (0: an OS-chosen port)
+    and print ``view: <url>`` before the agents start (``swarm_ctl.view``).
     """
     src, data = scenario_data(cfg, duration_s=duration_s, personality=personality,
                               overrides=overrides, port_offset=port_offset, instance=instance,
@@ -518,6 +550,8 @@ def launch(
                               formation=formation)  # fmt: skip
     sc = config.parse(data, str(src))  # validate before anything starts
     config.check_ports(sc)
+    if view_port is not None:
+        check_view(sc, view_port)
     need = min_start_s(sc)
     if sc.swarm.start_s < need:
         raise ConfigError(
@@ -533,13 +567,13 @@ def launch(
         port_lock.release()
         raise
     try:
-        return _launch_in(out, src, data, sc, realtime, quiet, restart_sitl, figures)
+        return _launch_in(out, src, data, sc, realtime, quiet, restart_sitl, figures, view_port)
     finally:
         lock.release()
         port_lock.release()
 
 
-def _launch_in(out, src, data, sc, realtime, quiet, restart_sitl, figures) -> dict:
+def _launch_in(out, src, data, sc, realtime, quiet, restart_sitl, figures, view_port=None) -> dict:
     clear_previous_run(out)
     (out / "logs").mkdir(exist_ok=True)
     if sc.swarm.zenoh_tls and not sc.swarm.zenoh_tls_dir:
@@ -592,6 +626,8 @@ def _launch_in(out, src, data, sc, realtime, quiet, restart_sitl, figures) -> di
     landed = None
     try:
         try:
+            if view_port is not None:
+                runner.start_view(view_port)
             runner.start()
             if not quiet:
                 print(f"launched SITL + {sc.n + 1} agents ({'real time' if realtime else 'lock-step'}"
