@@ -188,7 +188,7 @@ class Telemetry:
             round((self.cfg.home_alt_m + self.alt_m) * 1000.0),
             80,
             120,
-            round(math.hypot(vn, ve) * 100.0),
+            _speed_cm_s(math.hypot(vn, ve)),
             round(cog * 100.0) % 36000,
             10,
         )
@@ -280,3 +280,11 @@ class Telemetry:
 
 def _clip16(x: float) -> int:
     return max(-32768, min(32767, round(x)))
+
+
+def _speed_cm_s(speed_m_s: float) -> int:
+    """A uint16 speed field in cm/s: 65535 means unknown, so a vehicle flying faster than the
+    field can say (a diverged swarm with no speed limit) reports 655.34 m/s, never a crash."""
+    if not math.isfinite(speed_m_s):
+        return 65535
+    return max(0, min(65534, round(speed_m_s * 100.0)))

@@ -64,6 +64,22 @@ def test_default_streams_a_gcs_needs(personality):
     assert got["SYS_STATUS"].onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK
 
 
+def test_a_vehicle_faster_than_a_field_can_say_streams_on():
+    """A diverged swarm without speed limits (unicycle frame, 1 km/s commanded) must not crash
+    the SITL: GPS_RAW_INT.vel (uint16 cm/s) saturates at 655.34 m/s (a struct.error before)."""
+    from sitl_testlib import ardupilot_airborne, lockstep_config
+
+    core = SitlCore(lockstep_config(1, gcs_enabled=False))
+    c = ardupilot_airborne(core)
+    vels = []
+    for _ in range(5):
+        c.setpoint(1000.0)
+        vels += [m.vel for m in c.telemetry() if m.get_type() == "GPS_RAW_INT"]
+        core.advance()
+    vels += [m.vel for m in stream_types(core, c, 1.0).values() if m.get_type() == "GPS_RAW_INT"]
+    assert vels and vels[-1] == 65534
+
+
 @pytest.mark.parametrize("personality", PERS)
 def test_geofence_bit_follows_the_fence_parameter(personality):
     core = core_of(personality)
