@@ -31,6 +31,7 @@ import math
 from dataclasses import dataclass
 
 from sitl_sim.mav import M
+from swarm_common.modes import ARDUCOPTER_MODES, PX4_MODES, px4_custom_mode
 
 ACCEPTED = M.MAV_RESULT_ACCEPTED
 TEMPORARILY_REJECTED = M.MAV_RESULT_TEMPORARILY_REJECTED
@@ -118,11 +119,6 @@ class Personality:
         return v
 
 
-def px4_custom_mode(main: int, sub: int = 0) -> int:
-    """PX4 custom_mode: main mode in bits 16-23, sub mode in bits 24-31."""
-    return (main & 0xFF) << 16 | (sub & 0xFF) << 24
-
-
 _SIM_PARAMS = {
     "SIM_LOCKSTEP": (0.0, INT8),  # 1: this vehicle's client holds the clock (sitl_sim.core)
     "SIM_WIND_TYPE": (-1.0, INT8),
@@ -186,17 +182,7 @@ _PX4_NORMAL = {
 }
 
 _F = M  # flag names below
-_AP_MODES = {
-    "STABILIZE": 0,
-    "ALT_HOLD": 2,
-    "AUTO": 3,
-    "GUIDED": 4,
-    "LOITER": 5,
-    "RTL": 6,
-    "LAND": 9,
-    "POSHOLD": 16,
-    "BRAKE": 17,
-}
+_AP_MODES = ARDUCOPTER_MODES
 _AP_GUIDED_FLAG = {"AUTO", "GUIDED", "LOITER", "RTL", "POSHOLD", "BRAKE"}  # GCS_Mavlink.cpp
 
 ARDUPILOT = Personality(
@@ -287,16 +273,7 @@ ARDUPILOT = Personality(
     stream_hz_gcs=_AP_STREAMS,
 )
 
-_PX4_MODES = {
-    "ALTCTL": px4_custom_mode(2),
-    "POSCTL": px4_custom_mode(3),
-    "AUTO.TAKEOFF": px4_custom_mode(4, 2),
-    "AUTO.LOITER": px4_custom_mode(4, 3),
-    "AUTO.MISSION": px4_custom_mode(4, 4),
-    "AUTO.RTL": px4_custom_mode(4, 5),
-    "AUTO.LAND": px4_custom_mode(4, 6),
-    "OFFBOARD": px4_custom_mode(6),
-}
+_PX4_MODES = {name: px4_custom_mode(*ms) for name, ms in PX4_MODES.items()}
 _PX4_AUTO_FLAG = {
     "AUTO.TAKEOFF",
     "AUTO.LOITER",

@@ -13,6 +13,8 @@ import time
 
 from pymavlink.dialects.v20 import ardupilotmega as M
 
+from swarm_common.modes import ARDUCOPTER_MODES, PX4_MODES, px4_custom_mode
+
 __all__ = [
     "ARDUCOPTER_MODES",
     "PX4_MODES",
@@ -27,36 +29,6 @@ __all__ = [
 ]
 
 SIGNING_EPOCH_UNIX_S = 1420070400  # MAVLink 2 signing timestamps: 10 µs units since 2015-01-01
-
-# ArduCopter custom_mode numbers (ArduCopter/mode.h)
-ARDUCOPTER_MODES = {
-    "STABILIZE": 0,
-    "ALT_HOLD": 2,
-    "AUTO": 3,
-    "GUIDED": 4,
-    "LOITER": 5,
-    "RTL": 6,
-    "LAND": 9,
-    "POSHOLD": 16,
-    "BRAKE": 17,
-}
-
-
-def px4_custom_mode(main: int, sub: int = 0) -> int:
-    """PX4 HEARTBEAT custom_mode: main mode in bits 16-23, sub mode in bits 24-31."""
-    return (main & 0xFF) << 16 | (sub & 0xFF) << 24
-
-
-# PX4 (main, sub) modes (px4_custom_mode.h)
-PX4_MODES = {
-    "ALTCTL": (2, 0),
-    "POSCTL": (3, 0),
-    "AUTO.TAKEOFF": (4, 2),
-    "AUTO.LOITER": (4, 3),
-    "AUTO.RTL": (4, 5),
-    "AUTO.LAND": (4, 6),
-    "OFFBOARD": (6, 0),
-}
 
 
 def mode_name(autopilot: str, custom_mode: int) -> str:
