@@ -262,9 +262,13 @@ class ZenohTransport(StoreTransport):
                     f"swarm/{swarm_id}/agent/*/alive", self._on_alive, history=True
                 )
             )
+            # BLOCK, not DROP: a lock-step neighbour waits for exactly this tick's state, so a
+            # state dropped because Zenoh's tx queue was full for a moment (its thread starved
+            # of CPU: seen with two CPU hogs) costs the receiver its whole neighbour wait and
+            # makes the tick non-deterministic; BLOCK waits only while that queue is full
             self._publisher = self._session.declare_publisher(
                 state_key(swarm_id, agent_id),
-                congestion_control=zenoh.CongestionControl.DROP,
+                congestion_control=zenoh.CongestionControl.BLOCK,
                 express=True,
             )
             self._entities.append(self._publisher)
@@ -390,8 +394,8 @@ class ZenohTransport(StoreTransport):
         return self._store.stats()
 
     def publish(self, msg: StateMsg) -> None:
-        """Encode ``msg`` and put it on this agent's state key (non-blocking, DROP on
-        congestion: a newer state supersedes a lost one)."""
+        """Encode ``msg`` and put it on this agent's state key (waits only while Zenoh's tx
+        queue is full, never drops: see the publisher's declaration)."""
         if self._closed.is_set():
             raise TransportClosed(f"transport of agent {self.agent_id} is closed")
         check_own(self.agent_id, msg)

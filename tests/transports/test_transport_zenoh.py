@@ -16,6 +16,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+import zenoh
 from transport_testutil import free_base_port, unique_swarm_id
 
 from transports import StateMsg, encode, make_transport
@@ -113,9 +114,12 @@ def test_impersonation_and_malformed_dropped(subscription: str) -> None:
             (k3, encode(st(0, 9))),  # non-neighbour key, claims to be agent 0
             (k3, encode(st(3, 9))),  # non-neighbour key, honest id
         ]
+        # BLOCK: the attacker's burst must arrive whole for the counts below (with DROP a
+        # starved tx queue drops some of it)
+        block = zenoh.CongestionControl.BLOCK
         for key, payload in forged:
-            s.put(key, payload, express=True)
-        s.delete(k0, express=True)
+            s.put(key, payload, express=True, congestion_control=block)
+        s.delete(k0, express=True, congestion_control=block)
         a0.publish(st(0, 1))
         got = a1.wait_for_tick(1, timeout_s=5.0)
         assert got == {0: st(0, 1)}  # nothing forged got in, tick 9 included

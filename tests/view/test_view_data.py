@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zenoh
 from bokeh.document import Document
 
 from swarm_ctl import config
@@ -136,13 +137,20 @@ def test_zenoh_feed_receives_states_and_reports_of_a_real_agent_transport():
             for _ in range(20):
                 k += 1
                 publish(k)
-            assert wait_until(lambda: m.received >= first + 20 and m.missed_at(0)[0] == k)
+
+            def caught_up() -> bool:
+                if m.missed_at(0)[0] != k:  # view reports are best effort (DROP): say it again
+                    put("view", json.dumps({"t_s": k * 0.005, "missed": k, "hold": 0}).encode())
+                return m.received >= first + 20 and m.missed_at(0)[0] == k
+
+            assert wait_until(caught_up)
             assert m.latest[0].x == pytest.approx(0.1 * k) and m.latest[0].tick == 1000 + k
             assert m.missed_at(0) == (k, 0) and m.dropped == 0
             # malformed input is dropped and counted, never raised
-            put("view", b"{not json")
-            tr.session.put(f"swarm/{swarm_id}/agent/0/state", b"junk")
-            tr.session.put(f"swarm/{swarm_id}/agent/x/view", b"{}")
+            block = zenoh.CongestionControl.BLOCK  # each must arrive to be counted
+            tr.session.put(f"swarm/{swarm_id}/agent/0/view", b"{not json", congestion_control=block)
+            tr.session.put(f"swarm/{swarm_id}/agent/0/state", b"junk", congestion_control=block)
+            tr.session.put(f"swarm/{swarm_id}/agent/x/view", b"{}", congestion_control=block)
             assert wait_until(lambda: m.dropped == 3)
             assert m.latest[0].tick == 1000 + k
     finally:
