@@ -53,22 +53,9 @@ PRESET_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
         },
     },
     # the corrected algorithm with a critic that evaluates (scale-invariant TD step) and an
-    # actor that is the critic's greedy policy, from an admissible non-optimal start
-    "policy_iteration": {
-        "controller": {"guard": True},
-        "observer": {"scheme": "semi_implicit"},
-        "learning": {
-            "normalized_gradient": True,
-            "feedforward": "neighbours",
-            "features": "body",
-            "probe_amplitude": [0.05, 0.05],
-            "probe_decay_s": 5.0,
-            "init": "own_value",
-            "actor_gain_scale": 0.3,
-            "actor": "greedy",
-            "critic_eps": 1e-4,
-        },
-    },
+    # actor that is the critic's greedy policy, from an admissible non-optimal start: filled in
+    # below from "corrected"
+    "policy_iteration": {},
     "literal": {
         "controller": {"guard": False},
         "observer": {"scheme": "explicit"},
@@ -80,6 +67,17 @@ PRESET_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
             "probe_decay_s": 5.0,
             "init": "zero",
         },
+    },
+}
+
+PRESET_DEFAULTS["policy_iteration"] = {
+    **PRESET_DEFAULTS["corrected"],
+    "learning": {
+        **PRESET_DEFAULTS["corrected"]["learning"],
+        "init": "own_value",
+        "actor_gain_scale": 0.3,
+        "actor": "greedy",
+        "critic_eps": 1e-4,
     },
 }
 
