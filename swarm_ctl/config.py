@@ -670,6 +670,18 @@ def resolve(path: str | Path | None) -> Path:
     raise ConfigError(f"{path}: no such config file (looked in . and {CONFIG_DIR})")
 
 
+def read_toml(p: Path) -> dict:
+    """The TOML document at ``p``; a file that cannot be read or parsed is a one-line
+    ``ConfigError`` naming it."""
+    try:
+        with open(p, "rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read: {exc.strerror}") from None
+
+
 def load(path: str | Path | None = None, overrides: dict | None = None) -> Scenario:
     """Load and validate a scenario TOML file (default configs/paper.toml).
 
@@ -677,13 +689,7 @@ def load(path: str | Path | None = None, overrides: dict | None = None) -> Scena
     ``reproduce`` can vary one option while keeping the checks.
     """
     p = resolve(path)
-    try:
-        with open(p, "rb") as fh:
-            data = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
-    except OSError as exc:
-        raise ConfigError(f"{p}: cannot read: {exc.strerror}") from None
+    data = read_toml(p)
     if overrides:
         data = merge(data, overrides)
     return parse(data, str(p))

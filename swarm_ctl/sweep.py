@@ -28,7 +28,6 @@ import csv
 import itertools
 import math
 import os
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -36,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from swarm_ctl import config, metrics, report, sim
-from swarm_ctl.config import ConfigError
+from swarm_ctl.config import ConfigError, read_toml
 
 CONSENSUS_COLUMNS = (
     "conv_s", "conv_steps", "ss_pos_m", "ss_ori_rad", "overshoot_pct", "J_disc", "J_undisc", "J_ff_disc",
@@ -132,14 +131,7 @@ def parse_spec(data: dict, src: str = "<spec>") -> Spec:
 def load_spec(path: str | Path) -> Spec:
     """Read and validate a sweep spec file."""
     p = Path(path)
-    try:
-        with open(p, "rb") as fh:
-            data = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
-    except OSError as exc:
-        raise ConfigError(f"{p}: cannot read: {exc.strerror}") from None
-    return parse_spec(data, str(p))
+    return parse_spec(read_toml(p), str(p))
 
 
 def _overrides(spec: Spec, over: dict) -> dict:
