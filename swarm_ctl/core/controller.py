@@ -38,6 +38,7 @@ from swarm_ctl.core import learning, observer
 from swarm_ctl.core.consensus import consensus_error, stage_cost
 from swarm_ctl.core.learning import LearnerParams, LearnerState
 from swarm_ctl.core.observer import ObserverParams, ObserverState
+from swarm_ctl.core.step_one import step_one
 
 APPLIED = ("actor", "critic", "kanayama")
 FEEDFORWARDS = ("neighbours", "leader", "off")
@@ -254,7 +255,21 @@ def _learned_command(
 
 
 def step(st: ControllerState, inp: Inputs, p: ControllerParams) -> tuple[ControllerState, Output]:
-    """Tick k for all N followers of the batch (see the module docstring for the law)."""
+    """Tick k for all N followers of the batch (see the module docstring for the law).
+
+    A batch of one (an agent process) is computed by ``step_one`` with Python floats, to the
+    bit the same numbers as ``step_batch`` (which it falls back to on any unusual tick)."""
+    if st.agent_id.shape[0] == 1:
+        fast = step_one(st, inp, p)
+        if fast is not None:
+            return fast
+    return step_batch(st, inp, p)
+
+
+def step_batch(
+    st: ControllerState, inp: Inputs, p: ControllerParams
+) -> tuple[ControllerState, Output]:
+    """``step`` with numpy for any batch size: the reference that ``step_one`` reproduces."""
     dt = p.dt_s
     lp = p.learner
     pose = inp.pose
@@ -415,4 +430,5 @@ __all__ = [
     "restart",
     "stage_cost",
     "step",
+    "step_batch",
 ]

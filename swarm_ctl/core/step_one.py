@@ -1,0 +1,467 @@
+"""``controller.step`` for a batch of one, in Python floats: the agent process's fast path.
+
+An agent steps a batch of one 200 times a second; numpy's per-call overhead (~0.5–1 µs per
+ufunc, a few µs per einsum, matmul or dataclass) made that step cost ~150 µs for ~300
+floating-point operations. This module evaluates the same law for N = 1 with Python floats,
+in the same order of operations as the batched code in ``controller.py``, ``consensus.py``,
+``learning.py`` and ``observer.py``, so the numbers are bit-identical (IEEE double: +, −, ×,
+÷ and √ are correctly rounded, so the same operations in the same order give the same bits):
+
+- sums over a batch row are left folds (numpy's ``sum`` over < 8 contiguous elements is one;
+  ``einsum`` accumulates from 0.0 in index order);
+- the transcendental and BLAS-backed parts (cos/sin, the observer gains' ``**``, the critic
+  gradient's ``matmul``, the probe's ``@``) are computed by numpy itself, on the same kinds of
+  arrays, so that its SIMD/BLAS kernels (which may use FMA or their own polynomials) give the
+  same bits as in the batch.
+
+It covers the configurations the agents fly (every observer; gradient critic; gradient or
+greedy actor; any optimiser; "actor" or "critic" applied; any feed-forward; probing; limits;
+float32 commands) with diagonal cost weights and ≤ 7 in-neighbours. Anything else — and any
+tick that is not ordinary (the agent holds or held, the numerical guard fires, a value is not
+finite) — returns None and ``controller.step`` runs the batch code instead, so rare paths have
+one implementation only. The parity is pinned by ``tests/core/test_step_one.py`` (every preset,
+random inputs, exact equality) and end to end by the launched-vs-simulate parity tests.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import fields
+
+import numpy as np
+
+from swarm_ctl.core import learning, observer
+
+_TWO_PI = 2.0 * math.pi
+_PI = math.pi
+_MAX_K = 7  # numpy sums fewer than 8 contiguous elements as a left fold
+
+# The parameter fields this path knows; a field added elsewhere disables it (the batch code
+# runs) until it is taught here: tests/core/test_step_one.py fails loudly if that happens.
+KNOWN_CONTROLLER = frozenset(
+    [
+        "dt_s",
+        "observer",
+        "learner",
+        "compensate",
+        "applied",
+        "feedforward",
+        "leader_command",
+        "learn",
+        "probe_amplitude",
+        "probe_decay_s",
+        "command_float32",
+        "guard",
+        "guard_weight_max",
+        "guard_command_max",
+        "u_max",
+        "kanayama_gains",
+    ]
+)
+KNOWN_LEARNER = frozenset(
+    [
+        "rho_critic",
+        "rho_actor",
+        "optimizer",
+        "momentum_beta",
+        "normalized",
+        "features",
+        "mu",
+        "s_ii",
+        "r_ii",
+        "r_ij",
+        "critic",
+        "actor_eps",
+        "critic_eps",
+        "actor",
+        "lstd_window",
+        "lstd_eps",
+        "lstd_reg",
+    ]
+)
+KNOWN_OBSERVER = frozenset(
+    [
+        "alpha",
+        "zeta",
+        "gamma",
+        "varsigma",
+        "lam",
+        "beta",
+        "chi",
+        "eta",
+        "kind",
+        "scheme",
+        "inner_gain",
+    ]
+)
+
+
+def _diag(m: np.ndarray) -> tuple[float, ...] | None:
+    m = np.asarray(m, dtype=float)
+    if m.ndim != 2 or m.shape[0] != m.shape[1] or np.count_nonzero(m - np.diag(np.diag(m))):
+        return None
+    return tuple(float(x) for x in np.diag(m))
+
+
+class _Plan:
+    """Per-ControllerParams constants of the fast path (None ``ok``: use the batch code)."""
+
+    def __init__(self, p) -> None:
+        self.p = p  # keeps p alive: the cache is keyed by id(p)
+        self.ok = self._check(p)
+        if not self.ok:
+            return
+        lp = p.learner
+        self.op = p.observer.effective()
+        self.s_d = _diag(lp.s_ii)
+        self.r_d = _diag(lp.r_ii)
+        self.rij_d = _diag(lp.r_ij)
+        self.rinv_d = _diag(lp.r_ii_inv)
+        self.r_ii = [[float(x) for x in row] for row in np.asarray(lp.r_ii, dtype=float)]
+        self.kstar = -0.5 * lp.mu * p.dt_s  # (−0.5 μ) T, as optimal_command groups it
+        self.dz = p.dt_s * self.op.zeta
+        self.da = p.dt_s * self.op.alpha
+        self.probe = p.probe_amplitude[0] != 0.0 or p.probe_amplitude[1] != 0.0
+        self.clip = p.u_max[0] != math.inf or p.u_max[1] != math.inf
+        self.u_hi = [float(x) for x in np.asarray(p.u_max, dtype=float)]
+        self.u_lo = [float(x) for x in -np.asarray(p.u_max, dtype=float)]
+        self.f32 = np.zeros(2, dtype=np.float32)
+        self.lead = [float(x) for x in np.asarray(p.leader_command, dtype=float)]
+
+    @staticmethod
+    def _check(p) -> bool:
+        if {f.name for f in fields(p)} != KNOWN_CONTROLLER:
+            return False
+        lp, op = p.learner, p.observer
+        if {f.name for f in fields(lp)} != KNOWN_LEARNER:
+            return False
+        if {f.name for f in fields(op)} != KNOWN_OBSERVER:
+            return False
+        if lp.critic != "gradient" or lp.actor not in ("gradient", "greedy"):
+            return False
+        if lp.features not in ("body", "global") or p.applied not in ("actor", "critic"):
+            return False
+        if lp.optimizer not in ("sgd", "paper_momentum", "heavy_ball"):
+            return False
+        if p.feedforward not in ("neighbours", "leader", "off"):
+            return False
+        mats = (lp.s_ii, lp.r_ii, lp.r_ij, lp.r_ii_inv)
+        return all(_diag(m) is not None for m in mats)
+
+
+_PLANS: dict[int, _Plan] = {}
+
+
+def plan_for(p) -> _Plan:
+    """The (cached) plan of ControllerParams ``p``."""
+    pl = _PLANS.get(id(p))
+    if pl is None or pl.p is not p:
+        if len(_PLANS) > 64:
+            _PLANS.clear()
+        pl = _PLANS[id(p)] = _Plan(p)
+    return pl
+
+
+def supported(p) -> bool:
+    """Whether ``controller.step`` takes the fast path for a batch of one with params ``p``."""
+    return plan_for(p).ok
+
+
+def _wrap(a: float) -> float:
+    # swarm_common.model.wrap_angle: π − mod(π − a, 2π); Python's float % is numpy's mod
+    return _PI - ((_PI - a) % _TWO_PI)
+
+
+def _quad(x: list[float], d: tuple[float, ...]) -> float:
+    # einsum("...i,ij,...j->...", x, D, x) for a diagonal D: the off-diagonal products are
+    # (signed) zeros and the diagonal ones are added from 0.0 in index order
+    s = 0.0
+    for xi, di in zip(x, d, strict=True):
+        s = s + xi * di * xi
+    return s
+
+
+def step_one(st, inp, p):
+    """Tick k for a batch of one, or None when the batch code must run (module docstring)."""
+    pl = plan_for(p)
+    if not pl.ok:
+        return None
+    from swarm_ctl.core import controller  # the dataclasses (controller imports this module)
+
+    if inp.hold is not None and bool(inp.hold[0]):
+        return None
+    if st.held_prev is not None and bool(st.held_prev[0]):
+        return None
+    nw = inp.nbr_weight[0].tolist()
+    kk = len(nw)
+    if kk > _MAX_K:
+        return None
+    gain = nw[0] if kk else 0.0
+    for w in nw[1:]:
+        gain = gain + w
+    if not gain > 0.0:  # no usable neighbour: the agent holds
+        return None
+    lp, op = p.learner, pl.op
+    dt = p.dt_s
+    px, py, pth = inp.pose[0].tolist()
+    npose = inp.nbr_pose[0].tolist()
+    nu = inp.nbr_u[0].tolist()
+
+    # consensus error (7): einsum of w_k (X − X_k), θ difference wrapped
+    e0 = e1 = e2 = 0.0
+    for w, (qx, qy, qt) in zip(nw, npose, strict=True):
+        e0 = e0 + w * (px - qx)
+        e1 = e1 + w * (py - qy)
+        e2 = e2 + w * _wrap(pth - qt)
+
+    obs = st.obs
+    otp = obs.theta_prev[0].tolist()
+    has_prev = bool(np.asarray(st.has_prev).reshape(-1)[0])
+    tprev = st.theta_prev[0].tolist()
+    learn = p.learn and has_prev
+    ang = np.array([pth, otp, tprev - pth if lp.features == "body" else tprev])
+    cs, sn = np.cos(ang).tolist(), np.sin(ang).tolist()
+    c, s = cs[0], sn[0]
+
+    if lp.features == "body":
+        z0 = c * e0 + s * e1
+        z1 = -s * e0 + c * e1
+    else:
+        z0, z1 = e0, e1
+    z2 = e2
+    zl = [z0, z1, z2]
+    f = [z0 * z0, z1 * z1, z2 * z2, z0 * z1, z0 * z2, z1 * z2]
+
+    if p.feedforward == "neighbours":
+        u0 = u1 = 0.0
+        for w, (a, b) in zip(nw, nu, strict=True):
+            u0 = u0 + w * a
+            u1 = u1 + w * b
+        uff = [u0 / gain, u1 / gain]
+    elif p.feedforward == "leader":
+        uff = list(pl.lead)
+    else:
+        uff = [0.0, 0.0]
+
+    lr = st.learner
+    wc = lr.w_c[0].tolist()
+    wa = lr.w_a[0].tolist()  # 3 × 2
+    mc = lr.m_c[0].tolist()
+    ma = lr.m_a[0].tolist()
+    if learn:
+        ep = st.e_prev[0].tolist()
+        dup = st.du_prev[0].tolist()
+        ufp = st.uff_prev[0].tolist()
+        fol = inp.nbr_follower[0].tolist()
+        # C_i(k−1) of (30) (consensus.stage_cost), inputs relative to u_ff(k−1)
+        cost = _quad(ep, pl.s_d) + _quad(dup, pl.r_d)
+        cj_sum = None
+        for (a, b), isf in zip(nu, fol, strict=True):
+            cj = _quad([a - ufp[0], b - ufp[1]], pl.rij_d) * (1.0 if isf else 0.0)
+            cj_sum = cj if cj_sum is None else cj_sum + cj
+        cost = cost + (cj_sum if cj_sum is not None else 0.0)
+
+        # learning.update
+        zp = st.z_prev[0].tolist()
+        fp = st.f_prev[0].tolist()
+        j_prev = wc[0] * fp[0]
+        j_next = wc[0] * f[0]
+        for i in range(1, 6):
+            j_prev = j_prev + wc[i] * fp[i]
+            j_next = j_next + wc[i] * f[i]
+        e_c = j_prev - (cost + lp.mu * j_next)
+        g_c = [e_c * x for x in fp]
+        gprev = st.gain_prev[0].tolist()
+        gz = learning.critic_grad_z(lr.w_c, np.array([zl])).tolist()[0]
+        ca, sa = cs[2], sn[2]
+        lt0 = ca * gz[0] + sa * gz[1]
+        lt1 = gz[2]
+        kst = pl.kstar * gprev
+        us0 = kst * (lt0 * pl.rinv_d[0])
+        us1 = kst * (lt1 * pl.rinv_d[1])
+        a0 = zp[0] * wa[0][0] + zp[1] * wa[1][0] + zp[2] * wa[2][0]
+        a1 = zp[0] * wa[0][1] + zp[1] * wa[1][1] + zp[2] * wa[2][1]
+        ea0, ea1 = a0 - us0, a1 - us1
+        g_a = [[zp[0] * ea0, zp[0] * ea1], [zp[1] * ea0, zp[1] * ea1], [zp[2] * ea0, zp[2] * ea1]]
+        if lp.normalized:
+            nf = fp[0] * fp[0]
+            for i in range(1, 6):
+                nf = nf + fp[i] * fp[i]
+            dc = lp.critic_eps + nf
+            da = lp.actor_eps + (zp[0] * zp[0] + zp[1] * zp[1] + zp[2] * zp[2])
+            g_c = [x / dc for x in g_c]
+            g_a = [[x / da, y / da] for x, y in g_a]
+        rc, ra = lp.rho_critic, lp.rho_actor
+        if lp.optimizer == "sgd":
+            nwc = [w - rc * g for w, g in zip(wc, g_c, strict=True)]
+            nwa = [[w[0] - ra * g[0], w[1] - ra * g[1]] for w, g in zip(wa, g_a, strict=True)]
+            nmc, nma = None, None
+        elif lp.optimizer == "paper_momentum":
+            nwc = [w - rc * (g + m) for w, g, m in zip(wc, g_c, mc, strict=True)]
+            nwa = [
+                [w[0] - ra * (g[0] + m[0]), w[1] - ra * (g[1] + m[1])]
+                for w, g, m in zip(wa, g_a, ma, strict=True)
+            ]
+            nmc, nma = g_c, g_a
+        else:  # heavy_ball
+            bt = lp.momentum_beta
+            nmc = [bt * m + g for m, g in zip(mc, g_c, strict=True)]
+            nma = [[bt * m[0] + g[0], bt * m[1] + g[1]] for m, g in zip(ma, g_a, strict=True)]
+            nwc = [w - rc * m for w, m in zip(wc, nmc, strict=True)]
+            nwa = [[w[0] - ra * m[0], w[1] - ra * m[1]] for w, m in zip(wa, nma, strict=True)]
+        if lp.actor == "greedy":
+            ga = _greedy(nwc, gprev, lp.mu, dt, pl.r_ii)
+            nwa = [
+                [w[0] - ra * (w[0] - g[0]), w[1] - ra * (w[1] - g[1])]
+                for w, g in zip(wa, ga, strict=True)
+            ]
+            nma = None
+        wc, wa = nwc, nwa
+        new_wc = np.array([wc])
+        new_wa = np.array([wa])
+        new_mc = lr.m_c if nmc is None else np.array([nmc])
+        new_ma = lr.m_a if nma is None else np.array([nma])
+        learner = learning.LearnerState(
+            w_c=new_wc, w_a=new_wa, m_c=new_mc, m_a=new_ma, lm=lr.lm, lb=lr.lb, ln=lr.ln
+        )
+    else:
+        learner = lr
+        new_wc = lr.w_c
+
+    # the command: _learned_command
+    if p.applied == "actor":
+        ul0 = z0 * wa[0][0] + z1 * wa[1][0] + z2 * wa[2][0]
+        ul1 = z0 * wa[0][1] + z1 * wa[1][1] + z2 * wa[2][1]
+    else:  # "critic": optimal_command with θ(k) for both angles (body: cos 0 = 1, sin 0 = 0)
+        gz = learning.critic_grad_z(new_wc, np.array([zl])).tolist()[0]
+        ca, sa = (1.0, 0.0) if lp.features == "body" else (c, s)
+        lt0 = ca * gz[0] + sa * gz[1]
+        kst = pl.kstar * gain
+        ul0 = kst * (lt0 * pl.rinv_d[0])
+        ul1 = kst * (gz[2] * pl.rinv_d[1])
+    wcn = wc[0] * wc[0]
+    for i in range(1, 6):
+        wcn = wcn + wc[i] * wc[i]
+    wan = wa[0][0] * wa[0][0]
+    for i, j in ((0, 1), (1, 0), (1, 1), (2, 0), (2, 1)):
+        wan = wan + wa[i][j] * wa[i][j]
+    wc_norm, wa_norm = math.sqrt(wcn), math.sqrt(wan)
+    if p.guard and not (
+        wc_norm <= p.guard_weight_max
+        and wa_norm <= p.guard_weight_max
+        and abs(ul0) <= p.guard_command_max
+        and abs(ul1) <= p.guard_command_max
+    ):
+        return None  # the guard fires (or something is not finite): the batch code handles it
+    if pl.probe:
+        pr = controller.probe_signal(st.k * dt, st.probe_cs, p.probe_amplitude, p.probe_decay_s)
+        pr0, pr1 = pr[0].tolist()
+        du0, du1 = ul0 + pr0, ul1 + pr1
+    else:
+        du0, du1 = ul0, ul1
+    un0, un1 = uff[0] + du0, uff[1] + du1
+
+    # observer.correct
+    xh = obs.x_hat[0].tolist()
+    xi0, xi1, xi2 = px - xh[0], py - xh[1], _wrap(pth - xh[2])
+    if op.scheme == "explicit":
+        xs0, xs1, xs2 = obs.xi_prev[0].tolist()
+    else:
+        xs0, xs1, xs2 = xi0, xi1, xi2
+    r = math.sqrt(xs0 * xs0 + xs1 * xs1 + xs2 * xs2)
+    g = observer.gain(np.array([r]), op.eta, op.lam, op.chi, op.inner_gain).tolist()[0]
+    co, so = cs[1], sn[1]
+    lt0 = xs0 * co + xs1 * so
+    dh = obs.d_hat[0].tolist()
+    k_d = pl.dz * g
+    dh0 = dh[0] + k_d * lt0
+    dh1 = dh[1] + k_d * xs2
+    if p.guard and not (math.isfinite(dh0) and math.isfinite(dh1)):
+        return None
+    if p.compensate:
+        ua0, ua1 = un0 - dh0, un1 - dh1
+    else:
+        ua0, ua1 = un0, un1
+    if pl.clip:
+        ua0 = min(max(ua0, pl.u_lo[0]), pl.u_hi[0])
+        ua1 = min(max(ua1, pl.u_lo[1]), pl.u_hi[1])
+    if p.command_float32:
+        b = pl.f32
+        b[0] = ua0
+        b[1] = ua1
+        ua0, ua1 = b.tolist()
+
+    # observer.predict
+    ri = math.sqrt(xi0 * xi0 + xi1 * xi1 + xi2 * xi2)
+    h = observer.gain(np.array([ri]), op.gamma, op.varsigma, op.beta, op.inner_gain).tolist()[0]
+    v0, v1 = ua0 + dh0, ua1 + dh1
+    k_x = pl.da * h
+    nx0 = xh[0] + dt * (v0 * c) + k_x * xi0
+    nx1 = xh[1] + dt * (v0 * s) + k_x * xi1
+    nx2 = xh[2] + dt * v1 + k_x * xi2
+    if not all(map(math.isfinite, (nx0, nx1, nx2, un0, un1, ua0, ua1))):
+        return None
+
+    j_hat = wc[0] * f[0]
+    for i in range(1, 6):
+        j_hat = j_hat + wc[i] * f[i]
+    d_hat = np.array([[dh0, dh1]])
+    xi = np.array([[xi0, xi1, xi2]])
+    e = np.array([[e0, e1, e2]])
+    du = np.array([[du0, du1]])
+    uffa = np.array([uff])
+    held = np.zeros(1, dtype=bool)
+    theta = np.array([pth])
+    new_obs = observer.ObserverState(
+        x_hat=np.array([[nx0, nx1, nx2]]), d_hat=d_hat, theta_prev=theta, xi_prev=xi
+    )
+    new = controller.ControllerState(
+        k=st.k + 1,
+        agent_id=st.agent_id,
+        gain_prev=np.array([gain]),
+        obs=new_obs,
+        learner=learner,
+        w_c0=st.w_c0,
+        w_a0=st.w_a0,
+        probe_cs=st.probe_cs,
+        z_prev=np.array([zl]),
+        f_prev=np.array([f]),
+        theta_prev=theta,
+        e_prev=e,
+        du_prev=du,
+        uff_prev=uffa,
+        has_prev=True,
+        guard_count=st.guard_count,
+        held_prev=held,
+    )
+    out = controller.Output(
+        u_applied=np.array([[ua0, ua1]]),
+        u_nominal=np.array([[un0, un1]]),
+        e=e,
+        d_hat=d_hat,
+        x_hat=obs.x_hat,
+        j_hat=np.array([j_hat]),
+        wc_norm=np.array([wc_norm]),
+        wa_norm=np.array([wa_norm]),
+        guard=np.zeros(1, dtype=bool),
+        u_ff=uffa,
+        held=held,
+    )
+    return new, out
+
+
+def _greedy(wc: list[float], gain: float, mu: float, dt: float, r: list[list[float]]):
+    """learning.greedy_actor for one agent: W_a (3 × 2) as nested lists."""
+    ct = gain * dt
+    r0 = [wc[0] * ct, 0.5 * wc[3] * ct, 0.5 * wc[4] * ct]
+    r2 = [0.5 * wc[4] * ct, 0.5 * wc[5] * ct, wc[2] * ct]
+    m00 = r[0][0] + mu * ct * r0[0]
+    m01 = r[0][1] + mu * ct * r0[2]
+    m10 = r[1][0] + mu * ct * r2[0]
+    m11 = r[1][1] + mu * ct * r2[2]
+    f = mu / (m00 * m11 - m01 * m10)
+    a, b = f * m11, f * m01
+    k0 = [a * x - b * y for x, y in zip(r0, r2, strict=True)]
+    a, b = f * m00, f * m10
+    k1 = [a * y - b * x for x, y in zip(r0, r2, strict=True)]
+    return [[-k0[i], -k1[i]] for i in range(3)]

@@ -1,0 +1,157 @@
+"""controller.step for a batch of one (``step_one``, Python floats) against the batch code
+(``step_batch``, numpy): the same bits, tick after tick, for every preset and the variants an
+agent can fly; unusual ticks (holding, the guard) fall back to the batch code."""
+
+from __future__ import annotations
+
+from dataclasses import fields, replace
+
+import numpy as np
+import pytest
+
+from swarm_ctl import config
+from swarm_ctl.config import controller_params, initial_weights
+from swarm_ctl.core import controller, step_one
+from swarm_ctl.core.learning import LearnerParams
+from swarm_ctl.core.observer import ObserverParams
+
+
+def _params(preset: str) -> tuple[config.Scenario, controller.ControllerParams]:
+    sc = config.load(None, {"controller": {"preset": preset}})
+    return sc, controller_params(sc, wire_float32=True)
+
+
+def _variants():
+    out = []
+    for preset in config.PRESETS:
+        out.append((preset, {}, {}, {}))
+    base = "policy_iteration"
+    out += [
+        (base, {"applied": "critic"}, {}, {}),
+        (base, {"feedforward": "leader"}, {}, {}),
+        (base, {"feedforward": "off", "compensate": False}, {}, {}),
+        (base, {"u_max": (0.6, 0.3), "command_float32": False}, {}, {}),
+        (base, {"probe_amplitude": (0.0, 0.0), "learn": False}, {}, {}),
+        ("corrected", {}, {"optimizer": "sgd", "features": "global"}, {}),
+        ("corrected", {}, {"optimizer": "heavy_ball", "normalized": False}, {}),
+        ("corrected", {"applied": "critic"}, {"features": "global"}, {}),
+        (base, {}, {"s_ii": np.diag([2.0, 0.5, 3.0]), "r_ii": np.diag([0.7, 1.3])}, {}),
+        (base, {}, {"r_ij": np.diag([0.2, 4.0])}, {}),
+        (base, {}, {}, {"kind": "leso"}),
+        (base, {}, {}, {"scheme": "explicit", "inner_gain": "one_minus_gamma"}),
+    ]
+    return out
+
+
+def _run(p, sc, steps: int, seed: int, fast: bool, holds: bool):
+    """A follower with two in-neighbours (one the leader) on a noisy trajectory."""
+    rng = np.random.default_rng(seed)
+    ids = np.array([2])
+    pose = np.array([[0.3, -0.8, 2.9]])
+    w0 = initial_weights(sc, ids, pose[:, 2])
+    st = controller.init_state(ids, pose, *w0)
+    stepper = controller.step if fast else controller.step_batch
+    nbr = np.array([[[1.0, 0.5, -2.8], [2.0, -1.0, 1.0]]])
+    history = []
+    for k in range(steps):
+        pose = pose + rng.normal(scale=0.01, size=(1, 3))
+        pose[0, 2] = (pose[0, 2] + np.pi) % (2 * np.pi) - np.pi  # MAVLink yaw is wrapped
+        nbr = nbr + rng.normal(scale=0.01, size=nbr.shape)
+        w = np.array([[1.0, 0.5]])
+        if holds and k % 37 in (5, 6):
+            w = np.zeros((1, 2))  # both neighbours missing: the agent holds
+        elif holds and k % 23 == 3:
+            w = np.array([[0.0, 0.5]])  # one missing
+        inp = controller.Inputs(
+            pose=pose,
+            nbr_pose=nbr,
+            nbr_u=rng.normal(scale=0.3, size=(1, 2, 2)),
+            nbr_weight=w,
+            nbr_follower=np.array([[True, False]]),
+            hold=np.array([holds and k % 41 == 7]),
+        )
+        st, out = stepper(st, inp, p)
+        history.append((st, out))
+    return history
+
+
+def _flat(obj, prefix=""):
+    """Every array of a (nested) dataclass, by name."""
+    items = {}
+    for f in fields(obj):
+        v = getattr(obj, f.name)
+        if hasattr(v, "__dataclass_fields__"):
+            items.update(_flat(v, f"{prefix}{f.name}."))
+        elif isinstance(v, tuple) and v and isinstance(v[0], np.ndarray):
+            for i, x in enumerate(v):
+                items[f"{prefix}{f.name}[{i}]"] = x
+        elif v is not None:
+            items[prefix + f.name] = np.asarray(v)
+    return items
+
+
+def _assert_same(a, b, where: str) -> None:
+    fa, fb = _flat(a), _flat(b)
+    assert fa.keys() == fb.keys(), where
+    for name in fa:
+        x, y = fa[name], fb[name]
+        assert x.shape == y.shape and x.dtype == y.dtype, f"{where}: {name}"
+        # bit for bit: values, NaN positions and the sign of zeros
+        assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), f"{where}: {name} {x} {y}"
+        if x.dtype.kind == "f":
+            assert np.array_equal(np.signbit(x), np.signbit(y)), f"{where}: {name} sign"
+
+
+@pytest.mark.parametrize("preset,ctl,lrn,obs", _variants())
+def test_step_one_is_bit_identical_to_the_batch_code(preset, ctl, lrn, obs):
+    sc, p = _params(preset)
+    p = replace(p, **ctl)
+    if lrn:
+        p = replace(p, learner=replace(p.learner, **lrn))
+    if obs:
+        p = replace(p, observer=replace(p.observer, **obs))
+    assert step_one.supported(p), "this variant must take the fast path"
+    for holds in (False, True):
+        fast = _run(p, sc, 300, 7, True, holds)
+        ref = _run(p, sc, 300, 7, False, holds)
+        for k, ((sf, of), (sr, orf)) in enumerate(zip(fast, ref, strict=True)):
+            _assert_same(sf, sr, f"{preset} {ctl} {lrn} {obs} holds={holds} tick {k} state")
+            _assert_same(of, orf, f"{preset} {ctl} {lrn} {obs} holds={holds} tick {k} output")
+
+
+def test_ordinary_ticks_take_the_fast_path_and_unusual_ones_fall_back():
+    sc, p = _params("policy_iteration")
+    ids = np.array([1])
+    pose = np.array([[0.0, 0.0, 0.3]])
+    st = controller.init_state(ids, pose, *initial_weights(sc, ids, pose[:, 2]))
+    inp = controller.Inputs(
+        pose=pose,
+        nbr_pose=np.array([[[1.0, 0.0, 0.0]]]),
+        nbr_u=np.zeros((1, 1, 2)),
+        nbr_weight=np.ones((1, 1)),
+        nbr_follower=np.array([[False]]),
+    )
+    assert step_one.step_one(st, inp, p) is not None
+    # holding, and a command the guard must catch: the batch code's business
+    assert step_one.step_one(st, replace(inp, hold=np.array([True])), p) is None
+    assert step_one.step_one(st, replace(inp, nbr_weight=np.zeros((1, 1))), p) is None
+    far = replace(inp, nbr_pose=np.array([[[1e9, 0.0, 0.0]]]))
+    assert step_one.step_one(st, far, p) is None
+    st2, out2 = controller.step(st, far, p)
+    assert out2.guard[0] and st2.guard_count[0] == 1  # the batch code's guard ran
+
+
+def test_unsupported_settings_use_the_batch_code():
+    _, p = _params("corrected")
+    full = np.array([[1.0, 0.2, 0.0], [0.2, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    assert not step_one.supported(replace(p, learner=replace(p.learner, s_ii=full)))
+    assert not step_one.supported(replace(p, learner=replace(p.learner, critic="lstd")))
+    assert not step_one.supported(replace(p, applied="kanayama"))
+
+
+def test_the_fast_path_knows_every_parameter_field():
+    """A new field in the parameters disables the fast path (it would be ignored by it):
+    teach step_one.py the new option (and its parity above) when this fails."""
+    assert {f.name for f in fields(controller.ControllerParams)} == step_one.KNOWN_CONTROLLER
+    assert {f.name for f in fields(LearnerParams)} == step_one.KNOWN_LEARNER
+    assert {f.name for f in fields(ObserverParams)} == step_one.KNOWN_OBSERVER
