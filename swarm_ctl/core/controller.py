@@ -30,11 +30,13 @@ transition that involves a held tick.
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from swarm_ctl.core import learning, observer
+from swarm_ctl.core import step_one as _step_one_module
 from swarm_ctl.core.consensus import consensus_error, stage_cost
 from swarm_ctl.core.learning import LearnerParams, LearnerState
 from swarm_ctl.core.observer import ObserverParams, ObserverState
@@ -416,6 +418,8 @@ def _select(mask: np.ndarray, a: LearnerState, b: LearnerState) -> LearnerState:
         ln=pick(a.ln, b.ln),
     )
 
+
+_step_one_module._c = sys.modules[__name__]  # step_one builds this module's dataclasses
 
 __all__ = [
     "APPLIED",

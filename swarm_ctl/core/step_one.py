@@ -150,6 +150,9 @@ class _Plan:
 
 
 _PLANS: dict[int, _Plan] = {}
+_FALSE = np.zeros(1, dtype=bool)
+_FALSE.flags.writeable = False
+_c = None  # swarm_ctl.core.controller, set by it once imported (it imports this module)
 
 
 def plan_for(p) -> _Plan:
@@ -186,8 +189,6 @@ def step_one(st, inp, p):
     pl = plan_for(p)
     if not pl.ok:
         return None
-    from swarm_ctl.core import controller  # the dataclasses (controller imports this module)
-
     if inp.hold is not None and bool(inp.hold[0]):
         return None
     if st.held_prev is not None and bool(st.held_prev[0]):
@@ -216,7 +217,8 @@ def step_one(st, inp, p):
 
     obs = st.obs
     otp = obs.theta_prev[0].tolist()
-    has_prev = bool(np.asarray(st.has_prev).reshape(-1)[0])
+    hp = st.has_prev
+    has_prev = hp if hp is True or hp is False else bool(np.asarray(hp).reshape(-1)[0])
     tprev = st.theta_prev[0].tolist()
     learn = p.learn and has_prev
     ang = np.array([pth, otp, tprev - pth if lp.features == "body" else tprev])
@@ -264,11 +266,12 @@ def step_one(st, inp, p):
         # learning.update
         zp = st.z_prev[0].tolist()
         fp = st.f_prev[0].tolist()
-        j_prev = wc[0] * fp[0]
-        j_next = wc[0] * f[0]
-        for i in range(1, 6):
-            j_prev = j_prev + wc[i] * fp[i]
-            j_next = j_next + wc[i] * f[i]
+        j_prev = (
+            wc[0] * fp[0] + wc[1] * fp[1] + wc[2] * fp[2] + wc[3] * fp[3] + wc[4] * fp[4]
+        ) + wc[5] * fp[5]
+        j_next = (wc[0] * f[0] + wc[1] * f[1] + wc[2] * f[2] + wc[3] * f[3] + wc[4] * f[4]) + wc[
+            5
+        ] * f[5]
         e_c = j_prev - (cost + lp.mu * j_next)
         g_c = [e_c * x for x in fp]
         gprev = st.gain_prev[0].tolist()
@@ -284,10 +287,8 @@ def step_one(st, inp, p):
         ea0, ea1 = a0 - us0, a1 - us1
         g_a = [[zp[0] * ea0, zp[0] * ea1], [zp[1] * ea0, zp[1] * ea1], [zp[2] * ea0, zp[2] * ea1]]
         if lp.normalized:
-            nf = fp[0] * fp[0]
-            for i in range(1, 6):
-                nf = nf + fp[i] * fp[i]
-            dc = lp.critic_eps + nf
+            nf = fp[0] * fp[0] + fp[1] * fp[1] + fp[2] * fp[2] + fp[3] * fp[3] + fp[4] * fp[4]
+            dc = lp.critic_eps + (nf + fp[5] * fp[5])
             da = lp.actor_eps + (zp[0] * zp[0] + zp[1] * zp[1] + zp[2] * zp[2])
             g_c = [x / dc for x in g_c]
             g_a = [[x / da, y / da] for x, y in g_a]
@@ -317,34 +318,24 @@ def step_one(st, inp, p):
             ]
             nma = None
         wc, wa = nwc, nwa
-        new_wc = np.array([wc])
-        new_wa = np.array([wa])
-        new_mc = lr.m_c if nmc is None else np.array([nmc])
-        new_ma = lr.m_a if nma is None else np.array([nma])
-        learner = learning.LearnerState(
-            w_c=new_wc, w_a=new_wa, m_c=new_mc, m_a=new_ma, lm=lr.lm, lb=lr.lb, ln=lr.ln
-        )
-    else:
-        learner = lr
-        new_wc = lr.w_c
+    learner = lr  # replaced below by views of the new weights when learning
 
     # the command: _learned_command
     if p.applied == "actor":
         ul0 = z0 * wa[0][0] + z1 * wa[1][0] + z2 * wa[2][0]
         ul1 = z0 * wa[0][1] + z1 * wa[1][1] + z2 * wa[2][1]
     else:  # "critic": optimal_command with θ(k) for both angles (body: cos 0 = 1, sin 0 = 0)
-        gz = learning.critic_grad_z(new_wc, np.array([zl])).tolist()[0]
+        gz = learning.critic_grad_z(np.array([wc]), np.array([zl])).tolist()[0]
         ca, sa = (1.0, 0.0) if lp.features == "body" else (c, s)
         lt0 = ca * gz[0] + sa * gz[1]
         kst = pl.kstar * gain
         ul0 = kst * (lt0 * pl.rinv_d[0])
         ul1 = kst * (gz[2] * pl.rinv_d[1])
-    wcn = wc[0] * wc[0]
-    for i in range(1, 6):
-        wcn = wcn + wc[i] * wc[i]
-    wan = wa[0][0] * wa[0][0]
-    for i, j in ((0, 1), (1, 0), (1, 1), (2, 0), (2, 1)):
-        wan = wan + wa[i][j] * wa[i][j]
+    wcn = wc[0] * wc[0] + wc[1] * wc[1] + wc[2] * wc[2] + wc[3] * wc[3] + wc[4] * wc[4]
+    wcn = wcn + wc[5] * wc[5]
+    a0, a1, a2 = wa
+    wan = a0[0] * a0[0] + a0[1] * a0[1] + a1[0] * a1[0] + a1[1] * a1[1] + a2[0] * a2[0]
+    wan = wan + a2[1] * a2[1]
     wc_norm, wa_norm = math.sqrt(wcn), math.sqrt(wan)
     if p.guard and not (
         wc_norm <= p.guard_weight_max
@@ -354,7 +345,7 @@ def step_one(st, inp, p):
     ):
         return None  # the guard fires (or something is not finite): the batch code handles it
     if pl.probe:
-        pr = controller.probe_signal(st.k * dt, st.probe_cs, p.probe_amplitude, p.probe_decay_s)
+        pr = _c.probe_signal(st.k * dt, st.probe_cs, p.probe_amplitude, p.probe_decay_s)
         pr0, pr1 = pr[0].tolist()
         du0, du1 = ul0 + pr0, ul1 + pr1
     else:
@@ -402,50 +393,71 @@ def step_one(st, inp, p):
     if not all(map(math.isfinite, (nx0, nx1, nx2, un0, un1, ua0, ua1))):
         return None
 
-    j_hat = wc[0] * f[0]
-    for i in range(1, 6):
-        j_hat = j_hat + wc[i] * f[i]
-    d_hat = np.array([[dh0, dh1]])
-    xi = np.array([[xi0, xi1, xi2]])
-    e = np.array([[e0, e1, e2]])
-    du = np.array([[du0, du1]])
-    uffa = np.array([uff])
-    held = np.zeros(1, dtype=bool)
-    theta = np.array([pth])
+    j_hat = wc[0] * f[0] + wc[1] * f[1] + wc[2] * f[2] + wc[3] * f[3] + wc[4] * f[4] + wc[5] * f[5]
+    # every new array is a read-only view of one buffer (one allocation instead of ~20)
+    v = [dh0, dh1, xi0, xi1, xi2, e0, e1, e2, du0, du1, uff[0], uff[1], pth, nx0, nx1, nx2]
+    v += (gain, z0, z1, z2, *f, ua0, ua1, un0, un1, j_hat, wc_norm, wa_norm)
+    if learn:
+        v += wc
+        v += (*wa[0], *wa[1], *wa[2])
+        if nmc is not None:
+            v += nmc
+        if nma is not None:
+            v += (*nma[0], *nma[1], *nma[2])
+    buf = np.array(v)
+    buf.flags.writeable = False
+    if learn:
+        o = 33
+        new_wc = buf[None, o : o + 6]
+        new_wa = buf[o + 6 : o + 12].reshape(1, 3, 2)
+        o += 12
+        if nmc is not None:
+            new_mc, o = buf[None, o : o + 6], o + 6
+        else:
+            new_mc = lr.m_c
+        new_ma = lr.m_a if nma is None else buf[o : o + 6].reshape(1, 3, 2)
+        learner = learning.LearnerState(
+            w_c=new_wc, w_a=new_wa, m_c=new_mc, m_a=new_ma, lm=lr.lm, lb=lr.lb, ln=lr.ln
+        )
+    d_hat = buf[None, 0:2]
+    xi = buf[None, 2:5]
+    e = buf[None, 5:8]
+    uffa = buf[None, 10:12]
+    theta = buf[12:13]
     new_obs = observer.ObserverState(
-        x_hat=np.array([[nx0, nx1, nx2]]), d_hat=d_hat, theta_prev=theta, xi_prev=xi
+        x_hat=buf[None, 13:16], d_hat=d_hat, theta_prev=theta, xi_prev=xi
     )
-    new = controller.ControllerState(
+    new = _c.ControllerState(
         k=st.k + 1,
         agent_id=st.agent_id,
-        gain_prev=np.array([gain]),
+        gain_prev=buf[16:17],
         obs=new_obs,
         learner=learner,
         w_c0=st.w_c0,
         w_a0=st.w_a0,
         probe_cs=st.probe_cs,
-        z_prev=np.array([zl]),
-        f_prev=np.array([f]),
+        z_prev=buf[None, 17:20],
+        f_prev=buf[None, 20:26],
         theta_prev=theta,
         e_prev=e,
-        du_prev=du,
+        du_prev=buf[None, 8:10],
         uff_prev=uffa,
         has_prev=True,
         guard_count=st.guard_count,
-        held_prev=held,
+        held_prev=_FALSE,
     )
-    out = controller.Output(
-        u_applied=np.array([[ua0, ua1]]),
-        u_nominal=np.array([[un0, un1]]),
+    out = _c.Output(
+        u_applied=buf[None, 26:28],
+        u_nominal=buf[None, 28:30],
         e=e,
         d_hat=d_hat,
         x_hat=obs.x_hat,
-        j_hat=np.array([j_hat]),
-        wc_norm=np.array([wc_norm]),
-        wa_norm=np.array([wa_norm]),
-        guard=np.zeros(1, dtype=bool),
+        j_hat=buf[30:31],
+        wc_norm=buf[31:32],
+        wa_norm=buf[32:33],
+        guard=_FALSE,
         u_ff=uffa,
-        held=held,
+        held=_FALSE,
     )
     return new, out
 
