@@ -159,6 +159,8 @@ def decode(
     the check, stops decoding (pymavlink then rejects and counts it). None: signing off,
     signatures are not looked at (as pymavlink without a key).
     """
+    if not isinstance(data, bytes):
+        data = bytes(data)
     out = []
     n = len(data)
     off = 0

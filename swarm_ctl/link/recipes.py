@@ -14,6 +14,7 @@ from swarm_ctl.link.common import (
     AutopilotInfo,
     LinkError,
 )
+from swarm_ctl.link.wire import _SETPOINT
 from swarm_ctl.mavlink_util import (
     M,
 )
@@ -220,8 +221,10 @@ class RecipesMixin:
         self.stats["setpoints"] += 1
 
     def _send_setpoint(self, v_m_s: float, w_rad_s: float, stamp_ms: int, climb_m_s: float):
-        self._send(
-            M.MAVLink_set_position_target_local_ned_message(
+        # SET_POSITION_TARGET_LOCAL_NED, in pymavlink's field order (mavfast encodes it)
+        self._send_fast(
+            _SETPOINT,
+            (
                 int(stamp_ms) & 0xFFFFFFFF,
                 self._need_autopilot().sysid,
                 self._compid,
@@ -238,5 +241,5 @@ class RecipesMixin:
                 0.0,
                 0.0,
                 w_to_yaw_rate(w_rad_s),
-            )
+            ),
         )

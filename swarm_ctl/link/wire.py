@@ -7,6 +7,7 @@ import select
 import threading
 import time
 
+from swarm_common import mavfast
 from swarm_ctl.link.common import (
     _MAX_READS_PER_DRAIN,
     LinkError,
@@ -14,6 +15,10 @@ from swarm_ctl.link.common import (
 from swarm_ctl.mavlink_util import (
     M,
 )
+
+# the messages of the control loop and the setup, decoded without pymavlink's parser
+_FAST_RX = mavfast.specs("LOCAL_POSITION_NED", "ATTITUDE", "HEARTBEAT", "COMMAND_ACK")
+_SETPOINT = mavfast.spec("SET_POSITION_TARGET_LOCAL_NED")
 
 
 class WireMixin:
@@ -55,6 +60,21 @@ class WireMixin:
                 return
             self._tx.send(msg)
 
+    def _send_fast(self, sp: mavfast.MessageSpec, values: tuple) -> None:
+        """``_send`` of message ``sp`` with ``values`` (pymavlink's field order) encoded by
+        ``mavfast``: the same bytes, sequence numbers and signing timestamps as
+        ``self._tx.send`` (the sender thread's frames share them, under the lock)."""
+        tx = self._tx
+        with self._tx_lock:
+            if self._closed:
+                return
+            sig = tx.signing if tx.signing.sign_outgoing else None
+            buf = mavfast.encode(sp, values, tx.seq, tx.srcSystem, tx.srcComponent, sig)
+            tx.file.write(buf)
+            tx.seq = (tx.seq + 1) % 256
+            tx.total_packets_sent += 1
+            tx.total_bytes_sent += len(buf)
+
     def _pump(self, timeout_s: float, until) -> bool:
         """Read and dispatch everything that arrives until ``until()`` holds (True) or
         ``timeout_s`` passes (False). Blocks in select(), never sleeps or spins."""
@@ -81,6 +101,11 @@ class WireMixin:
 
     def _drain(self) -> None:
         conn = self._conn
+        # datagrams: the telemetry, heartbeats and acks by the fast decoder (a frame never spans
+        # datagrams); whatever it does not take (other types, anything malformed, a signature
+        # that does not verify) goes to pymavlink's parser, which drops and counts it
+        fast = _FAST_RX if self._datagrams else None
+        check = self._rx.check_signature if self._signing else None
         for _ in range(_MAX_READS_PER_DRAIN):
             try:
                 data = self._recv_udpin() if self._udpin else conn.recv(4096)
@@ -88,6 +113,16 @@ class WireMixin:
                 raise LinkError(f"connection {self.url!r} failed: {exc}") from exc
             if not data:
                 return
+            if fast is not None:
+                msgs, used = mavfast.decode(data, fast, check)
+                if msgs:
+                    self.stats["fast_decoded"] += len(msgs)
+                    now = time.monotonic()
+                    for m in msgs:
+                        self._dispatch(m, now)
+                if used == len(data):
+                    continue
+                data = data[used:]
             msgs = self._rx.parse_buffer(data)
             if self._datagrams and self._rx.buf_len() > 0:
                 self.stats["truncated"] += 1

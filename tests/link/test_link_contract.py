@@ -111,6 +111,8 @@ def test_contract_flight_follows_the_unicycle(personality, backend):
     assert veh.get("sp_stale_stamp", 0) <= 1  # at most the first, before the vehicle is gated
     assert link.stats["bad_data"] == 0 and link.stats["wrong_system"] == 0
     assert link.stats["ack_MAV_RESULT_ACCEPTED"] == link.stats["commands"]
+    # the control loop's telemetry went through the fast decoder (swarm_common.mavfast)
+    assert link.stats["fast_decoded"] >= 2 * TICKS
 
 
 @pytest.mark.parametrize("personality", ["ardupilot", "px4"])
