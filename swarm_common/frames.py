@@ -16,9 +16,15 @@ import numpy as np
 
 from swarm_common.model import wrap_angle
 
+_TWO_PI = 2.0 * math.pi
+
 
 def wrap_pi(angle: np.ndarray | float) -> np.ndarray | float:
     """Wrap radians to (−π, π] (the core's ``wrap_angle``; a float for a scalar)."""
+    if type(angle) is float:
+        # the same operations on one float (Python's float % is numpy's mod, sign rules and
+        # all): the telemetry of every tick comes through here, numpy costs µs per call
+        return math.pi - ((math.pi - angle) % _TWO_PI)
     w = wrap_angle(np.asarray(angle, dtype=float))
     return float(w) if np.ndim(w) == 0 else w
 
