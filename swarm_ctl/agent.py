@@ -19,7 +19,7 @@ import os
 import resource
 import threading
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +40,12 @@ AGENT_LOG_COLUMNS = (
 
 # the row format of AGENT_LOG_COLUMNS (floats %r: round-trip exact)
 AGENT_LOG_FMT = "%d,%d," + "%r," * 19 + "%d,%r,%r,%d,%d,%s,%d"
+
+
+_NO_ESTIMATE = (math.nan,) * 11  # the leader's log row has no controller estimates
+_HOLD = {flag: np.array([flag]) for flag in (False, True)}  # Inputs.hold, read-only
+for _h in _HOLD.values():
+    _h.flags.writeable = False
 
 
 class AgentError(RuntimeError):
@@ -152,6 +158,10 @@ class Agent:
         self.epoch = 0  # vehicle lives seen (0; +1 after every reconnect to a restarted vehicle)
         self._view_put = view_publisher(transport)
         self._view_every = max(1, round(VIEW_PERIOD_S / sc.dt_s))
+        # per in-neighbour: id, weight a_ij, its formation offset δ_j (floats)
+        self._nbr_table = [(j, a, tuple(float(d) for d in self.delta[j])) for j, a in self.nbrs]
+        self._nbr_follower = np.array([[j != 0 for j, _ in self.nbrs]], dtype=bool)
+        self._nbr_follower.flags.writeable = False
 
     def checkpoint_path(self) -> Path | None:
         """Where this agent keeps its latest learned weights (restored on --rejoin)."""
@@ -340,11 +350,12 @@ class Agent:
         steps = sc.steps
         n0 = self.start_tick  # k counts from the swarm's common start, for every agent
         self.summary.start_tick = n0
-        u_last = np.zeros(2)  # last applied command
-        u_nom_last = np.zeros(2)
+        u_last = (0.0, 0.0)  # last applied command (floats: the tick works in Python floats)
+        u_nom_last = (0.0, 0.0)
         st = None
         lat, ages = [], []
-        leader_u = np.array(sc.leader_command, dtype=float)
+        leader_u = tuple(float(u) for u in sc.leader_command)
+        dx, dy = (float(d) for d in self.delta[self.id])  # own formation offset δ (m)
         t_loop = time.monotonic()
         ru0 = resource.getrusage(resource.RUSAGE_SELF)
         k = 0  # ticks since the start: k = n − n0 (lock-step: every tick; real time: may skip)
@@ -353,19 +364,19 @@ class Agent:
                 break
             n = tick_of(s.time_boot_ms, dt)
             k = n - n0
-            pose = np.array([[s.x_m, s.y_m, s.theta_rad]])
+            pose = (s.x_m, s.y_m, s.theta_rad)
             flags = Flags.LEADER if self.id == 0 else Flags.NONE
             self.tr.publish(
                 StateMsg(self.id, n, (n - n0) * dt, s.x_m, s.y_m, s.theta_rad,
-                         float(u_last[0]), float(u_last[1]), float(u_nom_last[0]),
-                         float(u_nom_last[1]), int(flags))
+                         u_last[0], u_last[1], u_nom_last[0], u_nom_last[1], int(flags))
             )  # fmt: skip
             n_missing, max_age, ages_txt = 0, 0.0, ""
             if self.id == 0:
                 u_app = u_nom = leader_u
                 out = None
             else:
-                pose_f = formation_frame(pose, self.delta[self.id])  # the controller sees X − δ
+                # the controller sees X − δ (consensus.formation_frame, in floats)
+                pose_f = np.array([[s.x_m - dx, s.y_m - dy, s.theta_rad]])
                 inp, n_missing, max_age, ages_txt = self._inputs(pose_f, n)
                 if st is None:
                     st = controller.init_state(np.array([self.id]), pose_f, *self._w0)
@@ -375,23 +386,23 @@ class Agent:
                 if self.cut_off:
                     n_missing = len(self.nbrs)  # chasing stale data is worse than holding
                 # nobody to follow: the core holds (u_nom = 0, still rejecting the wind)
-                inp = replace(inp, hold=np.array([n_missing == len(self.nbrs)]))
+                inp = controller.Inputs(inp.pose, inp.nbr_pose, inp.nbr_u, inp.nbr_weight,
+                                        inp.nbr_follower, _HOLD[n_missing == len(self.nbrs)])  # fmt: skip
                 st, out = controller.step(st, inp, self.params)
                 if out.held[0]:
                     flags |= Flags.HOLDING
                     self.summary.hold_ticks += 1
-                u_nom, u_app = out.u_nominal[0], out.u_applied[0]
-            self.link.send_velocity(float(u_app[0]), float(u_app[1]), s.time_boot_ms)
+                u_nom, u_app = out.u_nominal[0].tolist(), out.u_applied[0].tolist()
+            self.link.send_velocity(u_app[0], u_app[1], s.time_boot_ms)
             latency = time.monotonic() - s.received_s
             lat.append(latency)
             ages.append(max_age)
             if n_missing:
                 self.summary.missing_neighbour_ticks += 1
-            u_last, u_nom_last = np.asarray(u_app, float), np.asarray(u_nom, float)
+            u_last, u_nom_last = u_app, u_nom
             if log is not None:
-                log.row([*self._row(n, k, k * dt, pose[0], u_app, u_nom, out, n_missing, max_age,
-                                    latency, int(flags), ages_txt, self.delta[self.id]),
-                         self.epoch])  # fmt: skip
+                log.row(self._row(n, k, k * dt, pose, u_app, u_nom, out, n_missing, max_age,
+                                  latency, int(flags), ages_txt, (dx, dy), self.epoch))  # fmt: skip
             if self._view_put is not None and k % self._view_every == 0:
                 self._view_put("view", view_report(n, k * dt, out, ages_txt, flags, self.summary))
             self.summary.steps += 1
@@ -413,7 +424,7 @@ class Agent:
                     break
                 self.epoch += 1
                 n = tick_of(nxt.time_boot_ms, dt) - 1  # a new clock: no missed ticks to count
-                u_last, u_nom_last = np.zeros(2), np.zeros(2)
+                u_last, u_nom_last = (0.0, 0.0), (0.0, 0.0)
                 if st is not None:  # keep what was learned; the observer starts afresh
                     pose1 = np.array([[nxt.x_m, nxt.y_m, nxt.theta_rad]])
                     pose1 = formation_frame(pose1, self.delta[self.id])
@@ -476,42 +487,52 @@ class Agent:
             got = {j: r.msg for j, r in self.tr.latest().items()}
         else:
             got = self.tr.wait_for_tick(n, sc.swarm.neighbour_wait_s)
-        k = len(self.nbrs)
-        nbr_pose = np.zeros((1, k, 3))
-        nbr_u = np.zeros((1, k, 2))
-        w = np.zeros((1, k))
-        fol = np.zeros((1, k), dtype=bool)
+        nbr_pose, nbr_u, w = [], [], []
         missing, max_age = 0, 0.0
         ages = []
-        for slot, (j, a) in enumerate(self.nbrs):
-            fol[0, slot] = j != 0
+        own = None
+        for j, a, (djx, djy) in self._nbr_table:
             m = got.get(j)
             ages.append(f"{j}:-" if m is None else f"{j}:{(n - m.tick) * dt:.3f}")
             if m is None or n - m.tick >= self.age_limit_ticks or m.tick > n + self.age_limit_ticks:
                 missing += 1
                 if m is not None:
                     max_age = max(max_age, (n - m.tick) * dt)
-                nbr_pose[0, slot] = pose[0]  # harmless placeholder, weight 0
+                if own is None:
+                    own = pose[0].tolist()
+                nbr_pose.append(own)  # harmless placeholder, weight 0
+                nbr_u.append((0.0, 0.0))
+                w.append(0.0)
                 continue
             max_age = max(max_age, (n - m.tick) * dt)
-            nbr_pose[0, slot] = formation_frame(
-                np.array((m.x_m, m.y_m, m.theta_rad)), self.delta[j]
-            )
-            nbr_u[0, slot] = (m.v_nominal_m_s, m.w_nominal_rad_s)
-            w[0, slot] = a
-        inp = controller.Inputs(pose=pose, nbr_pose=nbr_pose, nbr_u=nbr_u, nbr_weight=w,
-                                nbr_follower=fol)  # fmt: skip
+            # X_j − δ_j (consensus.formation_frame, in floats)
+            nbr_pose.append((m.x_m - djx, m.y_m - djy, m.theta_rad))
+            nbr_u.append((m.v_nominal_m_s, m.w_nominal_rad_s))
+            w.append(a)
+        k = len(self.nbrs)
+        inp = controller.Inputs(
+            pose=pose,
+            nbr_pose=np.array([nbr_pose], dtype=float).reshape(1, k, 3),
+            nbr_u=np.array([nbr_u], dtype=float).reshape(1, k, 2),
+            nbr_weight=np.array([w], dtype=float).reshape(1, k),
+            nbr_follower=self._nbr_follower,
+        )
         return inp, missing, max_age, ";".join(ages)
 
     @staticmethod
     def _row(n, k, t_s, pose, u_app, u_nom, out, n_missing, max_age, latency, flags, ages,
-             delta) -> list:  # fmt: skip
+             delta, epoch) -> tuple:  # fmt: skip
+        """One log row (AGENT_LOG_COLUMNS) from Python floats (%r of a numpy scalar differs)."""
         if out is None:
-            est = [math.nan] * 11
+            est = _NO_ESTIMATE
+            guard = 0
         else:
-            x_hat = out.x_hat[0] + (delta[0], delta[1], 0.0)  # back to the world frame
-            est = [*x_hat, *out.d_hat[0], *out.e[0], out.j_hat[0], out.wc_norm[0],
-                   out.wa_norm[0]]  # fmt: skip
-        return [n, k, float(t_s), *map(float, pose), float(u_app[0]), float(u_app[1]),
-                float(u_nom[0]), float(u_nom[1]), *map(float, est), n_missing, float(max_age),
-                float(latency), flags, 0 if out is None else int(out.guard[0]), ages]  # fmt: skip
+            xh = out.x_hat[0].tolist()
+            # back to the world frame: X̂ + (δx, δy, 0), as the array sum did
+            est = (xh[0] + delta[0], xh[1] + delta[1], xh[2] + 0.0, *out.d_hat[0].tolist(),
+                   *out.e[0].tolist(), float(out.j_hat[0]), float(out.wc_norm[0]),
+                   float(out.wa_norm[0]))  # fmt: skip
+            guard = int(out.guard[0])
+        return (n, k, float(t_s), float(pose[0]), float(pose[1]), float(pose[2]),
+                float(u_app[0]), float(u_app[1]), float(u_nom[0]), float(u_nom[1]), *est,
+                n_missing, float(max_age), float(latency), flags, guard, ages, epoch)  # fmt: skip
