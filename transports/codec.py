@@ -147,16 +147,43 @@ def encode(msg: StateMsg) -> bytes:
         raise ValueError(f"tick {msg.tick} out of range 0..{_I64_MAX}")
     if not 0 <= msg.flags <= _U16_MAX:
         raise ValueError(f"flags {msg.flags} out of range 0..{_U16_MAX}")
-    values = [float(getattr(msg, name)) for name in FLOAT_FIELDS]
-    for name, value in zip(FLOAT_FIELDS, values, strict=True):
-        if not math.isfinite(value):
-            raise ValueError(f"{name} = {value} is not finite")
+    values = (
+        float(msg.t_s),
+        float(msg.x_m),
+        float(msg.y_m),
+        float(msg.theta_rad),
+        float(msg.v_applied_m_s),
+        float(msg.w_applied_rad_s),
+        float(msg.v_nominal_m_s),
+        float(msg.w_nominal_rad_s),
+    )  # FLOAT_FIELDS, spelled out: this runs every tick
+    if not all(map(math.isfinite, values)):
+        for name, value in zip(FLOAT_FIELDS, values, strict=True):
+            if not math.isfinite(value):
+                raise ValueError(f"{name} = {value} is not finite")
     body = _BODY.pack(MAGIC, VERSION, int(msg.flags), msg.agent_id, msg.tick, *values)
     return body + _CRC.pack(zlib.crc32(body))
 
 
+_HEAD = MAGIC + bytes((VERSION,))
+_FINITE = math.isfinite
+
+
 def decode_or_reason(data: object) -> StateMsg | DropReason:
     """Decode ``data``; return the message or the reason it is dropped. Never raises."""
+    if type(data) is bytes and len(data) == WIRE_SIZE and data[:5] == _HEAD:
+        # the common case, checked in the same order as below (CRC, range, finiteness)
+        if zlib.crc32(data[: _BODY.size]) != _CRC.unpack_from(data, _BODY.size)[0]:
+            return DropReason.BAD_CRC
+        _m, _v, flags, agent_id, tick, t, x, y, th, va, wa, vn, wn = _BODY.unpack_from(data)
+        if tick < 0:
+            return DropReason.BAD_RANGE
+        if not (
+            _FINITE(t) and _FINITE(x) and _FINITE(y) and _FINITE(th) and _FINITE(va)
+            and _FINITE(wa) and _FINITE(vn) and _FINITE(wn)
+        ):  # fmt: skip
+            return DropReason.NON_FINITE
+        return StateMsg(agent_id, tick, t, x, y, th, va, wa, vn, wn, flags)
     if not isinstance(data, bytes | bytearray | memoryview):
         return DropReason.BAD_TYPE
     try:

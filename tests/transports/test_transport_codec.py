@@ -185,3 +185,26 @@ def test_memoryview_and_bytearray_accepted() -> None:
 def test_encode_refuses_what_cannot_decode(bad: dict) -> None:
     with pytest.raises(ValueError):
         encode(sample_msg().replace(**bad))
+
+
+def test_fast_path_for_bytes_agrees_with_the_general_path():
+    """bytes of the right size take decode's fast path; the same data as a bytearray takes
+    the general one: every corruption must get the same verdict from both."""
+    import random
+
+    rng = random.Random(5)
+    good = encode(StateMsg(3, 42, 0.21, 1.5, -2.0, 0.3, 0.4, -0.05, 0.5, 0.06, 2))
+    cases = [good]
+    for _ in range(300):
+        b = bytearray(good)
+        for _ in range(rng.randint(1, 3)):
+            b[rng.randrange(len(b))] = rng.randrange(256)
+        if rng.random() < 0.5:  # a valid CRC over corrupted fields (range, finiteness)
+            b[84:] = zlib.crc32(bytes(b[:84])).to_bytes(4, "little")
+        cases.append(bytes(b))
+    verdicts = set()
+    for c in cases:
+        fast, general = decode_or_reason(c), decode_or_reason(bytearray(c))
+        assert fast == general, c
+        verdicts.add(fast if isinstance(fast, DropReason) else "ok")
+    assert {"ok", DropReason.BAD_CRC, DropReason.BAD_MAGIC} <= verdicts
