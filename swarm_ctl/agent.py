@@ -46,6 +46,10 @@ class AgentError(RuntimeError):
     """A failure the agent cannot fly through (no vehicle, not ready by the start time...)."""
 
 
+class _StoppedInSetup(Exception):
+    """Ctrl-C / SIGTERM arrived during the setup (between two of its steps)."""
+
+
 @dataclass
 class AgentSummary:
     """What one agent run did (written as JSON beside its log)."""
@@ -213,7 +217,10 @@ class Agent:
         return 1.0 / (m * self.sc.dt_s)
 
     def _setup_step(self, name: str, fn, t0: float):
-        """Run one setup step; a failure names the agent, its vehicle and the step."""
+        """Run one setup step; a failure names the agent, its vehicle and the step. A stop
+        request is honoured between steps (the step under way finishes first)."""
+        if self.stop.is_set():
+            raise _StoppedInSetup(name)
         try:
             return fn()
         except (LinkError, AgentError) as exc:
@@ -283,6 +290,21 @@ class Agent:
             )
         return s
 
+    def _stand_down(self) -> None:
+        """Stopped before the swarm's start (Ctrl-C / SIGTERM during the setup or at the start
+        barrier): leave the lock-step contract, so that the SITL's clock no longer waits for
+        this vehicle at the barrier and its landing can be flown, then land if it is armed."""
+        if getattr(self.link, "autopilot", None) is None:  # never connected: nothing to release
+            return
+        try:
+            if not self.realtime and hasattr(self.link, "set_param"):
+                self.link.set_param("SIM_LOCKSTEP", 0)  # its reply also refreshes the heartbeat
+            if self.link.autopilot.armed:
+                self.link.land()
+                print(f"agent {self.id}: stopped during the setup: landing", flush=True)
+        except Exception as exc:  # the vehicle may be gone; nothing else to save here
+            print(f"agent {self.id}: stand-down failed: {exc}", flush=True)
+
     # ------------------------------------------------------------------ loop
     def run(self) -> AgentSummary:
         """Set up, fly the scenario for its duration, hold, land.
@@ -291,7 +313,11 @@ class Agent:
         resumes it, the agent restores its last weight checkpoint if there is one (else it
         re-learns from the initial weights), appends to its log, and joins at the current tick
         instead of the common start."""
-        self.setup()
+        try:
+            self.setup()
+        except _StoppedInSetup:
+            self._stand_down()
+            return self.summary
         # the receiver's clock for the transport's future-stamp guard: no neighbour state
         # stamped implausibly far ahead of the swarm's start (forged) is stored from now on
         set_clock = getattr(self.tr, "set_clock", None)
@@ -308,6 +334,7 @@ class Agent:
         else:
             s = self.wait_for_start()
         if s is None:
+            self._stand_down()
             return self.summary
         if self.id > 0:  # the Riccati initialisation takes tens of ms: not inside the first tick
             pose0 = np.array([[s.x_m, s.y_m, s.theta_rad]])

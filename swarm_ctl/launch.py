@@ -181,6 +181,8 @@ class Launcher:
                 cmd.append("--realtime")
             self.agents.append(self.spawn(f"agent{i}", cmd))
         self.wait_agents_ready()
+        if self.interrupted:  # Ctrl-C while the agents started: no vehicle to fly or land
+            return
         self.sitl = self.spawn("sitl", [py, "-m", "sitl_sim", str(self.out / "sitl.toml")])
 
     def start_view(self, port: int, timeout_s: float = 60.0) -> str | None:
@@ -209,7 +211,7 @@ class Launcher:
         swarm.setup_timeout_s + 1 s per agent; returns the ids not ready."""
         deadline = time.monotonic() + self.sc.swarm.setup_timeout_s + 1.0 * len(self.agents)
         waiting = list(range(len(self.agents)))
-        while waiting and time.monotonic() < deadline:
+        while waiting and time.monotonic() < deadline and not self.interrupted:
             waiting = [i for i in waiting if not (self.out / f"agent{i}.ready").exists()]
             if any(c.proc.poll() is not None for c in self.agents):
                 break
@@ -632,9 +634,10 @@ def _launch_in(out, src, data, sc, realtime, quiet, restart_sitl, figures, view_
             if not quiet:
                 print(f"launched SITL + {sc.n + 1} agents ({'real time' if realtime else 'lock-step'}"
                       f", {sc.vehicle.personality}); run folder {out}", file=sys.stderr)  # fmt: skip
-            failed = runner.watch()
-            if runner.interrupted and hasattr(runner, "t_run"):
-                landed = runner.land_and_stop()  # flying: land first, then stop the SITL
+            failed = runner.watch() if hasattr(runner, "sitl") else []
+            if runner.interrupted and hasattr(runner, "sitl"):
+                # flying or still setting up: the agents land, the SITL flies on until they have
+                landed = runner.land_and_stop()
         except Abort:
             runner.stop_all(grace_s=1.0)
             report.write_json({"failed": ["interrupted"], "aborted": True, "out": str(out)},

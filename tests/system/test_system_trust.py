@@ -138,6 +138,42 @@ def test_ctrl_c_mid_flight_lands_every_vehicle_keeps_partial_results_and_exits_1
     assert _wait(lambda: not _processes_with(str(out)), 15), _processes_with(str(out))
 
 
+def test_ctrl_c_during_the_setup_lands_the_vehicles_already_in_the_air(tmp_path, port_offset):
+    """SIGINT while the vehicles climb (before the swarm's start): the agents leave the
+    lock-step contract (the SITL's clock no longer waits for them at the start barrier) and
+    land; every vehicle ends disarmed on the ground, exit 130, no process left."""
+    from swarm_ctl.launch import plant_armed
+
+    sc_file = fast_scenario(tmp_path)
+    out = tmp_path / "run"
+    p = cli(tmp_path, "launch", str(sc_file), "--duration", "30", "--out", str(out),
+            "--no-figures", "--port-offset", str(port_offset), start_new_session=True)  # fmt: skip
+    try:
+
+        def climbing() -> bool:
+            armed = plant_armed(out / "sitl" / "plant.csv", 4)
+            return bool(armed and any(armed)) and not (out / "agent1.csv").exists()
+
+        assert _wait(climbing, 150), "no vehicle was seen armed before the start"
+        os.killpg(p.pid, signal.SIGINT)
+        stdout, stderr = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == 130, stderr
+    assert "interrupted at t = " in stdout, stdout
+    cols, plant = read_csv(out / "sitl" / "plant.csv")
+    armed = plant[:, cols.index("armed")]
+    assert armed.max() == 1  # something was in the air when the signal came
+    last = plant[plant[:, cols.index("tick")] == plant[:, cols.index("tick")].max()]
+    assert len(last) == 4
+    assert (last[:, cols.index("armed")] == 0).all()
+    assert (last[:, cols.index("alt_m")] < 0.1).all()
+    logs = "".join((out / "logs" / f"agent{i}.log").read_text() for i in range(4))
+    assert "stopped during the setup: landing" in logs
+    assert _wait(lambda: not _processes_with(str(out)), 15), _processes_with(str(out))
+
+
 def test_a_launched_formation_equals_the_reference_simulation(tmp_path, port_offset):
     """--count with a formation: the agents' X − δ frame (and their altitude layers) give the
     same flight as the in-process reference with the float32 wire model."""
