@@ -10,12 +10,11 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import FAST_SETUP
+from conftest import FAST_SETUP, processes_with, wait_for
 
 from swarm_ctl import config, sim
 from swarm_ctl.launch import launch, merge
@@ -93,28 +92,6 @@ def test_realtime_launch_records_latency_ages_and_missed_ticks(tmp_path, port_of
     assert np.isfinite(merge(sc, tmp_path).pose[:, 0, 0]).any()
 
 
-def _processes_with(marker: str) -> list[int]:
-    pids = []
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            except OSError:
-                continue
-            if marker in cmd and int(d.name) != os.getpid() and " launch " not in cmd:
-                pids.append(int(d.name))
-    return pids
-
-
-def _wait(cond, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.05)  # polling the process table: no event to wait on
-    return cond()
-
-
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
 def test_killing_the_launcher_leaves_no_process_behind(tmp_path, port_offset, sig):
     out = tmp_path / "run"
@@ -123,15 +100,19 @@ def test_killing_the_launcher_leaves_no_process_behind(tmp_path, port_offset, si
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        assert _wait(lambda: (out / "agent1.csv").exists(), 60), "the run never started"
-        assert len(_processes_with(str(out))) == 5  # SITL + 4 agents (the launcher excluded)
+        assert wait_for(lambda: (out / "agent1.csv").exists(), 60), "the run never started"
+        assert (
+            len(processes_with(str(out), skip_launcher=True)) == 5
+        )  # SITL + 4 agents (the launcher excluded)
         proc.send_signal(sig)
         proc.wait(30)
-        assert _wait(lambda: not _processes_with(str(out)), 15), _processes_with(str(out))
+        assert wait_for(lambda: not processes_with(str(out), skip_launcher=True), 15), (
+            processes_with(str(out), skip_launcher=True)
+        )
         if sig == signal.SIGTERM:
             assert proc.returncode == 130  # interrupted (the vehicles landed first)
     finally:
         if proc.poll() is None:
             proc.kill()
-        for pid in _processes_with(str(out)):
+        for pid in processes_with(str(out), skip_launcher=True):
             os.kill(pid, signal.SIGKILL)

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import FAST_SETUP
+from conftest import FAST_SETUP, processes_with, wait_for
 
 from swarm_ctl import config
 from swarm_ctl.launch import _tail_row
@@ -35,28 +35,6 @@ def cli(cwd: Path, *args: str, **kw) -> subprocess.Popen:
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     return subprocess.Popen([sys.executable, "-m", "swarm_ctl", *args], cwd=cwd, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)  # fmt: skip
-
-
-def _processes_with(marker: str) -> list[int]:
-    pids = []
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            except OSError:
-                continue
-            if marker in cmd and int(d.name) != os.getpid():
-                pids.append(int(d.name))
-    return pids
-
-
-def _wait(cond, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.1)  # polling files and the process table: no event to wait on
-    return cond()
 
 
 def test_two_launches_started_together_one_runs_the_other_refuses_at_once(tmp_path, port_offset):
@@ -108,7 +86,7 @@ def test_ctrl_c_mid_flight_lands_every_vehicle_keeps_partial_results_and_exits_1
             row = _tail_row(out / "agent1.csv")  # its last tick's k (ticks since the start)
             return 0.0 if row is None else int(row[1]) * 0.005
 
-        ok = _wait(lambda: flown_s() >= 15.0, 150)
+        ok = wait_for(lambda: flown_s() >= 15.0, 150)
         assert ok, "the run never reached t = 15 s"
         os.killpg(p.pid, signal.SIGINT)
         stdout, stderr = p.communicate(timeout=120)
@@ -135,7 +113,7 @@ def test_ctrl_c_mid_flight_lands_every_vehicle_keeps_partial_results_and_exits_1
     assert (last[:, cols.index("alt_m")] < 0.1).all()
     for i in range(4):  # every agent ended by itself (hold, land), none was killed
         assert json.loads((out / f"agent{i}.json").read_text())["steps"] > 0
-    assert _wait(lambda: not _processes_with(str(out)), 15), _processes_with(str(out))
+    assert wait_for(lambda: not processes_with(str(out)), 15), processes_with(str(out))
 
 
 def test_ctrl_c_during_the_setup_lands_the_vehicles_already_in_the_air(tmp_path, port_offset):
@@ -154,7 +132,7 @@ def test_ctrl_c_during_the_setup_lands_the_vehicles_already_in_the_air(tmp_path,
             armed = plant_armed(out / "sitl" / "plant.csv", 4)
             return bool(armed and any(armed)) and not (out / "agent1.csv").exists()
 
-        assert _wait(climbing, 150), "no vehicle was seen armed before the start"
+        assert wait_for(climbing, 150), "no vehicle was seen armed before the start"
         os.killpg(p.pid, signal.SIGINT)
         stdout, stderr = p.communicate(timeout=120)
     finally:
@@ -171,7 +149,7 @@ def test_ctrl_c_during_the_setup_lands_the_vehicles_already_in_the_air(tmp_path,
     assert (last[:, cols.index("alt_m")] < 0.1).all()
     logs = "".join((out / "logs" / f"agent{i}.log").read_text() for i in range(4))
     assert "stopped during the setup: landing" in logs
-    assert _wait(lambda: not _processes_with(str(out)), 15), _processes_with(str(out))
+    assert wait_for(lambda: not processes_with(str(out)), 15), processes_with(str(out))
 
 
 def test_a_launched_formation_equals_the_reference_simulation(tmp_path, port_offset):
@@ -213,10 +191,10 @@ def test_a_second_ctrl_c_stops_everything_at_once(tmp_path, port_offset):
         p = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=fh,
                              start_new_session=True, preexec_fn=_ignore_sigint)  # fmt: skip
     try:
-        assert _wait(lambda: _tail_row(out / "agent1.csv") is not None, 120), "never started"
+        assert wait_for(lambda: _tail_row(out / "agent1.csv") is not None, 120), "never started"
         os.killpg(p.pid, signal.SIGINT)
         # the launcher has taken the first one (two signals sent at once may merge into one)
-        assert _wait(lambda: "launch: interrupted" in err.read_text(), 30)
+        assert wait_for(lambda: "launch: interrupted" in err.read_text(), 30)
         os.killpg(p.pid, signal.SIGINT)
         t0 = time.monotonic()
         p.wait(30)
@@ -229,7 +207,7 @@ def test_a_second_ctrl_c_stops_everything_at_once(tmp_path, port_offset):
     assert "stopped at once (second interrupt)" in text
     assert json.loads((out / "metrics.json").read_text())["aborted"] is True
     assert not (out / "trajectory.csv").exists()
-    assert _wait(lambda: not _processes_with(str(out)), 15), _processes_with(str(out))
+    assert wait_for(lambda: not processes_with(str(out)), 15), processes_with(str(out))
 
 
 def test_forged_states_stamped_far_ahead_are_dropped_counted_and_the_flight_is_unchanged(
