@@ -17,9 +17,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import FAST_SETUP
+from conftest import FAST_SETUP, processes_with, wait_for
 from pymavlink import mavutil
-from test_system_launch import _processes_with, _wait
 
 from swarm_ctl import config
 from swarm_ctl.launch import merge
@@ -34,7 +33,7 @@ def last_k(out: Path, i: int) -> int:
 
 
 def agent_pid(out: Path, i: int) -> int | None:
-    for pid in _processes_with(f"{out}/scenario.toml --id {i} "):
+    for pid in processes_with(f"{out}/scenario.toml --id {i} ", skip_launcher=True):
         return pid
     return None
 
@@ -67,24 +66,24 @@ def test_kill_follower_cut_off_another_restart_and_regain_consensus(tmp_path, po
     threading.Thread(target=pump, daemon=True).start()
     rejoined = None
     try:
-        assert _wait(lambda: (out / "agent6.csv").exists() and last_k(out, 6) >= 2000, 120)
+        assert wait_for(lambda: (out / "agent6.csv").exists() and last_k(out, 6) >= 2000, 120)
         # 1. kill -9 follower 4 (3 and 5 still reach the leader without it; 6 through 5)
         pid4 = agent_pid(out, 4)
         assert pid4 is not None
         os.kill(pid4, signal.SIGKILL)
         t_kill = time.monotonic()
-        assert _wait(lambda: any("agent4 died" in ln for _, ln in lines), 5), lines[-3:]
+        assert wait_for(lambda: any("agent4 died" in ln for _, ln in lines), 5), lines[-3:]
         t_rep = next(t for t, ln in lines if "agent4 died" in ln)
         assert t_rep - t_kill < 1.0  # reported within a second
         print(f"\n[recovery] kill -9 agent4 -> launcher report: {1e3 * (t_rep - t_kill):.0f} ms")
         k_kill = last_k(out, 6)
-        assert _wait(lambda: last_k(out, 6) >= k_kill + 1000, 60)  # the others fly on
+        assert wait_for(lambda: last_k(out, 6) >= k_kill + 1000, 60)  # the others fly on
         # 2. kill follower 5 too: follower 6 (in-neighbours 4 and 5) has no path left
         os.kill(agent_pid(out, 5), signal.SIGKILL)
-        assert _wait(lambda: "no path to the leader" in (out / "logs" / "agent6.log").read_text(),
+        assert wait_for(lambda: "no path to the leader" in (out / "logs" / "agent6.log").read_text(),
                      10)  # fmt: skip
         k_cut = last_k(out, 6)
-        assert _wait(lambda: last_k(out, 6) >= k_cut + 400, 60)
+        assert wait_for(lambda: last_k(out, 6) >= k_cut + 400, 60)
         # the killed agents' logs are readable up to their last complete row
         for dead in (4, 5):
             dcols, drows = read_csv(out / f"agent{dead}.csv")
@@ -98,7 +97,7 @@ def test_kill_follower_cut_off_another_restart_and_regain_consensus(tmp_path, po
         t_restart = time.monotonic()
         with open(out / "logs" / "agent4.rejoin.log", "wb") as fh:
             rejoined = subprocess.Popen(rejoin, env=env, stdout=fh, stderr=subprocess.STDOUT)
-        assert _wait(lambda: "path to the leader restored"
+        assert wait_for(lambda: "path to the leader restored"
                      in (out / "logs" / "agent6.log").read_text(), 30)  # fmt: skip
         print(
             f"[recovery] restart of agent4 -> agent6's path restored: "
@@ -110,7 +109,7 @@ def test_kill_follower_cut_off_another_restart_and_regain_consensus(tmp_path, po
         for p in (launcher, rejoined):
             if p is not None and p.poll() is None:
                 p.kill()
-        for pid in _processes_with(str(out)):
+        for pid in processes_with(str(out), skip_launcher=True):
             os.kill(pid, signal.SIGKILL)
     assert launcher.returncode == 1  # processes died: reported as a failure
     assert rejoined.returncode == 0
@@ -148,12 +147,12 @@ def test_sitl_restart_agents_reconnect_and_fly_on(tmp_path, port_offset):
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     launcher = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        assert _wait(lambda: (out / "agent3.csv").exists() and last_k(out, 3) >= 400, 90)
-        sitl = [p for p in _processes_with(str(out / "sitl.toml"))]
+        assert wait_for(lambda: (out / "agent3.csv").exists() and last_k(out, 3) >= 400, 90)
+        sitl = [p for p in processes_with(str(out / "sitl.toml"), skip_launcher=True)]
         assert len(sitl) == 1
         os.kill(sitl[0], signal.SIGKILL)
         t_kill = time.monotonic()
-        assert _wait(lambda: "vehicle back" in (out / "logs" / "agent3.log").read_text(), 60)
+        assert wait_for(lambda: "vehicle back" in (out / "logs" / "agent3.log").read_text(), 60)
         print(
             f"\n[recovery] kill -9 SITL -> agent3 flying again: {time.monotonic() - t_kill:.2f} s"
             " (2 s silence timeout, restart, setup)"
@@ -162,7 +161,7 @@ def test_sitl_restart_agents_reconnect_and_fly_on(tmp_path, port_offset):
     finally:
         if launcher.poll() is None:
             launcher.kill()
-        for pid in _processes_with(str(out)):
+        for pid in processes_with(str(out), skip_launcher=True):
             os.kill(pid, signal.SIGKILL)
     assert launcher.returncode == 1  # the SITL died: reported
     assert json.loads((out / "processes.json").read_text())["abnormal"] == ["sitl"]
