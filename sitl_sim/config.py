@@ -52,6 +52,8 @@ TOML (a scenario file may hold other tables; only ``[sitl]`` is read, every key 
     limits = { max_speed_m_s = 5.0 }
     api_local_port = 0            # overrides api_local_base + i
     api_remote_port = 14540       # overrides api_remote_base + i
+    api_remote_host = "10.0.0.2"  # overrides sitl.ports.api_remote_host (this vehicle's agent
+                                  # runs on another host); an IPv4 address
     signing_key = "<64 hex>"      # this vehicle's API-link key (default: sitl.signing_key);
                                   # see swarm_common.keys for per-vehicle keys from one secret
 
@@ -76,6 +78,7 @@ Keys are left out of ``repr()``.
 
 from __future__ import annotations
 
+import ipaddress
 import math
 import tomllib
 from dataclasses import dataclass, field, fields, replace
@@ -106,8 +109,20 @@ class VehicleConfig:
     limits: VehicleLimits = field(default_factory=VehicleLimits)
     api_local_port: int | None = None
     api_remote_port: int | None = None
+    api_remote_host: str | None = None  # None = SitlConfig.api_remote_host (the fleet's)
     signing_key: bytes | None = field(default=None, repr=False)  # None = the fleet key
     lockstep: bool | None = None  # None = the simulator's clock ("lockstep": opted in)
+
+    def api_remote(self, index: int, cfg: SitlConfig) -> tuple[str, int]:
+        """(host, port) vehicle ``index``'s API link sends to until a client becomes its peer:
+        its own host / port if set, else the fleet's host and ``api_remote_port_base + index``."""
+        host = self.api_remote_host if self.api_remote_host is not None else cfg.api_remote_host
+        port = (
+            self.api_remote_port
+            if self.api_remote_port is not None
+            else cfg.api_remote_port_base + index
+        )
+        return host, port
 
     def api_signing_key(self, fleet_key: bytes | None) -> bytes | None:
         """The key of this vehicle's API link: its own, else the fleet key (None = unsigned)."""
@@ -238,6 +253,17 @@ def _check_port(key: str, value: Any) -> None:
         raise _err(key, value, "an integer port 0..65535")
 
 
+def _check_host(key: str, value: Any) -> None:
+    """An IPv4 address literal (the SITL's sockets are IPv4; a name would be resolved on
+    every send)."""
+    try:
+        if not isinstance(value, str):
+            raise TypeError
+        ipaddress.IPv4Address(value)
+    except (ipaddress.AddressValueError, ValueError, TypeError):
+        raise _err(key, value, "an IPv4 address string such as '127.0.0.1'") from None
+
+
 def validate(cfg: SitlConfig) -> None:
     """Raise ConfigError naming the first bad field."""
     if len(cfg.vehicles) < 1 or len(cfg.vehicles) > 250:
@@ -276,6 +302,12 @@ def validate(cfg: SitlConfig) -> None:
         ("sitl.ports.gcs_remote", cfg.gcs_remote_port),
     ):
         _check_port(key, port)
+    for key, host in (
+        ("sitl.ports.host", cfg.host),
+        ("sitl.ports.api_remote_host", cfg.api_remote_host),
+        ("sitl.ports.gcs_remote_host", cfg.gcs_remote_host),
+    ):
+        _check_host(key, host)
     n = len(cfg.vehicles)
     if cfg.api_local_port_base and cfg.api_local_port_base + n - 1 > 65535:
         raise _err("sitl.ports.api_local_base", cfg.api_local_port_base, f"<= {65536 - n}")
@@ -323,6 +355,8 @@ def validate(cfg: SitlConfig) -> None:
             _check_port(f"{key}.api_local_port", v.api_local_port)
         if v.api_remote_port is not None:
             _check_port(f"{key}.api_remote_port", v.api_remote_port)
+        if v.api_remote_host is not None:
+            _check_host(f"{key}.api_remote_host", v.api_remote_host)
         _check_key(f"{key}.signing_key", v.signing_key)
 
 
@@ -381,6 +415,7 @@ _VEHICLE_KEYS = {
     "limits",
     "api_local_port",
     "api_remote_port",
+    "api_remote_host",
     "signing_key",
 }
 
@@ -536,6 +571,9 @@ def config_from_dict(doc: dict, source: str = "config") -> SitlConfig:
             if k in vt:
                 _check_port(f"{key}.{k}", vt[k])
                 vkw[k] = vt[k]
+        if "api_remote_host" in vt:
+            _check_host(f"{key}.api_remote_host", vt["api_remote_host"])
+            vkw["api_remote_host"] = vt["api_remote_host"]
         if "lockstep" in vt:
             if not isinstance(vt["lockstep"], bool):
                 raise _err(f"{key}.lockstep", vt["lockstep"], "true or false")

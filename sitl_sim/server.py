@@ -4,7 +4,8 @@ Port scheme (PX4 multi-vehicle convention, every number configurable, see sitl_s
 
 - API link of vehicle i (0-based; sysid i + 1, compid 1): the SITL binds
   ``host:(api_local_port_base + i)`` (default 127.0.0.1:14580 + i; 0 = OS-chosen) and sends
-  to ``api_remote_host:(api_remote_port_base + i)`` (default 127.0.0.1:14540 + i), so an agent
+  to ``api_remote_host:(api_remote_port_base + i)`` (default 127.0.0.1:14540 + i; a vehicle's
+  own ``api_remote_host`` / ``api_remote_port`` override the fleet's), so an agent
   connects with pymavlink ``udpin:127.0.0.1:14540+i``. Whoever sends to the vehicle's local
   port becomes its peer: replies and telemetry then go to that address (like PX4's and
   ArduPilot's UDP links).
@@ -62,13 +63,8 @@ class Sitl:
                 local = v.api_local_port
             else:
                 local = cfg.api_local_port_base + i if cfg.api_local_port_base else 0
-            remote = (
-                v.api_remote_port
-                if v.api_remote_port is not None
-                else (cfg.api_remote_port_base + i)
-            )
             self.api_socks.append(_udp(cfg.host, local))
-            self.api_peers.append((cfg.api_remote_host, remote))
+            self.api_peers.append(v.api_remote(i, cfg))
         if cfg.gcs_enabled:
             self.gcs_sock = _udp(cfg.host, cfg.gcs_local_port)
             self.gcs_peer = (cfg.gcs_remote_host, cfg.gcs_remote_port)

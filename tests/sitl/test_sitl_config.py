@@ -47,6 +47,7 @@ wind = { kind = "constant", mean = [0.5, 0.0] }
 pose = [3.0, 4.0, -0.5]
 limits = { max_yaw_rate_rad_s = 1.0 }
 api_remote_port = 16000
+api_remote_host = "10.1.2.3"
 """
 
 
@@ -62,6 +63,10 @@ def test_full_schema(tmp_path):
     assert v1.wind.kind == "turbulence" and v1.wind.seed == 7
     assert v1.limits.max_yaw_rate_rad_s == 1.0 and v1.limits.max_speed_m_s == 3.0
     assert v1.api_remote_port == 16000 and v2.pose == (10.0, 0.0, 0.0)
+    # a vehicle's own remote host overrides the fleet's; the others keep the fleet's
+    assert v1.api_remote(1, cfg) == ("10.1.2.3", 16000)
+    assert v0.api_remote(0, cfg) == ("127.0.0.1", 15540) and v0.api_remote_host is None
+    assert v2.api_remote(2, cfg) == ("127.0.0.1", 15542)
     assert not cfg.gcs_enabled and cfg.api_local_port_base == 0
 
 
@@ -93,6 +98,13 @@ def test_empty_document_gives_defaults():
         ("[sitl]\nlimits = { max_speed_m_s = -1.0 }", "sitl.vehicle[0].limits.max_speed_m_s"),
         ("[sitl]\nwind_epoch = 'now'", "sitl.wind_epoch = 'now'"),
         ("[sitl]\nsigning_allow_unsigned = ['NOPE']", "sitl.signing_allow_unsigned = 'NOPE'"),
+        (
+            "[[sitl.vehicle]]\napi_remote_host = 'agent-host'",
+            "sitl.vehicle[0].api_remote_host = 'agent-host': expected an IPv4 address string",
+        ),
+        ("[[sitl.vehicle]]\napi_remote_host = 7", "sitl.vehicle[0].api_remote_host = 7"),
+        ("[[sitl.vehicle]]\napi_remote_host = '10.0.0.256'", "vehicle[0].api_remote_host"),
+        ("[sitl.ports]\napi_remote_host = '1.2.3'", "sitl.ports.api_remote_host = '1.2.3'"),
     ],
 )
 def test_errors_name_key_value_and_allowed(snippet, message):

@@ -11,6 +11,7 @@ matches and the one without it misses (the negative control).
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -166,3 +167,40 @@ def test_udp_lockstep_wind_applied_with_negative_control():
     x, y, _ = records[last]
     assert math.hypot(x - north, y - east) > 0.3  # ... and without it the model misses
     assert not _matches(records, calm)
+
+
+def test_per_vehicle_remote_host_overrides_the_fleets():
+    """A vehicle's own ``api_remote_host`` is where its telemetry goes before any client
+    spoke: vehicle 1 sends to the client on 127.0.0.1 (its own host) although the fleet's host
+    is 127.0.0.2 (nobody listens there; the datagrams stay on loopback). Negative control:
+    vehicle 0, without a host of its own, sends to the fleet's host, so its heartbeats never
+    reach the client although it listens on vehicle 0's port too."""
+    conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
+    port = conn.port.getsockname()[1]
+    base = SitlConfig.fleet(
+        2, api_local_port_base=0, gcs_enabled=False, api_remote_host="127.0.0.2"
+    )
+    v0, v1 = base.vehicles
+    cfg = replace(
+        base,
+        vehicles=(
+            replace(v0, api_remote_port=port),
+            replace(v1, api_remote_port=port, api_remote_host="127.0.0.1"),
+        ),
+    )
+    sitl = Sitl(cfg).start()
+    try:
+        assert sitl.api_peers == [("127.0.0.2", port), ("127.0.0.1", port)]
+        seen: set[int] = set()
+        # free-running clock (4x): a HEARTBEAT per vehicle per simulated second; wait for 3
+        # of vehicle 1's (a vehicle-0 heartbeat would have arrived between them)
+        n = 0
+        while n < 3:
+            m = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
+            assert m is not None, "no HEARTBEAT from vehicle 1 at its own remote host"
+            seen.add(m.get_srcSystem())
+            n += m.get_srcSystem() == 2
+        assert seen == {2}
+    finally:
+        sitl.stop()
+        conn.close()
