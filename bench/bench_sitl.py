@@ -1,13 +1,17 @@
-"""Lock-step throughput of the SITL: vehicle-ticks per second for 1, 4 and 16 vehicles.
+"""Lock-step cost of the SITL's tick for 1, 4 and 16 vehicles.
 
-- in-process: SitlCore driven directly (telemetry at the personality's default rates on the
-  API and GCS links, one velocity setpoint per vehicle per tick encoded by a client codec and
-  decoded by the vehicle, one batched plant step per tick);
+- in-process: SitlCore driven directly in the launcher's configuration (LOCAL_POSITION_NED +
+  ATTITUDE at 200 Hz on every API link as an agent requests them, the other telemetry at the
+  personality's default rates on the API and GCS links, one velocity setpoint per vehicle per
+  tick encoded beforehand and decoded by the vehicle, one batched plant step per tick), with
+  the launcher's logs off and on: µs per tick and per vehicle-tick;
 - UDP: the ``sitl-sim`` CLI in its own process, one pymavlink ``udpin`` connection per vehicle
   in this process, each answering every tick's LOCAL_POSITION_NED (requested at 5000 µs, like
-  an agent) with a stamped setpoint.
+  an agent) with a stamped setpoint; besides the throughput (bound by this one Python client
+  process) the SITL process's CPU time per tick (/proc, so Linux only).
 
 Usage: python bench/bench_sitl.py [--ticks N] [--udp-ticks N] [--personality ardupilot|px4]
+                                  [--sizes 1,4,16] [--no-udp]
 """
 
 from __future__ import annotations
@@ -79,60 +83,69 @@ def _airborne(core: SitlCore, personality: str) -> list:
     return clients
 
 
+def _setpoint_frame(mav, stamp: int, sysid: int) -> bytes:
+    """An agent's setpoint: BODY_NED forward 1 m/s, yaw rate 0.1 rad/s, stamped ``stamp``."""
+    m = M.MAVLink_set_position_target_local_ned_message(
+        stamp, sysid, 1, 8, 1479, 0, 0, 0, 1.0, 0, 0, 0, 0, 0, 0, 0.1
+    )
+    return _pack(mav, m)
+
+
 def _setpoints(core: SitlCore, clients: list) -> None:
-    stamp = core.stamp_ms
     for v, mav in zip(core.vehicles, clients, strict=True):
-        m = M.MAVLink_set_position_target_local_ned_message(
-            stamp, v.sysid, 1, 8, 1479, 0, 0, 0, 1.0, 0, 0, 0, 0, 0, 0, 0.1
+        core.handle(v.index, _setpoint_frame(mav, core.stamp_ms, v.sysid))
+
+
+def bench_in_process(n: int, ticks: int, personality: str, logs: bool) -> tuple[float, dict]:
+    """µs per tick of SitlCore in the launcher's configuration: lock-step opted in, the
+    paper's unicycle frame, the shared GCS link on, LOCAL_POSITION_NED + ATTITUDE requested
+    at 5000 µs on every API link (as an agent does) and, with ``logs``, the launcher's logs
+    (.tlog per vehicle and link with "sim" stamps, plant.csv)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = SitlConfig.fleet(
+            n,
+            personality,
+            dt_s=T,
+            clock="lockstep",
+            frame="unicycle",
+            log_dir=str(Path(tmp) / "logs") if logs else None,
+            tlog_timestamps="sim",
         )
-        core.handle(v.index, _pack(mav, m))
-
-
-def bench_in_process(n: int, ticks: int, personality: str) -> tuple[float, dict]:
-    # the launcher's configuration: lock-step opted in, the paper's unicycle frame
-    core = SitlCore(SitlConfig.fleet(n, personality, dt_s=T, clock="lockstep", frame="unicycle"))
-    clients = _airborne(core, personality)
-    # the agents' setpoints are encoded before timing: only the simulator is measured
-    pre = [
-        [
-            _pack(
-                mav,
-                M.MAVLink_set_position_target_local_ned_message(
-                    stamp_ms(core.tick + k, T),
-                    v.sysid,
-                    1,
-                    8,
-                    1479,
-                    0,
-                    0,
-                    0,
-                    1.0,
-                    0,
-                    0,
-                    0,
-                    0,
-                    0,
-                    0,
-                    0.1,
-                ),
-            )
-            for v, mav in zip(core.vehicles, clients, strict=True)
-        ]
-        for k in range(ticks)
-    ]
-    handle = core.handle
-    frames = 0
-    t0 = time.perf_counter()
-    for k in range(ticks):
-        api, gcs = core.telemetry()
-        frames += sum(len(a) for a in api) + len(gcs)
-        for i, f in enumerate(pre[k]):
-            handle(i, f)
-        if not core.released():
-            raise RuntimeError("lock-step gate not released")
-        core.advance()
-    dt = time.perf_counter() - t0
-    return n * ticks / dt, {"frames_per_tick": frames / ticks}
+        core = SitlCore(cfg)
+        try:
+            clients = _airborne(core, personality)
+            for v, mav in zip(core.vehicles, clients, strict=True):
+                for msg_id in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE):
+                    m = M.MAVLink_command_long_message(
+                        v.sysid, 1, 511, 0, msg_id, 5000, 0, 0, 0, 0, 0
+                    )
+                    core.handle(v.index, _pack(mav, m))
+            # the agents' setpoints are encoded before timing: only the simulator is measured
+            pre = [
+                [
+                    _setpoint_frame(mav, stamp_ms(core.tick + k, T), v.sysid)
+                    for v, mav in zip(core.vehicles, clients, strict=True)
+                ]
+                for k in range(ticks)
+            ]
+            handle = core.handle
+            frames = 0
+            t0 = time.perf_counter()
+            for k in range(ticks):
+                api, gcs = core.telemetry()
+                frames += sum(len(a) for a in api) + len(gcs)
+                for i, f in enumerate(pre[k]):
+                    handle(i, f)
+                if not core.released():
+                    raise RuntimeError("lock-step gate not released")
+                core.advance()
+            dt = time.perf_counter() - t0
+            accepted = sum(v.counters["sp_accepted"] for v in core.vehicles)
+        finally:
+            core.close()
+    if accepted < n * ticks:
+        raise RuntimeError(f"only {accepted} of {n * ticks} setpoints accepted")
+    return dt / ticks * 1e6, {"frames_per_tick": frames / ticks}
 
 
 def bench_udp(n: int, ticks: int, personality: str) -> tuple[float, dict]:
@@ -213,6 +226,7 @@ def bench_udp(n: int, ticks: int, personality: str) -> tuple[float, dict]:
         for _ in range(50):  # settle into lock-step
             for c in conns:
                 answer(c)
+        cpu0 = _cpu_s(proc.pid)
         t0 = time.perf_counter()
         first = last = None
         for _ in range(ticks):
@@ -221,6 +235,7 @@ def bench_udp(n: int, ticks: int, personality: str) -> tuple[float, dict]:
                 first = s if first is None else first
                 last = s
         dt = time.perf_counter() - t0
+        cpu = _cpu_s(proc.pid) - cpu0
     finally:
         proc.send_signal(signal.SIGTERM)
         out, _ = proc.communicate(timeout=20)
@@ -233,7 +248,14 @@ def bench_udp(n: int, ticks: int, personality: str) -> tuple[float, dict]:
         "sim_ticks": sim_ticks,
         "timeouts": stats["fleet"].get("lockstep_timeouts", 0),
         "x_realtime": sim_ticks * T / dt,
+        "sitl_cpu_us_per_tick": cpu / sim_ticks * 1e6,
     }
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU time of process ``pid`` so far, s (Linux /proc; 10 ms resolution)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -241,24 +263,35 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ticks", type=int, default=2000)
     ap.add_argument("--udp-ticks", type=int, default=1000)
     ap.add_argument("--personality", choices=("ardupilot", "px4"), default=None)
+    ap.add_argument("--sizes", default="1,4,16", help="fleet sizes, comma-separated")
+    ap.add_argument("--no-udp", action="store_true", help="in-process figures only")
     args = ap.parse_args(argv)
     personalities = [args.personality] if args.personality else ["ardupilot", "px4"]
-    print(f"sitl_sim lock-step benchmark, T = {T} s, telemetry at default rates")
+    sizes = [int(x) for x in args.sizes.split(",") if x]
+    print(
+        f"sitl_sim lock-step benchmark, T = {T} s, LOCAL_POSITION_NED + ATTITUDE at 200 Hz, "
+        f"other telemetry at default rates; load {os.getloadavg()[0]:.2f}"
+    )
     for pers in personalities:
-        for n in (1, 4, 16):
-            rate, info = bench_in_process(n, args.ticks, pers)
-            print(
-                f"in-process {pers:9s} N={n:2d}: {rate:9.0f} vehicle-ticks/s"
-                f"  ({info['frames_per_tick']:.1f} frames/tick)"
-            )
-    for pers in personalities:
-        for n in (1, 4, 16):
+        for n in sizes:
+            for logs in (False, True):
+                us, info = bench_in_process(n, args.ticks, pers, logs)
+                print(
+                    f"in-process {pers:9s} N={n:2d} logs {'on ' if logs else 'off'}: "
+                    f"{us:8.1f} µs/tick = {us / n:6.1f} µs per vehicle-tick"
+                    f"  ({info['frames_per_tick']:.1f} frames/tick)"
+                )
+    for pers in personalities if not args.no_udp else ():
+        for n in sizes:
             ticks = max(args.udp_ticks // n, 100)
             rate, info = bench_udp(n, ticks, pers)
+            cpu = info["sitl_cpu_us_per_tick"]
             print(
                 f"udp        {pers:9s} N={n:2d}: {rate:9.0f} vehicle-ticks/s"
-                f"  ({info['x_realtime']:.1f}x real time, {info['timeouts']} timeouts)"
+                f"  ({info['x_realtime']:.1f}x real time, {info['timeouts']} timeouts;"
+                f" SITL CPU {cpu:.0f} µs/tick = {cpu / n:.1f} µs per vehicle-tick)"
             )
+    print(f"load {os.getloadavg()[0]:.2f} at the end")
     return 0
 
 
