@@ -190,6 +190,11 @@ class SitlCore:
             return [v.index for v in self.vehicles if v.lockstep and v.answered_tick != n]
         return [v.index for v in self.vehicles if v.gated and v.answered_tick != n]
 
+    def gate(self) -> GateTracker:
+        """An incremental view of ``released()`` / ``paced()`` / ``waiting()`` for a loop
+        that learns which vehicle a datagram touched (see ``GateTracker``)."""
+        return GateTracker(self)
+
     def resend_to_waiting(self) -> list[tuple[int, list[bytes]]]:
         """(vehicle index, frames): the current tick's sample again for every lock-step vehicle
         still owing its answer at the start barrier. A datagram lost there (a client's
@@ -323,3 +328,62 @@ class SitlCore:
             "fleet": dict(self.counters),
             "vehicles": [dict(v.counters) for v in self.vehicles],
         }
+
+
+class GateTracker:
+    """``released()``, ``paced()`` and ``gated()`` / ``waiting()`` kept up to date per vehicle.
+
+    The UDP loop wakes once per arriving setpoint; asking the core's O(N) questions at every
+    wake-up costs O(N²) per tick (≈ 10 µs per wake-up at 16 vehicles). The loop instead calls
+    ``reset()`` when the tick changes or a datagram may have touched any vehicle (the shared
+    GCS link), and ``update(i)`` after a datagram on vehicle ``i``'s own link, which can change
+    only that vehicle's state. Same rules as the core's methods (a test pins the parity)."""
+
+    def __init__(self, core: SitlCore) -> None:
+        self.core = core
+        n = len(core.vehicles)
+        self._lock = [False] * n  # opted into lock-step
+        self._gated = [False] * n  # the clock waits for it (the barrier's rule at the barrier)
+        self._answered = [False] * n  # answered the current tick
+        self._plain = [False] * n  # armed with a plain client: the ticks keep the wall pace
+        self.n_gated = self.n_waiting = self.n_plain = 0
+        self.reset()
+
+    def reset(self) -> None:
+        """Recompute everything from the core (tick changed, or any vehicle may have)."""
+        core = self.core
+        self.at_barrier = core.at_barrier()
+        for i in range(len(core.vehicles)):
+            self._set(i)
+        self.n_gated = sum(self._gated)
+        self.n_waiting = sum(g and not a for g, a in zip(self._gated, self._answered, strict=True))
+        self.n_plain = sum(self._plain)
+
+    def _set(self, i: int) -> None:
+        v = self.core.vehicles[i]
+        self._lock[i] = lock = v.lockstep
+        self._gated[i] = lock if self.at_barrier else v.gated
+        self._answered[i] = v.answered_tick == self.core.tick
+        self._plain[i] = v.armed and not lock
+
+    def update(self, i: int) -> None:
+        """Vehicle ``i``'s state may have changed (a datagram on its own link)."""
+        if self.core.vehicles[i].lockstep != self._lock[i]:
+            self.reset()  # may start or end the barrier for everyone
+            return
+        g, a, p = self._gated[i], self._answered[i], self._plain[i]
+        self._set(i)
+        g2, a2, p2 = self._gated[i], self._answered[i], self._plain[i]
+        self.n_gated += g2 - g
+        self.n_waiting += (g2 and not a2) - (g and not a)
+        self.n_plain += p2 - p
+
+    @property
+    def released(self) -> bool:
+        """= ``SitlCore.released()``: some vehicle is gated and every gated one answered."""
+        return self.n_gated > 0 and self.n_waiting == 0
+
+    @property
+    def paced(self) -> bool:
+        """= ``SitlCore.paced()``."""
+        return self.n_plain > 0

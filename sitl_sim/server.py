@@ -150,22 +150,22 @@ class Sitl:
             self.close()
 
     def _send_telemetry(self) -> None:
+        """The tick's telemetry: one datagram per link and destination (frames bundled)."""
         api, gcs = self.core.telemetry()
+        socks, peers = self.api_socks, self.api_peers
         for i, frames in enumerate(api):
-            sock, peer = self.api_socks[i], self.api_peers[i]
-            for f in frames:
-                _sendto(sock, f, peer)
-        if self.gcs_sock is not None:
-            for f in gcs:
-                _sendto(self.gcs_sock, f, self.gcs_peer)
+            if frames:
+                _send_frames(socks[i], frames, peers[i])
+        if gcs and self.gcs_sock is not None:
+            _send_frames(self.gcs_sock, gcs, self.gcs_peer)
 
-    def _drain(self, key) -> None:
-        sock = key.fileobj
-        index = key.data
+    def _drain(self, sock: socket.socket, index: int) -> None:
+        """Every datagram queued on one socket (until EAGAIN); replies bundled per datagram."""
         core = self.core
+        recvfrom = sock.recvfrom
         while True:
             try:
-                data, addr = sock.recvfrom(65535)
+                data, addr = recvfrom(65535)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:  # e.g. ICMP port unreachable reported on the socket
@@ -182,8 +182,8 @@ class Sitl:
                 ch = core.vehicles[index].channels["api"]
                 if ch.last_authenticated or not ch.signing:
                     self.api_peers[index] = addr[:2]
-            for r in replies:
-                _sendto(sock, r, addr)
+            if replies:
+                _send_frames(sock, replies, addr)
 
     def _loop(self) -> None:
         cfg = self.config
@@ -193,6 +193,9 @@ class Sitl:
             sel.register(s, selectors.EVENT_READ, i)
         if self.gcs_sock is not None:
             sel.register(self.gcs_sock, selectors.EVENT_READ, -1)
+        # released / paced / gated, updated per datagram instead of asked of every vehicle at
+        # every wake-up (sitl_sim.core.GateTracker)
+        gate = core.gate()
         # the wall-clock pace (speed_factor x real time) of every tick no lock-step vehicle
         # holds; a tick released by its lock-step vehicles goes at once unless a plain client
         # flies too (paced): then it still waits for its wall-clock slot
@@ -200,39 +203,46 @@ class Sitl:
         timeout_s = cfg.lockstep_timeout_s
         max_ticks = cfg.max_ticks
         mono = time.monotonic
+        select = sel.select
+        drain = self._drain
+        stop = self._stop
         next_wall = mono() + period
         tick_start = mono()
         next_resend = BARRIER_RESEND_S
         self._send_telemetry()
         try:
-            while not self._stop.is_set():
-                wait_s = cfg.start_barrier_timeout_s if core.at_barrier() else timeout_s
+            while not stop.is_set():
+                wait_s = cfg.start_barrier_timeout_s if gate.at_barrier else timeout_s
                 gated = released = paced = False
                 while True:
-                    released = core.released()
-                    paced = core.paced()
+                    released = gate.released
+                    paced = gate.paced
                     if released and not paced:
-                        break
+                        break  # the last gated vehicle answered: advance now
                     # gating may start or end during the tick (a mode change, SIM_LOCKSTEP)
-                    gated = bool(core.gated())
+                    gated = gate.n_gated > 0
                     deadline = next_wall if released or not gated else tick_start + wait_s
                     now = mono()
                     if now >= deadline:
                         break
-                    for key, _ in sel.select(min(deadline - now, 0.05)):
-                        self._drain(key)
-                    if self._stop.is_set():
+                    for key, _ in select(min(deadline - now, 0.05)):
+                        index = key.data
+                        drain(key.fileobj, index)
+                        if index < 0:
+                            gate.reset()  # the GCS link reaches every vehicle
+                        else:
+                            gate.update(index)
+                    if stop.is_set():
                         return
                     if gated and not released and mono() - tick_start >= next_resend:
                         next_resend += BARRIER_RESEND_S
                         for i, frames in core.resend_to_waiting():
-                            for f in frames:
-                                _sendto(self.api_socks[i], f, self.api_peers[i])
+                            _send_frames(self.api_socks[i], frames, self.api_peers[i])
                 now = mono()
                 if released:
                     core.advance()
                 else:
-                    core.advance(timed_out=gated and bool(core.waiting()))
+                    core.advance(timed_out=gated and gate.n_waiting > 0)
                 if released and not paced:
                     next_wall = now + period
                 else:
@@ -246,6 +256,7 @@ class Sitl:
                 tick_start = mono()
                 next_resend = BARRIER_RESEND_S
                 self._send_telemetry()
+                gate.reset()
                 if max_ticks and core.tick >= max_ticks:
                     return
         finally:
@@ -273,7 +284,44 @@ def _udp(host: str, port: int) -> socket.socket:
     return s
 
 
+# a datagram carries several MAVLink frames (as ArduPilot's and PX4's UDP links send them), up
+# to this many bytes: one sendto (and one wake-up of the receiver) per link per tick instead of
+# one per message; it fits a 1500-byte Ethernet MTU, so a multi-host link is not fragmented
+DATAGRAM_MAX = 1400
+
+
+def _send_frames(sock: socket.socket, frames: list[bytes], addr) -> None:
+    """Send ``frames`` (whole MAVLink frames, in order) in as few datagrams as fit."""
+    if len(frames) == 1:
+        data = frames[0]
+    else:
+        data = b"".join(frames)
+        if len(data) > DATAGRAM_MAX:
+            for d in _bundle(frames):
+                _sendto(sock, d, addr)
+            return
+    _sendto(sock, data, addr)
+
+
+def _bundle(frames: list[bytes], limit: int = DATAGRAM_MAX) -> list[bytes]:
+    """Consecutive frames joined into datagrams of at most ``limit`` bytes (a longer frame
+    goes alone); never splits a frame."""
+    out: list[bytes] = []
+    cur: list[bytes] = []
+    size = 0
+    for f in frames:
+        if cur and size + len(f) > limit:
+            out.append(b"".join(cur))
+            cur, size = [], 0
+        cur.append(f)
+        size += len(f)
+    if cur:
+        out.append(b"".join(cur))
+    return out
+
+
 def _sendto(sock: socket.socket, data: bytes, addr) -> None:
-    # a full buffer or an absent peer loses the frame, as UDP does
-    with contextlib.suppress(OSError):
+    try:
         sock.sendto(data, addr)
+    except OSError:  # a full buffer or an absent peer loses the datagram, as UDP does
+        return

@@ -204,3 +204,54 @@ def test_per_vehicle_remote_host_overrides_the_fleets():
     finally:
         sitl.stop()
         conn.close()
+
+
+def test_bundle_never_splits_a_frame_and_keeps_order():
+    from sitl_sim.server import _bundle
+
+    frames = [bytes([i]) * n for i, n in enumerate([600, 500, 400, 1500, 10, 20, 1390])]
+    out = _bundle(frames, limit=1400)
+    assert b"".join(out) == b"".join(frames)
+    assert [len(d) for d in out] == [1100, 400, 1500, 30, 1390]  # 1500: one frame alone
+
+
+def test_a_ticks_sample_arrives_in_one_datagram():
+    """LOCAL_POSITION_NED and ATTITUDE of a tick, both due at 200 Hz, reach the client in one
+    datagram (one wake-up of the agent per tick, not one per message)."""
+    import socket
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(5.0)
+    cfg = SitlConfig.fleet(
+        1,
+        api_local_port_base=0,
+        api_remote_port_base=sock.getsockname()[1],
+        gcs_enabled=False,
+        clock="lockstep",
+        frame="unicycle",
+    )
+    sitl = Sitl(cfg).start()
+    mav = M.MAVLink(None, srcSystem=255, srcComponent=190)
+    rx = M.MAVLink(None)
+    rx.robust_parsing = True
+    try:
+        target = sitl.api_address(0)
+        for msg_id in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE):
+            m = M.MAVLink_command_long_message(
+                1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, 5000, 0, 0, 0, 0, 0
+            )
+            sock.sendto(m.pack(mav), target)
+            mav.seq = (mav.seq + 1) % 256
+        both = 0
+        for _ in range(400):  # the free-running clock: 200 ticks per second
+            types = [m.get_type() for m in rx.parse_buffer(sock.recv(65535)) or []]
+            if "LOCAL_POSITION_NED" in types or "ATTITUDE" in types:
+                assert "LOCAL_POSITION_NED" in types and "ATTITUDE" in types, types
+                both += 1
+                if both == 20:
+                    break
+        assert both == 20
+    finally:
+        sitl.stop()
+        sock.close()
