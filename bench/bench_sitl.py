@@ -4,7 +4,7 @@
   ATTITUDE at 200 Hz on every API link as an agent requests them, the other telemetry at the
   personality's default rates on the API and GCS links, one velocity setpoint per vehicle per
   tick encoded beforehand and decoded by the vehicle, one batched plant step per tick), with
-  the launcher's logs off and on: µs per tick and per vehicle-tick;
+  the launcher's logs off and on: CPU µs per tick and per vehicle-tick (best of 5 slices);
 - UDP: the ``sitl-sim`` CLI in its own process, one pymavlink ``udpin`` connection per vehicle
   in this process, each answering every tick's LOCAL_POSITION_NED (requested at 5000 µs, like
   an agent) with a stamped setpoint; besides the throughput (bound by this one Python client
@@ -130,22 +130,28 @@ def bench_in_process(n: int, ticks: int, personality: str, logs: bool) -> tuple[
             ]
             handle = core.handle
             frames = 0
-            t0 = time.perf_counter()
-            for k in range(ticks):
-                api, gcs = core.telemetry()
-                frames += sum(len(a) for a in api) + len(gcs)
-                for i, f in enumerate(pre[k]):
-                    handle(i, f)
-                if not core.released():
-                    raise RuntimeError("lock-step gate not released")
-                core.advance()
-            dt = time.perf_counter() - t0
+            # CPU time of this process (less sensitive than wall time to other processes on a
+            # busy machine); the best of 5 equal slices of the run
+            best = float("inf")
+            per = max(ticks // 5, 1)
+            for part in range(0, ticks - per + 1, per):
+                c0 = time.process_time()
+                for k in range(part, part + per):
+                    api, gcs = core.telemetry()
+                    frames += sum(len(a) for a in api) + len(gcs)
+                    for i, f in enumerate(pre[k]):
+                        handle(i, f)
+                    if not core.released():
+                        raise RuntimeError("lock-step gate not released")
+                    core.advance()
+                best = min(best, (time.process_time() - c0) / per)
+            done = part + per
             accepted = sum(v.counters["sp_accepted"] for v in core.vehicles)
         finally:
             core.close()
-    if accepted < n * ticks:
-        raise RuntimeError(f"only {accepted} of {n * ticks} setpoints accepted")
-    return dt / ticks * 1e6, {"frames_per_tick": frames / ticks}
+    if accepted < n * done:
+        raise RuntimeError(f"only {accepted} of {n * done} setpoints accepted")
+    return best * 1e6, {"frames_per_tick": frames / done}
 
 
 def bench_udp(n: int, ticks: int, personality: str) -> tuple[float, dict]:
@@ -278,7 +284,7 @@ def main(argv: list[str] | None = None) -> int:
                 us, info = bench_in_process(n, args.ticks, pers, logs)
                 print(
                     f"in-process {pers:9s} N={n:2d} logs {'on ' if logs else 'off'}: "
-                    f"{us:8.1f} µs/tick = {us / n:6.1f} µs per vehicle-tick"
+                    f"{us:8.1f} µs CPU/tick = {us / n:6.1f} µs per vehicle-tick"
                     f"  ({info['frames_per_tick']:.1f} frames/tick)"
                 )
     for pers in personalities if not args.no_udp else ():

@@ -50,7 +50,7 @@ import numpy as np
 
 from sitl_sim.autopilot import FROZEN, MULTICOPTER, RTL, SimVehicle
 from sitl_sim.config import SitlConfig
-from sitl_sim.logs import LinkTlogs, PlantLog
+from sitl_sim.logs import LOG_FLUSH_S, LinkTlogs, PlantLog
 from sitl_sim.mav import Channel, stamp_ms, stamp_us
 from swarm_common.vehicle import VehicleState, initial_state, step
 
@@ -97,6 +97,7 @@ class SitlCore:
         self._limits = limits[0]
         self._plant_log: PlantLog | None = None
         self._tlogs: list[LinkTlogs] = []
+        self._next_log_flush = 0.0  # time.monotonic() of the next timed log write
         if config.log_dir:
             self.open_logs(config.log_dir)
 
@@ -122,6 +123,14 @@ class SitlCore:
 
     def sim_unix_us(self) -> int:
         return self.start_unix_us + self.t_us
+
+    def flush_logs(self) -> None:
+        """Write the buffered log records now (the UDP loop also calls this when it waits)."""
+        for t in self._tlogs:
+            t.flush()
+        if self._plant_log is not None:
+            self._plant_log.flush()
+        self._next_log_flush = time.monotonic() + LOG_FLUSH_S
 
     def close(self) -> None:
         for t in self._tlogs:
@@ -285,8 +294,10 @@ class SitlCore:
         self.state = VehicleState(pose=pose, vel=vel)
         for v in self.vehicles:
             v.update_altitude(self.dt_s)
-        for t in self._tlogs:
-            t.flush()
+        if (
+            self._tlogs or self._plant_log is not None
+        ) and time.monotonic() >= self._next_log_flush:
+            self.flush_logs()
         self.tick = n + 1
         self.t_us = stamp_us(self.tick, self.dt_s)
         self.stamp_ms = stamp_ms(self.tick, self.dt_s)
@@ -318,7 +329,7 @@ class SitlCore:
                     v.last_k if v.velocity_controlled else -1,
                 )
             )
-        self._plant_log.write_rows(rows)
+        self._plant_log.write_rows(rows, flush=False)
 
     # ------------------------------------------------------------------ stats
     def stats(self) -> dict:

@@ -15,8 +15,13 @@ file at its stamps replays simulated time.
 
 plant.csv: one row per vehicle per tick, written when the tick is integrated: the true state
 at tick n (before the step), the command and achieved velocity of the step and the wind of
-tick n; floats are ``repr`` (round-trip exact). Both files are flushed every tick, so a
-``kill -9`` leaves complete records up to the last line.
+tick n; floats are ``repr`` (round-trip exact).
+
+Buffering: records are collected in memory and written as whole records (never a partial
+one) by ``flush()``, which the simulator calls at most every ``LOG_FLUSH_S`` of wall time and
+whenever its clock waits (a write per file per tick cost more than the tick's physics). So a
+``kill -9`` leaves complete records, missing at most the last ``LOG_FLUSH_S``, and a reader
+tailing plant.csv (the launcher, the live view) sees it grow at least that often.
 """
 
 from __future__ import annotations
@@ -26,6 +31,8 @@ import time
 from pathlib import Path
 
 _TS = struct.Struct(">Q")
+LOG_FLUSH_S = 0.2  # wall time between the simulator's log writes (see the module docstring)
+_BUF_MAX = 1 << 18  # a buffer this full is written at once, whatever the time
 
 PLANT_COLUMNS = (
     "tick",
@@ -53,19 +60,28 @@ class TlogWriter:
 
     def __init__(self, path: str | Path, clock=None) -> None:
         self.path = Path(path)
-        self._fh = self.path.open("wb")
+        self._fh = self.path.open("wb", buffering=0)  # whole records only, by flush()
+        self._buf = bytearray()
         self._clock = clock  # callable -> µs since epoch, or None for wall time
 
     def write(self, raw: bytes) -> None:
+        """Buffer one frame with its timestamp (written by ``flush``)."""
         ts = self._clock() if self._clock is not None else time.time_ns() // 1000
-        self._fh.write(_TS.pack(ts) + raw)
+        buf = self._buf
+        buf += _TS.pack(ts)
+        buf += raw
+        if len(buf) > _BUF_MAX:
+            self.flush()
 
     def flush(self) -> None:
-        self._fh.flush()
+        """Write the buffered records (whole records: one write call)."""
+        if self._buf and not self._fh.closed:
+            self._fh.write(self._buf)
+            self._buf.clear()
 
     def close(self) -> None:
         if not self._fh.closed:
-            self._fh.flush()
+            self.flush()
             self._fh.close()
 
 
@@ -94,20 +110,32 @@ class PlantLog:
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
-        self._fh = self.path.open("w", encoding="ascii", newline="")
-        self._fh.write(",".join(PLANT_COLUMNS) + "\n")
-        self._fh.flush()
+        self._fh = self.path.open("wb", buffering=0)  # whole lines only, by flush()
+        self._fh.write((",".join(PLANT_COLUMNS) + "\n").encode("ascii"))
+        self._parts: list[str] = []
+        self._size = 0
 
     # tick, t_s, vehicle, sysid, mode, armed, then 10 floats (repr: round-trip exact), wind_k
     _ROW = "%d,%r,%d,%d,%s,%d," + ",".join(["%r"] * 10) + ",%d\n"
 
-    def write_rows(self, rows: list[tuple]) -> None:
-        """One tick's rows (PLANT_COLUMNS order), written and flushed as whole lines."""
+    def write_rows(self, rows: list[tuple], flush: bool = True) -> None:
+        """One tick's rows (PLANT_COLUMNS order), as whole lines; ``flush=False`` leaves them
+        buffered until ``flush()`` (the simulator's timed writes)."""
         fmt = self._ROW
-        self._fh.write("".join([fmt % row for row in rows]))
-        self._fh.flush()
+        text = "".join([fmt % row for row in rows])
+        self._parts.append(text)
+        self._size += len(text)
+        if flush or self._size > _BUF_MAX:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write the buffered lines (one write call)."""
+        if self._parts and not self._fh.closed:
+            self._fh.write("".join(self._parts).encode("ascii"))
+            self._parts.clear()
+            self._size = 0
 
     def close(self) -> None:
         if not self._fh.closed:
-            self._fh.flush()
+            self.flush()
             self._fh.close()

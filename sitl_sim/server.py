@@ -225,7 +225,10 @@ class Sitl:
                     now = mono()
                     if now >= deadline:
                         break
-                    for key, _ in select(min(deadline - now, 0.05)):
+                    events = select(min(deadline - now, 0.05))
+                    if not events:  # the clock waits: the logs catch up meanwhile
+                        core.flush_logs()
+                    for key, _ in events:
                         index = key.data
                         drain(key.fileobj, index)
                         if index < 0:
