@@ -129,9 +129,6 @@ class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry):
         self.epoch_tick: int | None = None
         self.last_k = -1
         self.launch_xy = (float(vcfg.pose[0]), float(vcfg.pose[1]))
-        self._ned_tick = -1
-        self._ned_cached = (0.0, 0.0, 0.0)
-        self._ned_vel_cached = (0.0, 0.0, 0.0)
         self.init_guidance()
         self.init_missions()
 

@@ -41,6 +41,7 @@ Altitude is outside the paper's model and handled per vehicle.
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from collections import Counter
@@ -52,6 +53,7 @@ from sitl_sim.autopilot import FROZEN, MULTICOPTER, RTL, SimVehicle
 from sitl_sim.config import SitlConfig
 from sitl_sim.logs import LOG_FLUSH_S, LinkTlogs, PlantLog
 from sitl_sim.mav import Channel, stamp_ms, stamp_us
+from swarm_common.frames import wrap_pi
 from swarm_common.vehicle import VehicleState, initial_state, step
 
 
@@ -80,6 +82,9 @@ class SitlCore:
         poses = np.array([v.pose for v in config.vehicles], dtype=float)
         self.state: VehicleState = initial_state(poses)
         self.last_increment = np.zeros_like(self.state.pose)
+        self._ned_tick = -1  # the tick ned() was computed for
+        self._ned: list[tuple[float, float, float]] = []
+        self._ned_vel: list[tuple[float, float, float]] = []
         self.vehicles = [SimVehicle(i, v, config, self) for i, v in enumerate(config.vehicles)]
         self.counters: Counter = Counter()
         self.barrier_tick = (
@@ -170,6 +175,24 @@ class SitlCore:
             for v in self.vehicles:
                 gcs.extend(v.telemetry("gcs"))
         return api, gcs
+
+    def ned(self) -> tuple[list[tuple[float, float, float]], list[tuple[float, float, float]]]:
+        """Every vehicle's (north, east, yaw) and (v_north, v_east, yaw rate) of the current
+        tick, NED (m, rad cw from north, wrapped; m/s, rad/s): the pose's ``paper_to_ned``
+        and the true increment of the last step / T, computed once per tick for the whole
+        fleet (the same operations as ``swarm_common.frames.paper_to_ned``, elementwise)."""
+        if self._ned_tick != self.tick:
+            pose = self.state.pose
+            yaw = wrap_pi(math.pi / 2.0 - pose[:, 2])
+            self._ned = list(
+                zip(pose[:, 1].tolist(), pose[:, 0].tolist(), yaw.tolist(), strict=True)
+            )
+            inc = self.last_increment / self.dt_s
+            self._ned_vel = list(
+                zip(inc[:, 1].tolist(), inc[:, 0].tolist(), (-inc[:, 2]).tolist(), strict=True)
+            )
+            self._ned_tick = self.tick
+        return self._ned, self._ned_vel
 
     # ------------------------------------------------------------------ clock
     @property
@@ -292,6 +315,7 @@ class SitlCore:
             self._log_rows(n, old, u, vel, d)
         self.last_increment = pose - old.pose
         self.state = VehicleState(pose=pose, vel=vel)
+        self._ned_tick = -1
         for v in self.vehicles:
             v.update_altitude(self.dt_s)
         if (

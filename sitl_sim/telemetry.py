@@ -85,22 +85,13 @@ class Telemetry:
         )
         return round(lat * 1e7), round(lon * 1e7)
 
-    def _ned(self):
-        """(north, east, yaw) of the current tick (cached: the state changes only per tick)."""
-        tick = self.sim.tick
-        if self._ned_tick != tick:
-            x, y, th = self.sim.state.pose[self.index].tolist()
-            self._ned_cached = paper_to_ned(x, y, th)
-            inc = self.sim.last_increment[self.index].tolist()
-            dt = self.cfg.dt_s
-            self._ned_vel_cached = (inc[1] / dt, inc[0] / dt, -inc[2] / dt)
-            self._ned_tick = tick
-        return self._ned_cached
+    def _ned(self) -> tuple[float, float, float]:
+        """(north, east, yaw) of the current tick (SitlCore.ned: once per tick for all)."""
+        return self.sim.ned()[0][self.index]
 
     def _ned_velocity(self) -> tuple[float, float, float]:
         """(v_north, v_east, yaw rate) over the last step: the true increment / T."""
-        self._ned()
-        return self._ned_vel_cached
+        return self.sim.ned()[1][self.index]
 
     def _msg_heartbeat(self):
         base = self.p.mode_flags[self.mode]
