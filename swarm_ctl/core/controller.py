@@ -30,14 +30,17 @@ transition that involves a held tick.
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from swarm_ctl.core import learning, observer
+from swarm_ctl.core import step_one as _step_one_module
 from swarm_ctl.core.consensus import consensus_error, stage_cost
 from swarm_ctl.core.learning import LearnerParams, LearnerState
 from swarm_ctl.core.observer import ObserverParams, ObserverState
+from swarm_ctl.core.step_one import step_one
 
 APPLIED = ("actor", "critic", "kanayama")
 FEEDFORWARDS = ("neighbours", "leader", "off")
@@ -254,7 +257,21 @@ def _learned_command(
 
 
 def step(st: ControllerState, inp: Inputs, p: ControllerParams) -> tuple[ControllerState, Output]:
-    """Tick k for all N followers of the batch (see the module docstring for the law)."""
+    """Tick k for all N followers of the batch (see the module docstring for the law).
+
+    A batch of one (an agent process) is computed by ``step_one`` with Python floats, to the
+    bit the same numbers as ``step_batch`` (which it falls back to on any unusual tick)."""
+    if st.agent_id.shape[0] == 1:
+        fast = step_one(st, inp, p)
+        if fast is not None:
+            return fast
+    return step_batch(st, inp, p)
+
+
+def step_batch(
+    st: ControllerState, inp: Inputs, p: ControllerParams
+) -> tuple[ControllerState, Output]:
+    """``step`` with numpy for any batch size: the reference that ``step_one`` reproduces."""
     dt = p.dt_s
     lp = p.learner
     pose = inp.pose
@@ -402,6 +419,8 @@ def _select(mask: np.ndarray, a: LearnerState, b: LearnerState) -> LearnerState:
     )
 
 
+_step_one_module._c = sys.modules[__name__]  # step_one builds this module's dataclasses
+
 __all__ = [
     "APPLIED",
     "FEEDFORWARDS",
@@ -415,4 +434,5 @@ __all__ = [
     "restart",
     "stage_cost",
     "step",
+    "step_batch",
 ]
