@@ -162,14 +162,19 @@ class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry):
                 self.counters[f"rx_{reason}"] += n
             res.dropped.clear()
         out: list[bytes] = []
-        for m in res.messages:
-            out.extend(self.handle_message(m, link))
+        if res.raws is None:
+            for m in res.messages:
+                out.extend(self.handle_message(m, link))
+        else:  # some came off the fast path (sitl_sim.mav): their frames are in raws
+            for m, raw in zip(res.messages, res.raws, strict=True):
+                out.extend(self.handle_message(m, link, raw))
         return out
 
-    def handle_message(self, m, link: str = "api") -> list[bytes]:
-        """One decoded message (already signature-checked) -> reply frames."""
+    def handle_message(self, m, link: str = "api", raw: bytes | None = None) -> list[bytes]:
+        """One decoded message (already signature-checked) -> reply frames. ``raw``: its
+        frame's bytes, if ``m`` has no ``get_msgbuf()`` (a fast-path message)."""
         if self.tlog is not None:
-            self.tlog.write(link, bytes(m.get_msgbuf()))
+            self.tlog.write(link, raw if raw is not None else bytes(m.get_msgbuf()))
         self.counters["rx_messages"] += 1
         tgt = getattr(m, "target_system", None)
         if tgt is not None and tgt not in (0, self.sysid):

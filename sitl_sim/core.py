@@ -155,13 +155,14 @@ class SitlCore:
             self.counters[f"gcs_rx_{reason}"] += n
         out: list[bytes] = []
         n_veh = len(self.vehicles)
-        for m in res.messages:
+        raws = res.raws or [None] * len(res.messages)  # frames of fast-path messages
+        for m, raw in zip(res.messages, raws, strict=True):
             tgt = getattr(m, "target_system", 0) or 0
             if tgt == 0:
                 for v in self.vehicles:
-                    out.extend(v.handle_message(m, "gcs"))
+                    out.extend(v.handle_message(m, "gcs", raw))
             elif 1 <= tgt <= n_veh:
-                out.extend(self.vehicles[tgt - 1].handle_message(m, "gcs"))
+                out.extend(self.vehicles[tgt - 1].handle_message(m, "gcs", raw))
             else:
                 self.counters["gcs_rx_wrong_target"] += 1
         return out

@@ -15,6 +15,14 @@ signing ``Channel`` is hardened with ``swarm_common.keys.harden_signing``.
 ``Channel.last_authenticated`` counts the messages of the latest datagram whose signature
 verified (with signing off: every accepted message). The UDP loop lets only such a datagram
 change a link's peer address, so an unsigned sender cannot divert the replies and telemetry.
+
+Fast paths (``swarm_common.mavfast``, byte-for-byte pymavlink's encoding): ``Channel.parse``
+first decodes the per-tick message, SET_POSITION_TARGET_LOCAL_NED, from the front of a
+datagram while its frames are complete, CRC-correct and (signing on) verified by this
+channel's own hardened pymavlink ``check_signature``; whatever is left (any other message, a
+malformed, unsigned or wrongly signed frame) goes through pymavlink exactly as before, which
+drops and counts it. ``Channel.pack_fast`` encodes the lock-step sample (LOCAL_POSITION_NED,
+ATTITUDE) from its field values, signed when the channel signs.
 """
 
 from __future__ import annotations
@@ -28,6 +36,7 @@ from typing import ClassVar
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from swarm_common import mavfast
 from swarm_common.keys import harden_signing
 
 M = mavlink2  # short alias used by the rest of the package
@@ -78,13 +87,21 @@ def signing_timestamp_now() -> int:
     return int(max(time.time() - SIGNING_EPOCH_UNIX_S, 0.0) * 100_000)
 
 
+# decoded on the fast path: the message every lock-step tick brings (one per vehicle)
+FAST_RX = mavfast.specs("SET_POSITION_TARGET_LOCAL_NED")
+# encoded on the fast path: the lock-step sample of every tick
+FAST_TX = {n: mavfast.spec(n) for n in ("LOCAL_POSITION_NED", "ATTITUDE")}
+
+
 @dataclass
 class ParseResult:
-    """Messages accepted from one datagram plus what was dropped, by reason."""
+    """Messages accepted from one datagram plus what was dropped, by reason. ``raws`` holds,
+    per message, its frame's bytes when it came off the fast path (None: ``get_msgbuf()``)."""
 
     messages: list
     dropped: Counter
     authenticated: int = 0  # messages whose signature verified (signing off: all accepted)
+    raws: list | None = None
 
 
 class Channel:
@@ -132,14 +149,37 @@ class Channel:
         self.mav.seq = (self.mav.seq + 1) % 256
         return buf
 
+    def pack_fast(self, spec: mavfast.MessageSpec, values: tuple) -> bytes:
+        """``pack`` of a message given as its field values (pymavlink's field order), on the
+        fast path: the same bytes, signed when this channel signs."""
+        mav = self.mav
+        buf = mavfast.encode(
+            spec, values, mav.seq, mav.srcSystem, mav.srcComponent,
+            mav.signing if self.signing else None,
+        )  # fmt: skip
+        mav.seq = (mav.seq + 1) % 256
+        return buf
+
     def parse(self, data: bytes, dropped: Counter | None = None) -> ParseResult:
         """Parse one datagram. Partial frames left at the end are dropped as truncated.
 
         Drop reasons are added to ``dropped`` (a fresh Counter if None)."""
         if dropped is None:
             dropped = Counter()
-        out = []
         mav = self.mav
+        fast, off = mavfast.decode(data, FAST_RX, mav.check_signature if self.signing else None)
+        if fast:
+            raws = []
+            start = 0
+            for _ in fast:  # each frame's bytes, for the .tlog
+                end = start + 12 + data[start + 1] + (13 if data[start + 2] & 1 else 0)
+                raws.append(data[start:end])
+                start = end
+            if off == len(data):  # the common case: the datagram was one setpoint
+                self.last_authenticated = len(fast)
+                return ParseResult(fast, dropped, len(fast), raws)
+            data = data[off:]
+        out = []
         msgs = []
         try:
             m = mav.parse_char(data)
@@ -172,12 +212,17 @@ class Channel:
                 continue
             out.append(m)
         authenticated = sum(1 for m in out if m.get_signed()) if self.signing else len(out)
-        self.last_authenticated = authenticated
         if mav.buf_len() > 0:
             dropped["truncated"] += 1
             mav.buf = bytearray()
             mav.buf_index = 0
             mav.expected_length = M.HEADER_LEN_V1 + 2
+        if fast:  # fast-path frames first, then the rest, in the datagram's order
+            self.last_authenticated = authenticated + len(fast)
+            return ParseResult(
+                fast + out, dropped, authenticated + len(fast), raws + [None] * len(out)
+            )
+        self.last_authenticated = authenticated
         return ParseResult(out, dropped, authenticated)
 
 

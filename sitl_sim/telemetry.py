@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 
-from sitl_sim.mav import EARTH_RADIUS_M, M, ProtocolVersionMessage
+from sitl_sim.mav import EARTH_RADIUS_M, FAST_TX, M, ProtocolVersionMessage
 from swarm_common.frames import paper_to_ned
 
 # SYS_STATUS sensors (present = enabled = healthy here): gyro, accel, mag, baro, GPS, angular
@@ -65,14 +65,33 @@ class Telemetry:
         return [self._pack(link, self._message(n)) for n in SAMPLE_STREAMS if st.get(n) > 0]
 
     def telemetry(self, link: str) -> list[bytes]:
-        """Streamed messages due at the current tick on ``link``, then pending STATUSTEXT."""
+        """Streamed messages due at the current tick on ``link``, then pending STATUSTEXT.
+        The lock-step sample (LOCAL_POSITION_NED, ATTITUDE) is packed on the fast path
+        (``Channel.pack_fast``: the same bytes), the rest through pymavlink."""
         names = self.streams[link].due(self._now_us())
-        out = [self._pack(link, self._message(n)) for n in names]
+        if not names:
+            out = []
+        else:
+            out = [
+                self._pack_sample(link, n) if n in FAST_TX else self._pack(link, self._message(n))
+                for n in names
+            ]
         box = self.outbox[link]
         if box:
             out.extend(self._pack(link, t) for t in box)
             box.clear()
         return out
+
+    def _pack_sample(self, link: str, name: str) -> bytes:
+        """LOCAL_POSITION_NED or ATTITUDE of the current tick on the fast path (the field
+        values the ``_msg_`` builders give pymavlink)."""
+        values = (
+            self._values_attitude() if name == "ATTITUDE" else self._values_local_position_ned()
+        )
+        buf = self.channels[link].pack_fast(FAST_TX[name], values)
+        if self.tlog is not None:
+            self.tlog.write(link, buf)
+        return buf
 
     def _message(self, name: str):
         return getattr(self, "_msg_" + name.lower())()
@@ -102,17 +121,23 @@ class Telemetry:
             M.MAV_TYPE_QUADROTOR, self.p.autopilot, base, self.p.custom_mode(self.mode), status, 3
         )
 
-    def _msg_local_position_ned(self):
+    def _values_local_position_ned(self) -> tuple:
+        """LOCAL_POSITION_NED's fields: time_boot_ms, x, y, z (NED m), vx, vy, vz (m/s)."""
         north, east, _ = self._ned()
         vn, ve, _ = self._ned_velocity()
-        return M.MAVLink_local_position_ned_message(
-            self.sim.stamp_ms, north, east, -self.alt_m, vn, ve, -self.climb_m_s
-        )
+        return (self.sim.stamp_ms, north, east, -self.alt_m, vn, ve, -self.climb_m_s)
 
-    def _msg_attitude(self):
+    def _msg_local_position_ned(self):
+        return M.MAVLink_local_position_ned_message(*self._values_local_position_ned())
+
+    def _values_attitude(self) -> tuple:
+        """ATTITUDE's fields: time_boot_ms, roll, pitch, yaw (rad, cw from north), rates."""
         _, _, yaw = self._ned()
         _, _, yawspeed = self._ned_velocity()
-        return M.MAVLink_attitude_message(self.sim.stamp_ms, 0.0, 0.0, yaw, 0.0, 0.0, yawspeed)
+        return (self.sim.stamp_ms, 0.0, 0.0, yaw, 0.0, 0.0, yawspeed)
+
+    def _msg_attitude(self):
+        return M.MAVLink_attitude_message(*self._values_attitude())
 
     def _msg_global_position_int(self):
         north, east, yaw = self._ned()
