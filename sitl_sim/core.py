@@ -330,30 +330,15 @@ class SitlCore:
 
     def _log_rows(self, n, old, u, vel, d) -> None:
         t_s = n * self.dt_s
-        rows = []
-        for v in self.vehicles:
-            i = v.index
-            rows.append(
-                (
-                    n,
-                    t_s,
-                    i,
-                    v.sysid,
-                    v.mode,
-                    v.armed,
-                    float(old.pose[i, 0]),
-                    float(old.pose[i, 1]),
-                    float(old.pose[i, 2]),
-                    v.alt_m,
-                    float(u[i, 0]),
-                    float(u[i, 1]),
-                    float(vel[i, 0]),
-                    float(vel[i, 1]),
-                    float(d[i, 0]),
-                    float(d[i, 1]),
-                    v.last_k if v.velocity_controlled else -1,
-                )
+        # one tolist() per array (numpy scalar indexing per field cost µs per vehicle)
+        rows = [
+            (n, t_s, v.index, v.sysid, v.mode, v.armed, *p, v.alt_m, *ui, *vi, *di,
+             v.last_k if v.velocity_controlled else -1)
+            for v, p, ui, vi, di in zip(
+                self.vehicles, old.pose.tolist(), u.tolist(), vel.tolist(), d.tolist(),
+                strict=True,
             )
+        ]  # fmt: skip
         self._plant_log.write_rows(rows, flush=False)
 
     # ------------------------------------------------------------------ stats

@@ -73,6 +73,16 @@ class TlogWriter:
         if len(buf) > _BUF_MAX:
             self.flush()
 
+    def write_many(self, frames: list[bytes]) -> None:
+        """Buffer frames sent together (one timestamp for all: a tick's telemetry)."""
+        ts = _TS.pack(self._clock() if self._clock is not None else time.time_ns() // 1000)
+        buf = self._buf
+        for raw in frames:
+            buf += ts
+            buf += raw
+        if len(buf) > _BUF_MAX:
+            self.flush()
+
     def flush(self) -> None:
         """Write the buffered records (whole records: one write call)."""
         if self._buf and not self._fh.closed:
@@ -95,6 +105,11 @@ class LinkTlogs:
         f = self.files.get(link)
         if f is not None:
             f.write(raw)
+
+    def write_many(self, link: str, frames: list[bytes]) -> None:
+        f = self.files.get(link)
+        if f is not None:
+            f.write_many(frames)
 
     def flush(self) -> None:
         for f in self.files.values():

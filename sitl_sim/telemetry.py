@@ -69,29 +69,26 @@ class Telemetry:
         The lock-step sample (LOCAL_POSITION_NED, ATTITUDE) is packed on the fast path
         (``Channel.pack_fast``: the same bytes), the rest through pymavlink."""
         names = self.streams[link].due(self._now_us())
-        if not names:
-            out = []
-        else:
-            out = [
-                self._pack_sample(link, n) if n in FAST_TX else self._pack(link, self._message(n))
-                for n in names
-            ]
         box = self.outbox[link]
+        if not names and not box:
+            return []
+        ch = self.channels[link]
+        out = [
+            ch.pack_fast(FAST_TX[n], self._values(n)) if n in FAST_TX else ch.pack(self._message(n))
+            for n in names
+        ]
         if box:
-            out.extend(self._pack(link, t) for t in box)
+            out.extend(ch.pack(t) for t in box)
             box.clear()
+        if self.tlog is not None:
+            self.tlog.write_many(link, out)
         return out
 
-    def _pack_sample(self, link: str, name: str) -> bytes:
-        """LOCAL_POSITION_NED or ATTITUDE of the current tick on the fast path (the field
-        values the ``_msg_`` builders give pymavlink)."""
-        values = (
-            self._values_attitude() if name == "ATTITUDE" else self._values_local_position_ned()
-        )
-        buf = self.channels[link].pack_fast(FAST_TX[name], values)
-        if self.tlog is not None:
-            self.tlog.write(link, buf)
-        return buf
+    def _values(self, name: str) -> tuple:
+        """The field values of LOCAL_POSITION_NED or ATTITUDE (the fast-path messages)."""
+        if name == "ATTITUDE":
+            return self._values_attitude()
+        return self._values_local_position_ned()
 
     def _message(self, name: str):
         return getattr(self, "_msg_" + name.lower())()
