@@ -100,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     for line in sitl.endpoints():
         print(line, flush=True)
     sitl.run()
-    print("sitl-sim: stopped " + json.dumps(sitl.core.stats(), sort_keys=True), flush=True)
+    print("sitl-sim: stopped " + json.dumps(sitl.stats(), sort_keys=True), flush=True)
     return 0
 
 

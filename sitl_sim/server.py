@@ -51,6 +51,9 @@ class Sitl:
         self.gcs_sock: socket.socket | None = None
         self.gcs_peer: tuple[str, int] | None = None
         self.error: BaseException | None = None
+        self._cpu_s = 0.0  # process CPU time spent while the loop ran (all threads)
+        self._wall_s = 0.0
+        self._loop_ticks = 0
 
     # ------------------------------------------------------------------ sockets
     def bind(self) -> None:
@@ -144,10 +147,27 @@ class Sitl:
     def run(self) -> None:
         """Serve until stop() or max_ticks; always closes sockets and logs."""
         self.bind()
+        cpu0, wall0, tick0 = time.process_time(), time.monotonic(), self.core.tick
         try:
             self._loop()
         finally:
+            self._cpu_s += time.process_time() - cpu0
+            self._wall_s += time.monotonic() - wall0
+            self._loop_ticks += self.core.tick - tick0
             self.close()
+
+    def stats(self) -> dict:
+        """``SitlCore.stats()`` plus the loop's cost: ``loop`` = {"ticks", "wall_s", "cpu_s",
+        "cpu_us_per_tick"} (process CPU time while it ran: what one tick costs the SITL)."""
+        ticks = self._loop_ticks
+        out = self.core.stats()
+        out["loop"] = {
+            "ticks": ticks,
+            "wall_s": round(self._wall_s, 3),
+            "cpu_s": round(self._cpu_s, 3),
+            "cpu_us_per_tick": round(self._cpu_s / ticks * 1e6, 1) if ticks else None,
+        }
+        return out
 
     def _send_telemetry(self) -> None:
         """The tick's telemetry: one datagram per link and destination (frames bundled)."""

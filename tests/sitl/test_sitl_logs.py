@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import itertools
+import json
 import os
 import signal
 import socket
@@ -164,4 +165,7 @@ def test_cli_sigterm_closes_cleanly(tmp_path):
         sink.close()
     assert proc.returncode == 0, err
     assert "stopped" in out and "Traceback" not in err
+    stats = json.loads(out.split("sitl-sim: stopped ", 1)[1].splitlines()[0])
+    loop = stats["loop"]  # the loop's own cost, for benches
+    assert loop["ticks"] == stats["tick"] and loop["cpu_s"] >= 0 and loop["wall_s"] >= 0
     assert (tmp_path / "l" / "plant.csv").read_text().endswith("\n")
