@@ -41,6 +41,7 @@ Altitude is outside the paper's model and handled per vehicle.
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from collections import Counter
@@ -50,8 +51,9 @@ import numpy as np
 
 from sitl_sim.autopilot import FROZEN, MULTICOPTER, RTL, SimVehicle
 from sitl_sim.config import SitlConfig
-from sitl_sim.logs import LinkTlogs, PlantLog
+from sitl_sim.logs import LOG_FLUSH_S, LinkTlogs, PlantLog
 from sitl_sim.mav import Channel, stamp_ms, stamp_us
+from swarm_common.frames import wrap_pi
 from swarm_common.vehicle import VehicleState, initial_state, step
 
 
@@ -80,6 +82,9 @@ class SitlCore:
         poses = np.array([v.pose for v in config.vehicles], dtype=float)
         self.state: VehicleState = initial_state(poses)
         self.last_increment = np.zeros_like(self.state.pose)
+        self._ned_tick = -1  # the tick ned() was computed for
+        self._ned: list[tuple[float, float, float]] = []
+        self._ned_vel: list[tuple[float, float, float]] = []
         self.vehicles = [SimVehicle(i, v, config, self) for i, v in enumerate(config.vehicles)]
         self.counters: Counter = Counter()
         self.barrier_tick = (
@@ -97,6 +102,7 @@ class SitlCore:
         self._limits = limits[0]
         self._plant_log: PlantLog | None = None
         self._tlogs: list[LinkTlogs] = []
+        self._next_log_flush = 0.0  # time.monotonic() of the next timed log write
         if config.log_dir:
             self.open_logs(config.log_dir)
 
@@ -123,6 +129,14 @@ class SitlCore:
     def sim_unix_us(self) -> int:
         return self.start_unix_us + self.t_us
 
+    def flush_logs(self) -> None:
+        """Write the buffered log records now (the UDP loop also calls this when it waits)."""
+        for t in self._tlogs:
+            t.flush()
+        if self._plant_log is not None:
+            self._plant_log.flush()
+        self._next_log_flush = time.monotonic() + LOG_FLUSH_S
+
     def close(self) -> None:
         for t in self._tlogs:
             t.close()
@@ -141,13 +155,14 @@ class SitlCore:
             self.counters[f"gcs_rx_{reason}"] += n
         out: list[bytes] = []
         n_veh = len(self.vehicles)
-        for m in res.messages:
+        raws = res.raws or [None] * len(res.messages)  # frames of fast-path messages
+        for m, raw in zip(res.messages, raws, strict=True):
             tgt = getattr(m, "target_system", 0) or 0
             if tgt == 0:
                 for v in self.vehicles:
-                    out.extend(v.handle_message(m, "gcs"))
+                    out.extend(v.handle_message(m, "gcs", raw))
             elif 1 <= tgt <= n_veh:
-                out.extend(self.vehicles[tgt - 1].handle_message(m, "gcs"))
+                out.extend(self.vehicles[tgt - 1].handle_message(m, "gcs", raw))
             else:
                 self.counters["gcs_rx_wrong_target"] += 1
         return out
@@ -161,6 +176,24 @@ class SitlCore:
             for v in self.vehicles:
                 gcs.extend(v.telemetry("gcs"))
         return api, gcs
+
+    def ned(self) -> tuple[list[tuple[float, float, float]], list[tuple[float, float, float]]]:
+        """Every vehicle's (north, east, yaw) and (v_north, v_east, yaw rate) of the current
+        tick, NED (m, rad cw from north, wrapped; m/s, rad/s): the pose's ``paper_to_ned``
+        and the true increment of the last step / T, computed once per tick for the whole
+        fleet (the same operations as ``swarm_common.frames.paper_to_ned``, elementwise)."""
+        if self._ned_tick != self.tick:
+            pose = self.state.pose
+            yaw = wrap_pi(math.pi / 2.0 - pose[:, 2])
+            self._ned = list(
+                zip(pose[:, 1].tolist(), pose[:, 0].tolist(), yaw.tolist(), strict=True)
+            )
+            inc = self.last_increment / self.dt_s
+            self._ned_vel = list(
+                zip(inc[:, 1].tolist(), inc[:, 0].tolist(), (-inc[:, 2]).tolist(), strict=True)
+            )
+            self._ned_tick = self.tick
+        return self._ned, self._ned_vel
 
     # ------------------------------------------------------------------ clock
     @property
@@ -189,6 +222,11 @@ class SitlCore:
         if self.at_barrier():
             return [v.index for v in self.vehicles if v.lockstep and v.answered_tick != n]
         return [v.index for v in self.vehicles if v.gated and v.answered_tick != n]
+
+    def gate(self) -> GateTracker:
+        """An incremental view of ``released()`` / ``paced()`` / ``waiting()`` for a loop
+        that learns which vehicle a datagram touched (see ``GateTracker``)."""
+        return GateTracker(self)
 
     def resend_to_waiting(self) -> list[tuple[int, list[bytes]]]:
         """(vehicle index, frames): the current tick's sample again for every lock-step vehicle
@@ -278,10 +316,13 @@ class SitlCore:
             self._log_rows(n, old, u, vel, d)
         self.last_increment = pose - old.pose
         self.state = VehicleState(pose=pose, vel=vel)
+        self._ned_tick = -1
         for v in self.vehicles:
             v.update_altitude(self.dt_s)
-        for t in self._tlogs:
-            t.flush()
+        if (
+            self._tlogs or self._plant_log is not None
+        ) and time.monotonic() >= self._next_log_flush:
+            self.flush_logs()
         self.tick = n + 1
         self.t_us = stamp_us(self.tick, self.dt_s)
         self.stamp_ms = stamp_ms(self.tick, self.dt_s)
@@ -289,31 +330,16 @@ class SitlCore:
 
     def _log_rows(self, n, old, u, vel, d) -> None:
         t_s = n * self.dt_s
-        rows = []
-        for v in self.vehicles:
-            i = v.index
-            rows.append(
-                (
-                    n,
-                    t_s,
-                    i,
-                    v.sysid,
-                    v.mode,
-                    v.armed,
-                    float(old.pose[i, 0]),
-                    float(old.pose[i, 1]),
-                    float(old.pose[i, 2]),
-                    v.alt_m,
-                    float(u[i, 0]),
-                    float(u[i, 1]),
-                    float(vel[i, 0]),
-                    float(vel[i, 1]),
-                    float(d[i, 0]),
-                    float(d[i, 1]),
-                    v.last_k if v.velocity_controlled else -1,
-                )
+        # one tolist() per array (numpy scalar indexing per field cost µs per vehicle)
+        rows = [
+            (n, t_s, v.index, v.sysid, v.mode, v.armed, *p, v.alt_m, *ui, *vi, *di,
+             v.last_k if v.velocity_controlled else -1)
+            for v, p, ui, vi, di in zip(
+                self.vehicles, old.pose.tolist(), u.tolist(), vel.tolist(), d.tolist(),
+                strict=True,
             )
-        self._plant_log.write_rows(rows)
+        ]  # fmt: skip
+        self._plant_log.write_rows(rows, flush=False)
 
     # ------------------------------------------------------------------ stats
     def stats(self) -> dict:
@@ -323,3 +349,62 @@ class SitlCore:
             "fleet": dict(self.counters),
             "vehicles": [dict(v.counters) for v in self.vehicles],
         }
+
+
+class GateTracker:
+    """``released()``, ``paced()`` and ``gated()`` / ``waiting()`` kept up to date per vehicle.
+
+    The UDP loop wakes once per arriving setpoint; asking the core's O(N) questions at every
+    wake-up costs O(N²) per tick (≈ 10 µs per wake-up at 16 vehicles). The loop instead calls
+    ``reset()`` when the tick changes or a datagram may have touched any vehicle (the shared
+    GCS link), and ``update(i)`` after a datagram on vehicle ``i``'s own link, which can change
+    only that vehicle's state. Same rules as the core's methods (a test pins the parity)."""
+
+    def __init__(self, core: SitlCore) -> None:
+        self.core = core
+        n = len(core.vehicles)
+        self._lock = [False] * n  # opted into lock-step
+        self._gated = [False] * n  # the clock waits for it (the barrier's rule at the barrier)
+        self._answered = [False] * n  # answered the current tick
+        self._plain = [False] * n  # armed with a plain client: the ticks keep the wall pace
+        self.n_gated = self.n_waiting = self.n_plain = 0
+        self.reset()
+
+    def reset(self) -> None:
+        """Recompute everything from the core (tick changed, or any vehicle may have)."""
+        core = self.core
+        self.at_barrier = core.at_barrier()
+        for i in range(len(core.vehicles)):
+            self._set(i)
+        self.n_gated = sum(self._gated)
+        self.n_waiting = sum(g and not a for g, a in zip(self._gated, self._answered, strict=True))
+        self.n_plain = sum(self._plain)
+
+    def _set(self, i: int) -> None:
+        v = self.core.vehicles[i]
+        self._lock[i] = lock = v.lockstep
+        self._gated[i] = lock if self.at_barrier else v.gated
+        self._answered[i] = v.answered_tick == self.core.tick
+        self._plain[i] = v.armed and not lock
+
+    def update(self, i: int) -> None:
+        """Vehicle ``i``'s state may have changed (a datagram on its own link)."""
+        if self.core.vehicles[i].lockstep != self._lock[i]:
+            self.reset()  # may start or end the barrier for everyone
+            return
+        g, a, p = self._gated[i], self._answered[i], self._plain[i]
+        self._set(i)
+        g2, a2, p2 = self._gated[i], self._answered[i], self._plain[i]
+        self.n_gated += g2 - g
+        self.n_waiting += (g2 and not a2) - (g and not a)
+        self.n_plain += p2 - p
+
+    @property
+    def released(self) -> bool:
+        """= ``SitlCore.released()``: some vehicle is gated and every gated one answered."""
+        return self.n_gated > 0 and self.n_waiting == 0
+
+    @property
+    def paced(self) -> bool:
+        """= ``SitlCore.paced()``."""
+        return self.n_plain > 0

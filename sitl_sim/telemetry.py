@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 
-from sitl_sim.mav import EARTH_RADIUS_M, M, ProtocolVersionMessage
+from sitl_sim.mav import EARTH_RADIUS_M, FAST_TX, M, ProtocolVersionMessage
 from swarm_common.frames import paper_to_ned
 
 # SYS_STATUS sensors (present = enabled = healthy here): gyro, accel, mag, baro, GPS, angular
@@ -65,14 +65,30 @@ class Telemetry:
         return [self._pack(link, self._message(n)) for n in SAMPLE_STREAMS if st.get(n) > 0]
 
     def telemetry(self, link: str) -> list[bytes]:
-        """Streamed messages due at the current tick on ``link``, then pending STATUSTEXT."""
+        """Streamed messages due at the current tick on ``link``, then pending STATUSTEXT.
+        The lock-step sample (LOCAL_POSITION_NED, ATTITUDE) is packed on the fast path
+        (``Channel.pack_fast``: the same bytes), the rest through pymavlink."""
         names = self.streams[link].due(self._now_us())
-        out = [self._pack(link, self._message(n)) for n in names]
         box = self.outbox[link]
+        if not names and not box:
+            return []
+        ch = self.channels[link]
+        out = [
+            ch.pack_fast(FAST_TX[n], self._values(n)) if n in FAST_TX else ch.pack(self._message(n))
+            for n in names
+        ]
         if box:
-            out.extend(self._pack(link, t) for t in box)
+            out.extend(ch.pack(t) for t in box)
             box.clear()
+        if self.tlog is not None:
+            self.tlog.write_many(link, out)
         return out
+
+    def _values(self, name: str) -> tuple:
+        """The field values of LOCAL_POSITION_NED or ATTITUDE (the fast-path messages)."""
+        if name == "ATTITUDE":
+            return self._values_attitude()
+        return self._values_local_position_ned()
 
     def _message(self, name: str):
         return getattr(self, "_msg_" + name.lower())()
@@ -85,22 +101,13 @@ class Telemetry:
         )
         return round(lat * 1e7), round(lon * 1e7)
 
-    def _ned(self):
-        """(north, east, yaw) of the current tick (cached: the state changes only per tick)."""
-        tick = self.sim.tick
-        if self._ned_tick != tick:
-            x, y, th = self.sim.state.pose[self.index].tolist()
-            self._ned_cached = paper_to_ned(x, y, th)
-            inc = self.sim.last_increment[self.index].tolist()
-            dt = self.cfg.dt_s
-            self._ned_vel_cached = (inc[1] / dt, inc[0] / dt, -inc[2] / dt)
-            self._ned_tick = tick
-        return self._ned_cached
+    def _ned(self) -> tuple[float, float, float]:
+        """(north, east, yaw) of the current tick (SitlCore.ned: once per tick for all)."""
+        return self.sim.ned()[0][self.index]
 
     def _ned_velocity(self) -> tuple[float, float, float]:
         """(v_north, v_east, yaw rate) over the last step: the true increment / T."""
-        self._ned()
-        return self._ned_vel_cached
+        return self.sim.ned()[1][self.index]
 
     def _msg_heartbeat(self):
         base = self.p.mode_flags[self.mode]
@@ -111,17 +118,23 @@ class Telemetry:
             M.MAV_TYPE_QUADROTOR, self.p.autopilot, base, self.p.custom_mode(self.mode), status, 3
         )
 
-    def _msg_local_position_ned(self):
+    def _values_local_position_ned(self) -> tuple:
+        """LOCAL_POSITION_NED's fields: time_boot_ms, x, y, z (NED m), vx, vy, vz (m/s)."""
         north, east, _ = self._ned()
         vn, ve, _ = self._ned_velocity()
-        return M.MAVLink_local_position_ned_message(
-            self.sim.stamp_ms, north, east, -self.alt_m, vn, ve, -self.climb_m_s
-        )
+        return (self.sim.stamp_ms, north, east, -self.alt_m, vn, ve, -self.climb_m_s)
 
-    def _msg_attitude(self):
+    def _msg_local_position_ned(self):
+        return M.MAVLink_local_position_ned_message(*self._values_local_position_ned())
+
+    def _values_attitude(self) -> tuple:
+        """ATTITUDE's fields: time_boot_ms, roll, pitch, yaw (rad, cw from north), rates."""
         _, _, yaw = self._ned()
         _, _, yawspeed = self._ned_velocity()
-        return M.MAVLink_attitude_message(self.sim.stamp_ms, 0.0, 0.0, yaw, 0.0, 0.0, yawspeed)
+        return (self.sim.stamp_ms, 0.0, 0.0, yaw, 0.0, 0.0, yawspeed)
+
+    def _msg_attitude(self):
+        return M.MAVLink_attitude_message(*self._values_attitude())
 
     def _msg_global_position_int(self):
         north, east, yaw = self._ned()
