@@ -34,6 +34,9 @@ def sitl_and_link(
     a socket-free wire (``swarm_ctl.sim_link``). Either has ``.core`` (the ``SitlCore``)."""
     sitl_kw.setdefault("frame", "unicycle")  # the contract compares with the paper's unicycle
     sitl_kw.setdefault("clock", "lockstep")  # the link opts into lock-step, as the agent does
+    # a tick waits for its setpoint this long (wall s): these flights are compared bit for bit,
+    # and on a loaded machine a test thread can be off the CPU for longer than the default 0.5 s
+    sitl_kw.setdefault("lockstep_timeout_s", 10.0)
     if backend == "sim":
         sitl_kw.pop("gcs_enabled", None)
         sitl_kw.setdefault("clock", "lockstep")

@@ -74,7 +74,11 @@ def test_unsigned_link_commands_are_ignored_by_a_signed_sitl():
         link.connect(timeout_s=5.0)  # unsigned receivers accept signed frames unverified
         with pytest.raises(LinkError, match="MAV_CMD_SET_MESSAGE_INTERVAL: no COMMAND_ACK"):
             link.request_streams(50.0)
-        assert sitl.core.stats()["vehicles"][0]["rx_unsigned"] >= 2
+        # both attempts reached the SITL and were refused (its thread may count them later)
+        deadline = time.monotonic() + 10.0
+        while sitl.core.stats()["vehicles"][0].get("rx_unsigned", 0) < 2:
+            assert time.monotonic() < deadline, sitl.core.stats()["vehicles"][0]
+            time.sleep(0.01)  # polling the SITL thread's counter
 
 
 def test_udpout_link_becomes_the_vehicles_peer():

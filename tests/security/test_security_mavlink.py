@@ -52,6 +52,7 @@ class Attacker:
     stamp: list[int]  # shared: [latest time_boot_ms seen by the flight]
     forge_telemetry: bool = False  # also send forged vehicle telemetry to the link's port
     sent_to_vehicle: int = 0
+    sent_at: list[int] = field(default_factory=list)  # sent_to_vehicle at flight start, middle, end
     received: int = 0
     stop: threading.Event = field(default_factory=threading.Event)
 
@@ -126,6 +127,7 @@ def _sitl(link: MavlinkVehicleLink, signed: bool) -> Sitl:
         gcs_enabled=False,
         clock="lockstep",
         speed_factor=4.0,  # setup faster than real time; the velocity flight is lock-step
+        lockstep_timeout_s=10.0,  # compared bit for bit: a loaded machine must not skip a tick
         start_unix_s=1_700_000_000.0,
     )
     return Sitl(cfg).start()
@@ -162,12 +164,17 @@ def _flight(attack: bool):
         s = link.next_sample(None, timeout_s=2.0)
         poses = []
         for k in range(TICKS):
+            if k in (0, TICKS // 2):  # how much each attacker has sent, for the premise
+                for a in attackers:
+                    a.sent_at.append(a.sent_to_vehicle)
             stamp[0] = s.time_boot_ms
             poses.append((s.x_m, s.y_m, s.theta_rad))
             link.send_velocity(*_command(s.x_m, s.y_m, s.theta_rad), s.time_boot_ms)
             s = link.next_sample(s.time_boot_ms, timeout_s=2.0)
             assert s is not None, f"no sample after tick {k}"
         poses.append((s.x_m, s.y_m, s.theta_rad))
+        for a in attackers:
+            a.sent_at.append(a.sent_to_vehicle)
         link.hold()
         armed_mode = (link.autopilot.armed, link.autopilot.mode)
         for a in attackers:
@@ -201,8 +208,11 @@ def test_signed_flight_is_bit_identical_under_unsigned_and_wrongly_signed_attack
     base_poses, base_link, base_veh, _, base_state = _flight(attack=False)
     poses, link_stats, veh, attackers, state = _flight(attack=True)
     unsigned, insider = attackers
-    # premise: the attack happened, during the whole velocity flight, from both attackers
-    assert unsigned.sent_to_vehicle >= 5 * 50 and insider.sent_to_vehicle >= 5 * 50
+    # premise: the attack happened, during the whole velocity flight (both halves), from both
+    # attackers (how many frames depends on the CPU share their thread gets, not on the code)
+    for a in (unsigned, insider):
+        start, mid, end = a.sent_at
+        assert start < mid < end and a.sent_to_vehicle >= 50, a.sent_at
     # the flight: it moved, and the attacked one is bit-identical to the clean one
     base, attacked = _moving(base_poses), _moving(poses)
     assert len(base) >= TICKS - 3

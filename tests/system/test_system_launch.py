@@ -106,7 +106,10 @@ def test_killing_the_launcher_leaves_no_process_behind(tmp_path, port_offset, si
         )  # SITL + 4 agents (the launcher excluded)
         proc.send_signal(sig)
         proc.wait(30)
-        assert wait_for(lambda: not processes_with(str(out), skip_launcher=True), 15), (
+        # (SIGKILL: the children get SIGTERM from the kernel; the agents try to hold and land
+        # a vehicle whose SITL is gone, each command given its retries: seconds, more on a
+        # loaded machine)
+        assert wait_for(lambda: not processes_with(str(out), skip_launcher=True), 60), (
             processes_with(str(out), skip_launcher=True)
         )
         if sig == signal.SIGTERM:
