@@ -312,8 +312,9 @@ def test_replay_reads_edge_ages_missed_and_holding_ticks_from_agent_logs(tmp_pat
             ages = f"0:0.000;2:{'-' if holding else f'{0.6 * lim:.3f}'}"
             row = Agent._row(n0 + k, k, k * sc.dt_s, (0.0, 0.0, 0.0), (0.0, 0.0), (0.0, 0.0),
                              None, int(holding), 0.0, 0.001,
-                             int(Flags.HOLDING) if holding else 0, ages, (0.0, 0.0))  # fmt: skip
-            log.row([*row, 0])
+                             int(Flags.HOLDING) if holding else 0, ages, (0.0, 0.0),
+                             0)  # fmt: skip
+            log.row(row)
     m = load_run(run)
     assert m.missed_at(1) == (3, 10)
     assert m.missed_at(1, 0.2) == (0, 0) and m.missed_at(1, 0.3) == (3, 0)
