@@ -127,6 +127,7 @@ class LearningConfig:
     lstd_window_s: float = 1.0
     lstd_eps: float = 1e-4
     lstd_reg: float = 1e-3
+    lstd_offpolicy: bool = False
 
 
 @dataclass(frozen=True)
@@ -283,6 +284,7 @@ class Scenario:
             lstd_window=max(1, round(lc.lstd_window_s / self.dt_s)),
             lstd_eps=lc.lstd_eps,
             lstd_reg=lc.lstd_reg,
+            lstd_offpolicy=lc.lstd_offpolicy,
         )
 
 
@@ -508,10 +510,20 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
                              lo_open=True, hi=3600.0),
         lstd_eps=lt.get("lstd_eps", float, ldef.get("lstd_eps", 1e-4), lo=0.0, lo_open=True),
         lstd_reg=lt.get("lstd_reg", float, ldef.get("lstd_reg", 1e-3), lo=0.0),
+        lstd_offpolicy=lt.get("lstd_offpolicy", bool, ldef.get("lstd_offpolicy", False)),
     )  # fmt: skip
     if learning.actor == "greedy" and learning.features != "body":
         raise ConfigError(
             f'{src}: learning.actor = "greedy": needs features = "body" (got {learning.features!r})'
+        )
+    if learning.actor == "hewer" and learning.critic != "lstd":
+        raise ConfigError(
+            f'{src}: learning.actor = "hewer": needs critic = "lstd" (the actor steps when an '
+            f"evaluation window closes; got critic = {learning.critic!r})"
+        )
+    if learning.actor == "hewer" and learning.features != "body":
+        raise ConfigError(
+            f'{src}: learning.actor = "hewer": needs features = "body" (got {learning.features!r})'
         )
     if learning.init == "own_value":
         lp = LearnerParams(mu=learning.mu, s_ii=np.array(learning.state_weight),

@@ -305,6 +305,7 @@ def step(st: ControllerState, inp: Inputs, p: ControllerParams) -> tuple[Control
             dt,
             st.f_prev,
             f,
+            st.du_prev,
         )
         learner = new_learner if can_learn.all() else _select(can_learn, new_learner, learner)
 

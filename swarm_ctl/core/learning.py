@@ -37,7 +37,7 @@ import numpy as np
 OPTIMIZERS = ("sgd", "paper_momentum", "heavy_ball")
 FEATURES = ("global", "body")
 CRITICS = ("gradient", "lstd")
-ACTORS = ("gradient", "greedy")
+ACTORS = ("gradient", "greedy", "hewer")
 
 
 @dataclass(frozen=True)
@@ -61,6 +61,7 @@ class LearnerParams:
     lstd_window: int = 200  # steps per LSTD policy-evaluation window
     lstd_eps: float = 1e-4  # sample weight 1/(lstd_eps + ‖φ_c‖²) (m⁴)
     lstd_reg: float = 1e-3  # ridge toward the previous critic, per sample of the window
+    lstd_offpolicy: bool = False  # evaluate the actor, not actor + probe (see _lstd_step)
 
     def __post_init__(self) -> None:
         for name, n in (("s_ii", 3), ("r_ii", 2), ("r_ij", 2)):
@@ -77,8 +78,8 @@ class LearnerState:
     w_a: np.ndarray
     m_c: np.ndarray
     m_a: np.ndarray
-    # LSTD accumulators of the current evaluation window (critic = "lstd"):
-    # lm (N, 6, 6) = Σ ω φ(k)(φ(k) − μ φ(k+1))ᵀ, lb (N, 6) = Σ ω φ(k) C(k), ln (N,) samples
+    # LSTD accumulators of the current evaluation window (critic = "lstd"), ψ = (φ_c, 1):
+    # lm (N, 7, 7) = Σ ω ψ(k)(ψ(k) − μ ψ(k+1))ᵀ, lb (N, 7) = Σ ω ψ(k) C(k), ln (N,) samples
     lm: np.ndarray | None = None
     lb: np.ndarray | None = None
     ln: np.ndarray | None = None
@@ -94,8 +95,8 @@ def init_learner(w_c: np.ndarray, w_a: np.ndarray) -> LearnerState:
         w_a=w_a,
         m_c=np.zeros_like(w_c),
         m_a=np.zeros_like(w_a),
-        lm=np.zeros((n, 6, 6)),
-        lb=np.zeros((n, 6)),
+        lm=np.zeros((n, 7, 7)),
+        lb=np.zeros((n, 7)),
         ln=np.zeros(n, dtype=np.int64),
     )
 
@@ -221,12 +222,14 @@ def update(
     dt_s: float,
     f_prev: np.ndarray | None = None,
     f: np.ndarray | None = None,
+    du_prev: np.ndarray | None = None,
 ) -> tuple[LearnerState, UpdateInfo]:
     """One critic and one actor step for step k−1, run at tick k.
 
     z_prev = z(k−1), z = z(k); theta_prev = θ(k−1), theta = θ(k); cost_prev = C_i(k−1) (N,).
-    f_prev, f: φ_c(z_prev), φ_c(z) if the caller has them. Both gradients use the weights
-    before this update.
+    f_prev, f: φ_c(z_prev), φ_c(z) if the caller has them. du_prev (N, 2): the input flown at
+    k−1 relative to the feed-forward (actor + probe), needed by ``lstd_offpolicy``. Both
+    gradients use the weights before this update.
     """
     f_prev = phi_c(z_prev) if f_prev is None else f_prev
     f = phi_c(z) if f is None else f
@@ -258,7 +261,21 @@ def update(
         w_c = s.w_c - p.rho_critic * m_c
         w_a = s.w_a - p.rho_actor * m_a
     if p.critic == "lstd":
+        if p.lstd_offpolicy and du_prev is not None:
+            f, cost_prev = _on_policy_sample(s.w_a, z_prev, du_prev, z, cost_prev, gain, p, dt_s)
+        w_c_old = s.w_c
         w_c, lm, lb, ln = _lstd_step(s, f_prev, f, cost_prev, p)
+        if p.actor == "hewer":
+            # Hewer/Kleinman policy iteration: the actor is held during an evaluation window
+            # and jumps to the greedy policy of the newly evaluated critic when it closes
+            new_c = np.any(w_c != w_c_old, axis=1)
+            if new_c.any():
+                w_a = np.where(new_c[:, None, None], greedy_actor(w_c, gain, p, dt_s), s.w_a)
+            else:
+                w_a = s.w_a
+            m_a = s.m_a
+    elif p.actor == "hewer":
+        w_a, m_a = s.w_a, s.m_a  # needs the windowed critic (config refuses it otherwise)
     if p.actor == "greedy":
         # policy improvement in closed form: the actor relaxes (rate ρ_a per step) toward the
         # critic's greedy linear policy, K = μ (R + μ BᵀP̂B)⁻¹ BᵀP̂ with B = (d_i + a_i0) T E
@@ -288,35 +305,94 @@ def greedy_actor(w_c: np.ndarray, gain: np.ndarray, p: LearnerParams, dt_s: floa
     return -np.swapaxes(k, 1, 2)
 
 
+def _on_policy_sample(
+    w_a: np.ndarray,
+    z_prev: np.ndarray,
+    du_prev: np.ndarray,
+    z: np.ndarray,
+    cost_prev: np.ndarray,
+    gain: np.ndarray,
+    p: LearnerParams,
+    dt_s: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(φ_c(z_on), C_on): the transition as the actor alone would have made it.
+
+    The flown input was the actor's û = W_aᵀ z(k−1) plus n (the probe): through the input
+    model z(k) = A z + B δu, B = (d_i + a_i0) T [[1, 0], [0, 0], [0, 1]], the actor's
+    successor is z(k) − B n, and its stage cost charges û instead of û + n. With this, the
+    probe excites every direction of φ_c without biasing the value toward that of "actor +
+    probe" (an off-policy correction through the same input model as the greedy step).
+    """
+    u_a = actor(w_a, z_prev)
+    n = du_prev - u_a
+    ct = gain * dt_s
+    z_on = z.copy()
+    z_on[:, 0] -= ct * n[:, 0]
+    z_on[:, 2] -= ct * n[:, 1]
+    r = p.r_ii
+    own_flown = np.einsum("ni,ij,nj->n", du_prev, r, du_prev)
+    own_actor = np.einsum("ni,ij,nj->n", u_a, r, u_a)
+    return phi_c(z_on), cost_prev - own_flown + own_actor
+
+
 def _lstd_step(
     s: LearnerState, f_prev: np.ndarray, f: np.ndarray, cost_prev: np.ndarray, p: LearnerParams
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Accumulate one LSTD sample; at the end of a window solve for the critic.
 
-    Policy evaluation of the actor flown during the window: W_c solves
-    Σ ω φ(k) (φ(k) − μ φ(k+1))ᵀ W_c = Σ ω φ(k) C(k)  (the Bellman equation (31) projected on
-    the features, LSTD), with the sample weight ω = 1/(ε + ‖φ(k)‖²) so that small and large
-    errors count alike, plus a ridge δ (W_c − W_c,old) that keeps a window without excitation
-    from moving the critic. Returns (w_c, lm, lb, ln).
+    Policy evaluation of the actor flown during the window: (W_c, b) solves
+    Σ ω ψ(k) (ψ(k) − μ ψ'(k+1))ᵀ (W_c, b) = Σ ω ψ(k) C(k) with ψ = (φ_c, 1), ψ' = (φ_c, 1)
+    (the Bellman equation (31) projected on the features, LSTD). The constant b absorbs the
+    cost that noise (the observer's residual, the neighbours' moves) adds to every value,
+    μ tr(PΣ)/(1 − μ), which would otherwise bend the quadratic; it is not kept. The sample
+    weight ω = 1/(ε + ‖φ(k)‖²) makes small and large errors count alike; a ridge
+    δ (W_c − W_c,old) keeps a window without excitation from moving the critic. A solution
+    that is not finite, or (``lstd_offpolicy``) whose quadratic is not positive definite, is
+    refused (the old critic stays).
+
+    Returns (w_c, lm, lb, ln); lm (N, 7, 7), lb (N, 7).
     """
+    n = f_prev.shape[0]
+    one = np.ones((n, 1))
+    x = np.concatenate([f_prev, one], axis=1)
+    psi = x - p.mu * np.concatenate([f, one], axis=1)
     om = 1.0 / (p.lstd_eps + (f_prev * f_prev).sum(axis=1))
-    psi = f_prev - p.mu * f
-    wf = om[:, None] * f_prev
+    wf = om[:, None] * x
     lm = s.lm + wf[:, :, None] * psi[:, None, :]
     lb = s.lb + wf * cost_prev[:, None]
     ln = s.ln + 1
     done = ln >= p.lstd_window
     if not done.any():
         return s.w_c, lm, lb, ln
-    delta = p.lstd_reg * ln[:, None, None] * np.eye(6)
-    w_new = np.linalg.solve(lm + delta, (lb + (delta @ s.w_c[:, :, None])[:, :, 0])[:, :, None])
-    w_new = w_new[:, :, 0]
+    delta = p.lstd_reg * ln[:, None, None] * np.eye(7)
+    old = np.concatenate([s.w_c, np.zeros((n, 1))], axis=1)
+    with np.errstate(all="ignore"):
+        try:
+            rhs = lb + (delta @ old[:, :, None])[:, :, 0]
+            w_new = np.linalg.solve(lm + delta, rhs[:, :, None])[:, :, 0]
+        except np.linalg.LinAlgError:
+            w_new = np.full((n, 7), np.nan)
+    w_new = w_new[:, :6]
     ok = done & np.isfinite(w_new).all(axis=1)
+    if p.lstd_offpolicy:
+        ok &= _positive_definite(w_new)
     w_c = np.where(ok[:, None], w_new, s.w_c)
     lm = np.where(done[:, None, None], 0.0, lm)
     lb = np.where(done[:, None], 0.0, lb)
     ln = np.where(done, 0, ln)
     return w_c, lm, lb, ln
+
+
+def _positive_definite(w_c: np.ndarray) -> np.ndarray:
+    """(N,) bool: the critic's quadratic zᵀ P z is positive definite (NaN: False)."""
+    pm = wc_to_p(np.nan_to_num(w_c, nan=0.0))
+    ok = np.isfinite(w_c).all(axis=1)
+    with np.errstate(all="ignore"):
+        # Sylvester's criterion on the 3×3 P
+        d1 = pm[:, 0, 0]
+        d2 = pm[:, 0, 0] * pm[:, 1, 1] - pm[:, 0, 1] ** 2
+        d3 = np.linalg.det(pm)
+    return ok & (d1 > 0) & (d2 > 0) & (d3 > 0)
 
 
 INITS = ("riccati", "zero", "own_value")

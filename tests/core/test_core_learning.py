@@ -266,3 +266,54 @@ def test_scaled_td_critic_moves_to_the_flown_policys_value():
     scaled, paper = dist_after(1e-8), dist_after(1.0)
     assert scaled < 0.5 * 0.5  # at least halved the initial 50 % error
     assert paper > 0.45  # the paper's normalisation: almost no step at these errors
+
+
+def probed_run(w_c, w_a, p, steps, c=2.0, probe=0.3, noise=0.0, seed=7):
+    """A single run of the linearised loop z' = A z + B (actor + probe) + noise driven by
+    update(): the actor flown is the learner's own, the probe white. Returns the learner."""
+    a, b = model(c)
+    rng = np.random.default_rng(seed)
+    s = L.init_learner(w_c[None], w_a[None])
+    z = np.array([[1.0, -0.5, 0.3]])
+    g = np.array([c])
+    for _ in range(steps):
+        du = L.actor(s.w_a, z) + probe * rng.normal(size=(1, 2))
+        z1 = z @ a.T + du @ b.T + noise * rng.normal(size=(1, 3))
+        cost = (z * z).sum(axis=1) + (du * du).sum(axis=1)
+        s, _ = L.update(s, z, z1, np.zeros(1), np.zeros(1), cost, g, p, T, du_prev=du)
+        z = z1
+        if np.abs(z).max() > 5:  # keep the errors of a run's size
+            z = z / np.abs(z).max()
+    return s
+
+
+def test_offpolicy_lstd_evaluates_the_actor_not_actor_plus_probe():
+    """With a strong probe and process noise, LSTD with the off-policy correction (through
+    the input model) finds P_K of the actor within 5 %; without it, the estimate is that of
+    "actor + probe" (and has no constant for the probe's cost) and misses (negative control)."""
+    a, b = model()
+    _, kstar = L.riccati(a, b, PB)
+    k = 0.3 * kstar
+    pk = L.policy_value(a, b, k, PB)
+    base = replace(PB, critic="lstd", lstd_window=4000, lstd_reg=0.0, lstd_eps=1e-2, rho_actor=0.0)
+
+    def err(offpolicy):
+        p = replace(base, lstd_offpolicy=offpolicy)
+        s = probed_run(0.5 * L.p_to_wc(pk), -k.T, p, 4000, noise=1e-4)
+        return np.linalg.norm(L.wc_to_p(s.w_c[0]) - pk) / np.linalg.norm(pk)
+
+    assert err(True) < 0.05  # measured 0.022
+    assert err(False) > 0.5  # measured 0.90
+
+
+def test_hewer_policy_iteration_reaches_riccati_from_zero():
+    """Hewer/Kleinman policy iteration from zero weights with probing: windowed off-policy
+    evaluation, then the greedy actor; a few windows later actor and critic are within 2 % of
+    the Riccati weights (the linear model, so this is the method, not the swarm)."""
+    a, b = model()
+    pstar, kstar = L.riccati(a, b, PB)
+    p = replace(PB, critic="lstd", actor="hewer", lstd_window=1000, lstd_reg=1e-6,
+                lstd_eps=1e-2, lstd_offpolicy=True, mu=PB.mu)  # fmt: skip
+    s = probed_run(np.zeros(6), np.zeros((3, 2)), p, 8000, probe=0.3, noise=1e-4)
+    assert np.linalg.norm(L.wc_to_p(s.w_c[0]) - pstar) / np.linalg.norm(pstar) < 0.02
+    assert np.linalg.norm(-s.w_a[0].T - kstar) / np.linalg.norm(kstar) < 0.02
