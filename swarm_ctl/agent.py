@@ -395,7 +395,7 @@ class Agent:
             if self._view_put is not None and k % self._view_every == 0:
                 self._view_put("view", view_report(n, k * dt, out, ages_txt, flags, self.summary))
             self.summary.steps += 1
-            if st is not None and k % 200 == 0:
+            if st is not None and (k % 200 == 0 or k >= steps - 1):  # the last: metrics.json
                 self._save_weights(st)
             if k >= steps - 1:
                 break

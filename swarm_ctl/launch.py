@@ -446,6 +446,9 @@ def merge(sc: Scenario, out: Path, interrupted: bool = False):
             arr[ks[ok], i] = a[ok][:, [c[x] for x in names]]
         return arr[:, None]  # (S, 1, n, len(names))
 
+    from swarm_ctl.report import checkpoint_weights
+
+    w_c, w_a = checkpoint_weights(out, n)
     res = SimResult(
         scenario=sc,
         t_s=np.arange(steps) * sc.dt_s,
@@ -461,8 +464,8 @@ def merge(sc: Scenario, out: Path, interrupted: bool = False):
         wa_norm=fol(["wa_norm"])[..., 0],
         diverged_step=np.array([-1]),
         loop_s=loop_s,
-        final_w_c=np.zeros((1, n, 6)),
-        final_w_a=np.zeros((1, n, 3, 2)),
+        final_w_c=w_c[None],  # the agents' last weight checkpoints (NaN: none)
+        final_w_a=w_a[None],
         guard_count=guard,
         alt_m=alt,
     )

@@ -70,13 +70,36 @@ def recorded_ticks(res, trial: int = 0) -> np.ndarray:
     return ok
 
 
+def checkpoint_weights(out: Path, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(w_c (n, 6), w_a (n, 3, 2)): the followers' last weight checkpoints
+    ``agent<i>.weights.npz`` in a launched run's folder (each agent writes one every 200
+    ticks and at its last tick); NaN rows for a follower without one."""
+    w_c = np.full((n, 6), np.nan)
+    w_a = np.full((n, 3, 2), np.nan)
+    for i in range(1, n + 1):
+        p = Path(out) / f"agent{i}.weights.npz"
+        if not p.exists():
+            continue
+        try:
+            with np.load(p) as z:
+                w_c[i - 1], w_a[i - 1] = z["w_c"][0], z["w_a"][0]
+        except (OSError, ValueError, KeyError):
+            continue  # a damaged checkpoint: no weights for that follower
+    return w_c, w_a
+
+
 def learning_metrics(res, trial: int = 0) -> dict[str, dict[str, float]]:
     """Per follower: final actor/critic distance to the Riccati weights, the final actor's
     excess cost λmax(P*⁻¹P_K) − 1 on the linearised model, and the run's cost (30) discounted
     and undiscounted, as printed and relative to the feed-forward (metrics module docstring).
-    Empty for a result without recorded weights (a launched run)."""
+    A launched run has the agents' final weights (``checkpoint_weights``) but no feed-forward
+    log: its costs are those as printed only (no J_ff_*); a follower without weights has NaN
+    distances. Empty if there are no weights at all."""
     sc = res.scenario
-    if getattr(res, "wc_dist", None) is None:
+    has_w = np.isfinite(res.final_w_c[trial]).all(axis=1) & np.isfinite(res.final_w_a[trial]).all(
+        axis=(1, 2)
+    )
+    if getattr(res, "wc_dist", None) is None and not has_w.any():
         return {}
     idx, _, isf = sc.graph.neighbour_table()
     lp = sc.learner_params()
@@ -93,7 +116,7 @@ def learning_metrics(res, trial: int = 0) -> dict[str, dict[str, float]]:
             lp.r_ii,
             lp.r_ij,
             lp.mu,
-            res.u_ff[:, trial],
+            None if res.u_ff is None else res.u_ff[:, trial],
         )
         if finite
         else {}

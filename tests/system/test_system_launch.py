@@ -53,6 +53,12 @@ def test_lockstep_launch_reproduces_the_reference_simulation(tmp_path, port_offs
     assert len(list((tmp_path / "sitl").glob("vehicle*.tlog"))) == sc.n + 1
     assert set(m["agents"]) == {"0", "1", "2", "3"}
     assert all(a["missed_ticks"] == 0 and a["steps"] == sc.steps for a in m["agents"].values())
+    # the agents' learnt weights reach metrics.json: the reference's, as the poses are
+    np.testing.assert_allclose(got.final_w_c, ref32.final_w_c, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(got.final_w_a, ref32.final_w_a, rtol=1e-9, atol=1e-12)
+    assert not np.allclose(got.final_w_a, sim.simulate(sc, steps=1).final_w_a)  # premise: learnt
+    assert set(m["learning_metrics"]) == {"1", "2", "3"}
+    assert all(v["actor_dist"] > 0 for v in m["learning_metrics"].values())
 
 
 def test_launched_swarm_reaches_consensus_and_its_negative_control_does_not(tmp_path, port_offset):
