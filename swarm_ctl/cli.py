@@ -305,7 +305,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("reproduce", help="Tables 1-2 and Figures 3-8 of the paper, beside ours")
     r.add_argument("config", nargs="?", help="scenario TOML (default configs/paper.toml)")
-    r.add_argument("--out", type=Path, default=Path("runs/reproduce"), help="output directory")
+    r.add_argument("--out", type=Path,
+                   help="output folder (default: a new runs/reproduce/<scenario>/<UTC time>/)")  # fmt: skip
     r.add_argument("--trials", type=int, help="number of seeded trials (default from config)")
     r.add_argument("--duration", type=float, help="override the run length (s)")
     r.add_argument("--scheduler", help="Dask scheduler address, or 'serial' (default: a local "
@@ -313,7 +314,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--workers", type=int, help="local Dask workers (default: the CPU count)")
     sw = sub.add_parser("sweep", help="a grid of reference simulations on Dask, one CSV")
     sw.add_argument("spec", help="sweep spec TOML (see swarm_ctl/sweep.py)")
-    sw.add_argument("--out", type=Path, default=Path("runs/sweep"), help="output directory")
+    sw.add_argument("--out", type=Path,
+                    help="output folder (default: a new runs/sweep/<spec name>/<UTC time>/)")  # fmt: skip
     sw.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786), or 'serial' "
                     "(default: a local cluster)")  # fmt: skip
     sw.add_argument("--workers", type=int, help="local Dask workers (default: the CPU count)")

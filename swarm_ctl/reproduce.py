@@ -234,7 +234,7 @@ def _paper_figures(results: dict[str, dict], out: Path) -> None:
 
 def reproduce(
     cfg: str | Path | None = None,
-    out: Path = Path("runs/reproduce"),
+    out: Path | None = None,
     trials: int | None = None,
     progress: bool = True,
     duration_s: float | None = None,
@@ -246,15 +246,31 @@ def reproduce(
     """Run every comparison (on ``sweep.run_configs``: a local Dask cluster by default), print
     and write Tables 1–2, the learning table and its ablation (text + CSV), Figures 3–8 and the
     weight-distance figure (``learning=False``: Tables 1–2 and Figures 3–8 only;
-    ``paper=False``: the learning table, its ablation and figure only)."""
-    from swarm_ctl import sweep
+    ``paper=False``: the learning table, its ablation and figure only).
 
-    out.mkdir(parents=True, exist_ok=True)
-    t_start = time.perf_counter()
+    ``out`` None: a new ``runs/reproduce/<scenario>/<UTC time>/`` folder (and ``latest``);
+    either way the folder is locked for the run (swarm_ctl.runs)."""
+    from swarm_ctl import runs
+
     over: dict = {}
     if duration_s is not None:
         over["timing"] = {"duration_s": duration_s}
-    base = config.load(cfg, over)
+    base = config.load(cfg, over)  # a bad scenario fails before any folder is made
+    out, lock = runs.open_run_dir(out, base.name, root=runs.RUNS_ROOT / "reproduce")
+    try:
+        summary = _reproduce_in(out, cfg, over, base, trials, progress, scheduler, workers,
+                                learning, paper)  # fmt: skip
+    finally:
+        lock.release()
+    return summary
+
+
+def _reproduce_in(out: Path, cfg, over: dict, base, trials, progress, scheduler, workers,
+                  learning: bool, paper: bool) -> dict:  # fmt: skip
+    """``reproduce`` in the run folder ``out`` (already made and locked)."""
+    from swarm_ctl import sweep
+
+    t_start = time.perf_counter()
     n_trials = trials or base.trials.count
 
     configs: dict[str, dict] = {}
@@ -397,6 +413,7 @@ def reproduce(
         "preset": base.preset,
         "simulation_s": sim_s,
         "total_s": total_s,
+        "out": str(out),
         "table1": t1_csv,
         "table2": t2_csv,
         "learning": l_csv,

@@ -273,15 +273,27 @@ def write_rows_csv(results: dict[str, dict], path: Path, overrides: dict[str, di
             w.writerow([r["config"], ov, *[r[k] for k in cols[2:]]])
 
 
-def sweep(spec_path: str | Path, out: Path, scheduler: str | None = None,
+def sweep(spec_path: str | Path, out: Path | None = None, scheduler: str | None = None,
           workers: int | None = None, progress: bool = True) -> dict[str, dict]:  # fmt: skip
-    """Run a sweep spec and write ``out/sweep.csv``."""
-    spec = load_spec(spec_path)
-    out.mkdir(parents=True, exist_ok=True)
-    configs = [(n, _overrides(spec, o)) for n, o in spec.configs]
-    res = run_configs(spec.config, configs, spec.trials, scheduler=scheduler, workers=workers,
-                      progress=progress)  # fmt: skip
-    write_rows_csv(res, out / "sweep.csv", dict(spec.configs))
+    """Run a sweep spec and write ``out/sweep.csv`` (and a copy of the spec).
+
+    ``out`` None: a new ``runs/sweep/<spec name>/<UTC time>/`` folder (and ``latest``); either
+    way the folder is locked for the run (swarm_ctl.runs)."""
+    import shutil
+
+    from swarm_ctl import runs
+
+    spec = load_spec(spec_path)  # a bad spec fails before any folder is made
+    out, lock = runs.open_run_dir(out, Path(spec_path).stem, root=runs.RUNS_ROOT / "sweep")
+    try:
+        if not (out / "spec.toml").exists() or not (out / "spec.toml").samefile(spec_path):
+            shutil.copyfile(spec_path, out / "spec.toml")
+        configs = [(n, _overrides(spec, o)) for n, o in spec.configs]
+        res = run_configs(spec.config, configs, spec.trials, scheduler=scheduler,
+                          workers=workers, progress=progress)  # fmt: skip
+        write_rows_csv(res, out / "sweep.csv", dict(spec.configs))
+    finally:
+        lock.release()
     n_rows = sum(len(r["rows"]) for r in res.values())
     print(f"{len(configs)} configurations, {n_rows} trials: wrote {out / 'sweep.csv'}")
     return res

@@ -72,3 +72,28 @@ def test_sweep_grid_writes_one_csv_of_the_simulations_metrics(tmp_path, schedule
         assert got["trial"] == str(m)
     frozen = [float(r["actor_dist_mean"]) for r in rows if r["config"] == "learning.enabled=False"]
     np.testing.assert_allclose(frozen, 0.7)  # own value x0.3, frozen: exactly where it started
+
+
+def test_sweep_and_reproduce_use_locked_run_folders(tmp_path, monkeypatch):
+    """No --out: a new runs/sweep/<spec name>/<UTC time>/ with ``latest`` and the spec copied;
+    a folder another run holds is refused in one line before anything runs (reproduce too)."""
+    from swarm_ctl import reproduce, runs
+
+    monkeypatch.chdir(tmp_path)
+    p = tmp_path / "tiny.toml"
+    p.write_text(
+        'config = "paper"\ntrials = 1\nduration_s = 0.05\n[grid]\n"learning.enabled" = [false]\n'
+    )
+    sweep.sweep(p, scheduler="serial", progress=False)
+    latest = tmp_path / "runs" / "sweep" / "tiny" / "latest"
+    assert latest.resolve().name.endswith("Z") and (latest / "sweep.csv").exists()
+    assert (latest / "spec.toml").read_text() == p.read_text()
+    busy = tmp_path / "busy"
+    with runs.RunLock(busy):
+        for call in (lambda: sweep.sweep(p, busy, scheduler="serial", progress=False),
+                     lambda: reproduce.reproduce("paper", busy, trials=1, scheduler="serial",
+                                                 progress=False)):  # fmt: skip
+            with pytest.raises(ConfigError, match="another run") as exc:
+                call()
+            assert "\n" not in str(exc.value)
+    assert not (busy / "sweep.csv").exists() and not (busy / "tables.txt").exists()
