@@ -93,6 +93,12 @@ START_LABELS = {
     "zero_probe": "zero, probing 0.2",
 }  # fmt: skip
 FEEDFORWARD_ROWS = ("neighbours", "leader")
+# Policy iteration with windowed off-policy LSTD evaluation and a Hewer step per window
+# (``actor = "hewer"``, docs/learning.md §3): the measured alternative to the default's
+# TD critic, from the non-trivial starts, the default feed-forward
+HEWER = {"critic": "lstd", "actor": "hewer", "lstd_offpolicy": True, "lstd_window_s": 2.0,
+         "lstd_eps": 1e-2, "lstd_reg": 1e-4}  # fmt: skip
+HEWER_STARTS = ("own_x0.3", "own_x3", "critic*_actor0", "zero_probe")
 ABLATION = {
     "sgd": {"optimizer": "sgd"},
     "sgd_2rho": {"optimizer": "sgd", "rho_critic": 0.2, "rho_actor": 0.2},
@@ -119,6 +125,8 @@ def learning_configs(base_preset: str) -> dict[str, dict]:
             "controller": {"applied": "kanayama"},
             "learning": {"feedforward": ff, "enabled": False},
         }
+    for start in HEWER_STARTS:
+        out[f"P/{start}"] = {"learning": {**STARTS[start], **HEWER, "feedforward": "neighbours"}}
     # the optimiser ablation, from a non-optimal start, with the gradient actor where the
     # optimiser acts on both critic and actor ("corrected"), and with the default preset
     for preset in dict.fromkeys(("corrected", base_preset)):
@@ -171,6 +179,36 @@ def learning_table(results: dict[str, dict], n_trials: int) -> tuple[str, list[l
         f"Learning — starts × learned/frozen × feed-forward ({n_trials} trials, mean ± std; "
         "distances ‖W − W*‖/‖W*‖ at the end, mean over followers; excess cost "
         "λmax(P*⁻¹P_K) − 1 of the final actor, worst follower)",
+        header, rows,
+    )  # fmt: skip
+    return text, csv_rows
+
+
+def hewer_table(results: dict[str, dict], n_trials: int) -> tuple[str, list[list]]:
+    """Policy iteration with LSTD evaluation (``HEWER``) from the non-trivial starts, beside
+    the default learner from the same start (text, CSV rows)."""
+    header = ["start", "learner", *[c[1] for c in L_COLS], "converged",
+              "≤10 % of frozen Riccati"]  # fmt: skip
+    ref = results["L/neighbours/riccati/frozen"]["rows"]
+    rows, csv_rows = [], []
+    for start in HEWER_STARTS:
+        for learner, key in (("LSTD + Hewer", f"P/{start}"),
+                             ("default (TD + greedy)", f"L/neighbours/{start}/learned")):  # fmt: skip
+            rs = results[key]["rows"]
+            row = [START_LABELS[start], learner]
+            for k, _ in L_COLS:
+                c = _stat(rs, k)
+                row.append(c.text())
+                csv_rows.append(["hewer", start, learner, k, c.mean, c.std, c.n_ok, c.n])
+            conv = sum(bool(r["converged"]) for r in rs)
+            w_ok, w_n = within(rs, ref)
+            row += [f"{conv}/{len(rs)}", f"{w_ok}/{w_n}"]
+            csv_rows.append(["hewer", start, learner, "converged", conv, math.nan, len(rs),
+                             len(rs)])  # fmt: skip
+            rows.append(row)
+    text = report.format_table(
+        f"Policy iteration with LSTD evaluation (2-s windows, off-policy, Hewer step per window)"
+        f" vs the default learner — neighbours' feed-forward ({n_trials} trials)",
         header, rows,
     )  # fmt: skip
     return text, csv_rows
@@ -379,6 +417,7 @@ def _reproduce_in(out: Path, cfg, over: dict, base, trials, progress, scheduler,
     # ---- learning table and ablation
     l_text, l_csv = learning_table(results, n_trials) if learning else ("", [])
     a_text, a_csv = ablation_table(results, n_trials) if learning else ("", [])
+    h_text, h_csv = hewer_table(results, n_trials) if learning else ("", [])
 
     if paper:
         report.write_csv(
@@ -392,9 +431,9 @@ def _reproduce_in(out: Path, cfg, over: dict, base, trials, progress, scheduler,
     if learning:
         report.write_csv(out / "learning.csv",
                          ["feedforward", "start", "mode", "metric", "mean", "std", "n_ok", "n"],
-                         l_csv + a_csv)  # fmt: skip
+                         l_csv + a_csv + h_csv)  # fmt: skip
     sweep.write_rows_csv(results, out / "trials.csv", configs)
-    texts = ((t1_text, t2_text) if paper else ()) + ((l_text, a_text) if learning else ())
+    texts = ((t1_text, t2_text) if paper else ()) + ((l_text, a_text, h_text) if learning else ())
     (out / "tables.txt").write_text("\n\n".join(texts) + "\n")
 
     wd = {}
@@ -418,6 +457,7 @@ def _reproduce_in(out: Path, cfg, over: dict, base, trials, progress, scheduler,
         "table2": t2_csv,
         "learning": l_csv,
         "ablation": a_csv,
+        "hewer": h_csv,
     }
     report.write_json(summary, out / "reproduce.json")
     width = report.terminal_width()  # the terminal gets column blocks that fit; the files all

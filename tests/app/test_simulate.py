@@ -97,6 +97,7 @@ def test_reproduce_learning_table_lists_every_start_mode_and_feedforward(tmp_pat
               paper=False)  # fmt: skip
     out = capsys.readouterr().out
     assert "Learning" in out and "Kanayama" in out and "Optimiser ablation" in out
+    assert "Policy iteration with LSTD evaluation" in out
     assert (tmp_path / "fig_weight_distance.png").exists()
     assert not (tmp_path / "table1.csv").exists()  # paper=False: the learning part only
     rows = [r.split(",") for r in (tmp_path / "learning.csv").read_text().splitlines()[1:]]
@@ -108,3 +109,8 @@ def test_reproduce_learning_table_lists_every_start_mode_and_feedforward(tmp_pat
     assert abs(got[("leader", "own_x0.3", "frozen", "actor_dist_mean")] - 0.7) < 1e-9
     trials = (tmp_path / "trials.csv").read_text().splitlines()
     assert trials[0].startswith("config,overrides,trial,conv_s")
+    from swarm_ctl.reproduce import HEWER_STARTS
+
+    hewer = {(r[1], r[2]) for r in rows if r[0] == "hewer"}
+    assert hewer == {(s, lr) for s in HEWER_STARTS for lr in ("LSTD + Hewer",
+                                                              "default (TD + greedy)")}  # fmt: skip
