@@ -77,6 +77,7 @@ KNOWN_LEARNER = frozenset(
         "lstd_window",
         "lstd_eps",
         "lstd_reg",
+        "lstd_offpolicy",  # matters only with critic = "lstd", which runs the batch code
     ]
 )
 KNOWN_OBSERVER = frozenset(
