@@ -98,6 +98,14 @@ def test_preset_supplies_defaults_and_explicit_keys_win():
             r"learning\.actor = \"greedy\": needs features = \"body\"",
         ),
         (
+            lambda d: d["learning"].update(actor="hewer"),
+            r"learning\.actor = \"hewer\": needs critic = \"lstd\"",
+        ),
+        (
+            lambda d: d["learning"].update(critic="lstd", lstd_offpolicy="yes"),
+            r"learning\.lstd_offpolicy = 'yes': must be of type bool",
+        ),
+        (
             lambda d: d["learning"].update(enabled="no"),
             r"learning\.enabled = 'no': must be of type bool",
         ),

@@ -114,3 +114,24 @@ def test_reproduce_learning_table_lists_every_start_mode_and_feedforward(tmp_pat
     hewer = {(r[1], r[2]) for r in rows if r[0] == "hewer"}
     assert hewer == {(s, lr) for s in HEWER_STARTS for lr in ("LSTD + Hewer",
                                                               "default (TD + greedy)")}  # fmt: skip
+
+
+def test_hewer_policy_iteration_steps_the_actor_when_an_evaluation_window_closes():
+    """In the closed loop (controller.step passes the flown input for the off-policy
+    correction): the actor is held for the first 2-s window, then it is exactly the greedy
+    policy of the critic that window evaluated."""
+    from swarm_ctl.core import learning
+
+    over = {"timing": {"duration_s": 2.5},
+            "learning": {"critic": "lstd", "actor": "hewer", "lstd_offpolicy": True,
+                         "lstd_window_s": 2.0, "lstd_eps": 1e-2, "lstd_reg": 1e-4}}  # fmt: skip
+    sc = config.load("paper", over)
+    ids = np.arange(1, sc.n + 1)
+    w_c0, w_a0 = config.initial_weights(sc, ids, sim.initial_poses(sc)[0, 1:, 2])
+    held = sim.simulate(sc, steps=399)  # the first window is still open
+    np.testing.assert_array_equal(held.final_w_a[0], w_a0)
+    res = sim.simulate(sc)
+    assert not np.allclose(res.final_w_c[0], w_c0)  # the window's evaluation moved the critic
+    lp = sc.learner_params()
+    greedy = learning.greedy_actor(res.final_w_c[0], sc.graph.gain, lp, sc.dt_s)
+    np.testing.assert_allclose(res.final_w_a[0], greedy, rtol=1e-12)
