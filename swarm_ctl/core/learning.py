@@ -17,9 +17,11 @@ makes the step scale-invariant). Optimisers (m is the stored memory):
     paper_momentum: W ← W − ρ g(k) − ρ g(k−1)   ((38)/(43); doubles ρ at steady state)
     heavy_ball:     m ← β m + g;  W ← W − ρ m
 Alternatives (docs/learning.md says which is used and why): ``critic = "lstd"`` replaces the
-critic step by windowed least-squares policy evaluation; ``actor = "greedy"`` relaxes the actor
+critic step by windowed least-squares policy evaluation (``lstd_offpolicy``: of the actor
+alone, the probe taken out through the input model); ``actor = "greedy"`` relaxes the actor
 toward the critic's greedy linear policy in closed form (``greedy_actor``) instead of the
-regression onto u*.
+regression onto u*; ``actor = "hewer"`` holds it during an LSTD window and sets it to that
+greedy policy when the window closes (Hewer/Kleinman policy iteration).
 
 Initial policies and the yardsticks of the reports live here too: the discounted Riccati
 solution of the linearised error dynamics (``riccati``), the exact value of a linear policy
