@@ -322,6 +322,7 @@ def step_batch(
             dt,
             st.f_prev,
             f,
+            st.du_prev,
         )
         learner = new_learner if can_learn.all() else _select(can_learn, new_learner, learner)
 
