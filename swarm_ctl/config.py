@@ -128,6 +128,8 @@ class LearningConfig:
     lstd_eps: float = 1e-4
     lstd_reg: float = 1e-3
     lstd_offpolicy: bool = False
+    lstd_min_excitation: float = 0.0
+    neighbour_cost: bool = True
 
 
 @dataclass(frozen=True)
@@ -285,6 +287,8 @@ class Scenario:
             lstd_eps=lc.lstd_eps,
             lstd_reg=lc.lstd_reg,
             lstd_offpolicy=lc.lstd_offpolicy,
+            lstd_min_excitation=lc.lstd_min_excitation,
+            neighbour_cost=lc.neighbour_cost,
         )
 
 
@@ -511,6 +515,9 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
         lstd_eps=lt.get("lstd_eps", float, ldef.get("lstd_eps", 1e-4), lo=0.0, lo_open=True),
         lstd_reg=lt.get("lstd_reg", float, ldef.get("lstd_reg", 1e-3), lo=0.0),
         lstd_offpolicy=lt.get("lstd_offpolicy", bool, ldef.get("lstd_offpolicy", False)),
+        lstd_min_excitation=lt.get("lstd_min_excitation", float,
+                                   ldef.get("lstd_min_excitation", 0.0), lo=0.0, hi=1.0),
+        neighbour_cost=lt.get("neighbour_cost", bool, ldef.get("neighbour_cost", True)),
     )  # fmt: skip
     if learning.actor == "greedy" and learning.features != "body":
         raise ConfigError(

@@ -308,7 +308,7 @@ def step_batch(
             inp.nbr_follower,
             lp.s_ii,
             lp.r_ii,
-            lp.r_ij,
+            lp.r_ij if lp.neighbour_cost else 0.0 * lp.r_ij,
         )
         new_learner, _ = learning.update(
             learner,
@@ -417,6 +417,7 @@ def _select(mask: np.ndarray, a: LearnerState, b: LearnerState) -> LearnerState:
         lm=pick(a.lm, b.lm),
         lb=pick(a.lb, b.lb),
         ln=pick(a.ln, b.ln),
+        lg=pick(a.lg, b.lg),
     )
 
 

@@ -64,6 +64,12 @@ class LearnerParams:
     lstd_eps: float = 1e-4  # sample weight 1/(lstd_eps + ‖φ_c‖²) (m⁴)
     lstd_reg: float = 1e-3  # ridge toward the previous critic, per sample of the window
     lstd_offpolicy: bool = False  # evaluate the actor, not actor + probe (see _lstd_step)
+    # persistence of excitation: a window whose normalised Gram matrix Σ ω φφᵀ has
+    # λmin/λmax below this is not solved but extended by another window (0: off)
+    lstd_min_excitation: float = 0.0
+    # the learner's stage cost charges the in-neighbours' inputs (30); False: only its own
+    # error and input, the part of (30) its policy can change (docs/learning.md §3c)
+    neighbour_cost: bool = True
 
     def __post_init__(self) -> None:
         for name, n in (("s_ii", 3), ("r_ii", 2), ("r_ij", 2)):
@@ -85,6 +91,8 @@ class LearnerState:
     lm: np.ndarray | None = None
     lb: np.ndarray | None = None
     ln: np.ndarray | None = None
+    # lg (N, 6, 6) = Σ ω φ_c(k) φ_c(k)ᵀ, the window's excitation (lstd_min_excitation)
+    lg: np.ndarray | None = None
 
 
 def init_learner(w_c: np.ndarray, w_a: np.ndarray) -> LearnerState:
@@ -100,6 +108,7 @@ def init_learner(w_c: np.ndarray, w_a: np.ndarray) -> LearnerState:
         lm=np.zeros((n, 7, 7)),
         lb=np.zeros((n, 7)),
         ln=np.zeros(n, dtype=np.int64),
+        lg=np.zeros((n, 6, 6)),
     )
 
 
@@ -116,6 +125,7 @@ def restore(s: LearnerState, mask: np.ndarray, w_c: np.ndarray, w_a: np.ndarray)
         lm=np.where(m2, 0.0, s.lm),
         lb=np.where(m1, 0.0, s.lb),
         ln=np.where(m3, 0, s.ln),
+        lg=np.where(m2, 0.0, s.lg),
     )
 
 
@@ -245,7 +255,7 @@ def update(
     if p.normalized:
         g_c = g_c / (p.critic_eps + (f_prev * f_prev).sum(axis=1))[:, None]
         g_a = g_a / (p.actor_eps + (z_prev * z_prev).sum(axis=1))[:, None, None]
-    lm, lb, ln = s.lm, s.lb, s.ln
+    lm, lb, ln, lg = s.lm, s.lb, s.ln, s.lg
     if p.critic == "lstd":
         # no critic gradient: the critic jumps to the window's least-squares solution below
         g_c = np.zeros_like(g_c)
@@ -266,7 +276,7 @@ def update(
         if p.lstd_offpolicy and du_prev is not None:
             f, cost_prev = _on_policy_sample(s.w_a, z_prev, du_prev, z, cost_prev, gain, p, dt_s)
         w_c_old = s.w_c
-        w_c, lm, lb, ln = _lstd_step(s, f_prev, f, cost_prev, p)
+        w_c, lm, lb, ln, lg = _lstd_step(s, f_prev, f, cost_prev, p)
         if p.actor == "hewer":
             # Hewer/Kleinman policy iteration: the actor is held during an evaluation window
             # and jumps to the greedy policy of the newly evaluated critic when it closes
@@ -284,7 +294,7 @@ def update(
         # (the input model (33) already uses; A ≈ I, an O(T v0) approximation)
         w_a = s.w_a - p.rho_actor * (s.w_a - greedy_actor(w_c, gain, p, dt_s))
         m_a = s.m_a
-    new = LearnerState(w_c=w_c, w_a=w_a, m_c=m_c, m_a=m_a, lm=lm, lb=lb, ln=ln)
+    new = LearnerState(w_c=w_c, w_a=w_a, m_c=m_c, m_a=m_a, lm=lm, lb=lb, ln=ln, lg=lg)
     return new, UpdateInfo(e_c, e_a, u_star)
 
 
@@ -339,7 +349,7 @@ def _on_policy_sample(
 
 def _lstd_step(
     s: LearnerState, f_prev: np.ndarray, f: np.ndarray, cost_prev: np.ndarray, p: LearnerParams
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Accumulate one LSTD sample; at the end of a window solve for the critic.
 
     Policy evaluation of the actor flown during the window: (W_c, b) solves
@@ -352,7 +362,12 @@ def _lstd_step(
     that is not finite, or (``lstd_offpolicy``) whose quadratic is not positive definite, is
     refused (the old critic stays).
 
-    Returns (w_c, lm, lb, ln); lm (N, 7, 7), lb (N, 7).
+    Persistence of excitation (``lstd_min_excitation`` > 0): a window whose Gram matrix
+    G = Σ ω φφᵀ has λmin(G)/λmax(G) below the threshold does not identify all six weights; it
+    is not solved, its sums are kept and the window is extended by another ``lstd_window``
+    steps (the actor is held meanwhile with ``actor = "hewer"``, so the data stay on-policy).
+
+    Returns (w_c, lm, lb, ln, lg); lm (N, 7, 7), lb (N, 7), lg (N, 6, 6).
     """
     n = f_prev.shape[0]
     one = np.ones((n, 1))
@@ -362,10 +377,15 @@ def _lstd_step(
     wf = om[:, None] * x
     lm = s.lm + wf[:, :, None] * psi[:, None, :]
     lb = s.lb + wf * cost_prev[:, None]
+    lg = s.lg + wf[:, :6, None] * f_prev[:, None, :]
     ln = s.ln + 1
-    done = ln >= p.lstd_window
+    done = (ln >= p.lstd_window) & (ln % p.lstd_window == 0)
     if not done.any():
-        return s.w_c, lm, lb, ln
+        return s.w_c, lm, lb, ln, lg
+    if p.lstd_min_excitation > 0.0:
+        done &= excitation(lg) >= p.lstd_min_excitation
+        if not done.any():
+            return s.w_c, lm, lb, ln, lg
     delta = p.lstd_reg * ln[:, None, None] * np.eye(7)
     old = np.concatenate([s.w_c, np.zeros((n, 1))], axis=1)
     with np.errstate(all="ignore"):
@@ -381,8 +401,19 @@ def _lstd_step(
     w_c = np.where(ok[:, None], w_new, s.w_c)
     lm = np.where(done[:, None, None], 0.0, lm)
     lb = np.where(done[:, None], 0.0, lb)
+    lg = np.where(done[:, None, None], 0.0, lg)
     ln = np.where(done, 0, ln)
-    return w_c, lm, lb, ln
+    return w_c, lm, lb, ln, lg
+
+
+def excitation(g: np.ndarray) -> np.ndarray:
+    """λmin/λmax of Gram matrices g (N, 6, 6) (0 where not finite or all zero): how well a
+    window's data identify every critic weight (1: all directions alike, 0: some unseen)."""
+    with np.errstate(all="ignore"):
+        ok = np.isfinite(g).all(axis=(1, 2))
+        ev = np.linalg.eigvalsh(np.where(ok[:, None, None], g, 0.0))
+        r = ev[:, 0] / ev[:, -1]
+    return np.where(ok & (ev[:, -1] > 0), np.nan_to_num(r), 0.0)
 
 
 def _positive_definite(w_c: np.ndarray) -> np.ndarray:

@@ -78,6 +78,8 @@ KNOWN_LEARNER = frozenset(
         "lstd_eps",
         "lstd_reg",
         "lstd_offpolicy",  # matters only with critic = "lstd", which runs the batch code
+        "lstd_min_excitation",  # likewise
+        "neighbour_cost",
     ]
 )
 KNOWN_OBSERVER = frozenset(
@@ -116,7 +118,7 @@ class _Plan:
         self.op = p.observer.effective()
         self.s_d = _diag(lp.s_ii)
         self.r_d = _diag(lp.r_ii)
-        self.rij_d = _diag(lp.r_ij)
+        self.rij_d = _diag(lp.r_ij if lp.neighbour_cost else 0.0 * lp.r_ij)
         self.rinv_d = _diag(lp.r_ii_inv)
         self.r_ii = [[float(x) for x in row] for row in np.asarray(lp.r_ii, dtype=float)]
         self.kstar = -0.5 * lp.mu * p.dt_s  # (−0.5 μ) T, as optimal_command groups it
@@ -418,7 +420,8 @@ def step_one(st, inp, p):
             new_mc = lr.m_c
         new_ma = lr.m_a if nma is None else buf[o : o + 6].reshape(1, 3, 2)
         learner = learning.LearnerState(
-            w_c=new_wc, w_a=new_wa, m_c=new_mc, m_a=new_ma, lm=lr.lm, lb=lr.lb, ln=lr.ln
+            w_c=new_wc, w_a=new_wa, m_c=new_mc, m_a=new_ma, lm=lr.lm, lb=lr.lb, ln=lr.ln,
+            lg=lr.lg,
         )
     d_hat = buf[None, 0:2]
     xi = buf[None, 2:5]
