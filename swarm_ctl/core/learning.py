@@ -413,7 +413,7 @@ def excitation(g: np.ndarray) -> np.ndarray:
         ok = np.isfinite(g).all(axis=(1, 2))
         ev = np.linalg.eigvalsh(np.where(ok[:, None, None], g, 0.0))
         r = ev[:, 0] / ev[:, -1]
-    return np.where(ok & (ev[:, -1] > 0), np.nan_to_num(r), 0.0)
+    return np.where(ok & (ev[:, -1] > 0), np.maximum(np.nan_to_num(r), 0.0), 0.0)
 
 
 def _positive_definite(w_c: np.ndarray) -> np.ndarray:

@@ -420,7 +420,13 @@ def step_one(st, inp, p):
             new_mc = lr.m_c
         new_ma = lr.m_a if nma is None else buf[o : o + 6].reshape(1, 3, 2)
         learner = learning.LearnerState(
-            w_c=new_wc, w_a=new_wa, m_c=new_mc, m_a=new_ma, lm=lr.lm, lb=lr.lb, ln=lr.ln,
+            w_c=new_wc,
+            w_a=new_wa,
+            m_c=new_mc,
+            m_a=new_ma,
+            lm=lr.lm,
+            lb=lr.lb,
+            ln=lr.ln,
             lg=lr.lg,
         )
     d_hat = buf[None, 0:2]

@@ -106,6 +106,14 @@ def test_preset_supplies_defaults_and_explicit_keys_win():
             r"learning\.lstd_offpolicy = 'yes': must be of type bool",
         ),
         (
+            lambda d: d["learning"].update(critic="lstd", lstd_min_excitation=2.0),
+            r"learning\.lstd_min_excitation = 2\.0: must be <= 1",
+        ),
+        (
+            lambda d: d["learning"].update(neighbour_cost="off"),
+            r"learning\.neighbour_cost = 'off': must be of type bool",
+        ),
+        (
             lambda d: d["learning"].update(enabled="no"),
             r"learning\.enabled = 'no': must be of type bool",
         ),

@@ -317,3 +317,75 @@ def test_hewer_policy_iteration_reaches_riccati_from_zero():
     s = probed_run(np.zeros(6), np.zeros((3, 2)), p, 8000, probe=0.3, noise=1e-4)
     assert np.linalg.norm(L.wc_to_p(s.w_c[0]) - pstar) / np.linalg.norm(pstar) < 0.02
     assert np.linalg.norm(-s.w_a[0].T - kstar) / np.linalg.norm(kstar) < 0.02
+
+
+def test_excitation_gate_extends_an_unidentified_window():
+    """lstd_min_excitation: a window whose data do not excite all six directions of φ_c (no
+    probe, no noise: the errors decay along a few directions) is not solved but extended, so
+    the critic keeps its value; with a probe the extended window becomes identified and is
+    solved, close to the actor's value. Without the gate the unexcited window moves the
+    critic (negative control)."""
+    w_c0, w_a0 = L.initial_policy("own_value", np.array([2.0]), V0, W0, np.zeros(1), PB, T, 0.3)
+    pk = L.wc_to_p(w_c0[0])
+    w_c0 = 0.5 * w_c0  # a wrong critic: any solve moves it
+    base = replace(PB, critic="lstd", lstd_window=400, lstd_reg=1e-6, lstd_eps=1e-2,
+                   lstd_offpolicy=True, rho_actor=0.0)  # fmt: skip
+    gated = replace(base, lstd_min_excitation=1e-4)
+    assert L.excitation(np.zeros((1, 6, 6)))[0] == 0.0
+    quiet = probed_run(w_c0[0], w_a0[0], gated, 2000, probe=0.0)
+    np.testing.assert_array_equal(quiet.w_c, w_c0)  # refused five times: critic unchanged ...
+    assert quiet.ln[0] == 2000  # ... and the window goes on
+    assert L.excitation(quiet.lg)[0] < 1e-9
+    moved = probed_run(w_c0[0], w_a0[0], base, 400, probe=0.0)
+    assert np.abs(moved.w_c - w_c0).max() > 1.0  # ungated: the unidentified solve is taken
+    loud = probed_run(w_c0[0], w_a0[0], gated, 2000, probe=0.3, noise=1e-4)
+    assert loud.ln[0] == 0  # solved when identified (after 2000 steps: excitation 2e-4)
+    err = np.linalg.norm(L.wc_to_p(loud.w_c[0]) - pk) / np.linalg.norm(pk)
+    assert err < 0.15, err
+
+
+def linear_swarm_evaluation(neighbour_cost: bool, steps: int = 6000) -> np.ndarray:
+    """Off-policy LSTD of the frozen actor ×0.3 K* in the exact linearisation of the paper's
+    swarm (followers 1←2, 2←3, 3←1, 1 pinned) with the neighbours' feed-forward (relayed one
+    step late): z(k+1) = A z + (H ⊗ B1) δv, δv(k) = D⁻¹Adj δv(k−1) + actor + probe. Returns the
+    relative error of each follower's learnt critic to P_K of the decoupled model."""
+    from swarm_ctl.core import controller as C
+
+    adj = np.zeros((3, 3))
+    adj[0, 1] = adj[1, 2] = adj[2, 0] = 1.0
+    gain = adj.sum(1) + np.array([1.0, 0.0, 0.0])
+    h = np.diag(gain) - adj
+    a, b1 = L.linear_model(1.0, V0, W0, T)
+    p = replace(PB, critic="lstd", lstd_window=steps, lstd_reg=1e-6, lstd_eps=1e-2,
+                lstd_offpolicy=True, rho_actor=0.0, rho_critic=0.0)  # fmt: skip
+    w_c, w_a = L.initial_policy("own_value", gain, V0, W0, np.zeros(3), PB, T, 0.3)
+    s = L.init_learner(w_c, w_a)
+    z = np.array([[1.0, -0.5, 0.3], [0.5, 1.0, -0.4], [-1.0, 0.5, 0.2]])
+    dv_prev = np.zeros((3, 2))
+    ph = C.probe_phases(np.arange(1, 4))
+    cs = (np.cos(ph), np.sin(ph))
+    r_ij = 1.0 if neighbour_cost else 0.0
+    for k in range(steps):
+        du = L.actor(s.w_a, z) + C.probe_signal(k * T, cs, (0.2, 0.2), 1e9)
+        dv = (adj @ dv_prev) / gain[:, None] + du
+        z1 = z @ a.T + (h @ dv) @ b1.T
+        own = (z * z).sum(1) + (du * du).sum(1)
+        cost = own + r_ij * (adj @ (du * du).sum(1))  # (30) with R_ij = r_ij I
+        s, _ = L.update(s, z, z1, np.zeros(3), np.zeros(3), cost, gain, p, T, du_prev=du)
+        z, dv_prev = z1, dv
+    err = np.empty(3)
+    for i in range(3):
+        ai, bi = L.linear_model(gain[i], V0, W0, T)
+        pk = L.policy_value(ai, bi, -w_a[i].T, PB)
+        err[i] = np.linalg.norm(L.wc_to_p(s.w_c[i]) - pk) / np.linalg.norm(pk)
+    return err
+
+
+def test_linear_swarm_is_the_decoupled_model_but_the_neighbours_cost_is_not_markov():
+    """With the neighbours' feed-forward the linearised swarm's error dynamics are the
+    decoupled model of each follower (the relay cancels the neighbours' inputs), so evaluating
+    the own cost C_i − Σ u_jᵀR_ij u_j finds the decoupled P_K; the neighbours' input cost of
+    (30) depends on the neighbours' states, which z_i does not see, and biases the critic
+    (negative control; docs/learning.md §3c)."""
+    assert linear_swarm_evaluation(False).max() < 0.05  # measured 0.005–0.028
+    assert linear_swarm_evaluation(True).max() > 0.3  # measured 0.55–1.1

@@ -37,6 +37,7 @@ def _variants():
         ("corrected", {"applied": "critic"}, {"features": "global"}, {}),
         (base, {}, {"s_ii": np.diag([2.0, 0.5, 3.0]), "r_ii": np.diag([0.7, 1.3])}, {}),
         (base, {}, {"r_ij": np.diag([0.2, 4.0])}, {}),
+        (base, {}, {"r_ij": np.diag([0.2, 4.0]), "neighbour_cost": False}, {}),
         (base, {}, {}, {"kind": "leso"}),
         (base, {}, {}, {"scheme": "explicit", "inner_gain": "one_minus_gamma"}),
     ]
@@ -117,6 +118,19 @@ def test_step_one_is_bit_identical_to_the_batch_code(preset, ctl, lrn, obs):
         for k, ((sf, of), (sr, orf)) in enumerate(zip(fast, ref, strict=True)):
             _assert_same(sf, sr, f"{preset} {ctl} {lrn} {obs} holds={holds} tick {k} state")
             _assert_same(of, orf, f"{preset} {ctl} {lrn} {obs} holds={holds} tick {k} output")
+
+
+def test_neighbour_cost_false_drops_the_neighbours_inputs_from_the_learners_cost():
+    """neighbour_cost = False learns as R_ij = 0 would (both paths), and differently from
+    the paper's cost (negative control: the neighbours' inputs are charged otherwise)."""
+    sc, p = _params("policy_iteration")
+    lp = replace(p.learner, r_ij=np.diag([0.2, 4.0]))
+    for fast in (True, False):
+        off = _run(replace(p, learner=replace(lp, neighbour_cost=False)), sc, 100, 7, fast, False)
+        zero = _run(replace(p, learner=replace(lp, r_ij=np.zeros((2, 2)))), sc, 100, 7, fast, False)
+        on = _run(replace(p, learner=lp), sc, 100, 7, fast, False)
+        np.testing.assert_array_equal(off[-1][0].learner.w_c, zero[-1][0].learner.w_c)
+        assert np.abs(off[-1][0].learner.w_c - on[-1][0].learner.w_c).max() > 1e-6
 
 
 def test_ordinary_ticks_take_the_fast_path_and_unusual_ones_fall_back():
