@@ -457,6 +457,44 @@ def riccati(a: np.ndarray, b: np.ndarray, p: LearnerParams) -> tuple[np.ndarray,
     return pm, k
 
 
+def coupled_riccati(
+    adjacency: np.ndarray,
+    pins: np.ndarray,
+    v0_m_s: float,
+    w0_rad_s: float,
+    p: LearnerParams,
+    dt_s: float,
+    feedforward: str = "neighbours",
+) -> tuple[np.ndarray, np.ndarray]:
+    """The yardstick of the whole swarm: the discounted LQR of all followers' errors stacked.
+
+    z = (z_1, …, z_n) (3n) and δu = (û_1, …, û_n) (2n), linearised about the leader's motion
+    at consensus (all headings equal): z(k+1) = (I ⊗ A) z + B_s δu with A of
+    ``linear_model`` and B1 = T [[1, 0], [0, 0], [0, 1]]. With ``feedforward = "neighbours"``
+    each follower adds its in-neighbours' nominal commands, which cancels their inputs in its
+    error: B_s = diag(d_i + a_i0) ⊗ B1 (the one-step relay delay neglected), so the optimum is
+    block diagonal, each block the decoupled ``riccati``. With ``"leader"`` a neighbour's input
+    moves i's error: B_s = (L + A0) ⊗ B1, and the optimum needs the neighbours' errors.
+    Cost Σ_k μ^k Σ_i (z_iᵀ S z_i + û_iᵀ R û_i) (no R_ij: the neighbours' inputs are their own
+    decisions). adjacency (n, n) a_ij (i receives from j), pins (n,) a_i0.
+    Returns P (3n, 3n) and K (2n, 3n), δu = −K z.
+    """
+    import scipy.linalg
+
+    adj = np.asarray(adjacency, dtype=float)
+    n = adj.shape[0]
+    gain = adj.sum(axis=1) + np.asarray(pins, dtype=float)
+    a, b1 = linear_model(1.0, v0_m_s, w0_rad_s, dt_s)
+    coupling = np.diag(gain) if feedforward == "neighbours" else np.diag(gain) - adj
+    ab, bb = np.kron(np.eye(n), a), np.kron(coupling, b1)
+    q, r = np.kron(np.eye(n), p.s_ii), np.kron(np.eye(n), p.r_ii)
+    sq = np.sqrt(p.mu)
+    pm = scipy.linalg.solve_discrete_are(sq * ab, sq * bb, q, r)
+    pm = 0.5 * (pm + pm.T)
+    k = p.mu * np.linalg.solve(r + p.mu * bb.T @ pm @ bb, bb.T @ pm @ ab)
+    return pm, k
+
+
 @functools.lru_cache(maxsize=256)
 def _riccati_cached(c: float, v0: float, w0: float, dt_s: float, mu: float, s: tuple, r: tuple):
     """riccati() of linear_model(c, v0, w0, dt_s), memoised: a pure function of its arguments

@@ -389,3 +389,34 @@ def test_linear_swarm_is_the_decoupled_model_but_the_neighbours_cost_is_not_mark
     (negative control; docs/learning.md §3c)."""
     assert linear_swarm_evaluation(False).max() < 0.05  # measured 0.005–0.028
     assert linear_swarm_evaluation(True).max() > 0.3  # measured 0.55–1.1
+
+
+def test_coupled_swarm_optimum_is_the_decoupled_one_only_with_the_neighbours_feedforward():
+    """The stacked swarm's LQR (paper graph 1←2, 2←3, 3←1, 1 pinned): with the neighbours'
+    feed-forward it is block diagonal and each block is the decoupled Riccati solution of that
+    follower (so P*, K* is the right yardstick); with the leader's it is not (negative control:
+    diagonal blocks 11–18 % from K*, and the decoupled K* costs 13 % more on that model)."""
+    import scipy.linalg
+
+    adj = np.zeros((3, 3))
+    adj[0, 1] = adj[1, 2] = adj[2, 0] = 1.0
+    pins = np.array([1.0, 0.0, 0.0])
+    gain = adj.sum(1) + pins
+    blocks = [L.riccati(*model(c), PB) for c in gain]
+    kdec = scipy.linalg.block_diag(*[k for _, k in blocks])
+    pdec = scipy.linalg.block_diag(*[pm for pm, _ in blocks])
+    pn, kn = L.coupled_riccati(adj, pins, V0, W0, PB, T, "neighbours")
+    np.testing.assert_allclose(kn, kdec, atol=1e-8 * np.abs(kdec).max())
+    np.testing.assert_allclose(pn, pdec, atol=1e-8 * np.abs(pdec).max())
+    pl, kl = L.coupled_riccati(adj, pins, V0, W0, PB, T, "leader")
+    dist = [
+        np.linalg.norm(kl[2 * i : 2 * i + 2, 3 * i : 3 * i + 3] - blocks[i][1])
+        / np.linalg.norm(blocks[i][1])
+        for i in range(3)
+    ]
+    assert min(dist) > 0.05  # measured 0.108, 0.177, 0.177
+    ab = np.kron(np.eye(3), model(1.0)[0])
+    bb = np.kron(np.diag(gain) - adj, model(1.0)[1])
+    ac = np.sqrt(PB.mu) * (ab - bb @ kdec)
+    pk = scipy.linalg.solve_discrete_lyapunov(ac.T, np.eye(9) + kdec.T @ kdec)
+    assert np.max(scipy.linalg.eigvals(pk, pl).real) - 1 > 0.05  # measured 0.127
