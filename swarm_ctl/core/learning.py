@@ -21,10 +21,14 @@ critic step by windowed least-squares policy evaluation (``lstd_offpolicy``: of 
 alone, the probe taken out through the input model); ``actor = "greedy"`` relaxes the actor
 toward the critic's greedy linear policy in closed form (``greedy_actor``) instead of the
 regression onto u*; ``actor = "hewer"`` holds it during an LSTD window and sets it to that
-greedy policy when the window closes (Hewer/Kleinman policy iteration).
+greedy policy when the window closes (Hewer/Kleinman policy iteration);
+``lstd_min_excitation`` extends a window whose data do not identify all six critic weights;
+``neighbour_cost = False`` leaves the neighbours' inputs out of the learner's stage cost (they
+are not a function of z, so they bias the evaluation: docs/learning.md §3c).
 
 Initial policies and the yardsticks of the reports live here too: the discounted Riccati
-solution of the linearised error dynamics (``riccati``), the exact value of a linear policy
+solution of the linearised error dynamics (``riccati``; ``coupled_riccati`` for all followers
+stacked), the exact value of a linear policy
 (``policy_value``), and the distance / excess cost of learned weights (``policy_report``);
 those use scipy.linalg, imported only when called (the control step needs numpy alone).
 """
