@@ -23,6 +23,7 @@ Use in-process::
 from __future__ import annotations
 
 import contextlib
+import select
 import selectors
 import socket
 import threading
@@ -208,11 +209,10 @@ class Sitl:
     def _loop(self) -> None:
         cfg = self.config
         core = self.core
-        sel = selectors.DefaultSelector()
-        for i, s in enumerate(self.api_socks):
-            sel.register(s, selectors.EVENT_READ, i)
+        socks = list(enumerate(self.api_socks))
         if self.gcs_sock is not None:
-            sel.register(self.gcs_sock, selectors.EVENT_READ, -1)
+            socks.append((-1, self.gcs_sock))
+        poller = _Poller(socks)
         # released / paced / gated, updated per datagram instead of asked of every vehicle at
         # every wake-up (sitl_sim.core.GateTracker)
         gate = core.gate()
@@ -223,7 +223,7 @@ class Sitl:
         timeout_s = cfg.lockstep_timeout_s
         max_ticks = cfg.max_ticks
         mono = time.monotonic
-        select = sel.select
+        poll = poller.poll
         drain = self._drain
         stop = self._stop
         next_wall = mono() + period
@@ -245,12 +245,11 @@ class Sitl:
                     now = mono()
                     if now >= deadline:
                         break
-                    events = select(min(deadline - now, 0.05))
-                    if not events:  # the clock waits: the logs catch up meanwhile
+                    ready = poll(min(deadline - now, 0.05))
+                    if not ready:  # the clock waits: the logs catch up meanwhile
                         core.flush_logs()
-                    for key, _ in events:
-                        index = key.data
-                        drain(key.fileobj, index)
+                    for sock, index in ready:
+                        drain(sock, index)
                         if index < 0:
                             gate.reset()  # the GCS link reaches every vehicle
                         else:
@@ -283,7 +282,39 @@ class Sitl:
                 if max_ticks and core.tick >= max_ticks:
                     return
         finally:
-            sel.close()
+            poller.close()
+
+
+class _Poller:
+    """Readable sockets of the loop, each with its vehicle index (-1: the GCS socket): epoll
+    where the platform has it (one syscall and a dict lookup per wake-up; ``selectors``
+    builds key objects on every call), else ``selectors``."""
+
+    def __init__(self, socks: list[tuple[int, socket.socket]]) -> None:
+        self._epoll = getattr(select, "epoll", None)
+        if self._epoll is not None:
+            self._ep = self._epoll()
+            self._by_fd = {}
+            for index, s in socks:
+                self._ep.register(s.fileno(), select.EPOLLIN)
+                self._by_fd[s.fileno()] = (s, index)
+        else:  # pragma: no cover - non-Linux
+            self._sel = selectors.DefaultSelector()
+            for index, s in socks:
+                self._sel.register(s, selectors.EVENT_READ, index)
+
+    def poll(self, timeout_s: float) -> list[tuple[socket.socket, int]]:
+        """(socket, index) of every readable socket, waiting up to ``timeout_s``."""
+        if self._epoll is not None:
+            by_fd = self._by_fd
+            return [by_fd[fd] for fd, _ in self._ep.poll(timeout_s)]
+        return [(k.fileobj, k.data) for k, _ in self._sel.select(timeout_s)]  # pragma: no cover
+
+    def close(self) -> None:
+        if self._epoll is not None:
+            self._ep.close()
+        else:  # pragma: no cover
+            self._sel.close()
 
 
 def _clock_text(cfg: SitlConfig) -> str:
