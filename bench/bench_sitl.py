@@ -8,7 +8,8 @@
 - UDP: the ``sitl-sim`` CLI in its own process, one pymavlink ``udpin`` connection per vehicle
   in this process, each answering every tick's LOCAL_POSITION_NED (requested at 5000 µs, like
   an agent) with a stamped setpoint; besides the throughput (bound by this one Python client
-  process) the SITL process's CPU time per tick (/proc, so Linux only).
+  process) the SITL process's CPU time per tick (/proc, so Linux only) and its turnaround
+  (last setpoint in -> next tick's telemetry out, from the SITL's own stats).
 
 Usage: python bench/bench_sitl.py [--ticks N] [--udp-ticks N] [--personality ardupilot|px4]
                                   [--sizes 1,4,16] [--no-udp]
@@ -181,7 +182,7 @@ def bench_udp(n: int, ticks: int, personality: str) -> tuple[float, dict]:
     )
     try:
         for c in conns:
-            if c.wait_heartbeat(timeout=10) is None:
+            if c.wait_heartbeat(timeout=30) is None:
                 raise RuntimeError("no heartbeat")
 
         def cmd(c, command, *p):
@@ -255,6 +256,7 @@ def bench_udp(n: int, ticks: int, personality: str) -> tuple[float, dict]:
         "timeouts": stats["fleet"].get("lockstep_timeouts", 0),
         "x_realtime": sim_ticks * T / dt,
         "sitl_cpu_us_per_tick": cpu / sim_ticks * 1e6,
+        "turnaround_us": stats["loop"]["turnaround_us_mean"],
     }
 
 
@@ -295,7 +297,8 @@ def main(argv: list[str] | None = None) -> int:
             print(
                 f"udp        {pers:9s} N={n:2d}: {rate:9.0f} vehicle-ticks/s"
                 f"  ({info['x_realtime']:.1f}x real time, {info['timeouts']} timeouts;"
-                f" SITL CPU {cpu:.0f} µs/tick = {cpu / n:.1f} µs per vehicle-tick)"
+                f" SITL CPU {cpu:.0f} µs/tick = {cpu / n:.1f} µs per vehicle-tick,"
+                f" turnaround {info['turnaround_us']:.0f} µs)"
             )
     print(f"load {os.getloadavg()[0]:.2f} at the end")
     return 0

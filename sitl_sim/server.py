@@ -55,6 +55,10 @@ class Sitl:
         self._cpu_s = 0.0  # process CPU time spent while the loop ran (all threads)
         self._wall_s = 0.0
         self._loop_ticks = 0
+        # lock-step turnaround: the last gated setpoint in -> the next tick's telemetry sent
+        self._turn_n = 0
+        self._turn_s = 0.0
+        self._turn_max = 0.0
 
     # ------------------------------------------------------------------ sockets
     def bind(self) -> None:
@@ -159,14 +163,20 @@ class Sitl:
 
     def stats(self) -> dict:
         """``SitlCore.stats()`` plus the loop's cost: ``loop`` = {"ticks", "wall_s", "cpu_s",
-        "cpu_us_per_tick"} (process CPU time while it ran: what one tick costs the SITL)."""
-        ticks = self._loop_ticks
+        "cpu_us_per_tick"} (process CPU time while it ran: what one tick costs the SITL) and,
+        over the ticks the lock-step vehicles released, "released_ticks",
+        "turnaround_us_mean" / "turnaround_us_max": wall time from the last setpoint's
+        arrival to the next tick's telemetry sent (the SITL's serial share of such a tick)."""
+        ticks, turns = self._loop_ticks, self._turn_n
         out = self.core.stats()
         out["loop"] = {
             "ticks": ticks,
             "wall_s": round(self._wall_s, 3),
             "cpu_s": round(self._cpu_s, 3),
             "cpu_us_per_tick": round(self._cpu_s / ticks * 1e6, 1) if ticks else None,
+            "released_ticks": turns,
+            "turnaround_us_mean": round(self._turn_s / turns * 1e6, 1) if turns else None,
+            "turnaround_us_max": round(self._turn_max * 1e6, 1) if turns else None,
         }
         return out
 
@@ -278,6 +288,11 @@ class Sitl:
                 tick_start = mono()
                 next_resend = BARRIER_RESEND_S
                 self._send_telemetry()
+                if released and not paced:  # the SITL's own share of a lock-step tick
+                    turn = mono() - now
+                    self._turn_n += 1
+                    self._turn_s += turn
+                    self._turn_max = max(self._turn_max, turn)
                 gate.reset()
                 if max_ticks and core.tick >= max_ticks:
                     return

@@ -113,6 +113,11 @@ def _fly(personality, wind):
         sitl.stop()
         conn.close()
     assert sitl.error is None
+    loop = sitl.stats()["loop"]  # the lock-step ticks the client released were measured
+    assert (
+        loop["released_ticks"] >= 250
+        and 0 < loop["turnaround_us_mean"] <= loop["turnaround_us_max"]
+    )
     return sitl.core, records
 
 
