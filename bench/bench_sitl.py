@@ -256,7 +256,8 @@ def bench_udp(n: int, ticks: int, personality: str) -> tuple[float, dict]:
         "timeouts": stats["fleet"].get("lockstep_timeouts", 0),
         "x_realtime": sim_ticks * T / dt,
         "sitl_cpu_us_per_tick": cpu / sim_ticks * 1e6,
-        "turnaround_us": stats["loop"]["turnaround_us_mean"],
+        "turnaround_us": (stats.get("loop") or {}).get("turnaround_us_mean") or float("nan"),
+        "sitl_ticks_total": stats["tick"],
     }
 
 
@@ -298,7 +299,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"udp        {pers:9s} N={n:2d}: {rate:9.0f} vehicle-ticks/s"
                 f"  ({info['x_realtime']:.1f}x real time, {info['timeouts']} timeouts;"
                 f" SITL CPU {cpu:.0f} µs/tick = {cpu / n:.1f} µs per vehicle-tick,"
-                f" turnaround {info['turnaround_us']:.0f} µs)"
+                f" turnaround {info['turnaround_us']:.0f} µs; {info['sitl_ticks_total']} ticks in all)"
             )
     print(f"load {os.getloadavg()[0]:.2f} at the end")
     return 0
