@@ -170,6 +170,22 @@ def supported(p) -> bool:
     return plan_for(p).ok
 
 
+def _make(cls, **values):
+    """``cls(**values)`` for a frozen dataclass, without its per-field ``object.__setattr__``
+    (~3 µs for ControllerState): the same object (no ``__post_init__``, a plain ``__dict__``;
+    checked, else the constructor runs). Every field must be given (the parity test checks)."""
+    if cls not in _PLAIN:
+        _PLAIN[cls] = not hasattr(cls, "__post_init__") and not hasattr(cls, "__slots__")
+    if not _PLAIN[cls] or len(values) != len(cls.__dataclass_fields__):
+        return cls(**values)
+    obj = object.__new__(cls)
+    obj.__dict__.update(values)
+    return obj
+
+
+_PLAIN: dict[type, bool] = {}
+
+
 def _wrap(a: float) -> float:
     # swarm_common.model.wrap_angle: π − mod(π − a, 2π); Python's float % is numpy's mod
     return _PI - ((_PI - a) % _TWO_PI)
@@ -416,18 +432,26 @@ def step_one(st, inp, p):
         else:
             new_mc = lr.m_c
         new_ma = lr.m_a if nma is None else buf[o : o + 6].reshape(1, 3, 2)
-        learner = learning.LearnerState(
-            w_c=new_wc, w_a=new_wa, m_c=new_mc, m_a=new_ma, lm=lr.lm, lb=lr.lb, ln=lr.ln
+        learner = _make(
+            learning.LearnerState,
+            w_c=new_wc,
+            w_a=new_wa,
+            m_c=new_mc,
+            m_a=new_ma,
+            lm=lr.lm,
+            lb=lr.lb,
+            ln=lr.ln,
         )
     d_hat = buf[None, 0:2]
     xi = buf[None, 2:5]
     e = buf[None, 5:8]
     uffa = buf[None, 10:12]
     theta = buf[12:13]
-    new_obs = observer.ObserverState(
-        x_hat=buf[None, 13:16], d_hat=d_hat, theta_prev=theta, xi_prev=xi
+    new_obs = _make(
+        observer.ObserverState, x_hat=buf[None, 13:16], d_hat=d_hat, theta_prev=theta, xi_prev=xi
     )
-    new = _c.ControllerState(
+    new = _make(
+        _c.ControllerState,
         k=st.k + 1,
         agent_id=st.agent_id,
         gain_prev=buf[16:17],
@@ -446,7 +470,8 @@ def step_one(st, inp, p):
         guard_count=st.guard_count,
         held_prev=_FALSE,
     )
-    out = _c.Output(
+    out = _make(
+        _c.Output,
         u_applied=buf[None, 26:28],
         u_nominal=buf[None, 28:30],
         e=e,

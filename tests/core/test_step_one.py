@@ -155,3 +155,13 @@ def test_the_fast_path_knows_every_parameter_field():
     assert {f.name for f in fields(controller.ControllerParams)} == step_one.KNOWN_CONTROLLER
     assert {f.name for f in fields(LearnerParams)} == step_one.KNOWN_LEARNER
     assert {f.name for f in fields(ObserverParams)} == step_one.KNOWN_OBSERVER
+
+
+def test_the_fast_constructor_builds_the_same_dataclass_objects():
+    sc, p = _params("policy_iteration")
+    (sf, of), (sr, orf) = _run(p, sc, 3, 1, True, False)[-1], _run(p, sc, 3, 1, False, False)[-1]
+    for fast, ref in ((sf, sr), (of, orf), (sf.obs, sr.obs), (sf.learner, sr.learner)):
+        assert type(fast) is type(ref)
+        assert vars(fast).keys() == vars(ref).keys()  # every field set, nothing else
+        with pytest.raises(AttributeError):  # still frozen
+            fast.k = 0
