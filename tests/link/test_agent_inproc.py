@@ -180,7 +180,9 @@ def test_agent_recovers_from_a_silent_vehicle(tmp_path):
     sc = scenario(
         tmp_path,
         1.5,
-        swarm={"sample_timeout_s": 0.5, "neighbour_wait_s": 0.05, "setup_timeout_s": 20.0},
+        # the silence that counts as a timeout (wall s) must be longer than any agent thread
+        # can be kept off the CPU on a loaded machine, or a healthy agent reconnects too
+        swarm={"sample_timeout_s": 1.5, "neighbour_wait_s": 0.05, "setup_timeout_s": 20.0},
     )
     start = round(sc.swarm.start_s / sc.dt_s)
     world = world_for(sc, tmp_path, lockstep_timeout_s=0.05)
