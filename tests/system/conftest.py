@@ -53,9 +53,21 @@ def _block_free(offset: int) -> bool:
 
     for off in (offset, offset + 100):
         sc = config.parse(scenario_data("paper", port_offset=off)[1])
-        if not all(ports.port_free(proto, p) for _, proto, p in ports.needed_ports(sc)):
-            return False
+        for _, proto, p in ports.needed_ports(sc):
+            if not ports.port_free(proto, p) or _locked(ports.lock_dir() / f"{proto}-{p}.lock"):
+                return False
     return True
+
+
+def _locked(path: Path) -> bool:
+    """True if a live process (another launch, or another test session's in-process launch)
+    wrote this port's lock file; it may not have bound the port yet. Read, never locked here:
+    a probe holding the lock would refuse a launch starting at that moment."""
+    try:
+        pid = int(path.read_text().strip() or 0)
+    except (OSError, ValueError):
+        return False
+    return pid > 0 and pid != os.getpid() and Path(f"/proc/{pid}").exists()
 
 
 @pytest.fixture
