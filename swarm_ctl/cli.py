@@ -131,17 +131,11 @@ def agent_main(
     sw = sc.swarm
     url = vehicle_url or f"udpin:127.0.0.1:{sw.api_port_base + agent_id}"
     in_nb = [j for j, _ in sc.graph.in_neighbours(agent_id)] if agent_id > 0 else []
-    tkw: dict = {"swarm_id": sw.swarm_id, "agent_id": agent_id, "in_neighbours": in_nb}
-    if sw.zenoh_config:
-        tkw["config_file"] = sw.zenoh_config
-    else:
-        tkw.update(base_port=sw.zenoh_base_port, agent_ids=list(range(sc.n + 1)))
-        if sw.zenoh_tls:
-            from transports.zenoh_security import TlsFiles
+    from swarm_ctl import fabric
 
-            d = Path(sw.zenoh_tls_dir)
-            tkw["tls"] = TlsFiles(str(d / "ca.crt"), str(d / f"agent{agent_id}.crt"),
-                                  str(d / f"agent{agent_id}.key"))  # fmt: skip
+    # the mesh, a star over a router, or a Zenoh config file; TLS + ACL with each (fabric.py)
+    tkw: dict = {"swarm_id": sw.swarm_id, "agent_id": agent_id, "in_neighbours": in_nb,
+                 "config": fabric.agent_config(sc, agent_id)}  # fmt: skip
     signing_key = None
     if sw.signing_secret_file:
         from swarm_common import keys

@@ -139,6 +139,49 @@ class TrialsConfig:
     heading_spread_rad: float = 0.1
 
 
+ZENOH_FABRICS = ("mesh", "router")
+
+
+def check_zenoh_keys(swarm: SwarmConfig, src: str) -> None:
+    """The [swarm] Zenoh keys together: one way to say where the agents connect, and TLS
+    settings that cannot apply are an error, never ignored."""
+    if swarm.zenoh_tls_dir and not swarm.zenoh_tls:
+        raise ConfigError(
+            f"{src}: swarm.zenoh_tls_dir = {swarm.zenoh_tls_dir!r} with swarm.zenoh_tls = "
+            "false: the certificates would not be used; set swarm.zenoh_tls = true"
+        )
+    if swarm.zenoh_router:
+        from transports.zenoh_transport import check_endpoint
+
+        try:
+            check_endpoint(swarm.zenoh_router, "swarm.zenoh_router")
+        except ValueError as exc:
+            raise ConfigError(f"{src}: {exc}") from None
+        if swarm.zenoh_fabric != "router":
+            raise ConfigError(
+                f"{src}: swarm.zenoh_router = {swarm.zenoh_router!r} with swarm.zenoh_fabric = "
+                f"{swarm.zenoh_fabric!r}: a router endpoint needs swarm.zenoh_fabric = 'router'"
+            )
+        if swarm.zenoh_config:
+            raise ConfigError(
+                f"{src}: swarm.zenoh_router and swarm.zenoh_config = {swarm.zenoh_config!r}: "
+                "give one (the config file's connect endpoints name the router)"
+            )
+        proto = swarm.zenoh_router.split("/", 1)[0]
+        if (proto == "tls") != swarm.zenoh_tls:
+            want = "tls/" if swarm.zenoh_tls else "tcp/"
+            raise ConfigError(
+                f"{src}: swarm.zenoh_router = {swarm.zenoh_router!r}: must be {want}HOST:PORT "
+                f"with swarm.zenoh_tls = {str(swarm.zenoh_tls).lower()}"
+            )
+    if swarm.zenoh_config and swarm.zenoh_fabric == "router":
+        raise ConfigError(
+            f"{src}: swarm.zenoh_fabric = 'router' with swarm.zenoh_config = "
+            f"{swarm.zenoh_config!r}: the config file decides the fabric; leave "
+            "swarm.zenoh_fabric at 'mesh' or give swarm.zenoh_router instead of the file"
+        )
+
+
 @dataclass(frozen=True)
 class SwarmConfig:
     """How the launched swarm runs: transport, ports, start time and data-age limits.
@@ -154,8 +197,13 @@ class SwarmConfig:
     signing_secret_file: MAVLink 2 signing for every vehicle, with per-vehicle keys derived from
     the swarm secret in this file (hex, readable by its owner only; swarm_common.keys).
     zenoh_tls: mutual TLS between agents with an access-control list letting each agent publish
-    only its own keys; the certificates come from zenoh_tls_dir (ca.crt, agent<i>.crt/.key) or,
-    if that is empty, a throw-away CA the launcher makes in the run directory.
+    only its own keys; the certificates come from zenoh_tls_dir (ca.crt, agent<i>.crt/.key,
+    router.crt/.key) or, if that is empty, a throw-away CA the launcher makes in the run
+    directory. With a Zenoh config file (zenoh_config) its endpoints must be tls/ and the same
+    certificates and ACL are applied to it. zenoh_fabric: "mesh" (every agent a peer linked to
+    every other) or "router" (every agent a client of one Zenoh router: one link each, see
+    docs/launch.md); zenoh_router: the router's endpoint (tcp/HOST:PORT, tls/ with zenoh_tls)
+    for a router run elsewhere; empty: the launcher starts one on zenoh_base_port.
     link_*: a degraded network for experiments: each agent's published states are lost with
     probability link_loss, delayed by link_delay_s + U[0, link_jitter_s] (wall clock) and
     reordered with probability link_reorder, seeded by link_seed (and the agent id).
@@ -181,6 +229,8 @@ class SwarmConfig:
     signing_secret_file: str = ""
     zenoh_tls: bool = False
     zenoh_tls_dir: str = ""
+    zenoh_fabric: str = "mesh"
+    zenoh_router: str = ""
 
     @property
     def degraded(self) -> bool:
@@ -589,17 +639,11 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
         signing_secret_file=st.get("signing_secret_file", str, ""),
         zenoh_tls=st.get("zenoh_tls", bool, False),
         zenoh_tls_dir=st.get("zenoh_tls_dir", str, ""),
+        zenoh_fabric=st.get("zenoh_fabric", str, sd.zenoh_fabric, choices=ZENOH_FABRICS),
+        zenoh_router=st.get("zenoh_router", str, ""),
     )  # fmt: skip
     st.done()
-    if swarm.zenoh_config and (swarm.zenoh_tls or swarm.zenoh_tls_dir):
-        # the Zenoh config file then decides endpoints, TLS and access control: silently
-        # dropping the TLS settings would run a deployment without the security asked for
-        key = "swarm.zenoh_tls = true" if swarm.zenoh_tls else "swarm.zenoh_tls_dir"
-        raise ConfigError(
-            f"{src}: {key} with swarm.zenoh_config = {swarm.zenoh_config!r}: not supported "
-            "together; put TLS (transport/link/tls) and access_control in that Zenoh config "
-            "file, or leave swarm.zenoh_config empty for the launcher's local mTLS mesh"
-        )
+    check_zenoh_keys(swarm, src)
     if not re.fullmatch(r"[A-Za-z0-9_\-]+", swarm.swarm_id):
         raise ConfigError(
             f"{src}: swarm.swarm_id = {swarm.swarm_id!r}: must be letters, digits, _ or -"
@@ -762,7 +806,11 @@ def check_ports(sc: Scenario) -> None:
     ranges = {
         "swarm.api_port_base": (swarm.api_port_base, n_agents),
         "swarm.sitl_port_base": (swarm.sitl_port_base, n_agents),
-        "swarm.zenoh_base_port": (swarm.zenoh_base_port, n_agents),
+        # the mesh: agent i listens on base + i; a star: the launched router on base only
+        "swarm.zenoh_base_port": (
+            swarm.zenoh_base_port,
+            1 if swarm.zenoh_fabric == "router" else n_agents,
+        ),
         "swarm.gcs_port": (swarm.gcs_port, 1),
     }
     names = list(ranges)

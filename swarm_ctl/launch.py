@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm_ctl import config, fleet, ports, report, runs
+from swarm_ctl import config, fabric, fleet, ports, report, runs
 from swarm_ctl.config import ConfigError, Scenario
 from swarm_ctl.logio import read_csv
 
@@ -169,10 +169,31 @@ class Launcher:
         self.children.append(child)
         return child
 
+    def start_router(self, listen: str, timeout_s: float = 30.0) -> None:
+        """Start the swarm's Zenoh router (``transports.router``) listening on ``listen``
+        with ``RUN/router.json5`` (TLS + ACL with zenoh_tls) and wait for its ``up`` line."""
+        from transports.router import write_router_config
+
+        path = write_router_config(self.out / "router.json5", fabric.router_config(self.sc, listen))
+        self.router = self.spawn("router", [sys.executable, "-m", "transports.router",
+                                            "--config", str(path)])  # fmt: skip
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and self.router.proc.poll() is None:
+            if any(ln.startswith("router ") and ln.endswith(" up")
+                   for ln in self.router.log.read_text(errors="replace").splitlines()):  # fmt: skip
+                return
+            time.sleep(0.02)  # polling the child's log for a condition, bounded by timeout_s
+        txt = [ln for ln in self.router.log.read_text(errors="replace").splitlines() if ln]
+        raise ConfigError(f"the Zenoh router on {listen} did not start: "
+                          f"{txt[-1] if txt else 'no output'}")  # fmt: skip
+
     def start(self) -> None:
-        # agents first: their imports take a while, and the SITL's setup clock runs as soon as
-        # it starts (an agent's link simply waits for the first HEARTBEAT)
+        # the router first (agents are its clients), then the agents: their imports take a
+        # while, and the SITL's setup clock runs as soon as it starts (an agent's link simply
+        # waits for the first HEARTBEAT)
         py = sys.executable
+        if fabric.launches_router(self.sc):
+            self.start_router(fabric.router_endpoint(self.sc))
         self.agents = []
         for i in range(self.sc.n + 1):
             cmd = [py, "-m", "swarm_ctl", "agent", str(self.sc_path), "--id", str(i),
@@ -283,6 +304,12 @@ class Launcher:
                                  f"{time.monotonic() - self.t0:.1f} s"
                                  + ("; the swarm flies on\n" if running else "\n"))  # fmt: skip
                 sys.stderr.flush()
+            router = getattr(self, "router", None)
+            if router is not None and router.proc.poll() is not None:
+                sys.stderr.write(f"\nlaunch: the Zenoh router died (exit {router.proc.returncode})"
+                                 "; the agents lost their neighbours\n")  # fmt: skip
+                failed.append("router")
+                break
             if self.sitl.proc.poll() is not None:
                 rc = self.sitl.proc.returncode
                 if (
@@ -475,7 +502,7 @@ def merge(sc: Scenario, out: Path, interrupted: bool = False):
 STALE = ("agent*.csv", "agent*.json", "agent*.weights.npz", "agent*.part*", "agent*.ready",
          "logs/*.log",
          "sitl/*", "*.png", "trajectory.csv", "metrics.json", "processes.json", "scenario.toml",
-         "sitl.toml", "sitl.restart.toml", "pki/*")  # fmt: skip
+         "sitl.toml", "sitl.restart.toml", "pki/*", "router.json5")  # fmt: skip
 
 
 def clear_previous_run(out: Path) -> None:
@@ -585,6 +612,7 @@ def _launch_in(out, src, data, sc, realtime, quiet, restart_sitl, figures, view_
             raise ConfigError(f"swarm.zenoh_tls = true: cannot make certificates: {exc}") from None
         data = config.merge(data, {"swarm": {"zenoh_tls_dir": str(out / "pki")}})
         sc = config.parse(data, str(src))
+    fabric.check(sc)  # every session config builds (files, endpoints) before anything starts
     sc_path = out / "scenario.toml"
     sc_path.write_text(f"# resolved from {src}\n" + config.dump_toml(data))
     sitl_doc = sitl_config(sc, out / "sitl", realtime)

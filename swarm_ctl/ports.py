@@ -32,13 +32,18 @@ def needed_ports(sc: Scenario) -> list[tuple[str, str, int]]:
     """(what, protocol, port) of every local port a launch of ``sc`` binds on 127.0.0.1.
 
     Agent i listens on UDP api_port_base + i (MAVLink) and TCP zenoh_base_port + i (its Zenoh
-    peer, unless a Zenoh config file says otherwise); the SITL binds UDP sitl_port_base + i.
+    peer in the mesh; in a star the launched router listens on zenoh_base_port alone; nothing
+    with a Zenoh config file or a router elsewhere); the SITL binds UDP sitl_port_base + i.
     The GCS port is where the SITL sends to (a GCS listens there), not one it binds.
     """
     sw, na = sc.swarm, sc.n + 1
     out = [(f"agent {i} MAVLink", "udp", sw.api_port_base + i) for i in range(na)]
     out += [(f"SITL vehicle {i}", "udp", sw.sitl_port_base + i) for i in range(na)]
-    if not sw.zenoh_config:
+    if sw.zenoh_config or sw.zenoh_router:
+        pass  # a Zenoh config file, or a router run elsewhere: nothing listened on here
+    elif sw.zenoh_fabric == "router":
+        out.append(("the Zenoh router", "tcp", sw.zenoh_base_port))
+    else:
         out += [(f"agent {i} Zenoh", "tcp", sw.zenoh_base_port + i) for i in range(na)]
     return out
 

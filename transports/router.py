@@ -12,10 +12,13 @@ import json
 import signal
 import sys
 import threading
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import zenoh
+
+from transports.zenoh_security import TlsFiles, acl_config, tls_block
+from transports.zenoh_transport import OPEN_TIMEOUT_MS, check_endpoint
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 
@@ -29,6 +32,48 @@ def router_config(listen: Sequence[str], config_file: str | Path | None = None) 
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     return conf
+
+
+def router_dict(
+    listen: Sequence[str],
+    *,
+    lease_ms: int = 1000,
+    swarm_id: str | None = None,
+    agent_ids: Iterable[int] = (),
+    tls: TlsFiles | None = None,
+) -> dict:
+    """The swarm router's Zenoh config as a JSON-able dict (the launcher writes it to the run
+    folder as ``router.json5``): router mode listening on ``listen`` only, multicast scouting
+    and gossip off, the agents' lease. With ``tls`` (the router's certificate from the swarm
+    CA): mutual TLS is the only protocol and the swarm ACL of ``agent_ids`` applies to every
+    client, as each peer of the TLS mesh applies it (``zenoh_security.acl_config``)."""
+    eps = [check_endpoint(e, "router listen endpoint") for e in listen]
+    d: dict = {
+        "mode": "router",
+        "listen": {"endpoints": eps},
+        "connect": {"endpoints": []},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}, "delay": 0},
+        "transport": {
+            "link": {"tx": {"lease": int(lease_ms)}},
+            "unicast": {"open_timeout": OPEN_TIMEOUT_MS, "accept_timeout": OPEN_TIMEOUT_MS},
+        },
+    }
+    if tls is not None:
+        if swarm_id is None:
+            raise ValueError("router_dict: tls needs swarm_id (for the ACL)")
+        if any(not e.startswith("tls/") for e in eps):
+            raise ValueError(f"router listen endpoints {eps}: with TLS every one must be tls/...")
+        d["transport"]["link"]["protocols"] = ["tls"]
+        d["transport"]["link"]["tls"] = tls_block(tls)
+        d["access_control"] = acl_config(swarm_id, agent_ids)
+    return d
+
+
+def write_router_config(path: str | Path, conf: dict) -> Path:
+    """Write ``router_dict``'s result as JSON (valid JSON5) to ``path``."""
+    p = Path(path)
+    p.write_text("// swarm router, written by swarm-ctl launch\n" + json.dumps(conf, indent=2))
+    return p
 
 
 def run(conf: zenoh.Config, stop: threading.Event) -> None:

@@ -37,6 +37,8 @@ from transports.zenoh_transport import (
     DEFAULT_LEASE_MS,
     alive_key,
     check_swarm_id,
+    client_config,
+    config_summary,
     local_peer_config,
     state_key,
 )
@@ -132,9 +134,7 @@ def local_tls_config(
 ) -> zenoh.Config:
     """``local_peer_config`` over mutual TLS, with the swarm ACL unless ``acl=False``."""
     ids = sorted({int(i) for i in agent_ids} | {int(agent_id)})
-    for path in (tls.root_ca, tls.cert, tls.key):
-        if not Path(path).is_file():
-            raise FileNotFoundError(f"TLS file {path!r} not found")
+    block = tls_block(tls)  # checks the files before a session is configured
     conf = local_peer_config(swarm_id, agent_id, base_port, ids, host=host, lease_ms=lease_ms)
     conf.insert_json5("listen/endpoints", json.dumps([f"tls/{host}:{base_port + agent_id}"]))
     conf.insert_json5(
@@ -142,7 +142,20 @@ def local_tls_config(
         json.dumps([f"tls/{host}:{base_port + j}" for j in ids if j < agent_id]),
     )
     conf.insert_json5("transport/link/protocols", json.dumps(["tls"]))
-    tls_block = {
+    conf.insert_json5("transport/link/tls", json.dumps(block))
+    if acl:
+        conf.insert_json5("access_control", json.dumps(acl_config(swarm_id, ids)))
+    return conf
+
+
+def tls_block(tls: TlsFiles) -> dict:
+    """``transport/link/tls``: ``tls``'s certificate for listening and for connecting, the
+    swarm CA as the only root, client certificates demanded (mutual TLS) and the dialled
+    host checked against the listener's certificate."""
+    for path in (tls.root_ca, tls.cert, tls.key):
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"TLS file {path!r} not found")
+    return {
         "root_ca_certificate": str(tls.root_ca),
         "listen_certificate": str(tls.cert),
         "listen_private_key": str(tls.key),
@@ -151,17 +164,65 @@ def local_tls_config(
         "enable_mtls": True,
         "verify_name_on_connect": True,
     }
-    conf.insert_json5("transport/link/tls", json.dumps(tls_block))
-    if acl:
-        conf.insert_json5("access_control", json.dumps(acl_config(swarm_id, ids)))
+
+
+def _require_tls(endpoints: Iterable[str], what: str) -> None:
+    plain = [e for e in endpoints if not e.startswith("tls/")]
+    if plain:
+        raise ValueError(f"{what}: {', '.join(plain)}: with TLS every endpoint must be tls/...")
+
+
+def client_tls_config(
+    endpoints: Iterable[str],
+    tls: TlsFiles,
+    *,
+    lease_ms: int = DEFAULT_LEASE_MS,
+    connect_timeout_ms: int = 30_000,
+) -> zenoh.Config:
+    """``client_config`` over mutual TLS: the agent shows its own certificate to the router
+    (whose ACL decides what it may publish); TLS is the only protocol. No ACL here: the
+    client's one link is to the router, which enforces the swarm's."""
+    eps = list(endpoints)
+    _require_tls(eps, "router endpoint")
+    conf = client_config(eps, lease_ms=lease_ms, connect_timeout_ms=connect_timeout_ms)
+    conf.insert_json5("transport/link/protocols", json.dumps(["tls"]))
+    conf.insert_json5("transport/link/tls", json.dumps(tls_block(tls)))
     return conf
 
 
+def apply_tls(
+    conf: zenoh.Config, swarm_id: str, agent_ids: Iterable[int], tls: TlsFiles, what: str
+) -> zenoh.Config:
+    """Make a user's Zenoh config (``swarm.zenoh_config``) mutual TLS with ``tls``'s
+    certificate: every listen / connect endpoint in it must already be ``tls/`` (ValueError
+    naming ``what`` otherwise); a peer or router also gets the swarm ACL (a client's ACL
+    would judge the router, not the agents: the router enforces it)."""
+    info = config_summary(conf)
+    _require_tls(info["listen"] + info["connect"], what)
+    conf.insert_json5("transport/link/protocols", json.dumps(["tls"]))
+    conf.insert_json5("transport/link/tls", json.dumps(tls_block(tls)))
+    if info["mode"] != "client":
+        conf.insert_json5("access_control", json.dumps(acl_config(swarm_id, agent_ids)))
+    return conf
+
+
+def router_common_name(swarm_id: str) -> str:
+    """The certificate common name of the swarm's router: ``<swarm_id>.router``."""
+    return f"{check_swarm_id(swarm_id)}.router"
+
+
 def make_local_pki(
-    directory: str | Path, swarm_id: str, agent_ids: Iterable[int], *, days: int = 2
+    directory: str | Path,
+    swarm_id: str,
+    agent_ids: Iterable[int],
+    *,
+    days: int = 2,
+    router_hosts: Iterable[str] = ("127.0.0.1",),
 ) -> tuple[str, dict[int, TlsFiles]]:
-    """A throw-away CA and one certificate per agent (CN ``agent_common_name``, SAN
-    IP:127.0.0.1 and DNS:localhost), made with the ``openssl`` CLI in ``directory``.
+    """A throw-away CA, one certificate per agent (CN ``agent_common_name``, SAN
+    IP:127.0.0.1 and DNS:localhost) and one for the swarm's router (``router.crt`` /
+    ``router.key``, CN ``router_common_name``, a SAN for each of ``router_hosts``: the
+    addresses agents dial), made with the ``openssl`` CLI in ``directory``.
 
     Returns (CA certificate path, {agent: TlsFiles}). Private keys are written 0600."""
     openssl = shutil.which("openssl")
@@ -181,15 +242,19 @@ def make_local_pki(
         "-addext", "basicConstraints=critical,CA:TRUE", "-addext", "keyUsage=critical,keyCertSign",
     )  # fmt: skip
     out: dict[int, TlsFiles] = {}
-    for i in sorted({int(a) for a in agent_ids}):
-        key, csr, crt, ext = (d / f"agent{i}.{s}" for s in ("key", "csr", "crt", "ext"))
+    local = "IP:127.0.0.1,DNS:localhost"
+    rsan = ",".join(dict.fromkeys(_san(h) for h in [*router_hosts, "127.0.0.1", "localhost"]))
+    names = [(f"agent{i}", agent_common_name(swarm_id, i), local)
+             for i in sorted({int(a) for a in agent_ids})]  # fmt: skip
+    names.append(("router", router_common_name(swarm_id), rsan))
+    for stem, cn, san in names:
+        key, csr, crt, ext = (d / f"{stem}.{s}" for s in ("key", "csr", "crt", "ext"))
         run("ecparam", "-name", "prime256v1", "-genkey", "-noout", "-out", str(key))
-        run("req", "-new", "-key", str(key), "-subj", f"/CN={agent_common_name(swarm_id, i)}",
-            "-out", str(csr))  # fmt: skip
+        run("req", "-new", "-key", str(key), "-subj", f"/CN={cn}", "-out", str(csr))
         ext.write_text(
             "basicConstraints=CA:FALSE\nkeyUsage=critical,digitalSignature\n"
             "extendedKeyUsage=serverAuth,clientAuth\n"
-            "subjectAltName=IP:127.0.0.1,DNS:localhost\n"
+            f"subjectAltName={san}\n"
         )
         run(
             "x509", "-req", "-in", str(csr), "-CA", str(ca_crt), "-CAkey", str(ca_key),
@@ -197,6 +262,32 @@ def make_local_pki(
             "-out", str(crt),
         )  # fmt: skip
         os.chmod(key, 0o600)
-        out[i] = TlsFiles(root_ca=str(ca_crt), cert=str(crt), key=str(key))
+        if stem.startswith("agent"):
+            out[int(stem[5:])] = TlsFiles(root_ca=str(ca_crt), cert=str(crt), key=str(key))
     os.chmod(ca_key, 0o600)
     return str(ca_crt), out
+
+
+def router_tls_files(directory: str | Path) -> TlsFiles:
+    """The router's PEM files in a PKI directory (``ca.crt``, ``router.crt``, ``router.key``)."""
+    d = Path(directory)
+    return TlsFiles(str(d / "ca.crt"), str(d / "router.crt"), str(d / "router.key"))
+
+
+def agent_tls_files(directory: str | Path, agent_id: int) -> TlsFiles:
+    """Agent ``agent_id``'s PEM files in a PKI directory (``ca.crt``, ``agent<i>.crt/.key``)."""
+    d = Path(directory)
+    return TlsFiles(
+        str(d / "ca.crt"), str(d / f"agent{agent_id}.crt"), str(d / f"agent{agent_id}.key")
+    )
+
+
+def _san(host: str) -> str:
+    """A subjectAltName entry for ``host``: IP:... for an IPv4 address, else DNS:..."""
+    import ipaddress
+
+    try:
+        ipaddress.ip_address(host)
+    except ValueError:
+        return f"DNS:{host}"
+    return f"IP:{host}"

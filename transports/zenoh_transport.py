@@ -148,6 +148,67 @@ def local_peer_config(
     return conf
 
 
+_ENDPOINT_RE = re.compile(r"^(tcp|tls)/([A-Za-z0-9.\-]+):([0-9]{1,5})$")
+
+
+def check_endpoint(endpoint: str, what: str = "endpoint") -> str:
+    """Return ``endpoint`` if it is ``tcp/HOST:PORT`` or ``tls/HOST:PORT`` (HOST an IPv4
+    address or a DNS name, PORT 1..65535), else raise ValueError naming ``what``."""
+    m = _ENDPOINT_RE.fullmatch(endpoint) if isinstance(endpoint, str) else None
+    if m is None or not 0 < int(m.group(3)) < 65536:
+        raise ValueError(
+            f"{what} = {endpoint!r}: must be tcp/HOST:PORT or tls/HOST:PORT (port 1..65535)"
+        )
+    return endpoint
+
+
+def client_config(
+    endpoints: Sequence[str],
+    *,
+    lease_ms: int = DEFAULT_LEASE_MS,
+    connect_timeout_ms: int = 30_000,
+) -> zenoh.Config:
+    """Zenoh config of an agent that is a client of a router (the star fabric): one link, to
+    the first of ``endpoints`` that answers; nothing listened on; multicast scouting off.
+
+    ``open()`` keeps dialling (every 50 ms at first, then up to 1 s apart) for
+    ``connect_timeout_ms`` and then fails (a router that never comes up is an error, not a
+    hang); the lease and handshake bounds are those of ``local_peer_config``."""
+    eps = [check_endpoint(e) for e in endpoints]
+    if not eps:
+        raise ValueError("client_config needs at least one router endpoint")
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps("client"))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("scouting/delay", "0")
+    conf.insert_json5("listen/endpoints", "[]")
+    conf.insert_json5("connect/endpoints", json.dumps(eps))
+    conf.insert_json5("connect/timeout_ms", str(int(connect_timeout_ms)))
+    conf.insert_json5("connect/exit_on_failure", "true")
+    conf.insert_json5(
+        "connect/retry",
+        json.dumps({"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2}),
+    )
+    conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
+    conf.insert_json5("transport/unicast/open_timeout", str(OPEN_TIMEOUT_MS))
+    conf.insert_json5("transport/unicast/accept_timeout", str(OPEN_TIMEOUT_MS))
+    return conf
+
+
+def config_summary(conf: zenoh.Config) -> dict:
+    """The parts of a Zenoh config that decide the fabric: ``mode`` and the listen / connect
+    endpoints (read back from the config's JSON form)."""
+    d = json.loads(str(conf))
+
+    def eps(key: str) -> list[str]:
+        v = (d.get(key) or {}).get("endpoints") or []
+        if isinstance(v, dict):  # per-mode form {router: [...], peer: [...], client: [...]}
+            v = v.get(d.get("mode") or "peer") or []
+        return [str(e) for e in v]
+
+    return {"mode": d.get("mode") or "peer", "listen": eps("listen"), "connect": eps("connect")}
+
+
 def load_config(path: str | Path, *, lease_ms: int | None = DEFAULT_LEASE_MS) -> zenoh.Config:
     """Load a Zenoh JSON5 config file (router/client/peer, multi-host runs).
 

@@ -102,13 +102,32 @@ def test_preset_supplies_defaults_and_explicit_keys_win():
             r"learning\.enabled = 'no': must be of type bool",
         ),
         (lambda d: d["followers"][1].update(id=5), r"followers ids = \[1, 5, 3\]"),
-        (  # a router deployment must not silently lose the mTLS it asked for
-            lambda d: d.setdefault("swarm", {}).update(zenoh_config="r.json5", zenoh_tls=True),
-            r"swarm\.zenoh_tls = true with swarm\.zenoh_config = 'r\.json5': not supported",
+        (  # certificates that would not be used are an error, never silently dropped
+            lambda d: d.setdefault("swarm", {}).update(zenoh_tls_dir="p"),
+            r"swarm\.zenoh_tls_dir = 'p' with swarm\.zenoh_tls = false",
         ),
         (
-            lambda d: d.setdefault("swarm", {}).update(zenoh_config="r.json5", zenoh_tls_dir="p"),
-            r"swarm\.zenoh_tls_dir with swarm\.zenoh_config = 'r\.json5': not supported",
+            lambda d: d.setdefault("swarm", {}).update(zenoh_fabric="star"),
+            r"swarm\.zenoh_fabric = 'star': must be one of mesh, router",
+        ),
+        (
+            lambda d: d.setdefault("swarm", {}).update(zenoh_fabric="router",
+                                                       zenoh_router="udp/1.2.3.4:7447"),
+            r"swarm\.zenoh_router = 'udp/1\.2\.3\.4:7447': must be tcp/HOST:PORT or tls/",
+        ),
+        (
+            lambda d: d.setdefault("swarm", {}).update(zenoh_router="tcp/1.2.3.4:7447"),
+            r"swarm\.zenoh_router = .* with swarm\.zenoh_fabric = 'mesh'",
+        ),
+        (  # a router deployment must not silently lose the mTLS it asked for
+            lambda d: d.setdefault("swarm", {}).update(zenoh_fabric="router", zenoh_tls=True,
+                                                       zenoh_router="tcp/1.2.3.4:7447"),
+            r"swarm\.zenoh_router = 'tcp/1\.2\.3\.4:7447': must be tls/HOST:PORT with swarm",
+        ),
+        (
+            lambda d: d.setdefault("swarm", {}).update(zenoh_fabric="router",
+                                                       zenoh_config="r.json5"),
+            r"swarm\.zenoh_fabric = 'router' with swarm\.zenoh_config = 'r\.json5'",
         ),
     ],
 )

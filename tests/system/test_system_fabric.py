@@ -1,0 +1,44 @@
+"""The star fabric: agents as clients of one Zenoh router that the launcher starts (plain and
+with mutual TLS + ACL), flying the same run as the reference simulation."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import FAST_SETUP
+
+from swarm_ctl import config, sim
+from swarm_ctl.launch import launch, merge
+
+pytestmark = pytest.mark.timeout(180)
+
+
+def run(tmp_path: Path, port_offset: int, swarm: dict, **kw) -> tuple[dict, config.Scenario]:
+    over = config.merge(FAST_SETUP, {"swarm": swarm})
+    m = launch("paper", tmp_path, port_offset=port_offset, overrides=over, figures=False,
+               quiet=True, duration_s=1.0, **kw)  # fmt: skip
+    assert not m["failed"], m
+    return m, config.load(tmp_path / "scenario.toml")
+
+
+@pytest.mark.parametrize("tls", [False, True], ids=["tcp", "mtls"])
+def test_router_fabric_lockstep_equals_the_reference(tmp_path, port_offset, tls):
+    """Every agent a client of the launched router (one link each, over mTLS + the swarm ACL
+    in the second case): the lock-step run equals ``simulate --wire-float32``."""
+    m, sc = run(tmp_path, port_offset, {"zenoh_fabric": "router", "zenoh_tls": tls})
+    got = merge(sc, tmp_path)
+    ref = sim.simulate(sc, wire_float32=True)
+    assert got.pose.shape == ref.pose.shape and np.isfinite(got.pose).all()
+    assert np.array_equal(got.pose, ref.pose), np.max(np.abs(got.pose - ref.pose))
+    assert np.array_equal(got.d_hat, ref.d_hat)
+    # premise: the swarm flew over the router, and only over it
+    router = json.loads((tmp_path / "router.json5").read_text().split("\n", 1)[1])
+    ep = router["listen"]["endpoints"]
+    assert ep == [f"{'tls' if tls else 'tcp'}/127.0.0.1:{sc.swarm.zenoh_base_port}"]
+    assert ("access_control" in router) == tls
+    assert "router" in m["exit_codes"] and m["exit_codes"]["router"] == 0
+    assert all(a["missed_ticks"] == 0 and a["steps"] == sc.steps for a in m["agents"].values())
+    assert np.abs(got.pose[-1, 0, 1:, :2] - got.pose[0, 0, 1:, :2]).max() > 0.2
