@@ -41,12 +41,14 @@ def router_dict(
     swarm_id: str | None = None,
     agent_ids: Iterable[int] = (),
     tls: TlsFiles | None = None,
+    acl: bool = True,
 ) -> dict:
     """The swarm router's Zenoh config as a JSON-able dict (the launcher writes it to the run
     folder as ``router.json5``): router mode listening on ``listen`` only, multicast scouting
     and gossip off, the agents' lease. With ``tls`` (the router's certificate from the swarm
     CA): mutual TLS is the only protocol and the swarm ACL of ``agent_ids`` applies to every
-    client, as each peer of the TLS mesh applies it (``zenoh_security.acl_config``)."""
+    client, as each peer of the TLS mesh applies it (``zenoh_security.acl_config``; ``acl=False``
+    leaves it out: tests' negative controls)."""
     eps = [check_endpoint(e, "router listen endpoint") for e in listen]
     d: dict = {
         "mode": "router",
@@ -65,7 +67,8 @@ def router_dict(
             raise ValueError(f"router listen endpoints {eps}: with TLS every one must be tls/...")
         d["transport"]["link"]["protocols"] = ["tls"]
         d["transport"]["link"]["tls"] = tls_block(tls)
-        d["access_control"] = acl_config(swarm_id, agent_ids)
+        if acl:
+            d["access_control"] = acl_config(swarm_id, agent_ids)
     return d
 
 
