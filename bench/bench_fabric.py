@@ -8,8 +8,9 @@
    second, from /proc/<pid>/stat utime + stime) and wake-ups per second (voluntary +
    involuntary context switches of all its threads, /proc/<pid>/task/*/status). The router's
    own cost is printed beside it (it is paid once per swarm, not per agent).
-2. A lock-step launch of ``--launch`` vehicles (``--count``) per fabric, same scenario and
-   duration: the control loop's real-time factor (start-up excluded) and the setup time.
+2. A lock-step launch of ``--launch`` vehicles per fabric (bench_swarm.py's scenario, same
+   duration): the control loop's real-time factor (start-up excluded) and the launch's wall
+   time.
 
 The machine is shared: print ``uptime`` with the figures; no figure here is an assertion.
 """
@@ -127,13 +128,17 @@ def measure_idle(fabric: str, n: int, idle_s: float) -> dict:
 def measure_launch(fabric: str, n: int, duration_s: float) -> dict:
     """One lock-step launch of ``n`` vehicles over ``fabric``: RTF of the control loop."""
     sys.path.insert(0, str(REPO))
+    sys.path.insert(0, str(REPO / "bench"))
+    from bench_swarm import scenario_file  # the swarm bench's scenario: the same load
+
     from swarm_ctl.launch import launch
 
     over = {"swarm": {"zenoh_fabric": fabric}}
     with tempfile.TemporaryDirectory() as d:
+        sc_path = scenario_file(n, Path(d))
         t0 = time.monotonic()
-        m = launch("paper", Path(d), count=n - 1, duration_s=duration_s, overrides=over,
-                   figures=False, quiet=True, port_offset=3000)  # fmt: skip
+        m = launch(sc_path, Path(d) / "run", duration_s=duration_s, overrides=over,
+                   figures=False, quiet=True, port_offset=11000 + (os.getpid() % 8) * 100)  # fmt: skip
         wall = time.monotonic() - t0
     if m.get("failed"):
         return {"error": f"failed: {m['failed']}"}

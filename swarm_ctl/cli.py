@@ -129,7 +129,10 @@ def agent_main(
     if not 0 <= agent_id <= sc.n:
         raise ConfigError(f"--id = {agent_id}: must be 0 (leader) .. {sc.n} for {sc.name}")
     sw = sc.swarm
-    url = vehicle_url or f"udpin:127.0.0.1:{sw.api_port_base + agent_id}"
+    from swarm_ctl.hosts import agent_address
+
+    # its host's address in a swarm split over hosts ([[hosts]]), else 127.0.0.1
+    url = vehicle_url or f"udpin:{agent_address(sc, agent_id)}:{sw.api_port_base + agent_id}"
     in_nb = [j for j, _ in sc.graph.in_neighbours(agent_id)] if agent_id > 0 else []
     from swarm_ctl import fabric
 

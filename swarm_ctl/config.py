@@ -668,11 +668,15 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
     )
     fo.done()
     extra = {}
-    for key in ("sitl",):
+    for key in ("sitl", "hosts"):
         if key in data:
             top.used.add(key)
             extra[key] = data[key]
     top.done()
+    if "hosts" in extra:  # a swarm split over hosts (swarm_ctl/hosts.py)
+        from swarm_ctl.hosts import parse_hosts
+
+        parse_hosts(extra["hosts"], len(ids) + 1, swarm, src)
 
     return Scenario(
         name=name,

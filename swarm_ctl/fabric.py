@@ -36,18 +36,25 @@ def is_star(sc: Scenario) -> bool:
     return sc.swarm.zenoh_fabric == "router" and not sc.swarm.zenoh_config
 
 
-def launches_router(sc: Scenario) -> bool:
-    """True if a local launch of ``sc`` starts the router itself (a star without
-    ``zenoh_router``)."""
+def launches_router(sc: Scenario, share=None) -> bool:
+    """True if this launch of ``sc`` starts the router: a one-host star without
+    ``zenoh_router``, or a host share (``swarm_ctl.hosts.HostShare``) that says router."""
+    if share is not None:
+        return share.router
     return is_star(sc) and not sc.swarm.zenoh_router
 
 
 def router_endpoint(sc: Scenario, host: str = LOCAL_HOST) -> str | None:
     """The endpoint the agents of a star connect to: ``zenoh_router``, else the launched
     router's ``tcp/`` (``tls/`` with zenoh_tls) ``host:zenoh_base_port``; None if no star."""
+    from swarm_ctl.hosts import hosts_of
+    from swarm_ctl.hosts import router_endpoint as hosts_router
+
     sw = sc.swarm
     if not is_star(sc):
         return None
+    if hosts_of(sc):  # a split swarm: the router host's address (or swarm.zenoh_router)
+        return hosts_router(sc)
     if sw.zenoh_router:
         return sw.zenoh_router
     return f"{'tls' if sw.zenoh_tls else 'tcp'}/{host}:{sw.zenoh_base_port}"
@@ -122,11 +129,11 @@ def router_config(sc: Scenario, listen: str) -> dict:
         raise ConfigError(f"{sc.source}: {exc}") from None
 
 
-def check(sc: Scenario, agent_ids: list[int] | None = None) -> None:
-    """Build every session config a launch of ``sc`` needs (agents ``agent_ids``, default
+def check(sc: Scenario, share=None) -> None:
+    """Build every session config a launch of ``sc`` needs (the agents of ``share``, default
     all; the router if launched), so that a bad file or endpoint fails before anything
     starts."""
-    for i in range(sc.n + 1) if agent_ids is None else agent_ids:
+    for i in range(sc.n + 1) if share is None else share.agents:
         agent_config(sc, i)
-    if launches_router(sc):
+    if launches_router(sc, share):
         router_config(sc, router_endpoint(sc))

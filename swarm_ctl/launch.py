@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm_ctl import config, fabric, fleet, ports, report, runs
+from swarm_ctl import config, fabric, fleet, hosts, ports, report, runs
 from swarm_ctl.config import ConfigError, Scenario
 from swarm_ctl.logio import read_csv
 
@@ -85,6 +85,13 @@ def sitl_config(sc: Scenario, log_dir: Path, realtime: bool) -> dict:
     vehicles += [{"pose": list(p), "personality": v.personality, "frame": v.frame, "wind": wind,
                   "limits": limits} for p in sc.follower_initial]  # fmt: skip
     sw = sc.swarm
+    # a swarm split over hosts: the SITL binds its host's address and vehicle i sends to the
+    # host of agent i (all on 127.0.0.1 otherwise)
+    here = hosts.sitl_address(sc)
+    remote = [hosts.agent_address(sc, i) for i in range(sc.n + 1)]
+    if len(set(remote)) > 1:
+        for v, addr in zip(vehicles, remote, strict=True):
+            v["api_remote_host"] = addr
     table = {
         "schema_version": 1,
         "dt_s": sc.dt_s,
@@ -102,9 +109,9 @@ def sitl_config(sc: Scenario, log_dir: Path, realtime: bool) -> dict:
         # (swarm.setup_timeout_s each) and the launcher reports it; a barrier that timed out
         # before a slow agent (a busy machine) arrived would start the swarm without it
         "start_barrier_timeout_s": 2.0 * sw.setup_timeout_s + 1.0 * (sc.n + 1),
-        "ports": {"host": "127.0.0.1", "api_local_base": sw.sitl_port_base,
-                  "api_remote_host": "127.0.0.1", "api_remote_base": sw.api_port_base,
-                  "gcs": True, "gcs_local": 0, "gcs_remote_host": "127.0.0.1",
+        "ports": {"host": here, "api_local_base": sw.sitl_port_base,
+                  "api_remote_host": remote[0], "api_remote_base": sw.api_port_base,
+                  "gcs": True, "gcs_local": 0, "gcs_remote_host": here,
                   "gcs_remote": sw.gcs_port},
         "vehicle": vehicles,
     }  # fmt: skip
@@ -147,8 +154,14 @@ class Launcher:
         realtime: bool,
         quiet: bool,
         restart_sitl: int = 0,
+        share=None,
     ):
         self.sc_path, self.sc, self.out = sc_path, sc, out
+        self.share = share  # this host's share of a split swarm (swarm_ctl.hosts), or None
+        self.agent_ids = list(range(sc.n + 1)) if share is None else sorted(share.agents)
+        self.runs_sitl = share is None or share.sitl
+        # the followers whose logs this host's progress line reads
+        self.followers = [i for i in self.agent_ids if i > 0] or [0]
         self.realtime, self.quiet = realtime, quiet
         self.sitl_restarts_left = restart_sitl
         self.children: list[Child] = []
@@ -176,7 +189,8 @@ class Launcher:
 
         path = write_router_config(self.out / "router.json5", fabric.router_config(self.sc, listen))
         self.router = self.spawn("router", [sys.executable, "-m", "transports.router",
-                                            "--config", str(path)])  # fmt: skip
+                                            "--config", str(path),
+                                            "--watch-swarm", self.sc.swarm.swarm_id])  # fmt: skip
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline and self.router.proc.poll() is None:
             if any(ln.startswith("router ") and ln.endswith(" up")
@@ -192,17 +206,18 @@ class Launcher:
         # while, and the SITL's setup clock runs as soon as it starts (an agent's link simply
         # waits for the first HEARTBEAT)
         py = sys.executable
-        if fabric.launches_router(self.sc):
+        if fabric.launches_router(self.sc, self.share):
             self.start_router(fabric.router_endpoint(self.sc))
         self.agents = []
-        for i in range(self.sc.n + 1):
+        for i in self.agent_ids:
             cmd = [py, "-m", "swarm_ctl", "agent", str(self.sc_path), "--id", str(i),
                    "--run-dir", str(self.out)]  # fmt: skip
             if self.realtime:
                 cmd.append("--realtime")
             self.agents.append(self.spawn(f"agent{i}", cmd))
         self.wait_agents_ready()
-        self.sitl = self.spawn("sitl", [py, "-m", "sitl_sim", str(self.out / "sitl.toml")])
+        if self.runs_sitl:
+            self.sitl = self.spawn("sitl", [py, "-m", "sitl_sim", str(self.out / "sitl.toml")])
 
     def start_view(self, port: int, timeout_s: float = 60.0) -> str | None:
         """Start ``swarm-ctl view --run-dir OUT`` and print its ``view: <url>`` line once it
@@ -229,7 +244,7 @@ class Launcher:
         busy machine. Stops waiting when an agent dies (``watch`` reports it) or after
         swarm.setup_timeout_s + 1 s per agent; returns the ids not ready."""
         deadline = time.monotonic() + self.sc.swarm.setup_timeout_s + 1.0 * len(self.agents)
-        waiting = list(range(len(self.agents)))
+        waiting = list(self.agent_ids)
         while waiting and time.monotonic() < deadline:
             waiting = [i for i in waiting if not (self.out / f"agent{i}.ready").exists()]
             if any(c.proc.poll() is not None for c in self.agents):
@@ -258,7 +273,7 @@ class Launcher:
     def status(self) -> tuple[int | None, str]:
         """(the slowest follower's tick k, or None while setting up; the status text)."""
         worst, k_min = 0.0, None
-        for i in range(1, self.sc.n + 1):
+        for i in self.followers:
             row = _tail_row(self.out / f"agent{i}.csv")
             if row is None:
                 return None, f"setting up ({time.monotonic() - self.t0:.0f} s)"
@@ -310,7 +325,7 @@ class Launcher:
                                  "; the agents lost their neighbours\n")  # fmt: skip
                 failed.append("router")
                 break
-            if self.sitl.proc.poll() is not None:
+            if self.runs_sitl and self.sitl.proc.poll() is not None:
                 rc = self.sitl.proc.returncode
                 if (
                     running
@@ -338,7 +353,7 @@ class Launcher:
             if all(rc is not None for _, rc in states):
                 break
             now = time.monotonic()
-            if not hasattr(self, "t_run") and (self.out / "agent1.csv").exists():
+            if not hasattr(self, "t_run") and (self.out / f"agent{self.followers[0]}.csv").exists():
                 self.t_run = now
             if not self.quiet and now - last > 0.5:
                 k, text = self.status()
@@ -349,6 +364,41 @@ class Launcher:
             time.sleep(0.05)  # a watch loop over child processes, not a synchronisation
         bar.close()
         return failed
+
+    def remote_agents(self) -> list[int]:
+        """The agents another host runs (a host's share of a split swarm)."""
+        return sorted(set(range(self.sc.n + 1)) - set(self.agent_ids))
+
+    def wait_remote(self, timeout_s: float | None = None) -> list[str]:
+        """After this host's agents are done: keep the SITL and the router up for the other
+        hosts' agents. The SITL host waits until the plant log has stepped past the last tick
+        (every agent sent its last setpoint), the router host until no agent of the swarm
+        holds a liveliness token; bounded by ``timeout_s`` (default 2 x sample_timeout_s +
+        10 s). Returns what did not finish ("remote agents", "router clients")."""
+        if not self.remote_agents():
+            return []
+        deadline = time.monotonic() + (timeout_s or 2 * self.sc.swarm.sample_timeout_s + 10.0)
+        late = []
+        if self.runs_sitl:
+            last = round(self.sc.swarm.start_s / self.sc.dt_s) + self.sc.steps
+            while time.monotonic() < deadline and self.sitl.proc.poll() is None:
+                row = _tail_row(self.out / "sitl" / "plant.csv")
+                if row is not None and row[0].isdigit() and int(row[0]) >= last:
+                    break
+                time.sleep(0.05)  # polling the plant log the SITL appends to, bounded
+            else:
+                late.append("remote agents")
+        router = getattr(self, "router", None)
+        if router is not None:
+            while time.monotonic() < deadline and router.proc.poll() is None:
+                lines = [ln for ln in router.log.read_text(errors="replace").splitlines()
+                         if ln.startswith("router: agents alive ")]  # fmt: skip
+                if lines and lines[-1] == "router: agents alive []":
+                    break
+                time.sleep(0.05)  # polling the router's log, bounded
+            else:
+                late.append("router clients")
+        return late
 
     def land_and_stop(self, agent_grace_s: float = 30.0, land_timeout_s: float = 60.0) -> bool:
         """After an interrupt: every agent stops (holds, lands), the SITL flies on until every
@@ -366,7 +416,7 @@ class Launcher:
                 c.proc.wait()
         landed = False
         deadline = time.monotonic() + land_timeout_s
-        while self.sitl.proc.poll() is None and time.monotonic() < deadline:
+        while self.runs_sitl and self.sitl.proc.poll() is None and time.monotonic() < deadline:
             armed = plant_armed(self.out / "sitl" / "plant.csv", self.sc.n + 1)
             if armed is not None and not any(armed):
                 landed = True
@@ -562,6 +612,7 @@ def launch(
     seed: int = 0,
     formation: str = "wedge",
     view_port: int | None = None,
+    host: str | None = None,
 ) -> dict:
     """Run the swarm; returns the run's metrics (``failed`` lists failed processes, ``out``
     the run folder, ``interrupted_at_s`` is set after Ctrl-C / SIGTERM).
@@ -570,6 +621,8 @@ def launch(
     ConfigError (nothing started) for a bad scenario, a folder in use or a port taken.
     ``view_port`` (not None): also serve the live web view on 127.0.0.1 (0: an OS-chosen port)
     and print ``view: <url>`` before the agents start (``swarm_ctl.view``).
+    ``host``: run only that host's share of a swarm split over hosts (``[[hosts]]``,
+    swarm_ctl.hosts): its agents, and the SITL and/or the router if it says so.
     """
     src, data = scenario_data(cfg, duration_s=duration_s, personality=personality,
                               overrides=overrides, port_offset=port_offset, instance=instance,
@@ -577,6 +630,7 @@ def launch(
                               formation=formation)  # fmt: skip
     sc = config.parse(data, str(src))  # validate before anything starts
     config.check_ports(sc)
+    share = hosts.share_of(sc, host)
     if view_port is not None:
         check_view(sc, view_port)
     need = min_start_s(sc)
@@ -586,23 +640,32 @@ def launch(
             f"{sc.vehicle.personality} climb to vehicle.altitude_m = {sc.altitudes().max():g} m "
             "(every vehicle must hover before the common start)"
         )
-    port_lock = ports.PortLock(sc, instance).acquire()  # two launches never share a port
+    port_lock = ports.PortLock(sc, instance, share).acquire()  # two launches never share a port
     try:
-        ports.check_free(sc, instance)
+        ports.check_free(sc, instance, share)
         out, lock = runs.open_run_dir(out, sc.name)
     except BaseException:
         port_lock.release()
         raise
     try:
-        return _launch_in(out, src, data, sc, realtime, quiet, restart_sitl, figures, view_port)
+        return _launch_in(out, src, data, sc, realtime, quiet, restart_sitl, figures, view_port,
+                          share)  # fmt: skip
     finally:
         lock.release()
         port_lock.release()
 
 
-def _launch_in(out, src, data, sc, realtime, quiet, restart_sitl, figures, view_port=None) -> dict:
+def _launch_in(
+    out, src, data, sc, realtime, quiet, restart_sitl, figures, view_port=None, share=None
+) -> dict:
     clear_previous_run(out)
     (out / "logs").mkdir(exist_ok=True)
+    if share is not None and sc.swarm.zenoh_tls and not sc.swarm.zenoh_tls_dir:
+        raise ConfigError(
+            f"{src}: swarm.zenoh_tls = true with [[hosts]]: every host needs the same CA: set "
+            "swarm.zenoh_tls_dir (python -m transports.zenoh_security DIR --swarm-id ID "
+            "--agents N --router-host ADDR makes one; copy it to every host)"
+        )
     if sc.swarm.zenoh_tls and not sc.swarm.zenoh_tls_dir:
         from transports.zenoh_security import make_local_pki
 
@@ -612,10 +675,12 @@ def _launch_in(out, src, data, sc, realtime, quiet, restart_sitl, figures, view_
             raise ConfigError(f"swarm.zenoh_tls = true: cannot make certificates: {exc}") from None
         data = config.merge(data, {"swarm": {"zenoh_tls_dir": str(out / "pki")}})
         sc = config.parse(data, str(src))
-    fabric.check(sc)  # every session config builds (files, endpoints) before anything starts
+    fabric.check(sc, share)  # every session config builds (files, endpoints) before anything starts
     sc_path = out / "scenario.toml"
     sc_path.write_text(f"# resolved from {src}\n" + config.dump_toml(data))
-    sitl_doc = sitl_config(sc, out / "sitl", realtime)
+    sitl_doc = sitl_config(
+        sc, out / "sitl", realtime
+    )  # written on every host: merge-hosts reads n0
     if sc.swarm.signing_secret_file:
         from swarm_common import keys
 
@@ -631,7 +696,7 @@ def _launch_in(out, src, data, sc, realtime, quiet, restart_sitl, figures, view_
     os.chmod(sitl_path, 0o600)  # it may hold signing keys
     sitl_path.write_text(config.dump_toml(sitl_doc))
 
-    runner = Launcher(sc_path, sc, out, realtime, quiet, restart_sitl)
+    runner = Launcher(sc_path, sc, out, realtime, quiet, restart_sitl, share)
     signals = (signal.SIGINT, signal.SIGTERM)
     old = {s: signal.getsignal(s) for s in signals}
 
@@ -657,10 +722,16 @@ def _launch_in(out, src, data, sc, realtime, quiet, restart_sitl, figures, view_
             if view_port is not None:
                 runner.start_view(view_port)
             runner.start()
-            if not quiet:
+            if not quiet and share is not None:
+                print(f"launched host {share.name}: agents {list(share.agents)}"
+                      + (", the SITL" if share.sitl else "") + (", the router" if share.router
+                      else "") + f"; run folder {out}", file=sys.stderr)  # fmt: skip
+            elif not quiet:
                 print(f"launched SITL + {sc.n + 1} agents ({'real time' if realtime else 'lock-step'}"
                       f", {sc.vehicle.personality}); run folder {out}", file=sys.stderr)  # fmt: skip
             failed = runner.watch()
+            if not failed and not runner.interrupted:
+                failed += runner.wait_remote()  # the other hosts' agents still fly
             if runner.interrupted and hasattr(runner, "t_run"):
                 landed = runner.land_and_stop()  # flying: land first, then stop the SITL
         except Abort:
@@ -684,7 +755,7 @@ def _launch_in(out, src, data, sc, realtime, quiet, restart_sitl, figures, view_
     report.write_json({"exit_codes": status, "abnormal": sorted(set(failed)),
                        "interrupted": runner.interrupted}, out / "processes.json")  # fmt: skip
     agents = {}
-    for i in range(sc.n + 1):
+    for i in runner.agent_ids:
         p = out / f"agent{i}.json"
         if p.exists():
             agents[str(i)] = json.loads(p.read_text())
@@ -694,6 +765,8 @@ def _launch_in(out, src, data, sc, realtime, quiet, restart_sitl, figures, view_
         (out / f"agent{i}.csv").exists() for i in range(sc.n + 1)
     )
     sitl_lost = "sitl" in failed and runner.sitl.proc.returncode != 0
+    if share is not None:
+        result["host"] = share.name  # a host's share: swarm-ctl merge-hosts merges the folders
     if ran and not sitl_lost:
         res = merge(sc, out, interrupted=runner.interrupted)
         if res is not None:

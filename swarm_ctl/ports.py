@@ -28,7 +28,7 @@ def instance_offset(instance: int) -> int:
     return INSTANCE_STEP * instance
 
 
-def needed_ports(sc: Scenario) -> list[tuple[str, str, int]]:
+def needed_ports(sc: Scenario, share=None) -> list[tuple[str, str, int]]:
     """(what, protocol, port) of every local port a launch of ``sc`` binds on 127.0.0.1.
 
     Agent i listens on UDP api_port_base + i (MAVLink) and TCP zenoh_base_port + i (its Zenoh
@@ -37,6 +37,13 @@ def needed_ports(sc: Scenario) -> list[tuple[str, str, int]]:
     The GCS port is where the SITL sends to (a GCS listens there), not one it binds.
     """
     sw, na = sc.swarm, sc.n + 1
+    if share is not None:  # one host's share of a split swarm (swarm_ctl.hosts)
+        out = [(f"agent {i} MAVLink", "udp", sw.api_port_base + i) for i in share.agents]
+        if share.sitl:
+            out += [(f"SITL vehicle {i}", "udp", sw.sitl_port_base + i) for i in range(na)]
+        if share.router:
+            out.append(("the Zenoh router", "tcp", sw.zenoh_base_port))
+        return out
     out = [(f"agent {i} MAVLink", "udp", sw.api_port_base + i) for i in range(na)]
     out += [(f"SITL vehicle {i}", "udp", sw.sitl_port_base + i) for i in range(na)]
     if sw.zenoh_config or sw.zenoh_router:
@@ -92,14 +99,16 @@ def port_free(proto: str, port: int, host: str = "127.0.0.1") -> bool:
     return True
 
 
-def check_free(sc: Scenario, instance: int = 0) -> None:
-    """Raise ConfigError for the first port of the launch that is taken (nothing started)."""
-    for what, proto, port in needed_ports(sc):
-        if not port_free(proto, port):
+def check_free(sc: Scenario, instance: int = 0, share=None) -> None:
+    """Raise ConfigError for the first port of the launch that is taken (nothing started);
+    a host's share is checked on its own address."""
+    host = "127.0.0.1" if share is None else share.address
+    for what, proto, port in needed_ports(sc, share):
+        if not port_free(proto, port, host):
             who = holder(proto, port)
             held = f" held by {who}" if who else " already in use"
             raise ConfigError(
-                f"port {proto} 127.0.0.1:{port} ({what}){held}: another swarm is running? "
+                f"port {proto} {host}:{port} ({what}){held}: another swarm is running? "
                 f"use --instance {instance + 1} (ports + {INSTANCE_STEP}) or --port-offset"
             )
 
@@ -119,14 +128,14 @@ class PortLock:
     free before either has started its children. Each port also has a lock file (flock,
     released by the kernel when the launcher dies); the second launch is refused at once."""
 
-    def __init__(self, sc: Scenario, instance: int = 0) -> None:
-        self.sc, self.instance = sc, instance
+    def __init__(self, sc: Scenario, instance: int = 0, share=None) -> None:
+        self.sc, self.instance, self.share = sc, instance, share
         self.fds: list[int] = []
 
     def acquire(self) -> PortLock:
         """Lock every port or raise ConfigError naming the first one taken (and by whom)."""
         d = lock_dir()
-        for what, proto, port in needed_ports(self.sc):
+        for what, proto, port in needed_ports(self.sc, self.share):
             fd = os.open(d / f"{proto}-{port}.lock", os.O_RDWR | os.O_CREAT, 0o600)
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)

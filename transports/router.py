@@ -79,9 +79,30 @@ def write_router_config(path: str | Path, conf: dict) -> Path:
     return p
 
 
-def run(conf: zenoh.Config, stop: threading.Event) -> None:
-    """Run a router with ``conf`` until ``stop`` is set; the session is always closed."""
+def run(conf: zenoh.Config, stop: threading.Event, watch_swarm: str | None = None) -> None:
+    """Run a router with ``conf`` until ``stop`` is set; the session is always closed.
+
+    ``watch_swarm``: also print ``router: agents alive [ids]`` whenever the set of agents of
+    that swarm holding a liveliness token changes (a launcher on the router's host waits for
+    the other hosts' agents to finish before it stops the router)."""
+    from transports.zenoh_transport import parse_agent_key
+
+    alive: set[int] = set()
+    lock = threading.Lock()
+
+    def on_alive(sample: zenoh.Sample) -> None:
+        a = parse_agent_key(str(sample.key_expr), watch_swarm or "", "alive")
+        if a is None:
+            return
+        with lock:
+            (alive.add if sample.kind == zenoh.SampleKind.PUT else alive.discard)(a)
+            print(f"router: agents alive {sorted(alive)}", flush=True)
+
     with zenoh.open(conf) as session:
+        if watch_swarm:
+            session.liveliness().declare_subscriber(
+                f"swarm/{watch_swarm}/agent/*/alive", on_alive, history=True
+            )
         print(f"router {session.zid()} up", flush=True)
         stop.wait()
     print("router closed", flush=True)
@@ -97,6 +118,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         help=f"endpoint to listen on, repeatable (default {DEFAULT_LISTEN}, or the file's)",
     )
     p.add_argument("--config", default=None, help="Zenoh JSON5 config file (router mode)")
+    p.add_argument("--watch-swarm", default=None, metavar="SWARM_ID",
+                   help="print the swarm's live agents whenever they change")  # fmt: skip
     args = p.parse_args(argv)
     listen = args.listen or ([] if args.config else [DEFAULT_LISTEN])
     conf = router_config(listen, args.config)
@@ -107,7 +130,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    run(conf, stop)
+    run(conf, stop, args.watch_swarm)
     return 0
 
 
