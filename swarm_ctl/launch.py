@@ -157,6 +157,7 @@ class Launcher:
         share=None,
     ):
         self.sc_path, self.sc, self.out = sc_path, sc, out
+        self.started = False  # every child of this host's share is started
         self.share = share  # this host's share of a split swarm (swarm_ctl.hosts), or None
         self.agent_ids = list(range(sc.n + 1)) if share is None else sorted(share.agents)
         self.runs_sitl = share is None or share.sitl
@@ -216,8 +217,11 @@ class Launcher:
                 cmd.append("--realtime")
             self.agents.append(self.spawn(f"agent{i}", cmd))
         self.wait_agents_ready()
+        if self.interrupted:  # Ctrl-C while the agents started: no vehicle to fly or land
+            return
         if self.runs_sitl:
             self.sitl = self.spawn("sitl", [py, "-m", "sitl_sim", str(self.out / "sitl.toml")])
+        self.started = True
 
     def start_view(self, port: int, timeout_s: float = 60.0) -> str | None:
         """Start ``swarm-ctl view --run-dir OUT`` and print its ``view: <url>`` line once it
@@ -245,7 +249,7 @@ class Launcher:
         swarm.setup_timeout_s + 1 s per agent; returns the ids not ready."""
         deadline = time.monotonic() + self.sc.swarm.setup_timeout_s + 1.0 * len(self.agents)
         waiting = list(self.agent_ids)
-        while waiting and time.monotonic() < deadline:
+        while waiting and time.monotonic() < deadline and not self.interrupted:
             waiting = [i for i in waiting if not (self.out / f"agent{i}.ready").exists()]
             if any(c.proc.poll() is not None for c in self.agents):
                 break
@@ -729,11 +733,12 @@ def _launch_in(
             elif not quiet:
                 print(f"launched SITL + {sc.n + 1} agents ({'real time' if realtime else 'lock-step'}"
                       f", {sc.vehicle.personality}); run folder {out}", file=sys.stderr)  # fmt: skip
-            failed = runner.watch()
-            if not failed and not runner.interrupted:
+            failed = runner.watch() if runner.started else []
+            if runner.started and not failed and not runner.interrupted:
                 failed += runner.wait_remote()  # the other hosts' agents still fly
-            if runner.interrupted and hasattr(runner, "t_run"):
-                landed = runner.land_and_stop()  # flying: land first, then stop the SITL
+            if runner.interrupted and runner.started:
+                # flying or still setting up: the agents land, the SITL flies on until they have
+                landed = runner.land_and_stop()
         except Abort:
             runner.stop_all(grace_s=1.0)
             report.write_json({"failed": ["interrupted"], "aborted": True, "out": str(out)},
