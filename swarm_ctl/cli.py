@@ -211,7 +211,7 @@ def launch_main(args: argparse.Namespace) -> int:
                personality=args.personality, figures=not args.no_figures,
                restart_sitl=args.restart_sitl, count=args.count, topology=args.topology,
                seed=args.seed, formation=args.formation,
-               view_port=args.view_port if args.view else None)  # fmt: skip
+               view_port=args.view_port if args.view else None, host=args.host)  # fmt: skip
     out = Path(m["out"])
     if m.get("aborted"):
         print(f"swarm-ctl launch: stopped at once (second interrupt) at t = "
@@ -222,6 +222,10 @@ def launch_main(args: argparse.Namespace) -> int:
     if failed:
         print(f"swarm-ctl launch: failed: {', '.join(failed)}", file=sys.stderr)
         print(describe_failure({**m, "failed": failed}, out), file=sys.stderr)
+    if "host" in m and "consensus" not in m and not failed and not interrupted:
+        print(f"host {m['host']}: its agents flew {sorted(m['agents'])}; logs in {out}/ "
+              "(put every host's folder together: swarm-ctl merge-hosts OUT DIR...)")  # fmt: skip
+        return 0
     if "consensus" not in m:
         if interrupted:
             print(f"interrupted at t = {m['interrupted_at_s']:.2f} s, before the run had "
@@ -339,6 +343,9 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--restart-sitl", type=int, default=0, metavar="N",
                     help="restart the SITL up to N times if it dies mid-run (agents reconnect)")  # fmt: skip
     _swarm_args(la)
+    la.add_argument("--host", metavar="NAME",
+                    help="run only this host's share of a swarm split over hosts ([[hosts]] in "
+                    "the scenario; docs/launch.md)")  # fmt: skip
     la.add_argument("--view", action="store_true",
                     help="serve a live web view of the swarm on 127.0.0.1 (see docs/view.md)")  # fmt: skip
     la.add_argument("--view-port", type=int, default=0, metavar="P",
@@ -362,6 +369,12 @@ def build_parser() -> argparse.ArgumentParser:
     vw.add_argument("--zenoh-config", help="Zenoh JSON5 config of the viewer's session")
     vw.add_argument("--view-port", type=int, default=0, metavar="P",
                     help="port on 127.0.0.1 (default 0: OS-chosen; the URL is printed)")  # fmt: skip
+
+    mh = sub.add_parser("merge-hosts", help="merge the run folders of a multi-host launch")
+    mh.add_argument("out", type=Path, metavar="OUT", help="the merged run folder")
+    mh.add_argument("dirs", type=Path, nargs="+", metavar="DIR",
+                    help="every host's run folder (one of them with the SITL's sitl/)")  # fmt: skip
+    mh.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
     ex = sub.add_parser("export", help="export a finished run (MCAP for Foxglove/PlotJuggler)")
     ex.add_argument("run", type=Path, metavar="RUN_DIR", help="a run directory (trajectory.csv)")
@@ -403,6 +416,15 @@ def main(argv: list[str] | None = None) -> int:
             )
         elif args.cmd == "launch":
             return launch_main(args)
+        elif args.cmd == "merge-hosts":
+            from swarm_ctl import report
+            from swarm_ctl.launch import merge_hosts
+
+            m = merge_hosts(args.out, args.dirs, figures=not args.no_figures)
+            print(f"{m['scenario']}: {m['steps']} steps from {len(args.dirs)} hosts")
+            print_summary(m)
+            print(f"  wrote {args.out}/ (trajectory.csv, metrics.json)")
+            print(report.verdict_line(m))
         elif args.cmd == "view":
             return view_main(args)
         elif args.cmd == "export":

@@ -40,7 +40,6 @@ from pathlib import Path
 from swarm_ctl.config import ConfigError
 
 _NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
-_HOSTNAME = re.compile(r"^[A-Za-z0-9.\-]+$")
 KEYS = ("name", "address", "agents", "sitl", "router")
 
 
@@ -71,7 +70,7 @@ def parse_hosts(tables: object, n_agents: int, swarm, src: str) -> tuple[HostSha
             raise ConfigError(f"{where}.name = {name!r}: must be letters, digits, _ or -")
         addr = t.get("address")
         if not isinstance(addr, str) or not _valid_address(addr):
-            raise ConfigError(f"{where}.address = {addr!r}: must be an IPv4 address or host name")
+            raise ConfigError(f"{where}.address = {addr!r}: must be an IPv4 address")
         agents = t.get("agents", [])
         if not isinstance(agents, list) or not all(
             isinstance(a, int) and not isinstance(a, bool) and 0 <= a < n_agents for a in agents
@@ -122,10 +121,12 @@ def parse_hosts(tables: object, n_agents: int, swarm, src: str) -> tuple[HostSha
 
 
 def _valid_address(addr: str) -> bool:
+    """An IPv4 literal (the SITL's per-vehicle remote address and the router certificate's
+    IP SAN take literals; a name would need DNS on every host)."""
     try:
         return ipaddress.ip_address(addr).version == 4
     except ValueError:
-        return bool(_HOSTNAME.fullmatch(addr)) and not addr.replace(".", "").isdigit()
+        return False
 
 
 def hosts_of(sc) -> tuple[HostShare, ...]:

@@ -794,6 +794,37 @@ def _launch_in(
     return result
 
 
+def merge_hosts(out: Path, dirs: list[Path], figures: bool = True) -> dict:
+    """Merge the run folders of a swarm launched over several hosts (``launch --host``, one
+    folder per host, copied to one machine) into ``out``: trajectory.csv, metrics.json and the
+    figures, as a one-host launch writes them (``hosts.merge_runs`` + ``merge``)."""
+    hosts.merge_runs(out, dirs)
+    sc = config.load(out / "scenario.toml")
+    missing = [i for i in range(sc.n + 1) if not (out / f"agent{i}.csv").exists()]
+    if missing:
+        raise ConfigError(f"merge-hosts: no log of agents {missing} in {[str(d) for d in dirs]}")
+    agents = {}
+    for i in range(sc.n + 1):
+        p = out / f"agent{i}.json"
+        if p.exists():
+            agents[str(i)] = json.loads(p.read_text())
+    res = merge(sc, out)
+    if res is None:
+        raise ConfigError(f"merge-hosts: the logs in {out} hold no common tick")
+    report.write_trajectory_csv(report.trajectory_table(res), out / "trajectory.csv")
+    m = report.run_metrics(res)
+    m.update({"failed": [], "exit_codes": {}, "out": str(out), "agents": agents,
+              "hosts": [str(d) for d in dirs], "sim_s": res.t_s.size * sc.dt_s})  # fmt: skip
+    m.update(attack_counters(out, agents))
+    m["loop_wall_s"] = max((a.get("loop_s") or 0) for a in agents.values()) if agents else 0.0
+    if m["loop_wall_s"]:
+        m["real_time_factor"] = m["sim_s"] / m["loop_wall_s"]
+    m["wall_s"] = m["loop_wall_s"]
+    m["figures"] = [p.name for p in report.run_figures(res, out)] if figures else []
+    report.write_json(m, out / "metrics.json")
+    return m
+
+
 SITL_REJECTS = ("unsigned", "bad_signature", "bad_crc", "malformed", "unknown_id", "truncated",
                 "wrong_target")  # fmt: skip
 AGENT_REJECTS = ("bad_signature", "bad_data", "foreign_datagrams", "wrong_system", "unknown_id",
@@ -854,4 +885,4 @@ def describe_failure(result: dict, out: Path) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["ConfigError", "describe_failure", "launch", "merge", "sitl_config"]
+__all__ = ["ConfigError", "describe_failure", "launch", "merge", "merge_hosts", "sitl_config"]

@@ -27,6 +27,7 @@ import json
 import os
 import shutil
 import subprocess
+import sys
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -291,3 +292,34 @@ def _san(host: str) -> str:
     except ValueError:
         return f"DNS:{host}"
     return f"IP:{host}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m transports.zenoh_security DIR --swarm-id ID --agents N [--router-host A]``:
+    a throw-away PKI for a swarm of N agents (0..N-1) whose router hosts dial at A (repeatable;
+    a multi-host run copies DIR to every host and sets ``[swarm] zenoh_tls_dir``)."""
+    import argparse
+
+    p = argparse.ArgumentParser(
+        prog="python -m transports.zenoh_security", description=main.__doc__
+    )
+    p.add_argument("dir", help="directory to write ca.crt, agent<i>.crt/.key, router.crt/.key")
+    p.add_argument("--swarm-id", required=True, help="the scenario's swarm.swarm_id")
+    p.add_argument("--agents", type=int, required=True, help="number of agents (leader included)")
+    p.add_argument("--router-host", action="append", default=[], help="router address (SAN)")
+    p.add_argument("--days", type=int, default=30, help="validity in days")
+    a = p.parse_args(argv)
+    if a.agents < 1:
+        p.error(f"--agents = {a.agents}: must be >= 1")
+    try:
+        make_local_pki(a.dir, a.swarm_id, range(a.agents), days=a.days,
+                       router_hosts=a.router_host or ["127.0.0.1"])  # fmt: skip
+    except (RuntimeError, ValueError, OSError, subprocess.CalledProcessError) as exc:
+        print(f"zenoh_security: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {a.dir}/: ca.crt, agent0..{a.agents - 1}.crt/.key, router.crt/.key")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
