@@ -110,8 +110,8 @@ def test_two_host_swarm_equals_the_reference(two_hosts, tmp_path, port_offset, t
     got = merge(sc, tmp_path / "merged")
     ref = sim.simulate(sc, wire_float32=True)
     assert np.isfinite(got.pose).all() and got.pose.shape == ref.pose.shape
-    assert np.max(np.abs(got.pose - ref.pose)) <= 1e-6
-    assert np.max(np.abs(got.d_hat - ref.d_hat)) <= 1e-6
+    assert np.array_equal(got.pose, ref.pose), np.max(np.abs(got.pose - ref.pose))
+    assert np.array_equal(got.d_hat, ref.d_hat)
     assert (tmp_path / "merged" / "trajectory.csv").exists() and m["steps"] == sc.steps
     assert all(a["missed_ticks"] == 0 for a in m["agents"].values()) and len(m["agents"]) == 4
     # premise: the followers moved, under wind, and agents 2, 3 heard 0, 1 across the veth
