@@ -94,6 +94,10 @@ def serve_live(
             "swarm.zenoh_tls = true: not supported by the viewer (the swarm's mutual-TLS ACL "
             "admits only its agents); --zenoh-config passes a session config of your own"
         )
+    elif sw.zenoh_fabric == "router":  # a star: the router forwards every agent's keys
+        from swarm_ctl.fabric import router_endpoint
+
+        zconf = viewer_config(endpoints=[router_endpoint(sc)])
     else:
         zconf = viewer_config(endpoints=agent_endpoints(sw.zenoh_base_port, sc.n + 1))
     model = ViewModel.for_scenario(sc, mode="live")

@@ -199,3 +199,46 @@ def test_a_zenoh_config_file_gets_the_swarm_tls(pki, opened, tmp_path):
     f.write_text(f.read_text().replace("tls/", "tcp/"))
     with pytest.raises(ValueError, match=r"swarm\.zenoh_config: tcp/127\.0\.0\.1:\d+: with TLS"):
         apply_tls(load_config(f), SWARM, MEMBERS, pki[1][1], "swarm.zenoh_config")
+
+
+def test_example_tls_router_and_client_files_fly(pki, opened, tmp_path):
+    """configs/zenoh/tls-router.json5 and tls-client.json5, placeholders replaced by real
+    certificates and the port by a free one: two clients exchange a state through the router."""
+    from pathlib import Path
+
+    from test_security_zenoh import REPO
+
+    port = _free_base(1)
+    d = Path(pki[0])
+    files = {"router": ("tls-router.json5", "ROUTER", "router"), 0: ("tls-client.json5", "AGENT",
+             "agent0"), 1: ("tls-client.json5", "AGENT", "agent1")}  # fmt: skip
+    paths = {}
+    for who, (name, ph, stem) in files.items():
+        text = (REPO / "configs" / "zenoh" / name).read_text()
+        assert "/path/to/CA_CERT.pem" in text and f"/path/to/{ph}_CERT.pem" in text
+        text = text.replace("/path/to/CA_CERT.pem", str(d / "ca.crt"))
+        text = text.replace(f"/path/to/{ph}_CERT.pem", str(d / f"{stem}.crt"))
+        text = text.replace(f"/path/to/{ph}_KEY.pem", str(d / f"{stem}.key"))
+        text = text.replace("127.0.0.1:7447", f"127.0.0.1:{port}").replace(
+            '"swarm/swarm/', f'"swarm/{SWARM}/'
+        )
+        text = text.replace('"swarm.agent-', f'"{SWARM}.agent-')
+        paths[who] = tmp_path / f"{who}.json5"
+        paths[who].write_text(text)
+    stop = threading.Event()
+    th = threading.Thread(target=rt.run, args=(zenoh.Config.from_file(str(paths["router"])), stop))
+    th.start()
+
+    class Stopper:
+        def close(self) -> None:
+            stop.set()
+            th.join(10.0)
+
+    opened.append(Stopper())
+    a = ZenohTransport(SWARM, 0, [], zenoh.Config.from_file(str(paths[0])))
+    opened.append(a)
+    b = ZenohTransport(SWARM, 1, [0], zenoh.Config.from_file(str(paths[1])))
+    opened.append(b)
+    assert b.wait_for_peers({0}, 10.0) == {0}
+    a.publish(st(0, 0))
+    assert b.wait_for_tick(0, 5.0) == {0: st(0, 0)}
