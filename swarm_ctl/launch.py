@@ -635,6 +635,12 @@ def launch(
     sc = config.parse(data, str(src))  # validate before anything starts
     config.check_ports(sc)
     share = hosts.share_of(sc, host)
+    if share is not None and sc.swarm.zenoh_tls and not sc.swarm.zenoh_tls_dir:
+        raise ConfigError(
+            f"{src}: swarm.zenoh_tls = true with [[hosts]]: every host needs the same CA: set "
+            "swarm.zenoh_tls_dir (python -m transports.zenoh_security DIR --swarm-id ID "
+            "--agents N --router-host ADDR makes one; copy it to every host)"
+        )
     if view_port is not None:
         check_view(sc, view_port)
     need = min_start_s(sc)
@@ -664,12 +670,6 @@ def _launch_in(
 ) -> dict:
     clear_previous_run(out)
     (out / "logs").mkdir(exist_ok=True)
-    if share is not None and sc.swarm.zenoh_tls and not sc.swarm.zenoh_tls_dir:
-        raise ConfigError(
-            f"{src}: swarm.zenoh_tls = true with [[hosts]]: every host needs the same CA: set "
-            "swarm.zenoh_tls_dir (python -m transports.zenoh_security DIR --swarm-id ID "
-            "--agents N --router-host ADDR makes one; copy it to every host)"
-        )
     if sc.swarm.zenoh_tls and not sc.swarm.zenoh_tls_dir:
         from transports.zenoh_security import make_local_pki
 

@@ -99,10 +99,26 @@ def port_free(proto: str, port: int, host: str = "127.0.0.1") -> bool:
     return True
 
 
+def address_here(host: str) -> bool:
+    """True if ``host`` (IPv4) is an address of this machine (a socket can bind it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind((host, 0))
+        except OSError:
+            return False
+    return True
+
+
 def check_free(sc: Scenario, instance: int = 0, share=None) -> None:
     """Raise ConfigError for the first port of the launch that is taken (nothing started);
     a host's share is checked on its own address."""
     host = "127.0.0.1" if share is None else share.address
+    if share is not None and not address_here(host):
+        raise ConfigError(
+            f"--host {share.name}: its address {host} (hosts.address) is not an address of "
+            "this machine: run --host "
+            f"{share.name} on the host that has it"
+        )
     for what, proto, port in needed_ports(sc, share):
         if not port_free(proto, port, host):
             who = holder(proto, port)

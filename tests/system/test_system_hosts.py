@@ -118,3 +118,89 @@ def test_two_host_swarm_equals_the_reference(two_hosts, tmp_path, port_offset, t
     assert np.abs(got.pose[-1, 0, 1:, :2] - got.pose[0, 0, 1:, :2]).max() > 0.2
     assert np.abs(got.d[:, 0, 1:]).max() > 1.0
     assert all(m["agents"][i]["transport"]["received"] > 0 for i in ("2", "3"))
+
+
+# ------------------------------------------------------------ the [[hosts]] tables (no netns)
+def _split(**swarm) -> dict:
+    _, data = scenario_data("paper", overrides={"swarm": {"zenoh_fabric": "router", **swarm}})
+    data["hosts"] = [
+        {"name": "a", "address": IPS[0], "agents": [0, 1], "sitl": True, "router": True},
+        {"name": "b", "address": IPS[1], "agents": [2, 3]},
+    ]
+    return data
+
+
+@pytest.mark.parametrize(
+    ("mutate", "pattern"),
+    [
+        (lambda d: d["hosts"][1].update(agents=[1, 2, 3]),
+         r"hosts\.agents: every agent 0\.\.3 must run on exactly one host \(on two: \[1\]"),
+        (lambda d: d["hosts"][1].update(agents=[2]), r"on none: \[3\]"),
+        (lambda d: d["hosts"][1].update(sitl=True), r"hosts\.sitl: exactly one host"),
+        (lambda d: d["hosts"][0].update(router=False), r"no host says router = true"),
+        (lambda d: d["hosts"][1].update(address="hostb"),
+         r"hosts\[1\]\.address = 'hostb': must be an IPv4 address"),
+        (lambda d: d["hosts"][1].update(cpu=2), r"hosts\[1\]\.cpu: unknown key"),
+        (lambda d: d["hosts"][1].update(name="a"), r"hosts: names \['a', 'a'\] must be unique"),
+        (lambda d: d["hosts"][1].update(agents=[2, 9]), r"hosts\[1\]\.agents = \[2, 9\]"),
+        (lambda d: d["swarm"].update(zenoh_fabric="mesh"),
+         r"hosts with swarm\.zenoh_fabric = 'mesh'"),
+        (lambda d: d["swarm"].update(zenoh_router="tcp/10.0.0.9:7447"),
+         r"hosts\.router = true on 'a' and swarm\.zenoh_router"),
+    ],
+)  # fmt: skip
+def test_bad_hosts_tables_name_the_field(mutate, pattern):
+    d = _split()
+    mutate(d)
+    with pytest.raises(config.ConfigError, match=pattern):
+        config.parse(d, "split.toml")
+
+
+def test_host_share_ports_sitl_and_router(tmp_path):
+    from swarm_ctl import fabric, ports
+    from swarm_ctl.launch import sitl_config
+
+    sc = config.parse(_split(), "split.toml")
+    with pytest.raises(config.ConfigError, match="splits the swarm over hosts a, b: give --host"):
+        hosts.share_of(sc, None)
+    with pytest.raises(config.ConfigError, match=r"--host = 'c': not a host of split\.toml"):
+        hosts.share_of(sc, "c")
+    a, b = hosts.share_of(sc, "a"), hosts.share_of(sc, "b")
+    sw = sc.swarm
+    assert ports.needed_ports(sc, b) == [(f"agent {i} MAVLink", "udp", sw.api_port_base + i)
+                                         for i in (2, 3)]  # fmt: skip
+    assert ("the Zenoh router", "tcp", sw.zenoh_base_port) in ports.needed_ports(sc, a)
+    assert fabric.router_endpoint(sc) == f"tcp/{IPS[0]}:{sw.zenoh_base_port}"
+    assert fabric.launches_router(sc, a) and not fabric.launches_router(sc, b)
+    assert json.loads(fabric.agent_config(sc, 3).get_json("connect/endpoints")) == [
+        f"tcp/{IPS[0]}:{sw.zenoh_base_port}"
+    ]
+    t = sitl_config(sc, tmp_path, realtime=False)["sitl"]
+    assert t["ports"]["host"] == IPS[0]
+    assert [v["api_remote_host"] for v in t["vehicle"]] == [IPS[0]] * 2 + [IPS[1]] * 2
+    assert hosts.agent_address(sc, 3) == IPS[1]
+    # a one-host scenario is unchanged: everything on 127.0.0.1, no per-vehicle address
+    one = config.parse(scenario_data("paper")[1], "paper.toml")
+    t1 = sitl_config(one, tmp_path, realtime=False)["sitl"]
+    assert t1["ports"]["host"] == "127.0.0.1" and "api_remote_host" not in t1["vehicle"][0]
+
+
+def test_split_tls_needs_one_ca_for_every_host(tmp_path, port_offset):
+    from swarm_ctl.launch import launch
+
+    p = tmp_path / "split.toml"
+    d = _split(zenoh_tls=True)
+    p.write_text(config.dump_toml(d))
+    with pytest.raises(
+        config.ConfigError, match=r"zenoh_tls = true with \[\[hosts\]\]: every host"
+    ):
+        launch(p, tmp_path / "out", host="b", quiet=True, port_offset=port_offset)
+
+
+def test_a_host_share_runs_only_where_its_address_is(tmp_path, port_offset):
+    from swarm_ctl.launch import launch
+
+    p = tmp_path / "split.toml"
+    p.write_text(config.dump_toml(_split()))
+    with pytest.raises(config.ConfigError, match=r"--host b: its address 10\.231\.9\.2 .* is not"):
+        launch(p, tmp_path / "out", host="b", quiet=True, port_offset=port_offset)
