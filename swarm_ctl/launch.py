@@ -682,9 +682,7 @@ def _launch_in(
     fabric.check(sc, share)  # every session config builds (files, endpoints) before anything starts
     sc_path = out / "scenario.toml"
     sc_path.write_text(f"# resolved from {src}\n" + config.dump_toml(data))
-    sitl_doc = sitl_config(
-        sc, out / "sitl", realtime
-    )  # written on every host: merge-hosts reads n0
+    sitl_doc = sitl_config(sc, out / "sitl", realtime)
     if sc.swarm.signing_secret_file:
         from swarm_common import keys
 
@@ -695,10 +693,11 @@ def _launch_in(
         sitl_doc["sitl"]["signing_key"] = keys.gcs_key(secret).hex()
         for i, v in enumerate(sitl_doc["sitl"]["vehicle"]):
             v["signing_key"] = keys.vehicle_key(secret, i + 1).hex()
-    sitl_path = out / "sitl.toml"
-    sitl_path.touch(mode=0o600)
-    os.chmod(sitl_path, 0o600)  # it may hold signing keys
-    sitl_path.write_text(config.dump_toml(sitl_doc))
+    if share is None or share.sitl:  # only where the SITL runs (it may hold signing keys)
+        sitl_path = out / "sitl.toml"
+        sitl_path.touch(mode=0o600)
+        os.chmod(sitl_path, 0o600)
+        sitl_path.write_text(config.dump_toml(sitl_doc))
 
     runner = Launcher(sc_path, sc, out, realtime, quiet, restart_sitl, share)
     signals = (signal.SIGINT, signal.SIGTERM)
