@@ -229,7 +229,7 @@ class SwarmConfig:
     signing_secret_file: str = ""
     zenoh_tls: bool = False
     zenoh_tls_dir: str = ""
-    zenoh_fabric: str = "mesh"
+    zenoh_fabric: str = "router"
     zenoh_router: str = ""
 
     @property

@@ -111,22 +111,27 @@ def test_preset_supplies_defaults_and_explicit_keys_win():
             r"swarm\.zenoh_fabric = 'star': must be one of mesh, router",
         ),
         (
-            lambda d: d.setdefault("swarm", {}).update(zenoh_fabric="router",
-                                                       zenoh_router="udp/1.2.3.4:7447"),
+            lambda d: d.setdefault("swarm", {}).update(
+                zenoh_fabric="router", zenoh_router="udp/1.2.3.4:7447"
+            ),
             r"swarm\.zenoh_router = 'udp/1\.2\.3\.4:7447': must be tcp/HOST:PORT or tls/",
         ),
         (
-            lambda d: d.setdefault("swarm", {}).update(zenoh_router="tcp/1.2.3.4:7447"),
+            lambda d: d.setdefault("swarm", {}).update(
+                zenoh_fabric="mesh", zenoh_router="tcp/1.2.3.4:7447"
+            ),
             r"swarm\.zenoh_router = .* with swarm\.zenoh_fabric = 'mesh'",
         ),
         (  # a router deployment must not silently lose the mTLS it asked for
-            lambda d: d.setdefault("swarm", {}).update(zenoh_fabric="router", zenoh_tls=True,
-                                                       zenoh_router="tcp/1.2.3.4:7447"),
+            lambda d: d.setdefault("swarm", {}).update(
+                zenoh_fabric="router", zenoh_tls=True, zenoh_router="tcp/1.2.3.4:7447"
+            ),
             r"swarm\.zenoh_router = 'tcp/1\.2\.3\.4:7447': must be tls/HOST:PORT with swarm",
         ),
         (
-            lambda d: d.setdefault("swarm", {}).update(zenoh_fabric="router",
-                                                       zenoh_config="r.json5"),
+            lambda d: d.setdefault("swarm", {}).update(
+                zenoh_fabric="router", zenoh_config="r.json5"
+            ),
             r"swarm\.zenoh_fabric = 'router' with swarm\.zenoh_config = 'r\.json5'",
         ),
     ],

@@ -102,8 +102,8 @@ def test_killing_the_launcher_leaves_no_process_behind(tmp_path, port_offset, si
     try:
         assert wait_for(lambda: (out / "agent1.csv").exists(), 60), "the run never started"
         assert (
-            len(processes_with(str(out), skip_launcher=True)) == 5
-        )  # SITL + 4 agents (the launcher excluded)
+            len(processes_with(str(out), skip_launcher=True)) == 6
+        )  # the Zenoh router + SITL + 4 agents (the launcher excluded)
         proc.send_signal(sig)
         proc.wait(30)
         assert wait_for(lambda: not processes_with(str(out), skip_launcher=True), 15), (

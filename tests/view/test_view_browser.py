@@ -169,7 +169,7 @@ def test_launch_view_shows_the_swarm_moving_in_chromium(tmp_path, port_offset, b
     log = (tmp_path / "launch.stderr").read_text()
     assert rc == 130 and "interrupted" in log, log  # Ctrl-C: the swarm landed, then stopped
     codes = json.loads((out / "processes.json").read_text())["exit_codes"]
-    assert set(codes) == {"view", "sitl", "agent0", "agent1", "agent2", "agent3"}, codes
+    assert set(codes) == {"view", "router", "sitl", "agent0", "agent1", "agent2", "agent3"}, codes
     assert all(c is not None for c in codes.values())  # every child, the view too, was stopped
     # the viewer changed nothing: every step flown equals the reference's, bit for bit
     sc = config.load(out / "scenario.toml")
