@@ -24,21 +24,29 @@ def run(tmp_path: Path, port_offset: int, swarm: dict, **kw) -> tuple[dict, conf
     return m, config.load(tmp_path / "scenario.toml")
 
 
-@pytest.mark.parametrize("tls", [False, True], ids=["tcp", "mtls"])
-def test_router_fabric_lockstep_equals_the_reference(tmp_path, port_offset, tls):
-    """Every agent a client of the launched router (one link each, over mTLS + the swarm ACL
-    in the second case): the lock-step run equals ``simulate --wire-float32``."""
-    m, sc = run(tmp_path, port_offset, {"zenoh_fabric": "router", "zenoh_tls": tls})
+@pytest.mark.parametrize(
+    ("fabric", "tls"),
+    [("router", False), ("router", True), ("mesh", False)],
+    ids=["router-tcp", "router-mtls", "mesh-tcp"],
+)
+def test_fabric_lockstep_equals_the_reference(tmp_path, port_offset, fabric, tls):
+    """Every agent a client of the launched router (one link each; over mTLS + the swarm ACL
+    in the second case), or a peer of the mesh: the lock-step run equals
+    ``simulate --wire-float32`` exactly."""
+    m, sc = run(tmp_path, port_offset, {"zenoh_fabric": fabric, "zenoh_tls": tls})
     got = merge(sc, tmp_path)
     ref = sim.simulate(sc, wire_float32=True)
     assert got.pose.shape == ref.pose.shape and np.isfinite(got.pose).all()
     assert np.array_equal(got.pose, ref.pose), np.max(np.abs(got.pose - ref.pose))
     assert np.array_equal(got.d_hat, ref.d_hat)
-    # premise: the swarm flew over the router, and only over it
-    router = json.loads((tmp_path / "router.json5").read_text().split("\n", 1)[1])
-    ep = router["listen"]["endpoints"]
-    assert ep == [f"{'tls' if tls else 'tcp'}/127.0.0.1:{sc.swarm.zenoh_base_port}"]
-    assert ("access_control" in router) == tls
-    assert "router" in m["exit_codes"] and m["exit_codes"]["router"] == 0
+    # premise: the swarm flew over the router (or the mesh, without one)
+    if fabric == "router":
+        router = json.loads((tmp_path / "router.json5").read_text().split("\n", 1)[1])
+        ep = router["listen"]["endpoints"]
+        assert ep == [f"{'tls' if tls else 'tcp'}/127.0.0.1:{sc.swarm.zenoh_base_port}"]
+        assert ("access_control" in router) == tls
+        assert m["exit_codes"]["router"] == 0
+    else:
+        assert "router" not in m["exit_codes"] and not (tmp_path / "router.json5").exists()
     assert all(a["missed_ticks"] == 0 and a["steps"] == sc.steps for a in m["agents"].values())
     assert np.abs(got.pose[-1, 0, 1:, :2] - got.pose[0, 0, 1:, :2]).max() > 0.2
