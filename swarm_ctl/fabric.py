@@ -97,7 +97,13 @@ def agent_config(sc: Scenario, agent_id: int) -> zenoh.Config:
     timeout_ms = int(sw.setup_timeout_s * 1000)
     try:
         if sw.zenoh_config:
-            conf = zt.load_config(sw.zenoh_config)
+            try:
+                conf = zt.load_config(sw.zenoh_config)
+            except Exception as exc:  # zenoh.ZError: a file Zenoh cannot read or refuses
+                why = str(exc).split(" at /")[0]  # without the Rust source location
+                raise ConfigError(
+                    f"{sc.source}: swarm.zenoh_config = {sw.zenoh_config!r}: {why}"
+                ) from None
             if tls is not None:
                 conf = zs.apply_tls(conf, sw.swarm_id, ids, tls,
                                     f"swarm.zenoh_config = {sw.zenoh_config!r}")  # fmt: skip
@@ -110,10 +116,10 @@ def agent_config(sc: Scenario, agent_id: int) -> zenoh.Config:
         if tls is not None:
             return zs.local_tls_config(sw.swarm_id, agent_id, sw.zenoh_base_port, ids, tls)
         return zt.local_peer_config(sw.swarm_id, agent_id, sw.zenoh_base_port, ids)
+    except ConfigError:
+        raise
     except (ValueError, OSError) as exc:
         raise ConfigError(f"{sc.source}: {exc}") from None
-    except Exception as exc:  # zenoh.ZError: a config file Zenoh refuses
-        raise ConfigError(f"{sc.source}: swarm.zenoh_config = {sw.zenoh_config!r}: {exc}") from None
 
 
 def router_config(sc: Scenario, listen: str) -> dict:
@@ -125,6 +131,8 @@ def router_config(sc: Scenario, listen: str) -> dict:
     try:
         return router_dict([listen], swarm_id=sc.swarm.swarm_id, agent_ids=range(sc.n + 1),
                            tls=tls)  # fmt: skip
+    except ConfigError:
+        raise
     except (ValueError, OSError) as exc:
         raise ConfigError(f"{sc.source}: {exc}") from None
 

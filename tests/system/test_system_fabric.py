@@ -50,3 +50,32 @@ def test_fabric_lockstep_equals_the_reference(tmp_path, port_offset, fabric, tls
         assert "router" not in m["exit_codes"] and not (tmp_path / "router.json5").exists()
     assert all(a["missed_ticks"] == 0 and a["steps"] == sc.steps for a in m["agents"].values())
     assert np.abs(got.pose[-1, 0, 1:, :2] - got.pose[0, 0, 1:, :2]).max() > 0.2
+
+
+def _sc(**swarm) -> config.Scenario:
+    from swarm_ctl.launch import scenario_data
+
+    return config.parse(scenario_data("paper", overrides={"swarm": swarm})[1], "paper.toml")
+
+
+def test_fabric_errors_name_the_key_before_anything_starts(tmp_path):
+    """What cannot work is a one-line ConfigError from ``fabric.check`` (run by launch before
+    any process starts), never a silently plain session."""
+    from swarm_ctl import fabric
+    from transports.zenoh_security import make_local_pki
+
+    with pytest.raises(config.ConfigError,
+                       match=r"^paper\.toml: swarm\.zenoh_config = '/nope\.json5': No such file"):  # fmt: skip
+        fabric.check(_sc(zenoh_fabric="mesh", zenoh_config="/nope.json5"))
+    make_local_pki(tmp_path / "pki", "paper", range(4))
+    client = str(Path(__file__).resolve().parents[2] / "configs" / "zenoh" / "client.json5")
+    with pytest.raises(
+        config.ConfigError, match=r"client\.json5': tcp/127\.0\.0\.1:7447: with TLS"
+    ):
+        fabric.check(_sc(zenoh_fabric="mesh", zenoh_config=client, zenoh_tls=True,
+                         zenoh_tls_dir=str(tmp_path / "pki")))  # fmt: skip
+    (tmp_path / "pki" / "router.key").unlink()
+    with pytest.raises(config.ConfigError, match=r"swarm\.zenoh_tls_dir = .*router\.key not found"):
+        fabric.check(_sc(zenoh_tls=True, zenoh_tls_dir=str(tmp_path / "pki")))
+    # positive control: the same directory serves the mesh (no router certificate needed)
+    fabric.check(_sc(zenoh_fabric="mesh", zenoh_tls=True, zenoh_tls_dir=str(tmp_path / "pki")))
