@@ -82,7 +82,7 @@ def launch_in(ns: str, sc_path: Path, host: str, out: Path) -> subprocess.Popen:
 
 
 @pytest.mark.parametrize("tls", [False, True], ids=["tcp", "mtls"])
-def test_two_host_swarm_equals_the_reference(two_hosts, tmp_path, port_offset, tls):
+def test_two_host_swarm_equals_the_reference(two_hosts, tmp_path, port_offset, tls, capsys):
     sc_path = split_scenario(tmp_path, port_offset, tls)
     procs = {h: launch_in(ns, sc_path, h, tmp_path / h) for h, ns in zip("ab", NS, strict=True)}
     outs = {}
@@ -108,7 +108,16 @@ def test_two_host_swarm_equals_the_reference(two_hosts, tmp_path, port_offset, t
     sitl = tomllib.loads((tmp_path / "a" / "sitl.toml").read_text())["sitl"]
     assert [v["api_remote_host"] for v in sitl["vehicle"]] == [IPS[0]] * 2 + [IPS[1]] * 2
 
-    m = merge_hosts(tmp_path / "merged", [tmp_path / "a", tmp_path / "b"], figures=False)
+    if tls:
+        m = merge_hosts(tmp_path / "merged", [tmp_path / "a", tmp_path / "b"], figures=False)
+    else:  # the command line's merge step
+        from swarm_ctl.cli import main
+
+        argv = ["merge-hosts", str(tmp_path / "merged"), str(tmp_path / "a"), str(tmp_path / "b"),
+                "--no-figures"]  # fmt: skip
+        assert main(argv) == 0
+        assert "steps from 2 hosts" in capsys.readouterr().out
+        m = json.loads((tmp_path / "merged" / "metrics.json").read_text())
     sc = config.load(tmp_path / "merged" / "scenario.toml")
     assert hosts.hosts_of(sc)[1].agents == (2, 3)
     got = merge(sc, tmp_path / "merged")
