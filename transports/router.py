@@ -1,5 +1,9 @@
 """A Zenoh router for multi-host runs: ``python -m transports.router [--listen ENDPOINT]``.
 
+``--tls-dir DIR --swarm-id ID --agents N --listen tls/ADDR:PORT``: the swarm's router with
+mutual TLS and its ACL (what ``swarm-ctl launch`` starts itself), for a router run by hand and
+named by ``[swarm] zenoh_router``.
+
 ``zenohd`` is not on PyPI; ``zenoh.open()`` with ``mode: "router"`` is a full router (without
 plugins). Multicast scouting is off: clients and peers connect to the explicit endpoint.
 Stops on SIGINT/SIGTERM, closing the session.
@@ -120,9 +124,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--config", default=None, help="Zenoh JSON5 config file (router mode)")
     p.add_argument("--watch-swarm", default=None, metavar="SWARM_ID",
                    help="print the swarm's live agents whenever they change")  # fmt: skip
+    p.add_argument("--tls-dir", default=None, metavar="DIR",
+                   help="mutual TLS + the swarm ACL with DIR's ca.crt, router.crt, router.key "
+                   "(needs --swarm-id, --agents, tls/ --listen endpoints)")  # fmt: skip
+    p.add_argument("--swarm-id", default=None, help="the swarm of the ACL (with --tls-dir)")
+    p.add_argument("--agents", type=int, default=None, help="agents 0..N-1 (with --tls-dir)")
     args = p.parse_args(argv)
     listen = args.listen or ([] if args.config else [DEFAULT_LISTEN])
-    conf = router_config(listen, args.config)
+    if args.tls_dir is not None:  # a router run by hand for [swarm] zenoh_router + zenoh_tls
+        from transports.zenoh_security import router_tls_files
+
+        if args.config or args.swarm_id is None or args.agents is None or args.agents < 1:
+            p.error("--tls-dir needs --swarm-id and --agents N >= 1 (and no --config)")
+        try:
+            d = router_dict(listen, swarm_id=args.swarm_id, agent_ids=range(args.agents),
+                            tls=router_tls_files(args.tls_dir))  # fmt: skip
+        except (ValueError, OSError) as exc:
+            p.error(str(exc))
+        conf = zenoh.Config.from_json5(json.dumps(d))
+    else:
+        conf = router_config(listen, args.config)
     stop = threading.Event()
 
     def on_signal(signum: int, _frame: object) -> None:

@@ -79,3 +79,32 @@ def test_fabric_errors_name_the_key_before_anything_starts(tmp_path):
         fabric.check(_sc(zenoh_tls=True, zenoh_tls_dir=str(tmp_path / "pki")))
     # positive control: the same directory serves the mesh (no router certificate needed)
     fabric.check(_sc(zenoh_fabric="mesh", zenoh_tls=True, zenoh_tls_dir=str(tmp_path / "pki")))
+
+
+def test_a_router_run_by_hand_with_tls_serves_the_launch(tmp_path, port_offset):
+    """``python -m transports.router --tls-dir ...`` (a router the launcher does not start) and
+    ``[swarm] zenoh_router = "tls/..."``: the launch flies through it over mutual TLS, equal
+    to the reference; the launcher started no router of its own."""
+    import os
+    import subprocess
+    import sys
+
+    from transports.zenoh_security import make_local_pki
+
+    make_local_pki(tmp_path / "pki", "paper", range(4))
+    port = config.SwarmConfig().zenoh_base_port + port_offset + 50
+    ep = f"tls/127.0.0.1:{port}"
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
+    router = subprocess.Popen([sys.executable, "-m", "transports.router", "--tls-dir",
+                               str(tmp_path / "pki"), "--swarm-id", "paper", "--agents", "4",
+                               "--listen", ep], env=env, stdout=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        assert router.stdout.readline().endswith(" up\n")
+        m, sc = run(tmp_path / "run", port_offset, {"zenoh_fabric": "router", "zenoh_router": ep,
+                    "zenoh_tls": True, "zenoh_tls_dir": str(tmp_path / "pki")})  # fmt: skip
+        got, ref = merge(sc, tmp_path / "run"), sim.simulate(sc, wire_float32=True)
+        assert np.array_equal(got.pose, ref.pose)
+        assert "router" not in m["exit_codes"] and not (tmp_path / "run" / "router.json5").exists()
+    finally:
+        router.terminate()
+        router.wait(20)
