@@ -26,8 +26,8 @@ def run(tmp_path: Path, port_offset: int, swarm: dict, **kw) -> tuple[dict, conf
 
 @pytest.mark.parametrize(
     ("fabric", "tls"),
-    [("router", False), ("router", True), ("mesh", False)],
-    ids=["router-tcp", "router-mtls", "mesh-tcp"],
+    [("router", True), ("mesh", False)],  # the default, router + tcp: test_system_launch.py
+    ids=["router-mtls", "mesh-tcp"],
 )
 def test_fabric_lockstep_equals_the_reference(tmp_path, port_offset, fabric, tls):
     """Every agent a client of the launched router (one link each; over mTLS + the swarm ACL
