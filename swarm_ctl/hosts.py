@@ -186,8 +186,6 @@ def merge_runs(out: Path, dirs: list[Path]) -> Path:
     ``out``. ConfigError if a folder is not a host share's run folder or an agent's log is
     missing."""
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "logs").mkdir(exist_ok=True)
     sitl_dirs = [d for d in dirs if (Path(d) / "sitl" / "plant.csv").exists()]
     if len(sitl_dirs) != 1:
         raise ConfigError(
@@ -197,6 +195,9 @@ def merge_runs(out: Path, dirs: list[Path]) -> Path:
     for d in map(Path, dirs):
         if not (d / "scenario.toml").exists():
             raise ConfigError(f"merge-hosts: {d}: no scenario.toml (not a run folder)")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "logs").mkdir(exist_ok=True)
+    for d in map(Path, dirs):
         for pattern in ("agent*.csv", "agent*.json", "logs/*.log"):
             for f in d.glob(pattern):
                 rel = f.relative_to(d)
