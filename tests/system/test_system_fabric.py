@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import FAST_SETUP
+from system_testlib import FAST_SETUP
 
 from swarm_ctl import config, sim
 from swarm_ctl.launch import launch, merge

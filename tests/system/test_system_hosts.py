@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import FAST_SETUP
+from system_testlib import FAST_SETUP
 from test_system_netem import netns_available, sh
 
 from swarm_ctl import config, hosts, sim

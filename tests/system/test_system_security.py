@@ -9,8 +9,8 @@ import threading
 
 import numpy as np
 import pytest
-from conftest import FAST_SETUP
 from pymavlink.dialects.v20 import ardupilotmega as mav2
+from system_testlib import FAST_SETUP
 
 from swarm_ctl import config, sim
 from swarm_ctl.launch import launch, merge

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import FAST_SETUP, processes_with, wait_for
+from system_testlib import FAST_SETUP, processes_with, wait_for
 
 from swarm_ctl import config
 from swarm_ctl.launch import _tail_row
