@@ -4,45 +4,12 @@ from __future__ import annotations
 
 import itertools
 import os
-import time
 from pathlib import Path
 
 import pytest
 
 # every launch in this session gets its own block of ports (10 per agent range is plenty)
 _offsets = itertools.count(start=1000 + (os.getpid() % 50) * 400, step=200)
-
-# a faster setup for tests: 2 m altitude, common start 5 s after the SITL's boot
-FAST_SETUP = {"vehicle": {"altitude_m": 2.0}, "swarm": {"start_s": 5.0}}
-
-
-def processes_with(marker: str, *, skip_launcher: bool = False) -> list[int]:
-    """Pids of the processes whose command line contains ``marker`` (not this one; with
-    ``skip_launcher`` not ``swarm-ctl launch`` either)."""
-    pids = []
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            except OSError:
-                continue
-            if marker not in cmd or int(d.name) == os.getpid():
-                continue
-            if skip_launcher and " launch " in cmd:
-                continue
-            pids.append(int(d.name))
-    return pids
-
-
-def wait_for(cond, timeout_s: float) -> bool:
-    """Poll ``cond()`` until true or ``timeout_s`` passed (for files and the process table,
-    which have no event to wait on); returns its last value."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.05)
-    return cond()
 
 
 def _block_free(offset: int) -> bool:
@@ -53,9 +20,21 @@ def _block_free(offset: int) -> bool:
 
     for off in (offset, offset + 100):
         sc = config.parse(scenario_data("paper", port_offset=off)[1])
-        if not all(ports.port_free(proto, p) for _, proto, p in ports.needed_ports(sc)):
-            return False
+        for _, proto, p in ports.needed_ports(sc):
+            if not ports.port_free(proto, p) or _locked(ports.lock_dir() / f"{proto}-{p}.lock"):
+                return False
     return True
+
+
+def _locked(path: Path) -> bool:
+    """True if a live process (another launch, or another test session's in-process launch)
+    wrote this port's lock file; it may not have bound the port yet. Read, never locked here:
+    a probe holding the lock would refuse a launch starting at that moment."""
+    try:
+        pid = int(path.read_text().strip() or 0)
+    except (OSError, ValueError):
+        return False
+    return pid > 0 and pid != os.getpid() and Path(f"/proc/{pid}").exists()
 
 
 @pytest.fixture
