@@ -62,10 +62,15 @@ def _quiet(**kw) -> SitlConfig:
 
 @pytest.mark.timeout(30)
 def test_realtime_speed_factor_and_setup_pace():
-    _, wall = _run(_quiet(clock="realtime", speed_factor=4.0, max_ticks=200))  # 1 s sim
-    assert 0.2 < wall < 0.6
-    _, wall = _run(_quiet(clock="lockstep", max_ticks=100))  # nobody gated: wall pace
-    assert 0.45 < wall < 1.0
+    """The ticks keep the S x real-time pace, never faster. Two runs of the same 200 ticks
+    (1 s simulated), at 4x and at the set-up pace 1x (lock-step, nobody gated): the 4x run
+    must be well faster (0.75 s nominally). A busy machine slows both runs alike (the same
+    ticks, the same work), so the difference, not an absolute wall time, is asserted."""
+    _, wall4 = _run(_quiet(clock="realtime", speed_factor=4.0, max_ticks=200))
+    assert wall4 > 0.2  # 0.25 s at 4x
+    _, wall1 = _run(_quiet(clock="lockstep", max_ticks=200))  # nobody gated: wall pace
+    assert wall1 > 0.95  # 1 s at 1x
+    assert wall4 < wall1 - 0.4, (wall4, wall1)
 
 
 @pytest.mark.timeout(30)
