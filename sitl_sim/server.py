@@ -166,7 +166,8 @@ class Sitl:
         "cpu_us_per_tick"} (process CPU time while it ran: what one tick costs the SITL) and,
         over the ticks the lock-step vehicles released, "released_ticks",
         "turnaround_us_mean" / "turnaround_us_max": wall time from the last setpoint's
-        arrival to the next tick's telemetry sent (the SITL's serial share of such a tick)."""
+        arrival to the next tick's telemetry sent (what every agent waits for; wall time, so it
+        includes whatever else ran on the cores meanwhile)."""
         ticks, turns = self._loop_ticks, self._turn_n
         out = self.core.stats()
         out["loop"] = {
