@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import FAST_SETUP, processes_with, wait_for
+from system_testlib import FAST_SETUP, processes_with, wait_for
 
 from swarm_ctl import config, sim
 from swarm_ctl.launch import launch, merge
@@ -108,8 +108,8 @@ def test_killing_the_launcher_leaves_no_process_behind(tmp_path, port_offset, si
     try:
         assert wait_for(lambda: (out / "agent1.csv").exists(), 60), "the run never started"
         assert (
-            len(processes_with(str(out), skip_launcher=True)) == 5
-        )  # SITL + 4 agents (the launcher excluded)
+            len(processes_with(str(out), skip_launcher=True)) == 6
+        )  # the Zenoh router + SITL + 4 agents (the launcher excluded)
         proc.send_signal(sig)
         proc.wait(30)
         # (SIGKILL: the children get SIGTERM from the kernel; the agents try to hold and land
