@@ -136,16 +136,21 @@ def local_peer_config(
         "connect/endpoints",
         json.dumps([f"tcp/{host}:{base_port + j}" for j in ids if j < agent_id]),
     )
+    _link_settings(conf, lease_ms)
+    return conf
+
+
+def _link_settings(conf: zenoh.Config, lease_ms: float) -> None:
+    """What every agent session sets, peer or client: quick reconnects, the lease, and
+    handshake timeouts (a hung peer whose kernel still accepts TCP must not stall for the
+    10 s default: session.close() waits for pending handshakes)."""
     conf.insert_json5(
         "connect/retry",
         json.dumps({"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2}),
     )
     conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
-    # A handshake with a hung peer (its kernel still accepts TCP) must not stall for the 10 s
-    # default: session.close() waits for pending handshakes.
     conf.insert_json5("transport/unicast/open_timeout", str(OPEN_TIMEOUT_MS))
     conf.insert_json5("transport/unicast/accept_timeout", str(OPEN_TIMEOUT_MS))
-    return conf
 
 
 _ENDPOINT_RE = re.compile(r"^(tcp|tls)/([A-Za-z0-9.\-]+):([0-9]{1,5})$")
@@ -185,13 +190,7 @@ def client_config(
     conf.insert_json5("connect/endpoints", json.dumps(eps))
     conf.insert_json5("connect/timeout_ms", str(int(connect_timeout_ms)))
     conf.insert_json5("connect/exit_on_failure", "true")
-    conf.insert_json5(
-        "connect/retry",
-        json.dumps({"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2}),
-    )
-    conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
-    conf.insert_json5("transport/unicast/open_timeout", str(OPEN_TIMEOUT_MS))
-    conf.insert_json5("transport/unicast/accept_timeout", str(OPEN_TIMEOUT_MS))
+    _link_settings(conf, lease_ms)
     return conf
 
 
