@@ -3,8 +3,12 @@ conftest pytest loaded last)."""
 
 from __future__ import annotations
 
+import contextlib
 import os
+import shutil
+import subprocess
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 # a faster setup for tests: 2 m altitude, common start 5 s after the SITL's boot
@@ -38,3 +42,41 @@ def wait_for(cond, timeout_s: float) -> bool:
             return True
         time.sleep(0.05)
     return cond()
+
+
+def sh(*cmd: str, check: bool = True) -> subprocess.CompletedProcess:
+    """Run a command (iproute2, tc), output captured."""
+    return subprocess.run(cmd, capture_output=True, text=True, check=check, timeout=20)
+
+
+def netns_available() -> str | None:
+    """None if namespaces + veth work here, else the reason they do not."""
+    if os.geteuid() != 0 or shutil.which("ip") is None:
+        return "needs root and iproute2"
+    r = sh("ip", "netns", "add", "swctl_probe", check=False)
+    if r.returncode != 0:
+        return f"ip netns add refused: {r.stderr.strip()}"
+    sh("ip", "netns", "del", "swctl_probe", check=False)
+    return None
+
+
+@contextlib.contextmanager
+def veth_namespaces(
+    ns: tuple[str, str], devs: tuple[str, str], ips: tuple[str, str]
+) -> Iterator[None]:
+    """Two network namespaces joined by a veth pair (``devs``), ``ips`` on a /24; deleted
+    afterwards (also a leftover of an earlier run first)."""
+    for n in ns:
+        sh("ip", "netns", "del", n, check=False)
+        sh("ip", "netns", "add", n)
+        sh("ip", "netns", "exec", n, "ip", "link", "set", "lo", "up")
+    try:
+        sh("ip", "link", "add", devs[0], "netns", ns[0], "type", "veth", "peer", "name", devs[1],
+           "netns", ns[1])  # fmt: skip
+        for n, dev, ip in zip(ns, devs, ips, strict=True):
+            sh("ip", "netns", "exec", n, "ip", "addr", "add", f"{ip}/24", "dev", dev)
+            sh("ip", "netns", "exec", n, "ip", "link", "set", dev, "up")
+        yield
+    finally:
+        for n in ns:
+            sh("ip", "netns", "del", n, check=False)

@@ -15,8 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from system_testlib import FAST_SETUP
-from test_system_netem import netns_available, sh
+from system_testlib import FAST_SETUP, netns_available, veth_namespaces
 
 from swarm_ctl import config, hosts, sim
 from swarm_ctl.launch import merge, merge_hosts, scenario_data
@@ -38,20 +37,8 @@ def two_hosts():
     reason = netns_available()
     if reason:
         pytest.skip(reason)
-    for ns in NS:
-        sh("ip", "netns", "del", ns, check=False)
-        sh("ip", "netns", "add", ns)
-        sh("ip", "netns", "exec", ns, "ip", "link", "set", "lo", "up")
-    try:
-        sh("ip", "link", "add", "swhost_va", "netns", NS[0], "type", "veth", "peer", "name",
-           "swhost_vb", "netns", NS[1])  # fmt: skip
-        for ns, dev, ip in zip(NS, ("swhost_va", "swhost_vb"), IPS, strict=True):
-            sh("ip", "netns", "exec", ns, "ip", "addr", "add", f"{ip}/24", "dev", dev)
-            sh("ip", "netns", "exec", ns, "ip", "link", "set", dev, "up")
+    with veth_namespaces(NS, ("swhost_va", "swhost_vb"), IPS):
         yield
-    finally:
-        for ns in NS:
-            sh("ip", "netns", "del", ns, check=False)
 
 
 def split_scenario(tmp_path: Path, port_offset: int, tls: bool) -> Path:

@@ -5,34 +5,19 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from system_testlib import netns_available, sh, veth_namespaces
 
 pytestmark = pytest.mark.timeout(120)
 
 HERE = Path(__file__).resolve().parent
 NS = ("swctl_a", "swctl_b")
 IPS = ("10.231.7.1", "10.231.7.2")
-
-
-def sh(*cmd: str, check: bool = True) -> subprocess.CompletedProcess:
-    return subprocess.run(cmd, capture_output=True, text=True, check=check, timeout=20)
-
-
-def netns_available() -> str | None:
-    """None if namespaces + veth work here, else the reason they do not."""
-    if os.geteuid() != 0 or shutil.which("ip") is None:
-        return "needs root and iproute2"
-    r = sh("ip", "netns", "add", "swctl_probe", check=False)
-    if r.returncode != 0:
-        return f"ip netns add refused: {r.stderr.strip()}"
-    sh("ip", "netns", "del", "swctl_probe", check=False)
-    return None
 
 
 def netem_available(dev: str, ns: str) -> str | None:
@@ -49,20 +34,8 @@ def veth_pair():
     reason = netns_available()
     if reason:
         pytest.skip(reason)
-    for ns in NS:
-        sh("ip", "netns", "del", ns, check=False)
-        sh("ip", "netns", "add", ns)
-        sh("ip", "netns", "exec", ns, "ip", "link", "set", "lo", "up")
-    sh("ip", "link", "add", "swctl_va", "netns", NS[0], "type", "veth", "peer", "name",
-       "swctl_vb", "netns", NS[1])  # fmt: skip
-    for ns, dev, ip in zip(NS, ("swctl_va", "swctl_vb"), IPS, strict=True):
-        sh("ip", "netns", "exec", ns, "ip", "addr", "add", f"{ip}/24", "dev", dev)
-        sh("ip", "netns", "exec", ns, "ip", "link", "set", dev, "up")
-    try:
+    with veth_namespaces(NS, ("swctl_va", "swctl_vb"), IPS):
         yield
-    finally:
-        for ns in NS:
-            sh("ip", "netns", "del", ns, check=False)
 
 
 def exchange(count: int) -> dict:
