@@ -472,8 +472,9 @@ def plant_armed(path: Path, n_vehicles: int) -> list[bool] | None:
 def merge(sc: Scenario, out: Path, interrupted: bool = False):
     """Plant log + agent logs -> a SimResult (one trial) in the reference's layout.
 
-    An interrupted run is cut at the last tick every follower logged (what follows is the
-    hold and the landing); None if no follower logged a tick. guard_count is the sum of the
+    An interrupted run is cut at the last tick every agent, the leader too, logged (what follows
+    is the hold and the landing, and a follower's tick after its neighbour stopped used that
+    neighbour's older state); None if no follower logged a tick. guard_count is the sum of the
     agents' guard column, loop_s the slowest agent's control-loop wall time."""
     from swarm_ctl.sim import SimResult
 
@@ -491,7 +492,7 @@ def merge(sc: Scenario, out: Path, interrupted: bool = False):
     n0 = round(sc.swarm.start_s / sc.dt_s)  # the common start tick (k = 0)
     steps = sc.steps
     if interrupted:
-        last = [int(a[:, c["k"]].max()) if len(a) else -1 for c, a in logs[1:]]
+        last = [int(a[:, c["k"]].max()) if len(a) else -1 for c, a in logs]
         steps = min(steps, min(last) + 1)
         if steps <= 1:
             return None
@@ -783,7 +784,7 @@ def _launch_in(
             m["realtime"] = realtime
             m["sim_s"] = res.t_s.size * sc.dt_s
             if runner.interrupted:
-                m["interrupted_at_s"] = m["sim_s"]  # the last tick every follower flew
+                m["interrupted_at_s"] = m["sim_s"]  # the last tick every agent flew
             m["loop_wall_s"] = (
                 max((a.get("loop_s") or 0) for a in agents.values()) if agents else 0.0
             )

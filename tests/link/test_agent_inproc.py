@@ -123,6 +123,18 @@ def test_inprocess_lockstep_swarm_equals_the_reference_simulation(tmp_path):
     # premise: the swarm moved and the wind was on
     assert np.abs(got.pose[-1, 0, 1:, :2] - got.pose[0, 0, 1:, :2]).max() > 0.3
     assert np.abs(got.d[:, 0, 1:]).max() > 1.0
+    # an interrupted run is cut at the last tick every agent logged, the leader too: a
+    # follower's tick after its neighbour stopped used that neighbour's older state
+    log0 = tmp_path / "agent0.csv"
+    lines = log0.read_text().splitlines(keepends=True)
+    keep = 40  # the leader stopped after its tick k = 39
+    k_col = lines[0].split(",").index("k")
+    log0.write_text(
+        "".join([lines[0], *(ln for ln in lines[1:] if int(ln.split(",")[k_col]) < keep)])
+    )
+    cut = merge(sc, tmp_path, interrupted=True)
+    assert cut.pose.shape[0] == keep
+    assert np.array_equal(cut.pose, got.pose[:keep])
 
 
 def test_follower_without_neighbours_holds_and_still_compensates_the_wind(tmp_path):

@@ -173,7 +173,7 @@ def test_launch_view_shows_the_swarm_moving_in_chromium(tmp_path, port_offset, b
     assert all(c is not None for c in codes.values())  # every child, the view too, was stopped
     # the viewer changed nothing: every step flown equals the reference's, bit for bit
     sc = config.load(out / "scenario.toml")
-    got = merge(sc, out, interrupted=True)  # cut at the last tick every follower flew
+    got = merge(sc, out, interrupted=True)  # cut at the last tick every agent flew
     k = got.pose.shape[0]
     assert k >= 100 and np.isfinite(got.pose).all(), k
     ref = sim.simulate(config.load(out / "scenario.toml", {"timing": {"duration_s": k * sc.dt_s}}),
