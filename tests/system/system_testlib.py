@@ -80,3 +80,17 @@ def veth_namespaces(
     finally:
         for n in ns:
             sh("ip", "netns", "del", n, check=False)
+
+
+def ctrl_c_when(p: subprocess.Popen, cond, timeout_s: float, what: str) -> tuple[str, str]:
+    """Wait for ``cond()``, then SIGINT ``p``'s process group (what a terminal's Ctrl-C sends)
+    and return its (stdout, stderr); the group is killed if it outlives this."""
+    import signal
+
+    try:
+        assert wait_for(cond, timeout_s), what
+        os.killpg(p.pid, signal.SIGINT)
+        return p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from system_testlib import FAST_SETUP, processes_with, wait_for
+from system_testlib import FAST_SETUP, ctrl_c_when, processes_with, wait_for
 
 from swarm_ctl import config
 from swarm_ctl.launch import _tail_row
@@ -80,19 +80,12 @@ def test_ctrl_c_mid_flight_lands_every_vehicle_keeps_partial_results_and_exits_1
     out = tmp_path / "run"
     p = cli(tmp_path, "launch", str(sc_file), "--duration", "30", "--out", str(out),
             "--port-offset", str(port_offset), start_new_session=True)  # fmt: skip
-    try:
 
-        def flown_s() -> float:
-            row = _tail_row(out / "agent1.csv")  # its last tick's k (ticks since the start)
-            return 0.0 if row is None else int(row[1]) * 0.005
+    def flown_s() -> float:
+        row = _tail_row(out / "agent1.csv")  # its last tick's k (ticks since the start)
+        return 0.0 if row is None else int(row[1]) * 0.005
 
-        ok = wait_for(lambda: flown_s() >= 15.0, 150)
-        assert ok, "the run never reached t = 15 s"
-        os.killpg(p.pid, signal.SIGINT)
-        stdout, stderr = p.communicate(timeout=120)
-    finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
+    stdout, stderr = ctrl_c_when(p, lambda: flown_s() >= 15.0, 150, "never reached t = 15 s")
     assert p.returncode == 130, stderr
     lines = stdout.strip().splitlines()
     assert any(ln.strip().startswith("interrupted at t = ") for ln in lines), lines
@@ -126,18 +119,12 @@ def test_ctrl_c_during_the_setup_lands_the_vehicles_already_in_the_air(tmp_path,
     out = tmp_path / "run"
     p = cli(tmp_path, "launch", str(sc_file), "--duration", "30", "--out", str(out),
             "--no-figures", "--port-offset", str(port_offset), start_new_session=True)  # fmt: skip
-    try:
 
-        def climbing() -> bool:
-            armed = plant_armed(out / "sitl" / "plant.csv", 4)
-            return bool(armed and any(armed)) and not (out / "agent1.csv").exists()
+    def climbing() -> bool:
+        armed = plant_armed(out / "sitl" / "plant.csv", 4)
+        return bool(armed and any(armed)) and not (out / "agent1.csv").exists()
 
-        assert wait_for(climbing, 150), "no vehicle was seen armed before the start"
-        os.killpg(p.pid, signal.SIGINT)
-        stdout, stderr = p.communicate(timeout=120)
-    finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
+    stdout, stderr = ctrl_c_when(p, climbing, 150, "no vehicle was seen armed before the start")
     assert p.returncode == 130, stderr
     assert "interrupted at t = " in stdout, stdout
     cols, plant = read_csv(out / "sitl" / "plant.csv")
