@@ -43,6 +43,7 @@ AGENT_LOG_FMT = "%d,%d," + "%r," * 19 + "%d,%r,%r,%d,%d,%s,%d"
 
 
 _NO_ESTIMATE = (math.nan,) * 11  # the leader's log row has no controller estimates
+_NO_CONTROL = int(Flags.NO_CONTROL)
 _HOLD = {flag: np.array([flag]) for flag in (False, True)}  # Inputs.hold, read-only
 for _h in _HOLD.values():
     _h.flags.writeable = False
@@ -65,6 +66,7 @@ class AgentSummary:
     start_tick: int = -1
     missing_neighbour_ticks: int = 0
     hold_ticks: int = 0
+    uncontrolled_ticks: int = 0  # ticks the vehicle was out of velocity control (its own mode)
     missed_ticks: int = 0
     sample_timeouts: int = 0
     reconnects: int = 0
@@ -160,6 +162,7 @@ class Agent:
         self.cut_off = False  # no path to the leader left
         self.delta = sc.formation.offset_array(sc.n)  # formation offsets δ (m), leader's 0
         self.epoch = 0  # vehicle lives seen (0; +1 after every reconnect to a restarted vehicle)
+        self._lost_mode: str | None = None  # the vehicle's mode while out of velocity control
         self._view_put = view_publisher(transport)
         self._view_every = max(1, round(VIEW_PERIOD_S / sc.dt_s))
         # per in-neighbour: id, weight a_ij, its formation offset δ_j (floats)
@@ -356,6 +359,8 @@ class Agent:
                     f"agent {self.id}: restored weights from {self.checkpoint_path()}", flush=True
                 )
         self.link.begin_velocity_control()
+        if self.rejoin:  # the clock ran on while the vehicle was handed over: fly the newest
+            s = self.link.latest_sample() or s
         log = None
         if self.log_dir is not None:
             log = CsvLog(self.log_dir / f"agent{self.id}.csv", AGENT_LOG_COLUMNS,
@@ -393,12 +398,25 @@ class Agent:
             k = n - n0
             pose = (s.x_m, s.y_m, s.theta_rad)
             flags = Flags.LEADER if self.id == 0 else Flags.NONE
+            lost = self.link.control_lost()
+            if lost != self._lost_mode:
+                st = self._control_changed(lost, k * dt, st, pose)
+            if lost is not None:
+                flags |= Flags.NO_CONTROL  # said at once: its neighbours must not follow it
             self.tr.publish(
                 StateMsg(self.id, n, (n - n0) * dt, s.x_m, s.y_m, s.theta_rad,
                          u_last[0], u_last[1], u_nom_last[0], u_nom_last[1], int(flags))
             )  # fmt: skip
             n_missing, max_age, ages_txt = 0, 0.0, ""
-            if self.id == 0:
+            if lost is not None:
+                # the autopilot flies its own mode (a hover, a landing): our command is not flown,
+                # so nothing is observed or learned; zero setpoints keep PX4's OFFBOARD stream
+                # alive for an operator who switches back
+                flags |= Flags.NO_CONTROL | Flags.HOLDING
+                self.summary.uncontrolled_ticks += 1
+                u_app = u_nom = (0.0, 0.0)
+                out = None
+            elif self.id == 0:
                 u_app = u_nom = leader_u
                 out = None
             else:
@@ -475,6 +493,26 @@ class Agent:
             self.summary.age_p50_s = float(np.percentile(ages, 50))
             self.summary.age_p99_s = float(np.percentile(ages, 99))
 
+    def _control_changed(self, lost: str | None, t_s: float, st, pose):
+        """Report the vehicle leaving (``lost`` = its mode) or re-entering velocity control;
+        on re-entry the observer starts afresh at the current pose (what it estimated before
+        is stale) and the learned weights are kept. Returns the controller state."""
+        want = "OFFBOARD" if self.link.autopilot.autopilot == "px4" else "GUIDED"
+        if lost is not None:
+            print(f"agent {self.id}: vehicle sysid {self.id + 1} left {want} (now {lost}) at "
+                  f"t = {t_s:.2f} s: not flying the consensus command; observer and learner "
+                  f"frozen until it is back in {want}", flush=True)  # fmt: skip
+        else:
+            print(f"agent {self.id}: vehicle sysid {self.id + 1} back in {want} at "
+                  f"t = {t_s:.2f} s: flying on (observer restarted, learned weights kept)",
+                  flush=True)  # fmt: skip
+            if st is not None:
+                dx, dy = (float(d) for d in self.delta[self.id])
+                pose_f = np.array([[pose[0] - dx, pose[1] - dy, pose[2]]])
+                st = controller.restart(st, pose=pose_f, keep_learner=True)
+        self._lost_mode = lost
+        return st
+
     def _recover(self, last):
         """The vehicle went silent (autopilot reboot, SITL restart): wait for its heartbeat,
         set it up again, and return the first sample to fly on (None if stopped)."""
@@ -500,6 +538,7 @@ class Agent:
         if s is None:
             return None
         self.link.begin_velocity_control()
+        s = self.link.latest_sample() or s  # the clock may have run on during the hand-over
         print(f"agent {self.id}: vehicle back at t = {s.time_boot_ms} ms; flying on", flush=True)
         return s
 
@@ -521,7 +560,12 @@ class Agent:
         for j, a, (djx, djy) in self._nbr_table:
             m = got.get(j)
             ages.append(f"{j}:-" if m is None else f"{j}:{(n - m.tick) * dt:.3f}")
-            if m is None or n - m.tick >= self.age_limit_ticks or m.tick > n + self.age_limit_ticks:
+            if (
+                m is None
+                or n - m.tick >= self.age_limit_ticks
+                or m.tick > n + self.age_limit_ticks
+                or m.flags & _NO_CONTROL
+            ):  # a vehicle in its autopilot's mode: not consensus
                 missing += 1
                 if m is not None:
                     max_age = max(max_age, (n - m.tick) * dt)

@@ -107,8 +107,17 @@ class VehicleLink(Protocol):
         """The newest sample stamped after ``after_ms`` (blocks up to ``timeout_s``)."""
         ...
 
+    def latest_sample(self) -> VehicleSample | None:
+        """The newest complete sample received so far (reads what is queued; never blocks)."""
+        ...
+
     def send_velocity(self, v_m_s: float, w_rad_s: float, time_boot_ms: int) -> None:
         """Forward speed v (m/s) and turn rate w (rad/s, ccw) answering sample ``time_boot_ms``."""
+        ...
+
+    def control_lost(self) -> str | None:
+        """The vehicle's mode if it has left velocity control since ``begin_velocity_control``
+        (failsafe, operator), else None."""
         ...
 
     def hold(self) -> None:
@@ -236,6 +245,7 @@ class MavlinkVehicleLink(RecipesMixin, RequestsMixin, TelemetryMixin, SenderMixi
         self._sysid: int | None = None
         self._compid = 1
         self._hb_count = 0
+        self._engaged_hb: int | None = None  # heartbeat count when velocity control began
         self._acks: dict[int, object] = {}
         self._params: dict[str, tuple[int, float]] = {}
         self._param_seq = 0

@@ -129,6 +129,7 @@ class NeighbourStore:
         self._alive: set[int] = set()
         self._new_incarnation: set[int] = set()
         self._gone: set[int] = set()  # agents whose liveliness was seen and then lost
+        self._returning: set[int] = set()  # alive again after being gone, silent since
         self._received = 0
         self._published = 0
         self.drops = DecodeStats()
@@ -169,6 +170,7 @@ class NeighbourStore:
                 drop = DropReason.STALE
             else:
                 self._new_incarnation.discard(key_id)
+                self._returning.discard(key_id)
                 self._latest[key_id] = Received(msg, rx_monotonic_s)
                 self._received += 1
                 self._cond.notify_all()
@@ -186,11 +188,14 @@ class NeighbourStore:
         with self._cond:
             self.liveness_version += 1
             if alive:
+                if agent in self._gone:
+                    self._returning.add(agent)
                 self._alive.add(agent)
                 self._gone.discard(agent)
             else:
                 self._alive.discard(agent)
                 self._gone.add(agent)
+                self._returning.discard(agent)
                 if agent in self._latest:
                     # Keep its last state (the caller sees its age) but not as a tick floor.
                     self._new_incarnation.add(agent)
@@ -232,11 +237,15 @@ class NeighbourStore:
         # A state from a neighbour's previous incarnation (liveliness lost since) does not
         # count as arrived: its tick says nothing about the new process. A neighbour known to
         # be gone (its liveliness token lost) is not waited for at all: there is nobody to wait
-        # for, and a lock-step swarm must not stall on a dead process. Call under the lock.
+        # for, and a lock-step swarm must not stall on a dead process. Nor is one that came
+        # back (alive again) but has not published yet: a restarted agent declares itself
+        # alive seconds before it flies (connect, resume its vehicle), and waiting for it each
+        # tick would stall its neighbours past the SITL's lock-step timeout. Call under the lock.
         return [
             j
             for j in sorted(self.in_neighbours)
             if (j in self._alive or j not in self._gone)
+            and j not in self._returning
             and (
                 (r := self._latest.get(j)) is None
                 or r.msg.tick < tick

@@ -46,6 +46,7 @@ class Flags(enum.IntFlag):
     LEADER = 1 << 0  # the sender is the leader (agent 0 in the paper's scenario)
     HOLDING = 1 << 1  # the sender holds position: no path to the leader
     GUARD = 1 << 2  # a numerical guard fired in the sender's controller this tick
+    NO_CONTROL = 1 << 3  # the sender's vehicle left velocity control (failsafe, operator)
 
 
 @dataclass(frozen=True, slots=True)

@@ -40,6 +40,7 @@ class RecipesMixin:
         """After the vehicle went silent (autopilot reboot, SITL restart): forget its telemetry
         and any keep-alive stream, then wait for a fresh HEARTBEAT from it."""
         self._set_keepalive(False)
+        self._engaged_hb = None
         self._lpn = self._att = self._sample = None
         start = self._hb_count
         if not self._pump(timeout_s, lambda: self._hb_count > start):
@@ -131,9 +132,11 @@ class RecipesMixin:
         stops and the caller's stamped setpoints take over (the lock-step SITL gates now)."""
         info = self._need_autopilot()
         if info.autopilot != "px4":
+            self._engaged_hb = self._hb_count
             return
         if info.mode == "OFFBOARD":  # px4_ground_offboard: already there
             self._set_keepalive(False)
+            self._engaged_hb = self._hb_count
             return
         if not self._keepalive:
             self._set_keepalive(True)
@@ -143,10 +146,29 @@ class RecipesMixin:
             self.set_mode("OFFBOARD")
         finally:
             self._set_keepalive(False)
+        self._engaged_hb = self._hb_count  # heartbeats from here on show the acked mode
+
+    def control_lost(self) -> str | None:
+        """Whether the vehicle has left velocity control since ``begin_velocity_control``: its
+        mode ("AUTO.LOITER", "LAND", ... or "disarmed") if a HEARTBEAT received after it shows
+        the vehicle out of OFFBOARD (PX4) / GUIDED (ArduPilot) or disarmed, else None (also
+        before the first such heartbeat: the mode change was acknowledged). A failsafe (PX4
+        offboard loss, battery, geofence) or an operator's mode switch does this; the vehicle
+        then ignores our setpoints, and an agent that kept observing and learning would take
+        the autopilot's hover for a disturbance."""
+        info = self.autopilot
+        engaged = self._engaged_hb
+        if info is None or engaged is None or self._hb_count <= engaged:
+            return None
+        if not info.armed:
+            return "disarmed"
+        want = "OFFBOARD" if info.autopilot == "px4" else "GUIDED"
+        return None if info.mode == want else info.mode
 
     def hold(self) -> None:
         """Stop velocity control and hover: ArduPilot BRAKE (17), PX4 AUTO.LOITER (4, 3)."""
         info = self._need_autopilot()
+        self._engaged_hb = None
         self._set_keepalive(False)
         self.set_mode("BRAKE" if info.autopilot == "ardupilot" else "AUTO.LOITER")
 

@@ -238,3 +238,117 @@ def test_setup_pace_and_retries_scale_with_the_fleet(tmp_path):
     )
     assert setup_pace(big) == big.swarm.setup_speed_factor / 2  # 16 vehicles
     assert setup_retries(4) == 3 and setup_retries(16) == 9 and setup_retries(32) == 17
+
+
+def _gcs_set_mode(core, index: int, mode: str) -> None:
+    """An operator's DO_SET_MODE to vehicle ``index`` on the GCS link (QGroundControl's ids)."""
+    from swarm_ctl.mavlink_util import ARDUCOPTER_MODES, PX4_MODES, M
+
+    v = core.vehicles[index]
+    base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_SAFETY_ARMED
+    if mode in PX4_MODES:
+        main, sub = PX4_MODES[mode]
+    else:
+        main, sub = ARDUCOPTER_MODES[mode], 0
+    mav = M.MAVLink(None, srcSystem=255, srcComponent=190)
+    frame = mav.command_long_encode(
+        v.sysid, 1, M.MAV_CMD_DO_SET_MODE, 0, base, main, sub, 0, 0, 0, 0
+    ).pack(mav)
+    core.handle_gcs(frame)
+
+
+def observer_error(sc, out: Path, k0: int, k1: int) -> tuple[float, float]:
+    """Agent 2's INESO error over k in [k0, k1): RMS of d̂₁ − d₁ (m/s) and the largest |d₁|,
+    d₁ the wind the SITL applied to vehicle 3 (its plant log)."""
+    res = merge(sc, out)
+    err = res.d_hat[k0:k1, 0, 1, 0] - res.d[k0:k1, 0, 2, 0]
+    return float(np.sqrt(np.mean(err**2))), float(np.abs(res.d[k0:k1, 0, 2, 0]).max())
+
+
+# per autopilot: the operator's hover mode and the velocity-control mode to give back
+OPERATOR_MODES = {"px4": ("AUTO.LOITER", "OFFBOARD"), "ardupilot": ("LOITER", "GUIDED")}
+
+
+def _operator_takes_vehicle_3(tmp_path, monkeypatch, personality: str, *, detect: bool):
+    """Fly the paper's swarm; an operator switches vehicle 3 (agent 2) to its hover mode at
+    k = 100 and back to velocity control at k = 300. ``detect=False`` disables the agent's
+    check."""
+    if not detect:
+        from swarm_ctl.vehicle_link import MavlinkVehicleLink
+
+        monkeypatch.setattr(MavlinkVehicleLink, "control_lost", lambda self: None)
+    sc = scenario(tmp_path, 2.5, vehicle={"personality": personality})
+    start = round(sc.swarm.start_s / sc.dt_s)
+    world = world_for(sc, tmp_path)
+    hover, control = OPERATOR_MODES[personality]
+    modes: dict[int, str] = {}
+
+    def on_tick(core) -> None:
+        if core.tick == start + 100:
+            _gcs_set_mode(core, 2, hover)
+        elif core.tick == start + 300:
+            _gcs_set_mode(core, 2, control)
+        modes[core.tick - start] = core.vehicles[2].mode
+
+    world.on_tick = on_tick
+    summaries = fly(sc, tmp_path, world)
+    assert modes[150] == hover and modes[350] == control  # premise: the SITL obeyed
+    cols, rows = read_csv(tmp_path / "agent2.csv")
+    return sc, summaries, {name: i for i, name in enumerate(cols)}, rows
+
+
+@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
+def test_vehicle_taken_out_of_velocity_control_freezes_the_agent_and_it_resumes(
+    tmp_path, monkeypatch, personality
+):
+    """An operator (or a failsafe) switches vehicle 3 to its hover mode mid-flight and later back
+    to OFFBOARD (PX4) / GUIDED (ArduPilot). While the vehicle flies its own mode the agent does not observe or learn (the
+    command is not flown), sends zero setpoints (PX4 needs the stream to re-enter OFFBOARD),
+    flags its state so that its out-neighbours do not follow a hovering vehicle, and on the
+    way back restarts its observer and flies on with the weights it had."""
+    sc, summaries, c, rows = _operator_takes_vehicle_3(tmp_path, monkeypatch, personality,
+                                                       detect=True)  # fmt: skip
+    k = rows[:, c["k"]].astype(int)
+    out = (rows[:, c["flags"]].astype(int) & int(Flags.NO_CONTROL)) != 0
+    assert rows[-1, c["k"]] == sc.steps - 1 and summaries[2].uncontrolled_ticks == out.sum()
+    # flagged from the first heartbeat after the switch (4 Hz: <= 50 ticks) until the first
+    # after the return; one contiguous stretch inside the operator's window
+    ko = k[out]
+    assert 100 <= ko.min() <= 160 and 299 <= ko.max() <= 360, (ko.min(), ko.max())
+    assert len(ko) == ko.max() - ko.min() + 1
+    assert (rows[out, c["v"]] == 0).all() and (rows[out, c["w"]] == 0).all()
+    assert np.isnan(rows[out, c["d1_hat"]]).all()  # no estimate while not flying
+    # the learner is frozen: the weights after the return are those before it (one step on)
+    before, after = np.flatnonzero(k == ko.min() - 1)[0], np.flatnonzero(k == ko.max() + 1)[0]
+    wa0, wa1 = rows[before, c["wa_norm"]], rows[after, c["wa_norm"]]
+    assert abs(wa1 - wa0) <= 1e-3 * wa0, (wa0, wa1)
+    # back in velocity control: the observer restarted and tracks the wind as at the start
+    back = k > ko.max()
+    assert np.isfinite(rows[back, c["d1_hat"]]).all()
+    err0, amp0 = observer_error(sc, tmp_path, 20, 100)
+    err1, amp1 = observer_error(sc, tmp_path, ko.max() + 20, sc.steps)
+    assert err1 / amp1 < 0.5 and err0 / amp0 < 0.5, (err0, amp0, err1, amp1)
+    # agent 1 (in-neighbours: the leader and agent 2) counted agent 2 missing meanwhile
+    cols1, rows1 = read_csv(tmp_path / "agent1.csv")
+    k1, miss1 = rows1[:, cols1.index("k")], rows1[:, cols1.index("n_missing")]
+    assert (miss1[(k1 >= ko.min() + 5) & (k1 <= ko.max() - 5)] == 1).all()
+    assert (miss1[k1 > ko.max() + 5] == 0).all()
+
+
+def test_without_the_check_the_observer_takes_the_hover_for_wind(tmp_path, monkeypatch):
+    """Negative control of the test above: an agent that does not notice the mode change keeps
+    commanding a vehicle that hovers, and its observer attributes the missing motion to a
+    disturbance (d̂ winds up to the size of the command) and its learner trains on it."""
+    sc, summaries, c, rows = _operator_takes_vehicle_3(tmp_path, monkeypatch, "px4",
+                                                       detect=False)  # fmt: skip
+    k = rows[:, c["k"]].astype(int)
+    assert summaries[2].uncontrolled_ticks == 0
+    window = (k >= 150) & (k < 300)
+    assert np.isfinite(rows[window, c["d1_hat"]]).all()
+    # in the loiter the vehicle does not move (the autopilot rejects the wind): the estimate
+    # follows −(commanded speed) and the command grows with it; after the return it is still off
+    err, _ = observer_error(sc, tmp_path, 150, 300)
+    assert err > 3.0, err
+    assert np.abs(rows[window, c["v"]]).max() > 3.0
+    err_after, amp_after = observer_error(sc, tmp_path, 320, sc.steps)
+    assert err_after / amp_after > 1.0, (err_after, amp_after)

@@ -20,35 +20,40 @@ def make_swarm(request: pytest.FixtureRequest) -> Iterator[SwarmFactory]:
     kind = request.param
     opened: list[Transport] = []
 
+    made: dict = {}
+
+    def open_one(i: int) -> Transport:
+        topology = made["topology"]
+        if kind in ("memory", "degraded"):
+            t = make_transport("memory", bus=made["bus"], agent_id=i, in_neighbours=topology[i])
+            if kind == "degraded":
+                t = make_transport("degraded", inner=t, loss_prob=0.0, seed=1)
+        else:
+            t = make_transport(
+                "zenoh",
+                swarm_id=made["swarm_id"],
+                agent_id=i,
+                in_neighbours=topology[i],
+                base_port=made["base"],
+                agent_ids=sorted(topology),
+            )
+        opened.append(t)
+        return t
+
     def factory(topology: Mapping[int, set[int]]) -> dict[int, Transport]:
         ids = sorted(topology)
-        out: dict[int, Transport] = {}
+        made["topology"] = topology
         if kind in ("memory", "degraded"):
-            bus = MemoryBus()
-            for i in ids:
-                t = make_transport("memory", bus=bus, agent_id=i, in_neighbours=topology[i])
-                if kind == "degraded":
-                    t = make_transport("degraded", inner=t, loss_prob=0.0, seed=1)
-                out[i] = t
-                opened.append(t)
+            made["bus"] = MemoryBus()
         else:
-            swarm_id, base = unique_swarm_id(), free_base_port(max(ids) + 1)
-            for i in ids:
-                t = make_transport(
-                    "zenoh",
-                    swarm_id=swarm_id,
-                    agent_id=i,
-                    in_neighbours=topology[i],
-                    base_port=base,
-                    agent_ids=ids,
-                )
-                out[i] = t
-                opened.append(t)
+            made["swarm_id"], made["base"] = unique_swarm_id(), free_base_port(max(ids) + 1)
+        out = {i: open_one(i) for i in ids}
         for i, t in out.items():
             others = set(ids) - {i}
             assert t.wait_for_peers(others, timeout_s=10.0) == others, f"agent {i} peers"
         return out
 
+    factory.reopen = open_one  # type: ignore[attr-defined]  # a restarted agent: same id, anew
     factory.kind = kind  # type: ignore[attr-defined]
     yield factory
     for t in opened:

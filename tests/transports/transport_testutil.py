@@ -6,6 +6,8 @@ import itertools
 import os
 import random
 import socket
+import time
+from collections.abc import Callable
 
 KIND_PARAMS = ["memory", "zenoh", "degraded"]
 _swarm_counter = itertools.count()
@@ -39,3 +41,13 @@ def free_base_port(n: int) -> int:
 
 def unique_swarm_id() -> str:
     return f"t{os.getpid()}x{next(_swarm_counter)}"
+
+
+def wait_until(cond: Callable[[], bool], timeout_s: float = 10.0) -> bool:
+    """Poll ``cond`` every 10 ms until it holds or ``timeout_s`` passes; its last value."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.01)
+    return cond()
