@@ -118,10 +118,20 @@ def test_kill_follower_cut_off_another_restart_and_regain_consensus(tmp_path, po
     assert "restored weights" in (out / "logs" / "agent4.rejoin.log").read_text()
     # vehicle 4's failsafe (PX4: offboard lost > 1 s -> Hold) stopped it while its agent was dead
     with open(out / "sitl" / "plant.csv") as fh:
-        modes4 = [row["mode"] for row in csv.DictReader(fh) if row["vehicle"] == "4"]
+        plant = list(csv.DictReader(fh))
+    modes4 = [row["mode"] for row in plant if row["vehicle"] == "4"]
     i_hold = modes4.index("AUTO.LOITER", modes4.index("OFFBOARD"))
     assert "OFFBOARD" in modes4[i_hold:]  # and the rejoined agent took it back
     sc = config.load(out / "scenario.toml")
+    # follower 6 held and flew on in OFFBOARD throughout: the restarted agent 4, alive seconds
+    # before its first state, never stalled it past the SITL's lock-step drop (its vehicle
+    # then failed safe to Hold)
+    n0 = round(sc.swarm.start_s / sc.dt_s)
+    flown6 = {row["mode"] for row in plant
+              if row["vehicle"] == "6" and n0 <= int(row["tick"]) < n0 + sc.steps}  # fmt: skip
+    assert flown6 == {"OFFBOARD"}, flown6
+    cols6, rows6 = read_csv(out / "agent6.csv")
+    assert (np.diff(rows6[:, cols6.index("k")]) == 1).all()  # no tick of its own missed
     res = merge(sc, out)
     rel = res.pose[-1, 0, 1:, :2] - res.pose[-1, 0, :1, :2]
     err = np.linalg.norm(rel, axis=1)
