@@ -243,6 +243,9 @@ def launch_main(args: argparse.Namespace) -> int:
     locked = report.lockout_line(m)
     if locked:
         print("  " + locked)
+    uncontrolled = report.uncontrolled_line(m)
+    if uncontrolled:
+        print("  " + uncontrolled)
     wrote = "trajectory.csv, metrics.json" + (", figures" if m["figures"] else ", no figures")
     print(f"  wrote {out}/ ({wrote}, logs/, sitl/)")
     print(report.verdict_line(m))

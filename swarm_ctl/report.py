@@ -506,6 +506,21 @@ def lockout_line(m: dict) -> str:
     return f"WARNING: neighbours locked out: {', '.join(locked)} held without neighbour state; dropped states: {why}"
 
 
+def uncontrolled_line(m: dict) -> str:
+    """'' or one line naming the vehicles that flew their autopilot's own mode (a failsafe or
+    an operator took them out of OFFBOARD / GUIDED) for some ticks, with how many."""
+    agents = m.get("agents") or {}
+    out = []
+    for aid, a in sorted(agents.items(), key=lambda kv: int(kv[0])):
+        n, steps = a.get("uncontrolled_ticks") or 0, a.get("steps") or 0
+        if n:
+            out.append(f"UAV{aid} {n} ticks ({100 * n / max(steps, 1):.0f} %)")
+    if not out:
+        return ""
+    return ("WARNING: vehicles out of velocity control (failsafe or operator; not flying the "
+            f"consensus command): {', '.join(out)}")  # fmt: skip
+
+
 def attacks_line(m: dict) -> str:
     """``refused: MAVLink frames sitl unsigned 12 …; neighbour states future 5000 …`` (or
     ``refused: nothing``), from a launch's attack counters."""

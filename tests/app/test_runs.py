@@ -215,3 +215,6 @@ def test_lockout_and_refusals_are_reported_from_the_agents_counters(tmp_path):
     text = report.attacks_line(m)
     assert "unsigned 7" in text and "future 5000" in text
     assert report.lockout_line({"agents": {"1": {"steps": 100, "hold_ticks": 3}}}) == ""
+    assert report.uncontrolled_line(m) == ""
+    m["agents"]["2"]["uncontrolled_ticks"] = 25
+    assert report.uncontrolled_line(m).endswith("UAV2 25 ticks (25 %)")
