@@ -29,13 +29,13 @@ import socket
 import threading
 import time
 
+from sitl_sim.clock import BARRIER_RESEND_S, TickClock
 from sitl_sim.config import SitlConfig
 from sitl_sim.core import SitlCore
 
+__all__ = ["BARRIER_RESEND_S", "Sitl"]
+
 _RCVBUF = 1 << 20
-# while the clock stands at the start barrier, the waiting vehicles get their sample again
-# this often (wall time, s): see SitlCore.resend_to_waiting
-BARRIER_RESEND_S = 0.5
 
 
 class Sitl:
@@ -55,10 +55,8 @@ class Sitl:
         self._cpu_s = 0.0  # process CPU time spent while the loop ran (all threads)
         self._wall_s = 0.0
         self._loop_ticks = 0
-        # lock-step turnaround: the last gated setpoint in -> the next tick's telemetry sent
-        self._turn_n = 0
-        self._turn_s = 0.0
-        self._turn_max = 0.0
+        # the clock of the running (or last) loop: its lock-step turnaround figures
+        self._clock: TickClock | None = None
 
     # ------------------------------------------------------------------ sockets
     def bind(self) -> None:
@@ -168,7 +166,8 @@ class Sitl:
         "turnaround_us_mean" / "turnaround_us_max": wall time from the last setpoint's
         arrival to the next tick's telemetry sent (what every agent waits for; wall time, so it
         includes whatever else ran on the cores meanwhile)."""
-        ticks, turns = self._loop_ticks, self._turn_n
+        ticks, c = self._loop_ticks, self._clock
+        turns = c.released_ticks if c is not None else 0
         out = self.core.stats()
         out["loop"] = {
             "ticks": ticks,
@@ -176,8 +175,8 @@ class Sitl:
             "cpu_s": round(self._cpu_s, 3),
             "cpu_us_per_tick": round(self._cpu_s / ticks * 1e6, 1) if ticks else None,
             "released_ticks": turns,
-            "turnaround_us_mean": round(self._turn_s / turns * 1e6, 1) if turns else None,
-            "turnaround_us_max": round(self._turn_max * 1e6, 1) if turns else None,
+            "turnaround_us_mean": round(c.turnaround_s / turns * 1e6, 1) if turns else None,
+            "turnaround_us_max": round(c.turnaround_max_s * 1e6, 1) if turns else None,
         }
         return out
 
@@ -218,7 +217,7 @@ class Sitl:
                 _send_frames(sock, replies, addr)
 
     def _loop(self) -> None:
-        cfg = self.config
+        """The shared clock (sitl_sim.clock.TickClock) fed by the sockets."""
         core = self.core
         socks = list(enumerate(self.api_socks))
         if self.gcs_sock is not None:
@@ -227,76 +226,30 @@ class Sitl:
         # released / paced / gated, updated per datagram instead of asked of every vehicle at
         # every wake-up (sitl_sim.core.GateTracker)
         gate = core.gate()
-        # the wall-clock pace (speed_factor x real time) of every tick no lock-step vehicle
-        # holds; a tick released by its lock-step vehicles goes at once unless a plain client
-        # flies too (paced): then it still waits for its wall-clock slot
-        period = cfg.dt_s / cfg.speed_factor
-        timeout_s = cfg.lockstep_timeout_s
-        max_ticks = cfg.max_ticks
-        mono = time.monotonic
         poll = poller.poll
         drain = self._drain
-        stop = self._stop
-        next_wall = mono() + period
-        tick_start = mono()
-        next_resend = BARRIER_RESEND_S
-        self._send_telemetry()
+        update, reset = gate.update, gate.reset
+
+        def wait(timeout_s: float) -> bool:
+            ready = poll(timeout_s)
+            for sock, index in ready:
+                drain(sock, index)
+                if index < 0:
+                    reset()  # the GCS link reaches every vehicle
+                else:
+                    update(index)
+            return bool(ready)
+
+        def resend(pairs) -> None:
+            for i, frames in pairs:
+                _send_frames(self.api_socks[i], frames, self.api_peers[i])
+
+        self._clock = TickClock(
+            core, gate, wait=wait, emit=self._send_telemetry, resend=resend,
+            stopped=self._stop.is_set,
+        )  # fmt: skip
         try:
-            while not stop.is_set():
-                wait_s = cfg.start_barrier_timeout_s if gate.at_barrier else timeout_s
-                gated = released = paced = False
-                while True:
-                    released = gate.released
-                    paced = gate.paced
-                    if released and not paced:
-                        break  # the last gated vehicle answered: advance now
-                    # gating may start or end during the tick (a mode change, SIM_LOCKSTEP)
-                    gated = gate.n_gated > 0
-                    deadline = next_wall if released or not gated else tick_start + wait_s
-                    now = mono()
-                    if now >= deadline:
-                        break
-                    ready = poll(min(deadline - now, 0.05))
-                    if not ready:  # the clock waits: the logs catch up meanwhile
-                        core.flush_logs()
-                    for sock, index in ready:
-                        drain(sock, index)
-                        if index < 0:
-                            gate.reset()  # the GCS link reaches every vehicle
-                        else:
-                            gate.update(index)
-                    if stop.is_set():
-                        return
-                    if gated and not released and mono() - tick_start >= next_resend:
-                        next_resend += BARRIER_RESEND_S
-                        for i, frames in core.resend_to_waiting():
-                            _send_frames(self.api_socks[i], frames, self.api_peers[i])
-                now = mono()
-                if released:
-                    core.advance()
-                else:
-                    core.advance(timed_out=gated and gate.n_waiting > 0)
-                if released and not paced:
-                    next_wall = now + period
-                else:
-                    next_wall += period
-                    if now - next_wall > period:
-                        if not gated:
-                            core.counters["late_ticks"] += 1
-                        if now - next_wall > 10 * period:
-                            core.counters["clock_resyncs"] += 1
-                            next_wall = now + period
-                tick_start = mono()
-                next_resend = BARRIER_RESEND_S
-                self._send_telemetry()
-                if released and not paced:  # the SITL's own share of a lock-step tick
-                    turn = mono() - now
-                    self._turn_n += 1
-                    self._turn_s += turn
-                    self._turn_max = max(self._turn_max, turn)
-                gate.reset()
-                if max_ticks and core.tick >= max_ticks:
-                    return
+            self._clock.run()
         finally:
             poller.close()
 

@@ -1,9 +1,10 @@
 """In-process vehicles: the SITL's socket-free core behind a MAVLink link, no sockets at all.
 
 ``SimWorld`` owns a ``sitl_sim.SitlCore`` (the very autopilots and plant the UDP SITL serves)
-and drives its clock in a thread with the UDP server's rules: a tick held by lock-step
-vehicles advances when every one has answered it (or after ``lockstep_timeout_s`` of wall time),
-ticks nobody holds (setup, hover) at ``speed_factor`` × real time. ``SimWorld.link(i)`` is a
+and drives it in a thread with the UDP server's very clock (``sitl_sim.clock.TickClock``): a
+tick held by lock-step vehicles advances when every one has answered it (or after
+``lockstep_timeout_s`` of wall time), ticks nobody holds (setup, hover) at ``speed_factor`` ×
+real time. ``SimWorld.link(i)`` is a
 ``MavlinkVehicleLink`` whose wire is a ``SimWire``: frames the link writes go straight into
 ``SitlCore.handle`` and the replies and telemetry come back as datagrams. The link's recipes,
 acks, retries and sample pairing are therefore the same code as over UDP, and the link contract
@@ -22,6 +23,7 @@ import time
 from collections.abc import Callable
 
 from sitl_sim import SitlConfig, SitlCore
+from sitl_sim.clock import TickClock
 from swarm_ctl.vehicle_link import MavlinkVehicleLink
 
 __all__ = ["SimWire", "SimWorld"]
@@ -47,6 +49,7 @@ class SimWire:
             if self.closed:
                 return
             replies = w.core.handle(self.index, bytes(buf), "api")
+            w.gate.update(self.index)  # only this vehicle's state can have changed
             if not self.muted:
                 self.inbox.extend(replies)
             w.cond.notify_all()
@@ -85,6 +88,8 @@ class SimWorld:
         self.config = config
         self.core = SitlCore(config)
         self.cond = threading.Condition(threading.Lock())
+        # released / paced / gated for the clock, kept current by the wires (under cond)
+        self.gate = self.core.gate()
         self.wires = [SimWire(self, i) for i in range(len(config.vehicles))]
         self.stopped = False
         self.error: BaseException | None = None
@@ -130,48 +135,31 @@ class SimWorld:
                 self.cond.notify_all()
 
     def _loop(self) -> None:
-        # the UDP server's clock (sitl_sim.server.Sitl._loop) without sockets: ticks nobody
-        # holds go at speed_factor x real time; a tick released by its lock-step vehicles
-        # goes at once unless a plain client flies too (paced); a held tick times out
-        cfg, core = self.config, self.core
-        period = cfg.dt_s / cfg.speed_factor
-        mono = time.monotonic
-        next_wall = mono() + period
-        tick_start = mono()
-        with self.cond:
+        """The SITL's one clock (``sitl_sim.clock.TickClock``, as the UDP server runs it), fed
+        by the wires instead of sockets: it runs under the world's lock, which ``wait``
+        releases while it waits; ``SimWire.write`` hands each frame to the core and
+        updates the gate under that lock, and wakes the clock."""
+        cond, wires = self.cond, self.wires
+
+        def emit() -> None:  # the first call is the start tick's telemetry, not an advance
+            if self.on_tick is not None and self.core.tick > tick0:
+                self.on_tick(self.core)
             self._deliver()
-            self.cond.notify_all()
-            while not self.stopped:
-                wait_s = (
-                    cfg.start_barrier_timeout_s if core.at_barrier() else cfg.lockstep_timeout_s
-                )
-                gated = released = paced = False
-                while not self.stopped:
-                    released = core.released()
-                    paced = core.paced()
-                    if released and not paced:
-                        break
-                    gated = bool(core.gated())
-                    deadline = next_wall if released or not gated else tick_start + wait_s
-                    now = mono()
-                    if now >= deadline:
-                        break
-                    self.cond.wait(deadline - now)
-                if self.stopped:
-                    return
-                now = mono()
-                if released:
-                    core.advance()
-                else:
-                    core.advance(timed_out=gated and bool(core.waiting()))
-                if released and not paced:
-                    next_wall = now + period
-                else:
-                    next_wall += period
-                    if now - next_wall > 10 * period:
-                        next_wall = now + period  # fell behind (a busy machine): resync
-                tick_start = mono()
-                if self.on_tick is not None:
-                    self.on_tick(core)
-                self._deliver()
-                self.cond.notify_all()
+            cond.notify_all()
+
+        def resend(pairs) -> None:
+            for i, frames in pairs:
+                wire = wires[i]
+                if not wire.closed and not wire.muted:
+                    wire.inbox.extend(frames)
+            cond.notify_all()
+
+        with cond:
+            tick0 = self.core.tick
+            clock = TickClock(
+                self.core, self.gate, wait=cond.wait, emit=emit, resend=resend,
+                stopped=lambda: self.stopped,
+            )  # fmt: skip
+            clock.run()
+            self.stopped = True  # max_ticks reached (or stopped): wake whoever waits
+            cond.notify_all()
