@@ -28,6 +28,7 @@ import selectors
 import socket
 import threading
 import time
+from collections.abc import Iterable
 
 from sitl_sim.clock import BARRIER_RESEND_S, TickClock
 from sitl_sim.config import SitlConfig
@@ -240,7 +241,7 @@ class Sitl:
                     update(index)
             return bool(ready)
 
-        def resend(pairs) -> None:
+        def resend(pairs: Iterable[tuple[int, list[bytes]]]) -> None:
             for i, frames in pairs:
                 _send_frames(self.api_socks[i], frames, self.api_peers[i])
 

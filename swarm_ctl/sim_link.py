@@ -20,7 +20,7 @@ from __future__ import annotations
 import collections
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 
 from sitl_sim import SitlConfig, SitlCore
 from sitl_sim.clock import TickClock
@@ -147,7 +147,7 @@ class SimWorld:
             self._deliver()
             cond.notify_all()
 
-        def resend(pairs) -> None:
+        def resend(pairs: Iterable[tuple[int, list[bytes]]]) -> None:
             for i, frames in pairs:
                 wire = wires[i]
                 if not wire.closed and not wire.muted:
