@@ -19,10 +19,10 @@ Lock-step protocol (what an opted-in agent can rely on):
    answered, setpoints with another stamp are dropped (``sp_late_stale``) until it advances.
 3. When every gated vehicle has answered (``released()``), ``advance()`` integrates one
    period T with ``swarm_common.vehicle.step`` (tick n's command, tick n's wind) for all vehicles
-   at once and moves to n+1. The UDP loop calls ``advance(timed_out=True)`` after
+   at once and moves to n+1. The clock (``sitl_sim.clock``, for the UDP SITL and the in-process world) calls ``advance(timed_out=True)`` after
    ``lockstep_timeout_s`` of wall time instead (counted); a vehicle that misses
    ``lockstep_drop_after`` consecutive ticks is no longer waited for until it sends again.
-4. With no gated vehicle (setup: arming, takeoff climb) the UDP loop advances at wall-clock
+4. With no gated vehicle (setup: arming, takeoff climb) the clock advances at wall-clock
    pace, so setup flows behave as in real time.
 5. Start barrier (``start_barrier_s``, optional): at that tick every opted-in vehicle is gated, whatever
    its mode, and the clock waits (up to ``start_barrier_timeout_s`` of wall time, counted as
@@ -130,7 +130,7 @@ class SitlCore:
         return self.start_unix_us + self.t_us
 
     def flush_logs(self) -> None:
-        """Write the buffered log records now (the UDP loop also calls this when it waits)."""
+        """Write the buffered log records now (the clock also calls this when it waits)."""
         for t in self._tlogs:
             t.flush()
         if self._plant_log is not None:
@@ -354,7 +354,7 @@ class SitlCore:
 class GateTracker:
     """``released()``, ``paced()`` and ``gated()`` / ``waiting()`` kept up to date per vehicle.
 
-    The UDP loop wakes once per arriving setpoint; asking the core's O(N) questions at every
+    The clock wakes once per arriving setpoint; asking the core's O(N) questions at every
     wake-up costs O(N²) per tick (≈ 10 µs per wake-up at 16 vehicles). The loop instead calls
     ``reset()`` when the tick changes or a datagram may have touched any vehicle (the shared
     GCS link), and ``update(i)`` after a datagram on vehicle ``i``'s own link, which can change
