@@ -19,9 +19,10 @@ Lock-step protocol (what an opted-in agent can rely on):
    answered, setpoints with another stamp are dropped (``sp_late_stale``) until it advances.
 3. When every gated vehicle has answered (``released()``), ``advance()`` integrates one
    period T with ``swarm_common.vehicle.step`` (tick n's command, tick n's wind) for all vehicles
-   at once and moves to n+1. The clock (``sitl_sim.clock``, for the UDP SITL and the in-process world) calls ``advance(timed_out=True)`` after
-   ``lockstep_timeout_s`` of wall time instead (counted); a vehicle that misses
-   ``lockstep_drop_after`` consecutive ticks is no longer waited for until it sends again.
+   at once and moves to n+1. The clock (``sitl_sim.clock``: the UDP SITL's and the in-process
+   world's) calls ``advance(timed_out=True)`` after ``lockstep_timeout_s`` of wall time instead
+   (counted); a vehicle that misses ``lockstep_drop_after`` consecutive ticks is no longer
+   waited for until it sends again.
 4. With no gated vehicle (setup: arming, takeoff climb) the clock advances at wall-clock
    pace, so setup flows behave as in real time.
 5. Start barrier (``start_barrier_s``, optional): at that tick every opted-in vehicle is gated, whatever
