@@ -240,6 +240,9 @@ def launch_main(args: argparse.Namespace) -> int:
               "cover what was flown")  # fmt: skip
     print_summary(m)
     print("  " + report.attacks_line(m))
+    ls = report.lockstep_line(m)
+    if ls:
+        print("  " + ls)
     locked = report.lockout_line(m)
     if locked:
         print("  " + locked)

@@ -769,6 +769,8 @@ def _launch_in(
             agents[str(i)] = json.loads(p.read_text())
     result["agents"] = agents
     result.update(attack_counters(out, agents))
+    if not realtime:
+        result.update(lockstep_counters(out, agents))
     ran = (out / "sitl" / "plant.csv").exists() and all(
         (out / f"agent{i}.csv").exists() for i in range(sc.n + 1)
     )
@@ -872,6 +874,32 @@ def attack_counters(out: Path, agents: dict) -> dict:
                              "sitl_counted": st is not None},
         "neighbour_drops": drops,
     }  # fmt: skip
+
+
+def lockstep_counters(out: Path, agents: dict) -> dict:
+    """Whether a lock-step launch flew the deterministic run (the one ``simulate
+    --wire-float32`` computes): ticks the SITL integrated after its timeout without some
+    vehicle's setpoint (``tick_timeouts``; at the start barrier ``barrier_timeouts``), vehicles
+    it stopped waiting for, the followers' ticks flown without every in-neighbour's state of
+    that tick, and ticks the agents missed. All zero: ``deterministic``. A loaded machine, a
+    killed agent or a stall can each break it; the run is still a valid flight, only not the
+    reference's."""
+    st = sitl_stats(out) or {}
+    fleet, vehicles = st.get("fleet") or {}, st.get("vehicles") or []
+    c = {
+        "tick_timeouts": int(fleet.get("lockstep_timeouts", 0)),
+        "barrier_timeouts": int(fleet.get("barrier_timeouts", 0)),
+        "vehicles_dropped": sum(1 for v in vehicles if v.get("lockstep_dropped")),
+        "missing_neighbour_ticks": sum(int(a.get("missing_neighbour_ticks") or 0)
+                                       for k, a in agents.items() if int(k) > 0),
+        "missed_ticks": sum(int(a.get("missed_ticks") or 0) for a in agents.values()),
+        "sitl_counted": bool(st),
+    }  # fmt: skip
+    c["deterministic"] = bool(st) and not any(
+        c[k] for k in ("tick_timeouts", "barrier_timeouts", "vehicles_dropped",
+                       "missing_neighbour_ticks", "missed_ticks")
+    )  # fmt: skip
+    return {"lockstep": c}
 
 
 def describe_failure(result: dict, out: Path) -> str:

@@ -506,6 +506,20 @@ def lockout_line(m: dict) -> str:
     return f"WARNING: neighbours locked out: {', '.join(locked)} held without neighbour state; dropped states: {why}"
 
 
+def lockstep_line(m: dict) -> str:
+    """'' (real time, or no counters) or whether a lock-step launch flew the deterministic run,
+    naming what broke it."""
+    c = m.get("lockstep")
+    if not c or not c.get("sitl_counted"):
+        return ""
+    if c["deterministic"]:
+        return ("lock-step: every tick answered by every vehicle with every neighbour's state "
+                "(the run simulate --wire-float32 computes)")  # fmt: skip
+    why = [f"{k.replace('_', ' ')} {c[k]}" for k in ("tick_timeouts", "barrier_timeouts",
+           "vehicles_dropped", "missing_neighbour_ticks", "missed_ticks") if c[k]]  # fmt: skip
+    return "lock-step: NOT the reference run (" + ", ".join(why) + ")"
+
+
 def uncontrolled_line(m: dict) -> str:
     """'' or one line naming the vehicles that flew their autopilot's own mode (a failsafe or
     an operator took them out of OFFBOARD / GUIDED) for some ticks, with how many."""

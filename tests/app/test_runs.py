@@ -191,6 +191,35 @@ def test_metrics_skip_unrecorded_ticks_and_count_them():
     assert m["consensus"]["reached"] == full["consensus"]["reached"]
 
 
+def test_a_lockstep_run_says_whether_it_is_the_reference_run(tmp_path):
+    """From the SITL's final counters and the agents' summaries: every tick answered (the
+    deterministic run) or what broke it."""
+    from swarm_ctl.launch import lockstep_counters
+
+    (tmp_path / "logs").mkdir()
+    agents = {"0": {"missed_ticks": 0}, "1": {"missing_neighbour_ticks": 0, "missed_ticks": 0}}
+
+    def verdict(fleet: dict, vehicles: list, agents: dict) -> dict:
+        sitl = {"tick": 9, "fleet": fleet, "vehicles": vehicles}
+        (tmp_path / "logs" / "sitl.log").write_text("sitl-sim: stopped " + json.dumps(sitl) + "\n")
+        return {"lockstep": lockstep_counters(tmp_path, agents)["lockstep"]}
+
+    m = verdict({"ticks": 900}, [{}, {}], agents)
+    assert m["lockstep"]["deterministic"] and report.lockstep_line(m).startswith(
+        "lock-step: every tick answered"
+    )
+    m = verdict({"lockstep_timeouts": 2}, [{}, {"lockstep_dropped": 1}],
+                {**agents, "1": {"missing_neighbour_ticks": 5}})  # fmt: skip
+    assert not m["lockstep"]["deterministic"]
+    assert report.lockstep_line(m) == (
+        "lock-step: NOT the reference run (tick timeouts 2, vehicles dropped 1, "
+        "missing neighbour ticks 5)"
+    )
+    (tmp_path / "logs" / "sitl.log").write_text("killed before it stopped\n")
+    m = {"lockstep": lockstep_counters(tmp_path, agents)["lockstep"]}
+    assert not m["lockstep"]["deterministic"] and report.lockstep_line(m) == ""  # unknown
+
+
 def test_lockout_and_refusals_are_reported_from_the_agents_counters(tmp_path):
     from swarm_ctl.launch import attack_counters
 

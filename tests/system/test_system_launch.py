@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from system_testlib import FAST_SETUP, processes_with, wait_for
 
-from swarm_ctl import config, sim
+from swarm_ctl import config, report, sim
 from swarm_ctl.launch import launch, merge
 from swarm_ctl.logio import read_csv
 
@@ -36,6 +36,8 @@ def test_lockstep_launch_reproduces_the_reference_simulation(tmp_path, port_offs
     """The same agent code flies both personalities, and the MAVLink + Zenoh run equals the
     in-process reference with the float32 wire model (≤ 1e-6) and the float64 one (≤ 1e-3)."""
     m, sc = run(tmp_path, port_offset, duration_s=1.5, personality=personality)
+    assert m["lockstep"]["deterministic"], m["lockstep"]  # else the comparison below fails: why
+    assert report.lockstep_line(m).startswith("lock-step: every tick answered")
     got = merge(sc, tmp_path)
     assert got.pose.shape[0] == sc.steps == 300 and np.isfinite(got.pose).all()
     ref32 = sim.simulate(sc, wire_float32=True)

@@ -152,6 +152,11 @@ def test_a_launched_formation_equals_the_reference_simulation(tmp_path, port_off
     assert not m["failed"], m
     sc = config.load(tmp_path / "scenario.toml")
     assert sc.n == 3 and sc.formation.preset == "wedge" and any(sc.formation.offsets[0])
+    agents = {
+        k: {x: a.get(x) for x in ("missing_neighbour_ticks", "missed_ticks", "sample_timeouts")}
+        for k, a in m["agents"].items()
+    }
+    assert m["lockstep"]["deterministic"], (m["lockstep"], agents)  # why, if not
     got = merge(sc, tmp_path)
     ref = sim.simulate(sc, wire_float32=True)
     assert np.max(np.abs(got.pose - ref.pose)) <= 1e-6
