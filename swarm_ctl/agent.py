@@ -365,6 +365,8 @@ class Agent:
         if self.log_dir is not None:
             log = CsvLog(self.log_dir / f"agent{self.id}.csv", AGENT_LOG_COLUMNS,
                          append=self.rejoin, fmt=AGENT_LOG_FMT)  # fmt: skip
+        # a restarted agent's neighbours see it alive from here on and wait for its states
+        self.tr.announce()
         try:
             self._loop(s, log)
         finally:

@@ -137,8 +137,9 @@ def agent_main(
     from swarm_ctl import fabric
 
     # the mesh, a star over a router, or a Zenoh config file; TLS + ACL with each (fabric.py)
+    # a restarted agent is declared alive only once it flies (Agent.run: announce)
     tkw: dict = {"swarm_id": sw.swarm_id, "agent_id": agent_id, "in_neighbours": in_nb,
-                 "config": fabric.agent_config(sc, agent_id)}  # fmt: skip
+                 "config": fabric.agent_config(sc, agent_id), "announce": not rejoin}  # fmt: skip
     signing_key = None
     if sw.signing_secret_file:
         from swarm_common import keys

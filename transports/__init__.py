@@ -43,6 +43,9 @@ def make_transport(kind: str, **params: Any) -> Transport:
       mutual TLS with the swarm ACL (``acl=False`` to leave the ACL out).
     - ``"degraded"``: ``inner: Transport`` and ``loss_prob, delay_s, jitter_s, reorder_prob,
       seed``.
+
+    ``announce=False`` (memory, zenoh) opens without declaring the agent alive until
+    ``Transport.announce()`` (a restarted agent: see there).
     """
     if kind == "memory":
         return MemoryTransport(params.pop("bus"), **params)

@@ -82,6 +82,14 @@ class Transport(Protocol):
         """In-neighbours whose process is known alive (liveliness)."""
         ...
 
+    def announce(self) -> None:
+        """Declare this agent alive (its liveliness token), if it was opened with
+        ``announce=False``; idempotent. A restarted agent opens its transport early (to see
+        its neighbours) but announces itself only when it is about to publish its first
+        state: its neighbours wait for every live neighbour's state of each tick, and must not
+        wait, tick after tick, for one still resuming its vehicle."""
+        ...
+
     def wait_for_peers(self, ids: Iterable[int], timeout_s: float, alive: bool = True) -> set[int]:
         """Wait until all ``ids`` (any agents of the swarm) are alive (``alive=False``: all
         gone), at most ``timeout_s`` seconds; return those of ``ids`` that are alive."""
@@ -129,7 +137,6 @@ class NeighbourStore:
         self._alive: set[int] = set()
         self._new_incarnation: set[int] = set()
         self._gone: set[int] = set()  # agents whose liveliness was seen and then lost
-        self._returning: set[int] = set()  # alive again after being gone, silent since
         self._received = 0
         self._published = 0
         self.drops = DecodeStats()
@@ -170,7 +177,6 @@ class NeighbourStore:
                 drop = DropReason.STALE
             else:
                 self._new_incarnation.discard(key_id)
-                self._returning.discard(key_id)
                 self._latest[key_id] = Received(msg, rx_monotonic_s)
                 self._received += 1
                 self._cond.notify_all()
@@ -188,14 +194,11 @@ class NeighbourStore:
         with self._cond:
             self.liveness_version += 1
             if alive:
-                if agent in self._gone:
-                    self._returning.add(agent)
                 self._alive.add(agent)
                 self._gone.discard(agent)
             else:
                 self._alive.discard(agent)
                 self._gone.add(agent)
-                self._returning.discard(agent)
                 if agent in self._latest:
                     # Keep its last state (the caller sees its age) but not as a tick floor.
                     self._new_incarnation.add(agent)
@@ -237,15 +240,12 @@ class NeighbourStore:
         # A state from a neighbour's previous incarnation (liveliness lost since) does not
         # count as arrived: its tick says nothing about the new process. A neighbour known to
         # be gone (its liveliness token lost) is not waited for at all: there is nobody to wait
-        # for, and a lock-step swarm must not stall on a dead process. Nor is one that came
-        # back (alive again) but has not published yet: a restarted agent declares itself
-        # alive seconds before it flies (connect, resume its vehicle), and waiting for it each
-        # tick would stall its neighbours past the SITL's lock-step timeout. Call under the lock.
+        # for, and a lock-step swarm must not stall on a dead process. (A restarted agent
+        # declares its token only when it is about to fly: ``announce``.) Call under the lock.
         return [
             j
             for j in sorted(self.in_neighbours)
             if (j in self._alive or j not in self._gone)
-            and j not in self._returning
             and (
                 (r := self._latest.get(j)) is None
                 or r.msg.tick < tick

@@ -133,6 +133,9 @@ class DegradedTransport(ClosingContext):
     def alive(self) -> set[int]:
         return self._inner.alive()
 
+    def announce(self) -> None:
+        self._inner.announce()
+
     def alive_agents(self) -> set[int]:
         """Every agent of the swarm known alive, if the inner transport tracks them all."""
         return getattr(self._inner, "alive_agents", self._inner.alive)()

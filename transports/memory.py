@@ -26,21 +26,26 @@ class MemoryBus:
         self._lock = threading.Lock()
         self._members: dict[int, MemoryTransport] = {}
 
-    def _attach(self, t: MemoryTransport) -> None:
+    def _attach(self, t: MemoryTransport, announce: bool = True) -> None:
         with self._lock:
             if t.agent_id in self._members:
                 raise ValueError(f"agent {t.agent_id} is already attached to this bus")
             self._members[t.agent_id] = t
-            members = list(self._members.values())
-            alive = list(self._members)
+            alive = [a for a, m in self._members.items() if m._announced and a != t.agent_id]
         # Liveliness: the newcomer learns who is there (history), the others learn of it.
+        for a in alive:
+            t._store.set_alive(a, True)
+        if announce:
+            self._announce(t)
+
+    def _announce(self, t: MemoryTransport) -> None:
+        with self._lock:
+            if t._announced or self._members.get(t.agent_id) is not t:
+                return
+            t._announced = True
+            members = [m for m in self._members.values() if m is not t]
         for m in members:
-            if m is t:
-                for a in alive:
-                    if a != t.agent_id:
-                        t._store.set_alive(a, True)
-            else:
-                m._store.set_alive(t.agent_id, True)
+            m._store.set_alive(t.agent_id, True)
 
     def _detach(self, t: MemoryTransport) -> None:
         with self._lock:
@@ -48,7 +53,8 @@ class MemoryBus:
                 return
             del self._members[t.agent_id]
             members = list(self._members.values())
-        for m in members:
+            was_alive = t._announced
+        for m in members if was_alive else ():
             m._store.set_alive(t.agent_id, False)
 
     def send(self, key_id: int, payload: bytes) -> None:
@@ -65,12 +71,20 @@ class MemoryBus:
 class MemoryTransport(StoreTransport):
     """``Transport`` over a ``MemoryBus``. Non-neighbour messages are dropped and counted."""
 
-    def __init__(self, bus: MemoryBus, agent_id: int, in_neighbours: Iterable[int]) -> None:
+    def __init__(
+        self, bus: MemoryBus, agent_id: int, in_neighbours: Iterable[int], announce: bool = True
+    ) -> None:
         self._bus = bus
         self._store = NeighbourStore(agent_id, in_neighbours)
         self._closed = threading.Event()
         self._close_lock = threading.Lock()
-        bus._attach(self)
+        self._announced = False
+        bus._attach(self, announce)
+
+    def announce(self) -> None:
+        """Declare this agent alive to the bus (see ``Transport.announce``)."""
+        if not self._closed.is_set():
+            self._bus._announce(self)
 
     def _deliver(self, key_id: int, payload: bytes) -> None:
         if self._closed.is_set():

@@ -279,6 +279,7 @@ class ZenohTransport(StoreTransport):
         config: zenoh.Config,
         *,
         subscription: Subscription = "per_neighbour",
+        announce: bool = True,
     ) -> None:
         if subscription not in ("per_neighbour", "wildcard"):
             raise ValueError(
@@ -332,9 +333,9 @@ class ZenohTransport(StoreTransport):
                 express=True,
             )
             self._entities.append(self._publisher)
-            self._entities.append(
-                self._session.liveliness().declare_token(alive_key(swarm_id, agent_id))
-            )
+            self._token = None
+            if announce:
+                self.announce()
         except BaseException:
             self._session.close()
             raise
@@ -430,6 +431,17 @@ class ZenohTransport(StoreTransport):
             self._wake()  # a waiter may no longer have to wait for ``a``
         except Exception:
             return
+
+    def announce(self) -> None:
+        """Declare this agent's liveliness token (see ``Transport.announce``); declared after
+        the subscriptions, so a peer that sees it also sees them. Idempotent."""
+        with self._close_lock:
+            if self._token is not None or self._closed.is_set():
+                return
+            self._token = self._session.liveliness().declare_token(
+                alive_key(self._swarm_id, self._store.agent_id)
+            )
+            self._entities.append(self._token)
 
     # -- Transport -------------------------------------------------------------------------
     @property

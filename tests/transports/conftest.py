@@ -22,10 +22,11 @@ def make_swarm(request: pytest.FixtureRequest) -> Iterator[SwarmFactory]:
 
     made: dict = {}
 
-    def open_one(i: int) -> Transport:
+    def open_one(i: int, announce: bool = True) -> Transport:
         topology = made["topology"]
         if kind in ("memory", "degraded"):
-            t = make_transport("memory", bus=made["bus"], agent_id=i, in_neighbours=topology[i])
+            t = make_transport("memory", bus=made["bus"], agent_id=i, in_neighbours=topology[i],
+                               announce=announce)  # fmt: skip
             if kind == "degraded":
                 t = make_transport("degraded", inner=t, loss_prob=0.0, seed=1)
         else:
@@ -36,6 +37,7 @@ def make_swarm(request: pytest.FixtureRequest) -> Iterator[SwarmFactory]:
                 in_neighbours=topology[i],
                 base_port=made["base"],
                 agent_ids=sorted(topology),
+                announce=announce,
             )
         opened.append(t)
         return t

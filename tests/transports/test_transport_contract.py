@@ -138,32 +138,36 @@ def test_alive_and_close_seen_by_neighbours(make_swarm) -> None:
     assert got[0] == st(0, 4) and got[2] == st(2, 3)
 
 
-def test_a_returning_neighbour_is_not_waited_for_until_it_publishes(make_swarm) -> None:
-    """A restarted agent declares itself alive seconds before its first state (it connects and
-    resumes its vehicle first): its neighbours fly on without it meanwhile, as when it was gone,
-    and wait for it again once its new incarnation has published (its old ticks no floor)."""
+def test_a_restarted_neighbour_is_waited_for_once_it_announces(make_swarm) -> None:
+    """A restarted agent opens its transport without announcing itself (it connects and
+    resumes its vehicle first, seconds): meanwhile it stays gone for its neighbours, who fly on
+    without waiting for it. Once it announces it is alive and waited for again, and its new
+    incarnation's first state counts whatever its tick (a restarted process counts afresh)."""
     sw = make_swarm(TOPOLOGY)
     sw[0].publish(st(0, 100))
     sw[2].publish(st(2, 100))
     assert set(sw[1].wait_for_tick(100, timeout_s=5.0)) == {0, 2}
     sw[2].close()
     assert sw[1].wait_for_peers({2}, timeout_s=5.0, alive=False) == set()
-    again = make_swarm.reopen(2)
-    assert sw[1].wait_for_peers({2}, timeout_s=10.0) == {2}  # alive again, silent so far
+    again = make_swarm.reopen(2, announce=False)
+    assert again.wait_for_peers({0}, timeout_s=10.0) == {0}  # it sees its own neighbour
     sw[0].publish(st(0, 101))
     t0 = time.monotonic()
     got = sw[1].wait_for_tick(101, timeout_s=20.0)
-    assert time.monotonic() - t0 < MARGIN_S  # not a 20 s wait for the silent returner
+    assert time.monotonic() - t0 < MARGIN_S  # not a 20 s wait for the unannounced one
     assert got[0].tick == 101 and got[2] == st(2, 100)  # its old state: the caller sees the age
-    again.publish(st(2, 40))  # its first state: a restarted process counts ticks afresh
-    assert wait_until(lambda: sw[1].latest()[2].msg.tick == 40)
+    assert sw[1].alive() == {0}
+    again.announce()
+    again.announce()  # idempotent
+    assert sw[1].wait_for_peers({2}, timeout_s=10.0) == {2}
     sw[0].publish(st(0, 102))
     t0 = time.monotonic()
-    sw[1].wait_for_tick(102, timeout_s=0.5)  # now waited for again (silent since tick 40)
+    sw[1].wait_for_tick(102, timeout_s=0.5)  # alive again: waited for (old tick no floor)
     assert time.monotonic() - t0 >= 0.5 - 0.05
+    again.publish(st(2, 40))
+    assert wait_until(lambda: sw[1].latest()[2].msg.tick == 40)
     again.publish(st(2, 102))
-    got = sw[1].wait_for_tick(102, timeout_s=20.0)
-    assert got[2].tick == 102
+    assert sw[1].wait_for_tick(102, timeout_s=20.0)[2].tick == 102
 
 
 def test_close_idempotent(make_swarm) -> None:

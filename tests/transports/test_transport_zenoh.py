@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from transport_testutil import free_base_port, unique_swarm_id, wait_until
+from transport_testutil import free_base_port, unique_swarm_id
 
 from transports import StateMsg, encode, make_transport
 from transports.zenoh_transport import (
@@ -156,8 +156,8 @@ def test_restarted_neighbour_is_redialled() -> None:
         assert b.wait_for_peers({0}, 5.0, alive=False) == set()
         with open_local(swarm, 0, [], base, [0, 1]) as a:
             assert b.wait_for_peers({0}, 10.0) == {0} and a.wait_for_peers({1}, 10.0) == {1}
-            a.publish(st(0, 0))  # a returner is not waited for before its first state: poll
-            assert wait_until(lambda: b.latest()[0].msg == st(0, 0))
+            a.publish(st(0, 0))
+            assert b.wait_for_tick(0, 5.0)[0] == st(0, 0)
         assert b.stats.dropped == {}
 
 
