@@ -148,17 +148,26 @@ def agent_main(
         except (keys.SigningKeyError, OSError) as exc:
             raise ConfigError(f"swarm.signing_secret_file: {exc}") from None
     stop = threading.Event()
+    link = None
 
     def on_signal(signum, frame):
         stop.set()
+        # the vehicle may be gone with whoever sent this (a launcher killed with SIGKILL takes
+        # the SITL along): no wait outlasts its silence timeout from now on (docs/launch.md)
+        if link is not None:
+            link.stop_waiting()
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    # a real autopilot (and the real-time SITL) stamps ATTITUDE and LOCAL_POSITION_NED apart
+    # a real autopilot (and the real-time SITL) stamps ATTITUDE and LOCAL_POSITION_NED apart;
+    # a vehicle silent for sample_timeout_s is taken for gone (the control loop's own rule)
     link = MavlinkVehicleLink(url, target_system=agent_id + 1 if vehicle_url is None else None,
                               source_system=agent_source_system(agent_id),
                               pair_tolerance_ms=20 if realtime else 0,
-                              signing_key=signing_key)  # fmt: skip
+                              signing_key=signing_key,
+                              silence_timeout_s=sw.sample_timeout_s or None)  # fmt: skip
+    if stop.is_set():  # a signal before the link existed
+        link.stop_waiting()
     agent = None
     try:
         with make_transport("zenoh", **tkw) as zt:

@@ -44,7 +44,9 @@ Frames: samples are in the paper's frame (x east, y north, θ ccw from east), co
 from __future__ import annotations
 
 import collections
+import os
 import threading
+import time
 from typing import Protocol, runtime_checkable
 
 from swarm_common.keys import harden_signing
@@ -147,9 +149,12 @@ class MavlinkVehicleLink(RecipesMixin, RequestsMixin, TelemetryMixin, SenderMixi
     of re-sends of a command. pair_tolerance_ms: how far apart the LOCAL_POSITION_NED and
     ATTITUDE stamps of one sample may be (0 = identical, as the lock-step SITL sends them;
     a real autopilot stamps them separately, use ~20). alt_tol_m: altitude reached when within
-    this of the target. wire: instead of ``url``, a socket-free connection object with
-    ``write(frame)``, ``recv() -> datagram | b""``, ``select(timeout)`` and ``close()``
-    (``swarm_ctl.sim_link`` puts the SITL core behind one); ``url`` is then only its label.
+    this of the target. silence_timeout_s: how long the vehicle may send nothing before the
+    link takes it for gone (None: never): a command is not re-sent to a vehicle silent that
+    long, and after ``stop_waiting()`` no wait outlasts that silence. wire: instead of
+    ``url``, a socket-free connection object with ``write(frame)``, ``recv() -> datagram |
+    b""``, ``select(timeout)`` and ``close()`` (``swarm_ctl.sim_link`` puts the SITL core
+    behind one); ``url`` is then only its label.
     """
 
     def __init__(
@@ -165,6 +170,7 @@ class MavlinkVehicleLink(RecipesMixin, RequestsMixin, TelemetryMixin, SenderMixi
         retries: int = 3,
         pair_tolerance_ms: int = 0,
         alt_tol_m: float = 0.3,
+        silence_timeout_s: float | None = None,
         baud: int = 57600,
         wire=None,
     ) -> None:
@@ -180,6 +186,9 @@ class MavlinkVehicleLink(RecipesMixin, RequestsMixin, TelemetryMixin, SenderMixi
         self.retries = int(retries)
         self.pair_tolerance_ms = int(pair_tolerance_ms)
         self.alt_tol_m = float(alt_tol_m)
+        if silence_timeout_s is not None and not silence_timeout_s > 0:
+            raise ValueError(f"silence_timeout_s = {silence_timeout_s!r}: expected > 0 or None")
+        self.silence_timeout_s = silence_timeout_s
         self.stats: collections.Counter = collections.Counter()
         self.autopilot: AutopilotInfo | None = None
         self.statustexts: collections.deque[tuple[int, str]] = collections.deque(maxlen=8)
@@ -232,6 +241,13 @@ class MavlinkVehicleLink(RecipesMixin, RequestsMixin, TelemetryMixin, SenderMixi
         self.peer_address: tuple | None = None
         self._tx_lock = threading.Lock()
         self._closed = False
+        # silence: when the vehicle was last heard (the link's opening before it ever was);
+        # stop_waiting() sets the flag and writes to the pipe a blocked select() also watches
+        self._heard_s = time.monotonic()
+        self._stop_waits = False
+        self._waker_r, self._waker_w = os.pipe()
+        os.set_blocking(self._waker_r, False)
+        os.set_blocking(self._waker_w, False)
         # state fed by the receive path
         self._sysid: int | None = None
         self._compid = 1

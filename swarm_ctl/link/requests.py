@@ -22,7 +22,8 @@ from swarm_ctl.mavlink_util import (
 
 
 class RequestsMixin:
-    """Commands with acks and retries of ``MavlinkVehicleLink``."""
+    """Commands with acks and retries of ``MavlinkVehicleLink`` (``vehicle_gone``,
+    ``silent_for_s`` and ``silence_timeout_s`` come from the wire part)."""
 
     def _need_autopilot(self) -> AutopilotInfo:
         if self._closed:
@@ -37,6 +38,9 @@ class RequestsMixin:
         Waits for the COMMAND_ACK of this command from the vehicle's sysid/compid addressed
         to us; re-sends with confirmation + 1 after ``ack_timeout_s`` (``retries`` times); an
         IN_PROGRESS ack keeps waiting (up to 10 s after the latest one) without re-sending.
+        A vehicle silent for ``silence_timeout_s`` gets no re-send: it is gone, and a dead
+        link must not hold its caller for the whole retry budget (a large fleet's setup
+        raises ``retries`` to 16).
         """
         sysid = self._need_autopilot().sysid
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
@@ -44,6 +48,7 @@ class RequestsMixin:
         self._acks.pop(command, None)
         for confirmation in range(self.retries + 1):
             if confirmation:
+                self._give_up_if_gone(f"{name}: no COMMAND_ACK from sysid {sysid}", confirmation)
                 self.stats["retries"] += 1
             self._send(
                 M.MAVLink_command_long_message(sysid, self._compid, command, confirmation, *p)
@@ -72,6 +77,8 @@ class RequestsMixin:
         want = float32(value)
         for attempt in range(self.retries + 1):
             if attempt:
+                self._give_up_if_gone(f"PARAM_SET {name}: no PARAM_VALUE echo from sysid {sysid}",
+                                      attempt)  # fmt: skip
                 self.stats["retries"] += 1
             seq = self._param_seq
             self._send(
@@ -92,6 +99,16 @@ class RequestsMixin:
             f"PARAM_SET {name}: no PARAM_VALUE echo from sysid {sysid} after "
             f"{self.retries + 1} attempts of {self.ack_timeout_s:g} s" + self._rx_hint()
         )
+
+    def _give_up_if_gone(self, what: str, attempts: int) -> None:
+        """Raise ``LinkError`` instead of a re-send if the vehicle is gone (``vehicle_gone``)."""
+        if self.vehicle_gone():
+            self.stats["gave_up_silent"] += 1
+            raise LinkError(
+                f"{what} after {attempts} attempt{'s' if attempts > 1 else ''}; not re-sent: "
+                f"the vehicle has been silent for {self.silent_for_s():.1f} s (silence "
+                f"timeout {self.silence_timeout_s:g} s)"
+            )
 
     def set_mode(self, mode: str) -> None:
         """DO_SET_MODE by name (ArduCopter: "GUIDED", "BRAKE", ...; PX4: "OFFBOARD", ...).

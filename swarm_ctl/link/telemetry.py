@@ -52,6 +52,8 @@ class TelemetryMixin:
         if self._sysid is None:
             if mtype == "HEARTBEAT":
                 self._consider_heartbeat(m)
+                if self._sysid is not None:
+                    self._heard_s = now
             else:
                 stats["ignored_before_connect"] += 1
             return
@@ -61,6 +63,7 @@ class TelemetryMixin:
         if m.get_srcComponent() != self._compid:
             stats["other_component"] += 1
             return
+        self._heard_s = now  # the vehicle is talking (see silence_timeout_s)
         if mtype == "LOCAL_POSITION_NED":
             if not (math.isfinite(m.x) and math.isfinite(m.y) and math.isfinite(m.z)):
                 stats["nonfinite_telemetry"] += 1

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import os
 import select
 import threading
 import time
@@ -44,6 +45,29 @@ class WireMixin:
             self._sender.join(2.0)
         with contextlib.suppress(OSError):
             self._conn.close()
+        for fd in (self._waker_r, self._waker_w):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+    def silent_for_s(self) -> float:
+        """Seconds since the vehicle was last heard (any valid message from its sysid and
+        component; since the link opened if it never was)."""
+        return time.monotonic() - self._heard_s
+
+    def vehicle_gone(self) -> bool:
+        """True if the vehicle has been silent for ``silence_timeout_s`` (never without one)."""
+        t = self.silence_timeout_s
+        return t is not None and self.silent_for_s() >= t
+
+    def stop_waiting(self) -> None:
+        """The owner is stopping (Ctrl-C, SIGTERM; safe to call from a signal handler): from
+        now on no wait of this link outlasts ``silence_timeout_s`` of silence from the
+        vehicle, the wait under way included. A live vehicle talks all the time, so its
+        waits end as before; a vehicle that is gone (its SITL killed with the launcher) no
+        longer holds the owner in a long wait (the first tick's, the takeoff's)."""
+        self._stop_waits = True
+        with contextlib.suppress(OSError):  # full (a wake-up is pending anyway) or closed
+            os.write(self._waker_w, b"\0")
 
     def _fileno(self) -> int | None:
         fd = getattr(self._conn, "fd", None)
@@ -77,7 +101,9 @@ class WireMixin:
 
     def _pump(self, timeout_s: float, until) -> bool:
         """Read and dispatch everything that arrives until ``until()`` holds (True) or
-        ``timeout_s`` passes (False). Blocks in select(), never sleeps or spins."""
+        ``timeout_s`` passes (False). Blocks in select(), never sleeps or spins. After
+        ``stop_waiting()`` it also returns False once the vehicle has been silent for
+        ``silence_timeout_s``."""
         if self._closed:
             raise LinkError("the vehicle link is closed")
         deadline = time.monotonic() + max(timeout_s, 0.0)
@@ -85,7 +111,10 @@ class WireMixin:
             self._drain()
             if until():
                 return True
-            remaining = deadline - time.monotonic()
+            end = deadline
+            if self._stop_waits and self.silence_timeout_s is not None:
+                end = min(end, self._heard_s + self.silence_timeout_s)
+            remaining = end - time.monotonic()
             if remaining <= 0:
                 return False
             self._wait_readable(remaining)
@@ -95,9 +124,12 @@ class WireMixin:
             self._conn.select(min(timeout_s, 0.01))
             return
         try:
-            select.select([self._fd], [], [], timeout_s)
+            ready, _, _ = select.select([self._fd, self._waker_r], [], [], timeout_s)
         except (OSError, ValueError) as exc:
             raise LinkError(f"connection {self.url!r} failed: {exc}") from exc
+        if self._waker_r in ready:  # stop_waiting(): the caller re-computes its deadline
+            with contextlib.suppress(OSError):
+                os.read(self._waker_r, 64)
 
     def _drain(self) -> None:
         conn = self._conn
