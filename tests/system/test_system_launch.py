@@ -10,6 +10,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -98,8 +99,57 @@ def test_realtime_launch_records_latency_ages_and_missed_ticks(tmp_path, port_of
     assert np.isfinite(merge(sc, tmp_path).pose[:, 0, 0]).any()
 
 
+# what a killed launcher leaves behind must be gone within this (wall s): the agents give up on
+# a silent vehicle after swarm.sample_timeout_s (5 s) of silence, then exit (docs/launch.md);
+# measured ~5.3 s with two CPU hogs, so the margin is for a loaded machine, not for the design
+ORPHAN_BOUND_S = 30.0
+
+
+def _describe(pids: list[int], out: Path) -> str:
+    """Which processes survived and where each is stuck: its command line, kernel state and
+    wait channel, its Python stack (py-spy, if installed) and the tail of its run log."""
+    import shutil
+
+    spy = shutil.which("py-spy")
+    parts = []
+    for pid in pids:
+        proc = Path(f"/proc/{pid}")
+        try:
+            cmd = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = next(ln for ln in (proc / "status").read_text().splitlines()
+                         if ln.startswith("State:"))  # fmt: skip
+            wchan = (proc / "wchan").read_text()
+        except (OSError, StopIteration):
+            parts.append(f"pid {pid}: ended while being described")
+            continue
+        name = next((w for w in ("router", "sitl") if w in cmd), None)
+        if name is None and " --id " in cmd:
+            name = "agent" + cmd.split(" --id ")[1].split()[0]
+        text = f"pid {pid} ({name or '?'}): {cmd.strip()}\n  {state}, wchan {wchan}"
+        if spy:  # the main thread's stack, the other threads by name
+            r = subprocess.run([spy, "dump", "--pid", str(pid)], capture_output=True, text=True,
+                               timeout=30, check=False)  # fmt: skip
+            threads = (r.stdout or r.stderr).split("\nThread ")[1:] or [r.stderr.strip()]
+            main = [t for t in threads if '"MainThread"' in t]
+            others = [t.split("\n")[0] for t in threads if '"MainThread"' not in t]
+            text += "\n  main thread:\n" + "".join(main).rstrip().split("\n", 1)[-1]
+            text += "\n  other threads: " + "; ".join(others)
+        log = out / "logs" / f"{name}.log"
+        if name and log.exists():
+            tail = [ln for ln in log.read_text(errors="replace").splitlines() if ln.strip()]
+            text += "\n  log tail:\n    " + "\n    ".join(tail[-8:] or ["(empty)"])
+        parts.append(text)
+    return "\n".join(parts)
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
 def test_killing_the_launcher_leaves_no_process_behind(tmp_path, port_offset, sig):
+    """SIGTERM: the launcher lands the vehicles and stops its children. SIGKILL: the children
+    get SIGTERM from the kernel (PR_SET_PDEATHSIG); the router and the SITL stop at once and
+    each agent gives up on its vanished vehicle after its silence timeout, also when the
+    kill comes while it waits at the start barrier (its first tick: a 60 s wait otherwise).
+    Every process of the run must be gone within ORPHAN_BOUND_S; a failure names the
+    survivors and shows where they are stuck."""
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "swarm_ctl", "launch", "paper", "--out", str(out),
            "--duration", "60", "--port-offset", str(port_offset), "--no-figures"]  # fmt: skip
@@ -107,17 +157,20 @@ def test_killing_the_launcher_leaves_no_process_behind(tmp_path, port_offset, si
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         assert wait_for(lambda: (out / "agent1.csv").exists(), 60), "the run never started"
-        assert (
-            len(processes_with(str(out), skip_launcher=True)) == 6
-        )  # the Zenoh router + SITL + 4 agents (the launcher excluded)
+        children = processes_with(str(out), skip_launcher=True)
+        # the Zenoh router + SITL + 4 agents (the launcher excluded)
+        assert len(children) == 6, _describe(children, out)
         proc.send_signal(sig)
         proc.wait(30)
-        # (SIGKILL: the children get SIGTERM from the kernel; the agents try to hold and land
-        # a vehicle whose SITL is gone, each command given its retries: seconds, more on a
-        # loaded machine)
-        assert wait_for(lambda: not processes_with(str(out), skip_launcher=True), 60), (
-            processes_with(str(out), skip_launcher=True)
+        t_kill = time.monotonic()
+        gone = wait_for(lambda: not processes_with(str(out), skip_launcher=True), ORPHAN_BOUND_S)
+        left = processes_with(str(out), skip_launcher=True)
+        assert gone and not left, (
+            f"{len(left)} processes of the run alive {ORPHAN_BOUND_S:g} s after the launcher "
+            f"ended:\n{_describe(left, out)}"
         )
+        print(f"{sig.name}: the last child ended {time.monotonic() - t_kill:.2f} s after the "
+              "launcher")  # fmt: skip
         if sig == signal.SIGTERM:
             assert proc.returncode == 130  # interrupted (the vehicles landed first)
     finally:
