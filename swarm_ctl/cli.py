@@ -116,12 +116,11 @@ def agent_main(
 ) -> int:
     """One agent process: its vehicle link, its Zenoh transport, its control loop."""
     import os
-    import signal
-    import threading
     from dataclasses import asdict
 
     from swarm_ctl import config
     from swarm_ctl.agent import Agent, AgentError
+    from swarm_ctl.stopping import StopOnSignal
     from swarm_ctl.vehicle_link import LinkError, MavlinkVehicleLink, agent_source_system
     from transports import make_transport
 
@@ -147,18 +146,10 @@ def agent_main(
             signing_key = keys.vehicle_key(keys.load_secret(sw.signing_secret_file), agent_id + 1)
         except (keys.SigningKeyError, OSError) as exc:
             raise ConfigError(f"swarm.signing_secret_file: {exc}") from None
-    stop = threading.Event()
-    link = None
-
-    def on_signal(signum, frame):
-        stop.set()
-        # the vehicle may be gone with whoever sent this (a launcher killed with SIGKILL takes
-        # the SITL along): no wait outlasts its silence timeout from now on (docs/launch.md)
-        if link is not None:
-            link.stop_waiting()
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    # SIGTERM / SIGINT: the agent stops (holds, lands) and the process ends within
+    # STOP_DEADLINE_S whatever it is stuck in (docs/shutdown.md)
+    stopper = StopOnSignal(f"agent {agent_id}").install()
+    stop = stopper.event
     # a real autopilot (and the real-time SITL) stamps ATTITUDE and LOCAL_POSITION_NED apart;
     # a vehicle silent for sample_timeout_s is taken for gone (the control loop's own rule)
     link = MavlinkVehicleLink(url, target_system=agent_id + 1 if vehicle_url is None else None,
@@ -166,8 +157,9 @@ def agent_main(
                               pair_tolerance_ms=20 if realtime else 0,
                               signing_key=signing_key,
                               silence_timeout_s=sw.sample_timeout_s or None)  # fmt: skip
-    if stop.is_set():  # a signal before the link existed
-        link.stop_waiting()
+    # the vehicle may be gone with whoever sent the signal (a launcher killed with SIGKILL
+    # takes the SITL along): from then on no wait outlasts its silence timeout
+    stopper.on_stop(link.stop_waiting)
     agent = None
     try:
         with make_transport("zenoh", **tkw) as zt:

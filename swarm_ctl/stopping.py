@@ -1,0 +1,110 @@
+"""Stop a process on SIGTERM / SIGINT within a bound, whatever its main thread is doing.
+
+Python runs a signal handler in the main thread, between two bytecodes: a main thread inside a
+long C or Rust call runs it only when that call returns (``zenoh.open`` dialling a router that
+died with the launcher keeps going for its connect timeout, 60 s in a launched swarm). So
+``StopOnSignal`` also watches the signals from a daemon thread, woken at once through
+``signal.set_wakeup_fd`` (the interpreter's C-level handler writes the signal number to a pipe
+when the signal arrives). That thread runs the stop callbacks straight away (the agent's stop
+event, the vehicle link's ``stop_waiting``); if the process is still alive ``deadline_s`` after
+the first signal, it prints one line naming where the main thread is stuck and ends the
+process with status 128 + the signal number (docs/shutdown.md).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import sys
+import threading
+import time
+import traceback
+from collections.abc import Callable, Iterable
+
+STOP_DEADLINE_S = 30.0  # the launcher's grace for its agents after a SIGTERM (land_and_stop)
+
+
+class StopOnSignal:
+    """SIGTERM / SIGINT handling with a deadline; ``event`` is set by the first signal.
+
+    ``name`` prefixes the line printed when the deadline passes ("agent 2"). Install once per
+    process, from the main thread (``set_wakeup_fd`` requires it)."""
+
+    def __init__(
+        self,
+        name: str,
+        deadline_s: float = STOP_DEADLINE_S,
+        signals: Iterable[signal.Signals] = (signal.SIGTERM, signal.SIGINT),
+    ) -> None:
+        if not deadline_s > 0:
+            raise ValueError(f"deadline_s = {deadline_s!r}: expected > 0")
+        self.name = name
+        self.deadline_s = float(deadline_s)
+        self.signals = tuple(signals)
+        self.event = threading.Event()
+        self.signum: int | None = None
+        self._callbacks: list[Callable[[], None]] = []  # list.pop is atomic: each runs once
+
+    def install(self) -> StopOnSignal:
+        """Install the handlers, the wake-up pipe and the watching thread."""
+        r, w = os.pipe()
+        os.set_blocking(w, False)  # set_wakeup_fd needs a non-blocking descriptor
+        for s in self.signals:
+            signal.signal(s, self._on_signal)
+        signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+        threading.Thread(target=self._watch, args=(r,), name="stop-watch", daemon=True).start()
+        return self
+
+    def on_stop(self, fn: Callable[[], None]) -> None:
+        """Call ``fn()`` when the first signal arrives (from the watching thread), or at once
+        if it already has. ``fn`` must be quick and thread-safe (set an event, write a pipe)."""
+        self._callbacks.append(fn)
+        if self.event.is_set():
+            self._run_callbacks()
+
+    def _on_signal(self, signum: int, _frame: object) -> None:
+        # runs in the main thread when it gets to it: replaces the default action (death);
+        # the watching thread has normally acted already
+        self._stop(signum)
+
+    def _stop(self, signum: int) -> None:
+        if self.signum is None:
+            self.signum = signum
+        self.event.set()
+        self._run_callbacks()
+
+    def _run_callbacks(self) -> None:
+        while True:
+            try:
+                fn = self._callbacks.pop(0)
+            except IndexError:
+                return
+            with contextlib.suppress(Exception):  # e.g. a link already closed
+                fn()
+
+    def _watch(self, r: int) -> None:
+        while not self.event.is_set():
+            try:
+                data = os.read(r, 64)
+            except OSError:
+                return
+            got = [s for s in data if s in self.signals]
+            if got:
+                self._stop(got[0])
+        # the deadline: nothing to wait on but the clock (a clean exit ends this thread too)
+        time.sleep(self.deadline_s)
+        frame = sys._current_frames().get(threading.main_thread().ident)
+        where = "the interpreter's exit"
+        if frame is not None:
+            calls = traceback.extract_stack(frame)[-3:]
+            where = " <- ".join(f"{c.name} ({os.path.basename(c.filename)}:{c.lineno})"
+                                for c in reversed(calls))  # fmt: skip
+        sig = signal.Signals(self.signum).name if self.signum else "a signal"
+        with contextlib.suppress(OSError):
+            os.write(2, f"{self.name}: still running {self.deadline_s:g} s after {sig}, "
+                        f"stuck in {where}; exiting\n".encode())  # fmt: skip
+        os._exit(128 + (self.signum or signal.SIGTERM))
+
+
+__all__ = ["STOP_DEADLINE_S", "StopOnSignal"]
