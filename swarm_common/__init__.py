@@ -9,5 +9,8 @@ mirror on either side:
   personalities and vehicle frames a scenario may name;
 - ``wind``    ``WindSpec`` (the scenario's wind description) and the ``Wind`` models;
 - ``frames``  the one conversion between the paper's planar frame and MAVLink NED;
-- ``keys``    MAVLink 2 signing keys (derivation, files, the pymavlink hardening).
+- ``keys``    MAVLink 2 signing keys (derivation, files, the pymavlink hardening);
+- ``stopping`` SIGTERM / SIGINT with a deadline for the long-running processes (the agent, the
+  Zenoh router): the one module here with threads and signals, stdlib only, imported by the
+  entry points only.
 """

@@ -118,9 +118,9 @@ def agent_main(
     import os
     from dataclasses import asdict
 
+    from swarm_common.stopping import StopOnSignal
     from swarm_ctl import config
     from swarm_ctl.agent import Agent, AgentError
-    from swarm_ctl.stopping import StopOnSignal
     from swarm_ctl.vehicle_link import LinkError, MavlinkVehicleLink, agent_source_system
     from transports import make_transport
 

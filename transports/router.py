@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
 import threading
 from collections.abc import Iterable, Sequence
@@ -21,6 +20,7 @@ from pathlib import Path
 
 import zenoh
 
+from swarm_common.stopping import StopOnSignal
 from transports.zenoh_security import TlsFiles, acl_config, tls_block
 from transports.zenoh_transport import OPEN_TIMEOUT_MS, check_endpoint
 
@@ -144,14 +144,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         conf = zenoh.Config.from_json5(json.dumps(d))
     else:
         conf = router_config(listen, args.config)
-    stop = threading.Event()
-
-    def on_signal(signum: int, _frame: object) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
-    run(conf, stop, args.watch_swarm)
+    # not a plain handler + Event: a signal the kernel hands to one of Zenoh's threads never
+    # wakes a main thread blocked in Event.wait() (a router left behind by a killed launcher,
+    # seen); StopOnSignal's watching thread sets the event whichever thread got the signal,
+    # and ends the process if closing the session takes longer than its deadline
+    stopper = StopOnSignal("router").install()
+    run(conf, stopper.event, args.watch_swarm)
     return 0
 
 

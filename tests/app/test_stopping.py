@@ -1,4 +1,4 @@
-"""``swarm_ctl.stopping.StopOnSignal``: the stop callbacks run as the signal arrives even while
+"""``swarm_common.stopping.StopOnSignal``: the stop callbacks run as the signal arrives even while
 the main thread is stuck in a call that does not return on signals, and a process still alive
 at the deadline ends (status 128 + signal) with a line naming where it was stuck; a process
 that stops by itself is left alone. Real child processes and real signals."""
@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from swarm_ctl.stopping import StopOnSignal
+from swarm_common.stopping import StopOnSignal
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -27,7 +27,7 @@ REPO = Path(__file__).resolve().parents[2]
 # cannot run a signal handler until that call returns
 STUCK = """
 import os, socket, sys
-from swarm_ctl.stopping import StopOnSignal
+from swarm_common.stopping import StopOnSignal
 from transports.zenoh_transport import ZenohTransport, client_config
 s = socket.socket(); s.bind(("127.0.0.1", 0)); port = s.getsockname()[1]; s.close()
 stopper = StopOnSignal("child", deadline_s=1.0).install()
@@ -38,7 +38,7 @@ print("opened", flush=True)
 """
 
 CLEAN = """
-from swarm_ctl.stopping import StopOnSignal
+from swarm_common.stopping import StopOnSignal
 stopper = StopOnSignal("child", deadline_s=5.0).install()
 print("waiting", flush=True)
 assert stopper.event.wait(30)

@@ -9,6 +9,9 @@ when the signal arrives). That thread runs the stop callbacks straight away (the
 event, the vehicle link's ``stop_waiting``); if the process is still alive ``deadline_s`` after
 the first signal, it prints one line naming where the main thread is stuck and ends the
 process with status 128 + the signal number (docs/shutdown.md).
+
+The Python-level handler takes no lock (see ``_on_signal``); so do not replace the wake-up
+descriptor (``signal.set_wakeup_fd``) after ``install()``: it is how the signal is seen.
 """
 
 from __future__ import annotations
@@ -64,9 +67,11 @@ class StopOnSignal:
             self._run_callbacks()
 
     def _on_signal(self, signum: int, _frame: object) -> None:
-        # runs in the main thread when it gets to it: replaces the default action (death);
-        # the watching thread has normally acted already
-        self._stop(signum)
+        # Runs in the main thread when it gets to it, between any two bytecodes; it only
+        # replaces the default action (death): the watching thread does the work. No lock
+        # here: Event.set() from a handler that interrupted Event.wait() of the same event in
+        # its own thread deadlocks on the event's lock (the Zenoh router did that, 1 run in 60).
+        pass
 
     def _stop(self, signum: int) -> None:
         if self.signum is None:
