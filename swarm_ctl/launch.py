@@ -13,7 +13,8 @@ terminal's Ctrl-C reaches the launcher only. The first signal asks the agents to
 holds and lands its vehicle) while the SITL keeps flying; once every vehicle is disarmed on
 the ground the SITL stops and what was flown is merged (``interrupted_at_s`` in the
 metrics). A second signal stops everything at once. Every child also dies with the launcher
-(the kernel's parent-death signal), so no process is left behind.
+(the kernel's parent-death signal), so no process is left behind: within 30 s, about
+swarm.sample_timeout_s once the swarm flies (docs/shutdown.md).
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from swarm_common.stopping import STOP_DEADLINE_S
 from swarm_ctl import config, fabric, fleet, hosts, ports, report, runs
 from swarm_ctl.config import ConfigError, Scenario
 from swarm_ctl.logio import read_csv
@@ -404,9 +406,13 @@ class Launcher:
                 late.append("router clients")
         return late
 
-    def land_and_stop(self, agent_grace_s: float = 30.0, land_timeout_s: float = 60.0) -> bool:
+    def land_and_stop(
+        self, agent_grace_s: float = STOP_DEADLINE_S, land_timeout_s: float = 60.0
+    ) -> bool:
         """After an interrupt: every agent stops (holds, lands), the SITL flies on until every
-        vehicle is disarmed, then stops. True if all vehicles were seen disarmed."""
+        vehicle is disarmed, then stops. True if all vehicles were seen disarmed. An agent
+        still alive after ``agent_grace_s`` is killed (it would end itself then too:
+        swarm_common.stopping)."""
         self.progress()  # the simulated time reached, for the summary
         for c in self.agents:
             if c.proc.poll() is None:
