@@ -255,6 +255,7 @@ class MavlinkVehicleLink(RecipesMixin, RequestsMixin, TelemetryMixin, SenderMixi
         self._heard_s = time.monotonic()
         self._stop_waits = False
         self._waker_r, self._waker_w = os.pipe()
+        self._waker_lock = threading.Lock()
         os.set_blocking(self._waker_r, False)
         os.set_blocking(self._waker_w, False)
         # state fed by the receive path

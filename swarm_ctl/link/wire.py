@@ -45,9 +45,11 @@ class WireMixin:
             self._sender.join(2.0)
         with contextlib.suppress(OSError):
             self._conn.close()
-        for fd in (self._waker_r, self._waker_w):
-            with contextlib.suppress(OSError):
-                os.close(fd)
+        with self._waker_lock:  # no stop_waiting() write to a descriptor number reused later
+            for fd in (self._waker_r, self._waker_w):
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+            self._waker_r = self._waker_w = -1
 
     def silent_for_s(self) -> float:
         """Seconds since the vehicle was last heard (any valid message from its sysid and
@@ -60,14 +62,17 @@ class WireMixin:
         return t is not None and self.silent_for_s() >= t
 
     def stop_waiting(self) -> None:
-        """The owner is stopping (Ctrl-C, SIGTERM; safe to call from a signal handler): from
-        now on no wait of this link outlasts ``silence_timeout_s`` of silence from the
-        vehicle, the wait under way included. A live vehicle talks all the time, so its
-        waits end as before; a vehicle that is gone (its SITL killed with the launcher) no
-        longer holds the owner in a long wait (the first tick's, the takeoff's)."""
+        """The owner is stopping (Ctrl-C, SIGTERM): from now on no wait of this link outlasts
+        ``silence_timeout_s`` of silence from the vehicle, the wait under way included. A
+        live vehicle talks all the time, so its waits end as before; a vehicle that is gone
+        (its SITL killed with the launcher) no longer holds the owner in a long wait (the
+        first tick's, the takeoff's). Thread-safe; call it from a thread, not from a signal
+        handler (``swarm_common.stopping.StopOnSignal`` does)."""
         self._stop_waits = True
-        with contextlib.suppress(OSError):  # full (a wake-up is pending anyway) or closed
-            os.write(self._waker_w, b"\0")
+        with self._waker_lock:
+            if self._waker_w >= 0:
+                with contextlib.suppress(OSError):  # full: a wake-up is pending anyway
+                    os.write(self._waker_w, b"\0")
 
     def _fileno(self) -> int | None:
         fd = getattr(self._conn, "fd", None)

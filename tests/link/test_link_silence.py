@@ -7,8 +7,11 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 import pytest
 from link_testlib import FakeAutopilot
@@ -16,6 +19,8 @@ from link_testlib import FakeAutopilot
 from swarm_ctl.vehicle_link import LinkError, MavlinkVehicleLink
 
 pytestmark = pytest.mark.timeout(30)
+
+REPO = Path(__file__).resolve().parents[2]
 
 
 def _link(fake: FakeAutopilot, **kw) -> MavlinkVehicleLink:
@@ -87,31 +92,45 @@ def test_a_live_vehicle_is_still_waited_for_after_stop_waiting():
         waiter.join(5.0)
 
 
+# the agent's wiring (swarm_ctl.cli.agent_main): StopOnSignal's thread calls stop_waiting()
+AGENT_LIKE = """
+import sys, time
+from swarm_common.stopping import StopOnSignal
+from swarm_ctl.vehicle_link import MavlinkVehicleLink
+stopper = StopOnSignal("child", deadline_s=25.0).install()
+link = MavlinkVehicleLink(sys.argv[1], silence_timeout_s=0.5)
+stopper.on_stop(link.stop_waiting)
+link.connect(timeout_s=10.0)
+print("waiting", flush=True)
+t0 = time.monotonic()
+s = link.next_sample(None, 30.0)
+print(f"{s} after {time.monotonic() - t0:.2f} s, gone {link.vehicle_gone()}", flush=True)
+"""
+
+
 def test_sigterm_ends_a_long_wait_on_a_silent_vehicle():
-    """The agent's path: the main thread blocked in a 30 s wait (the first tick's is 60 s),
-    SIGTERM arrives, its handler calls stop_waiting(): the wait under way returns None once
+    """The agent's path, in a child process: its main thread blocked in a 30 s wait (the first
+    tick's is 60 s), the vehicle dies, SIGTERM arrives: the wait under way returns None once
     the vehicle has been silent for the silence timeout, not after its own timeout. (Python
-    retries an interrupted select() with the old timeout; the link's wake-up pipe ends it.)"""
-    fake = FakeAutopilot().__enter__()
-    link = _link(fake, silence_timeout_s=0.5)
-    old = signal.signal(signal.SIGTERM, lambda *_: link.stop_waiting())
-    timer = None
-    try:
-        fake.__exit__(None, None, None)  # the SITL died with the launcher
-        # the signal comes once the wait is under way (as it did to the agents)
-        timer = threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGTERM))
-        timer.start()
-        t0 = time.monotonic()
-        assert link.next_sample(None, 30.0) is None
-        took = time.monotonic() - t0
-        print(f"wait ended {took:.2f} s after it began (silence timeout 0.5 s, own timeout 30 s)")
-        assert took < 20.0  # far below its own 30 s timeout (~0.5 s expected)
-        assert link.vehicle_gone()
-    finally:
-        if timer is not None:
-            timer.join()
-        signal.signal(signal.SIGTERM, old)
-        link.close()
+    retries an interrupted select() with the old timeout: the link's wake-up pipe ends it.)"""
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    with FakeAutopilot() as fake:
+        p = subprocess.Popen([sys.executable, "-c", AGENT_LIKE, fake.url()],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)  # fmt: skip
+        try:
+            assert p.stdout.readline().strip() == "waiting"
+            fake.__exit__(None, None, None)  # the SITL died with the launcher
+            p.send_signal(signal.SIGTERM)
+            out, err = p.communicate(timeout=25)
+        finally:
+            if p.poll() is None:
+                p.kill()
+                p.wait(10)
+    print(f"child: {out.strip()}")
+    assert p.returncode == 0, err
+    got, _, took = out.strip().partition(" after ")
+    assert got == "None" and took.endswith(" s, gone True"), out
+    assert float(took.split()[0]) < 20.0  # far below its own 30 s (~0.5 s after the signal)
 
 
 def test_silence_timeout_is_checked():
