@@ -31,19 +31,21 @@ STOP_DEADLINE_S = 30.0  # the launcher's grace for its agents after a SIGTERM (l
 class StopOnSignal:
     """SIGTERM / SIGINT handling with a deadline; ``event`` is set by the first signal.
 
-    ``name`` prefixes the line printed when the deadline passes ("agent 2"). Install once per
-    process, from the main thread (``set_wakeup_fd`` requires it)."""
+    ``name`` prefixes the line printed when the deadline passes ("agent 2"). ``deadline_s``:
+    seconds, or a function giving them, asked again when they are up (the agent allows less
+    while it has no vehicle to land). Install once per process, from the main thread
+    (``set_wakeup_fd`` requires it)."""
 
     def __init__(
         self,
         name: str,
-        deadline_s: float = STOP_DEADLINE_S,
+        deadline_s: float | Callable[[], float] = STOP_DEADLINE_S,
         signals: Iterable[signal.Signals] = (signal.SIGTERM, signal.SIGINT),
     ) -> None:
-        if not deadline_s > 0:
+        if not callable(deadline_s) and not deadline_s > 0:
             raise ValueError(f"deadline_s = {deadline_s!r}: expected > 0")
         self.name = name
-        self.deadline_s = float(deadline_s)
+        self._deadline = deadline_s if callable(deadline_s) else lambda: float(deadline_s)
         self.signals = tuple(signals)
         self.event = threading.Event()
         self.signum: int | None = None
@@ -98,7 +100,14 @@ class StopOnSignal:
             if got:
                 self._stop(got[0])
         # the deadline: nothing to wait on but the clock (a clean exit ends this thread too)
-        time.sleep(self.deadline_s)
+        t0, deadline_s = time.monotonic(), STOP_DEADLINE_S
+        while True:
+            with contextlib.suppress(Exception):  # a deadline function that fails: the last
+                deadline_s = float(self._deadline())
+            left = t0 + deadline_s - time.monotonic()
+            if left <= 0:
+                break
+            time.sleep(left)
         frame = sys._current_frames().get(threading.main_thread().ident)
         where = "the interpreter's exit"
         if frame is not None:
@@ -107,7 +116,7 @@ class StopOnSignal:
                                 for c in reversed(calls))  # fmt: skip
         sig = signal.Signals(self.signum).name if self.signum else "a signal"
         with contextlib.suppress(OSError):
-            os.write(2, f"{self.name}: still running {self.deadline_s:g} s after {sig}, "
+            os.write(2, f"{self.name}: still running {deadline_s:g} s after {sig}, "
                         f"stuck in {where}; exiting\n".encode())  # fmt: skip
         os._exit(128 + (self.signum or signal.SIGTERM))
 

@@ -106,6 +106,9 @@ def print_summary(m: dict) -> None:
     print("  " + report.separation_line(m))
 
 
+AGENT_UNCONNECTED_STOP_S = 5.0  # an agent stopped before it reached its vehicle ends by then
+
+
 def agent_main(
     cfg: str,
     agent_id: int,
@@ -118,7 +121,7 @@ def agent_main(
     import os
     from dataclasses import asdict
 
-    from swarm_common.stopping import StopOnSignal
+    from swarm_common.stopping import STOP_DEADLINE_S, StopOnSignal
     from swarm_ctl import config
     from swarm_ctl.agent import Agent, AgentError
     from swarm_ctl.vehicle_link import LinkError, MavlinkVehicleLink, agent_source_system
@@ -146,9 +149,17 @@ def agent_main(
             signing_key = keys.vehicle_key(keys.load_secret(sw.signing_secret_file), agent_id + 1)
         except (keys.SigningKeyError, OSError) as exc:
             raise ConfigError(f"swarm.signing_secret_file: {exc}") from None
-    # SIGTERM / SIGINT: the agent stops (holds, lands) and the process ends within
-    # STOP_DEADLINE_S whatever it is stuck in (docs/shutdown.md)
-    stopper = StopOnSignal(f"agent {agent_id}").install()
+    link = None
+
+    def stop_deadline_s() -> float:
+        # an agent that has not reached its vehicle has nothing to hold or land: it only
+        # closes its transport (milliseconds); one that has gets the launcher's grace
+        connected = link is not None and link.autopilot is not None
+        return STOP_DEADLINE_S if connected else AGENT_UNCONNECTED_STOP_S
+
+    # SIGTERM / SIGINT: the agent stops (holds, lands) and the process ends by the deadline
+    # whatever it is stuck in (docs/shutdown.md)
+    stopper = StopOnSignal(f"agent {agent_id}", deadline_s=stop_deadline_s).install()
     stop = stopper.event
     # a real autopilot (and the real-time SITL) stamps ATTITUDE and LOCAL_POSITION_NED apart;
     # a vehicle silent for sample_timeout_s is taken for gone (the control loop's own rule)

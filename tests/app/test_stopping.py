@@ -30,7 +30,9 @@ import os, socket, sys
 from swarm_common.stopping import StopOnSignal
 from transports.zenoh_transport import ZenohTransport, client_config
 s = socket.socket(); s.bind(("127.0.0.1", 0)); port = s.getsockname()[1]; s.close()
-stopper = StopOnSignal("child", deadline_s=1.0).install()
+asked = []  # the deadline is asked again when it is up: 1 s, then 2 s (say, a vehicle came)
+stopper = StopOnSignal("child", deadline_s=lambda: asked.append(1) or min(len(asked), 2.0))
+stopper.install()
 stopper.on_stop(lambda: os.write(1, b"stop seen\\n"))
 print("opening", flush=True)
 ZenohTransport("x", 1, [0], client_config([f"tcp/127.0.0.1:{port}"], connect_timeout_ms=60000))
@@ -70,10 +72,10 @@ def test_a_process_stuck_in_an_uninterruptible_call_ends_at_the_deadline():
         if p.poll() is None:
             p.kill()
             p.wait(10)
-    print(f"stuck child ended {took:.2f} s after SIGTERM (deadline 1 s; its call: 60 s)")
+    print(f"stuck child ended {took:.2f} s after SIGTERM (deadline 1 s, then 2 s; its call: 60 s)")
     assert rc == 128 + signal.SIGTERM, err
-    assert "child: still running 1 s after SIGTERM, stuck in __init__ (zenoh_transport.py:" in err
-    assert took < 20.0  # the deadline (1 s), not the call's 60 s
+    assert "child: still running 2 s after SIGTERM, stuck in __init__ (zenoh_transport.py:" in err
+    assert took < 20.0  # the deadline (2 s), not the call's 60 s
     assert out.empty()  # never "opened"
 
 
