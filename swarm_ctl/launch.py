@@ -13,8 +13,8 @@ terminal's Ctrl-C reaches the launcher only. The first signal asks the agents to
 holds and lands its vehicle) while the SITL keeps flying; once every vehicle is disarmed on
 the ground the SITL stops and what was flown is merged (``interrupted_at_s`` in the
 metrics). A second signal stops everything at once. Every child also dies with the launcher
-(the kernel's parent-death signal), so no process is left behind: within 30 s, about
-swarm.sample_timeout_s once the swarm flies (docs/shutdown.md).
+(the kernel's parent-death signal), so no process is left behind: within about 5 s, 30 s at
+most (docs/shutdown.md).
 """
 
 from __future__ import annotations

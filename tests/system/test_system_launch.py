@@ -100,9 +100,10 @@ def test_realtime_launch_records_latency_ages_and_missed_ticks(tmp_path, port_of
 
 
 # what a killed launcher leaves behind must be gone within this (wall s): the agents give up on
-# a silent vehicle after swarm.sample_timeout_s (5 s) of silence, then exit (docs/launch.md);
-# measured ~5.3 s with two CPU hogs, so the margin is for a loaded machine, not for the design
-ORPHAN_BOUND_S = 30.0
+# a silent vehicle after swarm.sample_timeout_s (5 s) of silence, then exit (docs/shutdown.md);
+# measured 5.2-7.2 s, also with two CPU hogs. Below the agents' own 30 s stop deadline: a test
+# that passes only because that deadline ended a stuck agent must fail
+ORPHAN_BOUND_S = 20.0
 
 
 def _describe(pids: list[int], out: Path) -> str:
