@@ -106,6 +106,21 @@ def test_realtime_launch_records_latency_ages_and_missed_ticks(tmp_path, port_of
 ORPHAN_BOUND_S = 20.0
 
 
+def _child_name(cmd: str) -> str | None:
+    """The child a command line belongs to: "router", "sitl", "agent<i>" (None: other)."""
+    name = next((w for w in ("router", "sitl") if w in cmd), None)
+    if name is None and " --id " in cmd:
+        name = "agent" + cmd.split(" --id ")[1].split()[0]
+    return name
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
+
+
 def _describe(pids: list[int], out: Path) -> str:
     """Which processes survived and where each is stuck: its command line, kernel state and
     wait channel, its Python stack (py-spy, if installed) and the tail of its run log."""
@@ -123,9 +138,7 @@ def _describe(pids: list[int], out: Path) -> str:
         except (OSError, StopIteration):
             parts.append(f"pid {pid}: ended while being described")
             continue
-        name = next((w for w in ("router", "sitl") if w in cmd), None)
-        if name is None and " --id " in cmd:
-            name = "agent" + cmd.split(" --id ")[1].split()[0]
+        name = _child_name(cmd)
         text = f"pid {pid} ({name or '?'}): {cmd.strip()}\n  {state}, wchan {wchan}"
         if spy:  # the main thread's stack, the other threads by name
             r = subprocess.run([spy, "dump", "--pid", str(pid)], capture_output=True, text=True,
@@ -158,20 +171,32 @@ def test_killing_the_launcher_leaves_no_process_behind(tmp_path, port_offset, si
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         assert wait_for(lambda: (out / "agent1.csv").exists(), 60), "the run never started"
-        children = processes_with(str(out), skip_launcher=True)
+        children = {
+            p: _child_name(_cmdline(p)) for p in processes_with(str(out), skip_launcher=True)
+        }
         # the Zenoh router + SITL + 4 agents (the launcher excluded)
-        assert len(children) == 6, _describe(children, out)
+        assert len(children) == 6, _describe(list(children), out)
         proc.send_signal(sig)
         proc.wait(30)
         t_kill = time.monotonic()
-        gone = wait_for(lambda: not processes_with(str(out), skip_launcher=True), ORPHAN_BOUND_S)
+        ended: dict[str, float] = {}  # child -> s after the launcher ended (a zombie is ended)
+
+        def all_ended() -> bool:
+            alive = set(processes_with(str(out), skip_launcher=True))
+            for p, name in children.items():
+                if p not in alive and name not in ended:
+                    ended[name] = time.monotonic() - t_kill
+            return not alive
+
+        gone = wait_for(all_ended, ORPHAN_BOUND_S)
         left = processes_with(str(out), skip_launcher=True)
         assert gone and not left, (
             f"{len(left)} processes of the run alive {ORPHAN_BOUND_S:g} s after the launcher "
             f"ended:\n{_describe(left, out)}"
         )
-        print(f"{sig.name}: the last child ended {time.monotonic() - t_kill:.2f} s after the "
-              "launcher")  # fmt: skip
+        print(f"{sig.name}: the last child ended {max(ended.values()):.2f} s after the launcher ("
+              + ", ".join(f"{n} {t:.2f} s" for n, t in sorted(ended.items(), key=lambda x: x[1]))
+              + ")")  # fmt: skip
         if sig == signal.SIGTERM:
             assert proc.returncode == 130  # interrupted (the vehicles landed first)
     finally:
