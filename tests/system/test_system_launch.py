@@ -101,9 +101,10 @@ def test_realtime_launch_records_latency_ages_and_missed_ticks(tmp_path, port_of
 
 # what a killed launcher leaves behind must be gone within this (wall s): the agents give up on
 # a silent vehicle after swarm.sample_timeout_s (5 s) of silence, then exit (docs/shutdown.md);
-# measured 5.2-7.2 s, also with two CPU hogs. Below the agents' own 30 s stop deadline: a test
-# that passes only because that deadline ended a stuck agent must fail
-ORPHAN_BOUND_S = 20.0
+# measured 5.2-7.7 s, also with two CPU hogs, once 15 s at load 11. The bound is the agents'
+# own 30 s stop deadline plus time to exit on a loaded machine; that the deadline did not have
+# to end anything is checked separately (its "still running" line in the agents' logs)
+ORPHAN_BOUND_S = 45.0
 
 
 def _child_name(cmd: str) -> str | None:
@@ -194,6 +195,12 @@ def test_killing_the_launcher_leaves_no_process_behind(tmp_path, port_offset, si
             f"{len(left)} processes of the run alive {ORPHAN_BOUND_S:g} s after the launcher "
             f"ended:\n{_describe(left, out)}"
         )
+        # each ended by design, not by its stop deadline (swarm_common.stopping)
+        for log in (out / "logs").glob("*.log"):
+            stuck = [
+                ln for ln in log.read_text(errors="replace").splitlines() if "still running" in ln
+            ]
+            assert not stuck, f"{log.name}: {stuck}"
         print(f"{sig.name}: the last child ended {max(ended.values()):.2f} s after the launcher ("
               + ", ".join(f"{n} {t:.2f} s" for n, t in sorted(ended.items(), key=lambda x: x[1]))
               + ")")  # fmt: skip
