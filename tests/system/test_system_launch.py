@@ -10,6 +10,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -100,8 +101,72 @@ def test_realtime_launch_records_latency_ages_and_missed_ticks(tmp_path, port_of
     assert np.isfinite(merge(sc, tmp_path).pose[:, 0, 0]).any()
 
 
+# what a killed launcher leaves behind must be gone within this (wall s): the agents give up on
+# a silent vehicle after swarm.sample_timeout_s (5 s) of silence, then exit (docs/shutdown.md);
+# measured 5.2-7.7 s, also with two CPU hogs, once 15 s at load 11. The bound is the agents'
+# own 30 s stop deadline plus time to exit on a loaded machine; that the deadline did not have
+# to end anything is checked separately (its "still running" line in the agents' logs)
+ORPHAN_BOUND_S = 45.0
+
+
+def _child_name(cmd: str) -> str | None:
+    """The child a command line belongs to: "router", "sitl", "agent<i>" (None: other)."""
+    name = next((w for w in ("router", "sitl") if w in cmd), None)
+    if name is None and " --id " in cmd:
+        name = "agent" + cmd.split(" --id ")[1].split()[0]
+    return name
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
+
+
+def _describe(pids: list[int], out: Path) -> str:
+    """Which processes survived and where each is stuck: its command line, kernel state and
+    wait channel, its Python stack (py-spy, if installed) and the tail of its run log."""
+    import shutil
+
+    spy = shutil.which("py-spy")
+    parts = []
+    for pid in pids:
+        proc = Path(f"/proc/{pid}")
+        try:
+            cmd = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = next(ln for ln in (proc / "status").read_text().splitlines()
+                         if ln.startswith("State:"))  # fmt: skip
+            wchan = (proc / "wchan").read_text()
+        except (OSError, StopIteration):
+            parts.append(f"pid {pid}: ended while being described")
+            continue
+        name = _child_name(cmd)
+        text = f"pid {pid} ({name or '?'}): {cmd.strip()}\n  {state}, wchan {wchan}"
+        if spy:  # the main thread's stack, the other threads by name
+            r = subprocess.run([spy, "dump", "--pid", str(pid)], capture_output=True, text=True,
+                               timeout=30, check=False)  # fmt: skip
+            threads = (r.stdout or r.stderr).split("\nThread ")[1:] or [r.stderr.strip()]
+            main = [t for t in threads if '"MainThread"' in t]
+            others = [t.split("\n")[0] for t in threads if '"MainThread"' not in t]
+            text += "\n  main thread:\n" + "".join(main).rstrip().split("\n", 1)[-1]
+            text += "\n  other threads: " + "; ".join(others)
+        log = out / "logs" / f"{name}.log"
+        if name and log.exists():
+            tail = [ln for ln in log.read_text(errors="replace").splitlines() if ln.strip()]
+            text += "\n  log tail:\n    " + "\n    ".join(tail[-8:] or ["(empty)"])
+        parts.append(text)
+    return "\n".join(parts)
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
 def test_killing_the_launcher_leaves_no_process_behind(tmp_path, port_offset, sig):
+    """SIGTERM: the launcher lands the vehicles and stops its children. SIGKILL: the children
+    get SIGTERM from the kernel (PR_SET_PDEATHSIG); the router and the SITL stop at once and
+    each agent gives up on its vanished vehicle after its silence timeout, also when the
+    kill comes while it waits at the start barrier (its first tick: a 60 s wait otherwise).
+    Every process of the run must be gone within ORPHAN_BOUND_S; a failure names the
+    survivors and shows where they are stuck."""
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "swarm_ctl", "launch", "paper", "--out", str(out),
            "--duration", "60", "--port-offset", str(port_offset), "--no-figures"]  # fmt: skip
@@ -109,17 +174,38 @@ def test_killing_the_launcher_leaves_no_process_behind(tmp_path, port_offset, si
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         assert wait_for(lambda: (out / "agent1.csv").exists(), 60), "the run never started"
-        assert (
-            len(processes_with(str(out), skip_launcher=True)) == 6
-        )  # the Zenoh router + SITL + 4 agents (the launcher excluded)
+        children = {
+            p: _child_name(_cmdline(p)) for p in processes_with(str(out), skip_launcher=True)
+        }
+        # the Zenoh router + SITL + 4 agents (the launcher excluded)
+        assert len(children) == 6, _describe(list(children), out)
         proc.send_signal(sig)
         proc.wait(30)
-        # (SIGKILL: the children get SIGTERM from the kernel; the agents try to hold and land
-        # a vehicle whose SITL is gone, each command given its retries: seconds, more on a
-        # loaded machine)
-        assert wait_for(lambda: not processes_with(str(out), skip_launcher=True), 60), (
-            processes_with(str(out), skip_launcher=True)
+        t_kill = time.monotonic()
+        ended: dict[str, float] = {}  # child -> s after the launcher ended (a zombie is ended)
+
+        def all_ended() -> bool:
+            alive = set(processes_with(str(out), skip_launcher=True))
+            for p, name in children.items():
+                if p not in alive and name not in ended:
+                    ended[name] = time.monotonic() - t_kill
+            return not alive
+
+        gone = wait_for(all_ended, ORPHAN_BOUND_S)
+        left = processes_with(str(out), skip_launcher=True)
+        assert gone and not left, (
+            f"{len(left)} processes of the run alive {ORPHAN_BOUND_S:g} s after the launcher "
+            f"ended:\n{_describe(left, out)}"
         )
+        # each ended by design, not by its stop deadline (swarm_common.stopping)
+        for log in (out / "logs").glob("*.log"):
+            stuck = [
+                ln for ln in log.read_text(errors="replace").splitlines() if "still running" in ln
+            ]
+            assert not stuck, f"{log.name}: {stuck}"
+        print(f"{sig.name}: the last child ended {max(ended.values()):.2f} s after the launcher ("
+              + ", ".join(f"{n} {t:.2f} s" for n, t in sorted(ended.items(), key=lambda x: x[1]))
+              + ")")  # fmt: skip
         if sig == signal.SIGTERM:
             assert proc.returncode == 130  # interrupted (the vehicles landed first)
     finally:
