@@ -372,11 +372,14 @@ class Agent:
         finally:
             if log is not None:
                 log.close()
-            try:
-                self.link.hold()
-                self.link.land()
-            except Exception as exc:  # the vehicle may be gone; the log is what matters now
-                print(f"agent {self.id}: hold/land failed: {exc}", flush=True)
+            # the vehicle may be gone (the log is what matters now); a refused hold must not
+            # skip the landing (the link does not re-send to a vehicle silent for
+            # swarm.sample_timeout_s, so a dead one costs little)
+            for name, step in (("hold", self.link.hold), ("land", self.link.land)):
+                try:
+                    step()
+                except Exception as exc:
+                    print(f"agent {self.id}: {name} failed: {exc}", flush=True)
         return self.summary
 
     def _loop(self, s, log: CsvLog | None) -> None:
