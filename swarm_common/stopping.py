@@ -121,4 +121,25 @@ class StopOnSignal:
         os._exit(128 + (self.signum or signal.SIGTERM))
 
 
-__all__ = ["STOP_DEADLINE_S", "StopOnSignal"]
+def exit_process(code: int) -> None:
+    """End this process with ``code`` without the interpreter's finalization, once its own
+    work is closed: every Zenoh transport still open is closed, stdout and stderr are
+    flushed, then ``os._exit``. A process that has had Zenoh sessions must not run the
+    finalization: one of Zenoh's native threads calling back into Python during it (a
+    liveliness change, e.g. after its router died) is ended by the interpreter with
+    ``pthread_exit``, whose forced unwind through Rust frames aborts the process ("FATAL:
+    exception not rethrown", exit -6; seen in a client whose router was killed). Processes
+    that never imported zenoh exit normally (``sys.exit``)."""
+    if "zenoh" not in sys.modules:
+        sys.exit(code)
+    zt = sys.modules.get("transports.zenoh_transport")
+    if zt is not None:
+        with contextlib.suppress(Exception):
+            zt.close_all()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(code)
+
+
+__all__ = ["STOP_DEADLINE_S", "StopOnSignal", "exit_process"]

@@ -462,5 +462,14 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def run() -> None:
+    """The console script (``swarm-ctl``, ``python -m swarm_ctl``): ``main`` and the process's
+    exit (``swarm_common.stopping.exit_process``: without the interpreter's finalization once
+    Zenoh has been used; ``main`` itself returns, for callers in-process)."""
+    from swarm_common.stopping import exit_process
+
+    exit_process(main())
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

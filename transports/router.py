@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import threading
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -154,4 +153,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from swarm_common.stopping import exit_process
+
+    exit_process(main())  # without the interpreter's finalization (see there)

@@ -24,7 +24,8 @@ pytestmark = pytest.mark.timeout(60)
 REPO = Path(__file__).resolve().parents[2]
 
 # the agent's shape: a SIGTERM handler that sets an event, bounded neighbour waits, a publish
-# per tick, the transport closed on the way out (then the interpreter's exit)
+# per tick, the transport closed on the way out, then the agent's exit (exit_process: no
+# interpreter finalization, where a Zenoh thread calling into Python aborted the process)
 CLIENT = """
 import signal, sys, threading, time
 from transports import StateMsg
@@ -43,6 +44,8 @@ finally:
     t0 = time.monotonic()
     tr.close()
     print(f"closed in {time.monotonic() - t0:.3f} s, error {tr.close_error!r}", flush=True)
+from swarm_common.stopping import exit_process
+exit_process(0)  # as the agent's and the router's processes end
 """
 
 
