@@ -417,7 +417,7 @@ class Agent:
                 # the autopilot flies its own mode (a hover, a landing): our command is not flown,
                 # so nothing is observed or learned; zero setpoints keep PX4's OFFBOARD stream
                 # alive for an operator who switches back
-                flags |= Flags.NO_CONTROL | Flags.HOLDING
+                flags |= Flags.HOLDING
                 self.summary.uncontrolled_ticks += 1
                 u_app = u_nom = (0.0, 0.0)
                 out = None
@@ -502,7 +502,7 @@ class Agent:
         """Report the vehicle leaving (``lost`` = its mode) or re-entering velocity control;
         on re-entry the observer starts afresh at the current pose (what it estimated before
         is stale) and the learned weights are kept. Returns the controller state."""
-        want = "OFFBOARD" if self.link.autopilot.autopilot == "px4" else "GUIDED"
+        want = self.link.velocity_mode()
         if lost is not None:
             print(f"agent {self.id}: vehicle sysid {self.id + 1} left {want} (now {lost}) at "
                   f"t = {t_s:.2f} s: not flying the consensus command; observer and learner "
@@ -512,8 +512,7 @@ class Agent:
                   f"t = {t_s:.2f} s: flying on (observer restarted, learned weights kept)",
                   flush=True)  # fmt: skip
             if st is not None:
-                dx, dy = (float(d) for d in self.delta[self.id])
-                pose_f = np.array([[pose[0] - dx, pose[1] - dy, pose[2]]])
+                pose_f = formation_frame(np.array([pose]), self.delta[self.id])
                 st = controller.restart(st, pose=pose_f, keep_learner=True)
         self._lost_mode = lost
         return st

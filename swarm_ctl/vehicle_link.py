@@ -122,6 +122,10 @@ class VehicleLink(Protocol):
         (failsafe, operator), else None."""
         ...
 
+    def velocity_mode(self) -> str:
+        """The autopilot mode velocity control flies in ("OFFBOARD", "GUIDED")."""
+        ...
+
     def hold(self) -> None:
         """Stop velocity control and hover."""
         ...

@@ -162,8 +162,11 @@ class RecipesMixin:
             return None
         if not info.armed:
             return "disarmed"
-        want = "OFFBOARD" if info.autopilot == "px4" else "GUIDED"
-        return None if info.mode == want else info.mode
+        return None if info.mode == self.velocity_mode() else info.mode
+
+    def velocity_mode(self) -> str:
+        """The mode the agent flies in: "OFFBOARD" (PX4) or "GUIDED" (ArduPilot)."""
+        return "OFFBOARD" if self._need_autopilot().autopilot == "px4" else "GUIDED"
 
     def hold(self) -> None:
         """Stop velocity control and hover: ArduPilot BRAKE (17), PX4 AUTO.LOITER (4, 3)."""
