@@ -46,8 +46,9 @@ COLUMNS = (
 )  # fmt: skip
 
 
-def scenario_file(vehicles: int, directory: Path) -> Path:
-    """Write a scenario with ``vehicles − 1`` followers; returns its path."""
+def scenario_file(vehicles: int, directory: Path, fabric: str | None = None) -> Path:
+    """Write a scenario with ``vehicles − 1`` followers (``fabric``: its ``swarm.zenoh_fabric``,
+    None: the default); returns its path."""
     with open(config.DEFAULT_CONFIG, "rb") as fh:
         d = tomllib.load(fh)
     n = vehicles - 1
@@ -64,6 +65,8 @@ def scenario_file(vehicles: int, directory: Path) -> Path:
     # api ports 14540+i would run into the GCS port 14550 beyond 10 vehicles
     d["swarm"] = {"start_s": 6.0, "setup_timeout_s": 120.0, "api_port_base": 14600,
                   "sitl_port_base": 14700}  # fmt: skip
+    if fabric is not None:
+        d["swarm"]["zenoh_fabric"] = fabric
     p = directory / f"bench{vehicles}.toml"
     p.write_text(config.dump_toml(d))
     return p
@@ -79,9 +82,10 @@ def _ports(step: int = 250):
         i = (i + 1) % 4
 
 
-def run_one(nv: int, realtime: bool, duration: float, tmpd: Path, offset: int) -> dict:
+def run_one(nv: int, realtime: bool, duration: float, tmpd: Path, offset: int,
+            fabric: str | None = None) -> dict:  # fmt: skip
     """One launch; returns its row (``set_up`` 0 with ``error`` if it failed)."""
-    sc_path = scenario_file(nv, tmpd)
+    sc_path = scenario_file(nv, tmpd, fabric)
     out = tmpd / f"{'rt' if realtime else 'ls'}{nv}"
     m = launch(sc_path, out, duration_s=duration, realtime=realtime, port_offset=offset,
                figures=False, quiet=True)  # fmt: skip
@@ -168,11 +172,15 @@ def main() -> int:
     ap.add_argument("--csv", type=Path, help="also write the table here")
     ap.add_argument("--launches", type=int, default=0, help="N consecutive launches instead")
     ap.add_argument("--vehicles", type=int, default=16, help="fleet size for --launches")
+    ap.add_argument("--fabric", choices=("mesh", "router"), default=None,
+                    help="swarm.zenoh_fabric of every run (default: the scenario default)")  # fmt: skip
     args = ap.parse_args()
     if args.launches:
         ok = launches(args.launches, args.vehicles, min(args.duration, 1.0))
         return 0 if ok == args.launches else 1
-    print(f"{args.duration:g} s simulated per run, T = 5 ms; load {os.getloadavg()[0]:.2f}")
+    fabric = args.fabric or "scenario default"
+    print(f"{args.duration:g} s simulated per run, T = 5 ms, Zenoh fabric: {fabric}; "
+          f"load {os.getloadavg()[0]:.2f}")  # fmt: skip
     print(HEADER, flush=True)
     rows = []
     ports = _ports()
@@ -180,7 +188,7 @@ def main() -> int:
         tmpd = Path(tmp)
         plan = [(nv, False) for nv in args.lockstep] + [(nv, True) for nv in args.realtime]
         for nv, realtime in plan:
-            row = run_one(nv, realtime, args.duration, tmpd, next(ports))
+            row = run_one(nv, realtime, args.duration, tmpd, next(ports), args.fabric)
             rows.append(row)
             print(_fmt(row), flush=True)
             if not row["set_up"]:
