@@ -189,10 +189,11 @@ class Agent:
         with np.load(path) as z:
             return z["w_c"], z["w_a"]
 
-    def _update_liveness(self) -> None:
+    def _update_liveness(self, k: int) -> None:
         """Track which agents of the swarm have gone (seen alive, then lost) and whether this
-        agent still has a path to the leader through the live ones. Cheap when nothing
-        changed (the transport's ``liveness_version``, where it has one)."""
+        agent still has a path to the leader through the live ones, from tick ``k`` on (said
+        with the tick: a log read later cannot tell it otherwise). Cheap when nothing changed
+        (the transport's ``liveness_version``, where it has one)."""
         version = getattr(self.tr, "liveness_version", None)
         if version is not None and version == self._liveness_seen:
             return
@@ -207,11 +208,14 @@ class Agent:
         cut = self.id > 0 and self.id in self.sc.graph.unreachable(removed=dead)
         gone = sorted(dead)
         if cut and not self.cut_off:
-            print(f"agent {self.id}: no path to the leader (gone: {gone}); holding", flush=True)
+            print(f"agent {self.id}: no path to the leader at k = {k} (gone: {gone}); holding",
+                  flush=True)  # fmt: skip
         elif self.cut_off and not cut:
-            print(f"agent {self.id}: path to the leader restored (gone: {gone})", flush=True)
+            print(f"agent {self.id}: path to the leader restored at k = {k} (gone: {gone})",
+                  flush=True)  # fmt: skip
         elif gone:
-            print(f"agent {self.id}: agents {gone} gone; a path to the leader remains", flush=True)
+            print(f"agent {self.id}: agents {gone} gone at k = {k}; a path to the leader remains",
+                  flush=True)  # fmt: skip
         self.cut_off = cut
 
     # ------------------------------------------------------------------ setup
@@ -432,7 +436,7 @@ class Agent:
                     st = controller.init_state(np.array([self.id]), pose_f, *self._w0)
                     if self._w_start is not self._w0:
                         st = controller.restart(st, weights=self._w_start)
-                self._update_liveness()
+                self._update_liveness(k)
                 if self.cut_off:
                     n_missing = len(self.nbrs)  # chasing stale data is worse than holding
                 # nobody to follow: the core holds (u_nom = 0, still rejecting the wind)

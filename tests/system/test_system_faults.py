@@ -7,6 +7,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -80,17 +81,19 @@ def test_kill_follower_cut_off_another_restart_and_regain_consensus(tmp_path, po
         assert wait_for(lambda: last_k(out, 6) >= k_kill + 1000, 60)  # the others fly on
         # 2. kill follower 5 too: follower 6 (in-neighbours 4 and 5) has no path left
         os.kill(agent_pid(out, 5), signal.SIGKILL)
-        assert wait_for(lambda: "no path to the leader" in (out / "logs" / "agent6.log").read_text(),
-                     10)  # fmt: skip
-        k_cut = last_k(out, 6)
+        log6 = out / "logs" / "agent6.log"
+        assert wait_for(lambda: "no path to the leader" in log6.read_text(), 10)
+        # the tick it was noticed, as the agent says it (its CSV is written in blocks of rows:
+        # the last row on disk may be a block behind)
+        k_cut = int(re.search(r"no path to the leader at k = (\d+)", log6.read_text())[1])
         assert wait_for(lambda: last_k(out, 6) >= k_cut + 400, 60)
         # the killed agents' logs are readable up to their last complete row
         for dead in (4, 5):
             dcols, drows = read_csv(out / f"agent{dead}.csv")
             assert len(drows) > 1000 and np.isfinite(drows[:, dcols.index("x")]).all()
         cols, rows = read_csv(out / "agent6.csv")
-        held = rows[rows[:, cols.index("k")] > k_cut + 50]
-        assert np.all(held[:, cols.index("flags")].astype(int) & 2)  # HOLDING
+        held = rows[rows[:, cols.index("k")] >= k_cut]
+        assert len(held) >= 400 and np.all(held[:, cols.index("flags")].astype(int) & 2)  # HOLDING
         # 3. restart follower 4: it resumes its vehicle in the air and rejoins
         rejoin = [sys.executable, "-m", "swarm_ctl", "agent", str(out / "scenario.toml"),
                   "--id", "4", "--run-dir", str(out), "--rejoin"]  # fmt: skip
