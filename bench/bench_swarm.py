@@ -6,7 +6,9 @@ the slowest agent's loop, start-up excluded), ticks/s, control latency p50/p99 (
 received -> setpoint sent, every follower tick), missed ticks (real time: agent-ticks skipped;
 lock-step: must be 0), neighbour-data age p99 (simulated time between an agent's tick and the
 newest neighbour state it used), and per follower tick the process CPU time and voluntary
-context switches (wake-ups) of the agent processes. Default: lock-step 4, 8, 16, 32 vehicles and
+context switches (wake-ups) of the agent processes, and the largest ‖W_a‖ any follower's actor
+reached (about 1 as initialised; far more means a learner diverged: a fast swarm that does not
+fly well is no result). Default: lock-step 4, 8, 16, 32 vehicles and
 real time 8, 16, each flying a few simulated seconds.
 
     python bench/bench_swarm.py [--duration S] [--lockstep 4,8,16,32] [--realtime 8,16]
@@ -42,7 +44,7 @@ from swarm_ctl.logio import read_csv
 COLUMNS = (
     "mode", "vehicles", "launches", "set_up", "rtf", "wall_s", "ticks_per_s", "latency_p50_ms",
     "latency_p99_ms", "missed_ticks", "missed_pct", "age_p99_ms", "cpu_us_per_tick",
-    "wakeups_per_tick", "setup_s",
+    "wakeups_per_tick", "setup_s", "wa_max",
 )  # fmt: skip
 
 
@@ -96,11 +98,12 @@ def run_one(nv: int, realtime: bool, duration: float, tmpd: Path, offset: int,
         return row
     agents = m["agents"]
     followers = [a for k, a in agents.items() if k != "0"]
-    lat, age = [], []
+    lat, age, wa = [], [], []
     for i in range(1, nv):
         cols, rows = read_csv(out / f"agent{i}.csv")
         lat.append(rows[:, cols.index("latency_s")])
         age.append(rows[:, cols.index("max_nbr_age_s")])
+        wa.append(np.nanmax(rows[:, cols.index("wa_norm")], initial=0.0))
     lat, age = np.concatenate(lat), np.concatenate(age)
     steps = sum(a["steps"] for a in followers)
     missed = sum(a["missed_ticks"] for a in followers)
@@ -119,6 +122,7 @@ def run_one(nv: int, realtime: bool, duration: float, tmpd: Path, offset: int,
         cpu_us_per_tick=float(np.median(cpu)) * 1e6,
         wakeups_per_tick=float(np.median(wake)),
         setup_s=float(np.median([a["setup_s"] for a in agents.values()])),
+        wa_max=float(max(wa)),  # the learner's health: ~1 as initialised, far more if it diverged
     )
     return row
 
@@ -131,16 +135,17 @@ def _fmt(row: dict) -> str:
         f"{head} {row['rtf']:>6.2f}x {row['wall_s']:>6.1f} {row['ticks_per_s']:>7.0f} "
         f"{row['latency_p50_ms']:>7.2f} {row['latency_p99_ms']:>7.2f} "
         f"{row['missed_ticks']:>6d} {row['missed_pct']:>6.2f} {row['age_p99_ms']:>7.1f} "
-        f"{row['cpu_us_per_tick']:>7.0f} {row['wakeups_per_tick']:>6.1f} {row['setup_s']:>6.1f}"
+        f"{row['cpu_us_per_tick']:>7.0f} {row['wakeups_per_tick']:>6.1f} {row['setup_s']:>6.1f} "
+        f"{row['wa_max']:>6.2f}"
     )
 
 
 HEADER = (
     f"{'mode':>8} {'N':>3} {'ok':>5} {'RTF':>7} {'wall s':>6} {'ticks/s':>7} "
     f"{'lat p50':>7} {'lat p99':>7} {'missed':>6} {'miss %':>6} {'age p99':>7} "
-    f"{'cpu us':>7} {'wakes':>6} {'setup':>6}\n"
+    f"{'cpu us':>7} {'wakes':>6} {'setup':>6} {'|W_a|':>6}\n"
     f"{'':>8} {'':>3} {'':>5} {'':>7} {'':>6} {'':>7} {'ms':>7} {'ms':>7} {'ticks':>6} "
-    f"{'':>6} {'ms':>7} {'/tick':>7} {'/tick':>6} {'s':>6}"
+    f"{'':>6} {'ms':>7} {'/tick':>7} {'/tick':>6} {'s':>6} {'max':>6}"
 )
 
 
