@@ -31,7 +31,7 @@ pytestmark = pytest.mark.timeout(60)
 # in-process the setup is quick: a 1 m climb (0.4 s) well before a 2 s common start. The
 # setup clock runs at 2.5x real time, so the agents have 0.8 s of wall time to set up before
 # the start barrier holds the clock (a vehicle still climbing then can never finish: the
-# launcher's setup_pace). PX4's setup takes 0.12-0.21 s here on an idle machine; at 10x (0.2 s)
+# launcher's setup_pace). PX4's setup takes 0.12-0.21 s here with a test run beside; at 10x (0.2 s)
 # full run 17 of 2026-12-23 froze two agents below their altitude.
 FAST = {"vehicle": {"altitude_m": 1.0}, "swarm": {"start_s": 2.0, "setup_speed_factor": 2.5}}
 
