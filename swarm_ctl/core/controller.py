@@ -31,7 +31,8 @@ from __future__ import annotations
 
 import math
 import sys
-from dataclasses import dataclass, field, replace
+from collections.abc import Sequence
+from dataclasses import dataclass, field, fields, is_dataclass, replace
 
 import numpy as np
 
@@ -421,6 +422,99 @@ def _select(mask: np.ndarray, a: LearnerState, b: LearnerState) -> LearnerState:
     )
 
 
+def _cat(parts: list, name: str):
+    """Field values of several batches joined along the agent axis (dataclasses, tuples,
+    arrays recursively; None only where every part has None)."""
+    first = parts[0]
+    if first is None or any(x is None for x in parts):
+        if any(x is not None for x in parts):
+            raise ValueError(f"stack: {name} is set for some agents and not for others")
+        return None
+    if is_dataclass(first):
+        return type(first)(**{f.name: _cat([getattr(x, f.name) for x in parts], f.name)
+                              for f in fields(first)})  # fmt: skip
+    if isinstance(first, tuple):
+        return tuple(_cat([x[i] for x in parts], name) for i in range(len(first)))
+    return np.concatenate(parts)
+
+
+def stack(states: Sequence[ControllerState]) -> ControllerState:
+    """Several agents' states (batches of one or more, all at the same step ``k``) as one
+    batch, rows in the order given: what a process flying K agents steps with one call.
+
+    Rows of a batch never mix (the reference simulation steps all followers at once), so
+    stepping the stack gives each agent the numbers it would get alone; pinned bit for bit
+    in tests/core/test_step_one.py. Raises ValueError where the states cannot share a batch
+    (different k, an LSTD accumulator on some only)."""
+    if len({st.k for st in states}) != 1:
+        raise ValueError("stack: the states are at different steps k")
+    sizes = [st.agent_id.shape[0] for st in states]
+    norm = [
+        replace(
+            st,
+            has_prev=np.broadcast_to(np.asarray(st.has_prev, dtype=bool), (n,)),
+            held_prev=np.zeros(n, dtype=bool) if st.held_prev is None else st.held_prev,
+        )
+        for st, n in zip(states, sizes, strict=True)
+    ]
+    out = {f.name: _cat([getattr(st, f.name) for st in norm], f.name)
+           for f in fields(ControllerState) if f.name != "k"}  # fmt: skip
+    return ControllerState(k=states[0].k, **out)
+
+
+def _rows(obj, i: int):
+    """Row i of every array of a (nested) dataclass or tuple, as a batch of one (views)."""
+    if obj is None or isinstance(obj, (bool, int, float)):
+        return obj
+    if is_dataclass(obj):
+        return type(obj)(**{f.name: _rows(getattr(obj, f.name), i) for f in fields(obj)})
+    if isinstance(obj, tuple):
+        return tuple(_rows(x, i) for x in obj)
+    return obj[i : i + 1]
+
+
+def unstack(st: ControllerState) -> list[ControllerState]:
+    """A batch's state as one batch-of-one state per row (views into the batch's arrays)."""
+    return [_rows(st, i) for i in range(st.agent_id.shape[0])]
+
+
+def unstack_output(out: Output) -> list[Output]:
+    """A batch's output as one batch-of-one output per row (views)."""
+    return [_rows(out, i) for i in range(out.u_applied.shape[0])]
+
+
+def stack_inputs(inps: Sequence[Inputs]) -> Inputs:
+    """Several agents' inputs (batches of one or more) as one batch. Rows with fewer
+    in-neighbours than the most are padded at the end with weight-0, non-follower entries
+    at the agent's own pose (what the reference's padded neighbour table does: a term of
+    weight 0 adds nothing)."""
+    kmax = max(inp.nbr_weight.shape[1] for inp in inps)
+    poses, nps, nus, nws, nfs, holds = [], [], [], [], [], []
+    for inp in inps:
+        b, kn = inp.nbr_weight.shape
+        pad = kmax - kn
+        poses.append(inp.pose)
+        if pad:
+            nps.append(np.concatenate([inp.nbr_pose, np.repeat(inp.pose[:, None, :], pad, 1)], 1))
+            nus.append(np.concatenate([inp.nbr_u, np.zeros((b, pad, 2))], 1))
+            nws.append(np.concatenate([inp.nbr_weight, np.zeros((b, pad))], 1))
+            nfs.append(np.concatenate([inp.nbr_follower, np.zeros((b, pad), dtype=bool)], 1))
+        else:
+            nps.append(inp.nbr_pose)
+            nus.append(inp.nbr_u)
+            nws.append(inp.nbr_weight)
+            nfs.append(inp.nbr_follower)
+        holds.append(np.zeros(b, dtype=bool) if inp.hold is None else inp.hold)
+    return Inputs(
+        pose=np.concatenate(poses),
+        nbr_pose=np.concatenate(nps),
+        nbr_u=np.concatenate(nus),
+        nbr_weight=np.concatenate(nws),
+        nbr_follower=np.concatenate(nfs),
+        hold=np.concatenate(holds),
+    )
+
+
 _step_one_module._c = sys.modules[__name__]  # step_one builds this module's dataclasses
 
 __all__ = [
@@ -434,7 +528,11 @@ __all__ = [
     "probe_phases",
     "probe_signal",
     "restart",
+    "stack",
+    "stack_inputs",
     "stage_cost",
     "step",
     "step_batch",
+    "unstack",
+    "unstack_output",
 ]

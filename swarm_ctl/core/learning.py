@@ -80,6 +80,8 @@ class LearnerParams:
             if getattr(self, name) is None:
                 object.__setattr__(self, name, np.eye(n))
         object.__setattr__(self, "r_ii_inv", np.linalg.inv(self.r_ii))
+        ri = self.r_ii_inv
+        object.__setattr__(self, "r_ii_inv_diag", None if ri[0, 1] or ri[1, 0] else np.diag(ri))
 
 
 @dataclass(frozen=True)
@@ -165,7 +167,9 @@ def phi_c(z: np.ndarray) -> np.ndarray:
 def critic_grad_z(w_c: np.ndarray, z: np.ndarray) -> np.ndarray:
     """∂Ĵ/∂z = (∂φ_c/∂z)ᵀ W_c, shape (N, 3)."""
     m = (w_c[:, _MI] * _MS).reshape(-1, 3, 3)
-    return np.matmul(m, z[:, :, None])[:, :, 0]
+    # elementwise, not np.matmul: a stacked matmul's bits depend on the batch size (numpy picks
+    # BLAS or its own loop by shape), and an agent's row must not depend on its batch
+    return m[:, :, 0] * z[:, 0, None] + m[:, :, 1] * z[:, 1, None] + m[:, :, 2] * z[:, 2, None]
 
 
 def critic_grad_e(w_c: np.ndarray, z: np.ndarray, theta: np.ndarray, kind: str) -> np.ndarray:
@@ -214,7 +218,13 @@ def optimal_command(
     lt = np.empty((gz.shape[0], 2))
     lt[:, 0] = c * gz[:, 0] + s * gz[:, 1]
     lt[:, 1] = gz[:, 2]
-    return ((-0.5 * p.mu * dt_s) * gain)[:, None] * (lt @ p.r_ii_inv.T)
+    # R⁻¹ Λᵀ∇Ĵ elementwise, not a BLAS gemm (whose bits depend on the batch size)
+    if p.r_ii_inv_diag is not None:
+        rl = lt * p.r_ii_inv_diag
+    else:
+        ri = p.r_ii_inv
+        rl = lt[:, 0, None] * ri[:, 0] + lt[:, 1, None] * ri[:, 1]
+    return ((-0.5 * p.mu * dt_s) * gain)[:, None] * rl
 
 
 @dataclass(frozen=True)

@@ -179,3 +179,69 @@ def test_the_fast_constructor_builds_the_same_dataclass_objects():
         assert vars(fast).keys() == vars(ref).keys()  # every field set, nothing else
         with pytest.raises(AttributeError):  # still frozen
             fast.k = 0
+
+
+@pytest.mark.parametrize("preset", ["policy_iteration", "corrected"])
+def test_agents_stepped_as_one_batch_get_the_numbers_they_get_alone(preset):
+    """A process flying K agents stacks their states and inputs (``stack``,
+    ``stack_inputs``: rows of fewer in-neighbours padded), steps them with one call and
+    splits the result (``unstack``): every agent's state and output equal, bit for bit, what
+    stepping it alone gives (the fast path where it applies), through holds, a missing
+    neighbour and a guard reset of one agent."""
+    sc, p = _params(preset)
+    rng = np.random.default_rng(3)
+    degree = [1, 2, 3, 2, 1]
+    ids = np.array([1, 2, 3, 1, 2])  # the paper's three followers' ids (probe phases)
+    poses = rng.normal(size=(len(degree), 3))
+    alone = [controller.init_state(ids[i : i + 1], poses[i : i + 1],
+                                   *initial_weights(sc, ids[i : i + 1], poses[i : i + 1, 2]))
+             for i in range(len(degree))]  # fmt: skip
+    grouped = list(alone)
+    for k in range(250):
+        inps = []
+        for i, kn in enumerate(degree):
+            pose = poses[i : i + 1] + rng.normal(scale=0.01, size=(1, 3))
+            nbr = pose[:, None, :] + rng.normal(scale=0.5, size=(1, kn, 3))
+            w = rng.uniform(0.5, 1.5, size=(1, kn))
+            if k % 31 == i:
+                w[0, 0] = 0.0  # one neighbour missing
+            if k % 47 == i:
+                w[:] = 0.0  # none left: the agent holds
+            if k == 120 and i == 2:
+                nbr[0, 0, 0] = 1e9  # the guard resets this agent's learner
+            inps.append(controller.Inputs(
+                pose=pose, nbr_pose=nbr, nbr_u=rng.normal(scale=0.3, size=(1, kn, 2)),
+                nbr_weight=w, nbr_follower=np.array([[j > 0 for j in range(kn)]]),
+                hold=np.array([k % 53 == i]),
+            ))  # fmt: skip
+        outs_alone = []
+        for i, inp in enumerate(inps):
+            alone[i], out = controller.step(alone[i], inp, p)
+            outs_alone.append(out)
+        st, out = controller.step(controller.stack(grouped), controller.stack_inputs(inps), p)
+        grouped = controller.unstack(st)
+        for i, (o_g, o_a) in enumerate(
+            zip(controller.unstack_output(out), outs_alone, strict=True)
+        ):
+            _assert_same(o_g, o_a, f"{preset} tick {k} agent {i} output")
+            for name in ("obs", "learner", "z_prev", "f_prev", "e_prev", "du_prev", "uff_prev",
+                         "gain_prev", "theta_prev", "guard_count"):  # fmt: skip
+                ga, aa = getattr(grouped[i], name), getattr(alone[i], name)
+                if hasattr(ga, "__dataclass_fields__"):
+                    _assert_same(ga, aa, f"{preset} tick {k} agent {i} {name}")
+                else:
+                    assert np.array_equal(ga, aa) and np.array_equal(
+                        np.signbit(ga), np.signbit(aa)), f"{preset} tick {k} agent {i} {name}"  # fmt: skip
+    assert sum(int(s.guard_count[0]) for s in alone) >= 1  # the guard did fire
+
+
+def test_stack_refuses_states_of_different_steps():
+    sc, p = _params("policy_iteration")
+    ids = np.array([1])
+    pose = np.array([[0.0, 0.0, 0.3]])
+    st = controller.init_state(ids, pose, *initial_weights(sc, ids, pose[:, 2]))
+    inp = controller.Inputs(pose=pose, nbr_pose=np.ones((1, 1, 3)), nbr_u=np.zeros((1, 1, 2)),
+                            nbr_weight=np.ones((1, 1)), nbr_follower=np.array([[False]]))  # fmt: skip
+    st1, _ = controller.step(st, inp, p)
+    with pytest.raises(ValueError, match="different steps"):
+        controller.stack([st, st1])
