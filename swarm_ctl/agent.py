@@ -19,13 +19,13 @@ import os
 import resource
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from swarm_ctl.config import Scenario, controller_params, initial_weights
-from swarm_ctl.core import controller
+from swarm_ctl.core import controller, step_one
 from swarm_ctl.core.consensus import formation_frame
 from swarm_ctl.logio import CsvLog
 from swarm_ctl.vehicle_link import LinkError, VehicleLink
@@ -76,8 +76,11 @@ class AgentSummary:
     age_p99_s: float = math.nan
     setup_s: float = math.nan
     loop_s: float = math.nan
-    loop_cpu_s: float = math.nan  # process CPU time (user + system, all threads) in the loop
-    loop_wakeups: int = -1  # voluntary context switches of the process (all threads) in the loop
+    loop_cpu_s: float = math.nan
+    # the process's CPU time (user + system, all threads) and voluntary context switches in
+    # the loop, divided by the agents it flies (``agents_in_process``)
+    loop_wakeups: int = -1
+    agents_in_process: int = 1
 
 
 def setup_retries(vehicles: int) -> int:
@@ -108,16 +111,17 @@ def view_publisher(tr):
     return None
 
 
-def view_report(tick: int, t_s: float, out, ages_txt: str, flags: int, summary) -> bytes:
+def view_report(tick: int, t_s: float, out, r: int, ages_txt: str, flags: int, summary) -> bytes:
     """The decimated report for monitors (``swarm/<id>/agent/<i>/view``, JSON): time, consensus
-    error e (m, m, rad), INESO estimate d̂ (m/s, rad/s), weight norms, Ĵ, every in-neighbour's
-    data age (s, null if never heard), missed and holding ticks so far."""
+    error e (m, m, rad), INESO estimate d̂ (m/s, rad/s), weight norms, Ĵ (row ``r`` of the
+    controller's output), every in-neighbour's data age (s, null if never heard), missed and
+    holding ticks so far."""
     msg: dict = {"tick": tick, "t_s": t_s, "flags": int(flags), "missed": summary.missed_ticks,
                  "hold": summary.hold_ticks}  # fmt: skip
     if out is not None:
-        msg.update(e=[float(v) for v in out.e[0]], d_hat=[float(v) for v in out.d_hat[0]],
-                   wc_norm=float(out.wc_norm[0]), wa_norm=float(out.wa_norm[0]),
-                   J_hat=float(out.j_hat[0]), guard=int(out.guard[0]))  # fmt: skip
+        msg.update(e=[float(v) for v in out.e[r]], d_hat=[float(v) for v in out.d_hat[r]],
+                   wc_norm=float(out.wc_norm[r]), wa_norm=float(out.wa_norm[r]),
+                   J_hat=float(out.j_hat[r]), guard=int(out.guard[r]))  # fmt: skip
     ages = {}
     for part in filter(None, ages_txt.split(";")):
         j, _, age = part.partition(":")
@@ -169,6 +173,7 @@ class Agent:
         self._nbr_table = [(j, a, tuple(float(d) for d in self.delta[j])) for j, a in self.nbrs]
         self._nbr_follower = np.array([[j != 0 for j, _ in self.nbrs]], dtype=bool)
         self._nbr_follower.flags.writeable = False
+        self._leader_u = tuple(float(u) for u in sc.leader_command)
 
     def checkpoint_path(self) -> Path | None:
         """Where this agent keeps its latest learned weights (restored on --rejoin)."""
@@ -324,17 +329,23 @@ class Agent:
 
     # ------------------------------------------------------------------ loop
     def run(self) -> AgentSummary:
-        """Set up, fly the scenario for its duration, hold, land.
+        """Set up, fly the scenario for its duration, hold, land (``fly`` with this agent
+        alone).
 
         With ``rejoin`` (a restarted agent) the vehicle may already be in the air: the link
         resumes it, the agent restores its last weight checkpoint if there is one (else it
         re-learns from the initial weights), appends to its log, and joins at the current tick
         instead of the common start."""
+        return fly([self])[0]
+
+    def _prepare(self) -> _TickState | None:
+        """Everything before the first tick: the setup, the start barrier, the initial
+        weights, velocity control, the log; None if stopped before the start (stood down)."""
         try:
             self.setup()
         except _StoppedInSetup:
             self._stand_down()
-            return self.summary
+            return None
         # the receiver's clock for the transport's future-stamp guard: no neighbour state
         # stamped implausibly far ahead of the swarm's start (forged) is stored from now on
         set_clock = getattr(self.tr, "set_clock", None)
@@ -352,7 +363,7 @@ class Agent:
             s = self.wait_for_start()
         if s is None:
             self._stand_down()
-            return self.summary
+            return None
         if self.id > 0:  # the Riccati initialisation takes tens of ms: not inside the first tick
             pose0 = np.array([[s.x_m, s.y_m, s.theta_rad]])
             self._w0 = initial_weights(self.sc, np.array([self.id]), pose0[:, 2])
@@ -369,138 +380,165 @@ class Agent:
         if self.log_dir is not None:
             log = CsvLog(self.log_dir / f"agent{self.id}.csv", AGENT_LOG_COLUMNS,
                          append=self.rejoin, fmt=AGENT_LOG_FMT)  # fmt: skip
+        ts = _TickState(s=s, log=log, dx=float(self.delta[self.id][0]),
+                        dy=float(self.delta[self.id][1]))  # fmt: skip
+        self.summary.start_tick = self.start_tick
         # a restarted agent's neighbours see it alive from here on and wait for its states
         self.tr.announce()
-        try:
-            self._loop(s, log)
-        finally:
-            if log is not None:
-                log.close()
-            # the vehicle may be gone (the log is what matters now); a refused hold must not
-            # skip the landing (the link does not re-send to a vehicle silent for
-            # swarm.sample_timeout_s, so a dead one costs little)
-            for name, step in (("hold", self.link.hold), ("land", self.link.land)):
-                try:
-                    step()
-                except Exception as exc:
-                    print(f"agent {self.id}: {name} failed: {exc}", flush=True)
-        return self.summary
+        return ts
 
-    def _loop(self, s, log: CsvLog | None) -> None:
+    def _finish(self, ts: _TickState) -> None:
+        """After the loop: close the log, hold, land. The vehicle may be gone (the log is
+        what matters now); a refused hold must not skip the landing (the link does not
+        re-send to a vehicle silent for swarm.sample_timeout_s, so a dead one costs little)."""
+        if ts.log is not None:
+            ts.log.close()
+        for name, step in (("hold", self.link.hold), ("land", self.link.land)):
+            try:
+                step()
+            except Exception as exc:
+                print(f"agent {self.id}: {name} failed: {exc}", flush=True)
+
+    def _detach(self, ts: _TickState) -> None:
+        """Take this agent's controller state out of its process's batch (it is about to be
+        restarted, or it skips a step the others take); it is stepped alone from now on."""
+        if ts.batch is not None:
+            ts.st = ts.batch.remove(ts)
+
+    def _state(self, ts: _TickState):
+        """This agent's controller state as a batch of one (a view of its batch's row)."""
+        return ts.st if ts.batch is None else ts.batch.row_state(ts)
+
+    def _begin_tick(self, ts: _TickState) -> None:
+        """Phase 1 of a tick: the sample's tick, the vehicle's mode, this agent's state
+        published (before anyone of the process waits for a neighbour: lock-step)."""
+        s = ts.s
+        ts.n = n = tick_of(s.time_boot_ms, self.sc.dt_s)
+        ts.k = k = n - self.start_tick  # k counts from the swarm's common start
+        ts.pose = (s.x_m, s.y_m, s.theta_rad)
+        ts.flags = Flags.LEADER if self.id == 0 else Flags.NONE
+        lost = self.link.control_lost()
+        if lost != self._lost_mode:
+            self._detach(ts)
+            ts.st = self._control_changed(lost, k * self.sc.dt_s, ts.st, ts.pose)
+        ts.lost = lost
+        if lost is not None:
+            ts.flags |= Flags.NO_CONTROL  # said at once: its neighbours must not follow it
+            self._detach(ts)  # no step this tick
+        self.tr.publish(
+            StateMsg(self.id, n, k * self.sc.dt_s, s.x_m, s.y_m, s.theta_rad,
+                     ts.u_last[0], ts.u_last[1], ts.u_nom_last[0], ts.u_nom_last[1],
+                     int(ts.flags))
+        )  # fmt: skip
+
+    def _gather(self, ts: _TickState) -> None:
+        """Phase 2: the in-neighbours' states of this tick → this tick's controller inputs
+        (``ts.inp``), or the command itself where no step is taken (leader, no control)."""
+        ts.n_missing, ts.max_age, ts.ages_txt, ts.inp, ts.out = 0, 0.0, "", None, None
+        if ts.lost is not None:
+            # the autopilot flies its own mode (a hover, a landing): our command is not flown,
+            # so nothing is observed or learned; zero setpoints keep PX4's OFFBOARD stream
+            # alive for an operator who switches back
+            ts.flags |= Flags.HOLDING
+            self.summary.uncontrolled_ticks += 1
+            ts.u_app = ts.u_nom = (0.0, 0.0)
+            return
+        if self.id == 0:
+            ts.u_app = ts.u_nom = self._leader_u
+            return
+        s = ts.s
+        # the controller sees X − δ (consensus.formation_frame, in floats)
+        pose_f = np.array([[s.x_m - ts.dx, s.y_m - ts.dy, s.theta_rad]])
+        inp, ts.n_missing, ts.max_age, ts.ages_txt = self._inputs(pose_f, ts.n)
+        if ts.st is None and ts.batch is None:
+            ts.st = controller.init_state(np.array([self.id]), pose_f, *self._w0)
+            if self._w_start is not self._w0:
+                ts.st = controller.restart(ts.st, weights=self._w_start)
+        self._update_liveness(ts.k)
+        if self.cut_off:
+            ts.n_missing = len(self.nbrs)  # chasing stale data is worse than holding
+        # nobody to follow: the core holds (u_nom = 0, still rejecting the wind)
+        ts.inp = controller.Inputs(inp.pose, inp.nbr_pose, inp.nbr_u, inp.nbr_weight,
+                                   inp.nbr_follower, _HOLD[ts.n_missing == len(self.nbrs)])  # fmt: skip
+
+    def _end_tick(self, ts: _TickState) -> None:
+        """Phase 4 (after the step): the setpoint sent, the tick logged and counted; sets
+        ``ts.done`` after the scenario's last tick."""
+        sc, k, r = self.sc, ts.k, ts.row
+        out = ts.out
+        if out is not None:
+            if out.held[r]:
+                ts.flags |= Flags.HOLDING
+                self.summary.hold_ticks += 1
+            ts.u_nom, ts.u_app = out.u_nominal[r].tolist(), out.u_applied[r].tolist()
+        u_app = ts.u_app
+        self.link.send_velocity(u_app[0], u_app[1], ts.s.time_boot_ms)
+        latency = time.monotonic() - ts.s.received_s
+        ts.lat.append(latency)
+        ts.ages.append(ts.max_age)
+        if ts.n_missing:
+            self.summary.missing_neighbour_ticks += 1
+        ts.u_last, ts.u_nom_last = u_app, ts.u_nom
+        if ts.log is not None:
+            ts.log.row(self._row(ts.n, k, k * sc.dt_s, ts.pose, u_app, ts.u_nom, out, r,
+                                 ts.n_missing, ts.max_age, latency, int(ts.flags), ts.ages_txt,
+                                 (ts.dx, ts.dy), self.epoch))  # fmt: skip
+        if self._view_put is not None and k % self._view_every == 0:
+            self._view_put("view", view_report(ts.n, k * sc.dt_s, out, r, ts.ages_txt, ts.flags,
+                                               self.summary))  # fmt: skip
+        self.summary.steps += 1
+        if (ts.st is not None or ts.batch is not None) and (k % 200 == 0 or k >= sc.steps - 1):
+            self._save_weights(self._state(ts))  # the last: metrics.json
+        if k >= sc.steps - 1:
+            ts.done = True
+
+    def _advance(self, ts: _TickState) -> None:
+        """Phase 5: the next tick's sample (after every agent of the process has sent its
+        setpoint: in lock-step the SITL's clock waits for all of them); a silent or rebooted
+        vehicle is recovered here. Sets ``ts.done`` if it cannot go on."""
         sc, dt = self.sc, self.sc.dt_s
-        steps = sc.steps
-        n0 = self.start_tick  # k counts from the swarm's common start, for every agent
-        self.summary.start_tick = n0
-        u_last = (0.0, 0.0)  # last applied command (floats: the tick works in Python floats)
-        u_nom_last = (0.0, 0.0)
-        st = None
-        lat, ages = [], []
-        leader_u = tuple(float(u) for u in sc.leader_command)
-        dx, dy = (float(d) for d in self.delta[self.id])  # own formation offset δ (m)
-        t_loop = time.monotonic()
-        ru0 = resource.getrusage(resource.RUSAGE_SELF)
-        k = 0  # ticks since the start: k = n − n0 (lock-step: every tick; real time: may skip)
-        while k < steps:
-            if self.stop.is_set():
-                break
-            n = tick_of(s.time_boot_ms, dt)
-            k = n - n0
-            pose = (s.x_m, s.y_m, s.theta_rad)
-            flags = Flags.LEADER if self.id == 0 else Flags.NONE
-            lost = self.link.control_lost()
-            if lost != self._lost_mode:
-                st = self._control_changed(lost, k * dt, st, pose)
-            if lost is not None:
-                flags |= Flags.NO_CONTROL  # said at once: its neighbours must not follow it
-            self.tr.publish(
-                StateMsg(self.id, n, (n - n0) * dt, s.x_m, s.y_m, s.theta_rad,
-                         u_last[0], u_last[1], u_nom_last[0], u_nom_last[1], int(flags))
-            )  # fmt: skip
-            n_missing, max_age, ages_txt = 0, 0.0, ""
-            if lost is not None:
-                # the autopilot flies its own mode (a hover, a landing): our command is not flown,
-                # so nothing is observed or learned; zero setpoints keep PX4's OFFBOARD stream
-                # alive for an operator who switches back
-                flags |= Flags.HOLDING
-                self.summary.uncontrolled_ticks += 1
-                u_app = u_nom = (0.0, 0.0)
-                out = None
-            elif self.id == 0:
-                u_app = u_nom = leader_u
-                out = None
-            else:
-                # the controller sees X − δ (consensus.formation_frame, in floats)
-                pose_f = np.array([[s.x_m - dx, s.y_m - dy, s.theta_rad]])
-                inp, n_missing, max_age, ages_txt = self._inputs(pose_f, n)
-                if st is None:
-                    st = controller.init_state(np.array([self.id]), pose_f, *self._w0)
-                    if self._w_start is not self._w0:
-                        st = controller.restart(st, weights=self._w_start)
-                self._update_liveness(k)
-                if self.cut_off:
-                    n_missing = len(self.nbrs)  # chasing stale data is worse than holding
-                # nobody to follow: the core holds (u_nom = 0, still rejecting the wind)
-                inp = controller.Inputs(inp.pose, inp.nbr_pose, inp.nbr_u, inp.nbr_weight,
-                                        inp.nbr_follower, _HOLD[n_missing == len(self.nbrs)])  # fmt: skip
-                st, out = controller.step(st, inp, self.params)
-                if out.held[0]:
-                    flags |= Flags.HOLDING
-                    self.summary.hold_ticks += 1
-                u_nom, u_app = out.u_nominal[0].tolist(), out.u_applied[0].tolist()
-            self.link.send_velocity(u_app[0], u_app[1], s.time_boot_ms)
-            latency = time.monotonic() - s.received_s
-            lat.append(latency)
-            ages.append(max_age)
-            if n_missing:
-                self.summary.missing_neighbour_ticks += 1
-            u_last, u_nom_last = u_app, u_nom
-            if log is not None:
-                log.row(self._row(n, k, k * dt, pose, u_app, u_nom, out, n_missing, max_age,
-                                  latency, int(flags), ages_txt, (dx, dy), self.epoch))  # fmt: skip
-            if self._view_put is not None and k % self._view_every == 0:
-                self._view_put("view", view_report(n, k * dt, out, ages_txt, flags, self.summary))
-            self.summary.steps += 1
-            if st is not None and (k % 200 == 0 or k >= steps - 1):  # the last: metrics.json
-                self._save_weights(st)
-            if k >= steps - 1:
-                break
-            resets = self.link.stats["time_reset"]
-            # the SITL holds the clock at the common start until every vehicle has answered
-            # it: on a busy machine the slowest agent's setup, not a silent vehicle
-            wait_s = sc.swarm.setup_timeout_s if n == n0 else sc.swarm.sample_timeout_s
-            nxt = self.link.next_sample(s.time_boot_ms, wait_s)
-            if self.link.stats["time_reset"] != resets:  # the vehicle rebooted: its clock restarted
-                nxt = None
+        s, n = ts.s, ts.n
+        resets = self.link.stats["time_reset"]
+        # the SITL holds the clock at the common start until every vehicle has answered
+        # it: on a busy machine the slowest agent's setup, not a silent vehicle
+        wait_s = sc.swarm.setup_timeout_s if n == self.start_tick else sc.swarm.sample_timeout_s
+        nxt = self.link.next_sample(s.time_boot_ms, wait_s)
+        if self.link.stats["time_reset"] != resets:  # the vehicle rebooted: its clock restarted
+            nxt = None
+        if nxt is None:
+            self.summary.sample_timeouts += 1
+            nxt = self._recover(s)
             if nxt is None:
-                self.summary.sample_timeouts += 1
-                nxt = self._recover(s)
-                if nxt is None:
-                    break
-                self.epoch += 1
-                n = tick_of(nxt.time_boot_ms, dt) - 1  # a new clock: no missed ticks to count
-                u_last, u_nom_last = (0.0, 0.0), (0.0, 0.0)
-                if st is not None:  # keep what was learned; the observer starts afresh
-                    pose1 = np.array([[nxt.x_m, nxt.y_m, nxt.theta_rad]])
-                    pose1 = formation_frame(pose1, self.delta[self.id])
-                    st = controller.restart(st, pose=pose1, keep_learner=True)
-            gap = tick_of(nxt.time_boot_ms, dt) - n
-            if gap > 1:
-                self.summary.missed_ticks += gap - 1
-            s = nxt
-        self.summary.loop_s = time.monotonic() - t_loop
-        ru1 = resource.getrusage(resource.RUSAGE_SELF)
-        self.summary.loop_cpu_s = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
-        self.summary.loop_wakeups = ru1.ru_nvcsw - ru0.ru_nvcsw
+                ts.done = True
+                return
+            self.epoch += 1
+            n = tick_of(nxt.time_boot_ms, dt) - 1  # a new clock: no missed ticks to count
+            ts.u_last, ts.u_nom_last = (0.0, 0.0), (0.0, 0.0)
+            self._detach(ts)
+            if ts.st is not None:  # keep what was learned; the observer starts afresh
+                pose1 = np.array([[nxt.x_m, nxt.y_m, nxt.theta_rad]])
+                pose1 = formation_frame(pose1, self.delta[self.id])
+                ts.st = controller.restart(ts.st, pose=pose1, keep_learner=True)
+        gap = tick_of(nxt.time_boot_ms, dt) - n
+        if gap > 1:
+            self.summary.missed_ticks += gap - 1
+        ts.s = nxt
+
+    def _close_loop(self, ts: _TickState, loop_s: float, cpu_s: float, wakeups: int) -> None:
+        """After the last tick: the loop's figures, and the lock-step contract's last wait."""
+        self.summary.loop_s = loop_s
+        self.summary.loop_cpu_s = cpu_s
+        self.summary.loop_wakeups = wakeups
         if not self.stop.is_set():
             # the last command is integrated once the tick after it is stamped: only then may
             # the mode change (a hold arriving before the last tick is integrated would make
             # that tick a hover, depending on how fast the other agents answer)
-            self.link.next_sample(s.time_boot_ms, sc.swarm.sample_timeout_s)
-        if lat:
-            self.summary.latency_p50_s = float(np.percentile(lat, 50))
-            self.summary.latency_p99_s = float(np.percentile(lat, 99))
-            self.summary.age_p50_s = float(np.percentile(ages, 50))
-            self.summary.age_p99_s = float(np.percentile(ages, 99))
+            self.link.next_sample(ts.s.time_boot_ms, self.sc.swarm.sample_timeout_s)
+        if ts.lat:
+            self.summary.latency_p50_s = float(np.percentile(ts.lat, 50))
+            self.summary.latency_p99_s = float(np.percentile(ts.lat, 99))
+            self.summary.age_p50_s = float(np.percentile(ts.ages, 50))
+            self.summary.age_p99_s = float(np.percentile(ts.ages, 99))
 
     def _control_changed(self, lost: str | None, t_s: float, st, pose):
         """Report the vehicle leaving (``lost`` = its mode) or re-entering velocity control;
@@ -599,19 +637,186 @@ class Agent:
         return inp, missing, max_age, ";".join(ages)
 
     @staticmethod
-    def _row(n, k, t_s, pose, u_app, u_nom, out, n_missing, max_age, latency, flags, ages,
+    def _row(n, k, t_s, pose, u_app, u_nom, out, r, n_missing, max_age, latency, flags, ages,
              delta, epoch) -> tuple:  # fmt: skip
-        """One log row (AGENT_LOG_COLUMNS) from Python floats (%r of a numpy scalar differs)."""
+        """One log row (AGENT_LOG_COLUMNS) from Python floats (%r of a numpy scalar differs);
+        the estimates from row ``r`` of the controller's output."""
         if out is None:
             est = _NO_ESTIMATE
             guard = 0
         else:
-            xh = out.x_hat[0].tolist()
+            xh = out.x_hat[r].tolist()
             # back to the world frame: X̂ + (δx, δy, 0), as the array sum did
-            est = (xh[0] + delta[0], xh[1] + delta[1], xh[2] + 0.0, *out.d_hat[0].tolist(),
-                   *out.e[0].tolist(), float(out.j_hat[0]), float(out.wc_norm[0]),
-                   float(out.wa_norm[0]))  # fmt: skip
-            guard = int(out.guard[0])
+            est = (xh[0] + delta[0], xh[1] + delta[1], xh[2] + 0.0, *out.d_hat[r].tolist(),
+                   *out.e[r].tolist(), float(out.j_hat[r]), float(out.wc_norm[r]),
+                   float(out.wa_norm[r]))  # fmt: skip
+            guard = int(out.guard[r])
         return (n, k, float(t_s), float(pose[0]), float(pose[1]), float(pose[2]),
                 float(u_app[0]), float(u_app[1]), float(u_nom[0]), float(u_nom[1]), *est,
                 n_missing, float(max_age), float(latency), flags, guard, ages, epoch)  # fmt: skip
+
+
+@dataclass
+class _TickState:
+    """One agent's loop variables, carried between the phases of a tick."""
+
+    s: object  # the vehicle sample of this tick (LinkSample)
+    log: CsvLog | None
+    dx: float = 0.0  # own formation offset δ (m)
+    dy: float = 0.0
+    n: int = 0  # SITL tick
+    k: int = 0  # ticks since the common start
+    pose: tuple = ()
+    flags: int = 0
+    lost: str | None = None
+    u_last: tuple = (0.0, 0.0)  # last applied command (floats: the tick works in Python floats)
+    u_nom_last: tuple = (0.0, 0.0)
+    u_app: tuple = (0.0, 0.0)
+    u_nom: tuple = (0.0, 0.0)
+    st: controller.ControllerState | None = None  # stepped alone (None: in a batch, or unborn)
+    batch: _Batch | None = None
+    row: int = 0  # its row in ``batch`` and in ``out``
+    inp: controller.Inputs | None = None  # this tick's step, if it takes one
+    out: controller.Output | None = None
+    n_missing: int = 0
+    max_age: float = 0.0
+    ages_txt: str = ""
+    done: bool = False
+    lat: list = field(default_factory=list)
+    ages: list = field(default_factory=list)
+
+
+class _Batch:
+    """Followers of one process stepped with one ``controller.step`` call: their states are
+    the rows of one batch, stacked once (not every tick). Rows never mix, so each agent gets
+    the numbers it would get alone (tests/core/test_step_one.py)."""
+
+    def __init__(self, members: list[_TickState]) -> None:
+        self.members = list(members)
+        self.st = controller.stack([m.st for m in self.members])
+        for r, m in enumerate(self.members):
+            m.batch, m.row, m.st = self, r, None
+
+    def row_state(self, ts: _TickState) -> controller.ControllerState:
+        return controller.select(self.st, slice(ts.row, ts.row + 1))
+
+    def remove(self, ts: _TickState) -> controller.ControllerState:
+        """Take ``ts``'s row out (it goes on alone); returns its state."""
+        alone = self.row_state(ts)
+        self.members.pop(ts.row)
+        keep = [m.row for m in self.members]
+        self.st = controller.select(self.st, np.array(keep)) if keep else None
+        for r, m in enumerate(self.members):
+            m.row = r
+        ts.batch, ts.row = None, 0
+        return alone
+
+    def step(self, params: controller.ControllerParams) -> None:
+        inp = controller.stack_inputs([m.inp for m in self.members])
+        self.st, out = controller.step(self.st, inp, params)
+        for m in self.members:
+            m.out = out
+
+
+def _in_threads(agents: list[Agent], fn, *, fail_all: bool) -> list:
+    """``fn(agent)`` for every agent in a thread of its own (set-ups and landings wait on
+    their own vehicle and neighbours); returns the results in order. With ``fail_all`` the
+    first error stops every agent (they stand down and land) and is raised once all ended."""
+    results: list = [None] * len(agents)
+    errors: list[BaseException] = []
+
+    def run(i: int) -> None:
+        try:
+            results[i] = fn(agents[i])
+        except BaseException as exc:
+            errors.append(exc)
+            if fail_all:
+                for a in agents:
+                    a.stop.set()
+
+    threads = [threading.Thread(target=run, args=(i,), name=f"agent{a.id}", daemon=True)
+               for i, a in enumerate(agents)]  # fmt: skip
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    if errors and fail_all:
+        for a, ts in zip(agents, results, strict=True):
+            if ts is not None:
+                a._finish(ts)
+        raise errors[0]
+    for exc in errors:
+        print(f"agents: {exc}", flush=True)
+    return results
+
+
+def fly(agents: list[Agent]) -> list[AgentSummary]:
+    """Set up and fly ``agents`` (one, or several sharing this process) until the scenario's
+    duration has flown; hold and land; returns their summaries in order.
+
+    Set-ups run in a thread per agent. The loop runs in this thread, every tick phase by
+    phase over the agents: all publish their state, all gather their neighbours', one
+    ``controller.step`` for the followers (rows of one batch), all send their setpoint, all
+    take their next sample. In lock-step no agent waits for a neighbour before every agent
+    of the process has published, nor for a sample before all have sent their setpoints."""
+    if len(agents) == 1:
+        ticks = [agents[0]._prepare()]
+    else:
+        ticks = _in_threads(agents, Agent._prepare, fail_all=True)
+    live = [(a, ts) for a, ts in zip(agents, ticks, strict=True) if ts is not None]
+    try:
+        _loop(live, len(agents))
+    finally:
+        if len(live) == 1:
+            live[0][0]._finish(live[0][1])
+        elif live:
+            by_id = {a.id: ts for a, ts in live}
+            _in_threads([a for a, _ in live], lambda a: a._finish(by_id[a.id]), fail_all=False)
+    return [a.summary for a in agents]
+
+
+def _loop(live: list[tuple[Agent, _TickState]], in_process: int) -> None:
+    if not live:
+        return
+    params = live[0][0].params
+    batchable = sum(a.id > 0 for a, _ in live) > 1 and step_one.supported(params)
+    batch: _Batch | None = None
+    t_loop = time.monotonic()
+    ru0 = resource.getrusage(resource.RUSAGE_SELF)
+    active = live
+    while True:
+        active = [(a, ts) for a, ts in active if not ts.done and not a.stop.is_set()]
+        if not active:
+            break
+        for a, ts in active:
+            a._begin_tick(ts)
+        for a, ts in active:
+            a._gather(ts)
+        if batch is not None:  # a member that takes no step this tick goes on alone
+            stepping = {id(ts) for _, ts in active if ts.inp is not None}
+            for a, ts in live:
+                if ts.batch is batch and id(ts) not in stepping:
+                    a._detach(ts)
+        elif batchable:
+            lone = [ts for _, ts in active if ts.inp is not None and ts.st is not None]
+            if len(lone) > 1 and len({ts.st.k for ts in lone}) == 1:
+                batch = _Batch(lone)
+        if batch is not None and batch.members:
+            batch.step(params)
+        for _, ts in active:
+            if ts.inp is not None and ts.batch is None:
+                ts.st, ts.out = controller.step(ts.st, ts.inp, params)
+                ts.row = 0
+        for a, ts in active:
+            a._end_tick(ts)
+        for a, ts in active:
+            if not ts.done:
+                a._advance(ts)
+    loop_s = time.monotonic() - t_loop
+    ru1 = resource.getrusage(resource.RUSAGE_SELF)
+    # the process's CPU and wake-ups, shared evenly by the agents it flies
+    cpu = ((ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)) / in_process
+    wakeups = (ru1.ru_nvcsw - ru0.ru_nvcsw) // in_process
+    for a, ts in live:
+        a.summary.agents_in_process = in_process
+        a._close_loop(ts, loop_s, cpu, wakeups)

@@ -462,25 +462,30 @@ def stack(states: Sequence[ControllerState]) -> ControllerState:
     return ControllerState(k=states[0].k, **out)
 
 
-def _rows(obj, i: int):
-    """Row i of every array of a (nested) dataclass or tuple, as a batch of one (views)."""
-    if obj is None or isinstance(obj, (bool, int, float)):
+def _take(obj, rows):
+    """``rows`` (a slice or index array) of every array of a (nested) dataclass or tuple."""
+    if obj is None or isinstance(obj, (bool, int, float, np.bool_)):
         return obj
     if is_dataclass(obj):
-        return type(obj)(**{f.name: _rows(getattr(obj, f.name), i) for f in fields(obj)})
+        return type(obj)(**{f.name: _take(getattr(obj, f.name), rows) for f in fields(obj)})
     if isinstance(obj, tuple):
-        return tuple(_rows(x, i) for x in obj)
-    return obj[i : i + 1]
+        return tuple(_take(x, rows) for x in obj)
+    return obj[rows]
+
+
+def select(st: ControllerState, rows: slice | np.ndarray) -> ControllerState:
+    """The agents ``rows`` of a batch (a slice gives views, an index array copies)."""
+    return _take(st, rows)
 
 
 def unstack(st: ControllerState) -> list[ControllerState]:
     """A batch's state as one batch-of-one state per row (views into the batch's arrays)."""
-    return [_rows(st, i) for i in range(st.agent_id.shape[0])]
+    return [_take(st, slice(i, i + 1)) for i in range(st.agent_id.shape[0])]
 
 
 def unstack_output(out: Output) -> list[Output]:
     """A batch's output as one batch-of-one output per row (views)."""
-    return [_rows(out, i) for i in range(out.u_applied.shape[0])]
+    return [_take(out, slice(i, i + 1)) for i in range(out.u_applied.shape[0])]
 
 
 def stack_inputs(inps: Sequence[Inputs]) -> Inputs:
@@ -528,6 +533,7 @@ __all__ = [
     "probe_phases",
     "probe_signal",
     "restart",
+    "select",
     "stack",
     "stack_inputs",
     "stage_cost",

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from sitl_sim.config import load_config
+from swarm_ctl import agent as agent_mod
 from swarm_ctl import config, sim
 from swarm_ctl.agent import Agent, AgentSummary
 from swarm_ctl.launch import merge, sitl_config
@@ -65,15 +66,18 @@ def fly(
     skip: tuple[int, ...] = (),
     wrap=None,
     realtime: bool = False,
+    groups: list[list[int]] | None = None,
 ) -> dict[int, AgentSummary]:
     """Run every agent not in ``skip`` in a thread until its run ends; returns summaries.
     An agent in ``skip`` never flies: its transport is alive through the setup and closes
-    once the clock has passed the common start (seen alive, then gone)."""
+    once the clock has passed the common start (seen alive, then gone). ``groups``: agents
+    flown together by one thread (``swarm_ctl.agent.fly``, as one process flies them)."""
     bus = MemoryBus()
     nbrs = {i: [j for j, _ in sc.graph.in_neighbours(i)] if i else [] for i in range(sc.n + 1)}
     summaries: dict[int, AgentSummary] = {}
     errors: list[BaseException] = []
     threads, closers = [], []
+    agents: dict[int, Agent] = {}
     transports = {i: MemoryTransport(bus, i, nbrs[i]) for i in range(sc.n + 1)}
     start = round(sc.swarm.start_s / sc.dt_s)
     chained = world.on_tick
@@ -94,15 +98,17 @@ def fly(
             assert isinstance(link, VehicleLink)
             tr = transports[i] if wrap is None else wrap(i, transports[i])
             closers += [link.close, tr.close]
-            agent = Agent(sc, i, link, tr, realtime=realtime, log_dir=tmp_path)
+            agents[i] = Agent(sc, i, link, tr, realtime=realtime, log_dir=tmp_path)
+        for group in groups or [[i] for i in sorted(agents)]:
 
-            def run(agent=agent, i=i) -> None:
+            def run(group=group) -> None:
                 try:
-                    summaries[i] = agent.run()
+                    flown = agent_mod.fly([agents[i] for i in group])
+                    summaries.update(zip(group, flown, strict=True))
                 except BaseException as exc:
                     errors.append(exc)
 
-            threads.append(threading.Thread(target=run, name=f"agent{i}"))
+            threads.append(threading.Thread(target=run, name=f"agents{group}"))
         for t in threads:
             t.start()
         for t in threads:
@@ -113,6 +119,36 @@ def fly(
     assert not errors, errors
     assert not any(t.is_alive() for t in threads)
     return summaries
+
+
+@pytest.mark.parametrize("groups", [[[0, 1], [2, 3]], [[0, 1, 2, 3]]], ids=["2+2", "all"])
+def test_agents_flown_together_by_one_thread_equal_the_reference_simulation(
+    tmp_path, groups, monkeypatch
+):
+    """K agents in one thread (``--agents-per-process``): the followers stepped as one batch,
+    every tick phase by phase over the agents; the flight is the reference's, bit for bit."""
+    sc = scenario(tmp_path, 0.5, controller={"preset": "corrected"})
+    sizes: list[int] = []
+    step = agent_mod.controller.step
+
+    def counted(st, inp, p):
+        sizes.append(st.agent_id.shape[0])
+        return step(st, inp, p)
+
+    monkeypatch.setattr(agent_mod.controller, "step", counted)
+    summaries = fly(sc, tmp_path, world_for(sc, tmp_path), groups=groups)
+    # every tick one call per group: its followers as one batch
+    followers = sorted(len([i for i in g if i > 0]) for g in groups)
+    assert sorted(set(sizes)) == sorted(set(followers))
+    assert len(sizes) == sc.steps * len(groups)
+    assert all(s.steps == sc.steps and s.missed_ticks == 0 for s in summaries.values())
+    assert {s.agents_in_process for s in summaries.values()} == {len(g) for g in groups}
+    got = merge(sc, tmp_path)
+    ref = sim.simulate(sc, wire_float32=True)
+    np.testing.assert_array_equal(got.pose, ref.pose)
+    np.testing.assert_array_equal(got.d_hat, ref.d_hat)
+    np.testing.assert_array_equal(got.wa_norm, ref.wa_norm)
+    assert np.abs(got.pose[-1, 0, 1:, :2] - got.pose[0, 0, 1:, :2]).max() > 0.3  # it flew
 
 
 def test_inprocess_lockstep_swarm_equals_the_reference_simulation(tmp_path):

@@ -95,14 +95,14 @@ def test_agent_view_report_carries_the_controller_outputs():
                             nbr_follower=np.array([[False, True]]))  # fmt: skip
     st, out = controller.step(st, inp, controller_params(sc))
     summ = AgentSummary(1, missed_ticks=4, hold_ticks=2)
-    msg = json.loads(view_report(2400, 0.1, out, "0:0.000;2:-", 0, summ))
+    msg = json.loads(view_report(2400, 0.1, out, 0, "0:0.000;2:-", 0, summ))
     assert msg["e"] == [float(v) for v in out.e[0]] and msg["d_hat"] == list(
         map(float, out.d_hat[0])
     )
     assert msg["wc_norm"] == float(out.wc_norm[0]) and msg["J_hat"] == float(out.j_hat[0])
     assert msg["ages"] == {"0": 0.0, "2": None} and (msg["missed"], msg["hold"]) == (4, 2)
     assert math.hypot(*msg["e"]) > 0.1, msg["e"]  # premise: a real, non-zero error
-    leader = json.loads(view_report(2400, 0.1, None, "", 1, AgentSummary(0)))
+    leader = json.loads(view_report(2400, 0.1, None, 0, "", 1, AgentSummary(0)))
     assert "e" not in leader and leader["ages"] == {}
 
 
@@ -311,7 +311,7 @@ def test_replay_reads_edge_ages_missed_and_holding_ticks_from_agent_logs(tmp_pat
             holding = 100 <= k < 110
             ages = f"0:0.000;2:{'-' if holding else f'{0.6 * lim:.3f}'}"
             row = Agent._row(n0 + k, k, k * sc.dt_s, (0.0, 0.0, 0.0), (0.0, 0.0), (0.0, 0.0),
-                             None, int(holding), 0.0, 0.001,
+                             None, 0, int(holding), 0.0, 0.001,
                              int(Flags.HOLDING) if holding else 0, ages, (0.0, 0.0),
                              0)  # fmt: skip
             log.row(row)
