@@ -109,104 +109,136 @@ def print_summary(m: dict) -> None:
 AGENT_UNCONNECTED_STOP_S = 5.0  # an agent stopped before it reached its vehicle ends by then
 
 
+def parse_ids(text: str, n: int, name: str = "--id") -> list[int]:
+    """Agent ids from ``3``, ``1,2,5`` or ``1-4`` (0 = leader, 1..n followers)."""
+    ids: list[int] = []
+    try:
+        for part in text.split(","):
+            lo, sep, hi = part.strip().partition("-")
+            ids += list(range(int(lo), int(hi) + 1)) if sep else [int(lo)]
+    except ValueError:
+        raise ConfigError(
+            f"{name} = {text!r}: give an id, a list (1,2,5) or a range (1-4)"
+        ) from None
+    if any(not 0 <= i <= n for i in ids):
+        raise ConfigError(f"{name} = {text}: must be 0 (leader) .. {n}")
+    if len(set(ids)) != len(ids):
+        raise ConfigError(f"{name} = {text}: an agent listed twice")
+    return ids
+
+
 def agent_main(
     cfg: str,
-    agent_id: int,
+    agent_ids: int | str,
     vehicle_url: str | None,
     run_dir: Path | None,
     realtime: bool,
     rejoin: bool = False,
 ) -> int:
-    """One agent process: its vehicle link, its Zenoh transport, its control loop."""
+    """One agent process (or one process flying several agents, ``--id 1-4``): per agent its
+    vehicle link, its Zenoh transport (own identity, keys and logs), one control loop."""
     import os
+    from contextlib import ExitStack
     from dataclasses import asdict
 
     from swarm_common.stopping import STOP_DEADLINE_S, StopOnSignal
-    from swarm_ctl import config
-    from swarm_ctl.agent import Agent, AgentError
+    from swarm_ctl import config, fabric
+    from swarm_ctl.agent import Agent, AgentError, fly
+    from swarm_ctl.hosts import agent_address
     from swarm_ctl.vehicle_link import LinkError, MavlinkVehicleLink, agent_source_system
     from transports import make_transport
 
     sc = config.load(cfg)
-    if not 0 <= agent_id <= sc.n:
-        raise ConfigError(f"--id = {agent_id}: must be 0 (leader) .. {sc.n} for {sc.name}")
+    ids = parse_ids(str(agent_ids), sc.n)
+    if vehicle_url is not None and len(ids) > 1:
+        raise ConfigError("--vehicle: one connection string is for one agent (--id I)")
     sw = sc.swarm
-    from swarm_ctl.hosts import agent_address
+    signing_secret = None
+    from swarm_common.keys import vehicle_key
 
-    # its host's address in a swarm split over hosts ([[hosts]]), else 127.0.0.1
-    url = vehicle_url or f"udpin:{agent_address(sc, agent_id)}:{sw.api_port_base + agent_id}"
-    in_nb = [j for j, _ in sc.graph.in_neighbours(agent_id)] if agent_id > 0 else []
-    from swarm_ctl import fabric
-
-    # the mesh, a star over a router, or a Zenoh config file; TLS + ACL with each (fabric.py)
-    # a restarted agent is declared alive only once it flies (Agent.run: announce)
-    tkw: dict = {"swarm_id": sw.swarm_id, "agent_id": agent_id, "in_neighbours": in_nb,
-                 "config": fabric.agent_config(sc, agent_id), "announce": not rejoin}  # fmt: skip
-    signing_key = None
     if sw.signing_secret_file:
         from swarm_common import keys
 
         try:
-            signing_key = keys.vehicle_key(keys.load_secret(sw.signing_secret_file), agent_id + 1)
+            signing_secret = keys.load_secret(sw.signing_secret_file)
         except (keys.SigningKeyError, OSError) as exc:
             raise ConfigError(f"swarm.signing_secret_file: {exc}") from None
-    link = None
+    links: list = []
+    name = f"agent {ids[0]}" if len(ids) == 1 else f"agents {','.join(map(str, ids))}"
 
     def stop_deadline_s() -> float:
         # an agent that has not reached its vehicle has nothing to hold or land: it only
         # closes its transport (milliseconds); one that has gets the launcher's grace
-        connected = link is not None and link.autopilot is not None
+        connected = any(link.autopilot is not None for link in links)
         return STOP_DEADLINE_S if connected else AGENT_UNCONNECTED_STOP_S
 
-    # SIGTERM / SIGINT: the agent stops (holds, lands) and the process ends by the deadline
+    # SIGTERM / SIGINT: the agents stop (hold, land) and the process ends by the deadline
     # whatever it is stuck in (docs/shutdown.md)
-    stopper = StopOnSignal(f"agent {agent_id}", deadline_s=stop_deadline_s).install()
+    stopper = StopOnSignal(name, deadline_s=stop_deadline_s).install()
     stop = stopper.event
-    # a real autopilot (and the real-time SITL) stamps ATTITUDE and LOCAL_POSITION_NED apart;
-    # a vehicle silent for sample_timeout_s is taken for gone (the control loop's own rule)
-    link = MavlinkVehicleLink(url, target_system=agent_id + 1 if vehicle_url is None else None,
-                              source_system=agent_source_system(agent_id),
-                              pair_tolerance_ms=20 if realtime else 0,
-                              signing_key=signing_key,
-                              silence_timeout_s=sw.sample_timeout_s or None)  # fmt: skip
-    # the vehicle may be gone with whoever sent the signal (a launcher killed with SIGKILL
-    # takes the SITL along): from then on no wait outlasts its silence timeout
-    stopper.on_stop(link.stop_waiting)
-    agent = None
+    agents: list = []
     try:
-        with make_transport("zenoh", **tkw) as zt:
-            tr = zt
-            if sw.degraded:  # an experiment on a bad network (closing it closes zt too)
-                tr = make_transport("degraded", inner=zt, loss_prob=sw.link_loss,
-                                    delay_s=sw.link_delay_s, jitter_s=sw.link_jitter_s,
-                                    reorder_prob=sw.link_reorder,
-                                    seed=sw.link_seed * 1000 + agent_id)  # fmt: skip
-            agent = Agent(sc, agent_id, link, tr, realtime=realtime, log_dir=run_dir, stop=stop,
-                          rejoin=rejoin)  # fmt: skip
+        with ExitStack() as stack:
+            for agent_id in ids:
+                key = None if signing_secret is None else vehicle_key(signing_secret, agent_id + 1)
+                # its host's address in a swarm split over hosts ([[hosts]]), else 127.0.0.1
+                url = vehicle_url or (f"udpin:{agent_address(sc, agent_id)}:"
+                                      f"{sw.api_port_base + agent_id}")  # fmt: skip
+                # a real autopilot (and the real-time SITL) stamps ATTITUDE and
+                # LOCAL_POSITION_NED apart; a vehicle silent for sample_timeout_s is taken for
+                # gone (the control loop's own rule)
+                link = MavlinkVehicleLink(url,
+                                          target_system=agent_id + 1 if vehicle_url is None else None,
+                                          source_system=agent_source_system(agent_id),
+                                          pair_tolerance_ms=20 if realtime else 0,
+                                          signing_key=key,
+                                          silence_timeout_s=sw.sample_timeout_s or None)  # fmt: skip
+                links.append(link)
+                stack.callback(link.close)
+                # the vehicle may be gone with whoever sent the signal (a launcher killed with
+                # SIGKILL takes the SITL along): from then on no wait outlasts its silence timeout
+                stopper.on_stop(link.stop_waiting)
+                in_nb = [j for j, _ in sc.graph.in_neighbours(agent_id)] if agent_id > 0 else []
+                # the mesh, a star over a router, or a Zenoh config file; TLS + ACL with each
+                # (fabric.py); a restarted agent is declared alive only once it flies (announce)
+                tkw = {"swarm_id": sw.swarm_id, "agent_id": agent_id, "in_neighbours": in_nb,
+                       "config": fabric.agent_config(sc, agent_id), "announce": not rejoin}  # fmt: skip
+                tr = stack.enter_context(make_transport("zenoh", **tkw))
+                if sw.degraded:  # an experiment on a bad network (closing it closes zt too)
+                    tr = make_transport("degraded", inner=tr, loss_prob=sw.link_loss,
+                                        delay_s=sw.link_delay_s, jitter_s=sw.link_jitter_s,
+                                        reorder_prob=sw.link_reorder,
+                                        seed=sw.link_seed * 1000 + agent_id)  # fmt: skip
+                agents.append(Agent(sc, agent_id, link, tr, realtime=realtime, log_dir=run_dir,
+                                    stop=stop, rejoin=rejoin))  # fmt: skip
             prof_dir = os.environ.get("SWARM_CTL_PROFILE_DIR")  # developer aid: cProfile dumps
             if prof_dir:
                 import cProfile
 
                 with cProfile.Profile() as prof:
-                    summary = agent.run()
-                prof.dump_stats(Path(prof_dir) / f"agent{agent_id}.prof")
+                    summaries = fly(agents)
+                prof.dump_stats(Path(prof_dir) / f"agent{ids[0]}.prof")
             else:
-                summary = agent.run()
-            summary_d = asdict(summary)
-            summary_d["transport"] = {"received": tr.stats.received,
-                                      "dropped": tr.stats.dropped}  # fmt: skip
-            summary_d["link"] = dict(getattr(link, "stats", {}))
+                summaries = fly(agents)
+            summary_d = []
+            for agent, summary in zip(agents, summaries, strict=True):
+                d = asdict(summary)
+                d["transport"] = {"received": agent.tr.stats.received,
+                                  "dropped": agent.tr.stats.dropped}  # fmt: skip
+                d["link"] = dict(getattr(agent.link, "stats", {}))
+                summary_d.append(d)
     except (AgentError, LinkError) as exc:
-        print(f"agent {agent_id}: error: {exc}", file=sys.stderr)
+        print(f"{name}: error: {exc}", file=sys.stderr)
         return 1
-    finally:
-        link.close()
     if run_dir is not None:
         from swarm_ctl.report import write_json
 
-        write_json(summary_d, run_dir / f"agent{agent_id}.json")  # atomic: never half a file
-    print(f"agent {agent_id}: {summary.steps} steps, missing-neighbour ticks "
-          f"{summary.missing_neighbour_ticks}, latency p50 {summary.latency_p50_s * 1e3:.2f} ms")  # fmt: skip
+        for agent_id, d in zip(ids, summary_d, strict=True):
+            write_json(d, run_dir / f"agent{agent_id}.json")  # atomic: never half a file
+    for agent_id, summary in zip(ids, summaries, strict=True):
+        print(f"agent {agent_id}: {summary.steps} steps, missing-neighbour ticks "
+              f"{summary.missing_neighbour_ticks}, latency p50 "
+              f"{summary.latency_p50_s * 1e3:.2f} ms")  # fmt: skip
     return 0
 
 
@@ -224,7 +256,8 @@ def launch_main(args: argparse.Namespace) -> int:
                personality=args.personality, figures=not args.no_figures,
                restart_sitl=args.restart_sitl, count=args.count, topology=args.topology,
                seed=args.seed, formation=args.formation,
-               view_port=args.view_port if args.view else None, host=args.host)  # fmt: skip
+               view_port=args.view_port if args.view else None, host=args.host,
+               agents_per_process=args.agents_per_process)  # fmt: skip
     out = Path(m["out"])
     if m.get("aborted"):
         print(f"swarm-ctl launch: stopped at once (second interrupt) at t = "
@@ -341,7 +374,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--workers", type=int, help="local Dask workers (default: the CPU count)")
     a = sub.add_parser("agent", help="one agent process (follower or, with --id 0, leader)")
     a.add_argument("config", help="scenario TOML")
-    a.add_argument("--id", type=int, required=True, help="agent id: 0 = leader, 1..n followers")
+    a.add_argument("--id", required=True,
+                   help="agent id: 0 = leader, 1..n followers; a list (1,2,5) or a range (1-4) "
+                   "flies those agents in one process")  # fmt: skip
     a.add_argument("--vehicle", help="MAVLink connection string (default udpin:127.0.0.1:"
                    "<swarm.api_port_base + id>), e.g. udpin:0.0.0.0:14550, /dev/ttyACM0,57600")  # fmt: skip
     a.add_argument("--run-dir", type=Path, help="write agent<ID>.csv/.json here")
@@ -361,6 +396,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="run beside other swarms: every port + 100·N (like sim_vehicle.py -I N)")  # fmt: skip
     la.add_argument("--port-offset", type=int, default=0, help="shift every port by this much")
     la.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    la.add_argument("--agents-per-process", type=int, default=1, metavar="K",
+                    help="fly K agents per process, their followers stepped as one batch "
+                    "(default 1: one process per agent)")  # fmt: skip
     la.add_argument("--restart-sitl", type=int, default=0, metavar="N",
                     help="restart the SITL up to N times if it dies mid-run (agents reconnect)")  # fmt: skip
     _swarm_args(la)

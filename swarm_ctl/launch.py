@@ -157,8 +157,10 @@ class Launcher:
         quiet: bool,
         restart_sitl: int = 0,
         share=None,
+        agents_per_process: int = 1,
     ):
         self.sc_path, self.sc, self.out = sc_path, sc, out
+        self.agents_per_process = agents_per_process
         self.started = False  # every child of this host's share is started
         self.share = share  # this host's share of a split swarm (swarm_ctl.hosts), or None
         self.agent_ids = list(range(sc.n + 1)) if share is None else sorted(share.agents)
@@ -212,12 +214,15 @@ class Launcher:
         if fabric.launches_router(self.sc, self.share):
             self.start_router(fabric.router_endpoint(self.sc))
         self.agents = []
-        for i in self.agent_ids:
-            cmd = [py, "-m", "swarm_ctl", "agent", str(self.sc_path), "--id", str(i),
-                   "--run-dir", str(self.out)]  # fmt: skip
+        k = self.agents_per_process
+        for g in range(0, len(self.agent_ids), k):
+            ids = self.agent_ids[g : g + k]  # one process flies these agents (--id 1,2,3)
+            cmd = [py, "-m", "swarm_ctl", "agent", str(self.sc_path),
+                   "--id", ",".join(map(str, ids)), "--run-dir", str(self.out)]  # fmt: skip
             if self.realtime:
                 cmd.append("--realtime")
-            self.agents.append(self.spawn(f"agent{i}", cmd))
+            name = f"agent{ids[0]}" if len(ids) == 1 else f"agents{ids[0]}-{ids[-1]}"
+            self.agents.append(self.spawn(name, cmd))
         self.wait_agents_ready()
         if self.interrupted:  # Ctrl-C while the agents started: no vehicle to fly or land
             return
@@ -249,7 +254,7 @@ class Launcher:
         (faster than real time in lock-step) cannot run ahead of agents still starting on a
         busy machine. Stops waiting when an agent dies (``watch`` reports it) or after
         swarm.setup_timeout_s + 1 s per agent; returns the ids not ready."""
-        deadline = time.monotonic() + self.sc.swarm.setup_timeout_s + 1.0 * len(self.agents)
+        deadline = time.monotonic() + self.sc.swarm.setup_timeout_s + 1.0 * len(self.agent_ids)
         waiting = list(self.agent_ids)
         while waiting and time.monotonic() < deadline and not self.interrupted:
             waiting = [i for i in waiting if not (self.out / f"agent{i}.ready").exists()]
@@ -627,6 +632,7 @@ def launch(
     formation: str = "wedge",
     view_port: int | None = None,
     host: str | None = None,
+    agents_per_process: int = 1,
 ) -> dict:
     """Run the swarm; returns the run's metrics (``failed`` lists failed processes, ``out``
     the run folder, ``interrupted_at_s`` is set after Ctrl-C / SIGTERM).
@@ -637,7 +643,11 @@ def launch(
     and print ``view: <url>`` before the agents start (``swarm_ctl.view``).
     ``host``: run only that host's share of a swarm split over hosts (``[[hosts]]``,
     swarm_ctl.hosts): its agents, and the SITL and/or the router if it says so.
+    ``agents_per_process`` K: each agent process flies K agents (their followers stepped as
+    one batch, docs/scale.md); 1, one process per agent, is the default shape.
     """
+    if agents_per_process < 1:
+        raise ConfigError(f"--agents-per-process = {agents_per_process}: must be >= 1")
     src, data = scenario_data(cfg, duration_s=duration_s, personality=personality,
                               overrides=overrides, port_offset=port_offset, instance=instance,
                               count=count, topology=topology, seed=seed,
@@ -669,15 +679,16 @@ def launch(
         raise
     try:
         return _launch_in(out, src, data, sc, realtime, quiet, restart_sitl, figures, view_port,
-                          share)  # fmt: skip
+                          share, agents_per_process)  # fmt: skip
     finally:
         lock.release()
         port_lock.release()
 
 
 def _launch_in(
-    out, src, data, sc, realtime, quiet, restart_sitl, figures, view_port=None, share=None
-) -> dict:
+    out, src, data, sc, realtime, quiet, restart_sitl, figures, view_port=None, share=None,
+    agents_per_process=1,
+) -> dict:  # fmt: skip
     clear_previous_run(out)
     (out / "logs").mkdir(exist_ok=True)
     if sc.swarm.zenoh_tls and not sc.swarm.zenoh_tls_dir:
@@ -709,7 +720,7 @@ def _launch_in(
         os.chmod(sitl_path, 0o600)
         sitl_path.write_text(config.dump_toml(sitl_doc))
 
-    runner = Launcher(sc_path, sc, out, realtime, quiet, restart_sitl, share)
+    runner = Launcher(sc_path, sc, out, realtime, quiet, restart_sitl, share, agents_per_process)
     signals = (signal.SIGINT, signal.SIGTERM)
     old = {s: signal.getsignal(s) for s in signals}
 

@@ -54,10 +54,26 @@ def test_bad_input_gives_one_line_and_status_2(tmp_path, capsys, row, cmd, edit,
     assert not (out / "logs").exists()  # nothing was started
 
 
-def test_agent_id_out_of_range(capsys):
-    assert cli.main(["agent", "paper", "--id", "9"]) == 2
+@pytest.mark.parametrize(("ids", "message"), [
+    ("9", "--id = 9: must be 0 (leader) .. 3"),
+    ("1-4", "--id = 1-4: must be 0 (leader) .. 3"),
+    ("1,x", "--id = '1,x': give an id, a list (1,2,5) or a range (1-4)"),
+    ("1,2,1", "--id = 1,2,1: an agent listed twice"),
+])  # fmt: skip
+def test_agent_ids_out_of_range_or_malformed(capsys, ids, message):
+    assert cli.main(["agent", "paper", "--id", ids]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "--id = 9: must be 0 (leader) .. 3" in err[0]
+    assert len(err) == 1 and message in err[0], err
+
+
+def test_agents_per_process_below_one(tmp_path, capsys):
+    assert (
+        cli.main(["launch", "paper", "--out", str(tmp_path / "o"), "--agents-per-process", "0"])
+        == 2
+    )
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--agents-per-process = 0: must be >= 1" in err[0], err
+    assert not (tmp_path / "o").exists()  # nothing started
 
 
 def test_unknown_personality_on_the_command_line_is_refused_by_argparse(capsys):

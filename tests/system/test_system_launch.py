@@ -63,6 +63,24 @@ def test_lockstep_launch_reproduces_the_reference_simulation(tmp_path, port_offs
     assert all(v["actor_dist"] > 0 for v in m["learning_metrics"].values())
 
 
+def test_agents_per_process_launch_reproduces_the_reference_simulation(tmp_path, port_offset):
+    """``--agents-per-process 2``: two processes fly the four agents (their followers stepped
+    as one batch, a gradient actor); the flight is still the reference's."""
+    over = {"controller": {"preset": "corrected"}}
+    m, sc = run(tmp_path, port_offset, duration_s=1.0, overrides=over, agents_per_process=2)
+    assert m["lockstep"]["deterministic"], m["lockstep"]
+    logs = sorted(p.name for p in (tmp_path / "logs").glob("agent*.log"))
+    assert logs == ["agents0-1.log", "agents2-3.log"]
+    assert {a["agents_in_process"] for a in m["agents"].values()} == {2}
+    got = merge(sc, tmp_path)
+    ref = sim.simulate(sc, wire_float32=True)
+    assert got.pose.shape == ref.pose.shape and np.isfinite(got.pose).all()
+    assert np.max(np.abs(got.pose - ref.pose)) <= 1e-6
+    assert np.max(np.abs(got.d_hat - ref.d_hat)) <= 1e-6
+    np.testing.assert_allclose(got.final_w_a, ref.final_w_a, rtol=1e-9, atol=1e-12)
+    assert np.abs(got.pose[-1, 0, 1:, :2] - got.pose[0, 0, 1:, :2]).max() > 0.3  # it flew
+
+
 def test_launched_swarm_reaches_consensus_and_its_negative_control_does_not(tmp_path, port_offset):
     """μ = 0.999 (a 1 s horizon) converges within the run; without the wind compensation the
     followers trail the leader by most of a metre."""
