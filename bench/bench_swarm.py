@@ -12,8 +12,11 @@ fly well is no result). Default: lock-step 4, 8, 16, 32 vehicles and
 real time 8, 16, each flying a few simulated seconds.
 
     python bench/bench_swarm.py [--duration S] [--lockstep 4,8,16,32] [--realtime 8,16]
-                                [--csv bench_swarm.csv]
+                                [--agents-per-process 1,8] [--csv bench_swarm.csv]
     python bench/bench_swarm.py --launches 20 [--vehicles 16]   # consecutive launches
+
+``--agents-per-process`` runs every row once per K given (column K: agents per process,
+their followers stepped as one batch; 1 is one process per agent, the default shape).
 
 ``--launches N`` starts N consecutive short lock-step launches of ``--vehicles`` vehicles and
 prints how many set up and flew (with the failing process and its last log line otherwise).
@@ -42,7 +45,7 @@ from swarm_ctl.launch import describe_failure, launch
 from swarm_ctl.logio import read_csv
 
 COLUMNS = (
-    "mode", "vehicles", "launches", "set_up", "rtf", "wall_s", "ticks_per_s", "latency_p50_ms",
+    "mode", "vehicles", "per_process", "launches", "set_up", "rtf", "wall_s", "ticks_per_s", "latency_p50_ms",
     "latency_p99_ms", "missed_ticks", "missed_pct", "age_p99_ms", "cpu_us_per_tick",
     "wakeups_per_tick", "setup_s", "wa_max",
 )  # fmt: skip
@@ -85,13 +88,14 @@ def _ports(step: int = 250):
 
 
 def run_one(nv: int, realtime: bool, duration: float, tmpd: Path, offset: int,
-            fabric: str | None = None) -> dict:  # fmt: skip
+            fabric: str | None = None, per_process: int = 1) -> dict:  # fmt: skip
     """One launch; returns its row (``set_up`` 0 with ``error`` if it failed)."""
     sc_path = scenario_file(nv, tmpd, fabric)
-    out = tmpd / f"{'rt' if realtime else 'ls'}{nv}"
+    out = tmpd / f"{'rt' if realtime else 'ls'}{nv}k{per_process}"
     m = launch(sc_path, out, duration_s=duration, realtime=realtime, port_offset=offset,
-               figures=False, quiet=True)  # fmt: skip
-    row: dict = {"mode": "realtime" if realtime else "lockstep", "vehicles": nv, "launches": 1}
+               figures=False, quiet=True, agents_per_process=per_process)  # fmt: skip
+    row: dict = {"mode": "realtime" if realtime else "lockstep", "vehicles": nv,
+                 "per_process": per_process, "launches": 1}  # fmt: skip
     if m["failed"]:
         row["set_up"] = 0
         row["error"] = describe_failure(m, out)
@@ -128,7 +132,8 @@ def run_one(nv: int, realtime: bool, duration: float, tmpd: Path, offset: int,
 
 
 def _fmt(row: dict) -> str:
-    head = f"{row['mode']:>8} {row['vehicles']:>3} {row['set_up']:>2}/{row['launches']:<2}"
+    head = (f"{row['mode']:>8} {row['vehicles']:>3} {row['per_process']:>2} "
+            f"{row['set_up']:>2}/{row['launches']:<2}")  # fmt: skip
     if not row["set_up"]:
         return head + "  failed"
     return (
@@ -141,10 +146,10 @@ def _fmt(row: dict) -> str:
 
 
 HEADER = (
-    f"{'mode':>8} {'N':>3} {'ok':>5} {'RTF':>7} {'wall s':>6} {'ticks/s':>7} "
+    f"{'mode':>8} {'N':>3} {'K':>2} {'ok':>5} {'RTF':>7} {'wall s':>6} {'ticks/s':>7} "
     f"{'lat p50':>7} {'lat p99':>7} {'missed':>6} {'miss %':>6} {'age p99':>7} "
     f"{'cpu us':>7} {'wakes':>6} {'setup':>6} {'|W_a|':>6}\n"
-    f"{'':>8} {'':>3} {'':>5} {'':>7} {'':>6} {'':>7} {'ms':>7} {'ms':>7} {'ticks':>6} "
+    f"{'':>8} {'':>3} {'':>2} {'':>5} {'':>7} {'':>6} {'':>7} {'ms':>7} {'ms':>7} {'ticks':>6} "
     f"{'':>6} {'ms':>7} {'/tick':>7} {'/tick':>6} {'s':>6} {'max':>6}"
 )
 
@@ -153,14 +158,14 @@ def _ints(text: str) -> list[int]:
     return [int(x) for x in text.split(",") if x.strip()]
 
 
-def launches(n: int, nv: int, duration: float) -> int:
+def launches(n: int, nv: int, duration: float, per_process: int = 1) -> int:
     """``n`` consecutive lock-step launches of ``nv`` vehicles; prints each and the count."""
     ok = 0
     ports = _ports()
     for i in range(n):
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.monotonic()
-            row = run_one(nv, False, duration, Path(tmp), next(ports))
+            row = run_one(nv, False, duration, Path(tmp), next(ports), per_process=per_process)
             wall = time.monotonic() - t0
         ok += row["set_up"]
         what = "ok" if row["set_up"] else "FAILED\n" + row["error"]
@@ -177,11 +182,14 @@ def main() -> int:
     ap.add_argument("--csv", type=Path, help="also write the table here")
     ap.add_argument("--launches", type=int, default=0, help="N consecutive launches instead")
     ap.add_argument("--vehicles", type=int, default=16, help="fleet size for --launches")
+    ap.add_argument("--agents-per-process", type=_ints, default=[1], metavar="K,...",
+                    help="agents per process, every row once per K (default 1)")  # fmt: skip
     ap.add_argument("--fabric", choices=("mesh", "router"), default=None,
                     help="swarm.zenoh_fabric of every run (default: the scenario default)")  # fmt: skip
     args = ap.parse_args()
     if args.launches:
-        ok = launches(args.launches, args.vehicles, min(args.duration, 1.0))
+        ok = launches(args.launches, args.vehicles, min(args.duration, 1.0),
+                      args.agents_per_process[0])  # fmt: skip
         return 0 if ok == args.launches else 1
     fabric = args.fabric or "scenario default"
     print(f"{args.duration:g} s simulated per run, T = 5 ms, Zenoh fabric: {fabric}; "
@@ -192,8 +200,8 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         tmpd = Path(tmp)
         plan = [(nv, False) for nv in args.lockstep] + [(nv, True) for nv in args.realtime]
-        for nv, realtime in plan:
-            row = run_one(nv, realtime, args.duration, tmpd, next(ports), args.fabric)
+        for (nv, realtime), k in ((p, k) for p in plan for k in args.agents_per_process):
+            row = run_one(nv, realtime, args.duration, tmpd, next(ports), args.fabric, k)
             rows.append(row)
             print(_fmt(row), flush=True)
             if not row["set_up"]:
