@@ -448,18 +448,30 @@ class Agent:
             return
         s = ts.s
         # the controller sees X − δ (consensus.formation_frame, in floats)
-        pose_f = np.array([[s.x_m - ts.dx, s.y_m - ts.dy, s.theta_rad]])
-        inp, ts.n_missing, ts.max_age, ts.ages_txt = self._inputs(pose_f, ts.n)
+        pose_f = (s.x_m - ts.dx, s.y_m - ts.dy, s.theta_rad)
+        nbr_pose, nbr_u, w, ts.n_missing, ts.max_age, ts.ages_txt = self._inputs(pose_f, ts.n)
         if ts.st is None and ts.batch is None:
-            ts.st = controller.init_state(np.array([self.id]), pose_f, *self._w0)
+            ts.st = controller.init_state(np.array([self.id]), np.array([pose_f]), *self._w0)
             if self._w_start is not self._w0:
                 ts.st = controller.restart(ts.st, weights=self._w_start)
         self._update_liveness(ts.k)
         if self.cut_off:
             ts.n_missing = len(self.nbrs)  # chasing stale data is worse than holding
         # nobody to follow: the core holds (u_nom = 0, still rejecting the wind)
-        ts.inp = controller.Inputs(inp.pose, inp.nbr_pose, inp.nbr_u, inp.nbr_weight,
-                                   inp.nbr_follower, _HOLD[ts.n_missing == len(self.nbrs)])  # fmt: skip
+        ts.inp = (pose_f, nbr_pose, nbr_u, w, ts.n_missing == len(self.nbrs))
+
+    def _step_inputs(self, ts: _TickState) -> controller.Inputs:
+        """This tick's inputs as a batch of one (``_gather``'s floats as arrays)."""
+        pose_f, nbr_pose, nbr_u, w, hold = ts.inp
+        k = len(w)
+        return controller.Inputs(
+            pose=np.array([pose_f]),
+            nbr_pose=np.array(nbr_pose, dtype=float).reshape(1, k, 3),
+            nbr_u=np.array(nbr_u, dtype=float).reshape(1, k, 2),
+            nbr_weight=np.array([w], dtype=float).reshape(1, k),
+            nbr_follower=self._nbr_follower,
+            hold=_HOLD[hold],
+        )
 
     def _end_tick(self, ts: _TickState) -> None:
         """Phase 4 (after the step): the setpoint sent, the tick logged and counted; sets
@@ -588,8 +600,10 @@ class Agent:
         print(f"agent {self.id}: vehicle back at t = {s.time_boot_ms} ms; flying on", flush=True)
         return s
 
-    def _inputs(self, pose: np.ndarray, n: int) -> tuple[controller.Inputs, int, float, str]:
-        """Controller inputs from the neighbours' newest states; stale ones get weight 0.
+    def _inputs(self, pose: tuple, n: int) -> tuple[list, list, list, int, float, str]:
+        """Controller inputs (floats) from the neighbours' newest states: each in-neighbour's
+        formation-frame pose, last nominal command and weight; stale ones get weight 0 (at
+        the agent's own formation-frame ``pose``, a harmless placeholder).
 
         Also returns the number missing, the largest age used and every in-neighbour's age
         ("j:age_s" joined by ";", age = own tick time − the neighbour's tick time, "j:-" if
@@ -602,7 +616,6 @@ class Agent:
         nbr_pose, nbr_u, w = [], [], []
         missing, max_age = 0, 0.0
         ages = []
-        own = None
         for j, a, (djx, djy) in self._nbr_table:
             m = got.get(j)
             ages.append(f"{j}:-" if m is None else f"{j}:{(n - m.tick) * dt:.3f}")
@@ -615,9 +628,7 @@ class Agent:
                 missing += 1
                 if m is not None:
                     max_age = max(max_age, (n - m.tick) * dt)
-                if own is None:
-                    own = pose[0].tolist()
-                nbr_pose.append(own)  # harmless placeholder, weight 0
+                nbr_pose.append(pose)  # harmless placeholder, weight 0
                 nbr_u.append((0.0, 0.0))
                 w.append(0.0)
                 continue
@@ -626,15 +637,7 @@ class Agent:
             nbr_pose.append((m.x_m - djx, m.y_m - djy, m.theta_rad))
             nbr_u.append((m.v_nominal_m_s, m.w_nominal_rad_s))
             w.append(a)
-        k = len(self.nbrs)
-        inp = controller.Inputs(
-            pose=pose,
-            nbr_pose=np.array([nbr_pose], dtype=float).reshape(1, k, 3),
-            nbr_u=np.array([nbr_u], dtype=float).reshape(1, k, 2),
-            nbr_weight=np.array([w], dtype=float).reshape(1, k),
-            nbr_follower=self._nbr_follower,
-        )
-        return inp, missing, max_age, ";".join(ages)
+        return nbr_pose, nbr_u, w, missing, max_age, ";".join(ages)
 
     @staticmethod
     def _row(n, k, t_s, pose, u_app, u_nom, out, r, n_missing, max_age, latency, flags, ages,
@@ -676,7 +679,9 @@ class _TickState:
     st: controller.ControllerState | None = None  # stepped alone (None: in a batch, or unborn)
     batch: _Batch | None = None
     row: int = 0  # its row in ``batch`` and in ``out``
-    inp: controller.Inputs | None = None  # this tick's step, if it takes one
+    # this tick's step, if it takes one: (own pose, in-neighbours' poses, their nominal
+    # commands, weights (floats, formation frame), hold)
+    inp: tuple | None = None
     out: controller.Output | None = None
     n_missing: int = 0
     max_age: float = 0.0
@@ -691,12 +696,6 @@ class _Batch:
     the rows of one batch, stacked once (not every tick). Rows never mix, so each agent gets
     the numbers it would get alone (tests/core/test_step_one.py)."""
 
-    def __init__(self, members: list[_TickState]) -> None:
-        self.members = list(members)
-        self.st = controller.stack([m.st for m in self.members])
-        for r, m in enumerate(self.members):
-            m.batch, m.row, m.st = self, r, None
-
     def row_state(self, ts: _TickState) -> controller.ControllerState:
         return controller.select(self.st, slice(ts.row, ts.row + 1))
 
@@ -709,11 +708,54 @@ class _Batch:
         for r, m in enumerate(self.members):
             m.row = r
         ts.batch, ts.row = None, 0
+        self._follower.pop(id(ts), None)
+        self._shape()
         return alone
 
+    def __init__(self, members: list[_TickState], nbr_follower: list[np.ndarray]) -> None:
+        self.members = list(members)
+        self.st = controller.stack([m.st for m in self.members])
+        for r, m in enumerate(self.members):
+            m.batch, m.row, m.st = self, r, None
+        self._follower = {id(m): f for m, f in zip(members, nbr_follower, strict=True)}
+        self._shape()
+
+    def _shape(self) -> None:
+        """The members' in-neighbour tables padded to the most in-neighbours (weight 0,
+        not a follower: a term that adds nothing, as the reference's padded table)."""
+        tables = [self._follower[id(m)][0].tolist() for m in self.members]
+        self.kmax = max((len(f) for f in tables), default=0)
+        rows = [f + [False] * (self.kmax - len(f)) for f in tables]
+        self.nbr_follower = np.array(rows, dtype=bool).reshape(len(self.members), self.kmax)
+
+    def inputs(self) -> controller.Inputs:
+        """The members' inputs of this tick as one batch, built from their floats at once."""
+        kmax = self.kmax
+        poses, nps, nus, ws, holds = [], [], [], [], []
+        for m in self.members:
+            pose_f, nbr_pose, nbr_u, w, hold = m.inp
+            poses.append(pose_f)
+            pad = kmax - len(w)
+            if pad:
+                nbr_pose = [*nbr_pose, *([pose_f] * pad)]
+                nbr_u = [*nbr_u, *([(0.0, 0.0)] * pad)]
+                w = [*w, *([0.0] * pad)]
+            nps.append(nbr_pose)
+            nus.append(nbr_u)
+            ws.append(w)
+            holds.append(hold)
+        b = len(self.members)
+        return controller.Inputs(
+            pose=np.array(poses, dtype=float),
+            nbr_pose=np.array(nps, dtype=float).reshape(b, kmax, 3),
+            nbr_u=np.array(nus, dtype=float).reshape(b, kmax, 2),
+            nbr_weight=np.array(ws, dtype=float).reshape(b, kmax),
+            nbr_follower=self.nbr_follower,
+            hold=np.array(holds, dtype=bool),
+        )
+
     def step(self, params: controller.ControllerParams) -> None:
-        inp = controller.stack_inputs([m.inp for m in self.members])
-        self.st, out = controller.step(self.st, inp, params)
+        self.st, out = controller.step(self.st, self.inputs(), params)
         for m in self.members:
             m.out = out
 
@@ -800,12 +842,13 @@ def _loop(live: list[tuple[Agent, _TickState]], in_process: int) -> None:
         elif batchable:
             lone = [ts for _, ts in active if ts.inp is not None and ts.st is not None]
             if len(lone) > 1 and len({ts.st.k for ts in lone}) == 1:
-                batch = _Batch(lone)
+                by_ts = {id(ts): a for a, ts in active}
+                batch = _Batch(lone, [by_ts[id(ts)]._nbr_follower for ts in lone])
         if batch is not None and batch.members:
             batch.step(params)
-        for _, ts in active:
+        for a, ts in active:
             if ts.inp is not None and ts.batch is None:
-                ts.st, ts.out = controller.step(ts.st, ts.inp, params)
+                ts.st, ts.out = controller.step(ts.st, a._step_inputs(ts), params)
                 ts.row = 0
         for a, ts in active:
             a._end_tick(ts)
