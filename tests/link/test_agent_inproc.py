@@ -225,10 +225,12 @@ def test_neighbour_data_past_the_age_limit_is_missing(tmp_path):
     assert (rows1[:, cols1.index("n_missing")] > 0).mean() < 0.5  # negative control
 
 
-def test_agent_recovers_from_a_silent_vehicle(tmp_path):
+@pytest.mark.parametrize("groups", [None, [[0, 1], [2, 3]]], ids=["alone", "2+2"])
+def test_agent_recovers_from_a_silent_vehicle(tmp_path, groups):
     """Vehicle 3's link goes silent mid-flight until its agent (2) has timed out: agent 2
     waits for the vehicle's heartbeat, sets it up again and flies to the end; the others fly
-    through without reconnecting."""
+    through without reconnecting. Agent 2 flown with agent 3 by one thread: it leaves their
+    batch (its observer restarts) and agent 3 stays in the air meanwhile (it waits with it)."""
     sc = scenario(
         tmp_path,
         1.5,
@@ -250,7 +252,7 @@ def test_agent_recovers_from_a_silent_vehicle(tmp_path):
             wire.muted = False
 
     world.on_tick = on_tick
-    summaries = fly(sc, tmp_path, world)
+    summaries = fly(sc, tmp_path, world, groups=groups)
     s2 = summaries[2]
     assert s2.sample_timeouts >= 1 and s2.reconnects == 1
     cols, rows = read_csv(tmp_path / "agent2.csv")
@@ -309,7 +311,8 @@ def observer_error(sc, out: Path, k0: int, k1: int) -> tuple[float, float]:
 OPERATOR_MODES = {"px4": ("AUTO.LOITER", "OFFBOARD"), "ardupilot": ("LOITER", "GUIDED")}
 
 
-def _operator_takes_vehicle_3(tmp_path, monkeypatch, personality: str, *, detect: bool):
+def _operator_takes_vehicle_3(tmp_path, monkeypatch, personality: str, *, detect: bool,
+                              groups=None):  # fmt: skip
     """Fly the paper's swarm; an operator switches vehicle 3 (agent 2) to its hover mode at
     k = 100 and back to velocity control at k = 300. ``detect=False`` disables the agent's
     check."""
@@ -331,15 +334,17 @@ def _operator_takes_vehicle_3(tmp_path, monkeypatch, personality: str, *, detect
         modes[core.tick - start] = core.vehicles[2].mode
 
     world.on_tick = on_tick
-    summaries = fly(sc, tmp_path, world)
+    summaries = fly(sc, tmp_path, world, groups=groups)
     assert modes[150] == hover and modes[350] == control  # premise: the SITL obeyed
     cols, rows = read_csv(tmp_path / "agent2.csv")
     return sc, summaries, {name: i for i, name in enumerate(cols)}, rows
 
 
-@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
+@pytest.mark.parametrize(("personality", "groups"), [
+    ("px4", None), ("ardupilot", None), ("ardupilot", [[0, 1, 2, 3]])
+], ids=["px4", "ardupilot", "ardupilot-together"])  # fmt: skip
 def test_vehicle_taken_out_of_velocity_control_freezes_the_agent_and_it_resumes(
-    tmp_path, monkeypatch, personality
+    tmp_path, monkeypatch, personality, groups
 ):
     """An operator (or a failsafe) switches vehicle 3 to its hover mode mid-flight and later back
     to OFFBOARD (PX4) / GUIDED (ArduPilot). While the vehicle flies its own mode the agent does not observe or learn (the
@@ -347,7 +352,7 @@ def test_vehicle_taken_out_of_velocity_control_freezes_the_agent_and_it_resumes(
     flags its state so that its out-neighbours do not follow a hovering vehicle, and on the
     way back restarts its observer and flies on with the weights it had."""
     sc, summaries, c, rows = _operator_takes_vehicle_3(tmp_path, monkeypatch, personality,
-                                                       detect=True)  # fmt: skip
+                                                       detect=True, groups=groups)  # fmt: skip
     k = rows[:, c["k"]].astype(int)
     out = (rows[:, c["flags"]].astype(int) & int(Flags.NO_CONTROL)) != 0
     assert rows[-1, c["k"]] == sc.steps - 1 and summaries[2].uncontrolled_ticks == out.sum()
