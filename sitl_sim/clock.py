@@ -136,6 +136,7 @@ class TickClock:
                 self.turnaround_s += turn
                 if turn > self.turnaround_max_s:
                     self.turnaround_max_s = turn
+            core.after_emit()
             gate.reset()
             if max_ticks and core.tick >= max_ticks:
                 return

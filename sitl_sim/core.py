@@ -138,6 +138,12 @@ class SitlCore:
             self._plant_log.flush()
         self._next_log_flush = time.monotonic() + LOG_FLUSH_S
 
+    def after_emit(self) -> None:
+        """Work the tick's telemetry need not wait for, done once it is sent (the plant log's
+        formatting): in lock-step the agents are computing meanwhile."""
+        if self._plant_log is not None:
+            self._plant_log.format_pending()
+
     def close(self) -> None:
         for t in self._tlogs:
             t.close()

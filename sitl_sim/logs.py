@@ -33,6 +33,7 @@ from pathlib import Path
 _TS = struct.Struct(">Q")
 LOG_FLUSH_S = 0.2  # wall time between the simulator's log writes (see the module docstring)
 _BUF_MAX = 1 << 18  # a buffer this full is written at once, whatever the time
+_BUF_ROWS = 4096  # rows queued unformatted at most (128 ticks of 32 vehicles)
 
 PLANT_COLUMNS = (
     "tick",
@@ -129,22 +130,34 @@ class PlantLog:
         self._fh.write((",".join(PLANT_COLUMNS) + "\n").encode("ascii"))
         self._parts: list[str] = []
         self._size = 0
+        self._pending: list[list[tuple]] = []  # ticks' rows not formatted yet
 
     # tick, t_s, vehicle, sysid, mode, armed, then 10 floats (repr: round-trip exact), wind_k
     _ROW = "%d,%r,%d,%d,%s,%d," + ",".join(["%r"] * 10) + ",%d\n"
 
     def write_rows(self, rows: list[tuple], flush: bool = True) -> None:
         """One tick's rows (PLANT_COLUMNS order), as whole lines; ``flush=False`` leaves them
-        buffered until ``flush()`` (the simulator's timed writes)."""
+        queued until ``format_pending()`` or ``flush()`` (the simulator formats them once the
+        tick's telemetry is out, off the lock-step tick's critical path)."""
+        self._pending.append(rows)
+        if flush or len(self._pending) * len(rows) > _BUF_ROWS:
+            self.flush()
+
+    def format_pending(self) -> None:
+        """Format the queued rows into the write buffer (floats with repr: ~1 µs each)."""
+        if not self._pending:
+            return
         fmt = self._ROW
-        text = "".join([fmt % row for row in rows])
+        text = "".join([fmt % row for rows in self._pending for row in rows])
+        self._pending.clear()
         self._parts.append(text)
         self._size += len(text)
-        if flush or self._size > _BUF_MAX:
+        if self._size > _BUF_MAX:
             self.flush()
 
     def flush(self) -> None:
         """Write the buffered lines (one write call)."""
+        self.format_pending()
         if self._parts and not self._fh.closed:
             self._fh.write("".join(self._parts).encode("ascii"))
             self._parts.clear()

@@ -473,19 +473,23 @@ class Agent:
             hold=_HOLD[hold],
         )
 
-    def _end_tick(self, ts: _TickState) -> None:
-        """Phase 4 (after the step): the setpoint sent, the tick logged and counted; sets
-        ``ts.done`` after the scenario's last tick."""
-        sc, k, r = self.sc, ts.k, ts.row
-        out = ts.out
+    def _send(self, ts: _TickState) -> None:
+        """Phase 4 (after the step): the setpoint sent, its latency taken."""
+        out, r = ts.out, ts.row
         if out is not None:
             if out.held[r]:
                 ts.flags |= Flags.HOLDING
                 self.summary.hold_ticks += 1
             ts.u_nom, ts.u_app = out.u_nominal[r].tolist(), out.u_applied[r].tolist()
-        u_app = ts.u_app
-        self.link.send_velocity(u_app[0], u_app[1], ts.s.time_boot_ms)
-        latency = time.monotonic() - ts.s.received_s
+        self.link.send_velocity(ts.u_app[0], ts.u_app[1], ts.s.time_boot_ms)
+        ts.latency = time.monotonic() - ts.s.received_s
+
+    def _record(self, ts: _TickState) -> None:
+        """Phase 5 (every setpoint of the process sent: in lock-step this runs while the SITL
+        integrates the tick): the tick logged and counted; sets ``ts.done`` after the
+        scenario's last tick."""
+        sc, k, r, out = self.sc, ts.k, ts.row, ts.out
+        u_app, latency = ts.u_app, ts.latency
         ts.lat.append(latency)
         ts.ages.append(ts.max_age)
         if ts.n_missing:
@@ -505,7 +509,7 @@ class Agent:
             ts.done = True
 
     def _advance(self, ts: _TickState) -> None:
-        """Phase 5: the next tick's sample (after every agent of the process has sent its
+        """Phase 6: the next tick's sample (after every agent of the process has sent its
         setpoint: in lock-step the SITL's clock waits for all of them); a silent or rebooted
         vehicle is recovered here. Sets ``ts.done`` if it cannot go on."""
         sc, dt = self.sc, self.sc.dt_s
@@ -686,6 +690,7 @@ class _TickState:
     n_missing: int = 0
     max_age: float = 0.0
     ages_txt: str = ""
+    latency: float = 0.0  # s from the sample's arrival to the setpoint's send
     done: bool = False
     lat: list = field(default_factory=list)
     ages: list = field(default_factory=list)
@@ -799,7 +804,7 @@ def fly(agents: list[Agent]) -> list[AgentSummary]:
     Set-ups run in a thread per agent. The loop runs in this thread, every tick phase by
     phase over the agents: all publish their state, all gather their neighbours', one
     ``controller.step`` for the followers (rows of one batch), all send their setpoint, all
-    take their next sample. In lock-step no agent waits for a neighbour before every agent
+    log the tick, all take their next sample. In lock-step no agent waits for a neighbour before every agent
     of the process has published, nor for a sample before all have sent their setpoints."""
     if len(agents) == 1:
         ticks = [agents[0]._prepare()]
@@ -851,7 +856,9 @@ def _loop(live: list[tuple[Agent, _TickState]], in_process: int) -> None:
                 ts.st, ts.out = controller.step(ts.st, a._step_inputs(ts), params)
                 ts.row = 0
         for a, ts in active:
-            a._end_tick(ts)
+            a._send(ts)
+        for a, ts in active:
+            a._record(ts)
         for a, ts in active:
             if not ts.done:
                 a._advance(ts)
