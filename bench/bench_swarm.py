@@ -16,7 +16,8 @@ real time 8, 16, each flying a few simulated seconds.
     python bench/bench_swarm.py --launches 20 [--vehicles 16]   # consecutive launches
 
 ``--agents-per-process`` runs every row once per K given (column K: agents per process,
-their followers stepped as one batch; 1 is one process per agent, the default shape).
+their followers stepped as one batch; 1 is one process per agent, the default shape; ``auto``
+is one process per CPU core).
 
 ``--launches N`` starts N consecutive short lock-step launches of ``--vehicles`` vehicles and
 prints how many set up and flew (with the failing process and its last log line otherwise).
@@ -41,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from swarm_ctl import config
-from swarm_ctl.launch import describe_failure, launch
+from swarm_ctl.launch import describe_failure, launch, per_process
 from swarm_ctl.logio import read_csv
 
 COLUMNS = (
@@ -88,14 +89,15 @@ def _ports(step: int = 250):
 
 
 def run_one(nv: int, realtime: bool, duration: float, tmpd: Path, offset: int,
-            fabric: str | None = None, per_process: int = 1) -> dict:  # fmt: skip
+            fabric: str | None = None, agents_per_process: int | str = 1) -> dict:  # fmt: skip
     """One launch; returns its row (``set_up`` 0 with ``error`` if it failed)."""
     sc_path = scenario_file(nv, tmpd, fabric)
-    out = tmpd / f"{'rt' if realtime else 'ls'}{nv}k{per_process}"
+    k = per_process(agents_per_process, config.load(sc_path))
+    out = tmpd / f"{'rt' if realtime else 'ls'}{nv}k{k}"
     m = launch(sc_path, out, duration_s=duration, realtime=realtime, port_offset=offset,
-               figures=False, quiet=True, agents_per_process=per_process)  # fmt: skip
+               figures=False, quiet=True, agents_per_process=k)  # fmt: skip
     row: dict = {"mode": "realtime" if realtime else "lockstep", "vehicles": nv,
-                 "per_process": per_process, "launches": 1}  # fmt: skip
+                 "per_process": k, "launches": 1}  # fmt: skip
     if m["failed"]:
         row["set_up"] = 0
         row["error"] = describe_failure(m, out)
@@ -158,14 +160,19 @@ def _ints(text: str) -> list[int]:
     return [int(x) for x in text.split(",") if x.strip()]
 
 
-def launches(n: int, nv: int, duration: float, per_process: int = 1) -> int:
+def _per_process(text: str) -> list[str]:
+    return [x.strip() for x in text.split(",") if x.strip()]
+
+
+def launches(n: int, nv: int, duration: float, agents_per_process: int | str = 1) -> int:
     """``n`` consecutive lock-step launches of ``nv`` vehicles; prints each and the count."""
     ok = 0
     ports = _ports()
     for i in range(n):
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.monotonic()
-            row = run_one(nv, False, duration, Path(tmp), next(ports), per_process=per_process)
+            row = run_one(nv, False, duration, Path(tmp), next(ports),
+                          agents_per_process=agents_per_process)  # fmt: skip
             wall = time.monotonic() - t0
         ok += row["set_up"]
         what = "ok" if row["set_up"] else "FAILED\n" + row["error"]
@@ -182,8 +189,9 @@ def main() -> int:
     ap.add_argument("--csv", type=Path, help="also write the table here")
     ap.add_argument("--launches", type=int, default=0, help="N consecutive launches instead")
     ap.add_argument("--vehicles", type=int, default=16, help="fleet size for --launches")
-    ap.add_argument("--agents-per-process", type=_ints, default=[1], metavar="K,...",
-                    help="agents per process, every row once per K (default 1)")  # fmt: skip
+    ap.add_argument("--agents-per-process", type=_per_process, default=[1], metavar="K,...",
+                    help="agents per process, every row once per K; auto: one process per "
+                    "CPU core (default 1)")  # fmt: skip
     ap.add_argument("--fabric", choices=("mesh", "router"), default=None,
                     help="swarm.zenoh_fabric of every run (default: the scenario default)")  # fmt: skip
     args = ap.parse_args()

@@ -174,6 +174,7 @@ class Agent:
         self._nbr_follower = np.array([[j != 0 for j, _ in self.nbrs]], dtype=bool)
         self._nbr_follower.flags.writeable = False
         self._leader_u = tuple(float(u) for u in sc.leader_command)
+        self._steps = sc.steps
 
     def checkpoint_path(self) -> Path | None:
         """Where this agent keeps its latest learned weights (restored on --rejoin)."""
@@ -503,9 +504,10 @@ class Agent:
             self._view_put("view", view_report(ts.n, k * sc.dt_s, out, r, ts.ages_txt, ts.flags,
                                                self.summary))  # fmt: skip
         self.summary.steps += 1
-        if (ts.st is not None or ts.batch is not None) and (k % 200 == 0 or k >= sc.steps - 1):
+        last = k >= self._steps - 1
+        if (ts.st is not None or ts.batch is not None) and (k % 200 == 0 or last):
             self._save_weights(self._state(ts))  # the last: metrics.json
-        if k >= sc.steps - 1:
+        if last:
             ts.done = True
 
     def _advance(self, ts: _TickState) -> None:

@@ -613,6 +613,21 @@ def scenario_data(
     return src, shifted(config.merge(data, over), port_offset + ports.instance_offset(instance))
 
 
+def per_process(value: int | str, sc: Scenario, share=None) -> int:
+    """Agents per process from ``--agents-per-process``: K >= 1, or "auto": this host's agents
+    spread evenly over its CPU cores (one process per core)."""
+    if str(value).strip() == "auto":
+        agents = sc.n + 1 if share is None else len(share.agents)
+        return max(1, -(-agents // (os.cpu_count() or 1)))
+    try:
+        k = int(value)
+    except ValueError:
+        k = 0
+    if k < 1:
+        raise ConfigError(f"--agents-per-process = {value}: must be an integer >= 1 or auto")
+    return k
+
+
 def launch(
     cfg: str | Path | None = None,
     out: Path | None = None,
@@ -632,7 +647,7 @@ def launch(
     formation: str = "wedge",
     view_port: int | None = None,
     host: str | None = None,
-    agents_per_process: int = 1,
+    agents_per_process: int | str = 1,
 ) -> dict:
     """Run the swarm; returns the run's metrics (``failed`` lists failed processes, ``out``
     the run folder, ``interrupted_at_s`` is set after Ctrl-C / SIGTERM).
@@ -644,10 +659,9 @@ def launch(
     ``host``: run only that host's share of a swarm split over hosts (``[[hosts]]``,
     swarm_ctl.hosts): its agents, and the SITL and/or the router if it says so.
     ``agents_per_process`` K: each agent process flies K agents (their followers stepped as
-    one batch, docs/scale.md); 1, one process per agent, is the default shape.
+    one batch, docs/scale.md); 1, one process per agent, is the default shape; "auto": one
+    process per CPU core.
     """
-    if agents_per_process < 1:
-        raise ConfigError(f"--agents-per-process = {agents_per_process}: must be >= 1")
     src, data = scenario_data(cfg, duration_s=duration_s, personality=personality,
                               overrides=overrides, port_offset=port_offset, instance=instance,
                               count=count, topology=topology, seed=seed,
@@ -655,6 +669,7 @@ def launch(
     sc = config.parse(data, str(src))  # validate before anything starts
     config.check_ports(sc)
     share = hosts.share_of(sc, host)
+    agents_per_process = per_process(agents_per_process, sc, share)
     if share is not None and sc.swarm.zenoh_tls and not sc.swarm.zenoh_tls_dir:
         raise ConfigError(
             f"{src}: swarm.zenoh_tls = true with [[hosts]]: every host needs the same CA: set "
@@ -751,8 +766,11 @@ def _launch_in(
                       + (", the SITL" if share.sitl else "") + (", the router" if share.router
                       else "") + f"; run folder {out}", file=sys.stderr)  # fmt: skip
             elif not quiet:
-                print(f"launched SITL + {sc.n + 1} agents ({'real time' if realtime else 'lock-step'}"
-                      f", {sc.vehicle.personality}); run folder {out}", file=sys.stderr)  # fmt: skip
+                procs = (f" in {len(runner.agents)} processes" if agents_per_process > 1
+                         else "")  # fmt: skip
+                print(f"launched SITL + {sc.n + 1} agents{procs} "
+                      f"({'real time' if realtime else 'lock-step'}, {sc.vehicle.personality}); "
+                      f"run folder {out}", file=sys.stderr)  # fmt: skip
             failed = runner.watch() if runner.started else []
             if runner.started and not failed and not runner.interrupted:
                 failed += runner.wait_remote()  # the other hosts' agents still fly

@@ -4,6 +4,7 @@ tests/app/test_runs.py)."""
 
 from __future__ import annotations
 
+import os
 import re
 from pathlib import Path
 
@@ -66,14 +67,22 @@ def test_agent_ids_out_of_range_or_malformed(capsys, ids, message):
     assert len(err) == 1 and message in err[0], err
 
 
-def test_agents_per_process_below_one(tmp_path, capsys):
-    assert (
-        cli.main(["launch", "paper", "--out", str(tmp_path / "o"), "--agents-per-process", "0"])
-        == 2
-    )
+@pytest.mark.parametrize("k", ["0", "two"])
+def test_agents_per_process_below_one_or_not_a_number(tmp_path, capsys, k):
+    out = str(tmp_path / "o")
+    assert cli.main(["launch", "paper", "--out", out, "--agents-per-process", k]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "--agents-per-process = 0: must be >= 1" in err[0], err
+    assert len(err) == 1, err
+    assert f"--agents-per-process = {k}: must be an integer >= 1 or auto" in err[0], err
     assert not (tmp_path / "o").exists()  # nothing started
+
+
+def test_agents_per_process_auto_is_one_process_per_core():
+    from swarm_ctl.launch import per_process
+
+    sc = config.load("paper")  # 4 agents
+    assert per_process("auto", sc) == -(-4 // (os.cpu_count() or 1))
+    assert per_process(3, sc) == 3 and per_process("2", sc) == 2
 
 
 def test_unknown_personality_on_the_command_line_is_refused_by_argparse(capsys):
