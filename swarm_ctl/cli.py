@@ -147,6 +147,7 @@ def agent_main(
     from swarm_ctl.hosts import agent_address
     from swarm_ctl.vehicle_link import LinkError, MavlinkVehicleLink, agent_source_system
     from transports import make_transport
+    from transports.local import LocalExchange, SplitTransport
 
     sc = config.load(cfg)
     ids = parse_ids(str(agent_ids), sc.n)
@@ -177,6 +178,7 @@ def agent_main(
     stopper = StopOnSignal(name, deadline_s=stop_deadline_s).install()
     stop = stopper.event
     agents: list = []
+    exchange = LocalExchange() if len(ids) > 1 and not sw.degraded else None
     try:
         with ExitStack() as stack:
             for agent_id in ids:
@@ -199,11 +201,18 @@ def agent_main(
                 # SIGKILL takes the SITL along): from then on no wait outlasts its silence timeout
                 stopper.on_stop(link.stop_waiting)
                 in_nb = [j for j, _ in sc.graph.in_neighbours(agent_id)] if agent_id > 0 else []
+                # a process-mate's states are handed over in memory (transports.local); over a
+                # degraded network (an experiment) every state takes the network's path
+                local = [j for j in in_nb if j in ids] if exchange is not None else []
+                in_nb = [j for j in in_nb if j not in local]
                 # the mesh, a star over a router, or a Zenoh config file; TLS + ACL with each
                 # (fabric.py); a restarted agent is declared alive only once it flies (announce)
                 tkw = {"swarm_id": sw.swarm_id, "agent_id": agent_id, "in_neighbours": in_nb,
                        "config": fabric.agent_config(sc, agent_id), "announce": not rejoin}  # fmt: skip
                 tr = stack.enter_context(make_transport("zenoh", **tkw))
+                if exchange is not None:
+                    tr = SplitTransport(tr, exchange, local)
+                    stack.callback(tr.close)
                 if sw.degraded:  # an experiment on a bad network (closing it closes zt too)
                     tr = make_transport("degraded", inner=tr, loss_prob=sw.link_loss,
                                         delay_s=sw.link_delay_s, jitter_s=sw.link_jitter_s,
@@ -226,6 +235,8 @@ def agent_main(
                 d["transport"] = {"received": agent.tr.stats.received,
                                   "dropped": agent.tr.stats.dropped}  # fmt: skip
                 d["link"] = dict(getattr(agent.link, "stats", {}))
+                # in-neighbours in this process: their states handed over in memory
+                d["in_process_neighbours"] = sorted(getattr(agent.tr, "local_neighbours", ()))
                 summary_d.append(d)
     except (AgentError, LinkError) as exc:
         print(f"{name}: error: {exc}", file=sys.stderr)

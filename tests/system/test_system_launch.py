@@ -72,6 +72,12 @@ def test_agents_per_process_launch_reproduces_the_reference_simulation(tmp_path,
     logs = sorted(p.name for p in (tmp_path / "logs").glob("agent*.log"))
     assert logs == ["agents0-1.log", "agents2-3.log"]
     assert {a["agents_in_process"] for a in m["agents"].values()} == {2}
+    # a process-mate's states in memory, the other process's over Zenoh
+    for i in range(1, sc.n + 1):
+        mates = {0, 1} if i < 2 else {2, 3}
+        local = sorted(j for j, _ in sc.graph.in_neighbours(i) if j in mates)
+        assert m["agents"][str(i)]["in_process_neighbours"] == local
+    assert any(m["agents"][str(i)]["in_process_neighbours"] for i in range(1, sc.n + 1))
     got = merge(sc, tmp_path)
     ref = sim.simulate(sc, wire_float32=True)
     assert got.pose.shape == ref.pose.shape and np.isfinite(got.pose).all()

@@ -8,6 +8,7 @@ import pytest
 from transport_testutil import KIND_PARAMS, free_base_port, unique_swarm_id
 
 from transports import MemoryBus, Transport, make_transport
+from transports.local import LocalExchange, SplitTransport
 
 SwarmFactory = Callable[[Mapping[int, set[int]]], dict[int, Transport]]
 
@@ -30,15 +31,19 @@ def make_swarm(request: pytest.FixtureRequest) -> Iterator[SwarmFactory]:
             if kind == "degraded":
                 t = make_transport("degraded", inner=t, loss_prob=0.0, seed=1)
         else:
+            local = {j for j in topology[i] if j // 2 == i // 2} if kind == "split" else set()
             t = make_transport(
                 "zenoh",
                 swarm_id=made["swarm_id"],
                 agent_id=i,
-                in_neighbours=topology[i],
+                in_neighbours=set(topology[i]) - local,
                 base_port=made["base"],
                 agent_ids=sorted(topology),
                 announce=announce,
             )
+            if kind == "split":  # its process-mate's states in memory, the rest over Zenoh
+                exchange = made["exchanges"].setdefault(i // 2, LocalExchange())
+                t = SplitTransport(t, exchange, local)
         opened.append(t)
         return t
 
@@ -49,6 +54,7 @@ def make_swarm(request: pytest.FixtureRequest) -> Iterator[SwarmFactory]:
             made["bus"] = MemoryBus()
         else:
             made["swarm_id"], made["base"] = unique_swarm_id(), free_base_port(max(ids) + 1)
+            made["exchanges"] = {}
         out = {i: open_one(i) for i in ids}
         for i, t in out.items():
             others = set(ids) - {i}

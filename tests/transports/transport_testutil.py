@@ -9,7 +9,8 @@ import socket
 import time
 from collections.abc import Callable
 
-KIND_PARAMS = ["memory", "zenoh", "degraded"]
+# split: Zenoh between processes, agents 2m and 2m + 1 in one process (transports.local)
+KIND_PARAMS = ["memory", "zenoh", "degraded", "split"]
 _swarm_counter = itertools.count()
 
 

@@ -1,0 +1,166 @@
+"""Neighbour states between agents that share a process, handed over in memory.
+
+A process flying several agents (``swarm-ctl agent --id 1-4``) keeps one transport per agent
+(its own Zenoh session: identity, keys, ACL, liveliness token). What ``SplitTransport`` changes
+is the path of a state from one of those agents to another: it is offered straight to the
+receiver's store (``LocalExchange``), instead of going out through Zenoh and the router and
+back. States from agents of other processes arrive over the agent's own transport as before,
+which then subscribes to those in-neighbours only; the agent's own state is published on both,
+so other processes and monitors hear every agent. Liveliness (who is alive, who is gone, a
+path to the leader) stays the remote transport's, the same for local and remote agents.
+
+The local path keeps the receiver's guards (a state older than the newest held is stale, one
+stamped implausibly far ahead of the receiver's clock is dropped and counted) and its counters;
+it skips the codec, since the state never leaves the process as bytes.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterable
+
+from transports.base import ClosingContext, NeighbourStore, Received, Transport, TransportStats
+from transports.codec import StateMsg
+
+
+class LocalExchange:
+    """The agents of one process: who of them receives whose states."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._subscribers: dict[int, list[NeighbourStore]] = {}
+
+    def subscribe(self, agent_id: int, publishers: Iterable[int]) -> NeighbourStore:
+        """A store for ``agent_id`` that receives the states ``publishers`` publish here."""
+        store = NeighbourStore(agent_id, publishers)
+        with self._lock:
+            for j in store.in_neighbours:
+                self._subscribers.setdefault(j, []).append(store)
+        return store
+
+    def unsubscribe(self, store: NeighbourStore) -> None:
+        with self._lock:
+            for stores in self._subscribers.values():
+                if store in stores:
+                    stores.remove(store)
+
+    def offer(self, msg: StateMsg) -> None:
+        """Offer ``msg`` (published by ``msg.agent_id``) to every local subscriber of it."""
+        with self._lock:
+            stores = list(self._subscribers.get(msg.agent_id, ()))
+        now = time.monotonic()
+        for store in stores:
+            store.offer(msg.agent_id, msg, now)
+
+
+def _merge_stats(a: TransportStats, b: TransportStats) -> TransportStats:
+    dropped = dict(a.dropped)
+    for reason, n in b.dropped.items():
+        dropped[reason] = dropped.get(reason, 0) + n
+    return TransportStats(received=a.received + b.received, published=a.published,
+                          dropped=dropped)  # fmt: skip
+
+
+class SplitTransport(ClosingContext):
+    """``Transport`` of an agent some of whose in-neighbours (``local``) fly in its process:
+    their states through ``exchange``, every other in-neighbour's through ``remote``, which
+    must be subscribed to those only (see the module docstring)."""
+
+    def __init__(self, remote: Transport, exchange: LocalExchange, local: Iterable[int]) -> None:
+        self._remote = remote
+        self._inner = remote  # where view_publisher and friends look for the remote's extras
+        self._exchange = exchange
+        self._local = exchange.subscribe(remote.agent_id, local)
+        overlap = self._local.in_neighbours & remote.in_neighbours
+        if overlap:
+            raise ValueError(f"in-neighbours {sorted(overlap)} are both local and remote")
+        self._in = remote.in_neighbours | self._local.in_neighbours
+        self._closed = threading.Event()
+        self._seen_version: object = object()  # the remote's liveness version last mirrored
+        self._local_alive: set[int] = set()
+        put_aux = getattr(remote, "put_aux", None)
+        if put_aux is not None:
+            self.put_aux = put_aux
+
+    @property
+    def agent_id(self) -> int:
+        return self._remote.agent_id
+
+    @property
+    def in_neighbours(self) -> frozenset[int]:
+        return self._in
+
+    @property
+    def local_neighbours(self) -> frozenset[int]:
+        """The in-neighbours whose states are handed over in memory."""
+        return self._local.in_neighbours
+
+    def publish(self, msg: StateMsg) -> None:
+        """Publish on the remote transport (other processes, monitors), then hand the state
+        to this process's subscribers."""
+        self._remote.publish(msg)
+        self._local.count_published(msg.tick)  # the receiver's clock (future-stamp guard)
+        self._exchange.offer(msg)
+
+    def latest(self) -> dict[int, Received]:
+        return {**self._remote.latest(), **self._local.latest()}
+
+    def wait_for_tick(self, tick: int, timeout_s: float) -> dict[int, StateMsg]:
+        """The local in-neighbours' states of ``tick`` (in lock-step already here: every agent
+        of the process publishes before any waits), then the remote ones', within
+        ``timeout_s`` together."""
+        deadline = time.monotonic() + max(0.0, timeout_s)
+        self._mirror_liveness()
+        got = self._local.wait_for_tick(tick, timeout_s, self._closed)
+        got.update(self._remote.wait_for_tick(tick, max(0.0, deadline - time.monotonic())))
+        return got
+
+    def _mirror_liveness(self) -> None:
+        """The remote's liveliness of the local in-neighbours into the local store, so that
+        a local agent known gone is not waited for (as the remote store does for its own)."""
+        version = self.liveness_version
+        if version is not None and version == self._seen_version:
+            return
+        self._seen_version = version
+        alive = self.alive_agents() & self._local.in_neighbours
+        for j in self._local.in_neighbours:
+            if (j in alive) != (j in self._local_alive) or version is None:
+                self._local.set_alive(j, j in alive)
+        self._local_alive = alive
+
+    def alive(self) -> set[int]:
+        return self.alive_agents() & self._in
+
+    def alive_agents(self) -> set[int]:
+        fn = getattr(self._remote, "alive_agents", None)
+        return set(fn()) if fn is not None else set(self._remote.alive())
+
+    @property
+    def liveness_version(self):
+        return getattr(self._remote, "liveness_version", None)
+
+    def announce(self) -> None:
+        self._remote.announce()
+
+    def wait_for_peers(self, ids: Iterable[int], timeout_s: float, alive: bool = True) -> set[int]:
+        return self._remote.wait_for_peers(ids, timeout_s, alive)
+
+    def set_clock(self, tick: int) -> None:
+        self._local.set_clock(tick)
+        set_clock = getattr(self._remote, "set_clock", None)
+        if set_clock is not None:
+            set_clock(tick)
+
+    @property
+    def stats(self) -> TransportStats:
+        return _merge_stats(self._remote.stats, self._local.stats())
+
+    def close(self) -> None:
+        """Close the remote transport and leave the exchange; idempotent."""
+        if self._closed.is_set():
+            return
+        self._closed.set()
+        self._exchange.unsubscribe(self._local)
+        self._local.wake()
+        self._remote.close()
