@@ -9,10 +9,12 @@ in the same order of operations as the batched code in ``controller.py``, ``cons
 
 - sums over a batch row are left folds (numpy's ``sum`` over < 8 contiguous elements is one;
   ``einsum`` accumulates from 0.0 in index order);
-- the transcendental and BLAS-backed parts (cos/sin, the observer gains' ``**``, the critic
-  gradient's ``matmul``, the probe's ``@``) are computed by numpy itself, on the same kinds of
-  arrays, so that its SIMD/BLAS kernels (which may use FMA or their own polynomials) give the
-  same bits as in the batch.
+- the transcendental and BLAS-backed parts (cos/sin, the observer gains' ``**``, the probe's
+  ``@``) and the critic gradient (``learning.critic_grad_z``) are computed by numpy itself, on
+  the same kinds of arrays, so that its SIMD/BLAS kernels (which may use FMA or their own
+  polynomials) give the same bits as in the batch. The batch code itself is row-independent
+  (no BLAS call whose bits depend on the batch size), so an agent's numbers are the same in a
+  batch of one, in a process's batch of K and in the reference's batch of all.
 
 It covers the configurations the agents fly (every observer; gradient critic; gradient or
 greedy actor; any optimiser; "actor" or "critic" applied; any feed-forward; probing; limits;
