@@ -46,7 +46,7 @@ from swarm_ctl.launch import describe_failure, launch, per_process
 from swarm_ctl.logio import read_csv
 
 COLUMNS = (
-    "mode", "vehicles", "per_process", "launches", "set_up", "rtf", "wall_s", "ticks_per_s", "latency_p50_ms",
+    "mode", "vehicles", "per_process", "asked_per_process", "launches", "set_up", "rtf", "wall_s", "ticks_per_s", "latency_p50_ms",
     "latency_p99_ms", "missed_ticks", "missed_pct", "age_p99_ms", "cpu_us_per_tick",
     "wakeups_per_tick", "setup_s", "wa_max",
 )  # fmt: skip
@@ -97,7 +97,8 @@ def run_one(nv: int, realtime: bool, duration: float, tmpd: Path, offset: int,
     m = launch(sc_path, out, duration_s=duration, realtime=realtime, port_offset=offset,
                figures=False, quiet=True, agents_per_process=k)  # fmt: skip
     row: dict = {"mode": "realtime" if realtime else "lockstep", "vehicles": nv,
-                 "per_process": k, "launches": 1}  # fmt: skip
+                 "per_process": k, "asked_per_process": str(agents_per_process),
+                 "launches": 1}  # fmt: skip
     if m["failed"]:
         row["set_up"] = 0
         row["error"] = describe_failure(m, out)
@@ -181,12 +182,44 @@ def launches(n: int, nv: int, duration: float, agents_per_process: int | str = 1
     return ok
 
 
+def plot(rows: list[dict], path: Path) -> None:
+    """Lock-step RTF and real-time missed ticks against the fleet size, a line per K asked
+    (``auto``: one process per core)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
+    ok = [r for r in rows if r["set_up"]]
+    for mode, ax, key in (("lockstep", ax1, "rtf"), ("realtime", ax2, "missed_pct")):
+        for k in sorted({r["asked_per_process"] for r in ok}):
+            pts = sorted((r["vehicles"], r[key]) for r in ok
+                         if r["mode"] == mode and r["asked_per_process"] == k)  # fmt: skip
+            if pts:
+                n, y = zip(*pts, strict=True)
+                label = {"1": "one process per agent",
+                         "auto": "one process per core (auto)"}.get(k, f"{k} agents per process")  # fmt: skip
+                ax.plot(n, y, "o-", label=label)
+        ax.set_xlabel("vehicles N")
+        ax.grid(alpha=0.3)
+        ax.legend()
+    ax1.set_ylabel("real-time factor (lock-step)")
+    ax1.axhline(1.0, color="grey", lw=0.8)
+    ax2.set_ylabel("missed agent-ticks, % (real time, 200 Hz)")
+    fig.suptitle(f"swarm-ctl launch on this machine ({os.cpu_count()} cores)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=3.0, help="simulated seconds per run")
     ap.add_argument("--lockstep", type=_ints, default=[4, 8, 16, 32], help="fleet sizes")
     ap.add_argument("--realtime", type=_ints, default=[8, 16], help="fleet sizes")
     ap.add_argument("--csv", type=Path, help="also write the table here")
+    ap.add_argument("--png", type=Path, help="also plot RTF and missed ticks against N here")
     ap.add_argument("--launches", type=int, default=0, help="N consecutive launches instead")
     ap.add_argument("--vehicles", type=int, default=16, help="fleet size for --launches")
     ap.add_argument("--agents-per-process", type=_per_process, default=[1], metavar="K,...",
@@ -221,6 +254,9 @@ def main() -> int:
             w.writeheader()
             w.writerows(rows)
         print(f"wrote {args.csv}")
+    if args.png is not None:
+        plot(rows, args.png)
+        print(f"wrote {args.png}")
     return 0 if all(r["set_up"] for r in rows) else 1
 
 
