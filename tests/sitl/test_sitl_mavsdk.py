@@ -31,7 +31,12 @@ def test_mavsdk_mission_upload_and_start_on_four_vehicles(personality):
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     res = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert res["connected"] == 4 and res["uploaded"] == 4 and res["started"] == 4, res
+    # MAVSDK logs its connections (and bind errors) on stderr: the reason if none came up
+    # (full run 60 of 2026-12-23: connected 0 at load 4.5, not reproduced in 6 runs with hogs)
+    assert res["connected"] == 4 and res["uploaded"] == 4 and res["started"] == 4, (
+        res,
+        proc.stderr[-3000:],
+    )
     assert res["finished"], res  # MAVSDK's is_mission_finished, from MISSION_CURRENT/REACHED
     # every vehicle flew its own mission: out to the waypoint 12 m north (1 m acceptance)
     assert all(n > 10.5 for n in res["max_north_m"]), res
