@@ -716,7 +716,6 @@ class _Batch:
             m.row = r
         ts.batch, ts.row = None, 0
         self._follower.pop(id(ts), None)
-        self._shape()
         return alone
 
     def __init__(self, members: list[_TickState], nbr_follower: list[np.ndarray]) -> None:
@@ -724,42 +723,16 @@ class _Batch:
         self.st = controller.stack([m.st for m in self.members])
         for r, m in enumerate(self.members):
             m.batch, m.row, m.st = self, r, None
-        self._follower = {id(m): f for m, f in zip(members, nbr_follower, strict=True)}
-        self._shape()
-
-    def _shape(self) -> None:
-        """The members' in-neighbour tables padded to the most in-neighbours (weight 0,
-        not a follower: a term that adds nothing, as the reference's padded table)."""
-        tables = [self._follower[id(m)][0].tolist() for m in self.members]
-        self.kmax = max((len(f) for f in tables), default=0)
-        rows = [f + [False] * (self.kmax - len(f)) for f in tables]
-        self.nbr_follower = np.array(rows, dtype=bool).reshape(len(self.members), self.kmax)
+        # each member's in-neighbours' follower flags, as the floats of its inputs
+        self._follower = {id(m): f[0].tolist() for m, f in zip(members, nbr_follower, strict=True)}
 
     def inputs(self) -> controller.Inputs:
         """The members' inputs of this tick as one batch, built from their floats at once."""
-        kmax = self.kmax
-        poses, nps, nus, ws, holds = [], [], [], [], []
+        rows = []
         for m in self.members:
             pose_f, nbr_pose, nbr_u, w, hold = m.inp
-            poses.append(pose_f)
-            pad = kmax - len(w)
-            if pad:
-                nbr_pose = [*nbr_pose, *([pose_f] * pad)]
-                nbr_u = [*nbr_u, *([(0.0, 0.0)] * pad)]
-                w = [*w, *([0.0] * pad)]
-            nps.append(nbr_pose)
-            nus.append(nbr_u)
-            ws.append(w)
-            holds.append(hold)
-        b = len(self.members)
-        return controller.Inputs(
-            pose=np.array(poses, dtype=float),
-            nbr_pose=np.array(nps, dtype=float).reshape(b, kmax, 3),
-            nbr_u=np.array(nus, dtype=float).reshape(b, kmax, 2),
-            nbr_weight=np.array(ws, dtype=float).reshape(b, kmax),
-            nbr_follower=self.nbr_follower,
-            hold=np.array(holds, dtype=bool),
-        )
+            rows.append((pose_f, nbr_pose, nbr_u, w, self._follower[id(m)], hold))
+        return controller.batch_inputs(rows)
 
     def step(self, params: controller.ControllerParams) -> None:
         self.st, out = controller.step(self.st, self.inputs(), params)

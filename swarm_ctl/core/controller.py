@@ -488,35 +488,35 @@ def unstack_output(out: Output) -> list[Output]:
     return [_take(out, slice(i, i + 1)) for i in range(out.u_applied.shape[0])]
 
 
-def stack_inputs(inps: Sequence[Inputs]) -> Inputs:
-    """Several agents' inputs (batches of one or more) as one batch. Rows with fewer
-    in-neighbours than the most are padded at the end with weight-0, non-follower entries
-    at the agent's own pose (what the reference's padded neighbour table does: a term of
-    weight 0 adds nothing)."""
-    kmax = max(inp.nbr_weight.shape[1] for inp in inps)
-    poses, nps, nus, nws, nfs, holds = [], [], [], [], [], []
-    for inp in inps:
-        b, kn = inp.nbr_weight.shape
-        pad = kmax - kn
-        poses.append(inp.pose)
+def batch_inputs(rows: Sequence[tuple]) -> Inputs:
+    """Several agents' inputs of one tick as one batch, from Python floats: per agent (own
+    pose (x, y, θ), in-neighbours' poses [(x, y, θ)], their nominal commands [(v, w)],
+    weights [a], follower flags [bool], hold). Rows with fewer in-neighbours than the most are
+    padded at the end with weight-0, non-follower entries at the agent's own pose (what the
+    reference's padded neighbour table does: a term of weight 0 adds nothing)."""
+    kmax = max(len(r[3]) for r in rows)
+    poses, nps, nus, ws, fs, holds = [], [], [], [], [], []
+    for pose, nbr_pose, nbr_u, w, follower, hold in rows:
+        pad = kmax - len(w)
         if pad:
-            nps.append(np.concatenate([inp.nbr_pose, np.repeat(inp.pose[:, None, :], pad, 1)], 1))
-            nus.append(np.concatenate([inp.nbr_u, np.zeros((b, pad, 2))], 1))
-            nws.append(np.concatenate([inp.nbr_weight, np.zeros((b, pad))], 1))
-            nfs.append(np.concatenate([inp.nbr_follower, np.zeros((b, pad), dtype=bool)], 1))
-        else:
-            nps.append(inp.nbr_pose)
-            nus.append(inp.nbr_u)
-            nws.append(inp.nbr_weight)
-            nfs.append(inp.nbr_follower)
-        holds.append(np.zeros(b, dtype=bool) if inp.hold is None else inp.hold)
+            nbr_pose = [*nbr_pose, *([pose] * pad)]
+            nbr_u = [*nbr_u, *([(0.0, 0.0)] * pad)]
+            w = [*w, *([0.0] * pad)]
+            follower = [*follower, *([False] * pad)]
+        poses.append(pose)
+        nps.append(nbr_pose)
+        nus.append(nbr_u)
+        ws.append(w)
+        fs.append(follower)
+        holds.append(hold)
+    b = len(rows)
     return Inputs(
-        pose=np.concatenate(poses),
-        nbr_pose=np.concatenate(nps),
-        nbr_u=np.concatenate(nus),
-        nbr_weight=np.concatenate(nws),
-        nbr_follower=np.concatenate(nfs),
-        hold=np.concatenate(holds),
+        pose=np.array(poses, dtype=float).reshape(b, 3),
+        nbr_pose=np.array(nps, dtype=float).reshape(b, kmax, 3),
+        nbr_u=np.array(nus, dtype=float).reshape(b, kmax, 2),
+        nbr_weight=np.array(ws, dtype=float).reshape(b, kmax),
+        nbr_follower=np.array(fs, dtype=bool).reshape(b, kmax),
+        hold=np.array(holds, dtype=bool),
     )
 
 
@@ -529,13 +529,13 @@ __all__ = [
     "ControllerState",
     "Inputs",
     "Output",
+    "batch_inputs",
     "init_state",
     "probe_phases",
     "probe_signal",
     "restart",
     "select",
     "stack",
-    "stack_inputs",
     "stage_cost",
     "step",
     "step_batch",

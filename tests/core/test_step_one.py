@@ -184,7 +184,7 @@ def test_the_fast_constructor_builds_the_same_dataclass_objects():
 @pytest.mark.parametrize("preset", ["policy_iteration", "corrected"])
 def test_agents_stepped_as_one_batch_get_the_numbers_they_get_alone(preset):
     """A process flying K agents stacks their states and inputs (``stack``,
-    ``stack_inputs``: rows of fewer in-neighbours padded), steps them with one call and
+    ``batch_inputs``: rows of fewer in-neighbours padded), steps them with one call and
     splits the result (``unstack``): every agent's state and output equal, bit for bit, what
     stepping it alone gives (the fast path where it applies), through holds, a missing
     neighbour and a guard reset of one agent."""
@@ -218,7 +218,10 @@ def test_agents_stepped_as_one_batch_get_the_numbers_they_get_alone(preset):
         for i, inp in enumerate(inps):
             alone[i], out = controller.step(alone[i], inp, p)
             outs_alone.append(out)
-        st, out = controller.step(controller.stack(grouped), controller.stack_inputs(inps), p)
+        rows = [(i.pose[0].tolist(), i.nbr_pose[0].tolist(), i.nbr_u[0].tolist(),
+                 i.nbr_weight[0].tolist(), i.nbr_follower[0].tolist(), bool(i.hold[0]))
+                for i in inps]  # fmt: skip
+        st, out = controller.step(controller.stack(grouped), controller.batch_inputs(rows), p)
         grouped = controller.unstack(st)
         for i, (o_g, o_a) in enumerate(
             zip(controller.unstack_output(out), outs_alone, strict=True)
