@@ -7,14 +7,13 @@ Run as a script (the test starts it in a subprocess so MAVSDK's threads die with
 from __future__ import annotations
 
 import json
-import socket
 import sys
 import time
 
-from mavsdk import ComponentType, Configuration, Mavsdk
 from mavsdk.plugins.action import Action
 from mavsdk.plugins.offboard import Offboard, VelocityBodyYawspeed
 from mavsdk.plugins.telemetry import Telemetry
+from mavsdk_listen import listen
 
 from sitl_sim.config import SitlConfig
 from sitl_sim.server import Sitl
@@ -30,10 +29,7 @@ def wait(cond, timeout=10.0):
 
 
 def main(personality: str) -> dict:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
+    port, (m,) = listen(1)  # MAVSDK holds its port before the SITL starts sending to it
     cfg = SitlConfig.fleet(
         1,
         personality,
@@ -45,8 +41,6 @@ def main(personality: str) -> dict:
     sitl = Sitl(cfg).start()
     out: dict = {}
     try:
-        m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-        m.add_any_connection(f"udpin://127.0.0.1:{port}")
         system = m.first_autopilot(10.0)
         out["connected"] = system is not None
         act, tel, off = Action(system), Telemetry(system), Offboard(system)

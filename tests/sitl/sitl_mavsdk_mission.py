@@ -8,13 +8,12 @@ from __future__ import annotations
 
 import json
 import math
-import socket
 import sys
 import time
 
-from mavsdk import ComponentType, Configuration, Mavsdk
 from mavsdk.plugins.action import Action
 from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan
+from mavsdk_listen import listen
 
 from sitl_sim.config import SitlConfig
 from sitl_sim.server import Sitl
@@ -32,28 +31,6 @@ def wait(cond, timeout=10.0):
     return False
 
 
-def free_ports(n: int) -> int:
-    """A base port with n free consecutive ports (checked by binding them)."""
-    for _ in range(50):
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.bind(("127.0.0.1", 0))
-        base = s.getsockname()[1]
-        s.close()
-        socks = []
-        try:
-            for i in range(n):
-                t = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(t)
-                t.bind(("127.0.0.1", base + i))
-            return base
-        except OSError:
-            continue
-        finally:
-            for t in socks:
-                t.close()
-    raise RuntimeError("no free port range")
-
-
 def item(dn_m: float, de_m: float, alt: float) -> MissionItem:
     lat = HOME[0] + dn_m / 111_320.0
     lon = HOME[1] + de_m / (111_320.0 * math.cos(math.radians(HOME[0])))
@@ -68,7 +45,8 @@ def item(dn_m: float, de_m: float, alt: float) -> MissionItem:
 
 
 def main(personality: str) -> dict:
-    base = free_ports(N)
+    base, stations = listen(N)
+    # the SITL's own sockets bind ephemeral ports (api_local_port_base=0): never one MAVSDK holds
     cfg = SitlConfig.fleet(
         N, personality, api_local_port_base=0, api_remote_port_base=base, gcs_enabled=False
     )
@@ -77,9 +55,7 @@ def main(personality: str) -> dict:
     keep = []
     try:
         missions = []
-        for i in range(N):
-            m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-            m.add_any_connection(f"udpin://127.0.0.1:{base + i}")
+        for i, m in enumerate(stations):
             system = m.first_autopilot(10.0)
             if system is None:
                 out["connected"] = i

@@ -31,8 +31,10 @@ def test_mavsdk_mission_upload_and_start_on_four_vehicles(personality):
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     res = json.loads(proc.stdout.strip().splitlines()[-1])
-    # MAVSDK logs its connections (and bind errors) on stderr: the reason if none came up
-    # (full run 60 of 2026-12-23: connected 0 at load 4.5, not reproduced in 6 runs with hogs)
+    # MAVSDK logs its connections on stderr: the reason if one did not come up. (Full run 60
+    # of 2026-12-23 failed with connected 0: the script then probed its ports and released
+    # them, and a port taken meanwhile gives MAVSDK a BIND_ERROR it waits out silently;
+    # mavsdk_listen.listen now binds and checks every port before the SITL starts.)
     assert res["connected"] == 4 and res["uploaded"] == 4 and res["started"] == 4, (
         res,
         proc.stderr[-3000:],
