@@ -120,6 +120,9 @@ class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry):
         self.rtl_landing = False
         self.cmd = (0.0, 0.0)  # unicycle: (v m/s, w rad/s) being flown
         self.cmd_climb = 0.0  # m/s up
+        # the velocity setpoint the plant flew over the last step (v m/s, w rad/s, climb m/s
+        # up), None if that step was not flown by a velocity setpoint: POSITION_TARGET_LOCAL_NED
+        self.flown: tuple[float, float, float] | None = None
         self.sp = None  # unicycle: latest decoded setpoint (v, w, climb)
         self.last_sp_us: int | None = None
         self.sp_times: deque[int] = deque(maxlen=8)

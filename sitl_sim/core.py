@@ -50,7 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sitl_sim.autopilot import FROZEN, MULTICOPTER, RTL, SimVehicle
+from sitl_sim.autopilot import FROZEN, MULTICOPTER, PLANT, RTL, SimVehicle
 from sitl_sim.config import SitlConfig
 from sitl_sim.logs import LOG_FLUSH_S, LinkTlogs, PlantLog
 from sitl_sim.mav import Channel, stamp_ms, stamp_us
@@ -305,6 +305,8 @@ class SitlCore:
                 vel[idx] = sub.vel
         for i, p in enumerate(plans):
             kind = p[0]
+            veh = self.vehicles[i]
+            veh.flown = (p[1], p[2], veh.cmd_climb) if kind == PLANT else None
             if kind == FROZEN:
                 pose[i] = old.pose[i]
                 vel[i] = 0.0

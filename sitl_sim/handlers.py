@@ -99,9 +99,10 @@ class Handlers:
 
     def _cmd_request_message(self, p, link, extra):
         name = ID_TO_NAME.get(finite_int(p[0]))
-        if name is None:
+        msg = None if name is None else self._message(name)
+        if msg is None:  # unknown, or nothing to report now (no setpoint flown: ArduPilot too)
             return FAILED
-        extra.append(self._message(name))
+        extra.append(msg)
         return ACCEPTED
 
     def _cmd_capabilities(self, p, link, extra):

@@ -90,7 +90,9 @@ def signing_timestamp_now() -> int:
 # decoded on the fast path: the message every lock-step tick brings (one per vehicle)
 FAST_RX = mavfast.specs("SET_POSITION_TARGET_LOCAL_NED")
 # encoded on the fast path: the lock-step sample of every tick
-FAST_TX = {n: mavfast.spec(n) for n in ("LOCAL_POSITION_NED", "ATTITUDE")}
+FAST_TX = {
+    n: mavfast.spec(n) for n in ("LOCAL_POSITION_NED", "ATTITUDE", "POSITION_TARGET_LOCAL_NED")
+}
 
 
 @dataclass

@@ -24,6 +24,7 @@ STREAMABLE = (
     "MISSION_CURRENT",
     "EXTENDED_SYS_STATE",
     "HOME_POSITION",
+    "POSITION_TARGET_LOCAL_NED",
 )
 # what REQUEST_MESSAGE / SET_MESSAGE_INTERVAL can name (streams, plus one-shot messages)
 ID_TO_NAME = {getattr(M, f"MAVLINK_MSG_ID_{n}"): n for n in (*STREAMABLE, "AUTOPILOT_VERSION")}

@@ -73,10 +73,14 @@ class Telemetry:
         if not names and not box:
             return []
         ch = self.channels[link]
-        out = [
-            ch.pack_fast(FAST_TX[n], self._values(n)) if n in FAST_TX else ch.pack(self._message(n))
-            for n in names
-        ]
+        out = []
+        for n in names:
+            if n in FAST_TX:
+                values = self._values(n)
+                if values is not None:  # None: nothing to report this tick
+                    out.append(ch.pack_fast(FAST_TX[n], values))
+            else:
+                out.append(ch.pack(self._message(n)))
         if box:
             out.extend(ch.pack(t) for t in box)
             box.clear()
@@ -84,13 +88,18 @@ class Telemetry:
             self.tlog.write_many(link, out)
         return out
 
-    def _values(self, name: str) -> tuple:
-        """The field values of LOCAL_POSITION_NED or ATTITUDE (the fast-path messages)."""
+    def _values(self, name: str) -> tuple | None:
+        """The field values of a fast-path message (``FAST_TX``), None if none is due."""
         if name == "ATTITUDE":
             return self._values_attitude()
-        return self._values_local_position_ned()
+        if name == "LOCAL_POSITION_NED":
+            return self._values_local_position_ned()
+        return self._values_position_target_local_ned()
 
     def _message(self, name: str):
+        if name in FAST_TX:
+            values = self._values(name)
+            return None if values is None else FAST_TX[name].cls(*values)
         return getattr(self, "_msg_" + name.lower())()
 
     def _local_to_global(self, north: float, east: float) -> tuple[int, int]:
@@ -135,6 +144,20 @@ class Telemetry:
 
     def _msg_attitude(self):
         return M.MAVLink_attitude_message(*self._values_attitude())
+
+    def _values_position_target_local_ned(self) -> tuple | None:
+        """POSITION_TARGET_LOCAL_NED's fields: the velocity setpoint the plant flew over the
+        step that ended at this tick, as ArduPilot and PX4 report theirs: MAV_FRAME_LOCAL_NED,
+        velocity + yaw rate (type_mask 1479), the body-forward speed turned to north/east at
+        this tick's heading, yaw rate cw. None (not sent) if that step was not flown by a
+        velocity setpoint (another mode, on the ground, the multicopter frame)."""
+        flown = self.flown
+        if flown is None:
+            return None
+        v, w, climb = flown
+        _, _, yaw = self._ned()
+        return (self.sim.stamp_ms, M.MAV_FRAME_LOCAL_NED, 0x05C7, 0.0, 0.0, 0.0,
+                v * math.cos(yaw), v * math.sin(yaw), -climb, 0.0, 0.0, 0.0, 0.0, -w)  # fmt: skip
 
     def _msg_global_position_int(self):
         north, east, yaw = self._ned()

@@ -13,6 +13,7 @@ so in its flags. Nothing here imports sitl_sim: the same code flies a real autop
 
 from __future__ import annotations
 
+import collections
 import json
 import math
 import os
@@ -81,6 +82,14 @@ class AgentSummary:
     # the loop, divided by the agents it flies (``agents_in_process``)
     loop_wakeups: int = -1
     agents_in_process: int = 1
+    # swarm.observer_command "reported" (followers): the observer predicts with the command
+    # the autopilot reports it flew. Steps whose flown command was not the one predicted
+    # with (amended), samples skipped by a late agent and observed only, and samples that
+    # came without a report (predicted with the command sent)
+    observer_reported: bool = False
+    flown_amended: int = 0
+    skipped_observed: int = 0
+    flown_unreported: int = 0
 
 
 def setup_retries(vehicles: int) -> int:
@@ -174,6 +183,9 @@ class Agent:
         self._nbr_follower = np.array([[j != 0 for j, _ in self.nbrs]], dtype=bool)
         self._nbr_follower.flags.writeable = False
         self._leader_u = tuple(float(u) for u in sc.leader_command)
+        oc = sc.swarm.observer_command
+        self.reported = agent_id > 0 and (oc == "reported" or (oc == "auto" and realtime))
+        self.summary.observer_reported = self.reported
         self._steps = sc.steps
 
     def checkpoint_path(self) -> Path | None:
@@ -288,7 +300,7 @@ class Agent:
         )
         self._setup_step(
             "control-rate streams",
-            lambda: self.link.request_streams(1.0 / self.sc.dt_s, aux=False),
+            lambda: self.link.request_streams(1.0 / self.sc.dt_s, aux=False, targets=self.reported),
             t0,
         )
         self.summary.setup_s = time.monotonic() - t0
@@ -496,6 +508,8 @@ class Agent:
         if ts.n_missing:
             self.summary.missing_neighbour_ticks += 1
         ts.u_last, ts.u_nom_last = u_app, ts.u_nom
+        if self.reported:
+            ts.sent.appendleft(tuple(u_app))
         if ts.log is not None:
             ts.log.row(self._row(ts.n, k, k * sc.dt_s, ts.pose, u_app, ts.u_nom, out, r,
                                  ts.n_missing, ts.max_age, latency, int(ts.flags), ts.ages_txt,
@@ -537,10 +551,50 @@ class Agent:
                 pose1 = np.array([[nxt.x_m, nxt.y_m, nxt.theta_rad]])
                 pose1 = formation_frame(pose1, self.delta[self.id])
                 ts.st = controller.restart(ts.st, pose=pose1, keep_learner=True)
+        elif self.reported and ts.inp is not None and ts.lost is None:
+            self._observe_flown(ts, nxt)
         gap = tick_of(nxt.time_boot_ms, dt) - n
         if gap > 1:
             self.summary.missed_ticks += gap - 1
         ts.s = nxt
+
+    def _observe_flown(self, ts: _TickState, nxt) -> None:
+        """swarm.observer_command "reported", after a step: the observer told what the
+        vehicle flew up to sample ``nxt``. For every sample since this tick's (those a late
+        agent skipped, then ``nxt``) the command the autopilot reports in force over the step
+        ending there replaces the one the observer predicted with (``controller.amend_command``;
+        a report that renders a command this agent sent, to float32, is taken as that
+        command's exact value), and each skipped sample is observed (``controller.observe``)
+        with the last command sent, so that no motion the observer did not predict is taken
+        for wind. A sample without a report keeps the command sent."""
+        sent = ts.sent
+        u_last = tuple(ts.u_last)
+        pairs = self.link.flown_commands(ts.s.time_boot_ms, nxt)
+        last = len(pairs) - 1
+        for i, (smp, reported) in enumerate(pairs):
+            if reported is None:
+                self.summary.flown_unreported += 1
+            else:
+                flown = _match_sent(reported, sent)
+                if flown != u_last:
+                    du = np.array([[flown[0] - u_last[0], flown[1] - u_last[1]]])
+                    self._update_state(ts, lambda st, rows, du=du: controller.amend_command(
+                        st, rows, du, self.params))  # fmt: skip
+                    self.summary.flown_amended += 1
+            if i < last:  # a sample the agent had no time to step
+                pose = np.array([[smp.x_m - ts.dx, smp.y_m - ts.dy, smp.theta_rad]])
+                u = np.array([u_last])
+                self._update_state(ts, lambda st, rows, pose=pose, u=u: controller.observe(
+                    st, rows, pose, u, self.params))  # fmt: skip
+                self.summary.skipped_observed += 1
+
+    def _update_state(self, ts: _TickState, fn) -> None:
+        """This agent's controller state replaced by ``fn(state, rows)`` (its row of its
+        batch, or row 0 of its own state)."""
+        if ts.batch is not None:
+            ts.batch.st = fn(ts.batch.st, np.array([ts.row]))
+        else:
+            ts.st = fn(ts.st, np.array([0]))
 
     def _close_loop(self, ts: _TickState, loop_s: float, cpu_s: float, wakeups: int) -> None:
         """After the last tick: the loop's figures, and the lock-step contract's last wait."""
@@ -594,7 +648,7 @@ class Agent:
         else:
             return None
         self.summary.reconnects += 1
-        self.link.request_streams(1.0 / self.sc.dt_s)
+        self.link.request_streams(1.0 / self.sc.dt_s, targets=self.reported)
         self.link.prepare(self.sc.altitude_of(self.id), timeout_s=sw.setup_timeout_s)
         s = self.link.next_sample(None, sw.sample_timeout_s)
         if s is not None and tick_of(s.time_boot_ms, self.sc.dt_s) < self.start_tick:
@@ -696,6 +750,8 @@ class _TickState:
     done: bool = False
     lat: list = field(default_factory=list)
     ages: list = field(default_factory=list)
+    # the last commands sent, newest first (swarm.observer_command "reported": _match_sent)
+    sent: collections.deque = field(default_factory=lambda: collections.deque(maxlen=8))
 
 
 class _Batch:
@@ -738,6 +794,24 @@ class _Batch:
         self.st, out = controller.step(self.st, self.inputs(), params)
         for m in self.members:
             m.out = out
+
+
+# a reported setpoint renders a command we sent if every component agrees this closely: the
+# float32 wire and a north/east rotation and back (≈ 1e-7 relative) stay far inside, two
+# commands a real difference apart (a late tick's change) far outside
+_MATCH_ABS, _MATCH_REL = 1e-5, 1e-5
+
+
+def _match_sent(reported: tuple[float, float], sent) -> tuple[float, float]:
+    """The command (v, w) the autopilot reports flown, as the exact value of the newest sent
+    command it renders (``sent``: newest first), else as reported."""
+    rv, rw = reported
+    for c in sent:
+        if abs(c[0] - rv) <= _MATCH_ABS + _MATCH_REL * abs(rv) and abs(
+            c[1] - rw
+        ) <= _MATCH_ABS + _MATCH_REL * abs(rw):
+            return c
+    return reported
 
 
 def _in_threads(agents: list[Agent], fn, *, fail_all: bool) -> list:

@@ -143,6 +143,7 @@ class TrialsConfig:
 
 
 ZENOH_FABRICS = ("mesh", "router")
+OBSERVER_COMMANDS = ("auto", "sent", "reported")
 
 
 def check_zenoh_keys(swarm: SwarmConfig, src: str) -> None:
@@ -207,6 +208,10 @@ class SwarmConfig:
     every other) or "router" (every agent a client of one Zenoh router: one link each, see
     docs/launch.md); zenoh_router: the router's endpoint (tcp/HOST:PORT, tls/ with zenoh_tls)
     for a router run elsewhere; empty: the launcher starts one on zenoh_base_port.
+    observer_command: the command the follower's observer predicts with: "sent" (the one
+    the agent sent), "reported" (the one the autopilot reports it flew, POSITION_TARGET_LOCAL_NED,
+    and every sample the agent had no time to step; docs/observer-command.md) or "auto"
+    (reported in real time, sent in lock-step, where each tick flies its own command).
     link_*: a degraded network for experiments: each agent's published states are lost with
     probability link_loss, delayed by link_delay_s + U[0, link_jitter_s] (wall clock) and
     reordered with probability link_reorder, seeded by link_seed (and the agent id).
@@ -234,6 +239,7 @@ class SwarmConfig:
     zenoh_tls_dir: str = ""
     zenoh_fabric: str = "router"
     zenoh_router: str = ""
+    observer_command: str = "auto"
 
     @property
     def degraded(self) -> bool:
@@ -660,6 +666,8 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
         zenoh_tls_dir=st.get("zenoh_tls_dir", str, ""),
         zenoh_fabric=st.get("zenoh_fabric", str, sd.zenoh_fabric, choices=ZENOH_FABRICS),
         zenoh_router=st.get("zenoh_router", str, ""),
+        observer_command=st.get("observer_command", str, sd.observer_command,
+                                choices=OBSERVER_COMMANDS),
     )  # fmt: skip
     st.done()
     check_zenoh_keys(swarm, src)

@@ -53,6 +53,7 @@ from swarm_common.keys import harden_signing
 from swarm_ctl.link.common import (
     DEFAULT_SOURCE_SYSTEM,
     MAV_COMP_ID_ONBOARD_COMPUTER,
+    RECENT_SAMPLES,
     TYPE_MASK_VEL_YAWRATE,
     AutopilotInfo,
     LinkError,
@@ -93,8 +94,8 @@ class VehicleLink(Protocol):
         """After the vehicle went silent: forget its telemetry, wait for a fresh HEARTBEAT."""
         ...
 
-    def request_streams(self, rate_hz: float, *, aux: bool = True) -> None:
-        """Position and attitude at ``rate_hz``."""
+    def request_streams(self, rate_hz: float, *, aux: bool = True, targets: bool = False) -> None:
+        """Position and attitude at ``rate_hz`` (with ``targets`` the setpoint in force too)."""
         ...
 
     def prepare(self, altitude_m: float, timeout_s: float = 60.0) -> None:
@@ -111,6 +112,14 @@ class VehicleLink(Protocol):
 
     def latest_sample(self) -> VehicleSample | None:
         """The newest complete sample received so far (reads what is queued; never blocks)."""
+        ...
+
+    def flown_commands(
+        self, after_ms: int, sample: VehicleSample
+    ) -> list[tuple[VehicleSample, tuple[float, float] | None]]:
+        """Every sample stamped after ``after_ms`` up to ``sample`` (the ones an agent skipped,
+        then ``sample``), each with the velocity setpoint the autopilot reported in force
+        over the step that ended at it (v m/s, w rad/s ccw; None if none was reported)."""
         ...
 
     def send_velocity(self, v_m_s: float, w_rad_s: float, time_boot_ms: int) -> None:
@@ -275,6 +284,10 @@ class MavlinkVehicleLink(RecipesMixin, RequestsMixin, TelemetryMixin, SenderMixi
         self._lpn = None
         self._att = None
         self._sample: VehicleSample | None = None
+        # the last samples and reported setpoints (POSITION_TARGET_LOCAL_NED), oldest first:
+        # flown_commands() pairs them for an agent that skipped samples (real time, late)
+        self._recent: collections.deque[VehicleSample] = collections.deque(maxlen=RECENT_SAMPLES)
+        self._targets: collections.deque[tuple] = collections.deque(maxlen=RECENT_SAMPLES)
         # sender thread (heartbeat, PX4 keep-alive setpoints)
         self._sender: threading.Thread | None = None
         self._stop = threading.Event()

@@ -438,6 +438,44 @@ def _cat(parts: list, name: str):
     return np.concatenate(parts)
 
 
+def amend_command(
+    st: ControllerState, rows: np.ndarray, du: np.ndarray, p: ControllerParams
+) -> ControllerState:
+    """Agents ``rows`` flew u_flown instead of the command their last step predicted with
+    (reported by the autopilot: a setpoint that arrived late, a tick skipped): du =
+    u_flown − u (len(rows), 2, v m/s and w rad/s), and the observer's X̂(k+1) becomes the
+    prediction with u_flown (``observer.amend``), so the motion of that command is not
+    taken for wind at the next correction. Nothing else changes."""
+    return replace(st, obs=observer.amend(st.obs, rows, du, p.dt_s))
+
+
+def observe(
+    st: ControllerState, rows: np.ndarray, pose: np.ndarray, u: np.ndarray, p: ControllerParams
+) -> ControllerState:
+    """An observer-only tick for agents ``rows``: a sample X(m) (len(rows), 3, the paper
+    frame) that the agent had no time to step (real time, late), corrected (d̂(m)) and
+    predicted on to X̂(m+1) with u (len(rows), 2: the command in force as far as the agent
+    knows, amended by ``amend_command`` once the autopilot reports what it flew). Nothing is
+    learned or commanded, k is unchanged; a non-finite estimate restarts the observer at X(m)
+    with the guard (counted), as in a step."""
+    dt = p.dt_s
+    o = st.obs
+    sub = ObserverState(o.x_hat[rows], o.d_hat[rows], o.theta_prev[rows], o.xi_prev[rows])
+    sub, xi = observer.correct(sub, pose, p.observer, dt)
+    guard_count = st.guard_count
+    if p.guard and not (np.isfinite(sub.d_hat).all() and np.isfinite(sub.x_hat).all()):
+        bad = ~np.isfinite(sub.d_hat).all(axis=1) | ~np.isfinite(sub.x_hat).all(axis=1)
+        sub = _restore_observer(sub, bad, pose)
+        xi = np.where(bad[:, None], 0.0, xi)
+        guard_count = guard_count.copy()
+        guard_count[rows] += bad
+    sub = observer.predict(sub, pose, u, xi, p.observer, dt)
+    new = ObserverState(o.x_hat.copy(), o.d_hat.copy(), o.theta_prev.copy(), o.xi_prev.copy())
+    new.x_hat[rows], new.d_hat[rows] = sub.x_hat, sub.d_hat
+    new.theta_prev[rows], new.xi_prev[rows] = sub.theta_prev, sub.xi_prev
+    return replace(st, obs=new, guard_count=guard_count)
+
+
 def stack(states: Sequence[ControllerState]) -> ControllerState:
     """Several agents' states (batches of one or more, all at the same step ``k``) as one
     batch, rows in the order given: what a process flying K agents steps with one call.
@@ -529,8 +567,10 @@ __all__ = [
     "ControllerState",
     "Inputs",
     "Output",
+    "amend_command",
     "batch_inputs",
     "init_state",
+    "observe",
     "probe_phases",
     "probe_signal",
     "restart",

@@ -127,6 +127,15 @@ def predict(
     return ObserverState(x_hat=x_hat, d_hat=state.d_hat, theta_prev=theta.copy(), xi_prev=xi)
 
 
+def amend(state: ObserverState, rows: np.ndarray, du: np.ndarray, dt_s: float) -> ObserverState:
+    """The last ``predict`` of agents ``rows`` redone for the command actually flown, when it
+    differs from the one predicted with: X̂(k+1) += T Λ(θ(k)) (u_flown − u), du = (len(rows),
+    2) (u enters (10) linearly, so this is that prediction). Other rows keep their bits."""
+    x_hat = state.x_hat.copy()
+    x_hat[rows] += dt_s * apply_lambda(state.theta_prev[rows], du)
+    return replace(state, x_hat=x_hat)
+
+
 def error_matrix(p: ObserverParams, dt_s: float, r: float = 0.0, theta: float = 0.0) -> np.ndarray:
     """The 5×5 linearised estimation-error matrix Γ(k+1) = A Γ(k) at residual norm r.
 

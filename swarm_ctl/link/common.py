@@ -30,6 +30,7 @@ _NOT_AUTOPILOT_TYPES = frozenset(
 )
 _AUTOPILOTS = {M.MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot", M.MAV_AUTOPILOT_PX4: "px4"}
 _MAX_READS_PER_DRAIN = 2000
+RECENT_SAMPLES = 64  # samples (and reported setpoints) kept for flown_commands: 0.32 s at 200 Hz
 
 
 class LinkError(RuntimeError):

@@ -42,6 +42,8 @@ class RecipesMixin:
         self._set_keepalive(False)
         self._engaged_hb = None
         self._lpn = self._att = self._sample = None
+        self._recent.clear()
+        self._targets.clear()
         start = self._hb_count
         if not self._pump(timeout_s, lambda: self._hb_count > start):
             raise LinkError(

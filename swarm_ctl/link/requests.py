@@ -133,16 +133,27 @@ class RequestsMixin:
         """COMPONENT_ARM_DISARM param1 = 1 (no force)."""
         self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
 
-    def request_streams(self, rate_hz: float, *, aux: bool = True) -> None:
+    def request_streams(self, rate_hz: float, *, aux: bool = True, targets: bool = False) -> None:
         """SET_MESSAGE_INTERVAL: LOCAL_POSITION_NED and ATTITUDE at ``rate_hz`` (acks checked,
-        a refusal raises), and with ``aux`` HEARTBEAT and EXTENDED_SYS_STATE at a few Hz (best
-        effort)."""
+        a refusal raises); with ``targets`` POSITION_TARGET_LOCAL_NED at the same rate (the
+        setpoint in force, for ``flown_commands``; best effort, a refusal is counted as
+        ``target_stream_refused``); with ``aux`` HEARTBEAT and EXTENDED_SYS_STATE at a few Hz
+        (best effort)."""
         if not rate_hz > 0:
             raise ValueError(f"rate_hz = {rate_hz!r}: expected > 0")
         interval_us = round(1e6 / rate_hz)
         for name in ("LOCAL_POSITION_NED", "ATTITUDE"):
             msg_id = getattr(M, f"MAVLINK_MSG_ID_{name}")
             self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
+        if targets:
+            try:
+                self.command(
+                    M.MAV_CMD_SET_MESSAGE_INTERVAL,
+                    M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+                    interval_us,
+                )
+            except LinkError:
+                self.stats["target_stream_refused"] += 1
         for name, hz in AUX_STREAMS_HZ.items() if aux else ():
             msg_id = getattr(M, f"MAVLINK_MSG_ID_{name}")
             try:

@@ -37,6 +37,32 @@ class TelemetryMixin:
         self._pump(0.0, lambda: False)
         return self._sample
 
+    def flown_commands(
+        self, after_ms: int, sample: VehicleSample
+    ) -> list[tuple[VehicleSample, tuple[float, float] | None]]:
+        """Every remembered sample stamped after ``after_ms`` up to ``sample`` (the ones an
+        agent skipped, then ``sample``), oldest first, each with the velocity setpoint the
+        autopilot reported in force over the step that ended at it: (v m/s forward, w rad/s
+        ccw) from the newest POSITION_TARGET_LOCAL_NED stamped after the sample before and
+        no later than this one (ArduPilot and PX4 report MAV_FRAME_LOCAL_NED; BODY_NED is
+        taken too); None where none was reported or it holds no velocity and yaw rate."""
+        t_end = sample.time_boot_ms
+        samples = [s for s in self._recent if after_ms < s.time_boot_ms <= t_end]
+        if not samples or samples[-1].time_boot_ms != t_end:
+            samples.append(sample)
+        out = []
+        prev_ms = after_ms
+        targets = self._targets
+        for s in samples:
+            found = None
+            for tgt in reversed(targets):
+                if prev_ms < tgt[0] <= s.time_boot_ms:
+                    found = tgt
+                    break
+            out.append((s, None if found is None else _target_command(found, s.theta_rad)))
+            prev_ms = s.time_boot_ms
+        return out
+
     def _dispatch(self, m, now: float) -> None:
         stats = self.stats
         mtype = m.get_type()
@@ -76,6 +102,14 @@ class TelemetryMixin:
                 return
             self._att = m
             self._pair(now)
+        elif mtype == "POSITION_TARGET_LOCAL_NED":
+            if not (math.isfinite(m.vx) and math.isfinite(m.vy) and math.isfinite(m.yaw_rate)):
+                stats["nonfinite_telemetry"] += 1
+                return
+            self._targets.append(
+                (m.time_boot_ms, m.coordinate_frame, m.type_mask, m.vx, m.vy, m.yaw_rate)
+            )
+            stats["targets"] += 1
         elif mtype == "COMMAND_ACK":
             if m.target_system not in (0, self.source_system) or m.target_component not in (
                 0,
@@ -142,9 +176,31 @@ class TelemetryMixin:
             self.stats["time_reset"] += 1  # the autopilot rebooted: its clock went back
         x, y, theta = ned_to_paper(lpn.x, lpn.y, att.yaw)
         self._sample = VehicleSample(t, x, y, theta, -lpn.z, now)
+        self._recent.append(self._sample)
         self.stats["samples"] += 1
 
     def _statustext_hint(self) -> str:
         if not self.statustexts:
             return ""
         return f" (autopilot said: {self.statustexts[-1][1]!r})"
+
+
+_VEL_IGNORED = 8 | 16 | 32  # POSITION_TARGET_TYPEMASK: vx, vy, vz ignored
+_YAW_RATE_IGNORED = 2048
+
+
+def _target_command(target: tuple, theta_rad: float) -> tuple[float, float] | None:
+    """(v m/s forward, w rad/s ccw) of a reported setpoint (time_boot_ms, frame, type_mask,
+    vx, vy, yaw_rate) at heading ``theta_rad`` (paper frame: NED north/east velocity
+    projected on the heading, whose NED yaw is π/2 − θ); None if it is not a velocity and
+    yaw-rate setpoint in a frame we know."""
+    _, frame, mask, vx, vy, yaw_rate = target
+    if mask & _VEL_IGNORED or mask & _YAW_RATE_IGNORED:
+        return None
+    if frame == M.MAV_FRAME_LOCAL_NED:
+        v = vx * math.sin(theta_rad) + vy * math.cos(theta_rad)
+    elif frame == M.MAV_FRAME_BODY_NED:
+        v = vx
+    else:
+        return None
+    return (v, -yaw_rate)

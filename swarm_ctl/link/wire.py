@@ -18,7 +18,9 @@ from swarm_ctl.mavlink_util import (
 )
 
 # the messages of the control loop and the setup, decoded without pymavlink's parser
-_FAST_RX = mavfast.specs("LOCAL_POSITION_NED", "ATTITUDE", "HEARTBEAT", "COMMAND_ACK")
+_FAST_RX = mavfast.specs(
+    "LOCAL_POSITION_NED", "ATTITUDE", "POSITION_TARGET_LOCAL_NED", "HEARTBEAT", "COMMAND_ACK"
+)
 _SETPOINT = mavfast.spec("SET_POSITION_TARGET_LOCAL_NED")
 
 
