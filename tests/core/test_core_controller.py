@@ -186,6 +186,37 @@ def test_restart_restores_weights_and_restarts_the_observer_of_the_masked_agents
     assert rb.has_prev.tolist() == [False, True]
 
 
+def test_a_flown_command_and_a_skipped_sample_are_the_observers_own_steps():
+    """What a late real-time agent does between steps (swarm.observer_command "reported"):
+    ``amend_command`` makes X̂(k+1) the prediction with the command the vehicle flew instead
+    of the one sent; ``observe`` is one correct + predict at a sample it did not step, nothing
+    learned. The other agent of the batch keeps its bits."""
+    p = sim.controller_params(config.load("paper"))
+    st0, inp = hold_setup(p)
+    st, out = controller.step(st0, inp, p)
+    flown = out.u_applied.copy()
+    flown[1] += (0.3, -0.1)
+    rows = np.array([1])
+    am = controller.amend_command(st, rows, (flown - out.u_applied)[rows], p)
+    obs_c, xi = controller.observer.correct(st0.obs, inp.pose, p.observer, p.dt_s)
+    want = controller.observer.predict(obs_c, inp.pose, flown, xi, p.observer, p.dt_s)
+    np.testing.assert_allclose(am.obs.x_hat[1], want.x_hat[1], rtol=0, atol=1e-15)
+    assert np.abs(am.obs.x_hat[1] - st.obs.x_hat[1]).max() > 1e-4  # it did change
+    np.testing.assert_array_equal(am.obs.x_hat[0], st.obs.x_hat[0])
+    np.testing.assert_array_equal(am.obs.d_hat, st.obs.d_hat)
+    # a skipped sample X(k+1): observed with the command in force, nothing else touched
+    pose1 = inp.pose + np.array([[0.004, 0.001, 0.002], [0.003, -0.002, 0.001]])
+    u = np.array([[0.7, 0.2]])
+    ob = controller.observe(am, rows, pose1[rows], u, p)
+    obs_c1, xi1 = controller.observer.correct(am.obs, pose1, p.observer, p.dt_s)
+    want1 = controller.observer.predict(obs_c1, pose1, np.repeat(u, 2, 0), xi1, p.observer,
+                                        p.dt_s)  # fmt: skip
+    for name in ("x_hat", "d_hat", "theta_prev", "xi_prev"):
+        np.testing.assert_array_equal(getattr(ob.obs, name)[1], getattr(want1, name)[1])
+        np.testing.assert_array_equal(getattr(ob.obs, name)[0], getattr(am.obs, name)[0])
+    assert ob.k == am.k and ob.learner is am.learner and ob.z_prev is am.z_prev
+
+
 def test_kanayama_baseline_is_zero_at_consensus_and_steers_toward_the_neighbours():
     p = replace(sim.controller_params(config.load("paper")), applied="kanayama",
                 probe_amplitude=(0.0, 0.0), learn=False, compensate=False)  # fmt: skip

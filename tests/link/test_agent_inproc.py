@@ -151,6 +151,61 @@ def test_agents_flown_together_by_one_thread_equal_the_reference_simulation(
     assert np.abs(got.pose[-1, 0, 1:, :2] - got.pose[0, 0, 1:, :2]).max() > 0.3  # it flew
 
 
+def test_reported_setpoints_in_lockstep_change_nothing(tmp_path):
+    """swarm.observer_command = "reported" in lock-step (agents 1-3 in one thread, one batch):
+    every step's report renders the command sent for it, taken at its exact value, so the
+    flight is still the reference's bit for bit; and every step had its report."""
+    sc = scenario(tmp_path, 0.5, controller={"preset": "corrected"},
+                  swarm={"observer_command": "reported"})  # fmt: skip
+    summaries = fly(sc, tmp_path, world_for(sc, tmp_path), groups=[[0], [1, 2, 3]])
+    for i in (1, 2, 3):
+        s = summaries[i]
+        assert s.observer_reported and s.steps == sc.steps
+        assert (s.flown_amended, s.skipped_observed, s.flown_unreported) == (0, 0, 0), s
+    assert not summaries[0].observer_reported  # the leader has no observer
+    got = merge(sc, tmp_path)
+    ref = sim.simulate(sc, wire_float32=True)
+    np.testing.assert_array_equal(got.pose, ref.pose)
+    np.testing.assert_array_equal(got.d_hat, ref.d_hat)
+
+
+@pytest.mark.parametrize("groups", [None, [[0, 1], [2, 3]]], ids=["alone", "2+2"])
+def test_a_late_agent_observes_what_its_vehicle_flew(tmp_path, monkeypatch, groups):
+    """Real time, agent 2 (follower 2) late before every 4th setpoint by 12 ms (2.4 ticks):
+    its vehicle flies an older command through the gap and the agent skips samples. With
+    swarm.observer_command "auto" (reported in real time) its observer is amended to the
+    commands the autopilot reports and observes the skipped samples, and d̂ tracks the wind
+    applied to its vehicle: RMS error ≤ 0.12 m/s. With the commands sent instead
+    (observer_command "sent") this test fails: 0.80 m/s in one run, 0.27-1.4 in others
+    (0.03-0.06 reported; docs/observer-command.md)."""
+    sc = scenario(tmp_path, 4.0, swarm={"start_s": 1.0})
+    send = Agent._send
+    count = [0]
+
+    def late_send(self, ts):
+        if self.id == 2:
+            count[0] += 1
+            if count[0] % 4 == 0:
+                time.sleep(0.012)
+        send(self, ts)
+
+    monkeypatch.setattr(Agent, "_send", late_send)
+    summaries = fly(sc, tmp_path, world_for(sc, tmp_path, realtime=True), realtime=True,
+                    groups=groups)  # fmt: skip
+    s2 = summaries[2]
+    assert s2.observer_reported
+    # premise: it was late, and what it skipped it observed
+    assert s2.missed_ticks > 100 and s2.skipped_observed == s2.missed_ticks, s2
+    assert s2.flown_amended > 50 and s2.flown_unreported < 20, s2
+    res = merge(sc, tmp_path)
+    err = res.d_hat[200:, 0, 1, 0] - res.d[200:, 0, 2, 0]  # d̂₁ of follower 2, vehicle 3's d₁
+    err = err[np.isfinite(err)]  # missed ticks are not recorded
+    assert len(err) > 200 and np.abs(res.d[200:, 0, 2, 0]).max() > 1.0  # the wind blew
+    rms = float(np.sqrt(np.mean(err**2)))
+    print(f"\n[observer] late agent 2, reported commands: d_hat RMS error {rms:.3f} m/s")
+    assert rms <= 0.12, rms
+
+
 def test_inprocess_lockstep_swarm_equals_the_reference_simulation(tmp_path):
     sc = scenario(tmp_path, 0.5)
     summaries = fly(sc, tmp_path, world_for(sc, tmp_path))

@@ -153,3 +153,39 @@ def test_px4_ground_offboard_order_climbs_in_offboard_then_flies(backend):
     n, err_p, err_a = _residuals(records)
     assert n >= 49 and err_p <= POS_TOL_M and err_a <= ANG_TOL_RAD
     assert veh.get("offboard_loss", 0) == 0
+
+
+@pytest.mark.parametrize("personality", ["ardupilot", "px4"])
+def test_contract_reported_setpoint_is_the_one_flown(personality, backend):
+    """POSITION_TARGET_LOCAL_NED at the control rate (``request_streams(targets=True)``):
+    ``flown_commands`` pairs each sample with the setpoint the autopilot flew over the step
+    that ended there, as ArduPilot and PX4 report it (local NED, turned back to the body
+    here): while hovering none (no velocity setpoint flown); under velocity control the
+    command sent one tick before (float32), for one sample and for a run of them (the ones a
+    late agent skips), oldest first."""
+    with sitl_and_link(personality, backend=backend, poses=[POSE0]) as (_, link):
+        link.connect(timeout_s=5.0)
+        link.request_streams(200.0, targets=True)
+        link.prepare(ALT_M, timeout_s=10.0)
+        hover = link.next_sample(None, timeout_s=2.0)
+        before = link.next_sample(hover.time_boot_ms, timeout_s=2.0)
+        assert link.flown_commands(hover.time_boot_ms, before) == [(before, None)]
+        link.begin_velocity_control()
+        s = link.next_sample(None, timeout_s=2.0)
+        sent, samples, pairs = [], [], []
+        for k in range(60):
+            v, w = _command(k)
+            link.send_velocity(v, w, s.time_boot_ms)
+            sent.append((v, w))
+            nxt = link.next_sample(s.time_boot_ms, timeout_s=2.0)
+            samples.append(nxt)
+            pairs.append(link.flown_commands(s.time_boot_ms, nxt))
+            s = nxt
+        run = link.flown_commands(samples[39].time_boot_ms, s)  # the last 20 at once
+        link.hold()
+    assert link.stats["targets"] >= 60
+    for k, got in enumerate(pairs):
+        (smp, flown), *more = got
+        assert smp is samples[k] and not more and flown is not None
+        assert abs(flown[0] - sent[k][0]) < 1e-6 and abs(flown[1] - sent[k][1]) < 1e-6
+    assert run == [p[0] for p in pairs[40:]]
