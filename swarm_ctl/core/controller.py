@@ -446,6 +446,8 @@ def amend_command(
     u_flown − u (len(rows), 2, v m/s and w rad/s), and the observer's X̂(k+1) becomes the
     prediction with u_flown (``observer.amend``), so the motion of that command is not
     taken for wind at the next correction. Nothing else changes."""
+    if st.agent_id.shape[0] == 1:
+        return _step_one_module.amend_one(st, du, p)
     return replace(st, obs=observer.amend(st.obs, rows, du, p.dt_s))
 
 
@@ -457,7 +459,19 @@ def observe(
     predicted on to X̂(m+1) with u (len(rows), 2: the command in force as far as the agent
     knows, amended by ``amend_command`` once the autopilot reports what it flew). Nothing is
     learned or commanded, k is unchanged; a non-finite estimate restarts the observer at X(m)
-    with the guard (counted), as in a step."""
+    with the guard (counted), as in a step. A batch of one is computed in floats
+    (``step_one.observe_one``, the same bits)."""
+    if st.agent_id.shape[0] == 1:
+        fast = _step_one_module.observe_one(st, pose, u, p)
+        if fast is not None:
+            return fast
+    return observe_batch(st, rows, pose, u, p)
+
+
+def observe_batch(
+    st: ControllerState, rows: np.ndarray, pose: np.ndarray, u: np.ndarray, p: ControllerParams
+) -> ControllerState:
+    """``observe`` with numpy for any batch: the reference ``observe_one`` reproduces."""
     dt = p.dt_s
     o = st.obs
     sub = ObserverState(o.x_hat[rows], o.d_hat[rows], o.theta_prev[rows], o.xi_prev[rows])
@@ -571,6 +585,7 @@ __all__ = [
     "batch_inputs",
     "init_state",
     "observe",
+    "observe_batch",
     "probe_phases",
     "probe_signal",
     "restart",
