@@ -86,6 +86,7 @@ class AgentSummary:
     # the autopilot reports it flew. Steps whose flown command was not the one predicted
     # with (amended), samples skipped by a late agent and observed only, and samples that
     # came without a report (predicted with the command sent)
+    gaps_not_learned: int = 0  # steps followed by skipped samples: nothing learned across
     observer_reported: bool = False
     flown_amended: int = 0
     skipped_observed: int = 0
@@ -556,6 +557,9 @@ class Agent:
         gap = tick_of(nxt.time_boot_ms, dt) - n
         if gap > 1:
             self.summary.missed_ticks += gap - 1
+            if ts.inp is not None and ts.lost is None:  # a follower that stepped this tick
+                self._update_state(ts, controller.forget_transition)
+                self.summary.gaps_not_learned += 1
         ts.s = nxt
 
     def _observe_flown(self, ts: _TickState, nxt) -> None:

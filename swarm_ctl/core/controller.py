@@ -446,9 +446,19 @@ def amend_command(
     u_flown − u (len(rows), 2, v m/s and w rad/s), and the observer's X̂(k+1) becomes the
     prediction with u_flown (``observer.amend``), so the motion of that command is not
     taken for wind at the next correction. Nothing else changes."""
-    if st.agent_id.shape[0] == 1:
-        return _step_one_module.amend_one(st, du, p)
+    if len(rows) == 1:
+        return _step_one_module.amend_row(st, int(rows[0]), du, p)
     return replace(st, obs=observer.amend(st.obs, rows, du, p.dt_s))
+
+
+def forget_transition(st: ControllerState, rows: np.ndarray) -> ControllerState:
+    """Agents ``rows`` learn nothing from their next step: the samples of their last step and
+    of the next are more than one tick apart (a late real-time agent skipped some), and the
+    temporal-difference update of (31)–(32) is written for one period T between them."""
+    n = st.agent_id.shape[0]
+    hp = np.array(np.broadcast_to(np.asarray(st.has_prev, dtype=bool), (n,)))
+    hp[rows] = False
+    return replace(st, has_prev=hp)
 
 
 def observe(
@@ -459,10 +469,10 @@ def observe(
     predicted on to X̂(m+1) with u (len(rows), 2: the command in force as far as the agent
     knows, amended by ``amend_command`` once the autopilot reports what it flew). Nothing is
     learned or commanded, k is unchanged; a non-finite estimate restarts the observer at X(m)
-    with the guard (counted), as in a step. A batch of one is computed in floats
-    (``step_one.observe_one``, the same bits)."""
-    if st.agent_id.shape[0] == 1:
-        fast = _step_one_module.observe_one(st, pose, u, p)
+    with the guard (counted), as in a step. One row is computed in floats
+    (``step_one.observe_row``, the same bits)."""
+    if len(rows) == 1:
+        fast = _step_one_module.observe_row(st, int(rows[0]), pose, u, p)
         if fast is not None:
             return fast
     return observe_batch(st, rows, pose, u, p)
@@ -583,6 +593,7 @@ __all__ = [
     "Output",
     "amend_command",
     "batch_inputs",
+    "forget_transition",
     "init_state",
     "observe",
     "observe_batch",

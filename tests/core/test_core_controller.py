@@ -217,6 +217,21 @@ def test_a_flown_command_and_a_skipped_sample_are_the_observers_own_steps():
     assert ob.k == am.k and ob.learner is am.learner and ob.z_prev is am.z_prev
 
 
+def test_nothing_is_learned_across_a_gap():
+    """``forget_transition``: the agent whose samples are more than a tick apart does not
+    update its weights at the next step; the other agent of the batch does."""
+    p = sim.controller_params(config.load("paper"))
+    st, inp = hold_setup(p)
+    st, _ = controller.step(st, inp, p)
+    gap = controller.forget_transition(st, np.array([0]))
+    nxt, _ = controller.step(gap, inp, p)
+    np.testing.assert_array_equal(nxt.learner.w_c[0], st.learner.w_c[0])
+    np.testing.assert_array_equal(nxt.learner.w_a[0], st.learner.w_a[0])
+    assert not np.array_equal(nxt.learner.w_c[1], st.learner.w_c[1])
+    learnt, _ = controller.step(st, inp, p)  # negative control: without the gap it learns
+    assert not np.array_equal(learnt.learner.w_c[0], st.learner.w_c[0])
+
+
 def test_kanayama_baseline_is_zero_at_consensus_and_steers_toward_the_neighbours():
     p = replace(sim.controller_params(config.load("paper")), applied="kanayama",
                 probe_amplitude=(0.0, 0.0), learn=False, compensate=False)  # fmt: skip

@@ -252,23 +252,26 @@ def test_stack_refuses_states_of_different_steps():
 
 @pytest.mark.parametrize("kind", ["ineso", "leso"])
 @pytest.mark.parametrize("scheme", ["semi_implicit", "explicit"])
-def test_observe_and_amend_of_one_equal_the_batch_code(kind, scheme):
-    """``controller.observe`` / ``amend_command`` of a batch of one (floats: step_one's
-    ``observe_one`` / ``amend_one``) against the numpy code (``observe_batch`` and
-    ``observer.amend``) on random states and samples: the same bits, 200 times over."""
+@pytest.mark.parametrize("n", [1, 3])
+def test_observe_and_amend_of_a_row_equal_the_batch_code(kind, scheme, n):
+    """``controller.observe`` / ``amend_command`` of one row (floats: step_one's
+    ``observe_row`` / ``amend_row``) against the numpy code (``observe_batch`` and
+    ``observer.amend``) on random states and samples, in a batch of one and of three (the
+    other rows untouched): the same bits, 200 times over."""
     sc, p = _params("corrected")
     p = replace(p, observer=replace(p.observer, kind=kind, scheme=scheme))
     rng = np.random.default_rng(7)
-    w = initial_weights(sc, np.array([1]), np.array([0.3]))
-    st = controller.init_state(np.array([1]), np.array([[0.5, -0.2, 0.3]]), *w)
-    rows = np.array([0])
+    ids = np.arange(1, n + 1)
+    w = initial_weights(sc, ids, np.full(n, 0.3))
+    st = controller.init_state(ids, np.tile([0.5, -0.2, 0.3], (n, 1)), *w)
     for _ in range(200):
         obs = controller.ObserverState(
-            x_hat=rng.normal(size=(1, 3)), d_hat=rng.normal(size=(1, 2)),
-            theta_prev=rng.uniform(-4, 4, size=1), xi_prev=rng.normal(scale=0.2, size=(1, 3)),
+            x_hat=rng.normal(size=(n, 3)), d_hat=rng.normal(size=(n, 2)),
+            theta_prev=rng.uniform(-4, 4, size=n), xi_prev=rng.normal(scale=0.2, size=(n, 3)),
         )  # fmt: skip
         st = replace(st, obs=obs)
-        pose = obs.x_hat + rng.normal(scale=rng.choice([1e-3, 0.05, 1.0]), size=(1, 3))
+        rows = np.array([rng.integers(n)])
+        pose = obs.x_hat[rows] + rng.normal(scale=rng.choice([1e-3, 0.05, 1.0]), size=(1, 3))
         u = rng.normal(size=(1, 2))
         fast = controller.observe(st, rows, pose, u, p)
         ref = controller.observe_batch(st, rows, pose, u, p)
@@ -279,4 +282,4 @@ def test_observe_and_amend_of_one_equal_the_batch_code(kind, scheme):
             controller.amend_command(st, rows, du, p).obs.x_hat,
             controller.observer.amend(st.obs, rows, du, p.dt_s).x_hat,
         )
-    assert step_one.observe_one(st, pose, u, p) is not None  # the fast path was taken
+    assert step_one.observe_row(st, int(rows[0]), pose, u, p) is not None  # the fast path

@@ -197,6 +197,7 @@ def test_a_late_agent_observes_what_its_vehicle_flew(tmp_path, monkeypatch, grou
     # premise: it was late, and what it skipped it observed
     assert s2.missed_ticks > 100 and s2.skipped_observed == s2.missed_ticks, s2
     assert s2.flown_amended > 50 and s2.flown_unreported < 20, s2
+    assert 0 < s2.gaps_not_learned <= s2.missed_ticks, s2  # nothing learned across a gap
     res = merge(sc, tmp_path)
     err = res.d_hat[200:, 0, 1, 0] - res.d[200:, 0, 2, 0]  # d̂₁ of follower 2, vehicle 3's d₁
     err = err[np.isfinite(err)]  # missed ticks are not recorded
