@@ -289,7 +289,11 @@ def test_agent_recovers_from_a_silent_vehicle(tmp_path, groups):
     batch (its observer restarts) and agent 3 stays in the air meanwhile (it waits with it)."""
     sc = scenario(
         tmp_path,
-        1.5,
+        # the clock runs on while agent 2 reconnects and sets up (the others fly; in "2+2"
+        # its process-mate waits with it and the SITL times it out): it comes back at
+        # t = 3.0 s (alone) or 3.25 s (2+2) on an idle machine, at 3.505 s in full run 72 of
+        # 2026-12-24 (load 3-9), past the end of a 1.5 s run (3.5 s): 1 s of margin
+        2.5,
         # the silence that counts as a timeout (wall s) must be longer than any agent thread
         # can be kept off the CPU on a loaded machine, or a healthy agent reconnects too
         swarm={"sample_timeout_s": 1.5, "neighbour_wait_s": 0.05, "setup_timeout_s": 20.0},
@@ -314,7 +318,8 @@ def test_agent_recovers_from_a_silent_vehicle(tmp_path, groups):
     cols, rows = read_csv(tmp_path / "agent2.csv")
     c = {name: i for i, name in enumerate(cols)}
     assert set(rows[:, c["epoch"]].astype(int)) == {0, 1}
-    assert rows[-1, c["k"]] == sc.steps - 1  # flew to the end after the gap
+    assert (rows[:, c["epoch"]] == 1).sum() >= 100  # flew on after the gap (≥ 0.5 s) ...
+    assert rows[-1, c["k"]] == sc.steps - 1  # ... to the end
     assert all(summaries[i].reconnects == 0 for i in (0, 1, 3))
 
 
