@@ -42,19 +42,22 @@ from pathlib import Path
 import numpy as np
 
 from swarm_ctl import config
-from swarm_ctl.launch import describe_failure, launch, per_process
+from swarm_ctl.launch import describe_failure, launch, merge, per_process
 from swarm_ctl.logio import read_csv
 
 COLUMNS = (
-    "mode", "vehicles", "per_process", "asked_per_process", "launches", "set_up", "rtf", "wall_s", "ticks_per_s", "latency_p50_ms",
-    "latency_p99_ms", "missed_ticks", "missed_pct", "age_p99_ms", "cpu_us_per_tick",
-    "wakeups_per_tick", "setup_s", "wa_max",
+    "mode", "vehicles", "per_process", "asked_per_process", "observer_command", "launches",
+    "set_up", "rtf", "wall_s", "ticks_per_s", "latency_p50_ms", "latency_p99_ms",
+    "missed_ticks", "missed_pct", "age_p99_ms", "cpu_us_per_tick", "wakeups_per_tick",
+    "setup_s", "wa_max", "d_hat_rms_max", "final_err_max_m",
 )  # fmt: skip
 
 
-def scenario_file(vehicles: int, directory: Path, fabric: str | None = None) -> Path:
+def scenario_file(vehicles: int, directory: Path, fabric: str | None = None,
+                  observer_command: str | None = None) -> Path:  # fmt: skip
     """Write a scenario with ``vehicles − 1`` followers (``fabric``: its ``swarm.zenoh_fabric``,
-    None: the default); returns its path."""
+    ``observer_command``: its ``swarm.observer_command``; None: the defaults); returns its
+    path."""
     with open(config.DEFAULT_CONFIG, "rb") as fh:
         d = tomllib.load(fh)
     n = vehicles - 1
@@ -73,6 +76,8 @@ def scenario_file(vehicles: int, directory: Path, fabric: str | None = None) -> 
                   "sitl_port_base": 14700}  # fmt: skip
     if fabric is not None:
         d["swarm"]["zenoh_fabric"] = fabric
+    if observer_command is not None:
+        d["swarm"]["observer_command"] = observer_command
     p = directory / f"bench{vehicles}.toml"
     p.write_text(config.dump_toml(d))
     return p
@@ -89,16 +94,21 @@ def _ports(step: int = 250):
 
 
 def run_one(nv: int, realtime: bool, duration: float, tmpd: Path, offset: int,
-            fabric: str | None = None, agents_per_process: int | str = 1) -> dict:  # fmt: skip
+            fabric: str | None = None, agents_per_process: int | str = 1,
+            observer_command: str | None = None) -> dict:  # fmt: skip
     """One launch; returns its row (``set_up`` 0 with ``error`` if it failed)."""
-    sc_path = scenario_file(nv, tmpd, fabric)
-    k = per_process(agents_per_process, config.load(sc_path))
-    out = tmpd / f"{'rt' if realtime else 'ls'}{nv}k{k}"
+    sc_path = scenario_file(nv, tmpd, fabric, observer_command)
+    sc = config.load(sc_path)
+    k = per_process(agents_per_process, sc)
+    oc = sc.swarm.observer_command
+    if oc == "auto":
+        oc = "reported" if realtime else "sent"
+    out = tmpd / f"{'rt' if realtime else 'ls'}{nv}k{k}{oc}"
     m = launch(sc_path, out, duration_s=duration, realtime=realtime, port_offset=offset,
                figures=False, quiet=True, agents_per_process=k)  # fmt: skip
     row: dict = {"mode": "realtime" if realtime else "lockstep", "vehicles": nv,
                  "per_process": k, "asked_per_process": str(agents_per_process),
-                 "launches": 1}  # fmt: skip
+                 "observer_command": oc, "launches": 1}  # fmt: skip
     if m["failed"]:
         row["set_up"] = 0
         row["error"] = describe_failure(m, out)
@@ -131,12 +141,27 @@ def run_one(nv: int, realtime: bool, duration: float, tmpd: Path, offset: int,
         setup_s=float(np.median([a["setup_s"] for a in agents.values()])),
         wa_max=float(max(wa)),  # the learner's health: ~1 as initialised, far more if it diverged
     )
+    row.update(_flight(out))
     return row
+
+
+def _flight(out: Path) -> dict:
+    """How well the run flew: the worst follower's RMS error of its wind estimate d̂ (both
+    channels, against the wind the SITL applied to its vehicle; from 2 s on, missed ticks
+    left out) and the worst follower's final distance from its formation slot (m)."""
+    sc = config.load(out / "scenario.toml")
+    res = merge(sc, out)
+    k0 = min(round(2.0 / sc.dt_s), res.d_hat.shape[0] - 1)
+    err = res.d_hat[k0:, 0] - res.d[k0:, 0, 1:]
+    rms = [math.sqrt(float(np.nanmean(err[:, i] ** 2))) for i in range(sc.n)]
+    rel = res.pose[-1, 0, 1:, :2] - res.pose[-1, 0, :1, :2]
+    slot = np.linalg.norm(rel - sc.formation.offset_array(sc.n)[1:], axis=1)
+    return {"d_hat_rms_max": max(rms), "final_err_max_m": float(np.nanmax(slot))}
 
 
 def _fmt(row: dict) -> str:
     head = (f"{row['mode']:>8} {row['vehicles']:>3} {row['per_process']:>2} "
-            f"{row['set_up']:>2}/{row['launches']:<2}")  # fmt: skip
+            f"{row['observer_command']:>8} {row['set_up']:>2}/{row['launches']:<2}")  # fmt: skip
     if not row["set_up"]:
         return head + "  failed"
     return (
@@ -144,16 +169,17 @@ def _fmt(row: dict) -> str:
         f"{row['latency_p50_ms']:>7.2f} {row['latency_p99_ms']:>7.2f} "
         f"{row['missed_ticks']:>6d} {row['missed_pct']:>6.2f} {row['age_p99_ms']:>7.1f} "
         f"{row['cpu_us_per_tick']:>7.0f} {row['wakeups_per_tick']:>6.1f} {row['setup_s']:>6.1f} "
-        f"{row['wa_max']:>6.2f}"
+        f"{row['wa_max']:>6.2f} {row['d_hat_rms_max']:>6.2f} {row['final_err_max_m']:>6.2f}"
     )
 
 
 HEADER = (
-    f"{'mode':>8} {'N':>3} {'K':>2} {'ok':>5} {'RTF':>7} {'wall s':>6} {'ticks/s':>7} "
-    f"{'lat p50':>7} {'lat p99':>7} {'missed':>6} {'miss %':>6} {'age p99':>7} "
-    f"{'cpu us':>7} {'wakes':>6} {'setup':>6} {'|W_a|':>6}\n"
-    f"{'':>8} {'':>3} {'':>2} {'':>5} {'':>7} {'':>6} {'':>7} {'ms':>7} {'ms':>7} {'ticks':>6} "
-    f"{'':>6} {'ms':>7} {'/tick':>7} {'/tick':>6} {'s':>6} {'max':>6}"
+    f"{'mode':>8} {'N':>3} {'K':>2} {'observer':>8} {'ok':>5} {'RTF':>7} {'wall s':>6} "
+    f"{'ticks/s':>7} {'lat p50':>7} {'lat p99':>7} {'missed':>6} {'miss %':>6} {'age p99':>7} "
+    f"{'cpu us':>7} {'wakes':>6} {'setup':>6} {'|W_a|':>6} {'d RMS':>6} {'slot':>6}\n"
+    f"{'':>8} {'':>3} {'':>2} {'command':>8} {'':>5} {'':>7} {'':>6} {'':>7} {'ms':>7} "
+    f"{'ms':>7} {'ticks':>6} {'':>6} {'ms':>7} {'/tick':>7} {'/tick':>6} {'s':>6} {'max':>6} "
+    f"{'m/s':>6} {'err m':>6}"
 )
 
 
@@ -192,14 +218,17 @@ def plot(rows: list[dict], path: Path) -> None:
 
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
     ok = [r for r in rows if r["set_up"]]
+    several = len({r["observer_command"] for r in ok if r["mode"] == "realtime"}) > 1
     for mode, ax, key in (("lockstep", ax1, "rtf"), ("realtime", ax2, "missed_pct")):
-        for k in sorted({r["asked_per_process"] for r in ok}):
-            pts = sorted((r["vehicles"], r[key]) for r in ok
-                         if r["mode"] == mode and r["asked_per_process"] == k)  # fmt: skip
+        for k, oc in sorted({(r["asked_per_process"], r["observer_command"]) for r in ok}):
+            pts = sorted((r["vehicles"], r[key]) for r in ok if r["mode"] == mode
+                         and r["asked_per_process"] == k and r["observer_command"] == oc)  # fmt: skip
             if pts:
                 n, y = zip(*pts, strict=True)
                 label = {"1": "one process per agent",
                          "auto": "one process per core (auto)"}.get(k, f"{k} agents per process")  # fmt: skip
+                if several and mode == "realtime":
+                    label += f", observer: {oc}"
                 ax.plot(n, y, "o-", label=label)
         ax.set_xlabel("vehicles N")
         ax.grid(alpha=0.3)
@@ -225,6 +254,9 @@ def main() -> int:
     ap.add_argument("--agents-per-process", type=_per_process, default=[1], metavar="K,...",
                     help="agents per process, every row once per K; auto: one process per "
                     "CPU core (default 1)")  # fmt: skip
+    ap.add_argument("--observer-command", type=_per_process, default=[None], metavar="C,...",
+                    help="swarm.observer_command of every row, once per value given (sent, "
+                         "reported, auto; default: the scenario default, auto)")  # fmt: skip
     ap.add_argument("--fabric", choices=("mesh", "router"), default=None,
                     help="swarm.zenoh_fabric of every run (default: the scenario default)")  # fmt: skip
     args = ap.parse_args()
@@ -241,8 +273,9 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         tmpd = Path(tmp)
         plan = [(nv, False) for nv in args.lockstep] + [(nv, True) for nv in args.realtime]
-        for (nv, realtime), k in ((p, k) for p in plan for k in args.agents_per_process):
-            row = run_one(nv, realtime, args.duration, tmpd, next(ports), args.fabric, k)
+        for (nv, realtime), k, oc in ((p, k, oc) for p in plan for k in args.agents_per_process
+                                      for oc in args.observer_command):  # fmt: skip
+            row = run_one(nv, realtime, args.duration, tmpd, next(ports), args.fabric, k, oc)
             rows.append(row)
             print(_fmt(row), flush=True)
             if not row["set_up"]:

@@ -24,7 +24,9 @@ and this one, with the same function (``consensus.stage_cost``).
 Holding: an agent with no usable neighbour (every weight 0) or told to hold (``Inputs.hold``)
 flies u_nom = 0, u = −d̂ (still rejecting the disturbance), saturated and rounded like any
 command; the observer is told exactly that command, and the learner does not learn from a
-transition that involves a held tick.
+transition that involves a held tick, nor from one across which the in-neighbour weights in use
+changed (d_i + a_i0 at k−1 ≠ at k: a neighbour missing at one of the two ticks; the consensus
+error then jumps with no motion, docs/observer-command.md §4).
 """
 
 from __future__ import annotations
@@ -299,7 +301,10 @@ def step_batch(
 
     learner = st.learner
     held_prev = st.held_prev if st.held_prev is not None else np.zeros(n, dtype=bool)
-    can_learn = np.asarray(st.has_prev, dtype=bool) & ~held_prev & ~held
+    # nothing learned across a change of the in-neighbour weights in use (a neighbour missing
+    # at k−1 or at k): the consensus error then jumps without any motion, and the temporal
+    # difference of (31) would read that jump as the cost of the transition
+    can_learn = np.asarray(st.has_prev, dtype=bool) & ~held_prev & ~held & (gain == st.gain_prev)
     if p.learn and can_learn.any():
         # C_i(k−1) of (30), inputs relative to i's feed-forward u_ff(k−1)
         cost_prev = stage_cost(

@@ -241,7 +241,7 @@ def step_one(st, inp, p):
     hp = st.has_prev
     has_prev = hp if hp is True or hp is False else bool(np.asarray(hp).reshape(-1)[0])
     tprev = st.theta_prev[0].tolist()
-    learn = p.learn and has_prev
+    learn = p.learn and has_prev and gain == st.gain_prev[0].tolist()  # weights unchanged
     ang = np.array([pth, otp, tprev - pth if lp.features == "body" else tprev])
     cs, sn = np.cos(ang).tolist(), np.sin(ang).tolist()
     c, s = cs[0], sn[0]

@@ -232,6 +232,27 @@ def test_nothing_is_learned_across_a_gap():
     assert not np.array_equal(learnt.learner.w_c[0], st.learner.w_c[0])
 
 
+def test_nothing_is_learned_across_a_change_of_the_neighbours_in_use():
+    """A follower with two in-neighbours: while one of them is missing for a tick, the
+    consensus error jumps with no motion; neither the transition into that tick nor the one
+    out of it is learned from (d_i + a_i0 changed), the ticks around it are."""
+    p = sim.controller_params(config.load("paper"))
+    st = controller.init_state(np.array([1]), np.zeros((1, 3)), np.full((1, 6), 2.0),
+                               np.full((1, 3, 2), 0.1))  # fmt: skip
+    both = controller.Inputs(
+        pose=np.array([[0.01, 0.0, 0.0]]), nbr_pose=np.array([[[1.0, 0.5, 0.2], [-2.0, 1.0, 0.1]]]),
+        nbr_u=np.full((1, 2, 2), 0.4), nbr_weight=np.array([[1.0, 1.0]]),
+        nbr_follower=np.array([[True, False]]),
+    )  # fmt: skip
+    one = replace(both, nbr_weight=np.array([[1.0, 0.0]]))
+    learnt = []
+    for inp in (both, both, one, both, both):
+        nxt, _ = controller.step(st, inp, p)
+        learnt.append(not np.array_equal(nxt.learner.w_c, st.learner.w_c))
+        st = nxt
+    assert learnt == [False, True, False, False, True]  # the first: no transition yet
+
+
 def test_kanayama_baseline_is_zero_at_consensus_and_steers_toward_the_neighbours():
     p = replace(sim.controller_params(config.load("paper")), applied="kanayama",
                 probe_amplitude=(0.0, 0.0), learn=False, compensate=False)  # fmt: skip
