@@ -596,9 +596,10 @@ class Agent:
         """This agent's controller state replaced by ``fn(state, rows)`` (its row of its
         batch, or row 0 of its own state)."""
         if ts.batch is not None:
-            ts.batch.st = fn(ts.batch.st, np.array([ts.row]))
+            r = ts.row
+            ts.batch.st = fn(ts.batch.st, _ROWS[r] if r < len(_ROWS) else np.array([r]))
         else:
-            ts.st = fn(ts.st, np.array([0]))
+            ts.st = fn(ts.st, _ROWS[0])
 
     def _close_loop(self, ts: _TickState, loop_s: float, cpu_s: float, wakeups: int) -> None:
         """After the last tick: the loop's figures, and the lock-step contract's last wait."""
@@ -799,6 +800,10 @@ class _Batch:
         for m in self.members:
             m.out = out
 
+
+_ROWS = tuple(np.array([r]) for r in range(64))  # one row's index array, made once
+for _r in _ROWS:
+    _r.flags.writeable = False
 
 # a reported setpoint renders a command we sent if every component agrees this closely: the
 # float32 wire and a north/east rotation and back (≈ 1e-7 relative) stay far inside, two

@@ -47,7 +47,14 @@ class TelemetryMixin:
         no later than this one (ArduPilot and PX4 report MAV_FRAME_LOCAL_NED; BODY_NED is
         taken too); None where none was reported or it holds no velocity and yaw rate."""
         t_end = sample.time_boot_ms
-        samples = [s for s in self._recent if after_ms < s.time_boot_ms <= t_end]
+        samples = []
+        for s in reversed(self._recent):  # newest first: a tick's worth is a few at most
+            t = s.time_boot_ms
+            if t <= after_ms:
+                break
+            if t <= t_end:
+                samples.append(s)
+        samples.reverse()
         if not samples or samples[-1].time_boot_ms != t_end:
             samples.append(sample)
         out = []

@@ -127,6 +127,10 @@ def test_preset_supplies_defaults_and_explicit_keys_win():
             r"swarm\.zenoh_fabric = 'star': must be one of mesh, router",
         ),
         (
+            lambda d: d.setdefault("swarm", {}).update(observer_command="flown"),
+            r"swarm\.observer_command = 'flown': must be one of auto, sent, reported",
+        ),
+        (
             lambda d: d.setdefault("swarm", {}).update(
                 zenoh_fabric="router", zenoh_router="udp/1.2.3.4:7447"
             ),
