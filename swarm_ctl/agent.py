@@ -82,11 +82,11 @@ class AgentSummary:
     # the loop, divided by the agents it flies (``agents_in_process``)
     loop_wakeups: int = -1
     agents_in_process: int = 1
+    gaps_not_learned: int = 0  # steps followed by skipped samples: nothing learned across
     # swarm.observer_command "reported" (followers): the observer predicts with the command
-    # the autopilot reports it flew. Steps whose flown command was not the one predicted
+    # the autopilot reports it flew. Samples whose flown command was not the one predicted
     # with (amended), samples skipped by a late agent and observed only, and samples that
     # came without a report (predicted with the command sent)
-    gaps_not_learned: int = 0  # steps followed by skipped samples: nothing learned across
     observer_reported: bool = False
     flown_amended: int = 0
     skipped_observed: int = 0

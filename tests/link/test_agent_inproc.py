@@ -194,8 +194,10 @@ def test_a_late_agent_observes_what_its_vehicle_flew(tmp_path, monkeypatch, grou
                     groups=groups)  # fmt: skip
     s2 = summaries[2]
     assert s2.observer_reported
-    # premise: it was late, and what it skipped it observed
-    assert s2.missed_ticks > 100 and s2.skipped_observed == s2.missed_ticks, s2
+    # premise: it was late, and what it skipped it observed (all, unless a stall outlasted
+    # the 64 samples the link remembers)
+    assert s2.missed_ticks > 100, s2
+    assert 0.9 * s2.missed_ticks <= s2.skipped_observed <= s2.missed_ticks, s2
     assert s2.flown_amended > 50 and s2.flown_unreported < 20, s2
     assert 0 < s2.gaps_not_learned <= s2.missed_ticks, s2  # nothing learned across a gap
     res = merge(sc, tmp_path)

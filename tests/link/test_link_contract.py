@@ -169,7 +169,11 @@ def test_contract_reported_setpoint_is_the_one_flown(personality, backend):
         link.prepare(ALT_M, timeout_s=10.0)
         hover = link.next_sample(None, timeout_s=2.0)
         before = link.next_sample(hover.time_boot_ms, timeout_s=2.0)
-        assert link.flown_commands(hover.time_boot_ms, before) == [(before, None)]
+        # the setup clock runs on its own: one sample or more since (full run 86: two)
+        hovered = link.flown_commands(hover.time_boot_ms, before)
+        assert hovered[-1][0] is before and all(flown is None for _, flown in hovered)
+        stamps = [smp.time_boot_ms for smp, _ in hovered]
+        assert stamps == sorted(set(stamps)) and stamps[0] > hover.time_boot_ms
         link.begin_velocity_control()
         s = link.next_sample(None, timeout_s=2.0)
         sent, samples, pairs = [], [], []
