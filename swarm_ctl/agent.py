@@ -306,8 +306,14 @@ class Agent:
         )
         self.summary.setup_s = time.monotonic() - t0
 
-    def wait_for_start(self):
-        """The sample of the start tick (simulated time swarm.start_s)."""
+    def wait_for_start(self, *, exact: bool | None = None):
+        """The sample of the start tick (simulated time swarm.start_s).
+
+        ``exact`` (default: in lock-step) requires the start tick itself, which the SITL's
+        start barrier holds the clock at; without it (real time, or a restarted SITL, which
+        runs free without a barrier) the first sample at or after the start is taken."""
+        if exact is None:
+            exact = not self.realtime
         start_ms = round(self.sc.swarm.start_s * 1000.0)
         s = None
         deadline = time.monotonic() + self.sc.swarm.setup_timeout_s
@@ -319,7 +325,7 @@ class Agent:
                 break
             if time.monotonic() > deadline:
                 raise AgentError(f"agent {self.id}: no telemetry reached t = {start_ms} ms")
-        if not self.realtime and s.time_boot_ms != start_ms:
+        if exact and s.time_boot_ms != start_ms:
             raise AgentError(
                 f"agent {self.id}: ready only at t = {s.time_boot_ms} ms, after the swarm's "
                 f"start time swarm.start_s = {self.sc.swarm.start_s} s; raise swarm.start_s"
@@ -657,7 +663,9 @@ class Agent:
         self.link.prepare(self.sc.altitude_of(self.id), timeout_s=sw.setup_timeout_s)
         s = self.link.next_sample(None, sw.sample_timeout_s)
         if s is not None and tick_of(s.time_boot_ms, self.sc.dt_s) < self.start_tick:
-            s = self.wait_for_start()  # a restarted SITL holds its start barrier again
+            # a restarted SITL runs its clock from 0 again, free (the launcher turns its start
+            # barrier off): the agent joins at the first sample past the swarm's start
+            s = self.wait_for_start(exact=False)
         if s is None:
             return None
         self.link.begin_velocity_control()

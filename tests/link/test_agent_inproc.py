@@ -460,3 +460,55 @@ def test_without_the_check_the_observer_takes_the_hover_for_wind(tmp_path, monke
     assert np.abs(rows[window, c["v"]]).max() > 3.0
     err_after, amp_after = observer_error(sc, tmp_path, 320, sc.steps)
     assert err_after / amp_after > 1.0, (err_after, amp_after)
+
+
+class _RestartedVehicle:
+    """A vehicle whose autopilot restarted (a SITL restarted by the launcher): its clock runs
+    from 0 again, free and faster than the agent reads it (every read skips 15 ms), and no
+    start barrier holds it at the swarm's start."""
+
+    def __init__(self) -> None:
+        self.t_ms = 1000  # the clock when the agent is back (before the start at 2 s)
+        self.calls: list[str] = []
+
+    def _sample(self):
+        from swarm_ctl.link.common import VehicleSample
+
+        return VehicleSample(self.t_ms, 0.0, 0.0, 0.0, 1.0, time.monotonic())
+
+    def reconnect(self, timeout_s: float = 30.0):
+        self.calls.append("reconnect")
+
+    def request_streams(self, *args, **kw) -> None:
+        self.calls.append("streams")
+
+    def prepare(self, altitude_m: float, timeout_s: float = 60.0) -> None:
+        self.calls.append("prepare")
+
+    def next_sample(self, after_ms, timeout_s):
+        self.t_ms += 15
+        return self._sample()
+
+    def latest_sample(self):
+        return self._sample()
+
+    def begin_velocity_control(self) -> None:
+        self.calls.append("velocity control")
+
+
+def test_an_agent_back_before_the_start_of_a_restarted_sitl_joins_past_the_start(tmp_path):
+    """The SITL restarted mid-run (launch --restart-sitl) runs its clock from 0 without a start
+    barrier: an agent set up again before the swarm's start waits for it and joins at the first
+    sample past it (not only the start tick itself, which a free clock rarely hands it; CI of
+    session 7: that agent ended "ready only at t = ...")."""
+    sc = scenario(tmp_path, 1.0)
+    vehicle = _RestartedVehicle()
+    agent = Agent(sc, 1, vehicle, MemoryTransport(MemoryBus(), 1, [0]))
+    s = agent._recover(vehicle._sample())
+    start_ms = round(sc.swarm.start_s * 1000)
+    assert start_ms <= s.time_boot_ms < start_ms + 15
+    assert vehicle.calls == ["reconnect", "streams", "prepare", "velocity control"]
+    # a first start in lock-step keeps its rule: the barrier's tick exactly, else a clear error
+    vehicle.t_ms = 1000
+    with pytest.raises(agent_mod.AgentError, match="ready only at t"):
+        agent.wait_for_start()

@@ -177,7 +177,9 @@ def test_sitl_restart_agents_reconnect_and_fly_on(tmp_path, port_offset):
         for pid in processes_with(str(out), skip_launcher=True):
             os.kill(pid, signal.SIGKILL)
     assert launcher.returncode == 1  # the SITL died: reported
-    assert json.loads((out / "processes.json").read_text())["abnormal"] == ["sitl"]
+    abnormal = json.loads((out / "processes.json").read_text())["abnormal"]
+    logs = {p.name: p.read_text()[-2000:] for p in sorted((out / "logs").glob("agent*.log"))}
+    assert abnormal == ["sitl"], logs
     for i in range(4):
         log = (out / "logs" / f"agent{i}.log").read_text()
         assert "waiting for the vehicle to come back" in log and "vehicle back" in log, log
