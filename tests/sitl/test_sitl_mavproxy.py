@@ -98,8 +98,9 @@ def _wpl(path, personality: str) -> None:
                     "(pip install pyserial && pip install --no-deps mavproxy)")  # fmt: skip
 @pytest.mark.parametrize("personality", ["ardupilot", "px4"])
 def test_mavproxy_params_missions_and_flight_against_plain_sitl(tmp_path, personality):
-    """Plain sitl-sim defaults (free-running clock, multicopter frame): `param fetch` falls
-    back from MAVFTP at once, `wp load` / `wp list` use the mission protocol, and MAVProxy's
+    """Plain sitl-sim defaults (free-running clock, multicopter frame) but for the clock's
+    pace, 4x real time as ArduPilot SITL users run it (--speedup): `param fetch` falls back
+    from MAVFTP at once, `wp load` / `wp list` use the mission protocol, and MAVProxy's
     mode / arm / takeoff / AUTO fly the uploaded mission home to a landing."""
     from sitl_sim.config import SitlConfig
 
@@ -107,7 +108,8 @@ def test_mavproxy_params_missions_and_flight_against_plain_sitl(tmp_path, person
         s.bind(("127.0.0.1", 0))
         gcs_port = s.getsockname()[1]
     cfg = SitlConfig.fleet(1, personality, api_local_port_base=0, gcs_local_port=0,
-                           gcs_remote_port=gcs_port, api_remote_port_base=gcs_port + 1)  # fmt: skip
+                           gcs_remote_port=gcs_port, api_remote_port_base=gcs_port + 1,
+                           speed_factor=4.0)  # fmt: skip
     wpl = tmp_path / "mission.txt"
     _wpl(wpl, personality)
     lines: list[str] = []

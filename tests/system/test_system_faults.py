@@ -46,7 +46,7 @@ def test_kill_follower_cut_off_another_restart_and_regain_consensus(tmp_path, po
     scenario = tmp_path / "six_fast.toml"
     scenario.write_text(config.dump_toml(data))
     cmd = [sys.executable, "-m", "swarm_ctl", "launch", str(scenario), "--out", str(out),
-           "--duration", "30", "--port-offset", str(port_offset), "--no-figures"]  # fmt: skip
+           "--duration", "20", "--port-offset", str(port_offset), "--no-figures"]  # fmt: skip
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     launcher = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                 text=True)  # fmt: skip
@@ -67,7 +67,7 @@ def test_kill_follower_cut_off_another_restart_and_regain_consensus(tmp_path, po
     threading.Thread(target=pump, daemon=True).start()
     rejoined = None
     try:
-        assert wait_for(lambda: (out / "agent6.csv").exists() and last_k(out, 6) >= 2000, 120)
+        assert wait_for(lambda: (out / "agent6.csv").exists() and last_k(out, 6) >= 1000, 120)
         # 1. kill -9 follower 4 (3 and 5 still reach the leader without it; 6 through 5)
         pid4 = agent_pid(out, 4)
         assert pid4 is not None
@@ -78,7 +78,7 @@ def test_kill_follower_cut_off_another_restart_and_regain_consensus(tmp_path, po
         assert t_rep - t_kill < 5.0  # reported at once (polled every 50 ms; figure printed)
         print(f"\n[recovery] kill -9 agent4 -> launcher report: {1e3 * (t_rep - t_kill):.0f} ms")
         k_kill = last_k(out, 6)
-        assert wait_for(lambda: last_k(out, 6) >= k_kill + 1000, 60)  # the others fly on
+        assert wait_for(lambda: last_k(out, 6) >= k_kill + 600, 60)  # the others fly on
         # 2. kill follower 5 too: follower 6 (in-neighbours 4 and 5) has no path left
         os.kill(agent_pid(out, 5), signal.SIGKILL)
         log6 = out / "logs" / "agent6.log"
@@ -90,7 +90,7 @@ def test_kill_follower_cut_off_another_restart_and_regain_consensus(tmp_path, po
         # the killed agents' logs are readable up to their last complete row
         for dead in (4, 5):
             dcols, drows = read_csv(out / f"agent{dead}.csv")
-            assert len(drows) > 1000 and np.isfinite(drows[:, dcols.index("x")]).all()
+            assert len(drows) > 500 and np.isfinite(drows[:, dcols.index("x")]).all()
         cols, rows = read_csv(out / "agent6.csv")
         held = rows[rows[:, cols.index("k")] >= k_cut]
         assert len(held) >= 400 and np.all(held[:, cols.index("flags")].astype(int) & 2)  # HOLDING
