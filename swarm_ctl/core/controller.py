@@ -93,6 +93,9 @@ class ControllerState:
     has_prev: bool | np.ndarray  # scalar or (N,): a transition k−1 → k exists to learn from
     guard_count: np.ndarray  # (N,) int: times the numerical guard reset this agent
     held_prev: np.ndarray | None = None  # (N,) bool: the agent held at k−1
+    # (N,) int: which in-neighbours were in use at k−1 (bit j: weight of column j > 0); None
+    # for a state from before it was kept (then only the weights' sum is compared)
+    used_prev: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -161,7 +164,16 @@ def init_state(
         has_prev=False,
         guard_count=np.zeros(n, dtype=np.int64),
         held_prev=np.zeros(n, dtype=bool),
+        used_prev=np.zeros(n, dtype=np.int64),
     )
+
+
+def used_mask(nbr_weight: np.ndarray) -> np.ndarray:
+    """(N,) int: the in-neighbours in use, bit j set where column j of ``nbr_weight`` (N, K)
+    is > 0. Two ticks with the same weights' sum can use different neighbours (one missing at
+    k−1, another at k): the mask tells them apart."""
+    k = nbr_weight.shape[1]
+    return ((nbr_weight > 0.0) * (np.int64(1) << np.arange(k, dtype=np.int64))).sum(axis=1)
 
 
 def restart(
@@ -301,10 +313,14 @@ def step_batch(
 
     learner = st.learner
     held_prev = st.held_prev if st.held_prev is not None else np.zeros(n, dtype=bool)
-    # nothing learned across a change of the in-neighbour weights in use (a neighbour missing
-    # at k−1 or at k): the consensus error then jumps without any motion, and the temporal
-    # difference of (31) would read that jump as the cost of the transition
+    # nothing learned across a change of the in-neighbours in use (a neighbour missing at k−1
+    # or at k, also where another one's return keeps the weights' sum): the consensus error
+    # then jumps without any motion, and the temporal difference of (31) would read that jump
+    # as the cost of the transition
+    used = used_mask(inp.nbr_weight)
     can_learn = np.asarray(st.has_prev, dtype=bool) & ~held_prev & ~held & (gain == st.gain_prev)
+    if st.used_prev is not None:
+        can_learn &= used == st.used_prev
     if p.learn and can_learn.any():
         # C_i(k−1) of (30), inputs relative to i's feed-forward u_ff(k−1)
         cost_prev = stage_cost(
@@ -392,6 +408,7 @@ def step_batch(
         has_prev=True,
         guard_count=guard_count,
         held_prev=held,
+        used_prev=used,
     )
     out = Output(
         u_applied=u_app,
@@ -521,6 +538,7 @@ def stack(states: Sequence[ControllerState]) -> ControllerState:
             st,
             has_prev=np.broadcast_to(np.asarray(st.has_prev, dtype=bool), (n,)),
             held_prev=np.zeros(n, dtype=bool) if st.held_prev is None else st.held_prev,
+            used_prev=np.zeros(n, dtype=np.int64) if st.used_prev is None else st.used_prev,
         )
         for st, n in zip(states, sizes, strict=True)
     ]

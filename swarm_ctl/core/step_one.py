@@ -157,6 +157,10 @@ class _Plan:
 _PLANS: dict[int, _Plan] = {}
 _FALSE = np.zeros(1, dtype=bool)
 _FALSE.flags.writeable = False
+# the state's used_prev (controller.used_mask) for each mask of up to _MAX_K neighbours
+_USED = tuple(np.array([m], dtype=np.int64) for m in range(1 << _MAX_K))
+for _u in _USED:
+    _u.flags.writeable = False
 _c = None  # swarm_ctl.core.controller, set by it once imported (it imports this module)
 
 
@@ -241,7 +245,18 @@ def step_one(st, inp, p):
     hp = st.has_prev
     has_prev = hp if hp is True or hp is False else bool(np.asarray(hp).reshape(-1)[0])
     tprev = st.theta_prev[0].tolist()
-    learn = p.learn and has_prev and gain == st.gain_prev[0].tolist()  # weights unchanged
+    used = 0  # controller.used_mask: the in-neighbours in use
+    for j, w in enumerate(nw):
+        if w > 0.0:
+            used |= 1 << j
+    up = st.used_prev
+    # the same in-neighbours in use as at k−1 (controller.step_batch's rule)
+    learn = (
+        p.learn
+        and has_prev
+        and gain == st.gain_prev[0].tolist()
+        and (up is None or used == up[0].tolist())
+    )
     ang = np.array([pth, otp, tprev - pth if lp.features == "body" else tprev])
     cs, sn = np.cos(ang).tolist(), np.sin(ang).tolist()
     c, s = cs[0], sn[0]
@@ -475,6 +490,7 @@ def step_one(st, inp, p):
         has_prev=True,
         guard_count=st.guard_count,
         held_prev=_FALSE,
+        used_prev=_USED[used],
     )
     out = _make(
         _c.Output,

@@ -44,8 +44,9 @@ def _variants():
     return out
 
 
-def _run(p, sc, steps: int, seed: int, fast: bool, holds: bool):
-    """A follower with two in-neighbours (one the leader) on a noisy trajectory."""
+def _run(p, sc, steps: int, seed: int, fast: bool, holds: bool, swaps: bool = False):
+    """A follower with two in-neighbours (one the leader) on a noisy trajectory; ``swaps``:
+    of equal weight, one missing at ticks 29 m + 10 and the other at 29 m + 11."""
     rng = np.random.default_rng(seed)
     ids = np.array([2])
     pose = np.array([[0.3, -0.8, 2.9]])
@@ -59,6 +60,10 @@ def _run(p, sc, steps: int, seed: int, fast: bool, holds: bool):
         pose[0, 2] = (pose[0, 2] + np.pi) % (2 * np.pi) - np.pi  # MAVLink yaw is wrapped
         nbr = nbr + rng.normal(scale=0.01, size=nbr.shape)
         w = np.array([[1.0, 0.5]])
+        if swaps:
+            w = {10: np.array([[1.0, 0.0]]), 11: np.array([[0.0, 1.0]])}.get(
+                k % 29, np.array([[1.0, 1.0]])
+            )
         if holds and k % 37 in (5, 6):
             w = np.zeros((1, 2))  # both neighbours missing: the agent holds
         elif holds and k % 23 == 3:
@@ -118,6 +123,26 @@ def test_step_one_is_bit_identical_to_the_batch_code(preset, ctl, lrn, obs):
         for k, ((sf, of), (sr, orf)) in enumerate(zip(fast, ref, strict=True)):
             _assert_same(sf, sr, f"{preset} {ctl} {lrn} {obs} holds={holds} tick {k} state")
             _assert_same(of, orf, f"{preset} {ctl} {lrn} {obs} holds={holds} tick {k} output")
+
+
+@pytest.mark.parametrize("preset", ["policy_iteration", "corrected"])
+def test_nothing_is_learned_where_another_neighbour_took_a_missing_ones_place(preset):
+    """Two in-neighbours of equal weight, one missing at k − 1 and the other at k: the
+    weights' sum is the same, but the consensus error jumps with no motion (another
+    neighbour's pose): no learning step across it, on both paths, bit for bit alike; on
+    the ticks around it the learner learns."""
+    sc, p = _params(preset)
+    fast = _run(p, sc, 60, 7, True, False, swaps=True)
+    ref = _run(p, sc, 60, 7, False, False, swaps=True)
+    for k, ((sf, of), (sr, orf)) in enumerate(zip(fast, ref, strict=True)):
+        _assert_same(sf, sr, f"{preset} swaps tick {k} state")
+        _assert_same(of, orf, f"{preset} swaps tick {k} output")
+    for hist in (fast, ref):
+        w = [st.learner.w_c for st, _ in hist]
+        for k in (11, 40):  # the swaps (history[k] is the state after tick k)
+            np.testing.assert_array_equal(w[k], w[k - 1])
+        for k in (13, 20, 42):  # the same neighbours as at the tick before: learning
+            assert not np.array_equal(w[k], w[k - 1]), k
 
 
 def test_neighbour_cost_false_drops_the_neighbours_inputs_from_the_learners_cost():
