@@ -2,6 +2,11 @@
 share of time per part (observer, learner, plant).
 
 Run: python bench/bench_core.py [--steps S] [--preset policy_iteration|corrected|literal]
+     python bench/bench_core.py --batch   # an agent process's choice: batch or one by one
+
+``--batch`` prints the time of one ``controller.step`` for a batch of one (``step_one``,
+Python floats) and of ``step_batch`` (numpy) for 1-16 followers, the cost an agent process
+flying K agents pays per tick either way (``swarm_ctl.agent.BATCH_MIN_FOLLOWERS``).
 The swarm for N followers: follower 1 pinned to the leader, follower i receives from i−1 and
 from one seeded random earlier follower (redundant paths), paper wind, the paper.toml preset
 (policy_iteration: greedy actor) unless --preset says otherwise.
@@ -10,6 +15,8 @@ from one seeded random earlier follower (redundant paths), paper wind, the paper
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import time
 
 import numpy as np
@@ -74,11 +81,51 @@ def time_parts(sc: config.Scenario, reps: int) -> dict[str, float]:
     return out
 
 
+def batch_costs(reps: int = 400) -> None:
+    """µs per tick of n followers stepped one by one (n x step_one) against one batch (one
+    thread, wall time, best of 3 rounds)."""
+    from swarm_ctl.config import controller_params, initial_weights
+    from swarm_ctl.core import controller
+
+    sc = config.load(None, {"controller": {"preset": "policy_iteration"}})
+    p = controller_params(sc, wire_float32=True)
+
+    def per_call(n: int, fn) -> float:
+        rng = np.random.default_rng(n)
+        ids = np.array([1 + i % sc.n for i in range(n)])
+        pose = rng.normal(scale=0.5, size=(n, 3))
+        st = controller.init_state(ids, pose, *initial_weights(sc, ids, pose[:, 2]))
+        nbr = rng.normal(size=(n, 2, 3))
+        inputs = [controller.Inputs(pose=pose + rng.normal(scale=0.01, size=(n, 3)),
+                                    nbr_pose=nbr, nbr_u=rng.normal(scale=0.3, size=(n, 2, 2)),
+                                    nbr_weight=np.tile([[1.0, 0.5]], (n, 1)),
+                                    nbr_follower=np.tile([[True, False]], (n, 1)))
+                  for _ in range(reps)]  # fmt: skip
+        best = math.inf
+        for _ in range(3):  # best of 3: a loaded machine only ever adds
+            t0 = time.perf_counter()
+            for inp in inputs:
+                st, _ = fn(st, inp, p)
+            best = min(best, (time.perf_counter() - t0) / reps * 1e6)
+        return best
+
+    one = per_call(1, controller.step)
+    print(f"step_one (batch of one, floats): {one:.0f} µs per call; load {os.getloadavg()[0]:.2f}")
+    print(f"{'followers':>9} {'one by one µs':>14} {'one batch µs':>13} {'batch/one-by-one':>17}")
+    for n in (1, 2, 3, 4, 8, 16):
+        b = per_call(n, controller.step_batch)
+        print(f"{n:>9} {n * one:>14.0f} {b:>13.0f} {b / (n * one):>17.2f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--preset", choices=config.PRESETS, help="override the paper.toml preset")
+    ap.add_argument("--batch", action="store_true", help="step_one against step_batch only")
     args = ap.parse_args()
+    if args.batch:
+        batch_costs()
+        return
     preset = args.preset or scenario(3).preset
     print(f"reference simulation, {preset} preset, {args.steps} steps per size, no recording")
     print(f"{'N':>6} {'agent-steps/s':>15} {'us/step':>9} {'observer':>9} {'learner':>8} "

@@ -888,11 +888,18 @@ def fly(agents: list[Agent]) -> list[AgentSummary]:
     return [a.summary for a in agents]
 
 
+# fewer followers than this in one process are stepped one by one: one ``step_one`` (Python
+# floats) takes ~200 µs here, a numpy ``step_batch`` 600-750 µs whatever its size up to 16
+# (``python bench/bench_core.py --batch``), so a batch pays from four followers on
+BATCH_MIN_FOLLOWERS = 4
+
+
 def _loop(live: list[tuple[Agent, _TickState]], in_process: int) -> None:
     if not live:
         return
     params = live[0][0].params
-    batchable = sum(a.id > 0 for a, _ in live) > 1 and step_one.supported(params)
+    followers = sum(a.id > 0 for a, _ in live)
+    batchable = followers >= max(2, BATCH_MIN_FOLLOWERS) and step_one.supported(params)
     batch: _Batch | None = None
     t_loop = time.monotonic()
     ru0 = resource.getrusage(resource.RUSAGE_SELF)

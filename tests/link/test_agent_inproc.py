@@ -37,6 +37,13 @@ pytestmark = pytest.mark.timeout(60)
 FAST = {"vehicle": {"altitude_m": 1.0}, "swarm": {"start_s": 2.0, "setup_speed_factor": 2.5}}
 
 
+@pytest.fixture(autouse=True)
+def batch_from_two(monkeypatch):
+    """The paper has three followers, fewer than an agent process batches
+    (agent.BATCH_MIN_FOLLOWERS): these tests fly two or three in one thread as one batch."""
+    monkeypatch.setattr(agent_mod, "BATCH_MIN_FOLLOWERS", 2)
+
+
 def raw_paper() -> dict:
     with open(config.resolve("paper"), "rb") as fh:
         return tomllib.load(fh)
@@ -149,6 +156,28 @@ def test_agents_flown_together_by_one_thread_equal_the_reference_simulation(
     np.testing.assert_array_equal(got.d_hat, ref.d_hat)
     np.testing.assert_array_equal(got.wa_norm, ref.wa_norm)
     assert np.abs(got.pose[-1, 0, 1:, :2] - got.pose[0, 0, 1:, :2]).max() > 0.3  # it flew
+
+
+def test_a_few_followers_in_one_thread_are_stepped_one_by_one(tmp_path, monkeypatch):
+    """Below agent.BATCH_MIN_FOLLOWERS followers a process steps each alone (step_one is
+    cheaper than one numpy batch for so few): the paper's three followers in one thread take
+    one call each per tick, and fly the reference's flight bit for bit."""
+    monkeypatch.setattr(agent_mod, "BATCH_MIN_FOLLOWERS", 4)
+    sc = scenario(tmp_path, 0.5, controller={"preset": "corrected"})
+    sizes: list[int] = []
+    step = agent_mod.controller.step
+
+    def counted(st, inp, p):
+        sizes.append(st.agent_id.shape[0])
+        return step(st, inp, p)
+
+    monkeypatch.setattr(agent_mod.controller, "step", counted)
+    fly(sc, tmp_path, world_for(sc, tmp_path), groups=[[0, 1, 2, 3]])
+    assert set(sizes) == {1} and len(sizes) == sc.steps * sc.n
+    got = merge(sc, tmp_path)
+    ref = sim.simulate(sc, wire_float32=True)
+    np.testing.assert_array_equal(got.pose, ref.pose)
+    np.testing.assert_array_equal(got.d_hat, ref.d_hat)
 
 
 def test_reported_setpoints_in_lockstep_change_nothing(tmp_path):

@@ -65,7 +65,8 @@ def test_lockstep_launch_reproduces_the_reference_simulation(tmp_path, port_offs
 
 def test_agents_per_process_launch_reproduces_the_reference_simulation(tmp_path, port_offset):
     """``--agents-per-process 2``: two processes fly the four agents (their followers stepped
-    as one batch, a gradient actor); the flight is still the reference's."""
+    one by one, fewer than agent.BATCH_MIN_FOLLOWERS; a gradient actor); the flight is still
+    the reference's."""
     over = {"controller": {"preset": "corrected"}}
     m, sc = run(tmp_path, port_offset, duration_s=1.0, overrides=over, agents_per_process=2)
     assert m["lockstep"]["deterministic"], m["lockstep"]
