@@ -65,6 +65,19 @@ def world_for(sc: config.Scenario, tmp_path: Path, realtime: bool = False, **sit
     return SimWorld(load_config(path))
 
 
+def count_steps(monkeypatch) -> list[int]:
+    """The batch size of every ``controller.step`` call the agents make from now on."""
+    sizes: list[int] = []
+    step = agent_mod.controller.step
+
+    def counted(st, inp, p):
+        sizes.append(st.agent_id.shape[0])
+        return step(st, inp, p)
+
+    monkeypatch.setattr(agent_mod.controller, "step", counted)
+    return sizes
+
+
 def fly(
     sc: config.Scenario,
     tmp_path: Path,
@@ -135,14 +148,7 @@ def test_agents_flown_together_by_one_thread_equal_the_reference_simulation(
     """K agents in one thread (``--agents-per-process``): the followers stepped as one batch,
     every tick phase by phase over the agents; the flight is the reference's, bit for bit."""
     sc = scenario(tmp_path, 0.5, controller={"preset": "corrected"})
-    sizes: list[int] = []
-    step = agent_mod.controller.step
-
-    def counted(st, inp, p):
-        sizes.append(st.agent_id.shape[0])
-        return step(st, inp, p)
-
-    monkeypatch.setattr(agent_mod.controller, "step", counted)
+    sizes = count_steps(monkeypatch)
     summaries = fly(sc, tmp_path, world_for(sc, tmp_path), groups=groups)
     # every tick one call per group: its followers as one batch
     followers = sorted(len([i for i in g if i > 0]) for g in groups)
@@ -164,14 +170,7 @@ def test_a_few_followers_in_one_thread_are_stepped_one_by_one(tmp_path, monkeypa
     one call each per tick, and fly the reference's flight bit for bit."""
     monkeypatch.setattr(agent_mod, "BATCH_MIN_FOLLOWERS", 4)
     sc = scenario(tmp_path, 0.5, controller={"preset": "corrected"})
-    sizes: list[int] = []
-    step = agent_mod.controller.step
-
-    def counted(st, inp, p):
-        sizes.append(st.agent_id.shape[0])
-        return step(st, inp, p)
-
-    monkeypatch.setattr(agent_mod.controller, "step", counted)
+    sizes = count_steps(monkeypatch)
     fly(sc, tmp_path, world_for(sc, tmp_path), groups=[[0, 1, 2, 3]])
     assert set(sizes) == {1} and len(sizes) == sc.steps * sc.n
     got = merge(sc, tmp_path)
