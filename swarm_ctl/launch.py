@@ -659,8 +659,8 @@ def launch(
     ``host``: run only that host's share of a swarm split over hosts (``[[hosts]]``,
     swarm_ctl.hosts): its agents, and the SITL and/or the router if it says so.
     ``agents_per_process`` K: each agent process flies K agents (their followers stepped as
-    one batch from four on, docs/scale.md); 1, one process per agent, is the default shape; "auto": one
-    process per CPU core.
+    one batch from four on, docs/scale.md); 1, one process per agent, is the default shape;
+    "auto": one process per CPU core.
     """
     src, data = scenario_data(cfg, duration_s=duration_s, personality=personality,
                               overrides=overrides, port_offset=port_offset, instance=instance,

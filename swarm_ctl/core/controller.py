@@ -93,8 +93,8 @@ class ControllerState:
     has_prev: bool | np.ndarray  # scalar or (N,): a transition k−1 → k exists to learn from
     guard_count: np.ndarray  # (N,) int: times the numerical guard reset this agent
     held_prev: np.ndarray | None = None  # (N,) bool: the agent held at k−1
-    # (N,) int: which in-neighbours were in use at k−1 (bit j: weight of column j > 0); None
-    # for a state from before it was kept (then only the weights' sum is compared)
+    # (N,) int: which in-neighbours were in use at k−1 (bit j: weight of column j > 0,
+    # used_mask); None: not known, only the weights' sum is compared
     used_prev: np.ndarray | None = None
 
 
