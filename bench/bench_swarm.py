@@ -49,7 +49,8 @@ COLUMNS = (
     "mode", "vehicles", "per_process", "asked_per_process", "observer_command", "launches",
     "set_up", "rtf", "wall_s", "ticks_per_s", "latency_p50_ms", "latency_p99_ms",
     "missed_ticks", "missed_pct", "age_p99_ms", "cpu_us_per_tick", "wakeups_per_tick",
-    "setup_s", "wa_max", "d_hat_rms_max", "final_err_max_m",
+    "setup_s", "wa_max", "d_hat_rms_max", "final_err_max_m", "sitl_cpu_us_per_tick",
+    "router_cpu_us_per_tick", "all_cpu_us_per_tick", "cpu_ceiling_rtf",
 )  # fmt: skip
 
 
@@ -142,7 +143,24 @@ def run_one(nv: int, realtime: bool, duration: float, tmpd: Path, offset: int,
         wa_max=float(max(wa)),  # the learner's health: ~1 as initialised, far more if it diverged
     )
     row.update(_flight(out))
+    row.update(_budget(m.get("cpu_per_tick"), sc.dt_s))
     return row
+
+
+def _budget(budget: dict | None, dt_s: float) -> dict:
+    """The launch's CPU per tick (``launch`` metrics ``cpu_per_tick``): the SITL's, the
+    router's and all processes' µs per tick, and the RTF no run can beat on this machine's
+    cores (cores × T / all processes' CPU per tick: every core busy all the time)."""
+    if not budget:
+        return {}
+    per = budget["processes"]
+    total = budget["total_us"]
+    return {
+        "sitl_cpu_us_per_tick": per.get("sitl", math.nan),
+        "router_cpu_us_per_tick": per.get("router", math.nan),
+        "all_cpu_us_per_tick": total,
+        "cpu_ceiling_rtf": (os.cpu_count() or 1) * dt_s * 1e6 / total if total > 0 else math.nan,
+    }
 
 
 def _flight(out: Path) -> dict:
@@ -169,17 +187,21 @@ def _fmt(row: dict) -> str:
         f"{row['latency_p50_ms']:>7.2f} {row['latency_p99_ms']:>7.2f} "
         f"{row['missed_ticks']:>6d} {row['missed_pct']:>6.2f} {row['age_p99_ms']:>7.1f} "
         f"{row['cpu_us_per_tick']:>7.0f} {row['wakeups_per_tick']:>6.1f} {row['setup_s']:>6.1f} "
-        f"{row['wa_max']:>6.2f} {row['d_hat_rms_max']:>6.2f} {row['final_err_max_m']:>6.2f}"
+        f"{row['wa_max']:>6.2f} {row['d_hat_rms_max']:>6.2f} {row['final_err_max_m']:>6.2f} "
+        f"{row.get('sitl_cpu_us_per_tick', math.nan):>6.0f} "
+        f"{row.get('all_cpu_us_per_tick', math.nan):>6.0f} "
+        f"{row.get('cpu_ceiling_rtf', math.nan):>6.2f}x"
     )
 
 
 HEADER = (
     f"{'mode':>8} {'N':>3} {'K':>2} {'observer':>8} {'ok':>5} {'RTF':>7} {'wall s':>6} "
     f"{'ticks/s':>7} {'lat p50':>7} {'lat p99':>7} {'missed':>6} {'miss %':>6} {'age p99':>7} "
-    f"{'cpu us':>7} {'wakes':>6} {'setup':>6} {'|W_a|':>6} {'d RMS':>6} {'slot':>6}\n"
+    f"{'cpu us':>7} {'wakes':>6} {'setup':>6} {'|W_a|':>6} {'d RMS':>6} {'slot':>6} "
+    f"{'SITL':>6} {'all':>6} {'ceil':>7}\n"
     f"{'':>8} {'':>3} {'':>2} {'command':>8} {'':>5} {'':>7} {'':>6} {'':>7} {'ms':>7} "
     f"{'ms':>7} {'ticks':>6} {'':>6} {'ms':>7} {'/tick':>7} {'/tick':>6} {'s':>6} {'max':>6} "
-    f"{'m/s':>6} {'err m':>6}"
+    f"{'m/s':>6} {'err m':>6} {'us/tk':>6} {'us/tk':>6} {'RTF':>7}"
 )
 
 

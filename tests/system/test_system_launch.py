@@ -92,7 +92,12 @@ def test_launched_swarm_reaches_consensus_and_its_negative_control_does_not(tmp_
     """μ = 0.999 (a 1 s horizon) converges within the run; without the wind compensation the
     followers trail the leader by most of a metre."""
     fast = {"learning": {"mu": 0.999, "init": "riccati", "actor_gain_scale": 1.0}}
-    _, sc = run(tmp_path / "on", port_offset, duration_s=12.0, overrides=fast)
+    m, sc = run(tmp_path / "on", port_offset, duration_s=12.0, overrides=fast)
+    # where the CPU went per tick of the flight: every process of the run, each busy
+    budget = m["cpu_per_tick"]
+    assert set(budget["processes"]) == {"sitl", "router", "agent0", "agent1", "agent2", "agent3"}
+    assert all(us > 0 for us in budget["processes"].values()), budget
+    assert budget["ticks"] >= 1000, budget
     res = merge(sc, tmp_path / "on")
     rel = res.pose[-1, 0, 1:, :2] - res.pose[-1, 0, :1, :2]
     assert np.linalg.norm(rel, axis=1).max() < 0.05
