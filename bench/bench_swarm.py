@@ -41,6 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
+from swarm_common.cpus import usable_cpus
 from swarm_ctl import config
 from swarm_ctl.launch import describe_failure, launch, merge, per_process
 from swarm_ctl.logio import read_csv
@@ -159,7 +160,7 @@ def _budget(budget: dict | None, dt_s: float) -> dict:
         "sitl_cpu_us_per_tick": per.get("sitl", math.nan),
         "router_cpu_us_per_tick": per.get("router", math.nan),
         "all_cpu_us_per_tick": total,
-        "cpu_ceiling_rtf": (os.cpu_count() or 1) * dt_s * 1e6 / total if total > 0 else math.nan,
+        "cpu_ceiling_rtf": usable_cpus() * dt_s * 1e6 / total if total > 0 else math.nan,
     }
 
 
@@ -258,7 +259,7 @@ def plot(rows: list[dict], path: Path) -> None:
     ax1.set_ylabel("real-time factor (lock-step)")
     ax1.axhline(1.0, color="grey", lw=0.8)
     ax2.set_ylabel("missed agent-ticks, % (real time, 200 Hz)")
-    fig.suptitle(f"swarm-ctl launch on this machine ({os.cpu_count()} cores)")
+    fig.suptitle(f"swarm-ctl launch on this machine ({usable_cpus()} CPUs)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from swarm_common.cpus import usable_cpus
 from swarm_common.stopping import STOP_DEADLINE_S
 from swarm_ctl import config, fabric, fleet, hosts, ports, report, runs
 from swarm_ctl.config import ConfigError, Scenario
@@ -670,10 +671,11 @@ def scenario_data(
 
 def per_process(value: int | str, sc: Scenario, share=None) -> int:
     """Agents per process from ``--agents-per-process``: K >= 1, or "auto": this host's agents
-    spread evenly over its CPU cores (one process per core)."""
+    spread evenly over the CPUs this process may use (one process per CPU;
+    ``swarm_common.cpus.usable_cpus``: affinity and cgroup quota, not the host's count)."""
     if str(value).strip() == "auto":
         agents = sc.n + 1 if share is None else len(share.agents)
-        return max(1, -(-agents // (os.cpu_count() or 1)))
+        return max(1, -(-agents // usable_cpus()))
     try:
         k = int(value)
     except ValueError:

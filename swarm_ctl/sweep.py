@@ -27,13 +27,13 @@ from __future__ import annotations
 import csv
 import itertools
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from swarm_common.cpus import usable_cpus
 from swarm_ctl import config, metrics, report, sim
 from swarm_ctl.config import ConfigError, read_toml
 
@@ -232,7 +232,7 @@ def run_configs(
 
     cluster = None
     if scheduler is None:
-        n = workers or min(os.cpu_count() or 1, len(configs))
+        n = workers or min(usable_cpus(), len(configs))
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                dashboard_address=None, host="127.0.0.1")  # fmt: skip
         client = Client(cluster)

@@ -4,7 +4,6 @@ tests/app/test_runs.py)."""
 
 from __future__ import annotations
 
-import os
 import re
 from pathlib import Path
 
@@ -78,10 +77,11 @@ def test_agents_per_process_below_one_or_not_a_number(tmp_path, capsys, k):
 
 
 def test_agents_per_process_auto_is_one_process_per_core():
+    from swarm_common.cpus import usable_cpus
     from swarm_ctl.launch import per_process
 
     sc = config.load("paper")  # 4 agents
-    assert per_process("auto", sc) == -(-4 // (os.cpu_count() or 1))
+    assert per_process("auto", sc) == -(-4 // usable_cpus())
     assert per_process(3, sc) == 3 and per_process("2", sc) == 2
 
 
