@@ -14,10 +14,16 @@ real time 8, 16, each flying a few simulated seconds.
     python bench/bench_swarm.py [--duration S] [--lockstep 4,8,16,32] [--realtime 8,16]
                                 [--agents-per-process 1,8] [--csv bench_swarm.csv]
     python bench/bench_swarm.py --launches 20 [--vehicles 16]   # consecutive launches
+    python bench/bench_swarm.py --repeat 5 --lockstep 8 --realtime "" --agents-per-process auto
 
 ``--agents-per-process`` runs every row once per K given (column K: agents per process,
 their followers stepped as one batch; 1 is one process per agent, the default shape; ``auto``
 is one process per CPU core).
+
+``--repeat R`` runs the whole plan R times, in rounds (every row once per round, so that the
+machine's load drifts over all rows alike), prints every run, then per row the median RTF
+with its range, the median CPU ceiling and the median missed ticks: on a shared machine one
+run of a row can differ from the next by a fifth.
 
 ``--launches N`` starts N consecutive short lock-step launches of ``--vehicles`` vehicles and
 prints how many set up and flew (with the failing process and its last log line otherwise).
@@ -47,7 +53,7 @@ from swarm_ctl.launch import describe_failure, launch, merge, per_process
 from swarm_ctl.logio import read_csv
 
 COLUMNS = (
-    "mode", "vehicles", "per_process", "asked_per_process", "observer_command", "launches",
+    "run", "mode", "vehicles", "per_process", "asked_per_process", "observer_command", "launches",
     "set_up", "rtf", "wall_s", "ticks_per_s", "latency_p50_ms", "latency_p99_ms",
     "missed_ticks", "missed_pct", "age_p99_ms", "cpu_us_per_tick", "wakeups_per_tick",
     "setup_s", "wa_max", "d_hat_rms_max", "final_err_max_m", "sitl_cpu_us_per_tick",
@@ -206,6 +212,46 @@ HEADER = (
 )
 
 
+SUMMARY_HEADER = (
+    f"{'mode':>8} {'N':>3} {'K':>2} {'observer':>8} {'ok':>5} {'RTF':>7} {'min':>7} {'max':>7} "
+    f"{'ceil':>7} {'miss %':>6} {'all cpu':>7}"
+)
+
+
+def summarize(rows: list[dict]) -> list[dict]:
+    """Per (mode, N, K asked, observer command): the median of its runs that set up (RTF,
+    missed ticks, CPU, ceiling...) with the RTF's range, the runs tried and set up."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        key = (r["mode"], r["vehicles"], r["asked_per_process"], r["observer_command"])
+        groups.setdefault(key, []).append(r)
+    out = []
+    for runs in groups.values():
+        ok = [r for r in runs if r["set_up"]]
+        m = {k: runs[0][k] for k in ("mode", "vehicles", "per_process", "asked_per_process",
+                                      "observer_command")}  # fmt: skip
+        m.update(launches=len(runs), set_up=len(ok))
+        for k in COLUMNS:
+            vals = [r[k] for r in ok if isinstance(r.get(k), (int, float)) and k not in m]
+            if vals and k != "run":
+                m[k] = float(np.median(vals))
+        if ok:
+            m["rtf_min"] = min(r["rtf"] for r in ok)
+            m["rtf_max"] = max(r["rtf"] for r in ok)
+        out.append(m)
+    return out
+
+
+def _fmt_summary(m: dict) -> str:
+    head = (f"{m['mode']:>8} {m['vehicles']:>3} {m['per_process']:>2} "
+            f"{m['observer_command']:>8} {m['set_up']:>2}/{m['launches']:<2}")  # fmt: skip
+    if not m["set_up"]:
+        return head + "  failed"
+    return (f"{head} {m['rtf']:>6.2f}x {m['rtf_min']:>6.2f}x {m['rtf_max']:>6.2f}x "
+            f"{m.get('cpu_ceiling_rtf', math.nan):>6.2f}x {m['missed_pct']:>6.2f} "
+            f"{m.get('all_cpu_us_per_tick', math.nan):>7.0f}")  # fmt: skip
+
+
 def _ints(text: str) -> list[int]:
     return [int(x) for x in text.split(",") if x.strip()]
 
@@ -255,7 +301,8 @@ def plot(rows: list[dict], path: Path) -> None:
                 ax.plot(n, y, "o-", label=label)
         ax.set_xlabel("vehicles N")
         ax.grid(alpha=0.3)
-        ax.legend()
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend()
     ax1.set_ylabel("real-time factor (lock-step)")
     ax1.axhline(1.0, color="grey", lw=0.8)
     ax2.set_ylabel("missed agent-ticks, % (real time, 200 Hz)")
@@ -280,9 +327,18 @@ def main() -> int:
     ap.add_argument("--observer-command", type=_per_process, default=[None], metavar="C,...",
                     help="swarm.observer_command of every row, once per value given (sent, "
                          "reported, auto; default: the scenario default, auto)")  # fmt: skip
+    ap.add_argument(
+        "--repeat",
+        type=int,
+        default=1,
+        metavar="R",
+        help="run the whole plan R times, in rounds, and print medians",
+    )
     ap.add_argument("--fabric", choices=("mesh", "router"), default=None,
                     help="swarm.zenoh_fabric of every run (default: the scenario default)")  # fmt: skip
     args = ap.parse_args()
+    if args.repeat < 1:
+        ap.error(f"--repeat {args.repeat}: must be an integer >= 1")
     if args.launches:
         ok = launches(args.launches, args.vehicles, min(args.duration, 1.0),
                       args.agents_per_process[0])  # fmt: skip
@@ -296,14 +352,21 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         tmpd = Path(tmp)
         plan = [(nv, False) for nv in args.lockstep] + [(nv, True) for nv in args.realtime]
-        for (nv, realtime), k, oc in ((p, k, oc) for p in plan for k in args.agents_per_process
-                                      for oc in args.observer_command):  # fmt: skip
-            row = run_one(nv, realtime, args.duration, tmpd, next(ports), args.fabric, k, oc)
-            rows.append(row)
-            print(_fmt(row), flush=True)
-            if not row["set_up"]:
-                print(row["error"], file=sys.stderr)
+        for r in range(1, args.repeat + 1):
+            for (nv, realtime), k, oc in ((p, k, oc) for p in plan
+                                          for k in args.agents_per_process
+                                          for oc in args.observer_command):  # fmt: skip
+                row = run_one(nv, realtime, args.duration, tmpd, next(ports), args.fabric, k, oc)
+                row["run"] = r
+                rows.append(row)
+                print(_fmt(row), flush=True)
+                if not row["set_up"]:
+                    print(row["error"], file=sys.stderr)
     print(f"load {os.getloadavg()[0]:.2f} at the end")
+    if args.repeat > 1:
+        print(f"\nmedians of {args.repeat} runs\n" + SUMMARY_HEADER)
+        for m in summarize(rows):
+            print(_fmt_summary(m))
     if args.csv is not None:
         with open(args.csv, "w", newline="") as fh:
             w = csv.DictWriter(fh, COLUMNS, extrasaction="ignore")
@@ -311,7 +374,7 @@ def main() -> int:
             w.writerows(rows)
         print(f"wrote {args.csv}")
     if args.png is not None:
-        plot(rows, args.png)
+        plot(rows if args.repeat == 1 else summarize(rows), args.png)
         print(f"wrote {args.png}")
     return 0 if all(r["set_up"] for r in rows) else 1
 
