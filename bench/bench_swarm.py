@@ -57,7 +57,7 @@ COLUMNS = (
     "set_up", "rtf", "wall_s", "ticks_per_s", "latency_p50_ms", "latency_p99_ms",
     "missed_ticks", "missed_pct", "age_p99_ms", "cpu_us_per_tick", "wakeups_per_tick",
     "setup_s", "wa_max", "d_hat_rms_max", "final_err_max_m", "sitl_cpu_us_per_tick",
-    "router_cpu_us_per_tick", "all_cpu_us_per_tick", "cpu_ceiling_rtf",
+    "router_cpu_us_per_tick", "all_cpu_us_per_tick", "cpu_ceiling_rtf", "nbr_wait_p50_ms",
 )  # fmt: skip
 
 
@@ -130,6 +130,7 @@ def run_one(nv: int, realtime: bool, duration: float, tmpd: Path, offset: int,
         age.append(rows[:, cols.index("max_nbr_age_s")])
         wa.append(np.nanmax(rows[:, cols.index("wa_norm")], initial=0.0))
     lat, age = np.concatenate(lat), np.concatenate(age)
+    waits = [a.get("nbr_wait_p50_s", math.nan) for a in followers]
     steps = sum(a["steps"] for a in followers)
     missed = sum(a["missed_ticks"] for a in followers)
     cpu = [a["loop_cpu_s"] / max(1, a["steps"]) for a in followers]
@@ -147,6 +148,9 @@ def run_one(nv: int, realtime: bool, duration: float, tmpd: Path, offset: int,
         cpu_us_per_tick=float(np.median(cpu)) * 1e6,
         wakeups_per_tick=float(np.median(wake)),
         setup_s=float(np.median([a["setup_s"] for a in agents.values()])),
+        # lock-step: how long a follower's tick waited for its neighbours' states (median of
+        # the followers' medians; part of the latency)
+        nbr_wait_p50_ms=math.nan if realtime else 1e3 * float(np.nanmedian(waits)),
         wa_max=float(max(wa)),  # the learner's health: ~1 as initialised, far more if it diverged
     )
     row.update(_flight(out))
@@ -191,7 +195,8 @@ def _fmt(row: dict) -> str:
         return head + "  failed"
     return (
         f"{head} {row['rtf']:>6.2f}x {row['wall_s']:>6.1f} {row['ticks_per_s']:>7.0f} "
-        f"{row['latency_p50_ms']:>7.2f} {row['latency_p99_ms']:>7.2f} "
+        f"{row['latency_p50_ms']:>7.2f} {row.get('nbr_wait_p50_ms', math.nan):>6.2f} "
+        f"{row['latency_p99_ms']:>7.2f} "
         f"{row['missed_ticks']:>6d} {row['missed_pct']:>6.2f} {row['age_p99_ms']:>7.1f} "
         f"{row['cpu_us_per_tick']:>7.0f} {row['wakeups_per_tick']:>6.1f} {row['setup_s']:>6.1f} "
         f"{row['wa_max']:>6.2f} {row['d_hat_rms_max']:>6.2f} {row['final_err_max_m']:>6.2f} "
@@ -203,11 +208,13 @@ def _fmt(row: dict) -> str:
 
 HEADER = (
     f"{'mode':>8} {'N':>3} {'K':>2} {'observer':>8} {'ok':>5} {'RTF':>7} {'wall s':>6} "
-    f"{'ticks/s':>7} {'lat p50':>7} {'lat p99':>7} {'missed':>6} {'miss %':>6} {'age p99':>7} "
+    f"{'ticks/s':>7} {'lat p50':>7} {'wait':>6} {'lat p99':>7} {'missed':>6} {'miss %':>6} "
+    f"{'age p99':>7} "
     f"{'cpu us':>7} {'wakes':>6} {'setup':>6} {'|W_a|':>6} {'d RMS':>6} {'slot':>6} "
     f"{'SITL':>6} {'all':>6} {'ceil':>7}\n"
     f"{'':>8} {'':>3} {'':>2} {'command':>8} {'':>5} {'':>7} {'':>6} {'':>7} {'ms':>7} "
-    f"{'ms':>7} {'ticks':>6} {'':>6} {'ms':>7} {'/tick':>7} {'/tick':>6} {'s':>6} {'max':>6} "
+    f"{'p50 ms':>6} {'ms':>7} {'ticks':>6} {'':>6} {'ms':>7} {'/tick':>7} {'/tick':>6} "
+    f"{'s':>6} {'max':>6} "
     f"{'m/s':>6} {'err m':>6} {'us/tk':>6} {'us/tk':>6} {'RTF':>7}"
 )
 

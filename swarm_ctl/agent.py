@@ -75,6 +75,10 @@ class AgentSummary:
     latency_p99_s: float = math.nan
     age_p50_s: float = math.nan
     age_p99_s: float = math.nan
+    # lock-step: wall time a tick waited for its in-neighbours' states of that tick (part of
+    # the latency above: the transport's hand-off from the neighbours' publish to this loop)
+    nbr_wait_p50_s: float = math.nan
+    nbr_wait_p99_s: float = math.nan
     setup_s: float = math.nan
     loop_s: float = math.nan
     loop_cpu_s: float = math.nan
@@ -181,6 +185,7 @@ class Agent:
         self._view_every = max(1, round(VIEW_PERIOD_S / sc.dt_s))
         # per in-neighbour: id, weight a_ij, its formation offset δ_j (floats)
         self._nbr_table = [(j, a, tuple(float(d) for d in self.delta[j])) for j, a in self.nbrs]
+        self._nbr_waits: list[float] = []  # lock-step: s waited for the neighbours, per tick
         self._nbr_follower = np.array([[j != 0 for j, _ in self.nbrs]], dtype=bool)
         self._nbr_follower.flags.writeable = False
         self._leader_u = tuple(float(u) for u in sc.leader_command)
@@ -622,6 +627,9 @@ class Agent:
             self.summary.latency_p99_s = float(np.percentile(ts.lat, 99))
             self.summary.age_p50_s = float(np.percentile(ts.ages, 50))
             self.summary.age_p99_s = float(np.percentile(ts.ages, 99))
+        if self._nbr_waits:
+            self.summary.nbr_wait_p50_s = float(np.percentile(self._nbr_waits, 50))
+            self.summary.nbr_wait_p99_s = float(np.percentile(self._nbr_waits, 99))
 
     def _control_changed(self, lost: str | None, t_s: float, st, pose):
         """Report the vehicle leaving (``lost`` = its mode) or re-entering velocity control;
@@ -685,7 +693,9 @@ class Agent:
         if self.realtime:
             got = {j: r.msg for j, r in self.tr.latest().items()}
         else:
+            t0 = time.monotonic()
             got = self.tr.wait_for_tick(n, sc.swarm.neighbour_wait_s)
+            self._nbr_waits.append(time.monotonic() - t0)
         nbr_pose, nbr_u, w = [], [], []
         missing, max_age = 0, 0.0
         ages = []

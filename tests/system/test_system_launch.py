@@ -55,6 +55,11 @@ def test_lockstep_launch_reproduces_the_reference_simulation(tmp_path, port_offs
     assert len(list((tmp_path / "sitl").glob("vehicle*.tlog"))) == sc.n + 1
     assert set(m["agents"]) == {"0", "1", "2", "3"}
     assert all(a["missed_ticks"] == 0 and a["steps"] == sc.steps for a in m["agents"].values())
+    # a follower's wait for its neighbours is part of its control latency, tick by tick
+    for i in ("1", "2", "3"):
+        a = m["agents"][i]
+        assert 0.0 <= a["nbr_wait_p50_s"] <= a["latency_p50_s"], a
+        assert a["nbr_wait_p50_s"] <= a["nbr_wait_p99_s"] <= a["latency_p99_s"], a
     # the agents' learnt weights reach metrics.json: the reference's, as the poses are
     np.testing.assert_allclose(got.final_w_c, ref32.final_w_c, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(got.final_w_a, ref32.final_w_a, rtol=1e-9, atol=1e-12)
