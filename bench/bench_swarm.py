@@ -148,9 +148,9 @@ def run_one(nv: int, realtime: bool, duration: float, tmpd: Path, offset: int,
         cpu_us_per_tick=float(np.median(cpu)) * 1e6,
         wakeups_per_tick=float(np.median(wake)),
         setup_s=float(np.median([a["setup_s"] for a in agents.values()])),
-        # lock-step: how long a follower's tick waited for its neighbours' states (median of
-        # the followers' medians; part of the latency)
-        nbr_wait_p50_ms=math.nan if realtime else 1e3 * float(np.nanmedian(waits)),
+        # lock-step: how long a tick waited for the neighbours' states, the follower that
+        # waited most (its median; part of its latency): a process's agents step together
+        nbr_wait_p50_ms=math.nan if realtime else 1e3 * float(np.nanmax(waits)),
         wa_max=float(max(wa)),  # the learner's health: ~1 as initialised, far more if it diverged
     )
     row.update(_flight(out))
