@@ -285,8 +285,8 @@ def launches(n: int, nv: int, duration: float, agents_per_process: int | str = 1
 
 
 def plot(rows: list[dict], path: Path) -> None:
-    """Lock-step RTF and real-time missed ticks against the fleet size, a line per K asked
-    (``auto``: one process per core)."""
+    """Lock-step RTF (with its CPU ceiling, dashed) and real-time missed ticks against the
+    fleet size, a line per K asked (``auto``: one process per CPU)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -302,10 +302,17 @@ def plot(rows: list[dict], path: Path) -> None:
             if pts:
                 n, y = zip(*pts, strict=True)
                 label = {"1": "one process per agent",
-                         "auto": "one process per core (auto)"}.get(k, f"{k} agents per process")  # fmt: skip
+                         "auto": "one process per CPU (auto)"}.get(k, f"{k} agents per process")  # fmt: skip
                 if several and mode == "realtime":
                     label += f", observer: {oc}"
-                ax.plot(n, y, "o-", label=label)
+                (line,) = ax.plot(n, y, "o-", label=label)
+                ceil = sorted((r["vehicles"], r.get("cpu_ceiling_rtf", math.nan)) for r in ok
+                              if r["mode"] == mode == "lockstep" and r["asked_per_process"] == k
+                              and r["observer_command"] == oc)  # fmt: skip
+                if ceil and any(math.isfinite(c) for _, c in ceil):
+                    n2, c2 = zip(*ceil, strict=True)
+                    ax.plot(n2, c2, "--", color=line.get_color(), alpha=0.7,
+                            label=f"{label}: CPU ceiling")  # fmt: skip
         ax.set_xlabel("vehicles N")
         ax.grid(alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
