@@ -300,6 +300,9 @@ def launch_main(args: argparse.Namespace) -> int:
     ls = report.lockstep_line(m)
     if ls:
         print("  " + ls)
+    cpu = report.cpu_line(m)
+    if cpu:
+        print("  " + cpu)
     locked = report.lockout_line(m)
     if locked:
         print("  " + locked)

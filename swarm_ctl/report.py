@@ -520,6 +520,30 @@ def lockstep_line(m: dict) -> str:
     return "lock-step: NOT the reference run (" + ", ".join(why) + ")"
 
 
+def cpu_line(m: dict, cpus: int | None = None) -> str:
+    """'' (no ``cpu_per_tick``: not Linux, or too short a flight) or the launch's CPU per tick
+    by process kind and what it allows on this machine's ``cpus`` (default: the CPUs this
+    process may use): in lock-step the RTF no schedule can beat, in real time the share of
+    the CPUs that 200 ticks/s keep busy (docs/scale.md)."""
+    b = m.get("cpu_per_tick")
+    dt = m.get("dt_s")
+    if not b or not b.get("total_us") or not dt:
+        return ""
+    if cpus is None:
+        from swarm_common.cpus import usable_cpus
+
+        cpus = usable_cpus()
+    per = b["processes"]
+    agents = sum(v for k, v in per.items() if k.startswith("agent"))
+    parts = [f"{name} {per[key] / 1e3:.2f}" for name, key in (("SITL", "sitl"),
+             ("router", "router")) if key in per] + [f"agents {agents / 1e3:.2f}"]  # fmt: skip
+    total_s = b["total_us"] * 1e-6
+    head = f"cpu: {total_s * 1e3:.2f} ms per tick ({', '.join(parts)}) on {cpus} CPU(s)"
+    if m.get("realtime"):
+        return f"{head}: {total_s / dt:.2f} of them busy at 1x"
+    return f"{head}: no faster than {cpus * dt / total_s:.2f}x"
+
+
 def uncontrolled_line(m: dict) -> str:
     """'' or one line naming the vehicles that flew their autopilot's own mode (a failsafe or
     an operator took them out of OFFBOARD / GUIDED) for some ticks, with how many."""

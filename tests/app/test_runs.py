@@ -247,3 +247,17 @@ def test_lockout_and_refusals_are_reported_from_the_agents_counters(tmp_path):
     assert report.uncontrolled_line(m) == ""
     m["agents"]["2"]["uncontrolled_ticks"] = 25
     assert report.uncontrolled_line(m).endswith("UAV2 25 ticks (25 %)")
+
+
+def test_the_cpu_line_says_what_the_launch_cpu_allows():
+    """Lock-step: the RTF no schedule can beat on the CPUs; real time: the CPUs kept busy."""
+    b = {"ticks": 900, "total_us": 4000.0, "processes": {"sitl": 800.0, "router": 300.0,
+         "agent0": 400.0, "agents1-3": 2500.0}}  # fmt: skip
+    m = {"cpu_per_tick": b, "dt_s": 0.005, "realtime": False}
+    assert report.cpu_line(m, cpus=2) == (
+        "cpu: 4.00 ms per tick (SITL 0.80, router 0.30, agents 2.90) on 2 CPU(s): "
+        "no faster than 2.50x"
+    )
+    assert report.cpu_line({**m, "realtime": True}, cpus=2).endswith(": 0.80 of them busy at 1x")
+    assert report.cpu_line({"dt_s": 0.005}) == ""  # no budget measured: no line
+    assert report.cpu_line(m).endswith("x")  # this process's own CPUs by default
