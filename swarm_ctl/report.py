@@ -523,8 +523,8 @@ def lockstep_line(m: dict) -> str:
 def cpu_line(m: dict, cpus: int | None = None) -> str:
     """'' (no ``cpu_per_tick``: not Linux, or too short a flight) or the launch's CPU per tick
     by process kind and what it allows on this machine's ``cpus`` (default: the CPUs this
-    process may use): in lock-step the RTF no schedule can beat, in real time the share of
-    the CPUs that 200 ticks/s keep busy (docs/scale.md)."""
+    process may use): in lock-step the RTF no schedule can beat, in real time how many of the
+    CPUs a tick every T keeps busy (docs/scale.md)."""
     b = m.get("cpu_per_tick")
     dt = m.get("dt_s")
     if not b or not b.get("total_us") or not dt:
