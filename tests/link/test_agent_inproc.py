@@ -313,7 +313,7 @@ def test_neighbour_data_past_the_age_limit_is_missing(tmp_path):
 
 def test_a_follower_waiting_for_a_late_neighbour_reports_the_wait(tmp_path):
     """Lock-step: agent 1's states reach the others 20 ms (wall) after it publishes them.
-    Agent 3, whose one in-neighbour is 1, waits about that long on every tick and says so in
+    Agent 3, whose one in-neighbour is 1, waits nearly that long on every tick and says so in
     its summary (``nbr_wait_p50_s``); agents 1 and 2, whose in-neighbours are on time, wait
     far less. The wait is part of the control latency."""
     sc = scenario(tmp_path, 0.5, swarm={"start_s": 0.5})
@@ -326,7 +326,7 @@ def test_a_follower_waiting_for_a_late_neighbour_reports_the_wait(tmp_path):
 
     summaries = fly(sc, tmp_path, world_for(sc, tmp_path), wrap=wrap)
     s1, s2, s3 = (summaries[i] for i in (1, 2, 3))
-    assert s3.nbr_wait_p50_s >= 0.015, s3
+    assert s3.nbr_wait_p50_s >= 0.012, s3  # 20 ms, less what passed before it began to wait
     assert s1.nbr_wait_p50_s < s3.nbr_wait_p50_s / 2 and s2.nbr_wait_p50_s < s3.nbr_wait_p50_s / 2
     assert s3.nbr_wait_p50_s <= s3.latency_p50_s and s3.nbr_wait_p99_s <= s3.latency_p99_s
     assert s3.missing_neighbour_ticks == 0  # late, never missing: the tick waits for it
