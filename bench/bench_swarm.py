@@ -51,6 +51,7 @@ from swarm_common.cpus import usable_cpus
 from swarm_ctl import config
 from swarm_ctl.launch import describe_failure, launch, merge, per_process
 from swarm_ctl.logio import read_csv
+from swarm_ctl.report import cpu_ceiling_rtf
 
 COLUMNS = (
     "run", "mode", "vehicles", "per_process", "asked_per_process", "observer_command", "launches",
@@ -170,7 +171,7 @@ def _budget(budget: dict | None, dt_s: float) -> dict:
         "sitl_cpu_us_per_tick": per.get("sitl", math.nan),
         "router_cpu_us_per_tick": per.get("router", math.nan),
         "all_cpu_us_per_tick": total,
-        "cpu_ceiling_rtf": usable_cpus() * dt_s * 1e6 / total if total > 0 else math.nan,
+        "cpu_ceiling_rtf": cpu_ceiling_rtf(total, dt_s),
     }
 
 

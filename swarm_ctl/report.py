@@ -520,6 +520,17 @@ def lockstep_line(m: dict) -> str:
     return "lock-step: NOT the reference run (" + ", ".join(why) + ")"
 
 
+def cpu_ceiling_rtf(total_us: float, dt_s: float, cpus: int | None = None) -> float:
+    """The RTF no lock-step run can beat when all its processes need ``total_us`` µs of CPU
+    per tick of ``dt_s`` s on ``cpus`` CPUs (default: those this process may use) that never
+    idle: cpus × T / CPU per tick. In real time, its inverse is the share of them busy."""
+    if cpus is None:
+        from swarm_common.cpus import usable_cpus
+
+        cpus = usable_cpus()
+    return cpus * dt_s * 1e6 / total_us if total_us > 0 else math.nan
+
+
 def cpu_line(m: dict, cpus: int | None = None) -> str:
     """'' (no ``cpu_per_tick``: not Linux, or too short a flight) or the launch's CPU per tick
     by process kind and what it allows on this machine's ``cpus`` (default: the CPUs this
@@ -537,11 +548,11 @@ def cpu_line(m: dict, cpus: int | None = None) -> str:
     agents = sum(v for k, v in per.items() if k.startswith("agent"))
     parts = [f"{name} {per[key] / 1e3:.2f}" for name, key in (("SITL", "sitl"),
              ("router", "router")) if key in per] + [f"agents {agents / 1e3:.2f}"]  # fmt: skip
-    total_s = b["total_us"] * 1e-6
-    head = f"cpu: {total_s * 1e3:.2f} ms per tick ({', '.join(parts)}) on {cpus} CPU(s)"
+    ceiling = cpu_ceiling_rtf(b["total_us"], dt, cpus)
+    head = f"cpu: {b['total_us'] / 1e3:.2f} ms per tick ({', '.join(parts)}) on {cpus} CPU(s)"
     if m.get("realtime"):
-        return f"{head}: {total_s / dt:.2f} of them busy at 1x"
-    return f"{head}: no faster than {cpus * dt / total_s:.2f}x"
+        return f"{head}: {cpus / ceiling:.2f} of them busy at 1x"
+    return f"{head}: no faster than {ceiling:.2f}x"
 
 
 def uncontrolled_line(m: dict) -> str:
