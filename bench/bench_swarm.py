@@ -23,7 +23,7 @@ is one process per CPU core).
 ``--repeat R`` runs the whole plan R times, in rounds (every row once per round, so that the
 machine's load drifts over all rows alike), prints every run, then per row the median RTF
 with its range, the median CPU ceiling and the median missed ticks: on a shared machine one
-run of a row can differ from the next by a fifth.
+run of a row can differ from the next by a fifth or more.
 
 ``--launches N`` starts N consecutive short lock-step launches of ``--vehicles`` vehicles and
 prints how many set up and flew (with the failing process and its last log line otherwise).
