@@ -18,7 +18,7 @@ real time 8, 16, each flying a few simulated seconds.
 
 ``--agents-per-process`` runs every row once per K given (column K: agents per process,
 their followers stepped as one batch; 1 is one process per agent, the default shape; ``auto``
-is one process per CPU core).
+is one process per CPU this process may use).
 
 ``--repeat R`` runs the whole plan R times, in rounds (every row once per round, so that the
 machine's load drifts over all rows alike), prints every run, then per row the median RTF
@@ -162,7 +162,7 @@ def run_one(nv: int, realtime: bool, duration: float, tmpd: Path, offset: int,
 def _budget(budget: dict | None, dt_s: float) -> dict:
     """The launch's CPU per tick (``launch`` metrics ``cpu_per_tick``): the SITL's, the
     router's and all processes' µs per tick, and the RTF no run can beat on this machine's
-    cores (cores × T / all processes' CPU per tick: every core busy all the time)."""
+    CPUs (``report.cpu_ceiling_rtf``: every CPU busy all the time)."""
     if not budget:
         return {}
     per = budget["processes"]
@@ -239,9 +239,9 @@ def summarize(rows: list[dict]) -> list[dict]:
         m = {k: runs[0][k] for k in ("mode", "vehicles", "per_process", "asked_per_process",
                                       "observer_command")}  # fmt: skip
         m.update(launches=len(runs), set_up=len(ok))
-        for k in COLUMNS:
-            vals = [r[k] for r in ok if isinstance(r.get(k), (int, float)) and k not in m]
-            if vals and k != "run":
+        for k in (c for c in COLUMNS if c not in m and c != "run"):
+            vals = [r[k] for r in ok if isinstance(r.get(k), (int, float))]
+            if vals:
                 m[k] = float(np.median(vals))
         if ok:
             m["rtf_min"] = min(r["rtf"] for r in ok)
@@ -338,7 +338,7 @@ def main() -> int:
     ap.add_argument("--vehicles", type=int, default=16, help="fleet size for --launches")
     ap.add_argument("--agents-per-process", type=_per_process, default=[1], metavar="K,...",
                     help="agents per process, every row once per K; auto: one process per "
-                    "CPU core (default 1)")  # fmt: skip
+                    "CPU it may use (default 1)")  # fmt: skip
     ap.add_argument("--observer-command", type=_per_process, default=[None], metavar="C,...",
                     help="swarm.observer_command of every row, once per value given (sent, "
                          "reported, auto; default: the scenario default, auto)")  # fmt: skip

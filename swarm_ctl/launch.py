@@ -717,7 +717,7 @@ def launch(
     swarm_ctl.hosts): its agents, and the SITL and/or the router if it says so.
     ``agents_per_process`` K: each agent process flies K agents (their followers stepped as
     one batch from four on, docs/scale.md); 1, one process per agent, is the default shape;
-    "auto": one process per CPU core.
+    "auto": one process per CPU the launcher may use (swarm_common.cpus).
     """
     src, data = scenario_data(cfg, duration_s=duration_s, personality=personality,
                               overrides=overrides, port_offset=port_offset, instance=instance,
