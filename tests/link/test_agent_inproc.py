@@ -316,7 +316,9 @@ def test_a_follower_waiting_for_a_late_neighbour_reports_the_wait(tmp_path):
     Agent 3, whose one in-neighbour is 1, waits nearly that long on every tick and says so in
     its summary (``nbr_wait_p50_s``); agents 1 and 2, whose in-neighbours are on time, wait
     far less. The wait is part of the control latency."""
-    sc = scenario(tmp_path, 0.5, swarm={"start_s": 0.5})
+    # the helper's 2-s start: with 0.5 s a climb still under way on a loaded machine met the
+    # start barrier, which then held the clock it needed (a full run with two hogs timed out)
+    sc = scenario(tmp_path, 0.5)
     assert [j for j, _ in sc.graph.in_neighbours(3)] == [1]  # premise: the paper's graph
 
     def wrap(i, tr):
