@@ -57,7 +57,19 @@ def scenario(tmp_path: Path, duration_s: float, **over) -> config.Scenario:
     return config.load(path)
 
 
+# the earliest lock-step common start these tests may ask for: FAST's climb (0.4 s of simulated
+# time) done with margin while the setup clock runs at 2.5x. Earlier, a loaded machine's agent
+# can still be climbing when the clock reaches the start barrier, which then holds the clock
+# its climb needs (full run 136: the flight never ended). Real time has no barrier.
+MIN_LOCKSTEP_START_S = 2.0
+
+
 def world_for(sc: config.Scenario, tmp_path: Path, realtime: bool = False, **sitl) -> SimWorld:
+    if not realtime and sc.swarm.start_s < MIN_LOCKSTEP_START_S:
+        raise ValueError(
+            f"swarm.start_s = {sc.swarm.start_s} s: a lock-step test starts at "
+            f">= {MIN_LOCKSTEP_START_S} s (MIN_LOCKSTEP_START_S says why)"
+        )
     doc = sitl_config(sc, tmp_path / "sitl", realtime)
     doc["sitl"].update(sitl)
     path = tmp_path / "sitl.toml"

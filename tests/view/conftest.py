@@ -19,8 +19,14 @@ CHROMIUM_ARGS = [
     "--no-first-run",
 ]
 
-# a block of ports of its own, below the kernel's ephemeral range (32768..) for every port
-_offsets = itertools.count(start=16000 + (os.getpid() % 10) * 150, step=30)
+# a block of ports of its own, below the kernel's ephemeral range (32768..) for every port;
+# the xdist workers of one session take turns on the 30-port grid (tests/system/conftest.py)
+_WORKER = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0")[2:])
+_WORKERS = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+_SESSION = os.getppid() if "PYTEST_XDIST_WORKER" in os.environ else os.getpid()
+_offsets = itertools.count(
+    start=16000 + (_SESSION % 10) * 150 * _WORKERS + 30 * _WORKER, step=30 * _WORKERS
+)
 
 
 def _block_free(offset: int) -> bool:
