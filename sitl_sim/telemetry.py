@@ -80,7 +80,9 @@ class Telemetry:
                 if values is not None:  # None: nothing to report this tick
                     out.append(ch.pack_fast(FAST_TX[n], values))
             else:
-                out.append(ch.pack(self._message(n)))
+                msg = self._message(n)
+                if msg is not None:  # None: nothing to report this tick
+                    out.append(ch.pack(msg))
         if box:
             out.extend(ch.pack(t) for t in box)
             box.clear()
@@ -158,6 +160,10 @@ class Telemetry:
         _, _, yaw = self._ned()
         return (self.sim.stamp_ms, M.MAV_FRAME_LOCAL_NED, 0x05C7, 0.0, 0.0, 0.0,
                 v * math.cos(yaw), v * math.sin(yaw), -climb, 0.0, 0.0, 0.0, 0.0, -w)  # fmt: skip
+
+    def _msg_position_target_local_ned(self):
+        values = self._values_position_target_local_ned()
+        return None if values is None else M.MAVLink_position_target_local_ned_message(*values)
 
     def _msg_global_position_int(self):
         north, east, yaw = self._ned()

@@ -74,7 +74,8 @@ def _flight(personality: str, signed: bool, tmp_path, datagrams=None) -> dict:
         raw_replies.extend(core.handle(c.index, c.pack(msg)))
 
     for c in clients:
-        for msg_id in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE):
+        for msg_id in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE,
+                       M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED):  # fmt: skip
             send(
                 c, M.MAVLink_command_long_message(c.target, 1, 511, 0, msg_id, 5000, 0, 0, 0, 0, 0)
             )
@@ -158,6 +159,8 @@ def test_fast_paths_give_pymavlinks_bytes_and_the_same_flight(personality, signe
     assert taken["rx"] >= fast["accepted"] and taken["tx"] >= 4 * 400  # on the fast paths
     n_sample = sum(1 for f in fast["frames"] if f[7] in (30, 32))
     assert n_sample >= 4 * 400  # LOCAL_POSITION_NED + ATTITUDE of every tick, both vehicles
+    n_target = sum(1 for f in fast["frames"] if f[7] == 85)
+    assert n_target >= 200  # POSITION_TARGET_LOCAL_NED of every tick flown by a setpoint
     with monkeypatch.context() as mp:
         _disable_fast_paths(mp)
         slow = _flight(personality, signed, tmp_path / "slow")
