@@ -10,6 +10,7 @@ import threading
 import time
 
 import pytest
+from polling import wait_until
 from pymavlink import mavutil
 from sitl_testlib import lockstep_config
 
@@ -21,12 +22,7 @@ MAVPROXY = shutil.which("mavproxy.py")
 
 
 def wait_for(cond, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.05)  # another program's effect: no event to wait on
-    return cond()
+    return wait_until(cond, timeout_s, period_s=0.05)  # another program's effect
 
 
 @pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy not installed "

@@ -7,9 +7,10 @@ import contextlib
 import os
 import shutil
 import subprocess
-import time
 from collections.abc import Iterator
 from pathlib import Path
+
+from polling import wait_until
 
 # a faster setup for tests: 2 m altitude, common start 5 s after the SITL's boot
 FAST_SETUP = {"vehicle": {"altitude_m": 2.0}, "swarm": {"start_s": 5.0}}
@@ -34,14 +35,8 @@ def processes_with(marker: str, *, skip_launcher: bool = False) -> list[int]:
 
 
 def wait_for(cond, timeout_s: float) -> bool:
-    """Poll ``cond()`` until true or ``timeout_s`` passed (for files and the process table,
-    which have no event to wait on); returns its last value."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.05)
-    return cond()
+    """``polling.wait_until`` every 50 ms (files and the process table of other processes)."""
+    return wait_until(cond, timeout_s, period_s=0.05)
 
 
 def sh(*cmd: str, check: bool = True) -> subprocess.CompletedProcess:

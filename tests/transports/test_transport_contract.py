@@ -6,7 +6,7 @@ import threading
 import time
 
 import pytest
-from transport_testutil import wait_until
+from polling import wait_until
 
 from transports import StateMsg, Transport, TransportClosed, make_transport
 

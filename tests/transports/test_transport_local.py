@@ -6,7 +6,8 @@ from __future__ import annotations
 import time
 
 import pytest
-from transport_testutil import free_base_port, unique_swarm_id, wait_until
+from polling import wait_until
+from transport_testutil import free_base_port, unique_swarm_id
 
 from transports import DropReason, StateMsg, make_transport
 from transports.local import LocalExchange, SplitTransport

@@ -6,8 +6,6 @@ import itertools
 import os
 import random
 import socket
-import time
-from collections.abc import Callable
 
 # split: Zenoh between processes, agents 2m and 2m + 1 in one process (transports.local)
 KIND_PARAMS = ["memory", "zenoh", "degraded", "split"]
@@ -42,13 +40,3 @@ def free_base_port(n: int) -> int:
 
 def unique_swarm_id() -> str:
     return f"t{os.getpid()}x{next(_swarm_counter)}"
-
-
-def wait_until(cond: Callable[[], bool], timeout_s: float = 10.0) -> bool:
-    """Poll ``cond`` every 10 ms until it holds or ``timeout_s`` passes; its last value."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.01)
-    return cond()

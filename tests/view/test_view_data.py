@@ -7,7 +7,6 @@ from __future__ import annotations
 import json
 import math
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -27,20 +26,11 @@ from swarm_ctl.view.replay import load_run
 from transports import StateMsg, make_transport
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "transports"))
+from polling import wait_until
 from transport_testutil import free_base_port, unique_swarm_id
 
 pytestmark = pytest.mark.timeout(60)
 COL = {c: i for i, c in enumerate(TRAJECTORY_COLUMNS)}
-
-
-def wait_until(cond, timeout_s: float = 10.0) -> bool:
-    """Poll a condition (never a bare sleep to synchronise)."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.01)
-    return cond()
 
 
 @pytest.fixture(scope="module")
