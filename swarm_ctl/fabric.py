@@ -13,7 +13,8 @@ Two fabrics (``[swarm] zenoh_fabric``, docs/launch.md):
 ``[swarm] zenoh_tls`` applies to all three ways of connecting (the mesh, the star, and a user's
 ``zenoh_config`` file): mutual TLS with the swarm CA and the ACL that lets agent j publish only
 its own keys, enforced by every peer in the mesh and by the router in a star. The certificates
-are ``ca.crt``, ``agent<i>.crt/.key`` and ``router.crt/.key`` in ``zenoh_tls_dir``
+are ``ca.crt``, ``agent<i>.crt/.key``, ``router.crt/.key`` and the live view's
+``viewer.crt/.key`` in ``zenoh_tls_dir``
 (``transports.zenoh_security.make_local_pki`` makes a throw-away set). What cannot work is a
 ``ConfigError`` naming the key, checked before anything starts (``check``).
 """
@@ -81,6 +82,11 @@ def _files(sc: Scenario, stem: str):
             f"(needs ca.crt and {stem}.crt / {stem}.key)"
         )
     return tls
+
+
+def viewer_tls(sc: Scenario):
+    """The live view's certificate files (``viewer.crt`` / ``viewer.key`` in zenoh_tls_dir)."""
+    return _files(sc, "viewer")
 
 
 def agent_config(sc: Scenario, agent_id: int) -> zenoh.Config:

@@ -501,11 +501,10 @@ def check_view(sc: Scenario, port: int) -> None:
     """ConfigError if the view cannot serve this swarm on ``port``."""
     if not 0 <= port < 65536:
         raise ConfigError(f"--view-port = {port}: must be 0 (OS-chosen) .. 65535")
-    if sc.swarm.zenoh_tls:
-        raise ConfigError(
-            "--view with swarm.zenoh_tls = true: not supported (the swarm's mutual-TLS ACL "
-            "admits only its agents)"
-        )
+    if sc.swarm.zenoh_tls and sc.swarm.zenoh_tls_dir:  # else the launcher makes a PKI with it
+        from swarm_ctl.fabric import viewer_tls
+
+        viewer_tls(sc)  # the view's certificate: a ConfigError naming the missing file
 
 
 def plant_armed(path: Path, n_vehicles: int) -> list[bool] | None:

@@ -10,9 +10,11 @@ over ``tls/<host>:<base_port + i>`` endpoints (the only protocol allowed), with
   (the listener's certificate must name the host dialled: give it an IP SAN 127.0.0.1);
 - ``access_control`` (``acl=True``, default deny), identical for every agent of the swarm (so a
   router may carry the same block): from a peer whose certificate says agent ``j`` only
-  ``put`` / ``liveliness_token`` on ``swarm/<id>/agent/<j>/state`` and ``.../<j>/alive`` are let
-  in; subscriptions, liveliness subscriptions and queries on ``swarm/<id>/**`` are let in from
-  every agent of the swarm; every message of the swarm's keys may go out to them.
+  ``put`` / ``liveliness_token`` on ``swarm/<id>/agent/<j>/state``, ``.../<j>/alive`` and its
+  view report ``.../<j>/view`` are let in; subscriptions, liveliness subscriptions and queries
+  on ``swarm/<id>/**`` are let in from every agent of the swarm and from its viewer (common
+  name ``viewer_common_name``: the live view, which may read every key and write none); every
+  message of the swarm's keys may go out to them.
 
 Key names checked against eclipse-zenoh's ``DEFAULT_CONFIG.json5`` (1.9 tree) and by the
 installed 1.10.2 wheel, which rejects unknown keys (tests/security/test_security_zenoh.py).
@@ -37,6 +39,7 @@ import zenoh
 from transports.zenoh_transport import (
     DEFAULT_LEASE_MS,
     alive_key,
+    aux_key,
     check_swarm_id,
     client_config,
     config_summary,
@@ -59,8 +62,14 @@ def agent_common_name(swarm_id: str, agent_id: int) -> str:
     return f"{check_swarm_id(swarm_id)}.agent-{int(agent_id)}"
 
 
+def viewer_common_name(swarm_id: str) -> str:
+    """The certificate common name of the swarm's live view: ``<swarm_id>.viewer``."""
+    return f"{check_swarm_id(swarm_id)}.viewer"
+
+
 def acl_config(swarm_id: str, agent_ids: Iterable[int]) -> dict:
-    """The ``access_control`` block: agent j may publish only its own state and token."""
+    """The ``access_control`` block: agent j may publish only its own state, token and view
+    report; the viewer may subscribe and publish nothing."""
     ids = sorted({int(i) for i in agent_ids})
     prefix = f"swarm/{check_swarm_id(swarm_id)}/**"
     rules: list[dict] = [
@@ -102,16 +111,25 @@ def acl_config(swarm_id: str, agent_ids: Iterable[int]) -> dict:
                 "messages": ["put", "liveliness_token", "reply"],
                 "flows": ["ingress"],
                 "permission": "allow",
-                "key_exprs": [state_key(swarm_id, j), alive_key(swarm_id, j)],
+                "key_exprs": [
+                    state_key(swarm_id, j),
+                    alive_key(swarm_id, j),
+                    aux_key(swarm_id, j, "view"),
+                ],
             }
         )
         subjects.append({"id": f"agent-{j}", "cert_common_names": [agent_common_name(swarm_id, j)]})
         policies.append(
             {"id": f"agent-{j}-own", "rules": [f"own-keys-{j}"], "subjects": [f"agent-{j}"]}
         )
+    subjects.append({"id": "viewer", "cert_common_names": [viewer_common_name(swarm_id)]})
     every = [f"agent-{j}" for j in ids]
     policies.append(
-        {"id": "swarm", "rules": ["swarm-declarations-in", "swarm-out"], "subjects": every}
+        {
+            "id": "swarm",
+            "rules": ["swarm-declarations-in", "swarm-out"],
+            "subjects": [*every, "viewer"],
+        }
     )
     return {
         "enabled": True,
@@ -198,11 +216,8 @@ def apply_tls(
     certificate: every listen / connect endpoint in it must already be ``tls/`` (ValueError
     naming ``what`` otherwise); a peer or router also gets the swarm ACL (a client's ACL
     would judge the router, not the agents: the router enforces it)."""
-    info = config_summary(conf)
-    _require_tls(info["listen"] + info["connect"], what)
-    conf.insert_json5("transport/link/protocols", json.dumps(["tls"]))
-    conf.insert_json5("transport/link/tls", json.dumps(tls_block(tls)))
-    if info["mode"] != "client":
+    conf = with_tls(conf, tls, what)
+    if config_summary(conf)["mode"] != "client":
         conf.insert_json5("access_control", json.dumps(acl_config(swarm_id, agent_ids)))
     return conf
 
@@ -221,9 +236,10 @@ def make_local_pki(
     router_hosts: Iterable[str] = ("127.0.0.1",),
 ) -> tuple[str, dict[int, TlsFiles]]:
     """A throw-away CA, one certificate per agent (CN ``agent_common_name``, SAN
-    IP:127.0.0.1 and DNS:localhost) and one for the swarm's router (``router.crt`` /
+    IP:127.0.0.1 and DNS:localhost), one for the swarm's router (``router.crt`` /
     ``router.key``, CN ``router_common_name``, a SAN for each of ``router_hosts``: the
-    addresses agents dial), made with the ``openssl`` CLI in ``directory``.
+    addresses agents dial) and one for its live view (``viewer.crt`` / ``viewer.key``, CN
+    ``viewer_common_name``), made with the ``openssl`` CLI in ``directory``.
 
     Returns (CA certificate path, {agent: TlsFiles}). Private keys are written 0600."""
     openssl = shutil.which("openssl")
@@ -248,6 +264,7 @@ def make_local_pki(
     names = [(f"agent{i}", agent_common_name(swarm_id, i), local)
              for i in sorted({int(a) for a in agent_ids})]  # fmt: skip
     names.append(("router", router_common_name(swarm_id), rsan))
+    names.append(("viewer", viewer_common_name(swarm_id), local))
     for stem, cn, san in names:
         key, csr, crt, ext = (d / f"{stem}.{s}" for s in ("key", "csr", "crt", "ext"))
         run("ecparam", "-name", "prime256v1", "-genkey", "-noout", "-out", str(key))
@@ -275,6 +292,22 @@ def router_tls_files(directory: str | Path) -> TlsFiles:
     return TlsFiles(str(d / "ca.crt"), str(d / "router.crt"), str(d / "router.key"))
 
 
+def viewer_tls_files(directory: str | Path) -> TlsFiles:
+    """The viewer's PEM files in a PKI directory (``ca.crt``, ``viewer.crt``, ``viewer.key``)."""
+    d = Path(directory)
+    return TlsFiles(str(d / "ca.crt"), str(d / "viewer.crt"), str(d / "viewer.key"))
+
+
+def with_tls(conf: zenoh.Config, tls: TlsFiles, what: str) -> zenoh.Config:
+    """``conf`` over mutual TLS with ``tls``'s certificate and no ACL of its own (a viewer: the
+    agents' and the router's ACL judge it); every endpoint in it must be ``tls/``."""
+    info = config_summary(conf)
+    _require_tls(info["listen"] + info["connect"], what)
+    conf.insert_json5("transport/link/protocols", json.dumps(["tls"]))
+    conf.insert_json5("transport/link/tls", json.dumps(tls_block(tls)))
+    return conf
+
+
 def agent_tls_files(directory: str | Path, agent_id: int) -> TlsFiles:
     """Agent ``agent_id``'s PEM files in a PKI directory (``ca.crt``, ``agent<i>.crt/.key``)."""
     d = Path(directory)
@@ -297,13 +330,15 @@ def _san(host: str) -> str:
 def main(argv: list[str] | None = None) -> int:
     """``python -m transports.zenoh_security DIR --swarm-id ID --agents N [--router-host A]``:
     a throw-away PKI for a swarm of N agents (0..N-1) whose router hosts dial at A (repeatable;
-    a multi-host run copies DIR to every host and sets ``[swarm] zenoh_tls_dir``)."""
+    a multi-host run copies DIR to every host and sets ``[swarm] zenoh_tls_dir``), with the
+    live view's certificate."""
     import argparse
 
     p = argparse.ArgumentParser(
         prog="python -m transports.zenoh_security", description=main.__doc__
     )
-    p.add_argument("dir", help="directory to write ca.crt, agent<i>.crt/.key, router.crt/.key")
+    p.add_argument("dir", help="directory to write ca.crt, agent<i>.crt/.key, router.crt/.key, "
+                   "viewer.crt/.key")  # fmt: skip
     p.add_argument("--swarm-id", required=True, help="the scenario's swarm.swarm_id")
     p.add_argument("--agents", type=int, required=True, help="number of agents (leader included)")
     p.add_argument("--router-host", action="append", default=[], help="router address (SAN)")
@@ -317,7 +352,8 @@ def main(argv: list[str] | None = None) -> int:
     except (RuntimeError, ValueError, OSError, subprocess.CalledProcessError) as exc:
         print(f"zenoh_security: error: {exc}", file=sys.stderr)
         return 2
-    print(f"wrote {a.dir}/: ca.crt, agent0..{a.agents - 1}.crt/.key, router.crt/.key")
+    print(f"wrote {a.dir}/: ca.crt, agent0..{a.agents - 1}.crt/.key, router.crt/.key, "
+          "viewer.crt/.key")  # fmt: skip
     return 0
 
 

@@ -85,6 +85,12 @@ def alive_key(swarm_id: str, agent_id: int) -> str:
     return f"swarm/{check_swarm_id(swarm_id)}/agent/{int(agent_id)}/alive"
 
 
+def aux_key(swarm_id: str, agent_id: int, suffix: str) -> str:
+    """Key expression of agent ``agent_id``'s auxiliary topic ``suffix`` (``put_aux``; the
+    view report is ``view``)."""
+    return f"swarm/{check_swarm_id(swarm_id)}/agent/{int(agent_id)}/{suffix}"
+
+
 def parse_agent_key(key: str, swarm_id: str, suffix: str) -> int | None:
     """The agent id in ``swarm/<swarm_id>/agent/<id>/<suffix>``, or ``None`` if ``key`` is not
     exactly of that form with a canonical decimal id (so ``01``, ``*`` or ``+1`` are refused)."""
@@ -481,7 +487,7 @@ class ZenohTransport(StoreTransport):
             return
         with contextlib.suppress(Exception):  # an ACL may deny it; the swarm must not care
             self._session.put(
-                f"swarm/{self._swarm_id}/agent/{self.agent_id}/{suffix}",
+                aux_key(self._swarm_id, self.agent_id, suffix),
                 payload,
                 congestion_control=zenoh.CongestionControl.DROP,
             )

@@ -64,8 +64,11 @@ def serve_live(
     The scenario (agents, graph, ports, swarm id) comes from ``run_dir/scenario.toml`` when a
     run directory is given (then its ``sitl/plant.csv`` also gives the injected d), else from
     ``cfg`` (default the paper's). Zenoh: ``connect`` endpoints (e.g. a router's
-    ``tcp/10.0.0.1:7447``), else ``zenoh_config`` (JSON5), else the scenario's
-    ``swarm.zenoh_config``, else the local agents' listeners (``zenoh_base_port + i``)."""
+    ``tcp/10.0.0.1:7447``), else ``zenoh_config`` (JSON5, used as it is), else the scenario's
+    ``swarm.zenoh_config``, else its router, else the local agents' listeners
+    (``zenoh_base_port + i``). A swarm with ``swarm.zenoh_tls`` is joined over mutual TLS with
+    the viewer's certificate (``viewer.crt`` in ``swarm.zenoh_tls_dir``), which the swarm's
+    ACL lets read every key and write none."""
     from swarm_ctl import config
     from swarm_ctl.launch import shifted
     from swarm_ctl.view.live import PlantTail, ZenohFeed, agent_endpoints, viewer_config
@@ -86,20 +89,27 @@ def serve_live(
     sc = config.parse(shifted(data, port_offset), str(src))
     sw = sc.swarm
     if connect:
-        zconf = viewer_config(endpoints=connect)
-    elif zenoh_config or sw.zenoh_config:
-        zconf = viewer_config(config_file=zenoh_config or sw.zenoh_config)
-    elif sw.zenoh_tls:
-        raise ConfigError(
-            "swarm.zenoh_tls = true: not supported by the viewer (the swarm's mutual-TLS ACL "
-            "admits only its agents); --zenoh-config passes a session config of your own"
-        )
+        zconf, what = viewer_config(endpoints=connect), "--connect"
+    elif zenoh_config:
+        zconf, what = viewer_config(config_file=zenoh_config), None  # the user's own, as is
+    elif sw.zenoh_config:
+        zconf, what = viewer_config(config_file=sw.zenoh_config), "swarm.zenoh_config"
     elif sw.zenoh_fabric == "router":  # a star: the router forwards every agent's keys
         from swarm_ctl.fabric import router_endpoint
 
-        zconf = viewer_config(endpoints=[router_endpoint(sc)])
+        zconf, what = viewer_config(endpoints=[router_endpoint(sc)]), "the router"
     else:
-        zconf = viewer_config(endpoints=agent_endpoints(sw.zenoh_base_port, sc.n + 1))
+        proto = "tls" if sw.zenoh_tls else "tcp"
+        eps = agent_endpoints(sw.zenoh_base_port, sc.n + 1, proto=proto)
+        zconf, what = viewer_config(endpoints=eps), "the agents"
+    if sw.zenoh_tls and what is not None:
+        from swarm_ctl.fabric import viewer_tls
+        from transports.zenoh_security import with_tls
+
+        try:
+            zconf = with_tls(zconf, viewer_tls(sc), what)
+        except ValueError as exc:
+            raise ConfigError(f"{sc.source}: swarm.zenoh_tls = true: {exc}") from None
     model = ViewModel.for_scenario(sc, mode="live")
     closers = []
     try:
@@ -110,4 +120,16 @@ def serve_live(
         for c in closers:
             c.close()
         raise
-    return _serve(model, port, closers)
+    rc = _serve(model, port, closers)
+    print(received_line(model), flush=True)
+    return rc
+
+
+def received_line(model) -> str:
+    """What a live view got, printed when it stops: ``view: received S states from agents
+    0, 1, … and R view reports; D dropped`` (none from an agent: its data never reached the
+    view, e.g. a firewall or an ACL)."""
+    with model.lock:
+        agents = ", ".join(str(a) for a in sorted(model.latest)) or "none"
+        return (f"view: received {model.received} states from agents {agents} and "
+                f"{model.aux_received} view reports; {model.dropped} dropped")  # fmt: skip

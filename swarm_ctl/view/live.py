@@ -52,9 +52,11 @@ def viewer_config(
     return conf
 
 
-def agent_endpoints(base_port: int, n_agents: int, host: str = "127.0.0.1") -> list[str]:
-    """The listen endpoints of a local peer swarm (agent i on ``base_port + i``)."""
-    return [f"tcp/{host}:{base_port + i}" for i in range(n_agents)]
+def agent_endpoints(base_port: int, n_agents: int, host: str = "127.0.0.1",
+                    proto: str = "tcp") -> list[str]:  # fmt: skip
+    """The listen endpoints of a local peer swarm (agent i on ``base_port + i``; ``proto``
+    "tls" for a swarm with zenoh_tls)."""
+    return [f"{proto}/{host}:{base_port + i}" for i in range(n_agents)]
 
 
 class ZenohFeed:

@@ -242,3 +242,43 @@ def test_example_tls_router_and_client_files_fly(pki, opened, tmp_path):
     assert b.wait_for_peers({0}, 10.0) == {0}
     a.publish(st(0, 0))
     assert b.wait_for_tick(0, 5.0) == {0: st(0, 0)}
+
+
+@pytest.mark.parametrize("acl", [True, False])
+def test_the_viewer_reads_the_swarm_through_the_router_and_may_write_nothing(pki, opened, acl):
+    """The live view as a client of the TLS router with its own certificate: the router lets
+    each agent's view report in (its own key) and forwards states and reports to the viewer;
+    the viewer's forged state of agent 1 and token of agent 5 are dropped there. Without the
+    ACL (negative control) the forgeries reach the agents."""
+    from swarm_ctl import config
+    from swarm_ctl.view.live import ZenohFeed, viewer_config
+    from swarm_ctl.view.model import ViewModel
+    from transports.zenoh_security import viewer_tls_files, with_tls
+
+    ep = start_router(pki, opened, acl=acl)
+    victim = client(pki, opened, ep, 0, [1])
+    t1 = client(pki, opened, ep, 1, [])
+    assert victim.wait_for_peers({1}, 10.0) == {1}
+    m = ViewModel.for_scenario(config.load(None))
+    m.swarm_id = SWARM
+    feed = ZenohFeed(m, with_tls(viewer_config(endpoints=[ep]), viewer_tls_files(pki[0]), "x"))
+    opened.append(feed)
+
+    def seen() -> bool:
+        t1.publish(st(1, 1, x=3.0))
+        t1.put_aux("view", json.dumps({"t_s": 0.005, "missed": 7, "hold": 0}).encode())
+        return 1 in m.latest and m.missed_at(1)[0] == 7
+
+    assert _wait(seen, 15.0) and m.latest[1].x == 3.0 and m.dropped == 0
+    token = feed._session.liveliness().declare_token(alive_key(SWARM, 5))
+    for k in range(3):
+        feed._session.put(state_key(SWARM, 1), encode(st(1, 777 + k, 9.0)))
+        t1.publish(st(1, 2 + k))
+    real = lambda: (r := victim.latest().get(1)) is not None and r.msg.tick == 4  # noqa: E731
+    if acl:
+        assert _wait(real, 5.0) and victim.latest()[1].msg == st(1, 4)
+        assert not _wait(lambda: 5 in victim.alive_agents(), 1.0)
+    else:
+        assert _wait(lambda: victim.latest()[1].msg.tick >= 777, 5.0)
+        assert _wait(lambda: 5 in victim.alive_agents(), 5.0)
+    token.undeclare()

@@ -20,6 +20,7 @@ zenoh = pytest.importorskip("zenoh")
 from transports import StateMsg, encode, make_transport  # noqa: E402
 from transports.zenoh_security import (  # noqa: E402
     TlsFiles,
+    acl_config,
     agent_common_name,
     local_tls_config,
     make_local_pki,
@@ -135,7 +136,16 @@ def test_example_tls_config_file_loads_with_placeholders_replaced(pki, tmp_path)
     cns = {
         s["id"]: s["cert_common_names"] for s in json.loads(c.get_json("access_control/subjects"))
     }
-    assert cns == {f"agent-{j}": [f"swarm.agent-{j}"] for j in range(3)}
+    assert cns == {f"agent-{j}": [f"swarm.agent-{j}"] for j in range(3)} | {
+        "viewer": ["swarm.viewer"]
+    }
+    # the example's ACL is the one the code builds (tls-router.json5's too), as Zenoh reads both
+    ref = zenoh.Config()
+    ref.insert_json5("access_control", json.dumps(acl_config("swarm", range(3))))
+    acl = json.loads(ref.get_json("access_control"))
+    assert json.loads(c.get_json("access_control")) == acl
+    router = zenoh.Config.from_file(str(REPO / "configs" / "zenoh" / "tls-router.json5"))
+    assert json.loads(router.get_json("access_control")) == acl
 
 
 # ----------------------------------------------------------------------------- (a) mTLS works
@@ -258,3 +268,67 @@ def test_acl_agent_may_publish_only_its_own_key(pki, opened, acl):
 
 def test_common_names_are_per_swarm():
     assert agent_common_name("s1", 3) == "s1.agent-3" != agent_common_name("s2", 3)
+
+
+# ----------------------------------------------------------------------------- (d) the viewer
+@pytest.mark.parametrize("acl", [True, False])
+def test_the_viewer_reads_every_agent_over_mtls_and_may_write_nothing(pki, opened, acl):
+    """The live view joins a TLS swarm with its own certificate (CN <swarm>.viewer): it gets
+    every agent's states and view reports (the agents' ACL lets agent j put its own view
+    report), and its forged state of agent 1 and token of agent 5 never reach agent 0. Without
+    the ACL (negative control) the same forgeries get through."""
+    from swarm_ctl import config
+    from swarm_ctl.view.live import ZenohFeed, agent_endpoints, viewer_config
+    from swarm_ctl.view.model import ViewModel
+    from transports.zenoh_security import viewer_tls_files, with_tls
+
+    base = _free_base(3)
+    ids = [0, 1, 2]
+    t = {
+        i: ZenohTransport(
+            SWARM, i, set(ids) - {i}, local_tls_config(SWARM, i, base, ids, pki[i], acl=acl)
+        )
+        for i in ids
+    }
+    opened.extend(t.values())
+    for i in ids:
+        assert t[i].wait_for_peers(set(ids) - {i}, 10.0) == set(ids) - {i}
+    m = ViewModel.for_scenario(config.load(None))
+    m.swarm_id = SWARM
+    eps = agent_endpoints(base, 3, proto="tls")
+    viewer = viewer_tls_files(Path(pki[0].root_ca).parent)
+    feed = ZenohFeed(m, with_tls(viewer_config(endpoints=eps), viewer, "the agents"))
+    opened.append(feed)
+
+    def everyone_seen() -> bool:
+        for i in ids:
+            t[i].publish(st(i, 1, x=float(i)))
+            t[i].put_aux("view", json.dumps({"t_s": 0.005, "missed": 10 + i, "hold": 0}).encode())
+        return all(i in m.latest and m.missed_at(i)[0] == 10 + i for i in ids)
+
+    assert _wait(everyone_seen, 15.0)  # states and view reports of all three, over mTLS
+    assert [m.latest[i].x for i in ids] == [0.0, 1.0, 2.0] and m.dropped == 0
+    s = feed._session
+    token = s.liveliness().declare_token(alive_key(SWARM, 5))  # kept: dropping undeclares
+    for k in range(3):
+        s.put(state_key(SWARM, 1), encode(st(1, FORGED_TICK + k, 9.0)))
+        t[1].publish(st(1, 2 + k))  # the real agent 1 goes on, after each forgery
+    real = lambda: (r := t[0].latest().get(1)) is not None and r.msg.tick == 4  # noqa: E731
+    if acl:
+        assert _wait(real, 5.0) and t[0].latest()[1].msg == st(1, 4)
+        assert not _wait(lambda: 5 in t[0].alive_agents(), 1.0)
+    else:
+        assert _wait(lambda: t[0].latest()[1].msg.tick >= FORGED_TICK, 5.0)
+        assert _wait(lambda: 5 in t[0].alive_agents(), 5.0)
+    token.undeclare()
+
+
+def test_the_viewer_certificate_is_per_swarm_and_the_view_refuses_plain_endpoints(pki):
+    from swarm_ctl.view.live import viewer_config
+    from transports.zenoh_security import viewer_common_name, viewer_tls_files, with_tls
+
+    assert viewer_common_name("s1") == "s1.viewer" != viewer_common_name("s2")
+    files = viewer_tls_files(Path(pki[0].root_ca).parent)
+    assert all(Path(p).is_file() for p in (files.root_ca, files.cert, files.key))
+    with pytest.raises(ValueError, match=r"the agents: tcp/127\.0\.0\.1:1: with TLS every"):
+        with_tls(viewer_config(endpoints=["tcp/127.0.0.1:1"]), files, "the agents")

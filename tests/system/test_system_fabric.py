@@ -79,6 +79,14 @@ def test_fabric_errors_name_the_key_before_anything_starts(tmp_path):
         fabric.check(_sc(zenoh_tls=True, zenoh_tls_dir=str(tmp_path / "pki")))
     # positive control: the same directory serves the mesh (no router certificate needed)
     fabric.check(_sc(zenoh_fabric="mesh", zenoh_tls=True, zenoh_tls_dir=str(tmp_path / "pki")))
+    # --view needs the viewer's certificate too: a PKI made without it is refused up front
+    from swarm_ctl.launch import check_view
+
+    mesh = _sc(zenoh_fabric="mesh", zenoh_tls=True, zenoh_tls_dir=str(tmp_path / "pki"))
+    check_view(mesh, 0)
+    (tmp_path / "pki" / "viewer.crt").unlink()
+    with pytest.raises(config.ConfigError, match=r"swarm\.zenoh_tls_dir = .*viewer\.crt not found"):
+        check_view(mesh, 0)
 
 
 def test_a_router_run_by_hand_with_tls_serves_the_launch(tmp_path, port_offset):

@@ -4,6 +4,7 @@ mutual TLS + access control, flying while attackers send commands to a vehicle's
 from __future__ import annotations
 
 import os
+import re
 import socket
 import threading
 
@@ -64,7 +65,7 @@ def test_signed_tls_swarm_flies_unchanged_under_attack(tmp_path, port_offset):
         t.start()
     try:
         m = launch("paper", tmp_path / "run", port_offset=port_offset, overrides=over,
-                   duration_s=1.5, figures=False, quiet=True)  # fmt: skip
+                   duration_s=1.5, figures=False, quiet=True, view_port=0)  # fmt: skip
     finally:
         stop.set()
         for t in threads:
@@ -84,5 +85,11 @@ def test_signed_tls_swarm_flies_unchanged_under_attack(tmp_path, port_offset):
     # ... and the run's metrics say so, by reason (the summary's "refused:" line)
     rej = m["rejected_mavlink"]["by_sitl"]
     assert rej.get("unsigned", 0) > 0 and rej.get("bad_signature", 0) > 0, rej
+    # the live view joined the TLS swarm with its own certificate (pki/viewer.crt): every
+    # agent's states and view reports reached it through the ACL
+    view = (tmp_path / "run" / "logs" / "view.log").read_text()
+    got_line = re.search(r"view: received (\d+) states from agents (.*) and (\d+) view", view)
+    assert got_line, view
+    assert got_line.group(2) == "0, 1, 2, 3" and int(got_line.group(3)) > 0, got_line.group(0)
     assert oct(os.stat(tmp_path / "run" / "sitl.toml").st_mode & 0o777) == "0o600"
     assert secret.read_text().strip() not in (tmp_path / "run" / "sitl.toml").read_text()
