@@ -536,10 +536,14 @@ class Agent:
         if last:
             ts.done = True
 
-    def _advance(self, ts: _TickState) -> None:
+    def _advance(self, ts: _TickState, mates: bool = False) -> None:
         """Phase 6: the next tick's sample (after every agent of the process has sent its
         setpoint: in lock-step the SITL's clock waits for all of them); a silent or rebooted
-        vehicle is recovered here. Sets ``ts.done`` if it cannot go on."""
+        vehicle is recovered here. Sets ``ts.done`` if it cannot go on.
+
+        With ``mates`` (other agents share this process's loop) the recovery runs in a thread
+        of its own (``ts.recovering`` until it is back), so that the mates fly on meanwhile
+        instead of waiting through the reconnect and set-up."""
         sc, dt = self.sc, self.sc.dt_s
         s, n = ts.s, ts.n
         resets = self.link.stats["time_reset"]
@@ -551,19 +555,15 @@ class Agent:
             nxt = None
         if nxt is None:
             self.summary.sample_timeouts += 1
-            nxt = self._recover(s)
-            if nxt is None:
-                ts.done = True
+            self._detach(ts)  # in the loop's thread: the batch is the loop's
+            if not mates:
+                self._rejoin(ts, self._recover(s))
                 return
-            self.epoch += 1
-            n = tick_of(nxt.time_boot_ms, dt) - 1  # a new clock: no missed ticks to count
-            ts.u_last, ts.u_nom_last = (0.0, 0.0), (0.0, 0.0)
-            self._detach(ts)
-            if ts.st is not None:  # keep what was learned; the observer starts afresh
-                pose1 = np.array([[nxt.x_m, nxt.y_m, nxt.theta_rad]])
-                pose1 = formation_frame(pose1, self.delta[self.id])
-                ts.st = controller.restart(ts.st, pose=pose1, keep_learner=True)
-        elif self.reported and ts.inp is not None and ts.lost is None:
+            ts.recovering = True
+            threading.Thread(target=self._recover_aside, args=(ts, s),
+                             name=f"agent{self.id}-recover", daemon=True).start()  # fmt: skip
+            return
+        if self.reported and ts.inp is not None and ts.lost is None:
             self._observe_flown(ts, nxt)
         gap = tick_of(nxt.time_boot_ms, dt) - n
         if gap > 1:
@@ -572,6 +572,31 @@ class Agent:
                 self._update_state(ts, controller.forget_transition)
                 self.summary.gaps_not_learned += 1
         ts.s = nxt
+
+    def _rejoin(self, ts: _TickState, nxt) -> None:
+        """After ``_recover``: fly on from its sample ``nxt`` in a new epoch (what was learned
+        kept, the observer afresh), or end (``ts.done``) if it returned None."""
+        if nxt is None:
+            ts.done = True
+            return
+        self.epoch += 1  # a new clock: no missed ticks to count
+        ts.u_last, ts.u_nom_last = (0.0, 0.0), (0.0, 0.0)
+        if ts.st is not None:  # keep what was learned; the observer starts afresh
+            pose1 = np.array([[nxt.x_m, nxt.y_m, nxt.theta_rad]])
+            pose1 = formation_frame(pose1, self.delta[self.id])
+            ts.st = controller.restart(ts.st, pose=pose1, keep_learner=True)
+        ts.s = nxt
+
+    def _recover_aside(self, ts: _TickState, last) -> None:
+        """``_recover`` and ``_rejoin`` in a thread of their own (``_advance`` with mates);
+        an error is handed to the loop's thread (``ts.error``), which raises it."""
+        try:
+            self._rejoin(ts, self._recover(last))
+        except BaseException as exc:
+            ts.error = exc
+            ts.done = True
+        finally:
+            ts.recovering = False
 
     def _observe_flown(self, ts: _TickState, nxt) -> None:
         """swarm.observer_command "reported", after a step: the observer told what the
@@ -771,6 +796,8 @@ class _TickState:
     ages_txt: str = ""
     latency: float = 0.0  # s from the sample's arrival to the setpoint's send
     done: bool = False
+    recovering: bool = False  # its vehicle is being recovered in a thread of its own
+    error: BaseException | None = None  # what ended that recovery, for the loop to raise
     lat: list = field(default_factory=list)
     ages: list = field(default_factory=list)
     # the last commands sent, newest first (swarm.observer_command "reported": _match_sent)
@@ -913,10 +940,18 @@ def _loop(live: list[tuple[Agent, _TickState]], in_process: int) -> None:
     batch: _Batch | None = None
     t_loop = time.monotonic()
     ru0 = resource.getrusage(resource.RUSAGE_SELF)
-    active = live
+    mates = len(live) > 1
     while True:
-        active = [(a, ts) for a, ts in active if not ts.done and not a.stop.is_set()]
+        for _, ts in live:
+            if ts.error is not None:
+                raise ts.error
+        # an agent whose vehicle is being recovered (in a thread: _advance) rejoins when back
+        active = [(a, ts) for a, ts in live
+                  if not ts.done and not a.stop.is_set() and not ts.recovering]  # fmt: skip
         if not active:
+            if any(ts.recovering and not ts.done for _, ts in live):
+                time.sleep(0.01)  # every agent left is recovering: wait for one to be back
+                continue
             break
         for a, ts in active:
             a._begin_tick(ts)
@@ -944,7 +979,7 @@ def _loop(live: list[tuple[Agent, _TickState]], in_process: int) -> None:
             a._record(ts)
         for a, ts in active:
             if not ts.done:
-                a._advance(ts)
+                a._advance(ts, mates)
     loop_s = time.monotonic() - t_loop
     ru1 = resource.getrusage(resource.RUSAGE_SELF)
     # the process's CPU and wake-ups, shared evenly by the agents it flies

@@ -352,11 +352,12 @@ def test_agent_recovers_from_a_silent_vehicle(tmp_path, groups):
     """Vehicle 3's link goes silent mid-flight until its agent (2) has timed out: agent 2
     waits for the vehicle's heartbeat, sets it up again and flies to the end; the others fly
     through without reconnecting. Agent 2 flown with agent 3 by one thread: it leaves their
-    batch (its observer restarts) and agent 3 stays in the air meanwhile (it waits with it)."""
+    batch (its observer restarts), and agent 3 waits for it only until its sample times out,
+    then flies on while agent 2 is recovered beside the loop."""
     sc = scenario(
         tmp_path,
-        # the clock runs on while agent 2 reconnects and sets up (the others fly; in "2+2"
-        # its process-mate waits with it and the SITL times it out): it comes back at
+        # the clock runs on while agent 2 reconnects and sets up (the others fly, its
+        # process-mate too in "2+2"): it comes back at
         # t = 3.0 s (alone) or 3.25 s (2+2) on an idle machine, at 3.505 s in full run 72 of
         # 2026-12-24 (load 3-9), past the end of a 1.5 s run (3.5 s): 1 s of margin
         2.5,
@@ -387,6 +388,14 @@ def test_agent_recovers_from_a_silent_vehicle(tmp_path, groups):
     assert (rows[:, c["epoch"]] == 1).sum() >= 100  # flew on after the gap (≥ 0.5 s) ...
     assert rows[-1, c["k"]] == sc.steps - 1  # ... to the end
     assert all(summaries[i].reconnects == 0 for i in (0, 1, 3))
+    # agent 3 flew while agent 2 was away, also as its process-mate ("2+2": agent 2's
+    # recovery runs beside the loop; before, the mate waited through it and flew 0 ticks of
+    # agent 2's gap; 47 of its 101 ticks here with a test run beside)
+    k2 = rows[:, c["k"]]
+    g = int(np.argmax(np.diff(k2)))
+    cols3, rows3 = read_csv(tmp_path / "agent3.csv")
+    k3 = rows3[:, cols3.index("k")]
+    assert ((k3 > k2[g]) & (k3 < k2[g + 1])).sum() >= 10, (k2[g], k2[g + 1])
 
 
 def test_setup_pace_and_retries_scale_with_the_fleet(tmp_path):
