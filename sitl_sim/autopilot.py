@@ -60,7 +60,7 @@ from sitl_sim.mission import MISSION_HANDLERS, Missions
 from sitl_sim.modes import ModeMachine
 from sitl_sim.personality import PERSONALITY
 from sitl_sim.streams import Streams
-from sitl_sim.telemetry import Telemetry
+from sitl_sim.telemetry import SAMPLE_STREAMS, Telemetry
 
 if TYPE_CHECKING:
     from sitl_sim.core import SitlCore
@@ -68,6 +68,7 @@ if TYPE_CHECKING:
 # what the planar position does this tick: frozen (landed), the unicycle plant, hold in
 # place, translate toward a target (unicycle RTL / mission), the multicopter frame
 FROZEN, PLANT, HOLD, RTL, MULTICOPTER = 0, 1, 2, 3, 4
+IN_PHASE = frozenset({*SAMPLE_STREAMS, "POSITION_TARGET_LOCAL_NED"})
 HANDLERS = {**_BASE_HANDLERS, **MISSION_HANDLERS}
 
 
@@ -91,9 +92,12 @@ class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry):
             "api": Channel(self.sysid, self.compid, api_key, allow, link_id=0),
             "gcs": Channel(self.sysid, self.compid, cfg.signing_key, allow, link_id=1),
         }
+        # the slow streams of vehicle i i ticks after vehicle 0's (Streams), the sample and
+        # the setpoint report in phase across the fleet (one lock-step tick for all)
+        phase = index * round(cfg.dt_s * 1e6)
         self.streams = {
-            "api": Streams(self.p.stream_hz_api),
-            "gcs": Streams(self.p.stream_hz_gcs),
+            "api": Streams(self.p.stream_hz_api, phase, IN_PHASE),
+            "gcs": Streams(self.p.stream_hz_gcs, phase, IN_PHASE),
         }
         self.outbox: dict[str, list] = {"api": [], "gcs": []}  # STATUSTEXT for every link
         self.params: dict[str, float] = {n: v for n, (v, _) in self.p.params.items()}

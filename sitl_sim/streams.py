@@ -50,13 +50,28 @@ class Streams:
 
     Every stream is due on the grid of its interval (t = 0, iv, 2 iv, ...), whenever it was
     requested: two streams at the same rate carry the same time_boot_ms, so a client can pair
-    LOCAL_POSITION_NED and ATTITUDE of one instant whatever the order its requests arrived in."""
+    LOCAL_POSITION_NED and ATTITUDE of one instant whatever the order its requests arrived in.
 
-    def __init__(self, hz: dict[str, float]) -> None:
+    ``phase_us`` shifts the grid of every stream not in ``in_phase`` (t = phase, phase + iv,
+    ...): vehicle i of a fleet sends its slow streams i ticks after vehicle 0, as vehicles
+    that booted at different times do, instead of every vehicle's SYS_STATUS, GPS_RAW_INT, ...
+    at the same tick (a burst every 0.5 s that cost a real-time tick its deadline)."""
+
+    def __init__(self, hz: dict[str, float], phase_us: int = 0,
+                 in_phase: frozenset[str] = frozenset()) -> None:  # fmt: skip
         self.default = {n: round(1e6 / r) for n, r in hz.items()}
         self.interval = dict(self.default)
-        self.next_due = dict.fromkeys(self.interval, 0)
-        self.next_any = 0  # earliest next_due of any enabled stream
+        self._phase = {n: 0 if n in in_phase else int(phase_us) for n in self.default}
+        self._phase_us, self._in_phase = int(phase_us), in_phase
+        self.next_due = {n: self._offset(n, iv) for n, iv in self.interval.items()}
+        self.next_any = min(self.next_due.values(), default=0)  # earliest next_due of any
+
+    def _offset(self, name: str, iv: int) -> int:
+        """The phase of stream ``name``'s grid at interval ``iv`` (0 <= phase < iv)."""
+        ph = self._phase.get(name)
+        if ph is None:
+            ph = self._phase[name] = 0 if name in self._in_phase else self._phase_us
+        return ph % iv if iv > 0 else 0
 
     def set(self, name: str, interval_us: int, now_us: int) -> None:
         """MAVLink semantics: -1 disable, 0 default rate, > 0 interval in µs."""
@@ -67,7 +82,9 @@ class Streams:
         else:
             iv = interval_us
         self.interval[name] = iv
-        due = now_us if iv <= 0 else -(-now_us // iv) * iv  # the next grid point, now included
+        ph = self._offset(name, iv)
+        # the next grid point, now included
+        due = now_us if iv <= 0 else ph + -(-(now_us - ph) // iv) * iv
         self.next_due[name] = due
         self.next_any = min(self.next_any, due)
 
@@ -86,7 +103,10 @@ class Streams:
             if now_us >= next_due[name]:
                 out.append(name)
                 nxt = next_due[name] + iv
-                next_due[name] = nxt if nxt > now_us else (now_us // iv + 1) * iv
+                if nxt <= now_us:  # a gap in the calls: the next grid point after now
+                    ph = self._offset(name, iv)
+                    nxt = ph + ((now_us - ph) // iv + 1) * iv
+                next_due[name] = nxt
             if nxt_any is None or next_due[name] < nxt_any:
                 nxt_any = next_due[name]
         self.next_any = nxt_any if nxt_any is not None else 1 << 62

@@ -39,7 +39,8 @@ try:  # the CRC pymavlink itself uses when it is installed (it is, with pymavlin
 except Exception:  # pragma: no cover - exercised only without fastcrc
     _mcrf4xx = None
 
-__all__ = ["MessageSpec", "crc16", "decode", "encode", "spec", "specs"]
+__all__ = ["SKIPPED", "MessageSpec", "SkipSpec", "crc16", "decode", "encode", "skip_all_but",
+           "spec", "specs"]  # fmt: skip
 
 MAGIC_V2 = 0xFD
 IFLAG_SIGNED = 0x01
@@ -146,13 +147,34 @@ def specs(*names: str) -> dict[int, MessageSpec]:
     return {s.id: s for s in map(spec, names)}
 
 
+class SkipSpec:
+    """A message type the receiver does not read: ``decode`` checks such a frame like any
+    other (complete, CRC, signature) and returns ``SKIPPED`` for it instead of a message."""
+
+    def __init__(self, cls: type) -> None:
+        self.id: int = cls.id
+        self.name: str = cls.msgname
+        self.extra = bytes([cls.crc_extra])
+
+
+SKIPPED = object()  # what ``decode`` returns for a frame of a ``SkipSpec`` type
+
+
+def skip_all_but(names: set[str]) -> dict[int, SkipSpec]:
+    """{msgid: SkipSpec} of every message of the dialect not in ``names``: merged into a
+    ``decode`` table, the frames a receiver would only drop are checked and skipped without
+    being unpacked (pymavlink's parse of a message it then ignores costs tens of µs)."""
+    return {i: SkipSpec(c) for i, c in _M.mavlink_map.items() if c.msgname not in names}
+
+
 def decode(
     data: bytes,
     table: dict[int, MessageSpec],
     check_signature: Callable[[bytearray, int, int], bool] | None = None,
 ) -> tuple[list, int]:
     """Decode frames from the front of ``data`` (one datagram) while they are of types in
-    ``table`` and valid; returns (messages, offset of the first byte not consumed).
+    ``table`` and valid; returns (messages, offset of the first byte not consumed). A valid
+    frame of a ``SkipSpec`` type gives ``SKIPPED`` in place of a message.
 
     ``check_signature(msgbuf, sysid, compid)``: the receiver's signing check (pymavlink's
     ``MAVLink.check_signature``) when signing is on; then an unsigned frame, or one that fails
@@ -185,6 +207,10 @@ def decode(
             if not signed or not check_signature(bytearray(data[off:end]), sysid, compid):
                 break
             verified = True
+        if sp.__class__ is SkipSpec:
+            out.append(SKIPPED)
+            off = end
+            continue
         payload = data[off + HEADER_LEN : pend]
         if plen != sp.size:
             payload = payload[: sp.size] if plen > sp.size else payload + bytes(sp.size - plen)

@@ -110,6 +110,7 @@ def tick_of(time_boot_ms: int, dt_s: float) -> int:
 
 
 VIEW_PERIOD_S = 0.1  # the view report's period (simulated time): 10 Hz
+CHECKPOINT_TICKS = 200  # an agent saves its learned weights every this many ticks
 
 
 def view_publisher(tr):
@@ -531,8 +532,13 @@ class Agent:
                                                self.summary))  # fmt: skip
         self.summary.steps += 1
         last = k >= self._steps - 1
-        if (ts.st is not None or ts.batch is not None) and (k % 200 == 0 or last):
-            self._save_weights(self._state(ts))  # the last: metrics.json
+        # every CHECKPOINT_TICKS, each agent at a tick of its own (agents of one process saving
+        # at the same tick cost a real-time tick: 8 of them missed it every 1 s), and the last
+        # (metrics.json reads it)
+        if (ts.st is not None or ts.batch is not None) and (
+            (k - self.id) % CHECKPOINT_TICKS == 0 or last
+        ):
+            self._save_weights(self._state(ts))
         if last:
             ts.done = True
 

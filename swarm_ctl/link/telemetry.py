@@ -18,6 +18,13 @@ from swarm_ctl.mavlink_util import (
     result_name,
 )
 
+# the message types ``_dispatch`` reads: the receive path skips every other type unread
+# (mavfast.skip_all_but), e.g. the autopilot's default streams SYS_STATUS, GPS_RAW_INT,
+# VFR_HUD, ... which come in bursts (all due at the same tick every 0.5 s)
+DISPATCHED = frozenset({"LOCAL_POSITION_NED", "ATTITUDE", "POSITION_TARGET_LOCAL_NED",
+                        "COMMAND_ACK", "HEARTBEAT", "PARAM_VALUE", "EXTENDED_SYS_STATE",
+                        "STATUSTEXT"})  # fmt: skip
+
 
 class TelemetryMixin:
     """Received-message dispatch and sample pairing of ``MavlinkVehicleLink``."""

@@ -13,14 +13,17 @@ from swarm_ctl.link.common import (
     _MAX_READS_PER_DRAIN,
     LinkError,
 )
+from swarm_ctl.link.telemetry import DISPATCHED
 from swarm_ctl.mavlink_util import (
     M,
 )
 
-# the messages of the control loop and the setup, decoded without pymavlink's parser
-_FAST_RX = mavfast.specs(
-    "LOCAL_POSITION_NED", "ATTITUDE", "POSITION_TARGET_LOCAL_NED", "HEARTBEAT", "COMMAND_ACK"
-)
+# the messages of the control loop and the setup, decoded without pymavlink's parser, and
+# every type the link does not read, checked and skipped unread
+_SKIPPED = mavfast.SKIPPED
+_FAST_NAMES = ("LOCAL_POSITION_NED", "ATTITUDE", "POSITION_TARGET_LOCAL_NED", "HEARTBEAT",
+               "COMMAND_ACK", "EXTENDED_SYS_STATE")  # fmt: skip
+_FAST_RX = {**mavfast.skip_all_but(DISPATCHED), **mavfast.specs(*_FAST_NAMES)}
 _SETPOINT = mavfast.spec("SET_POSITION_TARGET_LOCAL_NED")
 
 
@@ -155,10 +158,13 @@ class WireMixin:
             if fast is not None:
                 msgs, used = mavfast.decode(data, fast, check)
                 if msgs:
-                    self.stats["fast_decoded"] += len(msgs)
                     now = time.monotonic()
                     for m in msgs:
-                        self._dispatch(m, now)
+                        if m is _SKIPPED:  # a valid frame of a type the link does not read
+                            self.stats["skipped"] += 1
+                        else:
+                            self.stats["fast_decoded"] += 1
+                            self._dispatch(m, now)
                 if used == len(data):
                     continue
                 data = data[used:]

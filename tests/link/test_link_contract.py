@@ -111,8 +111,19 @@ def test_contract_flight_follows_the_unicycle(personality, backend):
     assert veh.get("sp_stale_stamp", 0) <= 1  # at most the first, before the vehicle is gated
     assert link.stats["bad_data"] == 0 and link.stats["wrong_system"] == 0
     assert link.stats["ack_MAV_RESULT_ACCEPTED"] == link.stats["commands"]
-    # the control loop's telemetry went through the fast decoder (swarm_common.mavfast)
+    # the control loop's telemetry went through the fast decoder (swarm_common.mavfast), and
+    # the autopilot's other streams (SYS_STATUS, GPS_RAW_INT, ...: 1-5 Hz) were skipped unread
     assert link.stats["fast_decoded"] >= 2 * TICKS
+    assert link.stats["skipped"] >= TICKS * personality_slow_hz(personality) * 0.005
+
+
+def personality_slow_hz(personality: str) -> float:
+    """Messages per second of the personality's default API streams that the link skips."""
+    from sitl_sim.personality import PERSONALITY
+    from swarm_ctl.link.telemetry import DISPATCHED
+
+    return sum(hz for n, hz in PERSONALITY[personality].stream_hz_api.items()
+               if n not in DISPATCHED)  # fmt: skip
 
 
 @pytest.mark.parametrize("personality", ["ardupilot", "px4"])

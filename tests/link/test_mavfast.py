@@ -132,6 +132,33 @@ def test_decode_takes_a_datagram_of_several_frames_and_stops_at_the_first_other_
     assert [m.get_type() for m in rest] == ["HEARTBEAT", "ATTITUDE"]
 
 
+def test_frames_of_skipped_types_are_checked_and_skipped_unread():
+    """A table with ``skip_all_but``: valid frames of the other types come back as SKIPPED
+    (no message built) and decoding goes on after them; a skipped type with a bad CRC stops
+    decoding like any malformed frame (pymavlink then drops and counts it)."""
+    table = {**mavfast.skip_all_but({"ATTITUDE"}), **mavfast.specs("ATTITUDE")}
+    assert mavfast.spec("ATTITUDE").id in table and len(table) > 200
+    tx = _mav(False)
+    att = _frame("ATTITUDE", tx, time_boot_ms=5, yaw=0.25)
+    sys_status = _frame("SYS_STATUS", tx)
+    gps = _frame("GPS_RAW_INT", tx, time_usec=7, fix_type=3)
+    text = M.MAVLink_statustext_message(6, b"hello").pack(tx)  # a string: never fast-decoded
+    msgs, used = mavfast.decode(sys_status + att + gps + text, table)
+    assert msgs[0] is mavfast.SKIPPED and msgs[2] is mavfast.SKIPPED
+    assert msgs[1].get_type() == "ATTITUDE" and msgs[1].yaw == 0.25
+    assert used == len(sys_status) + len(att) + len(gps) + len(text)  # STATUSTEXT: skipped too
+    bad = bytearray(gps)
+    bad[-1] ^= 0xFF
+    msgs, used = mavfast.decode(att + bytes(bad) + att, table)
+    assert len(msgs) == 1 and used == len(att)  # the bad frame and what follows: pymavlink's
+    # the vehicle link skips only what its dispatch never reads
+    from swarm_ctl.link import wire
+    from swarm_ctl.link.telemetry import DISPATCHED
+
+    skipped = {sp.name for sp in wire._FAST_RX.values() if isinstance(sp, mavfast.SkipSpec)}
+    assert not skipped & DISPATCHED and {"SYS_STATUS", "GPS_RAW_INT", "VFR_HUD"} <= skipped
+
+
 @pytest.mark.parametrize(
     "damage",
     ["crc", "truncated", "magic", "incompat", "length_long", "garbage_prefix"],

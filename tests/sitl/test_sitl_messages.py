@@ -226,3 +226,30 @@ def test_bit_flipped_frames_never_raise(pos, flip):
     core.handle(0, bytes(f))
     assert core.vehicles[0].counters["rx_handler_error"] == 0
     assert np.isfinite(core.state.pose).all()
+
+
+def test_a_fleet_sends_its_slow_streams_one_vehicle_a_tick_after_another():
+    """Vehicle i's slow streams (SYS_STATUS, GPS_RAW_INT, ...) are due i ticks after vehicle
+    0's, each still at its rate, while LOCAL_POSITION_NED and ATTITUDE stay on the same ticks
+    for the whole fleet (the lock-step sample), also at a rate requested below the tick's."""
+    n = 4
+    core = SitlCore(lockstep_config(n))
+    clients = [Client(core, i) for i in range(n)]
+    lpn = M.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+    for c in clients:  # the sample at 50 Hz: every 4th tick, the same ticks for every vehicle
+        assert c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, lpn, 20000)[0] == ACC
+        assert c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 30, 20000)[0] == ACC  # ATTITUDE
+    seen: dict[tuple[int, str], list[int]] = {}
+    for _ in range(400):  # 2 s
+        api, _ = core.telemetry()
+        for i, frames in enumerate(api):
+            for m in clients[i].decode(frames):
+                seen.setdefault((i, m.get_type()), []).append(core.tick)
+        core.advance()
+    for name, period in (("SYS_STATUS", 100), ("GPS_RAW_INT", 100), ("VFR_HUD", 50)):
+        first = [seen[(i, name)][0] % period for i in range(n)]
+        assert first == [(first[0] + i) % period for i in range(n)], (name, first)
+        assert all(len(seen[(i, name)]) in (400 // period, 400 // period + 1) for i in range(n))
+    for name in ("LOCAL_POSITION_NED", "ATTITUDE"):
+        ticks = [seen[(i, name)] for i in range(n)]
+        assert all(t == ticks[0] for t in ticks) and len(ticks[0]) == 100, name
