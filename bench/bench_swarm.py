@@ -18,7 +18,7 @@ real time 8, 16, each flying a few simulated seconds.
 
 ``--agents-per-process`` runs every row once per K given (column K: agents per process,
 their followers stepped as one batch; 1 is one process per agent, the default shape; ``auto``
-is one process per CPU this process may use).
+is one process per CPU this process may use but one: on two CPUs one for all).
 
 ``--repeat R`` runs the whole plan R times, in rounds (every row once per round, so that the
 machine's load drifts over all rows alike), prints every run, then per row the median RTF
@@ -287,7 +287,7 @@ def launches(n: int, nv: int, duration: float, agents_per_process: int | str = 1
 
 def plot(rows: list[dict], path: Path) -> None:
     """Lock-step RTF (with its CPU ceiling, dashed) and real-time missed ticks against the
-    fleet size, a line per K asked (``auto``: one process per CPU)."""
+    fleet size, a line per K asked (``auto``: one process per CPU but one)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -303,7 +303,7 @@ def plot(rows: list[dict], path: Path) -> None:
             if pts:
                 n, y = zip(*pts, strict=True)
                 label = {"1": "one process per agent",
-                         "auto": "one process per CPU (auto)"}.get(k, f"{k} agents per process")  # fmt: skip
+                         "auto": "one process per CPU but one (auto)"}.get(k, f"{k} agents per process")  # fmt: skip
                 if several and mode == "realtime":
                     label += f", observer: {oc}"
                 (line,) = ax.plot(n, y, "o-", label=label)

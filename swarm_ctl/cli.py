@@ -412,7 +412,8 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     la.add_argument("--agents-per-process", default="1", metavar="K",
                     help="fly K agents per process, their followers (from 4) stepped as one batch; "
-                    "auto: one process per CPU it may use (default 1: one process per agent)")  # fmt: skip
+                    "auto: one process per CPU it may use but one (on two CPUs: one for all); "
+                    "default 1: one process per agent")  # fmt: skip
     la.add_argument("--restart-sitl", type=int, default=0, metavar="N",
                     help="restart the SITL up to N times if it dies mid-run (agents reconnect)")  # fmt: skip
     _swarm_args(la)

@@ -670,11 +670,12 @@ def scenario_data(
 
 def per_process(value: int | str, sc: Scenario, share=None) -> int:
     """Agents per process from ``--agents-per-process``: K >= 1, or "auto": this host's agents
-    spread evenly over the CPUs this process may use (one process per CPU;
-    ``swarm_common.cpus.usable_cpus``: affinity and cgroup quota, not the host's count)."""
+    spread evenly over one process per CPU this process may use but one (the SITL's and the
+    router's; ``swarm_common.cpus.usable_cpus``: affinity and cgroup quota, not the host's
+    count): all in one process on two CPUs, where that measured fastest (docs/scale.md)."""
     if str(value).strip() == "auto":
         agents = sc.n + 1 if share is None else len(share.agents)
-        return max(1, -(-agents // usable_cpus()))
+        return max(1, -(-agents // max(1, usable_cpus() - 1)))
     try:
         k = int(value)
     except ValueError:
@@ -716,7 +717,8 @@ def launch(
     swarm_ctl.hosts): its agents, and the SITL and/or the router if it says so.
     ``agents_per_process`` K: each agent process flies K agents (their followers stepped as
     one batch from four on, docs/scale.md); 1, one process per agent, is the default shape;
-    "auto": one process per CPU the launcher may use (swarm_common.cpus).
+    "auto": one process per CPU the launcher may use but one (swarm_common.cpus; on two CPUs
+    one process for all agents).
     """
     src, data = scenario_data(cfg, duration_s=duration_s, personality=personality,
                               overrides=overrides, port_offset=port_offset, instance=instance,

@@ -76,12 +76,12 @@ def test_agents_per_process_below_one_or_not_a_number(tmp_path, capsys, k):
     assert not (tmp_path / "o").exists()  # nothing started
 
 
-def test_agents_per_process_auto_is_one_process_per_core():
+def test_agents_per_process_auto_is_one_process_per_core_but_one():
     from swarm_common.cpus import usable_cpus
     from swarm_ctl.launch import per_process
 
     sc = config.load("paper")  # 4 agents
-    assert per_process("auto", sc) == -(-4 // usable_cpus())
+    assert per_process("auto", sc) == -(-4 // max(1, usable_cpus() - 1))
     assert per_process(3, sc) == 3 and per_process("2", sc) == 2
 
 

@@ -34,16 +34,21 @@ def test_the_tightest_quota_of_the_cgroup_and_its_ancestors_counts(tmp_path):
 
 
 def test_auto_spreads_the_agents_over_the_cpus_the_launcher_may_use(monkeypatch):
+    """One process per usable CPU but one (the SITL's and router's): on two CPUs one process
+    for all four agents, on three two of two, on eight four of one."""
     sc = config.load("paper")  # 4 agents
     monkeypatch.setattr(cpus, "cgroup_quota", lambda: None)
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})  # e.g. taskset -c 0,1
     monkeypatch.setattr(os, "cpu_count", lambda: 64)  # the host's count is not the limit
-    assert cpus.usable_cpus() == 2 and per_process("auto", sc) == 2
+    assert cpus.usable_cpus() == 2 and per_process("auto", sc) == 4
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {3})
     assert per_process("auto", sc) == 4  # one CPU: one process for all four
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 2})
+    assert per_process("auto", sc) == 2
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: set(range(8)))
-    monkeypatch.setattr(cpus, "cgroup_quota", lambda: 1.5)  # docker run --cpus 1.5
-    assert cpus.usable_cpus() == 2 and per_process("auto", sc) == 2
+    assert per_process("auto", sc) == 1
+    monkeypatch.setattr(cpus, "cgroup_quota", lambda: 2.5)  # docker run --cpus 2.5
+    assert cpus.usable_cpus() == 3 and per_process("auto", sc) == 2
     monkeypatch.setattr(cpus, "cgroup_quota", lambda: 0.25)
     assert cpus.usable_cpus() == 1
 
