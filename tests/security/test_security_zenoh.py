@@ -231,13 +231,9 @@ def test_negative_control_without_tls_the_same_rogue_injects_state(opened):
 
 
 # ----------------------------------------------------------------------------- (c) ACL
-@pytest.mark.parametrize("acl", [True, False])
-def test_acl_agent_may_publish_only_its_own_key(pki, opened, acl):
-    """Agent 2 (a valid certificate) forges agent 1's state and a token of agent 5; with the
-    ACL the victim (agent 0) drops both on ingress, agent 2's own state still arrives; without
-    it (negative control) the forgeries get through."""
-    base = _free_base(3)
-    ids = [0, 1, 2]
+def _tls_mesh(pki, opened: list, base: int, ids: list[int], acl: bool) -> dict:
+    """Agents ``ids`` as a mutual-TLS mesh on ``base + i`` (with or without the ACL), every
+    one seeing every other alive."""
     t = {
         i: ZenohTransport(
             SWARM, i, set(ids) - {i}, local_tls_config(SWARM, i, base, ids, pki[i], acl=acl)
@@ -247,6 +243,16 @@ def test_acl_agent_may_publish_only_its_own_key(pki, opened, acl):
     opened.extend(t.values())
     for i in ids:
         assert t[i].wait_for_peers(set(ids) - {i}, 10.0) == set(ids) - {i}
+    return t
+
+
+@pytest.mark.parametrize("acl", [True, False])
+def test_acl_agent_may_publish_only_its_own_key(pki, opened, acl):
+    """Agent 2 (a valid certificate) forges agent 1's state and a token of agent 5; with the
+    ACL the victim (agent 0) drops both on ingress, agent 2's own state still arrives; without
+    it (negative control) the forgeries get through."""
+    base, ids = _free_base(3), [0, 1, 2]
+    t = _tls_mesh(pki, opened, base, ids, acl)
     t[1].publish(st(1, 0))
     attacker = t[2].session
     assert _wait(lambda: t[0].latest().get(1) is not None, 5.0)
@@ -282,17 +288,8 @@ def test_the_viewer_reads_every_agent_over_mtls_and_may_write_nothing(pki, opene
     from swarm_ctl.view.model import ViewModel
     from transports.zenoh_security import viewer_tls_files, with_tls
 
-    base = _free_base(3)
-    ids = [0, 1, 2]
-    t = {
-        i: ZenohTransport(
-            SWARM, i, set(ids) - {i}, local_tls_config(SWARM, i, base, ids, pki[i], acl=acl)
-        )
-        for i in ids
-    }
-    opened.extend(t.values())
-    for i in ids:
-        assert t[i].wait_for_peers(set(ids) - {i}, 10.0) == set(ids) - {i}
+    base, ids = _free_base(3), [0, 1, 2]
+    t = _tls_mesh(pki, opened, base, ids, acl)
     m = ViewModel.for_scenario(config.load(None))
     m.swarm_id = SWARM
     eps = agent_endpoints(base, 3, proto="tls")
