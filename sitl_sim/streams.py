@@ -61,17 +61,15 @@ class Streams:
                  in_phase: frozenset[str] = frozenset()) -> None:  # fmt: skip
         self.default = {n: round(1e6 / r) for n, r in hz.items()}
         self.interval = dict(self.default)
-        self._phase = {n: 0 if n in in_phase else int(phase_us) for n in self.default}
         self._phase_us, self._in_phase = int(phase_us), in_phase
         self.next_due = {n: self._offset(n, iv) for n, iv in self.interval.items()}
         self.next_any = min(self.next_due.values(), default=0)  # earliest next_due of any
 
     def _offset(self, name: str, iv: int) -> int:
         """The phase of stream ``name``'s grid at interval ``iv`` (0 <= phase < iv)."""
-        ph = self._phase.get(name)
-        if ph is None:
-            ph = self._phase[name] = 0 if name in self._in_phase else self._phase_us
-        return ph % iv if iv > 0 else 0
+        if iv <= 0 or name in self._in_phase:
+            return 0
+        return self._phase_us % iv
 
     def set(self, name: str, interval_us: int, now_us: int) -> None:
         """MAVLink semantics: -1 disable, 0 default rate, > 0 interval in µs."""
