@@ -153,15 +153,13 @@ def local_tls_config(
 ) -> zenoh.Config:
     """``local_peer_config`` over mutual TLS, with the swarm ACL unless ``acl=False``."""
     ids = sorted({int(i) for i in agent_ids} | {int(agent_id)})
-    block = tls_block(tls)  # checks the files before a session is configured
     conf = local_peer_config(swarm_id, agent_id, base_port, ids, host=host, lease_ms=lease_ms)
     conf.insert_json5("listen/endpoints", json.dumps([f"tls/{host}:{base_port + agent_id}"]))
     conf.insert_json5(
         "connect/endpoints",
         json.dumps([f"tls/{host}:{base_port + j}" for j in ids if j < agent_id]),
     )
-    conf.insert_json5("transport/link/protocols", json.dumps(["tls"]))
-    conf.insert_json5("transport/link/tls", json.dumps(block))
+    conf = with_tls(conf, tls, f"agent {agent_id}")
     if acl:
         conf.insert_json5("access_control", json.dumps(acl_config(swarm_id, ids)))
     return conf
@@ -202,11 +200,9 @@ def client_tls_config(
     (whose ACL decides what it may publish); TLS is the only protocol. No ACL here: the
     client's one link is to the router, which enforces the swarm's."""
     eps = list(endpoints)
-    _require_tls(eps, "router endpoint")
+    _require_tls(eps, "router endpoint")  # before client_config judges them
     conf = client_config(eps, lease_ms=lease_ms, connect_timeout_ms=connect_timeout_ms)
-    conf.insert_json5("transport/link/protocols", json.dumps(["tls"]))
-    conf.insert_json5("transport/link/tls", json.dumps(tls_block(tls)))
-    return conf
+    return with_tls(conf, tls, "router endpoint")
 
 
 def apply_tls(
