@@ -142,6 +142,15 @@ def _wait(cond, timeout_s: float) -> bool:
     return cond()
 
 
+def _attacked_since_last_mark(attackers: list[Attacker]) -> None:
+    """Hold the (lock-step) flight until every attacker has sent since its last mark: on an
+    idle machine half the flight takes ~40 ms, which a loaded machine may give an attacker's
+    thread no CPU in; waiting here changes nothing the flight computes."""
+    for a in attackers:
+        if a.sent_at:
+            _wait(lambda a=a: a.sent_to_vehicle > a.sent_at[-1], 5.0)
+
+
 def _flight(attack: bool):
     """Fly TICKS lock-step ticks; returns (poses, link stats, vehicle counters, attackers)."""
     link = MavlinkVehicleLink("udpin:127.0.0.1:0", signing_key=KEY, ack_timeout_s=0.5)
@@ -165,6 +174,7 @@ def _flight(attack: bool):
         poses = []
         for k in range(TICKS):
             if k in (0, TICKS // 2):  # how much each attacker has sent, for the premise
+                _attacked_since_last_mark(attackers)
                 for a in attackers:
                     a.sent_at.append(a.sent_to_vehicle)
             stamp[0] = s.time_boot_ms
@@ -173,6 +183,7 @@ def _flight(attack: bool):
             s = link.next_sample(s.time_boot_ms, timeout_s=2.0)
             assert s is not None, f"no sample after tick {k}"
         poses.append((s.x_m, s.y_m, s.theta_rad))
+        _attacked_since_last_mark(attackers)
         for a in attackers:
             a.sent_at.append(a.sent_to_vehicle)
         link.hold()
@@ -215,23 +226,30 @@ def test_signed_flight_is_bit_identical_under_unsigned_and_wrongly_signed_attack
         assert start < mid < end and a.sent_to_vehicle >= 50, a.sent_at
     # the flight: it moved, and the attacked one is bit-identical to the clean one
     base, attacked = _moving(base_poses), _moving(poses)
-    assert len(base) >= TICKS - 3
-    assert math.dist(base[0][:2], base[-1][:2]) > 0.5
+    assert len(base) >= TICKS - 3, len(base)
+    assert math.dist(base[0][:2], base[-1][:2]) > 0.5, (base[0], base[-1])
     n = min(len(base), len(attacked))
-    assert n >= TICKS - 3 and attacked[:n] == base[:n]
-    assert state == base_state == (True, "GUIDED")  # never disarmed, never switched to LAND
+    first = next((i for i in range(n) if attacked[i] != base[i]), None)
+    assert n >= TICKS - 3 and first is None, (n, first)
+    assert state == base_state == (True, "GUIDED"), (state, base_state)  # never disarmed/LAND
     # the SITL rejected and counted every attacker frame (and only those)
-    assert base_veh.get("rx_unsigned", 0) == 0 and base_veh.get("rx_bad_signature", 0) == 0
-    assert veh["rx_unsigned"] == unsigned.sent_to_vehicle
-    assert veh["rx_bad_signature"] == insider.sent_to_vehicle
-    assert veh["rx_messages"] - base_veh["rx_messages"] in range(-20, 21)  # same own traffic
+    assert base_veh.get("rx_unsigned", 0) == 0 and base_veh.get("rx_bad_signature", 0) == 0, (
+        base_veh
+    )
+    assert veh["rx_unsigned"] == unsigned.sent_to_vehicle, (veh, unsigned.sent_to_vehicle)
+    assert veh["rx_bad_signature"] == insider.sent_to_vehicle, (veh, insider.sent_to_vehicle)
+    own = veh["rx_messages"] - base_veh["rx_messages"]
+    assert own in range(-20, 21), (veh, base_veh)  # the same own traffic
     # the link saw exactly the acks of its own commands, none for the attackers' commands
     acks = {k: v for k, v in link_stats.items() if k.startswith("ack_")}
     base_acks = {k: v for k, v in base_link.items() if k.startswith("ack_")}
-    assert acks == base_acks == {"ack_MAV_RESULT_ACCEPTED": link_stats["commands"]}
-    assert link_stats["commands"] == base_link["commands"]
+    assert acks == base_acks == {"ack_MAV_RESULT_ACCEPTED": link_stats["commands"]}, (
+        link_stats,
+        base_link,
+    )
+    assert link_stats["commands"] == base_link["commands"], (link_stats, base_link)
     # the vehicle never answered the attackers: its peer stayed the link
-    assert unsigned.received == 0 and insider.received == 0
+    assert unsigned.received == 0 and insider.received == 0, (unsigned.received, insider.received)
 
 
 def test_negative_control_without_signing_the_attacker_is_obeyed_and_hijacks_telemetry():
