@@ -14,7 +14,8 @@ import pytest
 
 zenoh = pytest.importorskip("zenoh")
 
-from test_security_zenoh import SWARM, _free_base, _rogue, _wait, st  # noqa: E402
+from ports_testlib import free_base_port  # noqa: E402
+from test_security_zenoh import SWARM, _rogue, _wait, st  # noqa: E402
 
 from transports import decode, encode  # noqa: E402
 from transports import router as rt  # noqa: E402
@@ -49,7 +50,7 @@ def opened() -> Iterator[list]:
 
 def start_router(pki, opened: list, acl: bool = True) -> str:
     """A TLS router (transports.router.run) on a free port in a thread; its endpoint."""
-    ep = f"tls/127.0.0.1:{_free_base(1)}"
+    ep = f"tls/127.0.0.1:{free_base_port(1)}"
     d = rt.router_dict([ep], swarm_id=SWARM, agent_ids=MEMBERS, tls=router_tls_files(pki[0]),
                        acl=acl)  # fmt: skip
     stop = threading.Event()
@@ -208,7 +209,7 @@ def test_example_tls_router_and_client_files_fly(pki, opened, tmp_path):
 
     from test_security_zenoh import REPO
 
-    port = _free_base(1)
+    port = free_base_port(1)
     d = Path(pki[0])
     files = {"router": ("tls-router.json5", "ROUTER", "router"), 0: ("tls-client.json5", "AGENT",
              "agent0"), 1: ("tls-client.json5", "AGENT", "agent1")}  # fmt: skip

@@ -6,14 +6,13 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import shutil
-import socket
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from ports_testlib import free_base_port
 
 zenoh = pytest.importorskip("zenoh")
 
@@ -39,25 +38,6 @@ pytestmark = [
 REPO = Path(__file__).resolve().parents[2]
 SWARM = f"sec{os.getpid()}"
 FORGED_TICK = 777
-
-
-def _free_base(n: int) -> int:
-    rng = random.Random(int.from_bytes(os.urandom(4)))
-    for _ in range(200):
-        base = rng.randrange(20000, 59000)
-        socks = []
-        try:
-            for p in range(base, base + n):
-                s = socket.socket()
-                socks.append(s)
-                s.bind(("127.0.0.1", p))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free ports")
 
 
 def _wait(cond, timeout_s: float) -> bool:
@@ -150,7 +130,7 @@ def test_example_tls_config_file_loads_with_placeholders_replaced(pki, tmp_path)
 
 # ----------------------------------------------------------------------------- (a) mTLS works
 def test_two_agents_exchange_state_over_mutual_tls(pki, opened):
-    base = _free_base(2)
+    base = free_base_port(2)
     t = {
         i: make_transport(
             "zenoh", swarm_id=SWARM, agent_id=i, in_neighbours={1 - i}, base_port=base,
@@ -175,7 +155,7 @@ ROGUES = ["plain_tcp", "tls_without_client_cert", "cert_from_another_ca"]
 
 @pytest.mark.parametrize("rogue", ROGUES)
 def test_peer_without_a_valid_certificate_cannot_inject_state(pki, opened, rogue, tmp_path):
-    base = _free_base(2)
+    base = free_base_port(2)
     t = {
         i: ZenohTransport(SWARM, i, {1 - i}, local_tls_config(SWARM, i, base, [0, 1], pki[i]))
         for i in (0, 1)
@@ -211,7 +191,7 @@ def test_peer_without_a_valid_certificate_cannot_inject_state(pki, opened, rogue
 
 
 def test_negative_control_without_tls_the_same_rogue_injects_state(opened):
-    base = _free_base(2)
+    base = free_base_port(2)
     t = {i: ZenohTransport(SWARM, i, {1 - i}, local_peer_config(SWARM, i, base, [0, 1]))
          for i in (0, 1)}  # fmt: skip
     opened.extend(t.values())
@@ -251,7 +231,7 @@ def test_acl_agent_may_publish_only_its_own_key(pki, opened, acl):
     """Agent 2 (a valid certificate) forges agent 1's state and a token of agent 5; with the
     ACL the victim (agent 0) drops both on ingress, agent 2's own state still arrives; without
     it (negative control) the forgeries get through."""
-    base, ids = _free_base(3), [0, 1, 2]
+    base, ids = free_base_port(3), [0, 1, 2]
     t = _tls_mesh(pki, opened, base, ids, acl)
     t[1].publish(st(1, 0))
     attacker = t[2].session
@@ -288,7 +268,7 @@ def test_the_viewer_reads_every_agent_over_mtls_and_may_write_nothing(pki, opene
     from swarm_ctl.view.model import ViewModel
     from transports.zenoh_security import viewer_tls_files, with_tls
 
-    base, ids = _free_base(3), [0, 1, 2]
+    base, ids = free_base_port(3), [0, 1, 2]
     t = _tls_mesh(pki, opened, base, ids, acl)
     m = ViewModel.for_scenario(config.load(None))
     m.swarm_id = SWARM
