@@ -183,6 +183,8 @@ class Agent:
         self.epoch = 0  # vehicle lives seen (0; +1 after every reconnect to a restarted vehicle)
         self._lost_mode: str | None = None  # the vehicle's mode while out of velocity control
         self._view_put = view_publisher(transport)
+        # a remote publish the transport keeps off the tick (transports.local.SplitTransport)
+        self._flush_state = getattr(transport, "flush_deferred", None)
         self._view_every = max(1, round(VIEW_PERIOD_S / sc.dt_s))
         # per in-neighbour: id, weight a_ij, its formation offset δ_j (floats)
         self._nbr_table = [(j, a, tuple(float(d) for d in self.delta[j])) for j, a in self.nbrs]
@@ -514,6 +516,8 @@ class Agent:
         """Phase 5 (every setpoint of the process sent: in lock-step this runs while the SITL
         integrates the tick): the tick logged and counted; sets ``ts.done`` after the
         scenario's last tick."""
+        if self._flush_state is not None:
+            self._flush_state()
         sc, k, r, out = self.sc, ts.k, ts.row, ts.out
         u_app, latency = ts.u_app, ts.latency
         ts.lat.append(latency)
@@ -973,14 +977,22 @@ def _loop(live: list[tuple[Agent, _TickState]], in_process: int) -> None:
             if len(lone) > 1 and len({ts.st.k for ts in lone}) == 1:
                 by_ts = {id(ts): a for a, ts in active}
                 batch = _Batch(lone, [by_ts[id(ts)]._nbr_follower for ts in lone])
+        # each setpoint goes out as soon as it exists (a command without a step first, then
+        # the batch's, then each lone follower's after its step): in lock-step the SITL
+        # parses and applies the first while the later ones are computed
+        for a, ts in active:
+            if ts.inp is None:
+                a._send(ts)
         if batch is not None and batch.members:
             batch.step(params)
+            for a, ts in active:
+                if ts.batch is batch:
+                    a._send(ts)
         for a, ts in active:
             if ts.inp is not None and ts.batch is None:
                 ts.st, ts.out = controller.step(ts.st, a._step_inputs(ts), params)
                 ts.row = 0
-        for a, ts in active:
-            a._send(ts)
+                a._send(ts)
         for a, ts in active:
             a._record(ts)
         for a, ts in active:

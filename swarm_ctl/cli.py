@@ -211,7 +211,11 @@ def agent_main(
                        "config": fabric.agent_config(sc, agent_id), "announce": not rejoin}  # fmt: skip
                 tr = stack.enter_context(make_transport("zenoh", **tkw))
                 if exchange is not None:
-                    tr = SplitTransport(tr, exchange, local)
+                    # an agent whose out-neighbours all fly here publishes remotely (for
+                    # monitors) once its setpoint is out, not inside the tick
+                    outside = any(agent_id in {i for i, _ in sc.graph.in_neighbours(j)}
+                                  for j in range(1, sc.n + 1) if j not in ids)  # fmt: skip
+                    tr = SplitTransport(tr, exchange, local, remote_readers=outside)
                     stack.callback(tr.close)
                 if sw.degraded:  # an experiment on a bad network (closing it closes zt too)
                     tr = make_transport("degraded", inner=tr, loss_prob=sw.link_loss,

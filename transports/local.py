@@ -65,10 +65,23 @@ def _merge_stats(a: TransportStats, b: TransportStats) -> TransportStats:
 class SplitTransport(ClosingContext):
     """``Transport`` of an agent some of whose in-neighbours (``local``) fly in its process:
     their states through ``exchange``, every other in-neighbour's through ``remote``, which
-    must be subscribed to those only (see the module docstring)."""
+    must be subscribed to those only (see the module docstring).
 
-    def __init__(self, remote: Transport, exchange: LocalExchange, local: Iterable[int]) -> None:
+    ``remote_readers`` False says that no agent of another process needs this agent's states
+    to step (every out-neighbour flies here): the remote publish, for monitors only, then
+    waits for ``flush_deferred`` (the agent calls it once its setpoint is sent), off the
+    tick's critical path (a Zenoh put is ~15 µs of the publishing thread)."""
+
+    def __init__(
+        self,
+        remote: Transport,
+        exchange: LocalExchange,
+        local: Iterable[int],
+        remote_readers: bool = True,
+    ) -> None:
         self._remote = remote
+        self._remote_readers = remote_readers
+        self._deferred: StateMsg | None = None
         self._inner = remote  # where view_publisher and friends look for the remote's extras
         self._exchange = exchange
         self._local = exchange.subscribe(remote.agent_id, local)
@@ -97,11 +110,22 @@ class SplitTransport(ClosingContext):
         return self._local.in_neighbours
 
     def publish(self, msg: StateMsg) -> None:
-        """Publish on the remote transport (other processes, monitors), then hand the state
-        to this process's subscribers."""
-        self._remote.publish(msg)
+        """Publish on the remote transport (other processes, monitors; with
+        ``remote_readers`` False at ``flush_deferred``), then hand the state to this
+        process's subscribers."""
+        if self._remote_readers:
+            self._remote.publish(msg)
+        else:
+            self.flush_deferred()  # an unflushed state is published before its successor
+            self._deferred = msg
         self._local.count_published(msg.tick)  # the receiver's clock (future-stamp guard)
         self._exchange.offer(msg)
+
+    def flush_deferred(self) -> None:
+        """The remote publish ``publish`` deferred (``remote_readers`` False), if any."""
+        msg, self._deferred = self._deferred, None
+        if msg is not None:
+            self._remote.publish(msg)
 
     def latest(self) -> dict[int, Received]:
         return {**self._remote.latest(), **self._local.latest()}

@@ -77,3 +77,40 @@ def test_a_process_mate_gone_is_not_waited_for(swarm):
     t = time.monotonic()
     got = t1.wait_for_tick(7, timeout_s=5.0)
     assert time.monotonic() - t < 2.0 and got[2].tick == 7
+
+
+def test_a_state_only_process_mates_step_on_goes_out_over_zenoh_once_flushed():
+    """remote_readers=False (every out-neighbour in the process): the mate has the state at
+    once, another process (a monitor) only after flush_deferred, or when the next is
+    published; negative control: remote_readers=True publishes at once."""
+    sid, base = unique_swarm_id(), free_base_port(4)
+    kw = {"swarm_id": sid, "base_port": base, "agent_ids": [0, 1, 2, 3]}
+    x = LocalExchange()
+    z0 = make_transport("zenoh", agent_id=0, in_neighbours=set(), **kw)
+    z1 = make_transport("zenoh", agent_id=1, in_neighbours=set(), **kw)
+    z3 = make_transport("zenoh", agent_id=3, in_neighbours=set(), **kw)
+    t0 = SplitTransport(z0, x, set(), remote_readers=False)
+    t1 = SplitTransport(z1, x, {0})
+    t3 = SplitTransport(z3, x, set())  # the control: published at once
+    monitor = make_transport("zenoh", agent_id=2, in_neighbours={0, 3}, **kw)
+    try:
+        for t in (t0, t1, t3, monitor):
+            others = {0, 1, 2, 3} - {t.agent_id}
+            assert t.wait_for_peers(others, timeout_s=10.0) == others
+        t0.publish(st(0, 5, x=2.0))
+        t3.publish(st(3, 5))
+        assert t1.wait_for_tick(5, timeout_s=2.0) == {0: st(0, 5, x=2.0)}
+        got = monitor.wait_for_tick(5, timeout_s=1.0)
+        assert 3 in got and 0 not in got, f"the monitor got {sorted(got)} before the flush"
+        t0.flush_deferred()
+        assert monitor.wait_for_tick(5, timeout_s=5.0)[0] == st(0, 5, x=2.0)
+        t0.flush_deferred()  # nothing left: nothing sent twice
+        t0.publish(st(0, 6))
+        t0.publish(st(0, 7))  # 6 goes out before 7 is kept back
+        assert wait_until(lambda: monitor.latest()[0].msg.tick == 6, 5.0)
+        t0.flush_deferred()
+        assert wait_until(lambda: monitor.latest()[0].msg.tick == 7, 5.0)
+        assert monitor.stats.dropped.get(DropReason.STALE.value, 0) == 0
+    finally:
+        for t in (t0, t1, t3, monitor):
+            t.close()
