@@ -9,10 +9,12 @@ in the same order of operations as the batched code in ``controller.py``, ``cons
 
 - sums over a batch row are left folds (numpy's ``sum`` over < 8 contiguous elements is one;
   ``einsum`` accumulates from 0.0 in index order);
+- elementwise products and sums of the batch (e.g. the critic gradient,
+  ``learning.critic_grad_z``) are the same products and sums in floats: a ufunc rounds each
+  element as Python does, and two ufuncs are never fused;
 - the transcendental and BLAS-backed parts (cos/sin, the observer gains' ``**``, the probe's
-  ``@``) and the critic gradient (``learning.critic_grad_z``) are computed by numpy itself, on
-  the same kinds of arrays, so that its SIMD/BLAS kernels (which may use FMA or their own
-  polynomials) give the same bits as in the batch. The batch code itself is row-independent
+  ``@``) are computed by numpy itself, on the same kinds of arrays, so that its SIMD/BLAS
+  kernels (which may use FMA or their own polynomials) give the same bits as in the batch. The batch code itself is row-independent
   (no BLAS call whose bits depend on the batch size), so an agent's numbers are the same in a
   batch of one, in a process's batch of K and in the reference's batch of all.
 
@@ -267,7 +269,6 @@ def step_one(st, inp, p):
     else:
         z0, z1 = e0, e1
     z2 = e2
-    zl = [z0, z1, z2]
     f = [z0 * z0, z1 * z1, z2 * z2, z0 * z1, z0 * z2, z1 * z2]
 
     if p.feedforward == "neighbours":
@@ -311,7 +312,7 @@ def step_one(st, inp, p):
         e_c = j_prev - (cost + lp.mu * j_next)
         g_c = [e_c * x for x in fp]
         gprev = st.gain_prev[0].tolist()
-        gz = learning.critic_grad_z(lr.w_c, np.array([zl])).tolist()[0]
+        gz = _grad_z(wc, z0, z1, z2)
         ca, sa = cs[2], sn[2]
         lt0 = ca * gz[0] + sa * gz[1]
         lt1 = gz[2]
@@ -361,7 +362,7 @@ def step_one(st, inp, p):
         ul0 = z0 * wa[0][0] + z1 * wa[1][0] + z2 * wa[2][0]
         ul1 = z0 * wa[0][1] + z1 * wa[1][1] + z2 * wa[2][1]
     else:  # "critic": optimal_command with θ(k) for both angles (body: cos 0 = 1, sin 0 = 0)
-        gz = learning.critic_grad_z(np.array([wc]), np.array([zl])).tolist()[0]
+        gz = _grad_z(wc, z0, z1, z2)
         ca, sa = (1.0, 0.0) if lp.features == "body" else (c, s)
         lt0 = ca * gz[0] + sa * gz[1]
         kst = pl.kstar * gain
@@ -586,6 +587,18 @@ def _with_obs(st, obs):
     values = {f: getattr(st, f) for f in st.__dataclass_fields__}
     values["obs"] = obs
     return _make(type(st), **values)
+
+
+def _grad_z(wc: list[float], z0: float, z1: float, z2: float) -> list[float]:
+    """learning.critic_grad_z for one agent: M z with M = [[2w1, w4, w5], [w4, 2w2, w6],
+    [w5, w6, 2w3]], each row summed left to right as the batch's elementwise sum is (the
+    factors 2 and 1 are exact)."""
+    w0, w1, w2, w3, w4, w5 = wc
+    return [
+        (2.0 * w0) * z0 + w3 * z1 + w4 * z2,
+        w3 * z0 + (2.0 * w1) * z1 + w5 * z2,
+        w4 * z0 + w5 * z1 + (2.0 * w2) * z2,
+    ]
 
 
 def _greedy(wc: list[float], gain: float, mu: float, dt: float, r: list[list[float]]):
