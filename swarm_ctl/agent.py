@@ -951,6 +951,15 @@ def _loop(live: list[tuple[Agent, _TickState]], in_process: int) -> None:
     t_loop = time.monotonic()
     ru0 = resource.getrusage(resource.RUSAGE_SELF)
     mates = len(live) > 1
+    if live[0][0].realtime:
+        # the clock ran on while the agents prepared (set-ups in threads, the first sample
+        # waited for by each, the initial weights): each flies its newest sample, not a stale
+        # one that would put its first ticks behind (measured: 16 agents of one process began
+        # 7-22 ms late and missed ticks until they had caught up)
+        for a, ts in live:
+            newest = a.link.latest_sample()
+            if newest is not None and newest.time_boot_ms > ts.s.time_boot_ms:
+                ts.s = newest
     while True:
         for _, ts in live:
             if ts.error is not None:

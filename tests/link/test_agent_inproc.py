@@ -249,6 +249,32 @@ def test_a_late_agent_observes_what_its_vehicle_flew(tmp_path, monkeypatch, grou
     assert rms <= 0.12, rms
 
 
+def test_agents_of_one_thread_begin_real_time_on_their_newest_sample(tmp_path, monkeypatch):
+    """Real time, four agents in one thread (one process), agent 3's preparation 150 ms
+    slower than the others': the loop begins once all are prepared, and each agent flies its
+    newest sample then, not the stale one it took at the start (which would put its first
+    tick 150 ms = 30 ticks behind and cost it ticks while it caught up)."""
+    sc = scenario(tmp_path, 1.0, swarm={"start_s": 1.0})
+    prepare = Agent._prepare
+
+    def slow(self):
+        ts = prepare(self)
+        if self.id == 3:
+            time.sleep(0.15)
+        return ts
+
+    monkeypatch.setattr(Agent, "_prepare", slow)
+    fly(sc, tmp_path, world_for(sc, tmp_path, realtime=True), realtime=True,
+        groups=[[0, 1, 2, 3]])  # fmt: skip
+    for i in range(4):
+        cols, rows = read_csv(tmp_path / f"agent{i}.csv")
+        c = {name: j for j, name in enumerate(cols)}
+        k0, lat0 = int(rows[0, c["k"]]), float(rows[0, c["latency_s"]])
+        # the stale start sample would be >= 150 ms old at the first tick
+        assert lat0 < 0.075, f"agent {i}: first tick k = {k0} flown {lat0 * 1e3:.1f} ms late"
+        assert k0 >= 20, f"agent {i}: began at k = {k0}, a sample older than its preparation"
+
+
 def test_inprocess_lockstep_swarm_equals_the_reference_simulation(tmp_path):
     sc = scenario(tmp_path, 0.5)
     summaries = fly(sc, tmp_path, world_for(sc, tmp_path))
