@@ -137,7 +137,8 @@ class SplitTransport(ClosingContext):
         deadline = time.monotonic() + max(0.0, timeout_s)
         self._mirror_liveness()
         got = self._local.wait_for_tick(tick, timeout_s, self._closed)
-        got.update(self._remote.wait_for_tick(tick, max(0.0, deadline - time.monotonic())))
+        if self._remote.in_neighbours:  # else it has nothing to wait for (every one is local)
+            got.update(self._remote.wait_for_tick(tick, max(0.0, deadline - time.monotonic())))
         return got
 
     def _mirror_liveness(self) -> None:
