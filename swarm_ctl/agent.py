@@ -915,10 +915,12 @@ def fly(agents: list[Agent]) -> list[AgentSummary]:
     duration has flown; hold and land; returns their summaries in order.
 
     Set-ups run in a thread per agent. The loop runs in this thread, every tick phase by
-    phase over the agents: all publish their state, all gather their neighbours', one
-    ``controller.step`` for the followers (rows of one batch), all send their setpoint, all
-    log the tick, all take their next sample. In lock-step no agent waits for a neighbour before every agent
-    of the process has published, nor for a sample before all have sent their setpoints."""
+    phase over the agents: all publish their state, all gather their neighbours', each
+    setpoint sent as soon as it is computed (the leader's and any without a step first, then
+    the followers' batch, or each follower stepped alone), all log the tick, all take their
+    next sample. In lock-step no agent waits for a neighbour before every agent of the process
+    has published, nor for a sample before all have sent their setpoints. In real time each
+    agent begins on its newest sample."""
     if len(agents) == 1:
         ticks = [agents[0]._prepare()]
     else:

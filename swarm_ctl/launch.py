@@ -146,6 +146,9 @@ def _tail_row(path: Path) -> list[str] | None:
     return complete[-1].split(",")
 
 
+CPU_LOOK_S = 0.1  # the watch loop's looks at the children's CPU time during the flight
+
+
 class CpuBudget:
     """CPU time each child process spends per tick of the flight (µs, user + system, all its
     threads, from /proc: Linux only), over the window between two of the watch loop's looks
@@ -367,7 +370,7 @@ class Launcher:
         from tqdm import tqdm
 
         failed: list[str] = []
-        last = 0.0
+        last = last_cpu = 0.0
         bar = tqdm(total=self.sc.steps, desc=f"{self.sc.name}: setting up", unit="tick",
                    file=sys.stderr, disable=self.quiet, dynamic_ncols=True, leave=True,
                    bar_format="{desc} |{bar}| {percentage:3.0f}%")  # fmt: skip
@@ -419,15 +422,19 @@ class Launcher:
             now = time.monotonic()
             if not hasattr(self, "t_run") and (self.out / f"agent{self.followers[0]}.csv").exists():
                 self.t_run = now
-            if now - last > 0.5 and (running or not self.quiet):
+            redraw = now - last > 0.5 and not self.quiet
+            # the CPU budget's window needs two looks inside the flight: a 5-s flight at 5x
+            # real time lasts one second
+            if redraw or (running and now - last_cpu > CPU_LOOK_S):
                 k, text = self.status()
                 if k is not None and running:
                     self.cpu.sample(k, self.sc.steps, self.children)
-                if not self.quiet:
+                    last_cpu = now
+                if redraw:
                     if k is not None:
                         bar.n = min(k + 1, self.sc.steps)
                     bar.set_description_str(f"{self.sc.name}: {text}")  # redraws
-                last = now
+                    last = now
             time.sleep(0.05)  # a watch loop over child processes, not a synchronisation
         bar.close()
         return failed
