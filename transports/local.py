@@ -7,8 +7,8 @@ receiver's store (``LocalExchange``), instead of going out through Zenoh and the
 back. States from agents of other processes arrive over the agent's own transport as before,
 which then subscribes to those in-neighbours only; the agent's own state is published on both,
 so other processes and monitors hear every agent (for an agent no other process steps on, the
-remote publish follows its setpoint: ``remote_readers``). Liveliness (who is alive, who is gone, a
-path to the leader) stays the remote transport's, the same for local and remote agents.
+remote publish follows its setpoint: ``remote_readers``). Liveliness (who is alive, who is
+gone, a path to the leader) stays the remote transport's, the same for local and remote agents.
 
 The local path keeps the receiver's guards (a state older than the newest held is stale, one
 stamped implausibly far ahead of the receiver's clock is dropped and counted) and its counters;

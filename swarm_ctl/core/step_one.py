@@ -14,9 +14,10 @@ in the same order of operations as the batched code in ``controller.py``, ``cons
   element as Python does, and two ufuncs are never fused;
 - the transcendental and BLAS-backed parts (cos/sin, the observer gains' ``**``, the probe's
   ``@``) are computed by numpy itself, on the same kinds of arrays, so that its SIMD/BLAS
-  kernels (which may use FMA or their own polynomials) give the same bits as in the batch. The batch code itself is row-independent
-  (no BLAS call whose bits depend on the batch size), so an agent's numbers are the same in a
-  batch of one, in a process's batch of K and in the reference's batch of all.
+  kernels (which may use FMA or their own polynomials) give the same bits as in the batch.
+  The batch code itself is row-independent (no BLAS call whose bits depend on the batch
+  size), so an agent's numbers are the same in a batch of one, in a process's batch of K and
+  in the reference's batch of all.
 
 It covers the configurations the agents fly (every observer; gradient critic; gradient or
 greedy actor; any optimiser; "actor" or "critic" applied; any feed-forward; probing; limits;
