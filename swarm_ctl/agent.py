@@ -70,6 +70,8 @@ class AgentSummary:
     uncontrolled_ticks: int = 0  # ticks the vehicle was out of velocity control (its own mode)
     missed_ticks: int = 0
     sample_timeouts: int = 0
+    # real time with process-mates: samples later than LATE_SAMPLE_S, waited for beside the loop
+    late_samples: int = 0
     reconnects: int = 0
     latency_p50_s: float = math.nan
     latency_p99_s: float = math.nan
@@ -111,6 +113,12 @@ def tick_of(time_boot_ms: int, dt_s: float) -> int:
 
 VIEW_PERIOD_S = 0.1  # the view report's period (simulated time): 10 Hz
 CHECKPOINT_TICKS = 200  # an agent saves its learned weights every this many ticks
+# real time, agents sharing a process: how long the loop waits for one agent's next sample
+# before it leaves that agent to wait in a thread of its own (its vehicle late or gone) and
+# flies the others on. Longer than a busy machine's scheduling delays (a late agent leaves its
+# process's batch for good), far shorter than swarm.sample_timeout_s, which the mates would
+# otherwise wait through tick after tick
+LATE_SAMPLE_S = 0.05
 
 
 def view_publisher(tr):
@@ -553,19 +561,29 @@ class Agent:
 
         With ``mates`` (other agents share this process's loop) the recovery runs in a thread
         of its own (``ts.recovering`` until it is back), so that the mates fly on meanwhile
-        instead of waiting through the reconnect and set-up."""
-        sc, dt = self.sc, self.sc.dt_s
+        instead of waiting through the reconnect and set-up; in real time so does the wait for
+        a sample later than ``LATE_SAMPLE_S`` (``_late_aside``)."""
+        sc = self.sc
         s, n = ts.s, ts.n
         resets = self.link.stats["time_reset"]
         # the SITL holds the clock at the common start until every vehicle has answered
         # it: on a busy machine the slowest agent's setup, not a silent vehicle
         wait_s = sc.swarm.setup_timeout_s if n == self.start_tick else sc.swarm.sample_timeout_s
-        nxt = self.link.next_sample(s.time_boot_ms, wait_s)
+        # real time with mates: a late vehicle waits beside the loop, not in it
+        aside = mates and self.realtime and n != self.start_tick and wait_s > LATE_SAMPLE_S
+        nxt = self.link.next_sample(s.time_boot_ms, LATE_SAMPLE_S if aside else wait_s)
         if self.link.stats["time_reset"] != resets:  # the vehicle rebooted: its clock restarted
             nxt = None
+        elif nxt is None and aside:
+            self.summary.late_samples += 1
+            self._detach(ts)  # in the loop's thread: the batch is the loop's
+            ts.recovering = True
+            threading.Thread(target=self._late_aside, args=(ts, s, wait_s - LATE_SAMPLE_S),
+                             name=f"agent{self.id}-late", daemon=True).start()  # fmt: skip
+            return
         if nxt is None:
             self.summary.sample_timeouts += 1
-            self._detach(ts)  # in the loop's thread: the batch is the loop's
+            self._detach(ts)
             if not mates:
                 self._rejoin(ts, self._recover(s))
                 return
@@ -573,15 +591,39 @@ class Agent:
             threading.Thread(target=self._recover_aside, args=(ts, s),
                              name=f"agent{self.id}-recover", daemon=True).start()  # fmt: skip
             return
+        self._take_next(ts, nxt)
+
+    def _take_next(self, ts: _TickState, nxt) -> None:
+        """The next sample ``nxt`` taken: what the vehicle flew observed ("reported"), the
+        ticks it skipped counted and not learned across."""
         if self.reported and ts.inp is not None and ts.lost is None:
             self._observe_flown(ts, nxt)
-        gap = tick_of(nxt.time_boot_ms, dt) - n
+        gap = tick_of(nxt.time_boot_ms, self.sc.dt_s) - ts.n
         if gap > 1:
             self.summary.missed_ticks += gap - 1
             if ts.inp is not None and ts.lost is None:  # a follower that stepped this tick
                 self._update_state(ts, controller.forget_transition)
                 self.summary.gaps_not_learned += 1
         ts.s = nxt
+
+    def _late_aside(self, ts: _TickState, last, wait_s: float) -> None:
+        """Real time, with mates: the rest of the wait for a late vehicle's next sample, in a
+        thread of its own (``ts.recovering`` meanwhile; the loop flies the mates). The sample
+        in time: the agent flies on from it (the ticks between missed); none within
+        ``swarm.sample_timeout_s`` in all, or a rebooted vehicle: ``_recover`` as ever."""
+        try:
+            resets = self.link.stats["time_reset"]
+            nxt = self.link.next_sample(last.time_boot_ms, wait_s)
+            if nxt is None or self.link.stats["time_reset"] != resets:
+                self.summary.sample_timeouts += 1
+                self._rejoin(ts, self._recover(last))
+            else:
+                self._take_next(ts, nxt)
+        except BaseException as exc:
+            ts.error = exc
+            ts.done = True
+        finally:
+            ts.recovering = False
 
     def _rejoin(self, ts: _TickState, nxt) -> None:
         """After ``_recover``: fly on from its sample ``nxt`` in a new epoch (what was learned

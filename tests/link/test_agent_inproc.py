@@ -424,6 +424,52 @@ def test_agent_recovers_from_a_silent_vehicle(tmp_path, groups):
     assert ((k3 > k2[g]) & (k3 < k2[g + 1])).sum() >= 10, (k2[g], k2[g + 1])
 
 
+@pytest.mark.parametrize("late_s", [agent_mod.LATE_SAMPLE_S, 100.0], ids=["aside", "waited"])
+def test_real_time_mates_fly_on_while_one_vehicle_is_late(tmp_path, monkeypatch, late_s):
+    """Real time, four agents in one thread: vehicle 3 (agent 2) goes silent for 0.5 s, less
+    than swarm.sample_timeout_s. Its agent waits beside the loop and flies on when the vehicle
+    is back (no reconnect); its mates fly through the silence but its first LATE_SAMPLE_S.
+    Negative control ("waited", the loop waiting for it as long as for a timeout): the mates
+    fly none of it."""
+    monkeypatch.setattr(agent_mod, "LATE_SAMPLE_S", late_s)
+    sc = scenario(tmp_path, 2.5, swarm={"start_s": 1.0, "sample_timeout_s": 1.5,
+                                        "neighbour_wait_s": 0.02})  # fmt: skip
+    start = round(sc.swarm.start_s / sc.dt_s)
+    world = world_for(sc, tmp_path, realtime=True)
+    muted_at: list[float] = []
+
+    def on_tick(core) -> None:
+        wire = world.wires[2]
+        if core.tick == start + 100:
+            wire.muted = True
+            wire.inbox.clear()
+            muted_at.append(time.monotonic())
+        elif wire.muted and time.monotonic() - muted_at[0] > 0.5:
+            wire.muted = False
+
+    world.on_tick = on_tick
+    summaries = fly(sc, tmp_path, world, realtime=True, groups=[[0, 1, 2, 3]])
+    s2 = summaries[2]
+    assert muted_at and s2.missed_ticks >= 80, s2  # premise: its vehicle was silent
+    assert s2.sample_timeouts == 0 and s2.reconnects == 0, s2
+    assert (s2.late_samples >= 1) if late_s < 1.0 else (s2.late_samples == 0), s2
+    cols, rows = read_csv(tmp_path / "agent2.csv")
+    assert rows[-1, cols.index("k")] >= sc.steps - 10  # flew on to the end
+    # the ticks agents 1 and 3 (its mates) flew inside agent 2's gap
+    k2 = rows[:, cols.index("k")]
+    g = int(np.argmax(np.diff(k2)))
+    lo, hi = k2[g], k2[g + 1]
+    assert hi - lo >= 80, (lo, hi)  # premise: the silence, in ticks
+    for i in (1, 3):
+        cols_i, rows_i = read_csv(tmp_path / f"agent{i}.csv")
+        k = rows_i[:, cols_i.index("k")]
+        flown = int(((k > lo) & (k < hi)).sum())
+        if late_s < 1.0:  # all but the first LATE_SAMPLE_S (10 ticks), less a busy machine's
+            assert flown >= 0.4 * (hi - lo), (i, flown, lo, hi)
+        else:
+            assert flown <= 5, (i, flown, lo, hi)
+
+
 def test_setup_pace_and_retries_scale_with_the_fleet(tmp_path):
     """Beyond 8 vehicles the launcher slows the SITL's setup clock in proportion, and the
     agents' command re-sends grow with the fleet (a fleet sets up at once on few cores)."""
