@@ -562,7 +562,7 @@ class Agent:
         With ``mates`` (other agents share this process's loop) the recovery runs in a thread
         of its own (``ts.recovering`` until it is back), so that the mates fly on meanwhile
         instead of waiting through the reconnect and set-up; in real time so does the wait for
-        a sample later than ``LATE_SAMPLE_S`` (``_late_aside``)."""
+        a sample later than ``LATE_SAMPLE_S`` (``_late_wait``)."""
         sc = self.sc
         s, n = ts.s, ts.n
         resets = self.link.stats["time_reset"]
@@ -577,9 +577,7 @@ class Agent:
         elif nxt is None and aside:
             self.summary.late_samples += 1
             self._detach(ts)  # in the loop's thread: the batch is the loop's
-            ts.recovering = True
-            threading.Thread(target=self._late_aside, args=(ts, s, wait_s - LATE_SAMPLE_S),
-                             name=f"agent{self.id}-late", daemon=True).start()  # fmt: skip
+            self._aside(ts, "late", lambda: self._late_wait(ts, s, wait_s - LATE_SAMPLE_S))
             return
         if nxt is None:
             self.summary.sample_timeouts += 1
@@ -587,11 +585,26 @@ class Agent:
             if not mates:
                 self._rejoin(ts, self._recover(s))
                 return
-            ts.recovering = True
-            threading.Thread(target=self._recover_aside, args=(ts, s),
-                             name=f"agent{self.id}-recover", daemon=True).start()  # fmt: skip
+            self._aside(ts, "recover", lambda: self._rejoin(ts, self._recover(s)))
             return
         self._take_next(ts, nxt)
+
+    def _aside(self, ts: _TickState, what: str, fn) -> None:
+        """``fn()`` in a thread of its own while the loop flies the mates (``ts.recovering``
+        until it returns); an error is handed to the loop's thread (``ts.error``), which
+        raises it."""
+        ts.recovering = True
+
+        def run() -> None:
+            try:
+                fn()
+            except BaseException as exc:
+                ts.error = exc
+                ts.done = True
+            finally:
+                ts.recovering = False
+
+        threading.Thread(target=run, name=f"agent{self.id}-{what}", daemon=True).start()
 
     def _take_next(self, ts: _TickState, nxt) -> None:
         """The next sample ``nxt`` taken: what the vehicle flew observed ("reported"), the
@@ -606,24 +619,17 @@ class Agent:
                 self.summary.gaps_not_learned += 1
         ts.s = nxt
 
-    def _late_aside(self, ts: _TickState, last, wait_s: float) -> None:
-        """Real time, with mates: the rest of the wait for a late vehicle's next sample, in a
-        thread of its own (``ts.recovering`` meanwhile; the loop flies the mates). The sample
-        in time: the agent flies on from it (the ticks between missed); none within
-        ``swarm.sample_timeout_s`` in all, or a rebooted vehicle: ``_recover`` as ever."""
-        try:
-            resets = self.link.stats["time_reset"]
-            nxt = self.link.next_sample(last.time_boot_ms, wait_s)
-            if nxt is None or self.link.stats["time_reset"] != resets:
-                self.summary.sample_timeouts += 1
-                self._rejoin(ts, self._recover(last))
-            else:
-                self._take_next(ts, nxt)
-        except BaseException as exc:
-            ts.error = exc
-            ts.done = True
-        finally:
-            ts.recovering = False
+    def _late_wait(self, ts: _TickState, last, wait_s: float) -> None:
+        """Real time, with mates (``_aside``): the rest of the wait for a late vehicle's next
+        sample. The sample in time: the agent flies on from it (the ticks between missed);
+        none within ``swarm.sample_timeout_s`` in all, or a rebooted vehicle: ``_recover``."""
+        resets = self.link.stats["time_reset"]
+        nxt = self.link.next_sample(last.time_boot_ms, wait_s)
+        if nxt is None or self.link.stats["time_reset"] != resets:
+            self.summary.sample_timeouts += 1
+            self._rejoin(ts, self._recover(last))
+        else:
+            self._take_next(ts, nxt)
 
     def _rejoin(self, ts: _TickState, nxt) -> None:
         """After ``_recover``: fly on from its sample ``nxt`` in a new epoch (what was learned
@@ -638,17 +644,6 @@ class Agent:
             pose1 = formation_frame(pose1, self.delta[self.id])
             ts.st = controller.restart(ts.st, pose=pose1, keep_learner=True)
         ts.s = nxt
-
-    def _recover_aside(self, ts: _TickState, last) -> None:
-        """``_recover`` and ``_rejoin`` in a thread of their own (``_advance`` with mates);
-        an error is handed to the loop's thread (``ts.error``), which raises it."""
-        try:
-            self._rejoin(ts, self._recover(last))
-        except BaseException as exc:
-            ts.error = exc
-            ts.done = True
-        finally:
-            ts.recovering = False
 
     def _observe_flown(self, ts: _TickState, nxt) -> None:
         """swarm.observer_command "reported", after a step: the observer told what the
@@ -848,7 +843,7 @@ class _TickState:
     ages_txt: str = ""
     latency: float = 0.0  # s from the sample's arrival to the setpoint's send
     done: bool = False
-    recovering: bool = False  # its vehicle is being recovered in a thread of its own
+    recovering: bool = False  # its vehicle recovered or waited for in a thread of its own (_aside)
     error: BaseException | None = None  # what ended that recovery, for the loop to raise
     lat: list = field(default_factory=list)
     ages: list = field(default_factory=list)

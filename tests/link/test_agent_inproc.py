@@ -373,6 +373,25 @@ def test_a_follower_waiting_for_a_late_neighbour_reports_the_wait(tmp_path):
     assert np.isnan(summaries[0].nbr_wait_p50_s)  # the leader waits for nobody
 
 
+def mute(world: SimWorld, sc: config.Scenario, index: int, seconds: float) -> list[float]:
+    """Vehicle ``index``'s link silent (both ways) from 100 ticks after the common start for
+    ``seconds`` of wall time; returns the list the wall time it went silent is appended to."""
+    start = round(sc.swarm.start_s / sc.dt_s)
+    muted_at: list[float] = []
+
+    def on_tick(core) -> None:
+        wire = world.wires[index]
+        if core.tick == start + 100:
+            wire.muted = True
+            wire.inbox.clear()
+            muted_at.append(time.monotonic())
+        elif wire.muted and time.monotonic() - muted_at[0] > seconds:
+            wire.muted = False
+
+    world.on_tick = on_tick
+    return muted_at
+
+
 @pytest.mark.parametrize("groups", [None, [[0, 1], [2, 3]]], ids=["alone", "2+2"])
 def test_agent_recovers_from_a_silent_vehicle(tmp_path, groups):
     """Vehicle 3's link goes silent mid-flight until its agent (2) has timed out: agent 2
@@ -391,20 +410,8 @@ def test_agent_recovers_from_a_silent_vehicle(tmp_path, groups):
         # can be kept off the CPU on a loaded machine, or a healthy agent reconnects too
         swarm={"sample_timeout_s": 1.5, "neighbour_wait_s": 0.05, "setup_timeout_s": 20.0},
     )
-    start = round(sc.swarm.start_s / sc.dt_s)
     world = world_for(sc, tmp_path, lockstep_timeout_s=0.05)
-    muted_at: list[float] = []
-
-    def on_tick(core) -> None:
-        wire = world.wires[2]
-        if core.tick == start + 100:
-            wire.muted = True
-            wire.inbox.clear()
-            muted_at.append(time.monotonic())
-        elif wire.muted and time.monotonic() - muted_at[0] > 2 * sc.swarm.sample_timeout_s:
-            wire.muted = False
-
-    world.on_tick = on_tick
+    mute(world, sc, 2, 2 * sc.swarm.sample_timeout_s)
     summaries = fly(sc, tmp_path, world, groups=groups)
     s2 = summaries[2]
     assert s2.sample_timeouts >= 1 and s2.reconnects == 1
@@ -434,20 +441,8 @@ def test_real_time_mates_fly_on_while_one_vehicle_is_late(tmp_path, monkeypatch,
     monkeypatch.setattr(agent_mod, "LATE_SAMPLE_S", late_s)
     sc = scenario(tmp_path, 2.5, swarm={"start_s": 1.0, "sample_timeout_s": 1.5,
                                         "neighbour_wait_s": 0.02})  # fmt: skip
-    start = round(sc.swarm.start_s / sc.dt_s)
     world = world_for(sc, tmp_path, realtime=True)
-    muted_at: list[float] = []
-
-    def on_tick(core) -> None:
-        wire = world.wires[2]
-        if core.tick == start + 100:
-            wire.muted = True
-            wire.inbox.clear()
-            muted_at.append(time.monotonic())
-        elif wire.muted and time.monotonic() - muted_at[0] > 0.5:
-            wire.muted = False
-
-    world.on_tick = on_tick
+    muted_at = mute(world, sc, 2, 0.5)
     summaries = fly(sc, tmp_path, world, realtime=True, groups=[[0, 1, 2, 3]])
     s2 = summaries[2]
     assert muted_at and s2.missed_ticks >= 80, s2  # premise: its vehicle was silent
