@@ -580,14 +580,19 @@ class Agent:
             self._aside(ts, "late", lambda: self._late_wait(ts, s, wait_s - LATE_SAMPLE_S))
             return
         if nxt is None:
-            self.summary.sample_timeouts += 1
             self._detach(ts)
             if not mates:
-                self._rejoin(ts, self._recover(s))
+                self._timed_out(ts, s)
                 return
-            self._aside(ts, "recover", lambda: self._rejoin(ts, self._recover(s)))
+            self._aside(ts, "recover", lambda: self._timed_out(ts, s))
             return
         self._take_next(ts, nxt)
+
+    def _timed_out(self, ts: _TickState, last) -> None:
+        """No sample within ``swarm.sample_timeout_s`` after ``last`` (or the vehicle
+        rebooted): counted, the vehicle recovered, the agent rejoined or done."""
+        self.summary.sample_timeouts += 1
+        self._rejoin(ts, self._recover(last))
 
     def _aside(self, ts: _TickState, what: str, fn) -> None:
         """``fn()`` in a thread of its own while the loop flies the mates (``ts.recovering``
@@ -626,8 +631,7 @@ class Agent:
         resets = self.link.stats["time_reset"]
         nxt = self.link.next_sample(last.time_boot_ms, wait_s)
         if nxt is None or self.link.stats["time_reset"] != resets:
-            self.summary.sample_timeouts += 1
-            self._rejoin(ts, self._recover(last))
+            self._timed_out(ts, last)
         else:
             self._take_next(ts, nxt)
 
@@ -844,7 +848,7 @@ class _TickState:
     latency: float = 0.0  # s from the sample's arrival to the setpoint's send
     done: bool = False
     recovering: bool = False  # its vehicle recovered or waited for in a thread of its own (_aside)
-    error: BaseException | None = None  # what ended that recovery, for the loop to raise
+    error: BaseException | None = None  # what ended that thread, for the loop to raise
     lat: list = field(default_factory=list)
     ages: list = field(default_factory=list)
     # the last commands sent, newest first (swarm.observer_command "reported": _match_sent)

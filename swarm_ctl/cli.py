@@ -213,8 +213,7 @@ def agent_main(
                 if exchange is not None:
                     # an agent whose out-neighbours all fly here publishes remotely (for
                     # monitors) once its setpoint is out, not inside the tick
-                    outside = any(agent_id in {i for i, _ in sc.graph.in_neighbours(j)}
-                                  for j in range(1, sc.n + 1) if j not in ids)  # fmt: skip
+                    outside = any(j not in ids for j in sc.graph.out_neighbours(agent_id))
                     tr = SplitTransport(tr, exchange, local, remote_readers=outside)
                     stack.callback(tr.close)
                 if sw.degraded:  # an experiment on a bad network (closing it closes zt too)
