@@ -15,7 +15,7 @@ import pytest
 zenoh = pytest.importorskip("zenoh")
 
 from ports_testlib import free_base_port  # noqa: E402
-from test_security_zenoh import SWARM, _rogue, _wait, st  # noqa: E402
+from test_security_zenoh import SWARM, _rogue, _wait, meet, st  # noqa: E402
 
 from transports import decode, encode  # noqa: E402
 from transports import router as rt  # noqa: E402
@@ -75,7 +75,7 @@ def client(pki, opened: list, ep: str, i: int, in_nb) -> ZenohTransport:
 def test_agents_exchange_state_through_the_tls_router(pki, opened):
     ep = start_router(pki, opened)
     a, b = client(pki, opened, ep, 0, []), client(pki, opened, ep, 1, [0])
-    assert b.wait_for_peers({0}, 10.0) == {0}  # liveliness through the router
+    meet(a, b)  # liveliness through the router
     a.publish(st(0, 0))
     assert b.wait_for_tick(0, 5.0) == {0: st(0, 0)}
     # one link each, to the router (a client has no peers)
@@ -94,7 +94,7 @@ ROGUES = ["plain_tcp", "tls_without_client_cert", "cert_from_another_ca"]
 def test_client_without_a_valid_certificate_gets_nothing_through(pki, opened, rogue, tmp_path):
     ep = start_router(pki, opened)
     a, b = client(pki, opened, ep, 0, []), client(pki, opened, ep, 1, [0])
-    assert b.wait_for_peers({0}, 10.0) == {0}
+    meet(a, b)
     a.publish(st(0, 0))
     assert b.wait_for_tick(0, 5.0) == {0: st(0, 0)}  # positive control: the swarm works
     target = ep.removeprefix("tls/")
@@ -131,7 +131,7 @@ def test_router_acl_agent_may_publish_only_its_own_key(pki, opened, acl):
     ep = start_router(pki, opened, acl=acl)
     victim = client(pki, opened, ep, 0, [1, 2])
     t1, t2 = client(pki, opened, ep, 1, []), client(pki, opened, ep, 2, [])
-    assert victim.wait_for_peers({1, 2}, 10.0) == {1, 2}
+    meet(victim, t1, t2)
     t1.publish(st(1, 0))
     assert _wait(lambda: victim.latest().get(1) is not None, 5.0)
     token = t2.session.liveliness().declare_token(alive_key(SWARM, 5))
@@ -160,7 +160,7 @@ def test_a_valid_certificate_of_a_non_member_cannot_subscribe(pki, opened, who):
     opened.append(s)
     sub = s.declare_subscriber(state_key(SWARM, 0), zenoh.handlers.FifoChannel(64))
     token = s.liveliness().declare_token(alive_key(SWARM, who))  # noqa: F841 - kept alive
-    assert b.wait_for_peers({0}, 10.0) == {0}
+    meet(a, b)
     if who == 2:  # a member's token passes the router: it is seen before the states go out
         assert _wait(lambda: 2 in b.alive_agents(), 5.0)
     for k in range(5):
@@ -192,7 +192,7 @@ def test_a_zenoh_config_file_gets_the_swarm_tls(pki, opened, tmp_path):
     assert not acl.get("enabled")  # a client's ACL would judge the router: the router enforces it
     b = ZenohTransport(SWARM, 1, [0], conf)
     opened.append(b)
-    assert b.wait_for_peers({0}, 10.0) == {0}
+    meet(a, b)
     a.publish(st(0, 0))
     assert b.wait_for_tick(0, 5.0) == {0: st(0, 0)}
     with pytest.raises(zenoh.ZError):  # negative control: the bare file cannot reach the router
@@ -240,7 +240,7 @@ def test_example_tls_router_and_client_files_fly(pki, opened, tmp_path):
     opened.append(a)
     b = ZenohTransport(SWARM, 1, [0], zenoh.Config.from_file(str(paths[1])))
     opened.append(b)
-    assert b.wait_for_peers({0}, 10.0) == {0}
+    meet(a, b)
     a.publish(st(0, 0))
     assert b.wait_for_tick(0, 5.0) == {0: st(0, 0)}
 

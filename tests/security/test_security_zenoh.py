@@ -49,6 +49,17 @@ def _wait(cond, timeout_s: float) -> bool:
     return bool(cond())
 
 
+def meet(*ts) -> None:
+    """Every transport has seen every other's liveliness token, as agents wait for in- and
+    out-neighbours before their first tick: a subscriber declares its subscriptions before its
+    token, so a publisher that has seen the token has seen the subscriptions too. The
+    receiver's wait alone is not enough: a client's put then may go out before it knows of any
+    subscriber (once with two CPU hogs: the state never arrived)."""
+    for t in ts:
+        others = {u.agent_id for u in ts} - {t.agent_id}
+        assert t.wait_for_peers(others, 10.0) == others, (t.agent_id, others)
+
+
 @pytest.fixture(scope="module")
 def pki(tmp_path_factory) -> dict[int, TlsFiles]:
     """The swarm CA and certificates of agents 0..2, made now (never stored in the repo)."""
@@ -161,7 +172,7 @@ def test_peer_without_a_valid_certificate_cannot_inject_state(pki, opened, rogue
         for i in (0, 1)
     }
     opened.extend(t.values())
-    assert t[0].wait_for_peers({1}, 10.0) == {1}
+    meet(t[0], t[1])
     t[1].publish(st(1, 0))
     assert t[0].wait_for_tick(0, 5.0) == {1: st(1, 0)}  # positive control: TLS swarm works
     target = f"127.0.0.1:{base}"  # the victim's (agent 0's) TLS listener
