@@ -54,7 +54,7 @@ from sitl_sim.autopilot import FROZEN, MULTICOPTER, PLANT, RTL, SimVehicle
 from sitl_sim.config import SitlConfig
 from sitl_sim.logs import LOG_FLUSH_S, LinkTlogs, PlantLog
 from sitl_sim.mav import Channel, stamp_ms, stamp_us
-from swarm_common.frames import wrap_pi
+from swarm_common.model import wrap_angle
 from swarm_common.vehicle import VehicleState, initial_state, step
 
 
@@ -191,7 +191,7 @@ class SitlCore:
         fleet (the same operations as ``swarm_common.frames.paper_to_ned``, elementwise)."""
         if self._ned_tick != self.tick:
             pose = self.state.pose
-            yaw = wrap_pi(math.pi / 2.0 - pose[:, 2])
+            yaw = wrap_angle(math.pi / 2.0 - pose[:, 2])
             self._ned = list(
                 zip(pose[:, 1].tolist(), pose[:, 0].tolist(), yaw.tolist(), strict=True)
             )

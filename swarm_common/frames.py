@@ -16,27 +16,15 @@ import numpy as np
 
 from swarm_common.model import wrap_angle
 
-_TWO_PI = 2.0 * math.pi
-
-
-def wrap_pi(angle: np.ndarray | float) -> np.ndarray | float:
-    """Wrap radians to (−π, π] (the core's ``wrap_angle``; a float for a scalar)."""
-    if type(angle) is float:
-        # the same operations on one float (Python's float % is numpy's mod, sign rules and
-        # all): the telemetry of every tick comes through here, numpy costs µs per call
-        return math.pi - ((math.pi - angle) % _TWO_PI)
-    w = wrap_angle(np.asarray(angle, dtype=float))
-    return float(w) if np.ndim(w) == 0 else w
-
 
 def paper_to_ned(x_m: float, y_m: float, theta_rad: float) -> tuple[float, float, float]:
     """Paper (x east, y north, θ ccw from east) -> NED (north, east, yaw cw from north, wrapped)."""
-    return y_m, x_m, float(wrap_pi(math.pi / 2.0 - theta_rad))
+    return y_m, x_m, float(wrap_angle(math.pi / 2.0 - theta_rad))
 
 
 def ned_to_paper(north_m: float, east_m: float, yaw_rad: float) -> tuple[float, float, float]:
     """NED (north, east, yaw cw from north) -> paper (x east, y north, θ ccw from east, wrapped)."""
-    return east_m, north_m, float(wrap_pi(math.pi / 2.0 - yaw_rad))
+    return east_m, north_m, float(wrap_angle(math.pi / 2.0 - yaw_rad))
 
 
 def paper_velocity_to_ned(v_m_s: float, theta_rad: float) -> tuple[float, float]:
@@ -77,8 +65,8 @@ def wire_pose(pose: np.ndarray) -> np.ndarray:
     out = np.empty_like(pose)
     out[:, 0] = pose[:, 0].astype(np.float32)  # x_paper = east = LOCAL_POSITION_NED.y
     out[:, 1] = pose[:, 1].astype(np.float32)  # y_paper = north = LOCAL_POSITION_NED.x
-    yaw = wrap_pi(math.pi / 2.0 - pose[:, 2]).astype(np.float32).astype(np.float64)
-    out[:, 2] = wrap_pi(math.pi / 2.0 - yaw)
+    yaw = wrap_angle(math.pi / 2.0 - pose[:, 2]).astype(np.float32).astype(np.float64)
+    out[:, 2] = wrap_angle(math.pi / 2.0 - yaw)
     return out
 
 

@@ -8,12 +8,21 @@ cannot drift apart.
 
 from __future__ import annotations
 
+import math
+from typing import TypeVar
+
 import numpy as np
 
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+_A = TypeVar("_A", float, np.ndarray)
 
-def wrap_angle(a: np.ndarray) -> np.ndarray:
-    """Wrap radians to (−π, π] (elementwise)."""
-    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+
+def wrap_angle(a: _A) -> _A:
+    """Wrap radians to (−π, π]: π − mod(π − a, 2π), elementwise for an array, a float for a
+    float (Python's float ``%`` and numpy's ``mod`` round alike, so both give the same bits;
+    the float form costs no numpy call on the agent's per-tick path)."""
+    return _PI - ((_PI - a) % _TWO_PI)
 
 
 def lambda_matrix(theta: np.ndarray) -> np.ndarray:

@@ -35,10 +35,11 @@ from dataclasses import fields
 
 import numpy as np
 
+from swarm_common.model import wrap_angle
 from swarm_ctl.core import learning, observer
+from swarm_ctl.core.probe import probe_signal
+from swarm_ctl.core.types import ControllerState, Output
 
-_TWO_PI = 2.0 * math.pi
-_PI = math.pi
 _MAX_K = 7  # numpy sums fewer than 8 contiguous elements as a left fold
 
 # The parameter fields this path knows; a field added elsewhere disables it (the batch code
@@ -164,7 +165,6 @@ _FALSE.flags.writeable = False
 _USED = tuple(np.array([m], dtype=np.int64) for m in range(1 << _MAX_K))
 for _u in _USED:
     _u.flags.writeable = False
-_c = None  # swarm_ctl.core.controller, set by it once imported (it imports this module)
 
 
 def plan_for(p) -> _Plan:
@@ -196,11 +196,6 @@ def _make(cls, **values):
 
 
 _PLAIN: dict[type, bool] = {}
-
-
-def _wrap(a: float) -> float:
-    # swarm_common.model.wrap_angle: π − mod(π − a, 2π); Python's float % is numpy's mod
-    return _PI - ((_PI - a) % _TWO_PI)
 
 
 def _quad(x: list[float], d: tuple[float, ...]) -> float:
@@ -241,7 +236,7 @@ def step_one(st, inp, p):
     for w, (qx, qy, qt) in zip(nw, npose, strict=True):
         e0 = e0 + w * (px - qx)
         e1 = e1 + w * (py - qy)
-        e2 = e2 + w * _wrap(pth - qt)
+        e2 = e2 + w * wrap_angle(pth - qt)
 
     obs = st.obs
     otp = obs.theta_prev[0].tolist()
@@ -383,7 +378,7 @@ def step_one(st, inp, p):
     ):
         return None  # the guard fires (or something is not finite): the batch code handles it
     if pl.probe:
-        pr = _c.probe_signal(st.k * dt, st.probe_cs, p.probe_amplitude, p.probe_decay_s)
+        pr = probe_signal(st.k * dt, st.probe_cs, p.probe_amplitude, p.probe_decay_s)
         pr0, pr1 = pr[0].tolist()
         du0, du1 = ul0 + pr0, ul1 + pr1
     else:
@@ -392,7 +387,7 @@ def step_one(st, inp, p):
 
     # observer.correct
     xh = obs.x_hat[0].tolist()
-    xi0, xi1, xi2 = px - xh[0], py - xh[1], _wrap(pth - xh[2])
+    xi0, xi1, xi2 = px - xh[0], py - xh[1], wrap_angle(pth - xh[2])
     if op.scheme == "explicit":
         xs0, xs1, xs2 = obs.xi_prev[0].tolist()
     else:
@@ -474,7 +469,7 @@ def step_one(st, inp, p):
         observer.ObserverState, x_hat=buf[None, 13:16], d_hat=d_hat, theta_prev=theta, xi_prev=xi
     )
     new = _make(
-        _c.ControllerState,
+        ControllerState,
         k=st.k + 1,
         agent_id=st.agent_id,
         gain_prev=buf[16:17],
@@ -495,7 +490,7 @@ def step_one(st, inp, p):
         used_prev=_USED[used],
     )
     out = _make(
-        _c.Output,
+        Output,
         u_applied=buf[None, 26:28],
         u_nominal=buf[None, 28:30],
         e=e,
@@ -522,7 +517,7 @@ def observe_row(st, row: int, pose: np.ndarray, u: np.ndarray, p):
     op, dt, obs = pl.op, p.dt_s, st.obs
     px, py, pth = pose[0].tolist()
     xh = obs.x_hat[row].tolist()
-    xi0, xi1, xi2 = px - xh[0], py - xh[1], _wrap(pth - xh[2])
+    xi0, xi1, xi2 = px - xh[0], py - xh[1], wrap_angle(pth - xh[2])
     if op.scheme == "explicit":
         xs0, xs1, xs2 = obs.xi_prev[row].tolist()
     else:

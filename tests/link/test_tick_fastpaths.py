@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from swarm_common.frames import ned_to_paper, wrap_pi
+from swarm_common.frames import ned_to_paper
 from swarm_common.model import wrap_angle
 
 EDGES = [0.0, -0.0, math.pi, -math.pi, 3 * math.pi, -3 * math.pi, 2 * math.pi, -2 * math.pi,
@@ -14,12 +14,13 @@ EDGES = [0.0, -0.0, math.pi, -math.pi, 3 * math.pi, -3 * math.pi, 2 * math.pi, -
          math.inf, -math.inf, math.nan]  # fmt: skip
 
 
-def test_wrap_pi_of_a_float_is_the_array_wrap_bit_for_bit():
+def test_wrap_angle_of_a_float_is_numpys_mod_bit_for_bit():
     a = np.concatenate([np.random.default_rng(3).uniform(-30, 30, 20_000), EDGES])
     with np.errstate(invalid="ignore"):
-        ref = wrap_angle(a)
-    fast = np.array([wrap_pi(float(v)) for v in a])
-    assert all(type(wrap_pi(float(v))) is float for v in a[:10])
+        ref = np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+        assert (wrap_angle(a) == ref)[~np.isnan(ref)].all()
+    fast = np.array([wrap_angle(float(v)) for v in a])
+    assert all(type(wrap_angle(float(v))) is float for v in a[:10])
     same = (ref == fast) | (np.isnan(ref) & np.isnan(fast))
     assert same.all() and (np.signbit(ref) == np.signbit(fast)).all()
     # and ned_to_paper (the telemetry's conversion) uses it
