@@ -121,19 +121,6 @@ CHECKPOINT_TICKS = 200  # an agent saves its learned weights every this many tic
 LATE_SAMPLE_S = 0.05
 
 
-def view_publisher(tr):
-    """The transport's ``put_aux(suffix, payload)`` (Zenoh; through a degraded wrapper), or None.
-
-    The view report is published whether or not a viewer listens, and nothing reads it back:
-    a lock-step run is the same with and without a viewer attached."""
-    while tr is not None:
-        put = getattr(tr, "put_aux", None)
-        if put is not None:
-            return put
-        tr = getattr(tr, "_inner", None)
-    return None
-
-
 def view_report(tick: int, t_s: float, out, r: int, ages_txt: str, flags: int, summary) -> bytes:
     """The decimated report for monitors (``swarm/<id>/agent/<i>/view``, JSON): time, consensus
     error e (m, m, rad), INESO estimate d̂ (m/s, rad/s), weight norms, Ĵ (row ``r`` of the
@@ -190,9 +177,11 @@ class Agent:
         self.delta = sc.formation.offset_array(sc.n)  # formation offsets δ (m), leader's 0
         self.epoch = 0  # vehicle lives seen (0; +1 after every reconnect to a restarted vehicle)
         self._lost_mode: str | None = None  # the vehicle's mode while out of velocity control
-        self._view_put = view_publisher(transport)
+        # the view report goes out whether or not a viewer listens, and nothing reads it
+        # back: a lock-step run is the same with and without a viewer attached
+        self._view_put = transport.put_aux if transport.supports_aux else None
         # a remote publish the transport keeps off the tick (transports.local.SplitTransport)
-        self._flush_state = getattr(transport, "flush_deferred", None)
+        self._flush_state = transport.flush_deferred if transport.defers_publish else None
         self._view_every = max(1, round(VIEW_PERIOD_S / sc.dt_s))
         # per in-neighbour: id, weight a_ij, its formation offset δ_j (floats)
         self._nbr_table = [(j, a, tuple(float(d) for d in self.delta[j])) for j, a in self.nbrs]
@@ -229,12 +218,11 @@ class Agent:
         agent still has a path to the leader through the live ones, from tick ``k`` on (said
         with the tick: a log read later cannot tell it otherwise). Cheap when nothing changed
         (the transport's ``liveness_version``, where it has one)."""
-        version = getattr(self.tr, "liveness_version", None)
-        if version is not None and version == self._liveness_seen:
+        version = self.tr.liveness_version
+        if version == self._liveness_seen:
             return
         self._liveness_seen = version
-        alive_fn = getattr(self.tr, "alive_agents", None) or self.tr.alive
-        alive = set(alive_fn())
+        alive = self.tr.alive_agents()
         self._seen_alive |= alive
         dead = frozenset(self._seen_alive - alive - {self.id})
         if dead == self._dead:
@@ -288,8 +276,7 @@ class Agent:
         scale with the fleet (``setup_retries``); each step's failure names the step."""
         sw = self.sc.swarm
         t0 = time.monotonic()
-        if hasattr(self.link, "retries"):
-            self.link.retries = max(self.link.retries, setup_retries(self.sc.n + 1))
+        self.link.retries = max(self.link.retries, setup_retries(self.sc.n + 1))
         ids = [j for j, _ in self.nbrs]
         if ids:
             alive = self.tr.wait_for_peers(ids, timeout_s=sw.setup_timeout_s)
@@ -352,10 +339,10 @@ class Agent:
         """Stopped before the swarm's start (Ctrl-C / SIGTERM during the setup or at the start
         barrier): leave the lock-step contract, so that the SITL's clock no longer waits for
         this vehicle at the barrier and its landing can be flown, then land if it is armed."""
-        if getattr(self.link, "autopilot", None) is None:  # never connected: nothing to release
+        if self.link.autopilot is None:  # never connected: nothing to release
             return
         try:
-            if not self.realtime and hasattr(self.link, "set_param"):
+            if not self.realtime:
                 self.link.set_param("SIM_LOCKSTEP", 0)  # its reply also refreshes the heartbeat
             if self.link.autopilot.armed:
                 self.link.land()
@@ -384,15 +371,12 @@ class Agent:
             return None
         # the receiver's clock for the transport's future-stamp guard: no neighbour state
         # stamped implausibly far ahead of the swarm's start (forged) is stored from now on
-        set_clock = getattr(self.tr, "set_clock", None)
-        if set_clock is not None:
-            set_clock(self.start_tick)
+        self.tr.set_clock(self.start_tick)
         if self.rejoin:
             s = self.link.next_sample(None, self.sc.swarm.sample_timeout_s)
             if s is None:
                 raise AgentError(f"agent {self.id}: no telemetry after reconnecting")
-            if set_clock is not None:
-                set_clock(max(self.start_tick, tick_of(s.time_boot_ms, self.sc.dt_s)))
+            self.tr.set_clock(max(self.start_tick, tick_of(s.time_boot_ms, self.sc.dt_s)))
             if tick_of(s.time_boot_ms, self.sc.dt_s) < self.start_tick:
                 s = self.wait_for_start()
         else:

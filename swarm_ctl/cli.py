@@ -237,9 +237,9 @@ def agent_main(
                 d = asdict(summary)
                 d["transport"] = {"received": agent.tr.stats.received,
                                   "dropped": agent.tr.stats.dropped}  # fmt: skip
-                d["link"] = dict(getattr(agent.link, "stats", {}))
+                d["link"] = dict(agent.link.stats)
                 # in-neighbours in this process: their states handed over in memory
-                d["in_process_neighbours"] = sorted(getattr(agent.tr, "local_neighbours", ()))
+                d["in_process_neighbours"] = sorted(agent.tr.local_neighbours)
                 summary_d.append(d)
     except (AgentError, LinkError) as exc:
         print(f"{name}: error: {exc}", file=sys.stderr)

@@ -82,9 +82,16 @@ class VehicleLink(Protocol):
     """What the agent needs of a vehicle (``swarm_ctl.agent``). Implementations:
     ``MavlinkVehicleLink`` over any pymavlink connection (UDP, TCP, serial), and the same class
     over the socket-free wire of ``swarm_ctl.sim_link`` (the SITL core in-process); both pass
-    the contract suite in ``tests/link``. Samples are in the paper frame (``VehicleSample``)."""
+    the contract suite in ``tests/link``, which checks every member here. Samples are in the
+    paper frame (``VehicleSample``)."""
 
-    stats: collections.Counter
+    stats: collections.Counter  # frames refused and events seen, by name
+    retries: int  # re-sends of an unacknowledged command (the agent raises it for a big fleet)
+    autopilot: AutopilotInfo | None  # what ``connect`` identified; None before
+
+    def set_param(self, name: str, value: float) -> None:
+        """PARAM_SET ``name`` = ``value``, confirmed by the autopilot's PARAM_VALUE echo."""
+        ...
 
     def connect(self, timeout_s: float = 10.0) -> AutopilotInfo:
         """Wait for the autopilot's HEARTBEAT."""

@@ -49,7 +49,10 @@ class TransportStats:
 
 @runtime_checkable
 class Transport(Protocol):
-    """Neighbour state exchange for one agent. Implementations: memory, zenoh, degraded."""
+    """Neighbour state exchange for one agent. Implementations: memory, zenoh, degraded,
+    local (``SplitTransport``). Every member is on every implementation (the optional
+    abilities with the defaults of ``TransportBase``); wrappers forward each one explicitly.
+    ``tests/transports/test_transport_contract.py`` checks them all on every kind."""
 
     @property
     def agent_id(self) -> int:
@@ -93,6 +96,44 @@ class Transport(Protocol):
     def wait_for_peers(self, ids: Iterable[int], timeout_s: float, alive: bool = True) -> set[int]:
         """Wait until all ``ids`` (any agents of the swarm) are alive (``alive=False``: all
         gone), at most ``timeout_s`` seconds; return those of ``ids`` that are alive."""
+        ...
+
+    def alive_agents(self) -> set[int]:
+        """Every agent of the swarm (not only in-neighbours) known alive (liveliness)."""
+        ...
+
+    @property
+    def liveness_version(self) -> int:
+        """Changes whenever any agent's liveliness does (a per-tick "anything new?" without
+        a copy of the alive set)."""
+        ...
+
+    def set_clock(self, tick: int) -> None:
+        """The receiver's own tick for the future-stamp guard (``NeighbourStore.set_clock``)."""
+        ...
+
+    @property
+    def supports_aux(self) -> bool:
+        """Whether ``put_aux`` reaches anyone (monitors on Zenoh); if False it does nothing."""
+        ...
+
+    def put_aux(self, suffix: str, payload: bytes) -> None:
+        """Publish ``payload`` on this agent's side channel ``suffix`` (e.g. the view report);
+        nothing reads it back into the swarm."""
+        ...
+
+    @property
+    def defers_publish(self) -> bool:
+        """Whether ``publish`` may leave a remote send for ``flush_deferred``."""
+        ...
+
+    def flush_deferred(self) -> None:
+        """Send what ``publish`` deferred, if anything."""
+        ...
+
+    @property
+    def local_neighbours(self) -> frozenset[int]:
+        """The in-neighbours whose states are handed over in memory by this process."""
         ...
 
     @property
@@ -341,7 +382,30 @@ class ClosingContext:
         self.close()
 
 
-class StoreTransport(ClosingContext):
+class TransportBase(ClosingContext):
+    """The defaults of a transport's optional abilities: no side channel, nothing deferred,
+    no in-process neighbours. An implementation that has one overrides it."""
+
+    @property
+    def supports_aux(self) -> bool:
+        return False
+
+    def put_aux(self, suffix: str, payload: bytes) -> None:
+        """Nobody listens: nothing to do."""
+
+    @property
+    def defers_publish(self) -> bool:
+        return False
+
+    def flush_deferred(self) -> None:
+        """Nothing is deferred: nothing to do."""
+
+    @property
+    def local_neighbours(self) -> frozenset[int]:
+        return frozenset()
+
+
+class StoreTransport(TransportBase):
     """The receive side every transport shares: a ``NeighbourStore`` (``self._store``) and a
     closed flag (``self._closed``, a ``threading.Event``). Subclasses move the bytes:
     ``publish`` and ``close``."""

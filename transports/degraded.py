@@ -19,9 +19,9 @@ from collections.abc import Iterable
 from dataclasses import replace
 
 from transports.base import (
-    ClosingContext,
     Received,
     Transport,
+    TransportBase,
     TransportClosed,
     TransportStats,
     check_own,
@@ -29,7 +29,7 @@ from transports.base import (
 from transports.codec import StateMsg
 
 
-class DegradedTransport(ClosingContext):
+class DegradedTransport(TransportBase):
     """Wraps ``inner``: each published message is lost with probability ``loss_prob``, held
     back behind the next one with probability ``reorder_prob``, and sent after ``delay_s`` plus
     a uniform ``[0, jitter_s]`` (seconds, wall clock). ``seed`` makes the pattern repeatable."""
@@ -128,7 +128,7 @@ class DegradedTransport(ClosingContext):
 
     def set_clock(self, tick: int) -> None:
         """The receiver's own tick (the inner transport's future-stamp guard)."""
-        getattr(self._inner, "set_clock", lambda t: None)(tick)
+        self._inner.set_clock(tick)
 
     def alive(self) -> set[int]:
         return self._inner.alive()
@@ -137,13 +137,30 @@ class DegradedTransport(ClosingContext):
         self._inner.announce()
 
     def alive_agents(self) -> set[int]:
-        """Every agent of the swarm known alive, if the inner transport tracks them all."""
-        return getattr(self._inner, "alive_agents", self._inner.alive)()
+        return self._inner.alive_agents()
 
     @property
-    def liveness_version(self) -> int | None:
-        """The inner transport's liveliness version, if it has one."""
-        return getattr(self._inner, "liveness_version", None)
+    def liveness_version(self) -> int:
+        return self._inner.liveness_version
+
+    @property
+    def supports_aux(self) -> bool:
+        return self._inner.supports_aux
+
+    def put_aux(self, suffix: str, payload: bytes) -> None:
+        """The side channel is not degraded: straight to the inner transport."""
+        self._inner.put_aux(suffix, payload)
+
+    @property
+    def defers_publish(self) -> bool:
+        return self._inner.defers_publish
+
+    def flush_deferred(self) -> None:
+        self._inner.flush_deferred()
+
+    @property
+    def local_neighbours(self) -> frozenset[int]:
+        return self._inner.local_neighbours
 
     def wait_for_peers(self, ids: Iterable[int], timeout_s: float, alive: bool = True) -> set[int]:
         return self._inner.wait_for_peers(ids, timeout_s, alive)

@@ -21,7 +21,7 @@ import threading
 import time
 from collections.abc import Iterable
 
-from transports.base import ClosingContext, NeighbourStore, Received, Transport, TransportStats
+from transports.base import NeighbourStore, Received, Transport, TransportBase, TransportStats
 from transports.codec import StateMsg
 
 
@@ -63,7 +63,7 @@ def _merge_stats(a: TransportStats, b: TransportStats) -> TransportStats:
                           dropped=dropped)  # fmt: skip
 
 
-class SplitTransport(ClosingContext):
+class SplitTransport(TransportBase):
     """``Transport`` of an agent some of whose in-neighbours (``local``) fly in its process:
     their states through ``exchange``, every other in-neighbour's through ``remote``, which
     must be subscribed to those only (see the module docstring).
@@ -83,7 +83,6 @@ class SplitTransport(ClosingContext):
         self._remote = remote
         self._remote_readers = remote_readers
         self._deferred: StateMsg | None = None
-        self._inner = remote  # where view_publisher and friends look for the remote's extras
         self._exchange = exchange
         self._local = exchange.subscribe(remote.agent_id, local)
         overlap = self._local.in_neighbours & remote.in_neighbours
@@ -91,11 +90,8 @@ class SplitTransport(ClosingContext):
             raise ValueError(f"in-neighbours {sorted(overlap)} are both local and remote")
         self._in = remote.in_neighbours | self._local.in_neighbours
         self._closed = threading.Event()
-        self._seen_version: object = object()  # the remote's liveness version last mirrored
+        self._seen_version: int | None = None  # the remote's liveness version last mirrored
         self._local_alive: set[int] = set()
-        put_aux = getattr(remote, "put_aux", None)
-        if put_aux is not None:
-            self.put_aux = put_aux
 
     @property
     def agent_id(self) -> int:
@@ -122,6 +118,10 @@ class SplitTransport(ClosingContext):
         self._local.count_published(msg.tick)  # the receiver's clock (future-stamp guard)
         self._exchange.offer(msg)
 
+    @property
+    def defers_publish(self) -> bool:
+        return not self._remote_readers
+
     def flush_deferred(self) -> None:
         """The remote publish ``publish`` deferred (``remote_readers`` False), if any."""
         msg, self._deferred = self._deferred, None
@@ -146,12 +146,12 @@ class SplitTransport(ClosingContext):
         """The remote's liveliness of the local in-neighbours into the local store, so that
         a local agent known gone is not waited for (as the remote store does for its own)."""
         version = self.liveness_version
-        if version is not None and version == self._seen_version:
+        if version == self._seen_version:
             return
         self._seen_version = version
         alive = self.alive_agents() & self._local.in_neighbours
         for j in self._local.in_neighbours:
-            if (j in alive) != (j in self._local_alive) or version is None:
+            if (j in alive) != (j in self._local_alive):
                 self._local.set_alive(j, j in alive)
         self._local_alive = alive
 
@@ -159,12 +159,19 @@ class SplitTransport(ClosingContext):
         return self.alive_agents() & self._in
 
     def alive_agents(self) -> set[int]:
-        fn = getattr(self._remote, "alive_agents", None)
-        return set(fn()) if fn is not None else set(self._remote.alive())
+        return self._remote.alive_agents()
 
     @property
-    def liveness_version(self):
-        return getattr(self._remote, "liveness_version", None)
+    def liveness_version(self) -> int:
+        return self._remote.liveness_version
+
+    @property
+    def supports_aux(self) -> bool:
+        return self._remote.supports_aux
+
+    def put_aux(self, suffix: str, payload: bytes) -> None:
+        """The side channel is the remote transport's (monitors are in other processes)."""
+        self._remote.put_aux(suffix, payload)
 
     def announce(self) -> None:
         self._remote.announce()
@@ -174,9 +181,7 @@ class SplitTransport(ClosingContext):
 
     def set_clock(self, tick: int) -> None:
         self._local.set_clock(tick)
-        set_clock = getattr(self._remote, "set_clock", None)
-        if set_clock is not None:
-            set_clock(tick)
+        self._remote.set_clock(tick)
 
     @property
     def stats(self) -> TransportStats:

@@ -480,6 +480,10 @@ class ZenohTransport(StoreTransport):
         self._publisher.put(encode(msg))
         self._store.count_published(msg.tick)
 
+    @property
+    def supports_aux(self) -> bool:
+        return True
+
     def put_aux(self, suffix: str, payload: bytes) -> None:
         """Put ``payload`` on ``swarm/<swarm_id>/agent/<own id>/<suffix>`` (auxiliary topics
         for monitors such as the viewer; best effort, DROP on congestion, never raises)."""

@@ -10,6 +10,7 @@ the disturbance shows up in exactly the model's input channels, and the calm mod
 
 from __future__ import annotations
 
+import collections
 import itertools
 import math
 
@@ -19,7 +20,7 @@ from link_testlib import BACKENDS, T, angle_diff, predict, sitl_and_link
 
 from swarm_common.frames import wire_pose
 from swarm_common.wind import WindSpec
-from swarm_ctl.vehicle_link import MavlinkVehicleLink
+from swarm_ctl.vehicle_link import MavlinkVehicleLink, VehicleLink
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -35,6 +36,26 @@ TICKS = 200
 POS_TOL_M = 1e-6  # 2 × half a float32 ulp for |x| < 4 m is 4.8e-7; a 0.1 % speed error gives 7e-6
 ANG_TOL_RAD = 5e-7  # 2 × half a float32 ulp of yaw near π is 2.4e-7
 LAND_SPEED = {"ardupilot": ("LAND_SPEED", 300.0), "px4": ("MPC_LAND_SPEED", 3.0)}
+
+
+@pytest.mark.parametrize("personality", ["ardupilot", "px4"])
+def test_contract_every_declared_member(personality, backend):
+    """Every member of ``VehicleLink`` on both links, the ones the agent sets or probes
+    included: ``retries`` settable (the agent raises it for a big fleet), ``autopilot`` None
+    until ``connect`` identifies the vehicle, ``set_param`` confirmed by its echo (a refusal
+    or silence raises), ``stats`` a Counter, ``control_lost`` None before velocity control."""
+    with sitl_and_link(personality, backend=backend, poses=[POSE0],
+                       link_kw={"retries": 1}) as (_, link):  # fmt: skip
+        assert isinstance(link, VehicleLink)
+        assert link.autopilot is None and link.retries == 1
+        link.retries = 4
+        assert link.retries == 4
+        info = link.connect(timeout_s=5.0)
+        assert link.autopilot is info and info.autopilot == personality
+        assert link.velocity_mode() == ("GUIDED" if personality == "ardupilot" else "OFFBOARD")
+        link.set_param(*LAND_SPEED[personality])
+        assert link.control_lost() is None
+        assert isinstance(link.stats, collections.Counter)
 
 
 def _command(k: int) -> tuple[float, float]:

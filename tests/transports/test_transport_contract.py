@@ -207,6 +207,54 @@ def test_context_manager(make_swarm) -> None:
         sw[3].publish(st(3, 1))
 
 
+def test_liveness_version_and_alive_agents_follow_every_agent(make_swarm) -> None:
+    """Every agent of the swarm, not only in-neighbours, is in ``alive_agents``; the version
+    stays put while nothing changes and moves when any agent goes (the agent's per-tick
+    "anything new?" check)."""
+    sw = make_swarm(TOPOLOGY)
+    assert wait_until(lambda: sw[1].alive_agents() >= {0, 2, 3}, 10.0)
+    v0 = sw[1].liveness_version
+    assert isinstance(v0, int) and sw[1].liveness_version == v0
+    sw[3].close()  # not an in-neighbour of 1: still seen going
+    assert wait_until(lambda: 3 not in sw[1].alive_agents(), 10.0)
+    assert sw[1].liveness_version != v0
+    assert sw[1].alive() == {0, 2}
+
+
+def test_set_clock_keeps_states_stamped_far_ahead_out(make_swarm) -> None:
+    """The receiver's clock for the future-stamp guard, through every wrapper: a state
+    stamped more than MAX_LEAD_TICKS ahead is dropped as ``future``, one within is kept
+    (agent 1 hears 0 from its process-mate in "split" and 2 over Zenoh)."""
+    from transports.base import NeighbourStore
+
+    sw = make_swarm(TOPOLOGY)
+    sw[1].set_clock(100)
+    far = 101 + NeighbourStore.MAX_LEAD_TICKS
+    for j in (0, 2):
+        sw[j].publish(st(j, far))
+        sw[j].publish(st(j, 100))
+    got = sw[1].wait_for_tick(100, timeout_s=5.0)
+    assert {j: m.tick for j, m in got.items()} == {0: 100, 2: 100}
+    assert sw[1].stats.dropped.get("future") == 2
+
+
+def test_optional_abilities_are_declared(make_swarm) -> None:
+    """The side channel (Zenoh's ``put_aux``), a deferred publish and in-process neighbours
+    are said by every kind, the wrappers saying their inner transport's; the calls are safe
+    where the ability is absent."""
+    sw = make_swarm(TOPOLOGY)
+    kind = make_swarm.kind
+    assert sw[1].supports_aux is (kind in ("zenoh", "split"))
+    sw[1].put_aux("view", b"{}")  # never raises, listened to or not
+    assert sw[1].defers_publish is False  # the suite's split publishes remotely at once
+    sw[0].publish(st(0, 3))
+    sw[0].flush_deferred()  # nothing deferred: nothing sent twice
+    sw[2].publish(st(2, 3))
+    assert set(sw[1].wait_for_tick(3, timeout_s=5.0)) == {0, 2}
+    assert sw[1].local_neighbours == (frozenset({0}) if kind == "split" else frozenset())
+    assert sw[3].local_neighbours == frozenset()  # its in-neighbour 1 flies elsewhere
+
+
 def test_factory_unknown_kind() -> None:
     with pytest.raises(ValueError, match="allowed: memory, zenoh, degraded"):
         make_transport("carrier-pigeon")

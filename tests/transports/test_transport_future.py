@@ -42,11 +42,13 @@ def test_a_clock_set_before_the_first_tick_keeps_forged_states_out_from_the_star
         assert t.stats.dropped == {"future": 1}
         t.publish(StateMsg(1, 2400, 0.0, 0.0, 0.0, 0.0))
         assert t.wait_for_tick(2400, 1.0)[0] == good
-    degraded = make_transport("degraded", inner=make_transport("memory", bus=MemoryBus(),
+    bus = MemoryBus()
+    degraded = make_transport("degraded", inner=make_transport("memory", bus=bus,
                               agent_id=1, in_neighbours=[0]))  # fmt: skip
     with degraded:
-        degraded.set_clock(10)  # passed through to the inner transport
-        assert degraded._inner._store._own_tick == 10
+        degraded.set_clock(10)  # passed through to the inner transport's guard
+        bus.send(0, encode(StateMsg(0, 11 + NeighbourStore.MAX_LEAD_TICKS, 0.0, 9.0, 9.0, 0.0)))
+        assert degraded.stats.dropped == {"future": 1}
 
 
 def test_a_neighbour_a_few_ticks_ahead_is_not_future() -> None:

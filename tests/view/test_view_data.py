@@ -15,7 +15,7 @@ import zenoh
 from bokeh.document import Document
 
 from swarm_ctl import config
-from swarm_ctl.agent import AgentSummary, view_publisher, view_report
+from swarm_ctl.agent import AgentSummary, view_report
 from swarm_ctl.cli import simulate_main
 from swarm_ctl.core import controller
 from swarm_ctl.report import TRAJECTORY_COLUMNS, read_trajectory_csv
@@ -107,8 +107,8 @@ def test_zenoh_feed_receives_states_and_reports_of_a_real_agent_transport():
     try:
         with make_transport("zenoh", swarm_id=swarm_id, agent_id=0, in_neighbours=[],
                             base_port=base, agent_ids=[0, 1]) as tr:  # fmt: skip
-            put = view_publisher(tr)
-            assert put is not None
+            assert tr.supports_aux
+            put = tr.put_aux
 
             def publish(k: int) -> None:
                 tr.publish(StateMsg(0, 1000 + k, k * 0.005, 0.1 * k, -0.2 * k, 0.5, flags=1))
