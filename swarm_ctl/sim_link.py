@@ -96,9 +96,12 @@ class SimWorld:
         self.on_tick = on_tick
         self._thread: threading.Thread | None = None
 
-    def link(self, index: int, **kw) -> MavlinkVehicleLink:
-        """A MAVLink link to vehicle ``index`` (keyword arguments as ``MavlinkVehicleLink``)."""
-        return MavlinkVehicleLink(f"sim:{index}", wire=self.wires[index], **kw)
+    def link(
+        self, index: int, cls: type[MavlinkVehicleLink] = MavlinkVehicleLink, **kw
+    ) -> MavlinkVehicleLink:
+        """A MAVLink link to vehicle ``index`` (keyword arguments as ``MavlinkVehicleLink``;
+        ``cls``: a subclass of it, e.g. a test's link that is late to send)."""
+        return cls(f"sim:{index}", wire=self.wires[index], **kw)
 
     def start(self) -> SimWorld:
         self._thread = threading.Thread(target=self._run, name="sim-world", daemon=True)

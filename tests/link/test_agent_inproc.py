@@ -9,6 +9,7 @@ silent mid-flight.
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 import tomllib
@@ -20,11 +21,12 @@ import pytest
 from sitl_sim.config import load_config
 from swarm_ctl import agent as agent_mod
 from swarm_ctl import config, sim
-from swarm_ctl.agent import Agent, AgentSummary
+from swarm_ctl.agent import Agent, AgentSummary, Tuning, recovery
+from swarm_ctl.core import controller
 from swarm_ctl.launch import merge, sitl_config
 from swarm_ctl.logio import read_csv
 from swarm_ctl.sim_link import SimWorld
-from swarm_ctl.vehicle_link import VehicleLink, agent_source_system
+from swarm_ctl.vehicle_link import MavlinkVehicleLink, VehicleLink, agent_source_system
 from transports import Flags, MemoryBus, MemoryTransport, make_transport
 
 pytestmark = pytest.mark.timeout(60)
@@ -37,11 +39,9 @@ pytestmark = pytest.mark.timeout(60)
 FAST = {"vehicle": {"altitude_m": 1.0}, "swarm": {"start_s": 2.0, "setup_speed_factor": 2.5}}
 
 
-@pytest.fixture(autouse=True)
-def batch_from_two(monkeypatch):
-    """The paper has three followers, fewer than an agent process batches
-    (agent.BATCH_MIN_FOLLOWERS): these tests fly two or three in one thread as one batch."""
-    monkeypatch.setattr(agent_mod, "BATCH_MIN_FOLLOWERS", 2)
+# The paper has three followers, fewer than an agent process batches
+# (agent.BATCH_MIN_FOLLOWERS): these tests fly two or three in one thread as one batch.
+TUNING = Tuning(batch_min_followers=2)
 
 
 def raw_paper() -> dict:
@@ -77,17 +77,16 @@ def world_for(sc: config.Scenario, tmp_path: Path, realtime: bool = False, **sit
     return SimWorld(load_config(path))
 
 
-def count_steps(monkeypatch) -> list[int]:
-    """The batch size of every ``controller.step`` call the agents make from now on."""
+def counting_step(tuning: Tuning = TUNING) -> tuple[list[int], Tuning]:
+    """``tuning`` with a stepper that records the batch size of every ``controller.step``
+    call the agents make."""
     sizes: list[int] = []
-    step = agent_mod.controller.step
 
     def counted(st, inp, p):
         sizes.append(st.agent_id.shape[0])
-        return step(st, inp, p)
+        return controller.step(st, inp, p)
 
-    monkeypatch.setattr(agent_mod.controller, "step", counted)
-    return sizes
+    return sizes, dataclasses.replace(tuning, step=counted)
 
 
 def fly(
@@ -99,11 +98,14 @@ def fly(
     wrap=None,
     realtime: bool = False,
     groups: list[list[int]] | None = None,
+    tuning: Tuning = TUNING,
+    link_cls: dict[int, type[MavlinkVehicleLink]] | None = None,
 ) -> dict[int, AgentSummary]:
     """Run every agent not in ``skip`` in a thread until its run ends; returns summaries.
     An agent in ``skip`` never flies: its transport is alive through the setup and closes
     once the clock has passed the common start (seen alive, then gone). ``groups``: agents
-    flown together by one thread (``swarm_ctl.agent.fly``, as one process flies them)."""
+    flown together by one thread (``swarm_ctl.agent.fly``, as one process flies them).
+    ``link_cls``: per agent, the link class of its vehicle (a fake that misbehaves)."""
     bus = MemoryBus()
     nbrs = {i: [j for j, _ in sc.graph.in_neighbours(i)] if i else [] for i in range(sc.n + 1)}
     summaries: dict[int, AgentSummary] = {}
@@ -126,11 +128,13 @@ def fly(
         for i in range(sc.n + 1):
             if i in skip:
                 continue
-            link = world.link(i, target_system=i + 1, source_system=agent_source_system(i))
+            cls = (link_cls or {}).get(i, MavlinkVehicleLink)
+            link = world.link(i, cls, target_system=i + 1, source_system=agent_source_system(i))
             assert isinstance(link, VehicleLink)
             tr = transports[i] if wrap is None else wrap(i, transports[i])
             closers += [link.close, tr.close]
-            agents[i] = Agent(sc, i, link, tr, realtime=realtime, log_dir=tmp_path)
+            agents[i] = Agent(sc, i, link, tr, realtime=realtime, log_dir=tmp_path,
+                              tuning=tuning)  # fmt: skip
         for group in groups or [[i] for i in sorted(agents)]:
 
             def run(group=group) -> None:
@@ -154,14 +158,12 @@ def fly(
 
 
 @pytest.mark.parametrize("groups", [[[0, 1], [2, 3]], [[0, 1, 2, 3]]], ids=["2+2", "all"])
-def test_agents_flown_together_by_one_thread_equal_the_reference_simulation(
-    tmp_path, groups, monkeypatch
-):
+def test_agents_flown_together_by_one_thread_equal_the_reference_simulation(tmp_path, groups):
     """K agents in one thread (``--agents-per-process``): the followers stepped as one batch,
     every tick phase by phase over the agents; the flight is the reference's, bit for bit."""
     sc = scenario(tmp_path, 0.5, controller={"preset": "corrected"})
-    sizes = count_steps(monkeypatch)
-    summaries = fly(sc, tmp_path, world_for(sc, tmp_path), groups=groups)
+    sizes, tuning = counting_step()
+    summaries = fly(sc, tmp_path, world_for(sc, tmp_path), groups=groups, tuning=tuning)
     # every tick one call per group: its followers as one batch
     followers = sorted(len([i for i in g if i > 0]) for g in groups)
     assert sorted(set(sizes)) == sorted(set(followers))
@@ -176,14 +178,14 @@ def test_agents_flown_together_by_one_thread_equal_the_reference_simulation(
     assert np.abs(got.pose[-1, 0, 1:, :2] - got.pose[0, 0, 1:, :2]).max() > 0.3  # it flew
 
 
-def test_a_few_followers_in_one_thread_are_stepped_one_by_one(tmp_path, monkeypatch):
+def test_a_few_followers_in_one_thread_are_stepped_one_by_one(tmp_path):
     """Below agent.BATCH_MIN_FOLLOWERS followers a process steps each alone (step_one is
     cheaper than one numpy batch for so few): the paper's three followers in one thread take
     one call each per tick, and fly the reference's flight bit for bit."""
-    monkeypatch.setattr(agent_mod, "BATCH_MIN_FOLLOWERS", 4)
+    assert agent_mod.BATCH_MIN_FOLLOWERS == 4  # the default, which these three are below
     sc = scenario(tmp_path, 0.5, controller={"preset": "corrected"})
-    sizes = count_steps(monkeypatch)
-    fly(sc, tmp_path, world_for(sc, tmp_path), groups=[[0, 1, 2, 3]])
+    sizes, tuning = counting_step(Tuning())
+    fly(sc, tmp_path, world_for(sc, tmp_path), groups=[[0, 1, 2, 3]], tuning=tuning)
     assert set(sizes) == {1} and len(sizes) == sc.steps * sc.n
     got = merge(sc, tmp_path)
     ref = sim.simulate(sc, wire_float32=True)
@@ -209,8 +211,20 @@ def test_reported_setpoints_in_lockstep_change_nothing(tmp_path):
     np.testing.assert_array_equal(got.d_hat, ref.d_hat)
 
 
+class LateLink(MavlinkVehicleLink):
+    """A link late by 12 ms (2.4 ticks) before every 4th setpoint it sends."""
+
+    sent = 0
+
+    def send_velocity(self, v_m_s: float, w_rad_s: float, time_boot_ms: int) -> None:
+        self.sent += 1
+        if self.sent % 4 == 0:
+            time.sleep(0.012)
+        super().send_velocity(v_m_s, w_rad_s, time_boot_ms)
+
+
 @pytest.mark.parametrize("groups", [None, [[0, 1], [2, 3]]], ids=["alone", "2+2"])
-def test_a_late_agent_observes_what_its_vehicle_flew(tmp_path, monkeypatch, groups):
+def test_a_late_agent_observes_what_its_vehicle_flew(tmp_path, groups):
     """Real time, agent 2 (follower 2) late before every 4th setpoint by 12 ms (2.4 ticks):
     its vehicle flies an older command through the gap and the agent skips samples. With
     swarm.observer_command "auto" (reported in real time) its observer is amended to the
@@ -219,19 +233,8 @@ def test_a_late_agent_observes_what_its_vehicle_flew(tmp_path, monkeypatch, grou
     (observer_command "sent") this test fails: 0.80 m/s in one run, 0.27-1.4 in others
     (0.03-0.06 reported; docs/observer-command.md)."""
     sc = scenario(tmp_path, 4.0, swarm={"start_s": 1.0})
-    send = Agent._send
-    count = [0]
-
-    def late_send(self, ts):
-        if self.id == 2:
-            count[0] += 1
-            if count[0] % 4 == 0:
-                time.sleep(0.012)
-        send(self, ts)
-
-    monkeypatch.setattr(Agent, "_send", late_send)
     summaries = fly(sc, tmp_path, world_for(sc, tmp_path, realtime=True), realtime=True,
-                    groups=groups)  # fmt: skip
+                    groups=groups, link_cls={2: LateLink})  # fmt: skip
     s2 = summaries[2]
     assert s2.observer_reported
     # premise: it was late, and what it skipped it observed (all, unless a stall outlasted
@@ -249,23 +252,23 @@ def test_a_late_agent_observes_what_its_vehicle_flew(tmp_path, monkeypatch, grou
     assert rms <= 0.12, rms
 
 
-def test_agents_of_one_thread_begin_real_time_on_their_newest_sample(tmp_path, monkeypatch):
+class SlowHandOver(MavlinkVehicleLink):
+    """A vehicle that takes 150 ms longer to hand over to velocity control."""
+
+    def begin_velocity_control(self) -> None:
+        time.sleep(0.15)
+        super().begin_velocity_control()
+
+
+def test_agents_of_one_thread_begin_real_time_on_their_newest_sample(tmp_path):
     """Real time, four agents in one thread (one process), agent 3's preparation 150 ms
-    slower than the others': the loop begins once all are prepared, and each agent flies its
-    newest sample then, not the stale one it took at the start (which would put its first
-    tick 150 ms = 30 ticks behind and cost it ticks while it caught up)."""
+    slower than the others' (its vehicle's hand-over, after its start sample): the loop
+    begins once all are prepared, and each agent flies its newest sample then, not the stale
+    one it took at the start (which would put its first tick 150 ms = 30 ticks behind and
+    cost it ticks while it caught up)."""
     sc = scenario(tmp_path, 1.0, swarm={"start_s": 1.0})
-    prepare = Agent._prepare
-
-    def slow(self):
-        ts = prepare(self)
-        if self.id == 3:
-            time.sleep(0.15)
-        return ts
-
-    monkeypatch.setattr(Agent, "_prepare", slow)
     fly(sc, tmp_path, world_for(sc, tmp_path, realtime=True), realtime=True,
-        groups=[[0, 1, 2, 3]])  # fmt: skip
+        groups=[[0, 1, 2, 3]], link_cls={3: SlowHandOver})  # fmt: skip
     for i in range(4):
         cols, rows = read_csv(tmp_path / f"agent{i}.csv")
         c = {name: j for j, name in enumerate(cols)}
@@ -432,18 +435,18 @@ def test_agent_recovers_from_a_silent_vehicle(tmp_path, groups):
 
 
 @pytest.mark.parametrize("late_s", [agent_mod.LATE_SAMPLE_S, 100.0], ids=["aside", "waited"])
-def test_real_time_mates_fly_on_while_one_vehicle_is_late(tmp_path, monkeypatch, late_s):
+def test_real_time_mates_fly_on_while_one_vehicle_is_late(tmp_path, late_s):
     """Real time, four agents in one thread: vehicle 3 (agent 2) goes silent for 0.5 s, less
     than swarm.sample_timeout_s. Its agent waits beside the loop and flies on when the vehicle
     is back (no reconnect); its mates fly through the silence but its first LATE_SAMPLE_S.
     Negative control ("waited", the loop waiting for it as long as for a timeout): the mates
     fly none of it."""
-    monkeypatch.setattr(agent_mod, "LATE_SAMPLE_S", late_s)
     sc = scenario(tmp_path, 2.5, swarm={"start_s": 1.0, "sample_timeout_s": 1.5,
                                         "neighbour_wait_s": 0.02})  # fmt: skip
     world = world_for(sc, tmp_path, realtime=True)
     muted_at = mute(world, sc, 2, 0.5)
-    summaries = fly(sc, tmp_path, world, realtime=True, groups=[[0, 1, 2, 3]])
+    summaries = fly(sc, tmp_path, world, realtime=True, groups=[[0, 1, 2, 3]],
+                    tuning=dataclasses.replace(TUNING, late_sample_s=late_s))  # fmt: skip
     s2 = summaries[2]
     assert muted_at and s2.missed_ticks >= 80, s2  # premise: its vehicle was silent
     assert s2.sample_timeouts == 0 and s2.reconnects == 0, s2
@@ -514,15 +517,17 @@ def observer_error(sc, out: Path, k0: int, k1: int) -> tuple[float, float]:
 OPERATOR_MODES = {"px4": ("AUTO.LOITER", "OFFBOARD"), "ardupilot": ("LOITER", "GUIDED")}
 
 
-def _operator_takes_vehicle_3(tmp_path, monkeypatch, personality: str, *, detect: bool,
-                              groups=None):  # fmt: skip
+class BlindLink(MavlinkVehicleLink):
+    """A link that never reports the vehicle out of velocity control."""
+
+    def control_lost(self) -> str | None:
+        return None
+
+
+def _operator_takes_vehicle_3(tmp_path, personality: str, *, detect: bool, groups=None):
     """Fly the paper's swarm; an operator switches vehicle 3 (agent 2) to its hover mode at
     k = 100 and back to velocity control at k = 300. ``detect=False`` disables the agent's
-    check."""
-    if not detect:
-        from swarm_ctl.vehicle_link import MavlinkVehicleLink
-
-        monkeypatch.setattr(MavlinkVehicleLink, "control_lost", lambda self: None)
+    check (every vehicle's link blind to it)."""
     sc = scenario(tmp_path, 2.5, vehicle={"personality": personality})
     start = round(sc.swarm.start_s / sc.dt_s)
     world = world_for(sc, tmp_path)
@@ -537,7 +542,8 @@ def _operator_takes_vehicle_3(tmp_path, monkeypatch, personality: str, *, detect
         modes[core.tick - start] = core.vehicles[2].mode
 
     world.on_tick = on_tick
-    summaries = fly(sc, tmp_path, world, groups=groups)
+    blind = {} if detect else dict.fromkeys(range(sc.n + 1), BlindLink)
+    summaries = fly(sc, tmp_path, world, groups=groups, link_cls=blind)
     assert modes[150] == hover and modes[350] == control  # premise: the SITL obeyed
     cols, rows = read_csv(tmp_path / "agent2.csv")
     return sc, summaries, {name: i for i, name in enumerate(cols)}, rows
@@ -547,15 +553,15 @@ def _operator_takes_vehicle_3(tmp_path, monkeypatch, personality: str, *, detect
     ("px4", None), ("ardupilot", None), ("ardupilot", [[0, 1, 2, 3]])
 ], ids=["px4", "ardupilot", "ardupilot-together"])  # fmt: skip
 def test_vehicle_taken_out_of_velocity_control_freezes_the_agent_and_it_resumes(
-    tmp_path, monkeypatch, personality, groups
+    tmp_path, personality, groups
 ):
     """An operator (or a failsafe) switches vehicle 3 to its hover mode mid-flight and later back
     to OFFBOARD (PX4) / GUIDED (ArduPilot). While the vehicle flies its own mode the agent does not observe or learn (the
     command is not flown), sends zero setpoints (PX4 needs the stream to re-enter OFFBOARD),
     flags its state so that its out-neighbours do not follow a hovering vehicle, and on the
     way back restarts its observer and flies on with the weights it had."""
-    sc, summaries, c, rows = _operator_takes_vehicle_3(tmp_path, monkeypatch, personality,
-                                                       detect=True, groups=groups)  # fmt: skip
+    sc, summaries, c, rows = _operator_takes_vehicle_3(tmp_path, personality, detect=True,
+                                                       groups=groups)  # fmt: skip
     k = rows[:, c["k"]].astype(int)
     out = (rows[:, c["flags"]].astype(int) & int(Flags.NO_CONTROL)) != 0
     assert rows[-1, c["k"]] == sc.steps - 1 and summaries[2].uncontrolled_ticks == out.sum()
@@ -583,12 +589,11 @@ def test_vehicle_taken_out_of_velocity_control_freezes_the_agent_and_it_resumes(
     assert (miss1[k1 > ko.max() + 5] == 0).all()
 
 
-def test_without_the_check_the_observer_takes_the_hover_for_wind(tmp_path, monkeypatch):
+def test_without_the_check_the_observer_takes_the_hover_for_wind(tmp_path):
     """Negative control of the test above: an agent that does not notice the mode change keeps
     commanding a vehicle that hovers, and its observer attributes the missing motion to a
     disturbance (d̂ winds up to the size of the command) and its learner trains on it."""
-    sc, summaries, c, rows = _operator_takes_vehicle_3(tmp_path, monkeypatch, "px4",
-                                                       detect=False)  # fmt: skip
+    sc, summaries, c, rows = _operator_takes_vehicle_3(tmp_path, "px4", detect=False)
     k = rows[:, c["k"]].astype(int)
     assert summaries[2].uncontrolled_ticks == 0
     window = (k >= 150) & (k < 300)
@@ -644,7 +649,7 @@ def test_an_agent_back_before_the_start_of_a_restarted_sitl_joins_past_the_start
     sc = scenario(tmp_path, 1.0)
     vehicle = _RestartedVehicle()
     agent = Agent(sc, 1, vehicle, MemoryTransport(MemoryBus(), 1, [0]))
-    s = agent._recover(vehicle._sample())
+    s = recovery.recover(agent, vehicle._sample())
     start_ms = round(sc.swarm.start_s * 1000)
     assert start_ms <= s.time_boot_ms < start_ms + 15
     assert vehicle.calls == ["reconnect", "streams", "prepare", "velocity control"]

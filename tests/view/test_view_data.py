@@ -286,7 +286,7 @@ def test_replay_reads_edge_ages_missed_and_holding_ticks_from_agent_logs(tmp_pat
     edge states, missed ticks (gaps in k) and holding ticks."""
     import shutil
 
-    from swarm_ctl.agent import AGENT_LOG_COLUMNS, AGENT_LOG_FMT, Agent
+    from swarm_ctl.agent import AGENT_LOG_COLUMNS, AGENT_LOG_FMT, log_row
     from swarm_ctl.logio import CsvLog
     from transports import Flags
 
@@ -300,7 +300,7 @@ def test_replay_reads_edge_ages_missed_and_holding_ticks_from_agent_logs(tmp_pat
         for k in [*range(0, 50), *range(53, 200)]:  # ticks 50..52 missed
             holding = 100 <= k < 110
             ages = f"0:0.000;2:{'-' if holding else f'{0.6 * lim:.3f}'}"
-            row = Agent._row(n0 + k, k, k * sc.dt_s, (0.0, 0.0, 0.0), (0.0, 0.0), (0.0, 0.0),
+            row = log_row(n0 + k, k, k * sc.dt_s, (0.0, 0.0, 0.0), (0.0, 0.0), (0.0, 0.0),
                              None, 0, int(holding), 0.0, 0.001,
                              int(Flags.HOLDING) if holding else 0, ages, (0.0, 0.0),
                              0)  # fmt: skip
