@@ -64,12 +64,13 @@ from sitl_sim.telemetry import SAMPLE_STREAMS, Telemetry
 
 if TYPE_CHECKING:
     from sitl_sim.core import SitlCore
+    from sitl_sim.handlers import Handler
 
 # what the planar position does this tick: frozen (landed), the unicycle plant, hold in
 # place, translate toward a target (unicycle RTL / mission), the multicopter frame
 FROZEN, PLANT, HOLD, RTL, MULTICOPTER = 0, 1, 2, 3, 4
 IN_PHASE = frozenset({*SAMPLE_STREAMS, "POSITION_TARGET_LOCAL_NED"})
-HANDLERS = {**_BASE_HANDLERS, **MISSION_HANDLERS}
+HANDLERS: dict[str, Handler] = {**_BASE_HANDLERS, **MISSION_HANDLERS}
 
 
 class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry):

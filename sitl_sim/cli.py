@@ -19,11 +19,13 @@ import json
 import signal
 import sys
 from dataclasses import replace
+from typing import TypeVar
 
 from sitl_sim.config import PERSONALITIES, ConfigError, SitlConfig, load_config
 from sitl_sim.server import Sitl
 
 INSTANCE_STEP = 100  # = swarm_ctl.ports.INSTANCE_STEP (sitl_sim does not import swarm_ctl)
+_Port = TypeVar("_Port", int, int | None)  # a port, or None: not set
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -65,7 +67,7 @@ def with_instance(cfg: SitlConfig, instance: int) -> SitlConfig:
     if not off:
         return cfg
 
-    def mv(port: int | None) -> int | None:
+    def mv(port: _Port) -> _Port:
         return port if not port else port + off
 
     vehicles = tuple(

@@ -47,6 +47,7 @@ import sys
 import time
 from collections import Counter
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -191,7 +192,7 @@ class SitlCore:
         fleet (the same operations as ``swarm_common.frames.paper_to_ned``, elementwise)."""
         if self._ned_tick != self.tick:
             pose = self.state.pose
-            yaw = wrap_pi(math.pi / 2.0 - pose[:, 2])
+            yaw = cast(np.ndarray, wrap_pi(math.pi / 2.0 - pose[:, 2]))  # a column in, a column out
             self._ned = list(
                 zip(pose[:, 1].tolist(), pose[:, 0].tolist(), yaw.tolist(), strict=True)
             )
@@ -337,7 +338,9 @@ class SitlCore:
         self.stamp_ms = stamp_ms(self.tick, self.dt_s)
         self.counters["ticks"] += 1
 
-    def _log_rows(self, n, old, u, vel, d) -> None:
+    def _log_rows(
+        self, n: int, old: VehicleState, u: np.ndarray, vel: np.ndarray, d: np.ndarray
+    ) -> None:
         t_s = n * self.dt_s
         # one tolist() per array (numpy scalar indexing per field cost µs per vehicle)
         rows = [
@@ -348,7 +351,7 @@ class SitlCore:
                 strict=True,
             )
         ]  # fmt: skip
-        self._plant_log.write_rows(rows, flush=False)
+        cast(PlantLog, self._plant_log).write_rows(rows, flush=False)  # called when it is open
 
     # ------------------------------------------------------------------ stats
     def stats(self) -> dict:

@@ -22,10 +22,18 @@ DO_REPOSITION; CONDITION_YAW (absolute or relative, rate in deg/s) and DO_CHANGE
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, cast
 
 from sitl_sim import multicopter as mc
 from sitl_sim.mav import EARTH_RADIUS_M, M
 from swarm_common.frames import ned_to_paper, paper_to_ned
+
+if TYPE_CHECKING:
+    from sitl_sim.mav import Message
+    from sitl_sim.parts import McSetpoint
+    from sitl_sim.parts import VehicleParts as _Vehicle
+else:
+    _Vehicle = object
 
 _POS_BITS, _VEL_BITS, _ACC_BITS = 0o7, 0o70, 0o700
 _BODY_FRAMES = (M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED)
@@ -40,7 +48,7 @@ _GLOBAL_FRAMES = {
 }
 
 
-class Guidance:
+class Guidance(_Vehicle):
     """Targets and motion; expects ``SimVehicle``'s state attributes."""
 
     def init_guidance(self) -> None:
@@ -88,7 +96,7 @@ class Guidance:
         return min(s, self.vcfg.limits.max_speed_m_s)
 
     # ------------------------------------------------------------------ setpoints
-    def setpoint_local(self, m) -> bool | None:
+    def setpoint_local(self, m: Message) -> bool | None:
         """A multicopter SET_POSITION_TARGET_LOCAL_NED: True if it steers the vehicle now,
         False if valid but not applied in this mode (kept for OFFBOARD), None if dropped."""
         frame = m.coordinate_frame
@@ -115,7 +123,7 @@ class Guidance:
             vel = (e, n, -m.vz)
         return self._take_setpoint(m, mask, pos, vel, frame in _BODY_FRAMES, yaw)
 
-    def setpoint_global(self, m) -> bool | None:
+    def setpoint_global(self, m: Message) -> bool | None:
         """A multicopter SET_POSITION_TARGET_GLOBAL_INT (results as ``setpoint_local``)."""
         kind = _GLOBAL_FRAMES.get(m.coordinate_frame)
         if kind is None:
@@ -162,7 +170,7 @@ class Guidance:
         c["sp_accepted"] += 1
         return True
 
-    def apply_setpoint(self, sp) -> None:
+    def apply_setpoint(self, sp: McSetpoint) -> None:
         """Make a decoded multicopter setpoint (pos, vel, yaw target, yaw rate) the target."""
         pos, vel, yaw_sp, yaw_rate = sp
         self.pos_sp = (pos[0], pos[1]) if pos is not None else None
@@ -201,7 +209,9 @@ class Guidance:
         self.takeoff_active = False
         self.last_sp_us = self._now_us()  # a goto never times out
 
-    def condition_yaw(self, angle_deg: float, rate_deg_s: float, direction: float, rel: float):
+    def condition_yaw(
+        self, angle_deg: float, rate_deg_s: float, direction: float, rel: float
+    ) -> None:
         """MAV_CMD_CONDITION_YAW: absolute (rel = 0) or relative (±, by direction) heading."""
         _, _, th = self.pose()
         yaw_now = paper_to_ned(0.0, 0.0, th)[2]
@@ -232,7 +242,8 @@ class Guidance:
     def rtl_step(self, x: float, y: float, dt_s: float) -> tuple[float, float]:
         """Unicycle navigation (not the unicycle: a multicopter translates to the target
         in a straight line, heading held)."""
-        tx, ty, speed = self.translate_target()
+        # plan() asks for the RTL kind only when there is a target
+        tx, ty, speed = cast(tuple[float, float, float], self.translate_target())
         dx, dy = tx - x, ty - y
         dist = math.hypot(dx, dy)
         step = speed * dt_s

@@ -17,8 +17,10 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Callable
+from typing import TYPE_CHECKING
 
-from sitl_sim.mav import M, finite_int
+from sitl_sim.mav import M, Message, finite_int
 from sitl_sim.personality import ACCEPTED, DENIED, FAILED, UNSUPPORTED
 from sitl_sim.streams import ALL_DATA_STREAMS, DATA_STREAMS, ID_TO_NAME, STREAMABLE
 from swarm_common.frames import (
@@ -29,6 +31,17 @@ from swarm_common.frames import (
 )
 from swarm_common.wind import WIND_KINDS, Wind, WindSpec
 
+if TYPE_CHECKING:
+    from sitl_sim.autopilot import SimVehicle
+    from sitl_sim.parts import VehicleParts as _Vehicle
+else:
+    _Vehicle = object
+
+# a message handler: (vehicle, decoded message, link) -> the replies (unpacked)
+Handler = Callable[["SimVehicle", Message, str], list[Message]]
+# COMMAND_LONG / COMMAND_INT param1..param7 (COMMAND_INT's x, y as lat, lon in degrees)
+CommandParams = tuple[float, float, float, float, float, float, float]
+
 _WIND_TYPES = {-1: None, **dict(enumerate(WIND_KINDS))}  # 0 none, 1 paper, ... 5 turbulence
 _FRAMES_LOCAL = (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_OFFSET_NED)
 _REAL32 = M.MAV_PARAM_TYPE_REAL32
@@ -38,24 +51,24 @@ _FTP_OPEN_WO, _FTP_CREATE, _FTP_ACK, _FTP_NAK = 11, 6, 128, 129
 _FTP_ERR_UNKNOWN_COMMAND, _FTP_ERR_FILE_NOT_FOUND = 7, 10
 
 
-class Handlers:
+class Handlers(_Vehicle):
     """Message handlers; expects the state attributes of ``sitl_sim.autopilot.SimVehicle``."""
 
-    def _on_heartbeat(self, m, link):
+    def _on_heartbeat(self, m: Message, link: str) -> list[Message]:
         return []
 
-    def _on_command_long(self, m, link):
+    def _on_command_long(self, m: Message, link: str) -> list[Message]:
         params = (m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7)
         return self._command(m, m.command, params, link)
 
-    def _on_command_int(self, m, link):
+    def _on_command_int(self, m: Message, link: str) -> list[Message]:
         # x, y are lat, lon in 1e-7 degrees where a command takes a position (DO_REPOSITION)
         params = (m.param1, m.param2, m.param3, m.param4, m.x / 1e7, m.y / 1e7, m.z)
         return self._command(m, m.command, params, link)
 
-    def _command(self, m, command: int, p: tuple, link: str):
+    def _command(self, m: Message, command: int, p: CommandParams, link: str) -> list[Message]:
         self.counters["commands"] += 1
-        extra: list = []
+        extra: list[Message] = []
         handler = _COMMANDS.get(command)
         result = UNSUPPORTED if handler is None else handler(self, p, link, extra)
         if result != ACCEPTED:
@@ -66,22 +79,22 @@ class Handlers:
         return [ack, *extra]
 
     # ------------------------------------------------------------------ commands
-    def _cmd_arm(self, p, link, extra):
+    def _cmd_arm(self, p: CommandParams, link: str, extra: list[Message]) -> int:
         return self._arm_disarm(p[0], p[1])
 
-    def _cmd_set_mode(self, p, link, extra):
+    def _cmd_set_mode(self, p: CommandParams, link: str, extra: list[Message]) -> int:
         return self._do_set_mode(p[0], p[1], p[2])
 
-    def _cmd_takeoff(self, p, link, extra):
+    def _cmd_takeoff(self, p: CommandParams, link: str, extra: list[Message]) -> int:
         return self._takeoff(p[6])
 
-    def _cmd_land(self, p, link, extra):
+    def _cmd_land(self, p: CommandParams, link: str, extra: list[Message]) -> int:
         return self._set_mode(self.p.land_mode)
 
-    def _cmd_rtl(self, p, link, extra):
+    def _cmd_rtl(self, p: CommandParams, link: str, extra: list[Message]) -> int:
         return self._set_mode(self.p.rtl_mode)
 
-    def _cmd_set_interval(self, p, link, extra):
+    def _cmd_set_interval(self, p: CommandParams, link: str, extra: list[Message]) -> int:
         name = ID_TO_NAME.get(finite_int(p[0]))
         interval_us = finite_int(p[1])
         if name not in STREAMABLE or interval_us is None:
@@ -89,7 +102,7 @@ class Handlers:
         self.streams[link].set(name, interval_us, self._now_us())
         return ACCEPTED
 
-    def _cmd_get_interval(self, p, link, extra):
+    def _cmd_get_interval(self, p: CommandParams, link: str, extra: list[Message]) -> int:
         name = ID_TO_NAME.get(finite_int(p[0]))
         if name not in STREAMABLE:
             return FAILED
@@ -97,7 +110,7 @@ class Handlers:
         extra.append(M.MAVLink_message_interval_message(int(p[0]), iv if iv else -1))
         return ACCEPTED
 
-    def _cmd_request_message(self, p, link, extra):
+    def _cmd_request_message(self, p: CommandParams, link: str, extra: list[Message]) -> int:
         name = ID_TO_NAME.get(finite_int(p[0]))
         msg = None if name is None else self._message(name)
         if msg is None:  # unknown, or nothing to report now (no setpoint flown: ArduPilot too)
@@ -105,19 +118,19 @@ class Handlers:
         extra.append(msg)
         return ACCEPTED
 
-    def _cmd_capabilities(self, p, link, extra):
+    def _cmd_capabilities(self, p: CommandParams, link: str, extra: list[Message]) -> int:
         extra.append(self._message("AUTOPILOT_VERSION"))
         return ACCEPTED
 
-    def _cmd_home(self, p, link, extra):
+    def _cmd_home(self, p: CommandParams, link: str, extra: list[Message]) -> int:
         extra.append(self._message("HOME_POSITION"))
         return ACCEPTED
 
-    def _cmd_protocol_version(self, p, link, extra):
+    def _cmd_protocol_version(self, p: CommandParams, link: str, extra: list[Message]) -> int:
         extra.append(self._message("PROTOCOL_VERSION"))
         return ACCEPTED
 
-    def _cmd_condition_yaw(self, p, link, extra):
+    def _cmd_condition_yaw(self, p: CommandParams, link: str, extra: list[Message]) -> int:
         if not self.multicopter or not (self.armed and self.in_air):
             return self.p.refuse if self.multicopter else UNSUPPORTED
         if not all(math.isfinite(x) for x in p[:4]):
@@ -125,7 +138,7 @@ class Handlers:
         self.condition_yaw(p[0], p[1], p[2], p[3])
         return ACCEPTED
 
-    def _cmd_change_speed(self, p, link, extra):
+    def _cmd_change_speed(self, p: CommandParams, link: str, extra: list[Message]) -> int:
         speed = p[1]
         if not math.isfinite(speed):
             return self.p.refuse
@@ -135,7 +148,7 @@ class Handlers:
             return self.p.refuse
         return ACCEPTED
 
-    def _cmd_reposition(self, p, link, extra):
+    def _cmd_reposition(self, p: CommandParams, link: str, extra: list[Message]) -> int:
         """PX4 DO_REPOSITION (MAVSDK goto_location): hold at lat, lon (param5/6), alt AMSL."""
         if not (self.multicopter and self.armed and self.in_air):
             return self.p.refuse
@@ -150,17 +163,17 @@ class Handlers:
             self.speed_sp = p[0]
         return ACCEPTED
 
-    def _cmd_mission_start(self, p, link, extra):
+    def _cmd_mission_start(self, p: CommandParams, link: str, extra: list[Message]) -> int:
         if not self.mission_startable():
             return self.p.refuse
         return self._set_mode(self.p.mission_mode)
 
-    def _cmd_mission_current(self, p, link, extra):
+    def _cmd_mission_current(self, p: CommandParams, link: str, extra: list[Message]) -> int:
         seq = finite_int(p[0])
         return ACCEPTED if seq is not None and self.set_mission_current(seq) else DENIED
 
     # ------------------------------------------------------------------ messages
-    def _on_set_mode(self, m, link):
+    def _on_set_mode(self, m: Message, link: str) -> list[Message]:
         if not m.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             result = DENIED
         else:
@@ -173,13 +186,13 @@ class Handlers:
             )
         ]
 
-    def _lockstep_stale(self, m) -> bool:
+    def _lockstep_stale(self, m: Message) -> bool:
         """Tick n is answered: a setpoint of another tick arriving now (a late duplicate, a
         replay, a flood) must not override the answer the plant will integrate."""
         sim = self.sim
         return self.lockstep and self.answered_tick == sim.tick and m.time_boot_ms != sim.stamp_ms
 
-    def _after_setpoint(self, m, taken: bool) -> None:
+    def _after_setpoint(self, m: Message, taken: bool) -> None:
         """Book-keeping common to both frames: timeouts, the lock-step answer."""
         now = self._now_us()
         self.last_sp_us = now
@@ -194,7 +207,7 @@ class Handlers:
             elif self.lockstep:
                 self.counters["sp_stale_stamp"] += 1
 
-    def _on_setpoint(self, m, link):
+    def _on_setpoint(self, m: Message, link: str) -> list[Message]:
         if self._lockstep_stale(m):
             self.counters["sp_late_stale"] += 1
             return []
@@ -235,7 +248,7 @@ class Handlers:
         self._after_setpoint(m, True)
         return []
 
-    def _on_setpoint_global(self, m, link):
+    def _on_setpoint_global(self, m: Message, link: str) -> list[Message]:
         if self._lockstep_stale(m):
             self.counters["sp_late_stale"] += 1
             return []
@@ -247,10 +260,10 @@ class Handlers:
             self._after_setpoint(m, taken)
         return []
 
-    def _on_param_request_list(self, m, link):
+    def _on_param_request_list(self, m: Message, link: str) -> list[Message]:
         return [self._param_value(n) for n in self.param_names]
 
-    def _on_param_request_read(self, m, link):
+    def _on_param_request_read(self, m: Message, link: str) -> list[Message]:
         name = m.param_id
         if m.param_index >= 0:
             if m.param_index >= len(self.param_names):
@@ -262,7 +275,7 @@ class Handlers:
             return []
         return [self._param_value(name)]
 
-    def _on_param_set(self, m, link):
+    def _on_param_set(self, m: Message, link: str) -> list[Message]:
         name = m.param_id
         if name not in self.params:
             self.counters["param_unknown"] += 1
@@ -304,17 +317,17 @@ class Handlers:
             return struct.unpack("<f", struct.pack("<i", int(value)))[0]
         return value
 
-    def _on_timesync(self, m, link):
+    def _on_timesync(self, m: Message, link: str) -> list[Message]:
         if m.tc1 != 0:
             return []
         return [M.MAVLink_timesync_message(self._now_us() * 1000, m.ts1)]
 
-    def _on_ping(self, m, link):
+    def _on_ping(self, m: Message, link: str) -> list[Message]:
         if m.target_system != 0:
             return []
         return [M.MAVLink_ping_message(m.time_usec, m.seq, m.get_srcSystem(), m.get_srcComponent())]
 
-    def _on_request_data_stream(self, m, link):
+    def _on_request_data_stream(self, m: Message, link: str) -> list[Message]:
         if not self.p.data_streams:  # PX4 does not implement REQUEST_DATA_STREAM
             self.counters["rx_ignored"] += 1
             return []
@@ -327,7 +340,7 @@ class Handlers:
             self.streams[link].set(n, round(1e6 / rate) if rate > 0 else -1, self._now_us())
         return []
 
-    def _on_file_transfer_protocol(self, m, link):
+    def _on_file_transfer_protocol(self, m: Message, link: str) -> list[Message]:
         """MAVFTP: an immediate NAK (or ACK for session resets), see the module docstring."""
         payload = bytes(m.payload)
         if len(payload) < 12:
@@ -351,7 +364,7 @@ class Handlers:
             )
         ]
 
-    def _on_setup_signing(self, m, link):
+    def _on_setup_signing(self, m: Message, link: str) -> list[Message]:
         """SETUP_SIGNING on this vehicle's own link: accepted when the link does not sign yet
         or the message itself was signed with the current key; an all-zero key turns signing
         off. The shared GCS link keeps its configured key (refused, counted)."""
@@ -408,7 +421,7 @@ _COMMANDS = {
     M.MAV_CMD_DO_SET_MISSION_CURRENT: Handlers._cmd_mission_current,
 }
 
-HANDLERS = {
+HANDLERS: dict[str, Handler] = {
     "HEARTBEAT": Handlers._on_heartbeat,
     "COMMAND_LONG": Handlers._on_command_long,
     "COMMAND_INT": Handlers._on_command_int,

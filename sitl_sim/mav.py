@@ -32,7 +32,7 @@ import struct
 import time
 from collections import Counter
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar, TypeAlias
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
@@ -40,6 +40,7 @@ from swarm_common import mavfast
 from swarm_common.keys import harden_signing
 
 M = mavlink2  # short alias used by the rest of the package
+Message: TypeAlias = Any  # a pymavlink message (pymavlink has no type information)
 EARTH_RADIUS_M = 6378137.0  # WGS-84 equatorial radius: the flat-earth local <-> global map
 SIGNING_EPOCH_UNIX_S = 1420070400  # MAVLink signing timestamps count 10 µs since 2015-01-01
 
@@ -47,7 +48,7 @@ SIGNING_EPOCH_UNIX_S = 1420070400  # MAVLink signing timestamps count 10 µs sin
 MAVLINK_MSG_ID_PROTOCOL_VERSION = 300
 
 
-class ProtocolVersionMessage(M.MAVLink_message):
+class ProtocolVersionMessage(mavlink2.MAVLink_message):
     """PROTOCOL_VERSION (id 300), which pymavlink 2.4.50's dialects lack; the fields and
     CRC extra (217, from the message definition) are MAVLink's."""
 

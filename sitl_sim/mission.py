@@ -25,8 +25,15 @@ A mission that ends in the air holds position (ArduCopter: LOITER in AUTO; PX4: 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-from sitl_sim.mav import M
+from sitl_sim.mav import M, Message
+
+if TYPE_CHECKING:
+    from sitl_sim.handlers import Handler
+    from sitl_sim.parts import VehicleParts as _Vehicle
+else:
+    _Vehicle = object
 
 MISSION, FENCE, RALLY = 0, 1, 2
 _NAV_TAKEOFF, _NAV_WAYPOINT, _NAV_LAND, _NAV_RTL = 22, 16, 21, 20
@@ -69,7 +76,7 @@ def item_from(m) -> Item:
     )
 
 
-class Missions:
+class Missions(_Vehicle):
     """Mission storage, the upload/download state machine and AUTO; expects SimVehicle."""
 
     def init_missions(self) -> None:
@@ -94,7 +101,7 @@ class Missions:
         return hy, hx
 
     # ------------------------------------------------------------------ handlers
-    def _on_mission_count(self, m, link):
+    def _on_mission_count(self, m: Message, link: str) -> list[Message]:
         mtype = m.mission_type
         tgt = (m.get_srcSystem(), m.get_srcComponent())
         if mtype not in self.missions:
@@ -106,7 +113,7 @@ class Missions:
         self._upload = {"type": mtype, "count": m.count, "items": [], "peer": tgt}
         return [M.MAVLink_mission_request_int_message(*tgt, 0, mtype)]
 
-    def _on_mission_item(self, m, link):
+    def _on_mission_item(self, m: Message, link: str) -> list[Message]:
         if (m.current == 2 and m.get_type() == "MISSION_ITEM") or (
             m.current == 2 and self._upload is None
         ):
@@ -133,14 +140,14 @@ class Missions:
         self._mission_changed(up["type"])
         return [self._ack(tgt, M.MAV_MISSION_ACCEPTED, up["type"])]
 
-    def _on_mission_request_list(self, m, link):
+    def _on_mission_request_list(self, m: Message, link: str) -> list[Message]:
         tgt = (m.get_srcSystem(), m.get_srcComponent())
         if m.mission_type not in self.missions:
             return [self._ack(tgt, M.MAV_MISSION_UNSUPPORTED, m.mission_type)]
         n = len(self._wire_items(m.mission_type))
         return [M.MAVLink_mission_count_message(*tgt, n, m.mission_type)]
 
-    def _on_mission_request(self, m, link):
+    def _on_mission_request(self, m: Message, link: str) -> list[Message]:
         tgt = (m.get_srcSystem(), m.get_srcComponent())
         items = self._wire_items(m.mission_type) if m.mission_type in self.missions else []
         if not 0 <= m.seq < len(items):
@@ -149,7 +156,7 @@ class Missions:
         current = int(m.mission_type == MISSION and m.seq == self.mission_seq)
         return [items[m.seq].message(m.seq, tgt, m.mission_type, as_int, current)]
 
-    def _on_mission_clear_all(self, m, link):
+    def _on_mission_clear_all(self, m: Message, link: str) -> list[Message]:
         tgt = (m.get_srcSystem(), m.get_srcComponent())
         if m.mission_type == M.MAV_MISSION_TYPE_ALL:
             for t in self.missions:
@@ -162,11 +169,11 @@ class Missions:
             return [self._ack(tgt, M.MAV_MISSION_UNSUPPORTED, m.mission_type)]
         return [self._ack(tgt, M.MAV_MISSION_ACCEPTED, m.mission_type)]
 
-    def _on_mission_set_current(self, m, link):
+    def _on_mission_set_current(self, m: Message, link: str) -> list[Message]:
         self.set_mission_current(m.seq)
         return [self._msg_mission_current()]
 
-    def _on_mission_ack(self, m, link):
+    def _on_mission_ack(self, m: Message, link: str) -> list[Message]:
         return []  # the end of a download
 
     def set_mission_current(self, seq: int) -> bool:
@@ -334,7 +341,7 @@ class Missions:
         return M.MAVLink_mission_current_message(self.mission_seq, total, state, 0)
 
 
-MISSION_HANDLERS = {
+MISSION_HANDLERS: dict[str, Handler] = {
     "MISSION_COUNT": Missions._on_mission_count,
     "MISSION_ITEM": Missions._on_mission_item,
     "MISSION_ITEM_INT": Missions._on_mission_item,

@@ -5,14 +5,20 @@ sitl_sim.personality; this code reads it and never asks which autopilot it is.""
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, cast
 
 from sitl_sim.mav import M, finite_int
 from sitl_sim.personality import ACCEPTED, DENIED, FORCE_MAGIC
 
+if TYPE_CHECKING:
+    from sitl_sim.parts import VehicleParts as _Vehicle
+else:
+    _Vehicle = object
+
 _CRITICAL, _WARNING, _INFO = M.MAV_SEVERITY_CRITICAL, M.MAV_SEVERITY_WARNING, M.MAV_SEVERITY_INFO
 
 
-class ModeMachine:
+class ModeMachine(_Vehicle):
     """Modes, arming, takeoff, failsafes; expects ``SimVehicle``'s state attributes."""
 
     def _arm_disarm(self, p1: float, p2: float) -> int:
@@ -80,7 +86,9 @@ class ModeMachine:
         self.clear_targets()
         b = self.behaviour
         if b == "takeoff":
-            self.alt_target_m = max(self.params[self.p.takeoff_alt_param], self.alt_m)
+            # a personality with a takeoff mode names its takeoff altitude parameter (PX4)
+            alt_param = cast(str, self.p.takeoff_alt_param)
+            self.alt_target_m = max(self.params[alt_param], self.alt_m)
             self.takeoff_active = True
         elif b == "offboard" and self.multicopter and self.pending_sp is not None:
             self.apply_setpoint(self.pending_sp)
@@ -109,7 +117,7 @@ class ModeMachine:
         if p.takeoff_mode is not None:
             if self.behaviour in ("land", "rtl") and self.in_air:
                 return p.refuse
-            floor = self.params[p.takeoff_alt_param]
+            floor = self.params[cast(str, p.takeoff_alt_param)]  # set with takeoff_mode
             if math.isfinite(p7):
                 alt = p7 - self.cfg.home_alt_m if p.takeoff_alt_amsl else p7
                 if alt < floor - 0.1:

@@ -29,6 +29,7 @@ import socket
 import threading
 import time
 from collections.abc import Iterable
+from typing import cast
 
 from sitl_sim.clock import BARRIER_RESEND_S, TickClock
 from sitl_sim.config import SitlConfig
@@ -105,8 +106,8 @@ class Sitl:
                 f"  (agent: udpin:{rh}:{rp})"
             )
         if self.gcs_sock is not None:
-            h, p = self.gcs_address()
-            rh, rp = self.gcs_peer
+            h, p = cast(tuple[str, int], self.gcs_address())  # None only without gcs_sock
+            rh, rp = cast(tuple[str, int], self.gcs_peer)  # set with gcs_sock
             lines.append(f"  gcs (all vehicles): {h}:{p} -> {rh}:{rp}  (gcs: udpin:{rh}:{rp})")
         return lines
 
@@ -176,8 +177,12 @@ class Sitl:
             "cpu_s": round(self._cpu_s, 3),
             "cpu_us_per_tick": round(self._cpu_s / ticks * 1e6, 1) if ticks else None,
             "released_ticks": turns,
-            "turnaround_us_mean": round(c.turnaround_s / turns * 1e6, 1) if turns else None,
-            "turnaround_us_max": round(c.turnaround_max_s * 1e6, 1) if turns else None,
+            "turnaround_us_mean": round(c.turnaround_s / turns * 1e6, 1)
+            if c is not None and turns
+            else None,
+            "turnaround_us_max": round(c.turnaround_max_s * 1e6, 1)
+            if c is not None and turns
+            else None,
         }
         return out
 
@@ -278,7 +283,9 @@ class _Poller:
         if self._epoll is not None:
             by_fd = self._by_fd
             return [by_fd[fd] for fd, _ in self._ep.poll(timeout_s)]
-        return [(k.fileobj, k.data) for k, _ in self._sel.select(timeout_s)]  # pragma: no cover
+        return [
+            (cast(socket.socket, k.fileobj), k.data) for k, _ in self._sel.select(timeout_s)
+        ]  # pragma: no cover
 
     def close(self) -> None:
         if self._epoll is not None:

@@ -4,9 +4,15 @@ and sends on request, built from the simulator's state of the current tick."""
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 from sitl_sim.mav import EARTH_RADIUS_M, FAST_TX, M, ProtocolVersionMessage
 from swarm_common.frames import paper_to_ned
+
+if TYPE_CHECKING:
+    from sitl_sim.parts import VehicleParts as _Vehicle
+else:
+    _Vehicle = object
 
 # SYS_STATUS sensors (present = enabled = healthy here): gyro, accel, mag, baro, GPS, angular
 # rate / attitude / yaw / z / xy control, motor outputs, AHRS, battery, prearm check
@@ -54,7 +60,7 @@ BATTERY_CELLS, CELL_V, CAPACITY_MAH, HOVER_A = 3, 4.2, 5000.0, 12.0  # a 3S pack
 SAMPLE_STREAMS = ("LOCAL_POSITION_NED", "ATTITUDE")  # what a lock-step client answers
 
 
-class Telemetry:
+class Telemetry(_Vehicle):
     """Message builders ``_msg_<name>``; expects ``SimVehicle``'s state attributes."""
 
     def resend_sample(self, link: str = "api") -> list[bytes]:
