@@ -29,11 +29,12 @@ import hashlib
 import operator
 import struct
 from collections import namedtuple
-from collections.abc import Callable
-from typing import Any
+from collections.abc import Callable, Collection, Mapping
+from typing import TYPE_CHECKING, Any, cast
 
 from pymavlink.dialects.v20 import ardupilotmega as _M
 
+_mcrf4xx: Callable[[bytes, int], int] | None
 try:  # the CRC pymavlink itself uses when it is installed (it is, with pymavlink 2.4.50)
     from fastcrc.crc16 import mcrf4xx as _mcrf4xx
 except Exception:  # pragma: no cover - exercised only without fastcrc
@@ -70,6 +71,10 @@ class _Accessors:
     __slots__ = ()
     msgname = ""
     id = -1
+    if TYPE_CHECKING:  # what the named tuple it is mixed into provides
+        _fields: tuple[str, ...]
+
+        def __getitem__(self, i: Any) -> Any: ...
 
     def get_type(self) -> str:
         return self.msgname
@@ -107,7 +112,7 @@ def _getter(idx: list[int]) -> Callable[[tuple], tuple]:
 class MessageSpec:
     """The wire layout of one message type, from its pymavlink class."""
 
-    def __init__(self, cls: type) -> None:
+    def __init__(self, cls: Any) -> None:  # a pymavlink message class (untyped)
         if sum(cls.lengths) != len(cls.lengths) or "s" in cls.unpacker.format:
             raise ValueError(f"{cls.msgname}: arrays and strings are not supported here")
         self.cls = cls
@@ -121,7 +126,8 @@ class MessageSpec:
         # wire order -> field order (pymavlink sorts the fields by type size on the wire)
         self.to_fields = _getter(list(cls.orders))
         self.to_wire = _getter([cls.fieldnames.index(n) for n in cls.ordered_fieldnames])
-        base = namedtuple(
+        # a class named and shaped at run time (mypy types literal namedtuple definitions only)
+        base = namedtuple(  # type: ignore[misc]
             f"Fast_{cls.msgname}",
             (*cls.fieldnames, "mav_src_system", "mav_src_component", "mav_seq", "mav_signed"),
         )
@@ -151,7 +157,7 @@ class SkipSpec:
     """A message type the receiver does not read: ``decode`` checks such a frame like any
     other (complete, CRC, signature) and returns ``SKIPPED`` for it instead of a message."""
 
-    def __init__(self, cls: type) -> None:
+    def __init__(self, cls: Any) -> None:  # a pymavlink message class (untyped)
         self.id: int = cls.id
         self.name: str = cls.msgname
         self.extra = bytes([cls.crc_extra])
@@ -160,7 +166,7 @@ class SkipSpec:
 SKIPPED = object()  # what ``decode`` returns for a frame of a ``SkipSpec`` type
 
 
-def skip_all_but(names: set[str]) -> dict[int, SkipSpec]:
+def skip_all_but(names: Collection[str]) -> dict[int, SkipSpec]:
     """{msgid: SkipSpec} of every message of the dialect not in ``names``: merged into a
     ``decode`` table, the frames a receiver would only drop are checked and skipped without
     being unpacked (pymavlink's parse of a message it then ignores costs tens of µs)."""
@@ -169,7 +175,7 @@ def skip_all_but(names: set[str]) -> dict[int, SkipSpec]:
 
 def decode(
     data: bytes,
-    table: dict[int, MessageSpec],
+    table: Mapping[int, MessageSpec | SkipSpec],
     check_signature: Callable[[bytearray, int, int], bool] | None = None,
 ) -> tuple[list, int]:
     """Decode frames from the front of ``data`` (one datagram) while they are of types in
@@ -211,6 +217,7 @@ def decode(
             out.append(SKIPPED)
             off = end
             continue
+        sp = cast(MessageSpec, sp)  # not a SkipSpec (above)
         payload = data[off + HEADER_LEN : pend]
         if plen != sp.size:
             payload = payload[: sp.size] if plen > sp.size else payload + bytes(sp.size - plen)

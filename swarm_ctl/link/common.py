@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, TypeAlias
 
 from swarm_ctl.mavlink_util import (
     M,
     mode_name,
 )
 
+Message: TypeAlias = Any  # a pymavlink message (pymavlink has no type information)
 TYPE_MASK_VEL_YAWRATE = 0x05C7  # 1479: ignore position, acceleration and yaw; use vel + yaw rate
 DEFAULT_SOURCE_SYSTEM = 245  # MAVSDK's default GCS sysid; agents should use agent_source_system
 MAV_COMP_ID_ONBOARD_COMPUTER = 191

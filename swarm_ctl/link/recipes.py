@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import TYPE_CHECKING, cast
 
 from swarm_common.frames import w_to_yaw_rate
 from swarm_ctl.link.common import (
@@ -19,8 +20,13 @@ from swarm_ctl.mavlink_util import (
     M,
 )
 
+if TYPE_CHECKING:
+    from swarm_ctl.link.parts import LinkParts as _Link
+else:
+    _Link = object
 
-class RecipesMixin:
+
+class RecipesMixin(_Link):
     """The ArduPilot / PX4 flows of ``MavlinkVehicleLink`` (see ``swarm_ctl.vehicle_link``)."""
 
     def connect(self, timeout_s: float = 10.0) -> AutopilotInfo:
@@ -112,9 +118,10 @@ class RecipesMixin:
         while True:
             s = self.next_sample(after, max(deadline - time.monotonic(), 0.0))
             if s is None:
+                info = cast(AutopilotInfo, self.autopilot)  # connected (set_mode, arm above)
                 raise LinkError(
-                    f"OFFBOARD climb: sysid {self.autopilot.sysid} did not reach {altitude_m:g} m"
-                    f" in time (mode {self.autopilot.mode})" + self._statustext_hint()
+                    f"OFFBOARD climb: sysid {info.sysid} did not reach {altitude_m:g} m"
+                    f" in time (mode {info.mode})" + self._statustext_hint()
                 )
             left_m = altitude_m - s.alt_m
             climb = GROUND_OFFBOARD_CLIMB_M_S
@@ -220,13 +227,14 @@ class RecipesMixin:
             s = self._sample
             if s is None or s.alt_m < altitude_m - self.alt_tol_m:
                 return False
-            if self._hb_count <= hb_start or not self.autopilot.armed:
+            ap = cast(AutopilotInfo, self.autopilot)  # connected (_need_autopilot above)
+            if self._hb_count <= hb_start or not ap.armed:
                 return False
             if esys_streamed and (
                 self._esys_count <= esys_start or self._landed_state == M.MAV_LANDED_STATE_TAKEOFF
             ):
                 return False
-            return mode is None or self.autopilot.mode == mode
+            return mode is None or ap.mode == mode
 
         if not self._pump(deadline - time.monotonic(), reached):
             s = self._sample
@@ -234,7 +242,7 @@ class RecipesMixin:
             raise LinkError(
                 f"MAV_CMD_NAV_TAKEOFF: sysid {info.sysid} did not reach {altitude_m:g} m"
                 + (f" in {mode}" if mode else "")
-                + f" in time (altitude {alt}, mode {self.autopilot.mode})"
+                + f" in time (altitude {alt}, mode {cast(AutopilotInfo, self.autopilot).mode})"
                 + self._statustext_hint()
             )
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import TYPE_CHECKING
 
 from swarm_ctl.link.common import (
     AUX_STREAMS_HZ,
@@ -20,8 +21,13 @@ from swarm_ctl.mavlink_util import (
     result_name,
 )
 
+if TYPE_CHECKING:
+    from swarm_ctl.link.parts import LinkParts as _Link
+else:
+    _Link = object
 
-class RequestsMixin:
+
+class RequestsMixin(_Link):
     """Commands with acks and retries of ``MavlinkVehicleLink`` (``vehicle_gone``,
     ``silent_for_s`` and ``silence_timeout_s`` come from the wire part)."""
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 import time
+from typing import TYPE_CHECKING
 
 from swarm_ctl.link.common import (
     HEARTBEAT_PERIOD_S,
@@ -15,8 +16,13 @@ from swarm_ctl.mavlink_util import (
     M,
 )
 
+if TYPE_CHECKING:
+    from swarm_ctl.link.parts import LinkParts as _Link
+else:
+    _Link = object
 
-class SenderMixin:
+
+class SenderMixin(_Link):
     """The background sender of ``MavlinkVehicleLink`` (never on the control tick's path)."""
 
     def _start_sender(self) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import replace
+from typing import TYPE_CHECKING, cast
 
 from swarm_common.frames import ned_to_paper
 from swarm_ctl.link.common import (
@@ -18,6 +19,11 @@ from swarm_ctl.mavlink_util import (
     result_name,
 )
 
+if TYPE_CHECKING:
+    from swarm_ctl.link.parts import LinkParts as _Link
+else:
+    _Link = object
+
 # the message types ``_dispatch`` reads: the receive path skips every other type unread
 # (mavfast.skip_all_but), e.g. the autopilot's default streams SYS_STATUS, GPS_RAW_INT,
 # VFR_HUD, ... which come in bursts (all due at the same tick every 0.5 s)
@@ -26,7 +32,7 @@ DISPATCHED = frozenset({"LOCAL_POSITION_NED", "ATTITUDE", "POSITION_TARGET_LOCAL
                         "STATUSTEXT"})  # fmt: skip
 
 
-class TelemetryMixin:
+class TelemetryMixin(_Link):
     """Received-message dispatch and sample pairing of ``MavlinkVehicleLink``."""
 
     def next_sample(self, after_ms: int | None, timeout_s: float) -> VehicleSample | None:
@@ -136,7 +142,10 @@ class TelemetryMixin:
         elif mtype == "HEARTBEAT":
             self._hb_count += 1
             armed = bool(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
-            self.autopilot = replace(self.autopilot, custom_mode=m.custom_mode, armed=armed)
+            # connected (_sysid set): there is an autopilot
+            self.autopilot = replace(
+                cast(AutopilotInfo, self.autopilot), custom_mode=m.custom_mode, armed=armed
+            )
         elif mtype == "PARAM_VALUE":
             self._param_seq += 1
             self._params[m.param_id] = (self._param_seq, m.param_value)

@@ -7,6 +7,7 @@ import os
 import select
 import threading
 import time
+from typing import TYPE_CHECKING, Any
 
 from swarm_common import mavfast
 from swarm_ctl.link.common import (
@@ -18,22 +19,30 @@ from swarm_ctl.mavlink_util import (
     M,
 )
 
+if TYPE_CHECKING:
+    from swarm_ctl.link.parts import LinkParts as _Link
+else:
+    _Link = object
+
 # the messages of the control loop and the setup, decoded without pymavlink's parser, and
 # every type the link does not read, checked and skipped unread
 _SKIPPED = mavfast.SKIPPED
 _FAST_NAMES = ("LOCAL_POSITION_NED", "ATTITUDE", "POSITION_TARGET_LOCAL_NED", "HEARTBEAT",
                "COMMAND_ACK", "EXTENDED_SYS_STATE")  # fmt: skip
-_FAST_RX = {**mavfast.skip_all_but(DISPATCHED), **mavfast.specs(*_FAST_NAMES)}
+_FAST_RX: dict[int, mavfast.MessageSpec | mavfast.SkipSpec] = {
+    **mavfast.skip_all_but(DISPATCHED),
+    **mavfast.specs(*_FAST_NAMES),
+}
 _SETPOINT = mavfast.spec("SET_POSITION_TARGET_LOCAL_NED")
 
 
-class WireMixin:
+class WireMixin(_Link):
     """Connection, send lock and receive path of ``MavlinkVehicleLink``."""
 
     @property
     def local_address(self) -> tuple[str, int] | None:
         """The (host, port) our UDP/TCP socket is bound to, if it is a socket."""
-        port = getattr(self._conn, "port", None)
+        port: Any = getattr(self._conn, "port", None)  # a socket, a serial port, or None
         try:
             return port.getsockname()[:2]
         except (AttributeError, OSError):
