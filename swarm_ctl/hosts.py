@@ -31,112 +31,28 @@ a one-host launch.
 
 from __future__ import annotations
 
-import ipaddress
-import re
 import shutil
-from dataclasses import dataclass
 from pathlib import Path
 
-from swarm_ctl.config import ConfigError
+from swarm_ctl.config import ConfigError, HostShare, Scenario
 
-_NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
-KEYS = ("name", "address", "agents", "sitl", "router")
-
-
-@dataclass(frozen=True)
-class HostShare:
-    """What one host runs: its agents, and whether the SITL and/or the router run there."""
-
-    name: str
-    address: str
-    agents: tuple[int, ...]
-    sitl: bool = False
-    router: bool = False
+__all__ = [
+    "HostShare",
+    "agent_address",
+    "hosts_of",
+    "merge_runs",
+    "router_endpoint",
+    "share_of",
+    "sitl_address",
+]
 
 
-def parse_hosts(tables: object, n_agents: int, swarm, src: str) -> tuple[HostShare, ...]:
-    """Validate the ``[[hosts]]`` tables of a scenario with ``n_agents`` agents (0..n) and its
-    [swarm] settings ``swarm``; one-line ConfigError naming the field otherwise."""
-    if not isinstance(tables, list) or not tables or not all(isinstance(t, dict) for t in tables):
-        raise ConfigError(f"{src}: hosts: must be one or more [[hosts]] tables")
-    shares = []
-    for i, t in enumerate(tables):
-        where = f"{src}: hosts[{i}]"
-        for k in t:
-            if k not in KEYS:
-                raise ConfigError(f"{where}.{k}: unknown key (allowed: {', '.join(KEYS)})")
-        name = t.get("name")
-        if not isinstance(name, str) or not _NAME.fullmatch(name):
-            raise ConfigError(f"{where}.name = {name!r}: must be letters, digits, _ or -")
-        addr = t.get("address")
-        if not isinstance(addr, str) or not _valid_address(addr):
-            raise ConfigError(f"{where}.address = {addr!r}: must be an IPv4 address")
-        agents = t.get("agents", [])
-        if not isinstance(agents, list) or not all(
-            isinstance(a, int) and not isinstance(a, bool) and 0 <= a < n_agents for a in agents
-        ):
-            raise ConfigError(
-                f"{where}.agents = {agents!r}: must be a list of agent ids 0..{n_agents - 1}"
-            )
-        flags = {}
-        for k in ("sitl", "router"):
-            v = t.get(k, False)
-            if not isinstance(v, bool):
-                raise ConfigError(f"{where}.{k} = {v!r}: must be true or false")
-            flags[k] = v
-        shares.append(HostShare(name, addr, tuple(agents), **flags))
-    names = [s.name for s in shares]
-    if len(set(names)) != len(names):
-        raise ConfigError(f"{src}: hosts: names {names} must be unique")
-    seen = [a for s in shares for a in s.agents]
-    dup = sorted({a for a in seen if seen.count(a) > 1})
-    missing = sorted(set(range(n_agents)) - set(seen))
-    if dup or missing:
-        raise ConfigError(
-            f"{src}: hosts.agents: every agent 0..{n_agents - 1} must run on exactly one host "
-            f"(on two: {dup}; on none: {missing})"
-        )
-    sitl = [s.name for s in shares if s.sitl]
-    if len(sitl) != 1:
-        raise ConfigError(f"{src}: hosts.sitl: exactly one host must say sitl = true (got {sitl})")
-    routers = [s.name for s in shares if s.router]
-    if len(routers) > 1:
-        raise ConfigError(f"{src}: hosts.router: at most one host runs the router (got {routers})")
-    if swarm.zenoh_fabric != "router":
-        raise ConfigError(
-            f"{src}: hosts with swarm.zenoh_fabric = {swarm.zenoh_fabric!r}: the hosts meet at "
-            "a Zenoh router; set swarm.zenoh_fabric = 'router'"
-        )
-    if routers and swarm.zenoh_router:
-        raise ConfigError(
-            f"{src}: hosts.router = true on {routers[0]!r} and swarm.zenoh_router = "
-            f"{swarm.zenoh_router!r}: give one"
-        )
-    if not routers and not swarm.zenoh_router:
-        raise ConfigError(
-            f"{src}: hosts: no host says router = true and swarm.zenoh_router is empty: "
-            "where is the Zenoh router?"
-        )
-    return tuple(shares)
-
-
-def _valid_address(addr: str) -> bool:
-    """An IPv4 literal (the SITL's per-vehicle remote address and the router certificate's
-    IP SAN take literals; a name would need DNS on every host)."""
-    try:
-        return ipaddress.ip_address(addr).version == 4
-    except ValueError:
-        return False
-
-
-def hosts_of(sc) -> tuple[HostShare, ...]:
+def hosts_of(sc: Scenario) -> tuple[HostShare, ...]:
     """The scenario's host shares (empty: everything on this host)."""
-    if "hosts" not in sc.extra:
-        return ()
-    return parse_hosts(sc.extra["hosts"], sc.n + 1, sc.swarm, sc.source)
+    return sc.hosts
 
 
-def share_of(sc, name: str | None) -> HostShare | None:
+def share_of(sc: Scenario, name: str | None) -> HostShare | None:
     """The share of host ``name`` (``--host``); None for a one-host launch. ConfigError for a
     name the scenario does not list, or a split scenario launched without ``--host``."""
     hosts = hosts_of(sc)
@@ -154,7 +70,7 @@ def share_of(sc, name: str | None) -> HostShare | None:
     raise ConfigError(f"--host = {name!r}: not a host of {sc.source} (hosts: {listed})")
 
 
-def router_endpoint(sc) -> str:
+def router_endpoint(sc: Scenario) -> str:
     """The endpoint every host's agents connect to: the router host's ``address``
     (``tls/`` with zenoh_tls) on zenoh_base_port, else ``swarm.zenoh_router``."""
     for h in hosts_of(sc):
@@ -164,7 +80,7 @@ def router_endpoint(sc) -> str:
     return sc.swarm.zenoh_router
 
 
-def agent_address(sc, agent_id: int) -> str:
+def agent_address(sc: Scenario, agent_id: int) -> str:
     """Where agent ``agent_id`` listens for its vehicle's MAVLink (its host's address)."""
     for h in hosts_of(sc):
         if agent_id in h.agents:
@@ -172,7 +88,7 @@ def agent_address(sc, agent_id: int) -> str:
     return "127.0.0.1"
 
 
-def sitl_address(sc) -> str:
+def sitl_address(sc: Scenario) -> str:
     """The address of the host that runs the SITL."""
     for h in hosts_of(sc):
         if h.sitl:

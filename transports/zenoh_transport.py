@@ -46,6 +46,7 @@ from typing import Any, Literal
 
 import zenoh
 
+from swarm_common.schema import check_endpoint
 from transports.base import (
     NeighbourStore,
     Received,
@@ -157,20 +158,6 @@ def _link_settings(conf: zenoh.Config, lease_ms: float) -> None:
     conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
     conf.insert_json5("transport/unicast/open_timeout", str(OPEN_TIMEOUT_MS))
     conf.insert_json5("transport/unicast/accept_timeout", str(OPEN_TIMEOUT_MS))
-
-
-_ENDPOINT_RE = re.compile(r"^(tcp|tls)/([A-Za-z0-9.\-]+):([0-9]{1,5})$")
-
-
-def check_endpoint(endpoint: str, what: str = "endpoint") -> str:
-    """Return ``endpoint`` if it is ``tcp/HOST:PORT`` or ``tls/HOST:PORT`` (HOST an IPv4
-    address or a DNS name, PORT 1..65535), else raise ValueError naming ``what``."""
-    m = _ENDPOINT_RE.fullmatch(endpoint) if isinstance(endpoint, str) else None
-    if m is None or not 0 < int(m.group(3)) < 65536:
-        raise ValueError(
-            f"{what} = {endpoint!r}: must be tcp/HOST:PORT or tls/HOST:PORT (port 1..65535)"
-        )
-    return endpoint
 
 
 def client_config(

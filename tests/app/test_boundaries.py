@@ -30,7 +30,7 @@ def test_core_imports_numpy_and_the_standard_library_only():
 def test_neutral_layer_is_pure_and_imports_neither_side():
     mods = modules_after(
         "import swarm_common.model, swarm_common.vehicle, swarm_common.wind, "
-        "swarm_common.frames, swarm_common.keys"
+        "swarm_common.frames, swarm_common.keys, swarm_common.schema"
     )
     assert "swarm_common.keys" in mods  # premise
     for bad in ("sitl_sim", "swarm_ctl", "zenoh", "pymavlink", "matplotlib", "transports"):
@@ -65,3 +65,18 @@ def test_reference_sim_and_sitl_share_one_plant_and_one_wind():
     assert config.WindSpec is wind.WindSpec is sitl_config.WindSpec
     assert config.VehicleLimits is vehicle.VehicleLimits is sitl_config.VehicleLimits
     assert config.PERSONALITIES is vehicle.PERSONALITIES is sitl_config.PERSONALITIES
+
+
+def test_one_config_error_for_both_configs():
+    from sitl_sim import config as sitl_config
+    from swarm_common import schema
+    from swarm_ctl import config
+
+    assert config.ConfigError is sitl_config.ConfigError is schema.ConfigError
+
+
+def test_the_scenario_schema_imports_no_transport():
+    mods = modules_after("import swarm_ctl.config")
+    assert "swarm_ctl.config.swarm" in mods  # premise: the [swarm] table's checks were imported
+    for bad in ("transports", "zenoh", "swarm_ctl.hosts", "swarm_ctl.launch"):
+        assert not _has(mods, bad), bad

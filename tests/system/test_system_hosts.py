@@ -30,10 +30,6 @@ IPS = ("10.231.9.1", "10.231.9.2")
 @pytest.fixture
 def two_hosts():
     """Namespaces ``swhost_a`` / ``swhost_b`` with 10.231.9.1 / .2 on a veth pair."""
-    from sitl_sim import config as sitl_config
-
-    if "api_remote_host" not in sitl_config._VEHICLE_KEYS:  # the SITL's per-vehicle address
-        pytest.skip("this SITL has no per-vehicle api_remote_host ([[sitl.vehicle]]) yet")
     reason = netns_available()
     if reason:
         pytest.skip(reason)
