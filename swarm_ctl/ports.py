@@ -16,7 +16,7 @@ import socket
 import tempfile
 from pathlib import Path
 
-from swarm_ctl.config import ConfigError, Scenario
+from swarm_ctl.config import ConfigError, Scenario, SwarmConfig
 
 INSTANCE_STEP = 100
 
@@ -26,6 +26,17 @@ def instance_offset(instance: int) -> int:
     if instance < 0:
         raise ConfigError(f"--instance = {instance}: must be >= 0")
     return INSTANCE_STEP * instance
+
+
+def shifted(data: dict, offset: int) -> dict:
+    """The scenario dict with every port of [swarm] moved by ``offset`` (parallel runs)."""
+    if not offset:
+        return data
+    sw = dict(data.get("swarm", {}))
+    defaults = SwarmConfig()
+    for key in ("zenoh_base_port", "api_port_base", "sitl_port_base", "gcs_port"):
+        sw[key] = int(sw.get(key, getattr(defaults, key))) + offset
+    return {**data, "swarm": sw}
 
 
 def needed_ports(sc: Scenario, share=None) -> list[tuple[str, str, int]]:

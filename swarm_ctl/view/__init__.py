@@ -70,7 +70,7 @@ def serve_live(
     the viewer's certificate (``viewer.crt`` in ``swarm.zenoh_tls_dir``), which the swarm's
     ACL lets read every key and write none."""
     from swarm_ctl import config
-    from swarm_ctl.launch import shifted
+    from swarm_ctl.ports import shifted
     from swarm_ctl.view.live import PlantTail, ZenohFeed, agent_endpoints, viewer_config
     from swarm_ctl.view.model import ViewModel
 

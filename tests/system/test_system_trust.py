@@ -15,7 +15,7 @@ import pytest
 from system_testlib import FAST_SETUP, ctrl_c_when, processes_with, wait_for
 
 from swarm_ctl import config
-from swarm_ctl.launch import _tail_row
+from swarm_ctl.launch import tail_row as _tail_row
 from swarm_ctl.logio import read_csv
 
 pytestmark = pytest.mark.timeout(240)

@@ -1,0 +1,303 @@
+"""The supervisor of one launched run: starts the router, the agents, the SITL and the view
+in order, watches them (progress line, CPU budget, a process that dies), keeps the SITL and
+the router up for other hosts' agents, and lands the swarm after an interrupt."""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+from swarm_common.stopping import STOP_DEADLINE_S
+from swarm_ctl import config, fabric
+from swarm_ctl.config import ConfigError, HostShare, Scenario
+from swarm_ctl.launch.children import (
+    Child,
+    ProcessGroup,
+    last_line,
+    plant_armed,
+    tail_row,
+    wait_for_line,
+)
+from swarm_ctl.launch.cpu import CPU_LOOK_S, CpuBudget
+
+
+class Launcher:
+    """Starts, watches and stops the processes of one launched run."""
+
+    def __init__(
+        self,
+        sc_path: Path,
+        sc: Scenario,
+        out: Path,
+        realtime: bool,
+        quiet: bool,
+        restart_sitl: int = 0,
+        share: HostShare | None = None,
+        agents_per_process: int = 1,
+    ) -> None:
+        self.sc_path, self.sc, self.out = sc_path, sc, out
+        self.agents_per_process = agents_per_process
+        self.started = False  # every child of this host's share is started
+        self.share = share  # this host's share of a split swarm (swarm_ctl.hosts), or None
+        self.agent_ids = list(range(sc.n + 1)) if share is None else sorted(share.agents)
+        self.runs_sitl = share is None or share.sitl
+        # the followers whose logs this host's progress line reads
+        self.followers = [i for i in self.agent_ids if i > 0] or [0]
+        self.realtime, self.quiet = realtime, quiet
+        self.sitl_restarts_left = restart_sitl
+        self.procs = ProcessGroup(out)
+        self.t0 = time.monotonic()
+        self.interrupted = False  # set by the first Ctrl-C / SIGTERM
+        self.t_sim = 0.0  # simulated time of the swarm's slowest follower (s since the start)
+        self.cpu = CpuBudget()
+
+    @property
+    def children(self) -> list[Child]:
+        """Every child started so far (SITL, router, agents, view)."""
+        return self.procs.children
+
+    def spawn(self, name: str, cmd: list[str]) -> Child:
+        """Start child ``name`` (``ProcessGroup.spawn``)."""
+        return self.procs.spawn(name, cmd)
+
+    def start_router(self, listen: str, timeout_s: float = 30.0) -> None:
+        """Start the swarm's Zenoh router (``transports.router``) listening on ``listen``
+        with ``RUN/router.json5`` (TLS + ACL with zenoh_tls) and wait for its ``up`` line."""
+        from transports.router import write_router_config
+
+        path = write_router_config(self.out / "router.json5", fabric.router_config(self.sc, listen))
+        self.router = self.spawn("router", [sys.executable, "-m", "transports.router",
+                                            "--config", str(path),
+                                            "--watch-swarm", self.sc.swarm.swarm_id])  # fmt: skip
+        up = wait_for_line(self.router, lambda ln: ln.startswith("router ") and ln.endswith(" up"),
+                           timeout_s, poll_s=0.02)  # fmt: skip
+        if up is None:
+            raise ConfigError(
+                f"the Zenoh router on {listen} did not start: {last_line(self.router)}"
+            )
+
+    def start(self) -> None:
+        # the router first (agents are its clients), then the agents: their imports take a
+        # while, and the SITL's setup clock runs as soon as it starts (an agent's link simply
+        # waits for the first HEARTBEAT)
+        py = sys.executable
+        if fabric.launches_router(self.sc, self.share):
+            listen = fabric.router_endpoint(self.sc)
+            assert listen is not None  # a launched router: a star
+            self.start_router(listen)
+        self.agents = []
+        k = self.agents_per_process
+        for g in range(0, len(self.agent_ids), k):
+            ids = self.agent_ids[g : g + k]  # one process flies these agents (--id 1,2,3)
+            cmd = [py, "-m", "swarm_ctl", "agent", str(self.sc_path),
+                   "--id", ",".join(map(str, ids)), "--run-dir", str(self.out)]  # fmt: skip
+            if self.realtime:
+                cmd.append("--realtime")
+            name = f"agent{ids[0]}" if len(ids) == 1 else f"agents{ids[0]}-{ids[-1]}"
+            self.agents.append(self.spawn(name, cmd))
+        self.wait_agents_ready()
+        if self.interrupted:  # Ctrl-C while the agents started: no vehicle to fly or land
+            return
+        if self.runs_sitl:
+            self.sitl = self.spawn("sitl", [py, "-m", "sitl_sim", str(self.out / "sitl.toml")])
+        self.started = True
+
+    def start_view(self, port: int, timeout_s: float = 60.0) -> str | None:
+        """Start ``swarm-ctl view --run-dir OUT`` and print its ``view: <url>`` line once it
+        listens (before the agents start, so the page sees the whole flight). A view that
+        does not come up is reported; the swarm flies anyway (the view is passive)."""
+        cmd = [sys.executable, "-m", "swarm_ctl", "view", "--run-dir", str(self.out),
+               "--view-port", str(port)]  # fmt: skip
+        child = self.spawn("view", cmd)
+        ln = wait_for_line(child, lambda ln: ln.startswith("view: http://"), timeout_s, 0.05)
+        if ln is not None:
+            print(ln, flush=True)
+            return ln.removeprefix("view: ")
+        sys.stderr.write(f"launch: the view did not start: {last_line(child)}\n")
+        return None
+
+    def wait_agents_ready(self) -> list[int]:
+        """Pace the start-up: the SITL starts once every agent has imported, opened its
+        transport and seen its neighbours alive (``agent<i>.ready``), so that its setup clock
+        (faster than real time in lock-step) cannot run ahead of agents still starting on a
+        busy machine. Stops waiting when an agent dies (``watch`` reports it) or after
+        swarm.setup_timeout_s + 1 s per agent; returns the ids not ready."""
+        deadline = time.monotonic() + self.sc.swarm.setup_timeout_s + 1.0 * len(self.agent_ids)
+        waiting = list(self.agent_ids)
+        while waiting and time.monotonic() < deadline and not self.interrupted:
+            waiting = [i for i in waiting if not (self.out / f"agent{i}.ready").exists()]
+            if any(c.proc.poll() is not None for c in self.agents):
+                break
+            time.sleep(0.05)  # polling child files, not a synchronisation of the run itself
+        return waiting
+
+    def stop_all(self, grace_s: float = 5.0) -> None:
+        """SIGTERM every live child, SIGKILL what is left after the grace period."""
+        self.procs.stop(self.children, grace_s)
+
+    def progress(self) -> str:
+        """The status line: simulated time, real-time factor and the worst consensus error
+        |e_i| (x, y) over the followers' last logged ticks; records ``t_sim``."""
+        return self.status()[1]
+
+    def status(self) -> tuple[int | None, str]:
+        """(the slowest follower's tick k, or None while setting up; the status text)."""
+        worst, k_min = 0.0, None
+        for i in self.followers:
+            row = tail_row(self.out / f"agent{i}.csv")
+            if row is None:
+                return None, f"setting up ({time.monotonic() - self.t0:.0f} s)"
+            k = int(row[1])
+            k_min = k if k_min is None else min(k_min, k)
+            try:
+                e = math.hypot(float(row[15]), float(row[16]))
+            except (ValueError, IndexError):
+                e = math.nan
+            worst = max(worst, e) if math.isfinite(e) else math.inf
+        t_sim = (k_min or 0) * self.sc.dt_s
+        self.t_sim = t_sim
+        wall = time.monotonic() - self.t_run if hasattr(self, "t_run") else 0.0
+        rtf = t_sim / wall if wall > 0 else 0.0
+        return (
+            k_min,
+            f"t = {t_sim:.2f} / {self.sc.duration_s:g} s, RTF {rtf:.2f}x, worst |e_i| {worst:.3f} m",
+        )
+
+    def watch(self) -> list[str]:
+        """Wait for the agents; returns the names of children that failed.
+
+        A failure during setup stops the run at once. Once the run has started, an agent that
+        dies is reported at once and the others fly on (the swarm is built to survive it);
+        the SITL dying ends the run.
+        """
+        from tqdm import tqdm
+
+        failed: list[str] = []
+        last = last_cpu = 0.0
+        bar = tqdm(total=self.sc.steps, desc=f"{self.sc.name}: setting up", unit="tick",
+                   file=sys.stderr, disable=self.quiet, dynamic_ncols=True, leave=True,
+                   bar_format="{desc} |{bar}| {percentage:3.0f}%")  # fmt: skip
+        while not self.interrupted:
+            states = [(c, c.proc.poll()) for c in self.agents]
+            bad = [c for c, rc in states if rc not in (None, 0) and c.name not in failed]
+            running = hasattr(self, "t_run")
+            for c in bad:
+                failed.append(c.name)
+                rc = c.proc.returncode
+                how = f"signal {-rc}" if rc < 0 else f"exit {rc}"
+                sys.stderr.write(f"\nlaunch: {c.name} died ({how}) after "
+                                 f"{time.monotonic() - self.t0:.1f} s"
+                                 + ("; the swarm flies on\n" if running else "\n"))  # fmt: skip
+                sys.stderr.flush()
+            router = getattr(self, "router", None)
+            if router is not None and router.proc.poll() is not None:
+                sys.stderr.write(f"\nlaunch: the Zenoh router died (exit {router.proc.returncode})"
+                                 "; the agents lost their neighbours\n")  # fmt: skip
+                failed.append("router")
+                break
+            if self.runs_sitl and self.sitl.proc.poll() is not None:
+                rc = self.sitl.proc.returncode
+                if (
+                    running
+                    and self.sitl_restarts_left > 0
+                    and not all(r is not None for _, r in states)
+                ):
+                    failed.append("sitl")
+                    self.restart_sitl(rc)
+                else:
+                    failed.append("sitl")
+                    break
+            if bad and not running:
+                break
+            if all(rc is not None for _, rc in states):
+                break
+            now = time.monotonic()
+            if not hasattr(self, "t_run") and (self.out / f"agent{self.followers[0]}.csv").exists():
+                self.t_run = now
+            redraw = now - last > 0.5 and not self.quiet
+            # the CPU budget's window needs two looks inside the flight: a 5-s flight at 5x
+            # real time lasts one second
+            if redraw or (running and now - last_cpu > CPU_LOOK_S):
+                k, text = self.status()
+                if k is not None and running:
+                    self.cpu.sample(k, self.sc.steps, self.children)
+                    last_cpu = now
+                if redraw:
+                    if k is not None:
+                        bar.n = min(k + 1, self.sc.steps)
+                    bar.set_description_str(f"{self.sc.name}: {text}")  # redraws
+                    last = now
+            time.sleep(0.05)  # a watch loop over child processes, not a synchronisation
+        bar.close()
+        return failed
+
+    def restart_sitl(self, rc: int) -> None:
+        """The SITL died (exit ``rc``) mid-run: start it again without the start barrier (the
+        agents come back one by one and each joins when its vehicle is up again; the run is
+        no longer deterministic)."""
+        self.sitl_restarts_left -= 1
+        sys.stderr.write(f"\nlaunch: the SITL died (exit {rc}); restarting it: the "
+                         "agents reconnect\n")  # fmt: skip
+        restart = self.out / "sitl.restart.toml"
+        doc = tomllib.loads((self.out / "sitl.toml").read_text())
+        doc["sitl"]["start_barrier_s"] = -1.0
+        restart.write_text(config.dump_toml(doc))
+        self.sitl = self.spawn("sitl.restart", [sys.executable, "-m", "sitl_sim", str(restart)])
+
+    def remote_agents(self) -> list[int]:
+        """The agents another host runs (a host's share of a split swarm)."""
+        return sorted(set(range(self.sc.n + 1)) - set(self.agent_ids))
+
+    def wait_remote(self, timeout_s: float | None = None) -> list[str]:
+        """After this host's agents are done: keep the SITL and the router up for the other
+        hosts' agents. The SITL host waits until the plant log has stepped past the last tick
+        (every agent sent its last setpoint), the router host until no agent of the swarm
+        holds a liveliness token; bounded by ``timeout_s`` (default 2 x sample_timeout_s +
+        10 s). Returns what did not finish ("remote agents", "router clients")."""
+        if not self.remote_agents():
+            return []
+        deadline = time.monotonic() + (timeout_s or 2 * self.sc.swarm.sample_timeout_s + 10.0)
+        late = []
+        if self.runs_sitl:
+            last = round(self.sc.swarm.start_s / self.sc.dt_s) + self.sc.steps
+            while time.monotonic() < deadline and self.sitl.proc.poll() is None:
+                row = tail_row(self.out / "sitl" / "plant.csv")
+                if row is not None and row[0].isdigit() and int(row[0]) >= last:
+                    break
+                time.sleep(0.05)  # polling the plant log the SITL appends to, bounded
+            else:
+                late.append("remote agents")
+        router = getattr(self, "router", None)
+        if router is not None:
+            while time.monotonic() < deadline and router.proc.poll() is None:
+                lines = [ln for ln in router.log.read_text(errors="replace").splitlines()
+                         if ln.startswith("router: agents alive ")]  # fmt: skip
+                if lines and lines[-1] == "router: agents alive []":
+                    break
+                time.sleep(0.05)  # polling the router's log, bounded
+            else:
+                late.append("router clients")
+        return late
+
+    def land_and_stop(
+        self, agent_grace_s: float = STOP_DEADLINE_S, land_timeout_s: float = 60.0
+    ) -> bool:
+        """After an interrupt: every agent stops (holds, lands), the SITL flies on until every
+        vehicle is disarmed, then stops. True if all vehicles were seen disarmed. An agent
+        still alive after ``agent_grace_s`` is killed (it would end itself then too:
+        swarm_common.stopping)."""
+        self.progress()  # the simulated time reached, for the summary
+        self.procs.stop(self.agents, agent_grace_s, min_wait_s=0.1)
+        landed = False
+        deadline = time.monotonic() + land_timeout_s
+        while self.runs_sitl and self.sitl.proc.poll() is None and time.monotonic() < deadline:
+            armed = plant_armed(self.out / "sitl" / "plant.csv", self.sc.n + 1)
+            if armed is not None and not any(armed):
+                landed = True
+                break
+            time.sleep(0.1)  # polling a log file the SITL appends to every tick
+        self.stop_all()
+        return landed
