@@ -231,6 +231,8 @@ class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry):
         if not (self.armed and self.in_air):
             return FROZEN, 0.0, 0.0, 0.0, 0.0
         if self.multicopter:
+            if self.velocity_controlled and self.epoch_tick is None:
+                self.epoch_tick = tick
             return MULTICOPTER, 0.0, 0.0, 0.0, 0.0
         if self.velocity_controlled:
             if self.epoch_tick is None:

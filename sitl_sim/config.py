@@ -33,6 +33,8 @@ TOML (a scenario file may hold other tables; only ``[sitl]`` is read, every key 
     start_barrier_timeout_s = 60.0  # wall time the barrier waits before giving up (counted)
     home = { lat_deg = 47.397742, lon_deg = 8.545594, alt_m = 488.0 }
     limits = { max_speed_m_s = inf, max_yaw_rate_rad_s = inf, velocity_lag_s = 0.0 }
+                                  # + multicopter: max_accel_m_s2, max_jerk_m_s3 (inf = none),
+                                  # drag_time_s = 3.0 (swarm_common.multicopter)
     wind = { kind = "none" }      # swarm_common.wind.WindSpec fields; default of every vehicle
     [sitl.ports]
     host = "127.0.0.1"            # address the SITL binds
@@ -351,6 +353,11 @@ def validate(cfg: SitlConfig) -> None:
             )
         if not (math.isfinite(lim.velocity_lag_s) and lim.velocity_lag_s >= 0):
             raise _err(f"{key}.limits.velocity_lag_s", lim.velocity_lag_s, "seconds >= 0")
+        for name in ("max_accel_m_s2", "max_jerk_m_s3"):
+            if not getattr(lim, name) > 0:
+                raise _err(f"{key}.limits.{name}", getattr(lim, name), "> 0 (inf = none)")
+        if not (math.isfinite(lim.drag_time_s) and lim.drag_time_s > 0):
+            raise _err(f"{key}.limits.drag_time_s", lim.drag_time_s, "seconds > 0")
         if v.api_local_port is not None:
             _check_port(f"{key}.api_local_port", v.api_local_port)
         if v.api_remote_port is not None:

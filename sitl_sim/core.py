@@ -36,7 +36,9 @@ with k = n − (tick of the first velocity-controlled step) (``wind_epoch = "fir
 or k = n (``"boot"``). Hovering in any other mode holds position (u = 0, d = 0: the position
 controller rejects the wind); disarmed or landed vehicles do not move at all; RTL and mission
 legs translate straight to their target. Multicopter frame: every airborne vehicle is stepped
-by ``SimVehicle.mc_advance`` (sitl_sim.multicopter) with the wind of tick n as air velocity.
+by ``swarm_common.multicopter.step`` (the reference simulation's plant) from the velocity its
+autopilot wants (``SimVehicle.mc_desired``), with the wind as air velocity (``mc_wind``: index
+k as above; still air before the first velocity-controlled tick under "first_setpoint").
 Altitude is outside the paper's model and handled per vehicle.
 """
 
@@ -55,6 +57,8 @@ from sitl_sim.config import SitlConfig
 from sitl_sim.logs import LOG_FLUSH_S, LinkTlogs, PlantLog
 from sitl_sim.mav import Channel, stamp_ms, stamp_us
 from swarm_common.frames import wrap_pi
+from swarm_common.multicopter import MulticopterParams, MulticopterState
+from swarm_common.multicopter import step as mc_step
 from swarm_common.vehicle import VehicleState, initial_state, step
 
 
@@ -101,6 +105,7 @@ class SitlCore:
             else {lim: np.array([i for i, x in enumerate(limits) if x == lim]) for lim in limits}
         )
         self._limits = limits[0]
+        self._mc_params = [MulticopterParams.from_limits(lim) for lim in limits]
         self._plant_log: PlantLog | None = None
         self._tlogs: list[LinkTlogs] = []
         self._next_log_flush = 0.0  # time.monotonic() of the next timed log write
@@ -303,6 +308,7 @@ class SitlCore:
                 sub = step(part, u[idx], d[idx], self.dt_s, lim)
                 pose[idx] = sub.pose
                 vel[idx] = sub.vel
+        mc_rows: list[int] = []
         for i, p in enumerate(plans):
             kind = p[0]
             veh = self.vehicles[i]
@@ -317,10 +323,9 @@ class SitlCore:
                 pose[i, 2] = old.pose[i, 2]
                 vel[i] = 0.0
             elif kind == MULTICOPTER:
-                pose[i], fwd = self.vehicles[i].mc_advance(self.dt_s, n)
-                vel[i] = (fwd, pose[i, 2] - old.pose[i, 2])
-                vel[i, 1] /= self.dt_s
-                d[i] = self.vehicles[i].wind.at(n)[0]
+                mc_rows.append(i)
+        if mc_rows:
+            self._mc_advance(mc_rows, n, old, pose, vel, d)
         if self._plant_log is not None:
             self._log_rows(n, old, u, vel, d)
         self.last_increment = pose - old.pose
@@ -336,6 +341,32 @@ class SitlCore:
         self.t_us = stamp_us(self.tick, self.dt_s)
         self.stamp_ms = stamp_ms(self.tick, self.dt_s)
         self.counters["ticks"] += 1
+
+    def _mc_advance(self, rows, n, old, pose, vel, d) -> None:
+        """Multicopter vehicles ``rows``: one ``swarm_common.multicopter.step`` per kind of
+        vehicle (the reference simulation's plant) from each one's desired velocity, yaw rate
+        and air velocity; fills their pose, (forward speed, yaw rate) and wind (d) rows."""
+        groups: dict[MulticopterParams, list[int]] = {}
+        for i in rows:
+            groups.setdefault(self._mc_params[i], []).append(i)
+        for prm, idx in groups.items():
+            vehs = [self.vehicles[i] for i in idx]
+            want = [v.mc_desired() for v in vehs]
+            wind = np.array([v.mc_wind(n) for v in vehs])
+            st = MulticopterState(
+                pose=old.pose[idx],
+                vel=np.array([v.mc_vel for v in vehs]),
+                acc=np.array([v.mc_acc for v in vehs]),
+            )
+            new = mc_step(st, np.array([x[0] for x in want]), np.array([x[1] for x in want]),
+                          wind, self.dt_s, prm)  # fmt: skip
+            th = new.pose[:, 2]
+            pose[idx] = new.pose
+            vel[idx, 0] = new.vel[:, 0] * np.cos(th) + new.vel[:, 1] * np.sin(th)
+            vel[idx, 1] = (th - old.pose[idx, 2]) / self.dt_s
+            d[idx] = wind
+            for v, mv, ma in zip(vehs, new.vel.tolist(), new.acc.tolist(), strict=True):
+                v.mc_vel, v.mc_acc = tuple(mv), tuple(ma)
 
     def _log_rows(self, n, old, u, vel, d) -> None:
         t_s = n * self.dt_s

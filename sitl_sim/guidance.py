@@ -45,6 +45,7 @@ class Guidance:
 
     def init_guidance(self) -> None:
         self.mc_vel = (0.0, 0.0)  # multicopter ground velocity (east, north) m/s
+        self.mc_acc = (0.0, 0.0)  # and its last tick's acceleration, m/s²
         self.vel_sp: tuple[float, float] | None = None  # (east, north) m/s
         self.pos_sp: tuple[float, float] | None = None  # (east, north) m, paper frame
         self.yaw_sp: float | None = None  # paper θ target, rad
@@ -249,12 +250,12 @@ class Guidance:
             self.mission_arrived()
 
     def mc_desired(self) -> tuple[tuple[float, float], float]:
-        """Multicopter: desired ground velocity (east, north) and yaw rate w for this tick."""
+        """Multicopter: desired ground velocity (east, north) and yaw rate w for this tick
+        (the plant applies the vehicle's speed and yaw-rate limits)."""
         x, y, th = self.pose()
         b = self.behaviour
         v_des = (0.0, 0.0)
         target = self.nav_target()
-        lim = self.vcfg.limits.max_speed_m_s
         if target is not None:
             v_des = mc.position_to_velocity(x, y, target[0], target[1], target[2])
             if math.hypot(target[0] - x, target[1] - y) < self.accept_radius():
@@ -269,14 +270,11 @@ class Guidance:
             if self.hold_xy is None:
                 self.hold_xy = (x, y)
             v_des = mc.position_to_velocity(x, y, *self.hold_xy, self.cruise_speed())
-        v_des = mc.clip_speed(*v_des, lim)
         if self.yaw_sp is not None:
             rate = self.yaw_max_rate or self.p.speed(self.params, "yaw")
-            rate = min(rate, self.vcfg.limits.max_yaw_rate_rad_s)
             w = mc.yaw_rate_to_target(th, self.yaw_sp, rate)
         elif self.velocity_controlled:
-            lim_w = self.vcfg.limits.max_yaw_rate_rad_s
-            w = max(-lim_w, min(lim_w, self.yaw_rate_sp))
+            w = self.yaw_rate_sp
         else:
             w = 0.0
         return v_des, w
@@ -286,22 +284,18 @@ class Guidance:
         item_r = self.item_accept_radius() if self.behaviour == "mission" else 0.0
         return max(item_r or self.p.speed(self.params, "accept_radius"), 0.05)
 
-    def mc_advance(self, dt_s: float, tick: int) -> tuple[tuple[float, float, float], float]:
-        """Integrate one multicopter tick: (new pose, forward speed) (wind: air velocity)."""
-        v_des, w = self.mc_desired()
-        wind = self.wind.at(tick)[0]
-        pose, self.mc_vel = mc.step(
-            self.pose(),
-            self.mc_vel,
-            v_des,
-            w,
-            (float(wind[0]), float(wind[1])),
-            dt_s,
-            self.vcfg.limits.velocity_lag_s,
-        )
+    def mc_wind(self, tick: int) -> tuple[float, float]:
+        """Multicopter: the air velocity (east, north) m/s at tick ``tick``. With
+        ``wind_epoch = "first_setpoint"`` the air is still until the first velocity-controlled
+        tick and k counts from there (as the unicycle's wind index: a swarm that starts
+        together meets the same gusts, and its hover before the start is exactly still)."""
+        if self.cfg.wind_epoch == "first_setpoint":
+            if self.epoch_tick is None:
+                return 0.0, 0.0
+            tick = tick - self.epoch_tick
         self.last_k = tick
-        th = pose[2]
-        return pose, self.mc_vel[0] * math.cos(th) + self.mc_vel[1] * math.sin(th)
+        w = self.wind.at(tick)[0]
+        return float(w[0]), float(w[1])
 
 
 def _rotate(fwd: float, right: float, yaw: float) -> tuple[float, float]:

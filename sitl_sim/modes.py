@@ -48,6 +48,7 @@ class ModeMachine:
         self.cmd = (0.0, 0.0)
         self.cmd_climb = 0.0
         self.mc_vel = (0.0, 0.0)
+        self.mc_acc = (0.0, 0.0)
         self.clear_targets()
 
     def _do_set_mode(self, p1: float, p2: float, p3: float) -> int:

@@ -44,12 +44,19 @@ class VehicleLimits:
 
     max_speed_m_s / max_yaw_rate_rad_s saturate the *command* symmetrically (inf = none);
     velocity_lag_s is the time constant of a first-order lag of the achieved (v, w) behind
-    the saturated command (0 = no lag, the paper's model).
+    the saturated command (0 = no lag, the paper's model). The multicopter frame reads these
+    and three more (swarm_common.multicopter.MulticopterParams.from_limits: there lag 0 means
+    its default 0.3 s): max_accel_m_s2 and max_jerk_m_s3 on the ground velocity's change
+    (inf = none) and the drag time constant drag_time_s through which wind acts (s); the
+    unicycle step ignores those three.
     """
 
     max_speed_m_s: float = math.inf
     max_yaw_rate_rad_s: float = math.inf
     velocity_lag_s: float = 0.0
+    max_accel_m_s2: float = math.inf
+    max_jerk_m_s3: float = math.inf
+    drag_time_s: float = 3.0
 
     @property
     def is_ideal(self) -> bool:

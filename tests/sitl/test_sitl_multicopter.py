@@ -6,13 +6,14 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 from sitl_testlib import Client, run_until
 
-from sitl_sim import multicopter as mc
 from sitl_sim.config import SitlConfig
 from sitl_sim.core import SitlCore
 from sitl_sim.mav import M
+from swarm_common import multicopter as plant
 from swarm_common.wind import WindSpec
 
 LOCAL, BODY, LOCAL_OFFSET, BODY_OFFSET = 1, 8, 7, 9
@@ -68,7 +69,7 @@ def test_local_ned_velocity_moves_north_whatever_the_heading(personality, headin
     x0, y0, th0 = xy(core)
     fly(core, c, 3.0, vx=2.0, frame=LOCAL, mask=VEL)
     x, y, th = xy(core)
-    lag = mc.DEFAULT_LAG_S
+    lag = plant.DEFAULT_LAG_S
     expect = 2.0 * (3.0 - lag * (1 - math.exp(-3.0 / lag)))  # first-order lag from rest
     assert y - y0 == pytest.approx(expect, abs=0.02) and abs(x - x0) < 1e-9
     assert th == pytest.approx(th0)  # yaw held (yaw and yaw rate ignored)
@@ -136,13 +137,89 @@ def test_wind_is_air_velocity_with_negative_control(personality):
         x0, y0, _ = xy(core)
         fly(core, c, 4.0, vx=0.0, frame=LOCAL, mask=VEL)
         drift[name] = (xy(core)[0] - x0, xy(core)[1] - y0)
-    lag, tau_d = mc.DEFAULT_LAG_S, mc.DRAG_TIME_S
+    lag, tau_d = plant.DEFAULT_LAG_S, plant.DRAG_TIME_S
     assert drift["wind"][0] > 0.8 * 4.0 * lag / tau_d * 4.0  # east, at ~0.4 m/s
     assert abs(drift["wind"][1]) < 1e-9
     assert drift["still"] == (0.0, 0.0)
 
 
-def test_step_is_exact_first_order_lag():
-    pose, vel = mc.step((0.0, 0.0, 0.0), (0.0, 0.0), (1.0, 0.0), 0.0, (0.0, 0.0), 0.1, 0.2)
-    assert vel[0] == pytest.approx(1.0 - math.exp(-0.5)) and vel[1] == 0.0
-    assert pose[0] == pytest.approx(0.1 * vel[0])
+def _run_plant(p, v_des, wind, seconds, dt=0.005, w=0.0, n=1):
+    st = plant.initial_state(np.zeros((n, 3)))
+    traj = []
+    for _ in range(round(seconds / dt)):
+        st = plant.step(st, np.broadcast_to(v_des, (n, 2)), np.full(n, w),
+                        np.broadcast_to(wind, (n, 2)), dt, p)  # fmt: skip
+        traj.append(st.vel[0].copy())
+    return st, np.array(traj)
+
+
+@pytest.mark.parametrize("lag", [0.1, 0.3, 1.0])
+def test_plant_step_response_is_the_exact_first_order_lag(lag):
+    """V(t) = v_des (1 − e^(−t/τ)) at every tick, to rounding; the position is its sum."""
+    p = plant.MulticopterParams(velocity_lag_s=lag)
+    dt = 0.005
+    st, traj = _run_plant(p, (2.0, -1.0), (0.0, 0.0), 2.0, dt)
+    t = dt * np.arange(1, traj.shape[0] + 1)
+    expect = np.outer(1.0 - np.exp(-t / lag), [2.0, -1.0])
+    assert np.max(np.abs(traj - expect)) < 1e-12
+    assert st.pose[0, :2] == pytest.approx(dt * traj.sum(axis=0), abs=1e-12)
+
+
+def test_plant_steady_wind_offset_is_lag_over_drag_time():
+    """Still command, steady air velocity w: the ground velocity settles at (τ/τ_d) w."""
+    p = plant.MulticopterParams(velocity_lag_s=0.6, drag_time_s=3.0)
+    _, traj = _run_plant(p, (0.0, 0.0), (4.0, -2.0), 10.0)
+    np.testing.assert_allclose(traj[-1], (0.6 / 3.0) * np.array([4.0, -2.0]), atol=1e-9)
+
+
+def test_plant_acceleration_limit_ramps_then_the_lag_takes_over():
+    """a_max = 1 m/s² on a 3 m/s step: V = a_max t while the lag asks for more (its initial
+    demand is 3/τ = 10 m/s²), then the exact lag from where the ramp meets it."""
+    p = plant.MulticopterParams(velocity_lag_s=0.3, max_accel_m_s2=1.0)
+    dt = 0.005
+    _, traj = _run_plant(p, (3.0, 0.0), (0.0, 0.0), 6.0, dt)
+    t = dt * np.arange(1, traj.shape[0] + 1)
+    ramp = t < 2.5  # the lag's demand (3 − V)/τ ≥ 1 while V ≤ 2.7, i.e. t ≤ 2.7 s
+    np.testing.assert_allclose(traj[ramp, 0], t[ramp], atol=1e-9)
+    assert np.all(np.diff(traj[:, 0]) <= 1.0 * dt + 1e-12)  # never faster than a_max
+    assert traj[-1, 0] == pytest.approx(3.0, abs=1e-3) and np.all(traj[:, 1] == 0.0)
+    free, _ = _run_plant(plant.MulticopterParams(velocity_lag_s=0.3), (3.0, 0.0), (0, 0), 0.5)
+    assert free.vel[0, 0] > 2.4 > 0.6 > traj[99, 0]  # premise: the limit changed the response
+
+
+def test_plant_jerk_limit_ramps_the_acceleration():
+    """j_max = 2 m/s³: the acceleration grows by at most j_max T per tick from rest."""
+    p = plant.MulticopterParams(velocity_lag_s=0.3, max_jerk_m_s3=2.0)
+    dt = 0.005
+    _, traj = _run_plant(p, (3.0, 0.0), (0.0, 0.0), 3.0, dt)
+    acc = np.diff(np.concatenate([[0.0], traj[:, 0]])) / dt
+    assert np.all(np.abs(np.diff(np.concatenate([[0.0], acc]))) <= 2.0 * dt + 1e-9)
+    t = dt * np.arange(1, 41)
+    np.testing.assert_allclose(acc[:40], 2.0 * t, atol=1e-9)  # a = j t while the lag wants more
+
+
+def test_plant_speed_and_yaw_rate_limits():
+    p = plant.MulticopterParams(max_speed_m_s=5.0, max_yaw_rate_rad_s=1.5)
+    st, traj = _run_plant(p, (6.0, 8.0), (0.0, 0.0), 5.0, w=-4.0)
+    assert np.hypot(*traj[-1]) == pytest.approx(5.0, abs=1e-6)  # 10 m/s asked, 5 flown
+    np.testing.assert_allclose(traj[-1], (3.0, 4.0), atol=1e-6)  # direction kept
+    assert st.pose[0, 2] == pytest.approx(-1.5 * 5.0)
+
+
+def test_plant_rows_are_independent_and_body_to_world_follows_ned_yaw():
+    """A batch steps each vehicle as it would alone (bit for bit); a body-forward speed at
+    heading θ flies along θ."""
+    p = plant.MulticopterParams(velocity_lag_s=0.2, max_accel_m_s2=2.0)
+    rng = np.random.default_rng(1)
+    st = plant.MulticopterState(rng.normal(size=(5, 3)), rng.normal(size=(5, 2)),
+                                rng.normal(size=(5, 2)))  # fmt: skip
+    v, w, wind = rng.normal(size=(5, 2)), rng.normal(size=5), rng.normal(size=(5, 2))
+    both = plant.step(st, v, w, wind, 0.005, p)
+    for i in range(5):
+        one = plant.step(plant.MulticopterState(st.pose[i:i + 1], st.vel[i:i + 1],
+                                                st.acc[i:i + 1]),
+                         v[i:i + 1], w[i:i + 1], wind[i:i + 1], 0.005, p)  # fmt: skip
+        assert (one.pose == both.pose[i]).all() and (one.vel == both.vel[i]).all()
+    th = np.array([0.0, np.pi / 2, 2.5])
+    np.testing.assert_allclose(plant.body_to_world(np.full(3, 2.0), th),
+                               2.0 * np.stack([np.cos(th), np.sin(th)], axis=1), atol=1e-15)  # fmt: skip
