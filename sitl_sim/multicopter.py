@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 
-from swarm_common.model import wrap_angle
+from swarm_common.frames import wrap_pi
 
 K_POS = 1.0  # position loop gain (1/s)
 K_YAW = 2.0  # yaw-angle loop gain (1/s)
@@ -38,5 +38,5 @@ def position_to_velocity(
 
 def yaw_rate_to_target(theta_rad: float, target_rad: float, max_rate_rad_s: float) -> float:
     """Paper-frame yaw rate w (ccw, rad/s) turning θ toward the target the short way."""
-    err = float(wrap_angle(target_rad - theta_rad))
+    err = float(wrap_pi(target_rad - theta_rad))
     return max(-max_rate_rad_s, min(max_rate_rad_s, K_YAW * err))
