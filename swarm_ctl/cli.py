@@ -319,7 +319,7 @@ def launch_main(args: argparse.Namespace) -> int:
         return EXIT_INTERRUPTED
     if failed:
         return EXIT_FAILED
-    if m["diverged_at_s"] is not None:
+    if report.diverged(m):
         return EXIT_DIVERGED
     if locked:
         return EXIT_ATTACKED
@@ -471,7 +471,9 @@ def main(argv: list[str] | None = None) -> int:
             m = simulate_main(args.config, args.out, args.wire_float32, args.duration,
                               not args.no_figures, count=args.count, topology=args.topology,
                               seed=args.seed, formation=args.formation)  # fmt: skip
-            return EXIT_DIVERGED if m["diverged_at_s"] is not None else 0
+            from swarm_ctl.report import diverged
+
+            return EXIT_DIVERGED if diverged(m) else 0
         elif args.cmd == "reproduce":
             from swarm_ctl.reproduce import reproduce
 

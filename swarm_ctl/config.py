@@ -616,12 +616,22 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
             max_speed_m_s=vt.get("max_speed_m_s", float, math.inf, lo=0.0, lo_open=True),
             max_yaw_rate_rad_s=vt.get("max_yaw_rate_rad_s", float, math.inf, lo=0.0, lo_open=True),
             velocity_lag_s=vt.get("velocity_lag_s", float, 0.0, lo=0.0),
+            max_accel_m_s2=vt.get("max_accel_m_s2", float, math.inf, lo=0.0, lo_open=True),
+            max_jerk_m_s3=vt.get("max_jerk_m_s3", float, math.inf, lo=0.0, lo_open=True),
+            drag_time_s=vt.get("drag_time_s", float, 3.0, lo=0.0, lo_open=True, hi=1e6),
         ),
         altitude_m=vt.get("altitude_m", float, 10.0, lo=0.0, lo_open=True),
         personality=vt.get("personality", str, "ardupilot", choices=PERSONALITIES),
         frame=vt.get("frame", str, "unicycle", choices=VEHICLE_FRAMES),
     )
     vt.done()
+    if veh.frame == "unicycle":
+        for key in ("max_accel_m_s2", "max_jerk_m_s3", "drag_time_s"):
+            if key in vt.data:
+                raise ConfigError(
+                    f'{src}: vehicle.{key}: applies to frame = "multicopter" only (the '
+                    "unicycle is the paper's plant: speed, yaw-rate limits and lag)"
+                )
 
     wt = top.table("wire", required=False)
     wire = wt.get("float32", bool, False)

@@ -873,7 +873,7 @@ def _launch_in(
         result["cpu_per_tick"] = budget
     result.update(attack_counters(out, agents))
     if not realtime:
-        result.update(lockstep_counters(out, agents))
+        result.update(lockstep_counters(out, agents, sc.vehicle.frame))
     ran = (out / "sitl" / "plant.csv").exists() and all(
         (out / f"agent{i}.csv").exists() for i in range(sc.n + 1)
     )
@@ -979,14 +979,16 @@ def attack_counters(out: Path, agents: dict) -> dict:
     }  # fmt: skip
 
 
-def lockstep_counters(out: Path, agents: dict) -> dict:
+def lockstep_counters(out: Path, agents: dict, frame: str = "unicycle") -> dict:
     """Whether a lock-step launch flew the deterministic run (the one ``simulate
-    --wire-float32`` computes): ticks the SITL integrated after its timeout without some
+    --wire-float32`` computes, where it models the vehicles' ``frame``: ``reference``): ticks the SITL integrated after its timeout without some
     vehicle's setpoint (``tick_timeouts``; at the start barrier ``barrier_timeouts``), vehicles
     it stopped waiting for, the followers' ticks flown without every in-neighbour's state of
     that tick, and ticks the agents missed. All zero: ``deterministic``. A loaded machine, a
     killed agent or a stall can each break it; the run is still a valid flight, only not the
     reference's."""
+    from swarm_ctl.sim import REFERENCE_FRAMES
+
     st = sitl_stats(out) or {}
     fleet, vehicles = st.get("fleet") or {}, st.get("vehicles") or []
     c = {
@@ -997,6 +999,8 @@ def lockstep_counters(out: Path, agents: dict) -> dict:
                                        for k, a in agents.items() if int(k) > 0),
         "missed_ticks": sum(int(a.get("missed_ticks") or 0) for a in agents.values()),
         "sitl_counted": bool(st),
+        "frame": frame,
+        "reference": frame in REFERENCE_FRAMES,
     }  # fmt: skip
     c["deterministic"] = bool(st) and not any(
         c[k] for k in ("tick_timeouts", "barrier_timeouts", "vehicles_dropped",

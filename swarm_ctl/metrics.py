@@ -37,6 +37,7 @@ from swarm_ctl.core.consensus import stage_cost
 
 CONV_FRACTION = 0.05
 STEADY_AFTER_S = 10.0
+RUNAWAY_M = 1000.0  # a follower this far from the leader (m) has flown away: the run diverged
 STEADY_LAST_S = 10.0
 
 
@@ -164,6 +165,17 @@ def consensus_metrics(
         "diverged": 0.0,
     }
     return out
+
+
+def flew_away_step(pose: np.ndarray, limit_m: float = RUNAWAY_M) -> int:
+    """The first step at which some follower is more than ``limit_m`` from the leader, or −1.
+
+    pose (S, n+1, 3) in the formation frame, leader at 0. A swarm this far off has left the
+    controller's domain (each step still finite): the run diverged, as a non-finite one did."""
+    d = np.linalg.norm(pose[:, 1:, :2] - pose[:, :1, :2], axis=-1)
+    with np.errstate(invalid="ignore"):
+        away = (d > limit_m).any(axis=1)
+    return int(np.argmax(away)) if away.any() else -1
 
 
 def consensus_verdict(

@@ -165,6 +165,7 @@ def run_metrics(res, trial: int = 0) -> dict:
         None if u_ff is None else u_ff[ok, trial],
     )  # fmt: skip
     verdict = metrics.consensus_verdict(t, pose)
+    away = metrics.flew_away_step(pose)
     alt = getattr(res, "alt_m", None)
     alt = (
         np.broadcast_to(sc.altitudes(), (res.pose.shape[0], sc.n + 1))
@@ -193,6 +194,8 @@ def run_metrics(res, trial: int = 0) -> dict:
         "missed_ticks": int((~ok).sum()),
         "dt_s": sc.dt_s,
         "diverged_at_s": None if div < 0 else div * sc.dt_s,
+        # a finite run that left the controller's domain (metrics.RUNAWAY_M from the leader)
+        "flew_away_at_s": None if away < 0 else float(t[away]),
         "consensus": verdict,
         "formation": {
             "preset": sc.formation.preset,
@@ -215,14 +218,27 @@ def run_metrics(res, trial: int = 0) -> dict:
     }
 
 
+def diverged(m: dict) -> bool:
+    """The run diverged: its state became non-finite, or the swarm flew away (exit status 3)."""
+    return m.get("diverged_at_s") is not None or m.get("flew_away_at_s") is not None
+
+
 def verdict_line(m: dict) -> str:
     """The run's last line: ``consensus: reached at 22.96 s (band 5 %)`` or ``consensus: NOT
-    reached (worst error 2.4 m at the end)`` (or why there is no verdict)."""
+    reached (worst error 2.4 m at the end)`` (or why there is no verdict, or that it
+    diverged)."""
     if m.get("diverged_at_s") is not None:
         return (
             f"consensus: NOT reached (diverged: state non-finite at t = {m['diverged_at_s']:.3f} s)"
         )
     v = m["consensus"]
+    if m.get("flew_away_at_s") is not None:
+        resets = sum(m.get("guard_resets") or [])
+        return (
+            f"consensus: NOT reached (diverged: flew away, a follower {metrics.RUNAWAY_M:g} m "
+            f"from the leader at t = {m['flew_away_at_s']:.2f} s; worst error "
+            f"{v['worst_pos_m']:.3g} m at the end, {resets} guard resets)"
+        )
     if v["reached"]:
         return f"consensus: reached at {v['at_s']:.2f} s (band {v['band_pct']:g} %)"
     return f"consensus: NOT reached (worst error {v['worst_pos_m']:.2g} m at the end)"
@@ -513,8 +529,12 @@ def lockstep_line(m: dict) -> str:
     if not c or not c.get("sitl_counted"):
         return ""
     if c["deterministic"]:
-        return ("lock-step: every tick answered by every vehicle with every neighbour's state "
-                "(the run simulate --wire-float32 computes)")  # fmt: skip
+        frame = c.get("frame", "unicycle")
+        ref = (f"the run simulate --wire-float32 computes, {frame} frame" if c.get("reference", True)
+               else f"no reference simulation models the {frame} frame")  # fmt: skip
+        return (
+            f"lock-step: every tick answered by every vehicle with every neighbour's state ({ref})"
+        )
     why = [f"{k.replace('_', ' ')} {c[k]}" for k in ("tick_timeouts", "barrier_timeouts",
            "vehicles_dropped", "missing_neighbour_ticks", "missed_ticks") if c[k]]  # fmt: skip
     return "lock-step: NOT the reference run (" + ", ".join(why) + ")"

@@ -15,14 +15,23 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swarm_common import vehicle
+from swarm_common import multicopter, vehicle
 from swarm_common.frames import wire_command, wire_pose
 from swarm_common.wind import Wind
-from swarm_ctl.config import ConfigError, Scenario, controller_params, initial_weights
+from swarm_ctl.config import Scenario, controller_params, initial_weights
 from swarm_ctl.core import controller, learning
 from swarm_ctl.core.consensus import formation_frame
 
-__all__ = ["Progress", "SimResult", "controller_params", "initial_weights", "simulate"]
+REFERENCE_FRAMES = ("unicycle", "multicopter")  # the vehicle frames ``simulate`` models
+
+__all__ = [
+    "REFERENCE_FRAMES",
+    "Progress",
+    "SimResult",
+    "controller_params",
+    "initial_weights",
+    "simulate",
+]
 
 
 @dataclass
@@ -110,15 +119,12 @@ def simulate(
     """Run the scenario for ``steps`` (default duration/T) from poses0 (M, n+1, 3).
 
     Every trial is an independent copy of the swarm; all their followers are one batch. The
-    reference plant is the paper's unicycle: a scenario flown in the SITL's multicopter frame
-    has no reference here (``ConfigError``).
+    plant is the SITL's for the scenario's ``vehicle.frame``: the paper's unicycle
+    (``swarm_common.vehicle``, wind d in the input channels) or the multicopter
+    (``swarm_common.multicopter``: the command (v, w) flown as a body-forward velocity and yaw
+    rate setpoint, wind as air velocity; d records that air velocity, east and north m/s).
     ``progress``: show a bar (True: labelled with the scenario's name; a string: that label).
     """
-    if sc.vehicle.frame != "unicycle":
-        raise ConfigError(
-            f"vehicle.frame = {sc.vehicle.frame!r}: the reference simulation models only "
-            "'unicycle' (fly 'multicopter' with launch)"
-        )
     if poses0 is None:
         poses0 = initial_poses(sc)
     poses0 = np.asarray(poses0, dtype=float)
@@ -139,8 +145,13 @@ def simulate(
     nbr_f = np.tile(isf, (m, 1))
     ids = np.tile(np.arange(1, na), m)
 
-    plant = vehicle.initial_state(poses0.reshape(m * na, 3))
     limits = sc.vehicle.limits
+    mc_params = multicopter.MulticopterParams.from_limits(limits)
+    plant: vehicle.VehicleState | multicopter.MulticopterState
+    if sc.vehicle.frame == "multicopter":
+        plant = multicopter.initial_state(poses0.reshape(m * na, 3))
+    else:
+        plant = vehicle.initial_state(poses0.reshape(m * na, 3))
     # vehicle index = agent id (the SITL's vehicle i is agent i; 0 is the windless leader)
     wind = Wind.build(sc.wind, m * n, dt, ids=tuple(int(i) for i in ids))
     meas0 = wire_pose(plant.pose) if wire else plant.pose
@@ -217,7 +228,11 @@ def simulate(
                 rec["wc_dist"][r] = np.sqrt((dc * dc).sum(axis=1)) / w_cs_n
                 da = st.learner.w_a - w_as
                 rec["wa_dist"][r] = np.sqrt((da * da).sum(axis=(1, 2))) / w_as_n
-            plant = vehicle.step(plant, u_all, d_all, dt, limits)
+            if isinstance(plant, multicopter.MulticopterState):
+                v_des = multicopter.body_to_world(u_all[:, 0], pose[:, 2])
+                plant = multicopter.step(plant, v_des, u_all[:, 1], d_all, dt, mc_params)
+            else:
+                plant = vehicle.step(plant, u_all, d_all, dt, limits)
             u_nom_all[fol] = out.u_nominal
             u_nom_all[lead] = u0
             if k % 256 == 0:
