@@ -248,6 +248,11 @@ def validate(cfg: SitlConfig) -> None:
             )
         if not (math.isfinite(lim.velocity_lag_s) and lim.velocity_lag_s >= 0):
             raise expected(f"{key}.limits.velocity_lag_s", lim.velocity_lag_s, "seconds >= 0")
+        for name in ("max_accel_m_s2", "max_jerk_m_s3"):
+            if not getattr(lim, name) > 0:
+                raise expected(f"{key}.limits.{name}", getattr(lim, name), "> 0 (inf = none)")
+        if not (math.isfinite(lim.drag_time_s) and lim.drag_time_s > 0):
+            raise expected(f"{key}.limits.drag_time_s", lim.drag_time_s, "seconds > 0")
         if v.api_local_port is not None:
             check_port(f"{key}.api_local_port", v.api_local_port)
         if v.api_remote_port is not None:

@@ -207,7 +207,7 @@ def results(
         result["cpu_per_tick"] = budget
     result.update(attack_counters(out, agents))
     if not realtime:
-        result.update(lockstep_counters(out, agents))
+        result.update(lockstep_counters(out, agents, sc.vehicle.frame))
     ran = (out / "sitl" / "plant.csv").exists() and all(
         (out / f"agent{i}.csv").exists() for i in range(sc.n + 1)
     )
