@@ -22,10 +22,18 @@ DO_REPOSITION; CONDITION_YAW (absolute or relative, rate in deg/s) and DO_CHANGE
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, cast
 
 from sitl_sim import multicopter as mc
 from sitl_sim.mav import EARTH_RADIUS_M, M
 from swarm_common.frames import ned_to_paper, paper_to_ned
+
+if TYPE_CHECKING:
+    from sitl_sim.mav import Message
+    from sitl_sim.parts import McSetpoint
+    from sitl_sim.parts import VehicleParts as _Vehicle
+else:
+    _Vehicle = object
 
 _POS_BITS, _VEL_BITS, _ACC_BITS = 0o7, 0o70, 0o700
 _BODY_FRAMES = (M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED)
@@ -40,11 +48,12 @@ _GLOBAL_FRAMES = {
 }
 
 
-class Guidance:
+class Guidance(_Vehicle):
     """Targets and motion; expects ``SimVehicle``'s state attributes."""
 
     def init_guidance(self) -> None:
         self.mc_vel = (0.0, 0.0)  # multicopter ground velocity (east, north) m/s
+        self.mc_acc = (0.0, 0.0)  # and its last tick's acceleration, m/s²
         self.vel_sp: tuple[float, float] | None = None  # (east, north) m/s
         self.pos_sp: tuple[float, float] | None = None  # (east, north) m, paper frame
         self.yaw_sp: float | None = None  # paper θ target, rad
@@ -88,7 +97,7 @@ class Guidance:
         return min(s, self.vcfg.limits.max_speed_m_s)
 
     # ------------------------------------------------------------------ setpoints
-    def setpoint_local(self, m) -> bool | None:
+    def setpoint_local(self, m: Message) -> bool | None:
         """A multicopter SET_POSITION_TARGET_LOCAL_NED: True if it steers the vehicle now,
         False if valid but not applied in this mode (kept for OFFBOARD), None if dropped."""
         frame = m.coordinate_frame
@@ -115,7 +124,7 @@ class Guidance:
             vel = (e, n, -m.vz)
         return self._take_setpoint(m, mask, pos, vel, frame in _BODY_FRAMES, yaw)
 
-    def setpoint_global(self, m) -> bool | None:
+    def setpoint_global(self, m: Message) -> bool | None:
         """A multicopter SET_POSITION_TARGET_GLOBAL_INT (results as ``setpoint_local``)."""
         kind = _GLOBAL_FRAMES.get(m.coordinate_frame)
         if kind is None:
@@ -162,7 +171,7 @@ class Guidance:
         c["sp_accepted"] += 1
         return True
 
-    def apply_setpoint(self, sp) -> None:
+    def apply_setpoint(self, sp: McSetpoint) -> None:
         """Make a decoded multicopter setpoint (pos, vel, yaw target, yaw rate) the target."""
         pos, vel, yaw_sp, yaw_rate = sp
         self.pos_sp = (pos[0], pos[1]) if pos is not None else None
@@ -201,7 +210,9 @@ class Guidance:
         self.takeoff_active = False
         self.last_sp_us = self._now_us()  # a goto never times out
 
-    def condition_yaw(self, angle_deg: float, rate_deg_s: float, direction: float, rel: float):
+    def condition_yaw(
+        self, angle_deg: float, rate_deg_s: float, direction: float, rel: float
+    ) -> None:
         """MAV_CMD_CONDITION_YAW: absolute (rel = 0) or relative (±, by direction) heading."""
         _, _, th = self.pose()
         yaw_now = paper_to_ned(0.0, 0.0, th)[2]
@@ -232,7 +243,8 @@ class Guidance:
     def rtl_step(self, x: float, y: float, dt_s: float) -> tuple[float, float]:
         """Unicycle navigation (not the unicycle: a multicopter translates to the target
         in a straight line, heading held)."""
-        tx, ty, speed = self.translate_target()
+        # plan() asks for the RTL kind only when there is a target
+        tx, ty, speed = cast(tuple[float, float, float], self.translate_target())
         dx, dy = tx - x, ty - y
         dist = math.hypot(dx, dy)
         step = speed * dt_s
@@ -249,12 +261,12 @@ class Guidance:
             self.mission_arrived()
 
     def mc_desired(self) -> tuple[tuple[float, float], float]:
-        """Multicopter: desired ground velocity (east, north) and yaw rate w for this tick."""
+        """Multicopter: desired ground velocity (east, north) and yaw rate w for this tick
+        (the plant applies the vehicle's speed and yaw-rate limits)."""
         x, y, th = self.pose()
         b = self.behaviour
         v_des = (0.0, 0.0)
         target = self.nav_target()
-        lim = self.vcfg.limits.max_speed_m_s
         if target is not None:
             v_des = mc.position_to_velocity(x, y, target[0], target[1], target[2])
             if math.hypot(target[0] - x, target[1] - y) < self.accept_radius():
@@ -269,14 +281,11 @@ class Guidance:
             if self.hold_xy is None:
                 self.hold_xy = (x, y)
             v_des = mc.position_to_velocity(x, y, *self.hold_xy, self.cruise_speed())
-        v_des = mc.clip_speed(*v_des, lim)
         if self.yaw_sp is not None:
             rate = self.yaw_max_rate or self.p.speed(self.params, "yaw")
-            rate = min(rate, self.vcfg.limits.max_yaw_rate_rad_s)
             w = mc.yaw_rate_to_target(th, self.yaw_sp, rate)
         elif self.velocity_controlled:
-            lim_w = self.vcfg.limits.max_yaw_rate_rad_s
-            w = max(-lim_w, min(lim_w, self.yaw_rate_sp))
+            w = self.yaw_rate_sp
         else:
             w = 0.0
         return v_des, w
@@ -286,22 +295,18 @@ class Guidance:
         item_r = self.item_accept_radius() if self.behaviour == "mission" else 0.0
         return max(item_r or self.p.speed(self.params, "accept_radius"), 0.05)
 
-    def mc_advance(self, dt_s: float, tick: int) -> tuple[tuple[float, float, float], float]:
-        """Integrate one multicopter tick: (new pose, forward speed) (wind: air velocity)."""
-        v_des, w = self.mc_desired()
-        wind = self.wind.at(tick)[0]
-        pose, self.mc_vel = mc.step(
-            self.pose(),
-            self.mc_vel,
-            v_des,
-            w,
-            (float(wind[0]), float(wind[1])),
-            dt_s,
-            self.vcfg.limits.velocity_lag_s,
-        )
+    def mc_wind(self, tick: int) -> tuple[float, float]:
+        """Multicopter: the air velocity (east, north) m/s at tick ``tick``. With
+        ``wind_epoch = "first_setpoint"`` the air is still until the first velocity-controlled
+        tick and k counts from there (as the unicycle's wind index: a swarm that starts
+        together meets the same gusts, and its hover before the start is exactly still)."""
+        if self.cfg.wind_epoch == "first_setpoint":
+            if self.epoch_tick is None:
+                return 0.0, 0.0
+            tick = tick - self.epoch_tick
         self.last_k = tick
-        th = pose[2]
-        return pose, self.mc_vel[0] * math.cos(th) + self.mc_vel[1] * math.sin(th)
+        w = self.wind.at(tick)[0]
+        return float(w[0]), float(w[1])
 
 
 def _rotate(fwd: float, right: float, yaw: float) -> tuple[float, float]:
