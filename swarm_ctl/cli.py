@@ -106,27 +106,6 @@ def print_summary(m: dict) -> None:
     print("  " + report.separation_line(m))
 
 
-AGENT_UNCONNECTED_STOP_S = 5.0  # an agent stopped before it reached its vehicle ends by then
-
-
-def parse_ids(text: str, n: int, name: str = "--id") -> list[int]:
-    """Agent ids from ``3``, ``1,2,5`` or ``1-4`` (0 = leader, 1..n followers)."""
-    ids: list[int] = []
-    try:
-        for part in text.split(","):
-            lo, sep, hi = part.strip().partition("-")
-            ids += list(range(int(lo), int(hi) + 1)) if sep else [int(lo)]
-    except ValueError:
-        raise ConfigError(
-            f"{name} = {text!r}: give an id, a list (1,2,5) or a range (1-4)"
-        ) from None
-    if any(not 0 <= i <= n for i in ids):
-        raise ConfigError(f"{name} = {text}: must be 0 (leader) .. {n}")
-    if len(set(ids)) != len(ids):
-        raise ConfigError(f"{name} = {text}: an agent listed twice")
-    return ids
-
-
 def agent_main(
     cfg: str,
     agent_ids: int | str,
@@ -135,125 +114,11 @@ def agent_main(
     realtime: bool,
     rejoin: bool = False,
 ) -> int:
-    """One agent process (or one process flying several agents, ``--id 1-4``): per agent its
-    vehicle link, its Zenoh transport (own identity, keys and logs), one control loop."""
-    import os
-    from contextlib import ExitStack
-    from dataclasses import asdict
+    """One agent process (or one process flying several agents, ``--id 1-4``):
+    ``swarm_ctl.agent.process.run_agents``."""
+    from swarm_ctl.agent.process import run_agents
 
-    from swarm_common.stopping import STOP_DEADLINE_S, StopOnSignal
-    from swarm_ctl import config, fabric
-    from swarm_ctl.agent import Agent, AgentError, fly
-    from swarm_ctl.hosts import agent_address
-    from swarm_ctl.vehicle_link import LinkError, MavlinkVehicleLink, agent_source_system
-    from transports import make_transport
-    from transports.local import LocalExchange, SplitTransport
-
-    sc = config.load(cfg)
-    ids = parse_ids(str(agent_ids), sc.n)
-    if vehicle_url is not None and len(ids) > 1:
-        raise ConfigError("--vehicle: one connection string is for one agent (--id I)")
-    sw = sc.swarm
-    signing_secret = None
-    from swarm_common.keys import vehicle_key
-
-    if sw.signing_secret_file:
-        from swarm_common import keys
-
-        try:
-            signing_secret = keys.load_secret(sw.signing_secret_file)
-        except (keys.SigningKeyError, OSError) as exc:
-            raise ConfigError(f"swarm.signing_secret_file: {exc}") from None
-    links: list = []
-    name = f"agent {ids[0]}" if len(ids) == 1 else f"agents {','.join(map(str, ids))}"
-
-    def stop_deadline_s() -> float:
-        # an agent that has not reached its vehicle has nothing to hold or land: it only
-        # closes its transport (milliseconds); one that has gets the launcher's grace
-        connected = any(link.autopilot is not None for link in links)
-        return STOP_DEADLINE_S if connected else AGENT_UNCONNECTED_STOP_S
-
-    # SIGTERM / SIGINT: the agents stop (hold, land) and the process ends by the deadline
-    # whatever it is stuck in (docs/shutdown.md)
-    stopper = StopOnSignal(name, deadline_s=stop_deadline_s).install()
-    stop = stopper.event
-    agents: list = []
-    exchange = LocalExchange() if len(ids) > 1 and not sw.degraded else None
-    try:
-        with ExitStack() as stack:
-            for agent_id in ids:
-                key = None if signing_secret is None else vehicle_key(signing_secret, agent_id + 1)
-                # its host's address in a swarm split over hosts ([[hosts]]), else 127.0.0.1
-                url = vehicle_url or (f"udpin:{agent_address(sc, agent_id)}:"
-                                      f"{sw.api_port_base + agent_id}")  # fmt: skip
-                # a real autopilot (and the real-time SITL) stamps ATTITUDE and
-                # LOCAL_POSITION_NED apart; a vehicle silent for sample_timeout_s is taken for
-                # gone (the control loop's own rule)
-                link = MavlinkVehicleLink(url,
-                                          target_system=agent_id + 1 if vehicle_url is None else None,
-                                          source_system=agent_source_system(agent_id),
-                                          pair_tolerance_ms=20 if realtime else 0,
-                                          signing_key=key,
-                                          silence_timeout_s=sw.sample_timeout_s or None)  # fmt: skip
-                links.append(link)
-                stack.callback(link.close)
-                # the vehicle may be gone with whoever sent the signal (a launcher killed with
-                # SIGKILL takes the SITL along): from then on no wait outlasts its silence timeout
-                stopper.on_stop(link.stop_waiting)
-                in_nb = [j for j, _ in sc.graph.in_neighbours(agent_id)] if agent_id > 0 else []
-                # a process-mate's states are handed over in memory (transports.local); over a
-                # degraded network (an experiment) every state takes the network's path
-                local = [j for j in in_nb if j in ids] if exchange is not None else []
-                in_nb = [j for j in in_nb if j not in local]
-                # the mesh, a star over a router, or a Zenoh config file; TLS + ACL with each
-                # (fabric.py); a restarted agent is declared alive only once it flies (announce)
-                tkw = {"swarm_id": sw.swarm_id, "agent_id": agent_id, "in_neighbours": in_nb,
-                       "config": fabric.agent_config(sc, agent_id), "announce": not rejoin}  # fmt: skip
-                tr = stack.enter_context(make_transport("zenoh", **tkw))
-                if exchange is not None:
-                    # an agent whose out-neighbours all fly here publishes remotely (for
-                    # monitors) once its setpoint is out, not inside the tick
-                    outside = any(j not in ids for j in sc.graph.out_neighbours(agent_id))
-                    tr = SplitTransport(tr, exchange, local, remote_readers=outside)
-                    stack.callback(tr.close)
-                if sw.degraded:  # an experiment on a bad network (closing it closes zt too)
-                    tr = make_transport("degraded", inner=tr, loss_prob=sw.link_loss,
-                                        delay_s=sw.link_delay_s, jitter_s=sw.link_jitter_s,
-                                        reorder_prob=sw.link_reorder,
-                                        seed=sw.link_seed * 1000 + agent_id)  # fmt: skip
-                agents.append(Agent(sc, agent_id, link, tr, realtime=realtime, log_dir=run_dir,
-                                    stop=stop, rejoin=rejoin))  # fmt: skip
-            prof_dir = os.environ.get("SWARM_CTL_PROFILE_DIR")  # developer aid: cProfile dumps
-            if prof_dir:
-                import cProfile
-
-                with cProfile.Profile() as prof:
-                    summaries = fly(agents)
-                prof.dump_stats(Path(prof_dir) / f"agent{ids[0]}.prof")
-            else:
-                summaries = fly(agents)
-            summary_d = []
-            for agent, summary in zip(agents, summaries, strict=True):
-                d = asdict(summary)
-                d["transport"] = {"received": agent.tr.stats.received,
-                                  "dropped": agent.tr.stats.dropped}  # fmt: skip
-                d["link"] = dict(agent.link.stats)
-                # in-neighbours in this process: their states handed over in memory
-                d["in_process_neighbours"] = sorted(agent.tr.local_neighbours)
-                summary_d.append(d)
-    except (AgentError, LinkError) as exc:
-        print(f"{name}: error: {exc}", file=sys.stderr)
-        return 1
-    if run_dir is not None:
-        from swarm_ctl.report import write_json
-
-        for agent_id, d in zip(ids, summary_d, strict=True):
-            write_json(d, run_dir / f"agent{agent_id}.json")  # atomic: never half a file
-    for agent_id, summary in zip(ids, summaries, strict=True):
-        print(f"agent {agent_id}: {summary.steps} steps, missing-neighbour ticks "
-              f"{summary.missing_neighbour_ticks}, latency p50 "
-              f"{summary.latency_p50_s * 1e3:.2f} ms")  # fmt: skip
-    return 0
+    return run_agents(cfg, agent_ids, vehicle_url, run_dir, realtime, rejoin)
 
 
 EXIT_FAILED, EXIT_DIVERGED, EXIT_ATTACKED, EXIT_INTERRUPTED = 1, 3, 4, 130

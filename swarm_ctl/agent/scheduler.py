@@ -103,7 +103,7 @@ def _in_threads(agents: list[Agent], fn: Callable[[Agent], _R], *, fail_all: boo
                 lifecycle.finish(a)
         raise errors[0]
     for exc in errors:
-        agents[0].log.error(f"agents: {exc}")
+        agents[0].log.warning(f"agents: {exc}")
     return results
 
 

@@ -92,7 +92,7 @@ def test_a_live_vehicle_is_still_waited_for_after_stop_waiting():
         waiter.join(5.0)
 
 
-# the agent's wiring (swarm_ctl.cli.agent_main): StopOnSignal's thread calls stop_waiting()
+# the agent's wiring (swarm_ctl.agent.process): StopOnSignal's thread calls stop_waiting()
 AGENT_LIKE = """
 import sys, time
 from swarm_common.stopping import StopOnSignal
