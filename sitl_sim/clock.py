@@ -1,7 +1,7 @@
 """The SITL's clock, once: when a tick ends, how the wall-clock pace moves, what is counted.
 
 Both drivers of a ``SitlCore`` run this loop: the UDP server (``sitl_sim.server.Sitl``) and the
-in-process, socket-free world of the agent tests (``swarm_ctl.sim_link.SimWorld``). They differ
+in-process, socket-free world of the agent tests (``tests/sim_world.py``: ``SimWorld``). They differ
 only in how input arrives, so that is what they pass in (``wait``), with how a tick's telemetry
 and the barrier's resent samples leave (``emit``, ``resend``) and how a stop is asked
 (``stopped``). The rules (docs/sitl.md, "Clock"):

@@ -27,11 +27,6 @@ def ned_to_paper(north_m: float, east_m: float, yaw_rad: float) -> tuple[float, 
     return east_m, north_m, float(wrap_angle(math.pi / 2.0 - yaw_rad))
 
 
-def paper_velocity_to_ned(v_m_s: float, theta_rad: float) -> tuple[float, float]:
-    """Forward speed along heading θ -> (v_north, v_east) in m/s."""
-    return v_m_s * math.sin(theta_rad), v_m_s * math.cos(theta_rad)
-
-
 def yaw_rate_to_w(yaw_rate_rad_s: float) -> float:
     """MAVLink yaw rate (cw positive) -> paper w (ccw positive), rad/s."""
     return -yaw_rate_rad_s

@@ -35,7 +35,7 @@ on both sides forged frames are dropped as ``bad_signature``/``bad_data``.
 
 Layout: this module holds the public API (``VehicleLink``, ``MavlinkVehicleLink``); the class is
 composed of one part per seam in ``swarm_ctl/link/`` (wire, telemetry, requests, recipes,
-sender). ``swarm_ctl.sim_link`` gives the same class a socket-free wire to the SITL core.
+sender). ``tests/sim_world.py`` gives the same class a socket-free wire to the SITL core.
 
 Frames: samples are in the paper's frame (x east, y north, θ ccw from east), converted by
 ``swarm_common.frames`` only; setpoints are MAV_FRAME_BODY_NED (vx forward = v, yaw rate = −w).
@@ -81,7 +81,7 @@ __all__ = [
 class VehicleLink(Protocol):
     """What the agent needs of a vehicle (``swarm_ctl.agent``). Implementations:
     ``MavlinkVehicleLink`` over any pymavlink connection (UDP, TCP, serial), and the same class
-    over the socket-free wire of ``swarm_ctl.sim_link`` (the SITL core in-process); both pass
+    over the socket-free wire of ``tests/sim_world.py`` (the SITL core in-process); both pass
     the contract suite in ``tests/link``, which checks every member here. Samples are in the
     paper frame (``VehicleSample``)."""
 
@@ -182,7 +182,7 @@ class MavlinkVehicleLink(RecipesMixin, RequestsMixin, TelemetryMixin, SenderMixi
     link takes it for gone (None: never): a command is not re-sent to a vehicle silent that
     long, and after ``stop_waiting()`` no wait outlasts that silence. wire: instead of
     ``url``, a socket-free connection object with ``write(frame)``, ``recv() -> datagram |
-    b""``, ``select(timeout)`` and ``close()`` (``swarm_ctl.sim_link`` puts the SITL core
+    b""``, ``select(timeout)`` and ``close()`` (``tests/sim_world.py`` puts the SITL core
     behind one); ``url`` is then only its label.
     """
 
@@ -223,7 +223,7 @@ class MavlinkVehicleLink(RecipesMixin, RequestsMixin, TelemetryMixin, SenderMixi
         self.statustexts: collections.deque[tuple[int, str]] = collections.deque(maxlen=8)
 
         if wire is not None:
-            # a socket-free byte pipe (e.g. swarm_ctl.sim_link.SimWire): write(frame),
+            # a socket-free byte pipe (e.g. tests/sim_world.py: SimWire): write(frame),
             # recv() -> one datagram or b"", select(timeout), close(); ``url`` is its label
             self._conn = wire
             datagrams = True

@@ -304,14 +304,6 @@ def with_tls(conf: zenoh.Config, tls: TlsFiles, what: str) -> zenoh.Config:
     return conf
 
 
-def agent_tls_files(directory: str | Path, agent_id: int) -> TlsFiles:
-    """Agent ``agent_id``'s PEM files in a PKI directory (``ca.crt``, ``agent<i>.crt/.key``)."""
-    d = Path(directory)
-    return TlsFiles(
-        str(d / "ca.crt"), str(d / f"agent{agent_id}.crt"), str(d / f"agent{agent_id}.key")
-    )
-
-
 def _san(host: str) -> str:
     """A subjectAltName entry for ``host``: IP:... for an IPv4 address, else DNS:..."""
     import ipaddress

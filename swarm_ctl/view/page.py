@@ -65,9 +65,10 @@ def _fig(title: str, y_label: str, **kw) -> figure:
 
 
 class Page:
-    """The widgets and data sources of one session, and how they follow the model."""
+    """The widgets and data sources of one session, and how they follow the model; ``clock``
+    (monotonic seconds) paces the time series by the browser's round trip."""
 
-    def __init__(self, model: ViewModel) -> None:
+    def __init__(self, model: ViewModel, clock: Callable[[], float] = time.monotonic) -> None:
         self.m = model
         n = model.n
         agents = range(n + 1)
@@ -133,7 +134,7 @@ class Page:
             f.legend.background_fill_alpha = 0.5
 
         self.seq = 0  # updates sent; the browser echoes the last one it painted into ``ack``
-        self.clock = time.monotonic  # (tests replace it)
+        self.clock = clock
         self._sent_s = 0.0  # when update ``seq`` was sent
         self._rtt_s = 0.0  # the browser's last send-to-paint round trip
         self._series_s = -math.inf  # when the series were last sent

@@ -12,11 +12,11 @@ import time
 from collections.abc import Callable, Iterator
 
 from pymavlink.dialects.v20 import ardupilotmega as M
+from sim_world import SimWorld
 
 from sitl_sim.config import SitlConfig
 from sitl_sim.server import Sitl
 from swarm_ctl.mavlink_util import float32
-from swarm_ctl.sim_link import SimWorld
 from swarm_ctl.vehicle_link import MavlinkVehicleLink
 
 T = 0.005  # the SITL's dt_s, kept at its default
@@ -31,7 +31,7 @@ def sitl_and_link(
 ) -> Iterator[tuple[Sitl | SimWorld, MavlinkVehicleLink]]:
     """A one-vehicle lock-step SITL and a link to it: ``"udp"``, the SITL server sending to a
     link bound on udpin:127.0.0.1:<OS port>; ``"sim"``, the same SITL core in-process behind
-    a socket-free wire (``swarm_ctl.sim_link``). Either has ``.core`` (the ``SitlCore``)."""
+    a socket-free wire (``tests/sim_world.py``). Either has ``.core`` (the ``SitlCore``)."""
     sitl_kw.setdefault("frame", "unicycle")  # the contract compares with the paper's unicycle
     sitl_kw.setdefault("clock", "lockstep")  # the link opts into lock-step, as the agent does
     # a tick waits for its setpoint this long (wall s): these flights are compared bit for bit,

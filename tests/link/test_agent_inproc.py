@@ -1,5 +1,5 @@
 """The agent's loop in one process: the real ``Agent`` per vehicle in threads, each flying its
-vehicle of one in-process SITL core (``swarm_ctl.sim_link``) and talking to its neighbours over
+vehicle of one in-process SITL core (``tests/sim_world.py``) and talking to its neighbours over
 the in-memory transport (the Zenoh codec's bytes). No sockets, no subprocesses.
 
 Parity with the reference simulation, holding with no neighbour left (wind still compensated),
@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from sim_world import SimWorld
 
 from sitl_sim.config import load_config
 from swarm_ctl import agent as agent_mod
@@ -25,7 +26,6 @@ from swarm_ctl.agent import Agent, AgentSummary, Tuning, recovery
 from swarm_ctl.core import controller
 from swarm_ctl.launch import merge, sitl_config
 from swarm_ctl.logio import read_csv
-from swarm_ctl.sim_link import SimWorld
 from swarm_ctl.vehicle_link import MavlinkVehicleLink, VehicleLink, agent_source_system
 from transports import Flags, MemoryBus, MemoryTransport, make_transport
 

@@ -1,5 +1,5 @@
 """Both real drivers of the SITL's clock, the UDP server (``Sitl``) and the in-process world of
-the agent tests (``swarm_ctl.sim_link.SimWorld``), run one scenario of held, resent, timed-out
+the agent tests (``tests/sim_world.py``: ``SimWorld``), run one scenario of held, resent, timed-out
 and released ticks and end in the same state as the socket-free core driven by the rule:
 
 the start barrier waits for a silent vehicle (its sample is sent again meanwhile) and times
@@ -18,12 +18,12 @@ import time
 
 import numpy as np
 import pytest
+from sim_world import SimWorld
 from sitl_testlib import Client, ardupilot_airborne, lockstep_config, run_until
 
 from sitl_sim.core import SitlCore
 from sitl_sim.mav import M
 from sitl_sim.server import Sitl
-from swarm_ctl.sim_link import SimWorld
 
 T = 0.005
 AFTER_BARRIER = 8  # ticks flown after the barrier

@@ -321,10 +321,9 @@ def test_live_page_paces_the_time_series_by_the_browser_round_trip():
 
     sc = config.load(None)
     m = ViewModel.for_scenario(sc)
-    page = Page(m)
-    Document().add_root(page.layout)
     now = [100.0]
-    page.clock = lambda: now[0]
+    page = Page(m, clock=lambda: now[0])
+    Document().add_root(page.layout)
     base = {"e": [0.3, 0.4, 0.1], "d_hat": [1.0, 2.0], "wc_norm": 1.0, "wa_norm": 2.0, "J_hat": 3.0}
     k = 0
 

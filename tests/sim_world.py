@@ -11,8 +11,8 @@ acks, retries and sample pairing are therefore the same code as over UDP, and th
 tests run over both (``tests/link``). Agents run in threads of one process with the in-memory
 transport (``tests/link/test_agent_inproc.py``).
 
-This module imports ``sitl_sim`` and is not on the agent path (the agent flies any
-``VehicleLink``; ``swarm_ctl.vehicle_link`` never imports the SITL).
+Test support (not installed): it imports ``sitl_sim``, which the agent path never does (the
+agent flies any ``VehicleLink``; ``swarm_ctl.vehicle_link`` never imports the SITL).
 """
 
 from __future__ import annotations
