@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 
@@ -53,9 +54,10 @@ class Wind:
     spec: WindSpec
     n: int
     dt_s: float
-    _omega: np.ndarray = field(default=None, repr=False)  # (n, 2, M) rad/s
-    _amp: np.ndarray = field(default=None, repr=False)
-    _phase: np.ndarray = field(default=None, repr=False)
+    # turbulence only (None for the other kinds): (n, 2, M) rad/s, amplitudes, phases
+    _omega: np.ndarray | None = field(default=None, repr=False)
+    _amp: np.ndarray | None = field(default=None, repr=False)
+    _phase: np.ndarray | None = field(default=None, repr=False)
 
     @classmethod
     def build(cls, spec: WindSpec, n: int, dt_s: float, ids: tuple[int, ...] | None = None) -> Wind:
@@ -112,8 +114,10 @@ class Wind:
                 )
         else:  # turbulence
             t = k * self.dt_s
-            out[:] = np.asarray(s.mean) + np.sum(
-                self._amp * np.sin(self._omega * t + self._phase), axis=-1
+            out[:] = np.asarray(s.mean) + np.sum(  # the turbulence arrays are set (build)
+                cast(np.ndarray, self._amp)
+                * np.sin(cast(np.ndarray, self._omega) * t + cast(np.ndarray, self._phase)),
+                axis=-1,
             )
         return out
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 from collections.abc import Iterable
 from dataclasses import dataclass
 from functools import cached_property
+from typing import cast
 
 import numpy as np
 
@@ -98,7 +99,10 @@ class Graph:
     def unreachable(self, removed: Iterable[int] = ()) -> list[int]:
         """Followers (ids) with no directed path from the leader, with ``removed`` ids cut out."""
         gone = set(removed)
-        reached = {i + 1 for i in np.nonzero(self.pins > 0)[0]} - gone
+        # numpy ids first, then the int ones the walk adds
+        reached = cast(
+            "set[int | np.integer]", {i + 1 for i in np.nonzero(self.pins > 0)[0]} - gone
+        )
         frontier = list(reached)
         while frontier:
             j = frontier.pop()
