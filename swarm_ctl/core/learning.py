@@ -36,7 +36,8 @@ those use scipy.linalg, imported only when called (the control step needs numpy 
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -44,6 +45,11 @@ OPTIMIZERS = ("sgd", "paper_momentum", "heavy_ball")
 FEATURES = ("global", "body")
 CRITICS = ("gradient", "lstd")
 ACTORS = ("gradient", "greedy", "hewer")
+
+
+# the default of LearnerParams' weight matrices: None, which __post_init__ replaces by the
+# identity (typed Any so that the fields can say what they hold once built)
+_IDENTITY: Any = None
 
 
 @dataclass(frozen=True)
@@ -57,9 +63,9 @@ class LearnerParams:
     normalized: bool = True
     features: str = "body"
     mu: float = 0.99
-    s_ii: np.ndarray = None  # (3, 3)
-    r_ii: np.ndarray = None  # (2, 2)
-    r_ij: np.ndarray = None  # (2, 2)
+    s_ii: np.ndarray = _IDENTITY  # (3, 3)
+    r_ii: np.ndarray = _IDENTITY  # (2, 2)
+    r_ij: np.ndarray = _IDENTITY  # (2, 2)
     critic: str = "gradient"  # "gradient": (36)–(38) step; "lstd": windowed least squares
     actor_eps: float = 1.0  # actor gradient normalised by actor_eps + ‖z‖² (m²)
     critic_eps: float = 1.0  # critic gradient normalised by critic_eps + ‖φ_c‖² (m⁴)
@@ -74,6 +80,9 @@ class LearnerParams:
     # the learner's stage cost charges the in-neighbours' inputs (30); False: only its own
     # error and input, the part of (30) its policy can change (docs/learning.md §3c)
     neighbour_cost: bool = True
+    if TYPE_CHECKING:  # derived by __post_init__, not fields: R⁻¹, and its diagonal if R is
+        r_ii_inv: np.ndarray = field(init=False)
+        r_ii_inv_diag: np.ndarray | None = field(init=False)
 
     def __post_init__(self) -> None:
         for name, n in (("s_ii", 3), ("r_ii", 2), ("r_ij", 2)):
@@ -94,11 +103,11 @@ class LearnerState:
     m_a: np.ndarray
     # LSTD accumulators of the current evaluation window (critic = "lstd"), ψ = (φ_c, 1):
     # lm (N, 7, 7) = Σ ω ψ(k)(ψ(k) − μ ψ(k+1))ᵀ, lb (N, 7) = Σ ω ψ(k) C(k), ln (N,) samples
-    lm: np.ndarray | None = None
-    lb: np.ndarray | None = None
-    ln: np.ndarray | None = None
+    lm: np.ndarray
+    lb: np.ndarray
+    ln: np.ndarray
     # lg (N, 6, 6) = Σ ω φ_c(k) φ_c(k)ᵀ, the window's excitation (lstd_min_excitation)
-    lg: np.ndarray | None = None
+    lg: np.ndarray
 
 
 def init_learner(w_c: np.ndarray, w_a: np.ndarray) -> LearnerState:
