@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import signal
 from pathlib import Path
+from typing import cast
 
 from swarm_ctl.config import ConfigError
 
@@ -97,7 +98,8 @@ def serve_live(
     elif sw.zenoh_fabric == "router":  # a star: the router forwards every agent's keys
         from swarm_ctl.fabric import router_endpoint
 
-        zconf, what = viewer_config(endpoints=[router_endpoint(sc)]), "the router"
+        star = cast(str, router_endpoint(sc))  # a star (no zenoh_config): never None
+        zconf, what = viewer_config(endpoints=[star]), "the router"
     else:
         proto = "tls" if sw.zenoh_tls else "tcp"
         eps = agent_endpoints(sw.zenoh_base_port, sc.n + 1, proto=proto)
@@ -111,7 +113,7 @@ def serve_live(
         except ValueError as exc:
             raise ConfigError(f"{sc.source}: swarm.zenoh_tls = true: {exc}") from None
     model = ViewModel.for_scenario(sc, mode="live")
-    closers = []
+    closers: list[ZenohFeed | PlantTail] = []
     try:
         closers.append(ZenohFeed(model, zconf))
         if run_dir is not None:

@@ -22,14 +22,19 @@ import html
 import math
 import time
 from collections.abc import Callable
+from typing import TYPE_CHECKING, Any, cast
 
 from bokeh.document import Document
 from bokeh.layouts import column, row
-from bokeh.models import Button, ColumnDataSource, CustomJS, Div, Slider
+from bokeh.models import ColumnDataSource, CustomJS, Range1d
+from bokeh.models.widgets import Button, Div, Slider
 from bokeh.palettes import Category10_10
 from bokeh.plotting import figure
 
 from swarm_ctl.view.model import DIST_COLS, FOLLOWER_COLS, TRAIL_COLS, ViewModel
+
+if TYPE_CHECKING:
+    from bokeh.server.callbacks import PeriodicCallback
 
 UPDATE_MS = 100  # live refresh period of the plane and the status: 10 updates/s
 SERIES_MIN_S = 0.2  # the time-series plots at most every 0.2 s (5/s) ...
@@ -104,6 +109,7 @@ class Page:
         )
         for a in self.fol:
             c = colour(a)
+            injected: dict[str, Any] = {"legend_label": "d injected"} if a == 1 else {}
             err.line("t", "e_xy", source=self.fol[a], color=c, legend_label=f"UAV{a}")
             dd1.line("t", "d1_hat", source=self.fol[a], color=c, legend_label=f"d̂ UAV{a}")
             dd1.line(
@@ -113,7 +119,7 @@ class Page:
                 color=c,
                 line_width=5,
                 alpha=0.25,
-                **({"legend_label": "d injected"} if a == 1 else {}),
+                **injected,
             )
             dd2.line("t", "d2_hat", source=self.fol[a], color=c, legend_label=f"d̂ UAV{a}")
             dd2.line(
@@ -123,7 +129,7 @@ class Page:
                 color=c,
                 line_width=5,
                 alpha=0.25,
-                **({"legend_label": "d injected"} if a == 1 else {}),
+                **injected,
             )
             wts.line("t", "wc_norm", source=self.fol[a], color=c, legend_label=f"UAV{a}")
             wts.line("t", "wa_norm", source=self.fol[a], color=c, line_dash="dashed")
@@ -140,7 +146,7 @@ class Page:
         self.status = ColumnDataSource(self._status_data(None), name="status")
         self.ack = ColumnDataSource({"seq": [-1]}, name="ack")
         self.ack.on_change("data", self._on_ack)
-        bar = figure(height=34, width=1400, x_range=(0, 1), y_range=(0, 1), toolbar_location=None,
+        bar = figure(height=34, width=1400, x_range=Range1d(start=0, end=1), y_range=Range1d(start=0, end=1), toolbar_location=None,
                      min_border=0, outline_line_color=None)  # fmt: skip
         bar.axis.visible = False
         bar.grid.visible = False
@@ -160,12 +166,12 @@ class Page:
             controls = [row(self.play, self.slider)]
         self.layout = column(header, bar, *controls,
                              row(plane, column(row(err, wts), row(dd1, dd2))), legend)  # fmt: skip
-        self._play_cb = None
+        self._play_cb: PeriodicCallback | None = None
 
     # ------------------------------------------------------------------ what is drawn
     def _vehicle_data(self, t: float | None) -> dict:
         m = self.m
-        out = {k: [] for k in ("id", "x", "y", "theta", "angle", "marker", "size", "colour",
+        out: dict[str, list[Any]] = {k: [] for k in ("id", "x", "y", "theta", "angle", "marker", "size", "colour",
                                "label", "t")}  # fmt: skip
         with m.lock:
             for a in range(m.n + 1):
@@ -197,7 +203,9 @@ class Page:
         pos = {int(a): (x, y) for a, x, y in zip(*(self._vehicle_data(t)[c] for c in
                                                     ("id", "x", "y")), strict=True)}  # fmt: skip
         status = m.edge_status(t)
-        out = {k: [] for k in ("x0", "y0", "x1", "y1", "src", "dst", "status", "colour", "width")}
+        out: dict[str, list[Any]] = {
+            k: [] for k in ("x0", "y0", "x1", "y1", "src", "dst", "status", "colour", "width")
+        }
         for (j, i), st in status.items():
             if j not in pos or i not in pos:
                 continue
@@ -275,7 +283,7 @@ class Page:
                 self._series_s = now
                 pairs += [*((self.fol[a], m.follower[a]) for a in self.fol),
                           *((self.dist[a], m.dist[a]) for a in self.dist)]  # fmt: skip
-            new = []
+            new: list[tuple[ColumnDataSource, dict[str, Any]]] = []
             for src, ser in pairs:
                 i0, i1 = self.cursor[id(src)], len(ser)
                 if i1 > i0:
@@ -309,7 +317,7 @@ class Page:
         self.status.data = self._status_data(t)
 
     def _toggle_play(self) -> None:
-        doc = self.layout.document
+        doc = cast(Document, self.layout.document)  # the page is served: it has its document
         if self._play_cb is not None:
             doc.remove_periodic_callback(self._play_cb)
             self._play_cb = None

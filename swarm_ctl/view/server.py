@@ -11,14 +11,19 @@ import asyncio
 import sys
 import threading
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 from swarm_ctl.view.model import ViewModel
+
+if TYPE_CHECKING:
+    from bokeh.resources import Component
+    from tornado.ioloop import IOLoop
 
 HOST = "127.0.0.1"
 # BokehJS bundles the page loads: the core and the widgets (slider, button, divs). A Bokeh
 # server page loads every bundle by default (also the 1.8 MB MathJax one, the tables and the
 # WebGL ones), which a CPU-starved browser spends seconds parsing.
-COMPONENTS = ["bokeh", "bokeh-widgets"]
+COMPONENTS: list[Component] = ["bokeh", "bokeh-widgets"]
 
 
 def _tornado_app(applications: dict, origins: list[str]):
@@ -50,7 +55,7 @@ class ViewServer:
         self.model = model
         self._sockets, self.port = bind_sockets(HOST, port)
         self.url = f"http://{HOST}:{self.port}/"
-        self._loop = None
+        self._loop: IOLoop | None = None
         self._thread: threading.Thread | None = None
         self._ready = threading.Event()
 
