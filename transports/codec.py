@@ -75,7 +75,7 @@ class StateMsg:
         """A copy with some fields changed (``dataclasses.replace`` without the import)."""
         values = {f.name: getattr(self, f.name) for f in fields(self)}
         values.update(changes)
-        return StateMsg(**values)  # type: ignore[arg-type]
+        return StateMsg(**values)
 
 
 FLOAT_FIELDS: tuple[str, ...] = (
@@ -209,7 +209,8 @@ def decode_or_reason(data: object) -> StateMsg | DropReason:
         return DropReason.BAD_RANGE
     if not all(math.isfinite(v) for v in values):
         return DropReason.NON_FINITE
-    return StateMsg(agent_id, tick, *values, flags=flags)
+    # *values: the 8 floats between tick and flags (_BODY), a count mypy cannot see
+    return StateMsg(agent_id, tick, *values, flags=flags)  # type: ignore[misc]
 
 
 def decode(data: object, stats: DecodeStats | None = None) -> StateMsg | None:

@@ -299,6 +299,7 @@ class ZenohTransport(StoreTransport):
             # Order matters: state subscribers before the token, so that a peer that has seen
             # our token has also seen our subscriptions (declarations travel in order), and its
             # first publish after wait_for_peers reaches us.
+            keys: list[tuple[int | None, str]]
             if subscription == "per_neighbour":
                 keys = [(j, state_key(swarm_id, j)) for j in sorted(self._store.in_neighbours)]
             else:
@@ -326,7 +327,7 @@ class ZenohTransport(StoreTransport):
                 express=True,
             )
             self._entities.append(self._publisher)
-            self._token = None
+            self._token: zenoh.LivelinessToken | None = None
             if announce:
                 self.announce()
         except BaseException:
