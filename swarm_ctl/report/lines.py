@@ -1,0 +1,133 @@
+"""The summary's lines: the consensus verdict, separation, locked-out followers, lock-step
+determinism, the CPU ceiling, uncontrolled vehicles and what was refused."""
+
+from __future__ import annotations
+
+import math
+
+
+def verdict_line(m: dict) -> str:
+    """The run's last line: ``consensus: reached at 22.96 s (band 5 %)`` or ``consensus: NOT
+    reached (worst error 2.4 m at the end)`` (or why there is no verdict)."""
+    if m.get("diverged_at_s") is not None:
+        return (
+            f"consensus: NOT reached (diverged: state non-finite at t = {m['diverged_at_s']:.3f} s)"
+        )
+    v = m["consensus"]
+    if v["reached"]:
+        return f"consensus: reached at {v['at_s']:.2f} s (band {v['band_pct']:g} %)"
+    return f"consensus: NOT reached (worst error {v['worst_pos_m']:.2g} m at the end)"
+
+
+def separation_line(m: dict) -> str:
+    """``min separation 2.31 m (UAV1–UAV3 at 4.20 s), radius 1 m`` with a WARNING below it."""
+    s = m["separation"]
+    i, j = s["pair"]
+    name = lambda a: "leader" if a == 0 else f"UAV{a}"  # noqa: E731
+    line = (f"min separation {s['min_m']:.2f} m ({name(i)}–{name(j)} at {s['at_s']:.2f} s), "
+            f"radius {s['radius_m']:g} m")  # fmt: skip
+    return ("WARNING: " + line + " — below the radius") if s["below_radius"] else line
+
+
+LOCKOUT_FRACTION = 0.5  # a follower without fresh neighbour state this often is locked out
+
+
+def lockout_line(m: dict) -> str:
+    """'' or one line naming the followers that flew most ticks without any usable neighbour
+    state (≥ LOCKOUT_FRACTION of their ticks), with the neighbour states dropped by reason."""
+    agents = m.get("agents") or {}
+    locked = []
+    for aid, a in sorted(agents.items(), key=lambda kv: int(kv[0])):
+        steps = a.get("steps") or 0
+        if int(aid) > 0 and steps and a.get("hold_ticks", 0) >= LOCKOUT_FRACTION * steps:
+            locked.append(f"UAV{aid} ({100 * a['hold_ticks'] / steps:.0f} % of ticks)")
+    if not locked:
+        return ""
+    drops = m.get("neighbour_drops") or {}
+    why = ", ".join(f"{k} {v}" for k, v in sorted(drops.items()) if v) or "none counted"
+    return f"WARNING: neighbours locked out: {', '.join(locked)} held without neighbour state; dropped states: {why}"
+
+
+def lockstep_line(m: dict) -> str:
+    """'' (real time, or no counters) or whether a lock-step launch flew the deterministic run,
+    naming what broke it."""
+    c = m.get("lockstep")
+    if not c or not c.get("sitl_counted"):
+        return ""
+    if c["deterministic"]:
+        return ("lock-step: every tick answered by every vehicle with every neighbour's state "
+                "(the run simulate --wire-float32 computes)")  # fmt: skip
+    why = [f"{k.replace('_', ' ')} {c[k]}" for k in ("tick_timeouts", "barrier_timeouts",
+           "vehicles_dropped", "missing_neighbour_ticks", "missed_ticks") if c[k]]  # fmt: skip
+    return "lock-step: NOT the reference run (" + ", ".join(why) + ")"
+
+
+def cpu_ceiling_rtf(total_us: float, dt_s: float, cpus: int | None = None) -> float:
+    """The RTF no lock-step run can beat when all its processes need ``total_us`` µs of CPU
+    per tick of ``dt_s`` s on ``cpus`` CPUs (default: those this process may use) that never
+    idle: cpus × T / CPU per tick. In real time, its inverse is the share of them busy."""
+    if cpus is None:
+        from swarm_common.cpus import usable_cpus
+
+        cpus = usable_cpus()
+    return cpus * dt_s * 1e6 / total_us if total_us > 0 else math.nan
+
+
+def cpu_line(m: dict, cpus: int | None = None) -> str:
+    """'' (no ``cpu_per_tick``: not Linux, or too short a flight) or the launch's CPU per tick
+    by process kind and what it allows on this machine's ``cpus`` (default: the CPUs this
+    process may use): in lock-step the RTF no schedule can beat, in real time how many of the
+    CPUs a tick every T keeps busy (docs/scale.md)."""
+    b = m.get("cpu_per_tick")
+    dt = m.get("dt_s")
+    if not b or not b.get("total_us") or not dt:
+        return ""
+    if cpus is None:
+        from swarm_common.cpus import usable_cpus
+
+        cpus = usable_cpus()
+    per = b["processes"]
+    agents = sum(v for k, v in per.items() if k.startswith("agent"))
+    parts = [f"{name} {per[key] / 1e3:.2f}" for name, key in (("SITL", "sitl"),
+             ("router", "router")) if key in per] + [f"agents {agents / 1e3:.2f}"]  # fmt: skip
+    ceiling = cpu_ceiling_rtf(b["total_us"], dt, cpus)
+    head = f"cpu: {b['total_us'] / 1e3:.2f} ms per tick ({', '.join(parts)}) on {cpus} CPU(s)"
+    if m.get("realtime"):
+        return f"{head}: {cpus / ceiling:.2f} of them busy at 1x"
+    return f"{head}: no faster than {ceiling:.2f}x"
+
+
+def uncontrolled_line(m: dict) -> str:
+    """'' or one line naming the vehicles that flew their autopilot's own mode (a failsafe or
+    an operator took them out of OFFBOARD / GUIDED) for some ticks, with how many."""
+    agents = m.get("agents") or {}
+    out = []
+    for aid, a in sorted(agents.items(), key=lambda kv: int(kv[0])):
+        n, steps = a.get("uncontrolled_ticks") or 0, a.get("steps") or 0
+        if n:
+            out.append(f"UAV{aid} {n} ticks ({100 * n / max(steps, 1):.0f} %)")
+    if not out:
+        return ""
+    return ("WARNING: vehicles out of velocity control (failsafe or operator; not flying the "
+            f"consensus command): {', '.join(out)}")  # fmt: skip
+
+
+def attacks_line(m: dict) -> str:
+    """``refused: MAVLink frames sitl unsigned 12 …; neighbour states future 5000 …`` (or
+    ``refused: nothing``), from a launch's attack counters."""
+    r = m.get("rejected_mavlink") or {}
+    parts = []
+    for who in ("by_sitl", "by_agents"):
+        got = {k: v for k, v in (r.get(who) or {}).items() if v}
+        if got:
+            name = "SITL" if who == "by_sitl" else "agents"
+            parts.append(
+                f"MAVLink frames at the {name}: "
+                + ", ".join(f"{k} {v}" for k, v in sorted(got.items()))
+            )
+    drops = {k: v for k, v in (m.get("neighbour_drops") or {}).items() if v}
+    if drops:
+        parts.append("neighbour states: " + ", ".join(f"{k} {v}" for k, v in sorted(drops.items())))
+    return "refused: " + (
+        "; ".join(parts) if parts else "nothing (no rejected frame, no dropped state)"
+    )
