@@ -11,11 +11,12 @@ class TextTable(str):
     """A rendered text table (``format_table``'s result) that can render itself again to fit
     a terminal: ``table.fit(width)``."""
 
-    args: tuple = ()
+    args: tuple[str, Sequence[str], Sequence[Sequence[str]]] = ("", (), ())
 
     def fit(self, width: int | None) -> str:
         """The same table no wider than ``width`` characters."""
-        return format_table(*self.args, width=width)
+        title, header, rows = self.args
+        return format_table(title, header, rows, width=width)
 
 
 def format_table(
