@@ -49,7 +49,11 @@ VEHICLE_LIMITS = [
     Field("max_speed_m_s", float, math.inf, lo=0.0, lo_open=True),
     Field("max_yaw_rate_rad_s", float, math.inf, lo=0.0, lo_open=True),
     Field("velocity_lag_s", float, 0.0, lo=0.0),
+    Field("max_accel_m_s2", float, math.inf, lo=0.0, lo_open=True),
+    Field("max_jerk_m_s3", float, math.inf, lo=0.0, lo_open=True),
+    Field("drag_time_s", float, 3.0, lo=0.0, lo_open=True, hi=1e6),
 ]
+MULTICOPTER_ONLY = ("max_accel_m_s2", "max_jerk_m_s3", "drag_time_s")
 
 
 def read_controller(top: Table) -> dict[str, Any]:
@@ -290,6 +294,13 @@ def read_vehicle(top: Table) -> VehicleSpec:
         ),
     )
     vt.done()
+    if veh.frame == "unicycle":
+        for key in MULTICOPTER_ONLY:
+            if key in vt.data:
+                raise ConfigError(
+                    f'{vt.src}: vehicle.{key}: applies to frame = "multicopter" only (the '
+                    "unicycle is the paper's plant: speed, yaw-rate limits and lag)"
+                )
     return veh
 
 

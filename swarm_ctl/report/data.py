@@ -159,6 +159,7 @@ def run_metrics(res, trial: int = 0) -> dict:
         None if u_ff is None else u_ff[ok, trial],
     )  # fmt: skip
     verdict = metrics.consensus_verdict(t, pose)
+    away = metrics.flew_away_step(pose)
     alt = getattr(res, "alt_m", None)
     alt = (
         np.broadcast_to(sc.altitudes(), (res.pose.shape[0], sc.n + 1))
@@ -187,6 +188,8 @@ def run_metrics(res, trial: int = 0) -> dict:
         "missed_ticks": int((~ok).sum()),
         "dt_s": sc.dt_s,
         "diverged_at_s": None if div < 0 else div * sc.dt_s,
+        # a finite run that left the controller's domain (metrics.RUNAWAY_M from the leader)
+        "flew_away_at_s": None if away < 0 else float(t[away]),
         "consensus": verdict,
         "formation": {
             "preset": sc.formation.preset,
