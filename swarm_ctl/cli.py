@@ -9,9 +9,14 @@ import argparse
 import math
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from swarm_ctl.config import ConfigError
+
+if TYPE_CHECKING:
+    from swarm_ctl.sim import SimResult
 
 
 def simulate_main(
@@ -46,12 +51,8 @@ def simulate_main(
             f"({steps * (sc.n + 1) / res.loop_s:,.0f} agent-steps/s)"
         )
         t0 = time.perf_counter()
-        report.write_trajectory_csv(report.trajectory_table(res), out / "trajectory.csv")
-        m = report.run_metrics(res)
-        m["wire_float32"] = sc.wire_float32 if wire_float32 is None else wire_float32
-        m["figures"] = [p.name for p in report.run_figures(res, out)] if figures else []
-        m["out"] = str(out)
-        report.write_json(m, out / "metrics.json")
+        wire = sc.wire_float32 if wire_float32 is None else wire_float32
+        m = write_simulation(res, out, wire, figures)
     finally:
         lock.release()
     print_summary(m)
@@ -59,6 +60,20 @@ def simulate_main(
     wrote = "trajectory.csv, metrics.json" + (", figures" if m["figures"] else ", no figures")
     print(f"  wrote {out}/ ({wrote}) in {dt:.1f} s")
     print(report.verdict_line(m))
+    return m
+
+
+def write_simulation(res: SimResult, out: Path, wire_float32: bool, figures: bool) -> dict:
+    """trajectory.csv, metrics.json and (``figures``) the PNGs of a simulated run in ``out``;
+    returns the metrics."""
+    from swarm_ctl import report
+
+    report.write_trajectory_csv(report.trajectory_table(res), out / "trajectory.csv")
+    m = report.run_metrics(res)
+    m["wire_float32"] = wire_float32
+    m["figures"] = [p.name for p in report.run_figures(res, out)] if figures else []
+    m["out"] = str(out)
+    report.write_json(m, out / "metrics.json")
     return m
 
 
@@ -262,8 +277,7 @@ EXIT_FAILED, EXIT_DIVERGED, EXIT_ATTACKED, EXIT_INTERRUPTED = 1, 3, 4, 130
 def launch_main(args: argparse.Namespace) -> int:
     """The launcher command. Exit status: 0 a run that finished (consensus reached or not),
     1 a process failed, 3 the run diverged, 4 neighbours were locked out, 130 interrupted."""
-    from swarm_ctl import report
-    from swarm_ctl.launch import describe_failure, launch
+    from swarm_ctl.launch import launch
 
     m = launch(args.config, args.out, realtime=args.realtime, duration_s=args.duration,
                port_offset=args.port_offset, instance=args.instance,
@@ -272,6 +286,14 @@ def launch_main(args: argparse.Namespace) -> int:
                seed=args.seed, formation=args.formation,
                view_port=args.view_port if args.view else None, host=args.host,
                agents_per_process=args.agents_per_process)  # fmt: skip
+    return launch_outcome(m)
+
+
+def launch_outcome(m: dict) -> int:
+    """Print what a launch returned (``launch()``'s metrics) and give its exit status."""
+    from swarm_ctl import report
+    from swarm_ctl.launch import describe_failure
+
     out = Path(m["out"])
     if m.get("aborted"):
         print(f"swarm-ctl launch: stopped at once (second interrupt) at t = "
@@ -292,29 +314,7 @@ def launch_main(args: argparse.Namespace) -> int:
                   f"data to merge; logs in {out}/")  # fmt: skip
             return EXIT_INTERRUPTED
         return EXIT_FAILED
-    rtf = f" (control loop RTF {m['real_time_factor']:.2f}x)" if m.get("real_time_factor") else ""
-    print(f"{m['scenario']}: {m['steps']} steps in {m['wall_s']:.1f} s wall{rtf}")
-    if interrupted:
-        landed = "all vehicles landed and disarmed" if m.get("landed") else "NOT all seen landed"
-        print(f"  interrupted at t = {m['interrupted_at_s']:.2f} s ({landed}); the metrics "
-              "cover what was flown")  # fmt: skip
-    print_summary(m)
-    print("  " + report.attacks_line(m))
-    ls = report.lockstep_line(m)
-    if ls:
-        print("  " + ls)
-    cpu = report.cpu_line(m)
-    if cpu:
-        print("  " + cpu)
-    locked = report.lockout_line(m)
-    if locked:
-        print("  " + locked)
-    uncontrolled = report.uncontrolled_line(m)
-    if uncontrolled:
-        print("  " + uncontrolled)
-    wrote = "trajectory.csv, metrics.json" + (", figures" if m["figures"] else ", no figures")
-    print(f"  wrote {out}/ ({wrote}, logs/, sitl/)")
-    print(report.verdict_line(m))
+    locked = print_launch_summary(m, out, interrupted)
     if interrupted:
         return EXIT_INTERRUPTED
     if failed:
@@ -324,6 +324,30 @@ def launch_main(args: argparse.Namespace) -> int:
     if locked:
         return EXIT_ATTACKED
     return 0
+
+
+def print_launch_summary(m: dict, out: Path, interrupted: bool) -> str:
+    """The summary of a launched run that merged, down to the verdict; returns the lock-out
+    line ('' if no follower was locked out)."""
+    from swarm_ctl import report
+
+    rtf = f" (control loop RTF {m['real_time_factor']:.2f}x)" if m.get("real_time_factor") else ""
+    print(f"{m['scenario']}: {m['steps']} steps in {m['wall_s']:.1f} s wall{rtf}")
+    if interrupted:
+        landed = "all vehicles landed and disarmed" if m.get("landed") else "NOT all seen landed"
+        print(f"  interrupted at t = {m['interrupted_at_s']:.2f} s ({landed}); the metrics "
+              "cover what was flown")  # fmt: skip
+    print_summary(m)
+    print("  " + report.attacks_line(m))
+    locked = report.lockout_line(m)
+    for line in (report.lockstep_line(m), report.cpu_line(m), locked,
+                 report.uncontrolled_line(m)):  # fmt: skip
+        if line:
+            print("  " + line)
+    wrote = "trajectory.csv, metrics.json" + (", figures" if m["figures"] else ", no figures")
+    print(f"  wrote {out}/ ({wrote}, logs/, sitl/)")
+    print(report.verdict_line(m))
+    return locked
 
 
 def _swarm_args(p: argparse.ArgumentParser) -> None:
@@ -362,7 +386,14 @@ def build_parser() -> argparse.ArgumentParser:
         description="Robust optimal consensus control (INESO + actor-critic) for UAV swarms.",
     )
     sub = ap.add_subparsers(dest="cmd", required=True)
+    for add in (_simulate_parser, _reproduce_parser, _sweep_parser, _agent_parser,
+                _launch_parser, _view_parser, _merge_hosts_parser, _export_parser):  # fmt: skip
+        add(sub)
+    return ap
 
+
+def _simulate_parser(sub: Any) -> None:
+    """simulate [CONFIG]: the in-process reference simulation."""
     s = sub.add_parser("simulate", help="in-process reference simulation")
     s.add_argument("config", nargs="?", help="scenario TOML (default configs/paper.toml)")
     s.add_argument("--out", type=Path,
@@ -373,6 +404,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     _swarm_args(s)
 
+
+def _reproduce_parser(sub: Any) -> None:
+    """reproduce [CONFIG]: the paper's tables and figures beside ours."""
     r = sub.add_parser("reproduce", help="Tables 1-2 and Figures 3-8 of the paper, beside ours")
     r.add_argument("config", nargs="?", help="scenario TOML (default configs/paper.toml)")
     r.add_argument("--out", type=Path,
@@ -382,6 +416,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--scheduler", help="Dask scheduler address, or 'serial' (default: a local "
                    "cluster)")  # fmt: skip
     r.add_argument("--workers", type=int, help="local Dask workers (default: the CPU count)")
+
+
+def _sweep_parser(sub: Any) -> None:
+    """sweep SPEC: a grid of reference simulations."""
     sw = sub.add_parser("sweep", help="a grid of reference simulations on Dask, one CSV")
     sw.add_argument("spec", help="sweep spec TOML (see swarm_ctl/sweep.py)")
     sw.add_argument("--out", type=Path,
@@ -389,6 +427,10 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786), or 'serial' "
                     "(default: a local cluster)")  # fmt: skip
     sw.add_argument("--workers", type=int, help="local Dask workers (default: the CPU count)")
+
+
+def _agent_parser(sub: Any) -> None:
+    """agent CONFIG --id I: one agent process."""
     a = sub.add_parser("agent", help="one agent process (follower or, with --id 0, leader)")
     a.add_argument("config", help="scenario TOML")
     a.add_argument("--id", required=True,
@@ -402,6 +444,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="restarted agent: resume the vehicle in the air, restore the last weight "
                    "checkpoint, append to the log, join at the current tick")  # fmt: skip
 
+
+def _launch_parser(sub: Any) -> None:
+    """launch [CONFIG]: the SITL and the agents' processes."""
     la = sub.add_parser("launch", help="SITL + one process per agent over Zenoh (main job)")
     la.add_argument("config", nargs="?", help="scenario TOML (default configs/paper.toml)")
     la.add_argument("--out", type=Path,
@@ -428,6 +473,9 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--view-port", type=int, default=0, metavar="P",
                     help="the view's port (default 0: an OS-chosen port; the URL is printed)")  # fmt: skip
 
+
+def _view_parser(sub: Any) -> None:
+    """view [RUN_DIR]: the web view, live or a replay."""
     vw = sub.add_parser("view", help="web view: attach to a running swarm, or replay RUN_DIR")
     vw.add_argument("run", nargs="?", type=Path, metavar="RUN_DIR",
                     help="replay this finished run (with a time slider) instead of attaching")  # fmt: skip
@@ -447,12 +495,18 @@ def build_parser() -> argparse.ArgumentParser:
     vw.add_argument("--view-port", type=int, default=0, metavar="P",
                     help="port on 127.0.0.1 (default 0: OS-chosen; the URL is printed)")  # fmt: skip
 
+
+def _merge_hosts_parser(sub: Any) -> None:
+    """merge-hosts OUT DIR...: the run folders of a multi-host launch merged."""
     mh = sub.add_parser("merge-hosts", help="merge the run folders of a multi-host launch")
     mh.add_argument("out", type=Path, metavar="OUT", help="the merged run folder")
     mh.add_argument("dirs", type=Path, nargs="+", metavar="DIR",
                     help="every host's run folder (one of them with the SITL's sitl/)")  # fmt: skip
     mh.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
+
+def _export_parser(sub: Any) -> None:
+    """export RUN_DIR --mcap: a finished run as MCAP."""
     ex = sub.add_parser("export", help="export a finished run (MCAP for Foxglove/PlotJuggler)")
     ex.add_argument("run", type=Path, metavar="RUN_DIR", help="a run directory (trajectory.csv)")
     ex.add_argument("--mcap", action="store_true", required=True,
@@ -460,64 +514,86 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--out", type=Path, help="output file (default RUN_DIR/run.mcap)")
     ex.add_argument("--every", type=int, default=1, metavar="N",
                     help="keep every N-th control step (default 1: all)")  # fmt: skip
-    return ap
+
+
+def _simulate_cmd(args: argparse.Namespace) -> int:
+    from swarm_ctl.report import diverged
+
+    m = simulate_main(args.config, args.out, args.wire_float32, args.duration,
+                      not args.no_figures, count=args.count, topology=args.topology,
+                      seed=args.seed, formation=args.formation)  # fmt: skip
+    return EXIT_DIVERGED if diverged(m) else 0
+
+
+def _reproduce_cmd(args: argparse.Namespace) -> int:
+    from swarm_ctl.reproduce import reproduce
+
+    if args.trials is not None and args.trials < 1:
+        raise ConfigError(f"--trials = {args.trials}: must be >= 1")
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError(f"--workers = {args.workers}: must be >= 1")
+    reproduce(args.config, args.out, args.trials, duration_s=args.duration,
+              scheduler=args.scheduler, workers=args.workers)  # fmt: skip
+    return 0
+
+
+def _sweep_cmd(args: argparse.Namespace) -> int:
+    from swarm_ctl.sweep import sweep
+
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError(f"--workers = {args.workers}: must be >= 1")
+    sweep(args.spec, args.out, args.scheduler, args.workers)
+    return 0
+
+
+def _agent_cmd(args: argparse.Namespace) -> int:
+    return agent_main(args.config, args.id, args.vehicle, args.run_dir, args.realtime, args.rejoin)
+
+
+def _merge_hosts_cmd(args: argparse.Namespace) -> int:
+    from swarm_ctl import report
+    from swarm_ctl.launch import merge_hosts
+
+    m = merge_hosts(args.out, args.dirs, figures=not args.no_figures)
+    print(f"{m['scenario']}: {m['steps']} steps from {len(args.dirs)} hosts")
+    print_summary(m)
+    print(f"  wrote {args.out}/ (trajectory.csv, metrics.json)")
+    print(report.verdict_line(m))
+    return 0
+
+
+def _export_cmd(args: argparse.Namespace) -> int:
+    from swarm_ctl.export import export_mcap
+
+    path = export_mcap(args.run, args.out, every=args.every)
+    print(f"wrote {path}")
+    return 0
+
+
+COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
+    "simulate": _simulate_cmd,
+    "reproduce": _reproduce_cmd,
+    "sweep": _sweep_cmd,
+    "agent": _agent_cmd,
+    "launch": launch_main,
+    "merge-hosts": _merge_hosts_cmd,
+    "view": view_main,
+    "export": _export_cmd,
+}
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the console script."""
+    """Entry point of the console script: the sub-command's exit status; 2 (one line on
+    stderr, no traceback) for a user's mistake, 130 when interrupted."""
     args = build_parser().parse_args(argv)
     try:
-        if args.cmd == "simulate":
-            m = simulate_main(args.config, args.out, args.wire_float32, args.duration,
-                              not args.no_figures, count=args.count, topology=args.topology,
-                              seed=args.seed, formation=args.formation)  # fmt: skip
-            from swarm_ctl.report import diverged
-
-            return EXIT_DIVERGED if diverged(m) else 0
-        elif args.cmd == "reproduce":
-            from swarm_ctl.reproduce import reproduce
-
-            if args.trials is not None and args.trials < 1:
-                raise ConfigError(f"--trials = {args.trials}: must be >= 1")
-            if args.workers is not None and args.workers < 1:
-                raise ConfigError(f"--workers = {args.workers}: must be >= 1")
-            reproduce(args.config, args.out, args.trials, duration_s=args.duration,
-                      scheduler=args.scheduler, workers=args.workers)  # fmt: skip
-        elif args.cmd == "sweep":
-            from swarm_ctl.sweep import sweep
-
-            if args.workers is not None and args.workers < 1:
-                raise ConfigError(f"--workers = {args.workers}: must be >= 1")
-            sweep(args.spec, args.out, args.scheduler, args.workers)
-        elif args.cmd == "agent":
-            return agent_main(
-                args.config, args.id, args.vehicle, args.run_dir, args.realtime, args.rejoin
-            )
-        elif args.cmd == "launch":
-            return launch_main(args)
-        elif args.cmd == "merge-hosts":
-            from swarm_ctl import report
-            from swarm_ctl.launch import merge_hosts
-
-            m = merge_hosts(args.out, args.dirs, figures=not args.no_figures)
-            print(f"{m['scenario']}: {m['steps']} steps from {len(args.dirs)} hosts")
-            print_summary(m)
-            print(f"  wrote {args.out}/ (trajectory.csv, metrics.json)")
-            print(report.verdict_line(m))
-        elif args.cmd == "view":
-            return view_main(args)
-        elif args.cmd == "export":
-            from swarm_ctl.export import export_mcap
-
-            path = export_mcap(args.run, args.out, every=args.every)
-            print(f"wrote {path}")
+        return COMMANDS[args.cmd](args)
     except ConfigError as exc:
         print(f"swarm-ctl: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("swarm-ctl: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
-    return 0
 
 
 def run() -> None:
