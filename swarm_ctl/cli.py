@@ -35,9 +35,11 @@ def simulate_main(
 
     ``out`` None: a new ``runs/simulate/<scenario>/<UTC time>/`` folder. Returns the metrics
     (``out`` the folder); the last line printed is the consensus verdict."""
-    from swarm_ctl import config, report, runs, sim
+    from swarm_ctl import config, extras, report, runs, sim
     from swarm_ctl.launch import scenario_data
 
+    if figures:
+        extras.check("figures")
     src, data = scenario_data(cfg, duration_s=duration_s, count=count, topology=topology,
                               seed=seed, formation=formation)  # fmt: skip
     sc = config.parse(data, str(src))
@@ -365,7 +367,9 @@ def _swarm_args(p: argparse.ArgumentParser) -> None:
 
 def view_main(args: argparse.Namespace) -> int:
     """The view command: replay RUN_DIR, or attach to a running swarm (blocks until Ctrl-C)."""
-    from swarm_ctl import view
+    from swarm_ctl import extras, view
+
+    extras.check("view")
 
     if not 0 <= args.view_port < 65536:
         raise ConfigError(f"--view-port = {args.view_port}: must be 0 (OS-chosen) .. 65535")
@@ -526,8 +530,11 @@ def _simulate_cmd(args: argparse.Namespace) -> int:
 
 
 def _reproduce_cmd(args: argparse.Namespace) -> int:
+    from swarm_ctl import extras
     from swarm_ctl.reproduce import reproduce
 
+    extras.check("sweep")
+    extras.check("figures")
     if args.trials is not None and args.trials < 1:
         raise ConfigError(f"--trials = {args.trials}: must be >= 1")
     if args.workers is not None and args.workers < 1:
@@ -538,8 +545,10 @@ def _reproduce_cmd(args: argparse.Namespace) -> int:
 
 
 def _sweep_cmd(args: argparse.Namespace) -> int:
+    from swarm_ctl import extras
     from swarm_ctl.sweep import sweep
 
+    extras.check("sweep")
     if args.workers is not None and args.workers < 1:
         raise ConfigError(f"--workers = {args.workers}: must be >= 1")
     sweep(args.spec, args.out, args.scheduler, args.workers)
@@ -551,9 +560,11 @@ def _agent_cmd(args: argparse.Namespace) -> int:
 
 
 def _merge_hosts_cmd(args: argparse.Namespace) -> int:
-    from swarm_ctl import report
+    from swarm_ctl import extras, report
     from swarm_ctl.launch import merge_hosts
 
+    if not args.no_figures:
+        extras.check("figures")
     m = merge_hosts(args.out, args.dirs, figures=not args.no_figures)
     print(f"{m['scenario']}: {m['steps']} steps from {len(args.dirs)} hosts")
     print_summary(m)
@@ -563,8 +574,10 @@ def _merge_hosts_cmd(args: argparse.Namespace) -> int:
 
 
 def _export_cmd(args: argparse.Namespace) -> int:
+    from swarm_ctl import extras
     from swarm_ctl.export import export_mcap
 
+    extras.check("view")
     path = export_mcap(args.run, args.out, every=args.every)
     print(f"wrote {path}")
     return 0

@@ -114,7 +114,9 @@ def pose_msg(x: float, y: float, theta: float) -> dict:
 
 def export_mcap(run_dir: str | Path, out: str | Path | None = None, *, every: int = 1) -> Path:
     """Write the run's trajectory as MCAP (default ``RUN_DIR/run.mcap``); returns the path."""
-    from mcap.writer import Writer
+    from swarm_ctl.extras import require
+
+    Writer = require("view", "mcap.writer").Writer
 
     run = Path(run_dir)
     traj = run / "trajectory.csv"

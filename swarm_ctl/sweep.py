@@ -228,7 +228,10 @@ def run_configs(
             bar.update(i + 1)
         bar.close()
         return results
-    from dask.distributed import Client, LocalCluster, as_completed
+    from swarm_ctl.extras import require
+
+    dd = require("sweep", "dask.distributed")
+    Client, LocalCluster, as_completed = dd.Client, dd.LocalCluster, dd.as_completed
 
     cluster = None
     if scheduler is None:

@@ -8,7 +8,7 @@ import tomllib
 from pathlib import Path
 
 from swarm_common.cpus import usable_cpus
-from swarm_ctl import config, fleet, ports
+from swarm_ctl import config, extras, fleet, ports
 from swarm_ctl.config import ConfigError, HostShare, Scenario
 from swarm_ctl.launch.sitl_setup import min_start_s
 from swarm_ctl.ports import shifted
@@ -85,9 +85,12 @@ def check_view(sc: Scenario, port: int) -> None:
         viewer_tls(sc)  # the view's certificate: a ConfigError naming the missing file
 
 
-def check_launchable(sc: Scenario, share: HostShare | None, view_port: int | None) -> None:
+def check_launchable(
+    sc: Scenario, share: HostShare | None, view_port: int | None, figures: bool = False
+) -> None:
     """ConfigError (nothing started) for what the scenario alone cannot say: a split TLS swarm
-    without one CA, a view that cannot serve it, a start before every vehicle can hover."""
+    without one CA, a view that cannot serve it, a start before every vehicle can hover, an
+    extra (view, figures) the run would need but is not installed."""
     src = sc.source
     if share is not None and sc.swarm.zenoh_tls and not sc.swarm.zenoh_tls_dir:
         raise ConfigError(
@@ -97,6 +100,9 @@ def check_launchable(sc: Scenario, share: HostShare | None, view_port: int | Non
         )
     if view_port is not None:
         check_view(sc, view_port)
+        extras.check("view")
+    if figures and share is None:  # a host's share merges nothing (merge-hosts draws them)
+        extras.check("figures")
     need = min_start_s(sc)
     if sc.swarm.start_s < need:
         raise ConfigError(

@@ -68,7 +68,7 @@ def launch(
     config.check_ports(sc)
     share = hosts.share_of(sc, host)
     k = per_process(agents_per_process, sc, share)
-    check_launchable(sc, share, view_port)
+    check_launchable(sc, share, view_port, figures)
     port_lock = ports.PortLock(sc, instance, share).acquire()  # two launches never share a port
     try:
         ports.check_free(sc, instance, share)

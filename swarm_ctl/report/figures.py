@@ -11,10 +11,11 @@ from swarm_common.model import wrap_angle
 
 
 def _plt():
-    import matplotlib
+    from swarm_ctl.extras import require
 
+    matplotlib = require("figures", "matplotlib")
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = require("figures", "matplotlib.pyplot")
 
     return plt
 

@@ -33,7 +33,9 @@ def format_table(
 
 
 def _render_table(title, header, rows, width) -> str:
-    from tabulate import tabulate
+    from swarm_ctl.extras import require
+
+    tabulate = require("sweep", "tabulate").tabulate
 
     def render(cols: list[int]) -> str:
         return tabulate([[r[c] for c in cols] for r in rows], headers=[header[c] for c in cols],
