@@ -102,13 +102,20 @@ def initial_state(pose: np.ndarray, vel: np.ndarray | None = None) -> Multicopte
     return MulticopterState(pose=pose, vel=v, acc=np.zeros((n, 2)))
 
 
-def body_to_world(v_fwd_m_s: np.ndarray, theta_rad: np.ndarray) -> np.ndarray:
-    """A body-forward speed (N,) at heading θ (N,) -> world (v_east, v_north) (N, 2), computed
-    as an autopilot reads a MAV_FRAME_BODY_NED setpoint (vx = v, vy = 0): rotated by its NED
-    yaw ψ = π/2 − θ (wrapped), east = v sin ψ, north = v cos ψ."""
+def body_to_world(
+    v_fwd_m_s: np.ndarray, theta_rad: np.ndarray, v_right_m_s: np.ndarray | None = None
+) -> np.ndarray:
+    """A body velocity (forward, right) (N,) each at heading θ (N,) -> world (v_east, v_north)
+    (N, 2), computed as an autopilot reads a MAV_FRAME_BODY_NED setpoint (vx forward, vy right):
+    rotated by its NED yaw ψ = π/2 − θ (wrapped), east = v sin ψ + r cos ψ, north =
+    v cos ψ − r sin ψ (right = 0 when not given)."""
     yaw = wrap_angle(np.pi / 2.0 - np.asarray(theta_rad, dtype=float))
     v = np.asarray(v_fwd_m_s, dtype=float)
-    return np.stack([np.sin(yaw) * v, np.cos(yaw) * v], axis=-1)
+    s, c = np.sin(yaw), np.cos(yaw)
+    if v_right_m_s is None:
+        return np.stack([s * v, c * v], axis=-1)
+    r = np.asarray(v_right_m_s, dtype=float)
+    return np.stack([s * v + c * r, c * v - s * r], axis=-1)
 
 
 def _clip_norm(x: np.ndarray, limit: float) -> np.ndarray:

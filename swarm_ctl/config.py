@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import re
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -533,6 +533,9 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
         kind=ot.get("kind", str, "ineso", choices=KINDS),
         scheme=ot.get("scheme", str, pdef["observer"]["scheme"], choices=SCHEMES),
         inner_gain=ot.get("inner_gain", str, "gamma_minus_1", choices=INNER_GAINS),
+        # the velocity-loop lag the observer's prediction assumes (s; 0: the paper's model),
+        # in the vehicle's frame (set below): docs/multicopter.md
+        model_lag_s=ot.get("model_lag_s", float, 0.0, lo=0.0, hi=60.0),
     )
     ot.done()
 
@@ -625,6 +628,8 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
         frame=vt.get("frame", str, "unicycle", choices=VEHICLE_FRAMES),
     )
     vt.done()
+    if obs.model_lag_s > 0.0:
+        obs = replace(obs, model_frame=veh.frame)
     if veh.frame == "unicycle":
         for key in ("max_accel_m_s2", "max_jerk_m_s3", "drag_time_s"):
             if key in vt.data:

@@ -170,6 +170,7 @@ def simulate(
     u0_app = wire_command(u0[None])[0] if wire else u0
     u_nom_all = np.zeros((m * na, 2))  # last nominal command of every agent (k−1)
     u_all = np.zeros((m * na, 2))
+    lat_all = np.zeros(m * na)  # the multicopter's lateral command (m/s, body left)
     d_all = np.zeros((m * na, 2))
 
     s_rec = steps if record else 1
@@ -229,7 +230,11 @@ def simulate(
                 da = st.learner.w_a - w_as
                 rec["wa_dist"][r] = np.sqrt((da * da).sum(axis=(1, 2))) / w_as_n
             if isinstance(plant, multicopter.MulticopterState):
-                v_des = multicopter.body_to_world(u_all[:, 0], pose[:, 2])
+                right = None
+                if out.u_lateral is not None:
+                    lat_all[fol] = out.u_lateral
+                    right = -lat_all  # body left -> the setpoint's vy (right)
+                v_des = multicopter.body_to_world(u_all[:, 0], pose[:, 2], right)
                 plant = multicopter.step(plant, v_des, u_all[:, 1], d_all, dt, mc_params)
             else:
                 plant = vehicle.step(plant, u_all, d_all, dt, limits)

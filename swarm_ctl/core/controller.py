@@ -135,6 +135,8 @@ class Output:
     guard: np.ndarray  # (N,) bool: the numerical guard fired this tick
     u_ff: np.ndarray | None = None  # (N, 2) feed-forward in u_nominal
     held: np.ndarray | None = None  # (N,) bool: the agent held this tick
+    # (N,) the multicopter model's lateral command (m/s, body left; ``lateral_command``)
+    u_lateral: np.ndarray | None = None
 
 
 def init_state(
@@ -215,6 +217,9 @@ def _restore_observer(
         d_hat=np.where(mask[:, None], 0.0, obs.d_hat),
         theta_prev=np.where(mask, fresh.theta_prev, obs.theta_prev),
         xi_prev=np.where(mask[:, None], 0.0, obs.xi_prev),
+        u_bar=None if obs.u_bar is None else np.where(mask[:, None], 0.0, obs.u_bar),
+        d_world=None if obs.d_world is None else np.where(mask[:, None], 0.0, obs.d_world),
+        d_lat=None if obs.d_lat is None else np.where(mask, 0.0, obs.d_lat),
     )
 
 
@@ -374,6 +379,7 @@ def step_batch(
     u_nom = uff + du
 
     obs, xi = observer.correct(st.obs, pose, p.observer, dt)
+    bad = None
     if p.guard and not (np.isfinite(obs.d_hat).all() and np.isfinite(obs.x_hat).all()):
         bad = ~np.isfinite(obs.d_hat).all(axis=1) | ~np.isfinite(obs.x_hat).all(axis=1)
         obs = _restore_observer(obs, bad, pose)
@@ -383,12 +389,14 @@ def step_batch(
     if p.guard:
         guard_count = guard_count + guard
     x_hat = obs.x_hat
-    u_app = u_nom - obs.d_hat if p.compensate else u_nom.copy()
+    comp, comp_lat = observer.compensation(st.obs, obs, pose, p.observer, dt, bad)
+    u_app = u_nom - comp if p.compensate else u_nom.copy()
     if p.u_max[0] != math.inf or p.u_max[1] != math.inf:
         u_app = np.clip(u_app, -np.asarray(p.u_max), np.asarray(p.u_max))
     if p.command_float32:
         u_app = u_app.astype(np.float32).astype(np.float64)
-    obs = observer.predict(obs, pose, u_app, xi, p.observer, dt)
+    u_lat = lateral_command(comp_lat, p)
+    obs = observer.predict(obs, pose, u_app, xi, p.observer, dt, u_lat)
 
     new = ControllerState(
         k=st.k + 1,
@@ -422,8 +430,24 @@ def step_batch(
         guard=guard,
         u_ff=uff,
         held=held,
+        u_lateral=u_lat,
     )
     return new, out
+
+
+def lateral_command(comp_lat: np.ndarray | None, p: ControllerParams) -> np.ndarray | None:
+    """The multicopter model's lateral command v_r = −c_lat (N,), m/s body left: the
+    compensation of the disturbance across the heading, which (v, w) cannot reject
+    (observer.compensation); clipped to the speed limit and rounded as the wire rounds; None
+    without that model, 0 with ``compensate`` off."""
+    if comp_lat is None:
+        return None
+    u_lat = -comp_lat if p.compensate else np.zeros_like(comp_lat)
+    if p.u_max[0] != math.inf:
+        u_lat = np.clip(u_lat, -p.u_max[0], p.u_max[0])
+    if p.command_float32:
+        u_lat = u_lat.astype(np.float32).astype(np.float64)
+    return u_lat
 
 
 def _select(mask: np.ndarray, a: LearnerState, b: LearnerState) -> LearnerState:
@@ -468,9 +492,9 @@ def amend_command(
     u_flown − u (len(rows), 2, v m/s and w rad/s), and the observer's X̂(k+1) becomes the
     prediction with u_flown (``observer.amend``), so the motion of that command is not
     taken for wind at the next correction. Nothing else changes."""
-    if len(rows) == 1:
+    if len(rows) == 1 and p.observer.model_lag_s == 0.0:
         return _step_one_module.amend_row(st, int(rows[0]), du, p)
-    return replace(st, obs=observer.amend(st.obs, rows, du, p.dt_s))
+    return replace(st, obs=observer.amend(st.obs, rows, du, p.dt_s, p.observer))
 
 
 def forget_transition(st: ControllerState, rows: np.ndarray) -> ControllerState:
@@ -506,7 +530,7 @@ def observe_batch(
     """``observe`` with numpy for any batch: the reference ``observe_one`` reproduces."""
     dt = p.dt_s
     o = st.obs
-    sub = ObserverState(o.x_hat[rows], o.d_hat[rows], o.theta_prev[rows], o.xi_prev[rows])
+    sub = _take(o, rows)
     sub, xi = observer.correct(sub, pose, p.observer, dt)
     guard_count = st.guard_count
     if p.guard and not (np.isfinite(sub.d_hat).all() and np.isfinite(sub.x_hat).all()):
@@ -515,10 +539,21 @@ def observe_batch(
         xi = np.where(bad[:, None], 0.0, xi)
         guard_count = guard_count.copy()
         guard_count[rows] += bad
-    sub = observer.predict(sub, pose, u, xi, p.observer, dt)
+    # the lateral command in force, as far as an observer-only tick knows: the compensation
+    # of the estimate without its lead (real time, a late agent; docs/multicopter.md)
+    lat = None if sub.d_lat is None else lateral_command(sub.d_lat, p)
+    sub = observer.predict(sub, pose, u, xi, p.observer, dt, lat)
     new = ObserverState(o.x_hat.copy(), o.d_hat.copy(), o.theta_prev.copy(), o.xi_prev.copy())
     new.x_hat[rows], new.d_hat[rows] = sub.x_hat, sub.d_hat
     new.theta_prev[rows], new.xi_prev[rows] = sub.theta_prev, sub.xi_prev
+    n = o.x_hat.shape[0]
+    for name, shape in (("u_bar", (n, 2)), ("d_world", (n, 3)), ("d_lat", (n,))):
+        part = getattr(sub, name)
+        if part is not None:
+            full = getattr(o, name)
+            full = np.zeros(shape) if full is None else full.copy()
+            full[rows] = part
+            new = replace(new, **{name: full})
     return replace(st, obs=new, guard_count=guard_count)
 
 

@@ -100,6 +100,8 @@ KNOWN_OBSERVER = frozenset(
         "kind",
         "scheme",
         "inner_gain",
+        "model_lag_s",  # > 0: the batch code (observer.predict's velocity-loop model)
+        "model_frame",
     ]
 )
 
@@ -144,6 +146,8 @@ class _Plan:
         if {f.name for f in fields(lp)} != KNOWN_LEARNER:
             return False
         if {f.name for f in fields(op)} != KNOWN_OBSERVER:
+            return False
+        if op.model_lag_s != 0.0:
             return False
         if lp.critic != "gradient" or lp.actor not in ("gradient", "greedy"):
             return False
@@ -471,7 +475,14 @@ def step_one(st, inp, p):
     uffa = buf[None, 10:12]
     theta = buf[12:13]
     new_obs = _make(
-        observer.ObserverState, x_hat=buf[None, 13:16], d_hat=d_hat, theta_prev=theta, xi_prev=xi
+        observer.ObserverState,
+        x_hat=buf[None, 13:16],
+        d_hat=d_hat,
+        theta_prev=theta,
+        xi_prev=xi,
+        u_bar=None,
+        d_world=None,
+        d_lat=None,
     )
     new = _make(
         _c.ControllerState,
@@ -507,6 +518,7 @@ def step_one(st, inp, p):
         guard=_FALSE,
         u_ff=uffa,
         held=_FALSE,
+        u_lateral=None,
     )
     return new, out
 
@@ -549,7 +561,8 @@ def observe_row(st, row: int, pose: np.ndarray, u: np.ndarray, p):
         buf = np.array([nx0, nx1, nx2, dh0, dh1, pth, xi0, xi1, xi2])
         buf.flags.writeable = False
         new = _make(observer.ObserverState, x_hat=buf[None, 0:3], d_hat=buf[None, 3:5],
-                    theta_prev=buf[5:6], xi_prev=buf[None, 6:9])  # fmt: skip
+                    theta_prev=buf[5:6], xi_prev=buf[None, 6:9], u_bar=None, d_world=None,
+                    d_lat=None)  # fmt: skip
         return _with_obs(st, new)
     x_hat, d_hat = obs.x_hat.copy(), obs.d_hat.copy()
     theta_prev, xi_prev = obs.theta_prev.copy(), obs.xi_prev.copy()
@@ -558,7 +571,7 @@ def observe_row(st, row: int, pose: np.ndarray, u: np.ndarray, p):
     theta_prev[row] = pth
     xi_prev[row] = (xi0, xi1, xi2)
     new = _make(observer.ObserverState, x_hat=x_hat, d_hat=d_hat, theta_prev=theta_prev,
-                xi_prev=xi_prev)  # fmt: skip
+                xi_prev=xi_prev, u_bar=None, d_world=None, d_lat=None)  # fmt: skip
     return _with_obs(st, new)
 
 
@@ -579,7 +592,8 @@ def amend_row(st, row: int, du: np.ndarray, p):
         x_hat = obs.x_hat.copy()
         x_hat[row] = new_row
     new = _make(observer.ObserverState, x_hat=x_hat, d_hat=obs.d_hat, theta_prev=obs.theta_prev,
-                xi_prev=obs.xi_prev)  # fmt: skip
+                xi_prev=obs.xi_prev, u_bar=obs.u_bar, d_world=obs.d_world,
+                d_lat=obs.d_lat)  # fmt: skip
     return _with_obs(st, new)
 
 
