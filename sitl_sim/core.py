@@ -49,6 +49,7 @@ import sys
 import time
 from collections import Counter
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -56,7 +57,7 @@ from sitl_sim.autopilot import FROZEN, MULTICOPTER, PLANT, RTL, SimVehicle
 from sitl_sim.config import SitlConfig
 from sitl_sim.logs import LOG_FLUSH_S, LinkTlogs, PlantLog
 from sitl_sim.mav import Channel, stamp_ms, stamp_us
-from swarm_common.frames import wrap_pi
+from swarm_common.model import wrap_angle
 from swarm_common.multicopter import MulticopterParams, MulticopterState
 from swarm_common.multicopter import step as mc_step
 from swarm_common.vehicle import VehicleState, initial_state, step
@@ -196,7 +197,7 @@ class SitlCore:
         fleet (the same operations as ``swarm_common.frames.paper_to_ned``, elementwise)."""
         if self._ned_tick != self.tick:
             pose = self.state.pose
-            yaw = wrap_pi(math.pi / 2.0 - pose[:, 2])
+            yaw = wrap_angle(math.pi / 2.0 - pose[:, 2])
             self._ned = list(
                 zip(pose[:, 1].tolist(), pose[:, 0].tolist(), yaw.tolist(), strict=True)
             )
@@ -342,7 +343,15 @@ class SitlCore:
         self.stamp_ms = stamp_ms(self.tick, self.dt_s)
         self.counters["ticks"] += 1
 
-    def _mc_advance(self, rows, n, old, pose, vel, d) -> None:
+    def _mc_advance(
+        self,
+        rows: list[int],
+        n: int,
+        old: VehicleState,
+        pose: np.ndarray,
+        vel: np.ndarray,
+        d: np.ndarray,
+    ) -> None:
         """Multicopter vehicles ``rows``: one ``swarm_common.multicopter.step`` per kind of
         vehicle (the reference simulation's plant) from each one's desired velocity, yaw rate
         and air velocity; fills their pose, (forward speed, yaw rate) and wind (d) rows."""
@@ -368,7 +377,9 @@ class SitlCore:
             for v, mv, ma in zip(vehs, new.vel.tolist(), new.acc.tolist(), strict=True):
                 v.mc_vel, v.mc_acc = tuple(mv), tuple(ma)
 
-    def _log_rows(self, n, old, u, vel, d) -> None:
+    def _log_rows(
+        self, n: int, old: VehicleState, u: np.ndarray, vel: np.ndarray, d: np.ndarray
+    ) -> None:
         t_s = n * self.dt_s
         # one tolist() per array (numpy scalar indexing per field cost µs per vehicle)
         rows = [
@@ -379,7 +390,7 @@ class SitlCore:
                 strict=True,
             )
         ]  # fmt: skip
-        self._plant_log.write_rows(rows, flush=False)
+        cast(PlantLog, self._plant_log).write_rows(rows, flush=False)  # called when it is open
 
     # ------------------------------------------------------------------ stats
     def stats(self) -> dict:
