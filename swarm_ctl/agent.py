@@ -501,6 +501,11 @@ class Agent:
                 ts.flags |= Flags.HOLDING
                 self.summary.hold_ticks += 1
             ts.u_nom, ts.u_app = out.u_nominal[r].tolist(), out.u_applied[r].tolist()
+            if out.u_lateral is not None:  # a multicopter's lateral compensation
+                self.link.send_velocity(ts.u_app[0], ts.u_app[1], ts.s.time_boot_ms,
+                                        out.u_lateral[r].item())  # fmt: skip
+                ts.latency = time.monotonic() - ts.s.received_s
+                return
         self.link.send_velocity(ts.u_app[0], ts.u_app[1], ts.s.time_boot_ms)
         ts.latency = time.monotonic() - ts.s.received_s
 

@@ -129,8 +129,11 @@ class VehicleLink(Protocol):
         over the step that ended at it (v m/s, w rad/s ccw; None if none was reported)."""
         ...
 
-    def send_velocity(self, v_m_s: float, w_rad_s: float, time_boot_ms: int) -> None:
-        """Forward speed v (m/s) and turn rate w (rad/s, ccw) answering sample ``time_boot_ms``."""
+    def send_velocity(
+        self, v_m_s: float, w_rad_s: float, time_boot_ms: int, v_left_m_s: float = 0.0
+    ) -> None:
+        """Forward speed v (m/s), turn rate w (rad/s, ccw) and lateral speed v_left (m/s, body
+        left; a multicopter's, 0 for the unicycle) answering sample ``time_boot_ms``."""
         ...
 
     def control_lost(self) -> str | None:

@@ -246,16 +246,23 @@ class RecipesMixin(_Link):
                 + self._statustext_hint()
             )
 
-    def send_velocity(self, v_m_s: float, w_rad_s: float, time_boot_ms: int) -> None:
+    def send_velocity(
+        self, v_m_s: float, w_rad_s: float, time_boot_ms: int, v_left_m_s: float = 0.0
+    ) -> None:
         """SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_BODY_NED, velocity + yaw rate (1479):
-        vx = v (forward, m/s), vy = vz = 0, yaw_rate = −w (rad/s, cw); stamped with the
+        vx = v (forward, m/s), vy = −v_left (right, m/s: a multicopter's lateral command,
+        0 for the paper's unicycle), vz = 0, yaw_rate = −w (rad/s, cw); stamped with the
         ``time_boot_ms`` of the sample this answers (float32 on the wire)."""
-        if not (math.isfinite(v_m_s) and math.isfinite(w_rad_s)):
-            raise ValueError(f"non-finite velocity command v={v_m_s!r} w={w_rad_s!r}")
-        self._send_setpoint(v_m_s, w_rad_s, time_boot_ms, 0.0)
+        if not (math.isfinite(v_m_s) and math.isfinite(w_rad_s) and math.isfinite(v_left_m_s)):
+            raise ValueError(
+                f"non-finite velocity command v={v_m_s!r} w={w_rad_s!r} v_left={v_left_m_s!r}"
+            )
+        self._send_setpoint(v_m_s, w_rad_s, time_boot_ms, 0.0, -v_left_m_s)
         self.stats["setpoints"] += 1
 
-    def _send_setpoint(self, v_m_s: float, w_rad_s: float, stamp_ms: int, climb_m_s: float):
+    def _send_setpoint(
+        self, v_m_s: float, w_rad_s: float, stamp_ms: int, climb_m_s: float, right_m_s=0.0
+    ):
         # SET_POSITION_TARGET_LOCAL_NED, in pymavlink's field order (mavfast encodes it)
         self._send_fast(
             _SETPOINT,
@@ -269,7 +276,7 @@ class RecipesMixin(_Link):
                 0.0,
                 0.0,
                 v_m_s,
-                0.0,
+                right_m_s,
                 -climb_m_s,
                 0.0,
                 0.0,
