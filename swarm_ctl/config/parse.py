@@ -3,6 +3,8 @@ mistake reported does not depend on the file's order), then what spans tables.""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 from swarm_common.schema import ConfigError, Table
 from swarm_ctl.config import sections as s
 from swarm_ctl.config.hosts import parse_hosts
@@ -29,6 +31,8 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
         top, ctl["preset"], ctl["applied"], graph, leader_command, len(ids), dt_s, src
     )
     vehicle = s.read_vehicle(top)
+    if observer.model_lag_s > 0.0:
+        observer = replace(observer, model_frame=vehicle.frame)
     wire = s.read_wire(top)
     trials = s.read_trials(top)
     swarm = read_swarm(top, name, src)
