@@ -5,7 +5,9 @@ of valid frames, unknown message ids with a correct checksum, out-of-range field
 from __future__ import annotations
 
 import math
+import os
 import random
+import socket
 import struct
 
 from pymavlink.dialects.v20 import ardupilotmega as M
@@ -14,6 +16,26 @@ from pymavlink.generator.mavcrc import x25crc
 NONFINITE = (math.nan, math.inf, -math.inf)
 HUGE = (1e30, -1e30, 3.4e38)
 VEL_YAWRATE = 1479
+
+
+def private_loopback() -> str:
+    """A loopback address of this process's own (127.a.b.c, never 127.0.0.1) that binds here.
+
+    A UDP socket bound to 127.0.0.1:<port> receives whatever any process on the machine sends
+    to that port; on a shared machine some do (a SITL still streaming to a client that has
+    exited, at a port the kernel may hand to the next socket that asks for one). A socket bound
+    to another 127/8 address receives only datagrams sent to that address, so tests whose
+    counts must hold exactly (every frame the link drops is the attacker's) bind there."""
+    rng = random.Random(os.getpid() ^ int.from_bytes(os.urandom(4)))
+    for _ in range(20):
+        host = f"127.{rng.randrange(1, 255)}.{rng.randrange(1, 255)}.{rng.randrange(2, 255)}"
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind((host, 0))
+            except OSError:
+                continue
+        return host
+    raise RuntimeError("no loopback address other than 127.0.0.1 binds here")
 
 
 def unknown_id_frame(rng: random.Random, sysid: int, compid: int, seq: int) -> bytes:

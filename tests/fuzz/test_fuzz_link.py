@@ -15,6 +15,13 @@ reads datagrams from any sender; what that means (and what the link now does abo
 Loopback UDP carries ~30k msg/s per receiver (DESIGN §7): the peer sends in windows of at most
 ``WINDOW`` datagrams ahead of what the link has read, counted at the socket (a wrapper around
 the link's datagram read), so the accounting compares what was sent with what was received.
+
+The exact counts hold only if the attacker and the vehicle are the link's only senders. On
+127.0.0.1 they are not always: any process on the machine can send to an OS-chosen port, and on
+a shared machine some stream to ports nobody listens on (a SITL whose client has exited), which
+the kernel may then hand to the link. So these flights bind a loopback address of their own
+(``private_loopback``), where a datagram sent to 127.0.0.1 cannot arrive, and the socket-level
+accounting names any third sender before the counts are compared (docs/findings.md).
 """
 
 from __future__ import annotations
@@ -33,6 +40,7 @@ from fuzz_testlib import (
     bad_crc,
     base_messages,
     bit_flipped,
+    private_loopback,
     random_bytes,
     truncated,
     unknown_id_frame,
@@ -67,12 +75,14 @@ def _command(k: int) -> tuple[float, float]:
 
 
 class Counting:
-    """Counts the datagrams the link reads from one address (wraps ``_recv_udpin``)."""
+    """Counts the datagrams the link reads from one address (wraps ``_recv_udpin``), and those
+    from any address that is neither it nor the vehicle's (``others``, by address)."""
 
     def __init__(self, link: MavlinkVehicleLink) -> None:
         self.link = link
         self.addr: tuple | None = None
         self.n = 0
+        self.others: Counter = Counter()
         self.cond = threading.Condition()
         self._orig = link._recv_udpin
         link._recv_udpin = self._recv
@@ -83,6 +93,8 @@ class Counting:
             with self.cond:
                 self.n += 1
                 self.cond.notify_all()
+        elif data and self.link._rx_addr != self.link.peer_address:
+            self.others[self.link._rx_addr] += 1
         return data
 
     def wait(self, n: int, timeout_s: float) -> bool:
@@ -94,11 +106,11 @@ class Attacker(threading.Thread):
     """Phase "exact": datagrams whose effect on ``link.stats`` is known exactly; then, once
     the flight loop has taken its snapshot, phase "fuzzy": random bytes and bit flips."""
 
-    def __init__(self, port: int, counting: Counting) -> None:
+    def __init__(self, dest: tuple[str, int], counting: Counting) -> None:
         super().__init__(daemon=True)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.dest = ("127.0.0.1", port)
+        self.sock.bind((dest[0], 0))
+        self.dest = dest
         counting.addr = self.sock.getsockname()
         self.counting = counting
         self.rng = random.Random(SEED)
@@ -199,11 +211,12 @@ class Attacker(threading.Thread):
             self.done.set()
 
 
-def _fly(ticks: int | None, hostile: bool):
-    """Fly until ``ticks`` (or, with the attacker, until it is done and MIN_TICKS passed)."""
+def _fly(ticks: int | None, hostile: bool, host: str):
+    """Fly until ``ticks`` (or, with the attacker, until it is done and MIN_TICKS passed), the
+    SITL and the link bound on loopback address ``host``."""
     # alt_tol_m = 0: the climb is over before velocity control (a setpoint during the climb ends
     # ArduCopter's takeoff wherever it is, which would make the two flights differ in altitude)
-    with sitl_and_link("ardupilot", link_kw={"alt_tol_m": 0.0}) as (sitl, link):
+    with sitl_and_link("ardupilot", link_kw={"alt_tol_m": 0.0}, host=host) as (sitl, link):
         link.connect(timeout_s=5.0)
         link.request_streams(200.0)
         link.prepare(0.5, timeout_s=10.0)
@@ -211,7 +224,7 @@ def _fly(ticks: int | None, hostile: bool):
         att = None
         if hostile:
             counting = Counting(link)
-            att = Attacker(link.local_address[1], counting)
+            att = Attacker(link.local_address, counting)
         s = link.next_sample(None, 2.0)
         # two zero-velocity warm-up ticks: the first setpoint is what makes the SITL gate the
         # vehicle, and until then its clock runs on the wall clock, so where the first command
@@ -244,11 +257,12 @@ def _fly(ticks: int | None, hostile: bool):
 
 
 def test_link_survives_100k_hostile_frames_and_samples_stay_genuine():
+    host = private_loopback()
     t0 = time.perf_counter()
-    fuzzed, stats, snap, att, sitl_fuzzed = _fly(None, hostile=True)
+    fuzzed, stats, snap, att, sitl_fuzzed = _fly(None, hostile=True, host=host)
     assert att.error is None, att.error
     wall = time.perf_counter() - t0
-    clean, clean_stats, _, _, sitl_clean = _fly(len(fuzzed), hostile=False)
+    clean, clean_stats, _, _, sitl_clean = _fly(len(fuzzed), hostile=False, host=host)
     frames = sum(att.sent_frames.values())
     print(
         f"\nlink: {frames} hostile frames in {att.sent_datagrams} datagrams over {wall:.1f} s "
@@ -256,8 +270,11 @@ def test_link_survives_100k_hostile_frames_and_samples_stay_genuine():
         f"\nlink.stats drops {dict((k, stats[k]) for k in DROP_STATS if stats[k])}"
     )
     assert frames >= FRAMES
-    # socket level: every datagram sent was read by the link (no loopback loss to excuse)
+    # socket level: every datagram sent was read by the link (no loopback loss to excuse), and
+    # nobody but the attacker and the vehicle sent any: every drop counted below is the attacker's
     assert att.counting.n == att.sent_datagrams
+    assert not att.counting.others, f"third senders (not the attacker): {att.counting.others}"
+    assert stats["foreign_datagrams"] == att.sent_datagrams
     # the clean flight drops nothing: every drop below is the attacker's
     assert all(clean_stats[k] == 0 for k in DROP_STATS), clean_stats
     # exact phase: each kind counted exactly under its reason
@@ -266,14 +283,12 @@ def test_link_survives_100k_hostile_frames_and_samples_stay_genuine():
     fuzzy = att.sent_frames["random"] + att.sent_frames["bit_flip"]
     extra = sum(stats[k] for k in DROP_STATS) - sum(snap.values())
     assert extra >= fuzzy
-    # the attacker was never a destination of our frames, and was counted as foreign
-    assert stats["foreign_datagrams"] == att.sent_datagrams
     # samples are exactly the vehicle's: the fuzzed flight equals the clean one bit for bit
     assert fuzzed == clean and clean[-1][1:3] != clean[0][1:3]
     assert sitl_fuzzed.get("lockstep_timeouts", 0) == sitl_clean.get("lockstep_timeouts", 0) == 0
     att.sock.setblocking(False)
     with pytest.raises(BlockingIOError):
-        att.sock.recv(65535)  # not one of the link's frames reached the attacker
+        att.sock.recv(65535)  # the attacker was never a destination of the link's frames
 
 
 def _forged_pair(packer: Packer, stamp: int) -> list[bytes]:
@@ -286,11 +301,12 @@ def _forged_pair(packer: Packer, stamp: int) -> list[bytes]:
 @pytest.mark.parametrize("signed", [False, True])
 def test_spoofed_vehicle_sysid_injects_a_pose_only_without_signing(signed):
     kw = {"signing_key": KEY, "link_kw": {"signing_key": KEY}} if signed else {}
+    host = private_loopback()  # the forged frames are the only foreign datagrams
     with (
-        sitl_and_link("ardupilot", **kw) as (_sitl, link),
+        sitl_and_link("ardupilot", host=host, **kw) as (_sitl, link),
         socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as atk,
     ):
-        atk.bind(("127.0.0.1", 0))
+        atk.bind((host, 0))
         link.connect(timeout_s=5.0)
         link.request_streams(50.0)
         s = link.next_sample(None, 2.0)
@@ -328,11 +344,12 @@ def test_spoofed_vehicle_sysid_injects_a_pose_only_without_signing(signed):
 def test_udpin_sender_is_not_a_destination_after_connect():
     """Regression: pymavlink's udpin sends every frame to every address it ever received a
     datagram from; one stray datagram made the sender a recipient of the agent's setpoints."""
+    host = private_loopback()  # the junk is the only foreign datagram
     with (
-        sitl_and_link("ardupilot") as (sitl, link),
+        sitl_and_link("ardupilot", host=host) as (sitl, link),
         socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as atk,
     ):
-        atk.bind(("127.0.0.1", 0))
+        atk.bind((host, 0))
         link.connect(timeout_s=5.0)
         atk.sendto(b"\x00junk", link.local_address)
         link.request_streams(100.0)  # commands and acks flow only after the junk was read
@@ -343,3 +360,38 @@ def test_udpin_sender_is_not_a_destination_after_connect():
         with pytest.raises(BlockingIOError):
             atk.recv(65535)
         assert link.peer_address == sitl.api_address(0)
+
+
+@pytest.mark.parametrize("private", [False, True], ids=["127.0.0.1", "private"])
+def test_a_bystander_streaming_to_the_port_is_counted_only_on_127_0_0_1(private):
+    """The exact counts above assume the attacker and the vehicle are the link's only senders.
+    A bystander (another vehicle's telemetry streamed to 127.0.0.1:<the link's port>, as a SITL
+    whose client exited keeps sending) lands in the drop counters of a link on 127.0.0.1: 192
+    such frames during a loaded full run made ``wrong_system`` 53,577 against the 53,385 sent.
+    On a loopback address of the flight's own it never arrives."""
+    host = private_loopback() if private else "127.0.0.1"
+    other = Packer(2, 1)  # vehicle 1 of another SITL
+    n = 96
+    with (
+        sitl_and_link("ardupilot", host=host) as (_sitl, link),
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as bystander,
+    ):
+        link.connect(timeout_s=5.0)
+        link.request_streams(200.0)
+        s = link.next_sample(None, 2.0)
+        assert s is not None
+        for k in range(n):  # LOCAL_POSITION_NED + ATTITUDE of one tick per datagram
+            bystander.sendto(
+                other.pack(M.MAVLink_local_position_ned_message(5 * k, 1, 2, -3, 0, 0, 0))
+                + other.pack(M.MAVLink_attitude_message(5 * k, 0, 0, 0.3, 0, 0, 0)),
+                ("127.0.0.1", link.local_address[1]),
+            )
+        # the link reads its socket on every wait: 50 samples later every queued datagram is read
+        for _ in range(50):
+            s = link.next_sample(s.time_boot_ms, 2.0)
+            assert s is not None
+        if private:
+            assert link.stats["foreign_datagrams"] == link.stats["wrong_system"] == 0
+        else:
+            assert link.stats["foreign_datagrams"] == n
+            assert link.stats["wrong_system"] == 2 * n

@@ -27,11 +27,17 @@ BACKENDS = ("udp", "sim")  # every link contract runs over both
 
 @contextlib.contextmanager
 def sitl_and_link(
-    personality: str, *, backend: str = "udp", link_kw: dict | None = None, **sitl_kw
+    personality: str,
+    *,
+    backend: str = "udp",
+    link_kw: dict | None = None,
+    host: str = "127.0.0.1",
+    **sitl_kw,
 ) -> Iterator[tuple[Sitl | SimWorld, MavlinkVehicleLink]]:
     """A one-vehicle lock-step SITL and a link to it: ``"udp"``, the SITL server sending to a
-    link bound on udpin:127.0.0.1:<OS port>; ``"sim"``, the same SITL core in-process behind
-    a socket-free wire (``swarm_ctl.sim_link``). Either has ``.core`` (the ``SitlCore``)."""
+    link bound on udpin:<host>:<OS port> (the SITL bound on ``host`` too); ``"sim"``, the same
+    SITL core in-process behind a socket-free wire (``swarm_ctl.sim_link``). Either has
+    ``.core`` (the ``SitlCore``)."""
     sitl_kw.setdefault("frame", "unicycle")  # the contract compares with the paper's unicycle
     sitl_kw.setdefault("clock", "lockstep")  # the link opts into lock-step, as the agent does
     # a tick waits for its setpoint this long (wall s): these flights are compared bit for bit,
@@ -51,9 +57,11 @@ def sitl_and_link(
             world.stop()
         assert world.error is None, world.error
         return
-    link = MavlinkVehicleLink("udpin:127.0.0.1:0", **{"ack_timeout_s": 0.5, **(link_kw or {})})
+    link = MavlinkVehicleLink(f"udpin:{host}:0", **{"ack_timeout_s": 0.5, **(link_kw or {})})
     port = link.local_address[1]
     sitl_kw.setdefault("gcs_enabled", False)
+    sitl_kw.setdefault("host", host)
+    sitl_kw.setdefault("api_remote_host", host)
     cfg = SitlConfig.fleet(
         1, personality, dt_s=T, api_local_port_base=0, api_remote_port_base=port, **sitl_kw
     )
