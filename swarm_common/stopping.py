@@ -24,6 +24,7 @@ import threading
 import time
 import traceback
 from collections.abc import Callable, Iterable
+from typing import cast
 
 STOP_DEADLINE_S = 30.0  # the launcher's grace for its agents after a SIGTERM (land_and_stop)
 
@@ -108,7 +109,8 @@ class StopOnSignal:
             if left <= 0:
                 break
             time.sleep(left)
-        frame = sys._current_frames().get(threading.main_thread().ident)
+        main_ident = cast(int, threading.main_thread().ident)  # the main thread has started
+        frame = sys._current_frames().get(main_ident)
         where = "the interpreter's exit"
         if frame is not None:
             calls = traceback.extract_stack(frame)[-3:]

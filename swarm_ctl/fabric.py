@@ -22,7 +22,7 @@ are ``ca.crt``, ``agent<i>.crt/.key``, ``router.crt/.key`` and the live view's
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 from swarm_ctl.config import ConfigError, Scenario
 
@@ -115,7 +115,7 @@ def agent_config(sc: Scenario, agent_id: int) -> zenoh.Config:
                                     f"swarm.zenoh_config = {sw.zenoh_config!r}")  # fmt: skip
             return conf
         if is_star(sc):
-            ep = [router_endpoint(sc)]
+            ep = [cast(str, router_endpoint(sc))]  # a star: never None
             if tls is not None:
                 return zs.client_tls_config(ep, tls, connect_timeout_ms=timeout_ms)
             return zt.client_config(ep, connect_timeout_ms=timeout_ms)
@@ -150,4 +150,4 @@ def check(sc: Scenario, share=None) -> None:
     for i in range(sc.n + 1) if share is None else share.agents:
         agent_config(sc, i)
     if launches_router(sc, share):
-        router_config(sc, router_endpoint(sc))
+        router_config(sc, cast(str, router_endpoint(sc)))  # a router: a star

@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -49,7 +50,7 @@ class CsvLog:
     def _write(self, text: str) -> None:
         data = text.encode()
         while data:
-            n = os.write(self._fd, data)
+            n = os.write(cast(int, self._fd), data)  # callers write only while it is open
             data = data[n:]
 
     def row(self, values: Sequence) -> None:

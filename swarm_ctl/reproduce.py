@@ -80,7 +80,7 @@ def _stat(rows: list[dict], key: str) -> Cell:
 
 
 # Learning table: starts × {learned, frozen} × feed-forward (docs/learning.md)
-STARTS = {
+STARTS: dict[str, dict[str, object]] = {
     "riccati": {"init": "riccati", "actor_gain_scale": 1.0},
     "own_x0.3": {"init": "own_value", "actor_gain_scale": 0.3},
     "own_x3": {"init": "own_value", "actor_gain_scale": 3.0},
@@ -96,10 +96,10 @@ FEEDFORWARD_ROWS = ("neighbours", "leader")
 # Policy iteration with windowed off-policy LSTD evaluation and a Hewer step per window
 # (``actor = "hewer"``, docs/learning.md §3): the measured alternative to the default's
 # TD critic, from the non-trivial starts, the default feed-forward
-HEWER = {"critic": "lstd", "actor": "hewer", "lstd_offpolicy": True, "lstd_window_s": 2.0,
+HEWER: dict[str, object] = {"critic": "lstd", "actor": "hewer", "lstd_offpolicy": True, "lstd_window_s": 2.0,
          "lstd_eps": 1e-2, "lstd_reg": 1e-4}  # fmt: skip
 HEWER_STARTS = ("own_x0.3", "own_x3", "critic*_actor0", "zero_probe")
-ABLATION = {
+ABLATION: dict[str, dict[str, object]] = {
     "sgd": {"optimizer": "sgd"},
     "sgd_2rho": {"optimizer": "sgd", "rho_critic": 0.2, "rho_actor": 0.2},
     "paper_momentum": {"optimizer": "paper_momentum"},

@@ -29,7 +29,7 @@ import itertools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -178,8 +178,9 @@ def run_one(cfg: str | None, name: str, overrides: dict, trials: int | None,
     with np.errstate(all="ignore"):
         curves = {
             "t_s": res.t_s[sl],
-            "actor_dist": np.nanmean(res.wa_dist[sl], axis=(1, 2)),
-            "critic_dist": np.nanmean(res.wc_dist[sl], axis=(1, 2)),
+            # simulate() always records the weight distances
+            "actor_dist": np.nanmean(cast(np.ndarray, res.wa_dist)[sl], axis=(1, 2)),
+            "critic_dist": np.nanmean(cast(np.ndarray, res.wc_dist)[sl], axis=(1, 2)),
         }
     out = {"name": name, "rows": rows, "curves": curves, "sim_s": res.loop_s}
     if keep:
