@@ -104,3 +104,5 @@ class Output:
     guard: np.ndarray  # (N,) bool: the numerical guard fired this tick
     u_ff: np.ndarray | None = None  # (N, 2) feed-forward in u_nominal
     held: np.ndarray | None = None  # (N,) bool: the agent held this tick
+    # (N,) the multicopter model's lateral command (m/s, body left; controller.lateral_command)
+    u_lateral: np.ndarray | None = None
