@@ -32,8 +32,9 @@ error then jumps with no motion, docs/observer-command.md §4).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import fields, is_dataclass, replace
+from typing import Any, cast
 
 import numpy as np
 
@@ -364,8 +365,9 @@ def _cat(parts: list, name: str):
             raise ValueError(f"stack: {name} is set for some agents and not for others")
         return None
     if is_dataclass(first):
-        return type(first)(**{f.name: _cat([getattr(x, f.name) for x in parts], f.name)
-                              for f in fields(first)})  # fmt: skip
+        cls = cast(Callable[..., Any], type(first))
+        return cls(**{f.name: _cat([getattr(x, f.name) for x in parts], f.name)
+                      for f in fields(first)})  # fmt: skip
     if isinstance(first, tuple):
         return tuple(_cat([x[i] for x in parts], name) for i in range(len(first)))
     return np.concatenate(parts)
@@ -474,7 +476,8 @@ def _take(obj, rows):
     if obj is None or isinstance(obj, (bool, int, float, np.bool_)):
         return obj
     if is_dataclass(obj):
-        return type(obj)(**{f.name: _take(getattr(obj, f.name), rows) for f in fields(obj)})
+        cls = cast(Callable[..., Any], type(obj))
+        return cls(**{f.name: _take(getattr(obj, f.name), rows) for f in fields(obj)})
     if isinstance(obj, tuple):
         return tuple(_take(x, rows) for x in obj)
     return obj[rows]

@@ -114,6 +114,12 @@ def _diag(m: np.ndarray) -> tuple[float, ...] | None:
     return tuple(float(x) for x in np.diag(m))
 
 
+def _checked_diag(m: np.ndarray) -> tuple[float, ...]:
+    d = _diag(m)
+    assert d is not None, "_Plan._check passed: every cost matrix is diagonal"
+    return d
+
+
 class _Plan:
     """Per-ControllerParams constants of the fast path (None ``ok``: use the batch code)."""
 
@@ -124,10 +130,10 @@ class _Plan:
             return
         lp = p.learner
         self.op = p.observer.effective()
-        self.s_d = _diag(lp.s_ii)
-        self.r_d = _diag(lp.r_ii)
-        self.rij_d = _diag(lp.r_ij if lp.neighbour_cost else 0.0 * lp.r_ij)
-        self.rinv_d = _diag(lp.r_ii_inv)
+        self.s_d = _checked_diag(lp.s_ii)
+        self.r_d = _checked_diag(lp.r_ii)
+        self.rij_d = _checked_diag(lp.r_ij if lp.neighbour_cost else 0.0 * lp.r_ij)
+        self.rinv_d = _checked_diag(lp.r_ii_inv)
         self.r_ii = [[float(x) for x in row] for row in np.asarray(lp.r_ii, dtype=float)]
         self.kstar = -0.5 * lp.mu * p.dt_s  # (−0.5 μ) T, as optimal_command groups it
         self.dz = p.dt_s * self.op.zeta
