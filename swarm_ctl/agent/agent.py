@@ -22,10 +22,11 @@ import numpy as np
 
 from swarm_ctl.agent import lifecycle
 from swarm_ctl.agent.base import AgentError, Tuning, agent_logger, tick_of
+from swarm_ctl.agent.flown import observe_flown
 from swarm_ctl.agent.liveness import Liveness
 from swarm_ctl.agent.neighbours import NeighbourInputs
-from swarm_ctl.agent.records import AgentSummary, Records, log_row, view_report
-from swarm_ctl.agent.state import Command, TickInput, TickState, match_sent
+from swarm_ctl.agent.records import AgentSummary, Records, view_report
+from swarm_ctl.agent.state import Command, TickInput, TickState
 from swarm_ctl.config import Scenario, controller_params
 from swarm_ctl.core import controller
 from swarm_ctl.core.consensus import formation_frame
@@ -103,10 +104,15 @@ class Agent:
         # per in-neighbour: id, weight a_ij, its formation offset δ_j (floats)
         table = [(j, a, tuple(float(d) for d in self.delta[j])) for j, a in self.nbrs]
         self._inputs = NeighbourInputs(
-            table, transport, dt_s=sc.dt_s, age_limit_ticks=self.age_limit_ticks,
-            wait_s=sc.swarm.neighbour_wait_s, realtime=realtime, clock=self.clock,
+            table,
+            transport,
+            dt_s=sc.dt_s,
+            age_limit_ticks=self.age_limit_ticks,
+            wait_s=sc.swarm.neighbour_wait_s,
+            realtime=realtime,
+            clock=self.clock,
             waits=self.records.nbr_waits,
-        ).inputs  # fmt: skip
+        ).inputs
         self.nbr_follower = np.array([[j != 0 for j, _ in self.nbrs]], dtype=bool)
         self.nbr_follower.flags.writeable = False
         u0, w0 = sc.leader_command
@@ -145,10 +151,20 @@ class Agent:
             ts.flags |= Flags.NO_CONTROL  # said at once: its neighbours must not follow it
             ts.detach()  # no step this tick
         self.tr.publish(
-            StateMsg(self.id, n, k * self.sc.dt_s, s.x_m, s.y_m, s.theta_rad,
-                     ts.u_last[0], ts.u_last[1], ts.u_nom_last[0], ts.u_nom_last[1],
-                     int(ts.flags))
-        )  # fmt: skip
+            StateMsg(
+                self.id,
+                n,
+                k * self.sc.dt_s,
+                s.x_m,
+                s.y_m,
+                s.theta_rad,
+                ts.u_last[0],
+                ts.u_last[1],
+                ts.u_nom_last[0],
+                ts.u_nom_last[1],
+                int(ts.flags),
+            )
+        )
 
     def gather(self, ts: TickState) -> None:
         """Phase 2: the in-neighbours' states of this tick → this tick's controller inputs
@@ -226,12 +242,11 @@ class Agent:
         if self.reported:
             self.sent.appendleft(tuple(u_app))
         if rec.log is not None:
-            rec.log.row(log_row(ts.n, k, k * sc.dt_s, ts.pose, u_app, ts.u_nom, out, r,
-                                ts.n_missing, ts.max_age, latency, int(ts.flags), ts.ages_txt,
-                                (self.dx, self.dy), self.epoch))  # fmt: skip
+            rec.log_tick(ts, k * sc.dt_s, (self.dx, self.dy), self.epoch)
         if self._view_put is not None and k % self._view_every == 0:
-            self._view_put("view", view_report(ts.n, k * sc.dt_s, out, r, ts.ages_txt, ts.flags,
-                                               self.summary))  # fmt: skip
+            self._view_put(
+                "view", view_report(ts.n, k * sc.dt_s, out, r, ts.ages_txt, ts.flags, self.summary)
+            )
         self.summary.steps += 1
         last = k >= self._steps - 1
         # every checkpoint_ticks, each agent at a tick of its own (agents of one process
@@ -248,7 +263,7 @@ class Agent:
         """Phase 6's end: the next sample ``nxt`` taken: what the vehicle flew observed
         ("reported"), the ticks it skipped counted and not learned across."""
         if self.reported and ts.inp is not None and ts.lost is None:
-            self._observe_flown(ts, nxt)
+            observe_flown(self, ts, nxt)
         gap = tick_of(nxt.time_boot_ms, self.sc.dt_s) - ts.n
         if gap > 1:
             self.summary.missed_ticks += gap - 1
@@ -267,36 +282,6 @@ class Agent:
             ts.st = fn(ts.st, _ROWS[0])
 
     # ------------------------------------------------------------------ helpers
-    def _observe_flown(self, ts: TickState, nxt: VehicleSample) -> None:
-        """swarm.observer_command "reported", after a step: the observer told what the
-        vehicle flew up to sample ``nxt``. For every sample since this tick's (those a late
-        agent skipped, then ``nxt``) the command the autopilot reports in force over the step
-        ending there replaces the one the observer predicted with (``controller.amend_command``;
-        a report that renders a command this agent sent, to float32, is taken as that
-        command's exact value), and each skipped sample is observed (``controller.observe``)
-        with the last command sent, so that no motion the observer did not predict is taken
-        for wind. A sample without a report keeps the command sent."""
-        sent = self.sent
-        u_last = tuple(ts.u_last)
-        pairs = self.link.flown_commands(ts.s.time_boot_ms, nxt)
-        last = len(pairs) - 1
-        for i, (smp, reported) in enumerate(pairs):
-            if reported is None:
-                self.summary.flown_unreported += 1
-            else:
-                flown = match_sent(reported, sent)
-                if flown != u_last:
-                    du = np.array([[flown[0] - u_last[0], flown[1] - u_last[1]]])
-                    self.update_state(ts, lambda st, rows, du=du: controller.amend_command(
-                        st, rows, du, self.params))  # fmt: skip
-                    self.summary.flown_amended += 1
-            if i < last:  # a sample the agent had no time to step
-                pose = np.array([[smp.x_m - self.dx, smp.y_m - self.dy, smp.theta_rad]])
-                u = np.array([u_last])
-                self.update_state(ts, lambda st, rows, pose=pose, u=u: controller.observe(
-                    st, rows, pose, u, self.params))  # fmt: skip
-                self.summary.skipped_observed += 1
-
     def _control_changed(self, lost: str | None, t_s: float, st, pose):
         """Report the vehicle leaving (``lost`` = its mode) or re-entering velocity control;
         on re-entry the observer starts afresh at the current pose (what it estimated before
@@ -304,13 +289,17 @@ class Agent:
         want = self.link.velocity_mode()
         sysid = self.id + 1
         if lost is not None:
-            self.log.warning(f"agent {self.id}: vehicle sysid {sysid} left {want} (now {lost}) "
-                             f"at t = {t_s:.2f} s: not flying the consensus command; observer "
-                             f"and learner frozen until it is back in {want}")  # fmt: skip
+            self.log.warning(
+                f"agent {self.id}: vehicle sysid {sysid} left {want} (now {lost}) "
+                f"at t = {t_s:.2f} s: not flying the consensus command; observer "
+                f"and learner frozen until it is back in {want}"
+            )
         else:
-            self.log.info(f"agent {self.id}: vehicle sysid {sysid} back in {want} at "
-                          f"t = {t_s:.2f} s: flying on (observer restarted, learned weights "
-                          f"kept)")  # fmt: skip
+            self.log.info(
+                f"agent {self.id}: vehicle sysid {sysid} back in {want} at "
+                f"t = {t_s:.2f} s: flying on (observer restarted, learned weights "
+                f"kept)"
+            )
             if st is not None:
                 pose_f = formation_frame(np.array([pose]), self.delta[self.id])
                 st = controller.restart(st, pose=pose_f, keep_learner=True)

@@ -74,8 +74,9 @@ def setup(agent: Agent) -> None:
     # the SITL runs the setup faster than real time would swamp the cores
     rate = setup_rate_hz(agent)
     _setup_step(agent, "request streams", lambda: link.request_streams(rate), t0)
-    _setup_step(agent, f"take off to {alt:g} m",
-                lambda: link.prepare(alt, timeout_s=sw.setup_timeout_s), t0)  # fmt: skip
+    _setup_step(
+        agent, f"take off to {alt:g} m", lambda: link.prepare(alt, timeout_s=sw.setup_timeout_s), t0
+    )
     _setup_step(
         agent,
         "control-rate streams",

@@ -119,9 +119,15 @@ def _open_transport(
     # the mesh, a star over a router, or a Zenoh config file; TLS + ACL with each
     # (fabric.py); a restarted agent is declared alive only once it flies (announce)
     tr: Transport = stack.enter_context(
-        make_transport("zenoh", swarm_id=sw.swarm_id, agent_id=agent_id, in_neighbours=in_nb,
-                       config=fabric.agent_config(sc, agent_id), announce=not rejoin)
-    )  # fmt: skip
+        make_transport(
+            "zenoh",
+            swarm_id=sw.swarm_id,
+            agent_id=agent_id,
+            in_neighbours=in_nb,
+            config=fabric.agent_config(sc, agent_id),
+            announce=not rejoin,
+        )
+    )
     if exchange is not None:
         # an agent whose out-neighbours all fly here publishes remotely (for monitors)
         # once its setpoint is out, not inside the tick
@@ -129,10 +135,15 @@ def _open_transport(
         tr = SplitTransport(tr, exchange, local, remote_readers=outside)
         stack.callback(tr.close)
     if sw.degraded:  # an experiment on a bad network (closing it closes the inner one too)
-        tr = make_transport("degraded", inner=tr, loss_prob=sw.link_loss,
-                            delay_s=sw.link_delay_s, jitter_s=sw.link_jitter_s,
-                            reorder_prob=sw.link_reorder,
-                            seed=sw.link_seed * 1000 + agent_id)  # fmt: skip
+        tr = make_transport(
+            "degraded",
+            inner=tr,
+            loss_prob=sw.link_loss,
+            delay_s=sw.link_delay_s,
+            jitter_s=sw.link_jitter_s,
+            reorder_prob=sw.link_reorder,
+            seed=sw.link_seed * 1000 + agent_id,
+        )
     return tr
 
 
@@ -198,8 +209,18 @@ def run_agents(
                 # silence timeout
                 stopper.on_stop(link.stop_waiting)
                 tr = _open_transport(stack, sc, agent_id, ids, exchange, rejoin)
-                agents.append(Agent(sc, agent_id, link, tr, realtime=realtime, log_dir=run_dir,
-                                    stop=stopper.event, rejoin=rejoin))  # fmt: skip
+                agents.append(
+                    Agent(
+                        sc,
+                        agent_id,
+                        link,
+                        tr,
+                        realtime=realtime,
+                        log_dir=run_dir,
+                        stop=stopper.event,
+                        rejoin=rejoin,
+                    )
+                )
             summaries = _fly(agents, ids[0])
             summary_d = [_summary_json(a, s) for a, s in zip(agents, summaries, strict=True)]
     except (AgentError, LinkError) as exc:

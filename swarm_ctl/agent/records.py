@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from swarm_ctl.agent.state import TickState
 from swarm_ctl.core import controller
 from swarm_ctl.logio import CsvLog
 
@@ -72,8 +73,9 @@ class AgentSummary:
     flown_unreported: int = 0
 
 
-def log_row(n, k, t_s, pose, u_app, u_nom, out, r, n_missing, max_age, latency, flags, ages,
-            delta, epoch) -> tuple:  # fmt: skip
+def log_row(
+    n, k, t_s, pose, u_app, u_nom, out, r, n_missing, max_age, latency, flags, ages, delta, epoch
+) -> tuple:
     """One log row (AGENT_LOG_COLUMNS) from Python floats; the estimates from row ``r`` of
     the controller's output (None: the leader, or no step this tick), X̂ back in the world
     frame by the agent's formation offset ``delta`` (m)."""
@@ -84,13 +86,37 @@ def log_row(n, k, t_s, pose, u_app, u_nom, out, r, n_missing, max_age, latency, 
     else:
         xh = out.x_hat[r].tolist()
         # back to the world frame: X̂ + (δx, δy, 0), as the array sum did
-        est = (xh[0] + delta[0], xh[1] + delta[1], xh[2] + 0.0, *out.d_hat[r].tolist(),
-               *out.e[r].tolist(), float(out.j_hat[r]), float(out.wc_norm[r]),
-               float(out.wa_norm[r]))  # fmt: skip
+        est = (
+            xh[0] + delta[0],
+            xh[1] + delta[1],
+            xh[2] + 0.0,
+            *out.d_hat[r].tolist(),
+            *out.e[r].tolist(),
+            float(out.j_hat[r]),
+            float(out.wc_norm[r]),
+            float(out.wa_norm[r]),
+        )
         guard = int(out.guard[r])
-    return (n, k, float(t_s), float(pose[0]), float(pose[1]), float(pose[2]),
-            float(u_app[0]), float(u_app[1]), float(u_nom[0]), float(u_nom[1]), *est,
-            n_missing, float(max_age), float(latency), flags, guard, ages, epoch)  # fmt: skip
+    return (
+        n,
+        k,
+        float(t_s),
+        float(pose[0]),
+        float(pose[1]),
+        float(pose[2]),
+        float(u_app[0]),
+        float(u_app[1]),
+        float(u_nom[0]),
+        float(u_nom[1]),
+        *est,
+        n_missing,
+        float(max_age),
+        float(latency),
+        flags,
+        guard,
+        ages,
+        epoch,
+    )
 
 
 def view_report(tick: int, t_s: float, out, r: int, ages_txt: str, flags: int, summary) -> bytes:
@@ -98,12 +124,22 @@ def view_report(tick: int, t_s: float, out, r: int, ages_txt: str, flags: int, s
     error e (m, m, rad), INESO estimate d̂ (m/s, rad/s), weight norms, Ĵ (row ``r`` of the
     controller's output), every in-neighbour's data age (s, null if never heard), missed and
     holding ticks so far."""
-    msg: dict = {"tick": tick, "t_s": t_s, "flags": int(flags), "missed": summary.missed_ticks,
-                 "hold": summary.hold_ticks}  # fmt: skip
+    msg: dict = {
+        "tick": tick,
+        "t_s": t_s,
+        "flags": int(flags),
+        "missed": summary.missed_ticks,
+        "hold": summary.hold_ticks,
+    }
     if out is not None:
-        msg.update(e=[float(v) for v in out.e[r]], d_hat=[float(v) for v in out.d_hat[r]],
-                   wc_norm=float(out.wc_norm[r]), wa_norm=float(out.wa_norm[r]),
-                   J_hat=float(out.j_hat[r]), guard=int(out.guard[r]))  # fmt: skip
+        msg.update(
+            e=[float(v) for v in out.e[r]],
+            d_hat=[float(v) for v in out.d_hat[r]],
+            wc_norm=float(out.wc_norm[r]),
+            wa_norm=float(out.wa_norm[r]),
+            J_hat=float(out.j_hat[r]),
+            guard=int(out.guard[r]),
+        )
     ages: dict[str, float | None] = {}
     for part in filter(None, ages_txt.split(";")):
         j, _, age = part.partition(":")
@@ -152,8 +188,35 @@ class Records:
 
     def open_log(self, append: bool) -> None:
         if self.log_dir is not None:
-            self.log = CsvLog(self.log_dir / f"agent{self.agent_id}.csv", AGENT_LOG_COLUMNS,
-                              append=append, fmt=AGENT_LOG_FMT)  # fmt: skip
+            self.log = CsvLog(
+                self.log_dir / f"agent{self.agent_id}.csv",
+                AGENT_LOG_COLUMNS,
+                append=append,
+                fmt=AGENT_LOG_FMT,
+            )
+
+    def log_tick(self, ts: TickState, t_s: float, delta: tuple[float, float], epoch: int) -> None:
+        """Tick ``ts``'s row (at ``t_s`` s since the common start) in the log, if there is one."""
+        if self.log is not None:
+            self.log.row(
+                log_row(
+                    ts.n,
+                    ts.k,
+                    t_s,
+                    ts.pose,
+                    ts.u_app,
+                    ts.u_nom,
+                    ts.out,
+                    ts.row,
+                    ts.n_missing,
+                    ts.max_age,
+                    ts.latency,
+                    int(ts.flags),
+                    ts.ages_txt,
+                    delta,
+                    epoch,
+                )
+            )
 
     def close_log(self) -> None:
         if self.log is not None:

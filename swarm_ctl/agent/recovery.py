@@ -116,8 +116,10 @@ def recover(agent: Agent, last: VehicleSample) -> VehicleSample | None:
     for its heartbeat, set it up again, and return the first sample to fly on (None if
     stopped)."""
     sc, sw, link, log = agent.sc, agent.sc.swarm, agent.link, agent.log
-    log.warning(f"agent {agent.id}: vehicle silent for {sw.sample_timeout_s} s or rebooted "
-                f"after t = {last.time_boot_ms} ms; waiting for the vehicle to come back")  # fmt: skip
+    log.warning(
+        f"agent {agent.id}: vehicle silent for {sw.sample_timeout_s} s or rebooted "
+        f"after t = {last.time_boot_ms} ms; waiting for the vehicle to come back"
+    )
     deadline = agent.clock() + sw.setup_timeout_s
     while not agent.stop.is_set():
         try:

@@ -91,8 +91,10 @@ def _in_threads(agents: list[Agent], fn: Callable[[Agent], _R], *, fail_all: boo
                 for a in agents:
                     a.stop.set()
 
-    threads = [threading.Thread(target=run, args=(i,), name=f"agent{a.id}", daemon=True)
-               for i, a in enumerate(agents)]  # fmt: skip
+    threads = [
+        threading.Thread(target=run, args=(i,), name=f"agent{a.id}", daemon=True)
+        for i, a in enumerate(agents)
+    ]
     for t in threads:
         t.start()
     for t in threads:
@@ -153,8 +155,9 @@ def _loop(live: list[tuple[Agent, TickState]], in_process: int) -> None:
             if ts.error is not None:
                 raise ts.error
         # an agent whose vehicle is being recovered (in a thread: recovery) rejoins when back
-        active = [(a, ts) for a, ts in live
-                  if not ts.done and not a.stop.is_set() and not ts.recovering]  # fmt: skip
+        active = [
+            (a, ts) for a, ts in live if not ts.done and not a.stop.is_set() and not ts.recovering
+        ]
         if not active:
             if any(ts.recovering and not ts.done for _, ts in live):
                 time.sleep(0.01)  # every agent left is recovering: wait for one to be back

@@ -6,7 +6,7 @@ w rad/s); the tick works in Python floats (a numpy scalar per element costs µs)
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, NamedTuple
 
@@ -71,21 +71,3 @@ class TickState:
     def state(self) -> controller.ControllerState | None:
         """This agent's controller state as a batch of one (a view of its batch's row)."""
         return self.st if self.batch is None else self.batch.row_state(self)
-
-
-# a reported setpoint renders a command we sent if every component agrees this closely: the
-# float32 wire and a north/east rotation and back (≈ 1e-7 relative) stay far inside, two
-# commands a real difference apart (a late tick's change) far outside
-_MATCH_ABS, _MATCH_REL = 1e-5, 1e-5
-
-
-def match_sent(reported: Command, sent: Iterable[tuple[float, ...]]) -> tuple[float, ...]:
-    """The command (v, w) the autopilot reports flown, as the exact value of the newest sent
-    command it renders (``sent``: newest first), else as reported."""
-    rv, rw = reported
-    for c in sent:
-        if abs(c[0] - rv) <= _MATCH_ABS + _MATCH_REL * abs(rv) and abs(
-            c[1] - rw
-        ) <= _MATCH_ABS + _MATCH_REL * abs(rw):
-            return c
-    return reported
