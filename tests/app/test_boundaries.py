@@ -80,3 +80,69 @@ def test_the_scenario_schema_imports_no_transport():
     assert "swarm_ctl.config.swarm" in mods  # premise: the [swarm] table's checks were imported
     for bad in ("transports", "zenoh", "swarm_ctl.hosts", "swarm_ctl.launch"):
         assert not _has(mods, bad), bad
+
+
+PACKAGES = ("swarm_ctl", "sitl_sim", "swarm_common", "transports")
+
+
+def import_graph(root) -> dict[str, set[str]]:
+    """Module -> the modules of PACKAGES it imports (anywhere in it, functions included; not
+    under ``if TYPE_CHECKING``; a package's ``__init__`` re-exporting its own modules aside)."""
+    import ast
+
+    mods = {}
+    for p in root.rglob("*.py"):
+        rel = p.relative_to(root)
+        if rel.parts[0] in PACKAGES:
+            mods[".".join(rel.with_suffix("").parts).removesuffix(".__init__")] = p
+
+    def owner(name: str) -> str | None:
+        while name and name not in mods:
+            name = name.rpartition(".")[0]
+        return name or None
+
+    graph = {}
+    for m, p in mods.items():
+        tree = ast.parse(p.read_text())
+        hidden = {id(x) for n in ast.walk(tree) if isinstance(n, ast.If)
+                  and "TYPE_CHECKING" in ast.unparse(n.test) for x in ast.walk(n)}  # fmt: skip
+        targets = set()
+        for n in ast.walk(tree):
+            if id(n) in hidden:
+                continue
+            if isinstance(n, ast.Import):
+                targets |= {owner(a.name) for a in n.names}
+            elif isinstance(n, ast.ImportFrom) and n.module and n.level == 0:
+                targets |= {owner(f"{n.module}.{a.name}") or owner(n.module) for a in n.names}
+        graph[m] = {t for t in targets if t and t != m and not t.startswith(m + ".")}
+    return graph
+
+
+def test_no_import_cycle_between_modules():
+    from pathlib import Path
+
+    graph = import_graph(Path(__file__).resolve().parents[2])
+    assert "swarm_ctl.config.parse" in graph["swarm_ctl.config"] | graph["swarm_ctl.config.files"]
+    seen: dict[str, int] = {}  # 1 on the path, 2 done
+
+    def visit(m: str, path: list[str]) -> None:
+        seen[m] = 1
+        for t in sorted(graph[m]):
+            assert seen.get(t) != 1, "import cycle: " + " -> ".join([*path, m, t])
+            if t not in seen:
+                visit(t, [*path, m])
+        seen[m] = 2
+
+    for m in sorted(graph):
+        if m not in seen:
+            visit(m, [])
+
+
+def test_no_module_beside_a_package_of_the_same_name():
+    """A ``x.py`` beside a package ``x/`` is shadowed by it: dead code that looks alive."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    for pkg in PACKAGES:
+        for init in (root / pkg).rglob("__init__.py"):
+            assert not init.parent.with_suffix(".py").exists(), init.parent.with_suffix(".py")
