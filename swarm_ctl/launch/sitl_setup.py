@@ -24,8 +24,8 @@ def setup_pace(sc: Scenario) -> float:
     """The lock-step SITL's pace during the setup (× real time): swarm.setup_speed_factor up to
     8 vehicles, then slower in proportion (16 vehicles: half), so that a large fleet setting up
     at once on few cores still hovers before the clock reaches swarm.start_s (where the start
-    barrier holds it, freezing any vehicle still climbing). Measured here: 1 of 20 16-vehicle
-    launches at load ~40 had an agent still climbing when the clock reached the start at 5x."""
+    barrier holds it, freezing any vehicle still climbing; docs/scale.md, "Start-up that
+    scales")."""
     return sc.swarm.setup_speed_factor * min(1.0, 8.0 / (sc.n + 1))
 
 
