@@ -45,9 +45,16 @@ def initial_weights(
     v0, w0 = sc.leader_command
     try:
         return initial_policy(
-            lc.init, gain, v0, w0, theta0, sc.learner_params(), sc.dt_s,
-            lc.actor_gain_scale, lc.critic_scale,
-        )  # fmt: skip
+            lc.init,
+            gain,
+            v0,
+            w0,
+            theta0,
+            sc.learner_params(),
+            sc.dt_s,
+            lc.actor_gain_scale,
+            lc.critic_scale,
+        )
     except ValueError as exc:
         raise ConfigError(
             f"{sc.source}: learning.actor_gain_scale = {lc.actor_gain_scale!r} with "

@@ -263,9 +263,14 @@ def _check_learning(
         )
         try:
             initial_policy(
-                "own_value", graph.gain, *leader_command, np.zeros(n), lp, dt_s,
+                "own_value",
+                graph.gain,
+                *leader_command,
+                np.zeros(n),
+                lp,
+                dt_s,
                 learning.actor_gain_scale,
-            )  # fmt: skip
+            )
         except ValueError:
             raise ConfigError(
                 f"{src}: learning.actor_gain_scale = {learning.actor_gain_scale!r}: this actor "
@@ -327,9 +332,12 @@ def read_formation(top: Table, n: int, src: str) -> FormationConfig:
     if offsets and (
         len(offsets) != n
         or not all(isinstance(o, list) and len(o) == 2 for o in offsets)
-        or not all(isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
-                   for o in offsets for x in o)
-    ):  # fmt: skip
+        or not all(
+            isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+            for o in offsets
+            for x in o
+        )
+    ):
         raise ConfigError(
             f"{src}: formation.offsets: must be {n} pairs [dx_m, dy_m] (one per follower)"
         )

@@ -18,9 +18,10 @@ most (docs/shutdown.md).
 
 The package, by job: ``run`` (``launch()``: checks, run folder, flight, results), ``prepare``
 (the scenario document, agents per process, checks needing the whole launch), ``sitl_setup``
-(the SITL's table and set-up timing), ``supervisor`` (``Launcher``: start order, watch, land),
-``children`` (process groups, log tails), ``cpu`` (the CPU budget), ``merge`` (per-process
-logs -> one run), ``outcome`` (counters and failure text). Import from here.
+(the SITL's table and set-up timing), ``supervisor`` (``Launcher``: start order, stop,
+land), ``watch`` (the watch loop and its progress line), ``children`` (process groups, log
+tails), ``cpu`` (the CPU budget), ``merge`` (per-process logs -> one run), ``outcome``
+(counters and failure text). Import from here.
 """
 
 from swarm_ctl.config import ConfigError

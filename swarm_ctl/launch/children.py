@@ -89,8 +89,14 @@ class ProcessGroup:
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         # a process group of its own: a terminal's Ctrl-C reaches the launcher, which stops
         # the children in order (agents land first, the SITL flies on until they have)
-        proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env,
-                                preexec_fn=_die_with_parent, process_group=0)  # fmt: skip
+        proc = subprocess.Popen(
+            cmd,
+            stdout=fh,
+            stderr=subprocess.STDOUT,
+            env=env,
+            preexec_fn=_die_with_parent,
+            process_group=0,
+        )
         fh.close()
         child = Child(name, proc, log)
         self.children.append(child)

@@ -123,8 +123,16 @@ def merge_hosts(out: Path, dirs: list[Path], figures: bool = True) -> dict:
         raise ConfigError(f"merge-hosts: the logs in {out} hold no common tick")
     report.write_trajectory_csv(report.trajectory_table(res), out / "trajectory.csv")
     m = report.run_metrics(res)
-    m.update({"failed": [], "exit_codes": {}, "out": str(out), "agents": agents,
-              "hosts": [str(d) for d in dirs], "sim_s": res.t_s.size * sc.dt_s})  # fmt: skip
+    m.update(
+        {
+            "failed": [],
+            "exit_codes": {},
+            "out": str(out),
+            "agents": agents,
+            "hosts": [str(d) for d in dirs],
+            "sim_s": res.t_s.size * sc.dt_s,
+        }
+    )
     m.update(attack_counters(out, agents))
     m["loop_wall_s"] = max((a.get("loop_s") or 0) for a in agents.values()) if agents else 0.0
     if m["loop_wall_s"]:

@@ -7,10 +7,24 @@ import contextlib
 import json
 from pathlib import Path
 
-SITL_REJECTS = ("unsigned", "bad_signature", "bad_crc", "malformed", "unknown_id", "truncated",
-                "wrong_target")  # fmt: skip
-AGENT_REJECTS = ("bad_signature", "bad_data", "foreign_datagrams", "wrong_system", "unknown_id",
-                 "truncated", "nonfinite_telemetry")  # fmt: skip
+SITL_REJECTS = (
+    "unsigned",
+    "bad_signature",
+    "bad_crc",
+    "malformed",
+    "unknown_id",
+    "truncated",
+    "wrong_target",
+)
+AGENT_REJECTS = (
+    "bad_signature",
+    "bad_data",
+    "foreign_datagrams",
+    "wrong_system",
+    "unknown_id",
+    "truncated",
+    "nonfinite_telemetry",
+)
 
 
 def sitl_stats(out: Path) -> dict | None:
@@ -47,10 +61,13 @@ def attack_counters(out: Path, agents: dict) -> dict:
         for k, v in ((a.get("transport") or {}).get("dropped") or {}).items():
             drops[k] = drops.get(k, 0) + int(v)
     return {
-        "rejected_mavlink": {"by_sitl": by_sitl, "by_agents": by_agents,
-                             "sitl_counted": st is not None},
+        "rejected_mavlink": {
+            "by_sitl": by_sitl,
+            "by_agents": by_agents,
+            "sitl_counted": st is not None,
+        },
         "neighbour_drops": drops,
-    }  # fmt: skip
+    }
 
 
 def lockstep_counters(out: Path, agents: dict, frame: str = "unicycle") -> dict:
@@ -69,17 +86,24 @@ def lockstep_counters(out: Path, agents: dict, frame: str = "unicycle") -> dict:
         "tick_timeouts": int(fleet.get("lockstep_timeouts", 0)),
         "barrier_timeouts": int(fleet.get("barrier_timeouts", 0)),
         "vehicles_dropped": sum(1 for v in vehicles if v.get("lockstep_dropped")),
-        "missing_neighbour_ticks": sum(int(a.get("missing_neighbour_ticks") or 0)
-                                       for k, a in agents.items() if int(k) > 0),
+        "missing_neighbour_ticks": sum(
+            int(a.get("missing_neighbour_ticks") or 0) for k, a in agents.items() if int(k) > 0
+        ),
         "missed_ticks": sum(int(a.get("missed_ticks") or 0) for a in agents.values()),
         "sitl_counted": bool(st),
         "frame": frame,
         "reference": frame in REFERENCE_FRAMES,
-    }  # fmt: skip
+    }
     c["deterministic"] = bool(st) and not any(
-        c[k] for k in ("tick_timeouts", "barrier_timeouts", "vehicles_dropped",
-                       "missing_neighbour_ticks", "missed_ticks")
-    )  # fmt: skip
+        c[k]
+        for k in (
+            "tick_timeouts",
+            "barrier_timeouts",
+            "vehicles_dropped",
+            "missing_neighbour_ticks",
+            "missed_ticks",
+        )
+    )
     return {"lockstep": c}
 
 

@@ -13,10 +13,24 @@ from swarm_ctl.config import ConfigError, HostShare, Scenario
 from swarm_ctl.launch.sitl_setup import min_start_s
 from swarm_ctl.ports import shifted
 
-STALE = ("agent*.csv", "agent*.json", "agent*.weights.npz", "agent*.part*", "agent*.ready",
-         "logs/*.log",
-         "sitl/*", "*.png", "trajectory.csv", "metrics.json", "processes.json", "scenario.toml",
-         "sitl.toml", "sitl.restart.toml", "pki/*", "router.json5")  # fmt: skip
+STALE = (
+    "agent*.csv",
+    "agent*.json",
+    "agent*.weights.npz",
+    "agent*.part*",
+    "agent*.ready",
+    "logs/*.log",
+    "sitl/*",
+    "*.png",
+    "trajectory.csv",
+    "metrics.json",
+    "processes.json",
+    "scenario.toml",
+    "sitl.toml",
+    "sitl.restart.toml",
+    "pki/*",
+    "router.json5",
+)
 
 
 def clear_previous_run(out: Path) -> None:

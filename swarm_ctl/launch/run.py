@@ -23,6 +23,7 @@ from swarm_ctl.launch.prepare import (
 )
 from swarm_ctl.launch.sitl_setup import write_sitl_toml
 from swarm_ctl.launch.supervisor import Launcher
+from swarm_ctl.launch.watch import watch
 
 
 def launch(
@@ -60,10 +61,18 @@ def launch(
     "auto": one process per CPU the launcher may use but one (swarm_common.cpus; on two CPUs
     one process for all agents).
     """
-    src, data = scenario_data(cfg, duration_s=duration_s, personality=personality,
-                              overrides=overrides, port_offset=port_offset, instance=instance,
-                              count=count, topology=topology, seed=seed,
-                              formation=formation)  # fmt: skip
+    src, data = scenario_data(
+        cfg,
+        duration_s=duration_s,
+        personality=personality,
+        overrides=overrides,
+        port_offset=port_offset,
+        instance=instance,
+        count=count,
+        topology=topology,
+        seed=seed,
+        formation=formation,
+    )
     sc = config.parse(data, str(src))  # validate before anything starts
     config.check_ports(sc)
     share = hosts.share_of(sc, host)
@@ -125,8 +134,10 @@ def interrupts(runner: Launcher) -> Iterator[None]:
             raise Abort
         runner.interrupted = True
         if not runner.quiet:
-            sys.stderr.write("\nlaunch: interrupted: the agents land their vehicles "
-                             "(Ctrl-C again to stop at once)\n")  # fmt: skip
+            sys.stderr.write(
+                "\nlaunch: interrupted: the agents land their vehicles "
+                "(Ctrl-C again to stop at once)\n"
+            )
 
     for s in signals:  # installed even where SIGINT was ignored (a backgrounded launcher)
         signal.signal(s, on_signal)
@@ -149,7 +160,7 @@ def fly(runner: Launcher, figures: bool, view_port: int | None) -> dict:
                 runner.start_view(view_port)
             runner.start()
             announce(runner)
-            failed = runner.watch() if runner.started else []
+            failed = watch(runner) if runner.started else []
             if runner.started and not failed and not runner.interrupted:
                 failed += runner.wait_remote()  # the other hosts' agents still fly
             if runner.interrupted and runner.started:
@@ -157,10 +168,16 @@ def fly(runner: Launcher, figures: bool, view_port: int | None) -> dict:
                 landed = runner.land_and_stop()
         except Abort:
             runner.stop_all(grace_s=1.0)
-            report.write_json({"failed": ["interrupted"], "aborted": True, "out": str(out)},
-                              out / "metrics.json")  # fmt: skip
-            return {"failed": ["interrupted"], "aborted": True, "out": str(out),
-                    "interrupted_at_s": runner.t_sim, "exit_codes": {}}  # fmt: skip
+            report.write_json(
+                {"failed": ["interrupted"], "aborted": True, "out": str(out)}, out / "metrics.json"
+            )
+            return {
+                "failed": ["interrupted"],
+                "aborted": True,
+                "out": str(out),
+                "interrupted_at_s": runner.t_sim,
+                "exit_codes": {},
+            }
         finally:
             runner.stop_all()
     return results(runner, failed, landed, time.monotonic() - t0, figures)
@@ -172,14 +189,21 @@ def announce(runner: Launcher) -> None:
     if runner.quiet:
         return
     if share is not None:
-        print(f"launched host {share.name}: agents {list(share.agents)}"
-              + (", the SITL" if share.sitl else "") + (", the router" if share.router
-              else "") + f"; run folder {out}", file=sys.stderr)  # fmt: skip
+        print(
+            f"launched host {share.name}: agents {list(share.agents)}"
+            + (", the SITL" if share.sitl else "")
+            + (", the router" if share.router else "")
+            + f"; run folder {out}",
+            file=sys.stderr,
+        )
         return
     procs = f" in {len(runner.agents)} processes" if runner.agents_per_process > 1 else ""
-    print(f"launched SITL + {sc.n + 1} agents{procs} "
-          f"({'real time' if runner.realtime else 'lock-step'}, {sc.vehicle.personality}); "
-          f"run folder {out}", file=sys.stderr)  # fmt: skip
+    print(
+        f"launched SITL + {sc.n + 1} agents{procs} "
+        f"({'real time' if runner.realtime else 'lock-step'}, {sc.vehicle.personality}); "
+        f"run folder {out}",
+        file=sys.stderr,
+    )
 
 
 def results(
@@ -194,8 +218,10 @@ def results(
         result["interrupted_at_s"] = runner.t_sim
         result["landed"] = landed
     # which processes ended abnormally, written whatever happens next
-    report.write_json({"exit_codes": status, "abnormal": sorted(set(failed)),
-                       "interrupted": runner.interrupted}, out / "processes.json")  # fmt: skip
+    report.write_json(
+        {"exit_codes": status, "abnormal": sorted(set(failed)), "interrupted": runner.interrupted},
+        out / "processes.json",
+    )
     agents = {}
     for i in runner.agent_ids:
         p = out / f"agent{i}.json"

@@ -34,10 +34,25 @@ def sitl_config(sc: Scenario, log_dir: Path, realtime: bool) -> dict:
     wind = {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(sc.wind).items()}
     v = sc.vehicle
     limits = asdict(v.limits)
-    vehicles = [{"pose": list(sc.leader_initial), "personality": v.personality,
-                 "frame": v.frame, "wind": {"kind": "none"}, "limits": limits}]  # fmt: skip
-    vehicles += [{"pose": list(p), "personality": v.personality, "frame": v.frame, "wind": wind,
-                  "limits": limits} for p in sc.follower_initial]  # fmt: skip
+    vehicles = [
+        {
+            "pose": list(sc.leader_initial),
+            "personality": v.personality,
+            "frame": v.frame,
+            "wind": {"kind": "none"},
+            "limits": limits,
+        }
+    ]
+    vehicles += [
+        {
+            "pose": list(p),
+            "personality": v.personality,
+            "frame": v.frame,
+            "wind": wind,
+            "limits": limits,
+        }
+        for p in sc.follower_initial
+    ]
     sw = sc.swarm
     # a swarm split over hosts: the SITL binds its host's address and vehicle i sends to the
     # host of agent i (all on 127.0.0.1 otherwise)
@@ -63,12 +78,18 @@ def sitl_config(sc: Scenario, log_dir: Path, realtime: bool) -> dict:
         # (swarm.setup_timeout_s each) and the launcher reports it; a barrier that timed out
         # before a slow agent (a busy machine) arrived would start the swarm without it
         "start_barrier_timeout_s": 2.0 * sw.setup_timeout_s + 1.0 * (sc.n + 1),
-        "ports": {"host": here, "api_local_base": sw.sitl_port_base,
-                  "api_remote_host": remote[0], "api_remote_base": sw.api_port_base,
-                  "gcs": True, "gcs_local": 0, "gcs_remote_host": here,
-                  "gcs_remote": sw.gcs_port},
+        "ports": {
+            "host": here,
+            "api_local_base": sw.sitl_port_base,
+            "api_remote_host": remote[0],
+            "api_remote_base": sw.api_port_base,
+            "gcs": True,
+            "gcs_local": 0,
+            "gcs_remote_host": here,
+            "gcs_remote": sw.gcs_port,
+        },
         "vehicle": vehicles,
-    }  # fmt: skip
+    }
     return {"sitl": table}
 
 

@@ -4,7 +4,6 @@ the router up for other hosts' agents, and lands the swarm after an interrupt.""
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 import tomllib
@@ -21,11 +20,14 @@ from swarm_ctl.launch.children import (
     tail_row,
     wait_for_line,
 )
-from swarm_ctl.launch.cpu import CPU_LOOK_S, CpuBudget
+from swarm_ctl.launch.cpu import CpuBudget
+from swarm_ctl.launch.watch import status
 
 
 class Launcher:
     """Starts, watches and stops the processes of one launched run."""
+
+    t_run: float  # monotonic time the first follower logged a tick; unset: still setting up
 
     def __init__(
         self,
@@ -69,11 +71,24 @@ class Launcher:
         from transports.router import write_router_config
 
         path = write_router_config(self.out / "router.json5", fabric.router_config(self.sc, listen))
-        self.router = self.spawn("router", [sys.executable, "-m", "transports.router",
-                                            "--config", str(path),
-                                            "--watch-swarm", self.sc.swarm.swarm_id])  # fmt: skip
-        up = wait_for_line(self.router, lambda ln: ln.startswith("router ") and ln.endswith(" up"),
-                           timeout_s, poll_s=0.02)  # fmt: skip
+        self.router = self.spawn(
+            "router",
+            [
+                sys.executable,
+                "-m",
+                "transports.router",
+                "--config",
+                str(path),
+                "--watch-swarm",
+                self.sc.swarm.swarm_id,
+            ],
+        )
+        up = wait_for_line(
+            self.router,
+            lambda ln: ln.startswith("router ") and ln.endswith(" up"),
+            timeout_s,
+            poll_s=0.02,
+        )
         if up is None:
             raise ConfigError(
                 f"the Zenoh router on {listen} did not start: {last_line(self.router)}"
@@ -92,8 +107,17 @@ class Launcher:
         k = self.agents_per_process
         for g in range(0, len(self.agent_ids), k):
             ids = self.agent_ids[g : g + k]  # one process flies these agents (--id 1,2,3)
-            cmd = [py, "-m", "swarm_ctl", "agent", str(self.sc_path),
-                   "--id", ",".join(map(str, ids)), "--run-dir", str(self.out)]  # fmt: skip
+            cmd = [
+                py,
+                "-m",
+                "swarm_ctl",
+                "agent",
+                str(self.sc_path),
+                "--id",
+                ",".join(map(str, ids)),
+                "--run-dir",
+                str(self.out),
+            ]
             if self.realtime:
                 cmd.append("--realtime")
             name = f"agent{ids[0]}" if len(ids) == 1 else f"agents{ids[0]}-{ids[-1]}"
@@ -109,8 +133,16 @@ class Launcher:
         """Start ``swarm-ctl view --run-dir OUT`` and print its ``view: <url>`` line once it
         listens (before the agents start, so the page sees the whole flight). A view that
         does not come up is reported; the swarm flies anyway (the view is passive)."""
-        cmd = [sys.executable, "-m", "swarm_ctl", "view", "--run-dir", str(self.out),
-               "--view-port", str(port)]  # fmt: skip
+        cmd = [
+            sys.executable,
+            "-m",
+            "swarm_ctl",
+            "view",
+            "--run-dir",
+            str(self.out),
+            "--view-port",
+            str(port),
+        ]
         child = self.spawn("view", cmd)
         ln = wait_for_line(child, lambda ln: ln.startswith("view: http://"), timeout_s, 0.05)
         if ln is not None:
@@ -138,109 +170,14 @@ class Launcher:
         """SIGTERM every live child, SIGKILL what is left after the grace period."""
         self.procs.stop(self.children, grace_s)
 
-    def progress(self) -> str:
-        """The status line: simulated time, real-time factor and the worst consensus error
-        |e_i| (x, y) over the followers' last logged ticks; records ``t_sim``."""
-        return self.status()[1]
-
-    def status(self) -> tuple[int | None, str]:
-        """(the slowest follower's tick k, or None while setting up; the status text)."""
-        worst, k_min = 0.0, None
-        for i in self.followers:
-            row = tail_row(self.out / f"agent{i}.csv")
-            if row is None:
-                return None, f"setting up ({time.monotonic() - self.t0:.0f} s)"
-            k = int(row[1])
-            k_min = k if k_min is None else min(k_min, k)
-            try:
-                e = math.hypot(float(row[15]), float(row[16]))
-            except (ValueError, IndexError):
-                e = math.nan
-            worst = max(worst, e) if math.isfinite(e) else math.inf
-        t_sim = (k_min or 0) * self.sc.dt_s
-        self.t_sim = t_sim
-        wall = time.monotonic() - self.t_run if hasattr(self, "t_run") else 0.0
-        rtf = t_sim / wall if wall > 0 else 0.0
-        return (
-            k_min,
-            f"t = {t_sim:.2f} / {self.sc.duration_s:g} s, RTF {rtf:.2f}x, worst |e_i| {worst:.3f} m",
-        )
-
-    def watch(self) -> list[str]:
-        """Wait for the agents; returns the names of children that failed.
-
-        A failure during setup stops the run at once. Once the run has started, an agent that
-        dies is reported at once and the others fly on (the swarm is built to survive it);
-        the SITL dying ends the run.
-        """
-        from tqdm import tqdm
-
-        failed: list[str] = []
-        last = last_cpu = 0.0
-        bar = tqdm(total=self.sc.steps, desc=f"{self.sc.name}: setting up", unit="tick",
-                   file=sys.stderr, disable=self.quiet, dynamic_ncols=True, leave=True,
-                   bar_format="{desc} |{bar}| {percentage:3.0f}%")  # fmt: skip
-        while not self.interrupted:
-            states = [(c, c.proc.poll()) for c in self.agents]
-            bad = [c for c, rc in states if rc not in (None, 0) and c.name not in failed]
-            running = hasattr(self, "t_run")
-            for c in bad:
-                failed.append(c.name)
-                rc = c.proc.returncode
-                how = f"signal {-rc}" if rc < 0 else f"exit {rc}"
-                sys.stderr.write(f"\nlaunch: {c.name} died ({how}) after "
-                                 f"{time.monotonic() - self.t0:.1f} s"
-                                 + ("; the swarm flies on\n" if running else "\n"))  # fmt: skip
-                sys.stderr.flush()
-            router = getattr(self, "router", None)
-            if router is not None and router.proc.poll() is not None:
-                sys.stderr.write(f"\nlaunch: the Zenoh router died (exit {router.proc.returncode})"
-                                 "; the agents lost their neighbours\n")  # fmt: skip
-                failed.append("router")
-                break
-            if self.runs_sitl and self.sitl.proc.poll() is not None:
-                rc = self.sitl.proc.returncode
-                if (
-                    running
-                    and self.sitl_restarts_left > 0
-                    and not all(r is not None for _, r in states)
-                ):
-                    failed.append("sitl")
-                    self.restart_sitl(rc)
-                else:
-                    failed.append("sitl")
-                    break
-            if bad and not running:
-                break
-            if all(rc is not None for _, rc in states):
-                break
-            now = time.monotonic()
-            if not hasattr(self, "t_run") and (self.out / f"agent{self.followers[0]}.csv").exists():
-                self.t_run = now
-            redraw = now - last > 0.5 and not self.quiet
-            # the CPU budget's window needs two looks inside the flight: a 5-s flight at 5x
-            # real time lasts one second
-            if redraw or (running and now - last_cpu > CPU_LOOK_S):
-                k, text = self.status()
-                if k is not None and running:
-                    self.cpu.sample(k, self.sc.steps, self.children)
-                    last_cpu = now
-                if redraw:
-                    if k is not None:
-                        bar.n = min(k + 1, self.sc.steps)
-                    bar.set_description_str(f"{self.sc.name}: {text}")  # redraws
-                    last = now
-            time.sleep(0.05)  # a watch loop over child processes, not a synchronisation
-        bar.close()
-        return failed
-
     def restart_sitl(self, rc: int) -> None:
         """The SITL died (exit ``rc``) mid-run: start it again without the start barrier (the
         agents come back one by one and each joins when its vehicle is up again; the run is
         no longer deterministic)."""
         self.sitl_restarts_left -= 1
-        sys.stderr.write(f"\nlaunch: the SITL died (exit {rc}); restarting it: the "
-                         "agents reconnect\n")  # fmt: skip
+        sys.stderr.write(
+            f"\nlaunch: the SITL died (exit {rc}); restarting it: the agents reconnect\n"
+        )
         restart = self.out / "sitl.restart.toml"
         doc = tomllib.loads((self.out / "sitl.toml").read_text())
         doc["sitl"]["start_barrier_s"] = -1.0
@@ -273,8 +210,11 @@ class Launcher:
         router = getattr(self, "router", None)
         if router is not None:
             while time.monotonic() < deadline and router.proc.poll() is None:
-                lines = [ln for ln in router.log.read_text(errors="replace").splitlines()
-                         if ln.startswith("router: agents alive ")]  # fmt: skip
+                lines = [
+                    ln
+                    for ln in router.log.read_text(errors="replace").splitlines()
+                    if ln.startswith("router: agents alive ")
+                ]
                 if lines and lines[-1] == "router: agents alive []":
                     break
                 time.sleep(0.05)  # polling the router's log, bounded
@@ -289,7 +229,7 @@ class Launcher:
         vehicle is disarmed, then stops. True if all vehicles were seen disarmed. An agent
         still alive after ``agent_grace_s`` is killed (it would end itself then too:
         swarm_common.stopping)."""
-        self.progress()  # the simulated time reached, for the summary
+        status(self)  # the simulated time reached, for the summary
         self.procs.stop(self.agents, agent_grace_s, min_wait_s=0.1)
         landed = False
         deadline = time.monotonic() + land_timeout_s

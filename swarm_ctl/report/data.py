@@ -14,9 +14,28 @@ from swarm_ctl import metrics
 from swarm_ctl.core import learning
 
 TRAJECTORY_COLUMNS = (
-    "step", "t_s", "agent", "x", "y", "theta", "v", "w", "d1", "d2", "x_hat", "y_hat",
-    "theta_hat", "d1_hat", "d2_hat", "e_x", "e_y", "e_theta", "J_hat", "wc_norm", "wa_norm",
-)  # fmt: skip
+    "step",
+    "t_s",
+    "agent",
+    "x",
+    "y",
+    "theta",
+    "v",
+    "w",
+    "d1",
+    "d2",
+    "x_hat",
+    "y_hat",
+    "theta_hat",
+    "d1_hat",
+    "d2_hat",
+    "e_x",
+    "e_y",
+    "e_theta",
+    "J_hat",
+    "wc_norm",
+    "wa_norm",
+)
 
 
 def trajectory_table(res, trial: int = 0) -> np.ndarray:
@@ -117,9 +136,15 @@ def learning_metrics(res, trial: int = 0) -> dict[str, dict[str, float]]:
     )
     with np.errstate(all="ignore"):
         pr = learning.policy_report(
-            res.final_w_c[trial], res.final_w_a[trial], sc.graph.gain, v0, w0,
-            res.pose[-1, trial, 1:, 2], lp, sc.dt_s,
-        )  # fmt: skip
+            res.final_w_c[trial],
+            res.final_w_a[trial],
+            sc.graph.gain,
+            v0,
+            w0,
+            res.pose[-1, trial, 1:, 2],
+            lp,
+            sc.dt_s,
+        )
     out = {}
     for i in range(sc.n):
         out[str(i + 1)] = {
@@ -154,10 +179,20 @@ def run_metrics(res, trial: int = 0) -> dict:
     }
     u_ff = getattr(res, "u_ff", None)
     cons = metrics.consensus_metrics(
-        t, pose, res.u[ok, trial], res.e[ok, trial], res.u_nom[ok, trial],
-        idx, isf, lp.s_ii, lp.r_ii, lp.r_ij, lp.mu, sc.dt_s,
+        t,
+        pose,
+        res.u[ok, trial],
+        res.e[ok, trial],
+        res.u_nom[ok, trial],
+        idx,
+        isf,
+        lp.s_ii,
+        lp.r_ii,
+        lp.r_ij,
+        lp.mu,
+        sc.dt_s,
         None if u_ff is None else u_ff[ok, trial],
-    )  # fmt: skip
+    )
     verdict = metrics.consensus_verdict(t, pose)
     away = metrics.flew_away_step(pose)
     alt = getattr(res, "alt_m", None)

@@ -164,12 +164,16 @@ def run_figures(res, out: Path, trial: int = 0, prefix: str = "") -> list[Path]:
     """The standard figures of one run (disturbance, weights, cost, errors, trajectory)."""
     t = res.t_s
     name = res.scenario.name
-    paths = [out / f"{prefix}{stem}.png" for stem in
-             ("disturbance", "weights", "cost", "state_errors", "trajectory")]  # fmt: skip
+    paths = [
+        out / f"{prefix}{stem}.png"
+        for stem in ("disturbance", "weights", "cost", "state_errors", "trajectory")
+    ]
     if getattr(res, "wa_dist", None) is not None:
         paths.append(out / f"{prefix}weight_distance.png")
-        curves = {f"UAV{i + 1}": (res.wa_dist[:, trial, i], res.wc_dist[:, trial, i])
-                  for i in range(res.wa_dist.shape[2])}  # fmt: skip
+        curves = {
+            f"UAV{i + 1}": (res.wa_dist[:, trial, i], res.wc_dist[:, trial, i])
+            for i in range(res.wa_dist.shape[2])
+        }
         fig_weight_distance(t, curves, paths[-1], f"{name}: weights vs Riccati optimum")
     fig_disturbance(t, res.d[:, trial, 1:], res.d_hat[:, trial], paths[0], f"{name}: d vs d̂")
     fig_weights(t, res.wc_norm[:, trial], res.wa_norm[:, trial], paths[1], f"{name}: weights")

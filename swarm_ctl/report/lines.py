@@ -39,8 +39,10 @@ def separation_line(m: dict) -> str:
     s = m["separation"]
     i, j = s["pair"]
     name = lambda a: "leader" if a == 0 else f"UAV{a}"  # noqa: E731
-    line = (f"min separation {s['min_m']:.2f} m ({name(i)}–{name(j)} at {s['at_s']:.2f} s), "
-            f"radius {s['radius_m']:g} m")  # fmt: skip
+    line = (
+        f"min separation {s['min_m']:.2f} m ({name(i)}–{name(j)} at {s['at_s']:.2f} s), "
+        f"radius {s['radius_m']:g} m"
+    )
     return ("WARNING: " + line + " — below the radius") if s["below_radius"] else line
 
 
@@ -71,13 +73,25 @@ def lockstep_line(m: dict) -> str:
         return ""
     if c["deterministic"]:
         frame = c.get("frame", "unicycle")
-        ref = (f"the run simulate --wire-float32 computes, {frame} frame" if c.get("reference", True)
-               else f"no reference simulation models the {frame} frame")  # fmt: skip
+        ref = (
+            f"the run simulate --wire-float32 computes, {frame} frame"
+            if c.get("reference", True)
+            else f"no reference simulation models the {frame} frame"
+        )
         return (
             f"lock-step: every tick answered by every vehicle with every neighbour's state ({ref})"
         )
-    why = [f"{k.replace('_', ' ')} {c[k]}" for k in ("tick_timeouts", "barrier_timeouts",
-           "vehicles_dropped", "missing_neighbour_ticks", "missed_ticks") if c[k]]  # fmt: skip
+    why = [
+        f"{k.replace('_', ' ')} {c[k]}"
+        for k in (
+            "tick_timeouts",
+            "barrier_timeouts",
+            "vehicles_dropped",
+            "missing_neighbour_ticks",
+            "missed_ticks",
+        )
+        if c[k]
+    ]
     return "lock-step: NOT the reference run (" + ", ".join(why) + ")"
 
 
@@ -107,8 +121,11 @@ def cpu_line(m: dict, cpus: int | None = None) -> str:
         cpus = usable_cpus()
     per = b["processes"]
     agents = sum(v for k, v in per.items() if k.startswith("agent"))
-    parts = [f"{name} {per[key] / 1e3:.2f}" for name, key in (("SITL", "sitl"),
-             ("router", "router")) if key in per] + [f"agents {agents / 1e3:.2f}"]  # fmt: skip
+    parts = [
+        f"{name} {per[key] / 1e3:.2f}"
+        for name, key in (("SITL", "sitl"), ("router", "router"))
+        if key in per
+    ] + [f"agents {agents / 1e3:.2f}"]
     ceiling = cpu_ceiling_rtf(b["total_us"], dt, cpus)
     head = f"cpu: {b['total_us'] / 1e3:.2f} ms per tick ({', '.join(parts)}) on {cpus} CPU(s)"
     if m.get("realtime"):
@@ -127,8 +144,10 @@ def uncontrolled_line(m: dict) -> str:
             out.append(f"UAV{aid} {n} ticks ({100 * n / max(steps, 1):.0f} %)")
     if not out:
         return ""
-    return ("WARNING: vehicles out of velocity control (failsafe or operator; not flying the "
-            f"consensus command): {', '.join(out)}")  # fmt: skip
+    return (
+        "WARNING: vehicles out of velocity control (failsafe or operator; not flying the "
+        f"consensus command): {', '.join(out)}"
+    )
 
 
 def attacks_line(m: dict) -> str:

@@ -38,8 +38,12 @@ def _render_table(title, header, rows, width) -> str:
     tabulate = require("sweep", "tabulate").tabulate
 
     def render(cols: list[int]) -> str:
-        return tabulate([[r[c] for c in cols] for r in rows], headers=[header[c] for c in cols],
-                        tablefmt="simple", disable_numparse=True)  # fmt: skip
+        return tabulate(
+            [[r[c] for c in cols] for r in rows],
+            headers=[header[c] for c in cols],
+            tablefmt="simple",
+            disable_numparse=True,
+        )
 
     full = render(list(range(len(header))))
     if width is None or max(len(ln) for ln in full.splitlines()) <= width:
