@@ -24,8 +24,8 @@ def setup_pace(sc: Scenario) -> float:
     """The lock-step SITL's pace during the setup (× real time): swarm.setup_speed_factor up to
     8 vehicles, then slower in proportion (16 vehicles: half), so that a large fleet setting up
     at once on few cores still hovers before the clock reaches swarm.start_s (where the start
-    barrier holds it, freezing any vehicle still climbing). Measured here: 1 of 20 16-vehicle
-    launches at load ~40 had an agent still climbing when the clock reached the start at 5x."""
+    barrier holds it, freezing any vehicle still climbing; docs/scale.md, "Start-up that
+    scales")."""
     return sc.swarm.setup_speed_factor * min(1.0, 8.0 / (sc.n + 1))
 
 
@@ -34,10 +34,25 @@ def sitl_config(sc: Scenario, log_dir: Path, realtime: bool) -> dict:
     wind = {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(sc.wind).items()}
     v = sc.vehicle
     limits = asdict(v.limits)
-    vehicles = [{"pose": list(sc.leader_initial), "personality": v.personality,
-                 "frame": v.frame, "wind": {"kind": "none"}, "limits": limits}]  # fmt: skip
-    vehicles += [{"pose": list(p), "personality": v.personality, "frame": v.frame, "wind": wind,
-                  "limits": limits} for p in sc.follower_initial]  # fmt: skip
+    vehicles = [
+        {
+            "pose": list(sc.leader_initial),
+            "personality": v.personality,
+            "frame": v.frame,
+            "wind": {"kind": "none"},
+            "limits": limits,
+        }
+    ]
+    vehicles += [
+        {
+            "pose": list(p),
+            "personality": v.personality,
+            "frame": v.frame,
+            "wind": wind,
+            "limits": limits,
+        }
+        for p in sc.follower_initial
+    ]
     sw = sc.swarm
     # a swarm split over hosts: the SITL binds its host's address and vehicle i sends to the
     # host of agent i (all on 127.0.0.1 otherwise)
@@ -63,12 +78,18 @@ def sitl_config(sc: Scenario, log_dir: Path, realtime: bool) -> dict:
         # (swarm.setup_timeout_s each) and the launcher reports it; a barrier that timed out
         # before a slow agent (a busy machine) arrived would start the swarm without it
         "start_barrier_timeout_s": 2.0 * sw.setup_timeout_s + 1.0 * (sc.n + 1),
-        "ports": {"host": here, "api_local_base": sw.sitl_port_base,
-                  "api_remote_host": remote[0], "api_remote_base": sw.api_port_base,
-                  "gcs": True, "gcs_local": 0, "gcs_remote_host": here,
-                  "gcs_remote": sw.gcs_port},
+        "ports": {
+            "host": here,
+            "api_local_base": sw.sitl_port_base,
+            "api_remote_host": remote[0],
+            "api_remote_base": sw.api_port_base,
+            "gcs": True,
+            "gcs_local": 0,
+            "gcs_remote_host": here,
+            "gcs_remote": sw.gcs_port,
+        },
         "vehicle": vehicles,
-    }  # fmt: skip
+    }
     return {"sitl": table}
 
 
