@@ -36,7 +36,11 @@ SIM_WIND_SEED (turbulence seed; vehicle i draws the stream (seed, i)). Any SIM_W
 rebuilds the vehicle's wind from these values (the wind index k keeps counting). The channels
 are the paper's (d1 m/s along the heading, d2 rad/s on the yaw rate) in the unicycle frame and
 the world-frame air velocity (east, north) in m/s in the multicopter frame (docs/sitl.md).
-SIM_LOCKSTEP: this vehicle's client holds the clock (sitl_sim.core).
+SIM_LOCKSTEP: this vehicle's client holds the clock (sitl_sim.core). The multicopter's limits
+(speed, acceleration, jerk, yaw rate, velocity-loop lag) follow each autopilot's own parameters
+(WPNAV_ACCEL, PSC_JERK_XY, ATC_RATE_Y_MAX, ATC_INPUT_TC; MPC_XY_VEL_MAX, MPC_TILTMAX_AIR,
+MC_YAWRATE_MAX, MPC_XY_VEL_P_ACC / _D_ACC: swarm_common.autopilot_limits); the scenario's
+limits are written into them at boot, and a PARAM_SET acts from the next tick.
 
 Module layout (one seam each): ``streams`` (what is streamed when), ``handlers`` (MAVLink
 message handlers), ``modes`` (mode / arming state machine, takeoff, failsafes, vertical
@@ -61,6 +65,7 @@ from sitl_sim.modes import ModeMachine
 from sitl_sim.personality import PERSONALITY
 from sitl_sim.streams import Streams
 from sitl_sim.telemetry import SAMPLE_STREAMS, Telemetry
+from swarm_common.autopilot_limits import PLANT_PARAMS, limits_from_params, params_for_limits
 
 if TYPE_CHECKING:
     from sitl_sim.core import SitlCore
@@ -103,6 +108,11 @@ class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry):
         self.params: dict[str, float] = {n: v for n, (v, _) in self.p.params.items()}
         self.param_types: dict[str, int] = {n: t for n, (_, t) in self.p.params.items()}
         self.params[self.p.sysid_param] = float(self.sysid)
+        if self.multicopter:  # the scenario's limits are these parameters' values
+            self.params.update(params_for_limits(vcfg.personality, vcfg.limits))
+        self.plant_params = frozenset(PLANT_PARAMS[vcfg.personality])
+        self.limits = vcfg.limits  # what the plant flies (refresh_limits)
+        self.refresh_limits()
         self.lockstep = vcfg.opted_into_lockstep(cfg.clock)  # the client's lock-step contract
         self.params["SIM_LOCKSTEP"] = 1.0 if self.lockstep else 0.0
         self.param_names = list(self.params)
@@ -138,6 +148,12 @@ class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry):
         self.launch_xy = (float(vcfg.pose[0]), float(vcfg.pose[1]))
         self.init_guidance()
         self.init_missions()
+
+    def refresh_limits(self) -> None:
+        """The multicopter's limits follow its parameters (swarm_common.autopilot_limits);
+        the unicycle flies the scenario's limits as the paper's plant (no parameter acts)."""
+        if self.multicopter:
+            self.limits = limits_from_params(self.vcfg.personality, self.params, self.vcfg.limits)
 
     # ------------------------------------------------------------------ state queries
     @property

@@ -85,7 +85,7 @@ class Guidance:
             if (self.speed_sp and role == "cruise")
             else self.p.speed(self.params, role)
         )
-        return min(s, self.vcfg.limits.max_speed_m_s)
+        return min(s, self.limits.max_speed_m_s)
 
     # ------------------------------------------------------------------ setpoints
     def setpoint_local(self, m) -> bool | None:
@@ -254,7 +254,7 @@ class Guidance:
         b = self.behaviour
         v_des = (0.0, 0.0)
         target = self.nav_target()
-        lim = self.vcfg.limits.max_speed_m_s
+        lim = self.limits.max_speed_m_s
         if target is not None:
             v_des = mc.position_to_velocity(x, y, target[0], target[1], target[2])
             if math.hypot(target[0] - x, target[1] - y) < self.accept_radius():
@@ -272,10 +272,10 @@ class Guidance:
         v_des = mc.clip_speed(*v_des, lim)
         if self.yaw_sp is not None:
             rate = self.yaw_max_rate or self.p.speed(self.params, "yaw")
-            rate = min(rate, self.vcfg.limits.max_yaw_rate_rad_s)
+            rate = min(rate, self.limits.max_yaw_rate_rad_s)
             w = mc.yaw_rate_to_target(th, self.yaw_sp, rate)
         elif self.velocity_controlled:
-            lim_w = self.vcfg.limits.max_yaw_rate_rad_s
+            lim_w = self.limits.max_yaw_rate_rad_s
             w = max(-lim_w, min(lim_w, self.yaw_rate_sp))
         else:
             w = 0.0
@@ -297,7 +297,7 @@ class Guidance:
             w,
             (float(wind[0]), float(wind[1])),
             dt_s,
-            self.vcfg.limits.velocity_lag_s,
+            self.limits.velocity_lag_s,
         )
         self.last_k = tick
         th = pose[2]

@@ -286,6 +286,8 @@ class Handlers:
                 self.params[name] = old
                 self._rebuild_wind()
                 self.counters["param_rejected"] += 1
+        if name in self.plant_params:
+            self.refresh_limits()
         return [self._param_value(name)]
 
     def _decode_param(self, name: str, wire: float) -> float | None:

@@ -31,6 +31,7 @@ import math
 from dataclasses import dataclass
 
 from sitl_sim.mav import M
+from swarm_common.autopilot_limits import PLANT_PARAMS
 from swarm_common.modes import ARDUCOPTER_MODES, PX4_MODES, px4_custom_mode
 
 ACCEPTED = M.MAV_RESULT_ACCEPTED
@@ -117,6 +118,14 @@ class Personality:
         if v <= 0.0 and role != "cruise":
             return self.speed(params, "cruise")
         return v
+
+
+def _plant_params(personality: str) -> dict[str, tuple[float, int]]:
+    """The multicopter plant's parameters (swarm_common.autopilot_limits), typed."""
+    return {
+        n: (v, getattr(M, f"MAV_PARAM_TYPE_{t}"))
+        for n, (v, t, _) in PLANT_PARAMS[personality].items()
+    }
 
 
 _SIM_PARAMS = {
@@ -248,13 +257,14 @@ ARDUPILOT = Personality(
         "SYSID_THISMAV": (1.0, INT16),
         "FENCE_ENABLE": (0.0, INT8),
         "GUID_TIMEOUT": (3.0, REAL32),  # s
-        "WPNAV_SPEED": (500.0, REAL32),  # cm/s (guided goto, AUTO, RTL if RTL_SPEED = 0)
+        "WPNAV_SPEED": (1000.0, REAL32),  # cm/s (guided goto, AUTO, RTL if RTL_SPEED = 0)
         "WPNAV_SPEED_UP": (250.0, REAL32),  # cm/s takeoff climb
         "WPNAV_SPEED_DN": (150.0, REAL32),  # cm/s
         "WPNAV_RADIUS": (200.0, REAL32),  # cm, waypoint reached
         "LAND_SPEED": (50.0, INT16),  # cm/s
         "RTL_SPEED": (0.0, INT16),  # cm/s, 0 = WPNAV_SPEED
         "ATC_SLEW_YAW": (6000.0, REAL32),  # cdeg/s, yaw-angle targets
+        **_plant_params("ardupilot"),  # the multicopter's limits (docs/sitl.md)
         **_SIM_PARAMS,
     },
     param_bytewise=False,
@@ -348,9 +358,10 @@ PX4 = Personality(
         "MPC_LAND_SPEED": (0.7, REAL32),  # m/s
         "MPC_Z_VEL_MAX_DN": (1.5, REAL32),  # m/s
         "MPC_XY_CRUISE": (5.0, REAL32),  # m/s (missions, RTL, goto)
-        "MPC_YAWRAUTO_MAX": (45.0, REAL32),  # deg/s, yaw-angle targets
+        "MPC_YAWRAUTO_MAX": (60.0, REAL32),  # deg/s, yaw-angle targets
         "NAV_ACC_RAD": (2.0, REAL32),  # m, waypoint reached
         "COM_OF_LOSS_T": (1.0, REAL32),  # s
+        **_plant_params("px4"),  # the multicopter's limits (docs/sitl.md)
         **_SIM_PARAMS,
     },
     param_bytewise=True,

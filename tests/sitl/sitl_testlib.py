@@ -121,3 +121,112 @@ def lockstep_config(n: int = 1, personality: str = "ardupilot", **kw) -> SitlCon
     kw.setdefault("frame", "unicycle")  # the paper's plant: the parity tests' model
     kw.setdefault("start_unix_s", 1_700_000_000.0)
     return SitlConfig.fleet(n, personality=personality, **kw)
+
+
+class UdpVehicle:
+    """One lock-step vehicle of a real ``Sitl`` flown over loopback UDP by pymavlink, as an
+    agent flies it: ``with UdpVehicle(personality, **cfg) as uv: uv.airborne(); uv.step(...)``.
+
+    ``param_set`` checks the PARAM_VALUE echo; ``steps`` answers each tick's telemetry with a
+    velocity setpoint stamped for it and returns the received LOCAL_POSITION_NED messages (and
+    ATTITUDE yaw / yawspeed) of those ticks.
+    """
+
+    def __init__(self, personality: str, **cfg):
+        from pymavlink import mavutil
+
+        from sitl_sim.server import Sitl
+
+        self.personality = personality
+        self.conn = mavutil.mavlink_connection(
+            "udpin:127.0.0.1:0", source_system=255, source_component=190
+        )
+        port = self.conn.port.getsockname()[1]
+        cfg.setdefault("clock", "lockstep")
+        cfg.setdefault("lockstep_timeout_s", 2.0)
+        cfg.setdefault("start_unix_s", 1_700_000_000.0)
+        self.cfg = SitlConfig.fleet(
+            1, personality, api_local_port_base=0, api_remote_port_base=port, gcs_enabled=False,
+            **cfg,
+        )  # fmt: skip
+        self.sitl = Sitl(self.cfg)
+
+    def __enter__(self):
+        self.sitl.start()
+        assert self.conn.wait_heartbeat(timeout=5) is not None
+        return self
+
+    def __exit__(self, *exc):
+        self.sitl.stop()
+        self.conn.close()
+        assert self.sitl.error is None
+
+    def cmd(self, command: int, *p: float) -> int:
+        p = (*p, *([0.0] * (7 - len(p))))
+        self.conn.mav.command_long_send(1, 1, command, 0, *p)
+        while True:
+            m = self.conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=5)
+            assert m is not None, f"no COMMAND_ACK for {command}"
+            if m.command == command:
+                return m.result
+
+    def param_set(self, name: str, value: float, ptype: int = M.MAV_PARAM_TYPE_REAL32) -> float:
+        """PARAM_SET, and the PARAM_VALUE echo's value (asserted equal, as a float32)."""
+        self.conn.mav.param_set_send(1, 1, name.encode(), value, ptype)
+        while True:
+            pv = self.conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=5)
+            assert pv is not None, f"no PARAM_VALUE for {name}"
+            if pv.param_id == name:
+                break
+        import struct
+
+        assert pv.param_value == struct.unpack("<f", struct.pack("<f", value))[0]
+        return pv.param_value
+
+    def setpoint(self, stamp: int, vn: float = 0.0, ve: float = 0.0, yaw_rate: float = 0.0):
+        """LOCAL_NED velocity (north, east, m/s) + yaw rate (rad/s, cw) for tick ``stamp``."""
+        self.conn.mav.set_position_target_local_ned_send(
+            stamp, 1, 1, M.MAV_FRAME_LOCAL_NED, VEL_YAWRATE, 0, 0, 0, vn, ve, 0, 0, 0, 0, 0,
+            yaw_rate,
+        )  # fmt: skip
+
+    def airborne(self, alt: float = 0.5) -> None:
+        """Take off to ``alt`` m and switch to velocity control (GUIDED / OFFBOARD)."""
+        for msg_id in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE):
+            assert self.cmd(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 5000) == 0
+        if self.personality == "ardupilot":
+            assert self.cmd(M.MAV_CMD_DO_SET_MODE, 1, 4) == 0
+            assert self.cmd(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+            assert self.cmd(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt) == 0
+        else:
+            self.param_set("MIS_TAKEOFF_ALT", alt)
+            assert self.cmd(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+            assert self.cmd(M.MAV_CMD_NAV_TAKEOFF, *([math.nan] * 7)) == 0
+        while True:  # climb (wall-clock pace: nobody is under velocity control yet)
+            m = self.conn.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=5)
+            assert m is not None
+            if m.z <= -alt + 1e-3:
+                break
+        if self.personality == "px4":
+            for _ in range(40):  # stream setpoints before asking for OFFBOARD (PX4's rule)
+                m = self.conn.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=5)
+                self.setpoint(m.time_boot_ms)
+            assert self.cmd(M.MAV_CMD_DO_SET_MODE, 129, 6) == 0
+
+    def steps(self, n: int, vn: float = 0.0, ve: float = 0.0, yaw_rate: float = 0.0):
+        """Answer ``n`` lock-step ticks with the same setpoint: [(LOCAL_POSITION_NED, yaw,
+        yawspeed)] of those ticks, in order (the first is the state the setpoint acts on)."""
+        out = []
+        att: dict[int, tuple[float, float]] = {}
+        while len(out) < n:
+            m = self.conn.recv_match(
+                type=["LOCAL_POSITION_NED", "ATTITUDE"], blocking=True, timeout=5
+            )
+            assert m is not None
+            if m.get_type() == "ATTITUDE":
+                att[m.time_boot_ms] = (m.yaw, m.yawspeed)
+                continue
+            out.append(m)
+            self.setpoint(m.time_boot_ms, vn, ve, yaw_rate)
+        nan2 = (math.nan, math.nan)  # a tick whose ATTITUDE has not arrived yet
+        return [(m, *att.get(m.time_boot_ms, nan2)) for m in out]

@@ -64,11 +64,11 @@ def xy(core):
 @pytest.mark.parametrize("personality", ["ardupilot", "px4"])
 @pytest.mark.parametrize("heading", [0.0, 2.0, -2.5])
 def test_local_ned_velocity_moves_north_whatever_the_heading(personality, heading):
-    core, c, _ = airborne(personality, heading)
+    core, c, v = airborne(personality, heading)
     x0, y0, th0 = xy(core)
     fly(core, c, 3.0, vx=2.0, frame=LOCAL, mask=VEL)
     x, y, th = xy(core)
-    lag = mc.DEFAULT_LAG_S
+    lag = v.limits.velocity_lag_s  # the personality's (ATC_INPUT_TC; PX4: MPC_XY_VEL_*_ACC)
     expect = 2.0 * (3.0 - lag * (1 - math.exp(-3.0 / lag)))  # first-order lag from rest
     assert y - y0 == pytest.approx(expect, abs=0.02) and abs(x - x0) < 1e-9
     assert th == pytest.approx(th0)  # yaw held (yaw and yaw rate ignored)
@@ -132,11 +132,11 @@ def test_wind_is_air_velocity_with_negative_control(personality):
     wind = WindSpec(kind="constant", mean=(4.0, 0.0))  # channels: (east, north) m/s
     drift = {}
     for name, w in (("wind", wind), ("still", None)):
-        core, c, _ = airborne(personality, wind=w)
+        core, c, v = airborne(personality, wind=w)
         x0, y0, _ = xy(core)
         fly(core, c, 4.0, vx=0.0, frame=LOCAL, mask=VEL)
         drift[name] = (xy(core)[0] - x0, xy(core)[1] - y0)
-    lag, tau_d = mc.DEFAULT_LAG_S, mc.DRAG_TIME_S
+    lag, tau_d = v.limits.velocity_lag_s, mc.DRAG_TIME_S
     assert drift["wind"][0] > 0.8 * 4.0 * lag / tau_d * 4.0  # east, at ~0.4 m/s
     assert abs(drift["wind"][1]) < 1e-9
     assert drift["still"] == (0.0, 0.0)
