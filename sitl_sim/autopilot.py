@@ -88,7 +88,9 @@ class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry):
         self.vcfg = vcfg
         self.sim = sim
         self.p = PERSONALITY[vcfg.personality]
-        self.multicopter = vcfg.frame == "multicopter"
+        # the multicopter's guidance flies both multicopter frames; "rotorpy" swaps the plant
+        self.multicopter = vcfg.frame in ("multicopter", "rotorpy")
+        self.rigid_body = None  # frame "rotorpy": its RotorpyVehicle while airborne
         # signing: the API link uses this vehicle's own key (else the fleet key); the shared
         # GCS link always the fleet key (its datagrams are parsed before the target is known)
         allow = cfg.signing_allow_unsigned

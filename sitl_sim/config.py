@@ -13,6 +13,7 @@ TOML (a scenario file may hold other tables; only ``[sitl]`` is read, every key 
     personality = "ardupilot"     # default of every vehicle: "ardupilot" | "px4"
     frame = "multicopter"         # default of every vehicle: "multicopter" | "unicycle" (the
                                   # paper's plant (5); its scenarios say so, see docs/sitl.md)
+                                  # | "rotorpy" (a rigid-body quadrotor, extra swarm-ctl[rotorpy])
     dt_s = 0.005                  # plant / lock-step period T, 0.001 .. 1.0 s
     clock = "free"                # "free" (= "realtime") | "lockstep": the default of every
                                   # vehicle's lock-step opt-in (see "Clock" below)
@@ -339,6 +340,8 @@ def validate(cfg: SitlConfig) -> None:
         key = f"sitl.vehicle[{i}]"
         _check_choice(f"{key}.personality", v.personality, PERSONALITIES)
         _check_choice(f"{key}.frame", v.frame, VEHICLE_FRAMES)
+        if v.frame == "rotorpy":
+            _check_rotorpy(f"{key}.frame")
         if len(v.pose) != 3 or not all(math.isfinite(float(a)) for a in v.pose):
             raise _err(f"{key}.pose", v.pose, "[x_m, y_m, theta_rad], finite numbers")
         _check_choice(f"{key}.wind.kind", v.wind.kind, WIND_KINDS)
@@ -358,6 +361,14 @@ def validate(cfg: SitlConfig) -> None:
         if v.api_remote_host is not None:
             _check_host(f"{key}.api_remote_host", v.api_remote_host)
         _check_key(f"{key}.signing_key", v.signing_key)
+
+
+def _check_rotorpy(key: str) -> None:
+    """frame = "rotorpy" needs the optional extra: say so in one line, before anything starts."""
+    try:
+        import swarm_common.rotorpy_plant  # noqa: F401
+    except ImportError as exc:
+        raise ConfigError(f"{key}: {exc}") from None
 
 
 def _check_key(key: str, value: Any) -> None:

@@ -290,6 +290,8 @@ class Guidance:
         """Integrate one multicopter tick: (new pose, forward speed) (wind: air velocity)."""
         v_des, w = self.mc_desired()
         wind = self.wind.at(tick)[0]
+        if self.vcfg.frame == "rotorpy":
+            return self._rigid_body_advance(v_des, w, (float(wind[0]), float(wind[1])), dt_s, tick)
         pose, self.mc_vel = mc.step(
             self.pose(),
             self.mc_vel,
@@ -299,6 +301,18 @@ class Guidance:
             dt_s,
             self.limits.velocity_lag_s,
         )
+        self.last_k = tick
+        th = pose[2]
+        return pose, self.mc_vel[0] * math.cos(th) + self.mc_vel[1] * math.sin(th)
+
+    def _rigid_body_advance(self, v_des, w, wind, dt_s: float, tick: int):
+        """Frame "rotorpy": the same setpoint flown by rotorpy's quadrotor and SE3 controller
+        (swarm_common.rotorpy_plant), created at the pose when the vehicle gets airborne."""
+        if self.rigid_body is None or self.last_k != tick - 1:
+            from swarm_common.rotorpy_plant import RotorpyVehicle  # the optional extra
+
+            self.rigid_body = RotorpyVehicle(self.pose(), self.mc_vel, self.alt_m)
+        pose, self.mc_vel = self.rigid_body.step(v_des, w, self.alt_m, self.climb_m_s, wind, dt_s)
         self.last_k = tick
         th = pose[2]
         return pose, self.mc_vel[0] * math.cos(th) + self.mc_vel[1] * math.sin(th)

@@ -34,8 +34,10 @@ __all__ = [
 PERSONALITIES = ("ardupilot", "px4")  # autopilot emulations (and what a link expects of one)
 # how a simulated vehicle moves: "unicycle" is the paper's plant (5) (body-forward speed and yaw
 # rate only, wind in the input channels); "multicopter" is what ArduCopter GUIDED / PX4
-# OFFBOARD give a client (velocity in x, y, z, yaw, position targets; wind as air velocity)
-VEHICLE_FRAMES = ("unicycle", "multicopter")
+# OFFBOARD give a client (velocity in x, y, z, yaw, position targets; wind as air velocity);
+# "rotorpy" is the same autopilot flying a rigid-body quadrotor (swarm_common.rotorpy_plant,
+# the optional extra swarm-ctl[rotorpy])
+VEHICLE_FRAMES = ("unicycle", "multicopter", "rotorpy")
 
 
 @dataclass(frozen=True)
