@@ -69,12 +69,14 @@ from swarm_common.autopilot_limits import PLANT_PARAMS, limits_from_params, para
 
 if TYPE_CHECKING:
     from sitl_sim.core import SitlCore
+    from sitl_sim.handlers import Handler
+    from swarm_common.rotorpy_plant import RotorpyVehicle
 
 # what the planar position does this tick: frozen (landed), the unicycle plant, hold in
 # place, translate toward a target (unicycle RTL / mission), the multicopter frame
 FROZEN, PLANT, HOLD, RTL, MULTICOPTER = 0, 1, 2, 3, 4
 IN_PHASE = frozenset({*SAMPLE_STREAMS, "POSITION_TARGET_LOCAL_NED"})
-HANDLERS = {**_BASE_HANDLERS, **MISSION_HANDLERS}
+HANDLERS: dict[str, Handler] = {**_BASE_HANDLERS, **MISSION_HANDLERS}
 
 
 class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry):
@@ -90,7 +92,7 @@ class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry):
         self.p = PERSONALITY[vcfg.personality]
         # the multicopter's guidance flies both multicopter frames; "rotorpy" swaps the plant
         self.multicopter = vcfg.frame in ("multicopter", "rotorpy")
-        self.rigid_body = None  # frame "rotorpy": its RotorpyVehicle while airborne
+        self.rigid_body: RotorpyVehicle | None = None  # frame "rotorpy", while airborne
         # signing: the API link uses this vehicle's own key (else the fleet key); the shared
         # GCS link always the fleet key (its datagrams are parsed before the target is known)
         allow = cfg.signing_allow_unsigned

@@ -143,13 +143,14 @@ class UdpVehicle:
         )
         port = self.conn.port.getsockname()[1]
         cfg.setdefault("clock", "lockstep")
-        cfg.setdefault("lockstep_timeout_s", 2.0)
+        cfg.setdefault("lockstep_timeout_s", 10.0)  # a busy machine must not skip ticks
         cfg.setdefault("start_unix_s", 1_700_000_000.0)
         self.cfg = SitlConfig.fleet(
             1, personality, api_local_port_base=0, api_remote_port_base=port, gcs_enabled=False,
             **cfg,
         )  # fmt: skip
         self.sitl = Sitl(self.cfg)
+        self.held: list = []  # tick samples received while waiting for something else
 
     def __enter__(self):
         self.sitl.start()
@@ -161,11 +162,34 @@ class UdpVehicle:
         self.conn.close()
         assert self.sitl.error is None
 
+    _SAMPLE = ("LOCAL_POSITION_NED", "ATTITUDE")
+
+    def _recv(self, kind: str, blocking: bool = True):
+        """The next ``kind`` message; the tick samples that arrive meanwhile are kept for
+        ``steps`` (in lock-step the clock waits for the answer to the newest one)."""
+        while True:
+            m = self.conn.recv_match(
+                type=[kind, *self._SAMPLE], blocking=blocking, timeout=5 if blocking else None
+            )
+            if m is None or m.get_type() == kind:
+                return m
+            self.held.append(m)
+
+    def _lpn(self):
+        """The next LOCAL_POSITION_NED (held ones first)."""
+        while self.held:
+            m = self.held.pop(0)
+            if m.get_type() == "LOCAL_POSITION_NED":
+                return m
+        m = self.conn.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=5)
+        assert m is not None
+        return m
+
     def cmd(self, command: int, *p: float) -> int:
         p = (*p, *([0.0] * (7 - len(p))))
         self.conn.mav.command_long_send(1, 1, command, 0, *p)
         while True:
-            m = self.conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=5)
+            m = self._recv("COMMAND_ACK")
             assert m is not None, f"no COMMAND_ACK for {command}"
             if m.command == command:
                 return m.result
@@ -174,7 +198,7 @@ class UdpVehicle:
         """PARAM_SET, and the PARAM_VALUE echo's value (asserted equal, as a float32)."""
         self.conn.mav.param_set_send(1, 1, name.encode(), value, ptype)
         while True:
-            pv = self.conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=5)
+            pv = self._recv("PARAM_VALUE")
             assert pv is not None, f"no PARAM_VALUE for {name}"
             if pv.param_id == name:
                 break
@@ -203,30 +227,42 @@ class UdpVehicle:
             assert self.cmd(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
             assert self.cmd(M.MAV_CMD_NAV_TAKEOFF, *([math.nan] * 7)) == 0
         while True:  # climb (wall-clock pace: nobody is under velocity control yet)
-            m = self.conn.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=5)
-            assert m is not None
+            m = self._lpn()
             if m.z <= -alt + 1e-3:
                 break
         if self.personality == "px4":
             for _ in range(40):  # stream setpoints before asking for OFFBOARD (PX4's rule)
-                m = self.conn.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=5)
-                self.setpoint(m.time_boot_ms)
+                self.setpoint(self._lpn().time_boot_ms)
             assert self.cmd(M.MAV_CMD_DO_SET_MODE, 129, 6) == 0
 
     def steps(self, n: int, vn: float = 0.0, ve: float = 0.0, yaw_rate: float = 0.0):
         """Answer ``n`` lock-step ticks with the same setpoint: [(LOCAL_POSITION_NED, yaw,
-        yawspeed)] of those ticks, in order (the first is the state the setpoint acts on)."""
+        yawspeed)] of those ticks, in order (the first is the state the setpoint acts on).
+        In lock-step one tick's sample is in flight at a time; samples queued before (the
+        clock runs free until velocity control starts) are skipped for the newest."""
         out = []
         att: dict[int, tuple[float, float]] = {}
+        types = ["LOCAL_POSITION_NED", "ATTITUDE"]
         while len(out) < n:
-            m = self.conn.recv_match(
-                type=["LOCAL_POSITION_NED", "ATTITUDE"], blocking=True, timeout=5
-            )
+            if self.held:
+                m = self.held.pop(0)
+            else:
+                m = self.conn.recv_match(type=types, blocking=True, timeout=5)
             assert m is not None
-            if m.get_type() == "ATTITUDE":
-                att[m.time_boot_ms] = (m.yaw, m.yawspeed)
+            latest = None
+            while m is not None:  # answer only the newest tick: samples queued while the
+                if m.get_type() == "ATTITUDE":  # clock ran free (before velocity control)
+                    att[m.time_boot_ms] = (m.yaw, m.yawspeed)  # are stale, and a setpoint
+                else:  # stamped for one of them would be dropped and the tick time out
+                    latest = m
+                m = (
+                    self.held.pop(0)
+                    if self.held
+                    else self.conn.recv_match(type=types, blocking=False)
+                )
+            if latest is None:
                 continue
-            out.append(m)
-            self.setpoint(m.time_boot_ms, vn, ve, yaw_rate)
+            out.append(latest)
+            self.setpoint(latest.time_boot_ms, vn, ve, yaw_rate)
         nan2 = (math.nan, math.nan)  # a tick whose ATTITUDE has not arrived yet
         return [(m, *att.get(m.time_boot_ms, nan2)) for m in out]

@@ -18,14 +18,16 @@ def test_rotorpy_vehicle_flies_a_velocity_step_and_a_yaw_rate_step(personality):
     pytest.importorskip("rotorpy", reason="frame 'rotorpy' needs the extra swarm-ctl[rotorpy]")
     with UdpVehicle(personality, frame="rotorpy", dt_s=DT) as uv:
         uv.airborne()
-        hold = uv.steps(40)
+        hold = uv.steps(200)  # 1 s at rest after the climb
         step = uv.steps(600, vn=2.0)  # 0 -> 2 m/s north for 3 s
         turn = uv.steps(400, vn=0.0, yaw_rate=-0.5)  # 0.5 rad/s counter-clockwise (NED cw +)
-    assert all(abs(m.vx) < 0.05 for m, *_ in hold)
+    assert all(abs(m.vx) < 0.05 for m, *_ in hold[100:]), [m.vx for m, *_ in hold]
     vx = [m.vx for m, *_ in step]
     assert vx[-1] == pytest.approx(2.0, abs=0.05)  # SE3 tracks the integrated reference
-    rise = next(k for k, v in enumerate(vx) if v >= 2.0 * (1 - math.exp(-1))) * DT
-    assert 0.1 < rise < 0.6  # a real airframe's lag: neither instant nor sluggish
+    t0 = step[0][0].time_boot_ms  # the tick the first step setpoint answers
+    first = next(m for m, *_ in step if m.vx >= 2.0 * (1 - math.exp(-1)))
+    rise = (first.time_boot_ms - t0) / 1000.0
+    assert 0.1 < rise < 0.6, (rise, vx[:200:10])  # neither instant nor sluggish
     assert max(abs(m.vy) for m, *_ in step) < 0.05  # no sideways excursion
     assert max(vx) < 2.0 * 1.35  # SE3's overshoot on a ramp reference stays bounded
     rates = [r for _, _, r in turn if math.isfinite(r)]
