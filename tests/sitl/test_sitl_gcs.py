@@ -165,15 +165,31 @@ def test_mavftp_is_nakked_at_once_and_protocol_version_answered(personality):
     assert (seq, opcode, size, req, ftp.payload[12]) == (8, 129, 1, 4, 10)  # NAK FileNotFound
     result, msgs = c.command(M.MAV_CMD_REQUEST_PROTOCOL_VERSION, 1)
     assert result == 0 and msgs[0].get_type() == "COMMAND_ACK" and len(msgs) == 2
-    # pymavlink 2.4.50 has no PROTOCOL_VERSION class: check id, CRC (extra 217) and fields
-    buf = bytes(msgs[1].get_msgbuf())
+    assert protocol_version(msgs[1]) == (200, 100, 200)
+
+
+def protocol_version(msg) -> tuple[int, int, int]:
+    """(version, min_version, max_version) of a PROTOCOL_VERSION frame: pymavlink 2.4.50 has
+    no class for it, so check the id, the CRC (extra 217) and unpack the fields."""
+    buf = bytes(msg.get_msgbuf())
     n = buf[1]
     assert buf[7] | buf[8] << 8 | buf[9] << 16 == 300
     crc = x25crc(buf[1 : 10 + n])
     crc.accumulate([217])
     assert crc.crc == struct.unpack_from("<H", buf, 10 + n)[0]
-    version, lo, hi = struct.unpack_from("<HHH", buf[10 : 10 + n].ljust(22, b"\0"))
-    assert (version, lo, hi) == (200, 100, 200)
+    return struct.unpack_from("<HHH", buf[10 : 10 + n].ljust(22, b"\0"))
+
+
+@pytest.mark.parametrize("link", ["api", "gcs"])
+@pytest.mark.parametrize("personality", PERS)
+def test_request_message_protocol_version_is_answered(personality, link):
+    """A QGroundControl-style connect asks with REQUEST_MESSAGE (512) for PROTOCOL_VERSION
+    (300), on the GCS link as on the API link; both autopilots answer it."""
+    c = Client(core_of(personality), link=link)
+    result, msgs = c.command(M.MAV_CMD_REQUEST_MESSAGE, 300, *[math.nan] * 6)  # PX4: NaN
+    assert result == M.MAV_RESULT_ACCEPTED
+    (pv,) = [m for m in msgs if m.get_type() != "COMMAND_ACK"]  # pymavlink: UNKNOWN_300
+    assert protocol_version(pv) == (200, 100, 200)
 
 
 # ----------------------------------------------------------------------------- missions
