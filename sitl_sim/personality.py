@@ -264,6 +264,13 @@ ARDUPILOT = Personality(
         "LAND_SPEED": (50.0, INT16),  # cm/s
         "RTL_SPEED": (0.0, INT16),  # cm/s, 0 = WPNAV_SPEED
         "ATC_SLEW_YAW": (6000.0, REAL32),  # cdeg/s, yaw-angle targets
+        # carried (read and written as ArduCopter's, not simulated): the motors' defaults,
+        # AP_MotorsMulticopter.h AP_MOTORS_SPIN_*_DEFAULT, AP_MOTORS_THST_*_DEFAULT
+        "MOT_SPIN_ARM": (0.10, REAL32),
+        "MOT_SPIN_MIN": (0.15, REAL32),
+        "MOT_SPIN_MAX": (0.95, REAL32),
+        "MOT_THST_HOVER": (0.35, REAL32),
+        "MOT_THST_EXPO": (0.65, REAL32),
         **_plant_params("ardupilot"),  # the multicopter's limits (docs/sitl.md)
         **_SIM_PARAMS,
     },

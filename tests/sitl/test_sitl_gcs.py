@@ -109,9 +109,11 @@ def test_parameters_carry_their_types_and_the_personalitys_names(personality):
     assert len(params) == msgs[0].param_count and len(params) >= 20
     assert sorted(m.param_index for m in msgs) == list(range(len(params)))
     names = {
-        "ardupilot": ("WPNAV_SPEED", "WPNAV_SPEED_UP", "LAND_SPEED", "GUID_TIMEOUT"),
-        "px4": ("MIS_TAKEOFF_ALT", "MPC_XY_CRUISE", "MPC_LAND_SPEED", "COM_OF_LOSS_T"),
-    }[personality]
+        "ardupilot": ("WPNAV_SPEED", "WPNAV_SPEED_UP", "LAND_SPEED", "GUID_TIMEOUT",
+                      "WPNAV_ACCEL", "PSC_JERK_XY", "ATC_INPUT_TC", "MOT_SPIN_MIN"),
+        "px4": ("MIS_TAKEOFF_ALT", "MPC_XY_CRUISE", "MPC_LAND_SPEED", "COM_OF_LOSS_T",
+                "MPC_XY_VEL_MAX", "MPC_ACC_HOR", "MPC_JERK_AUTO", "MC_YAWRATE_MAX"),
+    }[personality]  # fmt: skip
     assert all(n in params for n in names)
     types = {m.param_type for m in msgs}
     assert M.MAV_PARAM_TYPE_REAL32 in types and len(types) >= 2  # not everything REAL32
@@ -120,6 +122,12 @@ def test_parameters_carry_their_types_and_the_personalitys_names(personality):
         assert struct.unpack("<i", struct.pack("<f", sysid.param_value))[0] == 1
     else:  # ArduPilot casts to float
         assert sysid.param_value == 1.0 and sysid.param_type == M.MAV_PARAM_TYPE_INT16
+        # a carried parameter (DroneKit's SITL tests read and write MOT_SPIN_MIN): its
+        # ArduCopter default, and a PARAM_SET echoed with the exact value
+        assert params["MOT_SPIN_MIN"].param_value == pytest.approx(0.15)
+        (echo,) = c.send(M.MAVLink_param_set_message(1, 1, b"MOT_SPIN_MIN", 0.2, 9))
+        f32 = struct.unpack("<f", struct.pack("<f", 0.2))[0]  # the exact REAL32 sent
+        assert echo.param_id == "MOT_SPIN_MIN" and echo.param_value == f32
 
 
 @pytest.mark.parametrize("personality", PERS)
