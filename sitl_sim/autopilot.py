@@ -66,6 +66,7 @@ from sitl_sim.personality import PERSONALITY
 from sitl_sim.streams import Streams
 from sitl_sim.telemetry import SAMPLE_STREAMS, Telemetry
 from swarm_common.autopilot_limits import PLANT_PARAMS, limits_from_params, params_for_limits
+from swarm_common.multicopter import MulticopterParams
 
 if TYPE_CHECKING:
     from sitl_sim.core import SitlCore
@@ -92,7 +93,10 @@ class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry):
         self.p = PERSONALITY[vcfg.personality]
         # the multicopter's guidance flies both multicopter frames; "rotorpy" swaps the plant
         self.multicopter = vcfg.frame in ("multicopter", "rotorpy")
+        self.rigid_body_frame = vcfg.frame == "rotorpy"
         self.rigid_body: RotorpyVehicle | None = None  # frame "rotorpy", while airborne
+        self.rigid_body_tick = -1  # the last tick it flew
+        self.mc_params = MulticopterParams.from_limits(vcfg.limits)  # (refresh_limits)
         # signing: the API link uses this vehicle's own key (else the fleet key); the shared
         # GCS link always the fleet key (its datagrams are parsed before the target is known)
         allow = cfg.signing_allow_unsigned
@@ -158,6 +162,7 @@ class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry):
         the unicycle flies the scenario's limits as the paper's plant (no parameter acts)."""
         if self.multicopter:
             self.limits = limits_from_params(self.vcfg.personality, self.params, self.vcfg.limits)
+            self.mc_params = MulticopterParams.from_limits(self.limits)
 
     # ------------------------------------------------------------------ state queries
     @property
@@ -251,6 +256,8 @@ class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry):
         if not (self.armed and self.in_air):
             return FROZEN, 0.0, 0.0, 0.0, 0.0
         if self.multicopter:
+            if self.velocity_controlled and self.epoch_tick is None:
+                self.epoch_tick = tick
             return MULTICOPTER, 0.0, 0.0, 0.0, 0.0
         if self.velocity_controlled:
             if self.epoch_tick is None:

@@ -53,6 +53,7 @@ class Guidance(_Vehicle):
 
     def init_guidance(self) -> None:
         self.mc_vel = (0.0, 0.0)  # multicopter ground velocity (east, north) m/s
+        self.mc_acc = (0.0, 0.0)  # and its last tick's acceleration, m/s²
         self.vel_sp: tuple[float, float] | None = None  # (east, north) m/s
         self.pos_sp: tuple[float, float] | None = None  # (east, north) m, paper frame
         self.yaw_sp: float | None = None  # paper θ target, rad
@@ -260,34 +261,33 @@ class Guidance(_Vehicle):
             self.mission_arrived()
 
     def mc_desired(self) -> tuple[tuple[float, float], float]:
-        """Multicopter: desired ground velocity (east, north) and yaw rate w for this tick."""
+        """Multicopter: desired ground velocity (east, north) and yaw rate w for this tick
+        (the plant applies the vehicle's speed and yaw-rate limits)."""
         x, y, th = self.pose()
         b = self.behaviour
         v_des = (0.0, 0.0)
         target = self.nav_target()
-        lim = self.limits.max_speed_m_s
+        lim = self.limits  # position targets brake within the velocity loop's limits
+        brake = (lim.max_accel_m_s2, lim.max_jerk_m_s3, self.mc_params.velocity_lag_s)
         if target is not None:
-            v_des = mc.position_to_velocity(x, y, target[0], target[1], target[2])
+            v_des = mc.position_to_velocity(x, y, target[0], target[1], target[2], *brake)
             if math.hypot(target[0] - x, target[1] - y) < self.accept_radius():
                 self.hold_xy = (target[0], target[1])  # then hold (and land) on the target
                 self.arrived()
         elif self.velocity_controlled and (self.pos_sp is not None or self.vel_sp is not None):
             if self.pos_sp is not None:
-                v_des = mc.position_to_velocity(x, y, *self.pos_sp, self.cruise_speed())
+                v_des = mc.position_to_velocity(x, y, *self.pos_sp, self.cruise_speed(), *brake)
             if self.vel_sp is not None:
                 v_des = (v_des[0] + self.vel_sp[0], v_des[1] + self.vel_sp[1])
         elif b != "offboard" or not self.vel_ctrl:
             if self.hold_xy is None:
                 self.hold_xy = (x, y)
-            v_des = mc.position_to_velocity(x, y, *self.hold_xy, self.cruise_speed())
-        v_des = mc.clip_speed(*v_des, lim)
+            v_des = mc.position_to_velocity(x, y, *self.hold_xy, self.cruise_speed(), *brake)
         if self.yaw_sp is not None:
             rate = self.yaw_max_rate or self.p.speed(self.params, "yaw")
-            rate = min(rate, self.limits.max_yaw_rate_rad_s)
             w = mc.yaw_rate_to_target(th, self.yaw_sp, rate)
         elif self.velocity_controlled:
-            lim_w = self.limits.max_yaw_rate_rad_s
-            w = max(-lim_w, min(lim_w, self.yaw_rate_sp))
+            w = self.yaw_rate_sp
         else:
             w = 0.0
         return v_des, w
@@ -297,34 +297,41 @@ class Guidance(_Vehicle):
         item_r = self.item_accept_radius() if self.behaviour == "mission" else 0.0
         return max(item_r or self.p.speed(self.params, "accept_radius"), 0.05)
 
-    def mc_advance(self, dt_s: float, tick: int) -> tuple[tuple[float, float, float], float]:
-        """Integrate one multicopter tick: (new pose, forward speed) (wind: air velocity)."""
-        v_des, w = self.mc_desired()
-        wind = self.wind.at(tick)[0]
-        if self.vcfg.frame == "rotorpy":
-            return self._rigid_body_advance(v_des, w, (float(wind[0]), float(wind[1])), dt_s, tick)
-        pose, self.mc_vel = mc.step(
-            self.pose(),
-            self.mc_vel,
-            v_des,
-            w,
-            (float(wind[0]), float(wind[1])),
-            dt_s,
-            self.limits.velocity_lag_s,
-        )
+    def mc_wind(self, tick: int) -> tuple[float, float]:
+        """Multicopter: the air velocity (east, north) m/s at tick ``tick``. With
+        ``wind_epoch = "first_setpoint"`` the air is still until the first velocity-controlled
+        tick and k counts from there (as the unicycle's wind index: a swarm that starts
+        together meets the same gusts, and its hover before the start is exactly still)."""
+        if self.cfg.wind_epoch == "first_setpoint":
+            if self.epoch_tick is None:
+                return 0.0, 0.0
+            tick = tick - self.epoch_tick
         self.last_k = tick
-        th = pose[2]
-        return pose, self.mc_vel[0] * math.cos(th) + self.mc_vel[1] * math.sin(th)
+        w = self.wind.at(tick)[0]
+        return float(w[0]), float(w[1])
 
-    def _rigid_body_advance(self, v_des, w, wind, dt_s: float, tick: int):
-        """Frame "rotorpy": the same setpoint flown by rotorpy's quadrotor and SE3 controller
-        (swarm_common.rotorpy_plant), created at the pose when the vehicle gets airborne."""
-        if self.rigid_body is None or self.last_k != tick - 1:
+    def rigid_body_advance(
+        self, dt_s: float, tick: int
+    ) -> tuple[tuple[float, float, float], float]:
+        """Frame "rotorpy": this tick's desired velocity and yaw rate (the same guidance, the
+        vehicle's speed and yaw-rate limits applied) flown by rotorpy's quadrotor and SE3
+        controller (swarm_common.rotorpy_plant), created at the pose when the vehicle gets
+        airborne. Returns the new pose and the forward speed."""
+        (ve, vn), w = self.mc_desired()
+        wind = self.mc_wind(tick)
+        lim = self.limits.max_speed_m_s
+        speed = math.hypot(ve, vn)
+        if speed > lim:
+            ve, vn = ve * lim / speed, vn * lim / speed
+        w = max(-self.limits.max_yaw_rate_rad_s, min(self.limits.max_yaw_rate_rad_s, w))
+        if self.rigid_body is None or self.rigid_body_tick != tick - 1:
             from swarm_common.rotorpy_plant import RotorpyVehicle  # the optional extra
 
             self.rigid_body = RotorpyVehicle(self.pose(), self.mc_vel, self.alt_m)
-        pose, self.mc_vel = self.rigid_body.step(v_des, w, self.alt_m, self.climb_m_s, wind, dt_s)
-        self.last_k = tick
+        self.rigid_body_tick = tick
+        pose, self.mc_vel = self.rigid_body.step(
+            (ve, vn), w, self.alt_m, self.climb_m_s, wind, dt_s
+        )
         th = pose[2]
         return pose, self.mc_vel[0] * math.cos(th) + self.mc_vel[1] * math.sin(th)
 

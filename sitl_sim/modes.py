@@ -54,6 +54,7 @@ class ModeMachine(_Vehicle):
         self.cmd = (0.0, 0.0)
         self.cmd_climb = 0.0
         self.mc_vel = (0.0, 0.0)
+        self.mc_acc = (0.0, 0.0)
         self.clear_targets()
 
     def _do_set_mode(self, p1: float, p2: float, p3: float) -> int:

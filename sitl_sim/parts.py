@@ -31,6 +31,7 @@ if TYPE_CHECKING:
     from sitl_sim.mav import Channel, Message
     from sitl_sim.personality import Personality
     from sitl_sim.streams import Streams
+    from swarm_common.multicopter import MulticopterParams
     from swarm_common.rotorpy_plant import RotorpyVehicle
     from swarm_common.vehicle import VehicleLimits
     from swarm_common.wind import Wind
@@ -54,7 +55,10 @@ class VehicleParts:
     sim: SitlCore
     p: Personality
     multicopter: bool
+    rigid_body_frame: bool  # frame "rotorpy": the plant is rotorpy's quadrotor
     rigid_body: RotorpyVehicle | None  # frame "rotorpy", while airborne
+    rigid_body_tick: int
+    mc_params: MulticopterParams  # the multicopter plant's, from ``limits``
     limits: VehicleLimits  # what the plant flies (the multicopter's: from the parameters)
     plant_params: frozenset[str]  # the parameters the limits follow
     channels: dict[str, Channel]

@@ -95,20 +95,44 @@ def test_param_set_max_speed_over_udp_caps_the_velocity_step():
     assert after[-1] == pytest.approx(1.5 * (1 - math.exp(-3.0 / (1.2 / 1.8))), abs=2e-3)
 
 
-def test_param_set_velocity_loop_gains_over_udp_change_the_lag():
-    """PX4: MPC_XY_VEL_P_ACC 1.8 -> 4.8 (τ = (1 + D)/P: 0.667 -> 0.25 s); ArduPilot:
-    ATC_INPUT_TC 0.15 -> 0.5 s. The measured 63 % rise time of a 0 -> 1 m/s step follows."""
+def test_param_set_velocity_loop_gain_over_udp_changes_the_lag():
+    """PX4: MPC_XY_VEL_P_ACC 1.8 -> 4.8 (τ = (1 + D)/P: 0.667 -> 0.25 s); the measured 63 %
+    rise time of a 0 -> 1 m/s step follows (the tilt limit, 9.8 m/s², does not bind)."""
     dt = 0.005
-    for personality, param, value, tau0, tau1 in (
-        ("px4", "MPC_XY_VEL_P_ACC", 4.8, 1.2 / 1.8, 0.25),
-        ("ardupilot", "ATC_INPUT_TC", 0.5, 0.15, 0.5),
-    ):
-        with UdpVehicle(personality, frame="multicopter", dt_s=dt) as uv:
-            uv.airborne()
-            first = [m.vx for m, *_ in uv.steps(600, vn=1.0)]
-            uv.steps(600)
-            uv.param_set(param, value)
-            second = [m.vx for m, *_ in uv.steps(600, vn=1.0)]
-        # the setpoint answering tick k acts on step k (sample k+1): one tick of offset
-        for samples, tau in ((first, tau0), (second, tau1)):
-            assert _first_order_tau(samples, dt, 1.0) == pytest.approx(tau + dt, abs=2 * dt)
+    with UdpVehicle("px4", frame="multicopter", dt_s=dt) as uv:
+        uv.airborne()
+        first = [m.vx for m, *_ in uv.steps(600, vn=1.0)]
+        uv.steps(600)
+        uv.param_set("MPC_XY_VEL_P_ACC", 4.8)
+        second = [m.vx for m, *_ in uv.steps(600, vn=1.0)]
+    # the setpoint answering tick k acts on step k (sample k+1): one tick of offset
+    for samples, tau in ((first, 1.2 / 1.8), (second, 0.25)):
+        assert _first_order_tau(samples, dt, 1.0) == pytest.approx(tau + dt, abs=2 * dt)
+
+
+def _ramp(samples, dt):
+    """(the steepest velocity slope m/s², the largest change of slope per s m/s³) of vx."""
+    acc = [(b - a) / dt for a, b in zip(samples, samples[1:], strict=False)]
+    jerk = [(b - a) / dt for a, b in zip(acc, acc[1:], strict=False)]
+    return max(acc), max(jerk)
+
+
+def test_param_set_acceleration_and_jerk_limits_over_udp_change_the_ramp():
+    """ArduPilot: a 0 -> 3 m/s north step ramps at WPNAV_ACCEL (250 cm/s/s: 2.5 m/s²) with
+    the acceleration growing at PSC_JERK_XY (5 m/s³); after PARAM_SET WPNAV_ACCEL 100 and
+    PSC_JERK_XY 2 (echoed exactly) the same step ramps at 1 m/s², its slope growing at 2."""
+    dt = 0.005
+    with UdpVehicle("ardupilot", frame="multicopter", dt_s=dt) as uv:
+        uv.airborne()
+        uv.steps(200)
+        before = [m.vx for m, *_ in uv.steps(800, vn=3.0)]
+        uv.steps(1200)  # back to rest
+        assert uv.param_set("WPNAV_ACCEL", 100.0) == 100.0
+        assert uv.param_set("PSC_JERK_XY", 2.0) == 2.0
+        after = [m.vx for m, *_ in uv.steps(1400, vn=3.0)]
+    # LOCAL_POSITION_NED.vx is a float32: slopes to 1e-3, their changes to ~1 %
+    acc0, jerk0 = _ramp(before, dt)
+    acc1, jerk1 = _ramp(after, dt)
+    assert acc0 == pytest.approx(2.5, abs=0.02) and acc1 == pytest.approx(1.0, abs=0.02)
+    assert jerk0 == pytest.approx(5.0, rel=0.1) and jerk1 == pytest.approx(2.0, rel=0.1)
+    assert before[-1] == pytest.approx(3.0, abs=0.01) and after[-1] == pytest.approx(3.0, abs=0.05)
