@@ -4,6 +4,7 @@ and PARAM_SET over real UDP changing what the vehicle flies from the next tick."
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
@@ -112,8 +113,8 @@ def test_param_set_velocity_loop_gain_over_udp_changes_the_lag():
 
 def _ramp(samples, dt):
     """(the steepest velocity slope m/s², the largest change of slope per s m/s³) of vx."""
-    acc = [(b - a) / dt for a, b in zip(samples, samples[1:], strict=False)]
-    jerk = [(b - a) / dt for a, b in zip(acc, acc[1:], strict=False)]
+    acc = [(b - a) / dt for a, b in itertools.pairwise(samples)]
+    jerk = [(b - a) / dt for a, b in itertools.pairwise(acc)]
     return max(acc), max(jerk)
 
 
