@@ -106,7 +106,6 @@ class SitlCore:
             else {lim: np.array([i for i, x in enumerate(limits) if x == lim]) for lim in limits}
         )
         self._limits = limits[0]
-        self._mc_params = [MulticopterParams.from_limits(lim) for lim in limits]
         self._plant_log: PlantLog | None = None
         self._tlogs: list[LinkTlogs] = []
         self._next_log_flush = 0.0  # time.monotonic() of the next timed log write
@@ -323,6 +322,10 @@ class SitlCore:
                 pose[i, 1] = y
                 pose[i, 2] = old.pose[i, 2]
                 vel[i] = 0.0
+            elif kind == MULTICOPTER and veh.rigid_body_frame:  # frame "rotorpy"
+                pose[i], fwd = veh.rigid_body_advance(self.dt_s, n)
+                vel[i] = (fwd, (pose[i, 2] - old.pose[i, 2]) / self.dt_s)
+                d[i] = veh.mc_wind(n)
             elif kind == MULTICOPTER:
                 mc_rows.append(i)
         if mc_rows:
@@ -357,7 +360,7 @@ class SitlCore:
         and air velocity; fills their pose, (forward speed, yaw rate) and wind (d) rows."""
         groups: dict[MulticopterParams, list[int]] = {}
         for i in rows:
-            groups.setdefault(self._mc_params[i], []).append(i)
+            groups.setdefault(self.vehicles[i].mc_params, []).append(i)  # live: PARAM_SET
         for prm, idx in groups.items():
             vehs = [self.vehicles[i] for i in idx]
             want = [v.mc_desired() for v in vehs]

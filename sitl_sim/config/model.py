@@ -236,6 +236,8 @@ def validate(cfg: SitlConfig) -> None:
         key = f"sitl.vehicle[{i}]"
         check_choice(f"{key}.personality", v.personality, PERSONALITIES)
         check_choice(f"{key}.frame", v.frame, VEHICLE_FRAMES)
+        if v.frame == "rotorpy":
+            _check_rotorpy(f"{key}.frame")
         if len(v.pose) != 3 or not all(math.isfinite(float(a)) for a in v.pose):
             raise expected(f"{key}.pose", v.pose, "[x_m, y_m, theta_rad], finite numbers")
         check_choice(f"{key}.wind.kind", v.wind.kind, WIND_KINDS)
@@ -260,6 +262,14 @@ def validate(cfg: SitlConfig) -> None:
         if v.api_remote_host is not None:
             check_ipv4(f"{key}.api_remote_host", v.api_remote_host)
         _check_key(f"{key}.signing_key", v.signing_key)
+
+
+def _check_rotorpy(key: str) -> None:
+    """frame = "rotorpy" needs the optional extra: say so in one line, before anything starts."""
+    try:
+        import swarm_common.rotorpy_plant  # noqa: F401
+    except ImportError as exc:
+        raise ConfigError(f"{key}: {exc}") from None
 
 
 def _check_key(key: str, value: Any) -> None:
