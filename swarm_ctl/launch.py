@@ -78,6 +78,11 @@ def setup_pace(sc: Scenario) -> float:
     return sc.swarm.setup_speed_factor * min(1.0, 8.0 / (sc.n + 1))
 
 
+# lock-step: how much longer than the neighbour wait the SITL waits for a vehicle's answer
+# (wall s): the agent's own turn after its wait (the step, the send, a busy machine's delays)
+LOCKSTEP_TURN_S = 1.0
+
+
 def sitl_config(sc: Scenario, log_dir: Path, realtime: bool) -> dict:
     """The [sitl] table for this scenario: vehicle i = agent i (0 the windless leader)."""
     wind = {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(sc.wind).items()}
@@ -100,9 +105,12 @@ def sitl_config(sc: Scenario, log_dir: Path, realtime: bool) -> dict:
         "dt_s": sc.dt_s,
         "clock": "realtime" if realtime else "lockstep",
         "speed_factor": 1.0 if realtime else setup_pace(sc),
-        # a dead agent costs 3 timed-out ticks, then its vehicle is no longer waited for (its
-        # failsafe stops it); a live agent answers within milliseconds
-        "lockstep_timeout_s": 1.0,
+        # a live agent answers once its neighbours' states are in (it waits for them up to
+        # swarm.neighbour_wait_s) and its step is done: a tick given up on sooner makes a
+        # neighbour's delay cost a live agent its own tick (docs/findings.md). A dead agent
+        # costs 3 timed-out ticks, then its vehicle is no longer waited for (its failsafe
+        # stops it)
+        "lockstep_timeout_s": sw.neighbour_wait_s + LOCKSTEP_TURN_S,
         "lockstep_drop_after": 3,
         "wind_epoch": "first_setpoint",
         "log_dir": str(log_dir),

@@ -652,3 +652,48 @@ def test_an_agent_back_before_the_start_of_a_restarted_sitl_joins_past_the_start
     vehicle.t_ms = 1000
     with pytest.raises(agent_mod.AgentError, match="ready only at t"):
         agent.wait_for_start()
+
+
+class _LateOnce:
+    """A transport whose state of tick ``tick`` reaches the neighbours ``late_s`` of wall time
+    after it was published (a neighbour held up: starved of CPU, or its liveliness not yet
+    known to be lost); everything else as ``inner``."""
+
+    def __init__(self, inner, tick: int, late_s: float) -> None:
+        self.inner, self.tick, self.late_s = inner, tick, late_s
+
+    def publish(self, msg) -> None:
+        if msg.tick != self.tick:
+            self.inner.publish(msg)
+            return
+        threading.Timer(self.late_s, self.inner.publish, (msg,)).start()
+
+    def __getattr__(self, name: str):
+        return getattr(self.inner, name)
+
+
+def test_a_neighbour_late_within_the_neighbour_wait_costs_no_tick(tmp_path):
+    """Lock-step: agent 1's state of one tick reaches agents 2 and 3 1.5 s late, within their
+    2-s neighbour wait. They wait for it, and the SITL, which holds the clock, waits for them:
+    no vehicle misses a tick and the run equals the reference simulation. (The SITL used to
+    give up on a tick after 1 s while the agents wait up to 2 s for their neighbours: it
+    integrated that tick with vehicles 2 and 3's previous commands, and a wait past two such
+    budgets left a gap in an agent's own ticks, as in follower 6's log of the fault test on a
+    loaded machine.)"""
+    sc = scenario(tmp_path, 0.5)
+    assert sc.swarm.neighbour_wait_s == 2.0  # premise: the default wait, longer than 1.5 s
+    late = round(sc.swarm.start_s / sc.dt_s) + 20
+    world = world_for(sc, tmp_path)
+    assert world.core.cfg.lockstep_timeout_s > sc.swarm.neighbour_wait_s
+
+    def wrap(i, tr):
+        return _LateOnce(tr, late, 1.5) if i == 1 else tr
+
+    summaries = fly(sc, tmp_path, world, wrap=wrap)
+    assert world.core.counters["lockstep_timeouts"] == 0
+    assert all(s.steps == sc.steps and s.missed_ticks == 0 for s in summaries.values())
+    s3 = summaries[3]
+    assert s3.missing_neighbour_ticks == 0 and s3.nbr_wait_p99_s > 0  # it waited, never missed
+    got = merge(sc, tmp_path)
+    ref = sim.simulate(sc, wire_float32=True)
+    assert np.max(np.abs(got.pose - ref.pose)) <= 1e-6

@@ -151,7 +151,9 @@ def test_sitl_restart_agents_reconnect_and_fly_on(tmp_path, port_offset):
     out = tmp_path / "run"
     with open(config.resolve("paper"), "rb") as fh:
         data = config.merge(tomllib.load(fh), FAST_SETUP)
-    data["swarm"] = {**data["swarm"], "sample_timeout_s": 2.0}
+    # a 2-s silence timeout: above the SITL's hold of a tick (neighbour_wait_s + 1 s), or a
+    # live agent would take a tick held for a late neighbour for a silent vehicle
+    data["swarm"] = {**data["swarm"], "sample_timeout_s": 2.0, "neighbour_wait_s": 0.5}
     scenario = tmp_path / "paper_fast.toml"
     scenario.write_text(config.dump_toml(data))
     cmd = [sys.executable, "-m", "swarm_ctl", "launch", str(scenario), "--out", str(out),
