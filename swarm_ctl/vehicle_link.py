@@ -82,9 +82,16 @@ class VehicleLink(Protocol):
     """What the agent needs of a vehicle (``swarm_ctl.agent``). Implementations:
     ``MavlinkVehicleLink`` over any pymavlink connection (UDP, TCP, serial), and the same class
     over the socket-free wire of ``swarm_ctl.sim_link`` (the SITL core in-process); both pass
-    the contract suite in ``tests/link``. Samples are in the paper frame (``VehicleSample``)."""
+    the contract suite in ``tests/link``, which checks every member here. Samples are in the
+    paper frame (``VehicleSample``)."""
 
-    stats: collections.Counter
+    stats: collections.Counter  # frames refused and events seen, by name
+    retries: int  # re-sends of an unacknowledged command (the agent raises it for a big fleet)
+    autopilot: AutopilotInfo | None  # what ``connect`` identified; None before
+
+    def set_param(self, name: str, value: float) -> None:
+        """PARAM_SET ``name`` = ``value``, confirmed by the autopilot's PARAM_VALUE echo."""
+        ...
 
     def connect(self, timeout_s: float = 10.0) -> AutopilotInfo:
         """Wait for the autopilot's HEARTBEAT."""
@@ -122,8 +129,11 @@ class VehicleLink(Protocol):
         over the step that ended at it (v m/s, w rad/s ccw; None if none was reported)."""
         ...
 
-    def send_velocity(self, v_m_s: float, w_rad_s: float, time_boot_ms: int) -> None:
-        """Forward speed v (m/s) and turn rate w (rad/s, ccw) answering sample ``time_boot_ms``."""
+    def send_velocity(
+        self, v_m_s: float, w_rad_s: float, time_boot_ms: int, v_left_m_s: float = 0.0
+    ) -> None:
+        """Forward speed v (m/s), turn rate w (rad/s, ccw) and lateral speed v_left (m/s, body
+        left; a multicopter's, 0 for the unicycle) answering sample ``time_boot_ms``."""
         ...
 
     def control_lost(self) -> str | None:

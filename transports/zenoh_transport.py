@@ -46,6 +46,7 @@ from typing import Any, Literal
 
 import zenoh
 
+from swarm_common.schema import check_endpoint
 from transports.base import (
     NeighbourStore,
     Received,
@@ -157,20 +158,6 @@ def _link_settings(conf: zenoh.Config, lease_ms: float) -> None:
     conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
     conf.insert_json5("transport/unicast/open_timeout", str(OPEN_TIMEOUT_MS))
     conf.insert_json5("transport/unicast/accept_timeout", str(OPEN_TIMEOUT_MS))
-
-
-_ENDPOINT_RE = re.compile(r"^(tcp|tls)/([A-Za-z0-9.\-]+):([0-9]{1,5})$")
-
-
-def check_endpoint(endpoint: str, what: str = "endpoint") -> str:
-    """Return ``endpoint`` if it is ``tcp/HOST:PORT`` or ``tls/HOST:PORT`` (HOST an IPv4
-    address or a DNS name, PORT 1..65535), else raise ValueError naming ``what``."""
-    m = _ENDPOINT_RE.fullmatch(endpoint) if isinstance(endpoint, str) else None
-    if m is None or not 0 < int(m.group(3)) < 65536:
-        raise ValueError(
-            f"{what} = {endpoint!r}: must be tcp/HOST:PORT or tls/HOST:PORT (port 1..65535)"
-        )
-    return endpoint
 
 
 def client_config(
@@ -312,6 +299,7 @@ class ZenohTransport(StoreTransport):
             # Order matters: state subscribers before the token, so that a peer that has seen
             # our token has also seen our subscriptions (declarations travel in order), and its
             # first publish after wait_for_peers reaches us.
+            keys: list[tuple[int | None, str]]
             if subscription == "per_neighbour":
                 keys = [(j, state_key(swarm_id, j)) for j in sorted(self._store.in_neighbours)]
             else:
@@ -339,7 +327,7 @@ class ZenohTransport(StoreTransport):
                 express=True,
             )
             self._entities.append(self._publisher)
-            self._token = None
+            self._token: zenoh.LivelinessToken | None = None
             if announce:
                 self.announce()
         except BaseException:
@@ -479,6 +467,10 @@ class ZenohTransport(StoreTransport):
         check_own(self.agent_id, msg)
         self._publisher.put(encode(msg))
         self._store.count_published(msg.tick)
+
+    @property
+    def supports_aux(self) -> bool:
+        return True
 
     def put_aux(self, suffix: str, payload: bytes) -> None:
         """Put ``payload`` on ``swarm/<swarm_id>/agent/<own id>/<suffix>`` (auxiliary topics

@@ -15,7 +15,7 @@ import zenoh
 from bokeh.document import Document
 
 from swarm_ctl import config
-from swarm_ctl.agent import AgentSummary, view_publisher, view_report
+from swarm_ctl.agent import AgentSummary, view_report
 from swarm_ctl.cli import simulate_main
 from swarm_ctl.core import controller
 from swarm_ctl.report import TRAJECTORY_COLUMNS, read_trajectory_csv
@@ -107,8 +107,8 @@ def test_zenoh_feed_receives_states_and_reports_of_a_real_agent_transport():
     try:
         with make_transport("zenoh", swarm_id=swarm_id, agent_id=0, in_neighbours=[],
                             base_port=base, agent_ids=[0, 1]) as tr:  # fmt: skip
-            put = view_publisher(tr)
-            assert put is not None
+            assert tr.supports_aux
+            put = tr.put_aux
 
             def publish(k: int) -> None:
                 tr.publish(StateMsg(0, 1000 + k, k * 0.005, 0.1 * k, -0.2 * k, 0.5, flags=1))
@@ -286,7 +286,7 @@ def test_replay_reads_edge_ages_missed_and_holding_ticks_from_agent_logs(tmp_pat
     edge states, missed ticks (gaps in k) and holding ticks."""
     import shutil
 
-    from swarm_ctl.agent import AGENT_LOG_COLUMNS, AGENT_LOG_FMT, Agent
+    from swarm_ctl.agent import AGENT_LOG_COLUMNS, AGENT_LOG_FMT, log_row
     from swarm_ctl.logio import CsvLog
     from transports import Flags
 
@@ -300,7 +300,7 @@ def test_replay_reads_edge_ages_missed_and_holding_ticks_from_agent_logs(tmp_pat
         for k in [*range(0, 50), *range(53, 200)]:  # ticks 50..52 missed
             holding = 100 <= k < 110
             ages = f"0:0.000;2:{'-' if holding else f'{0.6 * lim:.3f}'}"
-            row = Agent._row(n0 + k, k, k * sc.dt_s, (0.0, 0.0, 0.0), (0.0, 0.0), (0.0, 0.0),
+            row = log_row(n0 + k, k, k * sc.dt_s, (0.0, 0.0, 0.0), (0.0, 0.0), (0.0, 0.0),
                              None, 0, int(holding), 0.0, 0.001,
                              int(Flags.HOLDING) if holding else 0, ages, (0.0, 0.0),
                              0)  # fmt: skip
