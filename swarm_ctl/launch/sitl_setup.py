@@ -11,6 +11,9 @@ from swarm_ctl import config, hosts
 from swarm_ctl.config import ConfigError, Scenario
 
 CLIMB_RATE_M_S = {"ardupilot": 2.5, "px4": 1.5}  # the SITL's default WPNAV_SPEED_UP, MPC_TKO_SPEED
+# lock-step: how much longer than the neighbour wait the SITL waits for a vehicle's answer
+# (wall s): the agent's own turn after its wait (the step, the send, a busy machine's delays)
+LOCKSTEP_TURN_S = 1.0
 
 
 def min_start_s(sc: Scenario) -> float:
@@ -66,9 +69,12 @@ def sitl_config(sc: Scenario, log_dir: Path, realtime: bool) -> dict:
         "dt_s": sc.dt_s,
         "clock": "realtime" if realtime else "lockstep",
         "speed_factor": 1.0 if realtime else setup_pace(sc),
-        # a dead agent costs 3 timed-out ticks, then its vehicle is no longer waited for (its
-        # failsafe stops it); a live agent answers within milliseconds
-        "lockstep_timeout_s": 1.0,
+        # a live agent answers once its neighbours' states are in (it waits for them up to
+        # swarm.neighbour_wait_s) and its step is done: a tick given up on sooner makes a
+        # neighbour's delay cost a live agent its own tick (docs/findings.md). A dead agent
+        # costs 3 timed-out ticks, then its vehicle is no longer waited for (its failsafe
+        # stops it)
+        "lockstep_timeout_s": sw.neighbour_wait_s + LOCKSTEP_TURN_S,
         "lockstep_drop_after": 3,
         "wind_epoch": "first_setpoint",
         "log_dir": str(log_dir),
