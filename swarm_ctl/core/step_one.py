@@ -31,165 +31,27 @@ random inputs, exact equality) and end to end by the launched-vs-simulate parity
 from __future__ import annotations
 
 import math
-from dataclasses import fields
 
 import numpy as np
 
 from swarm_common.model import wrap_angle
 from swarm_ctl.core import learning, observer
 from swarm_ctl.core.probe import probe_signal
+from swarm_ctl.core.step_one_plan import KNOWN_CONTROLLER as KNOWN_CONTROLLER
+from swarm_ctl.core.step_one_plan import KNOWN_LEARNER as KNOWN_LEARNER
+from swarm_ctl.core.step_one_plan import KNOWN_OBSERVER as KNOWN_OBSERVER
+from swarm_ctl.core.step_one_plan import plan_for
+from swarm_ctl.core.step_one_plan import supported as supported
 from swarm_ctl.core.types import ControllerState, Output
 
 _MAX_K = 7  # numpy sums fewer than 8 contiguous elements as a left fold
 
-# The parameter fields this path knows; a field added elsewhere disables it (the batch code
-# runs) until it is taught here: tests/core/test_step_one.py fails loudly if that happens.
-KNOWN_CONTROLLER = frozenset(
-    [
-        "dt_s",
-        "observer",
-        "learner",
-        "compensate",
-        "applied",
-        "feedforward",
-        "leader_command",
-        "learn",
-        "probe_amplitude",
-        "probe_decay_s",
-        "command_float32",
-        "guard",
-        "guard_weight_max",
-        "guard_command_max",
-        "u_max",
-        "kanayama_gains",
-    ]
-)
-KNOWN_LEARNER = frozenset(
-    [
-        "rho_critic",
-        "rho_actor",
-        "optimizer",
-        "momentum_beta",
-        "normalized",
-        "features",
-        "mu",
-        "s_ii",
-        "r_ii",
-        "r_ij",
-        "critic",
-        "actor_eps",
-        "critic_eps",
-        "actor",
-        "lstd_window",
-        "lstd_eps",
-        "lstd_reg",
-        "lstd_offpolicy",  # matters only with critic = "lstd", which runs the batch code
-        "lstd_min_excitation",  # likewise
-        "neighbour_cost",
-    ]
-)
-KNOWN_OBSERVER = frozenset(
-    [
-        "alpha",
-        "zeta",
-        "gamma",
-        "varsigma",
-        "lam",
-        "beta",
-        "chi",
-        "eta",
-        "kind",
-        "scheme",
-        "inner_gain",
-        "model_lag_s",  # > 0: the batch code (observer.predict's velocity-loop model)
-        "model_frame",
-    ]
-)
-
-
-def _diag(m: np.ndarray) -> tuple[float, ...] | None:
-    m = np.asarray(m, dtype=float)
-    if m.ndim != 2 or m.shape[0] != m.shape[1] or np.count_nonzero(m - np.diag(np.diag(m))):
-        return None
-    return tuple(float(x) for x in np.diag(m))
-
-
-def _checked_diag(m: np.ndarray) -> tuple[float, ...]:
-    d = _diag(m)
-    assert d is not None, "_Plan._check passed: every cost matrix is diagonal"
-    return d
-
-
-class _Plan:
-    """Per-ControllerParams constants of the fast path (None ``ok``: use the batch code)."""
-
-    def __init__(self, p) -> None:
-        self.p = p  # keeps p alive: the cache is keyed by id(p)
-        self.ok = self._check(p)
-        if not self.ok:
-            return
-        lp = p.learner
-        self.op = p.observer.effective()
-        self.s_d = _checked_diag(lp.s_ii)
-        self.r_d = _checked_diag(lp.r_ii)
-        self.rij_d = _checked_diag(lp.r_ij if lp.neighbour_cost else 0.0 * lp.r_ij)
-        self.rinv_d = _checked_diag(lp.r_ii_inv)
-        self.r_ii = [[float(x) for x in row] for row in np.asarray(lp.r_ii, dtype=float)]
-        self.kstar = -0.5 * lp.mu * p.dt_s  # (−0.5 μ) T, as optimal_command groups it
-        self.dz = p.dt_s * self.op.zeta
-        self.da = p.dt_s * self.op.alpha
-        self.probe = p.probe_amplitude[0] != 0.0 or p.probe_amplitude[1] != 0.0
-        self.clip = p.u_max[0] != math.inf or p.u_max[1] != math.inf
-        self.u_hi = [float(x) for x in np.asarray(p.u_max, dtype=float)]
-        self.u_lo = [float(x) for x in -np.asarray(p.u_max, dtype=float)]
-        self.f32 = np.zeros(2, dtype=np.float32)
-        self.lead = [float(x) for x in np.asarray(p.leader_command, dtype=float)]
-
-    @staticmethod
-    def _check(p) -> bool:
-        if {f.name for f in fields(p)} != KNOWN_CONTROLLER:
-            return False
-        lp, op = p.learner, p.observer
-        if {f.name for f in fields(lp)} != KNOWN_LEARNER:
-            return False
-        if {f.name for f in fields(op)} != KNOWN_OBSERVER:
-            return False
-        if op.model_lag_s != 0.0:
-            return False
-        if lp.critic != "gradient" or lp.actor not in ("gradient", "greedy"):
-            return False
-        if lp.features not in ("body", "global") or p.applied not in ("actor", "critic"):
-            return False
-        if lp.optimizer not in ("sgd", "paper_momentum", "heavy_ball"):
-            return False
-        if p.feedforward not in ("neighbours", "leader", "off"):
-            return False
-        mats = (lp.s_ii, lp.r_ii, lp.r_ij, lp.r_ii_inv)
-        return all(_diag(m) is not None for m in mats)
-
-
-_PLANS: dict[int, _Plan] = {}
 _FALSE = np.zeros(1, dtype=bool)
 _FALSE.flags.writeable = False
 # the state's used_prev (controller.used_mask) for each mask of up to _MAX_K neighbours
 _USED = tuple(np.array([m], dtype=np.int64) for m in range(1 << _MAX_K))
 for _u in _USED:
     _u.flags.writeable = False
-
-
-def plan_for(p) -> _Plan:
-    """The (cached) plan of ControllerParams ``p``."""
-    pl = _PLANS.get(id(p))
-    if pl is None or pl.p is not p:
-        if len(_PLANS) > 64:
-            _PLANS.clear()
-        pl = _PLANS[id(p)] = _Plan(p)
-    return pl
-
-
-def supported(p) -> bool:
-    """Whether ``controller.step`` takes the fast path for a batch of one with params ``p``."""
-    return plan_for(p).ok
 
 
 def _make(cls, **values):
