@@ -43,9 +43,10 @@ for _r in _ROWS:
 
 
 class Agent:
-    """One agent's control loop; ``run()`` blocks until the scenario's duration has flown.
+    """One agent: what it knows of its vehicle, neighbours and controller, and the phases of
+    its tick.
 
-    Flown by ``scheduler.fly([agent, ...])``. ``tuning`` holds the timing constants, the clock
+    Flown by ``scheduler.fly([agent, ...])`` (``fly([agent])`` alone). ``tuning`` holds the timing constants, the clock
     and the controller step (tests inject theirs); the set-up and teardown are
     ``lifecycle``'s, the recovery of a silent vehicle ``recovery``'s. With ``rejoin`` (a
     restarted agent) the vehicle may already be in the air: the link resumes it, the agent
@@ -125,10 +126,6 @@ class Agent:
         self._steps = sc.steps
 
     # ------------------------------------------------------------------ life cycle
-    def setup(self) -> None:
-        """Wait for the neighbours, connect, stream at the control rate, hover at altitude."""
-        lifecycle.setup(self)
-
     def wait_for_start(self, *, exact: bool | None = None) -> VehicleSample | None:
         """The sample of the start tick (``lifecycle.wait_for_start``)."""
         return lifecycle.wait_for_start(self, exact=exact)
