@@ -160,9 +160,13 @@ class SimWorld:
         with cond:
             tick0 = self.core.tick
             clock = TickClock(
-                self.core, self.gate, wait=cond.wait, emit=emit, resend=resend,
+                self.core,
+                self.gate,
+                wait=cond.wait,
+                emit=emit,
+                resend=resend,
                 stopped=lambda: self.stopped,
-            )  # fmt: skip
+            )
             clock.run()
             self.stopped = True  # max_ticks reached (or stopped): wake whoever waits
             cond.notify_all()

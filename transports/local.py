@@ -59,8 +59,7 @@ def _merge_stats(a: TransportStats, b: TransportStats) -> TransportStats:
     dropped = dict(a.dropped)
     for reason, n in b.dropped.items():
         dropped[reason] = dropped.get(reason, 0) + n
-    return TransportStats(received=a.received + b.received, published=a.published,
-                          dropped=dropped)  # fmt: skip
+    return TransportStats(received=a.received + b.received, published=a.published, dropped=dropped)
 
 
 class SplitTransport(TransportBase):

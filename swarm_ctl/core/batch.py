@@ -23,8 +23,9 @@ def _cat(parts: list, name: str):
         return None
     if is_dataclass(first):
         cls = cast(Callable[..., Any], type(first))
-        return cls(**{f.name: _cat([getattr(x, f.name) for x in parts], f.name)
-                      for f in fields(first)})  # fmt: skip
+        return cls(
+            **{f.name: _cat([getattr(x, f.name) for x in parts], f.name) for f in fields(first)}
+        )
     if isinstance(first, tuple):
         return tuple(_cat([x[i] for x in parts], name) for i in range(len(first)))
     return np.concatenate(parts)
@@ -50,8 +51,11 @@ def stack(states: Sequence[ControllerState]) -> ControllerState:
         )
         for st, n in zip(states, sizes, strict=True)
     ]
-    out = {f.name: _cat([getattr(st, f.name) for st in norm], f.name)
-           for f in fields(ControllerState) if f.name != "k"}  # fmt: skip
+    out = {
+        f.name: _cat([getattr(st, f.name) for st in norm], f.name)
+        for f in fields(ControllerState)
+        if f.name != "k"
+    }
     return ControllerState(k=states[0].k, **out)
 
 
