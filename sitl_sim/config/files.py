@@ -124,6 +124,18 @@ def config_from_dict(doc: dict, source: str = "config") -> SitlConfig:
     version = sitl.get("schema_version", SCHEMA_VERSION)
     if version != SCHEMA_VERSION:
         raise expected("sitl.schema_version", version, str(SCHEMA_VERSION))
+    kw = _fleet_keys(sitl)
+    kw["vehicles"] = _vehicles(sitl)
+    try:
+        return SitlConfig(**kw)
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as exc:  # pragma: no cover - defensive
+        raise ConfigError(f"{source}: {exc}") from None
+
+
+def _fleet_keys(sitl: dict) -> dict[str, Any]:
+    """The [sitl] table's fleet-wide keys, typed, as ``SitlConfig`` keyword arguments."""
     kw: dict[str, Any] = {}
     for k in ("dt_s", "speed_factor", "lockstep_timeout_s", "start_barrier_timeout_s"):
         if k in sitl:
@@ -168,7 +180,12 @@ def config_from_dict(doc: dict, source: str = "config") -> SitlConfig:
             if k == "gcs" and not isinstance(val, bool):
                 raise expected("sitl.ports.gcs", val, "true or false")
             kw[attr] = val
+    return kw
 
+
+def _vehicles(sitl: dict) -> tuple[VehicleConfig, ...]:
+    """The vehicles: ``count`` of them, each from its [[sitl.vehicle]] table (if any) over
+    the fleet's defaults (personality, frame, wind, limits)."""
     personality = sitl.get("personality", "ardupilot")
     check_choice("sitl.personality", personality, PERSONALITIES)
     frame = sitl.get("frame", "multicopter")
@@ -189,42 +206,41 @@ def config_from_dict(doc: dict, source: str = "config") -> SitlConfig:
     vehicles = []
     for i in range(count):
         vt = as_table(f"sitl.vehicle[{i}]", vtables[i]) if i < len(vtables) else {}
-        key = f"sitl.vehicle[{i}]"
-        reject_unknown(vt, sorted(_VEHICLE_KEYS), key)
-        pose = vt.get("pose", default_pose(i))
-        if not (isinstance(pose, list | tuple) and len(pose) == 3):
-            raise expected(f"{key}.pose", pose, "[x_m, y_m, theta_rad]")
-        pose = tuple(number(f"{key}.pose", a) for a in pose)
-        pers = vt.get("personality", personality)
-        check_choice(f"{key}.personality", pers, PERSONALITIES)
-        vframe = vt.get("frame", frame)
-        check_choice(f"{key}.frame", vframe, VEHICLE_FRAMES)
-        vwind = _wind_spec(f"{key}.wind", vt["wind"], wind) if "wind" in vt else wind
-        vlim = _limits(f"{key}.limits", vt["limits"], limits) if "limits" in vt else limits
-        vkw: dict[str, Any] = {}
-        for k in ("api_local_port", "api_remote_port"):
-            if k in vt:
-                check_port(f"{key}.{k}", vt[k])
-                vkw[k] = vt[k]
-        if "api_remote_host" in vt:
-            check_ipv4(f"{key}.api_remote_host", vt["api_remote_host"])
-            vkw["api_remote_host"] = vt["api_remote_host"]
-        if "lockstep" in vt:
-            if not isinstance(vt["lockstep"], bool):
-                raise expected(f"{key}.lockstep", vt["lockstep"], "true or false")
-            vkw["lockstep"] = vt["lockstep"]
-        if vt.get("signing_key"):
-            vkw["signing_key"] = _hex_key(f"{key}.signing_key", vt["signing_key"])
-        vehicles.append(
-            VehicleConfig(pose=pose, personality=pers, frame=vframe, wind=vwind, limits=vlim, **vkw)
-        )
-    kw["vehicles"] = tuple(vehicles)
-    try:
-        return SitlConfig(**kw)
-    except ConfigError:
-        raise
-    except (TypeError, ValueError) as exc:  # pragma: no cover - defensive
-        raise ConfigError(f"{source}: {exc}") from None
+        vehicles.append(_vehicle(i, vt, personality, frame, wind, limits))
+    return tuple(vehicles)
+
+
+def _vehicle(
+    i: int, vt: dict, personality: str, frame: str, wind: WindSpec, limits: VehicleLimits
+) -> VehicleConfig:
+    """Vehicle ``i`` from its table ``vt`` (empty: every default)."""
+    key = f"sitl.vehicle[{i}]"
+    reject_unknown(vt, sorted(_VEHICLE_KEYS), key)
+    pose = vt.get("pose", default_pose(i))
+    if not (isinstance(pose, list | tuple) and len(pose) == 3):
+        raise expected(f"{key}.pose", pose, "[x_m, y_m, theta_rad]")
+    pose = tuple(number(f"{key}.pose", a) for a in pose)
+    pers = vt.get("personality", personality)
+    check_choice(f"{key}.personality", pers, PERSONALITIES)
+    vframe = vt.get("frame", frame)
+    check_choice(f"{key}.frame", vframe, VEHICLE_FRAMES)
+    vwind = _wind_spec(f"{key}.wind", vt["wind"], wind) if "wind" in vt else wind
+    vlim = _limits(f"{key}.limits", vt["limits"], limits) if "limits" in vt else limits
+    vkw: dict[str, Any] = {}
+    for k in ("api_local_port", "api_remote_port"):
+        if k in vt:
+            check_port(f"{key}.{k}", vt[k])
+            vkw[k] = vt[k]
+    if "api_remote_host" in vt:
+        check_ipv4(f"{key}.api_remote_host", vt["api_remote_host"])
+        vkw["api_remote_host"] = vt["api_remote_host"]
+    if "lockstep" in vt:
+        if not isinstance(vt["lockstep"], bool):
+            raise expected(f"{key}.lockstep", vt["lockstep"], "true or false")
+        vkw["lockstep"] = vt["lockstep"]
+    if vt.get("signing_key"):
+        vkw["signing_key"] = _hex_key(f"{key}.signing_key", vt["signing_key"])
+    return VehicleConfig(pose=pose, personality=pers, frame=vframe, wind=vwind, limits=vlim, **vkw)
 
 
 def load_config(path: str | Path) -> SitlConfig:
