@@ -6,7 +6,6 @@ User mistakes (bad config, missing file) print one line and exit with status 2; 
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 from collections.abc import Callable
@@ -81,46 +80,10 @@ def write_simulation(res: SimResult, out: Path, wire_float32: bool, figures: boo
 
 def print_summary(m: dict) -> None:
     """The metric lines of a finished run (simulated or launched), before the verdict."""
-    from swarm_ctl import report
+    from swarm_ctl.report import summary_lines
 
-    c = m["consensus_metrics"]
-    if m["diverged_at_s"] is not None:
-        print(f"  DIVERGED: state non-finite at t = {m['diverged_at_s']:.3f} s")
-        return
-    print(f"  steady error {c['ss_pos_m']:.4f} m / {c['ss_ori_rad']:.4f} rad, overshoot "
-          f"{c['overshoot_pct']:.1f} %, guard resets {sum(m['guard_resets'])}")  # fmt: skip
-    o = m["observer_metrics"]["1"]
-    if math.isfinite(o["steady"]):
-        print(f"  UAV1 observer: MSE {o['mse']:.4f}, steady RMS {o['steady']:.4f}, "
-              f"converged {o['conv_s']:.2f} s")  # fmt: skip
-    else:
-        print(f"  UAV1 observer: MSE {o['mse']:.4f} (the run is shorter than the 10 s "
-              "after which the steady RMS is taken)")  # fmt: skip
-    if m.get("missed_ticks"):
-        print(f"  {m['missed_ticks']} of {m['steps']} ticks not recorded (real time), left out")
-    f = m["formation"]
-    if f["preset"] == "none":
-        print("  formation: none (δ = 0: every follower converges onto the leader, as in the "
-              "paper)")  # fmt: skip
-    else:
-        print(f"  formation: {f['preset']}, {f['layers']} altitude layer(s) "
-              f"{f['layer_step_m']:g} m apart")  # fmt: skip
-    ff = (f"; relative to the feed-forward {c['J_ff_disc']:.1f} / {c['J_ff_undisc']:.1f}"
-          if "J_ff_disc" in c else "")  # fmt: skip
-    print(f"  cost (30): paper's discounted {c['J_disc']:.1f}, undiscounted "
-          f"{c['J_undisc']:.1f}{ff}")  # fmt: skip
-    lm, lc = m.get("learning_metrics") or {}, m["learning"]
-    if lm:  # the reference simulation records the weights; a launched run does not
-        print(
-            f"  learning {'on' if lc['enabled'] else 'off (frozen)'}, init {lc['init']} "
-            f"(actor x{lc['actor_gain_scale']:g}, critic x{lc['critic_scale']:g}); final distance"
-            " to Riccati actor/critic, excess cost: "
-            + ", ".join(
-                f"UAV{i} {v['actor_dist']:.2f}/{v['critic_dist']:.2f}, {v['excess_cost']:.3f}"
-                for i, v in lm.items()
-            )
-        )
-    print("  " + report.separation_line(m))
+    for line in summary_lines(m):
+        print(line)
 
 
 def agent_main(

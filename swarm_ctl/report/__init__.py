@@ -37,6 +37,7 @@ from swarm_ctl.report.lines import (
     lockout_line,
     lockstep_line,
     separation_line,
+    summary_lines,
     uncontrolled_line,
     verdict_line,
 )
@@ -67,6 +68,7 @@ __all__ = [
     "run_figures",
     "run_metrics",
     "separation_line",
+    "summary_lines",
     "terminal_width",
     "trajectory_table",
     "uncontrolled_line",

@@ -169,3 +169,62 @@ def attacks_line(m: dict) -> str:
     return "refused: " + (
         "; ".join(parts) if parts else "nothing (no rejected frame, no dropped state)"
     )
+
+
+def summary_lines(m: dict) -> list[str]:
+    """The metric lines of a finished run (simulated or launched), before the verdict, each
+    indented by two spaces as printed."""
+    out: list[str] = []
+    c = m["consensus_metrics"]
+    if m["diverged_at_s"] is not None:
+        return [f"  DIVERGED: state non-finite at t = {m['diverged_at_s']:.3f} s"]
+    out.append(
+        f"  steady error {c['ss_pos_m']:.4f} m / {c['ss_ori_rad']:.4f} rad, overshoot "
+        f"{c['overshoot_pct']:.1f} %, guard resets {sum(m['guard_resets'])}"
+    )
+    o = m["observer_metrics"]["1"]
+    if math.isfinite(o["steady"]):
+        out.append(
+            f"  UAV1 observer: MSE {o['mse']:.4f}, steady RMS {o['steady']:.4f}, "
+            f"converged {o['conv_s']:.2f} s"
+        )
+    else:
+        out.append(
+            f"  UAV1 observer: MSE {o['mse']:.4f} (the run is shorter than the 10 s "
+            "after which the steady RMS is taken)"
+        )
+    if m.get("missed_ticks"):
+        out.append(
+            f"  {m['missed_ticks']} of {m['steps']} ticks not recorded (real time), left out"
+        )
+    f = m["formation"]
+    if f["preset"] == "none":
+        out.append(
+            "  formation: none (δ = 0: every follower converges onto the leader, as in the paper)"
+        )
+    else:
+        out.append(
+            f"  formation: {f['preset']}, {f['layers']} altitude layer(s) "
+            f"{f['layer_step_m']:g} m apart"
+        )
+    ff = (
+        f"; relative to the feed-forward {c['J_ff_disc']:.1f} / {c['J_ff_undisc']:.1f}"
+        if "J_ff_disc" in c
+        else ""
+    )
+    out.append(
+        f"  cost (30): paper's discounted {c['J_disc']:.1f}, undiscounted {c['J_undisc']:.1f}{ff}"
+    )
+    lm, lc = m.get("learning_metrics") or {}, m["learning"]
+    if lm:  # the reference simulation records the weights; a launched run does not
+        out.append(
+            f"  learning {'on' if lc['enabled'] else 'off (frozen)'}, init {lc['init']} "
+            f"(actor x{lc['actor_gain_scale']:g}, critic x{lc['critic_scale']:g}); final distance"
+            " to Riccati actor/critic, excess cost: "
+            + ", ".join(
+                f"UAV{i} {v['actor_dist']:.2f}/{v['critic_dist']:.2f}, {v['excess_cost']:.3f}"
+                for i, v in lm.items()
+            )
+        )
+    out.append("  " + separation_line(m))
+    return out
