@@ -65,13 +65,14 @@ def xy(core):
 @pytest.mark.parametrize("personality", ["ardupilot", "px4"])
 @pytest.mark.parametrize("heading", [0.0, 2.0, -2.5])
 def test_local_ned_velocity_moves_north_whatever_the_heading(personality, heading):
-    core, c, _ = airborne(personality, heading)
+    core, c, v = airborne(personality, heading)
     x0, y0, th0 = xy(core)
     fly(core, c, 3.0, vx=2.0, frame=LOCAL, mask=VEL)
     x, y, th = xy(core)
-    lag = plant.DEFAULT_LAG_S
-    expect = 2.0 * (3.0 - lag * (1 - math.exp(-3.0 / lag)))  # first-order lag from rest
-    assert y - y0 == pytest.approx(expect, abs=0.02) and abs(x - x0) < 1e-9
+    # the personality's limits (ArduCopter: τ 0.15 s, 2.5 m/s², 5 m/s³; PX4: τ 0.667 s) from
+    # rest, stepped by the plant itself: the SITL adds nothing but the frame
+    st, _ = _run_plant(v.mc_params, (0.0, 2.0), (0.0, 0.0), 3.0)
+    assert y - y0 == pytest.approx(st.pose[0, 1], abs=0.02) and abs(x - x0) < 1e-9
     assert th == pytest.approx(th0)  # yaw held (yaw and yaw rate ignored)
 
 
@@ -110,7 +111,10 @@ def test_global_int_goto_speed_and_condition_yaw():
         core.telemetry()
         core.advance()
         speeds.append(math.hypot(*v.mc_vel))
-    assert max(speeds) == pytest.approx(2.0, abs=0.01)  # DO_CHANGE_SPEED caps the cruise
+    assert speeds[-1] == pytest.approx(2.0, abs=0.01)  # DO_CHANGE_SPEED caps the cruise
+    # (on the way there ArduCopter's jerk limit PSC_JERK_XY holds the acceleration up for
+    # a moment after the lag would drop it: the plant's velocity overshoots by ~12 %)
+    assert max(speeds) < 2.0 * 1.15
     run_until(core, lambda: abs(xy(core)[1] - 20.0) < 0.05, 8000)
     assert c.command(M.MAV_CMD_CONDITION_YAW, 90.0, 30.0, 1, 0)[0] == 0  # face east
     run_until(core, lambda: abs(xy(core)[2]) < 1e-3, 4000)
@@ -133,11 +137,11 @@ def test_wind_is_air_velocity_with_negative_control(personality):
     wind = WindSpec(kind="constant", mean=(4.0, 0.0))  # channels: (east, north) m/s
     drift = {}
     for name, w in (("wind", wind), ("still", None)):
-        core, c, _ = airborne(personality, wind=w)
+        core, c, v = airborne(personality, wind=w)
         x0, y0, _ = xy(core)
         fly(core, c, 4.0, vx=0.0, frame=LOCAL, mask=VEL)
         drift[name] = (xy(core)[0] - x0, xy(core)[1] - y0)
-    lag, tau_d = plant.DEFAULT_LAG_S, plant.DRAG_TIME_S
+    lag, tau_d = v.limits.velocity_lag_s, plant.DRAG_TIME_S
     assert drift["wind"][0] > 0.8 * 4.0 * lag / tau_d * 4.0  # east, at ~0.4 m/s
     assert abs(drift["wind"][1]) < 1e-9
     assert drift["still"] == (0.0, 0.0)
