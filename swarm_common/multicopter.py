@@ -44,6 +44,7 @@ __all__ = [
     "body_to_world",
     "initial_state",
     "step",
+    "wind_effect",
 ]
 
 
@@ -158,3 +159,25 @@ def step(
     pose[:, 1] = state.pose[:, 1] + dt_s * vel[:, 1]
     pose[:, 2] = state.pose[:, 2] + dt_s * w
     return MulticopterState(pose=pose, vel=vel, acc=acc)
+
+
+def wind_effect(
+    wind_m_s: np.ndarray, theta_rad: np.ndarray, dt_s: float, p: MulticopterParams
+) -> np.ndarray:
+    """What the wind does to the ground velocity, in the paper's channels: the disturbance an
+    observer of the velocity loop's output sees (swarm_ctl.core.observer, multicopter model).
+
+    The step is linear in v_des and w, so V = V_cmd + V_w with V_w(k+1) = V_w(k) +
+    (1 − e^(−T/τ)) ((τ/τ_d) w(k) − V_w(k)), V_w(0) = 0 (limits ignored). wind_m_s (S, N, 2)
+    air velocity per step, theta_rad (S, N) headings. Returns (S, N, 3): V_w(k+1) along the
+    heading θ(k), 0 on the yaw channel, and V_w(k+1) across it (left), m/s."""
+    a = -math.expm1(-dt_s / p.velocity_lag_s)
+    drive = np.asarray(wind_m_s, dtype=float) * p.velocity_lag_s / p.drag_time_s
+    out = np.zeros((*drive.shape[:2], 3))
+    vw = np.zeros(drive.shape[1:])
+    for k in range(drive.shape[0]):
+        vw = vw + a * (drive[k] - vw)
+        c, s = np.cos(theta_rad[k]), np.sin(theta_rad[k])
+        out[k, :, 0] = vw[:, 0] * c + vw[:, 1] * s
+        out[k, :, 2] = vw[:, 1] * c - vw[:, 0] * s
+    return out

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from swarm_common import multicopter
 from swarm_common.model import wrap_angle
 from swarm_ctl import metrics
 from swarm_ctl.core import learning
@@ -154,8 +155,12 @@ def run_metrics(res, trial: int = 0) -> dict:
     t = res.t_s[ok]
     pose = res.pose[ok, trial].copy()
     pose[:, :, :2] -= sc.formation.offset_array(sc.n)  # the formation frame X − δ
+    d_true = res.d[ok, trial, 1:]
+    if sc.vehicle.frame == "multicopter":  # d is air velocity: its effect in d̂'s channels
+        mp = multicopter.MulticopterParams.from_limits(sc.vehicle.limits)
+        d_true = multicopter.wind_effect(d_true, res.pose[ok, trial, 1:, 2], sc.dt_s, mp)[..., :2]
     obs = {
-        str(i + 1): metrics.observer_metrics(t, res.d[ok, trial, i + 1], res.d_hat[ok, trial, i])
+        str(i + 1): metrics.observer_metrics(t, d_true[:, i], res.d_hat[ok, trial, i])
         for i in range(sc.n)
     }
     u_ff = getattr(res, "u_ff", None)

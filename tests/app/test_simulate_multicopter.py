@@ -31,3 +31,36 @@ def test_multicopter_only_keys_are_refused_in_the_unicycle_frame(tmp_path, capsy
     assert cli.main(["simulate", str(cfg), "--no-figures", "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "vehicle.max_accel_m_s2" in err[0] and "multicopter" in err[0]
+
+
+def _verdict(cfg: str, over: dict) -> tuple[dict, str]:
+    from swarm_ctl import config, report, sim
+
+    res = sim.simulate(config.load(cfg, over))
+    m = report.run_metrics(res)
+    return m, report.verdict_line(m)
+
+
+def test_the_lag_aware_controller_flies_the_lagged_multicopter_and_its_control_does_not():
+    """configs/paper-multicopter.toml (τ = τ_m = 0.6 s, paper wind as air velocity), 40 s: consensus inside the 5 % band with a steady error below
+    0.1 m and no guard reset; the observer tracks the wind's effect (its estimate against
+    swarm_common.multicopter.wind_effect); with compensate = false it is not reached."""
+    lag = {"vehicle": {"velocity_lag_s": 0.6}, "observer": {"model_lag_s": 0.6},
+           "timing": {"duration_s": 40.0}}  # fmt: skip
+    m, line = _verdict("paper-multicopter", lag)
+    assert m["consensus"]["reached"], line
+    assert m["consensus_metrics"]["ss_pos_m"] < 0.1 and sum(m["guard_resets"]) == 0
+    assert m["observer_metrics"]["1"]["steady"] < 0.05
+    off, line = _verdict("paper-multicopter", {**lag, "controller": {"compensate": False}})
+    assert not off["consensus"]["reached"], line
+    assert off["consensus_metrics"]["ss_pos_m"] > 3 * m["consensus_metrics"]["ss_pos_m"]
+
+
+def test_the_unicycle_with_a_lag_and_a_model_twice_too_slow_reaches_consensus():
+    """The unicycle frame, velocity_lag_s 0.3 s, the controller assuming 0.6 s (a separate
+    key), the paper's wind, 40 s: reached, no guard reset."""
+    over = {"vehicle": {"velocity_lag_s": 0.3}, "timing": {"duration_s": 40.0},
+            "observer": {"model_lag_s": 0.6, "alpha": 10.172598565961326,
+                         "zeta": 10.12927773359105}}  # fmt: skip
+    m, line = _verdict("paper", over)
+    assert m["consensus"]["reached"] and sum(m["guard_resets"]) == 0, line
