@@ -25,13 +25,15 @@ def run(tmp_path: Path, port_offset: int, cfg: str, **kw) -> tuple[dict, config.
     return m, config.load(tmp_path / "scenario.toml")
 
 
-def test_multicopter_lockstep_launch_equals_the_reference_simulation(tmp_path, port_offset):
-    """The paper's controller in the multicopter frame (lag 0.3 s, paper wind as air
-    velocity): the MAVLink + Zenoh run is the reference's to 1e-6 over its first 1.5 s,
-    and the lock-step line names that reference and its frame."""
-    over = {"vehicle": {"frame": "multicopter"}}
-    m, sc = run(tmp_path, port_offset, "paper", duration_s=1.5, overrides=over,
-                personality="px4")  # fmt: skip
+def test_multicopter_lockstep_launch_equals_the_reference_and_reaches_consensus(
+    tmp_path, port_offset
+):
+    """configs/paper-multicopter.toml (0.3 s velocity lag, the paper's wind as air velocity,
+    the lag-aware observer with its lateral command), PX4, 30 s: the MAVLink + Zenoh run is
+    the reference's to 1e-6, the lock-step line names that reference and its frame, and the
+    swarm reaches consensus with no guard reset; the paper's controller on the same vehicles
+    flies away (the reference, equal to its launch: the negative control)."""
+    m, sc = run(tmp_path, port_offset, "paper-multicopter", duration_s=30.0, personality="px4")
     assert m["lockstep"]["deterministic"], m["lockstep"]
     assert report.lockstep_line(m).endswith("(the run simulate --wire-float32 computes, "
                                             "multicopter frame)")  # fmt: skip
@@ -41,9 +43,14 @@ def test_multicopter_lockstep_launch_equals_the_reference_simulation(tmp_path, p
     assert np.max(np.abs(got.pose - ref.pose)) <= 1e-6
     assert np.max(np.abs(got.d_hat - ref.d_hat)) <= 1e-6
     assert np.max(np.abs(got.d - ref.d)) <= 1e-6  # the air velocity the SITL blew
-    # premise: the vehicles moved, under a wind, and the lag was there (the leader, from
-    # rest, covers less than u0 · t)
-    assert np.abs(got.pose[-1, 0, 1:, :2] - got.pose[0, 0, 1:, :2]).max() > 0.3
+    assert m["consensus"]["reached"], report.verdict_line(m)
+    assert sum(m["guard_resets"]) == 0 and m["flew_away_at_s"] is None
+    # premise: a wind, and a lag (the leader, from rest, covers less than u0 t in its
+    # first second)
     assert np.abs(got.d[:, 0, 1:]).max() > 1.0
-    lead = np.linalg.norm(got.pose[-1, 0, 0, :2] - got.pose[0, 0, 0, :2])
-    assert 0.5 * 0.5 * 1.5 < lead < 0.9 * 0.5 * 1.5
+    lead = np.linalg.norm(got.pose[200, 0, 0, :2] - got.pose[0, 0, 0, :2])
+    assert 0.3 * 0.5 * 1.0 < lead < 0.8 * 0.5 * 1.0
+    naive = config.load("paper-multicopter", {"observer": {"model_lag_s": 0.0, "alpha": 1.5,
+                                                          "zeta": 100.0}})  # fmt: skip
+    bad = report.run_metrics(sim.simulate(naive, steps=round(12.0 / sc.dt_s)))
+    assert bad["flew_away_at_s"] is not None
