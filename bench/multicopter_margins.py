@@ -24,6 +24,7 @@ import csv
 import math
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -92,7 +93,7 @@ def measured_loop_gain(p: ObserverParams, tau_m: float, tau: float, w_rad_s: flo
 def main() -> int:
     OUT.mkdir(parents=True, exist_ok=True)
     w = np.logspace(-1, 2.5, 400)
-    rows = []
+    rows: list[list[Any]] = []
     curves = {}
     for name, p in (("paper", PAPER), ("paper LESO", ObserverParams(kind="leso")),
                     ("design", DESIGN)):  # fmt: skip

@@ -92,9 +92,9 @@ def main(argv: list[str]) -> int:
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for kind, mk in zip(KINDS, ("o-", "s--", "^:"), strict=True):
-        ss = [stat(groups.get((lag, kind), []), "ss_pos_m") for lag in lags]
+        sts = [stat(groups.get((lag, kind), []), "ss_pos_m") for lag in lags]
         ob = [stat(groups.get((lag, kind), []), "uav1_obs_steady") for lag in lags]
-        axes[0].errorbar(lags, [m for m, _ in ss], yerr=[s for _, s in ss], fmt=mk, capsize=3,
+        axes[0].errorbar(lags, [m for m, _ in sts], yerr=[s for _, s in sts], fmt=mk, capsize=3,
                          label=kind)  # fmt: skip
         axes[1].errorbar(lags, [m for m, _ in ob], yerr=[s for _, s in ob], fmt=mk, capsize=3,
                          label=kind)  # fmt: skip
