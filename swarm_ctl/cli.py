@@ -9,9 +9,14 @@ import argparse
 import math
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from swarm_ctl.config import ConfigError
+
+if TYPE_CHECKING:
+    from swarm_ctl.sim import SimResult
 
 
 def simulate_main(
@@ -30,9 +35,11 @@ def simulate_main(
 
     ``out`` None: a new ``runs/simulate/<scenario>/<UTC time>/`` folder. Returns the metrics
     (``out`` the folder); the last line printed is the consensus verdict."""
-    from swarm_ctl import config, report, runs, sim
+    from swarm_ctl import config, extras, report, runs, sim
     from swarm_ctl.launch import scenario_data
 
+    if figures:
+        extras.check("figures")
     src, data = scenario_data(cfg, duration_s=duration_s, count=count, topology=topology,
                               seed=seed, formation=formation)  # fmt: skip
     sc = config.parse(data, str(src))
@@ -46,12 +53,8 @@ def simulate_main(
             f"({steps * (sc.n + 1) / res.loop_s:,.0f} agent-steps/s)"
         )
         t0 = time.perf_counter()
-        report.write_trajectory_csv(report.trajectory_table(res), out / "trajectory.csv")
-        m = report.run_metrics(res)
-        m["wire_float32"] = sc.wire_float32 if wire_float32 is None else wire_float32
-        m["figures"] = [p.name for p in report.run_figures(res, out)] if figures else []
-        m["out"] = str(out)
-        report.write_json(m, out / "metrics.json")
+        wire = sc.wire_float32 if wire_float32 is None else wire_float32
+        m = write_simulation(res, out, wire, figures)
     finally:
         lock.release()
     print_summary(m)
@@ -59,6 +62,20 @@ def simulate_main(
     wrote = "trajectory.csv, metrics.json" + (", figures" if m["figures"] else ", no figures")
     print(f"  wrote {out}/ ({wrote}) in {dt:.1f} s")
     print(report.verdict_line(m))
+    return m
+
+
+def write_simulation(res: SimResult, out: Path, wire_float32: bool, figures: bool) -> dict:
+    """trajectory.csv, metrics.json and (``figures``) the PNGs of a simulated run in ``out``;
+    returns the metrics."""
+    from swarm_ctl import report
+
+    report.write_trajectory_csv(report.trajectory_table(res), out / "trajectory.csv")
+    m = report.run_metrics(res)
+    m["wire_float32"] = wire_float32
+    m["figures"] = [p.name for p in report.run_figures(res, out)] if figures else []
+    m["out"] = str(out)
+    report.write_json(m, out / "metrics.json")
     return m
 
 
@@ -106,27 +123,6 @@ def print_summary(m: dict) -> None:
     print("  " + report.separation_line(m))
 
 
-AGENT_UNCONNECTED_STOP_S = 5.0  # an agent stopped before it reached its vehicle ends by then
-
-
-def parse_ids(text: str, n: int, name: str = "--id") -> list[int]:
-    """Agent ids from ``3``, ``1,2,5`` or ``1-4`` (0 = leader, 1..n followers)."""
-    ids: list[int] = []
-    try:
-        for part in text.split(","):
-            lo, sep, hi = part.strip().partition("-")
-            ids += list(range(int(lo), int(hi) + 1)) if sep else [int(lo)]
-    except ValueError:
-        raise ConfigError(
-            f"{name} = {text!r}: give an id, a list (1,2,5) or a range (1-4)"
-        ) from None
-    if any(not 0 <= i <= n for i in ids):
-        raise ConfigError(f"{name} = {text}: must be 0 (leader) .. {n}")
-    if len(set(ids)) != len(ids):
-        raise ConfigError(f"{name} = {text}: an agent listed twice")
-    return ids
-
-
 def agent_main(
     cfg: str,
     agent_ids: int | str,
@@ -135,125 +131,11 @@ def agent_main(
     realtime: bool,
     rejoin: bool = False,
 ) -> int:
-    """One agent process (or one process flying several agents, ``--id 1-4``): per agent its
-    vehicle link, its Zenoh transport (own identity, keys and logs), one control loop."""
-    import os
-    from contextlib import ExitStack
-    from dataclasses import asdict
+    """One agent process (or one process flying several agents, ``--id 1-4``):
+    ``swarm_ctl.agent.process.run_agents``."""
+    from swarm_ctl.agent.process import run_agents
 
-    from swarm_common.stopping import STOP_DEADLINE_S, StopOnSignal
-    from swarm_ctl import config, fabric
-    from swarm_ctl.agent import Agent, AgentError, fly
-    from swarm_ctl.hosts import agent_address
-    from swarm_ctl.vehicle_link import LinkError, MavlinkVehicleLink, agent_source_system
-    from transports import make_transport
-    from transports.local import LocalExchange, SplitTransport
-
-    sc = config.load(cfg)
-    ids = parse_ids(str(agent_ids), sc.n)
-    if vehicle_url is not None and len(ids) > 1:
-        raise ConfigError("--vehicle: one connection string is for one agent (--id I)")
-    sw = sc.swarm
-    signing_secret = None
-    from swarm_common.keys import vehicle_key
-
-    if sw.signing_secret_file:
-        from swarm_common import keys
-
-        try:
-            signing_secret = keys.load_secret(sw.signing_secret_file)
-        except (keys.SigningKeyError, OSError) as exc:
-            raise ConfigError(f"swarm.signing_secret_file: {exc}") from None
-    links: list = []
-    name = f"agent {ids[0]}" if len(ids) == 1 else f"agents {','.join(map(str, ids))}"
-
-    def stop_deadline_s() -> float:
-        # an agent that has not reached its vehicle has nothing to hold or land: it only
-        # closes its transport (milliseconds); one that has gets the launcher's grace
-        connected = any(link.autopilot is not None for link in links)
-        return STOP_DEADLINE_S if connected else AGENT_UNCONNECTED_STOP_S
-
-    # SIGTERM / SIGINT: the agents stop (hold, land) and the process ends by the deadline
-    # whatever it is stuck in (docs/shutdown.md)
-    stopper = StopOnSignal(name, deadline_s=stop_deadline_s).install()
-    stop = stopper.event
-    agents: list = []
-    exchange = LocalExchange() if len(ids) > 1 and not sw.degraded else None
-    try:
-        with ExitStack() as stack:
-            for agent_id in ids:
-                key = None if signing_secret is None else vehicle_key(signing_secret, agent_id + 1)
-                # its host's address in a swarm split over hosts ([[hosts]]), else 127.0.0.1
-                url = vehicle_url or (f"udpin:{agent_address(sc, agent_id)}:"
-                                      f"{sw.api_port_base + agent_id}")  # fmt: skip
-                # a real autopilot (and the real-time SITL) stamps ATTITUDE and
-                # LOCAL_POSITION_NED apart; a vehicle silent for sample_timeout_s is taken for
-                # gone (the control loop's own rule)
-                link = MavlinkVehicleLink(url,
-                                          target_system=agent_id + 1 if vehicle_url is None else None,
-                                          source_system=agent_source_system(agent_id),
-                                          pair_tolerance_ms=20 if realtime else 0,
-                                          signing_key=key,
-                                          silence_timeout_s=sw.sample_timeout_s or None)  # fmt: skip
-                links.append(link)
-                stack.callback(link.close)
-                # the vehicle may be gone with whoever sent the signal (a launcher killed with
-                # SIGKILL takes the SITL along): from then on no wait outlasts its silence timeout
-                stopper.on_stop(link.stop_waiting)
-                in_nb = [j for j, _ in sc.graph.in_neighbours(agent_id)] if agent_id > 0 else []
-                # a process-mate's states are handed over in memory (transports.local); over a
-                # degraded network (an experiment) every state takes the network's path
-                local = [j for j in in_nb if j in ids] if exchange is not None else []
-                in_nb = [j for j in in_nb if j not in local]
-                # the mesh, a star over a router, or a Zenoh config file; TLS + ACL with each
-                # (fabric.py); a restarted agent is declared alive only once it flies (announce)
-                tkw = {"swarm_id": sw.swarm_id, "agent_id": agent_id, "in_neighbours": in_nb,
-                       "config": fabric.agent_config(sc, agent_id), "announce": not rejoin}  # fmt: skip
-                tr = stack.enter_context(make_transport("zenoh", **tkw))
-                if exchange is not None:
-                    # an agent whose out-neighbours all fly here publishes remotely (for
-                    # monitors) once its setpoint is out, not inside the tick
-                    outside = any(j not in ids for j in sc.graph.out_neighbours(agent_id))
-                    tr = SplitTransport(tr, exchange, local, remote_readers=outside)
-                    stack.callback(tr.close)
-                if sw.degraded:  # an experiment on a bad network (closing it closes zt too)
-                    tr = make_transport("degraded", inner=tr, loss_prob=sw.link_loss,
-                                        delay_s=sw.link_delay_s, jitter_s=sw.link_jitter_s,
-                                        reorder_prob=sw.link_reorder,
-                                        seed=sw.link_seed * 1000 + agent_id)  # fmt: skip
-                agents.append(Agent(sc, agent_id, link, tr, realtime=realtime, log_dir=run_dir,
-                                    stop=stop, rejoin=rejoin))  # fmt: skip
-            prof_dir = os.environ.get("SWARM_CTL_PROFILE_DIR")  # developer aid: cProfile dumps
-            if prof_dir:
-                import cProfile
-
-                with cProfile.Profile() as prof:
-                    summaries = fly(agents)
-                prof.dump_stats(Path(prof_dir) / f"agent{ids[0]}.prof")
-            else:
-                summaries = fly(agents)
-            summary_d = []
-            for agent, summary in zip(agents, summaries, strict=True):
-                d = asdict(summary)
-                d["transport"] = {"received": agent.tr.stats.received,
-                                  "dropped": agent.tr.stats.dropped}  # fmt: skip
-                d["link"] = dict(agent.link.stats)
-                # in-neighbours in this process: their states handed over in memory
-                d["in_process_neighbours"] = sorted(agent.tr.local_neighbours)
-                summary_d.append(d)
-    except (AgentError, LinkError) as exc:
-        print(f"{name}: error: {exc}", file=sys.stderr)
-        return 1
-    if run_dir is not None:
-        from swarm_ctl.report import write_json
-
-        for agent_id, d in zip(ids, summary_d, strict=True):
-            write_json(d, run_dir / f"agent{agent_id}.json")  # atomic: never half a file
-    for agent_id, summary in zip(ids, summaries, strict=True):
-        print(f"agent {agent_id}: {summary.steps} steps, missing-neighbour ticks "
-              f"{summary.missing_neighbour_ticks}, latency p50 "
-              f"{summary.latency_p50_s * 1e3:.2f} ms")  # fmt: skip
-    return 0
+    return run_agents(cfg, agent_ids, vehicle_url, run_dir, realtime, rejoin)
 
 
 EXIT_FAILED, EXIT_DIVERGED, EXIT_ATTACKED, EXIT_INTERRUPTED = 1, 3, 4, 130
@@ -262,8 +144,7 @@ EXIT_FAILED, EXIT_DIVERGED, EXIT_ATTACKED, EXIT_INTERRUPTED = 1, 3, 4, 130
 def launch_main(args: argparse.Namespace) -> int:
     """The launcher command. Exit status: 0 a run that finished (consensus reached or not),
     1 a process failed, 3 the run diverged, 4 neighbours were locked out, 130 interrupted."""
-    from swarm_ctl import report
-    from swarm_ctl.launch import describe_failure, launch
+    from swarm_ctl.launch import launch
 
     m = launch(args.config, args.out, realtime=args.realtime, duration_s=args.duration,
                port_offset=args.port_offset, instance=args.instance,
@@ -272,6 +153,14 @@ def launch_main(args: argparse.Namespace) -> int:
                seed=args.seed, formation=args.formation,
                view_port=args.view_port if args.view else None, host=args.host,
                agents_per_process=args.agents_per_process)  # fmt: skip
+    return launch_outcome(m)
+
+
+def launch_outcome(m: dict) -> int:
+    """Print what a launch returned (``launch()``'s metrics) and give its exit status."""
+    from swarm_ctl import report
+    from swarm_ctl.launch import describe_failure
+
     out = Path(m["out"])
     if m.get("aborted"):
         print(f"swarm-ctl launch: stopped at once (second interrupt) at t = "
@@ -292,29 +181,7 @@ def launch_main(args: argparse.Namespace) -> int:
                   f"data to merge; logs in {out}/")  # fmt: skip
             return EXIT_INTERRUPTED
         return EXIT_FAILED
-    rtf = f" (control loop RTF {m['real_time_factor']:.2f}x)" if m.get("real_time_factor") else ""
-    print(f"{m['scenario']}: {m['steps']} steps in {m['wall_s']:.1f} s wall{rtf}")
-    if interrupted:
-        landed = "all vehicles landed and disarmed" if m.get("landed") else "NOT all seen landed"
-        print(f"  interrupted at t = {m['interrupted_at_s']:.2f} s ({landed}); the metrics "
-              "cover what was flown")  # fmt: skip
-    print_summary(m)
-    print("  " + report.attacks_line(m))
-    ls = report.lockstep_line(m)
-    if ls:
-        print("  " + ls)
-    cpu = report.cpu_line(m)
-    if cpu:
-        print("  " + cpu)
-    locked = report.lockout_line(m)
-    if locked:
-        print("  " + locked)
-    uncontrolled = report.uncontrolled_line(m)
-    if uncontrolled:
-        print("  " + uncontrolled)
-    wrote = "trajectory.csv, metrics.json" + (", figures" if m["figures"] else ", no figures")
-    print(f"  wrote {out}/ ({wrote}, logs/, sitl/)")
-    print(report.verdict_line(m))
+    locked = print_launch_summary(m, out, interrupted)
     if interrupted:
         return EXIT_INTERRUPTED
     if failed:
@@ -324,6 +191,30 @@ def launch_main(args: argparse.Namespace) -> int:
     if locked:
         return EXIT_ATTACKED
     return 0
+
+
+def print_launch_summary(m: dict, out: Path, interrupted: bool) -> str:
+    """The summary of a launched run that merged, down to the verdict; returns the lock-out
+    line ('' if no follower was locked out)."""
+    from swarm_ctl import report
+
+    rtf = f" (control loop RTF {m['real_time_factor']:.2f}x)" if m.get("real_time_factor") else ""
+    print(f"{m['scenario']}: {m['steps']} steps in {m['wall_s']:.1f} s wall{rtf}")
+    if interrupted:
+        landed = "all vehicles landed and disarmed" if m.get("landed") else "NOT all seen landed"
+        print(f"  interrupted at t = {m['interrupted_at_s']:.2f} s ({landed}); the metrics "
+              "cover what was flown")  # fmt: skip
+    print_summary(m)
+    print("  " + report.attacks_line(m))
+    locked = report.lockout_line(m)
+    for line in (report.lockstep_line(m), report.cpu_line(m), locked,
+                 report.uncontrolled_line(m)):  # fmt: skip
+        if line:
+            print("  " + line)
+    wrote = "trajectory.csv, metrics.json" + (", figures" if m["figures"] else ", no figures")
+    print(f"  wrote {out}/ ({wrote}, logs/, sitl/)")
+    print(report.verdict_line(m))
+    return locked
 
 
 def _swarm_args(p: argparse.ArgumentParser) -> None:
@@ -341,7 +232,9 @@ def _swarm_args(p: argparse.ArgumentParser) -> None:
 
 def view_main(args: argparse.Namespace) -> int:
     """The view command: replay RUN_DIR, or attach to a running swarm (blocks until Ctrl-C)."""
-    from swarm_ctl import view
+    from swarm_ctl import extras, view
+
+    extras.check("view")
 
     if not 0 <= args.view_port < 65536:
         raise ConfigError(f"--view-port = {args.view_port}: must be 0 (OS-chosen) .. 65535")
@@ -362,7 +255,14 @@ def build_parser() -> argparse.ArgumentParser:
         description="Robust optimal consensus control (INESO + actor-critic) for UAV swarms.",
     )
     sub = ap.add_subparsers(dest="cmd", required=True)
+    for add in (_simulate_parser, _reproduce_parser, _sweep_parser, _agent_parser,
+                _launch_parser, _view_parser, _merge_hosts_parser, _export_parser):  # fmt: skip
+        add(sub)
+    return ap
 
+
+def _simulate_parser(sub: Any) -> None:
+    """simulate [CONFIG]: the in-process reference simulation."""
     s = sub.add_parser("simulate", help="in-process reference simulation")
     s.add_argument("config", nargs="?", help="scenario TOML (default configs/paper.toml)")
     s.add_argument("--out", type=Path,
@@ -373,6 +273,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     _swarm_args(s)
 
+
+def _reproduce_parser(sub: Any) -> None:
+    """reproduce [CONFIG]: the paper's tables and figures beside ours."""
     r = sub.add_parser("reproduce", help="Tables 1-2 and Figures 3-8 of the paper, beside ours")
     r.add_argument("config", nargs="?", help="scenario TOML (default configs/paper.toml)")
     r.add_argument("--out", type=Path,
@@ -382,6 +285,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--scheduler", help="Dask scheduler address, or 'serial' (default: a local "
                    "cluster)")  # fmt: skip
     r.add_argument("--workers", type=int, help="local Dask workers (default: the CPU count)")
+
+
+def _sweep_parser(sub: Any) -> None:
+    """sweep SPEC: a grid of reference simulations."""
     sw = sub.add_parser("sweep", help="a grid of reference simulations on Dask, one CSV")
     sw.add_argument("spec", help="sweep spec TOML (see swarm_ctl/sweep.py)")
     sw.add_argument("--out", type=Path,
@@ -389,6 +296,10 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786), or 'serial' "
                     "(default: a local cluster)")  # fmt: skip
     sw.add_argument("--workers", type=int, help="local Dask workers (default: the CPU count)")
+
+
+def _agent_parser(sub: Any) -> None:
+    """agent CONFIG --id I: one agent process."""
     a = sub.add_parser("agent", help="one agent process (follower or, with --id 0, leader)")
     a.add_argument("config", help="scenario TOML")
     a.add_argument("--id", required=True,
@@ -402,6 +313,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="restarted agent: resume the vehicle in the air, restore the last weight "
                    "checkpoint, append to the log, join at the current tick")  # fmt: skip
 
+
+def _launch_parser(sub: Any) -> None:
+    """launch [CONFIG]: the SITL and the agents' processes."""
     la = sub.add_parser("launch", help="SITL + one process per agent over Zenoh (main job)")
     la.add_argument("config", nargs="?", help="scenario TOML (default configs/paper.toml)")
     la.add_argument("--out", type=Path,
@@ -428,6 +342,9 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--view-port", type=int, default=0, metavar="P",
                     help="the view's port (default 0: an OS-chosen port; the URL is printed)")  # fmt: skip
 
+
+def _view_parser(sub: Any) -> None:
+    """view [RUN_DIR]: the web view, live or a replay."""
     vw = sub.add_parser("view", help="web view: attach to a running swarm, or replay RUN_DIR")
     vw.add_argument("run", nargs="?", type=Path, metavar="RUN_DIR",
                     help="replay this finished run (with a time slider) instead of attaching")  # fmt: skip
@@ -447,12 +364,18 @@ def build_parser() -> argparse.ArgumentParser:
     vw.add_argument("--view-port", type=int, default=0, metavar="P",
                     help="port on 127.0.0.1 (default 0: OS-chosen; the URL is printed)")  # fmt: skip
 
+
+def _merge_hosts_parser(sub: Any) -> None:
+    """merge-hosts OUT DIR...: the run folders of a multi-host launch merged."""
     mh = sub.add_parser("merge-hosts", help="merge the run folders of a multi-host launch")
     mh.add_argument("out", type=Path, metavar="OUT", help="the merged run folder")
     mh.add_argument("dirs", type=Path, nargs="+", metavar="DIR",
                     help="every host's run folder (one of them with the SITL's sitl/)")  # fmt: skip
     mh.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
+
+def _export_parser(sub: Any) -> None:
+    """export RUN_DIR --mcap: a finished run as MCAP."""
     ex = sub.add_parser("export", help="export a finished run (MCAP for Foxglove/PlotJuggler)")
     ex.add_argument("run", type=Path, metavar="RUN_DIR", help="a run directory (trajectory.csv)")
     ex.add_argument("--mcap", action="store_true", required=True,
@@ -460,64 +383,95 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--out", type=Path, help="output file (default RUN_DIR/run.mcap)")
     ex.add_argument("--every", type=int, default=1, metavar="N",
                     help="keep every N-th control step (default 1: all)")  # fmt: skip
-    return ap
+
+
+def _simulate_cmd(args: argparse.Namespace) -> int:
+    from swarm_ctl.report import diverged
+
+    m = simulate_main(args.config, args.out, args.wire_float32, args.duration,
+                      not args.no_figures, count=args.count, topology=args.topology,
+                      seed=args.seed, formation=args.formation)  # fmt: skip
+    return EXIT_DIVERGED if diverged(m) else 0
+
+
+def _reproduce_cmd(args: argparse.Namespace) -> int:
+    from swarm_ctl import extras
+    from swarm_ctl.reproduce import reproduce
+
+    extras.check("sweep")
+    extras.check("figures")
+    if args.trials is not None and args.trials < 1:
+        raise ConfigError(f"--trials = {args.trials}: must be >= 1")
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError(f"--workers = {args.workers}: must be >= 1")
+    reproduce(args.config, args.out, args.trials, duration_s=args.duration,
+              scheduler=args.scheduler, workers=args.workers)  # fmt: skip
+    return 0
+
+
+def _sweep_cmd(args: argparse.Namespace) -> int:
+    from swarm_ctl import extras
+    from swarm_ctl.sweep import sweep
+
+    extras.check("sweep")
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError(f"--workers = {args.workers}: must be >= 1")
+    sweep(args.spec, args.out, args.scheduler, args.workers)
+    return 0
+
+
+def _agent_cmd(args: argparse.Namespace) -> int:
+    return agent_main(args.config, args.id, args.vehicle, args.run_dir, args.realtime, args.rejoin)
+
+
+def _merge_hosts_cmd(args: argparse.Namespace) -> int:
+    from swarm_ctl import extras, report
+    from swarm_ctl.launch import merge_hosts
+
+    if not args.no_figures:
+        extras.check("figures")
+    m = merge_hosts(args.out, args.dirs, figures=not args.no_figures)
+    print(f"{m['scenario']}: {m['steps']} steps from {len(args.dirs)} hosts")
+    print_summary(m)
+    print(f"  wrote {args.out}/ (trajectory.csv, metrics.json)")
+    print(report.verdict_line(m))
+    return 0
+
+
+def _export_cmd(args: argparse.Namespace) -> int:
+    from swarm_ctl import extras
+    from swarm_ctl.export import export_mcap
+
+    extras.check("view")
+    path = export_mcap(args.run, args.out, every=args.every)
+    print(f"wrote {path}")
+    return 0
+
+
+COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
+    "simulate": _simulate_cmd,
+    "reproduce": _reproduce_cmd,
+    "sweep": _sweep_cmd,
+    "agent": _agent_cmd,
+    "launch": launch_main,
+    "merge-hosts": _merge_hosts_cmd,
+    "view": view_main,
+    "export": _export_cmd,
+}
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the console script."""
+    """Entry point of the console script: the sub-command's exit status; 2 (one line on
+    stderr, no traceback) for a user's mistake, 130 when interrupted."""
     args = build_parser().parse_args(argv)
     try:
-        if args.cmd == "simulate":
-            m = simulate_main(args.config, args.out, args.wire_float32, args.duration,
-                              not args.no_figures, count=args.count, topology=args.topology,
-                              seed=args.seed, formation=args.formation)  # fmt: skip
-            from swarm_ctl.report import diverged
-
-            return EXIT_DIVERGED if diverged(m) else 0
-        elif args.cmd == "reproduce":
-            from swarm_ctl.reproduce import reproduce
-
-            if args.trials is not None and args.trials < 1:
-                raise ConfigError(f"--trials = {args.trials}: must be >= 1")
-            if args.workers is not None and args.workers < 1:
-                raise ConfigError(f"--workers = {args.workers}: must be >= 1")
-            reproduce(args.config, args.out, args.trials, duration_s=args.duration,
-                      scheduler=args.scheduler, workers=args.workers)  # fmt: skip
-        elif args.cmd == "sweep":
-            from swarm_ctl.sweep import sweep
-
-            if args.workers is not None and args.workers < 1:
-                raise ConfigError(f"--workers = {args.workers}: must be >= 1")
-            sweep(args.spec, args.out, args.scheduler, args.workers)
-        elif args.cmd == "agent":
-            return agent_main(
-                args.config, args.id, args.vehicle, args.run_dir, args.realtime, args.rejoin
-            )
-        elif args.cmd == "launch":
-            return launch_main(args)
-        elif args.cmd == "merge-hosts":
-            from swarm_ctl import report
-            from swarm_ctl.launch import merge_hosts
-
-            m = merge_hosts(args.out, args.dirs, figures=not args.no_figures)
-            print(f"{m['scenario']}: {m['steps']} steps from {len(args.dirs)} hosts")
-            print_summary(m)
-            print(f"  wrote {args.out}/ (trajectory.csv, metrics.json)")
-            print(report.verdict_line(m))
-        elif args.cmd == "view":
-            return view_main(args)
-        elif args.cmd == "export":
-            from swarm_ctl.export import export_mcap
-
-            path = export_mcap(args.run, args.out, every=args.every)
-            print(f"wrote {path}")
+        return COMMANDS[args.cmd](args)
     except ConfigError as exc:
         print(f"swarm-ctl: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("swarm-ctl: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
-    return 0
 
 
 def run() -> None:

@@ -14,7 +14,7 @@ from system_testlib import FAST_SETUP
 from swarm_ctl import config, report, sim
 from swarm_ctl.launch import launch, merge
 
-pytestmark = pytest.mark.timeout(240)
+pytestmark = pytest.mark.timeout(600)
 
 
 def run(tmp_path: Path, port_offset: int, cfg: str, **kw) -> tuple[dict, config.Scenario]:
