@@ -5,7 +5,8 @@ it raises ``ImportError`` naming the extra. Nothing else in the project imports 
 
 The vehicle is rotorpy's ``Multirotor`` with its Hummingbird parameters (0.5 kg quadrotor,
 motor time constant 5 ms, rotor drag k_d and induced inflow k_z, parasitic body drag c_D;
-``aero = True``), integrated by scipy's RK23 over each tick, flown by rotorpy's own cascaded
+``aero = True``), integrated by one fixed-step RK4 step per tick of its own equations of
+motion (``RotorpyVehicle._integrate``), flown by rotorpy's own cascaded
 ``SE3Control`` (Lee, Leok & McClamroch's geometric controller: position/velocity PD on the
 force, attitude PD on the moments, mixed into the four rotor speeds). It tracks the setpoint
 the autopilot's guidance hands the plant (``sitl_sim.guidance.Guidance.mc_desired``: the
@@ -70,6 +71,25 @@ class RotorpyVehicle:
         self.yaw_ref = th
         self.t_s = 0.0
 
+    def _integrate(self, state: dict[str, Any], control: dict[str, Any], dt_s: float):
+        """One classical RK4 step of rotorpy's own equations of motion (``Multirotor``'s
+        ``_s_dot_fn``, the function its ``step`` hands scipy's ``solve_ivp``) with the rotor
+        speed command held over the tick, as ``Multirotor.step`` holds it. Fixed-step RK4 at
+        5 ms stays within 2e-4 m/s of ``solve_ivp`` (RK23) through a 2 m/s step in wind, at half
+        its cost (bench/bench_rotorpy.py)."""
+        body = self.body
+        cmd = np.clip(
+            body.get_cmd_motor_speeds(state, control), body.rotor_speed_min, body.rotor_speed_max
+        )
+        s = Multirotor._pack_state(state)
+        k1 = body._s_dot_fn(0.0, s, cmd)
+        k2 = body._s_dot_fn(0.0, s + 0.5 * dt_s * k1, cmd)
+        k3 = body._s_dot_fn(0.0, s + 0.5 * dt_s * k2, cmd)
+        k4 = body._s_dot_fn(0.0, s + dt_s * k3, cmd)
+        out = Multirotor._unpack_state(s + dt_s / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4))
+        out["q"] = out["q"] / np.linalg.norm(out["q"])
+        return out
+
     def step(
         self,
         v_des: tuple[float, float],
@@ -101,7 +121,7 @@ class RotorpyVehicle:
         }
         s["wind"] = np.array([wind_m_s[0], wind_m_s[1], 0.0])
         u = self.control.update(self.t_s, s, flat)
-        s = self.body.step(s, u, dt_s)
+        s = self._integrate(s, u, dt_s)
         self.state = s
         self.t_s += dt_s
         qx, qy, qz, qw = s["q"]
