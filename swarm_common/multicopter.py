@@ -13,6 +13,7 @@ One tick of length T, for a command held over the tick (v_des, yaw rate w_cmd):
     V_lag = v_ss + (V(k) − v_ss) e^(−T/τ)                            first-order lag, exact
     a     = (V_lag − V(k)) / T                                       wanted acceleration
     a     ← A(k−1) + clip_‖·‖(a − A(k−1), j_max T)                   jerk limit
+    a     ← clip_‖·‖(a, √(2 j_max ‖v_ss − V(k)‖))  if a points at v_ss  settle, no overshoot
     a     ← clip_‖·‖(a, a_max)                                       acceleration limit
     V(k+1) = V(k) + T a,  A(k) = a
     x(k+1) = x(k) + T V(k+1),  θ(k+1) = θ(k) + T clip(w_cmd, ±ω_max)
@@ -120,6 +121,22 @@ def _clip_norm(x: np.ndarray, limit: float) -> np.ndarray:
     return x * scale[:, None]
 
 
+def _settle(acc: np.ndarray, err: np.ndarray, jerk: float, dt_s: float) -> np.ndarray:
+    """Rows of ``acc`` (N, 2) that point toward the velocity error ``err`` (N, 2) capped at
+    the acceleration from which the jerk limit can still ramp it to zero by the time the
+    error closes, so the velocity arrives without overshoot (ArduCopter's
+    ``shape_vel_accel``: a square-root controller on the velocity error). Discrete: from
+    a = n j T, ramping down by j T a tick covers T² j n(n+1)/2 of velocity, so
+    a²/(2j) + a T/2 ≤ ‖err‖, a ≤ √((j T/2)² + 2 j ‖err‖) − j T/2 (√(2 j ‖err‖) as T → 0)."""
+    e = np.hypot(err[:, 0], err[:, 1])
+    a = np.hypot(acc[:, 0], acc[:, 1])
+    half = 0.5 * jerk * dt_s
+    cap = np.sqrt(half * half + 2.0 * jerk * e) - half
+    toward = (acc[:, 0] * err[:, 0] + acc[:, 1] * err[:, 1]) > 0.0
+    scale = np.where(toward & (a > cap), cap / np.where(a > 0.0, a, 1.0), 1.0)
+    return acc * scale[:, None]
+
+
 def step(
     state: MulticopterState,
     v_des: np.ndarray,
@@ -141,6 +158,7 @@ def step(
         acc = (vel - state.vel) / dt_s
         if p.max_jerk_m_s3 != math.inf:
             acc = state.acc + _clip_norm(acc - state.acc, p.max_jerk_m_s3 * dt_s)
+            acc = _settle(acc, v_ss - state.vel, p.max_jerk_m_s3, dt_s)
         acc = _clip_norm(acc, p.max_accel_m_s2)
         vel = state.vel + dt_s * acc
     w = np.asarray(w_cmd, dtype=float)

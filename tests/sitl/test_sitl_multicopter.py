@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from sitl_testlib import Client, run_until
 
+from sitl_sim import multicopter as mc
 from sitl_sim.config import SitlConfig
 from sitl_sim.core import SitlCore
 from sitl_sim.mav import M
@@ -111,10 +112,7 @@ def test_global_int_goto_speed_and_condition_yaw():
         core.telemetry()
         core.advance()
         speeds.append(math.hypot(*v.mc_vel))
-    assert speeds[-1] == pytest.approx(2.0, abs=0.01)  # DO_CHANGE_SPEED caps the cruise
-    # (on the way there ArduCopter's jerk limit PSC_JERK_XY holds the acceleration up for
-    # a moment after the lag would drop it: the plant's velocity overshoots by ~12 %)
-    assert max(speeds) < 2.0 * 1.15
+    assert max(speeds) == pytest.approx(2.0, abs=0.01)  # DO_CHANGE_SPEED caps the cruise
     run_until(core, lambda: abs(xy(core)[1] - 20.0) < 0.05, 8000)
     assert c.command(M.MAV_CMD_CONDITION_YAW, 90.0, 30.0, 1, 0)[0] == 0  # face east
     run_until(core, lambda: abs(xy(core)[2]) < 1e-3, 4000)
@@ -227,3 +225,44 @@ def test_plant_rows_are_independent_and_body_to_world_follows_ned_yaw():
     th = np.array([0.0, np.pi / 2, 2.5])
     np.testing.assert_allclose(plant.body_to_world(np.full(3, 2.0), th),
                                2.0 * np.stack([np.cos(th), np.sin(th)], axis=1), atol=1e-15)  # fmt: skip
+
+
+def test_stopping_speed_is_the_braking_distance_inverted():
+    """v²/(2a) + v (a/j + τ) = d at v = stopping_speed(d, a, j, τ); no limit without a."""
+    for d, a, j, tau in ((15.0, 2.5, 5.0, 0.15), (2.0, 9.8, math.inf, 0.667), (0.0, 1.0, 1.0, 0)):
+        v = mc.stopping_speed(d, a, j, tau)
+        assert v * v / (2 * a) + v * (a / j + tau) == pytest.approx(d, abs=1e-12)
+    assert mc.stopping_speed(3.0, math.inf, 5.0, 0.3) == math.inf
+
+
+@pytest.mark.parametrize("personality", ["ardupilot", "px4"])
+def test_a_position_target_is_reached_without_overshoot(personality):
+    """A target 15 m north with each autopilot's limits (ArduCopter 2.5 m/s², 5 m/s³, cruise
+    WPNAV_SPEED 10 m/s: the braking fits, the overshoot is centimetres; it was 8 m, and rang,
+    with the proportional position loop alone). PX4 (τ 0.667 s, cruise 5 m/s) ends on the
+    position loop's own damping, ζ = 1/(2 √(K_POS τ)) = 0.61: ~5 % of the last 5 m."""
+    core, c, v = airborne(personality)
+    north = []
+    for k in range(round(20.0 / core.dt_s)):
+        if k % 10 == 0:  # streamed at 20 Hz, as OFFBOARD wants
+            c.send(M.MAVLink_set_position_target_local_ned_message(
+                core.stamp_ms, 1, 1, LOCAL, POS, 15.0, 0.0, -5.0, 0, 0, 0, 0, 0, 0, 0, 0))  # fmt: skip
+        core.telemetry()
+        core.advance()
+        north.append(xy(core)[1])
+    overshoot = {"ardupilot": 0.05, "px4": 1.0}[personality]
+    assert max(north) < 15.0 + overshoot and north[-1] == pytest.approx(15.0, abs=0.02)
+
+
+def test_plant_jerk_limit_settles_without_overshoot():
+    """ArduCopter's defaults (τ 0.15 s, 2.5 m/s², 5 m/s³) on a 2 m/s step: the acceleration
+    ramps at j, holds a_max, and ramps back to zero in time: V never passes 2 m/s (it
+    overshot by 12 % when the jerk limit only clipped the lag's demand), jerk never above j."""
+    p = plant.MulticopterParams(velocity_lag_s=0.15, max_accel_m_s2=2.5, max_jerk_m_s3=5.0)
+    dt = 0.005
+    _, traj = _run_plant(p, (0.0, 2.0), (0.0, 0.0), 4.0, dt)
+    v = traj[:, 1]
+    acc = np.diff(np.concatenate([[0.0], v])) / dt
+    assert v.max() <= 2.0 + 1e-9 and v[-1] == pytest.approx(2.0, abs=1e-9)
+    assert np.abs(np.diff(np.concatenate([[0.0], acc]))).max() <= 5.0 * dt + 1e-9
+    assert acc.max() == pytest.approx(2.5, abs=1e-9)  # premise: both limits were reached
