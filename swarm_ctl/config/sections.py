@@ -159,6 +159,9 @@ def read_observer(top: Table, preset: str) -> ObserverParams:
                     "scheme", str, PRESET_DEFAULTS[preset]["observer"]["scheme"], choices=SCHEMES
                 ),
                 Field("inner_gain", str, "gamma_minus_1", choices=INNER_GAINS),
+                # the velocity-loop lag the prediction assumes (s; 0: the paper's model), in
+                # the vehicle's frame (parse sets model_frame): docs/multicopter.md
+                Field("model_lag_s", float, 0.0, lo=0.0, hi=60.0),
             ]
         )
     )
