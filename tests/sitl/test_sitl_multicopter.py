@@ -241,7 +241,7 @@ def test_a_position_target_is_reached_without_overshoot(personality):
     WPNAV_SPEED 10 m/s: the braking fits, the overshoot is centimetres; it was 8 m, and rang,
     with the proportional position loop alone). PX4 (τ 0.667 s, cruise 5 m/s) ends on the
     position loop's own damping, ζ = 1/(2 √(K_POS τ)) = 0.61: ~5 % of the last 5 m."""
-    core, c, v = airborne(personality)
+    core, c, _ = airborne(personality)
     north = []
     for k in range(round(20.0 / core.dt_s)):
         if k % 10 == 0:  # streamed at 20 Hz, as OFFBOARD wants
