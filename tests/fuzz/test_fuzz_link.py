@@ -45,9 +45,10 @@ from fuzz_testlib import (
     truncated,
     unknown_id_frame,
 )
-from link_testlib import sitl_and_link
+from link_testlib import T, sitl_and_link
 from pymavlink.dialects.v20 import ardupilotmega as M
 
+from swarm_ctl.agent import tick_of
 from swarm_ctl.vehicle_link import MavlinkVehicleLink
 
 pytestmark = pytest.mark.timeout(90)
@@ -226,12 +227,21 @@ def _fly(ticks: int | None, hostile: bool, host: str):
             counting = Counting(link)
             att = Attacker(link.local_address, counting)
         s = link.next_sample(None, 2.0)
-        # two zero-velocity warm-up ticks: the first setpoint is what makes the SITL gate the
-        # vehicle, and until then its clock runs on the wall clock, so where the first command
-        # lands depends on timing; from here on every tick waits for our answer
-        for _ in range(2):
+        # zero-velocity warm-up ticks until the SITL holds the sample's tick for our answer:
+        # the first setpoint the SITL reads is what makes it gate the vehicle, and until then
+        # its clock runs on the wall clock. Two warm-up ticks used to be taken for enough, but
+        # a SITL thread that reads the setpoint two ticks late (a loaded machine) starts the
+        # gate after the sample the flight began from, and the first command then lands a
+        # tick late (1 run in 5 beside two CPU hogs). Zero commands do not move the vehicle:
+        # the pose at t0 is the same however many warm-up ticks it took.
+        veh = sitl.core.vehicles[0]
+        for _ in range(200):
             link.send_velocity(0.0, 0.0, s.time_boot_ms)
             s = link.next_sample(s.time_boot_ms, 2.0)
+            if veh.gated and sitl.core.tick == tick_of(s.time_boot_ms, T):
+                break
+        else:
+            raise AssertionError("the SITL never held a tick for the link's answer")
         t0 = s.time_boot_ms
         samples, snap = [], None
         if att:
