@@ -4,6 +4,7 @@ restarted with --rejoin. Real processes, lock-step, Zenoh liveliness, PX4 failsa
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -25,7 +26,36 @@ from swarm_ctl import config
 from swarm_ctl.launch import merge
 from swarm_ctl.logio import read_csv
 
-pytestmark = pytest.mark.timeout(240)
+# the waits below end when the run is stuck (STALL_S without any change), not at a fixed time:
+# this is only the last resort against a hang of the test itself
+pytestmark = pytest.mark.timeout(1200)
+
+STALL_S = 60.0  # a launched run whose files change for this long is stuck, not slow
+
+
+def run_activity(out: Path) -> tuple:
+    """What changes while a launched run makes progress: the size of every file of its folder,
+    its logs and the SITL's logs (the plant log and the .tlogs grow with every tick and every
+    message, set-up included; each agent's CSV with its ticks)."""
+    sizes: list[tuple[str, int]] = []
+    for d in (out, out / "logs", out / "sitl"):
+        with contextlib.suppress(OSError):
+            sizes += [(f.name, f.stat().st_size) for f in sorted(d.iterdir()) if f.is_file()]
+    return tuple(sizes)
+
+
+def wait_flying(out: Path, cond, what: str) -> None:
+    """Wait until ``cond()`` holds while the run makes progress. A loaded machine makes the run
+    slower, and no fixed deadline is right for every load (120 s to set up and fly 1000 ticks
+    failed at load 30): only a run that changed nothing for STALL_S fails, naming ``what``."""
+    last, changed = None, time.monotonic()
+    while not cond():
+        now = run_activity(out)
+        if now != last:
+            last, changed = now, time.monotonic()
+        elif time.monotonic() - changed > STALL_S:
+            raise AssertionError(f"{what}: the run changed nothing for {STALL_S:g} s")
+        time.sleep(0.05)
 
 
 def last_k(out: Path, i: int) -> int:
@@ -67,7 +97,11 @@ def test_kill_follower_cut_off_another_restart_and_regain_consensus(tmp_path, po
     threading.Thread(target=pump, daemon=True).start()
     rejoined = None
     try:
-        assert wait_for(lambda: (out / "agent6.csv").exists() and last_k(out, 6) >= 1000, 120)
+        wait_flying(
+            out,
+            lambda: (out / "agent6.csv").exists() and last_k(out, 6) >= 1000,
+            "follower 6 never reached k = 1000",
+        )
         # 1. kill -9 follower 4 (3 and 5 still reach the leader without it; 6 through 5)
         pid4 = agent_pid(out, 4)
         assert pid4 is not None
@@ -78,15 +112,19 @@ def test_kill_follower_cut_off_another_restart_and_regain_consensus(tmp_path, po
         assert t_rep - t_kill < 5.0  # reported at once (polled every 50 ms; figure printed)
         print(f"\n[recovery] kill -9 agent4 -> launcher report: {1e3 * (t_rep - t_kill):.0f} ms")
         k_kill = last_k(out, 6)
-        assert wait_for(lambda: last_k(out, 6) >= k_kill + 600, 60)  # the others fly on
+        wait_flying(out, lambda: last_k(out, 6) >= k_kill + 600, "the others stopped")
         # 2. kill follower 5 too: follower 6 (in-neighbours 4 and 5) has no path left
         os.kill(agent_pid(out, 5), signal.SIGKILL)
         log6 = out / "logs" / "agent6.log"
-        assert wait_for(lambda: "no path to the leader" in log6.read_text(), 10)
+        wait_flying(
+            out,
+            lambda: "no path to the leader" in log6.read_text(),
+            "follower 6 never said it was cut off",
+        )
         # the tick it was noticed, as the agent says it (its CSV is written in blocks of rows:
         # the last row on disk may be a block behind)
         k_cut = int(re.search(r"no path to the leader at k = (\d+)", log6.read_text())[1])
-        assert wait_for(lambda: last_k(out, 6) >= k_cut + 400, 60)
+        wait_flying(out, lambda: last_k(out, 6) >= k_cut + 400, "follower 6 stopped holding")
         # the killed agents' logs are readable up to their last complete row
         for dead in (4, 5):
             dcols, drows = read_csv(out / f"agent{dead}.csv")
@@ -100,14 +138,14 @@ def test_kill_follower_cut_off_another_restart_and_regain_consensus(tmp_path, po
         t_restart = time.monotonic()
         with open(out / "logs" / "agent4.rejoin.log", "wb") as fh:
             rejoined = subprocess.Popen(rejoin, env=env, stdout=fh, stderr=subprocess.STDOUT)
-        assert wait_for(lambda: "path to the leader restored"
-                     in (out / "logs" / "agent6.log").read_text(), 30)  # fmt: skip
+        wait_flying(out, lambda: "path to the leader restored"
+                    in (out / "logs" / "agent6.log").read_text(), "no path restored")  # fmt: skip
         print(
             f"[recovery] restart of agent4 -> agent6's path restored: "
             f"{time.monotonic() - t_restart:.2f} s (process start, link, Zenoh)"
         )
-        launcher.wait(150)
-        rejoined.wait(60)
+        wait_flying(out, lambda: launcher.poll() is not None, "the launcher did not end")
+        wait_flying(out, lambda: rejoined.poll() is not None, "the rejoined agent did not end")
     finally:
         for p in (launcher, rejoined):
             if p is not None and p.poll() is None:
@@ -162,17 +200,25 @@ def test_sitl_restart_agents_reconnect_and_fly_on(tmp_path, port_offset):
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     launcher = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        assert wait_for(lambda: (out / "agent3.csv").exists() and last_k(out, 3) >= 400, 90)
+        wait_flying(
+            out,
+            lambda: (out / "agent3.csv").exists() and last_k(out, 3) >= 400,
+            "agent 3 never reached k = 400",
+        )
         sitl = [p for p in processes_with(str(out / "sitl.toml"), skip_launcher=True)]
         assert len(sitl) == 1
         os.kill(sitl[0], signal.SIGKILL)
         t_kill = time.monotonic()
-        assert wait_for(lambda: "vehicle back" in (out / "logs" / "agent3.log").read_text(), 60)
+        wait_flying(
+            out,
+            lambda: "vehicle back" in (out / "logs" / "agent3.log").read_text(),
+            "agent 3's vehicle never came back",
+        )
         print(
             f"\n[recovery] kill -9 SITL -> agent3 flying again: {time.monotonic() - t_kill:.2f} s"
             " (2 s silence timeout, restart, setup)"
         )
-        launcher.wait(150)
+        wait_flying(out, lambda: launcher.poll() is not None, "the launcher did not end")
     finally:
         if launcher.poll() is None:
             launcher.kill()
