@@ -52,6 +52,7 @@ from collections import Counter, deque
 from typing import TYPE_CHECKING
 
 from sitl_sim.config import SitlConfig, VehicleConfig
+from sitl_sim.fence import Fence
 from sitl_sim.guidance import Guidance
 from sitl_sim.handlers import HANDLERS as _BASE_HANDLERS
 from sitl_sim.handlers import Handlers, vehicle_wind
@@ -73,7 +74,7 @@ IN_PHASE = frozenset({*SAMPLE_STREAMS, "POSITION_TARGET_LOCAL_NED"})
 HANDLERS: dict[str, Handler] = {**_BASE_HANDLERS, **MISSION_HANDLERS}
 
 
-class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry):
+class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry, Fence):
     """Vehicle ``index`` (sysid index + 1, compid 1) of a SitlCore."""
 
     def __init__(self, index: int, vcfg: VehicleConfig, cfg: SitlConfig, sim: SitlCore) -> None:
@@ -104,6 +105,8 @@ class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry):
         self.params: dict[str, float] = {n: v for n, (v, _) in self.p.params.items()}
         self.param_types: dict[str, int] = {n: t for n, (_, t) in self.p.params.items()}
         self.params[self.p.sysid_param] = float(self.sysid)
+        for name, value in vcfg.params:  # the scenario's boot parameters (validated names)
+            self.params[name] = float(value)
         self.lockstep = vcfg.opted_into_lockstep(cfg.clock)  # the client's lock-step contract
         self.params["SIM_LOCKSTEP"] = 1.0 if self.lockstep else 0.0
         self.param_names = list(self.params)
@@ -139,6 +142,7 @@ class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry):
         self.launch_xy = (float(vcfg.pose[0]), float(vcfg.pose[1]))
         self.init_guidance()
         self.init_missions()
+        self.init_fence()
 
     # ------------------------------------------------------------------ state queries
     @property
@@ -217,9 +221,12 @@ class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry):
     def say(self, severity: int, key: str, **kw) -> None:
         """Queue the personality's STATUSTEXT ``key`` for every link (nothing if it has none)."""
         fmt = self.p.texts.get(key, "")
-        if not fmt:
-            return
-        text = fmt.format(**kw)[:50]
+        if fmt:
+            self.say_text(severity, fmt.format(**kw))
+
+    def say_text(self, severity: int, text: str) -> None:
+        """Queue STATUSTEXT ``text`` (cut to MAVLink's 50 characters) for every link."""
+        text = text[:50]
         for box in self.outbox.values():
             if len(box) < 16:  # a link nobody reads does not grow without bound
                 box.append(M.MAVLink_statustext_message(severity, text.encode()))
@@ -228,6 +235,7 @@ class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry):
     def plan(self, tick: int) -> tuple[int, float, float, float, float]:
         """Failsafes, then (kind, v, w, d1, d2) for integrating tick ``tick``."""
         self._failsafes()
+        self.fence_tick()
         self.mission_tick()
         if not (self.armed and self.in_air):
             return FROZEN, 0.0, 0.0, 0.0, 0.0

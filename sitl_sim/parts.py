@@ -98,6 +98,8 @@ class VehicleParts:
     def _pack(self, link: str, msg: Message) -> bytes: ...
     @abstractmethod
     def say(self, severity: int, key: str, **kw: object) -> None: ...
+    @abstractmethod
+    def say_text(self, severity: int, text: str) -> None: ...
 
     # ---------------------------------------------------------------- Guidance
     mc_vel: tuple[float, float]
@@ -143,6 +145,16 @@ class VehicleParts:
     def _enter_mode(self, mode: str) -> None: ...
     @abstractmethod
     def _takeoff(self, p7: float) -> int: ...
+    @abstractmethod
+    def _disarm(self) -> None: ...
+
+    # ---------------------------------------------------------------- Fence
+    fence_breached: int
+    fence_breach_count: int
+    fence_last_breach: tuple[float, float, float, float, int] | None
+
+    @abstractmethod
+    def fence_sys_status(self) -> tuple[bool, bool, bool]: ...
 
     # ---------------------------------------------------------------- Missions
     @abstractmethod

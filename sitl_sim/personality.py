@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from sitl_sim.fence import ARDUPILOT_FENCE, PX4_FENCE, FenceRules
 from sitl_sim.mav import M
 from swarm_common.modes import ARDUCOPTER_MODES, PX4_MODES, px4_custom_mode
 
@@ -82,7 +83,7 @@ class Personality:
     sysid_param: str
     setpoint_timeout_param: str  # s without setpoints before the failsafe
     speed_params: dict[str, tuple[str, float]]  # role -> (parameter, scale to m/s or rad/s)
-    fence_param: str  # non-zero: the geofence is enabled (SYS_STATUS bit)
+    fence: FenceRules  # the geofence's parameters and reactions (sitl_sim.fence)
     params: dict[str, tuple[float, int]]  # name -> (default value, MAV_PARAM_TYPE)
     param_bytewise: bool  # integer params travel bytewise in the float (PX4), else C cast
     estimator_message: str  # EKF_STATUS_REPORT (ArduPilot) / ESTIMATOR_STATUS (PX4)
@@ -243,10 +244,11 @@ ARDUPILOT = Personality(
         "yaw": ("ATC_SLEW_YAW", math.radians(0.01)),
         "accept_radius": ("WPNAV_RADIUS", 0.01),
     },
-    fence_param="FENCE_ENABLE",
+    fence=ARDUPILOT_FENCE,
     params={
         "SYSID_THISMAV": (1.0, INT16),
-        "FENCE_ENABLE": (0.0, INT8),
+        "FENCE_ENABLE": (0.0, INT8),  # the geofence: sitl_sim.fence
+        **ARDUPILOT_FENCE.params,
         "GUID_TIMEOUT": (3.0, REAL32),  # s
         "WPNAV_SPEED": (500.0, REAL32),  # cm/s (guided goto, AUTO, RTL if RTL_SPEED = 0)
         "WPNAV_SPEED_UP": (250.0, REAL32),  # cm/s takeoff climb
@@ -339,10 +341,11 @@ PX4 = Personality(
         "yaw": ("MPC_YAWRAUTO_MAX", math.radians(1.0)),
         "accept_radius": ("NAV_ACC_RAD", 1.0),
     },
-    fence_param="GF_ACTION",
+    fence=PX4_FENCE,
     params={
         "MAV_SYS_ID": (1.0, INT32),
-        "GF_ACTION": (0.0, INT32),  # 0 = geofence off (SYS_STATUS bit not present)
+        "GF_ACTION": (2.0, INT32),  # Hold on a breach (the fence: sitl_sim.fence)
+        **PX4_FENCE.params,
         "MIS_TAKEOFF_ALT": (2.5, REAL32),  # m
         "MPC_TKO_SPEED": (1.5, REAL32),  # m/s
         "MPC_LAND_SPEED": (0.7, REAL32),  # m/s

@@ -189,15 +189,16 @@ class Telemetry(_Vehicle):
         )
 
     def _msg_sys_status(self):
-        """Every sensor present, enabled and healthy. Geofence: present and enabled while the
-        fence is enabled (FENCE_ENABLE / GF_ACTION), and always healthy (no breach here), as
-        ArduPilot reports it (GCS_Common.cpp: health unless the fence failed) -- a health bit
-        missing reads as a breach to MAVProxy."""
-        sensors = _SENSORS | (_FENCE if self.params[self.p.fence_param] else 0)
+        """Every sensor present, enabled and healthy but the geofence: present, enabled and
+        healthy as the autopilot reports it (sitl_sim.fence.Fence.fence_sys_status; ArduPilot's
+        GCS_Common.cpp reads AC_Fence::sys_status_*): unhealthy while breached, which MAVProxy
+        announces as "fence breach"."""
+        present, enabled, healthy = self.fence_sys_status()
+        sensors = _SENSORS | (_FENCE if present else 0)
+        on = _SENSORS | (_FENCE if enabled else 0)
+        ok = _SENSORS | (_FENCE if healthy else 0)
         v_mv, a_ca, pct = self._battery()
-        return M.MAVLink_sys_status_message(
-            sensors, sensors, sensors | _FENCE, 0, v_mv, a_ca, pct, 0, 0, 0, 0, 0, 0
-        )
+        return M.MAVLink_sys_status_message(sensors, on, ok, 0, v_mv, a_ca, pct, 0, 0, 0, 0, 0, 0)
 
     def _battery(self) -> tuple[int, int, int]:
         """(voltage mV, current cA, remaining %): a 3S pack drawing HOVER_A while armed."""

@@ -31,6 +31,9 @@ TOML (a scenario file may hold other tables; only ``[sitl]`` is read, every key 
                                   # EVERY vehicle has sent a setpoint stamped for that tick
                                   # (a swarm's common start; < 0 = no barrier)
     start_barrier_timeout_s = 60.0  # wall time the barrier waits before giving up (counted)
+    params = { FENCE_ENABLE = 1 } # autopilot parameters at boot, every vehicle (names of the
+                                  # vehicle's personality, sitl_sim.personality); a vehicle's
+                                  # own params table adds to and overrides these
     home = { lat_deg = 47.397742, lon_deg = 8.545594, alt_m = 488.0 }
     limits = { max_speed_m_s = inf, max_yaw_rate_rad_s = inf, velocity_lag_s = 0.0 }
                                   # + multicopter: max_accel_m_s2, max_jerk_m_s3 (inf = none),
@@ -56,6 +59,7 @@ TOML (a scenario file may hold other tables; only ``[sitl]`` is read, every key 
     api_remote_port = 14540       # overrides api_remote_base + i
     api_remote_host = "10.0.0.2"  # overrides sitl.ports.api_remote_host (this vehicle's agent
                                   # runs on another host); an IPv4 address
+    params = { FENCE_RADIUS = 50 }  # this vehicle's boot parameters (over sitl.params)
     signing_key = "<64 hex>"      # this vehicle's API-link key (default: sitl.signing_key);
                                   # see swarm_common.keys for per-vehicle keys from one secret
 

@@ -45,6 +45,7 @@ _TOP_KEYS = {
     "wind",
     "ports",
     "vehicle",
+    "params",
 }
 _HOME_KEYS = {"lat_deg": "home_lat_deg", "lon_deg": "home_lon_deg", "alt_m": "home_alt_m"}
 _PORT_KEYS = {
@@ -68,6 +69,7 @@ _VEHICLE_KEYS = {
     "api_remote_port",
     "api_remote_host",
     "signing_key",
+    "params",
 }
 
 
@@ -114,6 +116,13 @@ def _hex_key(key: str, text: Any) -> bytes:
         raise ConfigError(
             f"{key}: not hex digits (value not shown): expected 64 hex digits"
         ) from None
+
+
+def _params(key: str, table: Any) -> dict[str, float]:
+    """A ``params = { NAME = value }`` table: autopilot parameters at boot (names checked
+    against the vehicle's personality by ``validate``)."""
+    table = as_table(key, table)
+    return {str(name): number(f"{key}.{name}", value) for name, value in table.items()}
 
 
 def config_from_dict(doc: dict, source: str = "config") -> SitlConfig:
@@ -175,6 +184,7 @@ def config_from_dict(doc: dict, source: str = "config") -> SitlConfig:
     check_choice("sitl.frame", frame, VEHICLE_FRAMES)
     wind = _wind_spec("sitl.wind", sitl["wind"]) if "wind" in sitl else WindSpec(kind="none")
     limits = _limits("sitl.limits", sitl["limits"]) if "limits" in sitl else VehicleLimits()
+    params = _params("sitl.params", sitl.get("params", {}))
     vtables = sitl.get("vehicle", [])
     if not isinstance(vtables, list):
         raise expected("sitl.vehicle", vtables, "an array of tables [[sitl.vehicle]]")
@@ -215,6 +225,9 @@ def config_from_dict(doc: dict, source: str = "config") -> SitlConfig:
             vkw["lockstep"] = vt["lockstep"]
         if vt.get("signing_key"):
             vkw["signing_key"] = _hex_key(f"{key}.signing_key", vt["signing_key"])
+        vparams = {**params, **_params(f"{key}.params", vt.get("params", {}))}
+        if vparams:
+            vkw["params"] = tuple(vparams.items())
         vehicles.append(
             VehicleConfig(pose=pose, personality=pers, frame=vframe, wind=vwind, limits=vlim, **vkw)
         )

@@ -32,6 +32,9 @@ class VehicleConfig:
     api_remote_host: str | None = None  # None = SitlConfig.api_remote_host (the fleet's)
     signing_key: bytes | None = field(default=None, repr=False)  # None = the fleet key
     lockstep: bool | None = None  # None = the simulator's clock ("lockstep": opted in)
+    # autopilot parameters at boot (name, value), as a real vehicle's parameter file sets
+    # them: names of the personality's own set (sitl_sim.personality), e.g. FENCE_ENABLE
+    params: tuple[tuple[str, float], ...] = ()
 
     def api_remote(self, index: int, cfg: SitlConfig) -> tuple[str, int]:
         """(host, port) vehicle ``index``'s API link sends to until a client becomes its peer:
@@ -260,6 +263,22 @@ def validate(cfg: SitlConfig) -> None:
         if v.api_remote_host is not None:
             check_ipv4(f"{key}.api_remote_host", v.api_remote_host)
         _check_key(f"{key}.signing_key", v.signing_key)
+        _check_params(f"{key}.params", v)
+
+
+def _check_params(key: str, v: VehicleConfig) -> None:
+    """Each boot parameter is one of the personality's, with a finite number."""
+    from sitl_sim.personality import PERSONALITY  # local import: keeps config light
+
+    known = PERSONALITY[v.personality].params
+    for name, value in v.params:
+        if name not in known or name.startswith("SIM_"):  # the SIM_* ones: [sitl] keys
+            raise ConfigError(
+                f"{key}.{name}: not a {v.personality} autopilot parameter of this SITL (one "
+                f"of {', '.join(n for n in known if not n.startswith('SIM_'))})"
+            )
+        if not (isinstance(value, int | float) and math.isfinite(value)):
+            raise expected(f"{key}.{name}", value, "a finite number")
 
 
 def _check_key(key: str, value: Any) -> None:

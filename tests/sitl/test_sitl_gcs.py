@@ -82,22 +82,26 @@ def test_a_vehicle_faster_than_a_field_can_say_streams_on():
 
 @pytest.mark.parametrize("personality", PERS)
 def test_geofence_bit_follows_the_fence_parameter(personality):
+    """SYS_STATUS's geofence bit as each autopilot reports it (sitl_sim.fence): ArduPilot's
+    FENCE_TYPE fences are present by default, enabled with FENCE_ENABLE; PX4's fence is present
+    once a limit is set (GF_MAX_HOR_DIST), enabled by GF_ACTION (default 2, Hold). Healthy
+    (no breach), so MAVProxy reports no "fence breach"."""
     core = core_of(personality)
     c = Client(core)
-    name = "FENCE_ENABLE" if personality == "ardupilot" else "GF_ACTION"
+    name = "FENCE_ENABLE" if personality == "ardupilot" else "GF_MAX_HOR_DIST"
     sys_status = M.MAVLINK_MSG_ID_SYS_STATUS
 
     def bits():
         msgs = c.command(M.MAV_CMD_REQUEST_MESSAGE, sys_status)[1]
         m = next(m for m in msgs if m.get_type() == "SYS_STATUS")
-        return m.onboard_control_sensors_present, m.onboard_control_sensors_health
+        return [bool(b & M.MAV_SYS_STATUS_GEOFENCE) for b in (m.onboard_control_sensors_present,
+                m.onboard_control_sensors_enabled, m.onboard_control_sensors_health)]  # fmt: skip
 
-    assert not bits()[0] & M.MAV_SYS_STATUS_GEOFENCE  # off: not present, so no "breach"
+    assert bits() == [personality == "ardupilot", False, True]
     ptype = core.vehicles[0].param_types[name]
-    value = 1.0 if personality == "ardupilot" else struct.unpack("<f", struct.pack("<i", 1))[0]
+    value = 1.0 if personality == "ardupilot" else 100.0  # enable / a 100 m circle
     c.send(M.MAVLink_param_set_message(1, 1, name.encode(), value, ptype))
-    present, health = bits()
-    assert present & health & M.MAV_SYS_STATUS_GEOFENCE  # on and healthy
+    assert bits() == [True, True, True]  # on and healthy
 
 
 @pytest.mark.parametrize("personality", PERS)
