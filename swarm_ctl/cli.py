@@ -208,7 +208,7 @@ def print_launch_summary(m: dict, out: Path, interrupted: bool) -> str:
     print("  " + report.attacks_line(m))
     locked = report.lockout_line(m)
     for line in (report.lockstep_line(m), report.cpu_line(m), locked,
-                 report.uncontrolled_line(m)):  # fmt: skip
+                 report.uncontrolled_line(m), report.geofence_line(m)):  # fmt: skip
         if line:
             print("  " + line)
     wrote = "trajectory.csv, metrics.json" + (", figures" if m["figures"] else ", no figures")

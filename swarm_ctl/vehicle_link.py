@@ -145,6 +145,11 @@ class VehicleLink(Protocol):
         """The autopilot mode velocity control flies in ("OFFBOARD", "GUIDED")."""
         ...
 
+    def geofence_breaches(self) -> list[tuple[str, VehicleSample | None]]:
+        """The geofence breaches the autopilot announced since the last call (its STATUSTEXT,
+        the newest sample when it came), oldest first."""
+        ...
+
     def hold(self) -> None:
         """Stop velocity control and hover."""
         ...
@@ -224,6 +229,9 @@ class MavlinkVehicleLink(RecipesMixin, RequestsMixin, TelemetryMixin, SenderMixi
         self.stats: collections.Counter = collections.Counter()
         self.autopilot: AutopilotInfo | None = None
         self.statustexts: collections.deque[tuple[int, str]] = collections.deque(maxlen=8)
+        self.fence_texts: collections.deque[tuple[str, VehicleSample | None]] = collections.deque(
+            maxlen=32
+        )
 
         if wire is not None:
             # a socket-free byte pipe (e.g. swarm_ctl.sim_link.SimWire): write(frame),

@@ -15,6 +15,7 @@ so in its flags. Nothing here imports sitl_sim: the same code flies a real autop
 from __future__ import annotations
 
 import collections
+import math
 import threading
 from pathlib import Path
 
@@ -297,6 +298,30 @@ class Agent:
                     st, rows, pose, u, self.params))  # fmt: skip
                 self.summary.skipped_observed += 1
 
+    def note_geofence(self, mode: str | None, t_s: float) -> None:
+        """Record the geofence breaches the autopilot announced (its STATUSTEXT, at the pose
+        and time of the newest sample when it came: paper frame, m; s from the start) in the
+        summary, with ``mode``, the mode the vehicle left velocity control for (None: none
+        seen). Called when the vehicle leaves velocity control and after the last tick (a
+        breach whose action changes no mode, report only); nothing is read per tick. A breach
+        whose text is lost shows only as the mode change (``uncontrolled_ticks``)."""
+        dt = self.sc.dt_s
+        for text, smp in self.link.geofence_breaches():
+            if smp is None:  # announced before the first sample: nowhere to say
+                self._add_breach(t_s, math.nan, math.nan, text, mode)
+                continue
+            at_s = (tick_of(smp.time_boot_ms, dt) - self.start_tick) * dt
+            self._add_breach(at_s, smp.x_m, smp.y_m, text, mode)
+
+    def _add_breach(self, t_s: float, x: float, y: float, text: str, mode: str | None) -> None:
+        self.summary.geofence_breaches.append(
+            {"t_s": round(t_s, 3), "x_m": round(x, 3), "y_m": round(y, 3), "text": text,
+             "mode": mode}
+        )  # fmt: skip
+        self.log.warning(f"agent {self.id}: geofence breached at ({x:.2f}, {y:.2f}) m, "
+                         f"t = {t_s:.2f} s: {text}"
+                         f"{f' (now {mode})' if mode else ''}")  # fmt: skip
+
     def _control_changed(self, lost: str | None, t_s: float, st, pose):
         """Report the vehicle leaving (``lost`` = its mode) or re-entering velocity control;
         on re-entry the observer starts afresh at the current pose (what it estimated before
@@ -304,6 +329,7 @@ class Agent:
         want = self.link.velocity_mode()
         sysid = self.id + 1
         if lost is not None:
+            self.note_geofence(lost, t_s)
             self.log.warning(f"agent {self.id}: vehicle sysid {sysid} left {want} (now {lost}) "
                              f"at t = {t_s:.2f} s: not flying the consensus command; observer "
                              f"and learner frozen until it is back in {want}")  # fmt: skip

@@ -186,6 +186,8 @@ def close_loop(agent: Agent, ts: TickState, loop_s: float, cpu_s: float, wakeups
         # the mode change (a hold arriving before the last tick is integrated would make
         # that tick a hover, depending on how fast the other agents answer)
         agent.link.next_sample(ts.s.time_boot_ms, agent.sc.swarm.sample_timeout_s)
+    # a breach whose action changed no mode (report only) is recorded here
+    agent.note_geofence(None, ts.k * agent.sc.dt_s)
     agent.records.summarize(summary)
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -70,6 +70,9 @@ class AgentSummary:
     flown_amended: int = 0
     skipped_observed: int = 0
     flown_unreported: int = 0
+    # the autopilot's geofence breaches: {"t_s" (from the start), "x_m", "y_m" (paper frame),
+    # "text" (its STATUSTEXT), "mode" (the mode its action switched to, None: none seen)}
+    geofence_breaches: list[dict] = field(default_factory=list)
 
 
 def log_row(n, k, t_s, pose, u_app, u_nom, out, r, n_missing, max_age, latency, flags, ages,

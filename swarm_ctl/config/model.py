@@ -31,6 +31,10 @@ class VehicleSpec:
     altitude_m: float = 10.0
     personality: str = "ardupilot"
     frame: str = "unicycle"  # how the SITL flies them (VEHICLE_FRAMES); the paper's: unicycle
+    # autopilot parameters the SITL boots every vehicle with ([vehicle.params], e.g. the
+    # geofence's FENCE_ENABLE / GF_MAX_HOR_DIST; names checked by the launcher against the
+    # personality's parameter set): (name, value) pairs
+    params: tuple[tuple[str, float], ...] = ()
 
 
 @dataclass(frozen=True)

@@ -286,7 +286,15 @@ def _check_learning(
 def read_vehicle(top: Table) -> VehicleSpec:
     """[vehicle]: actuator limits, hover altitude, personality and SITL frame."""
     vt = top.table("vehicle", required=False)
+    params = vt.get("params", dict, {})
+    for name, value in params.items():
+        if not (isinstance(value, int | float) and not isinstance(value, bool)
+                and math.isfinite(value)):  # fmt: skip
+            raise ConfigError(
+                f"{vt.src}: vehicle.params.{name} = {value!r}: expected a finite number"
+            )
     veh = VehicleSpec(
+        params=tuple((str(n), float(v)) for n, v in params.items()),
         limits=VehicleLimits(**vt.read(VEHICLE_LIMITS)),
         **vt.read(
             [

@@ -202,6 +202,7 @@ def results(
         if p.exists():
             agents[str(i)] = json.loads(p.read_text())
     result["agents"] = agents
+    result["geofence_breaches"] = report.geofence_breaches(agents)
     budget = runner.cpu.per_tick()
     if budget is not None:
         result["cpu_per_tick"] = budget

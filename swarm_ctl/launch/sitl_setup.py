@@ -38,6 +38,9 @@ def sitl_config(sc: Scenario, log_dir: Path, realtime: bool) -> dict:
                  "frame": v.frame, "wind": {"kind": "none"}, "limits": limits}]  # fmt: skip
     vehicles += [{"pose": list(p), "personality": v.personality, "frame": v.frame, "wind": wind,
                   "limits": limits} for p in sc.follower_initial]  # fmt: skip
+    if v.params:  # the autopilots' boot parameters (e.g. a geofence), every vehicle
+        for vt in vehicles:
+            vt["params"] = dict(v.params)
     sw = sc.swarm
     # a swarm split over hosts: the SITL binds its host's address and vehicle i sends to the
     # host of agent i (all on 127.0.0.1 otherwise)
@@ -86,6 +89,14 @@ def write_sitl_toml(sc: Scenario, out: Path, realtime: bool, runs_sitl: bool) ->
         sitl_doc["sitl"]["signing_key"] = keys.gcs_key(secret).hex()
         for i, v in enumerate(sitl_doc["sitl"]["vehicle"]):
             v["signing_key"] = keys.vehicle_key(secret, i + 1).hex()
+    if v_params := sc.vehicle.params:  # names the SITL knows, before anything starts
+        from sitl_sim.config import config_from_dict  # the launcher's, not the agent's path
+
+        try:
+            config_from_dict(sitl_doc)
+        except ConfigError as exc:
+            names = ", ".join(n for n, _ in v_params)
+            raise ConfigError(f"vehicle.params ({names}): {exc}") from None
     if runs_sitl:
         sitl_path = out / "sitl.toml"
         sitl_path.touch(mode=0o600)

@@ -45,6 +45,8 @@ class LinkParts:
     stats: collections.Counter[str]
     autopilot: AutopilotInfo | None
     statustexts: collections.deque[tuple[int, str]]
+    # the autopilot's geofence breaches: (its STATUSTEXT, the newest sample when it came)
+    fence_texts: collections.deque[tuple[str, VehicleSample | None]]
     peer_address: tuple | None  # (host, port) of the autopilot, udpin only
     # ---------------------------------------------------------------- the wire
     _conn: Any  # a pymavlink connection, or a socket-free wire (swarm_ctl.vehicle_link)

@@ -30,6 +30,13 @@ else:
 DISPATCHED = frozenset({"LOCAL_POSITION_NED", "ATTITUDE", "POSITION_TARGET_LOCAL_NED",
                         "COMMAND_ACK", "HEARTBEAT", "PARAM_VALUE", "EXTENDED_SYS_STATE",
                         "STATUSTEXT"})  # fmt: skip
+# a STATUSTEXT announcing a geofence breach, lower case: ArduCopter "<fences> breached"
+# (AC_Fence::print_fence_message: "Circle fence breached", "Max Alt and Circle fences
+# breached"), PX4 "Geofence: exceeding ..." / "Geofence: approaching or outside geofence"
+# (commander geofenceCheck.cpp); docs/sitl.md, "Geofence". SYS_STATUS's geofence bit is not
+# read: SYS_STATUS stays skipped unread (a decoded one would send the rest of its datagram
+# through pymavlink), so a breach whose text is lost shows only as the mode change
+FENCE_BREACH_TEXTS = ("fence breached", "fences breached", "geofence: ")
 
 
 class TelemetryMixin(_Link):
@@ -154,6 +161,17 @@ class TelemetryMixin(_Link):
             self._landed_state = m.landed_state
         elif mtype == "STATUSTEXT":
             self.statustexts.append((m.severity, m.text))
+            low = m.text.lower()
+            if any(t in low for t in FENCE_BREACH_TEXTS):
+                self.fence_texts.append((m.text, self._sample))
+                stats["fence_breach_texts"] += 1
+
+    def geofence_breaches(self) -> list[tuple[str, VehicleSample | None]]:
+        """The geofence breaches announced since the last call (the autopilot's STATUSTEXT,
+        the newest sample when it came), oldest first."""
+        out = list(self.fence_texts)
+        self.fence_texts.clear()
+        return out
 
     def _consider_heartbeat(self, m) -> None:
         src = m.get_srcSystem()

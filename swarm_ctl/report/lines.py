@@ -131,6 +131,25 @@ def uncontrolled_line(m: dict) -> str:
             f"consensus command): {', '.join(out)}")  # fmt: skip
 
 
+def geofence_line(m: dict) -> str:
+    """'' or one line naming each vehicle whose autopilot announced a geofence breach, where
+    (paper frame, m) and when, with its text and the mode its action switched to."""
+    out = []
+    for b in m.get("geofence_breaches") or []:
+        mode = f", now {b['mode']}" if b.get("mode") else ""
+        what = b.get("text")
+        out.append(f"UAV{b['agent']} at ({b['x_m']:.2f}, {b['y_m']:.2f}) m, t = {b['t_s']:.2f} s "
+                   f"({what}{mode})")  # fmt: skip
+    return f"WARNING: geofence breached: {'; '.join(out)}" if out else ""
+
+
+def geofence_breaches(agents: dict) -> list[dict]:
+    """Every agent summary's geofence breaches, each with its agent id, in time order."""
+    got = [{"agent": int(i), **b} for i, a in agents.items()
+           for b in a.get("geofence_breaches") or []]  # fmt: skip
+    return sorted(got, key=lambda b: (b["t_s"], b["agent"]))
+
+
 def attacks_line(m: dict) -> str:
     """``refused: MAVLink frames sitl unsigned 12 …; neighbour states future 5000 …`` (or
     ``refused: nothing``), from a launch's attack counters."""
