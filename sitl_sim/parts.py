@@ -31,6 +31,9 @@ if TYPE_CHECKING:
     from sitl_sim.mav import Channel, Message
     from sitl_sim.personality import Personality
     from sitl_sim.streams import Streams
+    from swarm_common.multicopter import MulticopterParams
+    from swarm_common.rotorpy_plant import RotorpyVehicle
+    from swarm_common.vehicle import VehicleLimits
     from swarm_common.wind import Wind
 
 # a decoded multicopter setpoint: (position (east, north, up) m | None, velocity (east,
@@ -52,6 +55,12 @@ class VehicleParts:
     sim: SitlCore
     p: Personality
     multicopter: bool
+    rigid_body_frame: bool  # frame "rotorpy": the plant is rotorpy's quadrotor
+    rigid_body: RotorpyVehicle | None  # frame "rotorpy", while airborne
+    rigid_body_tick: int
+    mc_params: MulticopterParams  # the multicopter plant's, from ``limits``
+    limits: VehicleLimits  # what the plant flies (the multicopter's: from the parameters)
+    plant_params: frozenset[str]  # the parameters the limits follow
     channels: dict[str, Channel]
     streams: dict[str, Streams]
     outbox: dict[str, list[Message]]  # STATUSTEXT (and the like) queued for every link
@@ -100,6 +109,8 @@ class VehicleParts:
     def say(self, severity: int, key: str, **kw: object) -> None: ...
     @abstractmethod
     def say_text(self, severity: int, text: str) -> None: ...
+    @abstractmethod
+    def refresh_limits(self) -> None: ...
 
     # ---------------------------------------------------------------- Guidance
     mc_vel: tuple[float, float]

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from swarm_common import multicopter, vehicle
+from swarm_common.autopilot_limits import resolve_limits
 from swarm_common.frames import wire_command, wire_pose
 from swarm_common.wind import Wind
 from swarm_ctl.config import Scenario, controller_params, initial_weights
@@ -146,6 +147,8 @@ def simulate(
     ids = np.tile(np.arange(1, na), m)
 
     limits = sc.vehicle.limits
+    if sc.vehicle.frame == "multicopter":  # what the SITL's multicopter flies: its autopilot's
+        limits = resolve_limits(sc.vehicle.personality, limits)  # parameters, scenario's over
     mc_params = multicopter.MulticopterParams.from_limits(limits)
     plant: vehicle.VehicleState | multicopter.MulticopterState
     if sc.vehicle.frame == "multicopter":

@@ -13,6 +13,7 @@ TOML (a scenario file may hold other tables; only ``[sitl]`` is read, every key 
     personality = "ardupilot"     # default of every vehicle: "ardupilot" | "px4"
     frame = "multicopter"         # default of every vehicle: "multicopter" | "unicycle" (the
                                   # paper's plant (5); its scenarios say so, see docs/sitl.md)
+                                  # | "rotorpy" (a rigid-body quadrotor, extra swarm-ctl[rotorpy])
     dt_s = 0.005                  # plant / lock-step period T, 0.001 .. 1.0 s
     clock = "free"                # "free" (= "realtime") | "lockstep": the default of every
                                   # vehicle's lock-step opt-in (see "Clock" below)

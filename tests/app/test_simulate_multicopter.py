@@ -9,10 +9,14 @@ from swarm_ctl.config import DEFAULT_CONFIG
 
 def test_a_swarm_that_flies_away_exits_diverged_and_says_so(tmp_path, capsys):
     """The paper's controller on a lagged multicopter (0.3 s, paper wind as air velocity):
-    kilometres of error with every step finite, exit status 3, and the verdict says why."""
+    kilometres of error with every step finite, exit status 3, and the verdict says why.
+    (ArduCopter's acceleration and jerk limits, WPNAV_ACCEL and PSC_JERK_XY, lifted: with
+    them the same swarm is slower to leave, tens of metres in 12 s.)"""
     cfg = tmp_path / "mc.toml"
     text = DEFAULT_CONFIG.read_text().replace(
-        'personality = "ardupilot"', 'personality = "ardupilot"\nframe = "multicopter"'
+        'personality = "ardupilot"',
+        'personality = "ardupilot"\nframe = "multicopter"\nvelocity_lag_s = 0.3\n'
+        "max_accel_m_s2 = 1e4\nmax_jerk_m_s3 = 1e6",
     )
     cfg.write_text(text)
     code = cli.main(["simulate", str(cfg), "--no-figures", "--duration", "12",

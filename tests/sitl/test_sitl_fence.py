@@ -143,8 +143,8 @@ def test_ardupilot_fence_off_is_the_same_flight_negative_control(enable):
     """FENCE_ENABLE = 0: the vehicle flies through the radius, no text, GUIDED kept."""
     core = core_of("ardupilot", [("FENCE_ENABLE", enable), ("FENCE_RADIUS", 20)])
     c = airborne(core, "ardupilot")
-    got = fly(c, 6.0)
     v = core.vehicles[0]
+    got = fly_until(c, lambda: v.fence_breach_count or math.hypot(*v.pose()[:2]) > 25.0)
     if enable:
         assert v.mode == "RTL"
         return
@@ -162,7 +162,8 @@ def test_ardupilot_max_altitude_and_give_up_land():
     # more than 100 m outside the fence (enabled out there): LAND instead of RTL
     core = core_of("ardupilot", [("FENCE_RADIUS", 30)])
     c = airborne(core, "ardupilot")
-    fly(c, 7.0, vx=20.0)  # ~140 m east
+    v = core.vehicles[0]
+    fly_until(c, lambda: v.pose()[0] > 135.0, max_s=60.0, vx=20.0, then_s=0.0)
     set_param(c, "FENCE_ENABLE", 1)
     fly(c, 0.1, vx=0.0)
     assert core.vehicles[0].mode == "LAND"
@@ -202,8 +203,9 @@ def test_uploaded_polygon_fence_is_enforced(personality):
 def test_exclusion_circle_and_px4_union_of_inclusions():
     core = core_of("px4")
     c = Client(core)
-    # two inclusion squares (PX4: inside any one is inside) and an exclusion circle 25 m east
-    east = [(f, cmd, p, lat, lon + 30.0 / (111_320.0 * math.cos(math.radians(HOME[0]))), z)
+    # two overlapping inclusion squares (PX4: inside any one is inside; x -15 .. 15 and
+    # 13 .. 43 m) and an exclusion circle 25 m east
+    east = [(f, cmd, p, lat, lon + 28.0 / (111_320.0 * math.cos(math.radians(HOME[0]))), z)
             for f, cmd, p, lat, lon, z in square(15.0, 5001)]  # fmt: skip
     dlon = 25.0 / (111_320.0 * math.cos(math.radians(HOME[0])))
     circle = [(M.MAV_FRAME_GLOBAL_INT, 5004, (3, 0, 0, 0), HOME[0], HOME[1] + dlon, 0)]
@@ -211,7 +213,7 @@ def test_exclusion_circle_and_px4_union_of_inclusions():
     assert len(core.vehicles[0].fence_zones()) == 3
     c = airborne(core, "px4")
     v = core.vehicles[0]
-    fly_until(c, lambda: v.pose()[0] > 20.0)  # out of the first square, into the second
+    fly_until(c, lambda: v.pose()[0] > 20.0, then_s=0.0)  # out of the first square, into the second
     assert v.mode == "OFFBOARD" and v.fence_breach_count == 0
     fly_until(c, lambda: v.fence_breach_count)  # into the exclusion circle (22 .. 28 m)
     assert v.mode == "AUTO.LOITER" and 22.0 <= v.fence_last_breach[1] < 22.2
@@ -227,30 +229,32 @@ def test_px4_gf_action_values_and_the_failsafe_delay(action, first, then):
     COM_FAIL_ACT_T (5 s) in Hold first (FailsafeBase: the delayed Hold)."""
     core = core_of("px4", [("GF_MAX_HOR_DIST", 20), ("GF_ACTION", action)])
     c = airborne(core, "px4")
-    got = fly(c, 4.5)
+    v = core.vehicles[0]
+    got = fly_until(c, lambda: v.fence_breach_count)
     said = texts(got)
     assert (M.MAV_SEVERITY_CRITICAL, "Geofence: exceeding maximum distance to Home") in said
-    v = core.vehicles[0]
     assert v.mode == first
     if action in (3, 5):
         assert (M.MAV_SEVERITY_CRITICAL, "Failsafe activated: entering Hold for 5 seconds") in said
-    got = fly(c, 6.5, vx=0.0)
+    got = fly(c, 5.5, vx=0.0)
     assert v.mode == then and modes(got)[-1] == px4(then)
 
 
 def test_px4_terminate_and_no_delay_and_none():
     core = core_of("px4", [("GF_MAX_HOR_DIST", 20), ("GF_ACTION", 4)])
     c = airborne(core, "px4")
-    fly(c, 4.5)
-    assert not core.vehicles[0].armed and core.vehicles[0].alt_m == 0.0  # motors off
+    v = core.vehicles[0]
+    fly_until(c, lambda: v.fence_breach_count, then_s=0.1)
+    assert not v.armed and v.alt_m == 0.0  # motors off
     core = core_of("px4", [("GF_MAX_HOR_DIST", 20), ("GF_ACTION", 3), ("COM_FAIL_ACT_T", 0)])
     c = airborne(core, "px4")
-    fly(c, 4.5)
-    assert core.vehicles[0].mode == "AUTO.RTL"  # no delay: straight to Return
+    v = core.vehicles[0]
+    fly_until(c, lambda: v.fence_breach_count, then_s=0.1)
+    assert v.mode == "AUTO.RTL"  # no delay: straight to Return
     core = core_of("px4", [("GF_MAX_HOR_DIST", 20), ("GF_ACTION", 0)])  # negative control
     c = airborne(core, "px4")
-    got = fly(c, 5.0)
     v = core.vehicles[0]
+    got = fly_until(c, lambda: math.hypot(*v.pose()[:2]) > 25.0)
     assert v.mode == "OFFBOARD" and not texts(got) and v.fence_breach_count == 0
     assert sys_status(c) == (True, False, True)
 
