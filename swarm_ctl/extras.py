@@ -4,6 +4,7 @@ reference simulation); the extras add the rest (pyproject.toml):
 - ``[figures]``: matplotlib, the PNG figures of ``simulate``, ``launch``, ``reproduce``;
 - ``[view]``: bokeh and mcap, the live web view / replay and the MCAP export;
 - ``[sweep]``: Dask and tabulate, ``sweep`` and ``reproduce`` (a grid of simulations, tables);
+- ``[rotorpy]``: the SITL's ``frame = "rotorpy"`` (``swarm_common.rotorpy_plant`` names it);
 - ``[dev]``: all of them and the test tools.
 
 Code that needs an optional library imports it inside the function that uses it, through

@@ -11,7 +11,7 @@ import tomllib
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
-EXTRA_LIBS = ("dask", "distributed", "bokeh", "matplotlib", "mcap", "tabulate")
+EXTRA_LIBS = ("dask", "distributed", "bokeh", "matplotlib", "mcap", "tabulate", "rotorpy")
 
 BLOCKER = """
 import importlib.abc, sys
@@ -42,12 +42,16 @@ def run_blocked(code: str, cwd: Path) -> subprocess.CompletedProcess:
 def test_the_bare_install_pulls_no_extra():
     bare = names(project()["dependencies"])
     assert {"numpy", "pymavlink", "eclipse-zenoh"} <= bare  # premise: the agent's own
-    assert not bare & {"dask", "bokeh", "matplotlib", "mcap", "tabulate"}
+    assert not bare & {"dask", "bokeh", "matplotlib", "mcap", "tabulate", "rotorpy"}
 
 
 def test_dev_is_every_extra_and_the_extras_hold_the_rest():
     extras = project()["optional-dependencies"]
-    assert "swarm-ctl[figures,view,sweep]" in extras["dev"]
+    own = [r for r in extras["dev"] if r.startswith("swarm-ctl[")]
+    assert len(own) == 1
+    assert set(own[0].removeprefix("swarm-ctl[").removesuffix("]").split(",")) == set(extras) - {
+        "dev"
+    }
     assert names(extras["figures"]) == {"matplotlib"}
     assert names(extras["view"]) == {"bokeh", "mcap"}
     assert names(extras["sweep"]) == {"dask", "tabulate"}
