@@ -19,9 +19,10 @@ in the same order of operations as the batched code in ``controller.py``, ``cons
   size), so an agent's numbers are the same in a batch of one, in a process's batch of K and
   in the reference's batch of all.
 
-It covers the configurations the agents fly (every observer; gradient critic; gradient or
-greedy actor; any optimiser; "actor" or "critic" applied; any feed-forward; probing; limits;
-float32 commands) with diagonal cost weights and ≤ 7 in-neighbours. Anything else — and any
+It covers the configurations the agents fly (every observer, with or without the velocity-loop
+model of docs/multicopter.md, whose observer-only ticks and amendments run the batch code;
+gradient critic; gradient or greedy actor; any optimiser; "actor" or "critic" applied; any
+feed-forward; probing; limits; float32 commands) with diagonal cost weights and ≤ 7 in-neighbours. Anything else — and any
 tick that is not ordinary (the agent holds or held, the numerical guard fires, a value is not
 finite) — returns None and ``controller.step`` runs the batch code instead, so rare paths have
 one implementation only. The parity is pinned by ``tests/core/test_step_one.py`` (every preset,
@@ -101,7 +102,7 @@ KNOWN_OBSERVER = frozenset(
         "kind",
         "scheme",
         "inner_gain",
-        "model_lag_s",  # > 0: the batch code (observer.predict's velocity-loop model)
+        "model_lag_s",
         "model_frame",
     ]
 )
@@ -138,6 +139,10 @@ class _Plan:
         self.u_lo = [float(x) for x in -np.asarray(p.u_max, dtype=float)]
         self.f32 = np.zeros(2, dtype=np.float32)
         self.lead = [float(x) for x in np.asarray(p.leader_command, dtype=float)]
+        # the observer's velocity-loop model: 0 none, 1 unicycle lag, 2 multicopter
+        self.model = 0 if self.op.model_lag_s == 0.0 else 2 if observer.holonomic(self.op) else 1
+        self.a_m = observer.model_gain(self.op, p.dt_s)
+        self.k_lead = self.op.model_lag_s / p.dt_s
 
     @staticmethod
     def _check(p) -> bool:
@@ -147,8 +152,6 @@ class _Plan:
         if {f.name for f in fields(lp)} != KNOWN_LEARNER:
             return False
         if {f.name for f in fields(op)} != KNOWN_OBSERVER:
-            return False
-        if op.model_lag_s != 0.0:
             return False
         if lp.critic != "gradient" or lp.actor not in ("gradient", "greedy"):
             return False
@@ -399,15 +402,33 @@ def step_one(st, inp, p):
     r = math.sqrt(xs0 * xs0 + xs1 * xs1 + xs2 * xs2)
     g = observer.gain(np.array([r]), op.eta, op.lam, op.chi, op.inner_gain).tolist()[0]
     co, so = cs[1], sn[1]
-    lt0 = xs0 * co + xs1 * so
     dh = obs.d_hat[0].tolist()
     k_d = pl.dz * g
-    dh0 = dh[0] + k_d * lt0
-    dh1 = dh[1] + k_d * xs2
+    model = pl.model
+    if model == 2:  # observer.correct, multicopter model: D̂ in three world channels
+        dwp = [0.0, 0.0, 0.0] if obs.d_world is None else obs.d_world[0].tolist()
+        dw0, dw1, dw2 = dwp[0] + k_d * xs0, dwp[1] + k_d * xs1, dwp[2] + k_d * xs2
+        dh0, dh1 = dw0 * c + dw1 * s, dw2
+        dlat = dw1 * c - dw0 * s
+    else:
+        lt0 = xs0 * co + xs1 * so
+        dh0 = dh[0] + k_d * lt0
+        dh1 = dh[1] + k_d * xs2
     if p.guard and not (math.isfinite(dh0) and math.isfinite(dh1)):
         return None
+    # observer.compensation: d̂, or with the model its lead through the lag
+    if model == 0:
+        cp0, cp1 = dh0, dh1
+    elif model == 1:
+        kl = pl.k_lead
+        cp0, cp1 = dh0 + kl * (dh0 - dh[0]), dh1 + kl * (dh1 - dh[1])
+    else:
+        kl = pl.k_lead
+        ld0, ld1 = dw0 + kl * (dw0 - dwp[0]), dw1 + kl * (dw1 - dwp[1])
+        cp0, cp1 = ld0 * c + ld1 * s, dw2
+        clat = ld1 * c - ld0 * s
     if p.compensate:
-        ua0, ua1 = un0 - dh0, un1 - dh1
+        ua0, ua1 = un0 - cp0, un1 - cp1
     else:
         ua0, ua1 = un0, un1
     if pl.clip:
@@ -418,15 +439,39 @@ def step_one(st, inp, p):
         b[0] = ua0
         b[1] = ua1
         ua0, ua1 = b.tolist()
+    if model == 2:  # controller.lateral_command
+        ulat = -clat if p.compensate else 0.0
+        if pl.u_hi[0] != math.inf:
+            ulat = min(max(ulat, pl.u_lo[0]), pl.u_hi[0])
+        if p.command_float32:
+            b = pl.f32
+            b[0] = ulat
+            ulat = b.tolist()[0]
 
     # observer.predict
     ri = math.sqrt(xi0 * xi0 + xi1 * xi1 + xi2 * xi2)
     h = observer.gain(np.array([ri]), op.gamma, op.varsigma, op.beta, op.inner_gain).tolist()[0]
-    v0, v1 = ua0 + dh0, ua1 + dh1
     k_x = pl.da * h
-    nx0 = xh[0] + dt * (v0 * c) + k_x * xi0
-    nx1 = xh[1] + dt * (v0 * s) + k_x * xi1
-    nx2 = xh[2] + dt * v1 + k_x * xi2
+    if model == 0:
+        v0, v1 = ua0 + dh0, ua1 + dh1
+        nx0 = xh[0] + dt * (v0 * c) + k_x * xi0
+        nx1 = xh[1] + dt * (v0 * s) + k_x * xi1
+        nx2 = xh[2] + dt * v1 + k_x * xi2
+    else:
+        ub = [0.0, 0.0] if obs.u_bar is None else obs.u_bar[0].tolist()
+        a_m = pl.a_m
+        if model == 1:
+            ub0, ub1 = ub[0] + a_m * (ua0 - ub[0]), ub[1] + a_m * (ua1 - ub[1])
+            r0, r1, r2 = ub0 * c, ub0 * s, ub1
+            q0, q1, q2 = dh0 * c, dh0 * s, dh1
+        else:
+            t0, t1 = ua0 * c - ulat * s, ua0 * s + ulat * c
+            ub0, ub1 = ub[0] + a_m * (t0 - ub[0]), ub[1] + a_m * (t1 - ub[1])
+            r0, r1, r2 = ub0, ub1, ua1
+            q0, q1, q2 = dw0, dw1, dw2
+        nx0 = xh[0] + dt * (r0 + q0) + k_x * xi0
+        nx1 = xh[1] + dt * (r1 + q1) + k_x * xi1
+        nx2 = xh[2] + dt * (r2 + q2) + k_x * xi2
     if not all(map(math.isfinite, (nx0, nx1, nx2, un0, un1, ua0, ua1))):
         return None
 
@@ -469,15 +514,21 @@ def step_one(st, inp, p):
     e = buf[None, 5:8]
     uffa = buf[None, 10:12]
     theta = buf[12:13]
+    u_bar = d_world = d_lat = u_lateral = None
+    if model:
+        u_bar = np.array([[ub0, ub1]])
+        if model == 2:
+            d_world, d_lat = np.array([[dw0, dw1, dw2]]), np.array([dlat])
+            u_lateral = np.array([ulat])
     new_obs = _make(
         observer.ObserverState,
         x_hat=buf[None, 13:16],
         d_hat=d_hat,
         theta_prev=theta,
         xi_prev=xi,
-        u_bar=None,
-        d_world=None,
-        d_lat=None,
+        u_bar=u_bar,
+        d_world=d_world,
+        d_lat=d_lat,
     )
     new = _make(
         ControllerState,
@@ -513,7 +564,7 @@ def step_one(st, inp, p):
         guard=_FALSE,
         u_ff=uffa,
         held=_FALSE,
-        u_lateral=None,
+        u_lateral=u_lateral,
     )
     return new, out
 
@@ -524,7 +575,7 @@ def observe_row(st, row: int, pose: np.ndarray, u: np.ndarray, p):
     None where the batch code must run (a params set the fast path does not cover, a
     non-finite estimate)."""
     pl = plan_for(p)
-    if not pl.ok:
+    if not pl.ok or pl.model:  # the velocity-loop model's observer-only tick: the batch code
         return None
     op, dt, obs = pl.op, p.dt_s, st.obs
     px, py, pth = pose[0].tolist()

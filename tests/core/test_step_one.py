@@ -40,6 +40,17 @@ def _variants():
         (base, {}, {"r_ij": np.diag([0.2, 4.0]), "neighbour_cost": False}, {}),
         (base, {}, {}, {"kind": "leso"}),
         (base, {}, {}, {"scheme": "explicit", "inner_gain": "one_minus_gamma"}),
+        # the velocity-loop model (docs/multicopter.md): unicycle lag, multicopter
+        (base, {}, {}, {"model_lag_s": 0.3}),
+        (base, {"compensate": False}, {}, {"model_lag_s": 0.3, "kind": "leso"}),
+        (base, {}, {}, {"model_lag_s": 0.6, "model_frame": "multicopter"}),
+        (
+            base,
+            {"u_max": (0.6, 0.3), "command_float32": False},
+            {},
+            {"model_lag_s": 0.3, "model_frame": "multicopter"},
+        ),
+        (base, {"compensate": False}, {}, {"model_lag_s": 1.0, "model_frame": "multicopter"}),
     ]
     return out
 
