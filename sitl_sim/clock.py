@@ -18,7 +18,9 @@ and the barrier's resent samples leave (``emit``, ``resend``) and how a stop is 
 - the slot of the next tick: a released, unpaced tick restarts the pace from now; otherwise the
   slots stay on their grid (``next_wall += period``). A free tick that ends more than one period
   after its slot is counted in ``late_ticks``; more than ten periods behind, the grid is
-  resynced to now (``clock_resyncs``) rather than running ticks back to back to catch up.
+  resynced to now (``clock_resyncs``) rather than running ticks back to back to catch up;
+- every tick reads the links at least once: a tick that begins behind its slot (a tick that
+  costs more than its period) still polls them without waiting before it ends.
 
 Why one loop parameterised by its input rather than a class of decisions both loops call: the
 order of the steps (reset the gate after the tick's telemetry, resend only while held, check
@@ -94,6 +96,7 @@ class TickClock:
         while not stopped():
             wait_s = barrier_timeout_s if gate.at_barrier else timeout_s
             gated = released = paced = False
+            polled = False  # the links read at least once this tick
             while True:
                 released = gate.released
                 paced = gate.paced
@@ -104,7 +107,15 @@ class TickClock:
                 deadline = next_wall if released or not gated else tick_start + wait_s
                 now = mono()
                 if now >= deadline:
-                    break
+                    if polled:
+                        break
+                    # behind the grid (a tick that costs more than its period: an expensive
+                    # plant, a busy host): still read what arrived, once, without waiting,
+                    # or the links starve while the ticks chase the wall clock
+                    polled = True
+                    wait(0.0)
+                    continue
+                polled = True
                 if not wait(min(deadline - now, MAX_WAIT_S)):
                     core.flush_logs()  # the clock waits: the logs catch up meanwhile
                 if stopped():

@@ -6,7 +6,7 @@ the real loops (UDP and in-process) run the same code (test_sitl_clock_loops.py)
 from __future__ import annotations
 
 import pytest
-from sitl_testlib import ardupilot_airborne, lockstep_config, run_until
+from sitl_testlib import Client, ardupilot_airborne, lockstep_config, run_until
 
 from sitl_sim.clock import BARRIER_RESEND_S, MAX_WAIT_S, TickClock
 from sitl_sim.config import SitlConfig, VehicleConfig
@@ -53,7 +53,7 @@ class Harness:
             self.resends.append((self.core.tick, self.t - self.tick_began, idx))
 
     def wait(self, timeout_s: float) -> bool:
-        assert 0 < timeout_s <= MAX_WAIT_S + 1e-12
+        assert 0 <= timeout_s <= MAX_WAIT_S + 1e-12  # 0: a tick behind its slot polls
         self.waits.append(timeout_s)
         tick = self.core.tick
         if tick in self.stalls:
@@ -158,6 +158,29 @@ def test_free_ticks_keep_the_grid_count_late_ticks_and_resync_far_behind():
     assert t[21] == pytest.approx(46 * period)
     assert core.counters["late_ticks"] == 2 and core.counters["clock_resyncs"] == 1
     assert h.clock.released_ticks == 0 and core.counters["lockstep_timeouts"] == 0
+
+
+def test_ticks_that_cost_more_than_their_period_still_read_the_links():
+    """Every tick costs two periods of wall time (an expensive plant: the rotorpy frame on a
+    busy host), so every tick begins behind its slot: the links are still read once per tick
+    (without waiting), so a client's command is answered instead of starving for good."""
+    core = SitlCore(SitlConfig.fleet(1, dt_s=T, start_unix_s=1.7e9))
+    h = Harness(core, 30)
+    period = T
+    advance = core.advance
+
+    def slow_advance(*a, **kw):
+        advance(*a, **kw)
+        h.t += 2 * period
+
+    core.advance = slow_advance  # type: ignore[method-assign]
+    c = Client(core)
+    got = []
+    h.at(10, 0.0, 0, lambda: got.append(c.command(176, 1, 4)[0]))  # DO_SET_MODE GUIDED
+    h.run()
+    assert got == [0] and core.vehicles[0].mode == "GUIDED"
+    assert h.waits.count(0.0) >= 25  # behind from the first ticks on: polls, no waits
+    assert core.counters["clock_resyncs"] >= 1  # premise: the ticks were late
 
 
 def test_start_barrier_resends_to_the_waiting_vehicle_then_times_out():
