@@ -56,6 +56,7 @@ from collections import Counter, deque
 from typing import TYPE_CHECKING
 
 from sitl_sim.config import SitlConfig, VehicleConfig
+from sitl_sim.fence import Fence
 from sitl_sim.guidance import Guidance
 from sitl_sim.handlers import HANDLERS as _BASE_HANDLERS
 from sitl_sim.handlers import Handlers, vehicle_wind
@@ -80,7 +81,7 @@ IN_PHASE = frozenset({*SAMPLE_STREAMS, "POSITION_TARGET_LOCAL_NED"})
 HANDLERS: dict[str, Handler] = {**_BASE_HANDLERS, **MISSION_HANDLERS}
 
 
-class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry):
+class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry, Fence):
     """Vehicle ``index`` (sysid index + 1, compid 1) of a SitlCore."""
 
     def __init__(self, index: int, vcfg: VehicleConfig, cfg: SitlConfig, sim: SitlCore) -> None:
@@ -118,6 +119,8 @@ class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry):
         self.params[self.p.sysid_param] = float(self.sysid)
         if self.multicopter:  # the scenario's limits are these parameters' values
             self.params.update(params_for_limits(vcfg.personality, vcfg.limits))
+        for name, value in vcfg.params:  # the scenario's boot parameters (validated names)
+            self.params[name] = float(value)
         self.plant_params = frozenset(PLANT_PARAMS[vcfg.personality])
         self.limits = vcfg.limits  # what the plant flies (refresh_limits)
         self.refresh_limits()
@@ -156,6 +159,7 @@ class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry):
         self.launch_xy = (float(vcfg.pose[0]), float(vcfg.pose[1]))
         self.init_guidance()
         self.init_missions()
+        self.init_fence()
 
     def refresh_limits(self) -> None:
         """The multicopter's limits follow its parameters (swarm_common.autopilot_limits);
@@ -241,9 +245,12 @@ class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry):
     def say(self, severity: int, key: str, **kw) -> None:
         """Queue the personality's STATUSTEXT ``key`` for every link (nothing if it has none)."""
         fmt = self.p.texts.get(key, "")
-        if not fmt:
-            return
-        text = fmt.format(**kw)[:50]
+        if fmt:
+            self.say_text(severity, fmt.format(**kw))
+
+    def say_text(self, severity: int, text: str) -> None:
+        """Queue STATUSTEXT ``text`` (cut to MAVLink's 50 characters) for every link."""
+        text = text[:50]
         for box in self.outbox.values():
             if len(box) < 16:  # a link nobody reads does not grow without bound
                 box.append(M.MAVLink_statustext_message(severity, text.encode()))
@@ -252,6 +259,7 @@ class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry):
     def plan(self, tick: int) -> tuple[int, float, float, float, float]:
         """Failsafes, then (kind, v, w, d1, d2) for integrating tick ``tick``."""
         self._failsafes()
+        self.fence_tick()
         self.mission_tick()
         if not (self.armed and self.in_air):
             return FROZEN, 0.0, 0.0, 0.0, 0.0

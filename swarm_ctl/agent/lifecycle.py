@@ -74,8 +74,9 @@ def setup(agent: Agent) -> None:
     # the SITL runs the setup faster than real time would swamp the cores
     rate = setup_rate_hz(agent)
     _setup_step(agent, "request streams", lambda: link.request_streams(rate), t0)
-    _setup_step(agent, f"take off to {alt:g} m",
-                lambda: link.prepare(alt, timeout_s=sw.setup_timeout_s), t0)  # fmt: skip
+    _setup_step(
+        agent, f"take off to {alt:g} m", lambda: link.prepare(alt, timeout_s=sw.setup_timeout_s), t0
+    )
     _setup_step(
         agent,
         "control-rate streams",
@@ -186,6 +187,8 @@ def close_loop(agent: Agent, ts: TickState, loop_s: float, cpu_s: float, wakeups
         # the mode change (a hold arriving before the last tick is integrated would make
         # that tick a hover, depending on how fast the other agents answer)
         agent.link.next_sample(ts.s.time_boot_ms, agent.sc.swarm.sample_timeout_s)
+    # a breach whose action changed no mode (report only) is recorded here
+    agent.note_geofence(None, ts.k * agent.sc.dt_s)
     agent.records.summarize(summary)
 
 

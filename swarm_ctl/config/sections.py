@@ -266,9 +266,14 @@ def _check_learning(
         )
         try:
             initial_policy(
-                "own_value", graph.gain, *leader_command, np.zeros(n), lp, dt_s,
+                "own_value",
+                graph.gain,
+                *leader_command,
+                np.zeros(n),
+                lp,
+                dt_s,
                 learning.actor_gain_scale,
-            )  # fmt: skip
+            )
         except ValueError:
             raise ConfigError(
                 f"{src}: learning.actor_gain_scale = {learning.actor_gain_scale!r}: this actor "
@@ -286,7 +291,15 @@ def _check_learning(
 def read_vehicle(top: Table) -> VehicleSpec:
     """[vehicle]: actuator limits, hover altitude, personality and SITL frame."""
     vt = top.table("vehicle", required=False)
+    params = vt.get("params", dict, {})
+    for name, value in params.items():
+        if not (isinstance(value, int | float) and not isinstance(value, bool)
+                and math.isfinite(value)):  # fmt: skip
+            raise ConfigError(
+                f"{vt.src}: vehicle.params.{name} = {value!r}: expected a finite number"
+            )
     veh = VehicleSpec(
+        params=tuple((str(n), float(v)) for n, v in params.items()),
         limits=VehicleLimits(**vt.read(VEHICLE_LIMITS)),
         **vt.read(
             [
@@ -330,9 +343,12 @@ def read_formation(top: Table, n: int, src: str) -> FormationConfig:
     if offsets and (
         len(offsets) != n
         or not all(isinstance(o, list) and len(o) == 2 for o in offsets)
-        or not all(isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
-                   for o in offsets for x in o)
-    ):  # fmt: skip
+        or not all(
+            isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+            for o in offsets
+            for x in o
+        )
+    ):
         raise ConfigError(
             f"{src}: formation.offsets: must be {n} pairs [dx_m, dy_m] (one per follower)"
         )

@@ -39,8 +39,10 @@ def separation_line(m: dict) -> str:
     s = m["separation"]
     i, j = s["pair"]
     name = lambda a: "leader" if a == 0 else f"UAV{a}"  # noqa: E731
-    line = (f"min separation {s['min_m']:.2f} m ({name(i)}–{name(j)} at {s['at_s']:.2f} s), "
-            f"radius {s['radius_m']:g} m")  # fmt: skip
+    line = (
+        f"min separation {s['min_m']:.2f} m ({name(i)}–{name(j)} at {s['at_s']:.2f} s), "
+        f"radius {s['radius_m']:g} m"
+    )
     return ("WARNING: " + line + " — below the radius") if s["below_radius"] else line
 
 
@@ -71,13 +73,25 @@ def lockstep_line(m: dict) -> str:
         return ""
     if c["deterministic"]:
         frame = c.get("frame", "unicycle")
-        ref = (f"the run simulate --wire-float32 computes, {frame} frame" if c.get("reference", True)
-               else f"no reference simulation models the {frame} frame")  # fmt: skip
+        ref = (
+            f"the run simulate --wire-float32 computes, {frame} frame"
+            if c.get("reference", True)
+            else f"no reference simulation models the {frame} frame"
+        )
         return (
             f"lock-step: every tick answered by every vehicle with every neighbour's state ({ref})"
         )
-    why = [f"{k.replace('_', ' ')} {c[k]}" for k in ("tick_timeouts", "barrier_timeouts",
-           "vehicles_dropped", "missing_neighbour_ticks", "missed_ticks") if c[k]]  # fmt: skip
+    why = [
+        f"{k.replace('_', ' ')} {c[k]}"
+        for k in (
+            "tick_timeouts",
+            "barrier_timeouts",
+            "vehicles_dropped",
+            "missing_neighbour_ticks",
+            "missed_ticks",
+        )
+        if c[k]
+    ]
     return "lock-step: NOT the reference run (" + ", ".join(why) + ")"
 
 
@@ -107,8 +121,11 @@ def cpu_line(m: dict, cpus: int | None = None) -> str:
         cpus = usable_cpus()
     per = b["processes"]
     agents = sum(v for k, v in per.items() if k.startswith("agent"))
-    parts = [f"{name} {per[key] / 1e3:.2f}" for name, key in (("SITL", "sitl"),
-             ("router", "router")) if key in per] + [f"agents {agents / 1e3:.2f}"]  # fmt: skip
+    parts = [
+        f"{name} {per[key] / 1e3:.2f}"
+        for name, key in (("SITL", "sitl"), ("router", "router"))
+        if key in per
+    ] + [f"agents {agents / 1e3:.2f}"]
     ceiling = cpu_ceiling_rtf(b["total_us"], dt, cpus)
     head = f"cpu: {b['total_us'] / 1e3:.2f} ms per tick ({', '.join(parts)}) on {cpus} CPU(s)"
     if m.get("realtime"):
@@ -127,8 +144,29 @@ def uncontrolled_line(m: dict) -> str:
             out.append(f"UAV{aid} {n} ticks ({100 * n / max(steps, 1):.0f} %)")
     if not out:
         return ""
-    return ("WARNING: vehicles out of velocity control (failsafe or operator; not flying the "
-            f"consensus command): {', '.join(out)}")  # fmt: skip
+    return (
+        "WARNING: vehicles out of velocity control (failsafe or operator; not flying the "
+        f"consensus command): {', '.join(out)}"
+    )
+
+
+def geofence_line(m: dict) -> str:
+    """'' or one line naming each vehicle whose autopilot announced a geofence breach, where
+    (paper frame, m) and when, with its text and the mode its action switched to."""
+    out = []
+    for b in m.get("geofence_breaches") or []:
+        mode = f", now {b['mode']}" if b.get("mode") else ""
+        what = b.get("text")
+        out.append(f"UAV{b['agent']} at ({b['x_m']:.2f}, {b['y_m']:.2f}) m, t = {b['t_s']:.2f} s "
+                   f"({what}{mode})")  # fmt: skip
+    return f"WARNING: geofence breached: {'; '.join(out)}" if out else ""
+
+
+def geofence_breaches(agents: dict) -> list[dict]:
+    """Every agent summary's geofence breaches, each with its agent id, in time order."""
+    got = [{"agent": int(i), **b} for i, a in agents.items()
+           for b in a.get("geofence_breaches") or []]  # fmt: skip
+    return sorted(got, key=lambda b: (b["t_s"], b["agent"]))
 
 
 def attacks_line(m: dict) -> str:
@@ -150,3 +188,62 @@ def attacks_line(m: dict) -> str:
     return "refused: " + (
         "; ".join(parts) if parts else "nothing (no rejected frame, no dropped state)"
     )
+
+
+def summary_lines(m: dict) -> list[str]:
+    """The metric lines of a finished run (simulated or launched), before the verdict, each
+    indented by two spaces as printed."""
+    out: list[str] = []
+    c = m["consensus_metrics"]
+    if m["diverged_at_s"] is not None:
+        return [f"  DIVERGED: state non-finite at t = {m['diverged_at_s']:.3f} s"]
+    out.append(
+        f"  steady error {c['ss_pos_m']:.4f} m / {c['ss_ori_rad']:.4f} rad, overshoot "
+        f"{c['overshoot_pct']:.1f} %, guard resets {sum(m['guard_resets'])}"
+    )
+    o = m["observer_metrics"]["1"]
+    if math.isfinite(o["steady"]):
+        out.append(
+            f"  UAV1 observer: MSE {o['mse']:.4f}, steady RMS {o['steady']:.4f}, "
+            f"converged {o['conv_s']:.2f} s"
+        )
+    else:
+        out.append(
+            f"  UAV1 observer: MSE {o['mse']:.4f} (the run is shorter than the 10 s "
+            "after which the steady RMS is taken)"
+        )
+    if m.get("missed_ticks"):
+        out.append(
+            f"  {m['missed_ticks']} of {m['steps']} ticks not recorded (real time), left out"
+        )
+    f = m["formation"]
+    if f["preset"] == "none":
+        out.append(
+            "  formation: none (δ = 0: every follower converges onto the leader, as in the paper)"
+        )
+    else:
+        out.append(
+            f"  formation: {f['preset']}, {f['layers']} altitude layer(s) "
+            f"{f['layer_step_m']:g} m apart"
+        )
+    ff = (
+        f"; relative to the feed-forward {c['J_ff_disc']:.1f} / {c['J_ff_undisc']:.1f}"
+        if "J_ff_disc" in c
+        else ""
+    )
+    out.append(
+        f"  cost (30): paper's discounted {c['J_disc']:.1f}, undiscounted {c['J_undisc']:.1f}{ff}"
+    )
+    lm, lc = m.get("learning_metrics") or {}, m["learning"]
+    if lm:  # the reference simulation records the weights; a launched run does not
+        out.append(
+            f"  learning {'on' if lc['enabled'] else 'off (frozen)'}, init {lc['init']} "
+            f"(actor x{lc['actor_gain_scale']:g}, critic x{lc['critic_scale']:g}); final distance"
+            " to Riccati actor/critic, excess cost: "
+            + ", ".join(
+                f"UAV{i} {v['actor_dist']:.2f}/{v['critic_dist']:.2f}, {v['excess_cost']:.3f}"
+                for i, v in lm.items()
+            )
+        )
+    out.append("  " + separation_line(m))
+    return out
