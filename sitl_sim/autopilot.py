@@ -66,13 +66,19 @@ from sitl_sim.modes import ModeMachine
 from sitl_sim.personality import PERSONALITY
 from sitl_sim.streams import Streams
 from sitl_sim.telemetry import SAMPLE_STREAMS, Telemetry
-from swarm_common.autopilot_limits import PLANT_PARAMS, limits_from_params, params_for_limits
+from swarm_common.autopilot_limits import (
+    AUTO_BEHAVIOURS,
+    PLANT_PARAMS,
+    limits_from_params,
+    params_for_limits,
+)
 from swarm_common.multicopter import MulticopterParams
 
 if TYPE_CHECKING:
     from sitl_sim.core import SitlCore
     from sitl_sim.handlers import Handler
     from swarm_common.rotorpy_plant import RotorpyVehicle
+    from swarm_common.vehicle import VehicleLimits
 
 # what the planar position does this tick: frozen (landed), the unicycle plant, hold in
 # place, translate toward a target (unicycle RTL / mission), the multicopter frame
@@ -98,6 +104,10 @@ class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry, Fence):
         self.rigid_body: RotorpyVehicle | None = None  # frame "rotorpy", while airborne
         self.rigid_body_tick = -1  # the last tick it flew
         self.mc_params = MulticopterParams.from_limits(vcfg.limits)  # (refresh_limits)
+        self.auto_limits, self.mc_auto_params = vcfg.limits, self.mc_params
+        self.auto_behaviours: frozenset[str] = (
+            AUTO_BEHAVIOURS[vcfg.personality] if self.multicopter else frozenset()
+        )
         # signing: the API link uses this vehicle's own key (else the fleet key); the shared
         # GCS link always the fleet key (its datagrams are parsed before the target is known)
         allow = cfg.signing_allow_unsigned
@@ -165,8 +175,18 @@ class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry, Fence):
         """The multicopter's limits follow its parameters (swarm_common.autopilot_limits);
         the unicycle flies the scenario's limits as the paper's plant (no parameter acts)."""
         if self.multicopter:
-            self.limits = limits_from_params(self.vcfg.personality, self.params, self.vcfg.limits)
+            pers, p, air = self.vcfg.personality, self.params, self.vcfg.limits
+            self.limits = limits_from_params(pers, p, air)
+            self.auto_limits = limits_from_params(pers, p, air, auto=True)
             self.mc_params = MulticopterParams.from_limits(self.limits)
+            self.mc_auto_params = MulticopterParams.from_limits(self.auto_limits)
+
+    def plant_limits(self) -> tuple[VehicleLimits, MulticopterParams]:
+        """The limits (and plant parameters) of the current behaviour: an autonomous mode's
+        own (swarm_common.autopilot_limits.AUTO_RULES), else the setpoint control's."""
+        if self.behaviour in self.auto_behaviours:
+            return self.auto_limits, self.mc_auto_params
+        return self.limits, self.mc_params
 
     # ------------------------------------------------------------------ state queries
     @property

@@ -360,7 +360,7 @@ class SitlCore:
         and air velocity; fills their pose, (forward speed, yaw rate) and wind (d) rows."""
         groups: dict[MulticopterParams, list[int]] = {}
         for i in rows:
-            groups.setdefault(self.vehicles[i].mc_params, []).append(i)  # live: PARAM_SET
+            groups.setdefault(self.vehicles[i].plant_limits()[1], []).append(i)  # live
         for prm, idx in groups.items():
             vehs = [self.vehicles[i] for i in idx]
             want = [v.mc_desired() for v in vehs]

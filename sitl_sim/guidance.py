@@ -267,8 +267,8 @@ class Guidance(_Vehicle):
         b = self.behaviour
         v_des = (0.0, 0.0)
         target = self.nav_target()
-        lim = self.limits  # position targets brake within the velocity loop's limits
-        brake = (lim.max_accel_m_s2, lim.max_jerk_m_s3, self.mc_params.velocity_lag_s)
+        lim, prm = self.plant_limits()  # position targets brake within the loop's limits
+        brake = (lim.max_accel_m_s2, lim.max_jerk_m_s3, prm.velocity_lag_s)
         if target is not None:
             v_des = mc.position_to_velocity(x, y, target[0], target[1], target[2], *brake)
             if math.hypot(target[0] - x, target[1] - y) < self.accept_radius():
@@ -319,11 +319,12 @@ class Guidance(_Vehicle):
         airborne. Returns the new pose and the forward speed."""
         (ve, vn), w = self.mc_desired()
         wind = self.mc_wind(tick)
-        lim = self.limits.max_speed_m_s
+        lims = self.plant_limits()[0]
+        lim = lims.max_speed_m_s
         speed = math.hypot(ve, vn)
         if speed > lim:
             ve, vn = ve * lim / speed, vn * lim / speed
-        w = max(-self.limits.max_yaw_rate_rad_s, min(self.limits.max_yaw_rate_rad_s, w))
+        w = max(-lims.max_yaw_rate_rad_s, min(lims.max_yaw_rate_rad_s, w))
         if self.rigid_body is None or self.rigid_body_tick != tick - 1:
             from swarm_common.rotorpy_plant import RotorpyVehicle  # the optional extra
 

@@ -59,6 +59,9 @@ class VehicleParts:
     rigid_body: RotorpyVehicle | None  # frame "rotorpy", while airborne
     rigid_body_tick: int
     mc_params: MulticopterParams  # the multicopter plant's, from ``limits``
+    auto_limits: VehicleLimits  # in the autonomous modes (AUTO_RULES)
+    mc_auto_params: MulticopterParams
+    auto_behaviours: frozenset[str]
     limits: VehicleLimits  # what the plant flies (the multicopter's: from the parameters)
     plant_params: frozenset[str]  # the parameters the limits follow
     channels: dict[str, Channel]
@@ -111,6 +114,8 @@ class VehicleParts:
     def say_text(self, severity: int, text: str) -> None: ...
     @abstractmethod
     def refresh_limits(self) -> None: ...
+    @abstractmethod
+    def plant_limits(self) -> tuple[VehicleLimits, MulticopterParams]: ...
 
     # ---------------------------------------------------------------- Guidance
     mc_vel: tuple[float, float]

@@ -31,9 +31,13 @@ limit of the scenario there. The yaw rate of a yaw-rate setpoint is limited by A
 
 PX4 (OFFBOARD, v1.14+: the trajectory setpoint goes to the position controller unsmoothed):
 speed MPC_XY_VEL_MAX, acceleration by the tilt limit MPC_TILTMAX_AIR, no jerk limit, τ from
-MPC_XY_VEL_P_ACC / MPC_XY_VEL_D_ACC, yaw rate MC_YAWRATE_MAX. MPC_ACC_HOR, MPC_JERK_AUTO
-(autonomous modes) and MPC_ACC_HOR_MAX, MPC_JERK_MAX (Position mode) are carried with their
-defaults and do not act on OFFBOARD.
+MPC_XY_VEL_P_ACC / MPC_XY_VEL_D_ACC, yaw rate MC_YAWRATE_MAX. MPC_ACC_HOR_MAX, MPC_JERK_MAX
+(Position mode) are carried with their defaults.
+
+Autonomous modes (``AUTO_RULES``, in the behaviours ``AUTO_BEHAVIOURS``) shape with their own
+limits: PX4's FlightTaskAuto (missions, RTL, takeoff, AUTO.LOITER, land) with MPC_ACC_HOR and
+MPC_JERK_AUTO; ArduCopter's AUTO and RTL (AC_WPNav's S-curves) with WPNAV_ACCEL and
+WPNAV_JERK.
 
 Every default, its type, unit and the source file and line it comes from is in docs/sitl.md.
 A scenario's ``[vehicle]`` limits set these parameters (``params_for_limits``): what a
@@ -53,6 +57,8 @@ from swarm_common.vehicle import VehicleLimits
 GRAVITY_M_S2 = 9.80665  # PX4's CONSTANTS_ONE_G and ArduPilot's GRAVITY_MSS
 
 __all__ = [
+    "AUTO_BEHAVIOURS",
+    "AUTO_RULES",
     "LIMIT_RULES",
     "PLANT_PARAMS",
     "LimitRule",
@@ -102,6 +108,7 @@ PLANT_PARAMS: dict[str, dict[str, tuple[float, str, str]]] = {
     "ardupilot": {
         "WPNAV_ACCEL": (250.0, "REAL32", "cm/s/s"),
         "PSC_JERK_XY": (5.0, "REAL32", "m/s/s/s"),
+        "WPNAV_JERK": (1.0, "REAL32", "m/s/s/s"),
         "PSC_POSXY_P": (1.0, "REAL32", "1/s"),
         "PSC_VELXY_P": (2.0, "REAL32", "1/s"),
         "PSC_VELXY_I": (1.0, "REAL32", "1/s/s"),
@@ -140,12 +147,29 @@ LIMIT_RULES: dict[str, tuple[LimitRule, ...]] = {
     ),
 }
 
+# the autonomous modes (missions, RTL; PX4 also takeoff, hold and land: FlightTaskAuto) shape
+# with their own limits: these rules replace the setpoint rules above there
+AUTO_RULES: dict[str, tuple[LimitRule, ...]] = {
+    "ardupilot": (LimitRule("max_jerk_m_s3", ("WPNAV_JERK",), "scale"),),  # AC_WPNav S-curves
+    "px4": (
+        LimitRule("max_accel_m_s2", ("MPC_ACC_HOR",), "scale"),
+        LimitRule("max_jerk_m_s3", ("MPC_JERK_AUTO",), "scale"),
+    ),
+}
+AUTO_BEHAVIOURS: dict[str, frozenset[str]] = {  # sitl_sim.personality behaviours
+    "ardupilot": frozenset({"mission", "rtl"}),
+    "px4": frozenset({"mission", "rtl", "takeoff", "hold", "land"}),
+}
+
 _FIELDS = frozenset(f.name for f in fields(VehicleLimits))
 _NOT_GIVEN = VehicleLimits()
 
 
-def _rules(personality: str) -> tuple[LimitRule, ...]:
-    return tuple(r for r in LIMIT_RULES[personality] if r.field in _FIELDS)
+def _rules(personality: str, auto: bool = False) -> tuple[LimitRule, ...]:
+    rules = {r.field: r for r in LIMIT_RULES[personality]}
+    if auto:
+        rules.update({r.field: r for r in AUTO_RULES[personality]})
+    return tuple(r for r in rules.values() if r.field in _FIELDS)
 
 
 def default_params(personality: str) -> dict[str, float]:
@@ -165,11 +189,11 @@ def params_for_limits(personality: str, limits: VehicleLimits) -> dict[str, floa
 
 
 def limits_from_params(
-    personality: str, params: dict[str, float], airframe: VehicleLimits
+    personality: str, params: dict[str, float], airframe: VehicleLimits, auto: bool = False
 ) -> VehicleLimits:
     """The limits the plant flies: ``airframe`` (the scenario's) with every field that has a
-    rule taken from the parameters instead."""
-    return replace(airframe, **{r.field: r.value(params) for r in _rules(personality)})
+    rule taken from the parameters instead; ``auto``: in an autonomous mode (AUTO_RULES)."""
+    return replace(airframe, **{r.field: r.value(params) for r in _rules(personality, auto)})
 
 
 def resolve_limits(personality: str, limits: VehicleLimits) -> VehicleLimits:

@@ -3,6 +3,7 @@ typed parameters, MAVFTP NAK, PROTOCOL_VERSION, the mission microservice, AUTO f
 
 from __future__ import annotations
 
+import itertools
 import math
 import struct
 import time
@@ -362,3 +363,41 @@ def test_qgc_style_connect_every_request_answered_within_1s(personality):
     finally:
         sitl.stop()
         gcs.close()
+
+
+@pytest.mark.parametrize(
+    ("personality", "accel", "jerk"),
+    [
+        ("ardupilot", 2.5, 1.0),
+        ("px4", 3.0, 4.0),
+    ],  # WPNAV_ACCEL, WPNAV_JERK; MPC_ACC_HOR, _JERK_AUTO
+)
+def test_missions_shape_with_the_autonomous_modes_limits(personality, accel, jerk):
+    """A 40 m mission leg ramps at the autonomous modes' acceleration and jerk (ArduCopter's
+    S-curve parameters WPNAV_ACCEL / WPNAV_JERK, PX4's FlightTaskAuto MPC_ACC_HOR /
+    MPC_JERK_AUTO), not the velocity setpoints' (PSC_JERK_XY 5; PX4's tilt limit, no jerk)."""
+    core = core_of(personality)
+    c = Client(core)
+    v = core.vehicles[0]
+    mission = [_wp(0, 0, 5, cmd=22), _wp(40, 0, 5), _wp(0, 0, 0, cmd=20)]
+    if personality == "ardupilot":
+        mission = [_wp(0, 0, 0), *mission]
+    assert upload(c, mission) == M.MAV_MISSION_ACCEPTED
+    if personality == "ardupilot":
+        assert c.command(M.MAV_CMD_DO_SET_MODE, 1, 4)[0] == 0
+        assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0] == 0
+        assert c.command(M.MAV_CMD_DO_SET_MODE, 1, 3)[0] == 0
+    else:
+        assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0] == 0
+        assert c.command(M.MAV_CMD_DO_SET_MODE, 1, 4, 4)[0] == 0
+    vn = []
+    for _ in range(round(15 / core.dt_s)):
+        c.telemetry()
+        core.advance()
+        if v.alt_m >= 5.0 - 1e-9 and v.behaviour == "mission":
+            vn.append(v.mc_vel[1])
+    dt = core.dt_s
+    acc = [(b - a) / dt for a, b in itertools.pairwise(vn)]
+    dacc = [(b - a) / dt for a, b in itertools.pairwise(acc)]
+    assert max(acc) == pytest.approx(accel, abs=1e-6) and max(dacc) <= jerk + 1e-6
+    assert max(dacc) == pytest.approx(jerk, rel=1e-3)  # premise: the jerk limit acted
