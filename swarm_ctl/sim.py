@@ -21,7 +21,7 @@ from swarm_common.frames import wire_command, wire_pose
 from swarm_common.wind import Wind
 from swarm_ctl.config import Scenario, controller_params, initial_weights
 from swarm_ctl.core import controller, learning
-from swarm_ctl.core.consensus import formation_frame
+from swarm_ctl.core.consensus import formation_frame, leader_frame_poses, rotate_offsets
 
 REFERENCE_FRAMES = ("unicycle", "multicopter")  # the vehicle frames ``simulate`` models
 
@@ -160,8 +160,17 @@ def simulate(
     meas0 = wire_pose(plant.pose) if wire else plant.pose
     # formation offsets δ of every flat agent (0 for the leaders): the controller sees X − δ
     delta = np.tile(sc.formation.offset_array(n), (m, 1))
+    # [formation] frame = "leader": every follower turns δ by its neighbours' mean heading
+    turn = sc.formation.frame == "leader"
+    phi = np.tile(sc.formation.heading_array(n, sc.leader_command), m)
+    ref_w = np.tile(sc.graph.reference_table(), (m, 1)) if turn else nbr_w
     w_c0, w_a0 = initial_weights(sc, ids, meas0[fol, 2])
-    st = controller.init_state(ids, formation_frame(meas0, delta)[fol], w_c0, w_a0)
+    if turn:
+        own0 = leader_frame_poses(meas0[fol], delta[fol], phi[fol], meas0[nbr], delta[nbr],
+                                  phi[nbr], ref_w)[0]  # fmt: skip
+    else:
+        own0 = formation_frame(meas0, delta)[fol]
+    st = controller.init_state(ids, own0, w_c0, w_a0)
     v0, w0 = sc.leader_command
     w_cs, w_as = learning.initial_policy(
         "riccati", sc.graph.gain[ids - 1], v0, w0, meas0[fol, 2], params.learner, dt
@@ -199,10 +208,17 @@ def simulate(
     with np.errstate(all="ignore"):
         for k in range(steps):
             pose = plant.pose
-            meas = formation_frame(wire_pose(pose) if wire else pose, delta)
+            seen = wire_pose(pose) if wire else pose
+            if turn:
+                own_f, nbr_f_pose, psi = leader_frame_poses(
+                    seen[fol], delta[fol], phi[fol], seen[nbr], delta[nbr], phi[nbr], ref_w
+                )
+            else:
+                meas = formation_frame(seen, delta)
+                own_f, nbr_f_pose = meas[fol], meas[nbr]
             inp = controller.Inputs(
-                pose=meas[fol],
-                nbr_pose=meas[nbr],
+                pose=own_f,
+                nbr_pose=nbr_f_pose,
                 nbr_u=u_nom_all[nbr],
                 nbr_weight=nbr_w,
                 nbr_follower=nbr_f,
@@ -219,7 +235,10 @@ def simulate(
             rec["u"][r] = u_all
             rec["d"][r] = d_all
             rec["x_hat"][r] = out.x_hat
-            rec["x_hat"][r, :, :2] += delta[fol]
+            if turn:
+                rec["x_hat"][r, :, :2] += rotate_offsets(delta[fol], psi)
+            else:
+                rec["x_hat"][r, :, :2] += delta[fol]
             rec["d_hat"][r] = out.d_hat
             rec["e"][r] = out.e
             rec["u_nom"][r] = out.u_nominal

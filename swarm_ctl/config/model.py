@@ -152,7 +152,9 @@ class FormationConfig:
     (every follower onto the leader: the paper's scenario). layers, layer_step_m: vehicle i
     (0 the leader) flies at vehicle.altitude_m + (i mod layers) · layer_step_m. min_separation_m:
     the radius below which the run's minimum inter-vehicle distance is reported as a warning.
-    preset: the name of the generator that made the offsets (informative only).
+    preset: the name of the generator that made the offsets (informative only). frame:
+    "world" (the offsets as above) or "leader": δ_i drawn for a leader heading east and turned
+    with the heading, R(θ_i) δ_i, each agent by its own heading θ_i (consensus.rotate_offsets).
     """
 
     offsets: tuple[tuple[float, float], ...] = ()
@@ -160,6 +162,9 @@ class FormationConfig:
     layer_step_m: float = 0.0
     min_separation_m: float = 1.0
     preset: str = "none"
+    # "world": δ fixed in the world; "leader": δ in the leader's frame, turned by each agent's
+    # own heading (swarm_ctl.core.consensus.rotate_offsets)
+    frame: str = "world"
 
     def offset_array(self, n: int) -> np.ndarray:
         """(n + 1, 2) δ with the leader's (0, 0) first."""
@@ -167,6 +172,16 @@ class FormationConfig:
         if self.offsets:
             out[1:] = np.array(self.offsets, dtype=float)
         return out
+
+    def heading_array(self, n: int, leader_command: tuple[float, float]) -> np.ndarray:
+        """(n + 1,) φ: each slot's heading relative to the leader's while the formation turns
+        with the leader's command (frame = "leader"; consensus.turn_heading_offsets), the
+        leader's 0 first; all 0 in the world frame."""
+        if self.frame != "leader":
+            return np.zeros(n + 1)
+        from swarm_ctl.core.consensus import turn_heading_offsets
+
+        return turn_heading_offsets(self.offset_array(n), *leader_command)
 
 
 @dataclass(frozen=True)

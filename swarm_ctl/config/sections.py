@@ -13,6 +13,7 @@ from swarm_common.vehicle import PERSONALITIES, VEHICLE_FRAMES, VehicleLimits
 from swarm_common.wind import WIND_KINDS, WindSpec
 from swarm_ctl.config.model import FormationConfig, LearningConfig, TrialsConfig, VehicleSpec
 from swarm_ctl.config.presets import PRESET_DEFAULTS, PRESETS
+from swarm_ctl.core.consensus import FORMATION_FRAMES
 from swarm_ctl.core.controller import APPLIED, FEEDFORWARDS
 from swarm_ctl.core.graph import Graph, GraphError
 from swarm_ctl.core.learning import (
@@ -360,6 +361,7 @@ def read_formation(top: Table, n: int, src: str) -> FormationConfig:
                 Field("layer_step_m", float, 0.0, lo=0.0, hi=100.0),
                 Field("min_separation_m", float, 1.0, lo=0.0),
                 Field("preset", str, "custom" if offsets else "none"),
+                Field("frame", str, "world", choices=FORMATION_FRAMES),
             ]
         ),
     )

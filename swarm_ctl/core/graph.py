@@ -162,3 +162,26 @@ class Graph:
                 w[i - 1, slot] = wij
                 fol[i - 1, slot] = j != 0
         return idx, w, fol
+
+    def reference_table(self) -> np.ndarray:
+        """(n, K) one-hot over ``neighbour_table``'s slots: each follower's in-neighbour
+        closest to the leader in hops (the leader itself if pinned; ties: the first slot).
+        These edges form a spanning tree toward the leader, so what is relayed along them
+        (the leader's heading of ``[formation] frame = "leader"``) has no loop."""
+        idx, w, _ = self.neighbour_table()
+        hops = {0: 0}
+        while len(hops) < self.n + 1:
+            grown = False
+            for i in range(1, self.n + 1):
+                near = [hops[j] for j, wij in self.in_neighbours(i) if wij > 0 and j in hops]
+                if i not in hops and near:
+                    hops[i] = 1 + min(near)
+                    grown = True
+            if not grown:
+                break  # validate() refuses a follower without a path to the leader
+        ref = np.zeros_like(w)
+        for r in range(self.n):
+            slots = [(hops.get(int(idx[r, s]), 10**9), s) for s in range(w.shape[1]) if w[r, s] > 0]
+            if slots:
+                ref[r, min(slots)[1]] = 1.0
+        return ref

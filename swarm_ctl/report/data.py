@@ -161,7 +161,8 @@ def run_metrics(res, trial: int = 0) -> dict:
     trial of a SimResult, the consensus verdict, the minimum inter-vehicle distance and the
     ticks left out.
 
-    Consensus is measured in the formation frame (X_i − δ_i, metrics.consensus_verdict); the
+    Consensus is measured in the formation frame (X_i − δ_i, metrics.consensus_verdict; with
+    formation.frame = "leader" X_i − R(θ_0) δ_i and θ_i − φ_i, the leader's true heading); the
     separation on the true positions, in 3-D when the vehicles fly at different altitudes."""
     sc = res.scenario
     idx, _, isf = sc.graph.neighbour_table()
@@ -172,7 +173,14 @@ def run_metrics(res, trial: int = 0) -> dict:
     ok = np.ones(res.t_s.size, dtype=bool) if div >= 0 else recorded_ticks(res, trial)
     t = res.t_s[ok]
     pose = res.pose[ok, trial].copy()
-    pose[:, :, :2] -= sc.formation.offset_array(sc.n)  # the formation frame X − δ
+    if sc.formation.frame == "leader":  # the true slots: δ turned by the leader's heading
+        from swarm_ctl.core.consensus import rotate_offsets
+
+        th0 = pose[:, :1, 2]
+        pose[:, :, :2] -= rotate_offsets(sc.formation.offset_array(sc.n)[None], th0)
+        pose[:, :, 2] -= sc.formation.heading_array(sc.n, sc.leader_command)
+    else:
+        pose[:, :, :2] -= sc.formation.offset_array(sc.n)  # the formation frame X − δ
     obs = {
         str(i + 1): metrics.observer_metrics(t, res.d[ok, trial, i + 1], res.d_hat[ok, trial, i])
         for i in range(sc.n)
