@@ -89,6 +89,12 @@ class Agent:
         self.start_tick = round(sc.swarm.start_s / sc.dt_s)  # the swarm's common k = 0
         self.delta = sc.formation.offset_array(sc.n)  # formation offsets δ (m), leader's 0
         self.dx, self.dy = (float(d) for d in self.delta[agent_id][:2])  # its own δ
+        # [formation] frame = "leader": δ is turned every tick (gather), θ less its slot
+        # heading φ; self.dx, self.dy then hold this tick's turned δ (world frame)
+        self.turn = sc.formation.frame == "leader"
+        self.offset = (self.dx, self.dy)  # δ as configured (leader frame when turning)
+        self.phis = [float(p) for p in sc.formation.heading_array(sc.n, sc.leader_command)]
+        self.phi = self.phis[agent_id]
         self.epoch = 0  # vehicle lives seen (0; +1 after every reconnect to a restarted vehicle)
         self.lost_mode: str | None = None  # the vehicle's mode while out of velocity control
         # the initial weights (w_c, w_a) and those the run starts from (a checkpoint on
@@ -105,7 +111,7 @@ class Agent:
         self._update_liveness = self.liveness.update
         # per in-neighbour: id, weight a_ij, its formation offset δ_j (floats)
         table = [(j, a, tuple(float(d) for d in self.delta[j])) for j, a in self.nbrs]
-        self._inputs = NeighbourInputs(
+        self._neighbours = NeighbourInputs(
             table,
             transport,
             dt_s=sc.dt_s,
@@ -114,7 +120,12 @@ class Agent:
             realtime=realtime,
             clock=self.clock,
             waits=self.records.nbr_waits,
-        ).inputs
+        )
+        if self.turn and agent_id > 0:
+            idx, _, _ = sc.graph.neighbour_table()
+            row = sc.graph.reference_table()[agent_id - 1]
+            self._neighbours.turn = (int(idx[agent_id - 1][row == 1.0][0]), self.phis)
+        self._inputs = self._neighbours.inputs
         self.nbr_follower = np.array([[j != 0 for j, _ in self.nbrs]], dtype=bool)
         self.nbr_follower.flags.writeable = False
         u0, w0 = sc.leader_command
@@ -180,9 +191,21 @@ class Agent:
             ts.u_app = ts.u_nom = self._leader_u
             return
         s = ts.s
-        # the controller sees X − δ (consensus.formation_frame, in floats)
-        pose_f = (s.x_m - self.dx, s.y_m - self.dy, s.theta_rad)
-        nbr_pose, nbr_u, w, ts.n_missing, ts.max_age, ts.ages_txt = self._inputs(pose_f, ts.n)
+        if self.turn:  # X − R(ψ) δ, θ − φ (consensus.leader_frame_poses, in floats)
+            world = (s.x_m, s.y_m, s.theta_rad)
+            (
+                pose_f,
+                (self.dx, self.dy),
+                nbr_pose,
+                nbr_u,
+                w,
+                ts.n_missing,
+                ts.max_age,
+                ts.ages_txt,
+            ) = self._neighbours.inputs_turned(world, self.offset, self.phi, ts.n)
+        else:  # the controller sees X − δ (consensus.formation_frame, in floats)
+            pose_f = (s.x_m - self.dx, s.y_m - self.dy, s.theta_rad)
+            nbr_pose, nbr_u, w, ts.n_missing, ts.max_age, ts.ages_txt = self._inputs(pose_f, ts.n)
         if ts.st is None and ts.batch is None:
             assert self.w0 is not None, "lifecycle.prepare sets the initial weights"
             ts.st = controller.init_state(np.array([self.id]), np.array([pose_f]), *self.w0)
@@ -280,6 +303,14 @@ class Agent:
             ts.st = fn(ts.st, _ROWS[0])
 
     # ------------------------------------------------------------------ helpers
+    def formation_pose(self, pose) -> np.ndarray:
+        """(1, 3) the formation-frame pose of a world ``pose`` (x, y m, θ rad) with this
+        agent's offset: δ as configured, or (frame = "leader") as turned at the last tick
+        with θ less the slot heading φ."""
+        if not self.turn:
+            return formation_frame(np.array([pose]), self.delta[self.id])
+        return np.array([[pose[0] - self.dx, pose[1] - self.dy, pose[2] - self.phi]])
+
     def note_geofence(self, mode: str | None, t_s: float) -> None:
         """Record the geofence breaches the autopilot announced (its STATUSTEXT, at the pose
         and time of the newest sample when it came: paper frame, m; s from the start) in the
@@ -324,7 +355,7 @@ class Agent:
                 f"kept)"
             )
             if st is not None:
-                pose_f = formation_frame(np.array([pose]), self.delta[self.id])
+                pose_f = self.formation_pose(pose)
                 st = controller.restart(st, pose=pose_f, keep_learner=True)
         self.lost_mode = lost
         return st

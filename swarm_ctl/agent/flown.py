@@ -60,7 +60,7 @@ def observe_flown(agent: Agent, ts: TickState, nxt: VehicleSample) -> None:
                 )
                 agent.summary.flown_amended += 1
         if i < last:  # a sample the agent had no time to step
-            pose = np.array([[smp.x_m - agent.dx, smp.y_m - agent.dy, smp.theta_rad]])
+            pose = agent.formation_pose((smp.x_m, smp.y_m, smp.theta_rad))
             u = np.array([u_last])
             agent.update_state(
                 ts,

@@ -13,13 +13,10 @@ import threading
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
-import numpy as np
-
 from swarm_ctl.agent import lifecycle
 from swarm_ctl.agent.base import AgentError, tick_of
 from swarm_ctl.agent.state import TickState
 from swarm_ctl.core import controller
-from swarm_ctl.core.consensus import formation_frame
 from swarm_ctl.link.common import VehicleSample
 
 if TYPE_CHECKING:
@@ -105,8 +102,7 @@ def _rejoin(agent: Agent, ts: TickState, nxt: VehicleSample | None) -> None:
     agent.epoch += 1  # a new clock: no missed ticks to count
     ts.u_last, ts.u_nom_last = (0.0, 0.0), (0.0, 0.0)
     if ts.st is not None:  # keep what was learned; the observer starts afresh
-        pose1 = np.array([[nxt.x_m, nxt.y_m, nxt.theta_rad]])
-        pose1 = formation_frame(pose1, agent.delta[agent.id])
+        pose1 = agent.formation_pose((nxt.x_m, nxt.y_m, nxt.theta_rad))
         ts.st = controller.restart(ts.st, pose=pose1, keep_learner=True)
     ts.s = nxt
 

@@ -53,16 +53,13 @@ def rotate_offsets(offset: np.ndarray, theta: np.ndarray) -> np.ndarray:
     return np.stack([c * dx - s * dy, s * dx + c * dy], axis=-1)
 
 
-def reference_heading(nbr_theta: np.ndarray, nbr_weight: np.ndarray) -> np.ndarray:
-    """ψ_i: the weighted circular mean of in-neighbours' headings, each follower's estimate
-    of the leader's heading for ``frame = "leader"``; with the one-hot weights of
-    ``Graph.reference_table`` the heading of the neighbour closest to the leader (the
-    leader's own for a pinned follower). nbr_theta (N, K) rad, nbr_weight (N, K) -> (N,) rad:
-    atan2(Σ w sin θ_j, Σ w cos θ_j); all weights 0 gives 0."""
-    return np.arctan2(
-        np.einsum("nk,nk->n", nbr_weight, np.sin(nbr_theta)),
-        np.einsum("nk,nk->n", nbr_weight, np.cos(nbr_theta)),
-    )
+def reference_heading(nbr_theta: np.ndarray, ref_weight: np.ndarray) -> np.ndarray:
+    """ψ_i: the heading of each follower's reference neighbour, its estimate of the leader's
+    heading for ``frame = "leader"``. nbr_theta (N, K) rad (formation-frame headings θ_j −
+    φ_j), ref_weight (N, K) one-hot (``Graph.reference_table``) -> (N,) rad, the selected
+    heading itself (Σ_k w_k θ_k: exact, no atan2, so that an agent's float arithmetic
+    computes the same value); all weights 0 gives 0."""
+    return np.einsum("nk,nk->n", ref_weight, nbr_theta)
 
 
 def turn_heading_offsets(offset: np.ndarray, v_m_s: float, w_rad_s: float) -> np.ndarray:

@@ -106,11 +106,6 @@ def check_launchable(
     without one CA, a view that cannot serve it, a start before every vehicle can hover, an
     extra (view, figures) the run would need but is not installed."""
     src = sc.source
-    if sc.formation.frame != "world":
-        raise ConfigError(
-            f'{src}: formation.frame = "{sc.formation.frame}": simulate only for now (the '
-            'agents do not turn their offsets yet); launch with frame = "world"'
-        )
     if share is not None and sc.swarm.zenoh_tls and not sc.swarm.zenoh_tls_dir:
         raise ConfigError(
             f"{src}: swarm.zenoh_tls = true with [[hosts]]: every host needs the same CA: set "

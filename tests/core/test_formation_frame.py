@@ -97,10 +97,6 @@ def test_simulate_reaches_consensus_on_a_wedge_that_turns_with_the_leader():
     assert np.hypot(*(w[1:, :2] - slots_w).T).min() > 2.0
 
 
-def test_frame_key_and_launch_refusal():
+def test_frame_key():
     with pytest.raises(ConfigError, match=r"formation\.frame"):
         parse({**wedge_data(), "formation": {"frame": "body"}})
-    from swarm_ctl.launch.prepare import check_launchable
-
-    with pytest.raises(ConfigError, match="simulate only"):
-        check_launchable(wedge("leader", seconds=1.0), None, None)
