@@ -6,7 +6,8 @@ lock-step contract (the clock waits for their stamped setpoints, see sitl_sim.co
 
 CONFIG is a TOML file whose ``[sitl]`` table is described in sitl_sim.config. ``--instance N``
 moves every configured port by 100 · N (ArduPilot's ``-I N`` moves its by 10 · N; a swarm
-needs a block per instance), the same step as ``swarm-ctl launch --instance N``. Prints the
+needs a block per instance; from 32 vehicles on 1000 · N, the wide layout of
+``swarm_common.portmap``), the same step as ``swarm-ctl launch --instance N``. Prints the
 endpoints on start; Ctrl-C or SIGTERM stops the loop and closes the logs cleanly. Bad
 configuration, or a port that is taken (named in the message), gives a one-line error and
 exit status 2.
@@ -23,8 +24,9 @@ from typing import TypeVar
 
 from sitl_sim.config import PERSONALITIES, ConfigError, SitlConfig, load_config
 from sitl_sim.server import Sitl
+from swarm_common import portmap
 
-INSTANCE_STEP = 100  # = swarm_ctl.ports.INSTANCE_STEP (sitl_sim does not import swarm_ctl)
+INSTANCE_STEP = portmap.INSTANCE_STEP  # the same layout as swarm-ctl launch's
 _Port = TypeVar("_Port", int, int | None)  # a port, or None: not set
 
 
@@ -33,7 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("config", nargs="?", help="TOML file with a [sitl] table")
     ap.add_argument("--count", type=int, help="number of vehicles")
     ap.add_argument("--instance", type=int, default=0, metavar="N",
-                    help=f"run beside other SITLs: every port + {INSTANCE_STEP}·N")  # fmt: skip
+                    help=f"run beside other SITLs: every port + {INSTANCE_STEP}·N (1000·N from 32 vehicles)")  # fmt: skip
     ap.add_argument("--personality", choices=PERSONALITIES, help="autopilot of every vehicle")
     clock = ap.add_mutually_exclusive_group()
     clock.add_argument("--lockstep", dest="clock", action="store_const", const="lockstep")
@@ -56,14 +58,31 @@ def make_config(args: argparse.Namespace) -> SitlConfig:
         log_dir=args.log_dir,
         max_ticks=args.max_ticks,
     )
-    return with_instance(cfg, args.instance)
+    return with_instance(wide_ports(cfg), args.instance)
+
+
+def wide_ports(cfg: SitlConfig) -> SitlConfig:
+    """From 32 vehicles on, the default ports of the wide layout (``swarm_common.portmap``):
+    vehicle i binds 14800 + i (14580 + i would run into the agents' 14540 + i), the GCS
+    stream goes to 15100; ports the configuration sets are kept."""
+    d = SitlConfig()
+    if not portmap.is_wide(cfg.count):
+        return cfg
+    api = cfg.api_remote_port_base
+    local, gcs = cfg.api_local_port_base, cfg.gcs_remote_port
+    if local == d.api_local_port_base:
+        local = api + portmap.WIDE_SITL_OFFSET
+    if gcs == d.gcs_remote_port:
+        gcs = api + portmap.WIDE_GCS_OFFSET
+    return replace(cfg, api_local_port_base=local, gcs_remote_port=gcs)
 
 
 def with_instance(cfg: SitlConfig, instance: int) -> SitlConfig:
-    """``cfg`` with every port moved by INSTANCE_STEP · instance (0 = OS-chosen stays 0)."""
+    """``cfg`` with every port moved by one instance step · instance (100, from 32 vehicles
+    on 1000; 0 = OS-chosen stays 0)."""
     if instance < 0:
         raise ConfigError(f"--instance = {instance}: must be >= 0")
-    off = INSTANCE_STEP * instance
+    off = portmap.instance_step(cfg.count) * instance
     if not off:
         return cfg
 

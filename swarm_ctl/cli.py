@@ -287,13 +287,13 @@ def _launch_parser(sub: Any) -> None:
     la.add_argument("--duration", type=float, help="override the run length (s)")
     la.add_argument("--personality", choices=("ardupilot", "px4"), help="override the autopilot")
     la.add_argument("--instance", type=int, default=0, metavar="N",
-                    help="run beside other swarms: every port + 100·N (like sim_vehicle.py -I N)")  # fmt: skip
+                    help="run beside other swarms: every port + 100·N, 1000·N from 32 vehicles (like sim_vehicle.py -I N)")  # fmt: skip
     la.add_argument("--port-offset", type=int, default=0, help="shift every port by this much")
     la.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
-    la.add_argument("--agents-per-process", default="1", metavar="K",
+    la.add_argument("--agents-per-process", default="auto", metavar="K",
                     help="fly K agents per process, their followers (from 4) stepped as one batch; "
-                    "auto: one process per CPU it may use but one (on two CPUs: one for all); "
-                    "default 1: one process per agent")  # fmt: skip
+                    "default auto: one process per CPU it may use but one (on two CPUs: one for "
+                    "all); 1: one process per agent, the shape of a real deployment")  # fmt: skip
     la.add_argument("--restart-sitl", type=int, default=0, metavar="N",
                     help="restart the SITL up to N times if it dies mid-run (agents reconnect)")  # fmt: skip
     _swarm_args(la)

@@ -15,11 +15,13 @@ import math
 
 import numpy as np
 
+from swarm_common import portmap
 from swarm_ctl.config import ConfigError
 
 TOPOLOGIES = ("chain", "ring", "tree", "random")
 FORMATIONS = ("wedge", "line", "circle", "none")
-MAX_COUNT = 30
+MAX_COUNT = portmap.MAX_VEHICLES - 1  # followers: MAVLink sysids 1..255, the leader's included
+NARROW_MAX_COUNT = portmap.WIDE_FROM - 2  # the largest swarm on the narrow ports (30)
 SPAWN_SPACING_M = 3.0  # the spawn grid's pitch (no formation)
 SPAWN_BACK_M, SPAWN_JITTER_M = 2.0, 0.75  # the spawn field behind the formation's slots
 FORMATION_SPACING_M = 3.0  # neighbouring slots of a formation preset
@@ -113,7 +115,10 @@ def generate(
 ) -> dict:
     """The scenario dict ``base`` resized to ``count`` followers (see the module docstring)."""
     if not 1 <= count <= MAX_COUNT:
-        raise ConfigError(f"--count = {count}: must be 1..{MAX_COUNT} followers")
+        raise ConfigError(
+            f"--count = {count}: must be 1..{MAX_COUNT} followers (MAVLink system ids "
+            f"1..{portmap.MAX_VEHICLES}: one per vehicle, the leader's included)"
+        )
     if seed < 0:
         raise ConfigError(f"--seed = {seed}: must be >= 0")
     leader = dict(base.get("leader", {}))
@@ -141,14 +146,33 @@ def generate(
             "layer_step_m": LAYER_STEP_M if formation != "none" else 0.0,
         },
     }
-    na = count + 1
-    if na > 10:  # the default GCS port (14550) would fall inside the agents' MAVLink range
-        sw = dict(out.get("swarm", {}))
-        api = int(sw.get("api_port_base", 14540))
-        sw.setdefault("sitl_port_base", api + 40)
-        sw["gcs_port"] = int(sw["sitl_port_base"]) + MAX_COUNT + 1
-        out["swarm"] = sw
+    out["swarm"] = fleet_ports(dict(out.get("swarm", {})), count + 1)
     return out
 
 
-__all__ = ["FORMATIONS", "TOPOLOGIES", "formation_offsets", "generate", "graph_edges"]
+def fleet_ports(sw: dict, na: int) -> dict:
+    """The [swarm] table ``sw`` with the ports a swarm of ``na`` vehicles needs
+    (``swarm_common.portmap``): up to 10 vehicles as given; up to 31 the GCS port moves out of
+    the agents' range (sitl_port_base + 31, 14611); from 32 on the wide layout (the SITL's
+    vehicles from api_port_base + 260, the GCS port api_port_base + 560). Ports the base
+    scenario sets itself are kept (and checked for overlaps at launch)."""
+    if na <= 10:  # the default GCS port (14550) is clear of the agents' MAVLink range
+        return sw
+    api = int(sw.get("api_port_base", 14540))
+    if portmap.is_wide(na):
+        sw.setdefault("sitl_port_base", api + portmap.WIDE_SITL_OFFSET)
+        sw["gcs_port"] = api + portmap.WIDE_GCS_OFFSET
+    else:
+        sw.setdefault("sitl_port_base", api + 40)
+        sw["gcs_port"] = int(sw["sitl_port_base"]) + NARROW_MAX_COUNT + 1
+    return sw
+
+
+__all__ = [
+    "FORMATIONS",
+    "TOPOLOGIES",
+    "fleet_ports",
+    "formation_offsets",
+    "generate",
+    "graph_edges",
+]

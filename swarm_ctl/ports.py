@@ -2,7 +2,8 @@
 
 ``--instance N`` moves every port of the swarm by ``INSTANCE_STEP · N`` (as ArduPilot's
 ``sim_vehicle.py -I N`` moves its ports by 10 · N and PX4 its by the instance number; a swarm
-needs a block per instance, hence 100). Before anything starts the launcher binds each port it
+needs a block per instance, hence 100), a swarm of 32 vehicles or more (the wide layout,
+``swarm_common.portmap``) by 1000 · N. Before anything starts the launcher binds each port it
 will need on 127.0.0.1 for a moment; a port already taken is a one-line error that names the
 port, the process holding it when /proc says so, and the option to use instead.
 """
@@ -16,16 +17,21 @@ import socket
 import tempfile
 from pathlib import Path
 
+from swarm_common.portmap import INSTANCE_STEP, instance_step
 from swarm_ctl.config import ConfigError, Scenario, SwarmConfig
 
-INSTANCE_STEP = 100
 
-
-def instance_offset(instance: int) -> int:
-    """The port offset of instance ``instance`` (0 = the default ports)."""
+def instance_offset(instance: int, vehicles: int = 1) -> int:
+    """The port offset of instance ``instance`` (0 = the default ports) for a swarm of
+    ``vehicles`` (the wide layout's instances are 1000 apart)."""
     if instance < 0:
         raise ConfigError(f"--instance = {instance}: must be >= 0")
-    return INSTANCE_STEP * instance
+    return instance_step(vehicles) * instance
+
+
+def data_vehicles(data: dict) -> int:
+    """Vehicles of a scenario document: its followers and the leader."""
+    return len(data.get("followers", [])) + 1
 
 
 def shifted(data: dict, offset: int) -> dict:
@@ -136,7 +142,8 @@ def check_free(sc: Scenario, instance: int = 0, share=None) -> None:
             held = f" held by {who}" if who else " already in use"
             raise ConfigError(
                 f"port {proto} {host}:{port} ({what}){held}: another swarm is running? "
-                f"use --instance {instance + 1} (ports + {INSTANCE_STEP}) or --port-offset"
+                f"use --instance {instance + 1} (ports + {instance_step(sc.n + 1)}) or "
+                "--port-offset"
             )
 
 
@@ -173,7 +180,7 @@ class PortLock:
                 raise ConfigError(
                     f"port {proto} 127.0.0.1:{port} ({what}) is taken by another swarm-ctl "
                     f"launch (pid {pid}): use --instance {self.instance + 1} "
-                    f"(ports + {INSTANCE_STEP}) or --port-offset"
+                    f"(ports + {instance_step(self.sc.n + 1)}) or --port-offset"
                 ) from None
             os.ftruncate(fd, 0)
             os.write(fd, f"{os.getpid()}\n".encode())
@@ -192,6 +199,7 @@ __all__ = [
     "INSTANCE_STEP",
     "PortLock",
     "check_free",
+    "data_vehicles",
     "holder",
     "instance_offset",
     "needed_ports",

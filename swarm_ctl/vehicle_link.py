@@ -164,15 +164,17 @@ class VehicleLink(Protocol):
 
 
 def agent_source_system(agent_id: int) -> int:
-    """A distinct MAVLink source system for agent ``agent_id`` (0-based): 245 − agent_id.
+    """A distinct MAVLink source system for agent ``agent_id`` (0..254): 245 − agent_id, and
+    from agent 245 on 255 − (agent_id − 245) (so agents 0..254 have 255 distinct ids).
 
     Below MAVSDK's/QGroundControl's 245/255 and above the vehicles' own ids (1..N) for N up to
-    ~120; pass it as ``MavlinkVehicleLink(source_system=...)``.
+    ~120; in a larger swarm an agent's id may be some other vehicle's, which is harmless: each
+    agent's link is a UDP pair of its own (the GCS port carries the vehicles only). Pass it as
+    ``MavlinkVehicleLink(source_system=...)``.
     """
-    sysid = DEFAULT_SOURCE_SYSTEM - agent_id
-    if not 1 <= sysid <= 255 or agent_id < 0:
-        raise ValueError(f"agent_id = {agent_id!r}: expected 0..{DEFAULT_SOURCE_SYSTEM - 1}")
-    return sysid
+    if not 0 <= agent_id <= 254:
+        raise ValueError(f"agent_id = {agent_id!r}: expected 0..254")
+    return (DEFAULT_SOURCE_SYSTEM - 1 - agent_id) % 255 + 1
 
 
 class MavlinkVehicleLink(RecipesMixin, RequestsMixin, TelemetryMixin, SenderMixin, WireMixin):

@@ -164,8 +164,8 @@ def default_pose(i: int) -> tuple[float, float, float]:
 
 def validate(cfg: SitlConfig) -> None:
     """Raise ConfigError naming the first bad field."""
-    if len(cfg.vehicles) < 1 or len(cfg.vehicles) > 250:
-        raise expected("sitl.count", len(cfg.vehicles), "1..250 vehicles")
+    if len(cfg.vehicles) < 1 or len(cfg.vehicles) > 255:  # MAVLink sysids 1..255
+        raise expected("sitl.count", len(cfg.vehicles), "1..255 vehicles")
     if not (isinstance(cfg.dt_s, int | float) and 0.001 <= cfg.dt_s <= 1.0):
         raise expected("sitl.dt_s", cfg.dt_s, "a number of seconds in 0.001 .. 1.0")
     check_choice("sitl.clock", cfg.clock, CLOCKS)

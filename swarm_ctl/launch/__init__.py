@@ -39,6 +39,7 @@ from swarm_ctl.launch.prepare import (
     check_view,
     clear_previous_run,
     per_process,
+    process_shape,
     scenario_data,
 )
 from swarm_ctl.launch.run import launch
@@ -63,6 +64,7 @@ __all__ = [
     "min_start_s",
     "per_process",
     "plant_armed",
+    "process_shape",
     "scenario_data",
     "setup_pace",
     "shifted",

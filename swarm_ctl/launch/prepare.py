@@ -7,6 +7,7 @@ from __future__ import annotations
 import tomllib
 from pathlib import Path
 
+from swarm_common import portmap
 from swarm_common.cpus import usable_cpus
 from swarm_ctl import config, extras, fleet, ports
 from swarm_ctl.config import ConfigError, HostShare, Scenario
@@ -69,17 +70,34 @@ def scenario_data(
         over = config.merge(over, {"timing": {"duration_s": duration_s}})
     if personality is not None:
         over = config.merge(over, {"vehicle": {"personality": personality}})
-    return src, shifted(config.merge(data, over), port_offset + ports.instance_offset(instance))
+    data = config.merge(data, over)
+    if portmap.is_wide(ports.data_vehicles(data)):  # a large swarm from a file, not --count
+        data = {
+            **data,
+            "swarm": fleet.fleet_ports(dict(data.get("swarm", {})), ports.data_vehicles(data)),
+        }
+    moved = port_offset + ports.instance_offset(instance, ports.data_vehicles(data))
+    return src, shifted(data, moved)
+
+
+def process_shape(agents: int, cpus: int) -> int:
+    """Agents per process the launcher chooses for ``agents`` agents on ``cpus`` usable CPUs
+    (the default, ``--agents-per-process auto``): the agents spread evenly over one process
+    per CPU but one (the SITL's and the router's), so on one or two CPUs every agent in one
+    process, where that measured fastest from 4 vehicles up (docs/scale.md, "The default
+    shape"); on four CPUs 16 agents fly as 3 processes of 6, 6 and 4."""
+    if agents < 1 or cpus < 1:
+        raise ValueError(f"process_shape({agents}, {cpus}): agents and cpus must be >= 1")
+    return max(1, -(-agents // max(1, cpus - 1)))
 
 
 def per_process(value: int | str, sc: Scenario, share=None) -> int:
-    """Agents per process from ``--agents-per-process``: K >= 1, or "auto": this host's agents
-    spread evenly over one process per CPU this process may use but one (the SITL's and the
-    router's; ``swarm_common.cpus.usable_cpus``: affinity and cgroup quota, not the host's
-    count): all in one process on two CPUs, where that measured fastest (docs/scale.md)."""
+    """Agents per process from ``--agents-per-process``: K >= 1, or "auto" (the default):
+    ``process_shape`` of this host's agents and the CPUs this process may use
+    (``swarm_common.cpus.usable_cpus``: affinity and cgroup quota, not the host's count)."""
     if str(value).strip() == "auto":
         agents = sc.n + 1 if share is None else len(share.agents)
-        return max(1, -(-agents // max(1, usable_cpus() - 1)))
+        return process_shape(agents, usable_cpus())
     try:
         k = int(value)
     except ValueError:

@@ -57,9 +57,10 @@ def launch(
     ``host``: run only that host's share of a swarm split over hosts (``[[hosts]]``,
     swarm_ctl.hosts): its agents, and the SITL and/or the router if it says so.
     ``agents_per_process`` K: each agent process flies K agents (their followers stepped as
-    one batch from four on, docs/scale.md); 1, one process per agent, is the default shape;
-    "auto": one process per CPU the launcher may use but one (swarm_common.cpus; on two CPUs
-    one process for all agents).
+    one batch from four on, docs/scale.md); 1, one process per agent (this function's
+    default, so that a caller pins its shape); "auto", the command's default: ``process_shape``
+    of the agents and the CPUs the launcher may use (swarm_common.cpus; on two CPUs one
+    process for all agents).
     """
     src, data = scenario_data(
         cfg,

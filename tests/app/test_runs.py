@@ -126,7 +126,10 @@ def test_count_makes_a_valid_swarm_with_a_spanning_tree_from_the_leader(topology
 def test_count_refuses_bad_numbers_in_one_line(tmp_path, capsys):
     assert cli.main(["simulate", "--count", "0", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == [f"swarm-ctl: error: --count = 0: must be 1..{fleet.MAX_COUNT} followers"]
+    assert err[0].startswith(
+        f"swarm-ctl: error: --count = 0: must be 1..{fleet.MAX_COUNT} followers"
+    )
+    assert len(err) == 1
 
 
 def test_formation_offsets_are_reached_and_the_paper_keeps_delta_zero():

@@ -76,7 +76,8 @@ def test_kill_follower_cut_off_another_restart_and_regain_consensus(tmp_path, po
     scenario = tmp_path / "six_fast.toml"
     scenario.write_text(config.dump_toml(data))
     cmd = [sys.executable, "-m", "swarm_ctl", "launch", str(scenario), "--out", str(out),
-           "--duration", "20", "--port-offset", str(port_offset), "--no-figures"]  # fmt: skip
+           "--duration", "20", "--port-offset", str(port_offset), "--no-figures",
+           "--agents-per-process", "1"]  # fmt: skip
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     launcher = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                 text=True)  # fmt: skip
@@ -196,7 +197,7 @@ def test_sitl_restart_agents_reconnect_and_fly_on(tmp_path, port_offset):
     scenario.write_text(config.dump_toml(data))
     cmd = [sys.executable, "-m", "swarm_ctl", "launch", str(scenario), "--out", str(out),
            "--duration", "8", "--port-offset", str(port_offset), "--no-figures",
-           "--restart-sitl", "1"]  # fmt: skip
+           "--restart-sitl", "1", "--agents-per-process", "1"]  # fmt: skip
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     launcher = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:

@@ -204,7 +204,8 @@ def test_killing_the_launcher_leaves_no_process_behind(tmp_path, port_offset, si
     survivors and shows where they are stuck."""
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "swarm_ctl", "launch", "paper", "--out", str(out),
-           "--duration", "60", "--port-offset", str(port_offset), "--no-figures"]  # fmt: skip
+           "--duration", "60", "--port-offset", str(port_offset), "--no-figures",
+           "--agents-per-process", "1"]  # fmt: skip
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:

@@ -91,7 +91,8 @@ def test_launch_view_shows_the_swarm_moving_in_chromium(tmp_path, port_offset, b
     run equals the reference bit for bit."""
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "swarm_ctl", "launch", str(_scenario(tmp_path)), "--out",
-           str(out), "--view", "--port-offset", str(port_offset), "--no-figures"]  # fmt: skip
+           str(out), "--view", "--port-offset", str(port_offset), "--no-figures",
+           "--agents-per-process", "1"]  # fmt: skip
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     err = open(tmp_path / "launch.stderr", "w")  # noqa: SIM115
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True, env=env)
