@@ -33,7 +33,8 @@ def graph_edges(n: int, topology: str, seed: int = 0) -> tuple[list, list]:
 
     chain: 0 → 1 → 2 → … → n. ring: the chain closed by n → 1. tree: a binary tree, i receives
     from ⌊i/2⌋ (1 from the leader). random: a random spanning tree (i receives from a uniform
-    j < i, j = 0 the leader), plus each other ordered pair with probability 1.5/n (seeded).
+    j < i, j = 0 the leader), plus each other ordered pair with probability 1.5/n (seeded;
+    above 30 followers the pairs are drawn as one array, the same law).
     """
     if topology not in TOPOLOGIES:
         raise ConfigError(f"--topology = {topology!r}: must be one of {', '.join(TOPOLOGIES)}")
@@ -52,10 +53,15 @@ def graph_edges(n: int, topology: str, seed: int = 0) -> tuple[list, list]:
             j = int(rng.integers(0, i))
             (pins.add(i) if j == 0 else edges.add((i, j)))
         p = min(1.0, 1.5 / n)
-        for i in range(1, n + 1):
-            for j in range(1, n + 1):
-                if i != j and (i, j) not in edges and rng.random() < p:
-                    edges.add((i, j))
+        if n <= NARROW_MAX_COUNT:  # pair by pair, as ever: the seeded swarms of before stay
+            for i in range(1, n + 1):
+                for j in range(1, n + 1):
+                    if i != j and (i, j) not in edges and rng.random() < p:
+                        edges.add((i, j))
+        else:  # one draw per pair at once (a swarm of 254: 64,516 pairs in ~1 ms, not ~0.3 s)
+            hit = rng.random((n, n)) < p
+            np.fill_diagonal(hit, False)
+            edges |= {(int(i) + 1, int(j) + 1) for i, j in zip(*np.nonzero(hit), strict=True)}
     return [[i, j, 1.0] for i, j in sorted(edges)], [[i, 1.0] for i in sorted(pins)]
 
 

@@ -112,3 +112,17 @@ def test_the_default_shape_from_the_agents_and_the_cpus():
         process_shape(0, 2)
     ap = cli.build_parser()
     assert ap.parse_args(["launch"]).agents_per_process == "auto"
+
+
+def test_a_random_graph_of_254_followers_is_drawn_in_linear_time_and_reaches_everyone():
+    import time
+
+    t0 = time.process_time()
+    edges, pins = fleet.graph_edges(254, "random", seed=5)
+    assert time.process_time() - t0 < 0.5  # the pair loop took ~0.3 s of CPU alone here
+    _, data = scenario_data("paper", count=254, topology="random", seed=5)
+    sc = config.parse(data)
+    assert sc.graph.unreachable() == []
+    extra = len(edges) + len(pins) - 254  # beyond the spanning tree: ~1.5 per follower
+    assert 254 <= extra <= 3 * 254
+    assert fleet.graph_edges(254, "random", seed=5) == (edges, pins)  # seeded
