@@ -52,5 +52,7 @@ def test_multicopter_lockstep_launch_equals_the_reference_and_reaches_consensus(
     assert 0.3 * 0.5 * 1.0 < lead < 0.8 * 0.5 * 1.0
     naive = config.load("paper-multicopter", {"observer": {"model_lag_s": 0.0, "alpha": 1.5,
                                                           "zeta": 100.0}})  # fmt: skip
-    bad = report.run_metrics(sim.simulate(naive, steps=round(12.0 / sc.dt_s)))
+    # (with ArduCopter's acceleration and jerk limits, WPNAV_ACCEL and PSC_JERK_XY, it takes
+    # the paper's 60 s to get 1 km away: 58 s, where the unlimited lag took under 12 s)
+    bad = report.run_metrics(sim.simulate(naive, steps=round(60.0 / sc.dt_s)))
     assert bad["flew_away_at_s"] is not None
