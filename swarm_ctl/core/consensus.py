@@ -84,9 +84,9 @@ def leader_frame_poses(
     e_i = Σ_j a_ij ((X_i − X_j) − R(ψ_i)(δ_i − δ_j), (θ_i − φ_i) − (θ_j − φ_j)) + a_i0 (...):
     the leader's heading relayed through the graph by the headings themselves (nothing more
     on the wire). ψ_i is no state of follower i's own: turning δ_i by its own heading θ_i
-    feeds a heading error back as a lever-arm position error |δ| Δθ, and that swarm diverged;
-    so did a mean over all in-neighbours on a graph with cycles (docs/launch.md, "Formations
-    in the leader's frame").
+    feeds a heading error back as a lever-arm position error |δ| Δθ, and that swarm ran away;
+    on graphs with cycles among followers this form runs away too (docs/launch.md,
+    "Formations in the leader's frame": use it on trees and chains).
 
     pose (N, 3), offset (N, 2) δ_i, phi (N,) φ_i; nbr_pose (N, K, 3) measured (world) poses,
     nbr_offset (N, K, 2), nbr_phi (N, K) (0 for the leader), ref_weight (N, K) ->
