@@ -185,3 +185,19 @@ class Graph:
             if slots:
                 ref[r, min(slots)[1]] = 1.0
         return ref
+
+    def follower_cycles(self) -> bool:
+        """Whether the followers' edges (j → i, i and j followers) hold a directed cycle."""
+        state = dict.fromkeys(range(1, self.n + 1), 0)  # 0 new, 1 on the path, 2 done
+
+        def visit(i: int) -> bool:
+            state[i] = 1
+            for j, wij in self.in_neighbours(i):
+                if j == 0 or wij <= 0:
+                    continue
+                if state[j] == 1 or (state[j] == 0 and visit(j)):
+                    return True
+            state[i] = 2
+            return False
+
+        return any(state[i] == 0 and visit(i) for i in range(1, self.n + 1))

@@ -241,6 +241,8 @@ def run_metrics(res, trial: int = 0) -> dict:
         "consensus": verdict,
         "formation": {
             "preset": sc.formation.preset,
+            "frame": sc.formation.frame,
+            "follower_cycles": sc.graph.follower_cycles(),
             "offsets_m": [list(o) for o in sc.formation.offsets] or "none (δ = 0)",
             "layers": sc.formation.layers,
             "layer_step_m": sc.formation.layer_step_m,

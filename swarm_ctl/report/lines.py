@@ -222,10 +222,16 @@ def summary_lines(m: dict) -> list[str]:
             "  formation: none (δ = 0: every follower converges onto the leader, as in the paper)"
         )
     else:
+        turned = ", in the leader's frame" if f.get("frame") == "leader" else ""
         out.append(
-            f"  formation: {f['preset']}, {f['layers']} altitude layer(s) "
+            f"  formation: {f['preset']}{turned}, {f['layers']} altitude layer(s) "
             f"{f['layer_step_m']:g} m apart"
         )
+        if turned and f.get("follower_cycles"):
+            out.append(
+                "  WARNING: the graph has cycles among followers: formations in the leader's "
+                "frame ran away on such graphs (docs/launch.md); use a tree or a chain"
+            )
     ff = (
         f"; relative to the feed-forward {c['J_ff_disc']:.1f} / {c['J_ff_undisc']:.1f}"
         if "J_ff_disc" in c

@@ -100,3 +100,13 @@ def test_simulate_reaches_consensus_on_a_wedge_that_turns_with_the_leader():
 def test_frame_key():
     with pytest.raises(ConfigError, match=r"formation\.frame"):
         parse({**wedge_data(), "formation": {"frame": "body"}})
+
+
+def test_follower_cycles_and_the_summary_warning():
+    tree = parse(wedge_data("tree")).graph
+    rand = parse(wedge_data("random")).graph  # seed 0: 1 ↔ 2, 1 ← 3, 2 ← 3
+    assert not tree.follower_cycles() and rand.follower_cycles()
+    sc = wedge("leader", topology="random", seconds=0.5)
+    lines = report.summary_lines(report.run_metrics(sim.simulate(sc)))
+    assert any("formation: wedge, in the leader's frame" in ln for ln in lines)
+    assert any("cycles among followers" in ln for ln in lines)
