@@ -24,6 +24,7 @@ SPAWN_SPACING_M = 3.0  # the spawn grid's pitch (no formation)
 SPAWN_BACK_M, SPAWN_JITTER_M = 2.0, 0.75  # the spawn field behind the formation's slots
 FORMATION_SPACING_M = 3.0  # neighbouring slots of a formation preset
 LAYERS, LAYER_STEP_M = 3, 2.0  # altitude layers of a --count formation
+SAFETY_RADIUS_M = 1.0  # [safety] min_separation_m of a --count swarm (the formation's default)
 
 
 def graph_edges(n: int, topology: str, seed: int = 0) -> tuple[list, list]:
@@ -141,6 +142,12 @@ def generate(
             "layer_step_m": LAYER_STEP_M if formation != "none" else 0.0,
         },
     }
+    # the separation layer is on for a generated swarm (r = the formation's radius, 1 m by
+    # default) unless the base scenario sets [safety] min_separation_m itself
+    safety = dict(base.get("safety", {}))
+    radius = float(out["formation"].get("min_separation_m", SAFETY_RADIUS_M))
+    safety.setdefault("min_separation_m", radius)
+    out["safety"] = safety
     na = count + 1
     if na > 10:  # the default GCS port (14550) would fall inside the agents' MAVLink range
         sw = dict(out.get("swarm", {}))

@@ -20,7 +20,7 @@ from swarm_common.autopilot_limits import resolve_limits
 from swarm_common.frames import wire_command, wire_pose
 from swarm_common.wind import Wind
 from swarm_ctl.config import Scenario, controller_params, initial_weights
-from swarm_ctl.core import controller, learning
+from swarm_ctl.core import controller, learning, safety
 from swarm_ctl.core.consensus import formation_frame, leader_frame_poses, rotate_offsets
 
 REFERENCE_FRAMES = ("unicycle", "multicopter")  # the vehicle frames ``simulate`` models
@@ -70,6 +70,13 @@ class SimResult:
     wc_dist: np.ndarray | None = None
     wa_dist: np.ndarray | None = None
     alt_m: np.ndarray | None = None  # (S, M, n+1) altitude (m); None: the scenario's layers
+    # the separation layer ([safety], docs/safety.md), None when off: (S, M, n) per tick and
+    # follower, whether it changed the command, ‖Δu‖ (v m/s, w rad/s), no command met every
+    # condition; safety_s: wall time spent in it (s)
+    safety_active: np.ndarray | None = None
+    safety_du: np.ndarray | None = None
+    safety_infeasible: np.ndarray | None = None
+    safety_s: float = 0.0
 
 
 class Progress:
@@ -185,6 +192,21 @@ def simulate(
     lat_all = np.zeros(m * na)  # the multicopter's lateral command (m/s, body left)
     d_all = np.zeros((m * na, 2))
 
+    # the separation layer: every follower knows every other vehicle of its trial (the leader
+    # does not run the layer: the followers take all of each leader pair's condition)
+    sp = sc.safety
+    if sp.enabled:
+        oth = (base[:, None, :] + np.arange(na)[None, None, :]).repeat(n, 0).reshape(m * n, na)
+        oth = oth[oth != fol[:, None]].reshape(m * n, n)  # (M n, n) the others of each follower
+        oth_coop = (oth % na) != 0
+        alt = np.tile(sc.altitudes(), m)
+        oth_dz = alt[fol][:, None] - alt[oth]
+        oth_valid = np.ones(oth.shape, dtype=bool)
+        model = "holonomic" if sc.vehicle.frame == "multicopter" else "unicycle"
+        ell = sp.lookahead_m if model == "unicycle" else 0.0
+        u_lead = np.zeros((m * na, 2))
+        u_lead[lead] = u0_app
+    safety_s = 0.0
     s_rec = steps if record else 1
     rec = {
         "pose": np.empty((s_rec, m * na, 3)),
@@ -201,6 +223,10 @@ def simulate(
         "wc_dist": np.empty((s_rec, m * n)),
         "wa_dist": np.empty((s_rec, m * n)),
     }
+    if sp.enabled:
+        rec["safety_active"] = np.zeros((s_rec, m * n), dtype=bool)
+        rec["safety_du"] = np.zeros((s_rec, m * n))
+        rec["safety_infeasible"] = np.zeros((s_rec, m * n), dtype=bool)
     first_guard = np.full(m * n, -1)
     label = progress if isinstance(progress, str) else sc.name
     bar = Progress(steps, label, enabled=bool(progress))
@@ -228,6 +254,16 @@ def simulate(
                 first_guard[(first_guard < 0) & out.guard] = k
             u_all[fol] = out.u_applied
             u_all[lead] = u0_app
+            if sp.enabled:
+                ts = time.perf_counter()
+                q_lead = safety.point_velocity(seen, u_lead, ell)  # 0 but for the leaders
+                others = (seen[oth], q_lead[oth], oth_coop, oth_valid, oth_dz)
+                st, u_all[fol], sres = safety.apply(st, out, seen[fol], others, sp, params, model)
+                safety_s += time.perf_counter() - ts
+                r = k if record else 0
+                rec["safety_active"][r] = sres.active
+                rec["safety_du"][r] = sres.du
+                rec["safety_infeasible"][r] = sres.infeasible
             d_all[fol] = wind.at(k)
             r = k if record else 0
             rp = rec["pose"]
@@ -296,4 +332,8 @@ def simulate(
         u_ff=shape(rec["u_ff"], n),
         wc_dist=shape(rec["wc_dist"], n),
         wa_dist=shape(rec["wa_dist"], n),
+        safety_active=shape(rec["safety_active"], n) if sp.enabled else None,
+        safety_du=shape(rec["safety_du"], n) if sp.enabled else None,
+        safety_infeasible=shape(rec["safety_infeasible"], n) if sp.enabled else None,
+        safety_s=safety_s,
     )

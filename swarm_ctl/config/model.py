@@ -15,6 +15,7 @@ from swarm_common.wind import WindSpec
 from swarm_ctl.core.graph import Graph
 from swarm_ctl.core.learning import LearnerParams
 from swarm_ctl.core.observer import ObserverParams
+from swarm_ctl.core.safety import SafetyParams
 
 SCHEMA_VERSION = 1
 ZENOH_FABRICS = ("mesh", "router")
@@ -224,6 +225,8 @@ class Scenario:
     source: str = ""
     extra: dict = field(default_factory=dict)
     hosts: tuple[HostShare, ...] = ()  # empty: everything on one host
+    # the separation safety layer ([safety], docs/safety.md); r = 0: off (the paper's default)
+    safety: SafetyParams = field(default_factory=SafetyParams)
 
     @property
     def n(self) -> int:

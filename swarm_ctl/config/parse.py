@@ -37,6 +37,7 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
     trials = s.read_trials(top)
     swarm = read_swarm(top, name, src)
     formation = s.read_formation(top, len(ids), src)
+    safety = s.read_safety(top)
     extra = {}
     for key in ("sitl", "hosts"):
         if key in data:
@@ -69,4 +70,5 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
         source=src,
         extra=extra,
         hosts=hosts,
+        safety=safety,
     )

@@ -26,6 +26,7 @@ from swarm_ctl.core.learning import (
     initial_policy,
 )
 from swarm_ctl.core.observer import INNER_GAINS, KINDS, SCHEMES, ObserverParams
+from swarm_ctl.core.safety import SafetyParams
 
 WIND = [
     Field("kind", str, "paper", choices=WIND_KINDS),
@@ -367,3 +368,21 @@ def read_formation(top: Table, n: int, src: str) -> FormationConfig:
     )
     fo.done()
     return formation
+
+
+SAFETY = [
+    Field("min_separation_m", float, 0.0, lo=0.0, hi=1000.0),
+    Field("horizon_s", float, 0.5, lo=0.0, lo_open=True, hi=3600.0),
+    Field("margin_m", float, 0.1, lo=0.0, hi=100.0),
+    Field("lookahead_m", float, 0.2, lo=0.0, lo_open=True, hi=100.0),
+    Field("range_m", float, 0.0, lo=0.0),
+    Field("yaw_weight_m", float, 1.0, lo=0.0, lo_open=True, hi=1000.0),
+]
+
+
+def read_safety(top: Table) -> SafetyParams:
+    """[safety]: the separation layer (docs/safety.md); min_separation_m = 0 turns it off."""
+    st = top.table("safety", required=False)
+    safety = SafetyParams(**st.read(SAFETY))
+    st.done()
+    return safety
