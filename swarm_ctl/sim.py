@@ -20,8 +20,8 @@ from swarm_common.autopilot_limits import resolve_limits
 from swarm_common.frames import wire_command, wire_pose
 from swarm_common.wind import Wind
 from swarm_ctl.config import Scenario, controller_params, initial_weights
-from swarm_ctl.core import controller, learning
-from swarm_ctl.core.consensus import formation_frame
+from swarm_ctl.core import controller, learning, safety
+from swarm_ctl.core.consensus import formation_frame, leader_frame_poses, rotate_offsets
 
 REFERENCE_FRAMES = ("unicycle", "multicopter")  # the vehicle frames ``simulate`` models
 
@@ -70,6 +70,13 @@ class SimResult:
     wc_dist: np.ndarray | None = None
     wa_dist: np.ndarray | None = None
     alt_m: np.ndarray | None = None  # (S, M, n+1) altitude (m); None: the scenario's layers
+    # the separation layer ([safety], docs/safety.md), None when off: (S, M, n) per tick and
+    # follower, whether it changed the command, ‖Δu‖ (v m/s, w rad/s), no command met every
+    # condition; safety_s: wall time spent in it (s)
+    safety_active: np.ndarray | None = None
+    safety_du: np.ndarray | None = None
+    safety_infeasible: np.ndarray | None = None
+    safety_s: float = 0.0
 
 
 class Progress:
@@ -160,8 +167,17 @@ def simulate(
     meas0 = wire_pose(plant.pose) if wire else plant.pose
     # formation offsets δ of every flat agent (0 for the leaders): the controller sees X − δ
     delta = np.tile(sc.formation.offset_array(n), (m, 1))
+    # [formation] frame = "leader": every follower turns δ by its neighbours' mean heading
+    turn = sc.formation.frame == "leader"
+    phi = np.tile(sc.formation.heading_array(n, sc.leader_command), m)
+    ref_w = np.tile(sc.graph.reference_table(), (m, 1)) if turn else nbr_w
     w_c0, w_a0 = initial_weights(sc, ids, meas0[fol, 2])
-    st = controller.init_state(ids, formation_frame(meas0, delta)[fol], w_c0, w_a0)
+    if turn:
+        own0 = leader_frame_poses(meas0[fol], delta[fol], phi[fol], meas0[nbr], delta[nbr],
+                                  phi[nbr], ref_w)[0]  # fmt: skip
+    else:
+        own0 = formation_frame(meas0, delta)[fol]
+    st = controller.init_state(ids, own0, w_c0, w_a0)
     v0, w0 = sc.leader_command
     w_cs, w_as = learning.initial_policy(
         "riccati", sc.graph.gain[ids - 1], v0, w0, meas0[fol, 2], params.learner, dt
@@ -176,6 +192,21 @@ def simulate(
     lat_all = np.zeros(m * na)  # the multicopter's lateral command (m/s, body left)
     d_all = np.zeros((m * na, 2))
 
+    # the separation layer: every follower knows every other vehicle of its trial (the leader
+    # does not run the layer: the followers take all of each leader pair's condition)
+    sp = sc.safety
+    if sp.enabled:
+        oth = (base[:, None, :] + np.arange(na)[None, None, :]).repeat(n, 0).reshape(m * n, na)
+        oth = oth[oth != fol[:, None]].reshape(m * n, n)  # (M n, n) the others of each follower
+        oth_coop = (oth % na) != 0
+        alt = np.tile(sc.altitudes(), m)
+        oth_dz = alt[fol][:, None] - alt[oth]
+        oth_valid = np.ones(oth.shape, dtype=bool)
+        model = "holonomic" if sc.vehicle.frame == "multicopter" else "unicycle"
+        ell = sp.lookahead_m if model == "unicycle" else 0.0
+        u_lead = np.zeros((m * na, 2))
+        u_lead[lead] = u0_app
+    safety_s = 0.0
     s_rec = steps if record else 1
     rec = {
         "pose": np.empty((s_rec, m * na, 3)),
@@ -192,6 +223,10 @@ def simulate(
         "wc_dist": np.empty((s_rec, m * n)),
         "wa_dist": np.empty((s_rec, m * n)),
     }
+    if sp.enabled:
+        rec["safety_active"] = np.zeros((s_rec, m * n), dtype=bool)
+        rec["safety_du"] = np.zeros((s_rec, m * n))
+        rec["safety_infeasible"] = np.zeros((s_rec, m * n), dtype=bool)
     first_guard = np.full(m * n, -1)
     label = progress if isinstance(progress, str) else sc.name
     bar = Progress(steps, label, enabled=bool(progress))
@@ -199,10 +234,17 @@ def simulate(
     with np.errstate(all="ignore"):
         for k in range(steps):
             pose = plant.pose
-            meas = formation_frame(wire_pose(pose) if wire else pose, delta)
+            seen = wire_pose(pose) if wire else pose
+            if turn:
+                own_f, nbr_f_pose, psi = leader_frame_poses(
+                    seen[fol], delta[fol], phi[fol], seen[nbr], delta[nbr], phi[nbr], ref_w
+                )
+            else:
+                meas = formation_frame(seen, delta)
+                own_f, nbr_f_pose = meas[fol], meas[nbr]
             inp = controller.Inputs(
-                pose=meas[fol],
-                nbr_pose=meas[nbr],
+                pose=own_f,
+                nbr_pose=nbr_f_pose,
                 nbr_u=u_nom_all[nbr],
                 nbr_weight=nbr_w,
                 nbr_follower=nbr_f,
@@ -212,6 +254,16 @@ def simulate(
                 first_guard[(first_guard < 0) & out.guard] = k
             u_all[fol] = out.u_applied
             u_all[lead] = u0_app
+            if sp.enabled:
+                ts = time.perf_counter()
+                q_lead = safety.point_velocity(seen, u_lead, ell)  # 0 but for the leaders
+                others = (seen[oth], q_lead[oth], oth_coop, oth_valid, oth_dz)
+                st, u_all[fol], sres = safety.apply(st, out, seen[fol], others, sp, params, model)
+                safety_s += time.perf_counter() - ts
+                r = k if record else 0
+                rec["safety_active"][r] = sres.active
+                rec["safety_du"][r] = sres.du
+                rec["safety_infeasible"][r] = sres.infeasible
             d_all[fol] = wind.at(k)
             r = k if record else 0
             rp = rec["pose"]
@@ -219,7 +271,10 @@ def simulate(
             rec["u"][r] = u_all
             rec["d"][r] = d_all
             rec["x_hat"][r] = out.x_hat
-            rec["x_hat"][r, :, :2] += delta[fol]
+            if turn:
+                rec["x_hat"][r, :, :2] += rotate_offsets(delta[fol], psi)
+            else:
+                rec["x_hat"][r, :, :2] += delta[fol]
             rec["d_hat"][r] = out.d_hat
             rec["e"][r] = out.e
             rec["u_nom"][r] = out.u_nominal
@@ -277,4 +332,8 @@ def simulate(
         u_ff=shape(rec["u_ff"], n),
         wc_dist=shape(rec["wc_dist"], n),
         wa_dist=shape(rec["wa_dist"], n),
+        safety_active=shape(rec["safety_active"], n) if sp.enabled else None,
+        safety_du=shape(rec["safety_du"], n) if sp.enabled else None,
+        safety_infeasible=shape(rec["safety_infeasible"], n) if sp.enabled else None,
+        safety_s=safety_s,
     )

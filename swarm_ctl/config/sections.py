@@ -13,6 +13,7 @@ from swarm_common.vehicle import PERSONALITIES, VEHICLE_FRAMES, VehicleLimits
 from swarm_common.wind import WIND_KINDS, WindSpec
 from swarm_ctl.config.model import FormationConfig, LearningConfig, TrialsConfig, VehicleSpec
 from swarm_ctl.config.presets import PRESET_DEFAULTS, PRESETS
+from swarm_ctl.core.consensus import FORMATION_FRAMES
 from swarm_ctl.core.controller import APPLIED, FEEDFORWARDS
 from swarm_ctl.core.graph import Graph, GraphError
 from swarm_ctl.core.learning import (
@@ -25,6 +26,7 @@ from swarm_ctl.core.learning import (
     initial_policy,
 )
 from swarm_ctl.core.observer import INNER_GAINS, KINDS, SCHEMES, ObserverParams
+from swarm_ctl.core.safety import SafetyParams
 
 WIND = [
     Field("kind", str, "paper", choices=WIND_KINDS),
@@ -360,8 +362,27 @@ def read_formation(top: Table, n: int, src: str) -> FormationConfig:
                 Field("layer_step_m", float, 0.0, lo=0.0, hi=100.0),
                 Field("min_separation_m", float, 1.0, lo=0.0),
                 Field("preset", str, "custom" if offsets else "none"),
+                Field("frame", str, "world", choices=FORMATION_FRAMES),
             ]
         ),
     )
     fo.done()
     return formation
+
+
+SAFETY = [
+    Field("min_separation_m", float, 0.0, lo=0.0, hi=1000.0),
+    Field("horizon_s", float, 0.5, lo=0.0, lo_open=True, hi=3600.0),
+    Field("margin_m", float, 0.1, lo=0.0, hi=100.0),
+    Field("lookahead_m", float, 0.2, lo=0.0, lo_open=True, hi=100.0),
+    Field("range_m", float, 0.0, lo=0.0),
+    Field("yaw_weight_m", float, 1.0, lo=0.0, lo_open=True, hi=1000.0),
+]
+
+
+def read_safety(top: Table) -> SafetyParams:
+    """[safety]: the separation layer (docs/safety.md); min_separation_m = 0 turns it off."""
+    st = top.table("safety", required=False)
+    safety = SafetyParams(**st.read(SAFETY))
+    st.done()
+    return safety

@@ -13,6 +13,8 @@ from dataclasses import fields
 
 import numpy as np
 
+from swarm_ctl.core import observer
+
 KNOWN_CONTROLLER = frozenset(
     [
         "dt_s",
@@ -70,7 +72,7 @@ KNOWN_OBSERVER = frozenset(
         "kind",
         "scheme",
         "inner_gain",
-        "model_lag_s",  # > 0: the batch code (observer.predict's velocity-loop model)
+        "model_lag_s",
         "model_frame",
     ]
 )
@@ -113,6 +115,10 @@ class _Plan:
         self.u_lo = [float(x) for x in -np.asarray(p.u_max, dtype=float)]
         self.f32 = np.zeros(2, dtype=np.float32)
         self.lead = [float(x) for x in np.asarray(p.leader_command, dtype=float)]
+        # the observer's velocity-loop model: 0 none, 1 unicycle lag, 2 multicopter
+        self.model = 0 if self.op.model_lag_s == 0.0 else 2 if observer.holonomic(self.op) else 1
+        self.a_m = observer.model_gain(self.op, p.dt_s)
+        self.k_lead = self.op.model_lag_s / p.dt_s
 
     @staticmethod
     def _check(p) -> bool:
@@ -122,8 +128,6 @@ class _Plan:
         if {f.name for f in fields(lp)} != KNOWN_LEARNER:
             return False
         if {f.name for f in fields(op)} != KNOWN_OBSERVER:
-            return False
-        if op.model_lag_s != 0.0:
             return False
         if lp.critic != "gradient" or lp.actor not in ("gradient", "greedy"):
             return False
