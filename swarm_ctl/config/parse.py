@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+from swarm_common.autopilot_limits import resolve_limits
 from swarm_common.schema import ConfigError, Table
 from swarm_ctl.config import sections as s
 from swarm_ctl.config.hosts import parse_hosts
@@ -33,6 +34,11 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
     vehicle = s.read_vehicle(top)
     if observer.model_lag_s > 0.0:
         observer = replace(observer, model_frame=vehicle.frame)
+    if observer.model_lag_s > 0.0 and vehicle.frame == "multicopter":
+        # the velocity loop's shaping as the autopilot's parameters set it (docs/multicopter.md)
+        lim = resolve_limits(vehicle.personality, vehicle.limits)
+        observer = replace(observer, model_accel_m_s2=lim.max_accel_m_s2,
+                           model_jerk_m_s3=lim.max_jerk_m_s3)  # fmt: skip
     wire = s.read_wire(top)
     trials = s.read_trials(top)
     swarm = read_swarm(top, name, src)

@@ -135,6 +135,7 @@ def _restore_observer(
         u_bar=None if obs.u_bar is None else np.where(mask[:, None], 0.0, obs.u_bar),
         d_world=None if obs.d_world is None else np.where(mask[:, None], 0.0, obs.d_world),
         d_lat=None if obs.d_lat is None else np.where(mask, 0.0, obs.d_lat),
+        a_bar=None if obs.a_bar is None else np.where(mask[:, None], 0.0, obs.a_bar),
     )
 
 
@@ -418,7 +419,7 @@ def observe_batch(
     new.x_hat[rows], new.d_hat[rows] = sub.x_hat, sub.d_hat
     new.theta_prev[rows], new.xi_prev[rows] = sub.theta_prev, sub.xi_prev
     n = o.x_hat.shape[0]
-    for name, shape in (("u_bar", (n, 2)), ("d_world", (n, 3)), ("d_lat", (n,))):
+    for name, shape in (("u_bar", (n, 2)), ("d_world", (n, 3)), ("d_lat", (n,)), ("a_bar", (n, 2))):
         part = getattr(sub, name)
         if part is not None:
             full = getattr(o, name)

@@ -25,7 +25,9 @@ velocity ū instead of the command u, with a_m = 1 − e^(−T/τ_m):
                  [D̂; d̂_w](k) = [D̂; d̂_w](k−1) + T ζ g ξ*                          (Λ → I₃)
 
 each the exact discretisation of its plant's lag (swarm_common.vehicle / .multicopter) with τ_m
-for τ. R(θ) = [[cos θ, −sin θ], [sin θ, cos θ]] maps (forward, left) to world; the multicopter's
+for τ; a multicopter whose loop also limits acceleration or jerk (``model_accel_m_s2``,
+``model_jerk_m_s3``: ArduCopter's WPNAV_ACCEL, PSC_JERK_XY) is predicted with the plant's own
+velocity update under those limits. R(θ) = [[cos θ, −sin θ], [sin θ, cos θ]] maps (forward, left) to world; the multicopter's
 lateral channel v_r (body left, m/s) is free: the disturbance is estimated in all three world
 channels (D̂ east, north m/s; d̂_w rad/s), and reported as d̂ = (D̂ · (cos θ, sin θ), d̂_w) in the
 paper's channels plus the lateral part D̂ · (−sin θ, cos θ), which only v_r can reject.
@@ -46,6 +48,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from swarm_common import multicopter
 from swarm_common.model import apply_lambda, apply_lambda_t, wrap_angle
 
 SCHEMES = ("explicit", "semi_implicit")
@@ -71,6 +74,9 @@ class ObserverParams:
     inner_gain: str = "gamma_minus_1"
     model_lag_s: float = 0.0  # τ_m: the velocity-loop lag the prediction assumes (0: none)
     model_frame: str = "unicycle"  # the lag on (v, w), or on the world ground velocity
+    # the multicopter's acceleration and jerk limits the model assumes (m/s², m/s³; inf: none)
+    model_accel_m_s2: float = math.inf
+    model_jerk_m_s3: float = math.inf
 
     def effective(self) -> ObserverParams:
         """The gains actually used: the LESO is the INESO with γ = η = 1 and β = χ = 0."""
@@ -94,6 +100,7 @@ class ObserverState:
     u_bar: np.ndarray | None = None
     d_world: np.ndarray | None = None
     d_lat: np.ndarray | None = None
+    a_bar: np.ndarray | None = None  # (N, 2) the model's last acceleration (its jerk limit)
 
 
 def init_observer(pose: np.ndarray, d_hat0: np.ndarray | None = None) -> ObserverState:
@@ -210,7 +217,11 @@ def predict(
     h = gain(r, p.gamma, p.varsigma, p.beta, p.inner_gain)
     theta = pose[:, 2]
     if p.model_lag_s > 0.0:
-        u_bar, rate = _achieved(state, theta, u, p, model_gain(p, dt_s), u_lat)
+        if model_limited(p):
+            u_bar, a_bar, rate = _achieved_limited(state, theta, u, p, dt_s, u_lat)
+            state = replace(state, a_bar=a_bar)
+        else:
+            u_bar, rate = _achieved(state, theta, u, p, model_gain(p, dt_s), u_lat)
         if holonomic(p):
             dw = state.d_world if state.d_world is not None else np.zeros((xi.shape[0], 3))
             dist = dw
@@ -249,6 +260,42 @@ def _achieved(
         u_bar = ub + a_m * (u - ub)
         rate = apply_lambda(theta, u_bar)
     return u_bar, rate
+
+
+def model_limited(p: ObserverParams) -> bool:
+    """The multicopter model with acceleration or jerk limits (the plant's own step)."""
+    return holonomic(p) and (p.model_accel_m_s2 != math.inf or p.model_jerk_m_s3 != math.inf)
+
+
+def _achieved_limited(
+    state: ObserverState,
+    theta: np.ndarray,
+    u: np.ndarray,
+    p: ObserverParams,
+    dt_s: float,
+    u_lat: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``_achieved`` for a multicopter whose velocity loop limits acceleration and jerk: V̄ is
+    stepped by the plant's own velocity update (swarm_common.multicopter.step, still air) with
+    τ_m and those limits, so that the prediction stays exact where the vehicle's shaping (not
+    its lag) sets the response. Returns (V̄(k+1), Ā(k), rate), shapes (N, 2), (N, 2), (N, 3)."""
+    n = u.shape[0]
+    c, s = np.cos(theta), np.sin(theta)
+    lat = np.zeros(n) if u_lat is None else u_lat
+    target = np.stack([u[:, 0] * c - lat * s, u[:, 0] * s + lat * c], axis=1)
+    st = multicopter.MulticopterState(
+        pose=np.zeros((n, 3)),
+        vel=state.u_bar if state.u_bar is not None else np.zeros((n, 2)),
+        acc=state.a_bar if state.a_bar is not None else np.zeros((n, 2)),
+    )
+    mp = multicopter.MulticopterParams(
+        velocity_lag_s=p.model_lag_s,
+        max_accel_m_s2=p.model_accel_m_s2,
+        max_jerk_m_s3=p.model_jerk_m_s3,
+    )
+    new = multicopter.step(st, target, u[:, 1], np.zeros((n, 2)), dt_s, mp)
+    rate = np.stack([new.vel[:, 0], new.vel[:, 1], u[:, 1]], axis=1)
+    return new.vel, new.acc, rate
 
 
 def amend(

@@ -395,6 +395,7 @@ def step_one(st, inp, p):
         u_bar=u_bar,
         d_world=d_world,
         d_lat=d_lat,
+        a_bar=None,
     )
     new = _make(
         ControllerState,
@@ -474,7 +475,7 @@ def observe_row(st, row: int, pose: np.ndarray, u: np.ndarray, p):
         buf.flags.writeable = False
         new = _make(observer.ObserverState, x_hat=buf[None, 0:3], d_hat=buf[None, 3:5],
                     theta_prev=buf[5:6], xi_prev=buf[None, 6:9], u_bar=None, d_world=None,
-                    d_lat=None)  # fmt: skip
+                    d_lat=None, a_bar=None)  # fmt: skip
         return _with_obs(st, new)
     x_hat, d_hat = obs.x_hat.copy(), obs.d_hat.copy()
     theta_prev, xi_prev = obs.theta_prev.copy(), obs.xi_prev.copy()
@@ -483,7 +484,8 @@ def observe_row(st, row: int, pose: np.ndarray, u: np.ndarray, p):
     theta_prev[row] = pth
     xi_prev[row] = (xi0, xi1, xi2)
     new = _make(observer.ObserverState, x_hat=x_hat, d_hat=d_hat, theta_prev=theta_prev,
-                xi_prev=xi_prev, u_bar=None, d_world=None, d_lat=None)  # fmt: skip
+                xi_prev=xi_prev, u_bar=None, d_world=None, d_lat=None,
+                a_bar=None)  # fmt: skip
     return _with_obs(st, new)
 
 
@@ -505,7 +507,7 @@ def amend_row(st, row: int, du: np.ndarray, p):
         x_hat[row] = new_row
     new = _make(observer.ObserverState, x_hat=x_hat, d_hat=obs.d_hat, theta_prev=obs.theta_prev,
                 xi_prev=obs.xi_prev, u_bar=obs.u_bar, d_world=obs.d_world,
-                d_lat=obs.d_lat)  # fmt: skip
+                d_lat=obs.d_lat, a_bar=obs.a_bar)  # fmt: skip
     return _with_obs(st, new)
 
 

@@ -74,6 +74,8 @@ KNOWN_OBSERVER = frozenset(
         "inner_gain",
         "model_lag_s",
         "model_frame",
+        "model_accel_m_s2",  # finite: the batch code (observer._achieved_limited)
+        "model_jerk_m_s3",
     ]
 )
 
@@ -128,6 +130,8 @@ class _Plan:
         if {f.name for f in fields(lp)} != KNOWN_LEARNER:
             return False
         if {f.name for f in fields(op)} != KNOWN_OBSERVER:
+            return False
+        if observer.model_limited(op):
             return False
         if lp.critic != "gradient" or lp.actor not in ("gradient", "greedy"):
             return False
