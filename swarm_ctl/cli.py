@@ -29,18 +29,21 @@ def simulate_main(
     topology: str = "random",
     seed: int = 0,
     formation: str = "wedge",
+    safety_m: float | None = None,
 ) -> dict:
     """Run the reference simulation and write trajectory.csv, metrics.json and figures.
 
-    ``out`` None: a new ``runs/simulate/<scenario>/<UTC time>/`` folder. Returns the metrics
-    (``out`` the folder); the last line printed is the consensus verdict."""
+    ``out`` None: a new ``runs/simulate/<scenario>/<UTC time>/`` folder. ``safety_m``: the
+    separation layer's r over the scenario's ``[safety] min_separation_m`` (0: off). Returns the
+    metrics (``out`` the folder); the last line printed is the consensus verdict."""
     from swarm_ctl import config, extras, report, runs, sim
     from swarm_ctl.launch import scenario_data
 
     if figures:
         extras.check("figures")
+    over = None if safety_m is None else {"safety": {"min_separation_m": safety_m}}
     src, data = scenario_data(cfg, duration_s=duration_s, count=count, topology=topology,
-                              seed=seed, formation=formation)  # fmt: skip
+                              seed=seed, formation=formation, overrides=over)  # fmt: skip
     sc = config.parse(data, str(src))
     out, lock = runs.open_run_dir(out, sc.name, root=runs.RUNS_ROOT / "simulate")
     try:
@@ -234,6 +237,9 @@ def _simulate_parser(sub: Any) -> None:
                    help="round measurements and commands to float32 as MAVLink does")  # fmt: skip
     s.add_argument("--duration", type=float, help="override the run length (s)")
     s.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    s.add_argument("--safety", type=float, metavar="R",
+                   help="separation layer radius r (m) over [safety] min_separation_m; 0: off "
+                        "(default: the scenario's: off for the paper, 1 m for --count)")  # fmt: skip
     _swarm_args(s)
 
 
@@ -353,7 +359,7 @@ def _simulate_cmd(args: argparse.Namespace) -> int:
 
     m = simulate_main(args.config, args.out, args.wire_float32, args.duration,
                       not args.no_figures, count=args.count, topology=args.topology,
-                      seed=args.seed, formation=args.formation)  # fmt: skip
+                      seed=args.seed, formation=args.formation, safety_m=args.safety)  # fmt: skip
     return EXIT_DIVERGED if diverged(m) else 0
 
 

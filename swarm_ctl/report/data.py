@@ -216,7 +216,7 @@ def run_metrics(res, trial: int = 0) -> dict:
     )
     pos = np.concatenate([res.pose[:, trial, :, :2], alt[..., None]], axis=-1)
     d_min, k_min, pair = metrics.min_separation(pos)
-    radius = sc.formation.min_separation_m
+    radius = sc.safety.min_separation_m if sc.safety.enabled else sc.formation.min_separation_m
     guard = res.guard_count[trial].tolist() if res.guard_count is not None else [0] * sc.n
     lc = sc.learning
     return {
@@ -257,7 +257,55 @@ def run_metrics(res, trial: int = 0) -> dict:
         "learning_metrics": learning_metrics(res, trial),
         "guard_resets": guard,
         "loop_s": float(res.loop_s) if math.isfinite(res.loop_s) else 0.0,
+        "safety": safety_metrics(res, trial, ok, d_min),
     }
+
+
+def slot_separation(sc) -> float:
+    """The smallest distance (m, 3-D with the altitude layers) between two slots of the
+    formation (the leader's at 0, follower i's at δ_i): where the swarm would be at exact
+    consensus. inf with fewer than two vehicles."""
+    pos = np.concatenate([sc.formation.offset_array(sc.n), sc.altitudes()[:, None]], axis=1)
+    return metrics.min_separation(pos[None])[0]
+
+
+def safety_metrics(res, trial: int, ok: np.ndarray, d_min: float) -> dict:
+    """The separation layer's record of one trial (docs/safety.md, docs/metrics.md):
+    ``enabled``; r and the slots' own separation; how often it changed a command (ticks, % of
+    follower ticks), by how much (mean over its interventions and max of ‖Δu‖), ticks with no
+    feasible command, its cost per tick (µs per agent step) and whether it held r."""
+    sc = res.scenario
+    sp = sc.safety
+    out: dict = {"enabled": sp.enabled, "radius_m": sp.min_separation_m}
+    if not sp.enabled:
+        return out
+    act = getattr(res, "safety_active", None)
+    slots = slot_separation(sc)
+    out.update(
+        {
+            "horizon_s": sp.horizon_s,
+            "margin_m": sp.margin_m,
+            "lookahead_m": sp.lookahead_m,
+            "slot_separation_m": slots,
+            "held": bool(d_min >= sp.min_separation_m),
+        }
+    )
+    if act is None:  # a run recorded without the layer's arrays (a launched swarm's logs)
+        return out
+    a = act[ok, trial]
+    du = res.safety_du[ok, trial]
+    steps = res.t_s.size * sc.n
+    out.update(
+        {
+            "active_ticks": int(a.sum()),
+            "active_pct": float(100.0 * a.mean()) if a.size else 0.0,
+            "du_mean": float(du[a].mean()) if a.any() else 0.0,
+            "du_max": float(du.max()) if du.size else 0.0,
+            "infeasible_ticks": int(res.safety_infeasible[ok, trial].sum()),
+            "us_per_tick": float(1e6 * res.safety_s / max(steps, 1)),
+        }
+    )
+    return out
 
 
 def write_json(obj: dict, path: Path) -> None:

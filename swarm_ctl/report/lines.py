@@ -30,8 +30,46 @@ def verdict_line(m: dict) -> str:
             f"{v['worst_pos_m']:.3g} m at the end, {resets} guard resets)"
         )
     if v["reached"]:
-        return f"consensus: reached at {v['at_s']:.2f} s (band {v['band_pct']:g} %)"
-    return f"consensus: NOT reached (worst error {v['worst_pos_m']:.2g} m at the end)"
+        line = f"consensus: reached at {v['at_s']:.2f} s (band {v['band_pct']:g} %)"
+    else:
+        line = f"consensus: NOT reached (worst error {v['worst_pos_m']:.2g} m at the end)"
+    return line + safety_suffix(m)
+
+
+def safety_suffix(m: dict) -> str:
+    """'' with the separation layer off; else ``; held apart (min 1.12 m ≥ r = 1 m)`` or
+    ``; NOT held apart (…)``, and, where the formation's own slots are closer than r (the
+    paper's δ = 0 puts every follower on the leader), that exact consensus and the separation
+    conflict."""
+    sf = m.get("safety") or {}
+    if not sf.get("enabled"):
+        return ""
+    s = m["separation"]
+    r = sf["radius_m"]
+    if sf.get("held"):
+        out = f"; held apart (min {s['min_m']:.2f} m ≥ r = {r:g} m)"
+    else:
+        out = f"; NOT held apart (min {s['min_m']:.2f} m < r = {r:g} m)"
+    slots = sf.get("slot_separation_m")
+    if slots is not None and slots < r:
+        out += (
+            f"; the formation's slots are {slots:.2f} m apart, closer than r: "
+            "exact consensus and the separation conflict"
+        )
+    return out
+
+
+def safety_line(m: dict) -> str:
+    """'' or the layer's record: ``safety: changed 12.3 % of follower ticks (1234), ‖Δu‖ mean
+    0.21 max 1.9, 0 infeasible, 41 µs per tick``."""
+    sf = m.get("safety") or {}
+    if not sf.get("enabled") or "active_ticks" not in sf:
+        return ""
+    return (
+        f"safety: r = {sf['radius_m']:g} m, changed {sf['active_pct']:.1f} % of follower ticks "
+        f"({sf['active_ticks']}), ‖Δu‖ mean {sf['du_mean']:.3g} max {sf['du_max']:.3g}, "
+        f"{sf['infeasible_ticks']} infeasible, {sf['us_per_tick']:.0f} µs per agent tick"
+    )
 
 
 def separation_line(m: dict) -> str:
@@ -246,4 +284,6 @@ def summary_lines(m: dict) -> list[str]:
             )
         )
     out.append("  " + separation_line(m))
+    if sl := safety_line(m):
+        out.append("  " + sl)
     return out
