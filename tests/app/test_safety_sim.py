@@ -45,7 +45,9 @@ def test_a_bad_safety_key_is_one_line_naming_it(key, value, says):
 
 
 def _paper(r: float, duration_s: float = 8.0):
-    sc = config.load(None, {"safety": {"min_separation_m": r}, "timing": {"duration_s": duration_s}})
+    sc = config.load(
+        None, {"safety": {"min_separation_m": r}, "timing": {"duration_s": duration_s}}
+    )
     return sim.simulate(sc)
 
 
