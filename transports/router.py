@@ -19,9 +19,10 @@ from pathlib import Path
 
 import zenoh
 
+from swarm_common.schema import check_endpoint
 from swarm_common.stopping import StopOnSignal
+from transports.zenoh_config import OPEN_TIMEOUT_MS
 from transports.zenoh_security import TlsFiles, acl_config, tls_block
-from transports.zenoh_transport import OPEN_TIMEOUT_MS, check_endpoint
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 
@@ -88,7 +89,7 @@ def run(conf: zenoh.Config, stop: threading.Event, watch_swarm: str | None = Non
     ``watch_swarm``: also print ``router: agents alive [ids]`` whenever the set of agents of
     that swarm holding a liveliness token changes (a launcher on the router's host waits for
     the other hosts' agents to finish before it stops the router)."""
-    from transports.zenoh_transport import parse_agent_key
+    from transports.zenoh_keys import parse_agent_key
 
     alive: set[int] = set()
     lock = threading.Lock()

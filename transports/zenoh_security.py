@@ -36,16 +36,13 @@ from pathlib import Path
 
 import zenoh
 
-from transports.zenoh_transport import (
+from transports.zenoh_config import (
     DEFAULT_LEASE_MS,
-    alive_key,
-    aux_key,
-    check_swarm_id,
     client_config,
     config_summary,
     local_peer_config,
-    state_key,
 )
+from transports.zenoh_keys import alive_key, aux_key, check_swarm_id, state_key
 
 
 @dataclass(frozen=True)

@@ -27,21 +27,21 @@ or at interpreter exit before non-daemon threads are joined (a session with call
 subscribers left open hangs the exit, see ``_install_exit_hook``);
 multicast scouting is off and endpoints are explicit 127.0.0.1 in ``local_peer_config``; the
 link lease is 1000 ms so a hung process loses its token in about 1 s (a killed one in ms).
+
+The key expressions are built in ``zenoh_keys``, the session configs in ``zenoh_config``;
+their names are importable from here too.
 """
 
 from __future__ import annotations
 
 import atexit
 import contextlib
-import json
 import math
 import os
-import re
 import threading
 import time
 import weakref
 from collections.abc import Iterable, Sequence
-from pathlib import Path
 from typing import Any, Literal
 
 import zenoh
@@ -56,161 +56,20 @@ from transports.base import (
     check_own,
 )
 from transports.codec import DropReason, StateMsg, encode
+from transports.zenoh_config import (
+    DEFAULT_LEASE_MS,
+    OPEN_TIMEOUT_MS,
+    client_config,
+    config_summary,
+    load_config,
+    local_peer_config,
+)
+from transports.zenoh_keys import alive_key, aux_key, check_swarm_id, parse_agent_key, state_key
 
-DEFAULT_LEASE_MS = 1000
-OPEN_TIMEOUT_MS = 2000  # handshake bound on loopback; the default is 10 s
 RING_CAPACITY = 4096  # newest samples kept per state subscription until the consumer reads
 WATCHDOG_PERIOD_S = 0.05  # how late past its deadline a blocked wait_for_tick may return (the
 # watchdog wakes 20 times a second whether or not anyone waits: ~1-4 ms of CPU per second)
 Subscription = Literal["per_neighbour", "wildcard"]
-
-_SWARM_ID_RE = re.compile(r"^[A-Za-z0-9_.\-]+$")
-
-
-def check_swarm_id(swarm_id: str) -> str:
-    """Return ``swarm_id`` if it is a single safe key-expression chunk, else raise ValueError."""
-    if not _SWARM_ID_RE.fullmatch(swarm_id):
-        raise ValueError(
-            f"swarm_id {swarm_id!r} must be one key-expression chunk of letters, digits, '_.-'"
-        )
-    return swarm_id
-
-
-def state_key(swarm_id: str, agent_id: int) -> str:
-    """Key expression of agent ``agent_id``'s state."""
-    return f"swarm/{check_swarm_id(swarm_id)}/agent/{int(agent_id)}/state"
-
-
-def alive_key(swarm_id: str, agent_id: int) -> str:
-    """Key expression of agent ``agent_id``'s liveliness token."""
-    return f"swarm/{check_swarm_id(swarm_id)}/agent/{int(agent_id)}/alive"
-
-
-def aux_key(swarm_id: str, agent_id: int, suffix: str) -> str:
-    """Key expression of agent ``agent_id``'s auxiliary topic ``suffix`` (``put_aux``; the
-    view report is ``view``)."""
-    return f"swarm/{check_swarm_id(swarm_id)}/agent/{int(agent_id)}/{suffix}"
-
-
-def parse_agent_key(key: str, swarm_id: str, suffix: str) -> int | None:
-    """The agent id in ``swarm/<swarm_id>/agent/<id>/<suffix>``, or ``None`` if ``key`` is not
-    exactly of that form with a canonical decimal id (so ``01``, ``*`` or ``+1`` are refused)."""
-    parts = key.split("/")
-    if len(parts) != 5 or parts[0] != "swarm" or parts[1] != swarm_id or parts[2] != "agent":
-        return None
-    if parts[4] != suffix:
-        return None
-    text = parts[3]
-    if not text.isascii() or not text.isdigit() or (len(text) > 1 and text[0] == "0"):
-        return None
-    return int(text)
-
-
-def local_peer_config(
-    swarm_id: str,
-    agent_id: int,
-    base_port: int,
-    agent_ids: Iterable[int],
-    *,
-    host: str = "127.0.0.1",
-    lease_ms: int = DEFAULT_LEASE_MS,
-) -> zenoh.Config:
-    """Zenoh config for agent ``agent_id`` of a swarm whose agents all run on ``host``.
-
-    Peer mode, multicast scouting and gossip off (the topology is explicit), agent ``i``
-    listens on ``tcp/<host>:<base_port + i>`` and connects to the endpoint of every agent with
-    a lower id: a full mesh (peers do not forward for each other, and ``wait_for_peers`` of
-    all agents needs a link to each) with exactly one link per pair, opened by the higher id.
-    Both sides dialling each other races two handshakes for one pair, and a state published
-    into the losing link is lost (seen as a missing tick-0 state under load). The higher id
-    re-dials a restarted lower one (measured: within ms). Connect retries start at 50 ms so
-    that start-up order does not matter, and the scouting delay is 0
-    (``open()`` returns at once; then ``wait_for_peers``). ``swarm_id`` is checked here so that
-    a bad id fails before a session is opened.
-    """
-    check_swarm_id(swarm_id)
-    ids = sorted({int(i) for i in agent_ids} | {int(agent_id)})
-    if not 0 < base_port + max(ids) < 65536 or base_port <= 0:
-        raise ValueError(f"base_port {base_port} + agent ids {ids} leave the port range")
-    conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps("peer"))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("scouting/gossip/enabled", "false")
-    # No scouting to wait for: without this, open() idles ~0.5 s per session.
-    conf.insert_json5("scouting/delay", "0")
-    conf.insert_json5("listen/endpoints", json.dumps([f"tcp/{host}:{base_port + agent_id}"]))
-    conf.insert_json5(
-        "connect/endpoints",
-        json.dumps([f"tcp/{host}:{base_port + j}" for j in ids if j < agent_id]),
-    )
-    _link_settings(conf, lease_ms)
-    return conf
-
-
-def _link_settings(conf: zenoh.Config, lease_ms: float) -> None:
-    """What every agent session sets, peer or client: quick reconnects, the lease, and
-    handshake timeouts (a hung peer whose kernel still accepts TCP must not stall for the
-    10 s default: session.close() waits for pending handshakes)."""
-    conf.insert_json5(
-        "connect/retry",
-        json.dumps({"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2}),
-    )
-    conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
-    conf.insert_json5("transport/unicast/open_timeout", str(OPEN_TIMEOUT_MS))
-    conf.insert_json5("transport/unicast/accept_timeout", str(OPEN_TIMEOUT_MS))
-
-
-def client_config(
-    endpoints: Sequence[str],
-    *,
-    lease_ms: int = DEFAULT_LEASE_MS,
-    connect_timeout_ms: int = 30_000,
-) -> zenoh.Config:
-    """Zenoh config of an agent that is a client of a router (the star fabric): one link, to
-    the first of ``endpoints`` that answers; nothing listened on; multicast scouting off.
-
-    ``open()`` keeps dialling (every 50 ms at first, then up to 1 s apart) for
-    ``connect_timeout_ms`` and then fails (a router that never comes up is an error, not a
-    hang); the lease and handshake bounds are those of ``local_peer_config``."""
-    eps = [check_endpoint(e) for e in endpoints]
-    if not eps:
-        raise ValueError("client_config needs at least one router endpoint")
-    conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps("client"))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("scouting/delay", "0")
-    conf.insert_json5("listen/endpoints", "[]")
-    conf.insert_json5("connect/endpoints", json.dumps(eps))
-    conf.insert_json5("connect/timeout_ms", str(int(connect_timeout_ms)))
-    conf.insert_json5("connect/exit_on_failure", "true")
-    _link_settings(conf, lease_ms)
-    return conf
-
-
-def config_summary(conf: zenoh.Config) -> dict:
-    """The parts of a Zenoh config that decide the fabric: ``mode`` and the listen / connect
-    endpoints (read back from the config's JSON form)."""
-    d = json.loads(str(conf))
-
-    def eps(key: str) -> list[str]:
-        v = (d.get(key) or {}).get("endpoints") or []
-        if isinstance(v, dict):  # per-mode form {router: [...], peer: [...], client: [...]}
-            v = v.get(d.get("mode") or "peer") or []
-        return [str(e) for e in v]
-
-    return {"mode": d.get("mode") or "peer", "listen": eps("listen"), "connect": eps("connect")}
-
-
-def load_config(path: str | Path, *, lease_ms: int | None = DEFAULT_LEASE_MS) -> zenoh.Config:
-    """Load a Zenoh JSON5 config file (router/client/peer, multi-host runs).
-
-    ``lease_ms`` (default 1000) overrides ``transport/link/tx/lease`` so that a hung process
-    is noticed in about a second; pass ``None`` to keep the file's value.
-    """
-    conf = zenoh.Config.from_file(str(path))
-    if lease_ms is not None:
-        conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
-    return conf
 
 
 # Every open transport of this process, closed at interpreter exit (see module docstring).
@@ -520,3 +379,25 @@ def open_local(
     """A ``ZenohTransport`` for agent ``agent_id`` of a local (127.0.0.1) peer swarm."""
     conf = local_peer_config(swarm_id, agent_id, base_port, agent_ids)
     return ZenohTransport(swarm_id, agent_id, in_neighbours, conf, **kwargs)
+
+
+__all__ = [
+    "DEFAULT_LEASE_MS",
+    "OPEN_TIMEOUT_MS",
+    "RING_CAPACITY",
+    "WATCHDOG_PERIOD_S",
+    "Subscription",
+    "ZenohTransport",
+    "alive_key",
+    "aux_key",
+    "check_endpoint",
+    "check_swarm_id",
+    "client_config",
+    "close_all",
+    "config_summary",
+    "load_config",
+    "local_peer_config",
+    "open_local",
+    "parse_agent_key",
+    "state_key",
+]
