@@ -164,17 +164,23 @@ class VehicleLink(Protocol):
 
 
 def agent_source_system(agent_id: int) -> int:
-    """A distinct MAVLink source system for agent ``agent_id`` (0..254): 245 − agent_id, and
-    from agent 245 on 255 − (agent_id − 245) (so agents 0..254 have 255 distinct ids).
+    """A distinct MAVLink source system for agent ``agent_id`` (0..254), never its own
+    vehicle's (sysid agent_id + 1, whose heartbeats a link would take for its own echo):
+    245 − agent_id for agents 0..121 (124..245), 246..255 for agents 122..131, and
+    agent_id − 131 (1..123) from agent 132 on: 255 distinct ids.
 
-    Below MAVSDK's/QGroundControl's 245/255 and above the vehicles' own ids (1..N) for N up to
-    ~120; in a larger swarm an agent's id may be some other vehicle's, which is harmless: each
-    agent's link is a UDP pair of its own (the GCS port carries the vehicles only). Pass it as
-    ``MavlinkVehicleLink(source_system=...)``.
+    Below MAVSDK's/QGroundControl's 245/255 and above the vehicles' own ids (1..N) up to 122
+    vehicles; in a larger swarm an agent's id may be some other vehicle's, which is harmless:
+    each agent's link is a UDP pair of its own (the GCS port carries the vehicles only). Pass
+    it as ``MavlinkVehicleLink(source_system=...)``.
     """
     if not 0 <= agent_id <= 254:
         raise ValueError(f"agent_id = {agent_id!r}: expected 0..254")
-    return (DEFAULT_SOURCE_SYSTEM - 1 - agent_id) % 255 + 1
+    if agent_id < 122:
+        return DEFAULT_SOURCE_SYSTEM - agent_id
+    if agent_id < 132:
+        return 246 + agent_id - 122
+    return agent_id - 131
 
 
 class MavlinkVehicleLink(RecipesMixin, RequestsMixin, TelemetryMixin, SenderMixin, WireMixin):

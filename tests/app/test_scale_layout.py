@@ -97,6 +97,9 @@ def test_every_agent_of_255_has_a_source_system_of_its_own():
     ids = [agent_source_system(i) for i in range(255)]
     assert ids[:3] == [245, 244, 243]  # unchanged for the swarms of before
     assert sorted(ids) == list(range(1, 256))
+    # never its own vehicle's sysid: the link ignores heartbeats from its own id (agent 122
+    # of a 128-vehicle swarm waited 60 s for its vehicle with 245 - 122 = 123)
+    assert all(ids[i] != i + 1 for i in range(255))
     with pytest.raises(ValueError):
         agent_source_system(255)
 
