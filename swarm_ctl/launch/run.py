@@ -198,7 +198,8 @@ def announce(runner: Launcher) -> None:
             file=sys.stderr,
         )
         return
-    procs = f" in {len(runner.agents)} processes" if runner.agents_per_process > 1 else ""
+    n_procs = len(runner.agents)
+    procs = f" in {n_procs} process{'es' * (n_procs > 1)}" if runner.agents_per_process > 1 else ""
     print(
         f"launched SITL + {sc.n + 1} agents{procs} "
         f"({'real time' if runner.realtime else 'lock-step'}, {sc.vehicle.personality}); "
