@@ -206,6 +206,8 @@ def simulate(
         ell = sp.lookahead_m if model == "unicycle" else 0.0
         u_lead = np.zeros((m * na, 2))
         u_lead[lead] = u0_app
+        last_act = np.full(m * n, -(10**9))  # the last step the layer changed each command
+        quiet_ticks = round(sp.horizon_s / dt)
     safety_s = 0.0
     s_rec = steps if record else 1
     rec = {
@@ -258,7 +260,11 @@ def simulate(
                 ts = time.perf_counter()
                 q_lead = safety.point_velocity(seen, u_lead, ell)  # 0 but for the leaders
                 others = (seen[oth], q_lead[oth], oth_coop, oth_valid, oth_dz)
-                st, u_all[fol], sres = safety.apply(st, out, seen[fol], others, sp, params, model)
+                recent = k - last_act <= quiet_ticks
+                st, u_all[fol], sres = safety.apply(
+                    st, out, seen[fol], others, sp, params, model, recent
+                )
+                last_act[sres.active] = k
                 safety_s += time.perf_counter() - ts
                 r = k if record else 0
                 rec["safety_active"][r] = sres.active

@@ -248,6 +248,7 @@ def apply(
     p: SafetyParams,
     cp: ControllerParams,
     model: str = "unicycle",
+    recent: np.ndarray | None = None,
 ) -> tuple[ControllerState, np.ndarray, SafetyOutput]:
     """Filter a controller step's applied command and tell the observer.
 
@@ -259,7 +260,9 @@ def apply(
     they fly and does not read the layer's change as wind, and ``controller.forget_transition``:
     the learner does not learn from a transition its policy did not choose (the temporal
     difference of (31) would charge the layer's change to the actor, whose weights then grow
-    without bound). Returns (state, u (N, 2), output).
+    without bound). ``recent`` (N,) bool: agents the layer changed within the last horizon,
+    which do not learn either (their consensus error is held by the barrier, not by their
+    policy). Returns (state, u (N, 2), output).
     """
     res = filter_commands(pose, out.u_applied, out.d_hat, *others, p, cp.dt_s, cp.u_max, model)
     u = res.u
@@ -270,7 +273,9 @@ def apply(
     rows = np.flatnonzero(res.active)
     if rows.size:
         st = amend_command(st, rows, u[rows] - out.u_applied[rows], cp)
-        st = forget_transition(st, rows)
+    quiet = res.active if recent is None else res.active | recent
+    if quiet.any():
+        st = forget_transition(st, np.flatnonzero(quiet))
     return st, np.where(res.active[:, None], u, out.u_applied), res
 
 

@@ -83,3 +83,12 @@ def test_count_swarm_on_a_collision_course_is_held_apart_and_collides_without():
     assert report.run_metrics(on)["safety"]["held"]
     off = _everyone_onto_the_leader(0.0)
     assert _min_sep(off) < 1.0
+
+
+def test_multicopter_frame_is_held_apart_and_collides_without():
+    def run(r: float):
+        over = {"safety": {"min_separation_m": r}, "timing": {"duration_s": 6.0}}
+        return sim.simulate(config.load("paper-multicopter", over))
+
+    assert _min_sep(run(1.0)) >= 1.0
+    assert _min_sep(run(0.0)) < 1.0
