@@ -292,7 +292,8 @@ def safety_metrics(res, trial: int, ok: np.ndarray, d_min: float) -> dict:
             "held": bool(d_min >= sp.min_separation_m),
         }
     )
-    if act is None:  # a run recorded without the layer's arrays (a launched swarm's logs)
+    out["applied"] = act is not None
+    if act is None:  # a launched swarm: its agents do not run the layer yet (docs/safety.md)
         return out
     a = act[ok, trial]
     du = res.safety_du[ok, trial]

@@ -46,6 +46,12 @@ def safety_suffix(m: dict) -> str:
         return ""
     s = m["separation"]
     r = sf["radius_m"]
+    if not sf.get("applied", True):
+        rel = "≥" if sf.get("held") else "<"
+        return (
+            f"; min separation {s['min_m']:.2f} m {rel} r = {r:g} m "
+            "(the separation layer is not run by launched agents yet)"
+        )
     if sf.get("held"):
         out = f"; held apart (min {s['min_m']:.2f} m ≥ r = {r:g} m)"
     else:
