@@ -4,7 +4,7 @@ An agent steps a batch of one 200 times a second; numpy's per-call overhead (~0.
 ufunc, a few µs per einsum, matmul or dataclass) made that step cost ~150 µs for ~300
 floating-point operations. This module evaluates the same law for N = 1 with Python floats,
 in the same order of operations as the batched code in ``controller.py``, ``consensus.py``,
-``learning.py`` and ``observer.py``, so the numbers are bit-identical (IEEE double: +, −, ×,
+``learning/`` and ``observer.py``, so the numbers are bit-identical (IEEE double: +, −, ×,
 ÷ and √ are correctly rounded, so the same operations in the same order give the same bits):
 
 - sums over a batch row are left folds (numpy's ``sum`` over < 8 contiguous elements is one;
@@ -27,6 +27,10 @@ tick that is not ordinary (the agent holds or held, the numerical guard fires, a
 finite) — returns None and ``controller.step`` runs the batch code instead, so rare paths have
 one implementation only. The parity is pinned by ``tests/core/test_step_one.py`` (every preset,
 random inputs, exact equality) and end to end by the launched-vs-simulate parity tests.
+
+The float helpers (``make``, the one-agent forms of the quadratic cost, the critic gradient
+and the greedy actor) are in ``step_one_floats``; the observer-only tick and the amendment of
+one row (``observe_row``, ``amend_row``) in ``step_one_rows``, importable from here.
 """
 
 from __future__ import annotations
@@ -38,11 +42,17 @@ import numpy as np
 from swarm_common.model import wrap_angle
 from swarm_ctl.core import learning, observer
 from swarm_ctl.core.probe import probe_signal
+from swarm_ctl.core.step_one_floats import grad_z as _grad_z
+from swarm_ctl.core.step_one_floats import greedy as _greedy
+from swarm_ctl.core.step_one_floats import make as _make
+from swarm_ctl.core.step_one_floats import quad as _quad
 from swarm_ctl.core.step_one_plan import KNOWN_CONTROLLER as KNOWN_CONTROLLER
 from swarm_ctl.core.step_one_plan import KNOWN_LEARNER as KNOWN_LEARNER
 from swarm_ctl.core.step_one_plan import KNOWN_OBSERVER as KNOWN_OBSERVER
 from swarm_ctl.core.step_one_plan import plan_for
 from swarm_ctl.core.step_one_plan import supported as supported
+from swarm_ctl.core.step_one_rows import amend_row as amend_row
+from swarm_ctl.core.step_one_rows import observe_row as observe_row
 from swarm_ctl.core.types import ControllerState, Output
 
 _MAX_K = 7  # numpy sums fewer than 8 contiguous elements as a left fold
@@ -53,31 +63,6 @@ _FALSE.flags.writeable = False
 _USED = tuple(np.array([m], dtype=np.int64) for m in range(1 << _MAX_K))
 for _u in _USED:
     _u.flags.writeable = False
-
-
-def _make(cls, **values):
-    """``cls(**values)`` for a frozen dataclass, without its per-field ``object.__setattr__``
-    (~3 µs for ControllerState): the same object (no ``__post_init__``, a plain ``__dict__``;
-    checked, else the constructor runs). Every field must be given (the parity test checks)."""
-    if cls not in _PLAIN:
-        _PLAIN[cls] = not hasattr(cls, "__post_init__") and not hasattr(cls, "__slots__")
-    if not _PLAIN[cls] or len(values) != len(cls.__dataclass_fields__):
-        return cls(**values)
-    obj = object.__new__(cls)
-    obj.__dict__.update(values)
-    return obj
-
-
-_PLAIN: dict[type, bool] = {}
-
-
-def _quad(x: list[float], d: tuple[float, ...]) -> float:
-    # einsum("...i,ij,...j->...", x, D, x) for a diagonal D: the off-diagonal products are
-    # (signed) zeros and the diagonal ones are added from 0.0 in index order
-    s = 0.0
-    for xi, di in zip(x, d, strict=True):
-        s = s + xi * di * xi
-    return s
 
 
 def step_one(st, inp, p):
@@ -434,114 +419,3 @@ def step_one(st, inp, p):
         u_lateral=u_lateral,
     )
     return new, out
-
-
-def observe_row(st, row: int, pose: np.ndarray, u: np.ndarray, p):
-    """``controller.observe`` of one row of a batch (pose (1, 3), u (1, 2)), in floats
-    (observer.correct then observer.predict, the operations of ``step_one``'s observer part);
-    None where the batch code must run (a params set the fast path does not cover, a
-    non-finite estimate)."""
-    pl = plan_for(p)
-    if not pl.ok or pl.model:  # the velocity-loop model's observer-only tick: the batch code
-        return None
-    op, dt, obs = pl.op, p.dt_s, st.obs
-    px, py, pth = pose[0].tolist()
-    xh = obs.x_hat[row].tolist()
-    xi0, xi1, xi2 = px - xh[0], py - xh[1], wrap_angle(pth - xh[2])
-    if op.scheme == "explicit":
-        xs0, xs1, xs2 = obs.xi_prev[row].tolist()
-    else:
-        xs0, xs1, xs2 = xi0, xi1, xi2
-    r = math.sqrt(xs0 * xs0 + xs1 * xs1 + xs2 * xs2)
-    g = observer.gain(np.array([r]), op.eta, op.lam, op.chi, op.inner_gain).tolist()[0]
-    ang = np.array([pth, obs.theta_prev[row]])
-    (c, co), (s, so) = np.cos(ang).tolist(), np.sin(ang).tolist()
-    dh = obs.d_hat[row].tolist()
-    k_d = pl.dz * g
-    dh0 = dh[0] + k_d * (xs0 * co + xs1 * so)
-    dh1 = dh[1] + k_d * xs2
-    ri = math.sqrt(xi0 * xi0 + xi1 * xi1 + xi2 * xi2)
-    h = observer.gain(np.array([ri]), op.gamma, op.varsigma, op.beta, op.inner_gain).tolist()[0]
-    u0, u1 = u[0].tolist()
-    v0, v1 = u0 + dh0, u1 + dh1
-    k_x = pl.da * h
-    nx0 = xh[0] + dt * (v0 * c) + k_x * xi0
-    nx1 = xh[1] + dt * (v0 * s) + k_x * xi1
-    nx2 = xh[2] + dt * v1 + k_x * xi2
-    if not all(map(math.isfinite, (dh0, dh1, nx0, nx1, nx2))):
-        return None
-    if obs.x_hat.shape[0] == 1:
-        buf = np.array([nx0, nx1, nx2, dh0, dh1, pth, xi0, xi1, xi2])
-        buf.flags.writeable = False
-        new = _make(observer.ObserverState, x_hat=buf[None, 0:3], d_hat=buf[None, 3:5],
-                    theta_prev=buf[5:6], xi_prev=buf[None, 6:9], u_bar=None, d_world=None,
-                    d_lat=None, a_bar=None)  # fmt: skip
-        return _with_obs(st, new)
-    x_hat, d_hat = obs.x_hat.copy(), obs.d_hat.copy()
-    theta_prev, xi_prev = obs.theta_prev.copy(), obs.xi_prev.copy()
-    x_hat[row] = (nx0, nx1, nx2)
-    d_hat[row] = (dh0, dh1)
-    theta_prev[row] = pth
-    xi_prev[row] = (xi0, xi1, xi2)
-    new = _make(observer.ObserverState, x_hat=x_hat, d_hat=d_hat, theta_prev=theta_prev,
-                xi_prev=xi_prev, u_bar=None, d_world=None, d_lat=None,
-                a_bar=None)  # fmt: skip
-    return _with_obs(st, new)
-
-
-def amend_row(st, row: int, du: np.ndarray, p):
-    """``controller.amend_command`` of one row of a batch (du (1, 2)), in floats
-    (observer.amend)."""
-    obs = st.obs
-    d0, d1 = du[0].tolist()
-    x0, x1, x2 = obs.x_hat[row].tolist()
-    t = obs.theta_prev[row : row + 1]
-    c, s = np.cos(t).tolist()[0], np.sin(t).tolist()[0]
-    dt = p.dt_s
-    new_row = (x0 + dt * (d0 * c), x1 + dt * (d0 * s), x2 + dt * d1)
-    if obs.x_hat.shape[0] == 1:
-        x_hat = np.array([new_row])
-        x_hat.flags.writeable = False
-    else:
-        x_hat = obs.x_hat.copy()
-        x_hat[row] = new_row
-    new = _make(observer.ObserverState, x_hat=x_hat, d_hat=obs.d_hat, theta_prev=obs.theta_prev,
-                xi_prev=obs.xi_prev, u_bar=obs.u_bar, d_world=obs.d_world,
-                d_lat=obs.d_lat, a_bar=obs.a_bar)  # fmt: skip
-    return _with_obs(st, new)
-
-
-def _with_obs(st, obs):
-    """``dataclasses.replace(st, obs=obs)`` without its per-field cost (``_make``)."""
-    values = {f: getattr(st, f) for f in st.__dataclass_fields__}
-    values["obs"] = obs
-    return _make(type(st), **values)
-
-
-def _grad_z(wc: list[float], z0: float, z1: float, z2: float) -> list[float]:
-    """learning.critic_grad_z for one agent: M z with M = [[2w1, w4, w5], [w4, 2w2, w6],
-    [w5, w6, 2w3]], each row summed left to right as the batch's elementwise sum is (the
-    factors 2 and 1 are exact)."""
-    w0, w1, w2, w3, w4, w5 = wc
-    return [
-        (2.0 * w0) * z0 + w3 * z1 + w4 * z2,
-        w3 * z0 + (2.0 * w1) * z1 + w5 * z2,
-        w4 * z0 + w5 * z1 + (2.0 * w2) * z2,
-    ]
-
-
-def _greedy(wc: list[float], gain: float, mu: float, dt: float, r: list[list[float]]):
-    """learning.greedy_actor for one agent: W_a (3 × 2) as nested lists."""
-    ct = gain * dt
-    r0 = [wc[0] * ct, 0.5 * wc[3] * ct, 0.5 * wc[4] * ct]
-    r2 = [0.5 * wc[4] * ct, 0.5 * wc[5] * ct, wc[2] * ct]
-    m00 = r[0][0] + mu * ct * r0[0]
-    m01 = r[0][1] + mu * ct * r0[2]
-    m10 = r[1][0] + mu * ct * r2[0]
-    m11 = r[1][1] + mu * ct * r2[2]
-    f = mu / (m00 * m11 - m01 * m10)
-    a, b = f * m11, f * m01
-    k0 = [a * x - b * y for x, y in zip(r0, r2, strict=True)]
-    a, b = f * m00, f * m10
-    k1 = [a * y - b * x for x, y in zip(r0, r2, strict=True)]
-    return [[-k0[i], -k1[i]] for i in range(3)]
