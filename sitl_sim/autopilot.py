@@ -43,7 +43,8 @@ MC_YAWRATE_MAX, MPC_XY_VEL_P_ACC / _D_ACC: swarm_common.autopilot_limits); the s
 limits are written into them at boot, and a PARAM_SET acts from the next tick.
 
 Module layout (one seam each): ``streams`` (what is streamed when), ``handlers`` (MAVLink
-message handlers), ``modes`` (mode / arming state machine, takeoff, failsafes, vertical
+message handlers: setpoints, parameters, streams, time, signing), ``commands`` (COMMAND_LONG /
+COMMAND_INT, SET_MODE), ``modes`` (mode / arming state machine, takeoff, failsafes, vertical
 motion), ``guidance`` (setpoints, targets, the motion of both frames), ``multicopter`` (its
 pure model), ``mission`` (mission microservice, AUTO), ``telemetry`` (message builders),
 ``personality`` (what differs between ArduCopter and PX4, as data); this module holds the
@@ -55,6 +56,7 @@ from __future__ import annotations
 from collections import Counter, deque
 from typing import TYPE_CHECKING
 
+from sitl_sim.commands import COMMAND_HANDLERS, Commands
 from sitl_sim.config import SitlConfig, VehicleConfig
 from sitl_sim.fence import Fence
 from sitl_sim.guidance import Guidance
@@ -84,10 +86,10 @@ if TYPE_CHECKING:
 # place, translate toward a target (unicycle RTL / mission), the multicopter frame
 FROZEN, PLANT, HOLD, RTL, MULTICOPTER = 0, 1, 2, 3, 4
 IN_PHASE = frozenset({*SAMPLE_STREAMS, "POSITION_TARGET_LOCAL_NED"})
-HANDLERS: dict[str, Handler] = {**_BASE_HANDLERS, **MISSION_HANDLERS}
+HANDLERS: dict[str, Handler] = {**_BASE_HANDLERS, **COMMAND_HANDLERS, **MISSION_HANDLERS}
 
 
-class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry, Fence):
+class SimVehicle(Handlers, Commands, ModeMachine, Guidance, Missions, Telemetry, Fence):
     """Vehicle ``index`` (sysid index + 1, compid 1) of a SitlCore."""
 
     def __init__(self, index: int, vcfg: VehicleConfig, cfg: SitlConfig, sim: SitlCore) -> None:
