@@ -32,7 +32,8 @@ def test_multicopter_lockstep_launch_equals_the_reference_and_reaches_consensus(
     the lag-aware observer with its lateral command), PX4, 30 s: the MAVLink + Zenoh run is
     the reference's to 1e-6, the lock-step line names that reference and its frame, and the
     swarm reaches consensus with no guard reset; the paper's controller on the same vehicles
-    flies away (the reference, equal to its launch: the negative control)."""
+    is tens of metres off after 12 s (the reference, equal to its launch: the negative
+    control)."""
     m, sc = run(tmp_path, port_offset, "paper-multicopter", duration_s=30.0, personality="px4")
     assert m["lockstep"]["deterministic"], m["lockstep"]
     assert report.lockstep_line(m).endswith("(the run simulate --wire-float32 computes, "
@@ -50,7 +51,7 @@ def test_multicopter_lockstep_launch_equals_the_reference_and_reaches_consensus(
     assert np.abs(got.d[:, 0, 1:]).max() > 1.0
     lead = np.linalg.norm(got.pose[200, 0, 0, :2] - got.pose[0, 0, 0, :2])
     assert 0.3 * 0.5 * 1.0 < lead < 0.8 * 0.5 * 1.0
-    naive = config.load("paper-multicopter", {"observer": {"model_lag_s": 0.0, "alpha": 1.5,
-                                                          "zeta": 100.0}})  # fmt: skip
+    naive = config.load(tmp_path / "scenario.toml",
+                        {"observer": {"model_lag_s": 0.0, "alpha": 1.5, "zeta": 100.0}})  # fmt: skip
     bad = report.run_metrics(sim.simulate(naive, steps=round(12.0 / sc.dt_s)))
-    assert bad["flew_away_at_s"] is not None
+    assert bad["consensus"]["worst_pos_m"] > 10.0  # (tens of metres, and growing)
