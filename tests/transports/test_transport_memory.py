@@ -50,7 +50,16 @@ def test_self_neighbour_refused() -> None:
 
 
 def test_bench_ping_pong_smoke() -> None:
-    from transports.bench import ping_pong
+    """The transport bench (bench/bench_transport.py, outside the installed packages) runs."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "bench" / "bench_transport.py"
+    spec = importlib.util.spec_from_file_location("bench_transport", path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    ping_pong = mod.ping_pong
 
     bus = MemoryBus()
     with (

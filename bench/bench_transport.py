@@ -1,4 +1,4 @@
-"""Ping-pong latency through the Transport API: ``python -m transports.bench [--kind zenoh]``.
+"""Ping-pong latency through the Transport API: ``python bench/bench_transport.py [--kind zenoh]``.
 
 Agent 0 publishes tick k, agent 1 (a thread, or another process with ``--procs``) waits for it
 with ``wait_for_tick`` and publishes tick k back; agent 0 waits for it. The round trip covers
@@ -64,7 +64,7 @@ def ping_pong(a: Transport, b: Transport, n: int, timeout_s: float = 2.0) -> lis
 
 def main(argv: Sequence[str] | None = None) -> int:
     """CLI: print median and p99 round trip and half round trip in microseconds."""
-    p = argparse.ArgumentParser(prog="python -m transports.bench", description=__doc__)
+    p = argparse.ArgumentParser(prog="bench/bench_transport.py", description=__doc__)
     p.add_argument("--kind", choices=["memory", "zenoh"], default="zenoh")
     p.add_argument("-n", type=int, default=2000)
     args = p.parse_args(argv)
