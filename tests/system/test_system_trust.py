@@ -134,7 +134,10 @@ def test_ctrl_c_during_the_setup_lands_the_vehicles_already_in_the_air(tmp_path,
     assert len(last) == 4
     assert (last[:, cols.index("armed")] == 0).all()
     assert (last[:, cols.index("alt_m")] < 0.1).all()
-    logs = "".join((out / "logs" / f"agent{i}.log").read_text() for i in range(4))
+    # one log per agent process, whichever shape the launcher chose for the four agents
+    agent_logs = sorted((out / "logs").glob("agent*.log"))
+    assert agent_logs, sorted(p.name for p in (out / "logs").iterdir())
+    logs = "".join(f.read_text() for f in agent_logs)
     assert "stopped during the setup: landing" in logs
     assert wait_for(lambda: not processes_with(str(out)), 15), processes_with(str(out))
 
