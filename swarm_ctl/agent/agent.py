@@ -15,7 +15,6 @@ so in its flags. Nothing here imports sitl_sim: the same code flies a real autop
 from __future__ import annotations
 
 import collections
-import math
 import threading
 from pathlib import Path
 
@@ -23,6 +22,7 @@ import numpy as np
 
 from swarm_ctl.agent import lifecycle
 from swarm_ctl.agent.base import AgentError, Tuning, agent_logger, tick_of
+from swarm_ctl.agent.events import control_changed
 from swarm_ctl.agent.flown import observe_flown
 from swarm_ctl.agent.liveness import Liveness
 from swarm_ctl.agent.neighbours import NeighbourInputs
@@ -49,7 +49,8 @@ class Agent:
 
     Flown by ``scheduler.fly([agent, ...])`` (``fly([agent])`` alone). ``tuning`` holds the timing constants, the clock
     and the controller step (tests inject theirs); the set-up and teardown are
-    ``lifecycle``'s, the recovery of a silent vehicle ``recovery``'s. With ``rejoin`` (a
+    ``lifecycle``'s, the recovery of a silent vehicle ``recovery``'s, the reports of a vehicle
+    leaving velocity control or breaching its geofence ``events``'. With ``rejoin`` (a
     restarted agent) the vehicle may already be in the air: the link resumes it, the agent
     restores its last weight checkpoint if there is one (else it re-learns from the initial
     weights), appends to its log, and joins at the current tick instead of the common
@@ -154,7 +155,7 @@ class Agent:
         lost = self.link.control_lost()
         if lost != self.lost_mode:
             ts.detach()
-            ts.st = self._control_changed(lost, k * self.sc.dt_s, ts.st, ts.pose)
+            ts.st = control_changed(self, lost, k * self.sc.dt_s, ts.st, ts.pose)
         ts.lost = lost
         if lost is not None:
             ts.flags |= Flags.NO_CONTROL  # said at once: its neighbours must not follow it
@@ -310,52 +311,3 @@ class Agent:
         if not self.turn:
             return formation_frame(np.array([pose]), self.delta[self.id])
         return np.array([[pose[0] - self.dx, pose[1] - self.dy, pose[2] - self.phi]])
-
-    def note_geofence(self, mode: str | None, t_s: float) -> None:
-        """Record the geofence breaches the autopilot announced (its STATUSTEXT, at the pose
-        and time of the newest sample when it came: paper frame, m; s from the start) in the
-        summary, with ``mode``, the mode the vehicle left velocity control for (None: none
-        seen). Called when the vehicle leaves velocity control and after the last tick (a
-        breach whose action changes no mode, report only); nothing is read per tick. A breach
-        whose text is lost shows only as the mode change (``uncontrolled_ticks``)."""
-        dt = self.sc.dt_s
-        for text, smp in self.link.geofence_breaches():
-            if smp is None:  # announced before the first sample: nowhere to say
-                self._add_breach(t_s, math.nan, math.nan, text, mode)
-                continue
-            at_s = (tick_of(smp.time_boot_ms, dt) - self.start_tick) * dt
-            self._add_breach(at_s, smp.x_m, smp.y_m, text, mode)
-
-    def _add_breach(self, t_s: float, x: float, y: float, text: str, mode: str | None) -> None:
-        self.summary.geofence_breaches.append(
-            {"t_s": round(t_s, 3), "x_m": round(x, 3), "y_m": round(y, 3), "text": text,
-             "mode": mode}
-        )  # fmt: skip
-        self.log.warning(f"agent {self.id}: geofence breached at ({x:.2f}, {y:.2f}) m, "
-                         f"t = {t_s:.2f} s: {text}"
-                         f"{f' (now {mode})' if mode else ''}")  # fmt: skip
-
-    def _control_changed(self, lost: str | None, t_s: float, st, pose):
-        """Report the vehicle leaving (``lost`` = its mode) or re-entering velocity control;
-        on re-entry the observer starts afresh at the current pose (what it estimated before
-        is stale) and the learned weights are kept. Returns the controller state."""
-        want = self.link.velocity_mode()
-        sysid = self.id + 1
-        if lost is not None:
-            self.note_geofence(lost, t_s)
-            self.log.warning(
-                f"agent {self.id}: vehicle sysid {sysid} left {want} (now {lost}) "
-                f"at t = {t_s:.2f} s: not flying the consensus command; observer "
-                f"and learner frozen until it is back in {want}"
-            )
-        else:
-            self.log.info(
-                f"agent {self.id}: vehicle sysid {sysid} back in {want} at "
-                f"t = {t_s:.2f} s: flying on (observer restarted, learned weights "
-                f"kept)"
-            )
-            if st is not None:
-                pose_f = self.formation_pose(pose)
-                st = controller.restart(st, pose=pose_f, keep_learner=True)
-        self.lost_mode = lost
-        return st

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, TypeVar
 import numpy as np
 
 from swarm_ctl.agent.base import AgentError, StoppedInSetup, setup_retries, tick_of
+from swarm_ctl.agent.events import note_geofence
 from swarm_ctl.agent.state import TickState
 from swarm_ctl.config import initial_weights
 from swarm_ctl.link.common import VehicleSample
@@ -188,7 +189,7 @@ def close_loop(agent: Agent, ts: TickState, loop_s: float, cpu_s: float, wakeups
         # that tick a hover, depending on how fast the other agents answer)
         agent.link.next_sample(ts.s.time_boot_ms, agent.sc.swarm.sample_timeout_s)
     # a breach whose action changed no mode (report only) is recorded here
-    agent.note_geofence(None, ts.k * agent.sc.dt_s)
+    note_geofence(agent, None, ts.k * agent.sc.dt_s)
     agent.records.summarize(summary)
 
 
