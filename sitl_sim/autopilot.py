@@ -36,10 +36,15 @@ SIM_WIND_SEED (turbulence seed; vehicle i draws the stream (seed, i)). Any SIM_W
 rebuilds the vehicle's wind from these values (the wind index k keeps counting). The channels
 are the paper's (d1 m/s along the heading, d2 rad/s on the yaw rate) in the unicycle frame and
 the world-frame air velocity (east, north) in m/s in the multicopter frame (docs/sitl.md).
-SIM_LOCKSTEP: this vehicle's client holds the clock (sitl_sim.core).
+SIM_LOCKSTEP: this vehicle's client holds the clock (sitl_sim.core). The multicopter's limits
+(speed, acceleration, jerk, yaw rate, velocity-loop lag) follow each autopilot's own parameters
+(WPNAV_ACCEL, PSC_JERK_XY, ATC_RATE_Y_MAX, ATC_INPUT_TC; MPC_XY_VEL_MAX, MPC_TILTMAX_AIR,
+MC_YAWRATE_MAX, MPC_XY_VEL_P_ACC / _D_ACC: swarm_common.autopilot_limits); the scenario's
+limits are written into them at boot, and a PARAM_SET acts from the next tick.
 
 Module layout (one seam each): ``streams`` (what is streamed when), ``handlers`` (MAVLink
-message handlers), ``modes`` (mode / arming state machine, takeoff, failsafes, vertical
+message handlers: setpoints, parameters, streams, time, signing), ``commands`` (COMMAND_LONG /
+COMMAND_INT, SET_MODE), ``modes`` (mode / arming state machine, takeoff, failsafes, vertical
 motion), ``guidance`` (setpoints, targets, the motion of both frames), ``multicopter`` (its
 pure model), ``mission`` (mission microservice, AUTO), ``telemetry`` (message builders),
 ``personality`` (what differs between ArduCopter and PX4, as data); this module holds the
@@ -51,7 +56,9 @@ from __future__ import annotations
 from collections import Counter, deque
 from typing import TYPE_CHECKING
 
+from sitl_sim.commands import COMMAND_HANDLERS, Commands
 from sitl_sim.config import SitlConfig, VehicleConfig
+from sitl_sim.fence import Fence
 from sitl_sim.guidance import Guidance
 from sitl_sim.handlers import HANDLERS as _BASE_HANDLERS
 from sitl_sim.handlers import Handlers, vehicle_wind
@@ -61,19 +68,28 @@ from sitl_sim.modes import ModeMachine
 from sitl_sim.personality import PERSONALITY
 from sitl_sim.streams import Streams
 from sitl_sim.telemetry import SAMPLE_STREAMS, Telemetry
+from swarm_common.autopilot_limits import (
+    AUTO_BEHAVIOURS,
+    PLANT_PARAMS,
+    limits_from_params,
+    params_for_limits,
+)
+from swarm_common.multicopter import MulticopterParams
 
 if TYPE_CHECKING:
     from sitl_sim.core import SitlCore
     from sitl_sim.handlers import Handler
+    from swarm_common.rotorpy_plant import RotorpyVehicle
+    from swarm_common.vehicle import VehicleLimits
 
 # what the planar position does this tick: frozen (landed), the unicycle plant, hold in
 # place, translate toward a target (unicycle RTL / mission), the multicopter frame
 FROZEN, PLANT, HOLD, RTL, MULTICOPTER = 0, 1, 2, 3, 4
 IN_PHASE = frozenset({*SAMPLE_STREAMS, "POSITION_TARGET_LOCAL_NED"})
-HANDLERS: dict[str, Handler] = {**_BASE_HANDLERS, **MISSION_HANDLERS}
+HANDLERS: dict[str, Handler] = {**_BASE_HANDLERS, **COMMAND_HANDLERS, **MISSION_HANDLERS}
 
 
-class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry):
+class SimVehicle(Handlers, Commands, ModeMachine, Guidance, Missions, Telemetry, Fence):
     """Vehicle ``index`` (sysid index + 1, compid 1) of a SitlCore."""
 
     def __init__(self, index: int, vcfg: VehicleConfig, cfg: SitlConfig, sim: SitlCore) -> None:
@@ -84,7 +100,16 @@ class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry):
         self.vcfg = vcfg
         self.sim = sim
         self.p = PERSONALITY[vcfg.personality]
-        self.multicopter = vcfg.frame == "multicopter"
+        # the multicopter's guidance flies both multicopter frames; "rotorpy" swaps the plant
+        self.multicopter = vcfg.frame in ("multicopter", "rotorpy")
+        self.rigid_body_frame = vcfg.frame == "rotorpy"
+        self.rigid_body: RotorpyVehicle | None = None  # frame "rotorpy", while airborne
+        self.rigid_body_tick = -1  # the last tick it flew
+        self.mc_params = MulticopterParams.from_limits(vcfg.limits)  # (refresh_limits)
+        self.auto_limits, self.mc_auto_params = vcfg.limits, self.mc_params
+        self.auto_behaviours: frozenset[str] = (
+            AUTO_BEHAVIOURS[vcfg.personality] if self.multicopter else frozenset()
+        )
         # signing: the API link uses this vehicle's own key (else the fleet key); the shared
         # GCS link always the fleet key (its datagrams are parsed before the target is known)
         allow = cfg.signing_allow_unsigned
@@ -104,6 +129,13 @@ class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry):
         self.params: dict[str, float] = {n: v for n, (v, _) in self.p.params.items()}
         self.param_types: dict[str, int] = {n: t for n, (_, t) in self.p.params.items()}
         self.params[self.p.sysid_param] = float(self.sysid)
+        if self.multicopter:  # the scenario's limits are these parameters' values
+            self.params.update(params_for_limits(vcfg.personality, vcfg.limits))
+        for name, value in vcfg.params:  # the scenario's boot parameters (validated names)
+            self.params[name] = float(value)
+        self.plant_params = frozenset(PLANT_PARAMS[vcfg.personality])
+        self.limits = vcfg.limits  # what the plant flies (refresh_limits)
+        self.refresh_limits()
         self.lockstep = vcfg.opted_into_lockstep(cfg.clock)  # the client's lock-step contract
         self.params["SIM_LOCKSTEP"] = 1.0 if self.lockstep else 0.0
         self.param_names = list(self.params)
@@ -139,6 +171,24 @@ class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry):
         self.launch_xy = (float(vcfg.pose[0]), float(vcfg.pose[1]))
         self.init_guidance()
         self.init_missions()
+        self.init_fence()
+
+    def refresh_limits(self) -> None:
+        """The multicopter's limits follow its parameters (swarm_common.autopilot_limits);
+        the unicycle flies the scenario's limits as the paper's plant (no parameter acts)."""
+        if self.multicopter:
+            pers, p, air = self.vcfg.personality, self.params, self.vcfg.limits
+            self.limits = limits_from_params(pers, p, air)
+            self.auto_limits = limits_from_params(pers, p, air, auto=True)
+            self.mc_params = MulticopterParams.from_limits(self.limits)
+            self.mc_auto_params = MulticopterParams.from_limits(self.auto_limits)
+
+    def plant_limits(self) -> tuple[VehicleLimits, MulticopterParams]:
+        """The limits (and plant parameters) of the current behaviour: an autonomous mode's
+        own (swarm_common.autopilot_limits.AUTO_RULES), else the setpoint control's."""
+        if self.behaviour in self.auto_behaviours:
+            return self.auto_limits, self.mc_auto_params
+        return self.limits, self.mc_params
 
     # ------------------------------------------------------------------ state queries
     @property
@@ -217,9 +267,12 @@ class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry):
     def say(self, severity: int, key: str, **kw) -> None:
         """Queue the personality's STATUSTEXT ``key`` for every link (nothing if it has none)."""
         fmt = self.p.texts.get(key, "")
-        if not fmt:
-            return
-        text = fmt.format(**kw)[:50]
+        if fmt:
+            self.say_text(severity, fmt.format(**kw))
+
+    def say_text(self, severity: int, text: str) -> None:
+        """Queue STATUSTEXT ``text`` (cut to MAVLink's 50 characters) for every link."""
+        text = text[:50]
         for box in self.outbox.values():
             if len(box) < 16:  # a link nobody reads does not grow without bound
                 box.append(M.MAVLink_statustext_message(severity, text.encode()))
@@ -228,6 +281,7 @@ class SimVehicle(Handlers, ModeMachine, Guidance, Missions, Telemetry):
     def plan(self, tick: int) -> tuple[int, float, float, float, float]:
         """Failsafes, then (kind, v, w, d1, d2) for integrating tick ``tick``."""
         self._failsafes()
+        self.fence_tick()
         self.mission_tick()
         if not (self.armed and self.in_air):
             return FROZEN, 0.0, 0.0, 0.0, 0.0

@@ -94,7 +94,7 @@ class Guidance(_Vehicle):
             if (self.speed_sp and role == "cruise")
             else self.p.speed(self.params, role)
         )
-        return min(s, self.vcfg.limits.max_speed_m_s)
+        return min(s, self.limits.max_speed_m_s)
 
     # ------------------------------------------------------------------ setpoints
     def setpoint_local(self, m: Message) -> bool | None:
@@ -267,20 +267,22 @@ class Guidance(_Vehicle):
         b = self.behaviour
         v_des = (0.0, 0.0)
         target = self.nav_target()
+        lim, prm = self.plant_limits()  # position targets brake within the loop's limits
+        brake = (lim.max_accel_m_s2, lim.max_jerk_m_s3, prm.velocity_lag_s)
         if target is not None:
-            v_des = mc.position_to_velocity(x, y, target[0], target[1], target[2])
+            v_des = mc.position_to_velocity(x, y, target[0], target[1], target[2], *brake)
             if math.hypot(target[0] - x, target[1] - y) < self.accept_radius():
                 self.hold_xy = (target[0], target[1])  # then hold (and land) on the target
                 self.arrived()
         elif self.velocity_controlled and (self.pos_sp is not None or self.vel_sp is not None):
             if self.pos_sp is not None:
-                v_des = mc.position_to_velocity(x, y, *self.pos_sp, self.cruise_speed())
+                v_des = mc.position_to_velocity(x, y, *self.pos_sp, self.cruise_speed(), *brake)
             if self.vel_sp is not None:
                 v_des = (v_des[0] + self.vel_sp[0], v_des[1] + self.vel_sp[1])
         elif b != "offboard" or not self.vel_ctrl:
             if self.hold_xy is None:
                 self.hold_xy = (x, y)
-            v_des = mc.position_to_velocity(x, y, *self.hold_xy, self.cruise_speed())
+            v_des = mc.position_to_velocity(x, y, *self.hold_xy, self.cruise_speed(), *brake)
         if self.yaw_sp is not None:
             rate = self.yaw_max_rate or self.p.speed(self.params, "yaw")
             w = mc.yaw_rate_to_target(th, self.yaw_sp, rate)
@@ -307,6 +309,32 @@ class Guidance(_Vehicle):
         self.last_k = tick
         w = self.wind.at(tick)[0]
         return float(w[0]), float(w[1])
+
+    def rigid_body_advance(
+        self, dt_s: float, tick: int
+    ) -> tuple[tuple[float, float, float], float]:
+        """Frame "rotorpy": this tick's desired velocity and yaw rate (the same guidance, the
+        vehicle's speed and yaw-rate limits applied) flown by rotorpy's quadrotor and SE3
+        controller (swarm_common.rotorpy_plant), created at the pose when the vehicle gets
+        airborne. Returns the new pose and the forward speed."""
+        (ve, vn), w = self.mc_desired()
+        wind = self.mc_wind(tick)
+        lims = self.plant_limits()[0]
+        lim = lims.max_speed_m_s
+        speed = math.hypot(ve, vn)
+        if speed > lim:
+            ve, vn = ve * lim / speed, vn * lim / speed
+        w = max(-lims.max_yaw_rate_rad_s, min(lims.max_yaw_rate_rad_s, w))
+        if self.rigid_body is None or self.rigid_body_tick != tick - 1:
+            from swarm_common.rotorpy_plant import RotorpyVehicle  # the optional extra
+
+            self.rigid_body = RotorpyVehicle(self.pose(), self.mc_vel, self.alt_m)
+        self.rigid_body_tick = tick
+        pose, self.mc_vel = self.rigid_body.step(
+            (ve, vn), w, self.alt_m, self.climb_m_s, wind, dt_s
+        )
+        th = pose[2]
+        return pose, self.mc_vel[0] * math.cos(th) + self.mc_vel[1] * math.sin(th)
 
 
 def _rotate(fwd: float, right: float, yaw: float) -> tuple[float, float]:

@@ -1,7 +1,7 @@
 """``SimVehicle`` as its mixins see it, for the type checker (nothing here runs).
 
-``SimVehicle`` (sitl_sim.autopilot) is put together from mixins: ``Handlers``, ``ModeMachine``,
-``Guidance``, ``Missions``, ``Telemetry``. Each reads state that ``SimVehicle.__init__`` (or
+``SimVehicle`` (sitl_sim.autopilot) is put together from mixins: ``Handlers``, ``Commands``,
+``ModeMachine``, ``Guidance``, ``Missions``, ``Telemetry``, ``Fence``. Each reads state that ``SimVehicle.__init__`` (or
 another mixin's ``init_*``) sets and calls methods another mixin defines. ``VehicleParts``
 declares that shared surface once: every mixin derives from it while type checking and from
 ``object`` at run time (a plain class with abstract methods rather than a ``Protocol``:
@@ -31,6 +31,9 @@ if TYPE_CHECKING:
     from sitl_sim.mav import Channel, Message
     from sitl_sim.personality import Personality
     from sitl_sim.streams import Streams
+    from swarm_common.multicopter import MulticopterParams
+    from swarm_common.rotorpy_plant import RotorpyVehicle
+    from swarm_common.vehicle import VehicleLimits
     from swarm_common.wind import Wind
 
 # a decoded multicopter setpoint: (position (east, north, up) m | None, velocity (east,
@@ -52,6 +55,15 @@ class VehicleParts:
     sim: SitlCore
     p: Personality
     multicopter: bool
+    rigid_body_frame: bool  # frame "rotorpy": the plant is rotorpy's quadrotor
+    rigid_body: RotorpyVehicle | None  # frame "rotorpy", while airborne
+    rigid_body_tick: int
+    mc_params: MulticopterParams  # the multicopter plant's, from ``limits``
+    auto_limits: VehicleLimits  # in the autonomous modes (AUTO_RULES)
+    mc_auto_params: MulticopterParams
+    auto_behaviours: frozenset[str]
+    limits: VehicleLimits  # what the plant flies (the multicopter's: from the parameters)
+    plant_params: frozenset[str]  # the parameters the limits follow
     channels: dict[str, Channel]
     streams: dict[str, Streams]
     outbox: dict[str, list[Message]]  # STATUSTEXT (and the like) queued for every link
@@ -98,6 +110,12 @@ class VehicleParts:
     def _pack(self, link: str, msg: Message) -> bytes: ...
     @abstractmethod
     def say(self, severity: int, key: str, **kw: object) -> None: ...
+    @abstractmethod
+    def say_text(self, severity: int, text: str) -> None: ...
+    @abstractmethod
+    def refresh_limits(self) -> None: ...
+    @abstractmethod
+    def plant_limits(self) -> tuple[VehicleLimits, MulticopterParams]: ...
 
     # ---------------------------------------------------------------- Guidance
     mc_vel: tuple[float, float]
@@ -143,6 +161,16 @@ class VehicleParts:
     def _enter_mode(self, mode: str) -> None: ...
     @abstractmethod
     def _takeoff(self, p7: float) -> int: ...
+    @abstractmethod
+    def _disarm(self) -> None: ...
+
+    # ---------------------------------------------------------------- Fence
+    fence_breached: int
+    fence_breach_count: int
+    fence_last_breach: tuple[float, float, float, float, int] | None
+
+    @abstractmethod
+    def fence_sys_status(self) -> tuple[bool, bool, bool]: ...
 
     # ---------------------------------------------------------------- Missions
     @abstractmethod

@@ -30,7 +30,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from sitl_sim.fence import ARDUPILOT_FENCE, PX4_FENCE, FenceRules
 from sitl_sim.mav import M
+from swarm_common.autopilot_limits import PLANT_PARAMS
 from swarm_common.modes import ARDUCOPTER_MODES, PX4_MODES, px4_custom_mode
 
 ACCEPTED = M.MAV_RESULT_ACCEPTED
@@ -82,7 +84,7 @@ class Personality:
     sysid_param: str
     setpoint_timeout_param: str  # s without setpoints before the failsafe
     speed_params: dict[str, tuple[str, float]]  # role -> (parameter, scale to m/s or rad/s)
-    fence_param: str  # non-zero: the geofence is enabled (SYS_STATUS bit)
+    fence: FenceRules  # the geofence's parameters and reactions (sitl_sim.fence)
     params: dict[str, tuple[float, int]]  # name -> (default value, MAV_PARAM_TYPE)
     param_bytewise: bool  # integer params travel bytewise in the float (PX4), else C cast
     estimator_message: str  # EKF_STATUS_REPORT (ArduPilot) / ESTIMATOR_STATUS (PX4)
@@ -117,6 +119,14 @@ class Personality:
         if v <= 0.0 and role != "cruise":
             return self.speed(params, "cruise")
         return v
+
+
+def _plant_params(personality: str) -> dict[str, tuple[float, int]]:
+    """The multicopter plant's parameters (swarm_common.autopilot_limits), typed."""
+    return {
+        n: (v, getattr(M, f"MAV_PARAM_TYPE_{t}"))
+        for n, (v, t, _) in PLANT_PARAMS[personality].items()
+    }
 
 
 _SIM_PARAMS = {
@@ -243,18 +253,27 @@ ARDUPILOT = Personality(
         "yaw": ("ATC_SLEW_YAW", math.radians(0.01)),
         "accept_radius": ("WPNAV_RADIUS", 0.01),
     },
-    fence_param="FENCE_ENABLE",
+    fence=ARDUPILOT_FENCE,
     params={
         "SYSID_THISMAV": (1.0, INT16),
-        "FENCE_ENABLE": (0.0, INT8),
+        "FENCE_ENABLE": (0.0, INT8),  # the geofence: sitl_sim.fence
+        **ARDUPILOT_FENCE.params,
         "GUID_TIMEOUT": (3.0, REAL32),  # s
-        "WPNAV_SPEED": (500.0, REAL32),  # cm/s (guided goto, AUTO, RTL if RTL_SPEED = 0)
+        "WPNAV_SPEED": (1000.0, REAL32),  # cm/s (guided goto, AUTO, RTL if RTL_SPEED = 0)
         "WPNAV_SPEED_UP": (250.0, REAL32),  # cm/s takeoff climb
         "WPNAV_SPEED_DN": (150.0, REAL32),  # cm/s
         "WPNAV_RADIUS": (200.0, REAL32),  # cm, waypoint reached
         "LAND_SPEED": (50.0, INT16),  # cm/s
         "RTL_SPEED": (0.0, INT16),  # cm/s, 0 = WPNAV_SPEED
         "ATC_SLEW_YAW": (6000.0, REAL32),  # cdeg/s, yaw-angle targets
+        # carried (read and written as ArduCopter's, not simulated): the motors' defaults,
+        # AP_MotorsMulticopter.h AP_MOTORS_SPIN_*_DEFAULT, AP_MOTORS_THST_*_DEFAULT
+        "MOT_SPIN_ARM": (0.10, REAL32),
+        "MOT_SPIN_MIN": (0.15, REAL32),
+        "MOT_SPIN_MAX": (0.95, REAL32),
+        "MOT_THST_HOVER": (0.35, REAL32),
+        "MOT_THST_EXPO": (0.65, REAL32),
+        **_plant_params("ardupilot"),  # the multicopter's limits (docs/sitl.md)
         **_SIM_PARAMS,
     },
     param_bytewise=False,
@@ -339,18 +358,20 @@ PX4 = Personality(
         "yaw": ("MPC_YAWRAUTO_MAX", math.radians(1.0)),
         "accept_radius": ("NAV_ACC_RAD", 1.0),
     },
-    fence_param="GF_ACTION",
+    fence=PX4_FENCE,
     params={
         "MAV_SYS_ID": (1.0, INT32),
-        "GF_ACTION": (0.0, INT32),  # 0 = geofence off (SYS_STATUS bit not present)
+        "GF_ACTION": (2.0, INT32),  # Hold on a breach (the fence: sitl_sim.fence)
+        **PX4_FENCE.params,
         "MIS_TAKEOFF_ALT": (2.5, REAL32),  # m
         "MPC_TKO_SPEED": (1.5, REAL32),  # m/s
         "MPC_LAND_SPEED": (0.7, REAL32),  # m/s
         "MPC_Z_VEL_MAX_DN": (1.5, REAL32),  # m/s
         "MPC_XY_CRUISE": (5.0, REAL32),  # m/s (missions, RTL, goto)
-        "MPC_YAWRAUTO_MAX": (45.0, REAL32),  # deg/s, yaw-angle targets
+        "MPC_YAWRAUTO_MAX": (60.0, REAL32),  # deg/s, yaw-angle targets
         "NAV_ACC_RAD": (2.0, REAL32),  # m, waypoint reached
         "COM_OF_LOSS_T": (1.0, REAL32),  # s
+        **_plant_params("px4"),  # the multicopter's limits (docs/sitl.md)
         **_SIM_PARAMS,
     },
     param_bytewise=True,

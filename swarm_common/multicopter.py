@@ -13,6 +13,7 @@ One tick of length T, for a command held over the tick (v_des, yaw rate w_cmd):
     V_lag = v_ss + (V(k) − v_ss) e^(−T/τ)                            first-order lag, exact
     a     = (V_lag − V(k)) / T                                       wanted acceleration
     a     ← A(k−1) + clip_‖·‖(a − A(k−1), j_max T)                   jerk limit
+    a     ← clip_‖·‖(a, √(2 j_max ‖v_ss − V(k)‖))  if a points at v_ss  settle, no overshoot
     a     ← clip_‖·‖(a, a_max)                                       acceleration limit
     V(k+1) = V(k) + T a,  A(k) = a
     x(k+1) = x(k) + T V(k+1),  θ(k+1) = θ(k) + T clip(w_cmd, ±ω_max)
@@ -44,6 +45,7 @@ __all__ = [
     "body_to_world",
     "initial_state",
     "step",
+    "wind_effect",
 ]
 
 
@@ -127,6 +129,22 @@ def _clip_norm(x: np.ndarray, limit: float) -> np.ndarray:
     return x * scale[:, None]
 
 
+def _settle(acc: np.ndarray, err: np.ndarray, jerk: float, dt_s: float) -> np.ndarray:
+    """Rows of ``acc`` (N, 2) that point toward the velocity error ``err`` (N, 2) capped at
+    the acceleration from which the jerk limit can still ramp it to zero by the time the
+    error closes, so the velocity arrives without overshoot (ArduCopter's
+    ``shape_vel_accel``: a square-root controller on the velocity error). Discrete: from
+    a = n j T, ramping down by j T a tick covers T² j n(n+1)/2 of velocity, so
+    a²/(2j) + a T/2 ≤ ‖err‖, a ≤ √((j T/2)² + 2 j ‖err‖) − j T/2 (√(2 j ‖err‖) as T → 0)."""
+    e = np.hypot(err[:, 0], err[:, 1])
+    a = np.hypot(acc[:, 0], acc[:, 1])
+    half = 0.5 * jerk * dt_s
+    cap = np.sqrt(half * half + 2.0 * jerk * e) - half
+    toward = (acc[:, 0] * err[:, 0] + acc[:, 1] * err[:, 1]) > 0.0
+    scale = np.where(toward & (a > cap), cap / np.where(a > 0.0, a, 1.0), 1.0)
+    return acc * scale[:, None]
+
+
 def step(
     state: MulticopterState,
     v_des: np.ndarray,
@@ -148,6 +166,7 @@ def step(
         acc = (vel - state.vel) / dt_s
         if p.max_jerk_m_s3 != math.inf:
             acc = state.acc + _clip_norm(acc - state.acc, p.max_jerk_m_s3 * dt_s)
+            acc = _settle(acc, v_ss - state.vel, p.max_jerk_m_s3, dt_s)
         acc = _clip_norm(acc, p.max_accel_m_s2)
         vel = state.vel + dt_s * acc
     w = np.asarray(w_cmd, dtype=float)
@@ -158,3 +177,25 @@ def step(
     pose[:, 1] = state.pose[:, 1] + dt_s * vel[:, 1]
     pose[:, 2] = state.pose[:, 2] + dt_s * w
     return MulticopterState(pose=pose, vel=vel, acc=acc)
+
+
+def wind_effect(
+    wind_m_s: np.ndarray, theta_rad: np.ndarray, dt_s: float, p: MulticopterParams
+) -> np.ndarray:
+    """What the wind does to the ground velocity, in the paper's channels: the disturbance an
+    observer of the velocity loop's output sees (swarm_ctl.core.observer, multicopter model).
+
+    The step is linear in v_des and w, so V = V_cmd + V_w with V_w(k+1) = V_w(k) +
+    (1 − e^(−T/τ)) ((τ/τ_d) w(k) − V_w(k)), V_w(0) = 0 (limits ignored). wind_m_s (S, N, 2)
+    air velocity per step, theta_rad (S, N) headings. Returns (S, N, 3): V_w(k+1) along the
+    heading θ(k), 0 on the yaw channel, and V_w(k+1) across it (left), m/s."""
+    a = -math.expm1(-dt_s / p.velocity_lag_s)
+    drive = np.asarray(wind_m_s, dtype=float) * p.velocity_lag_s / p.drag_time_s
+    out = np.zeros((*drive.shape[:2], 3))
+    vw = np.zeros(drive.shape[1:])
+    for k in range(drive.shape[0]):
+        vw = vw + a * (drive[k] - vw)
+        c, s = np.cos(theta_rad[k]), np.sin(theta_rad[k])
+        out[k, :, 0] = vw[:, 0] * c + vw[:, 1] * s
+        out[k, :, 2] = vw[:, 1] * c - vw[:, 0] * s
+    return out

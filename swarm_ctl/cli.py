@@ -6,7 +6,6 @@ User mistakes (bad config, missing file) print one line and exit with status 2; 
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 from collections.abc import Callable
@@ -30,18 +29,21 @@ def simulate_main(
     topology: str = "random",
     seed: int = 0,
     formation: str = "wedge",
+    safety_m: float | None = None,
 ) -> dict:
     """Run the reference simulation and write trajectory.csv, metrics.json and figures.
 
-    ``out`` None: a new ``runs/simulate/<scenario>/<UTC time>/`` folder. Returns the metrics
-    (``out`` the folder); the last line printed is the consensus verdict."""
+    ``out`` None: a new ``runs/simulate/<scenario>/<UTC time>/`` folder. ``safety_m``: the
+    separation layer's r over the scenario's ``[safety] min_separation_m`` (0: off). Returns the
+    metrics (``out`` the folder); the last line printed is the consensus verdict."""
     from swarm_ctl import config, extras, report, runs, sim
     from swarm_ctl.launch import scenario_data
 
     if figures:
         extras.check("figures")
+    over = None if safety_m is None else {"safety": {"min_separation_m": safety_m}}
     src, data = scenario_data(cfg, duration_s=duration_s, count=count, topology=topology,
-                              seed=seed, formation=formation)  # fmt: skip
+                              seed=seed, formation=formation, overrides=over)  # fmt: skip
     sc = config.parse(data, str(src))
     out, lock = runs.open_run_dir(out, sc.name, root=runs.RUNS_ROOT / "simulate")
     try:
@@ -81,46 +83,10 @@ def write_simulation(res: SimResult, out: Path, wire_float32: bool, figures: boo
 
 def print_summary(m: dict) -> None:
     """The metric lines of a finished run (simulated or launched), before the verdict."""
-    from swarm_ctl import report
+    from swarm_ctl.report import summary_lines
 
-    c = m["consensus_metrics"]
-    if m["diverged_at_s"] is not None:
-        print(f"  DIVERGED: state non-finite at t = {m['diverged_at_s']:.3f} s")
-        return
-    print(f"  steady error {c['ss_pos_m']:.4f} m / {c['ss_ori_rad']:.4f} rad, overshoot "
-          f"{c['overshoot_pct']:.1f} %, guard resets {sum(m['guard_resets'])}")  # fmt: skip
-    o = m["observer_metrics"]["1"]
-    if math.isfinite(o["steady"]):
-        print(f"  UAV1 observer: MSE {o['mse']:.4f}, steady RMS {o['steady']:.4f}, "
-              f"converged {o['conv_s']:.2f} s")  # fmt: skip
-    else:
-        print(f"  UAV1 observer: MSE {o['mse']:.4f} (the run is shorter than the 10 s "
-              "after which the steady RMS is taken)")  # fmt: skip
-    if m.get("missed_ticks"):
-        print(f"  {m['missed_ticks']} of {m['steps']} ticks not recorded (real time), left out")
-    f = m["formation"]
-    if f["preset"] == "none":
-        print("  formation: none (δ = 0: every follower converges onto the leader, as in the "
-              "paper)")  # fmt: skip
-    else:
-        print(f"  formation: {f['preset']}, {f['layers']} altitude layer(s) "
-              f"{f['layer_step_m']:g} m apart")  # fmt: skip
-    ff = (f"; relative to the feed-forward {c['J_ff_disc']:.1f} / {c['J_ff_undisc']:.1f}"
-          if "J_ff_disc" in c else "")  # fmt: skip
-    print(f"  cost (30): paper's discounted {c['J_disc']:.1f}, undiscounted "
-          f"{c['J_undisc']:.1f}{ff}")  # fmt: skip
-    lm, lc = m.get("learning_metrics") or {}, m["learning"]
-    if lm:  # the reference simulation records the weights; a launched run does not
-        print(
-            f"  learning {'on' if lc['enabled'] else 'off (frozen)'}, init {lc['init']} "
-            f"(actor x{lc['actor_gain_scale']:g}, critic x{lc['critic_scale']:g}); final distance"
-            " to Riccati actor/critic, excess cost: "
-            + ", ".join(
-                f"UAV{i} {v['actor_dist']:.2f}/{v['critic_dist']:.2f}, {v['excess_cost']:.3f}"
-                for i, v in lm.items()
-            )
-        )
-    print("  " + report.separation_line(m))
+    for line in summary_lines(m):
+        print(line)
 
 
 def agent_main(
@@ -208,7 +174,7 @@ def print_launch_summary(m: dict, out: Path, interrupted: bool) -> str:
     print("  " + report.attacks_line(m))
     locked = report.lockout_line(m)
     for line in (report.lockstep_line(m), report.cpu_line(m), locked,
-                 report.uncontrolled_line(m)):  # fmt: skip
+                 report.uncontrolled_line(m), report.geofence_line(m)):  # fmt: skip
         if line:
             print("  " + line)
     wrote = "trajectory.csv, metrics.json" + (", figures" if m["figures"] else ", no figures")
@@ -271,6 +237,9 @@ def _simulate_parser(sub: Any) -> None:
                    help="round measurements and commands to float32 as MAVLink does")  # fmt: skip
     s.add_argument("--duration", type=float, help="override the run length (s)")
     s.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    s.add_argument("--safety", type=float, metavar="R",
+                   help="separation layer radius r (m) over [safety] min_separation_m; 0: off "
+                        "(default: the scenario's: off for the paper, 1 m for --count)")  # fmt: skip
     _swarm_args(s)
 
 
@@ -324,13 +293,13 @@ def _launch_parser(sub: Any) -> None:
     la.add_argument("--duration", type=float, help="override the run length (s)")
     la.add_argument("--personality", choices=("ardupilot", "px4"), help="override the autopilot")
     la.add_argument("--instance", type=int, default=0, metavar="N",
-                    help="run beside other swarms: every port + 100·N (like sim_vehicle.py -I N)")  # fmt: skip
+                    help="run beside other swarms: every port + 100·N, 1000·N from 32 vehicles (like sim_vehicle.py -I N)")  # fmt: skip
     la.add_argument("--port-offset", type=int, default=0, help="shift every port by this much")
     la.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
-    la.add_argument("--agents-per-process", default="1", metavar="K",
+    la.add_argument("--agents-per-process", default="auto", metavar="K",
                     help="fly K agents per process, their followers (from 4) stepped as one batch; "
-                    "auto: one process per CPU it may use but one (on two CPUs: one for all); "
-                    "default 1: one process per agent")  # fmt: skip
+                    "default auto: one process per CPU it may use but one (on two CPUs: one for "
+                    "all); 1: one process per agent, the shape of a real deployment")  # fmt: skip
     la.add_argument("--restart-sitl", type=int, default=0, metavar="N",
                     help="restart the SITL up to N times if it dies mid-run (agents reconnect)")  # fmt: skip
     _swarm_args(la)
@@ -390,7 +359,7 @@ def _simulate_cmd(args: argparse.Namespace) -> int:
 
     m = simulate_main(args.config, args.out, args.wire_float32, args.duration,
                       not args.no_figures, count=args.count, topology=args.topology,
-                      seed=args.seed, formation=args.formation)  # fmt: skip
+                      seed=args.seed, formation=args.formation, safety_m=args.safety)  # fmt: skip
     return EXIT_DIVERGED if diverged(m) else 0
 
 

@@ -35,7 +35,7 @@ on both sides forged frames are dropped as ``bad_signature``/``bad_data``.
 
 Layout: this module holds the public API (``VehicleLink``, ``MavlinkVehicleLink``); the class is
 composed of one part per seam in ``swarm_ctl/link/`` (wire, telemetry, requests, recipes,
-sender). ``swarm_ctl.sim_link`` gives the same class a socket-free wire to the SITL core.
+sender). ``tests/sim_world.py`` gives the same class a socket-free wire to the SITL core.
 
 Frames: samples are in the paper's frame (x east, y north, θ ccw from east), converted by
 ``swarm_common.frames`` only; setpoints are MAV_FRAME_BODY_NED (vx forward = v, yaw rate = −w).
@@ -81,7 +81,7 @@ __all__ = [
 class VehicleLink(Protocol):
     """What the agent needs of a vehicle (``swarm_ctl.agent``). Implementations:
     ``MavlinkVehicleLink`` over any pymavlink connection (UDP, TCP, serial), and the same class
-    over the socket-free wire of ``swarm_ctl.sim_link`` (the SITL core in-process); both pass
+    over the socket-free wire of ``tests/sim_world.py`` (the SITL core in-process); both pass
     the contract suite in ``tests/link``, which checks every member here. Samples are in the
     paper frame (``VehicleSample``)."""
 
@@ -145,6 +145,11 @@ class VehicleLink(Protocol):
         """The autopilot mode velocity control flies in ("OFFBOARD", "GUIDED")."""
         ...
 
+    def geofence_breaches(self) -> list[tuple[str, VehicleSample | None]]:
+        """The geofence breaches the autopilot announced since the last call (its STATUSTEXT,
+        the newest sample when it came), oldest first."""
+        ...
+
     def hold(self) -> None:
         """Stop velocity control and hover."""
         ...
@@ -159,15 +164,23 @@ class VehicleLink(Protocol):
 
 
 def agent_source_system(agent_id: int) -> int:
-    """A distinct MAVLink source system for agent ``agent_id`` (0-based): 245 − agent_id.
+    """A distinct MAVLink source system for agent ``agent_id`` (0..254), never its own
+    vehicle's (sysid agent_id + 1, whose heartbeats a link would take for its own echo):
+    245 − agent_id for agents 0..121 (124..245), 246..255 for agents 122..131, and
+    agent_id − 131 (1..123) from agent 132 on: 255 distinct ids.
 
-    Below MAVSDK's/QGroundControl's 245/255 and above the vehicles' own ids (1..N) for N up to
-    ~120; pass it as ``MavlinkVehicleLink(source_system=...)``.
+    Below MAVSDK's/QGroundControl's 245/255 and above the vehicles' own ids (1..N) up to 122
+    vehicles; in a larger swarm an agent's id may be some other vehicle's, which is harmless:
+    each agent's link is a UDP pair of its own (the GCS port carries the vehicles only). Pass
+    it as ``MavlinkVehicleLink(source_system=...)``.
     """
-    sysid = DEFAULT_SOURCE_SYSTEM - agent_id
-    if not 1 <= sysid <= 255 or agent_id < 0:
-        raise ValueError(f"agent_id = {agent_id!r}: expected 0..{DEFAULT_SOURCE_SYSTEM - 1}")
-    return sysid
+    if not 0 <= agent_id <= 254:
+        raise ValueError(f"agent_id = {agent_id!r}: expected 0..254")
+    if agent_id < 122:
+        return DEFAULT_SOURCE_SYSTEM - agent_id
+    if agent_id < 132:
+        return 246 + agent_id - 122
+    return agent_id - 131
 
 
 class MavlinkVehicleLink(RecipesMixin, RequestsMixin, TelemetryMixin, SenderMixin, WireMixin):
@@ -185,7 +198,7 @@ class MavlinkVehicleLink(RecipesMixin, RequestsMixin, TelemetryMixin, SenderMixi
     link takes it for gone (None: never): a command is not re-sent to a vehicle silent that
     long, and after ``stop_waiting()`` no wait outlasts that silence. wire: instead of
     ``url``, a socket-free connection object with ``write(frame)``, ``recv() -> datagram |
-    b""``, ``select(timeout)`` and ``close()`` (``swarm_ctl.sim_link`` puts the SITL core
+    b""``, ``select(timeout)`` and ``close()`` (``tests/sim_world.py`` puts the SITL core
     behind one); ``url`` is then only its label.
     """
 
@@ -224,9 +237,12 @@ class MavlinkVehicleLink(RecipesMixin, RequestsMixin, TelemetryMixin, SenderMixi
         self.stats: collections.Counter = collections.Counter()
         self.autopilot: AutopilotInfo | None = None
         self.statustexts: collections.deque[tuple[int, str]] = collections.deque(maxlen=8)
+        self.fence_texts: collections.deque[tuple[str, VehicleSample | None]] = collections.deque(
+            maxlen=32
+        )
 
         if wire is not None:
-            # a socket-free byte pipe (e.g. swarm_ctl.sim_link.SimWire): write(frame),
+            # a socket-free byte pipe (e.g. tests/sim_world.py: SimWire): write(frame),
             # recv() -> one datagram or b"", select(timeout), close(); ``url`` is its label
             self._conn = wire
             datagrams = True

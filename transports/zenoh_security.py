@@ -36,16 +36,13 @@ from pathlib import Path
 
 import zenoh
 
-from transports.zenoh_transport import (
+from transports.zenoh_config import (
     DEFAULT_LEASE_MS,
-    alive_key,
-    aux_key,
-    check_swarm_id,
     client_config,
     config_summary,
     local_peer_config,
-    state_key,
 )
+from transports.zenoh_keys import alive_key, aux_key, check_swarm_id, state_key
 
 
 @dataclass(frozen=True)
@@ -302,14 +299,6 @@ def with_tls(conf: zenoh.Config, tls: TlsFiles, what: str) -> zenoh.Config:
     conf.insert_json5("transport/link/protocols", json.dumps(["tls"]))
     conf.insert_json5("transport/link/tls", json.dumps(tls_block(tls)))
     return conf
-
-
-def agent_tls_files(directory: str | Path, agent_id: int) -> TlsFiles:
-    """Agent ``agent_id``'s PEM files in a PKI directory (``ca.crt``, ``agent<i>.crt/.key``)."""
-    d = Path(directory)
-    return TlsFiles(
-        str(d / "ca.crt"), str(d / f"agent{agent_id}.crt"), str(d / f"agent{agent_id}.key")
-    )
 
 
 def _san(host: str) -> str:

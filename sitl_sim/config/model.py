@@ -32,6 +32,9 @@ class VehicleConfig:
     api_remote_host: str | None = None  # None = SitlConfig.api_remote_host (the fleet's)
     signing_key: bytes | None = field(default=None, repr=False)  # None = the fleet key
     lockstep: bool | None = None  # None = the simulator's clock ("lockstep": opted in)
+    # autopilot parameters at boot (name, value), as a real vehicle's parameter file sets
+    # them: names of the personality's own set (sitl_sim.personality), e.g. FENCE_ENABLE
+    params: tuple[tuple[str, float], ...] = ()
 
     def api_remote(self, index: int, cfg: SitlConfig) -> tuple[str, int]:
         """(host, port) vehicle ``index``'s API link sends to until a client becomes its peer:
@@ -161,8 +164,8 @@ def default_pose(i: int) -> tuple[float, float, float]:
 
 def validate(cfg: SitlConfig) -> None:
     """Raise ConfigError naming the first bad field."""
-    if len(cfg.vehicles) < 1 or len(cfg.vehicles) > 250:
-        raise expected("sitl.count", len(cfg.vehicles), "1..250 vehicles")
+    if len(cfg.vehicles) < 1 or len(cfg.vehicles) > 255:  # MAVLink sysids 1..255
+        raise expected("sitl.count", len(cfg.vehicles), "1..255 vehicles")
     if not (isinstance(cfg.dt_s, int | float) and 0.001 <= cfg.dt_s <= 1.0):
         raise expected("sitl.dt_s", cfg.dt_s, "a number of seconds in 0.001 .. 1.0")
     check_choice("sitl.clock", cfg.clock, CLOCKS)
@@ -236,6 +239,8 @@ def validate(cfg: SitlConfig) -> None:
         key = f"sitl.vehicle[{i}]"
         check_choice(f"{key}.personality", v.personality, PERSONALITIES)
         check_choice(f"{key}.frame", v.frame, VEHICLE_FRAMES)
+        if v.frame == "rotorpy":
+            _check_rotorpy(f"{key}.frame")
         if len(v.pose) != 3 or not all(math.isfinite(float(a)) for a in v.pose):
             raise expected(f"{key}.pose", v.pose, "[x_m, y_m, theta_rad], finite numbers")
         check_choice(f"{key}.wind.kind", v.wind.kind, WIND_KINDS)
@@ -260,6 +265,30 @@ def validate(cfg: SitlConfig) -> None:
         if v.api_remote_host is not None:
             check_ipv4(f"{key}.api_remote_host", v.api_remote_host)
         _check_key(f"{key}.signing_key", v.signing_key)
+        _check_params(f"{key}.params", v)
+
+
+def _check_params(key: str, v: VehicleConfig) -> None:
+    """Each boot parameter is one of the personality's, with a finite number."""
+    from sitl_sim.personality import PERSONALITY  # local import: keeps config light
+
+    known = PERSONALITY[v.personality].params
+    for name, value in v.params:
+        if name not in known or name.startswith("SIM_"):  # the SIM_* ones: [sitl] keys
+            raise ConfigError(
+                f"{key}.{name}: not a {v.personality} autopilot parameter of this SITL (one "
+                f"of {', '.join(n for n in known if not n.startswith('SIM_'))})"
+            )
+        if not (isinstance(value, int | float) and math.isfinite(value)):
+            raise expected(f"{key}.{name}", value, "a finite number")
+
+
+def _check_rotorpy(key: str) -> None:
+    """frame = "rotorpy" needs the optional extra: say so in one line, before anything starts."""
+    try:
+        import swarm_common.rotorpy_plant  # noqa: F401
+    except ImportError as exc:
+        raise ConfigError(f"{key}: {exc}") from None
 
 
 def _check_key(key: str, value: Any) -> None:

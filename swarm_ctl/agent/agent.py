@@ -15,6 +15,7 @@ so in its flags. Nothing here imports sitl_sim: the same code flies a real autop
 from __future__ import annotations
 
 import collections
+import math
 import threading
 from pathlib import Path
 
@@ -22,10 +23,11 @@ import numpy as np
 
 from swarm_ctl.agent import lifecycle
 from swarm_ctl.agent.base import AgentError, Tuning, agent_logger, tick_of
+from swarm_ctl.agent.flown import observe_flown
 from swarm_ctl.agent.liveness import Liveness
 from swarm_ctl.agent.neighbours import NeighbourInputs
-from swarm_ctl.agent.records import AgentSummary, Records, log_row, view_report
-from swarm_ctl.agent.state import Command, TickInput, TickState, match_sent
+from swarm_ctl.agent.records import AgentSummary, Records, view_report
+from swarm_ctl.agent.state import Command, TickInput, TickState
 from swarm_ctl.config import Scenario, controller_params
 from swarm_ctl.core import controller
 from swarm_ctl.core.consensus import formation_frame
@@ -42,9 +44,10 @@ for _r in _ROWS:
 
 
 class Agent:
-    """One agent's control loop; ``run()`` blocks until the scenario's duration has flown.
+    """One agent: what it knows of its vehicle, neighbours and controller, and the phases of
+    its tick.
 
-    Flown by ``scheduler.fly([agent, ...])``. ``tuning`` holds the timing constants, the clock
+    Flown by ``scheduler.fly([agent, ...])`` (``fly([agent])`` alone). ``tuning`` holds the timing constants, the clock
     and the controller step (tests inject theirs); the set-up and teardown are
     ``lifecycle``'s, the recovery of a silent vehicle ``recovery``'s. With ``rejoin`` (a
     restarted agent) the vehicle may already be in the air: the link resumes it, the agent
@@ -86,6 +89,12 @@ class Agent:
         self.start_tick = round(sc.swarm.start_s / sc.dt_s)  # the swarm's common k = 0
         self.delta = sc.formation.offset_array(sc.n)  # formation offsets δ (m), leader's 0
         self.dx, self.dy = (float(d) for d in self.delta[agent_id][:2])  # its own δ
+        # [formation] frame = "leader": δ is turned every tick (gather), θ less its slot
+        # heading φ; self.dx, self.dy then hold this tick's turned δ (world frame)
+        self.turn = sc.formation.frame == "leader"
+        self.offset = (self.dx, self.dy)  # δ as configured (leader frame when turning)
+        self.phis = [float(p) for p in sc.formation.heading_array(sc.n, sc.leader_command)]
+        self.phi = self.phis[agent_id]
         self.epoch = 0  # vehicle lives seen (0; +1 after every reconnect to a restarted vehicle)
         self.lost_mode: str | None = None  # the vehicle's mode while out of velocity control
         # the initial weights (w_c, w_a) and those the run starts from (a checkpoint on
@@ -102,11 +111,21 @@ class Agent:
         self._update_liveness = self.liveness.update
         # per in-neighbour: id, weight a_ij, its formation offset δ_j (floats)
         table = [(j, a, tuple(float(d) for d in self.delta[j])) for j, a in self.nbrs]
-        self._inputs = NeighbourInputs(
-            table, transport, dt_s=sc.dt_s, age_limit_ticks=self.age_limit_ticks,
-            wait_s=sc.swarm.neighbour_wait_s, realtime=realtime, clock=self.clock,
+        self._neighbours = NeighbourInputs(
+            table,
+            transport,
+            dt_s=sc.dt_s,
+            age_limit_ticks=self.age_limit_ticks,
+            wait_s=sc.swarm.neighbour_wait_s,
+            realtime=realtime,
+            clock=self.clock,
             waits=self.records.nbr_waits,
-        ).inputs  # fmt: skip
+        )
+        if self.turn and agent_id > 0:
+            idx, _, _ = sc.graph.neighbour_table()
+            row = sc.graph.reference_table()[agent_id - 1]
+            self._neighbours.turn = (int(idx[agent_id - 1][row == 1.0][0]), self.phis)
+        self._inputs = self._neighbours.inputs
         self.nbr_follower = np.array([[j != 0 for j, _ in self.nbrs]], dtype=bool)
         self.nbr_follower.flags.writeable = False
         u0, w0 = sc.leader_command
@@ -119,10 +138,6 @@ class Agent:
         self._steps = sc.steps
 
     # ------------------------------------------------------------------ life cycle
-    def setup(self) -> None:
-        """Wait for the neighbours, connect, stream at the control rate, hover at altitude."""
-        lifecycle.setup(self)
-
     def wait_for_start(self, *, exact: bool | None = None) -> VehicleSample | None:
         """The sample of the start tick (``lifecycle.wait_for_start``)."""
         return lifecycle.wait_for_start(self, exact=exact)
@@ -145,10 +160,20 @@ class Agent:
             ts.flags |= Flags.NO_CONTROL  # said at once: its neighbours must not follow it
             ts.detach()  # no step this tick
         self.tr.publish(
-            StateMsg(self.id, n, k * self.sc.dt_s, s.x_m, s.y_m, s.theta_rad,
-                     ts.u_last[0], ts.u_last[1], ts.u_nom_last[0], ts.u_nom_last[1],
-                     int(ts.flags))
-        )  # fmt: skip
+            StateMsg(
+                self.id,
+                n,
+                k * self.sc.dt_s,
+                s.x_m,
+                s.y_m,
+                s.theta_rad,
+                ts.u_last[0],
+                ts.u_last[1],
+                ts.u_nom_last[0],
+                ts.u_nom_last[1],
+                int(ts.flags),
+            )
+        )
 
     def gather(self, ts: TickState) -> None:
         """Phase 2: the in-neighbours' states of this tick → this tick's controller inputs
@@ -166,9 +191,21 @@ class Agent:
             ts.u_app = ts.u_nom = self._leader_u
             return
         s = ts.s
-        # the controller sees X − δ (consensus.formation_frame, in floats)
-        pose_f = (s.x_m - self.dx, s.y_m - self.dy, s.theta_rad)
-        nbr_pose, nbr_u, w, ts.n_missing, ts.max_age, ts.ages_txt = self._inputs(pose_f, ts.n)
+        if self.turn:  # X − R(ψ) δ, θ − φ (consensus.leader_frame_poses, in floats)
+            world = (s.x_m, s.y_m, s.theta_rad)
+            (
+                pose_f,
+                (self.dx, self.dy),
+                nbr_pose,
+                nbr_u,
+                w,
+                ts.n_missing,
+                ts.max_age,
+                ts.ages_txt,
+            ) = self._neighbours.inputs_turned(world, self.offset, self.phi, ts.n)
+        else:  # the controller sees X − δ (consensus.formation_frame, in floats)
+            pose_f = (s.x_m - self.dx, s.y_m - self.dy, s.theta_rad)
+            nbr_pose, nbr_u, w, ts.n_missing, ts.max_age, ts.ages_txt = self._inputs(pose_f, ts.n)
         if ts.st is None and ts.batch is None:
             assert self.w0 is not None, "lifecycle.prepare sets the initial weights"
             ts.st = controller.init_state(np.array([self.id]), np.array([pose_f]), *self.w0)
@@ -226,12 +263,11 @@ class Agent:
         if self.reported:
             self.sent.appendleft(tuple(u_app))
         if rec.log is not None:
-            rec.log.row(log_row(ts.n, k, k * sc.dt_s, ts.pose, u_app, ts.u_nom, out, r,
-                                ts.n_missing, ts.max_age, latency, int(ts.flags), ts.ages_txt,
-                                (self.dx, self.dy), self.epoch))  # fmt: skip
+            rec.log_tick(ts, k * sc.dt_s, (self.dx, self.dy), self.epoch)
         if self._view_put is not None and k % self._view_every == 0:
-            self._view_put("view", view_report(ts.n, k * sc.dt_s, out, r, ts.ages_txt, ts.flags,
-                                               self.summary))  # fmt: skip
+            self._view_put(
+                "view", view_report(ts.n, k * sc.dt_s, out, r, ts.ages_txt, ts.flags, self.summary)
+            )
         self.summary.steps += 1
         last = k >= self._steps - 1
         # every checkpoint_ticks, each agent at a tick of its own (agents of one process
@@ -248,7 +284,7 @@ class Agent:
         """Phase 6's end: the next sample ``nxt`` taken: what the vehicle flew observed
         ("reported"), the ticks it skipped counted and not learned across."""
         if self.reported and ts.inp is not None and ts.lost is None:
-            self._observe_flown(ts, nxt)
+            observe_flown(self, ts, nxt)
         gap = tick_of(nxt.time_boot_ms, self.sc.dt_s) - ts.n
         if gap > 1:
             self.summary.missed_ticks += gap - 1
@@ -267,35 +303,37 @@ class Agent:
             ts.st = fn(ts.st, _ROWS[0])
 
     # ------------------------------------------------------------------ helpers
-    def _observe_flown(self, ts: TickState, nxt: VehicleSample) -> None:
-        """swarm.observer_command "reported", after a step: the observer told what the
-        vehicle flew up to sample ``nxt``. For every sample since this tick's (those a late
-        agent skipped, then ``nxt``) the command the autopilot reports in force over the step
-        ending there replaces the one the observer predicted with (``controller.amend_command``;
-        a report that renders a command this agent sent, to float32, is taken as that
-        command's exact value), and each skipped sample is observed (``controller.observe``)
-        with the last command sent, so that no motion the observer did not predict is taken
-        for wind. A sample without a report keeps the command sent."""
-        sent = self.sent
-        u_last = tuple(ts.u_last)
-        pairs = self.link.flown_commands(ts.s.time_boot_ms, nxt)
-        last = len(pairs) - 1
-        for i, (smp, reported) in enumerate(pairs):
-            if reported is None:
-                self.summary.flown_unreported += 1
-            else:
-                flown = match_sent(reported, sent)
-                if flown != u_last:
-                    du = np.array([[flown[0] - u_last[0], flown[1] - u_last[1]]])
-                    self.update_state(ts, lambda st, rows, du=du: controller.amend_command(
-                        st, rows, du, self.params))  # fmt: skip
-                    self.summary.flown_amended += 1
-            if i < last:  # a sample the agent had no time to step
-                pose = np.array([[smp.x_m - self.dx, smp.y_m - self.dy, smp.theta_rad]])
-                u = np.array([u_last])
-                self.update_state(ts, lambda st, rows, pose=pose, u=u: controller.observe(
-                    st, rows, pose, u, self.params))  # fmt: skip
-                self.summary.skipped_observed += 1
+    def formation_pose(self, pose) -> np.ndarray:
+        """(1, 3) the formation-frame pose of a world ``pose`` (x, y m, θ rad) with this
+        agent's offset: δ as configured, or (frame = "leader") as turned at the last tick
+        with θ less the slot heading φ."""
+        if not self.turn:
+            return formation_frame(np.array([pose]), self.delta[self.id])
+        return np.array([[pose[0] - self.dx, pose[1] - self.dy, pose[2] - self.phi]])
+
+    def note_geofence(self, mode: str | None, t_s: float) -> None:
+        """Record the geofence breaches the autopilot announced (its STATUSTEXT, at the pose
+        and time of the newest sample when it came: paper frame, m; s from the start) in the
+        summary, with ``mode``, the mode the vehicle left velocity control for (None: none
+        seen). Called when the vehicle leaves velocity control and after the last tick (a
+        breach whose action changes no mode, report only); nothing is read per tick. A breach
+        whose text is lost shows only as the mode change (``uncontrolled_ticks``)."""
+        dt = self.sc.dt_s
+        for text, smp in self.link.geofence_breaches():
+            if smp is None:  # announced before the first sample: nowhere to say
+                self._add_breach(t_s, math.nan, math.nan, text, mode)
+                continue
+            at_s = (tick_of(smp.time_boot_ms, dt) - self.start_tick) * dt
+            self._add_breach(at_s, smp.x_m, smp.y_m, text, mode)
+
+    def _add_breach(self, t_s: float, x: float, y: float, text: str, mode: str | None) -> None:
+        self.summary.geofence_breaches.append(
+            {"t_s": round(t_s, 3), "x_m": round(x, 3), "y_m": round(y, 3), "text": text,
+             "mode": mode}
+        )  # fmt: skip
+        self.log.warning(f"agent {self.id}: geofence breached at ({x:.2f}, {y:.2f}) m, "
+                         f"t = {t_s:.2f} s: {text}"
+                         f"{f' (now {mode})' if mode else ''}")  # fmt: skip
 
     def _control_changed(self, lost: str | None, t_s: float, st, pose):
         """Report the vehicle leaving (``lost`` = its mode) or re-entering velocity control;
@@ -304,15 +342,20 @@ class Agent:
         want = self.link.velocity_mode()
         sysid = self.id + 1
         if lost is not None:
-            self.log.warning(f"agent {self.id}: vehicle sysid {sysid} left {want} (now {lost}) "
-                             f"at t = {t_s:.2f} s: not flying the consensus command; observer "
-                             f"and learner frozen until it is back in {want}")  # fmt: skip
+            self.note_geofence(lost, t_s)
+            self.log.warning(
+                f"agent {self.id}: vehicle sysid {sysid} left {want} (now {lost}) "
+                f"at t = {t_s:.2f} s: not flying the consensus command; observer "
+                f"and learner frozen until it is back in {want}"
+            )
         else:
-            self.log.info(f"agent {self.id}: vehicle sysid {sysid} back in {want} at "
-                          f"t = {t_s:.2f} s: flying on (observer restarted, learned weights "
-                          f"kept)")  # fmt: skip
+            self.log.info(
+                f"agent {self.id}: vehicle sysid {sysid} back in {want} at "
+                f"t = {t_s:.2f} s: flying on (observer restarted, learned weights "
+                f"kept)"
+            )
             if st is not None:
-                pose_f = formation_frame(np.array([pose]), self.delta[self.id])
+                pose_f = self.formation_pose(pose)
                 st = controller.restart(st, pose=pose_f, keep_learner=True)
         self.lost_mode = lost
         return st

@@ -4,7 +4,7 @@ An agent steps a batch of one 200 times a second; numpy's per-call overhead (~0.
 ufunc, a few µs per einsum, matmul or dataclass) made that step cost ~150 µs for ~300
 floating-point operations. This module evaluates the same law for N = 1 with Python floats,
 in the same order of operations as the batched code in ``controller.py``, ``consensus.py``,
-``learning.py`` and ``observer.py``, so the numbers are bit-identical (IEEE double: +, −, ×,
+``learning/`` and ``observer.py``, so the numbers are bit-identical (IEEE double: +, −, ×,
 ÷ and √ are correctly rounded, so the same operations in the same order give the same bits):
 
 - sums over a batch row are left folds (numpy's ``sum`` over < 8 contiguous elements is one;
@@ -19,196 +19,50 @@ in the same order of operations as the batched code in ``controller.py``, ``cons
   size), so an agent's numbers are the same in a batch of one, in a process's batch of K and
   in the reference's batch of all.
 
-It covers the configurations the agents fly (every observer; gradient critic; gradient or
-greedy actor; any optimiser; "actor" or "critic" applied; any feed-forward; probing; limits;
-float32 commands) with diagonal cost weights and ≤ 7 in-neighbours. Anything else — and any
+It covers the configurations the agents fly (every observer, with or without the velocity-loop
+model of docs/multicopter.md, whose observer-only ticks and amendments run the batch code;
+gradient critic; gradient or greedy actor; any optimiser; "actor" or "critic" applied; any
+feed-forward; probing; limits; float32 commands) with diagonal cost weights and ≤ 7 in-neighbours. Anything else — and any
 tick that is not ordinary (the agent holds or held, the numerical guard fires, a value is not
 finite) — returns None and ``controller.step`` runs the batch code instead, so rare paths have
 one implementation only. The parity is pinned by ``tests/core/test_step_one.py`` (every preset,
 random inputs, exact equality) and end to end by the launched-vs-simulate parity tests.
+
+The float helpers (``make``, the one-agent forms of the quadratic cost, the critic gradient
+and the greedy actor) are in ``step_one_floats``; the observer-only tick and the amendment of
+one row (``observe_row``, ``amend_row``) in ``step_one_rows``, importable from here.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import fields
 
 import numpy as np
 
 from swarm_common.model import wrap_angle
 from swarm_ctl.core import learning, observer
 from swarm_ctl.core.probe import probe_signal
+from swarm_ctl.core.step_one_floats import grad_z as _grad_z
+from swarm_ctl.core.step_one_floats import greedy as _greedy
+from swarm_ctl.core.step_one_floats import make as _make
+from swarm_ctl.core.step_one_floats import quad as _quad
+from swarm_ctl.core.step_one_plan import KNOWN_CONTROLLER as KNOWN_CONTROLLER
+from swarm_ctl.core.step_one_plan import KNOWN_LEARNER as KNOWN_LEARNER
+from swarm_ctl.core.step_one_plan import KNOWN_OBSERVER as KNOWN_OBSERVER
+from swarm_ctl.core.step_one_plan import plan_for
+from swarm_ctl.core.step_one_plan import supported as supported
+from swarm_ctl.core.step_one_rows import amend_row as amend_row
+from swarm_ctl.core.step_one_rows import observe_row as observe_row
 from swarm_ctl.core.types import ControllerState, Output
 
 _MAX_K = 7  # numpy sums fewer than 8 contiguous elements as a left fold
 
-# The parameter fields this path knows; a field added elsewhere disables it (the batch code
-# runs) until it is taught here: tests/core/test_step_one.py fails loudly if that happens.
-KNOWN_CONTROLLER = frozenset(
-    [
-        "dt_s",
-        "observer",
-        "learner",
-        "compensate",
-        "applied",
-        "feedforward",
-        "leader_command",
-        "learn",
-        "probe_amplitude",
-        "probe_decay_s",
-        "command_float32",
-        "guard",
-        "guard_weight_max",
-        "guard_command_max",
-        "u_max",
-        "kanayama_gains",
-    ]
-)
-KNOWN_LEARNER = frozenset(
-    [
-        "rho_critic",
-        "rho_actor",
-        "optimizer",
-        "momentum_beta",
-        "normalized",
-        "features",
-        "mu",
-        "s_ii",
-        "r_ii",
-        "r_ij",
-        "critic",
-        "actor_eps",
-        "critic_eps",
-        "actor",
-        "lstd_window",
-        "lstd_eps",
-        "lstd_reg",
-        "lstd_offpolicy",  # matters only with critic = "lstd", which runs the batch code
-        "lstd_min_excitation",  # likewise
-        "neighbour_cost",
-    ]
-)
-KNOWN_OBSERVER = frozenset(
-    [
-        "alpha",
-        "zeta",
-        "gamma",
-        "varsigma",
-        "lam",
-        "beta",
-        "chi",
-        "eta",
-        "kind",
-        "scheme",
-        "inner_gain",
-        "model_lag_s",  # > 0: the batch code (observer.predict's velocity-loop model)
-        "model_frame",
-    ]
-)
-
-
-def _diag(m: np.ndarray) -> tuple[float, ...] | None:
-    m = np.asarray(m, dtype=float)
-    if m.ndim != 2 or m.shape[0] != m.shape[1] or np.count_nonzero(m - np.diag(np.diag(m))):
-        return None
-    return tuple(float(x) for x in np.diag(m))
-
-
-class _Plan:
-    """Per-ControllerParams constants of the fast path (None ``ok``: use the batch code)."""
-
-    def __init__(self, p) -> None:
-        self.p = p  # keeps p alive: the cache is keyed by id(p)
-        self.ok = self._check(p)
-        if not self.ok:
-            return
-        lp = p.learner
-        self.op = p.observer.effective()
-        self.s_d = _diag(lp.s_ii)
-        self.r_d = _diag(lp.r_ii)
-        self.rij_d = _diag(lp.r_ij if lp.neighbour_cost else 0.0 * lp.r_ij)
-        self.rinv_d = _diag(lp.r_ii_inv)
-        self.r_ii = [[float(x) for x in row] for row in np.asarray(lp.r_ii, dtype=float)]
-        self.kstar = -0.5 * lp.mu * p.dt_s  # (−0.5 μ) T, as optimal_command groups it
-        self.dz = p.dt_s * self.op.zeta
-        self.da = p.dt_s * self.op.alpha
-        self.probe = p.probe_amplitude[0] != 0.0 or p.probe_amplitude[1] != 0.0
-        self.clip = p.u_max[0] != math.inf or p.u_max[1] != math.inf
-        self.u_hi = [float(x) for x in np.asarray(p.u_max, dtype=float)]
-        self.u_lo = [float(x) for x in -np.asarray(p.u_max, dtype=float)]
-        self.f32 = np.zeros(2, dtype=np.float32)
-        self.lead = [float(x) for x in np.asarray(p.leader_command, dtype=float)]
-
-    @staticmethod
-    def _check(p) -> bool:
-        if {f.name for f in fields(p)} != KNOWN_CONTROLLER:
-            return False
-        lp, op = p.learner, p.observer
-        if {f.name for f in fields(lp)} != KNOWN_LEARNER:
-            return False
-        if {f.name for f in fields(op)} != KNOWN_OBSERVER:
-            return False
-        if op.model_lag_s != 0.0:
-            return False
-        if lp.critic != "gradient" or lp.actor not in ("gradient", "greedy"):
-            return False
-        if lp.features not in ("body", "global") or p.applied not in ("actor", "critic"):
-            return False
-        if lp.optimizer not in ("sgd", "paper_momentum", "heavy_ball"):
-            return False
-        if p.feedforward not in ("neighbours", "leader", "off"):
-            return False
-        mats = (lp.s_ii, lp.r_ii, lp.r_ij, lp.r_ii_inv)
-        return all(_diag(m) is not None for m in mats)
-
-
-_PLANS: dict[int, _Plan] = {}
 _FALSE = np.zeros(1, dtype=bool)
 _FALSE.flags.writeable = False
 # the state's used_prev (controller.used_mask) for each mask of up to _MAX_K neighbours
 _USED = tuple(np.array([m], dtype=np.int64) for m in range(1 << _MAX_K))
 for _u in _USED:
     _u.flags.writeable = False
-
-
-def plan_for(p) -> _Plan:
-    """The (cached) plan of ControllerParams ``p``."""
-    pl = _PLANS.get(id(p))
-    if pl is None or pl.p is not p:
-        if len(_PLANS) > 64:
-            _PLANS.clear()
-        pl = _PLANS[id(p)] = _Plan(p)
-    return pl
-
-
-def supported(p) -> bool:
-    """Whether ``controller.step`` takes the fast path for a batch of one with params ``p``."""
-    return plan_for(p).ok
-
-
-def _make(cls, **values):
-    """``cls(**values)`` for a frozen dataclass, without its per-field ``object.__setattr__``
-    (~3 µs for ControllerState): the same object (no ``__post_init__``, a plain ``__dict__``;
-    checked, else the constructor runs). Every field must be given (the parity test checks)."""
-    if cls not in _PLAIN:
-        _PLAIN[cls] = not hasattr(cls, "__post_init__") and not hasattr(cls, "__slots__")
-    if not _PLAIN[cls] or len(values) != len(cls.__dataclass_fields__):
-        return cls(**values)
-    obj = object.__new__(cls)
-    obj.__dict__.update(values)
-    return obj
-
-
-_PLAIN: dict[type, bool] = {}
-
-
-def _quad(x: list[float], d: tuple[float, ...]) -> float:
-    # einsum("...i,ij,...j->...", x, D, x) for a diagonal D: the off-diagonal products are
-    # (signed) zeros and the diagonal ones are added from 0.0 in index order
-    s = 0.0
-    for xi, di in zip(x, d, strict=True):
-        s = s + xi * di * xi
-    return s
 
 
 def step_one(st, inp, p):
@@ -399,15 +253,33 @@ def step_one(st, inp, p):
     r = math.sqrt(xs0 * xs0 + xs1 * xs1 + xs2 * xs2)
     g = observer.gain(np.array([r]), op.eta, op.lam, op.chi, op.inner_gain).tolist()[0]
     co, so = cs[1], sn[1]
-    lt0 = xs0 * co + xs1 * so
     dh = obs.d_hat[0].tolist()
     k_d = pl.dz * g
-    dh0 = dh[0] + k_d * lt0
-    dh1 = dh[1] + k_d * xs2
+    model = pl.model
+    if model == 2:  # observer.correct, multicopter model: D̂ in three world channels
+        dwp = [0.0, 0.0, 0.0] if obs.d_world is None else obs.d_world[0].tolist()
+        dw0, dw1, dw2 = dwp[0] + k_d * xs0, dwp[1] + k_d * xs1, dwp[2] + k_d * xs2
+        dh0, dh1 = dw0 * c + dw1 * s, dw2
+        dlat = dw1 * c - dw0 * s
+    else:
+        lt0 = xs0 * co + xs1 * so
+        dh0 = dh[0] + k_d * lt0
+        dh1 = dh[1] + k_d * xs2
     if p.guard and not (math.isfinite(dh0) and math.isfinite(dh1)):
         return None
+    # observer.compensation: d̂, or with the model its lead through the lag
+    if model == 0:
+        cp0, cp1 = dh0, dh1
+    elif model == 1:
+        kl = pl.k_lead
+        cp0, cp1 = dh0 + kl * (dh0 - dh[0]), dh1 + kl * (dh1 - dh[1])
+    else:
+        kl = pl.k_lead
+        ld0, ld1 = dw0 + kl * (dw0 - dwp[0]), dw1 + kl * (dw1 - dwp[1])
+        cp0, cp1 = ld0 * c + ld1 * s, dw2
+        clat = ld1 * c - ld0 * s
     if p.compensate:
-        ua0, ua1 = un0 - dh0, un1 - dh1
+        ua0, ua1 = un0 - cp0, un1 - cp1
     else:
         ua0, ua1 = un0, un1
     if pl.clip:
@@ -418,15 +290,39 @@ def step_one(st, inp, p):
         b[0] = ua0
         b[1] = ua1
         ua0, ua1 = b.tolist()
+    if model == 2:  # controller.lateral_command
+        ulat = -clat if p.compensate else 0.0
+        if pl.u_hi[0] != math.inf:
+            ulat = min(max(ulat, pl.u_lo[0]), pl.u_hi[0])
+        if p.command_float32:
+            b = pl.f32
+            b[0] = ulat
+            ulat = b.tolist()[0]
 
     # observer.predict
     ri = math.sqrt(xi0 * xi0 + xi1 * xi1 + xi2 * xi2)
     h = observer.gain(np.array([ri]), op.gamma, op.varsigma, op.beta, op.inner_gain).tolist()[0]
-    v0, v1 = ua0 + dh0, ua1 + dh1
     k_x = pl.da * h
-    nx0 = xh[0] + dt * (v0 * c) + k_x * xi0
-    nx1 = xh[1] + dt * (v0 * s) + k_x * xi1
-    nx2 = xh[2] + dt * v1 + k_x * xi2
+    if model == 0:
+        v0, v1 = ua0 + dh0, ua1 + dh1
+        nx0 = xh[0] + dt * (v0 * c) + k_x * xi0
+        nx1 = xh[1] + dt * (v0 * s) + k_x * xi1
+        nx2 = xh[2] + dt * v1 + k_x * xi2
+    else:
+        ub = [0.0, 0.0] if obs.u_bar is None else obs.u_bar[0].tolist()
+        a_m = pl.a_m
+        if model == 1:
+            ub0, ub1 = ub[0] + a_m * (ua0 - ub[0]), ub[1] + a_m * (ua1 - ub[1])
+            r0, r1, r2 = ub0 * c, ub0 * s, ub1
+            q0, q1, q2 = dh0 * c, dh0 * s, dh1
+        else:
+            t0, t1 = ua0 * c - ulat * s, ua0 * s + ulat * c
+            ub0, ub1 = ub[0] + a_m * (t0 - ub[0]), ub[1] + a_m * (t1 - ub[1])
+            r0, r1, r2 = ub0, ub1, ua1
+            q0, q1, q2 = dw0, dw1, dw2
+        nx0 = xh[0] + dt * (r0 + q0) + k_x * xi0
+        nx1 = xh[1] + dt * (r1 + q1) + k_x * xi1
+        nx2 = xh[2] + dt * (r2 + q2) + k_x * xi2
     if not all(map(math.isfinite, (nx0, nx1, nx2, un0, un1, ua0, ua1))):
         return None
 
@@ -469,15 +365,22 @@ def step_one(st, inp, p):
     e = buf[None, 5:8]
     uffa = buf[None, 10:12]
     theta = buf[12:13]
+    u_bar = d_world = d_lat = u_lateral = None
+    if model:
+        u_bar = np.array([[ub0, ub1]])
+        if model == 2:
+            d_world, d_lat = np.array([[dw0, dw1, dw2]]), np.array([dlat])
+            u_lateral = np.array([ulat])
     new_obs = _make(
         observer.ObserverState,
         x_hat=buf[None, 13:16],
         d_hat=d_hat,
         theta_prev=theta,
         xi_prev=xi,
-        u_bar=None,
-        d_world=None,
-        d_lat=None,
+        u_bar=u_bar,
+        d_world=d_world,
+        d_lat=d_lat,
+        a_bar=None,
     )
     new = _make(
         ControllerState,
@@ -513,116 +416,6 @@ def step_one(st, inp, p):
         guard=_FALSE,
         u_ff=uffa,
         held=_FALSE,
-        u_lateral=None,
+        u_lateral=u_lateral,
     )
     return new, out
-
-
-def observe_row(st, row: int, pose: np.ndarray, u: np.ndarray, p):
-    """``controller.observe`` of one row of a batch (pose (1, 3), u (1, 2)), in floats
-    (observer.correct then observer.predict, the operations of ``step_one``'s observer part);
-    None where the batch code must run (a params set the fast path does not cover, a
-    non-finite estimate)."""
-    pl = plan_for(p)
-    if not pl.ok:
-        return None
-    op, dt, obs = pl.op, p.dt_s, st.obs
-    px, py, pth = pose[0].tolist()
-    xh = obs.x_hat[row].tolist()
-    xi0, xi1, xi2 = px - xh[0], py - xh[1], wrap_angle(pth - xh[2])
-    if op.scheme == "explicit":
-        xs0, xs1, xs2 = obs.xi_prev[row].tolist()
-    else:
-        xs0, xs1, xs2 = xi0, xi1, xi2
-    r = math.sqrt(xs0 * xs0 + xs1 * xs1 + xs2 * xs2)
-    g = observer.gain(np.array([r]), op.eta, op.lam, op.chi, op.inner_gain).tolist()[0]
-    ang = np.array([pth, obs.theta_prev[row]])
-    (c, co), (s, so) = np.cos(ang).tolist(), np.sin(ang).tolist()
-    dh = obs.d_hat[row].tolist()
-    k_d = pl.dz * g
-    dh0 = dh[0] + k_d * (xs0 * co + xs1 * so)
-    dh1 = dh[1] + k_d * xs2
-    ri = math.sqrt(xi0 * xi0 + xi1 * xi1 + xi2 * xi2)
-    h = observer.gain(np.array([ri]), op.gamma, op.varsigma, op.beta, op.inner_gain).tolist()[0]
-    u0, u1 = u[0].tolist()
-    v0, v1 = u0 + dh0, u1 + dh1
-    k_x = pl.da * h
-    nx0 = xh[0] + dt * (v0 * c) + k_x * xi0
-    nx1 = xh[1] + dt * (v0 * s) + k_x * xi1
-    nx2 = xh[2] + dt * v1 + k_x * xi2
-    if not all(map(math.isfinite, (dh0, dh1, nx0, nx1, nx2))):
-        return None
-    if obs.x_hat.shape[0] == 1:
-        buf = np.array([nx0, nx1, nx2, dh0, dh1, pth, xi0, xi1, xi2])
-        buf.flags.writeable = False
-        new = _make(observer.ObserverState, x_hat=buf[None, 0:3], d_hat=buf[None, 3:5],
-                    theta_prev=buf[5:6], xi_prev=buf[None, 6:9], u_bar=None, d_world=None,
-                    d_lat=None)  # fmt: skip
-        return _with_obs(st, new)
-    x_hat, d_hat = obs.x_hat.copy(), obs.d_hat.copy()
-    theta_prev, xi_prev = obs.theta_prev.copy(), obs.xi_prev.copy()
-    x_hat[row] = (nx0, nx1, nx2)
-    d_hat[row] = (dh0, dh1)
-    theta_prev[row] = pth
-    xi_prev[row] = (xi0, xi1, xi2)
-    new = _make(observer.ObserverState, x_hat=x_hat, d_hat=d_hat, theta_prev=theta_prev,
-                xi_prev=xi_prev, u_bar=None, d_world=None, d_lat=None)  # fmt: skip
-    return _with_obs(st, new)
-
-
-def amend_row(st, row: int, du: np.ndarray, p):
-    """``controller.amend_command`` of one row of a batch (du (1, 2)), in floats
-    (observer.amend)."""
-    obs = st.obs
-    d0, d1 = du[0].tolist()
-    x0, x1, x2 = obs.x_hat[row].tolist()
-    t = obs.theta_prev[row : row + 1]
-    c, s = np.cos(t).tolist()[0], np.sin(t).tolist()[0]
-    dt = p.dt_s
-    new_row = (x0 + dt * (d0 * c), x1 + dt * (d0 * s), x2 + dt * d1)
-    if obs.x_hat.shape[0] == 1:
-        x_hat = np.array([new_row])
-        x_hat.flags.writeable = False
-    else:
-        x_hat = obs.x_hat.copy()
-        x_hat[row] = new_row
-    new = _make(observer.ObserverState, x_hat=x_hat, d_hat=obs.d_hat, theta_prev=obs.theta_prev,
-                xi_prev=obs.xi_prev, u_bar=obs.u_bar, d_world=obs.d_world,
-                d_lat=obs.d_lat)  # fmt: skip
-    return _with_obs(st, new)
-
-
-def _with_obs(st, obs):
-    """``dataclasses.replace(st, obs=obs)`` without its per-field cost (``_make``)."""
-    values = {f: getattr(st, f) for f in st.__dataclass_fields__}
-    values["obs"] = obs
-    return _make(type(st), **values)
-
-
-def _grad_z(wc: list[float], z0: float, z1: float, z2: float) -> list[float]:
-    """learning.critic_grad_z for one agent: M z with M = [[2w1, w4, w5], [w4, 2w2, w6],
-    [w5, w6, 2w3]], each row summed left to right as the batch's elementwise sum is (the
-    factors 2 and 1 are exact)."""
-    w0, w1, w2, w3, w4, w5 = wc
-    return [
-        (2.0 * w0) * z0 + w3 * z1 + w4 * z2,
-        w3 * z0 + (2.0 * w1) * z1 + w5 * z2,
-        w4 * z0 + w5 * z1 + (2.0 * w2) * z2,
-    ]
-
-
-def _greedy(wc: list[float], gain: float, mu: float, dt: float, r: list[list[float]]):
-    """learning.greedy_actor for one agent: W_a (3 × 2) as nested lists."""
-    ct = gain * dt
-    r0 = [wc[0] * ct, 0.5 * wc[3] * ct, 0.5 * wc[4] * ct]
-    r2 = [0.5 * wc[4] * ct, 0.5 * wc[5] * ct, wc[2] * ct]
-    m00 = r[0][0] + mu * ct * r0[0]
-    m01 = r[0][1] + mu * ct * r0[2]
-    m10 = r[1][0] + mu * ct * r2[0]
-    m11 = r[1][1] + mu * ct * r2[2]
-    f = mu / (m00 * m11 - m01 * m10)
-    a, b = f * m11, f * m01
-    k0 = [a * x - b * y for x, y in zip(r0, r2, strict=True)]
-    a, b = f * m00, f * m10
-    k1 = [a * y - b * x for x, y in zip(r0, r2, strict=True)]
-    return [[-k0[i], -k1[i]] for i in range(3)]

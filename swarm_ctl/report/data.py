@@ -10,13 +10,33 @@ from pathlib import Path
 
 import numpy as np
 
+from swarm_common import multicopter
 from swarm_ctl import metrics
 from swarm_ctl.core import learning
 
 TRAJECTORY_COLUMNS = (
-    "step", "t_s", "agent", "x", "y", "theta", "v", "w", "d1", "d2", "x_hat", "y_hat",
-    "theta_hat", "d1_hat", "d2_hat", "e_x", "e_y", "e_theta", "J_hat", "wc_norm", "wa_norm",
-)  # fmt: skip
+    "step",
+    "t_s",
+    "agent",
+    "x",
+    "y",
+    "theta",
+    "v",
+    "w",
+    "d1",
+    "d2",
+    "x_hat",
+    "y_hat",
+    "theta_hat",
+    "d1_hat",
+    "d2_hat",
+    "e_x",
+    "e_y",
+    "e_theta",
+    "J_hat",
+    "wc_norm",
+    "wa_norm",
+)
 
 
 def trajectory_table(res, trial: int = 0) -> np.ndarray:
@@ -117,9 +137,15 @@ def learning_metrics(res, trial: int = 0) -> dict[str, dict[str, float]]:
     )
     with np.errstate(all="ignore"):
         pr = learning.policy_report(
-            res.final_w_c[trial], res.final_w_a[trial], sc.graph.gain, v0, w0,
-            res.pose[-1, trial, 1:, 2], lp, sc.dt_s,
-        )  # fmt: skip
+            res.final_w_c[trial],
+            res.final_w_a[trial],
+            sc.graph.gain,
+            v0,
+            w0,
+            res.pose[-1, trial, 1:, 2],
+            lp,
+            sc.dt_s,
+        )
     out = {}
     for i in range(sc.n):
         out[str(i + 1)] = {
@@ -136,7 +162,8 @@ def run_metrics(res, trial: int = 0) -> dict:
     trial of a SimResult, the consensus verdict, the minimum inter-vehicle distance and the
     ticks left out.
 
-    Consensus is measured in the formation frame (X_i − δ_i, metrics.consensus_verdict); the
+    Consensus is measured in the formation frame (X_i − δ_i, metrics.consensus_verdict; with
+    formation.frame = "leader" X_i − R(θ_0) δ_i and θ_i − φ_i, the leader's true heading); the
     separation on the true positions, in 3-D when the vehicles fly at different altitudes."""
     sc = res.scenario
     idx, _, isf = sc.graph.neighbour_table()
@@ -147,17 +174,38 @@ def run_metrics(res, trial: int = 0) -> dict:
     ok = np.ones(res.t_s.size, dtype=bool) if div >= 0 else recorded_ticks(res, trial)
     t = res.t_s[ok]
     pose = res.pose[ok, trial].copy()
-    pose[:, :, :2] -= sc.formation.offset_array(sc.n)  # the formation frame X − δ
+    if sc.formation.frame == "leader":  # the true slots: δ turned by the leader's heading
+        from swarm_ctl.core.consensus import rotate_offsets
+
+        th0 = pose[:, :1, 2]
+        pose[:, :, :2] -= rotate_offsets(sc.formation.offset_array(sc.n)[None], th0)
+        pose[:, :, 2] -= sc.formation.heading_array(sc.n, sc.leader_command)
+    else:
+        pose[:, :, :2] -= sc.formation.offset_array(sc.n)  # the formation frame X − δ
+    d_true = res.d[ok, trial, 1:]
+    if sc.vehicle.frame == "multicopter":  # d is air velocity: its effect in d̂'s channels
+        mp = multicopter.MulticopterParams.from_limits(sc.vehicle.limits)
+        d_true = multicopter.wind_effect(d_true, res.pose[ok, trial, 1:, 2], sc.dt_s, mp)[..., :2]
     obs = {
-        str(i + 1): metrics.observer_metrics(t, res.d[ok, trial, i + 1], res.d_hat[ok, trial, i])
+        str(i + 1): metrics.observer_metrics(t, d_true[:, i], res.d_hat[ok, trial, i])
         for i in range(sc.n)
     }
     u_ff = getattr(res, "u_ff", None)
     cons = metrics.consensus_metrics(
-        t, pose, res.u[ok, trial], res.e[ok, trial], res.u_nom[ok, trial],
-        idx, isf, lp.s_ii, lp.r_ii, lp.r_ij, lp.mu, sc.dt_s,
+        t,
+        pose,
+        res.u[ok, trial],
+        res.e[ok, trial],
+        res.u_nom[ok, trial],
+        idx,
+        isf,
+        lp.s_ii,
+        lp.r_ii,
+        lp.r_ij,
+        lp.mu,
+        sc.dt_s,
         None if u_ff is None else u_ff[ok, trial],
-    )  # fmt: skip
+    )
     verdict = metrics.consensus_verdict(t, pose)
     away = metrics.flew_away_step(pose)
     alt = getattr(res, "alt_m", None)
@@ -168,7 +216,7 @@ def run_metrics(res, trial: int = 0) -> dict:
     )
     pos = np.concatenate([res.pose[:, trial, :, :2], alt[..., None]], axis=-1)
     d_min, k_min, pair = metrics.min_separation(pos)
-    radius = sc.formation.min_separation_m
+    radius = sc.safety.min_separation_m if sc.safety.enabled else sc.formation.min_separation_m
     guard = res.guard_count[trial].tolist() if res.guard_count is not None else [0] * sc.n
     lc = sc.learning
     return {
@@ -193,6 +241,8 @@ def run_metrics(res, trial: int = 0) -> dict:
         "consensus": verdict,
         "formation": {
             "preset": sc.formation.preset,
+            "frame": sc.formation.frame,
+            "follower_cycles": sc.graph.follower_cycles(),
             "offsets_m": [list(o) for o in sc.formation.offsets] or "none (δ = 0)",
             "layers": sc.formation.layers,
             "layer_step_m": sc.formation.layer_step_m,
@@ -209,7 +259,56 @@ def run_metrics(res, trial: int = 0) -> dict:
         "learning_metrics": learning_metrics(res, trial),
         "guard_resets": guard,
         "loop_s": float(res.loop_s) if math.isfinite(res.loop_s) else 0.0,
+        "safety": safety_metrics(res, trial, ok, d_min),
     }
+
+
+def slot_separation(sc) -> float:
+    """The smallest distance (m, 3-D with the altitude layers) between two slots of the
+    formation (the leader's at 0, follower i's at δ_i): where the swarm would be at exact
+    consensus. inf with fewer than two vehicles."""
+    pos = np.concatenate([sc.formation.offset_array(sc.n), sc.altitudes()[:, None]], axis=1)
+    return metrics.min_separation(pos[None])[0]
+
+
+def safety_metrics(res, trial: int, ok: np.ndarray, d_min: float) -> dict:
+    """The separation layer's record of one trial (docs/safety.md, docs/metrics.md):
+    ``enabled``; r and the slots' own separation; how often it changed a command (ticks, % of
+    follower ticks), by how much (mean over its interventions and max of ‖Δu‖), ticks with no
+    feasible command, its cost per tick (µs per agent step) and whether it held r."""
+    sc = res.scenario
+    sp = sc.safety
+    out: dict = {"enabled": sp.enabled, "radius_m": sp.min_separation_m}
+    if not sp.enabled:
+        return out
+    act = getattr(res, "safety_active", None)
+    slots = slot_separation(sc)
+    out.update(
+        {
+            "horizon_s": sp.horizon_s,
+            "margin_m": sp.margin_m,
+            "lookahead_m": sp.lookahead_m,
+            "slot_separation_m": slots,
+            "held": bool(d_min >= sp.min_separation_m),
+        }
+    )
+    out["applied"] = act is not None
+    if act is None:  # a launched swarm: its agents do not run the layer yet (docs/safety.md)
+        return out
+    a = act[ok, trial]
+    du = res.safety_du[ok, trial]
+    steps = res.t_s.size * sc.n
+    out.update(
+        {
+            "active_ticks": int(a.sum()),
+            "active_pct": float(100.0 * a.mean()) if a.size else 0.0,
+            "du_mean": float(du[a].mean()) if a.any() else 0.0,
+            "du_max": float(du.max()) if du.size else 0.0,
+            "infeasible_ticks": int(res.safety_infeasible[ok, trial].sum()),
+            "us_per_tick": float(1e6 * res.safety_s / max(steps, 1)),
+        }
+    )
+    return out
 
 
 def write_json(obj: dict, path: Path) -> None:

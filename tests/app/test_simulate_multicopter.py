@@ -9,10 +9,14 @@ from swarm_ctl.config import DEFAULT_CONFIG
 
 def test_a_swarm_that_flies_away_exits_diverged_and_says_so(tmp_path, capsys):
     """The paper's controller on a lagged multicopter (0.3 s, paper wind as air velocity):
-    kilometres of error with every step finite, exit status 3, and the verdict says why."""
+    kilometres of error with every step finite, exit status 3, and the verdict says why.
+    (ArduCopter's acceleration and jerk limits, WPNAV_ACCEL and PSC_JERK_XY, lifted: with
+    them the same swarm is slower to leave, tens of metres in 12 s.)"""
     cfg = tmp_path / "mc.toml"
     text = DEFAULT_CONFIG.read_text().replace(
-        'personality = "ardupilot"', 'personality = "ardupilot"\nframe = "multicopter"'
+        'personality = "ardupilot"',
+        'personality = "ardupilot"\nframe = "multicopter"\nvelocity_lag_s = 0.3\n'
+        "max_accel_m_s2 = 1e4\nmax_jerk_m_s3 = 1e6",
     )
     cfg.write_text(text)
     code = cli.main(["simulate", str(cfg), "--no-figures", "--duration", "12",
@@ -31,3 +35,36 @@ def test_multicopter_only_keys_are_refused_in_the_unicycle_frame(tmp_path, capsy
     assert cli.main(["simulate", str(cfg), "--no-figures", "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "vehicle.max_accel_m_s2" in err[0] and "multicopter" in err[0]
+
+
+def _verdict(cfg: str, over: dict) -> tuple[dict, str]:
+    from swarm_ctl import config, report, sim
+
+    res = sim.simulate(config.load(cfg, over))
+    m = report.run_metrics(res)
+    return m, report.verdict_line(m)
+
+
+def test_the_lag_aware_controller_flies_the_lagged_multicopter_and_its_control_does_not():
+    """configs/paper-multicopter.toml (τ = τ_m = 0.6 s, paper wind as air velocity), 40 s: consensus inside the 5 % band with a steady error below
+    0.1 m and no guard reset; the observer tracks the wind's effect (its estimate against
+    swarm_common.multicopter.wind_effect); with compensate = false it is not reached."""
+    lag = {"vehicle": {"velocity_lag_s": 0.6}, "observer": {"model_lag_s": 0.6},
+           "timing": {"duration_s": 40.0}}  # fmt: skip
+    m, line = _verdict("paper-multicopter", lag)
+    assert m["consensus"]["reached"], line
+    assert m["consensus_metrics"]["ss_pos_m"] < 0.1 and sum(m["guard_resets"]) == 0
+    assert m["observer_metrics"]["1"]["steady"] < 0.05
+    off, line = _verdict("paper-multicopter", {**lag, "controller": {"compensate": False}})
+    assert not off["consensus"]["reached"], line
+    assert off["consensus_metrics"]["ss_pos_m"] > 3 * m["consensus_metrics"]["ss_pos_m"]
+
+
+def test_the_unicycle_with_a_lag_and_a_model_twice_too_slow_reaches_consensus():
+    """The unicycle frame, velocity_lag_s 0.3 s, the controller assuming 0.6 s (a separate
+    key), the paper's wind, 40 s: reached, no guard reset."""
+    over = {"vehicle": {"velocity_lag_s": 0.3}, "timing": {"duration_s": 40.0},
+            "observer": {"model_lag_s": 0.6, "alpha": 10.172598565961326,
+                         "zeta": 10.12927773359105}}  # fmt: skip
+    m, line = _verdict("paper", over)
+    assert m["consensus"]["reached"] and sum(m["guard_resets"]) == 0, line

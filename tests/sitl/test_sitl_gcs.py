@@ -3,6 +3,7 @@ typed parameters, MAVFTP NAK, PROTOCOL_VERSION, the mission microservice, AUTO f
 
 from __future__ import annotations
 
+import itertools
 import math
 import struct
 import time
@@ -82,22 +83,26 @@ def test_a_vehicle_faster_than_a_field_can_say_streams_on():
 
 @pytest.mark.parametrize("personality", PERS)
 def test_geofence_bit_follows_the_fence_parameter(personality):
+    """SYS_STATUS's geofence bit as each autopilot reports it (sitl_sim.fence): ArduPilot's
+    FENCE_TYPE fences are present by default, enabled with FENCE_ENABLE; PX4's fence is present
+    once a limit is set (GF_MAX_HOR_DIST), enabled by GF_ACTION (default 2, Hold). Healthy
+    (no breach), so MAVProxy reports no "fence breach"."""
     core = core_of(personality)
     c = Client(core)
-    name = "FENCE_ENABLE" if personality == "ardupilot" else "GF_ACTION"
+    name = "FENCE_ENABLE" if personality == "ardupilot" else "GF_MAX_HOR_DIST"
     sys_status = M.MAVLINK_MSG_ID_SYS_STATUS
 
     def bits():
         msgs = c.command(M.MAV_CMD_REQUEST_MESSAGE, sys_status)[1]
         m = next(m for m in msgs if m.get_type() == "SYS_STATUS")
-        return m.onboard_control_sensors_present, m.onboard_control_sensors_health
+        return [bool(b & M.MAV_SYS_STATUS_GEOFENCE) for b in (m.onboard_control_sensors_present,
+                m.onboard_control_sensors_enabled, m.onboard_control_sensors_health)]  # fmt: skip
 
-    assert not bits()[0] & M.MAV_SYS_STATUS_GEOFENCE  # off: not present, so no "breach"
+    assert bits() == [personality == "ardupilot", False, True]
     ptype = core.vehicles[0].param_types[name]
-    value = 1.0 if personality == "ardupilot" else struct.unpack("<f", struct.pack("<i", 1))[0]
+    value = 1.0 if personality == "ardupilot" else 100.0  # enable / a 100 m circle
     c.send(M.MAVLink_param_set_message(1, 1, name.encode(), value, ptype))
-    present, health = bits()
-    assert present & health & M.MAV_SYS_STATUS_GEOFENCE  # on and healthy
+    assert bits() == [True, True, True]  # on and healthy
 
 
 @pytest.mark.parametrize("personality", PERS)
@@ -109,9 +114,11 @@ def test_parameters_carry_their_types_and_the_personalitys_names(personality):
     assert len(params) == msgs[0].param_count and len(params) >= 20
     assert sorted(m.param_index for m in msgs) == list(range(len(params)))
     names = {
-        "ardupilot": ("WPNAV_SPEED", "WPNAV_SPEED_UP", "LAND_SPEED", "GUID_TIMEOUT"),
-        "px4": ("MIS_TAKEOFF_ALT", "MPC_XY_CRUISE", "MPC_LAND_SPEED", "COM_OF_LOSS_T"),
-    }[personality]
+        "ardupilot": ("WPNAV_SPEED", "WPNAV_SPEED_UP", "LAND_SPEED", "GUID_TIMEOUT",
+                      "WPNAV_ACCEL", "PSC_JERK_XY", "ATC_INPUT_TC", "MOT_SPIN_MIN"),
+        "px4": ("MIS_TAKEOFF_ALT", "MPC_XY_CRUISE", "MPC_LAND_SPEED", "COM_OF_LOSS_T",
+                "MPC_XY_VEL_MAX", "MPC_ACC_HOR", "MPC_JERK_AUTO", "MC_YAWRATE_MAX"),
+    }[personality]  # fmt: skip
     assert all(n in params for n in names)
     types = {m.param_type for m in msgs}
     assert M.MAV_PARAM_TYPE_REAL32 in types and len(types) >= 2  # not everything REAL32
@@ -120,6 +127,12 @@ def test_parameters_carry_their_types_and_the_personalitys_names(personality):
         assert struct.unpack("<i", struct.pack("<f", sysid.param_value))[0] == 1
     else:  # ArduPilot casts to float
         assert sysid.param_value == 1.0 and sysid.param_type == M.MAV_PARAM_TYPE_INT16
+        # a carried parameter (DroneKit's SITL tests read and write MOT_SPIN_MIN): its
+        # ArduCopter default, and a PARAM_SET echoed with the exact value
+        assert params["MOT_SPIN_MIN"].param_value == pytest.approx(0.15)
+        (echo,) = c.send(M.MAVLink_param_set_message(1, 1, b"MOT_SPIN_MIN", 0.2, 9))
+        f32 = struct.unpack("<f", struct.pack("<f", 0.2))[0]  # the exact REAL32 sent
+        assert echo.param_id == "MOT_SPIN_MIN" and echo.param_value == f32
 
 
 @pytest.mark.parametrize("personality", PERS)
@@ -165,15 +178,31 @@ def test_mavftp_is_nakked_at_once_and_protocol_version_answered(personality):
     assert (seq, opcode, size, req, ftp.payload[12]) == (8, 129, 1, 4, 10)  # NAK FileNotFound
     result, msgs = c.command(M.MAV_CMD_REQUEST_PROTOCOL_VERSION, 1)
     assert result == 0 and msgs[0].get_type() == "COMMAND_ACK" and len(msgs) == 2
-    # pymavlink 2.4.50 has no PROTOCOL_VERSION class: check id, CRC (extra 217) and fields
-    buf = bytes(msgs[1].get_msgbuf())
+    assert protocol_version(msgs[1]) == (200, 100, 200)
+
+
+def protocol_version(msg) -> tuple[int, int, int]:
+    """(version, min_version, max_version) of a PROTOCOL_VERSION frame: pymavlink 2.4.50 has
+    no class for it, so check the id, the CRC (extra 217) and unpack the fields."""
+    buf = bytes(msg.get_msgbuf())
     n = buf[1]
     assert buf[7] | buf[8] << 8 | buf[9] << 16 == 300
     crc = x25crc(buf[1 : 10 + n])
     crc.accumulate([217])
     assert crc.crc == struct.unpack_from("<H", buf, 10 + n)[0]
-    version, lo, hi = struct.unpack_from("<HHH", buf[10 : 10 + n].ljust(22, b"\0"))
-    assert (version, lo, hi) == (200, 100, 200)
+    return struct.unpack_from("<HHH", buf[10 : 10 + n].ljust(22, b"\0"))
+
+
+@pytest.mark.parametrize("link", ["api", "gcs"])
+@pytest.mark.parametrize("personality", PERS)
+def test_request_message_protocol_version_is_answered(personality, link):
+    """A QGroundControl-style connect asks with REQUEST_MESSAGE (512) for PROTOCOL_VERSION
+    (300), on the GCS link as on the API link; both autopilots answer it."""
+    c = Client(core_of(personality), link=link)
+    result, msgs = c.command(M.MAV_CMD_REQUEST_MESSAGE, 300, *[math.nan] * 6)  # PX4: NaN
+    assert result == M.MAV_RESULT_ACCEPTED
+    (pv,) = [m for m in msgs if m.get_type() != "COMMAND_ACK"]  # pymavlink: UNKNOWN_300
+    assert protocol_version(pv) == (200, 100, 200)
 
 
 # ----------------------------------------------------------------------------- missions
@@ -334,3 +363,41 @@ def test_qgc_style_connect_every_request_answered_within_1s(personality):
     finally:
         sitl.stop()
         gcs.close()
+
+
+@pytest.mark.parametrize(
+    ("personality", "accel", "jerk"),
+    [
+        ("ardupilot", 2.5, 1.0),
+        ("px4", 3.0, 4.0),
+    ],  # WPNAV_ACCEL, WPNAV_JERK; MPC_ACC_HOR, _JERK_AUTO
+)
+def test_missions_shape_with_the_autonomous_modes_limits(personality, accel, jerk):
+    """A 40 m mission leg ramps at the autonomous modes' acceleration and jerk (ArduCopter's
+    S-curve parameters WPNAV_ACCEL / WPNAV_JERK, PX4's FlightTaskAuto MPC_ACC_HOR /
+    MPC_JERK_AUTO), not the velocity setpoints' (PSC_JERK_XY 5; PX4's tilt limit, no jerk)."""
+    core = core_of(personality)
+    c = Client(core)
+    v = core.vehicles[0]
+    mission = [_wp(0, 0, 5, cmd=22), _wp(40, 0, 5), _wp(0, 0, 0, cmd=20)]
+    if personality == "ardupilot":
+        mission = [_wp(0, 0, 0), *mission]
+    assert upload(c, mission) == M.MAV_MISSION_ACCEPTED
+    if personality == "ardupilot":
+        assert c.command(M.MAV_CMD_DO_SET_MODE, 1, 4)[0] == 0
+        assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0] == 0
+        assert c.command(M.MAV_CMD_DO_SET_MODE, 1, 3)[0] == 0
+    else:
+        assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0] == 0
+        assert c.command(M.MAV_CMD_DO_SET_MODE, 1, 4, 4)[0] == 0
+    vn = []
+    for _ in range(round(15 / core.dt_s)):
+        c.telemetry()
+        core.advance()
+        if v.alt_m >= 5.0 - 1e-9 and v.behaviour == "mission":
+            vn.append(v.mc_vel[1])
+    dt = core.dt_s
+    acc = [(b - a) / dt for a, b in itertools.pairwise(vn)]
+    dacc = [(b - a) / dt for a, b in itertools.pairwise(acc)]
+    assert max(acc) == pytest.approx(accel, abs=1e-6) and max(dacc) <= jerk + 1e-6
+    assert max(dacc) == pytest.approx(jerk, rel=1e-3)  # premise: the jerk limit acted
