@@ -7,6 +7,8 @@ import contextlib
 import json
 from pathlib import Path
 
+from swarm_ctl.report.lines import LOCKSTEP_BREAKS
+
 SITL_REJECTS = (
     "unsigned",
     "bad_signature",
@@ -94,16 +96,7 @@ def lockstep_counters(out: Path, agents: dict, frame: str = "unicycle") -> dict:
         "frame": frame,
         "reference": frame in REFERENCE_FRAMES,
     }
-    c["deterministic"] = bool(st) and not any(
-        c[k]
-        for k in (
-            "tick_timeouts",
-            "barrier_timeouts",
-            "vehicles_dropped",
-            "missing_neighbour_ticks",
-            "missed_ticks",
-        )
-    )
+    c["deterministic"] = bool(st) and not any(c[k] for k in LOCKSTEP_BREAKS)
     return {"lockstep": c}
 
 

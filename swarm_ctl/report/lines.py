@@ -7,6 +7,16 @@ import math
 
 from swarm_ctl import metrics
 
+# the counters of a lock-step launch (metrics.json "lockstep"), any of which, when not zero,
+# makes the run other than the reference simulation's
+LOCKSTEP_BREAKS = (
+    "tick_timeouts",
+    "barrier_timeouts",
+    "vehicles_dropped",
+    "missing_neighbour_ticks",
+    "missed_ticks",
+)
+
 
 def diverged(m: dict) -> bool:
     """The run diverged: its state became non-finite, or the swarm flew away (exit status 3)."""
@@ -125,17 +135,7 @@ def lockstep_line(m: dict) -> str:
         return (
             f"lock-step: every tick answered by every vehicle with every neighbour's state ({ref})"
         )
-    why = [
-        f"{k.replace('_', ' ')} {c[k]}"
-        for k in (
-            "tick_timeouts",
-            "barrier_timeouts",
-            "vehicles_dropped",
-            "missing_neighbour_ticks",
-            "missed_ticks",
-        )
-        if c[k]
-    ]
+    why = [f"{k.replace('_', ' ')} {c[k]}" for k in LOCKSTEP_BREAKS if c[k]]
     return "lock-step: NOT the reference run (" + ", ".join(why) + ")"
 
 
