@@ -65,8 +65,10 @@ class Flight:
 
     def command(self, cmd: int, *p: float) -> int:
         n = len(self.got)
-        self.conn.mav.command_long_send(1, 1, cmd, 0, *p, *([0.0] * (7 - len(p))))
-        for _ in range(500):  # 10 s: a loaded machine
+        for i in range(500):  # 10 s: a loaded machine
+            if i % 50 == 0:  # resent every second, confirmation counting up, as GCSs do
+                args = (*p, *([0.0] * (7 - len(p))))
+                self.conn.mav.command_long_send(1, 1, cmd, i // 50, *args)
             self.pump(0.02)
             for m in self.got[n:]:
                 if m.get_type() == "COMMAND_ACK" and m.command == cmd:
