@@ -461,9 +461,14 @@ def test_real_time_mates_fly_on_while_one_vehicle_is_late(tmp_path, late_s):
     for i in (1, 3):
         cols_i, rows_i = read_csv(tmp_path / f"agent{i}.csv")
         k = rows_i[:, cols_i.index("k")]
-        flown = int(((k > lo) & (k < hi)).sum())
-        if late_s < 1.0:  # all but the first LATE_SAMPLE_S (10 ticks), less a busy machine's
-            assert flown >= 0.4 * (hi - lo), (i, flown, lo, hi)
+        inside = (k > lo) & (k < hi)
+        flown = int(inside.sum())
+        if late_s < 1.0:  # all but the first LATE_SAMPLE_S (10 ticks), at the mate's own pace:
+            # on a starved CPU a real-time agent misses ticks everywhere, so the gap is judged
+            # against the share of ticks this mate flew outside it
+            span_out = float(k.max() - k.min() + 1) - (hi - lo - 1)
+            pace = float((~inside).sum()) / span_out
+            assert flown >= 0.4 * pace * (hi - lo), (i, flown, lo, hi, pace)
         else:
             assert flown <= 5, (i, flown, lo, hi)
 
