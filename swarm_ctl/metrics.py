@@ -37,7 +37,10 @@ from swarm_ctl.core.consensus import stage_cost
 
 CONV_FRACTION = 0.05
 STEADY_AFTER_S = 10.0
-RUNAWAY_M = 1000.0  # a follower this far from the leader (m) has flown away: the run diverged
+# A follower whose position error passes RUNAWAY_GROWTH × the swarm's initial worst error, and
+# at least RUNAWAY_FLOOR_M, has flown away: the run diverged (docs/metrics.md)
+RUNAWAY_GROWTH = 10.0
+RUNAWAY_FLOOR_M = 100.0
 STEADY_LAST_S = 10.0
 
 
@@ -167,14 +170,27 @@ def consensus_metrics(
     return out
 
 
-def flew_away_step(pose: np.ndarray, limit_m: float = RUNAWAY_M) -> int:
-    """The first step at which some follower is more than ``limit_m`` from the leader, or −1.
+def runaway_limit_m(pose: np.ndarray) -> float:
+    """The error (m) past which a follower has flown away: max(RUNAWAY_FLOOR_M,
+    RUNAWAY_GROWTH × the largest initial position error). pose (S, n+1, 3) in the formation
+    frame, leader at 0. A consensus law that converges shrinks the error (the paper's
+    overshoot is about 20 %), so ten times the start is no transient; the floor keeps a swarm
+    that starts on its slots from being called diverged for a metre's drift."""
+    d0 = np.linalg.norm(pose[0, 1:, :2] - pose[0, :1, :2], axis=-1)
+    start = float(d0.max()) if d0.size and np.all(np.isfinite(d0)) else 0.0
+    return max(RUNAWAY_FLOOR_M, RUNAWAY_GROWTH * start)
+
+
+def flew_away_step(pose: np.ndarray, limit_m: float | None = None) -> int:
+    """The first step at which some follower is more than ``limit_m`` (default
+    ``runaway_limit_m(pose)``) from the leader, or −1.
 
     pose (S, n+1, 3) in the formation frame, leader at 0. A swarm this far off has left the
     controller's domain (each step still finite): the run diverged, as a non-finite one did."""
+    limit = runaway_limit_m(pose) if limit_m is None else limit_m
     d = np.linalg.norm(pose[:, 1:, :2] - pose[:, :1, :2], axis=-1)
     with np.errstate(invalid="ignore"):
-        away = (d > limit_m).any(axis=1)
+        away = (d > limit).any(axis=1)
     return int(np.argmax(away)) if away.any() else -1
 
 

@@ -9,7 +9,7 @@ from swarm_common.autopilot_limits import resolve_limits
 from swarm_common.schema import ConfigError, Table
 from swarm_ctl.config import sections as s
 from swarm_ctl.config.hosts import parse_hosts
-from swarm_ctl.config.model import SCHEMA_VERSION, Scenario
+from swarm_ctl.config.model import SCHEMA_VERSION, Scenario, VehicleSpec
 from swarm_ctl.config.swarm import read_swarm
 
 
@@ -27,11 +27,14 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
     ids, inits = s.read_followers(top, src)
     graph = s.read_graph(top, len(ids), src)
     wind = s.read_wind(top)
-    observer = s.read_observer(top, ctl["preset"])
+    observer, model_lag_s = s.read_observer(top, ctl["preset"])
     learning = s.read_learning(
         top, ctl["preset"], ctl["applied"], graph, leader_command, len(ids), dt_s, src
     )
     vehicle = s.read_vehicle(top)
+    if model_lag_s is None:
+        model_lag_s = assumed_lag_s(vehicle)
+    observer = replace(observer, model_lag_s=model_lag_s)
     if observer.model_lag_s > 0.0:
         observer = replace(observer, model_frame=vehicle.frame)
     if observer.model_lag_s > 0.0 and vehicle.frame == "multicopter":
@@ -78,3 +81,14 @@ def parse(data: dict, src: str = "<config>") -> Scenario:
         hosts=hosts,
         safety=safety,
     )
+
+
+def assumed_lag_s(vehicle: VehicleSpec) -> float:
+    """``[observer] model_lag_s = "auto"``: the velocity-loop lag (s) the vehicle is configured
+    with: ``velocity_lag_s`` where given; else, in the multicopter frame, the lag the
+    personality's autopilot parameters set (ATC_INPUT_TC, MPC_XY_VEL_*_ACC; what the SITL
+    flies); else 0 (the paper's unicycle, whose model is then the paper's, bit for bit). The
+    rotorpy frame's lag is the library's controller, not a parameter: 0 unless configured."""
+    if vehicle.limits.velocity_lag_s > 0.0 or vehicle.frame != "multicopter":
+        return vehicle.limits.velocity_lag_s
+    return resolve_limits(vehicle.personality, vehicle.limits).velocity_lag_s

@@ -141,8 +141,11 @@ def read_wind(top: Table) -> WindSpec:
     return w
 
 
-def read_observer(top: Table, preset: str) -> ObserverParams:
-    """[observer]: the INESO/LESO gains and scheme (docs/paper.md §2)."""
+def read_observer(top: Table, preset: str) -> tuple[ObserverParams, float | None]:
+    """[observer]: the INESO/LESO gains and scheme (docs/paper.md §2), and the velocity-loop
+    lag the prediction assumes, ``model_lag_s`` (s; 0: the paper's model), or None for
+    ``"auto"`` (the default: the vehicle's own lag, which parse resolves once [vehicle] is
+    read; docs/multicopter.md §3)."""
     ot = top.table("observer", required=False)
     od = ObserverParams()
     obs = ObserverParams(
@@ -161,14 +164,24 @@ def read_observer(top: Table, preset: str) -> ObserverParams:
                     "scheme", str, PRESET_DEFAULTS[preset]["observer"]["scheme"], choices=SCHEMES
                 ),
                 Field("inner_gain", str, "gamma_minus_1", choices=INNER_GAINS),
-                # the velocity-loop lag the prediction assumes (s; 0: the paper's model), in
-                # the vehicle's frame (parse sets model_frame): docs/multicopter.md
-                Field("model_lag_s", float, 0.0, lo=0.0, hi=60.0),
             ]
         )
     )
+    lag = ot.get("model_lag_s", (float, int, str), "auto")
     ot.done()
-    return obs
+    if isinstance(lag, str):
+        if lag != "auto":
+            raise ConfigError(
+                f'{ot.src}: observer.model_lag_s = {lag!r}: must be "auto" (the vehicle\'s '
+                "lag) or seconds in 0 .. 60 (0: the paper's model)"
+            )
+        return obs, None
+    if isinstance(lag, bool) or not (math.isfinite(lag) and 0.0 <= lag <= 60.0):
+        raise ConfigError(
+            f'{ot.src}: observer.model_lag_s = {lag!r}: must be "auto" (the vehicle\'s lag) '
+            "or seconds in 0 .. 60 (0: the paper's model)"
+        )
+    return obs, float(lag)
 
 
 def learning_fields(preset: str) -> tuple[list[Field], list[Field]]:

@@ -207,7 +207,8 @@ def run_metrics(res, trial: int = 0) -> dict:
         None if u_ff is None else u_ff[ok, trial],
     )
     verdict = metrics.consensus_verdict(t, pose)
-    away = metrics.flew_away_step(pose)
+    away_m = metrics.runaway_limit_m(pose)
+    away = metrics.flew_away_step(pose, away_m)
     alt = getattr(res, "alt_m", None)
     alt = (
         np.broadcast_to(sc.altitudes(), (res.pose.shape[0], sc.n + 1))
@@ -236,8 +237,9 @@ def run_metrics(res, trial: int = 0) -> dict:
         "missed_ticks": int((~ok).sum()),
         "dt_s": sc.dt_s,
         "diverged_at_s": None if div < 0 else div * sc.dt_s,
-        # a finite run that left the controller's domain (metrics.RUNAWAY_M from the leader)
+        # a finite run that left the controller's domain (metrics.runaway_limit_m)
         "flew_away_at_s": None if away < 0 else float(t[away]),
+        "flew_away_limit_m": away_m,
         "consensus": verdict,
         "formation": {
             "preset": sc.formation.preset,

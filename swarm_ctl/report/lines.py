@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import math
 
-from swarm_ctl import metrics
-
 # the counters of a lock-step launch (metrics.json "lockstep"), any of which, when not zero,
 # makes the run other than the reference simulation's
 LOCKSTEP_BREAKS = (
@@ -35,8 +33,9 @@ def verdict_line(m: dict) -> str:
     if m.get("flew_away_at_s") is not None:
         resets = sum(m.get("guard_resets") or [])
         return (
-            f"consensus: NOT reached (diverged: flew away, a follower {metrics.RUNAWAY_M:g} m "
-            f"from the leader at t = {m['flew_away_at_s']:.2f} s; worst error "
+            f"consensus: NOT reached (diverged: flew away, a follower's error past "
+            f"{m.get('flew_away_limit_m', 1000.0):.3g} m at t = {m['flew_away_at_s']:.2f} s; "
+            f"worst error "
             f"{v['worst_pos_m']:.3g} m at the end, {resets} guard resets)"
         )
     if v["reached"]:

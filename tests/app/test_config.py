@@ -36,6 +36,25 @@ def test_preset_supplies_defaults_and_explicit_keys_win():
 
 
 @pytest.mark.parametrize(
+    ("vehicle", "observer", "assumed"),
+    [
+        ({}, {}, 0.0),  # the paper's unicycle: the paper's observer
+        ({"velocity_lag_s": 0.1}, {}, 0.1),  # a lagged unicycle: its lag
+        ({"frame": "multicopter"}, {}, 0.15),  # ArduCopter's ATC_INPUT_TC
+        ({"frame": "multicopter", "personality": "px4"}, {}, (1 + 0.2) / 1.8),  # MPC_XY_VEL_*_ACC
+        ({"frame": "multicopter", "velocity_lag_s": 0.6}, {}, 0.6),
+        ({"frame": "multicopter"}, {"model_lag_s": 0}, 0.0),  # the paper's model, asked for
+        ({"frame": "multicopter"}, {"model_lag_s": 0.3}, 0.3),
+    ],
+)
+def test_the_observer_assumes_the_vehicles_lag_unless_told(vehicle, observer, assumed):
+    d = raw()
+    d["vehicle"].update(vehicle)
+    d["observer"].update(observer)
+    assert config.parse(d).observer.model_lag_s == pytest.approx(assumed)
+
+
+@pytest.mark.parametrize(
     ("mutate", "pattern"),
     [
         (lambda d: d["observer"].update(alpah=1.0), r"observer\.alpah: unknown key"),
@@ -117,6 +136,12 @@ def test_preset_supplies_defaults_and_explicit_keys_win():
             lambda d: d["learning"].update(enabled="no"),
             r"learning\.enabled = 'no': must be of type bool",
         ),
+        (
+            lambda d: d["observer"].update(model_lag_s="fast"),
+            r"observer\.model_lag_s = 'fast': must be \"auto\" \(the vehicle's lag\) or seconds",
+        ),
+        (lambda d: d["observer"].update(model_lag_s=-0.1), r"observer\.model_lag_s = -0\.1: must"),
+        (lambda d: d["observer"].update(model_lag_s=True), r"observer\.model_lag_s = True: must"),
         (lambda d: d["followers"][1].update(id=5), r"followers ids = \[1, 5, 3\]"),
         (  # certificates that would not be used are an error, never silently dropped
             lambda d: d.setdefault("swarm", {}).update(zenoh_tls_dir="p"),

@@ -3,20 +3,27 @@ controller flies away there, and the run says so with the diverged exit status."
 
 from __future__ import annotations
 
+import pytest
+
 from swarm_ctl import cli
 from swarm_ctl.config import DEFAULT_CONFIG
 
 
 def test_a_swarm_that_flies_away_exits_diverged_and_says_so(tmp_path, capsys):
-    """The paper's controller on a lagged multicopter (0.3 s, paper wind as air velocity):
-    kilometres of error with every step finite, exit status 3, and the verdict says why.
-    (ArduCopter's acceleration and jerk limits, WPNAV_ACCEL and PSC_JERK_XY, lifted: with
-    them the same swarm is slower to leave, tens of metres in 12 s.)"""
+    """The paper's observer as printed (``model_lag_s = 0``: no velocity-loop model) on a
+    lagged multicopter (0.3 s, paper wind as air velocity): kilometres of error with every
+    step finite, exit status 3, and the verdict says why. (ArduCopter's acceleration and jerk
+    limits, WPNAV_ACCEL and PSC_JERK_XY, lifted: with them the same swarm is slower to leave,
+    tens of metres in 12 s.)"""
     cfg = tmp_path / "mc.toml"
-    text = DEFAULT_CONFIG.read_text().replace(
-        'personality = "ardupilot"',
-        'personality = "ardupilot"\nframe = "multicopter"\nvelocity_lag_s = 0.3\n'
-        "max_accel_m_s2 = 1e4\nmax_jerk_m_s3 = 1e6",
+    text = (
+        DEFAULT_CONFIG.read_text()
+        .replace(
+            'personality = "ardupilot"',
+            'personality = "ardupilot"\nframe = "multicopter"\nvelocity_lag_s = 0.3\n'
+            "max_accel_m_s2 = 1e4\nmax_jerk_m_s3 = 1e6",
+        )
+        .replace("[observer]\n", "[observer]\nmodel_lag_s = 0\n")
     )
     cfg.write_text(text)
     code = cli.main(["simulate", str(cfg), "--no-figures", "--duration", "12",
@@ -25,6 +32,20 @@ def test_a_swarm_that_flies_away_exits_diverged_and_says_so(tmp_path, capsys):
     assert code == 3, out[-1]
     assert out[-1].startswith("consensus: NOT reached (diverged: flew away"), out[-1]
     assert "guard resets" in out[-1]
+
+
+@pytest.mark.parametrize("personality", ["ardupilot", "px4"])
+def test_the_paper_config_in_the_multicopter_frame_flies_on_the_defaults(personality):
+    """configs/paper.toml with only the frame changed, as a new user tries it: the observer's
+    ``model_lag_s = "auto"`` takes the autopilot's own velocity-loop lag (ArduCopter's
+    ATC_INPUT_TC 0.15 s, PX4's MPC_XY_VEL_*_ACC 0.667 s) and the paper's gains fly the swarm
+    into the band with no guard reset; the paper's observer (``model_lag_s = 0``) does not."""
+    over = {"vehicle": {"frame": "multicopter", "personality": personality},
+            "timing": {"duration_s": 30.0}}  # fmt: skip
+    m, line = _verdict("paper", over)
+    assert m["consensus"]["reached"] and sum(m["guard_resets"]) == 0, line
+    off, line = _verdict("paper", {**over, "observer": {"model_lag_s": 0.0}})
+    assert not off["consensus"]["reached"], line
 
 
 def test_multicopter_only_keys_are_refused_in_the_unicycle_frame(tmp_path, capsys):
