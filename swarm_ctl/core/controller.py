@@ -301,7 +301,9 @@ def step_batch(
         e_prev=e,
         du_prev=du,
         uff_prev=uff,
-        has_prev=True,
+        # a transition the autopilot's limits shaped is not the policy's: not learned from
+        # (docs/multicopter.md §4)
+        has_prev=True if obs.shaped is None or not obs.shaped.any() else ~obs.shaped,
         guard_count=guard_count,
         held_prev=held,
         used_prev=used,

@@ -101,6 +101,7 @@ class ObserverState:
     d_world: np.ndarray | None = None
     d_lat: np.ndarray | None = None
     a_bar: np.ndarray | None = None  # (N, 2) the model's last acceleration (its jerk limit)
+    shaped: np.ndarray | None = None  # (N,) bool: the limits, not the lag, set ū(k+1)
 
 
 def init_observer(pose: np.ndarray, d_hat0: np.ndarray | None = None) -> ObserverState:
@@ -218,8 +219,8 @@ def predict(
     theta = pose[:, 2]
     if p.model_lag_s > 0.0:
         if model_limited(p):
-            u_bar, a_bar, rate = _achieved_limited(state, theta, u, p, dt_s, u_lat)
-            state = replace(state, a_bar=a_bar)
+            u_bar, a_bar, rate, shaped = _achieved_limited(state, theta, u, p, dt_s, u_lat)
+            state = replace(state, a_bar=a_bar, shaped=shaped)
         else:
             u_bar, rate = _achieved(state, theta, u, p, model_gain(p, dt_s), u_lat)
         if holonomic(p):
@@ -267,6 +268,9 @@ def model_limited(p: ObserverParams) -> bool:
     return holonomic(p) and (p.model_accel_m_s2 != math.inf or p.model_jerk_m_s3 != math.inf)
 
 
+SHAPED_M_S = 1e-9  # a limit moved V̄(k+1) by more than rounding (m/s)
+
+
 def _achieved_limited(
     state: ObserverState,
     theta: np.ndarray,
@@ -274,11 +278,13 @@ def _achieved_limited(
     p: ObserverParams,
     dt_s: float,
     u_lat: np.ndarray | None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """``_achieved`` for a multicopter whose velocity loop limits acceleration and jerk: V̄ is
     stepped by the plant's own velocity update (swarm_common.multicopter.step, still air) with
     τ_m and those limits, so that the prediction stays exact where the vehicle's shaping (not
-    its lag) sets the response. Returns (V̄(k+1), Ā(k), rate), shapes (N, 2), (N, 2), (N, 3)."""
+    its lag) sets the response. Returns (V̄(k+1), Ā(k), rate, shaped), shapes (N, 2), (N, 2),
+    (N, 3), (N,): shaped where the limits moved V̄(k+1) from the lag's own response by more
+    than SHAPED_M_S (the command was not flown as the lag model says)."""
     n = u.shape[0]
     c, s = np.cos(theta), np.sin(theta)
     lat = np.zeros(n) if u_lat is None else u_lat
@@ -295,7 +301,10 @@ def _achieved_limited(
     )
     new = multicopter.step(st, target, u[:, 1], np.zeros((n, 2)), dt_s, mp)
     rate = np.stack([new.vel[:, 0], new.vel[:, 1], u[:, 1]], axis=1)
-    return new.vel, new.acc, rate
+    lag_only = target + (st.vel - target) * math.exp(-dt_s / p.model_lag_s)
+    off = new.vel - lag_only
+    shaped = np.sqrt((off * off).sum(axis=1)) > SHAPED_M_S
+    return new.vel, new.acc, rate, shaped
 
 
 def amend(

@@ -89,3 +89,18 @@ def test_the_unicycle_with_a_lag_and_a_model_twice_too_slow_reaches_consensus():
                          "zeta": 10.12927773359105}}  # fmt: skip
     m, line = _verdict("paper", over)
     assert m["consensus"]["reached"] and sum(m["guard_resets"]) == 0, line
+
+
+def test_the_learner_skips_what_the_autopilots_limits_shaped():
+    """configs/paper-multicopter.toml at a 0.1 s lag under ArduCopter's jerk limit (PSC_JERK_XY
+    5 m/s³), the seeded trial that used to fly away (1.9 km, 71 guard resets: the actor charged
+    the limiter's shaping to its own weights): with the transitions the limits shaped left out
+    of learning it reaches consensus with no guard reset."""
+    from swarm_ctl import config, report, sim
+
+    sc = config.load("paper-multicopter", {"vehicle": {"velocity_lag_s": 0.1},
+                                           "observer": {"model_lag_s": 0.1},
+                                           "timing": {"duration_s": 40.0}})  # fmt: skip
+    res = sim.simulate(sc, sim.initial_poses(sc, 20, randomise=True)[16:17])
+    m = report.run_metrics(res, 0)
+    assert m["consensus"]["reached"] and sum(m["guard_resets"]) == 0, report.verdict_line(m)

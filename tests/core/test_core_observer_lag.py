@@ -131,3 +131,25 @@ def test_multicopter_model_estimates_the_wind_across_the_heading():
                               wind, DT, mp)  # fmt: skip
     np.testing.assert_allclose(obs.d_world[0], [0.0, 0.6 / 3.0 * 3.0, 0.0], atol=1e-3)
     assert abs(obs.d_hat[0, 0]) < 1e-3 and lat[0] == pytest.approx(0.6, abs=1e-3)
+
+
+def test_the_limited_model_marks_the_ticks_its_limits_shape():
+    """ArduCopter-like limits (2.5 m/s², 5 m/s³) in the multicopter model: a command the lag
+    alone would follow (a small step from rest) is not shaped; a 3 m/s step is, by the jerk
+    limit, until the ramp has caught up with the lag's response."""
+    p = ObserverParams(model_lag_s=0.1, model_frame="multicopter", model_accel_m_s2=2.5,
+                       model_jerk_m_s3=5.0, **DESIGN)  # fmt: skip
+    pose = np.array([[0.0, 0.0, 0.0]])
+    for step, shaped_first in ((1e-4, False), (3.0, True)):
+        obs = observer.init_observer(pose)
+        marks = []
+        for _ in range(400):
+            obs, xi = observer.correct(obs, pose, p, DT)
+            obs = observer.predict(obs, pose, np.array([[step, 0.0]]), xi, p, DT)
+            marks.append(bool(obs.shaped[0]))
+        assert marks[0] is shaped_first
+        assert not marks[-1]  # 2 s on, the ramp has reached the target
+    no_limits = ObserverParams(model_lag_s=0.1, model_frame="multicopter", **DESIGN)
+    obs = observer.init_observer(pose)
+    obs, xi = observer.correct(obs, pose, no_limits, DT)
+    assert observer.predict(obs, pose, np.array([[3.0, 0.0]]), xi, no_limits, DT).shaped is None
