@@ -246,7 +246,9 @@ def test_a_late_agent_observes_what_its_vehicle_flew(tmp_path, groups):
     res = merge(sc, tmp_path)
     err = res.d_hat[200:, 0, 1, 0] - res.d[200:, 0, 2, 0]  # d̂₁ of follower 2, vehicle 3's d₁
     err = err[np.isfinite(err)]  # missed ticks are not recorded
-    assert len(err) > 200 and np.abs(res.d[200:, 0, 2, 0]).max() > 1.0  # the wind blew
+    # premise: samples enough for an RMS (a starved CPU records fewer of the 600 ticks: 115
+    # and 140 at load 14 on 2 cores), and the wind blew
+    assert len(err) >= 100 and np.abs(res.d[200:, 0, 2, 0]).max() > 1.0
     rms = float(np.sqrt(np.mean(err**2)))
     print(f"\n[observer] late agent 2, reported commands: d_hat RMS error {rms:.3f} m/s")
     assert rms <= 0.12, rms

@@ -5,6 +5,7 @@ consensus where the paper's controller flies away."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -29,12 +30,12 @@ def test_multicopter_lockstep_launch_equals_the_reference_and_reaches_consensus(
     tmp_path, port_offset
 ):
     """configs/paper-multicopter.toml (0.3 s velocity lag, the paper's wind as air velocity,
-    the lag-aware observer with its lateral command), PX4, 30 s: the MAVLink + Zenoh run is
-    the reference's to 1e-6, the lock-step line names that reference and its frame, and the
-    swarm reaches consensus with no guard reset; the paper's controller on the same vehicles
-    is tens of metres off after 12 s (the reference, equal to its launch: the negative
-    control)."""
-    m, sc = run(tmp_path, port_offset, "paper-multicopter", duration_s=30.0, personality="px4")
+    the lag-aware observer with its lateral command), PX4, 8 s: the MAVLink + Zenoh run is
+    the reference's to 1e-6 and the lock-step line names that reference and its frame; the
+    reference flown on to 30 s reaches consensus with no guard reset; the paper's controller
+    on the same vehicles is tens of metres off after 12 s (the reference, equal to its
+    launch: the negative control)."""
+    m, sc = run(tmp_path, port_offset, "paper-multicopter", duration_s=8.0, personality="px4")
     assert m["lockstep"]["deterministic"], m["lockstep"]
     assert report.lockstep_line(m).endswith("(the run simulate --wire-float32 computes, "
                                             "multicopter frame)")  # fmt: skip
@@ -44,8 +45,10 @@ def test_multicopter_lockstep_launch_equals_the_reference_and_reaches_consensus(
     assert np.max(np.abs(got.pose - ref.pose)) <= 1e-6
     assert np.max(np.abs(got.d_hat - ref.d_hat)) <= 1e-6
     assert np.max(np.abs(got.d - ref.d)) <= 1e-6  # the air velocity the SITL blew
-    assert m["consensus"]["reached"], report.verdict_line(m)
     assert sum(m["guard_resets"]) == 0 and m["flew_away_at_s"] is None
+    on = report.run_metrics(sim.simulate(replace(sc, duration_s=30.0), wire_float32=True))
+    assert on["consensus"]["reached"], report.verdict_line(on)
+    assert sum(on["guard_resets"]) == 0
     # premise: a wind, and a lag (the leader, from rest, covers less than u0 t in its
     # first second)
     assert np.abs(got.d[:, 0, 1:]).max() > 1.0

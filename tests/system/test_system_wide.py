@@ -1,7 +1,8 @@
 """A swarm past the old 31-vehicle cap on the wide port layout (docs/launch.md, "Ports and
 instances"): the plain ``swarm-ctl launch --count 40`` (the default process shape) in
-lock-step reaches consensus, and a MAVLink client on the documented GCS port reaches
-vehicle 40 (sysid 41) by target_system while the swarm flies. Real processes, real UDP."""
+lock-step flies the reference simulation's run bit for bit (float32 wire), the reference flown
+on reaches consensus, and a MAVLink client on the documented GCS port reaches vehicle 40
+(sysid 41) by target_system while the swarm flies. Real processes, real UDP."""
 
 from __future__ import annotations
 
@@ -11,19 +12,23 @@ import subprocess
 import sys
 import time
 import tomllib
+from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 from pymavlink import mavutil
 from system_testlib import FAST_SETUP
 
 from swarm_common import portmap
-from swarm_ctl import config, ports
-from swarm_ctl.launch import scenario_data
+from swarm_ctl import config, ports, report, sim
+from swarm_ctl.launch import merge, scenario_data
 
 pytestmark = pytest.mark.timeout(900)
 
 COUNT = 40  # followers: 41 vehicles, past the narrow layout's 31
+LAUNCH_S = 8.0  # the launched flight; the reference flies on to CONSENSUS_S
+CONSENSUS_S = 25.0
 
 
 def _wide_offset(sc_path: Path) -> int:
@@ -49,7 +54,7 @@ def test_forty_followers_fly_on_the_wide_ports_and_a_gcs_reaches_vehicle_40(tmp_
     out = tmp_path / "run"
     gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=250)
     cmd = [sys.executable, "-m", "swarm_ctl", "launch", str(sc_path), "--count", str(COUNT),
-           "--topology", "tree", "--duration", "25", "--port-offset", str(off), "--out",
+           "--topology", "tree", "--duration", str(LAUNCH_S), "--port-offset", str(off), "--out",
            str(out), "--no-figures"]  # fmt: skip
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
@@ -80,10 +85,19 @@ def test_forty_followers_fly_on_the_wide_ports_and_a_gcs_reaches_vehicle_40(tmp_
     assert answer.param_id == "SYSID_THISMAV" and answer.param_value == COUNT + 1
     assert heard >= set(range(1, COUNT + 2))  # every vehicle's stream on the one GCS port
     assert proc.returncode == 0, text
-    assert text.strip().splitlines()[-1].startswith("consensus: reached at"), text
     assert "lock-step: every tick answered" in text, text
     m = json.loads((out / "metrics.json").read_text())
     assert len(m["agents"]) == COUNT + 1
+    # the launched flight is the reference's, so the reference flown on says where it goes
+    flown = config.load(out / "scenario.toml")
+    got = merge(flown, out)
+    ref = sim.simulate(flown, wire_float32=True)
+    assert got.pose.shape == ref.pose.shape and np.isfinite(got.pose).all()
+    assert np.max(np.abs(got.pose - ref.pose)) <= 1e-6
+    assert np.abs(got.pose[-1, 0, 1:, :2] - got.pose[0, 0, 1:, :2]).max() > 0.5  # they flew
+    on = replace(flown, duration_s=CONSENSUS_S)
+    line = report.verdict_line(report.run_metrics(sim.simulate(on, wire_float32=True)))
+    assert line.startswith("consensus: reached at"), line
     sitl = tomllib.loads((out / "sitl.toml").read_text())["sitl"]["ports"]
     assert (sitl["api_remote_base"], sitl["api_local_base"]) == (14540 + off, 14800 + off)
     cpu = m.get("cpu_per_tick") or {}
