@@ -1,4 +1,4 @@
-"""The launched swarm (SITL + one process per agent over MAVLink/UDP and Zenoh) on this machine.
+"""The launched swarm (SITL + agent processes over MAVLink/UDP and Zenoh) on this machine.
 
 One table (printed, and written as CSV with ``--csv``): for each mode and fleet size the
 launches tried and set up, the real-time factor of the control loop (simulated s / wall s of
@@ -8,17 +8,20 @@ lock-step: must be 0), neighbour-data age p99 (simulated time between an agent's
 newest neighbour state it used), and per follower tick the process CPU time and voluntary
 context switches (wake-ups) of the agent processes, and the largest ‖W_a‖ any follower's actor
 reached (about 1 as initialised; far more means a learner diverged: a fast swarm that does not
-fly well is no result). Default: lock-step 4, 8, 16, 32 vehicles and
-real time 8, 16, each flying a few simulated seconds.
+fly well is no result). Then the field's figure (``swarm_figure.py``; ``--txt``, ``--png``):
+per row vehicles × RTF and the CPU of all processes per vehicle-tick. Default, with the
+launcher's defaults: lock-step 4, 8, 16, 32, 64, 128 vehicles and real time 8, 16, 32, each
+flying a few simulated seconds.
 
-    python bench/bench_swarm.py [--duration S] [--lockstep 4,8,16,32] [--realtime 8,16]
-                                [--agents-per-process 1,8] [--csv bench_swarm.csv]
+    python bench/bench_swarm.py [--duration S] [--lockstep 4,8,...] [--realtime 8,16,32]
+                                [--agents-per-process auto,1] [--instance I]
+                                [--csv F.csv] [--txt F.txt] [--png F.png]
     python bench/bench_swarm.py --launches 20 [--vehicles 16]   # consecutive launches
-    python bench/bench_swarm.py --repeat 5 --lockstep 8 --realtime "" --agents-per-process auto
+    python bench/bench_swarm.py --repeat 5 --lockstep 8 --realtime ""
 
 ``--agents-per-process`` runs every row once per K given (column K: agents per process,
-their followers stepped as one batch; 1 is one process per agent, the default shape; ``auto``
-is one process per CPU this process may use but one: on two CPUs one for all).
+their followers stepped as one batch; ``auto``, the launcher's default, is one process per
+CPU this process may use but one: on two CPUs one for all; 1 is one process per agent).
 
 ``--repeat R`` runs the whole plan R times, in rounds (every row once per round, so that the
 machine's load drifts over all rows alike), prints every run, then per row the median RTF
@@ -46,11 +49,14 @@ import tomllib
 from pathlib import Path
 
 import numpy as np
+from swarm_figure import field_columns, plot, table  # bench/, the script's own folder
 
 from swarm_common.cpus import usable_cpus
+from swarm_common.portmap import is_wide
 from swarm_ctl import config
 from swarm_ctl.launch import describe_failure, launch, merge, per_process
 from swarm_ctl.logio import read_csv
+from swarm_ctl.ports import instance_offset
 from swarm_ctl.report import cpu_ceiling_rtf
 
 COLUMNS = (
@@ -59,6 +65,7 @@ COLUMNS = (
     "missed_ticks", "missed_pct", "age_p99_ms", "cpu_us_per_tick", "wakeups_per_tick",
     "setup_s", "wa_max", "d_hat_rms_max", "final_err_max_m", "sitl_cpu_us_per_tick",
     "router_cpu_us_per_tick", "all_cpu_us_per_tick", "cpu_ceiling_rtf", "nbr_wait_p50_ms",
+    "vehicle_rtf", "cpu_us_per_vehicle_tick",
 )  # fmt: skip
 
 
@@ -80,9 +87,10 @@ def scenario_file(vehicles: int, directory: Path, fabric: str | None = None,
     edges += [[i, int(rng.integers(1, i - 1)), 0.5] for i in range(3, n + 1)]
     d["graph"] = {"edges": edges, "pins": [[1, 1.0]]}
     d["vehicle"] = {**d.get("vehicle", {}), "altitude_m": 2.0}
-    # api ports 14540+i would run into the GCS port 14550 beyond 10 vehicles
-    d["swarm"] = {"start_s": 6.0, "setup_timeout_s": 120.0, "api_port_base": 14600,
-                  "sitl_port_base": 14700}  # fmt: skip
+    d["swarm"] = {"start_s": 6.0, "setup_timeout_s": 120.0}
+    if not is_wide(vehicles):  # (the wide layout, from 32 vehicles, has room of its own)
+        # api ports 14540+i would run into the GCS port 14550 beyond 10 vehicles
+        d["swarm"].update(api_port_base=14600, sitl_port_base=14700)
     if fabric is not None:
         d["swarm"]["zenoh_fabric"] = fabric
     if observer_command is not None:
@@ -92,14 +100,29 @@ def scenario_file(vehicles: int, directory: Path, fabric: str | None = None,
     return p
 
 
-def _ports(step: int = 250):
-    """Port offsets for consecutive launches: a block per bench process and a fresh one per
-    launch (4 in turn), every port below the ephemeral range (32768)."""
-    base = 14000 + (os.getpid() % 4) * 1000
+def _ports(instance: int | None = None, step: int = 250):
+    """Port offsets for consecutive launches, sent the fleet size: with ``instance``, that
+    ``--instance``'s ports for every launch; else a block per bench process and a fresh one per
+    launch (4 in turn), and for a wide fleet (32 vehicles or more, a block of ~560 ports) a
+    block of its own per bench process; every port below the ephemeral range (32768)."""
     i = 0
+    nv = yield 0
     while True:
-        yield base + i * step
-        i = (i + 1) % 4
+        if instance is not None:
+            off = instance_offset(instance, nv)
+        elif is_wide(nv):
+            off = 10000 + (os.getpid() % 4) * 1000
+        else:
+            off = 14000 + (os.getpid() % 4) * 1000 + i * step
+            i = (i + 1) % 4
+        nv = yield off
+
+
+def _offsets(instance: int | None = None):
+    """``_ports`` primed: call ``.send(vehicles)`` for each launch's port offset."""
+    gen = _ports(instance)
+    next(gen)
+    return gen
 
 
 def run_one(nv: int, realtime: bool, duration: float, tmpd: Path, offset: int,
@@ -156,6 +179,7 @@ def run_one(nv: int, realtime: bool, duration: float, tmpd: Path, offset: int,
     )
     row.update(_flight(out))
     row.update(_budget(m.get("cpu_per_tick"), sc.dt_s))
+    row.update(field_columns(row))
     return row
 
 
@@ -268,14 +292,15 @@ def _per_process(text: str) -> list[str]:
     return [x.strip() for x in text.split(",") if x.strip()]
 
 
-def launches(n: int, nv: int, duration: float, agents_per_process: int | str = 1) -> int:
+def launches(n: int, nv: int, duration: float, agents_per_process: int | str = "auto",
+             instance: int | None = None) -> int:  # fmt: skip
     """``n`` consecutive lock-step launches of ``nv`` vehicles; prints each and the count."""
     ok = 0
-    ports = _ports()
+    ports = _offsets(instance)
     for i in range(n):
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.monotonic()
-            row = run_one(nv, False, duration, Path(tmp), next(ports),
+            row = run_one(nv, False, duration, Path(tmp), ports.send(nv),
                           agents_per_process=agents_per_process)  # fmt: skip
             wall = time.monotonic() - t0
         ok += row["set_up"]
@@ -285,60 +310,27 @@ def launches(n: int, nv: int, duration: float, agents_per_process: int | str = 1
     return ok
 
 
-def plot(rows: list[dict], path: Path) -> None:
-    """Lock-step RTF (with its CPU ceiling, dashed) and real-time missed ticks against the
-    fleet size, a line per K asked (``auto``: one process per CPU but one)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
-    ok = [r for r in rows if r["set_up"]]
-    several = len({r["observer_command"] for r in ok if r["mode"] == "realtime"}) > 1
-    for mode, ax, key in (("lockstep", ax1, "rtf"), ("realtime", ax2, "missed_pct")):
-        for k, oc in sorted({(r["asked_per_process"], r["observer_command"]) for r in ok}):
-            pts = sorted((r["vehicles"], r[key]) for r in ok if r["mode"] == mode
-                         and r["asked_per_process"] == k and r["observer_command"] == oc)  # fmt: skip
-            if pts:
-                n, y = zip(*pts, strict=True)
-                label = {"1": "one process per agent",
-                         "auto": "one process per CPU but one (auto)"}.get(k, f"{k} agents per process")  # fmt: skip
-                if several and mode == "realtime":
-                    label += f", observer: {oc}"
-                (line,) = ax.plot(n, y, "o-", label=label)
-                ceil = sorted((r["vehicles"], r.get("cpu_ceiling_rtf", math.nan)) for r in ok
-                              if r["mode"] == mode == "lockstep" and r["asked_per_process"] == k
-                              and r["observer_command"] == oc)  # fmt: skip
-                if ceil and any(math.isfinite(c) for _, c in ceil):
-                    n2, c2 = zip(*ceil, strict=True)
-                    ax.plot(n2, c2, "--", color=line.get_color(), alpha=0.7,
-                            label=f"{label}: CPU ceiling")  # fmt: skip
-        ax.set_xlabel("vehicles N")
-        ax.grid(alpha=0.3)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend()
-    ax1.set_ylabel("real-time factor (lock-step)")
-    ax1.axhline(1.0, color="grey", lw=0.8)
-    ax2.set_ylabel("missed agent-ticks, % (real time, 200 Hz)")
-    fig.suptitle(f"swarm-ctl launch on this machine ({usable_cpus()} CPUs)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+LOCKSTEP = (4, 8, 16, 32, 64, 128)  # default fleet sizes, lock-step ...
+REALTIME = (8, 16, 32)  # ... and real time (200 Hz: 64 and more exceed two CPUs' budget)
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=3.0, help="simulated seconds per run")
-    ap.add_argument("--lockstep", type=_ints, default=[4, 8, 16, 32], help="fleet sizes")
-    ap.add_argument("--realtime", type=_ints, default=[8, 16], help="fleet sizes")
+    ap.add_argument("--lockstep", type=_ints, default=list(LOCKSTEP), help="fleet sizes")
+    ap.add_argument("--realtime", type=_ints, default=list(REALTIME), help="fleet sizes")
     ap.add_argument("--csv", type=Path, help="also write the table here")
-    ap.add_argument("--png", type=Path, help="also plot RTF and missed ticks against N here")
+    ap.add_argument("--txt", type=Path, help="also write the field's table (N x RTF) here")
+    ap.add_argument("--png", type=Path, help="also plot RTF, N x RTF, CPU per vehicle-tick and "
+                    "missed ticks against N here")  # fmt: skip
+    ap.add_argument("--instance", type=int, default=None, metavar="I",
+                    help="every launch on the ports of --instance I (default: offsets of "
+                    "the bench's own)")  # fmt: skip
     ap.add_argument("--launches", type=int, default=0, help="N consecutive launches instead")
     ap.add_argument("--vehicles", type=int, default=16, help="fleet size for --launches")
-    ap.add_argument("--agents-per-process", type=_per_process, default=[1], metavar="K,...",
-                    help="agents per process, every row once per K; auto: one process per "
-                    "CPU it may use (default 1)")  # fmt: skip
+    ap.add_argument("--agents-per-process", type=_per_process, default=["auto"], metavar="K,...",
+                    help="agents per process, every row once per K; auto (the launcher's "
+                    "default): one process per CPU it may use but one; 1: one per agent")  # fmt: skip
     ap.add_argument("--observer-command", type=_per_process, default=[None], metavar="C,...",
                     help="swarm.observer_command of every row, once per value given (sent, "
                          "reported, auto; default: the scenario default, auto)")  # fmt: skip
@@ -356,14 +348,15 @@ def main() -> int:
         ap.error(f"--repeat {args.repeat}: must be an integer >= 1")
     if args.launches:
         ok = launches(args.launches, args.vehicles, min(args.duration, 1.0),
-                      args.agents_per_process[0])  # fmt: skip
+                      args.agents_per_process[0], args.instance)  # fmt: skip
         return 0 if ok == args.launches else 1
     fabric = args.fabric or "scenario default"
+    load0 = os.getloadavg()
     print(f"{args.duration:g} s simulated per run, T = 5 ms, Zenoh fabric: {fabric}; "
-          f"load {os.getloadavg()[0]:.2f}")  # fmt: skip
+          f"load {load0[0]:.2f}")  # fmt: skip
     print(HEADER, flush=True)
     rows = []
-    ports = _ports()
+    ports = _offsets(args.instance)
     with tempfile.TemporaryDirectory() as tmp:
         tmpd = Path(tmp)
         plan = [(nv, False) for nv in args.lockstep] + [(nv, True) for nv in args.realtime]
@@ -371,17 +364,29 @@ def main() -> int:
             for (nv, realtime), k, oc in ((p, k, oc) for p in plan
                                           for k in args.agents_per_process
                                           for oc in args.observer_command):  # fmt: skip
-                row = run_one(nv, realtime, args.duration, tmpd, next(ports), args.fabric, k, oc)
+                row = run_one(nv, realtime, args.duration, tmpd, ports.send(nv), args.fabric,
+                              k, oc)  # fmt: skip
                 row["run"] = r
                 rows.append(row)
                 print(_fmt(row), flush=True)
                 if not row["set_up"]:
                     print(row["error"], file=sys.stderr)
-    print(f"load {os.getloadavg()[0]:.2f} at the end")
+    load1 = os.getloadavg()
+    print(f"load {load1[0]:.2f} at the end")
     if args.repeat > 1:
         print(f"\nmedians of {args.repeat} runs\n" + SUMMARY_HEADER)
         for m in summarize(rows):
             print(_fmt_summary(m))
+    shown = rows if args.repeat == 1 else summarize(rows)
+    loads = (f"load average (1 / 5 / 15 min) {' / '.join(f'{x:.2f}' for x in load0)} at the "
+             f"start, {' / '.join(f'{x:.2f}' for x in load1)} at the end, {usable_cpus()} CPUs")  # fmt: skip
+    heading = (f"the field's figure: {args.duration:g} s per run"
+               f"{f', medians of {args.repeat}' if args.repeat > 1 else ''}; {loads}")  # fmt: skip
+    text = table(shown, heading)
+    print("\n" + text, end="")
+    if args.txt is not None:
+        args.txt.write_text(text)
+        print(f"wrote {args.txt}")
     if args.csv is not None:
         with open(args.csv, "w", newline="") as fh:
             w = csv.DictWriter(fh, COLUMNS, extrasaction="ignore")
@@ -389,7 +394,8 @@ def main() -> int:
             w.writerows(rows)
         print(f"wrote {args.csv}")
     if args.png is not None:
-        plot(rows if args.repeat == 1 else summarize(rows), args.png)
+        plot(shown, args.png, f"swarm-ctl launch, plain defaults, on this machine "
+             f"({usable_cpus()} CPUs; load {load0[0]:.1f} -> {load1[0]:.1f})")  # fmt: skip
         print(f"wrote {args.png}")
     return 0 if all(r["set_up"] for r in rows) else 1
 
