@@ -136,11 +136,16 @@ def run_one(nv: int, realtime: bool, duration: float, tmpd: Path, offset: int,
     if oc == "auto":
         oc = "reported" if realtime else "sent"
     out = tmpd / f"{'rt' if realtime else 'ls'}{nv}k{k}{oc}"
-    m = launch(sc_path, out, duration_s=duration, realtime=realtime, port_offset=offset,
-               figures=False, quiet=True, agents_per_process=k)  # fmt: skip
     row: dict = {"mode": "realtime" if realtime else "lockstep", "vehicles": nv,
                  "per_process": k, "asked_per_process": str(agents_per_process),
                  "observer_command": oc, "launches": 1}  # fmt: skip
+    try:
+        m = launch(sc_path, out, duration_s=duration, realtime=realtime, port_offset=offset,
+                   figures=False, quiet=True, agents_per_process=k)  # fmt: skip
+    except Exception as exc:  # a launch that broke is a failed row, not the end of the bench
+        row["set_up"] = 0
+        row["error"] = f"launch raised {type(exc).__name__}: {exc}"
+        return row
     if m["failed"]:
         row["set_up"] = 0
         row["error"] = describe_failure(m, out)

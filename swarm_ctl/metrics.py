@@ -59,7 +59,7 @@ def observer_metrics(t_s: np.ndarray, d: np.ndarray, d_hat: np.ndarray) -> dict[
     """Table 1 metrics for one follower: d, d_hat (S, 2) true and estimated disturbance."""
     err = np.linalg.norm(d - d_hat, axis=-1)
     late = t_s >= STEADY_AFTER_S
-    if not np.all(np.isfinite(err)):
+    if err.size == 0 or not np.all(np.isfinite(err)):  # (no tick that every agent flew)
         return {"mse": math.nan, "max": math.nan, "steady": math.nan, "conv_s": math.nan}
     return {
         "mse": float(np.mean(err**2)),
