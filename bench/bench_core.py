@@ -3,6 +3,7 @@ share of time per part (observer, learner, plant).
 
 Run: python bench/bench_core.py [--steps S] [--preset policy_iteration|corrected|literal]
      python bench/bench_core.py --batch   # an agent process's choice: batch or one by one
+     python bench/bench_core.py --paper [--repeat R]   # the paper's simulate loop, µs per step
 
 ``--batch`` prints the time of one ``controller.step`` for a batch of one (``step_one``,
 Python floats) and of ``step_batch`` (numpy) for 1-16 followers, the cost an agent process
@@ -117,12 +118,34 @@ def batch_costs(reps: int = 400) -> None:
         print(f"{n:>9} {n * one:>14.0f} {b:>13.0f} {b / (n * one):>17.2f}")
 
 
+def paper_loop(repeat: int) -> None:
+    """``swarm-ctl simulate configs/paper.toml``'s loop (12,000 steps of 3 followers, recorded,
+    as the command runs it) ``repeat`` times: wall and CPU µs per step, each run and the
+    medians, with the load (CPU time is what a loaded machine inflates least)."""
+    sc = config.load(DEFAULT_CONFIG)
+    wall, cpu = [], []
+    print(f"{sc.name}: {sc.steps} steps x {sc.n} followers; load {os.getloadavg()[0]:.2f}")
+    for i in range(repeat):
+        res = sim.simulate(sc)
+        wall.append(res.loop_s / sc.steps * 1e6)
+        cpu.append(res.loop_cpu_s / sc.steps * 1e6)
+        print(f"run {i + 1}: loop {res.loop_s:.3f} s, {wall[-1]:.1f} us/step wall, "
+              f"{cpu[-1]:.1f} us/step CPU", flush=True)  # fmt: skip
+    print(f"median of {repeat}: {np.median(wall):.1f} us/step wall, {np.median(cpu):.1f} us/step "
+          f"CPU (min {min(cpu):.1f}); load {os.getloadavg()[0]:.2f}")  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--preset", choices=config.PRESETS, help="override the paper.toml preset")
     ap.add_argument("--batch", action="store_true", help="step_one against step_batch only")
+    ap.add_argument("--paper", action="store_true", help="the paper's simulate loop only")
+    ap.add_argument("--repeat", type=int, default=5, help="runs of --paper")
     args = ap.parse_args()
+    if args.paper:
+        paper_loop(args.repeat)
+        return
     if args.batch:
         batch_costs()
         return

@@ -43,7 +43,7 @@ class SimResult:
     (before the disturbance); d (S, M, n+1, 2) disturbance (0 for the leader); x_hat, d_hat,
     e (S, M, n, ·); u_nom (S, M, n, 2); j_hat, wc_norm, wa_norm (S, M, n);
     diverged_step (M,): first step with a non-finite value, −1 if none; loop_s: wall time of the
-    stepping loop alone. u_ff (S, M, n, 2): the feed-forward part of u_nom; wc_dist, wa_dist
+    stepping loop alone (loop_cpu_s: its CPU time, what a loaded machine does not inflate). u_ff (S, M, n, 2): the feed-forward part of u_nom; wc_dist, wa_dist
     (S, M, n): relative distance ‖W − W*‖/‖W*‖ of the critic and actor weights to the discounted
     Riccati weights of the linearised model (learning.initial_policy("riccati", …)).
     """
@@ -77,6 +77,7 @@ class SimResult:
     safety_du: np.ndarray | None = None
     safety_infeasible: np.ndarray | None = None
     safety_s: float = 0.0
+    loop_cpu_s: float = float("nan")  # CPU time of this thread in the stepping loop (s)
 
 
 class Progress:
@@ -232,7 +233,7 @@ def simulate(
     first_guard = np.full(m * n, -1)
     label = progress if isinstance(progress, str) else sc.name
     bar = Progress(steps, label, enabled=bool(progress))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     with np.errstate(all="ignore"):
         for k in range(steps):
             pose = plant.pose
@@ -307,6 +308,7 @@ def simulate(
             if k % 256 == 0:
                 bar.update(k)
     loop_s = time.perf_counter() - t0
+    loop_cpu_s = time.thread_time() - c0
     bar.close()
 
     def shape(a: np.ndarray, agents: int) -> np.ndarray:
@@ -342,4 +344,5 @@ def simulate(
         safety_du=shape(rec["safety_du"], n) if sp.enabled else None,
         safety_infeasible=shape(rec["safety_infeasible"], n) if sp.enabled else None,
         safety_s=safety_s,
+        loop_cpu_s=loop_cpu_s,
     )
