@@ -23,6 +23,8 @@ from swarm_ctl.config import Scenario, controller_params, initial_weights
 from swarm_ctl.core import controller, learning, safety
 from swarm_ctl.core.consensus import formation_frame, leader_frame_poses, rotate_offsets
 
+_add = np.add.reduce  # what ndarray.sum calls: the same sums, without its Python layer
+
 REFERENCE_FRAMES = ("unicycle", "multicopter")  # the vehicle frames ``simulate`` models
 
 __all__ = [
@@ -291,9 +293,9 @@ def simulate(
             rec["u_ff"][r] = out.u_ff
             if record:
                 dc = st.learner.w_c - w_cs
-                rec["wc_dist"][r] = np.sqrt((dc * dc).sum(axis=1)) / w_cs_n
+                rec["wc_dist"][r] = np.sqrt(_add(dc * dc, axis=1)) / w_cs_n
                 da = st.learner.w_a - w_as
-                rec["wa_dist"][r] = np.sqrt((da * da).sum(axis=(1, 2))) / w_as_n
+                rec["wa_dist"][r] = np.sqrt(_add(da * da, axis=(1, 2))) / w_as_n
             if isinstance(plant, multicopter.MulticopterState):
                 right = None
                 if out.u_lateral is not None:

@@ -44,6 +44,7 @@ from swarm_ctl.core.learning import LearnerState
 from swarm_ctl.core.observer import ObserverState
 from swarm_ctl.core.probe import probe_phases, probe_signal
 from swarm_ctl.core.step_one import step_one
+from swarm_ctl.core.step_one_floats import make as _make
 from swarm_ctl.core.types import (
     APPLIED,
     FEEDFORWARDS,
@@ -52,6 +53,8 @@ from swarm_ctl.core.types import (
     Inputs,
     Output,
 )
+
+_add = np.add.reduce  # what ndarray.sum calls: the same sums, without its Python layer
 
 
 def init_state(
@@ -90,7 +93,23 @@ def used_mask(nbr_weight: np.ndarray) -> np.ndarray:
     is > 0. Two ticks with the same weights' sum can use different neighbours (one missing at
     k−1, another at k): the mask tells them apart."""
     k = nbr_weight.shape[1]
-    return ((nbr_weight > 0.0) * (np.int64(1) << np.arange(k, dtype=np.int64))).sum(axis=1)
+    bits = _BITS.get(k)
+    if bits is None:
+        bits = _BITS[k] = np.int64(1) << np.arange(k, dtype=np.int64)
+    return ((nbr_weight > 0.0) * bits).sum(axis=1)
+
+
+_BITS: dict[int, np.ndarray] = {}  # used_mask's bit of each column, per column count
+_LIMITS: dict[tuple[float, float], tuple[np.ndarray, np.ndarray]] = {}  # (−u_max, u_max)
+
+
+def _limits(u_max: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """The command's bounds (−u_max, u_max) as arrays, made once per u_max."""
+    lim = _LIMITS.get(u_max)
+    if lim is None:
+        hi = np.asarray(u_max, dtype=float)
+        lim = _LIMITS[u_max] = (-hi, hi)
+    return lim
 
 
 def restart(
@@ -191,7 +210,7 @@ def step_batch(
     f = learning.phi_c(z)
 
     # d_i + a_i0 from the weights in use: a neighbour treated as missing does not count
-    gain = inp.nbr_weight.sum(axis=1)
+    gain = _add(inp.nbr_weight, axis=1)
     held = gain <= 0.0
     if inp.hold is not None:
         held = held | inp.hold
@@ -242,8 +261,8 @@ def step_batch(
         learner = new_learner if can_learn.all() else _select(can_learn, new_learner, learner)
 
     u_learned = _learned_command(learner, z, theta, gain, p, e, uff)
-    wc_norm = np.sqrt((learner.w_c * learner.w_c).sum(axis=1))
-    wa_norm = np.sqrt((learner.w_a * learner.w_a).sum(axis=(1, 2)))
+    wc_norm = np.sqrt(_add(learner.w_c * learner.w_c, axis=1))
+    wa_norm = np.sqrt(_add(learner.w_a * learner.w_a, axis=(1, 2)))
     guard = np.zeros(n, dtype=bool)
     guard_count = st.guard_count
     if p.guard:
@@ -255,8 +274,8 @@ def step_batch(
             guard = ~ok
             learner = learning.restore(learner, guard, st.w_c0, st.w_a0)
             u_learned = _learned_command(learner, z, theta, gain, p, e, uff)
-            wc_norm = np.sqrt((learner.w_c * learner.w_c).sum(axis=1))
-            wa_norm = np.sqrt((learner.w_a * learner.w_a).sum(axis=(1, 2)))
+            wc_norm = np.sqrt(_add(learner.w_c * learner.w_c, axis=1))
+            wa_norm = np.sqrt(_add(learner.w_a * learner.w_a, axis=(1, 2)))
     if p.probe_amplitude[0] != 0.0 or p.probe_amplitude[1] != 0.0:
         du = u_learned + probe_signal(st.k * dt, st.probe_cs, p.probe_amplitude, p.probe_decay_s)
     else:
@@ -280,13 +299,15 @@ def step_batch(
     comp, comp_lat = observer.compensation(st.obs, obs, pose, p.observer, dt, bad)
     u_app = u_nom - comp if p.compensate else u_nom.copy()
     if p.u_max[0] != math.inf or p.u_max[1] != math.inf:
-        u_app = np.clip(u_app, -np.asarray(p.u_max), np.asarray(p.u_max))
+        lo, hi = _limits(p.u_max)  # np.clip's result, without its dispatch
+        u_app = np.minimum(np.maximum(u_app, lo), hi)
     if p.command_float32:
         u_app = u_app.astype(np.float32).astype(np.float64)
     u_lat = lateral_command(comp_lat, p)
     obs = observer.predict(obs, pose, u_app, xi, p.observer, dt, u_lat)
 
-    new = ControllerState(
+    new = _make(
+        ControllerState,
         k=st.k + 1,
         agent_id=st.agent_id,
         gain_prev=gain,
@@ -306,13 +327,14 @@ def step_batch(
         held_prev=held,
         used_prev=used,
     )
-    out = Output(
+    out = _make(
+        Output,
         u_applied=u_app,
         u_nominal=u_nom,
         e=e,
         d_hat=obs.d_hat,
         x_hat=x_hat,
-        j_hat=(learner.w_c * f).sum(axis=1),
+        j_hat=_add(learner.w_c * f, axis=1),
         wc_norm=wc_norm,
         wa_norm=wa_norm,
         guard=guard,

@@ -12,6 +12,8 @@ from swarm_ctl.core.learning.basis import actor, critic_grad_z, phi_c
 from swarm_ctl.core.learning.lstd import lstd_step
 from swarm_ctl.core.learning.types import LearnerParams, LearnerState
 
+_add = np.add.reduce  # what ndarray.sum calls: the same sums, without its Python layer
+
 
 def optimal_command(
     w_c: np.ndarray,
@@ -76,16 +78,16 @@ def update(
     """
     f_prev = phi_c(z_prev) if f_prev is None else f_prev
     f = phi_c(z) if f is None else f
-    j_prev = (s.w_c * f_prev).sum(axis=1)
-    j_next = (s.w_c * f).sum(axis=1)
+    j_prev = _add(s.w_c * f_prev, axis=1)
+    j_next = _add(s.w_c * f, axis=1)
     e_c = j_prev - (cost_prev + p.mu * j_next)
     g_c = e_c[:, None] * f_prev
     u_star = optimal_command(s.w_c, z, theta, theta_prev, gain, p, dt_s)
     e_a = actor(s.w_a, z_prev) - u_star
     g_a = z_prev[:, :, None] * e_a[:, None, :]
     if p.normalized:
-        g_c = g_c / (p.critic_eps + (f_prev * f_prev).sum(axis=1))[:, None]
-        g_a = g_a / (p.actor_eps + (z_prev * z_prev).sum(axis=1))[:, None, None]
+        g_c = g_c / (p.critic_eps + _add(f_prev * f_prev, axis=1))[:, None]
+        g_a = g_a / (p.actor_eps + _add(z_prev * z_prev, axis=1))[:, None, None]
     lm, lb, ln, lg = s.lm, s.lb, s.ln, s.lg
     if p.critic == "lstd":
         # no critic gradient: the critic jumps to the window's least-squares solution below
@@ -134,8 +136,12 @@ def greedy_actor(w_c: np.ndarray, gain: np.ndarray, p: LearnerParams, dt_s: floa
     W_a = −Kᵀ, K = μ (R + μ BᵀP̂B)⁻¹ BᵀP̂, B = (d_i + a_i0) T [[1, 0], [0, 0], [0, 1]]."""
     # Bᵀ P̂ / (c T) = rows 1 and 3 of P̂: (w1, w4/2, w5/2) and (w5/2, w6/2, w3)
     ct = gain * dt_s
-    r0 = np.stack([w_c[:, 0], 0.5 * w_c[:, 3], 0.5 * w_c[:, 4]], axis=1) * ct[:, None]
-    r2 = np.stack([0.5 * w_c[:, 4], 0.5 * w_c[:, 5], w_c[:, 2]], axis=1) * ct[:, None]
+    n = w_c.shape[0]
+    r0, r2 = np.empty((n, 3)), np.empty((n, 3))  # (np.stack's columns, without its copies)
+    r0[:, 0], r0[:, 1], r0[:, 2] = w_c[:, 0], 0.5 * w_c[:, 3], 0.5 * w_c[:, 4]
+    r2[:, 0], r2[:, 1], r2[:, 2] = 0.5 * w_c[:, 4], 0.5 * w_c[:, 5], w_c[:, 2]
+    r0 *= ct[:, None]
+    r2 *= ct[:, None]
     # M = R + μ BᵀP̂B (2×2), inverted in closed form
     m00 = p.r_ii[0, 0] + p.mu * ct * r0[:, 0]
     m01 = p.r_ii[0, 1] + p.mu * ct * r0[:, 2]
