@@ -42,7 +42,7 @@ def build(cache: bool):
         o = np.empty((n, 40))
         flag = np.zeros(n, dtype=np.bool_)
         pi, two_pi = math.pi, 2.0 * math.pi
-        mu, dt, kstar, rc, ra, dz, da = c[0], c[1], c[2], c[3], c[4], c[5], c[6]
+        mu, dt, rc, ra, dz, da = c[0], c[1], c[3], c[4], c[5], c[6]  # (c[2]: u*'s, unused)
         for i in range(n):
             px, py, pth = pose[i, 0], pose[i, 1], pose[i, 2]
             gain = nbr_w[i, 0]
