@@ -24,9 +24,12 @@ PEERS = (
 
 
 def field_columns(row: dict) -> dict:
-    """The row's vehicles × RTF and CPU µs per vehicle-tick (all processes), NaN if unknown."""
+    """The row's vehicles × RTF (lock-step rows only) and CPU µs per vehicle-tick (all
+    processes), NaN if unknown."""
     n = row["vehicles"]
-    rtf = row.get("rtf", math.nan) if row.get("set_up") else math.nan
+    # the figure is a lock-step one: a real-time run flies at 1x by construction
+    lockstep = row.get("set_up") and row["mode"] == "lockstep"
+    rtf = row.get("rtf", math.nan) if lockstep else math.nan
     cpu = row.get("all_cpu_us_per_tick", math.nan)
     return {"vehicle_rtf": n * rtf, "cpu_us_per_vehicle_tick": cpu / n}
 
