@@ -2,22 +2,21 @@
 
 from __future__ import annotations
 
-import itertools
 import os
 from pathlib import Path
 
 import pytest
+from ports_testlib import SYSTEM_GRID, grid_offsets
 
-# every launch in this session gets its own block of ports (10 per agent range is plenty).
-# Under xdist the workers of one session take turns on the 200-port grid (worker w of n:
-# blocks w, w + n, ...), so two of them never pick the same block at once; another session
-# (its own controller's pid) starts elsewhere, and _block_free skips any block in use.
+# every launch in this session gets its own block of ports on the 198-port grid, every port
+# below the kernel's ephemeral range (ports_testlib.SYSTEM_GRID). Under xdist the workers of
+# one session take turns (worker w of n: blocks w, w + n, ...), so two of them never pick the
+# same block at once; another session (its own controller's pid) starts elsewhere, and
+# _block_free skips any block in use.
 _WORKER = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0")[2:])
 _WORKERS = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
 _SESSION = os.getppid() if "PYTEST_XDIST_WORKER" in os.environ else os.getpid()
-_offsets = itertools.count(
-    start=1000 + (_SESSION % 50) * 400 * _WORKERS + 200 * _WORKER, step=200 * _WORKERS
-)
+_offsets = grid_offsets(SYSTEM_GRID, _WORKER, _WORKERS, _SESSION)
 
 
 def _block_free(offset: int) -> bool:

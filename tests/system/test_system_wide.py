@@ -14,6 +14,7 @@ import tomllib
 from pathlib import Path
 
 import pytest
+from ports_testlib import WIDE_OFFSETS
 from pymavlink import mavutil
 from system_testlib import FAST_SETUP
 
@@ -28,8 +29,8 @@ COUNT = 40  # followers: 41 vehicles, past the narrow layout's 31
 
 def _wide_offset(sc_path: Path) -> int:
     """A port offset whose whole wide block is free now, below the ephemeral range (the
-    session's 200-port grid of paper launches lies at lower offsets)."""
-    for off in range(16000, 17600, 600):
+    session's grids of paper launches lie at lower offsets: ports_testlib.WIDE_OFFSETS)."""
+    for off in WIDE_OFFSETS:
         sc = config.parse(scenario_data(sc_path, count=COUNT, port_offset=off)[1])
         if all(ports.port_free(proto, p) for _, proto, p in ports.needed_ports(sc)) and (
             ports.port_free("udp", sc.swarm.gcs_port)

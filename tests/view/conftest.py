@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import itertools
 import os
 import shutil
 
 import pytest
+from ports_testlib import VIEW_GRID, grid_offsets
 
 CHROMIUM = os.environ.get("SWARM_CTL_CHROMIUM", "/usr/bin/chromium")
 CHROMIUM_ARGS = [
@@ -20,13 +20,11 @@ CHROMIUM_ARGS = [
 ]
 
 # a block of ports of its own, below the kernel's ephemeral range (32768..) for every port;
-# the xdist workers of one session take turns on the 30-port grid (tests/system/conftest.py)
+# the xdist workers of one session take turns on the 198-port grid (ports_testlib.VIEW_GRID)
 _WORKER = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0")[2:])
 _WORKERS = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
 _SESSION = os.getppid() if "PYTEST_XDIST_WORKER" in os.environ else os.getpid()
-_offsets = itertools.count(
-    start=16000 + (_SESSION % 10) * 150 * _WORKERS + 30 * _WORKER, step=30 * _WORKERS
-)
+_offsets = grid_offsets(VIEW_GRID, _WORKER, _WORKERS, _SESSION)
 
 
 def _block_free(offset: int) -> bool:
