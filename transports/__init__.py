@@ -45,7 +45,9 @@ def make_transport(kind: str, **params: Any) -> Transport:
       seed``.
 
     ``announce=False`` (memory, zenoh) opens without declaring the agent alive until
-    ``Transport.announce()`` (a restarted agent: see there).
+    ``Transport.announce()`` (a restarted agent: see there). ``watch=`` (memory, zenoh): other
+    agents whose states it receives too (``Transport.watched``; on Zenoh a wildcard
+    subscription, ``elsewhere=`` the agents it then ignores: its process-mates).
     """
     if kind == "memory":
         return MemoryTransport(params.pop("bus"), **params)

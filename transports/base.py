@@ -1,9 +1,10 @@
 """The ``Transport`` protocol and the neighbour store every implementation shares.
 
 A transport carries ``StateMsg`` values between swarm agents over a directed graph: an agent
-publishes its own state and receives only its in-neighbours' states. The guards (impersonation,
-non-neighbour, stale tick) and the bounded waits live once, in ``NeighbourStore``; the
-implementations only move bytes and liveliness events into it.
+publishes its own state and receives only its in-neighbours' states, and, where it asks for
+them at open (``watch=``: the separation layer's other vehicles), the states of other agents
+too. The guards (impersonation, non-neighbour, stale tick) and the bounded waits live once, in
+``NeighbourStore``; the implementations only move bytes and liveliness events into it.
 """
 
 from __future__ import annotations
@@ -73,7 +74,8 @@ class Transport(Protocol):
         ...
 
     def wait_for_tick(self, tick: int, timeout_s: float) -> dict[int, StateMsg]:
-        """Wait until every in-neighbour has a state with ``msg.tick >= tick``, at most
+        """Wait until every in-neighbour (and every ``watched`` agent: their states are in
+        ``surroundings``, not here) has a state with ``msg.tick >= tick``, at most
         ``timeout_s`` seconds; return the newest state of each neighbour heard from (possibly
         partial, possibly older than ``tick``; the caller decides what missing means). The
         last state of a neighbour whose liveliness was lost stays in the result but does not
@@ -137,6 +139,17 @@ class Transport(Protocol):
         ...
 
     @property
+    def watched(self) -> frozenset[int]:
+        """Other agents whose states this transport receives too (``watch=`` at open): kept
+        with the same guards, waited for as neighbours, returned by ``surroundings`` only."""
+        ...
+
+    def surroundings(self) -> dict[int, Received]:
+        """Newest state of every in-neighbour and watched agent heard from (``latest`` and
+        the watched agents'), with its local receive time."""
+        ...
+
+    @property
     def stats(self) -> TransportStats:
         """A snapshot of the counters."""
         ...
@@ -167,14 +180,20 @@ class NeighbourStore:
     # and stored it would make every genuine state "stale" (locking the neighbour out)
     MAX_LEAD_TICKS = 1000
 
-    def __init__(self, agent_id: int, in_neighbours: Iterable[int]) -> None:
+    def __init__(
+        self, agent_id: int, in_neighbours: Iterable[int], watched: Iterable[int] = ()
+    ) -> None:
         self.agent_id = int(agent_id)
         self._own_tick: int | None = None  # the receiver's clock: its last published tick
         self.in_neighbours = frozenset(int(j) for j in in_neighbours)
         if self.agent_id in self.in_neighbours:
             raise ValueError(f"agent {self.agent_id} lists itself as an in-neighbour")
+        # other agents whose states are kept too (in ``_others``) and waited for (Transport.watched)
+        self.watched = frozenset(int(j) for j in watched) - self.in_neighbours - {self.agent_id}
+        self._awaitable = sorted(self.in_neighbours | self.watched)
         self._cond = threading.Condition(threading.Lock())
         self._latest: dict[int, Received] = {}
+        self._others: dict[int, Received] = {}  # the watched agents' newest states
         self._alive: set[int] = set()
         self._new_incarnation: set[int] = set()
         self._gone: set[int] = set()  # agents whose liveliness was seen and then lost
@@ -201,13 +220,17 @@ class NeighbourStore:
         if msg.agent_id != key_id:
             self.drops.count(DropReason.ID_MISMATCH)
             return None
-        if key_id not in self.in_neighbours:
+        if key_id in self.in_neighbours:
+            held = self._latest
+        elif key_id in self.watched:
+            held = self._others
+        else:
             self.drops.count(DropReason.NOT_NEIGHBOUR)
             return None
         drop: DropReason | None = None
         with self._cond:
             own = self._own_tick
-            old = self._latest.get(key_id)
+            old = held.get(key_id)
             if key_id in self._new_incarnation:
                 # First message after the neighbour's liveliness was lost: a restarted process
                 # may count ticks afresh, so the previous incarnation's tick is no floor.
@@ -218,7 +241,7 @@ class NeighbourStore:
                 drop = DropReason.STALE
             else:
                 self._new_incarnation.discard(key_id)
-                self._latest[key_id] = Received(msg, rx_monotonic_s)
+                held[key_id] = Received(msg, rx_monotonic_s)
                 self._received += 1
                 self._cond.notify_all()
         if drop is not None:
@@ -240,7 +263,7 @@ class NeighbourStore:
             else:
                 self._alive.discard(agent)
                 self._gone.add(agent)
-                if agent in self._latest:
+                if agent in self._latest or agent in self._others:
                     # Keep its last state (the caller sees its age) but not as a tick floor.
                     self._new_incarnation.add(agent)
             self._cond.notify_all()
@@ -261,9 +284,10 @@ class NeighbourStore:
         with self._cond:
             self._own_tick = int(tick)
             limit = self._own_tick + self.MAX_LEAD_TICKS
-            for j in [j for j, r in self._latest.items() if r.msg.tick > limit]:
-                del self._latest[j]
-                purged += 1
+            for held in (self._latest, self._others):
+                for j in [j for j, r in held.items() if r.msg.tick > limit]:
+                    del held[j]
+                    purged += 1
         for _ in range(purged):
             self.drops.count(DropReason.FUTURE)
 
@@ -277,25 +301,32 @@ class NeighbourStore:
         with self._cond:
             return dict(self._latest)
 
+    def surroundings(self) -> dict[int, Received]:
+        """The newest state of every in-neighbour and watched agent heard from."""
+        with self._cond:
+            return {**self._others, **self._latest}
+
     def _awaited(self, tick: int) -> list[int]:
         # A state from a neighbour's previous incarnation (liveliness lost since) does not
         # count as arrived: its tick says nothing about the new process. A neighbour known to
         # be gone (its liveliness token lost) is not waited for at all: there is nobody to wait
         # for, and a lock-step swarm must not stall on a dead process. (A restarted agent
         # declares its token only when it is about to fly: ``announce``.) Call under the lock.
+        # The watched agents are waited for alike (Transport.watched).
         return [
             j
-            for j in sorted(self.in_neighbours)
+            for j in self._awaitable
             if (j in self._alive or j not in self._gone)
             and (
-                (r := self._latest.get(j)) is None
+                (r := self._latest.get(j, self._others.get(j))) is None
                 or r.msg.tick < tick
                 or j in self._new_incarnation
             )
         ]
 
     def awaited(self, tick: int) -> list[int]:
-        """The in-neighbours ``wait_for_tick(tick)`` still waits for (ascending ids)."""
+        """The in-neighbours and watched agents ``wait_for_tick(tick)`` still waits for
+        (ascending ids)."""
         with self._cond:
             return self._awaited(tick)
 
@@ -404,6 +435,14 @@ class TransportBase(ClosingContext):
     def local_neighbours(self) -> frozenset[int]:
         return frozenset()
 
+    @property
+    def watched(self) -> frozenset[int]:
+        return frozenset()
+
+    def surroundings(self) -> dict[int, Received]:
+        """Nothing is watched: the in-neighbours' states."""
+        return self.latest()  # type: ignore[attr-defined]  # every transport has latest()
+
 
 class StoreTransport(TransportBase):
     """The receive side every transport shares: a ``NeighbourStore`` (``self._store``) and a
@@ -423,6 +462,13 @@ class StoreTransport(TransportBase):
 
     def latest(self) -> dict[int, Received]:
         return self._store.latest()
+
+    @property
+    def watched(self) -> frozenset[int]:
+        return self._store.watched
+
+    def surroundings(self) -> dict[int, Received]:
+        return self._store.surroundings()
 
     def wait_for_tick(self, tick: int, timeout_s: float) -> dict[int, StateMsg]:
         return self._store.wait_for_tick(tick, timeout_s, self._closed)

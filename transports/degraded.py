@@ -123,6 +123,13 @@ class DegradedTransport(TransportBase):
     def latest(self) -> dict[int, Received]:
         return self._inner.latest()
 
+    @property
+    def watched(self) -> frozenset[int]:
+        return self._inner.watched
+
+    def surroundings(self) -> dict[int, Received]:
+        return self._inner.surroundings()
+
     def wait_for_tick(self, tick: int, timeout_s: float) -> dict[int, StateMsg]:
         return self._inner.wait_for_tick(tick, timeout_s)
 

@@ -32,11 +32,14 @@ class LocalExchange:
         self._lock = threading.Lock()
         self._subscribers: dict[int, list[NeighbourStore]] = {}
 
-    def subscribe(self, agent_id: int, publishers: Iterable[int]) -> NeighbourStore:
-        """A store for ``agent_id`` that receives the states ``publishers`` publish here."""
-        store = NeighbourStore(agent_id, publishers)
+    def subscribe(
+        self, agent_id: int, publishers: Iterable[int], watched: Iterable[int] = ()
+    ) -> NeighbourStore:
+        """A store for ``agent_id`` that receives the states ``publishers`` (its in-neighbours)
+        and ``watched`` (others: ``Transport.watched``) publish here."""
+        store = NeighbourStore(agent_id, publishers, watched)
         with self._lock:
-            for j in store.in_neighbours:
+            for j in store.in_neighbours | store.watched:
                 self._subscribers.setdefault(j, []).append(store)
         return store
 
@@ -70,7 +73,11 @@ class SplitTransport(TransportBase):
     ``remote_readers`` False says that no agent of another process needs this agent's states
     to step (every out-neighbour flies here): the remote publish, for monitors only, then
     waits for ``flush_deferred`` (the agent calls it once its setpoint is sent), off the
-    tick's critical path (a Zenoh put is ~15 µs of the publishing thread)."""
+    tick's critical path (a Zenoh put is ~15 µs of the publishing thread).
+
+    ``watch_local``: process-mates, not in-neighbours, whose states this agent watches
+    (``Transport.watched``; the remote transport watches the agents of other processes and
+    must ignore these: ``ZenohTransport(elsewhere=...)``)."""
 
     def __init__(
         self,
@@ -78,16 +85,23 @@ class SplitTransport(TransportBase):
         exchange: LocalExchange,
         local: Iterable[int],
         remote_readers: bool = True,
+        watch_local: Iterable[int] = (),
     ) -> None:
         self._remote = remote
         self._remote_readers = remote_readers
         self._deferred: StateMsg | None = None
         self._exchange = exchange
-        self._local = exchange.subscribe(remote.agent_id, local)
+        self._local = exchange.subscribe(remote.agent_id, local, watch_local)
         overlap = self._local.in_neighbours & remote.in_neighbours
         if overlap:
             raise ValueError(f"in-neighbours {sorted(overlap)} are both local and remote")
+        if self._local.watched & remote.watched:
+            raise ValueError(
+                f"watched agents {sorted(self._local.watched & remote.watched)} are both local "
+                "and remote"
+            )
         self._in = remote.in_neighbours | self._local.in_neighbours
+        self._watched = (remote.watched | self._local.watched) - self._in
         self._closed = threading.Event()
         self._seen_version: int | None = None  # the remote's liveness version last mirrored
         self._local_alive: set[int] = set()
@@ -130,6 +144,13 @@ class SplitTransport(TransportBase):
     def latest(self) -> dict[int, Received]:
         return {**self._remote.latest(), **self._local.latest()}
 
+    @property
+    def watched(self) -> frozenset[int]:
+        return self._watched
+
+    def surroundings(self) -> dict[int, Received]:
+        return {**self._remote.surroundings(), **self._local.surroundings()}
+
     def wait_for_tick(self, tick: int, timeout_s: float) -> dict[int, StateMsg]:
         """The local in-neighbours' states of ``tick`` (in lock-step already here: every agent
         of the process publishes before any waits), then the remote ones', within
@@ -137,7 +158,7 @@ class SplitTransport(TransportBase):
         deadline = time.monotonic() + max(0.0, timeout_s)
         self._mirror_liveness()
         got = self._local.wait_for_tick(tick, timeout_s, self._closed)
-        if self._remote.in_neighbours:  # else it has nothing to wait for (every one is local)
+        if self._remote.in_neighbours or self._remote.watched:  # else nothing to wait for
             got.update(self._remote.wait_for_tick(tick, max(0.0, deadline - time.monotonic())))
         return got
 
@@ -148,8 +169,9 @@ class SplitTransport(TransportBase):
         if version == self._seen_version:
             return
         self._seen_version = version
-        alive = self.alive_agents() & self._local.in_neighbours
-        for j in self._local.in_neighbours:
+        mates = self._local.in_neighbours | self._local.watched
+        alive = self.alive_agents() & mates
+        for j in mates:
             if (j in alive) != (j in self._local_alive):
                 self._local.set_alive(j, j in alive)
         self._local_alive = alive

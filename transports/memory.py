@@ -69,13 +69,19 @@ class MemoryBus:
 
 
 class MemoryTransport(StoreTransport):
-    """``Transport`` over a ``MemoryBus``. Non-neighbour messages are dropped and counted."""
+    """``Transport`` over a ``MemoryBus``. Messages of agents neither in-neighbours nor
+    ``watch``-ed (``Transport.watched``) are dropped and counted."""
 
     def __init__(
-        self, bus: MemoryBus, agent_id: int, in_neighbours: Iterable[int], announce: bool = True
+        self,
+        bus: MemoryBus,
+        agent_id: int,
+        in_neighbours: Iterable[int],
+        announce: bool = True,
+        watch: Iterable[int] = (),
     ) -> None:
         self._bus = bus
-        self._store = NeighbourStore(agent_id, in_neighbours)
+        self._store = NeighbourStore(agent_id, in_neighbours, watch)
         self._closed = threading.Event()
         self._close_lock = threading.Lock()
         self._announced = False

@@ -14,7 +14,9 @@ Subscriptions (``subscription=``):
   subscription.
 - ``"wildcard"``: one subscriber on ``swarm/<swarm_id>/agent/*/state``; the id is parsed from the
   key and non-neighbours are dropped and counted. Costs N x N traffic; useful for monitors and
-  to count stray publishers.
+  to count stray publishers. A transport opened with ``watch=`` (``Transport.watched``: the
+  states of other agents too, for the separation layer) subscribes so, and keeps the watched
+  agents' states beside the neighbours' instead of dropping them.
 
 Either way a payload whose ``agent_id`` differs from the id in its key is dropped and counted
 (impersonation guard), as is a tick older than the stored one. States are read from Zenoh ring
@@ -132,13 +134,20 @@ class ZenohTransport(StoreTransport):
         *,
         subscription: Subscription = "per_neighbour",
         announce: bool = True,
+        watch: Iterable[int] = (),
+        elsewhere: Iterable[int] = (),
     ) -> None:
         if subscription not in ("per_neighbour", "wildcard"):
             raise ValueError(
                 f"subscription {subscription!r} not allowed; use 'per_neighbour' or 'wildcard'"
             )
         self._swarm_id = check_swarm_id(swarm_id)
-        self._store = NeighbourStore(agent_id, in_neighbours)
+        self._store = NeighbourStore(agent_id, in_neighbours, watch)
+        if self._store.watched:  # every agent's key: one wildcard subscription
+            subscription = "wildcard"
+        # agents whose states reach this agent by another path (its process-mates':
+        # transports.local), ignored uncounted when the wildcard brings them too
+        self._elsewhere = frozenset(int(j) for j in elsewhere)
         self._closed = threading.Event()
         self._close_lock = threading.Lock()
         self._pull_lock = threading.Lock()  # one taker at a time: per-key FIFO order kept
@@ -220,8 +229,8 @@ class ZenohTransport(StoreTransport):
             if key_id is None:
                 self._store.count_drop(DropReason.BAD_KEY)
                 return
-            if key_id == self._store.agent_id:
-                return  # our own publication, if the session delivers it locally
+            if key_id == self._store.agent_id or key_id in self._elsewhere:
+                return  # our own publication (if delivered locally), or a process-mate's
             self._store.offer_payload(key_id, payload)
         except Exception:  # a hostile sample must never break the consumer
             self._store.count_drop(DropReason.BAD_TYPE)
@@ -305,6 +314,10 @@ class ZenohTransport(StoreTransport):
     def latest(self) -> dict[int, Received]:
         self._pull()
         return self._store.latest()
+
+    def surroundings(self) -> dict[int, Received]:
+        self._pull()
+        return self._store.surroundings()
 
     def wait_for_tick(self, tick: int, timeout_s: float) -> dict[int, StateMsg]:
         deadline = time.monotonic() + max(0.0, timeout_s)

@@ -10,7 +10,7 @@ from transport_testutil import KIND_PARAMS, free_base_port, unique_swarm_id
 from transports import MemoryBus, Transport, make_transport
 from transports.local import LocalExchange, SplitTransport
 
-SwarmFactory = Callable[[Mapping[int, set[int]]], dict[int, Transport]]
+SwarmFactory = Callable[..., dict[int, Transport]]
 
 
 @pytest.fixture(params=KIND_PARAMS)
@@ -25,13 +25,16 @@ def make_swarm(request: pytest.FixtureRequest) -> Iterator[SwarmFactory]:
 
     def open_one(i: int, announce: bool = True) -> Transport:
         topology = made["topology"]
+        watch = set(made["watch"].get(i, ()))
         if kind in ("memory", "degraded"):
             t = make_transport("memory", bus=made["bus"], agent_id=i, in_neighbours=topology[i],
-                               announce=announce)  # fmt: skip
+                               announce=announce, watch=watch)  # fmt: skip
             if kind == "degraded":
                 t = make_transport("degraded", inner=t, loss_prob=0.0, seed=1)
         else:
-            local = {j for j in topology[i] if j // 2 == i // 2} if kind == "split" else set()
+            mate = (lambda j: j // 2 == i // 2) if kind == "split" else (lambda j: False)
+            local = {j for j in topology[i] if mate(j)}
+            local_watch = {j for j in watch if mate(j)}
             t = make_transport(
                 "zenoh",
                 swarm_id=made["swarm_id"],
@@ -40,16 +43,22 @@ def make_swarm(request: pytest.FixtureRequest) -> Iterator[SwarmFactory]:
                 base_port=made["base"],
                 agent_ids=sorted(topology),
                 announce=announce,
+                watch=watch - local_watch,
+                elsewhere=local | local_watch,
             )
             if kind == "split":  # its process-mate's states in memory, the rest over Zenoh
                 exchange = made["exchanges"].setdefault(i // 2, LocalExchange())
-                t = SplitTransport(t, exchange, local)
+                t = SplitTransport(t, exchange, local, watch_local=local_watch)
         opened.append(t)
         return t
 
-    def factory(topology: Mapping[int, set[int]]) -> dict[int, Transport]:
+    def factory(
+        topology: Mapping[int, set[int]], watch: Mapping[int, set[int]] | None = None
+    ) -> dict[int, Transport]:
+        """``watch``: per agent, the others it watches besides its in-neighbours."""
         ids = sorted(topology)
         made["topology"] = topology
+        made["watch"] = dict(watch or {})
         if kind in ("memory", "degraded"):
             made["bus"] = MemoryBus()
         else:

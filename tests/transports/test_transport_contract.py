@@ -253,6 +253,69 @@ def test_optional_abilities_are_declared(make_swarm) -> None:
     assert set(sw[1].wait_for_tick(3, timeout_s=5.0)) == {0, 2}
     assert sw[1].local_neighbours == (frozenset({0}) if kind == "split" else frozenset())
     assert sw[3].local_neighbours == frozenset()  # its in-neighbour 1 flies elsewhere
+    # nothing watched unless asked for: the surroundings are the in-neighbours
+    assert sw[1].watched == frozenset()
+    assert set(sw[1].surroundings()) == set(sw[1].latest()) == {0, 2}
+
+
+def test_watched_agents_are_kept_beside_the_neighbours_and_returned_by_surroundings(
+    make_swarm,
+) -> None:
+    """Agent 1 watches 3 (not an in-neighbour; in "split" 3 flies in another process, 0 in
+    1's): 3's states are stored with the same guards (stale dropped and counted), returned by
+    ``surroundings`` and never by ``latest`` or ``wait_for_tick``; not counted as drops. Agent
+    3 watches 2 (its process-mate in "split": handed over in memory)."""
+    sw = make_swarm(TOPOLOGY, watch={1: {3}, 3: {2}})
+    assert sw[1].watched == frozenset({3}) and sw[2].watched == frozenset()
+    assert sw[3].watched == frozenset({2})
+    for j in (0, 2, 3):
+        sw[j].publish(st(j, 5, x=float(j)))
+    got = sw[1].wait_for_tick(5, timeout_s=5.0)
+    assert set(got) == {0, 2} and set(sw[1].latest()) == {0, 2}
+    around = sw[1].surroundings()
+    assert {j: r.msg for j, r in around.items()} == {j: st(j, 5, x=float(j)) for j in (0, 2, 3)}
+    sw[3].publish(st(3, 4))  # older: dropped and counted, as a neighbour's would be
+    sw[3].publish(st(3, 6, x=7.0))
+    assert wait_until(lambda: sw[1].surroundings()[3].msg.tick == 6, 5.0)
+    assert sw[1].stats.dropped.get("stale") == 1
+    assert "not_neighbour" not in sw[1].stats.dropped
+    assert set(sw[2].surroundings()) <= {0}  # 2 watches nobody: only its neighbour
+    sw[1].publish(st(1, 5))
+    assert set(sw[3].wait_for_tick(5, timeout_s=5.0)) == {1}
+    assert {j: r.msg.tick for j, r in sw[3].surroundings().items()} == {1: 5, 2: 5}
+
+
+def test_wait_for_tick_waits_for_a_watched_agent_until_it_is_gone(make_swarm) -> None:
+    """A watched agent is waited for as an in-neighbour is (lock-step: the separation layer
+    needs every vehicle's state of the tick), and not once its liveliness is lost."""
+    sw = make_swarm(TOPOLOGY, watch={1: {3}})
+    sw[0].publish(st(0, 6))
+    sw[2].publish(st(2, 6))
+    t0 = time.monotonic()
+    sw[1].wait_for_tick(6, timeout_s=0.5)  # 3 is silent: waited for to the timeout
+    assert time.monotonic() - t0 >= 0.5 - 0.05
+    result: dict = {}
+
+    def waiter() -> None:
+        t1 = time.monotonic()
+        sw[1].wait_for_tick(7, timeout_s=20.0)
+        result["elapsed"] = time.monotonic() - t1
+
+    for j in (0, 2):
+        sw[j].publish(st(j, 7))
+    th = threading.Thread(target=waiter)
+    th.start()
+    sw[3].publish(st(3, 7))
+    th.join(timeout=25.0)
+    assert result["elapsed"] < 20.0 - MARGIN_S  # woken by the watched agent's state
+    sw[3].close()
+    assert sw[1].wait_for_peers({3}, timeout_s=5.0, alive=False) == set()
+    for j in (0, 2):
+        sw[j].publish(st(j, 8))
+    t0 = time.monotonic()
+    sw[1].wait_for_tick(8, timeout_s=20.0)  # gone: not waited for
+    assert time.monotonic() - t0 < MARGIN_S
+    assert sw[1].surroundings()[3].msg == st(3, 7)  # its last state stays, with its age
 
 
 def test_factory_unknown_kind() -> None:
