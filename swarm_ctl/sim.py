@@ -204,8 +204,9 @@ def simulate(
         oth_valid = np.ones(oth.shape, dtype=bool)
         model = "holonomic" if sc.vehicle.frame == "multicopter" else "unicycle"
         ell = sp.lookahead_m if model == "unicycle" else 0.0
+        # the leader's last applied command, as its state message carries it (0 before its
+        # first tick): the followers estimate its velocity from it (agent/separation.py)
         u_lead = np.zeros((m * na, 2))
-        u_lead[lead] = u0_app
         last_act = np.full(m * n, -(10**9))  # the last step the layer changed each command
         quiet_ticks = round(sp.horizon_s / dt)
     safety_s = 0.0
@@ -265,6 +266,7 @@ def simulate(
                     st, out, seen[fol], others, sp, params, model, recent
                 )
                 last_act[sres.active] = k
+                u_lead[lead] = u0_app
                 safety_s += time.perf_counter() - ts
                 r = k if record else 0
                 rec["safety_active"][r] = sres.active

@@ -27,6 +27,7 @@ from swarm_ctl.agent.flown import observe_flown
 from swarm_ctl.agent.liveness import Liveness
 from swarm_ctl.agent.neighbours import NeighbourInputs
 from swarm_ctl.agent.records import AgentSummary, Records, view_report
+from swarm_ctl.agent.separation import Separation
 from swarm_ctl.agent.state import Command, TickInput, TickState
 from swarm_ctl.config import Scenario, controller_params
 from swarm_ctl.core import controller
@@ -137,6 +138,10 @@ class Agent:
         # the last commands sent, newest first (observer_command "reported": match_sent)
         self.sent: collections.deque[tuple[float, ...]] = collections.deque(maxlen=8)
         self._steps = sc.steps
+        # the separation layer (followers, [safety] on): on the command after each step
+        self.separation: Separation | None = None
+        if sc.safety.enabled and agent_id > 0:
+            self.separation = Separation(sc, agent_id, transport)
 
     # ------------------------------------------------------------------ life cycle
     def wait_for_start(self, *, exact: bool | None = None) -> VehicleSample | None:

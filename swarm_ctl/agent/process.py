@@ -27,6 +27,7 @@ from swarm_ctl.agent.agent import Agent
 from swarm_ctl.agent.base import AgentError, agent_logger
 from swarm_ctl.agent.records import AgentSummary
 from swarm_ctl.agent.scheduler import fly
+from swarm_ctl.agent.separation import watch_set
 from swarm_ctl.config import ConfigError, Scenario
 from swarm_ctl.hosts import agent_address
 from swarm_ctl.vehicle_link import LinkError, MavlinkVehicleLink, agent_source_system
@@ -116,6 +117,10 @@ def _open_transport(
     # degraded network (an experiment) every state takes the network's path
     local = [j for j in in_nb if j in ids] if exchange is not None else []
     in_nb = [j for j in in_nb if j not in local]
+    # the separation layer's other vehicles (every one: separation.watch_set), a
+    # process-mate's in memory too
+    watch = watch_set(sc, agent_id)
+    watch_local = {j for j in watch if j in ids} if exchange is not None else set()
     # the mesh, a star over a router, or a Zenoh config file; TLS + ACL with each
     # (fabric.py); a restarted agent is declared alive only once it flies (announce)
     tr: Transport = stack.enter_context(
@@ -126,13 +131,17 @@ def _open_transport(
             in_neighbours=in_nb,
             config=fabric.agent_config(sc, agent_id),
             announce=not rejoin,
+            watch=watch - watch_local,
+            elsewhere=set(local) | watch_local,
         )
     )
     if exchange is not None:
-        # an agent whose out-neighbours all fly here publishes remotely (for monitors)
-        # once its setpoint is out, not inside the tick
-        outside = any(j not in ids for j in sc.graph.out_neighbours(agent_id))
-        tr = SplitTransport(tr, exchange, local, remote_readers=outside)
+        # an agent whose out-neighbours (and watchers) all fly here publishes remotely (for
+        # monitors) once its setpoint is out, not inside the tick
+        readers = set(sc.graph.out_neighbours(agent_id))
+        readers |= {j for j in range(1, sc.n + 1) if agent_id in watch_set(sc, j)}
+        outside = any(j not in ids for j in readers)
+        tr = SplitTransport(tr, exchange, local, remote_readers=outside, watch_local=watch_local)
         stack.callback(tr.close)
     if sw.degraded:  # an experiment on a bad network (closing it closes the inner one too)
         tr = make_transport(
@@ -166,6 +175,8 @@ def _summary_json(agent: Agent, summary: AgentSummary) -> dict:
     d["link"] = dict(agent.link.stats)
     # in-neighbours in this process: their states handed over in memory
     d["in_process_neighbours"] = sorted(agent.tr.local_neighbours)
+    if agent.separation is not None:
+        d["safety"] = agent.separation.summary_dict()
     return d
 
 

@@ -23,10 +23,12 @@ AGENT_LOG_COLUMNS = (
     "tick", "k", "t_s", "x", "y", "theta", "v", "w", "v_nom", "w_nom", "x_hat", "y_hat",
     "theta_hat", "d1_hat", "d2_hat", "e_x", "e_y", "e_theta", "J_hat", "wc_norm", "wa_norm",
     "n_missing", "max_nbr_age_s", "latency_s", "flags", "guard", "nbr_ages_s", "epoch",
+    "safety", "safety_du",
 )  # fmt: skip
 
-# the row format of AGENT_LOG_COLUMNS (floats %r: round-trip exact)
-AGENT_LOG_FMT = "%d,%d," + "%r," * 19 + "%d,%r,%r,%d,%d,%s,%d"
+# the row format of AGENT_LOG_COLUMNS (floats %r: round-trip exact); ``safety``: the
+# separation layer's outcome bits (1 changed the command, 2 infeasible), ``safety_du`` ‖Δu‖
+AGENT_LOG_FMT = "%d,%d," + "%r," * 19 + "%d,%r,%r,%d,%d,%s,%d,%d,%r"
 
 _NO_ESTIMATE = (math.nan,) * 11  # the leader's log row has no controller estimates
 
@@ -77,8 +79,9 @@ class AgentSummary:
 
 
 def log_row(
-    n, k, t_s, pose, u_app, u_nom, out, r, n_missing, max_age, latency, flags, ages, delta, epoch
-) -> tuple:
+    n, k, t_s, pose, u_app, u_nom, out, r, n_missing, max_age, latency, flags, ages, delta, epoch,
+    safety_code=0, safety_du=0.0,
+) -> tuple:  # fmt: skip
     """One log row (AGENT_LOG_COLUMNS) from Python floats; the estimates from row ``r`` of
     the controller's output (None: the leader, or no step this tick), X̂ back in the world
     frame by the agent's formation offset ``delta`` (m)."""
@@ -119,6 +122,8 @@ def log_row(
         guard,
         ages,
         epoch,
+        safety_code,
+        float(safety_du),
     )
 
 
@@ -218,6 +223,8 @@ class Records:
                     ts.ages_txt,
                     delta,
                     epoch,
+                    ts.safety_code,
+                    ts.safety_du,
                 )
             )
 

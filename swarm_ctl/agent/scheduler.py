@@ -21,6 +21,7 @@ import numpy as np
 from swarm_ctl.agent import lifecycle, recovery
 from swarm_ctl.agent.agent import Agent
 from swarm_ctl.agent.records import AgentSummary
+from swarm_ctl.agent.separation import Separation
 from swarm_ctl.agent.state import TickState
 from swarm_ctl.core import controller, step_one
 
@@ -68,9 +69,13 @@ class Batch:
             rows.append((pose_f, nbr_pose, nbr_u, w, self._follower[id(m)], hold))
         return controller.batch_inputs(rows)
 
-    def step(self, params: controller.ControllerParams, step) -> None:
-        """One ``step(state, inputs, params)`` for every member; each gets the output."""
+    def step(self, params: controller.ControllerParams, step, layers: list | None) -> None:
+        """One ``step(state, inputs, params)`` for every member, then the separation
+        ``layers`` (one per member, or None: off) on its command; each gets the output."""
         self.st, out = step(self.st, self.inputs(), params)
+        if layers is not None:
+            assert self.st is not None
+            self.st, out = Separation.filter(layers, self.members, self.st, out, params)
         for m in self.members:
             m.out = out
 
@@ -139,6 +144,9 @@ def _loop(live: list[tuple[Agent, TickState]], in_process: int) -> None:
     min_batch = first.tuning.batch_min_followers
     batchable = followers >= max(2, min_batch) and step_one.supported(params)
     batch: Batch | None = None
+    # the separation layer of each follower (all or none: [safety] is the scenario's)
+    guarded = any(a.separation is not None for a, _ in live)
+    layer_of = {id(ts): a.separation for a, ts in live}
     t_loop = clock()
     ru0 = resource.getrusage(resource.RUSAGE_SELF)
     mates = len(live) > 1
@@ -184,7 +192,8 @@ def _loop(live: list[tuple[Agent, TickState]], in_process: int) -> None:
             if ts.inp is None:
                 a.send(ts)
         if batch is not None and batch.members:
-            batch.step(params, step)
+            layers = [layer_of[id(m)] for m in batch.members] if guarded else None
+            batch.step(params, step, layers)
             for a, ts in active:
                 if ts.batch is batch:
                     a.send(ts)
@@ -192,6 +201,8 @@ def _loop(live: list[tuple[Agent, TickState]], in_process: int) -> None:
             if ts.inp is not None and ts.batch is None:
                 assert ts.st is not None  # gather made it
                 ts.st, ts.out = step(ts.st, a.step_inputs(ts.inp), params)
+                if a.separation is not None:
+                    ts.st, ts.out = Separation.filter([a.separation], [ts], ts.st, ts.out, params)
                 ts.row = 0
                 a.send(ts)
         for a, ts in active:

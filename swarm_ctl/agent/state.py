@@ -60,6 +60,9 @@ class TickState:
     batch: Batch | None = None
     done: bool = False
     recovering: bool = False  # its vehicle recovered or waited for in a thread of its own
+    # the separation layer this tick (agent.separation): ‖Δu‖ and its outcome bits
+    safety_du: float = 0.0
+    safety_code: int = 0
     error: BaseException | None = None  # what ended that thread, for the loop to raise
 
     def detach(self) -> None:

@@ -77,6 +77,19 @@ def merge(sc: Scenario, out: Path, interrupted: bool = False):
 
     from swarm_ctl.report import checkpoint_weights
 
+    safety = {}
+    if sc.safety.enabled and all("safety" in c for c, _ in logs[1:]):
+        # the agents' separation layer (agent/separation.py): its per-tick outcome, its cost
+        code, du = fol(["safety"])[..., 0], fol(["safety_du"])[..., 0]
+        code = np.nan_to_num(code).astype(int)
+        cost = [json.loads(p.read_text()).get("safety") or {} for p in out.glob("agent*.json")]
+        safety = {
+            "safety_active": (code & 1).astype(bool),
+            "safety_du": np.nan_to_num(du),
+            "safety_infeasible": (code & 2).astype(bool),
+            "safety_s": float(sum(c.get("cost_s", 0.0) for c in cost)),
+        }
+
     w_c, w_a = checkpoint_weights(out, n)
     res = SimResult(
         scenario=sc,
@@ -97,6 +110,7 @@ def merge(sc: Scenario, out: Path, interrupted: bool = False):
         final_w_a=w_a[None],
         guard_count=guard,
         alt_m=alt,
+        **safety,
     )
     bad = ~np.isfinite(pose).all(axis=(1, 2, 3))
     if bad.any():

@@ -1,0 +1,116 @@
+"""The separation layer in the launched agents (docs/safety.md): SITL + agent processes over
+MAVLink/UDP and Zenoh, judged from the SITL's own plant log.
+
+The swarm: ``--count 8 --topology random`` with its wedge drawn at 0.55 of the preset's size
+in one altitude layer (slots 1.65 m apart, r = 1 m), so that the field, spawned for the
+full-size wedge, closes in and two vehicles pass within centimetres of each other without
+the layer (a plain ``--count`` wedge keeps 3.8 m and never needs it). With the layer on: no
+pair of airborne vehicles closer than r at any tick of the plant log, from take-off to
+landing, the layer having acted, consensus reached, and the launched run equal to the
+reference simulation with the float32 wire; its negative control, the layer off: a pair closer
+than r."""
+
+from __future__ import annotations
+
+import itertools
+from pathlib import Path
+
+import numpy as np
+import pytest
+from system_testlib import FAST_SETUP
+
+from swarm_ctl import config, sim
+from swarm_ctl.launch import launch, merge, scenario_data
+from swarm_ctl.logio import read_csv
+
+pytestmark = pytest.mark.timeout(600)
+
+COUNT, SCALE, R_M = 8, 0.55, 1.0
+
+
+def compact_swarm(path: Path, radius_m: float, duration_s: float) -> Path:
+    """The generated swarm of the module docstring, r = ``radius_m`` (0: the layer off)."""
+    over = config.merge(FAST_SETUP, {"safety": {"min_separation_m": radius_m}})
+    _, data = scenario_data("paper", count=COUNT, duration_s=duration_s, overrides=over)
+    fm = data["formation"]
+    fm["offsets"] = [[SCALE * dx, SCALE * dy] for dx, dy in fm["offsets"]]
+    fm["layers"] = 1
+    path.write_text(config.dump_toml(data))
+    return path
+
+
+def airborne_min_distance(run: Path) -> tuple[float, int, tuple[int, int]]:
+    """The smallest 3-D distance (m) between two vehicles both armed and off the ground
+    (alt > 0.1 m) at one tick, over the whole plant log; its tick and pair."""
+    cols, a = read_csv(run / "sitl" / "plant.csv")
+    c = {n: i for i, n in enumerate(cols)}
+    up = a[(a[:, c["armed"]] > 0) & (a[:, c["alt_m"]] > 0.1)]
+    best = (np.inf, -1, (-1, -1))
+    ticks = up[:, c["tick"]].astype(int)
+    order = np.argsort(ticks, kind="stable")
+    up, ticks = up[order], ticks[order]
+    cuts = np.flatnonzero(np.diff(ticks)) + 1
+    for rows in np.split(up, cuts):
+        if len(rows) < 2:
+            continue
+        p = rows[:, [c["x_m"], c["y_m"], c["alt_m"]]]
+        d = np.sqrt(((p[:, None] - p[None]) ** 2).sum(-1))
+        d[np.diag_indices(len(p))] = np.inf
+        i, j = np.unravel_index(np.argmin(d), d.shape)
+        if d[i, j] < best[0]:
+            veh = rows[:, c["vehicle"]].astype(int)
+            best = (float(d[i, j]), int(rows[0, c["tick"]]), (int(veh[i]), int(veh[j])))
+    return best
+
+
+def test_launched_layer_keeps_every_airborne_pair_apart_and_reaches_consensus(
+    tmp_path, port_offset
+):
+    sc_path = compact_swarm(tmp_path / "compact.toml", R_M, 30.0)
+    m = launch(sc_path, tmp_path / "on", port_offset=port_offset, figures=False, quiet=True,
+               agents_per_process="auto")  # fmt: skip
+    assert not m["failed"], m["failed"]
+    assert m["lockstep"]["deterministic"], m["lockstep"]
+    sc = config.load(tmp_path / "on" / "scenario.toml")
+    d, tick, pair = airborne_min_distance(tmp_path / "on")
+    assert d >= R_M, f"vehicles {pair} {d:.3f} m apart at tick {tick}"
+    sf = m["safety"]
+    assert sf["applied"] and sf["held"], sf
+    assert sf["active_ticks"] > 0 and sf["du_max"] > 0.0, sf  # premise: the layer acted
+    assert sf["us_per_tick"] > 0.0, sf
+    assert m["consensus"]["reached"], m["consensus"]
+    assert all(a["safety"]["ticks"] == sc.steps for i, a in m["agents"].items() if i != "0")
+    # lock-step: the launched run is the reference simulation's, with the layer
+    got = merge(sc, tmp_path / "on")
+    ref = sim.simulate(sc, wire_float32=True)
+    assert np.max(np.abs(got.pose - ref.pose)) <= 1e-6
+    assert ref.safety_active is not None and got.safety_active is not None
+    assert (got.safety_active == ref.safety_active).all()
+
+
+def test_negative_control_without_the_layer_a_pair_comes_closer_than_r(tmp_path, port_offset):
+    sc_path = compact_swarm(tmp_path / "compact.toml", 0.0, 3.0)
+    m = launch(sc_path, tmp_path / "off", port_offset=port_offset, figures=False, quiet=True,
+               agents_per_process="auto")  # fmt: skip
+    assert not m["failed"], m["failed"]
+    assert not m["safety"]["enabled"]
+    d, tick, pair = airborne_min_distance(tmp_path / "off")
+    assert d < R_M, f"closest airborne pair {pair}: {d:.3f} m at tick {tick}"
+    assert not any("safety" in a for a in m["agents"].values())
+
+
+def test_the_plant_log_judge_sees_a_close_pair(tmp_path):
+    """The judge itself: two armed vehicles 0.5 m apart in the air at one tick, a third on
+    the ground beside them (not airborne: not counted)."""
+    (tmp_path / "sitl").mkdir()
+    cols = "tick,t_s,vehicle,sysid,mode,armed,x_m,y_m,theta_rad,alt_m,v_cmd_m_s,w_cmd_rad_s,"
+    cols += "v_m_s,w_rad_s,d1_m_s,d2_rad_s,wind_k"
+    rows = [cols]
+    for tick, (v, x, alt, armed) in itertools.product(
+        (1, 2), [(0, 0.0, 2.0, 1), (1, 0.5, 2.0, 1), (2, 0.1, 0.0, 1), (3, 0.2, 2.0, 0)]
+    ):
+        x = x if tick == 2 else 5.0 * v
+        rows.append(f"{tick},0,{v},{v + 1},4,{armed},{x},0,0,{alt},0,0,0,0,0,0,0")
+    (tmp_path / "sitl" / "plant.csv").write_text("\n".join(rows) + "\n")
+    d, tick, pair = airborne_min_distance(tmp_path)
+    assert (round(d, 6), tick, pair) == (0.5, 2, (0, 1))
