@@ -66,6 +66,7 @@ def airborne_min_distance(run: Path) -> tuple[float, int, tuple[int, int]]:
 def test_launched_layer_keeps_every_airborne_pair_apart_and_reaches_consensus(
     tmp_path, port_offset
 ):
+    """The default process shape (on two CPUs one process: every state in memory)."""
     sc_path = compact_swarm(tmp_path / "compact.toml", R_M, 30.0)
     m = launch(sc_path, tmp_path / "on", port_offset=port_offset, figures=False, quiet=True,
                agents_per_process="auto")  # fmt: skip
@@ -85,6 +86,27 @@ def test_launched_layer_keeps_every_airborne_pair_apart_and_reaches_consensus(
     ref = sim.simulate(sc, wire_float32=True)
     assert np.max(np.abs(got.pose - ref.pose)) <= 1e-6
     assert ref.safety_active is not None and got.safety_active is not None
+    assert (got.safety_active == ref.safety_active).all()
+
+
+def test_over_zenoh_the_layer_acts_from_the_first_tick_and_equals_the_reference(
+    tmp_path, port_offset
+):
+    """Three processes of three agents: a process-mate's state comes in memory, the others'
+    over Zenoh (the wildcard subscription). The layer acts from the first tick (the spawn
+    field is inside R of the compact slots), so 1 s of flight proves the path; nothing is
+    dropped as a stray state."""
+    sc_path = compact_swarm(tmp_path / "compact.toml", R_M, 1.0)
+    m = launch(sc_path, tmp_path / "run", port_offset=port_offset, figures=False, quiet=True,
+               agents_per_process=3)  # fmt: skip
+    assert not m["failed"], m["failed"]
+    assert m["lockstep"]["deterministic"], m["lockstep"]
+    assert m["safety"]["active_ticks"] > 0, m["safety"]
+    assert not m["neighbour_drops"], m["neighbour_drops"]
+    sc = config.load(tmp_path / "run" / "scenario.toml")
+    got = merge(sc, tmp_path / "run")
+    ref = sim.simulate(sc, wire_float32=True)
+    assert np.max(np.abs(got.pose - ref.pose)) <= 1e-6
     assert (got.safety_active == ref.safety_active).all()
 
 
