@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -267,6 +267,8 @@ def simulate(
                 )
                 last_act[sres.active] = k
                 u_lead[lead] = u0_app
+                if sres.u_lat is not None:  # the multicopter's lateral command, filtered
+                    out = replace(out, u_lateral=sres.u_lat)
                 safety_s += time.perf_counter() - ts
                 r = k if record else 0
                 rec["safety_active"][r] = sres.active

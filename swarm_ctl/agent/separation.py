@@ -112,6 +112,8 @@ class Separation:
         recent = np.array([ts.k - sep.last_active_k <= sep.quiet_ticks for sep, ts in pairs])
         st, u, res = safety.apply(st, out, pose, others, first.params, params, first.model, recent)
         out = replace(out, u_applied=u)
+        if res.u_lat is not None:  # the multicopter's lateral command, filtered
+            out = replace(out, u_lateral=res.u_lat)
         share = (time.perf_counter() - t0) / len(layers)
         for r, (sep, ts) in enumerate(pairs):
             s = sep.summary

@@ -357,16 +357,21 @@ def _select(mask: np.ndarray, a: LearnerState, b: LearnerState) -> LearnerState:
 
 
 def amend_command(
-    st: ControllerState, rows: np.ndarray, du: np.ndarray, p: ControllerParams
+    st: ControllerState,
+    rows: np.ndarray,
+    du: np.ndarray,
+    p: ControllerParams,
+    du_lat: np.ndarray | None = None,
 ) -> ControllerState:
     """Agents ``rows`` flew u_flown instead of the command their last step predicted with
-    (reported by the autopilot: a setpoint that arrived late, a tick skipped): du =
-    u_flown − u (len(rows), 2, v m/s and w rad/s), and the observer's X̂(k+1) becomes the
-    prediction with u_flown (``observer.amend``), so the motion of that command is not
-    taken for wind at the next correction. Nothing else changes."""
+    (reported by the autopilot: a setpoint that arrived late, a tick skipped; or changed by
+    the separation layer): du = u_flown − u (len(rows), 2, v m/s and w rad/s), du_lat the
+    lateral command's change (len(rows),, m/s body left; the multicopter model), and the
+    observer's X̂(k+1) becomes the prediction with u_flown (``observer.amend``), so the motion
+    of that command is not taken for wind at the next correction. Nothing else changes."""
     if len(rows) == 1 and p.observer.model_lag_s == 0.0:
         return _step_one_module.amend_row(st, int(rows[0]), du, p)
-    return replace(st, obs=observer.amend(st.obs, rows, du, p.dt_s, p.observer))
+    return replace(st, obs=observer.amend(st.obs, rows, du, p.dt_s, p.observer, du_lat))
 
 
 def forget_transition(st: ControllerState, rows: np.ndarray) -> ControllerState:

@@ -304,11 +304,13 @@ def amend(
     du: np.ndarray,
     dt_s: float,
     p: ObserverParams | None = None,
+    du_lat: np.ndarray | None = None,
 ) -> ObserverState:
     """The last ``predict`` of agents ``rows`` redone for the command actually flown, when it
     differs from the one predicted with: X̂(k+1) += T Λ(θ(k)) (u_flown − u), du = (len(rows),
     2) (u enters (10) linearly, so this is that prediction; with a velocity-loop model it
-    enters through a_m, linearly too). Other rows keep their bits."""
+    enters through a_m, linearly too, with the lateral command's change du_lat (len(rows),)
+    m/s body left, the multicopter model). Other rows keep their bits."""
     x_hat = state.x_hat.copy()
     if p is None or p.model_lag_s <= 0.0 or state.u_bar is None:
         x_hat[rows] += dt_s * apply_lambda(state.theta_prev[rows], du)
@@ -317,7 +319,7 @@ def amend(
     th = state.theta_prev[rows]
     zero = ObserverState(x_hat, state.d_hat, state.theta_prev, state.xi_prev,
                          np.zeros((len(rows), 2)))  # fmt: skip
-    dub, rate = _achieved(zero, th, du, p, a_m)
+    dub, rate = _achieved(zero, th, du, p, a_m, du_lat)
     u_bar = state.u_bar.copy()
     u_bar[rows] += dub
     x_hat[rows] += dt_s * rate

@@ -11,7 +11,10 @@ q_i = M(θ_i) (v_i, w_i), M = [e, ℓ e⊥]: invertible for ℓ > 0, with orthog
 ‖q − q₀‖² = (v − v₀)² + ℓ² (w − w₀)² (the cost charges the yaw rate by the lever ℓ). Points that
 stay R = r + 2ℓ + margin apart keep the centres r apart (‖p_i − p_j‖ ≥ ‖L_i − L_j‖ − 2ℓ).
 The multicopter model (``holonomic``) flies a world velocity directly: L = p, q = the world
-velocity, R = r + margin, and w is left alone.
+velocity = (v + d_v) e + (v_r + d_r) e⊥ with v_r the lateral command (m/s, body left; the
+controller's lateral compensation, whose disturbance d_r it cancels: its expected lateral
+velocity is 0), R = r + margin; the QP moves v and v_r (cost Δv² + Δv_r²), w is left alone.
+Without a lateral command (the model without the lateral channel) only v moves.
 
 Barrier. h_ij = ‖L_i − L_j‖² − R_ij² with, for vehicles at different heights Δz (altitude
 layers), R_ij² = max(R² − Δz², 0) (3-D distance; a pair with |Δz| ≥ R is never constrained).
@@ -50,7 +53,7 @@ vehicle to run the same layer with the same r.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -86,12 +89,14 @@ class SafetyParams:
 class SafetyOutput:
     """The filtered command u (N, 2) (v m/s, w rad/s), and per agent (N,): ``active`` (the
     command changed), ``infeasible`` (no command met every condition: the least-violating one
-    is flown), ``du`` = ‖u − u_in‖ (the (v, w) change's Euclidean norm)."""
+    is flown), ``du`` = ‖u − u_in‖ (the (v, w, v_r) change's Euclidean norm); ``u_lat`` (N,)
+    the filtered lateral command (m/s, body left; None without one)."""
 
     u: np.ndarray
     active: np.ndarray
     infeasible: np.ndarray
     du: np.ndarray
+    u_lat: np.ndarray | None = None
 
 
 def lookahead_points(pose: np.ndarray, ell: float) -> np.ndarray:
@@ -162,6 +167,7 @@ def filter_commands(
     dt_s: float,
     u_max: tuple[float, float] = (math.inf, math.inf),
     model: str = "unicycle",
+    u_lat: np.ndarray | None = None,
 ) -> SafetyOutput:
     """Filter the commands of N agents against K other vehicles each (see the module docstring).
 
@@ -169,7 +175,9 @@ def filter_commands(
     d_hat (N, 2) the disturbance the vehicle will fly with it (input channels, 0 if unknown);
     other_pose (N, K, 3) the others' poses; other_q (N, K, 2) their point velocity estimates
     q̂_j (m/s world, ``point_velocity``; used only where not ``other_coop``); other_coop,
-    other_valid (N, K) bool; dz (N, K) height differences (m); u_max the limits of |v|, |w|.
+    other_valid (N, K) bool; dz (N, K) height differences (m); u_max the limits of |v|, |w|
+    (|v| bounds the lateral command too); u_lat (N,) the lateral command (``holonomic`` only:
+    moved by the layer; None: not used, only v moves).
     """
     if model not in MODELS:
         raise ValueError(f"safety model = {model!r}: must be one of {', '.join(MODELS)}")
@@ -209,9 +217,11 @@ def filter_commands(
     if model == "unicycle":
         y0 = np.stack([u[:, 0] + d_hat[:, 0], lam * (u[:, 1] + d_hat[:, 1])], -1)
         ay = np.stack([ae, (ell / lam) * ap], -1)
-    else:  # holonomic: only the forward velocity, y = (v + d_v, 0); the lateral stays
+    else:  # holonomic: y = (v + d_v, Δv_r) (world velocity y_1 e + y_2 e⊥; without a
+        # lateral command y_2 is held at 0 below)
+        lateral = u_lat is not None
         y0 = np.stack([u[:, 0] + d_hat[:, 0], np.zeros(n)], -1)
-        ay = np.stack([ae, np.zeros_like(ap)], -1)
+        ay = np.stack([ae, ap if lateral else np.zeros_like(ap)], -1)
     # the limits |u| ≤ u_max as half-planes in y
     rows_a, rows_b = [], []
     vmax, wmax = u_max
@@ -222,22 +232,32 @@ def filter_commands(
     if model == "unicycle" and math.isfinite(wmax):
         rows_a += [np.stack([zero, -one], -1), np.stack([zero, one], -1)]
         rows_b += [-lam * (wmax + d_hat[:, 1]), lam * (-wmax + d_hat[:, 1])]
-    if model == "holonomic":
+    if model == "holonomic" and u_lat is None:
         rows_a += [np.stack([zero, one], -1), np.stack([zero, -one], -1)]
         rows_b += [zero, zero]
+    elif model == "holonomic" and math.isfinite(vmax):  # |v_r + Δv_r| ≤ v_max
+        assert u_lat is not None
+        rows_a += [np.stack([zero, one], -1), np.stack([zero, -one], -1)]
+        rows_b += [-(vmax + u_lat), u_lat - vmax]
     if rows_a:
         ay = np.concatenate([ay, np.stack(rows_a, 1)], 1)
         b = np.concatenate([b, np.stack(rows_b, 1)], 1)
     pair = np.arange(ay.shape[1]) < kk
     y, feasible = _solve_qp(y0, ay, b, pair)
     u_new = np.stack([y[:, 0] - d_hat[:, 0], y[:, 1] / lam - d_hat[:, 1]], -1)
+    lat_out = None
     if model == "holonomic":
         u_new[:, 1] = u[:, 1]
     q, q0 = y, y0
     changed = np.abs(q - q0).max(-1) > 1e-12
     u_out = np.where(changed[:, None], u_new, u)
-    du = np.sqrt(((u_out - u) ** 2).sum(-1))
-    return SafetyOutput(u=u_out, active=changed, infeasible=~feasible, du=du)
+    du2 = ((u_out - u) ** 2).sum(-1)
+    if model == "holonomic" and u_lat is not None:
+        lat_out = np.where(changed, u_lat + y[:, 1], u_lat)
+        du2 = du2 + (lat_out - u_lat) ** 2
+    return SafetyOutput(
+        u=u_out, active=changed, infeasible=~feasible, du=np.sqrt(du2), u_lat=lat_out
+    )
 
 
 def apply(
@@ -262,17 +282,32 @@ def apply(
     difference of (31) would charge the layer's change to the actor, whose weights then grow
     without bound). ``recent`` (N,) bool: agents the layer changed within the last horizon,
     which do not learn either (their consensus error is held by the barrier, not by their
-    policy). Returns (state, u (N, 2), output).
+    policy). The multicopter's lateral command (``out.u_lateral``) is filtered too: the output's
+    ``u_lat``, clipped and rounded alike, told to the observer with the rest.
+    Returns (state, u (N, 2), output).
     """
-    res = filter_commands(pose, out.u_applied, out.d_hat, *others, p, cp.dt_s, cp.u_max, model)
+    lat_in = out.u_lateral if model == "holonomic" else None
+    res = filter_commands(
+        pose, out.u_applied, out.d_hat, *others, p, cp.dt_s, cp.u_max, model, lat_in
+    )
     u = res.u
     if cp.u_max[0] != math.inf or cp.u_max[1] != math.inf:
         u = np.clip(u, -np.asarray(cp.u_max), np.asarray(cp.u_max))
     if cp.command_float32:
         u = u.astype(np.float32).astype(np.float64)
+    du_lat = None
     rows = np.flatnonzero(res.active)
+    if lat_in is not None and res.u_lat is not None:
+        lat = res.u_lat
+        if cp.u_max[0] != math.inf:
+            lat = np.clip(lat, -cp.u_max[0], cp.u_max[0])
+        if cp.command_float32:
+            lat = lat.astype(np.float32).astype(np.float64)
+        lat = np.where(res.active, lat, lat_in)
+        res = replace(res, u_lat=lat)
+        du_lat = lat[rows] - lat_in[rows]
     if rows.size:
-        st = amend_command(st, rows, u[rows] - out.u_applied[rows], cp)
+        st = amend_command(st, rows, u[rows] - out.u_applied[rows], cp, du_lat)
     quiet = res.active if recent is None else res.active | recent
     if quiet.any():
         st = forget_transition(st, np.flatnonzero(quiet))

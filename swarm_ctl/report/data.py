@@ -295,7 +295,7 @@ def safety_metrics(res, trial: int, ok: np.ndarray, d_min: float) -> dict:
         }
     )
     out["applied"] = act is not None
-    if act is None:  # a launched swarm: its agents do not run the layer yet (docs/safety.md)
+    if act is None:  # a launched swarm whose agents' logs hold no record of the layer
         return out
     a = act[ok, trial]
     du = res.safety_du[ok, trial]

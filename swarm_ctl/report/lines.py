@@ -59,7 +59,7 @@ def safety_suffix(m: dict) -> str:
         rel = "≥" if sf.get("held") else "<"
         return (
             f"; min separation {s['min_m']:.2f} m {rel} r = {r:g} m "
-            "(the separation layer is not run by launched agents yet)"
+            "(the agents' logs hold no record of the separation layer)"
         )
     if sf.get("held"):
         out = f"; held apart (min {s['min_m']:.2f} m ≥ r = {r:g} m)"

@@ -94,12 +94,13 @@ def test_multicopter_frame_is_held_apart_and_collides_without():
     assert _min_sep(run(0.0)) < 1.0
 
 
-def test_a_launched_run_does_not_claim_the_layer_held_it():
-    # a launched swarm's metrics carry no record of the layer (its agents do not run it yet)
+def test_a_run_without_a_record_of_the_layer_does_not_claim_the_layer_held_it():
+    # a launched swarm whose agents' logs carry no record of the layer (agents of an older
+    # version, merged from several hosts)
     m = {
         "consensus": {"reached": True, "at_s": 20.0, "band_pct": 5.0, "worst_pos_m": 0.01},
         "separation": {"min_m": 3.8},
         "safety": {"enabled": True, "radius_m": 1.0, "held": True, "applied": False},
     }
     line = report.verdict_line(m)
-    assert "held apart" not in line and "not run by launched agents" in line
+    assert "held apart" not in line and "no record of the separation layer" in line

@@ -163,3 +163,56 @@ def _fly_pair(on: bool, steps: int = 800) -> float:
 def test_two_vehicles_on_the_plant_are_held_apart_and_collide_without_the_layer():
     assert _fly_pair(on=True) >= P.min_separation_m
     assert _fly_pair(on=False) < P.min_separation_m  # negative control: they pass within r
+
+
+def _holonomic(u_lat, others_q, vmax=math.inf):
+    """One multicopter at the origin heading east, flying 0 forward and lateral ``u_lat``
+    (None: without the lateral channel), a non-cooperating vehicle 1.3 m to its left (north)
+    closing at 1 m/s."""
+    return filter_commands(
+        np.zeros((1, 3)),
+        np.zeros((1, 2)),
+        np.zeros((1, 2)),
+        np.array([[[0.0, 1.3, 0.0]]]),
+        np.asarray(others_q, dtype=float)[None],
+        np.zeros((1, 1), dtype=bool),
+        np.ones((1, 1), dtype=bool),
+        np.zeros((1, 1)),
+        P,
+        DT,
+        (vmax, math.inf),
+        "holonomic",
+        None if u_lat is None else np.array([u_lat]),
+    )
+
+
+def test_multicopter_lateral_channel_meets_the_abeam_condition_by_hand():
+    """R = r + margin = 1.1 m, d = (0, −1.3): h = 1.69 − 1.21 = 0.48, γ = T/0.5 = 0.01; the
+    whole condition (the other does not cooperate) 2T d·q ≥ −γh + 2T d·q_j with q_j = (0, −1)
+    reads −2.6 T y ≥ −γh + 2.6 T, so the velocity to the left y ≤ −1 + γh/(2.6 T) = −0.631 m/s
+    (to the right, away from it, as fast as it closes less what the barrier allows); the
+    forward speed and the yaw rate untouched."""
+    res = _holonomic(0.0, [[0.0, -1.0]])
+    gamma, h = DT / 0.5, 1.3**2 - 1.1**2
+    want = -1.0 + gamma * h / (2 * 1.3 * DT)
+    assert res.active[0] and not res.infeasible[0]
+    assert res.u_lat is not None and res.u_lat[0] == pytest.approx(want, abs=1e-12)
+    assert res.u[0, 0] == pytest.approx(0.0, abs=1e-12) and res.u[0, 1] == 0.0
+    assert res.du[0] == pytest.approx(abs(want), abs=1e-12)
+    # a lateral command of -2 m/s compensates a wind of 2 m/s from the right: the vehicle's
+    # expected lateral velocity is still 0, and the layer's change the same
+    windy = _holonomic(-2.0, [[0.0, -1.0]])
+    assert windy.u_lat is not None and windy.u_lat[0] == pytest.approx(-2.0 + want, abs=1e-12)
+
+
+def test_without_the_lateral_channel_an_abeam_approach_cannot_be_met():
+    """The negative control: v moves the multicopter only along its heading, which does not
+    change d·q for a vehicle abeam: no feasible command, and the lateral stays as it was."""
+    res = _holonomic(None, [[0.0, -1.0]])
+    assert res.infeasible[0] and res.u_lat is None
+
+
+def test_the_lateral_command_is_held_within_the_speed_limit():
+    res = _holonomic(0.0, [[0.0, -3.0]], vmax=1.0)  # needs −2.63 m/s: only −1 allowed
+    assert res.u_lat is not None and res.u_lat[0] == pytest.approx(-1.0, abs=1e-12)
+    assert res.infeasible[0]
