@@ -10,10 +10,18 @@ guarantee stops). The leader, and a vehicle out of velocity control (``Flags.NO_
 not run the layer: the follower takes the whole of such a pair's condition, with the other's
 velocity estimated from its last pose and last applied command (rounded to float32, as the
 wire carries commands). Poses are the paper's world frame (x east m, y north m, θ rad ccw).
+
+Where no vehicle is near enough to matter, the QP is not called (``_quiet``): with |q_i| the
+speed of the agent's own point and |q̂_j| the other's (0 for one that runs the layer), the
+pair's condition 2T d·q_i ≥ −γh/2 (or −γh + 2T d·q̂_j) holds whatever the directions when
+2T |d| (|q_i| + |q̂_j|) ≤ γh/2 (γh), with a margin of 1e-6 for rounding. The unchanged command
+is then the QP's own answer (q₀ feasible, cost 0), so the result is the same bits; with finite
+actuator limits the QP is always called.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, replace
@@ -59,6 +67,11 @@ class Separation:
         self.dz = np.array([[alt[agent_id] - alt[j] for j in self.others]])
         self.age_limit_ticks = max(1, round(sc.swarm.max_neighbour_age_s / sc.dt_s))
         self.quiet_ticks = round(self.params.horizon_s / sc.dt_s)
+        p, dt = self.params, sc.dt_s
+        self._radius = p.min_separation_m + 2.0 * self.ell + p.margin_m
+        self._gamma = min(1.0, dt / p.horizon_s)
+        self._dt = dt
+        self._dz = self.dz[0].tolist()
         self.last_active_k = -(10**9)  # the last tick k the layer changed the command
         self.summary = SeparationSummary()
 
@@ -85,6 +98,48 @@ class Separation:
         q = safety.point_velocity(pose, u, self.ell)
         return pose[None], q[None], coop[None], valid[None]
 
+    def _quiet(self, ts: TickState, u: Sequence[float], d: Sequence[float]) -> bool:
+        """Whether no other vehicle can constrain this tick's command u + d̂ (the module
+        docstring: a sufficient test, in floats; False means "call the QP")."""
+        ell, n, limit = self.ell, ts.n, self.age_limit_ticks
+        x, y, th = ts.pose
+        lx, ly = x + ell * math.cos(th), y + ell * math.sin(th)
+        if self.model == "unicycle":
+            qi = math.hypot(u[0] + d[0], ell * (u[1] + d[1]))
+        else:  # the lateral's expected velocity is 0 (core.safety)
+            qi = abs(u[0] + d[0])
+        r2_full, rng2 = self._radius**2, self.params.range_m**2
+        around = self.tr.surroundings()
+        for c, j in enumerate(self.others):
+            rec = around.get(j)
+            if rec is None:
+                continue
+            m = rec.msg
+            if n - m.tick >= limit or m.tick > n + limit:
+                continue
+            r2 = r2_full - self._dz[c] ** 2
+            if r2 <= 0.0:
+                continue
+            ox = m.x_m + ell * math.cos(m.theta_rad) - lx
+            oy = m.y_m + ell * math.sin(m.theta_rad) - ly
+            dist2 = ox * ox + oy * oy
+            if rng2 > 0.0 and dist2 >= rng2:
+                continue
+            h = dist2 - r2
+            if h <= 0.0:
+                return False
+            share = 0.5
+            qj = 0.0
+            if j == 0 or m.flags & _NO_CONTROL:
+                share = 1.0
+                qj = math.hypot(m.v_applied_m_s, ell * m.w_applied_rad_s)
+            if (
+                2.0 * self._dt * math.sqrt(dist2) * (qi + qj) * (1.0 + 1e-6)
+                >= share * self._gamma * h
+            ):
+                return False
+        return True
+
     @staticmethod
     def filter(
         layers: Sequence[Separation],
@@ -100,6 +155,10 @@ class Separation:
         t0 = time.perf_counter()
         first = layers[0]
         pairs = list(zip(layers, members, strict=True))
+        if math.isinf(params.u_max[0]) and math.isinf(params.u_max[1]):
+            ua, dh = out.u_applied.tolist(), out.d_hat.tolist()
+            if all(sep._quiet(ts, ua[r], dh[r]) for r, (sep, ts) in enumerate(pairs)):
+                return Separation._unchanged(pairs, st, out, t0)
         views = [sep._view(ts.n) for sep, ts in pairs]
         others = (
             np.concatenate([v[0] for v in views]),
@@ -131,6 +190,27 @@ class Separation:
             if res.infeasible[r]:
                 s.infeasible_ticks += 1
                 ts.safety_code |= INFEASIBLE
+        return st, out
+
+    @staticmethod
+    def _unchanged(
+        pairs: list[tuple[Separation, TickState]],
+        st: controller.ControllerState,
+        out: controller.Output,
+        t0: float,
+    ) -> tuple[controller.ControllerState, controller.Output]:
+        """What ``safety.apply`` does where nothing changes: the learner still pauses within a
+        horizon of the last intervention (``controller.forget_transition``)."""
+        recent = [
+            r for r, (sep, ts) in enumerate(pairs) if ts.k - sep.last_active_k <= sep.quiet_ticks
+        ]
+        if recent:
+            st = controller.forget_transition(st, np.array(recent))
+        share = (time.perf_counter() - t0) / len(pairs)
+        for sep, ts in pairs:
+            sep.summary.ticks += 1
+            sep.summary.cost_s += share
+            ts.safety_du, ts.safety_code = 0.0, 0
         return st, out
 
     def summary_dict(self) -> dict:
