@@ -10,7 +10,7 @@ minute), RSS (MiB) and open files of every process (the launcher, the SITL, the 
 each agent process) at the minute's last sample, and the log bytes written in the minute; then
 each process's RSS growth from the end of the first minute to the end (%), and its fd change.
 
-    python bench/soak.py [--minutes 3] [--count 16] [--instance 7] [--sample 5]
+    python bench/soak.py [--minutes 3] [--count 16] [--instance 7] [--sample 5] [--safety R]
                          [--out DIR] [--json soak.json]
 
 What it reads is Linux's /proc. Figures depend on the machine's load: print ``uptime`` beside
@@ -99,26 +99,17 @@ def missed_per_minute(run: Path, minutes: int) -> list[float]:
     return [float(100.0 * (1.0 - s / (per_min * sc.n))) for s in seen]
 
 
-def soak(minutes: int, count: int, instance: int, sample_s: float, out: Path) -> dict:
-    """Fly, watch, report (the module docstring); returns the per-minute table."""
-    cmd = [
-        sys.executable,
-        "-m",
-        "swarm_ctl",
-        "launch",
-        "--count",
-        str(count),
-        "--topology",
-        "random",
-        "--realtime",
-        "--duration",
-        str(60 * minutes),
-        "--instance",
-        str(instance),
-        "--no-figures",
-        "--out",
-        str(out),
-    ]
+def soak(
+    minutes: int, count: int, instance: int, sample_s: float, out: Path, safety: float | None
+) -> dict:
+    """Fly, watch, report (the module docstring); returns the per-minute table. The flight's
+    wall window: from the first sample that sees ``agent1.csv`` (opened at the common start)
+    to the first that sees ``agent1.json`` (written after the last tick)."""
+    cmd = [sys.executable, "-m", "swarm_ctl", "launch", "--count", str(count), "--topology",
+           "random", "--realtime", "--duration", str(60 * minutes), "--instance", str(instance),
+           "--no-figures", "--out", str(out)]  # fmt: skip
+    if safety is not None:
+        cmd += ["--safety", str(safety)]
     out.parent.mkdir(parents=True, exist_ok=True)
     log = open(out.parent / f"{out.name}.launch.log", "w")  # noqa: SIM115
     proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
@@ -137,6 +128,8 @@ def soak(minutes: int, count: int, instance: int, sample_s: float, out: Path) ->
                     "wall_s": time.monotonic() - t0,
                     "bytes": _bytes(out) if out.exists() else 0,
                     "procs": procs,
+                    "flying": (out / "agent1.csv").exists(),
+                    "done": (out / "agent1.json").exists(),
                 }
             )
     finally:
@@ -145,10 +138,10 @@ def soak(minutes: int, count: int, instance: int, sample_s: float, out: Path) ->
         proc.wait()
         log.close()
     m = json.loads((out / "metrics.json").read_text())
-    # the flight's wall time: from its first sample with an agent log to the end
-    start = next((i for i, s in enumerate(samples) if any("agents" in k for k in s["procs"])), 0)
-    fly = samples[start:]
-    span = max(fly[-1]["wall_s"] - fly[0]["wall_s"], 1e-9) if fly else 1.0
+    start = next((i for i, s in enumerate(samples) if s["flying"]), 0)
+    end = next((i for i, s in enumerate(samples) if s["done"]), len(samples))
+    fly = samples[start:end] or samples[-1:]
+    span = max(fly[-1]["wall_s"] - fly[0]["wall_s"], 1e-9)
     missed = missed_per_minute(out, minutes)
     rows = []
     for k in range(minutes):
@@ -187,12 +180,13 @@ def main() -> int:
     ap.add_argument("--count", type=int, default=16)
     ap.add_argument("--instance", type=int, default=7)
     ap.add_argument("--sample", type=float, default=5.0, help="wall seconds between samples")
+    ap.add_argument("--safety", type=float, help="the separation layer's r (0: off; default on)")
     ap.add_argument("--out", type=Path, help="the run folder (default: a temporary one)")
     ap.add_argument("--json", type=Path, help="also write the result here")
     args = ap.parse_args()
     out = args.out or Path(tempfile.mkdtemp(prefix="soak-")) / "run"
     print(f"uptime: {os.getloadavg()}; run folder {out}", flush=True)
-    res = soak(args.minutes, args.count, args.instance, args.sample, out)
+    res = soak(args.minutes, args.count, args.instance, args.sample, out, args.safety)
     print(f"uptime: {os.getloadavg()}; exit {res['exit']}; consensus {res['consensus']}")
     for r in res["minutes"]:
         procs = ", ".join(f"{n} {rss:.0f} MiB {fd} fds" for n, (rss, fd) in r["procs"].items())

@@ -112,8 +112,9 @@ def launch_main(args: argparse.Namespace) -> int:
     1 a process failed, 3 the run diverged, 4 neighbours were locked out, 130 interrupted."""
     from swarm_ctl.launch import launch
 
+    over = None if args.safety is None else {"safety": {"min_separation_m": args.safety}}
     m = launch(args.config, args.out, realtime=args.realtime, duration_s=args.duration,
-               port_offset=args.port_offset, instance=args.instance,
+               port_offset=args.port_offset, instance=args.instance, overrides=over,
                personality=args.personality, figures=not args.no_figures,
                restart_sitl=args.restart_sitl, count=args.count, topology=args.topology,
                seed=args.seed, formation=args.formation,
@@ -300,6 +301,9 @@ def _launch_parser(sub: Any) -> None:
                     help="fly K agents per process, their followers (from 4) stepped as one batch; "
                     "default auto: one process per CPU it may use but one (on two CPUs: one for "
                     "all); 1: one process per agent, the shape of a real deployment")  # fmt: skip
+    la.add_argument("--safety", type=float, metavar="R",
+                    help="separation layer radius r (m) over [safety] min_separation_m; 0: off "
+                    "(docs/safety.md)")  # fmt: skip
     la.add_argument("--restart-sitl", type=int, default=0, metavar="N",
                     help="restart the SITL up to N times if it dies mid-run (agents reconnect)")  # fmt: skip
     _swarm_args(la)

@@ -13,6 +13,10 @@ than r."""
 from __future__ import annotations
 
 import itertools
+import json
+import subprocess
+import sys
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -136,3 +140,25 @@ def test_the_plant_log_judge_sees_a_close_pair(tmp_path):
     (tmp_path / "sitl" / "plant.csv").write_text("\n".join(rows) + "\n")
     d, tick, pair = airborne_min_distance(tmp_path)
     assert (round(d, 6), tick, pair) == (0.5, 2, (0, 1))
+
+
+def test_the_paper_launched_with_safety_1_is_held_apart_and_says_so(tmp_path, port_offset):
+    """``swarm-ctl launch CONFIG --safety 1`` (the command line, a real process tree) on the
+    paper's scenario (its slots all on the leader): the verdict line says the swarm was held
+    apart, the plant log agrees, and the layer acted (the followers start 1.12 m from the
+    leader, R = 1.5 m on the look-ahead points)."""
+    data = config.merge(tomllib.loads(config.resolve("paper").read_text()), FAST_SETUP)
+    sc_path = tmp_path / "paper_fast.toml"
+    sc_path.write_text(config.dump_toml(data))
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "swarm_ctl", "launch", str(sc_path), "--safety", "1",
+           "--duration", "3", "--port-offset", str(port_offset), "--no-figures", "--out",
+           str(out)]  # fmt: skip
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    last = r.stdout.strip().splitlines()[-1]
+    assert "held apart (min" in last and "NOT held apart" not in last, last
+    d, tick, pair = airborne_min_distance(out)
+    assert d >= R_M, f"vehicles {pair} {d:.3f} m apart at tick {tick}"
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["safety"]["active_ticks"] > 0, m["safety"]
