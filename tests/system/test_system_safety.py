@@ -162,3 +162,26 @@ def test_the_paper_launched_with_safety_1_is_held_apart_and_says_so(tmp_path, po
     assert d >= R_M, f"vehicles {pair} {d:.3f} m apart at tick {tick}"
     m = json.loads((out / "metrics.json").read_text())
     assert m["safety"]["active_ticks"] > 0, m["safety"]
+
+
+@pytest.mark.parametrize("personality", ["ardupilot", "px4"])
+def test_multicopter_launch_with_the_layer_acting_equals_the_reference(
+    tmp_path, port_offset, personality
+):
+    """configs/paper-multicopter.toml with r = 1 m (its followers start 1.12 m from the leader,
+    inside R): the layer moves the forward and the lateral command from the first ticks, and
+    the launched run is the reference's to 1e-6, every changed tick the same; no airborne pair
+    below r."""
+    over = config.merge(FAST_SETUP, {"safety": {"min_separation_m": R_M}})
+    m = launch("paper-multicopter", tmp_path, port_offset=port_offset, overrides=over,
+               duration_s=2.0, personality=personality, figures=False, quiet=True)  # fmt: skip
+    assert not m["failed"], m["failed"]
+    assert m["lockstep"]["deterministic"], m["lockstep"]
+    assert m["safety"]["active_ticks"] > 0, m["safety"]
+    sc = config.load(tmp_path / "scenario.toml")
+    got = merge(sc, tmp_path)
+    ref = sim.simulate(sc, wire_float32=True)
+    assert np.max(np.abs(got.pose - ref.pose)) <= 1e-6
+    assert (got.safety_active == ref.safety_active).all()
+    d, tick, pair = airborne_min_distance(tmp_path)
+    assert d >= R_M, f"vehicles {pair} {d:.3f} m apart at tick {tick}"
