@@ -62,6 +62,7 @@ from sitl_sim.fence import Fence
 from sitl_sim.guidance import Guidance
 from sitl_sim.handlers import HANDLERS as _BASE_HANDLERS
 from sitl_sim.handlers import Handlers, vehicle_wind
+from sitl_sim.maintenance import MAINTENANCE_HANDLERS, Maintenance
 from sitl_sim.mav import Channel, M
 from sitl_sim.mission import MISSION_HANDLERS, Missions
 from sitl_sim.modes import ModeMachine
@@ -86,10 +87,17 @@ if TYPE_CHECKING:
 # place, translate toward a target (unicycle RTL / mission), the multicopter frame
 FROZEN, PLANT, HOLD, RTL, MULTICOPTER = 0, 1, 2, 3, 4
 IN_PHASE = frozenset({*SAMPLE_STREAMS, "POSITION_TARGET_LOCAL_NED"})
-HANDLERS: dict[str, Handler] = {**_BASE_HANDLERS, **COMMAND_HANDLERS, **MISSION_HANDLERS}
+HANDLERS: dict[str, Handler] = {
+    **_BASE_HANDLERS,
+    **COMMAND_HANDLERS,
+    **MISSION_HANDLERS,
+    **MAINTENANCE_HANDLERS,
+}
 
 
-class SimVehicle(Handlers, Commands, ModeMachine, Guidance, Missions, Telemetry, Fence):
+class SimVehicle(
+    Handlers, Commands, ModeMachine, Guidance, Missions, Telemetry, Fence, Maintenance
+):
     """Vehicle ``index`` (sysid index + 1, compid 1) of a SitlCore."""
 
     def __init__(self, index: int, vcfg: VehicleConfig, cfg: SitlConfig, sim: SitlCore) -> None:
@@ -169,9 +177,12 @@ class SimVehicle(Handlers, Commands, ModeMachine, Guidance, Missions, Telemetry,
         self.epoch_tick: int | None = None
         self.last_k = -1
         self.launch_xy = (float(vcfg.pose[0]), float(vcfg.pose[1]))
+        self.origin = cfg.home()
+        self.home_alt_m = self.origin[2]
         self.init_guidance()
         self.init_missions()
         self.init_fence()
+        self.init_maintenance()
 
     def refresh_limits(self) -> None:
         """The multicopter's limits follow its parameters (swarm_common.autopilot_limits);
@@ -280,6 +291,8 @@ class SimVehicle(Handlers, Commands, ModeMachine, Guidance, Missions, Telemetry,
     # ------------------------------------------------------------------ per tick
     def plan(self, tick: int) -> tuple[int, float, float, float, float]:
         """Failsafes, then (kind, v, w, d1, d2) for integrating tick ``tick``."""
+        if self.reboot_pending:
+            self.reboot_now()
         self._failsafes()
         self.fence_tick()
         self.mission_tick()

@@ -11,8 +11,10 @@ lives in ``sitl_sim.modes``, to targets in ``sitl_sim.guidance``, to missions in
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
+from sitl_sim.maintenance import MAINTENANCE_COMMANDS
 from sitl_sim.mav import M, Message, finite_int
 from sitl_sim.personality import ACCEPTED, DENIED, FAILED, UNSUPPORTED
 from sitl_sim.streams import ID_TO_NAME, STREAMABLE
@@ -144,7 +146,7 @@ class Commands(_Vehicle):
         self._enter_mode(self.p.hold_mode)
         self.hold_xy = self.global_to_paper(lat, lon)
         if math.isfinite(alt):
-            self.alt_sp = max(alt - self.cfg.home_alt_m, 0.0)
+            self.alt_sp = max(alt - self.origin[2], 0.0)
         if math.isfinite(p[0]) and p[0] > 0:
             self.speed_sp = p[0]
         return ACCEPTED
@@ -159,7 +161,7 @@ class Commands(_Vehicle):
         return ACCEPTED if seq is not None and self.set_mission_current(seq) else DENIED
 
 
-_COMMANDS = {
+_COMMANDS: dict[int, Callable[..., int]] = {
     M.MAV_CMD_COMPONENT_ARM_DISARM: Commands._cmd_arm,
     M.MAV_CMD_DO_SET_MODE: Commands._cmd_set_mode,
     M.MAV_CMD_NAV_TAKEOFF: Commands._cmd_takeoff,
@@ -176,6 +178,7 @@ _COMMANDS = {
     M.MAV_CMD_DO_REPOSITION: Commands._cmd_reposition,
     M.MAV_CMD_MISSION_START: Commands._cmd_mission_start,
     M.MAV_CMD_DO_SET_MISSION_CURRENT: Commands._cmd_mission_current,
+    **MAINTENANCE_COMMANDS,
 }
 
 COMMAND_HANDLERS: dict[str, Handler] = {

@@ -79,12 +79,10 @@ class Guidance(_Vehicle):
 
     def global_to_paper(self, lat_deg: float, lon_deg: float) -> tuple[float, float]:
         """(lat, lon) -> paper (x east, y north) metres from the simulator's home."""
-        lat0 = self.cfg.home_lat_deg
+        lat0 = self.origin[0]
         north = math.radians(lat_deg - lat0) * EARTH_RADIUS_M
         east = (
-            math.radians(lon_deg - self.cfg.home_lon_deg)
-            * EARTH_RADIUS_M
-            * math.cos(math.radians(lat0))
+            math.radians(lon_deg - self.origin[1]) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
         )
         return east, north
 
@@ -134,7 +132,7 @@ class Guidance(_Vehicle):
         pos = vel = None
         if not mask & _POS_BITS:
             e, n = self.global_to_paper(m.lat_int / 1e7, m.lon_int / 1e7)
-            alt = m.alt - self.cfg.home_alt_m if kind == "amsl" else m.alt
+            alt = m.alt - self.origin[2] if kind == "amsl" else m.alt
             pos = (e, n, alt)
         if not mask & _VEL_BITS:
             vel = (m.vy, m.vx, -m.vz)

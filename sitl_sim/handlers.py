@@ -58,14 +58,18 @@ class Handlers(_Vehicle):
         """Tick n is answered: a setpoint of another tick arriving now (a late duplicate, a
         replay, a flood) must not override the answer the plant will integrate."""
         sim = self.sim
-        return self.lockstep and self.answered_tick == sim.tick and m.time_boot_ms != sim.stamp_ms
+        return (
+            self.lockstep
+            and self.answered_tick == sim.tick
+            and m.time_boot_ms != sim.stamp_ms - self.boot_ms
+        )
 
     def _after_setpoint(self, m: Message, taken: bool) -> None:
         """Book-keeping common to both frames: timeouts, the lock-step answer."""
         now = self._now_us()
         self.last_sp_us = now
         self.sp_times.append(now)
-        stamped = self.lockstep and m.time_boot_ms == self.sim.stamp_ms
+        stamped = self.lockstep and m.time_boot_ms == self.sim.stamp_ms - self.boot_ms
         if stamped:  # answers this tick even if a mode change makes it active only now
             self.answered_tick = self.sim.tick
         if taken:

@@ -81,7 +81,7 @@ class Missions(_Vehicle):
 
     def init_missions(self) -> None:
         self.missions: dict[int, list[Item]] = {MISSION: [], FENCE: [], RALLY: []}
-        self._upload: dict | None = None  # {"type", "count", "items", "peer"}
+        self._upload: dict | None = None  # {"type", "start", "end", "base", "items"}
         self.mission_seq = 0  # current item (wire numbering)
         self._mission_hold_until_us: int | None = None
         self._mission_state = "idle"  # idle | nav | landing | done
@@ -93,7 +93,10 @@ class Missions(_Vehicle):
         items = list(self.missions[mtype])
         if mtype == MISSION and self._home_item:
             lat, lon = self._local_to_global(*self._home_ned())
-            items.insert(0, Item(M.MAV_FRAME_GLOBAL, _NAV_WAYPOINT, 1, (0, 0, 0, 0), lat, lon, 0))
+            home = Item(
+                M.MAV_FRAME_GLOBAL, _NAV_WAYPOINT, 1, (0, 0, 0, 0), lat, lon, self.home_alt_m
+            )
+            items.insert(0, home)  # ArduPilot's item 0: home, altitude AMSL
         return items
 
     def _home_ned(self) -> tuple[float, float]:
@@ -106,12 +109,40 @@ class Missions(_Vehicle):
         tgt = (m.get_srcSystem(), m.get_srcComponent())
         if mtype not in self.missions:
             return [self._ack(tgt, M.MAV_MISSION_UNSUPPORTED, mtype)]
-        if m.count == 0:
+        if m.count == 0:  # an empty upload: no requests, the ACK at once (both autopilots)
+            self._upload = None
             self.missions[mtype] = []
             self._mission_changed(mtype)
             return [self._ack(tgt, M.MAV_MISSION_ACCEPTED, mtype)]
-        self._upload = {"type": mtype, "count": m.count, "items": [], "peer": tgt}
-        return [M.MAVLink_mission_request_int_message(*tgt, 0, mtype)]
+        self._upload = {"type": mtype, "start": 0, "end": m.count - 1, "base": [], "items": []}
+        return [self._request(tgt, 0, mtype)]
+
+    def _on_mission_write_partial_list(self, m: Message, link: str) -> list[Message]:
+        """ArduPilot's partial upload: items start..end (wire numbering) replace the stored
+        ones, or extend the list at its end (MissionItemProtocol.cpp
+        handle_mission_write_partial_list); PX4 ignores the message."""
+        mtype = m.mission_type
+        tgt = (m.get_srcSystem(), m.get_srcComponent())
+        if not self.p.mission_partial_upload:
+            self.counters["rx_ignored"] += 1
+            return []
+        if mtype not in self.missions:
+            return [self._ack(tgt, M.MAV_MISSION_UNSUPPORTED, mtype)]
+        base = self._wire_items(mtype)
+        start, end = m.start_index, m.end_index
+        if not (0 <= start <= end <= len(base)):
+            self.say_text(M.MAV_SEVERITY_WARNING, "Flight plan update rejected")
+            return [self._ack(tgt, M.MAV_MISSION_ERROR, mtype)]
+        self._upload = {"type": mtype, "start": start, "end": end, "base": base, "items": []}
+        return [self._request(tgt, start, mtype)]
+
+    def _request(self, tgt: tuple[int, int], seq: int, mtype: int) -> Message:
+        """The request for upload item ``seq``: MISSION_REQUEST_INT (PX4), or the
+        MISSION_REQUEST that ArduPilot's MissionItemProtocol::queued_request_send sends
+        (answered with either item message; DroneKit answers only this one)."""
+        if self.p.mission_request_int:
+            return M.MAVLink_mission_request_int_message(*tgt, seq, mtype)
+        return M.MAVLink_mission_request_message(*tgt, seq, mtype)
 
     def _on_mission_item(self, m: Message, link: str) -> list[Message]:
         if (m.current == 2 and m.get_type() == "MISSION_ITEM") or (
@@ -123,16 +154,21 @@ class Missions(_Vehicle):
         if up is None or m.mission_type != up["type"]:
             self.counters["mission_unexpected_item"] += 1
             return []
-        n = len(up["items"])
-        if m.seq == n - 1:  # our request crossed the client's resend: ask again for the next
-            return [M.MAVLink_mission_request_int_message(*tgt, n, up["type"])]
-        if m.seq != n:
+        want = up["start"] + len(up["items"])  # the seq requested last
+        if m.seq == want - 1:  # our request crossed the client's resend: ask again for the next
+            return [self._request(tgt, want, up["type"])]
+        if m.seq != want:
             self._upload = None
             return [self._ack(tgt, M.MAV_MISSION_INVALID_SEQUENCE, m.mission_type)]
         up["items"].append(item_from(m))
-        if len(up["items"]) < up["count"]:
-            return [M.MAVLink_mission_request_int_message(*tgt, n + 1, up["type"])]
-        items = up["items"]
+        if want < up["end"]:
+            return [self._request(tgt, want + 1, up["type"])]
+        items = list(up["base"])
+        for seq, item in enumerate(up["items"], up["start"]):
+            if seq < len(items):
+                items[seq] = item
+            else:
+                items.append(item)
         if up["type"] == MISSION and self._home_item:
             items = items[1:]  # ArduPilot: item 0 is home
         self.missions[up["type"]] = items
@@ -187,6 +223,10 @@ class Missions(_Vehicle):
     def _ack(self, tgt, result: int, mtype: int):
         return M.MAVLink_mission_ack_message(*tgt, result, mtype)
 
+    def mission_restart(self) -> None:
+        """After a reboot: the stored mission from its first item, not started."""
+        self._mission_changed(MISSION)
+
     def _mission_changed(self, mtype: int) -> None:
         if mtype == MISSION:
             self.mission_seq = 1 if self._home_item and self.missions[MISSION] else 0
@@ -209,7 +249,7 @@ class Missions(_Vehicle):
             x, y, _ = self.pose()
         else:
             x, y = self.global_to_paper(item.x / 1e7, item.y / 1e7)
-        alt = item.z - self.cfg.home_alt_m if item.frame in _AMSL_FRAMES else item.z
+        alt = item.z - self.origin[2] if item.frame in _AMSL_FRAMES else item.z
         return x, y, alt
 
     def mission_startable(self) -> bool:
@@ -351,4 +391,5 @@ MISSION_HANDLERS: dict[str, Handler] = {
     "MISSION_CLEAR_ALL": Missions._on_mission_clear_all,
     "MISSION_SET_CURRENT": Missions._on_mission_set_current,
     "MISSION_ACK": Missions._on_mission_ack,
+    "MISSION_WRITE_PARTIAL_LIST": Missions._on_mission_write_partial_list,
 }

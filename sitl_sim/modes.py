@@ -120,7 +120,7 @@ class ModeMachine(_Vehicle):
                 return p.refuse
             floor = self.params[cast(str, p.takeoff_alt_param)]  # set with takeoff_mode
             if math.isfinite(p7):
-                alt = p7 - self.cfg.home_alt_m if p.takeoff_alt_amsl else p7
+                alt = p7 - self.origin[2] if p.takeoff_alt_amsl else p7
                 if alt < floor - 0.1:
                     self.say(_CRITICAL, "takeoff_min_alt", alt=floor)
                 alt = max(alt, floor)

@@ -97,6 +97,9 @@ class VehicleParts:
     epoch_tick: int | None
     last_k: int
     launch_xy: tuple[float, float]
+    origin: tuple[float, float, float]  # the local frame's (lat deg, lon deg, alt m AMSL)
+    home_alt_m: float  # home's altitude, m AMSL (DO_SET_HOME moves it with launch_xy)
+    boot_ms: int  # the simulator's stamp at the last (re)boot (sitl_sim.maintenance)
 
     @property
     @abstractmethod
@@ -189,6 +192,12 @@ class VehicleParts:
     def mission_target(self) -> tuple[float, float] | None: ...
     @abstractmethod
     def item_accept_radius(self) -> float: ...
+    @abstractmethod
+    def mission_restart(self) -> None: ...
+    @abstractmethod
+    def init_guidance(self) -> None: ...
+    @abstractmethod
+    def init_fence(self) -> None: ...
 
     # ---------------------------------------------------------------- Telemetry, Handlers
     @abstractmethod

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 from sitl_sim.fence import ARDUPILOT_FENCE, PX4_FENCE, FenceRules
 from sitl_sim.mav import M
+from sitl_sim.param_tables import load_table
 from swarm_common.autopilot_limits import PLANT_PARAMS
 from swarm_common.modes import ARDUCOPTER_MODES, PX4_MODES, px4_custom_mode
 
@@ -48,6 +49,7 @@ TYPE_MASK_VEL_YAWRATE = 0b0000_0101_1100_0111  # 1479 = 0x05C7
 TYPE_MASK_VEL_ONLY = TYPE_MASK_VEL_YAWRATE | 2048  # yaw rate ignored too: 3527
 
 
+_INFO = M.MAV_SEVERITY_INFO
 REAL32 = M.MAV_PARAM_TYPE_REAL32
 INT8 = M.MAV_PARAM_TYPE_INT8
 INT16 = M.MAV_PARAM_TYPE_INT16
@@ -73,6 +75,8 @@ class Personality:
     mission_mode: str  # AUTO (ArduCopter) / AUTO.MISSION (PX4)
     mission_home_item: bool  # mission item 0 is home (ArduPilot)
     mission_end_mode: str | None  # mode a mission that ends in the air switches to (PX4)
+    mission_request_int: bool  # upload requests are MISSION_REQUEST_INT (PX4), else REQUEST
+    mission_partial_upload: bool  # MISSION_WRITE_PARTIAL_LIST honoured (ArduPilot)
     velocity_frames: frozenset[int]
     refuse: int  # result for a refused mode change / arm / takeoff
     bad_arm_param: int  # result for an ARM_DISARM param1 that is neither 0 nor 1
@@ -89,6 +93,11 @@ class Personality:
     param_bytewise: bool  # integer params travel bytewise in the float (PX4), else C cast
     estimator_message: str  # EKF_STATUS_REPORT (ArduPilot) / ESTIMATOR_STATUS (PX4)
     texts: dict[str, str]  # event -> STATUSTEXT format (the autopilot's wording where known)
+    banner: tuple[tuple[int, str], ...]  # (severity, text) at boot and on DO_SEND_BANNER
+    reboot_refuse: int  # result for PREFLIGHT_REBOOT_SHUTDOWN while armed
+    calibration_refuse: int  # result for a calibration while armed
+    # calibration -> its (severity, text)s on the ground (sitl_sim.maintenance); absent: unsupported
+    calibration_texts: dict[str, tuple[tuple[int, str], ...]]
     flight_sw_version: int
     stream_hz_api: dict[str, float]
     stream_hz_gcs: dict[str, float]
@@ -158,6 +167,7 @@ _AP_STREAMS = {
     "VFR_HUD": 4.0,
     "EKF_STATUS_REPORT": 2.0,
     "EXTENDED_SYS_STATE": 1.0,
+    "RC_CHANNELS": 4.0,  # the RC_CHANNELS group (GCS_Common.cpp): 18 channels
     **_COMMON,
 }
 # PX4 mavlink_main.cpp configure_streams_to_default: ONBOARD mode (the 14540 API link in
@@ -227,6 +237,8 @@ ARDUPILOT = Personality(
     mission_mode="AUTO",
     mission_home_item=True,
     mission_end_mode=None,
+    mission_request_int=False,  # MissionItemProtocol::queued_request_send: MISSION_REQUEST
+    mission_partial_upload=True,
     velocity_frames=frozenset(
         {
             M.MAV_FRAME_LOCAL_NED,
@@ -255,6 +267,7 @@ ARDUPILOT = Personality(
     },
     fence=ARDUPILOT_FENCE,
     params={
+        **load_table("arducopter"),  # ArduCopter 4.5's defaults; the entries below on top
         "SYSID_THISMAV": (1.0, INT16),
         "FENCE_ENABLE": (0.0, INT8),  # the geofence: sitl_sim.fence
         **ARDUPILOT_FENCE.params,
@@ -287,10 +300,32 @@ ARDUPILOT = Personality(
         "reached": "Reached command #{seq}",  # AP_Mission / mode_auto.cpp
         "guided_timeout": "",
     },
+    # GCS_Common.cpp send_banner: AP_FWVersion's fw_string ("ArduCopter V4.5.0 (<git hash>)"),
+    # then the frame (AP_MotorsMatrix's "Frame: QUAD/X" for the default X quad)
+    banner=((_INFO, "ArduCopter V4.5.0 (00000000)"), (_INFO, "Frame: QUAD/X")),
+    reboot_refuse=FAILED,  # GCS_Common.cpp handle_preflight_reboot: refused while armed
+    calibration_refuse=FAILED,  # _handle_command_preflight_calibration: "preflight" only
+    calibration_texts={
+        "gyro": (),
+        "baro": ((_INFO, "Updating barometer calibration"),),  # GCS_Common.cpp
+        "accel": ((_INFO, "Place vehicle level and press any key."),),  # AP_AccelCal
+        "level": (),
+        "accel_simple": (),
+        "mag": (),  # DO_START_MAG_CAL; MAG_CAL_PROGRESS waits for a turning vehicle
+    },
     flight_sw_version=(4 << 24) | (5 << 16) | (0 << 8) | 255,
     stream_hz_api=_AP_STREAMS,
     stream_hz_gcs=_AP_STREAMS,
 )
+
+
+def _px4_cal(kind: str, done: bool) -> tuple[tuple[int, str], ...]:
+    """PX4's calibration texts for ``kind``: started, then done or the pending sides."""
+    started = (_INFO, f"[cal] calibration started: 2 {kind}")
+    if done:
+        return started, (_INFO, f"[cal] calibration done: {kind}")
+    return started, (_INFO, "[cal] pending: back front left right up down")
+
 
 _PX4_MODES = {name: px4_custom_mode(*ms) for name, ms in PX4_MODES.items()}
 _PX4_AUTO_FLAG = {
@@ -339,6 +374,8 @@ PX4 = Personality(
     mission_mode="AUTO.MISSION",
     mission_home_item=False,
     mission_end_mode="AUTO.LOITER",
+    mission_request_int=True,  # mavlink_mission.cpp with its int mode
+    mission_partial_upload=False,  # no MISSION_WRITE_PARTIAL_LIST handler in mavlink_mission.cpp
     velocity_frames=frozenset({M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_NED}),
     refuse=TEMPORARILY_REJECTED,
     bad_arm_param=DENIED,
@@ -385,6 +422,20 @@ PX4 = Personality(
         "mission_done": "Mission finished",
         "reached": "",
         "offboard_loss": "Failsafe activated: no offboard signal",  # approximated
+        "calibration_armed": "Calibration denied: system armed",  # approximated
+    },
+    banner=(),  # no MAV_CMD_DO_SEND_BANNER in PX4's commander
+    reboot_refuse=DENIED,  # commander: reboot only while disarmed
+    calibration_refuse=DENIED,
+    # commander/calibration_messages.h: CAL_QGC_STARTED_MSG "[cal] calibration started: 2 %s",
+    # CAL_QGC_DONE_MSG "[cal] calibration done: %s"; accel and mag wait for the six
+    # orientations ("pending"), as PX4 SITL standing still does
+    calibration_texts={
+        "gyro": _px4_cal("gyro", done=True),
+        "baro": _px4_cal("baro", done=True),
+        "level": _px4_cal("level", done=True),
+        "accel": _px4_cal("accel", done=False),
+        "mag": _px4_cal("mag", done=False),
     },
     flight_sw_version=(1 << 24) | (14 << 16) | (0 << 8) | 255,
     stream_hz_api=_PX4_ONBOARD,

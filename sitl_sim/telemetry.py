@@ -111,11 +111,9 @@ class Telemetry(_Vehicle):
         return getattr(self, "_msg_" + name.lower())()
 
     def _local_to_global(self, north: float, east: float) -> tuple[int, int]:
-        lat0 = self.cfg.home_lat_deg
+        lat0 = self.origin[0]
         lat = lat0 + math.degrees(north / EARTH_RADIUS_M)
-        lon = self.cfg.home_lon_deg + math.degrees(
-            east / (EARTH_RADIUS_M * math.cos(math.radians(lat0)))
-        )
+        lon = self.origin[1] + math.degrees(east / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
         return round(lat * 1e7), round(lon * 1e7)
 
     def _ned(self) -> tuple[float, float, float]:
@@ -139,7 +137,7 @@ class Telemetry(_Vehicle):
         """LOCAL_POSITION_NED's fields: time_boot_ms, x, y, z (NED m), vx, vy, vz (m/s)."""
         north, east, _ = self._ned()
         vn, ve, _ = self._ned_velocity()
-        return (self.sim.stamp_ms, north, east, -self.alt_m, vn, ve, -self.climb_m_s)
+        return (self.sim.stamp_ms - self.boot_ms, north, east, -self.alt_m, vn, ve, -self.climb_m_s)
 
     def _msg_local_position_ned(self):
         return M.MAVLink_local_position_ned_message(*self._values_local_position_ned())
@@ -148,7 +146,7 @@ class Telemetry(_Vehicle):
         """ATTITUDE's fields: time_boot_ms, roll, pitch, yaw (rad, cw from north), rates."""
         _, _, yaw = self._ned()
         _, _, yawspeed = self._ned_velocity()
-        return (self.sim.stamp_ms, 0.0, 0.0, yaw, 0.0, 0.0, yawspeed)
+        return (self.sim.stamp_ms - self.boot_ms, 0.0, 0.0, yaw, 0.0, 0.0, yawspeed)
 
     def _msg_attitude(self):
         return M.MAVLink_attitude_message(*self._values_attitude())
@@ -164,7 +162,7 @@ class Telemetry(_Vehicle):
             return None
         v, w, climb = flown
         _, _, yaw = self._ned()
-        return (self.sim.stamp_ms, M.MAV_FRAME_LOCAL_NED, 0x05C7, 0.0, 0.0, 0.0,
+        return (self.sim.stamp_ms - self.boot_ms, M.MAV_FRAME_LOCAL_NED, 0x05C7, 0.0, 0.0, 0.0,
                 v * math.cos(yaw), v * math.sin(yaw), -climb, 0.0, 0.0, 0.0, 0.0, -w)  # fmt: skip
 
     def _msg_position_target_local_ned(self):
@@ -177,10 +175,10 @@ class Telemetry(_Vehicle):
         lat, lon = self._local_to_global(north, east)
         hdg = round(math.degrees(yaw) % 360.0 * 100.0) % 36000
         return M.MAVLink_global_position_int_message(
-            self.sim.stamp_ms,
+            self.sim.stamp_ms - self.boot_ms,
             lat,
             lon,
-            round((self.cfg.home_alt_m + self.alt_m) * 1000.0),
+            round((self.origin[2] + self.alt_m) * 1000.0),
             round(self.alt_m * 1000.0),
             _clip16(vn * 100.0),
             _clip16(ve * 100.0),
@@ -234,7 +232,7 @@ class Telemetry(_Vehicle):
             M.GPS_FIX_TYPE_3D_FIX,
             lat,
             lon,
-            round((self.cfg.home_alt_m + self.alt_m) * 1000.0),
+            round((self.origin[2] + self.alt_m) * 1000.0),
             80,
             120,
             _speed_cm_s(math.hypot(vn, ve)),
@@ -250,7 +248,7 @@ class Telemetry(_Vehicle):
         heading = round(math.degrees(yaw)) % 360
         throttle = 50 if self.in_air else 0
         return M.MAVLink_vfr_hud_message(
-            speed, speed, heading, throttle, self.cfg.home_alt_m + self.alt_m, self.climb_m_s
+            speed, speed, heading, throttle, self.origin[2] + self.alt_m, self.climb_m_s
         )
 
     def _msg_ekf_status_report(self):
@@ -266,7 +264,7 @@ class Telemetry(_Vehicle):
 
     def _msg_system_time(self):
         return M.MAVLink_system_time_message(
-            self.sim.start_unix_us + self._now_us(), self.sim.stamp_ms
+            self.sim.start_unix_us + self._now_us(), self.sim.stamp_ms - self.boot_ms
         )
 
     def _msg_extended_sys_state(self):
@@ -287,7 +285,7 @@ class Telemetry(_Vehicle):
         return M.MAVLink_home_position_message(
             lat,
             lon,
-            round(self.cfg.home_alt_m * 1000.0),
+            round(self.home_alt_m * 1000.0),
             north,
             east,
             0.0,

@@ -56,6 +56,15 @@ class VehicleConfig:
         return self.lockstep if self.lockstep is not None else clock == "lockstep"
 
 
+# Where each autopilot's own SITL boots (lat deg, lon deg, alt m AMSL): ArduPilot's
+# Tools/autotest/locations.txt CMAC (sim_vehicle.py's default -L), PX4's PX4_HOME_LAT /
+# _LON / _ALT defaults (Tools/simulation/gz/... and sitl_run.sh): docs/sitl.md
+SITL_HOME = {
+    "ardupilot": (-35.363261, 149.165230, 584.0),
+    "px4": (47.397742, 8.545594, 488.0),
+}
+
+
 @dataclass(frozen=True)
 class SitlConfig:
     """The whole simulator. See the module docstring for the meaning of every field."""
@@ -67,9 +76,9 @@ class SitlConfig:
     lockstep_timeout_s: float = 0.5
     lockstep_drop_after: int = 20
     wind_epoch: str = "first_setpoint"
-    home_lat_deg: float = 47.397742
-    home_lon_deg: float = 8.545594
-    home_alt_m: float = 488.0
+    home_lat_deg: float | None = None  # None: the first vehicle's SITL home (SITL_HOME)
+    home_lon_deg: float | None = None
+    home_alt_m: float | None = None
     host: str = "127.0.0.1"
     api_local_port_base: int = 14580
     api_remote_host: str = "127.0.0.1"
@@ -122,6 +131,14 @@ class SitlConfig:
             for p in poses
         )
         return cls(vehicles=vehicles, **kwargs)
+
+    def home(self) -> tuple[float, float, float]:
+        """The local frame's origin and the vehicles' boot home: (lat deg, lon deg, alt m
+        AMSL), each as configured, else the first vehicle's personality's SITL home."""
+        d = SITL_HOME[self.vehicles[0].personality]
+        lat, lon, alt = self.home_lat_deg, self.home_lon_deg, self.home_alt_m
+        return (d[0] if lat is None else lat, d[1] if lon is None else lon,
+                d[2] if alt is None else alt)  # fmt: skip
 
     def with_overrides(
         self,
@@ -189,12 +206,13 @@ def validate(cfg: SitlConfig) -> None:
         raise expected("sitl.start_barrier_timeout_s", cfg.start_barrier_timeout_s, "> 0 s")
     if not isinstance(cfg.max_ticks, int) or cfg.max_ticks < 0:
         raise expected("sitl.max_ticks", cfg.max_ticks, "an integer >= 0 (0 = unlimited)")
-    if not -90.0 <= cfg.home_lat_deg <= 90.0:
-        raise expected("sitl.home.lat_deg", cfg.home_lat_deg, "degrees in -90 .. 90")
-    if not -180.0 <= cfg.home_lon_deg <= 180.0:
-        raise expected("sitl.home.lon_deg", cfg.home_lon_deg, "degrees in -180 .. 180")
-    if not math.isfinite(cfg.home_alt_m):
-        raise expected("sitl.home.alt_m", cfg.home_alt_m, "a finite altitude in metres")
+    lat, lon, alt = cfg.home()
+    if not -90.0 <= lat <= 90.0:
+        raise expected("sitl.home.lat_deg", lat, "degrees in -90 .. 90")
+    if not -180.0 <= lon <= 180.0:
+        raise expected("sitl.home.lon_deg", lon, "degrees in -180 .. 180")
+    if not math.isfinite(alt):
+        raise expected("sitl.home.alt_m", alt, "a finite altitude in metres")
     for key, port in (
         ("sitl.ports.api_local_base", cfg.api_local_port_base),
         ("sitl.ports.api_remote_base", cfg.api_remote_port_base),

@@ -10,7 +10,7 @@ import struct
 
 import pytest
 from sitl_testlib import Client, ardupilot_airborne, px4_offboard, run_until
-from test_sitl_gcs import HOME, upload
+from test_sitl_gcs import HOME, PINNED, upload
 
 from sitl_sim.config import ConfigError, SitlConfig, VehicleConfig
 from sitl_sim.core import SitlCore
@@ -22,7 +22,7 @@ GEOFENCE = M.MAV_SYS_STATUS_GEOFENCE
 
 def core_of(personality: str, params=(), **kw) -> SitlCore:
     vehicle = VehicleConfig(personality=personality, params=tuple(params))
-    return SitlCore(SitlConfig(vehicles=(vehicle,), start_unix_s=1.7e9, **kw))
+    return SitlCore(SitlConfig(vehicles=(vehicle,), start_unix_s=1.7e9, **{**PINNED, **kw}))
 
 
 def set_param(c: Client, name: str, value: float) -> None:

@@ -19,11 +19,13 @@ from sitl_sim.mav import M
 from sitl_sim.server import Sitl
 
 PERS = ["ardupilot", "px4"]
-HOME = (47.397742, 8.545594, 488.0)
+HOME = (47.397742, 8.545594, 488.0)  # these tests' origin (PX4 SITL's home), for both
+PINNED = dict(zip(("home_lat_deg", "home_lon_deg", "home_alt_m"), HOME, strict=True))
 
 
 def core_of(personality: str, **kw) -> SitlCore:
-    return SitlCore(SitlConfig.fleet(1, personality, start_unix_s=1.7e9, **kw))
+    cfg = SitlConfig.fleet(1, personality, start_unix_s=1.7e9, **{**PINNED, **kw})
+    return SitlCore(cfg)
 
 
 def stream_types(core: SitlCore, c: Client, seconds: float) -> dict[str, object]:
@@ -211,7 +213,8 @@ def upload(c: Client, items: list, mtype: int = 0) -> int:
     replies = c.send(M.MAVLink_mission_count_message(c.target, 1, len(items), mtype))
     for seq, (frame, cmd, params, lat, lon, alt) in enumerate(items):
         (req,) = replies
-        assert req.get_type() == "MISSION_REQUEST_INT" and req.seq == seq, req
+        want = "MISSION_REQUEST_INT" if c.core.vehicles[c.index].p.mission_request_int else ""
+        assert req.get_type() == (want or "MISSION_REQUEST") and req.seq == seq, req
         replies = c.send(
             M.MAVLink_mission_item_int_message(
                 c.target, 1, seq, frame, cmd, 0, 1, *params, round(lat * 1e7), round(lon * 1e7),
