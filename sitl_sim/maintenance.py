@@ -99,9 +99,9 @@ class Maintenance(_Vehicle):
         return self._calibrate(kind)
 
     def _cmd_mag_cal(self, p: CommandParams, link: str, extra: list[Message]) -> int:
-        if "mag" not in self.p.calibration_texts:
+        if "mag_cal" not in self.p.calibration_texts:  # ArduPilot's own command
             return UNSUPPORTED
-        return self._calibrate("mag")
+        return self._calibrate("mag_cal")
 
     def _calibrate(self, kind: str) -> int:
         if self.armed:

@@ -279,6 +279,7 @@ class Missions(_Vehicle):
         if c == _DO_CHANGE_SPEED:
             if item.params[1] > 0:
                 self.speed_sp = item.params[1]
+            self._item_reached(nav=False)
             self._next_item()
         elif c == _NAV_TAKEOFF:
             floor = self.params[self.p.takeoff_alt_param] if self.p.takeoff_alt_param else 0.0
@@ -299,6 +300,7 @@ class Missions(_Vehicle):
                 self.alt_sp = self.item_location(item)[2]
         else:
             self.counters["mission_skipped"] += 1
+            self._item_reached(nav=False)
             self._next_item()
 
     def mission_target(self) -> tuple[float, float] | None:
@@ -353,13 +355,19 @@ class Missions(_Vehicle):
             self._item_reached()
             self._mission_state = "done"
 
-    def _item_reached(self) -> None:
+    def _item_reached(self, nav: bool = True) -> None:
+        """MISSION_ITEM_REACHED for the current item, on every link. Both autopilots report
+        every completed item, DO commands included (PX4's MissionBlock counts a DO command
+        reached at once; ArduCopter's ModeAuto::verify_command reports each), which is how
+        MAVSDK sees a mission end (its last reached item before the RTL); the "Reached
+        command" text is ArduCopter's for navigation items only."""
         seq = self.mission_seq
         self._reached.append(seq)
         msg = M.MAVLink_mission_item_reached_message(seq)
         for box in self.outbox.values():
             box.append(msg)
-        self.say(M.MAV_SEVERITY_INFO, "reached", seq=seq)
+        if nav:
+            self.say(M.MAV_SEVERITY_INFO, "reached", seq=seq)
 
     def _next_item(self) -> None:
         self.mission_seq += 1

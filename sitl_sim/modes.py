@@ -101,13 +101,14 @@ class ModeMachine(_Vehicle):
             self.mission_begin()
 
     def _offboard_stream_ok(self) -> bool:
-        """PX4: setpoints are streaming at > 2 Hz: the last two arrived < 0.5 s apart and the
-        newest is < 0.5 s old (simulated time). Real PX4 checks only the newest's age against
-        COM_OF_LOSS_T; the stricter rule follows PX4's documented requirement."""
-        if len(self.sp_times) < 2:
+        """PX4's offboard signal: the newest setpoint is younger than COM_OF_LOSS_T (simulated
+        time), as commander's OffboardChecks decides (offboardCheck.cpp ``data_is_recent``);
+        one setpoint is enough, so a client that sets one and switches at once (MAVSDK's
+        ``set_velocity_body`` then ``offboard.start()``) gets OFFBOARD, as on PX4 SITL."""
+        if not self.sp_times:
             return False
-        now = self._now_us()
-        return now - self.sp_times[-1] < 500_000 and self.sp_times[-1] - self.sp_times[-2] < 500_000
+        timeout_us = self.params[self.p.setpoint_timeout_param] * 1e6
+        return self._now_us() - self.sp_times[-1] < timeout_us
 
     def _takeoff(self, p7: float) -> int:
         """NAV_TAKEOFF. PX4 (``takeoff_mode``): from any mode to AUTO.TAKEOFF, param7 AMSL,

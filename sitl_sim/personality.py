@@ -311,7 +311,7 @@ ARDUPILOT = Personality(
         "accel": ((_INFO, "Place vehicle level and press any key."),),  # AP_AccelCal
         "level": (),
         "accel_simple": (),
-        "mag": (),  # DO_START_MAG_CAL; MAG_CAL_PROGRESS waits for a turning vehicle
+        "mag_cal": (),  # DO_START_MAG_CAL; MAG_CAL_PROGRESS waits for a turning vehicle
     },
     flight_sw_version=(4 << 24) | (5 << 16) | (0 << 8) | 255,
     stream_hz_api=_AP_STREAMS,

@@ -35,7 +35,9 @@ TOML (a scenario file may hold other tables; only ``[sitl]`` is read, every key 
     params = { FENCE_ENABLE = 1 } # autopilot parameters at boot, every vehicle (names of the
                                   # vehicle's personality, sitl_sim.personality); a vehicle's
                                   # own params table adds to and overrides these
-    home = { lat_deg = 47.397742, lon_deg = 8.545594, alt_m = 488.0 }
+    home = { lat_deg = 47.397742, lon_deg = 8.545594, alt_m = 488.0 }  # the local origin;
+                                  # unset: the first vehicle's autopilot SITL home (SITL_HOME:
+                                  # ArduPilot CMAC -35.363261, 149.165230, 584; PX4 as here)
     limits = { max_speed_m_s = inf, max_yaw_rate_rad_s = inf, velocity_lag_s = 0.0 }
                                   # + multicopter: max_accel_m_s2, max_jerk_m_s3 (inf = none),
                                   # drag_time_s = 3.0 (swarm_common.multicopter)
@@ -87,6 +89,7 @@ from sitl_sim.config.files import config_from_dict, load_config
 from sitl_sim.config.model import (
     CLOCKS,
     SCHEMA_VERSION,
+    SITL_HOME,
     TLOG_TIMESTAMPS,
     WIND_EPOCHS,
     SitlConfig,
@@ -102,6 +105,7 @@ __all__ = [
     "CLOCKS",
     "PERSONALITIES",
     "SCHEMA_VERSION",
+    "SITL_HOME",
     "TLOG_TIMESTAMPS",
     "VEHICLE_FRAMES",
     "WIND_EPOCHS",

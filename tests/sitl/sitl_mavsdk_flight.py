@@ -52,7 +52,7 @@ def main(personality: str) -> dict:
         # the pre-takeoff ON_GROUND when the altitude arrives, so wait for it like the altitude
         out["in_air"] = wait(lambda: bool(tel.in_air()), 5.0)
         off.set_velocity_body(VelocityBodyYawspeed(1.0, 0.0, 0.0, 20.0))
-        time.sleep(0.3)  # let the setpoint stream run before switching (PX4's > 2 Hz rule)
+        time.sleep(0.3)  # a setpoint younger than COM_OF_LOSS_T before switching (PX4)
         off.start()
         h0 = tel.heading().heading_deg
         out["turned"] = wait(lambda: abs(tel.heading().heading_deg - h0) > 10.0)

@@ -87,7 +87,7 @@ def _fly(personality, wind):
             if m.z <= -0.5 + 1e-6:
                 break
         if personality == "px4":
-            for _ in range(40):  # stream setpoints (> 2 Hz) before asking for OFFBOARD
+            for _ in range(40):  # stream setpoints before asking for OFFBOARD
                 m = conn.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=5)
                 _setpoint(conn, m.time_boot_ms)
             conn.mav.command_long_send(1, 1, M.MAV_CMD_DO_SET_MODE, 0, 129, 6, 0, 0, 0, 0, 0)
