@@ -87,6 +87,9 @@ class Missions(_Vehicle):
         self._mission_state = "idle"  # idle | nav | landing | done
         self._home_item = self.p.mission_home_item  # see the module docstring
         self._reached: list[int] = []
+        self._current_set = False  # MISSION_SET_CURRENT since the last upload
+        now = self._msg_mission_current()
+        self._current_sent = (now.seq, now.mission_state)  # the last reported (seq, state)
 
     # ------------------------------------------------------------------ wire numbering
     def _wire_items(self, mtype: int) -> list[Item]:
@@ -216,6 +219,7 @@ class Missions(_Vehicle):
         if not 0 <= seq < max(len(self._wire_items(MISSION)), 1):
             return False
         self.mission_seq = seq
+        self._current_set = True
         if self.behaviour == "mission":
             self.mission_begin(keep_seq=True)
         return True
@@ -229,6 +233,7 @@ class Missions(_Vehicle):
 
     def _mission_changed(self, mtype: int) -> None:
         if mtype == MISSION:
+            self._current_set = False
             self.mission_seq = 1 if self._home_item and self.missions[MISSION] else 0
             self._mission_state = "idle"
 
@@ -268,7 +273,17 @@ class Missions(_Vehicle):
         self._mission_hold_until_us = None
 
     def mission_tick(self) -> None:
-        """Start the current item if needed (called every tick before the motion)."""
+        """Start the current item if needed (called every tick before the motion), then
+        report a changed MISSION_CURRENT at once, as both autopilots do besides its stream."""
+        self._mission_step()
+        now = self._msg_mission_current()
+        key = (now.seq, now.mission_state)
+        if key != self._current_sent:
+            self._current_sent = key
+            for box in self.outbox.values():
+                box.append(now)
+
+    def _mission_step(self) -> None:
         if self.behaviour != "mission" or not self.armed or self._mission_state != "start":
             return
         item = self._item()
@@ -288,6 +303,10 @@ class Missions(_Vehicle):
             self.alt_sp = self.alt_target_m
             self.takeoff_active = True
             self._mission_state = "climb"
+        elif c == _NAV_RTL and self.p.mission_rtl_hands_over and self.in_air:
+            self._item_reached(nav=False)
+            self._mission_finished()
+            self._enter_mode(self.p.rtl_mode)
         elif c in (_NAV_WAYPOINT, _NAV_LAND, _NAV_RTL):
             if not self.in_air:  # a waypoint from the ground: climb first (PX4 does)
                 floor = self.params[self.p.takeoff_alt_param] if self.p.takeoff_alt_param else 2.5
@@ -386,7 +405,12 @@ class Missions(_Vehicle):
             "idle": M.MISSION_STATE_NOT_STARTED if total else M.MISSION_STATE_NO_MISSION,
             "done": M.MISSION_STATE_COMPLETE,
         }.get(self._mission_state, M.MISSION_STATE_ACTIVE)
-        return M.MAVLink_mission_current_message(self.mission_seq, total, state, 0)
+        # ArduPilot's get_current_nav_index: 0 while no command is loaded (a mission uploaded
+        # and neither started nor pointed at with MISSION_SET_CURRENT)
+        unloaded = self._home_item and self._mission_state == "idle" and not self._current_set
+        return M.MAVLink_mission_current_message(
+            0 if unloaded else self.mission_seq, total, state, 0
+        )
 
 
 MISSION_HANDLERS: dict[str, Handler] = {

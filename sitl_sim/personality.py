@@ -77,6 +77,9 @@ class Personality:
     mission_end_mode: str | None  # mode a mission that ends in the air switches to (PX4)
     mission_request_int: bool  # upload requests are MISSION_REQUEST_INT (PX4), else REQUEST
     mission_partial_upload: bool  # MISSION_WRITE_PARTIAL_LIST honoured (ArduPilot)
+    # a mission's RTL item ends the mission and hands over to the RTL mode (PX4's navigator:
+    # the mission reports COMPLETE as the return begins); else AUTO flies it as an item
+    mission_rtl_hands_over: bool
     velocity_frames: frozenset[int]
     refuse: int  # result for a refused mode change / arm / takeoff
     bad_arm_param: int  # result for an ARM_DISARM param1 that is neither 0 nor 1
@@ -239,6 +242,7 @@ ARDUPILOT = Personality(
     mission_end_mode=None,
     mission_request_int=False,  # MissionItemProtocol::queued_request_send: MISSION_REQUEST
     mission_partial_upload=True,
+    mission_rtl_hands_over=False,  # ModeAuto::do_RTL: AUTO's own RTL sub-mode, done on landing
     velocity_frames=frozenset(
         {
             M.MAV_FRAME_LOCAL_NED,
@@ -376,6 +380,7 @@ PX4 = Personality(
     mission_end_mode="AUTO.LOITER",
     mission_request_int=True,  # mavlink_mission.cpp with its int mode
     mission_partial_upload=False,  # no MISSION_WRITE_PARTIAL_LIST handler in mavlink_mission.cpp
+    mission_rtl_hands_over=True,
     velocity_frames=frozenset({M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_NED}),
     refuse=TEMPORARILY_REJECTED,
     bad_arm_param=DENIED,
