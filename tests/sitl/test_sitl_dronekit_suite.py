@@ -28,14 +28,18 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 SDIST = "dronekit2==3.0.0"
 SUITE = "dronekit/test/sitl"
-# the suite's files, grouped so that each group's sleeps add up to about the same time
+# the suite's files (or tests), grouped so that each group's sleeps and timeouts add up to
+# about the same time (measured: test_timeout.py's two tests 20 s each, test_waypoints.py
+# 25 s, test_goto.py 13 s, test_115.py 10 s, the rest 1-7 s)
 GROUPS = (
-    ("test_waypoints.py", "test_12.py", "test_earlyattrs.py"),
-    ("test_goto.py", "test_locations.py", "test_mavlink.py", "test_mode_settings.py"),
-    ("test_capability_and_version.py", "test_channels.py", "test_errprinter.py",
-     "test_reboot.py", "test_modeavailable.py"),
-    ("test_110.py", "test_115.py", "test_parameters.py", "test_simpledemo.py", "test_state.py",
-     "test_timeout.py", "test_vehicleclass.py", "test_zz_sensor_calibration.py"),
+    ("test_12.py", "test_earlyattrs.py", "test_state.py", "test_timeout.py::test_timeout",
+     "test_vehicleclass.py"),
+    ("test_mode_settings.py", "test_parameters.py", "test_simpledemo.py",
+     "test_timeout.py::test_timeout_empty"),
+    ("test_waypoints.py",),
+    ("test_110.py", "test_goto.py", "test_locations.py", "test_mavlink.py"),
+    ("test_115.py", "test_capability_and_version.py", "test_channels.py", "test_errprinter.py",
+     "test_modeavailable.py", "test_reboot.py", "test_zz_sensor_calibration.py"),
 )  # fmt: skip
 EXPECTED_FAIL = {
     # ArduCopter 4.1+ advertises MAVFTP in AUTOPILOT_VERSION; sitl-sim serves no MAVFTP and
@@ -96,7 +100,7 @@ def test_dronekits_own_sitl_suite_passes_against_sitl_sim(request, tmp_path):
     root = Path(cache.mkdir("dronekit2-sdist")) if cache else Path(tempfile.gettempdir())
     sdist = _sdist_dir(root / "swarm-ctl-dronekit2" if not cache else root)
     files = {p.name for p in (sdist / SUITE).glob("test_*.py")}
-    assert files == {f for g in GROUPS for f in g}, files  # premise: every file is grouped
+    assert files == {f.split("::")[0] for g in GROUPS for f in g}, files  # premise: all grouped
     ports = _free_udp_ports(len(GROUPS))
     cfg = tmp_path / "sitl.toml"
     _config(cfg, ports)
@@ -127,14 +131,18 @@ def test_dronekits_own_sitl_suite_passes_against_sitl_sim(request, tmp_path):
         sitl.wait(timeout=20)
     wall = time.monotonic() - t0
     outcomes: dict[str, str] = {}
+    group_s = []
     for xml, _ in runs:
-        for case in ET.parse(xml).getroot().iter("testcase"):
+        assert xml.exists(), "\n".join(log[-3000:] for log in logs)  # the group ran
+        root = ET.parse(xml).getroot()
+        group_s.append(sum(float(c.get("time", 0)) for c in root.iter("testcase")))
+        for case in root.iter("testcase"):
             name = f"{case.get('classname', '').rsplit('.', 1)[-1]}.py::{case.get('name')}"
             bad = case.find("failure") is not None or case.find("error") is not None
             outcomes[name] = "skipped" if case.find("skipped") is not None else (
                 "failed" if bad else "passed")  # fmt: skip
     failed = {n for n, o in outcomes.items() if o != "passed"}
     print(f"DroneKit SITL suite: {len(outcomes) - len(failed)} passed, {len(failed)} not, "
-          f"{wall:.1f} s wall in {len(GROUPS)} groups")  # fmt: skip
+          f"{wall:.1f} s wall in {len(GROUPS)} groups of {', '.join(f'{t:.0f}' for t in group_s)} s")  # fmt: skip
     assert len(outcomes) == EXPECTED_TESTS, (sorted(outcomes), logs)  # premise: all ran
     assert failed == set(EXPECTED_FAIL), "\n".join(log[-3000:] for log in logs)
