@@ -47,7 +47,8 @@ message handlers: setpoints, parameters, streams, time, signing), ``commands`` (
 COMMAND_INT, SET_MODE), ``modes`` (mode / arming state machine, takeoff, failsafes, vertical
 motion), ``guidance`` (setpoints, targets, the motion of both frames), ``multicopter`` (its
 pure model), ``mission`` (mission microservice, AUTO), ``telemetry`` (message builders),
-``personality`` (what differs between ArduCopter and PX4, as data); this module holds the
+``maintenance`` (reboot, calibration, banner, home, RC), ``personality`` (what differs
+between ArduCopter and PX4, as data; its parameter tables: ``param_tables``); this module holds the
 vehicle's state and its per-tick plan.
 """
 

@@ -1,10 +1,11 @@
 """The MAVLink mission microservice and AUTO-mode execution (a mixin of ``SimVehicle``).
 
 Protocol (https://mavlink.io/en/services/mission.html), for each mission_type (0 mission,
-1 fence, 2 rally): upload MISSION_COUNT -> MISSION_REQUEST_INT(0) -> MISSION_ITEM_INT(0) ->
-... -> MISSION_ACK (the vehicle asks for each item in turn; a repeated item is answered
-again, an item out of order or of another type ends the upload with MISSION_ACK
-INVALID_SEQUENCE); download MISSION_REQUEST_LIST -> MISSION_COUNT, then MISSION_REQUEST(_INT)
+1 fence, 2 rally): upload MISSION_COUNT -> MISSION_REQUEST_INT(0) (ArduPilot: MISSION_REQUEST)
+-> MISSION_ITEM(_INT)(0) -> ... -> MISSION_ACK (the vehicle asks for each item in turn; a
+repeated item is answered again, an item out of order or of another type ends the upload
+with MISSION_ACK INVALID_SEQUENCE); MISSION_COUNT 0 clears with an ACK at once; ArduPilot's
+MISSION_WRITE_PARTIAL_LIST replaces items start..end; download MISSION_REQUEST_LIST -> MISSION_COUNT, then MISSION_REQUEST(_INT)
 -> MISSION_ITEM(_INT); MISSION_CLEAR_ALL -> MISSION_ACK; MISSION_SET_CURRENT and
 DO_SET_MISSION_CURRENT -> MISSION_CURRENT. MISSION_CURRENT is streamed; MISSION_ITEM_REACHED is
 sent (every link) when a mission item completes. Guided goto (MISSION_ITEM with current = 2)

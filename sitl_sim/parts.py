@@ -1,7 +1,7 @@
 """``SimVehicle`` as its mixins see it, for the type checker (nothing here runs).
 
 ``SimVehicle`` (sitl_sim.autopilot) is put together from mixins: ``Handlers``, ``Commands``,
-``ModeMachine``, ``Guidance``, ``Missions``, ``Telemetry``, ``Fence``. Each reads state that ``SimVehicle.__init__`` (or
+``ModeMachine``, ``Guidance``, ``Missions``, ``Telemetry``, ``Fence``, ``Maintenance``. Each reads state that ``SimVehicle.__init__`` (or
 another mixin's ``init_*``) sets and calls methods another mixin defines. ``VehicleParts``
 declares that shared surface once: every mixin derives from it while type checking and from
 ``object`` at run time (a plain class with abstract methods rather than a ``Protocol``:

@@ -217,10 +217,14 @@ def test_px4_takeoff_param7_is_amsl():
     assert v.alt_m == pytest.approx(3.0)
 
 
-def test_px4_offboard_needs_stream_and_loss_goes_to_hold():
+def test_px4_offboard_needs_a_fresh_setpoint_and_loss_goes_to_hold():
+    """PX4's offboard check: the newest setpoint younger than COM_OF_LOSS_T (1 s)."""
     core = SitlCore(lockstep_config(1, "px4"))
     c = px4_airborne(core)
-    c.setpoint(1.0)  # a single setpoint is not a stream
+    assert c.command(SET_MODE, 129, 6)[0] == TEMP  # no setpoint yet
+    c.setpoint(1.0)
+    for _ in range(201):  # 1.005 s: older than COM_OF_LOSS_T
+        core.advance()
     assert c.command(SET_MODE, 129, 6)[0] == TEMP
     for _ in range(40):  # 5 Hz for 1 s: 40 ticks apart at 5 ms
         for _ in range(40):
