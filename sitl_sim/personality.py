@@ -402,6 +402,7 @@ PX4 = Personality(
     },
     fence=PX4_FENCE,
     params={
+        **load_table("px4"),  # PX4's multicopter defaults; the entries below on top
         "MAV_SYS_ID": (1.0, INT32),
         "GF_ACTION": (2.0, INT32),  # Hold on a breach (the fence: sitl_sim.fence)
         **PX4_FENCE.params,

@@ -48,6 +48,15 @@ def test_arducopter_has_its_full_default_table_under_its_own_entries():
     assert "FS_GCS_ENABLE" not in core_of("px4").vehicles[0].params
 
 
+def test_px4_has_its_multicopter_table_and_no_fixed_wing_parameters():
+    v = core_of("px4").vehicles[0]
+    assert len(v.params) > 1200  # premise: the table was loaded
+    assert v.params["COM_DISARM_LAND"] == pytest.approx(2.0)
+    assert v.param_types["EKF2_HGT_REF"] == M.MAV_PARAM_TYPE_INT32
+    assert not [n for n in v.params if n.startswith(("FW_", "VT_", "RO_", "UUV_"))]
+    assert v.params["NAV_ACC_RAD"] == 2.0  # the personality's own entry wins (docs/sitl.md)
+
+
 def test_a_full_table_downloads_and_sets_like_any_parameter():
     core = core_of("ardupilot")
     c = Client(core)
