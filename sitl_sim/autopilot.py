@@ -62,9 +62,10 @@ from sitl_sim.config import SitlConfig, VehicleConfig
 from sitl_sim.fence import Fence
 from sitl_sim.guidance import Guidance
 from sitl_sim.handlers import HANDLERS as _BASE_HANDLERS
-from sitl_sim.handlers import Handlers, vehicle_wind
+from sitl_sim.handlers import PARAM_PCK, Handlers, vehicle_wind
 from sitl_sim.maintenance import MAINTENANCE_HANDLERS, Maintenance
 from sitl_sim.mav import Channel, M
+from sitl_sim.mavftp import FtpServer
 from sitl_sim.mission import MISSION_HANDLERS, Missions
 from sitl_sim.modes import ModeMachine
 from sitl_sim.personality import PERSONALITY
@@ -184,6 +185,7 @@ class SimVehicle(
         self.init_missions()
         self.init_fence()
         self.init_maintenance()
+        self.ftp = FtpServer(self._ftp_file, lambda: [PARAM_PCK])  # personality.mavftp
 
     def refresh_limits(self) -> None:
         """The multicopter's limits follow its parameters (swarm_common.autopilot_limits);

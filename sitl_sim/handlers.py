@@ -8,9 +8,11 @@ messages ``sitl_sim.mission``'s; ``sitl_sim.autopilot`` joins the three tables.
 Parameters: PARAM_VALUE carries each parameter's own MAV_PARAM_TYPE; integer parameters are
 encoded as the personality does (ArduPilot: the value cast to float; PX4: the int32's bytes
 in the float, MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE), and PARAM_SET is decoded alike.
-MAVFTP (FILE_TRANSFER_PROTOCOL): no file system here; every request is answered at once with a
-NAK (FileNotFound for opens, else UnknownCommand; sessions reset with an ACK), so a client
-such as MAVProxy falls back to the parameter protocol without waiting for timeouts.
+MAVFTP (FILE_TRANSFER_PROTOCOL): a personality with ``mavftp`` (ArduPilot) serves the
+read-only ``@PARAM/param.pck`` (``?withdefaults=1`` adds the defaults) through
+``sitl_sim.mavftp``; the other answers every request at once with a NAK (FileNotFound for
+opens, else UnknownCommand; sessions reset with an ACK), so a client such as MAVProxy falls
+back to the parameter protocol without waiting for timeouts.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 from sitl_sim.mav import M, Message
+from sitl_sim.mavftp import param_pck
 from sitl_sim.streams import ALL_DATA_STREAMS, DATA_STREAMS
 from swarm_common.frames import (
     body_velocity_to_paper,
@@ -46,6 +49,7 @@ _REAL32 = M.MAV_PARAM_TYPE_REAL32
 _FTP_TERMINATE, _FTP_RESET, _FTP_LIST, _FTP_OPEN_RO = 1, 2, 3, 4
 _FTP_OPEN_WO, _FTP_CREATE, _FTP_ACK, _FTP_NAK = 11, 6, 128, 129
 _FTP_ERR_UNKNOWN_COMMAND, _FTP_ERR_FILE_NOT_FOUND = 7, 10
+PARAM_PCK = "@PARAM/param.pck"  # ArduPilot's parameter file (AP_Filesystem_Param)
 
 
 class Handlers(_Vehicle):
@@ -215,11 +219,19 @@ class Handlers(_Vehicle):
         return []
 
     def _on_file_transfer_protocol(self, m: Message, link: str) -> list[Message]:
-        """MAVFTP: an immediate NAK (or ACK for session resets), see the module docstring."""
+        """MAVFTP: served, or an immediate NAK (ACK for session resets): the module docstring."""
         payload = bytes(m.payload)
         if len(payload) < 12:
             self.counters["ftp_malformed"] += 1
             return []
+        if self.p.mavftp:
+            out = self.ftp.handle(payload) or []
+            self.counters["ftp_replies"] += len(out)
+            tgt = (m.get_srcSystem(), m.get_srcComponent())
+            return [
+                M.MAVLink_file_transfer_protocol_message(0, *tgt, list(p.ljust(251, b"\0")))
+                for p in out
+            ]
         seq = payload[0] | payload[1] << 8
         session, opcode = payload[2], payload[3]
         if opcode in (_FTP_TERMINATE, _FTP_RESET):
@@ -237,6 +249,17 @@ class Handlers(_Vehicle):
                 0, m.get_srcSystem(), m.get_srcComponent(), list(body)
             )
         ]
+
+    def _ftp_file(self, path: str) -> bytes | None:
+        """The virtual file at ``path``: this vehicle's parameters as ArduPilot packs them."""
+        base, _, query = path.partition("?")
+        if base != PARAM_PCK:
+            return None
+        defaults = "withdefaults=1" in query.split("&")
+        return param_pck(
+            (n, self.params[n], self.param_types[n], self.p.params[n][0] if defaults else None)
+            for n in self.param_names
+        )
 
     def _on_setup_signing(self, m: Message, link: str) -> list[Message]:
         """SETUP_SIGNING on this vehicle's own link: accepted when the link does not sign yet

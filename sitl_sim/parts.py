@@ -29,6 +29,7 @@ if TYPE_CHECKING:
     from sitl_sim.core import SitlCore
     from sitl_sim.logs import LinkTlogs
     from sitl_sim.mav import Channel, Message
+    from sitl_sim.mavftp import FtpServer
     from sitl_sim.personality import Personality
     from sitl_sim.streams import Streams
     from swarm_common.multicopter import MulticopterParams
@@ -100,6 +101,7 @@ class VehicleParts:
     origin: tuple[float, float, float]  # the local frame's (lat deg, lon deg, alt m AMSL)
     home_alt_m: float  # home's altitude, m AMSL (DO_SET_HOME moves it with launch_xy)
     boot_ms: int  # the simulator's stamp at the last (re)boot (sitl_sim.maintenance)
+    ftp: FtpServer  # MAVFTP sessions (served where personality.mavftp)
 
     @property
     @abstractmethod

@@ -94,6 +94,7 @@ class Personality:
     fence: FenceRules  # the geofence's parameters and reactions (sitl_sim.fence)
     params: dict[str, tuple[float, int]]  # name -> (default value, MAV_PARAM_TYPE)
     param_bytewise: bool  # integer params travel bytewise in the float (PX4), else C cast
+    mavftp: bool  # serves MAVFTP with @PARAM/param.pck (ArduPilot 4.1+), else NAKs it
     estimator_message: str  # EKF_STATUS_REPORT (ArduPilot) / ESTIMATOR_STATUS (PX4)
     texts: dict[str, str]  # event -> STATUSTEXT format (the autopilot's wording where known)
     banner: tuple[tuple[int, str], ...]  # (severity, text) at boot and on DO_SEND_BANNER
@@ -294,6 +295,7 @@ ARDUPILOT = Personality(
         **_SIM_PARAMS,
     },
     param_bytewise=False,
+    mavftp=True,
     estimator_message="EKF_STATUS_REPORT",
     texts={
         "arm_mode": "Arm: {mode} mode not armable",  # AP_Arming_Copter
@@ -418,6 +420,7 @@ PX4 = Personality(
         **_SIM_PARAMS,
     },
     param_bytewise=True,
+    mavftp=False,  # PX4 serves its file system, not modelled: NAKed (no FTP bit)
     estimator_message="ESTIMATOR_STATUS",
     texts={
         "arm_mode": "Arming denied: {mode} not allowed",  # approximated (commander)

@@ -305,6 +305,7 @@ class Telemetry(_Vehicle):
             | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
             | M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
             | M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
+            | (M.MAV_PROTOCOL_CAPABILITY_FTP if self.p.mavftp else 0)  # only where served
             | (
                 M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
                 if self.p.param_bytewise

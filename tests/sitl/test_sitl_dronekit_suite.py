@@ -1,7 +1,7 @@
 """DroneKit's own SITL suite (``dronekit/test/sitl`` of the dronekit2 sdist on PyPI), the tests
 its authors run against ArduCopter SITL, run against plain ``sitl-sim`` (ArduPilot
-personality, free-running clock): every test passes but the ones named in ``EXPECTED_FAIL``
-with the reason.
+personality, free-running clock): every test passes (``EXPECTED_FAIL`` would name any that
+cannot, with the reason).
 
 One ``sitl-sim`` process serves ``GROUPS`` vehicles; each group of the suite's test files runs
 in its own pytest process against its own vehicle, so the groups run side by side (the suite
@@ -41,11 +41,8 @@ GROUPS = (
     ("test_115.py", "test_capability_and_version.py", "test_channels.py", "test_errprinter.py",
      "test_modeavailable.py", "test_reboot.py", "test_zz_sensor_calibration.py"),
 )  # fmt: skip
-EXPECTED_FAIL = {
-    # ArduCopter 4.1+ advertises MAVFTP in AUTOPILOT_VERSION; sitl-sim serves no MAVFTP and
-    # so does not set the bit (docs/sitl.md)
-    "test_capability_and_version.py::test_115": "no MAVFTP",
-}
+# test -> why it cannot pass against sitl-sim (none: all 33 pass since MAVFTP is served)
+EXPECTED_FAIL: dict[str, str] = {}
 EXPECTED_TESTS = 33
 
 

@@ -168,16 +168,22 @@ def test_px4_takeoff_below_home_climbs_to_mis_takeoff_alt_and_says_so():
 
 
 @pytest.mark.parametrize("personality", PERS)
-def test_mavftp_is_nakked_at_once_and_protocol_version_answered(personality):
+def test_mavftp_and_protocol_version_are_answered_at_once(personality):
+    """ArduPilot serves @PARAM/param.pck (the open is ACKed with its size); PX4's file system
+    is not modelled: NAK FileNotFound, so a client falls back at once."""
     core = core_of(personality)
     c = Client(core)
-    payload = struct.pack("<HBBBBBBI", 7, 0, 4, 12, 0, 0, 0, 0) + b"@PARAM/param.pck"
+    payload = struct.pack("<HBBBBBBI", 7, 0, 4, 16, 0, 0, 0, 0) + b"@PARAM/param.pck"
     msgs = c.send(
         M.MAVLink_file_transfer_protocol_message(0, 1, 1, list(payload.ljust(251, b"\0")))
     )
     (ftp,) = msgs
     seq, _, opcode, size, req = struct.unpack("<HBBBB", bytes(ftp.payload[:6]))
-    assert (seq, opcode, size, req, ftp.payload[12]) == (8, 129, 1, 4, 10)  # NAK FileNotFound
+    if personality == "ardupilot":
+        assert (seq, opcode, size, req) == (8, 128, 4, 4)  # ACK, the file's size
+        assert struct.unpack_from("<I", bytes(ftp.payload), 12)[0] > 6000
+    else:
+        assert (seq, opcode, size, req, ftp.payload[12]) == (8, 129, 1, 4, 10)  # FileNotFound
     result, msgs = c.command(M.MAV_CMD_REQUEST_PROTOCOL_VERSION, 1)
     assert result == 0 and msgs[0].get_type() == "COMMAND_ACK" and len(msgs) == 2
     assert protocol_version(msgs[1]) == (200, 100, 200)

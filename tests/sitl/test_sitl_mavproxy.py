@@ -95,8 +95,8 @@ def _wpl(path, personality: str) -> None:
 @pytest.mark.parametrize("personality", ["ardupilot", "px4"])
 def test_mavproxy_params_missions_and_flight_against_plain_sitl(tmp_path, personality):
     """Plain sitl-sim defaults (free-running clock, multicopter frame) but for the clock's
-    pace, 4x real time as ArduPilot SITL users run it (--speedup): `param fetch` falls back
-    from MAVFTP at once, `wp load` / `wp list` use the mission protocol, and MAVProxy's
+    pace, 4x real time as ArduPilot SITL users run it (--speedup): `param fetch` reads
+    ArduPilot's @PARAM/param.pck over MAVFTP and falls back from PX4's NAK at once, `wp load` / `wp list` use the mission protocol, and MAVProxy's
     mode / arm / takeoff / AUTO fly the uploaded mission home to a landing."""
     from sitl_sim.config import SitlConfig
 
@@ -171,4 +171,7 @@ def test_mavproxy_params_missions_and_flight_against_plain_sitl(tmp_path, person
             except (OSError, subprocess.TimeoutExpired):
                 proc.kill()
                 proc.wait(10)
-    assert v.counters["ftp_nak"] >= 1  # premise: MAVProxy tried MAVFTP first
+    if personality == "ardupilot":  # it read @PARAM/param.pck over MAVFTP (sitl_sim.mavftp)
+        assert v.counters["ftp_replies"] >= 1 and v.counters["ftp_nak"] == 0
+    else:
+        assert v.counters["ftp_nak"] >= 1  # premise: MAVProxy tried MAVFTP first
