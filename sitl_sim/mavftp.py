@@ -83,8 +83,8 @@ class FtpServer:
         data = payload[_HEADER.size : _HEADER.size + min(size, DATA_MAX)]
         path = data.split(b"\0", 1)[0].decode("utf-8", "replace")
 
-        def reply(kind: int, body: bytes = b"", at: int = 0, burst: int = 0, s: int = session):
-            return _HEADER.pack((seq + 1) & 0xFFFF, s, kind, len(body), op, burst, 0, at) + body
+        def reply(kind: int, body: bytes = b"", at: int = 0, burst: int = 0) -> bytes:
+            return _HEADER.pack((seq + 1) & 0xFFFF, session, kind, len(body), op, burst, 0, at) + body
 
         def nak(err: int) -> list[bytes]:
             return [reply(NAK, bytes([err]))]
@@ -111,11 +111,10 @@ class FtpServer:
             content = self._files(_normal(path))
             if content is None:
                 return nak(ERR_FILE_NOT_FOUND)
-            free = [s for s in range(MAX_SESSIONS) if s not in self._sessions]
-            if not free:
+            if session not in self._sessions and len(self._sessions) >= MAX_SESSIONS:
                 return nak(ERR_NO_SESSIONS)
-            self._sessions[free[0]] = content
-            return [reply(ACK, struct.pack("<I", len(content)), s=free[0])]
+            self._sessions[session] = content  # the client's session id, echoed (ArduPilot)
+            return [reply(ACK, struct.pack("<I", len(content)))]
         if op in (READ, BURST_READ):
             content = self._sessions.get(session)
             if content is None:

@@ -67,9 +67,11 @@ def test_bad_requests_are_answered_or_dropped_never_raised():
     assert parse(write)[6] == bytes([9])  # FileProtected
     (unknown,) = ftp.handle(req(200))
     assert parse(unknown)[6] == bytes([7])  # UnknownCommand
-    for _ in range(4):
-        ftp.handle(req(OPEN_RO, b"@SYS/a.txt\0"))
-    (full,) = ftp.handle(req(OPEN_RO, b"@SYS/a.txt\0"))
+    for session in range(4):  # the client's session ids (MAVProxy reuses its own)
+        ftp.handle(req(OPEN_RO, b"@SYS/a.txt\0", session=session))
+    (again,) = ftp.handle(req(OPEN_RO, b"@SYS/a.txt\0", session=0))
+    assert parse(again)[2] == ACK  # the same session opens anew
+    (full,) = ftp.handle(req(OPEN_RO, b"@SYS/a.txt\0", session=4))
     assert parse(full)[6] == bytes([5])  # NoSessionsAvailable
     (garbled,) = ftp.handle(req(OPEN_RO, b"\xff\xfe\0", size=255))
     assert parse(garbled)[2] == NAK
