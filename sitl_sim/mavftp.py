@@ -84,7 +84,9 @@ class FtpServer:
         path = data.split(b"\0", 1)[0].decode("utf-8", "replace")
 
         def reply(kind: int, body: bytes = b"", at: int = 0, burst: int = 0) -> bytes:
-            return _HEADER.pack((seq + 1) & 0xFFFF, session, kind, len(body), op, burst, 0, at) + body
+            return (
+                _HEADER.pack((seq + 1) & 0xFFFF, session, kind, len(body), op, burst, 0, at) + body
+            )
 
         def nak(err: int) -> list[bytes]:
             return [reply(NAK, bytes([err]))]

@@ -75,14 +75,16 @@ def test_mavproxy_sees_every_vehicle_and_commands_the_selected_one(tmp_path):
 def _wpl(path, personality: str) -> None:
     """A QGC WPL 110 file (MAVProxy's `wp load`): takeoff 5 m, 10 m north, RTL; for ArduPilot
     with home first (it keeps home as item 0; PX4 would fly it as a waypoint)."""
-    lat, lon = 47.397742, 8.545594
+    from sitl_sim.config import SITL_HOME
+
+    lat, lon, alt = SITL_HOME[personality]  # where each autopilot's SITL boots
     rows = [
         (0, 0, 3, 22, 0, 0.0, 0.0, 5.0),
         (1, 0, 3, 16, 0, lat + 10.0 / 111_320.0, lon, 5.0),
         (2, 0, 3, 20, 0, 0.0, 0.0, 0.0),
     ]
     if personality == "ardupilot":
-        rows = [(0, 1, 0, 16, 0, lat, lon, 488.0)] + [(i + 1, *r[1:]) for i, r in enumerate(rows)]
+        rows = [(0, 1, 0, 16, 0, lat, lon, alt)] + [(i + 1, *r[1:]) for i, r in enumerate(rows)]
     text = "QGC WPL 110\n" + "".join(
         f"{i}\t{cur}\t{frame}\t{cmd}\t{p1}\t0\t0\t0\t{la:.7f}\t{lo:.7f}\t{alt}\t1\n"
         for i, cur, frame, cmd, p1, la, lo, alt in rows
