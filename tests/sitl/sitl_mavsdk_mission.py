@@ -19,7 +19,6 @@ from sitl_sim.config import SitlConfig
 from sitl_sim.server import Sitl
 
 N = 4
-HOME = (47.397742, 8.545594)
 
 
 def wait(cond, timeout=10.0):
@@ -31,9 +30,10 @@ def wait(cond, timeout=10.0):
     return False
 
 
-def item(dn_m: float, de_m: float, alt: float) -> MissionItem:
-    lat = HOME[0] + dn_m / 111_320.0
-    lon = HOME[1] + de_m / (111_320.0 * math.cos(math.radians(HOME[0])))
+def item(home: tuple[float, float, float], dn_m: float, de_m: float, alt: float) -> MissionItem:
+    """A fly-through waypoint dn_m north and de_m east of ``home`` (lat, lon deg, alt m)."""
+    lat = home[0] + dn_m / 111_320.0
+    lon = home[1] + de_m / (111_320.0 * math.cos(math.radians(home[0])))
     return MissionItem(
         latitude_deg=lat,
         longitude_deg=lon,
@@ -63,7 +63,9 @@ def main(personality: str) -> dict:
             act, mis = Action(system), Mission(system)
             keep.append((m, system, act, mis))
             east = 5.0 * i  # vehicle i spawns 5 m east of vehicle 0
-            plan = MissionPlan([item(0.0, east, 5.0), item(12.0, east, 5.0), item(0.0, east, 5.0)])
+            home = cfg.home()
+            legs = ((0.0, east), (12.0, east), (0.0, east))
+            plan = MissionPlan([item(home, dn, de, 5.0) for dn, de in legs])
             mis.set_return_to_launch_after_mission(False)
             mis.upload_mission(plan)
             out["uploaded"] += 1
