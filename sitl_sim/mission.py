@@ -1,10 +1,11 @@
 """The MAVLink mission microservice and AUTO-mode execution (a mixin of ``SimVehicle``).
 
 Protocol (https://mavlink.io/en/services/mission.html), for each mission_type (0 mission,
-1 fence, 2 rally): upload MISSION_COUNT -> MISSION_REQUEST_INT(0) -> MISSION_ITEM_INT(0) ->
-... -> MISSION_ACK (the vehicle asks for each item in turn; a repeated item is answered
-again, an item out of order or of another type ends the upload with MISSION_ACK
-INVALID_SEQUENCE); download MISSION_REQUEST_LIST -> MISSION_COUNT, then MISSION_REQUEST(_INT)
+1 fence, 2 rally): upload MISSION_COUNT -> MISSION_REQUEST_INT(0) (ArduPilot: MISSION_REQUEST)
+-> MISSION_ITEM(_INT)(0) -> ... -> MISSION_ACK (the vehicle asks for each item in turn; a
+repeated item is answered again, an item out of order or of another type ends the upload
+with MISSION_ACK INVALID_SEQUENCE); MISSION_COUNT 0 clears with an ACK at once; ArduPilot's
+MISSION_WRITE_PARTIAL_LIST replaces items start..end; download MISSION_REQUEST_LIST -> MISSION_COUNT, then MISSION_REQUEST(_INT)
 -> MISSION_ITEM(_INT); MISSION_CLEAR_ALL -> MISSION_ACK; MISSION_SET_CURRENT and
 DO_SET_MISSION_CURRENT -> MISSION_CURRENT. MISSION_CURRENT is streamed; MISSION_ITEM_REACHED is
 sent (every link) when a mission item completes. Guided goto (MISSION_ITEM with current = 2)
@@ -81,19 +82,25 @@ class Missions(_Vehicle):
 
     def init_missions(self) -> None:
         self.missions: dict[int, list[Item]] = {MISSION: [], FENCE: [], RALLY: []}
-        self._upload: dict | None = None  # {"type", "count", "items", "peer"}
+        self._upload: dict | None = None  # {"type", "start", "end", "base", "items"}
         self.mission_seq = 0  # current item (wire numbering)
         self._mission_hold_until_us: int | None = None
         self._mission_state = "idle"  # idle | nav | landing | done
         self._home_item = self.p.mission_home_item  # see the module docstring
         self._reached: list[int] = []
+        self._current_set = False  # MISSION_SET_CURRENT since the last upload
+        now = self._msg_mission_current()
+        self._current_sent = (now.seq, now.mission_state)  # the last reported (seq, state)
 
     # ------------------------------------------------------------------ wire numbering
     def _wire_items(self, mtype: int) -> list[Item]:
         items = list(self.missions[mtype])
         if mtype == MISSION and self._home_item:
             lat, lon = self._local_to_global(*self._home_ned())
-            items.insert(0, Item(M.MAV_FRAME_GLOBAL, _NAV_WAYPOINT, 1, (0, 0, 0, 0), lat, lon, 0))
+            home = Item(
+                M.MAV_FRAME_GLOBAL, _NAV_WAYPOINT, 1, (0, 0, 0, 0), lat, lon, self.home_alt_m
+            )
+            items.insert(0, home)  # ArduPilot's item 0: home, altitude AMSL
         return items
 
     def _home_ned(self) -> tuple[float, float]:
@@ -106,12 +113,40 @@ class Missions(_Vehicle):
         tgt = (m.get_srcSystem(), m.get_srcComponent())
         if mtype not in self.missions:
             return [self._ack(tgt, M.MAV_MISSION_UNSUPPORTED, mtype)]
-        if m.count == 0:
+        if m.count == 0:  # an empty upload: no requests, the ACK at once (both autopilots)
+            self._upload = None
             self.missions[mtype] = []
             self._mission_changed(mtype)
             return [self._ack(tgt, M.MAV_MISSION_ACCEPTED, mtype)]
-        self._upload = {"type": mtype, "count": m.count, "items": [], "peer": tgt}
-        return [M.MAVLink_mission_request_int_message(*tgt, 0, mtype)]
+        self._upload = {"type": mtype, "start": 0, "end": m.count - 1, "base": [], "items": []}
+        return [self._request(tgt, 0, mtype)]
+
+    def _on_mission_write_partial_list(self, m: Message, link: str) -> list[Message]:
+        """ArduPilot's partial upload: items start..end (wire numbering) replace the stored
+        ones, or extend the list at its end (MissionItemProtocol.cpp
+        handle_mission_write_partial_list); PX4 ignores the message."""
+        mtype = m.mission_type
+        tgt = (m.get_srcSystem(), m.get_srcComponent())
+        if not self.p.mission_partial_upload:
+            self.counters["rx_ignored"] += 1
+            return []
+        if mtype not in self.missions:
+            return [self._ack(tgt, M.MAV_MISSION_UNSUPPORTED, mtype)]
+        base = self._wire_items(mtype)
+        start, end = m.start_index, m.end_index
+        if not (0 <= start <= end <= len(base)):
+            self.say_text(M.MAV_SEVERITY_WARNING, "Flight plan update rejected")
+            return [self._ack(tgt, M.MAV_MISSION_ERROR, mtype)]
+        self._upload = {"type": mtype, "start": start, "end": end, "base": base, "items": []}
+        return [self._request(tgt, start, mtype)]
+
+    def _request(self, tgt: tuple[int, int], seq: int, mtype: int) -> Message:
+        """The request for upload item ``seq``: MISSION_REQUEST_INT (PX4), or the
+        MISSION_REQUEST that ArduPilot's MissionItemProtocol::queued_request_send sends
+        (answered with either item message; DroneKit answers only this one)."""
+        if self.p.mission_request_int:
+            return M.MAVLink_mission_request_int_message(*tgt, seq, mtype)
+        return M.MAVLink_mission_request_message(*tgt, seq, mtype)
 
     def _on_mission_item(self, m: Message, link: str) -> list[Message]:
         if (m.current == 2 and m.get_type() == "MISSION_ITEM") or (
@@ -123,16 +158,21 @@ class Missions(_Vehicle):
         if up is None or m.mission_type != up["type"]:
             self.counters["mission_unexpected_item"] += 1
             return []
-        n = len(up["items"])
-        if m.seq == n - 1:  # our request crossed the client's resend: ask again for the next
-            return [M.MAVLink_mission_request_int_message(*tgt, n, up["type"])]
-        if m.seq != n:
+        want = up["start"] + len(up["items"])  # the seq requested last
+        if m.seq == want - 1:  # our request crossed the client's resend: ask again for the next
+            return [self._request(tgt, want, up["type"])]
+        if m.seq != want:
             self._upload = None
             return [self._ack(tgt, M.MAV_MISSION_INVALID_SEQUENCE, m.mission_type)]
         up["items"].append(item_from(m))
-        if len(up["items"]) < up["count"]:
-            return [M.MAVLink_mission_request_int_message(*tgt, n + 1, up["type"])]
-        items = up["items"]
+        if want < up["end"]:
+            return [self._request(tgt, want + 1, up["type"])]
+        items = list(up["base"])
+        for seq, item in enumerate(up["items"], up["start"]):
+            if seq < len(items):
+                items[seq] = item
+            else:
+                items.append(item)
         if up["type"] == MISSION and self._home_item:
             items = items[1:]  # ArduPilot: item 0 is home
         self.missions[up["type"]] = items
@@ -180,6 +220,7 @@ class Missions(_Vehicle):
         if not 0 <= seq < max(len(self._wire_items(MISSION)), 1):
             return False
         self.mission_seq = seq
+        self._current_set = True
         if self.behaviour == "mission":
             self.mission_begin(keep_seq=True)
         return True
@@ -187,8 +228,13 @@ class Missions(_Vehicle):
     def _ack(self, tgt, result: int, mtype: int):
         return M.MAVLink_mission_ack_message(*tgt, result, mtype)
 
+    def mission_restart(self) -> None:
+        """After a reboot: the stored mission from its first item, not started."""
+        self._mission_changed(MISSION)
+
     def _mission_changed(self, mtype: int) -> None:
         if mtype == MISSION:
+            self._current_set = False
             self.mission_seq = 1 if self._home_item and self.missions[MISSION] else 0
             self._mission_state = "idle"
 
@@ -209,7 +255,7 @@ class Missions(_Vehicle):
             x, y, _ = self.pose()
         else:
             x, y = self.global_to_paper(item.x / 1e7, item.y / 1e7)
-        alt = item.z - self.cfg.home_alt_m if item.frame in _AMSL_FRAMES else item.z
+        alt = item.z - self.origin[2] if item.frame in _AMSL_FRAMES else item.z
         return x, y, alt
 
     def mission_startable(self) -> bool:
@@ -228,7 +274,17 @@ class Missions(_Vehicle):
         self._mission_hold_until_us = None
 
     def mission_tick(self) -> None:
-        """Start the current item if needed (called every tick before the motion)."""
+        """Start the current item if needed (called every tick before the motion), then
+        report a changed MISSION_CURRENT at once, as both autopilots do besides its stream."""
+        self._mission_step()
+        now = self._msg_mission_current()
+        key = (now.seq, now.mission_state)
+        if key != self._current_sent:
+            self._current_sent = key
+            for box in self.outbox.values():
+                box.append(now)
+
+    def _mission_step(self) -> None:
         if self.behaviour != "mission" or not self.armed or self._mission_state != "start":
             return
         item = self._item()
@@ -239,6 +295,7 @@ class Missions(_Vehicle):
         if c == _DO_CHANGE_SPEED:
             if item.params[1] > 0:
                 self.speed_sp = item.params[1]
+            self._item_reached(nav=False)
             self._next_item()
         elif c == _NAV_TAKEOFF:
             floor = self.params[self.p.takeoff_alt_param] if self.p.takeoff_alt_param else 0.0
@@ -247,6 +304,10 @@ class Missions(_Vehicle):
             self.alt_sp = self.alt_target_m
             self.takeoff_active = True
             self._mission_state = "climb"
+        elif c == _NAV_RTL and self.p.mission_rtl_hands_over and self.in_air:
+            self._item_reached(nav=False)
+            self._mission_finished()
+            self._enter_mode(self.p.rtl_mode)
         elif c in (_NAV_WAYPOINT, _NAV_LAND, _NAV_RTL):
             if not self.in_air:  # a waypoint from the ground: climb first (PX4 does)
                 floor = self.params[self.p.takeoff_alt_param] if self.p.takeoff_alt_param else 2.5
@@ -259,6 +320,7 @@ class Missions(_Vehicle):
                 self.alt_sp = self.item_location(item)[2]
         else:
             self.counters["mission_skipped"] += 1
+            self._item_reached(nav=False)
             self._next_item()
 
     def mission_target(self) -> tuple[float, float] | None:
@@ -313,13 +375,19 @@ class Missions(_Vehicle):
             self._item_reached()
             self._mission_state = "done"
 
-    def _item_reached(self) -> None:
+    def _item_reached(self, nav: bool = True) -> None:
+        """MISSION_ITEM_REACHED for the current item, on every link. Both autopilots report
+        every completed item, DO commands included (PX4's MissionBlock counts a DO command
+        reached at once; ArduCopter's ModeAuto::verify_command reports each), which is how
+        MAVSDK sees a mission end (its last reached item before the RTL); the "Reached
+        command" text is ArduCopter's for navigation items only."""
         seq = self.mission_seq
         self._reached.append(seq)
         msg = M.MAVLink_mission_item_reached_message(seq)
         for box in self.outbox.values():
             box.append(msg)
-        self.say(M.MAV_SEVERITY_INFO, "reached", seq=seq)
+        if nav:
+            self.say(M.MAV_SEVERITY_INFO, "reached", seq=seq)
 
     def _next_item(self) -> None:
         self.mission_seq += 1
@@ -338,7 +406,12 @@ class Missions(_Vehicle):
             "idle": M.MISSION_STATE_NOT_STARTED if total else M.MISSION_STATE_NO_MISSION,
             "done": M.MISSION_STATE_COMPLETE,
         }.get(self._mission_state, M.MISSION_STATE_ACTIVE)
-        return M.MAVLink_mission_current_message(self.mission_seq, total, state, 0)
+        # ArduPilot's get_current_nav_index: 0 while no command is loaded (a mission uploaded
+        # and neither started nor pointed at with MISSION_SET_CURRENT)
+        unloaded = self._home_item and self._mission_state == "idle" and not self._current_set
+        return M.MAVLink_mission_current_message(
+            0 if unloaded else self.mission_seq, total, state, 0
+        )
 
 
 MISSION_HANDLERS: dict[str, Handler] = {
@@ -351,4 +424,5 @@ MISSION_HANDLERS: dict[str, Handler] = {
     "MISSION_CLEAR_ALL": Missions._on_mission_clear_all,
     "MISSION_SET_CURRENT": Missions._on_mission_set_current,
     "MISSION_ACK": Missions._on_mission_ack,
+    "MISSION_WRITE_PARTIAL_LIST": Missions._on_mission_write_partial_list,
 }

@@ -1,7 +1,7 @@
 """``SimVehicle`` as its mixins see it, for the type checker (nothing here runs).
 
 ``SimVehicle`` (sitl_sim.autopilot) is put together from mixins: ``Handlers``, ``Commands``,
-``ModeMachine``, ``Guidance``, ``Missions``, ``Telemetry``, ``Fence``. Each reads state that ``SimVehicle.__init__`` (or
+``ModeMachine``, ``Guidance``, ``Missions``, ``Telemetry``, ``Fence``, ``Maintenance``. Each reads state that ``SimVehicle.__init__`` (or
 another mixin's ``init_*``) sets and calls methods another mixin defines. ``VehicleParts``
 declares that shared surface once: every mixin derives from it while type checking and from
 ``object`` at run time (a plain class with abstract methods rather than a ``Protocol``:
@@ -29,6 +29,7 @@ if TYPE_CHECKING:
     from sitl_sim.core import SitlCore
     from sitl_sim.logs import LinkTlogs
     from sitl_sim.mav import Channel, Message
+    from sitl_sim.mavftp import FtpServer
     from sitl_sim.personality import Personality
     from sitl_sim.streams import Streams
     from swarm_common.multicopter import MulticopterParams
@@ -97,6 +98,10 @@ class VehicleParts:
     epoch_tick: int | None
     last_k: int
     launch_xy: tuple[float, float]
+    origin: tuple[float, float, float]  # the local frame's (lat deg, lon deg, alt m AMSL)
+    home_alt_m: float  # home's altitude, m AMSL (DO_SET_HOME moves it with launch_xy)
+    boot_ms: int  # the simulator's stamp at the last (re)boot (sitl_sim.maintenance)
+    ftp: FtpServer  # MAVFTP sessions (served where personality.mavftp)
 
     @property
     @abstractmethod
@@ -189,6 +194,12 @@ class VehicleParts:
     def mission_target(self) -> tuple[float, float] | None: ...
     @abstractmethod
     def item_accept_radius(self) -> float: ...
+    @abstractmethod
+    def mission_restart(self) -> None: ...
+    @abstractmethod
+    def init_guidance(self) -> None: ...
+    @abstractmethod
+    def init_fence(self) -> None: ...
 
     # ---------------------------------------------------------------- Telemetry, Handlers
     @abstractmethod

@@ -75,14 +75,16 @@ def test_mavproxy_sees_every_vehicle_and_commands_the_selected_one(tmp_path):
 def _wpl(path, personality: str) -> None:
     """A QGC WPL 110 file (MAVProxy's `wp load`): takeoff 5 m, 10 m north, RTL; for ArduPilot
     with home first (it keeps home as item 0; PX4 would fly it as a waypoint)."""
-    lat, lon = 47.397742, 8.545594
+    from sitl_sim.config import SITL_HOME
+
+    lat, lon, alt = SITL_HOME[personality]  # where each autopilot's SITL boots
     rows = [
         (0, 0, 3, 22, 0, 0.0, 0.0, 5.0),
         (1, 0, 3, 16, 0, lat + 10.0 / 111_320.0, lon, 5.0),
         (2, 0, 3, 20, 0, 0.0, 0.0, 0.0),
     ]
     if personality == "ardupilot":
-        rows = [(0, 1, 0, 16, 0, lat, lon, 488.0)] + [(i + 1, *r[1:]) for i, r in enumerate(rows)]
+        rows = [(0, 1, 0, 16, 0, lat, lon, alt)] + [(i + 1, *r[1:]) for i, r in enumerate(rows)]
     text = "QGC WPL 110\n" + "".join(
         f"{i}\t{cur}\t{frame}\t{cmd}\t{p1}\t0\t0\t0\t{la:.7f}\t{lo:.7f}\t{alt}\t1\n"
         for i, cur, frame, cmd, p1, la, lo, alt in rows
@@ -95,8 +97,8 @@ def _wpl(path, personality: str) -> None:
 @pytest.mark.parametrize("personality", ["ardupilot", "px4"])
 def test_mavproxy_params_missions_and_flight_against_plain_sitl(tmp_path, personality):
     """Plain sitl-sim defaults (free-running clock, multicopter frame) but for the clock's
-    pace, 4x real time as ArduPilot SITL users run it (--speedup): `param fetch` falls back
-    from MAVFTP at once, `wp load` / `wp list` use the mission protocol, and MAVProxy's
+    pace, 4x real time as ArduPilot SITL users run it (--speedup): `param fetch` reads
+    ArduPilot's @PARAM/param.pck over MAVFTP and falls back from PX4's NAK at once, `wp load` / `wp list` use the mission protocol, and MAVProxy's
     mode / arm / takeoff / AUTO fly the uploaded mission home to a landing."""
     from sitl_sim.config import SitlConfig
 
@@ -171,4 +173,7 @@ def test_mavproxy_params_missions_and_flight_against_plain_sitl(tmp_path, person
             except (OSError, subprocess.TimeoutExpired):
                 proc.kill()
                 proc.wait(10)
-    assert v.counters["ftp_nak"] >= 1  # premise: MAVProxy tried MAVFTP first
+    if personality == "ardupilot":  # it read @PARAM/param.pck over MAVFTP (sitl_sim.mavftp)
+        assert v.counters["ftp_replies"] >= 1 and v.counters["ftp_nak"] == 0
+    else:
+        assert v.counters["ftp_nak"] >= 1  # premise: MAVProxy tried MAVFTP first
