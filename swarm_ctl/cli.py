@@ -207,12 +207,10 @@ def view_main(args: argparse.Namespace) -> int:
         raise ConfigError(f"--view-port = {args.view_port}: must be 0 (OS-chosen) .. 65535")
     if args.run is not None:
         return view.serve_replay(args.run, args.view_port, args.config)
-    from swarm_ctl import ports
-
-    offset = args.port_offset + ports.instance_offset(args.instance)
     return view.serve_live(args.config, run_dir=args.run_dir, swarm_id=args.swarm_id,
-                       port_offset=offset, connect=args.connect,
-                       zenoh_config=args.zenoh_config, port=args.view_port)  # fmt: skip
+                       port_offset=args.port_offset, instance=args.instance,
+                       connect=args.connect, zenoh_config=args.zenoh_config,
+                       port=args.view_port)  # fmt: skip
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -15,9 +15,9 @@ import signal
 from pathlib import Path
 from typing import cast
 
-from swarm_ctl.config import ConfigError
+from swarm_ctl.config import ConfigError, Scenario
 
-__all__ = ["serve_live", "serve_replay"]
+__all__ = ["live_scenario", "serve_live", "serve_replay"]
 
 
 def _serve(model, port: int, closers=()) -> int:
@@ -50,12 +50,48 @@ def serve_replay(run_dir: str | Path, port: int = 0, cfg: str | Path | None = No
     return _serve(load_run(run_dir, cfg), port)
 
 
+def live_scenario(
+    cfg: str | Path | None,
+    run_dir: Path | None,
+    swarm_id: str | None = None,
+    port_offset: int = 0,
+    instance: int = 0,
+) -> Scenario:
+    """The scenario a live view joins: ``run_dir/scenario.toml`` (which holds the ports the run
+    flew on), else ``cfg`` moved by ``port_offset`` and by launch's ``--instance`` (whose step
+    depends on the swarm's size: swarm_common.portmap)."""
+    import tomllib
+
+    from swarm_ctl import config
+    from swarm_ctl.ports import data_vehicles, instance_offset, shifted
+
+    if run_dir is not None:
+        if port_offset or instance:
+            raise ConfigError(
+                f"--run-dir {run_dir} with --port-offset/--instance: the run's scenario.toml "
+                "already holds the ports it flew on (give one or the other)"
+            )
+        src = Path(run_dir) / "scenario.toml"
+        if not src.exists():
+            raise ConfigError(f"--run-dir {run_dir}: no scenario.toml (not a run directory)")
+    else:
+        src = config.resolve(cfg)
+    with open(src, "rb") as fh:
+        data = tomllib.load(fh)
+    if swarm_id is not None:
+        data = config.merge(data, {"swarm": {"swarm_id": swarm_id}})
+    offset = port_offset + instance_offset(instance, data_vehicles(data))
+    sc = config.parse(shifted(data, offset), str(src))
+    return sc
+
+
 def serve_live(
     cfg: str | Path | None = None,
     *,
     run_dir: Path | None = None,
     swarm_id: str | None = None,
     port_offset: int = 0,
+    instance: int = 0,
     connect: list[str] | None = None,
     zenoh_config: str | None = None,
     port: int = 0,
@@ -67,27 +103,13 @@ def serve_live(
     ``cfg`` (default the paper's). Zenoh: ``connect`` endpoints (e.g. a router's
     ``tcp/10.0.0.1:7447``), else ``zenoh_config`` (JSON5, used as it is), else the scenario's
     ``swarm.zenoh_config``, else its router, else the local agents' listeners
-    (``zenoh_base_port + i``). A swarm with ``swarm.zenoh_tls`` is joined over mutual TLS with
-    the viewer's certificate (``viewer.crt`` in ``swarm.zenoh_tls_dir``), which the swarm's
+    (``zenoh_base_port + i``); the ports as ``live_scenario`` finds them. A swarm with
+    ``swarm.zenoh_tls`` is joined over mutual TLS with the viewer's certificate (``viewer.crt`` in ``swarm.zenoh_tls_dir``), which the swarm's
     ACL lets read every key and write none."""
-    from swarm_ctl import config
-    from swarm_ctl.ports import shifted
     from swarm_ctl.view.live import PlantTail, ZenohFeed, agent_endpoints, viewer_config
     from swarm_ctl.view.model import ViewModel
 
-    if run_dir is not None:
-        src = Path(run_dir) / "scenario.toml"
-        if not src.exists():
-            raise ConfigError(f"--run-dir {run_dir}: no scenario.toml (not a run directory)")
-    else:
-        src = config.resolve(cfg)
-    import tomllib
-
-    with open(src, "rb") as fh:
-        data = tomllib.load(fh)
-    if swarm_id is not None:
-        data = config.merge(data, {"swarm": {"swarm_id": swarm_id}})
-    sc = config.parse(shifted(data, port_offset), str(src))
+    sc = live_scenario(cfg, run_dir, swarm_id, port_offset, instance)
     sw = sc.swarm
     if connect:
         zconf, what = viewer_config(endpoints=connect), "--connect"

@@ -364,3 +364,27 @@ def test_live_page_paces_the_time_series_by_the_browser_round_trip():
     page.update_live()  # 1.7 s ≥ 3 round trips of 0.5 s (less the slack)
     assert len(page.fol[1].data["t"]) == 6
     assert page_mod.SERIES_MIN_S == 0.2 and page_mod.SERIES_PAINTS == 3
+
+
+def test_the_live_view_finds_an_instance_on_the_ports_launch_gave_it(tmp_path):
+    """``view --instance N`` moves the ports as ``launch --instance N`` did: 100 per instance for
+    a narrow swarm, 1000 for a wide one (41 vehicles); a run directory already holds the
+    ports its run flew on, so an offset beside it is a mistake named in one line."""
+    import tomllib
+
+    from swarm_ctl import config
+    from swarm_ctl.launch import scenario_data
+    from swarm_ctl.view import live_scenario
+
+    base = config.load("paper").swarm
+    assert live_scenario("paper", None, instance=2).swarm.zenoh_base_port == (
+        base.zenoh_base_port + 200
+    )
+    wide = tmp_path / "wide.toml"
+    wide.write_text(config.dump_toml(scenario_data(config.resolve("paper"), count=40)[1]))
+    flat = config.parse(tomllib.loads(wide.read_text())).swarm
+    seen = live_scenario(wide, None, instance=2).swarm
+    launched = config.parse(scenario_data(config.resolve("paper"), count=40, instance=2)[1])
+    assert seen == launched.swarm and seen.api_port_base == flat.api_port_base + 2000
+    with pytest.raises(config.ConfigError, match=r"--run-dir .* with --port-offset/--instance"):
+        live_scenario(None, tmp_path, instance=1)
