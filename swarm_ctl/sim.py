@@ -22,6 +22,7 @@ from swarm_common.wind import Wind
 from swarm_ctl.config import Scenario, controller_params, initial_weights
 from swarm_ctl.core import controller, learning, safety
 from swarm_ctl.core.consensus import formation_frame, leader_frame_poses, rotate_offsets
+from swarm_ctl.core.step_one_floats import make
 
 _add = np.add.reduce  # what ndarray.sum calls: the same sums, without its Python layer
 
@@ -247,12 +248,14 @@ def simulate(
             else:
                 meas = formation_frame(seen, delta)
                 own_f, nbr_f_pose = meas[fol], meas[nbr]
-            inp = controller.Inputs(
+            inp = make(  # controller.Inputs without the frozen dataclass's per-field cost
+                controller.Inputs,
                 pose=own_f,
                 nbr_pose=nbr_f_pose,
                 nbr_u=u_nom_all[nbr],
                 nbr_weight=nbr_w,
                 nbr_follower=nbr_f,
+                hold=None,
             )
             st, out = controller.step(st, inp, params)
             if out.guard.any():

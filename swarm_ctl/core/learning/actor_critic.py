@@ -134,24 +134,25 @@ def update(
 def greedy_actor(w_c: np.ndarray, gain: np.ndarray, p: LearnerParams, dt_s: float) -> np.ndarray:
     """The actor weights (N, 3, 2) of the critic's greedy policy in body features:
     W_a = −Kᵀ, K = μ (R + μ BᵀP̂B)⁻¹ BᵀP̂, B = (d_i + a_i0) T [[1, 0], [0, 0], [0, 1]]."""
-    # Bᵀ P̂ / (c T) = rows 1 and 3 of P̂: (w1, w4/2, w5/2) and (w5/2, w6/2, w3)
+    # Bᵀ P̂ / (c T) = rows 1 and 3 of P̂: (w1, w4/2, w5/2) and (w5/2, w6/2, w3), as one (N, 6)
+    # array r0 | r2 (each element the product it was as two rows: x · 1.0 is x)
     ct = gain * dt_s
     n = w_c.shape[0]
-    r0, r2 = np.empty((n, 3)), np.empty((n, 3))  # (np.stack's columns, without its copies)
-    r0[:, 0], r0[:, 1], r0[:, 2] = w_c[:, 0], 0.5 * w_c[:, 3], 0.5 * w_c[:, 4]
-    r2[:, 0], r2[:, 1], r2[:, 2] = 0.5 * w_c[:, 4], 0.5 * w_c[:, 5], w_c[:, 2]
-    r0 *= ct[:, None]
-    r2 *= ct[:, None]
-    # M = R + μ BᵀP̂B (2×2), inverted in closed form
-    m00 = p.r_ii[0, 0] + p.mu * ct * r0[:, 0]
-    m01 = p.r_ii[0, 1] + p.mu * ct * r0[:, 2]
-    m10 = p.r_ii[1, 0] + p.mu * ct * r2[:, 0]
-    m11 = p.r_ii[1, 1] + p.mu * ct * r2[:, 2]
-    f = p.mu / (m00 * m11 - m01 * m10)
-    k = np.empty((w_c.shape[0], 2, 3))
-    k[:, 0] = (f * m11)[:, None] * r0 - (f * m01)[:, None] * r2
-    k[:, 1] = (f * m00)[:, None] * r2 - (f * m10)[:, None] * r0
+    rr = (w_c[:, _R_COLS] * _R_HALF) * ct[:, None]
+    # M = R + μ BᵀP̂B (2×2), inverted in closed form: m00, m01, m10, m11 = r_ii + μ c T (...)
+    m = p.r_ii.reshape(4) + (p.mu * ct)[:, None] * rr[:, _M_COLS]
+    f = p.mu / (m[:, 0] * m[:, 3] - m[:, 1] * m[:, 2])
+    fm = f[:, None] * m[:, _F_COLS]  # f m11, f m00 | f m01, f m10
+    x = rr.reshape(n, 2, 3)  # (r0, r2); x[:, ::-1] is (r2, r0)
+    # K's rows: (f m11) r0 − (f m01) r2 and (f m00) r2 − (f m10) r0
+    k = fm[:, :2, None] * x - fm[:, 2:, None] * x[:, ::-1]
     return -np.swapaxes(k, 1, 2)
+
+
+_R_COLS = np.array([0, 3, 4, 4, 5, 2])  # greedy_actor's r0 | r2 from w_c ...
+_R_HALF = np.array([1.0, 0.5, 0.5, 0.5, 0.5, 1.0])  # ... and their factors
+_M_COLS = np.array([0, 2, 3, 5])  # the entries of r0 | r2 in M = R + μ BᵀP̂B
+_F_COLS = np.array([3, 0, 1, 2])  # m11, m00, m01, m10
 
 
 def _on_policy_sample(
