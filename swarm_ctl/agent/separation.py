@@ -62,13 +62,13 @@ class Separation:
         self.model = "holonomic" if sc.vehicle.frame == "multicopter" else "unicycle"
         self.ell = self.params.lookahead_m if self.model == "unicycle" else 0.0
         self.tr = transport
-        self.others = [j for j in range(sc.n + 1) if j != agent_id]  # ascending, as simulate
+        self.others = sorted(_constraining(sc, agent_id, self.model))  # ascending, as simulate
         alt = sc.altitudes()
         self.dz = np.array([[alt[agent_id] - alt[j] for j in self.others]])
         self.age_limit_ticks = max(1, round(sc.swarm.max_neighbour_age_s / sc.dt_s))
         self.quiet_ticks = round(self.params.horizon_s / sc.dt_s)
         p, dt = self.params, sc.dt_s
-        self._radius = p.min_separation_m + 2.0 * self.ell + p.margin_m
+        self._radius = safety.point_radius(p, self.model)
         self._gamma = min(1.0, dt / p.horizon_s)
         self._dt = dt
         self._dz = self.dz[0].tolist()
@@ -218,13 +218,26 @@ class Separation:
         return {"radius_m": self.params.min_separation_m, **asdict(self.summary)}
 
 
+def _constraining(sc: Scenario, agent_id: int, model: str) -> set[int]:
+    """The other vehicles that can ever constrain agent ``agent_id``: those whose altitude
+    (the scenario's layers) is less than R away from its own (``core.safety``: a pair with
+    Δz² ≥ R² never is). Leaving the others out changes no bit of the QP: they would enter it
+    as empty rows after every real one."""
+    alt = sc.altitudes()
+    big_r = safety.point_radius(sc.safety, model)
+    dz = [float(alt[agent_id] - a) for a in alt]
+    return {j for j in range(sc.n + 1) if j != agent_id and big_r * big_r - dz[j] * dz[j] > 0.0}
+
+
 def watch_set(sc: Scenario, agent_id: int) -> frozenset[int]:
     """The agents whose states agent ``agent_id`` needs beyond its in-neighbours': every
-    other vehicle of the swarm for a follower running the layer, none otherwise."""
+    other vehicle of the swarm that can constrain it (``_constraining``: within R in
+    altitude) for a follower running the layer, none otherwise."""
     if not sc.safety.enabled or agent_id == 0:
         return frozenset()
+    model = "holonomic" if sc.vehicle.frame == "multicopter" else "unicycle"
     nbrs = {j for j, _ in sc.graph.in_neighbours(agent_id)}
-    return frozenset(j for j in range(sc.n + 1) if j != agent_id and j not in nbrs)
+    return frozenset(_constraining(sc, agent_id, model) - nbrs)
 
 
 __all__ = ["CHANGED", "INFEASIBLE", "Separation", "SeparationSummary", "watch_set"]

@@ -99,6 +99,13 @@ class SafetyOutput:
     u_lat: np.ndarray | None = None
 
 
+def point_radius(p: SafetyParams, model: str = "unicycle") -> float:
+    """R (m): how far apart the constrained points are kept, r + 2ℓ + margin (unicycle) or
+    r + margin (holonomic); a pair at heights Δz with Δz² ≥ R² is never constrained."""
+    ell = p.lookahead_m if model == "unicycle" else 0.0
+    return p.min_separation_m + 2.0 * ell + p.margin_m
+
+
 def lookahead_points(pose: np.ndarray, ell: float) -> np.ndarray:
     """(..., 2) L = p + ℓ e(θ) of poses (..., 3) (x m, y m, θ rad)."""
     return pose[..., :2] + ell * np.stack([np.cos(pose[..., 2]), np.sin(pose[..., 2])], -1)
@@ -184,7 +191,7 @@ def filter_commands(
     n = pose.shape[0]
     ell = p.lookahead_m if model == "unicycle" else 0.0
     gamma = min(1.0, dt_s / p.horizon_s)
-    radius = p.min_separation_m + 2.0 * ell + p.margin_m
+    radius = point_radius(p, model)
     c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
     e = np.stack([c, s], -1)
     ep = np.stack([-s, c], -1)
@@ -322,5 +329,6 @@ __all__ = [
     "apply",
     "filter_commands",
     "lookahead_points",
+    "point_radius",
     "point_velocity",
 ]

@@ -216,3 +216,41 @@ def test_the_lateral_command_is_held_within_the_speed_limit():
     res = _holonomic(0.0, [[0.0, -3.0]], vmax=1.0)  # needs −2.63 m/s: only −1 allowed
     assert res.u_lat is not None and res.u_lat[0] == pytest.approx(-1.0, abs=1e-12)
     assert res.infeasible[0]
+
+
+@pytest.mark.parametrize("model", ["unicycle", "holonomic"])
+@pytest.mark.parametrize("u_max", [(math.inf, math.inf), (1.5, 2.0)])
+def test_vehicles_out_of_reach_in_altitude_change_no_bit(model, u_max):
+    """A vehicle with Δz² ≥ R² never constrains (the agent leaves it out of its view,
+    agent/separation.py): interleaved with the others, anywhere and however many, the result
+    is the same bits, with and without limits, in both models (the candidates it would add are
+    all NaN, the order of the others is kept)."""
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        k = int(rng.integers(1, 10))
+        pose = rng.uniform(-1, 1, (1, 3))
+        u = rng.uniform(-2, 2, (1, 2))
+        d = rng.uniform(-0.3, 0.3, (1, 2))
+        oth = rng.uniform(-2, 2, (1, k, 3))
+        q = rng.uniform(-1, 1, (1, k, 2))
+        coop = rng.random((1, k)) < 0.7
+        lat = rng.uniform(-1, 1, 1) if model == "holonomic" else None
+        args = (P, DT, u_max, model, lat)
+        base = filter_commands(pose, u, d, oth, q, coop, np.ones((1, k), bool), np.zeros((1, k)),
+                               *args)  # fmt: skip
+        extra = int(rng.integers(1, 12))
+        at = np.sort(rng.integers(0, k + 1, extra))
+        far = rng.uniform(-2, 2, (1, extra, 3))
+
+        def ins(a: np.ndarray, b: np.ndarray, at: np.ndarray = at) -> np.ndarray:
+            return np.insert(a, at, b, axis=1)
+
+        dz = ins(np.zeros((1, k)), np.full((1, extra), 2.0))  # R = 1.5 m (1.1 m) < 2 m
+        more = filter_commands(pose, u, d, ins(oth, far), ins(q, np.ones((1, extra, 2))),
+                               ins(coop, np.zeros((1, extra), bool)),
+                               np.ones((1, k + extra), bool), dz, *args)  # fmt: skip
+        for a, b in ((base.u, more.u), (base.active, more.active), (base.du, more.du),
+                     (base.infeasible, more.infeasible)):  # fmt: skip
+            assert np.array_equal(a, b)
+        if lat is not None:
+            assert np.array_equal(base.u_lat, more.u_lat)

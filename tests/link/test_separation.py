@@ -37,21 +37,32 @@ def _scene(rng, sep: Separation, around: Around, n: int, spread: float) -> None:
         around.states[j] = Received(msg, 0.0)
 
 
-def test_the_idle_test_skips_only_ticks_the_qp_leaves_unchanged_and_gives_its_bits():
+def test_only_vehicles_within_r_in_altitude_are_watched_and_constrain():
+    """A --count wedge flies in three layers 2 m apart and R = 1.5 m: follower 2 is constrained
+    only by its own layer's vehicle 5; with one layer (no formation) by every other."""
     sc = config.parse(scenario_data("paper", count=5)[1])
+    sep = Separation(sc, 2, Around())  # type: ignore[arg-type]  # only surroundings() is used
+    nbrs = {j for j, _ in sc.graph.in_neighbours(2)}
+    assert sep.others == [5]
+    assert watch_set(sc, 2) == frozenset({5}) - nbrs
+    assert watch_set(sc, 0) == frozenset()  # the leader does not run the layer
+    flat = config.parse(scenario_data("paper", count=5, formation="none")[1])
+    assert Separation(flat, 2, Around()).others == [0, 1, 3, 4, 5]  # type: ignore[arg-type]
+
+
+def test_the_idle_test_skips_only_ticks_the_qp_leaves_unchanged_and_gives_its_bits():
+    sc = config.parse(scenario_data("paper", count=5, formation="none")[1])
     assert sc.safety.enabled
     params = controller_params(sc, wire_float32=True)
     around = Around()
     sep = Separation(sc, 2, around)  # type: ignore[arg-type]  # only surroundings() is used
-    nbrs = {j for j, _ in sc.graph.in_neighbours(2)}
-    assert watch_set(sc, 2) == frozenset(range(6)) - {2} - nbrs
     skipped, changed, missed = _run(sc, sep, around, params)
     assert not missed, missed[:3]
     assert skipped > 300 and changed > 100, (skipped, changed)  # premise: both kinds of tick
 
 
 def test_negative_control_a_test_fifty_times_too_bold_skips_ticks_the_qp_changes():
-    sc = config.parse(scenario_data("paper", count=5)[1])
+    sc = config.parse(scenario_data("paper", count=5, formation="none")[1])
     params = controller_params(sc, wire_float32=True)
     around = Around()
     sep = Separation(sc, 2, around)  # type: ignore[arg-type]
