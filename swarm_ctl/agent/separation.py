@@ -159,14 +159,12 @@ class Separation:
             ua, dh = out.u_applied.tolist(), out.d_hat.tolist()
             if all(sep._quiet(ts, ua[r], dh[r]) for r, (sep, ts) in enumerate(pairs)):
                 return Separation._unchanged(pairs, st, out, t0)
-        views = [sep._view(ts.n) for sep, ts in pairs]
-        others = (
-            np.concatenate([v[0] for v in views]),
-            np.concatenate([v[1] for v in views]),
-            np.concatenate([v[2] for v in views]),
-            np.concatenate([v[3] for v in views]),
-            np.concatenate([sep.dz for sep in layers]),
-        )
+        views = [(*sep._view(ts.n), sep.dz) for sep, ts in pairs]
+        # members see different numbers of others (their altitude bands): padded with
+        # vehicles that are not there (valid False: empty rows of the QP, no bit changes)
+        kmax = max(v[0].shape[1] for v in views)
+        cat = [np.concatenate([_pad(v[i], kmax) for v in views]) for i in range(5)]
+        others = (cat[0], cat[1], cat[2], cat[3], cat[4])
         pose = np.array([ts.pose for ts in members])
         recent = np.array([ts.k - sep.last_active_k <= sep.quiet_ticks for sep, ts in pairs])
         st, u, res = safety.apply(st, out, pose, others, first.params, params, first.model, recent)
@@ -216,6 +214,13 @@ class Separation:
     def summary_dict(self) -> dict:
         """The counters for ``agent<I>.json``, with r."""
         return {"radius_m": self.params.min_separation_m, **asdict(self.summary)}
+
+
+def _pad(a: np.ndarray, k: int) -> np.ndarray:
+    """(1, K, ...) -> (1, k, ...) with zeros (False) after the K real entries."""
+    if a.shape[1] == k:
+        return a
+    return np.concatenate([a, np.zeros((1, k - a.shape[1], *a.shape[2:]), a.dtype)], axis=1)
 
 
 def _constraining(sc: Scenario, agent_id: int, model: str) -> set[int]:

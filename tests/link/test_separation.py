@@ -10,7 +10,7 @@ from swarm_ctl import config
 from swarm_ctl.agent.separation import Separation, watch_set
 from swarm_ctl.agent.state import TickState
 from swarm_ctl.config import controller_params
-from swarm_ctl.core import safety
+from swarm_ctl.core import controller, safety
 from swarm_ctl.launch import scenario_data
 from transports import Flags, StateMsg
 from transports.base import Received
@@ -93,3 +93,44 @@ def _run(sc, sep: Separation, around: Around, params) -> tuple[int, int, list[in
             if full.active[0] or full.infeasible[0] or not (full.u[0] == u).all():
                 missed.append(trial)
     return skipped, changed, missed
+
+
+def _output(u: np.ndarray, d: np.ndarray) -> controller.Output:
+    n = u.shape[0]
+    z = np.zeros((n, 3))
+    return controller.Output(u_applied=u, u_nominal=u.copy(), e=z, d_hat=d, x_hat=z.copy(),
+                             j_hat=np.zeros(n), wc_norm=np.zeros(n), wa_norm=np.zeros(n),
+                             guard=np.zeros(n, bool))  # fmt: skip
+
+
+def test_a_batch_whose_members_see_different_bands_gives_each_its_own_bits():
+    """Followers 1 and 3 of a 6-follower wedge (three layers): 3 shares its layer with the
+    leader and 6 (two others), 1 with 4 (one). Stepped as one batch (padded to two others)
+    each gets the command and the observer state it gets alone, and the QP changed both."""
+    sc = config.parse(scenario_data("paper", count=6)[1])
+    params = controller_params(sc, wire_float32=True)
+    around = Around()
+    seps = {i: Separation(sc, i, around) for i in (1, 3)}  # type: ignore[arg-type]
+    assert seps[1].others == [4] and seps[3].others == [0, 6]
+    poses = {1: (0.0, 0.0, 0.0), 3: (10.0, 0.0, np.pi)}
+    for j, (x, y) in {4: (1.3, 0.1), 0: (8.8, 0.2), 6: (10.2, 1.2)}.items():
+        flags = int(Flags.LEADER if j == 0 else Flags.NONE)
+        around.states[j] = Received(
+            StateMsg(j, 100, 0.0, x, y, 0.0, 0.5, 0.0, 0.0, 0.0, flags), 0.0
+        )
+
+    def run(ids: list[int]):
+        w = config.initial_weights(sc, np.array(ids), np.zeros(len(ids)))
+        st = controller.init_state(np.array(ids), np.array([poses[i] for i in ids]), *w)
+        u = np.array([[1.0, 0.1] if i == 1 else [1.0, -0.2] for i in ids])
+        out = _output(u, np.full((len(ids), 2), 0.05))
+        members = [TickState(s=None, n=100, k=10, pose=poses[i]) for i in ids]  # type: ignore[arg-type]
+        st, out = Separation.filter([seps[i] for i in ids], members, st, out, params)
+        return st, out, members
+
+    st_b, out_b, mem_b = run([1, 3])
+    for r, i in enumerate((1, 3)):
+        st_1, out_1, mem_1 = run([i])
+        assert np.array_equal(out_b.u_applied[r], out_1.u_applied[0])
+        assert np.array_equal(st_b.obs.x_hat[r], st_1.obs.x_hat[0])
+        assert mem_b[r].safety_code & 1 and mem_b[r].safety_du == mem_1[0].safety_du

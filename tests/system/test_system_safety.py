@@ -32,13 +32,16 @@ pytestmark = pytest.mark.timeout(600)
 COUNT, SCALE, R_M = 8, 0.55, 1.0
 
 
-def compact_swarm(path: Path, radius_m: float, duration_s: float) -> Path:
-    """The generated swarm of the module docstring, r = ``radius_m`` (0: the layer off)."""
+def compact_swarm(path: Path, radius_m: float, duration_s: float, layers: int = 1) -> Path:
+    """The generated swarm of the module docstring, r = ``radius_m`` (0: the layer off), in
+    ``layers`` altitude layers 2 m apart."""
     over = config.merge(FAST_SETUP, {"safety": {"min_separation_m": radius_m}})
+    if layers > 1:  # the common start late enough for the top layer's climb
+        over = config.merge(over, {"swarm": {"start_s": 4.0 + 2.0 * layers}})
     _, data = scenario_data("paper", count=COUNT, duration_s=duration_s, overrides=over)
     fm = data["formation"]
     fm["offsets"] = [[SCALE * dx, SCALE * dy] for dx, dy in fm["offsets"]]
-    fm["layers"] = 1
+    fm["layers"] = layers
     path.write_text(config.dump_toml(data))
     return path
 
@@ -185,3 +188,21 @@ def test_multicopter_launch_with_the_layer_acting_equals_the_reference(
     assert (got.safety_active == ref.safety_active).all()
     d, tick, pair = airborne_min_distance(tmp_path)
     assert d >= R_M, f"vehicles {pair} {d:.3f} m apart at tick {tick}"
+
+
+def test_a_layered_swarm_batched_in_one_process_flies_and_equals_the_reference(
+    tmp_path, port_offset
+):
+    """``--count 16 --topology random`` (a wedge in three layers), its sixteen followers
+    stepped as one batch in one process, each watching only its own layer (five or six
+    others): the layer's QP is called with members that see different numbers of vehicles
+    (from 1.9 s on; this once stopped the launch there), and the run equals the reference."""
+    fast = config.merge(FAST_SETUP, {"swarm": {"start_s": 8.0}})  # the top layer: 6 m
+    m = launch("paper", tmp_path, port_offset=port_offset, overrides=fast, count=16,
+               duration_s=2.5, figures=False, quiet=True, agents_per_process="auto")  # fmt: skip
+    assert not m["failed"], m["failed"]
+    sc = config.load(tmp_path / "scenario.toml")
+    assert sc.safety.enabled and m["safety"]["applied"], m["safety"]
+    got = merge(sc, tmp_path)
+    ref = sim.simulate(sc, wire_float32=True)
+    assert np.max(np.abs(got.pose - ref.pose)) <= 1e-6
