@@ -103,7 +103,7 @@ def test_dronekits_own_sitl_suite_passes_against_sitl_sim(request, tmp_path):
     _config(cfg, ports)
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     sitl = subprocess.Popen(
-        [sys.executable, "-m", "sitl_sim", str(cfg)], env=env, stdout=subprocess.PIPE,
+        [sys.executable, "-m", "sitl_sim", str(cfg)], cwd=ROOT, env=env, stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
     t0 = time.monotonic()
