@@ -184,7 +184,8 @@ class ModeMachine(_Vehicle):
                 if self.alt_m <= 0.0:
                     self._disarm()  # touchdown: both autopilots disarm after landing
                     self.mission_landed()
-            elif self.alt_sp is not None and b in ("guided", "offboard", "mission"):
+            elif self.alt_sp is not None and b in ("guided", "offboard", "mission", "hold"):
+                # "hold" has a height target only from DO_REPOSITION (PX4's Hold at its alt)
                 up = self.p.speed(self.params, "climb")
                 down = self.p.speed(self.params, "descent")
                 rate = max(-down, min(up, (self.alt_sp - self.alt_m) * 1.0))

@@ -297,3 +297,22 @@ def test_every_completed_item_is_reported_reached_do_commands_too(personality):
         if not v.armed:
             break
     assert reached[:2] == [home + 0, home + 1]  # the waypoint, then the DO command
+
+
+def test_px4_reposition_climbs_to_its_altitude_even_mid_takeoff():
+    """MAVSDK's goto.py: takeoff, then goto_location (DO_REPOSITION) 20 m above home one second
+    into the climb; PX4 holds at the new point and height. The hold mode flew the point but
+    kept the height it had (1.5 m)."""
+    core = core_of("px4")
+    c = Client(core)
+    v = core.vehicles[0]
+    lat, lon, alt = SITL_HOME["px4"]
+    assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0] == OK
+    assert c.command(M.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 7)[0] == OK
+    for _ in range(round(1.0 / core.dt_s)):
+        core.advance()
+    assert 0.5 < v.alt_m < 2.5  # premise: mid-climb
+    res = c.command(M.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan, lat + 20 / 111_320, lon, alt + 20)
+    assert res[0] == OK
+    run_until(core, lambda: v.alt_m > 19.5, round(60 / core.dt_s))
+    assert v.mode == "AUTO.LOITER" and v.pose()[1] > 15.0
