@@ -303,13 +303,15 @@ class Telemetry(_Vehicle):
             | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
             | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
             | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+            | M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT  # MISSION_ITEM taken too (both do)
             | M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
             | M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
             | (M.MAV_PROTOCOL_CAPABILITY_FTP if self.p.mavftp else 0)  # only where served
             | (
                 M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
-                if self.p.param_bytewise
+                if self.p.param_bytewise  # PX4; ArduPilot casts, its values are floats
                 else M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+                | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
             )
         )
         return M.MAVLink_autopilot_version_message(

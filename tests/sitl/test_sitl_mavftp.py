@@ -103,6 +103,7 @@ def test_ardupilot_serves_its_parameters_and_sets_the_ftp_bit_px4_does_not():
         (ver,) = [m for m in c.command(M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1)[1]
                   if m.get_type() == "AUTOPILOT_VERSION"]  # fmt: skip
         assert bool(ver.capabilities & M.MAV_PROTOCOL_CAPABILITY_FTP) == served
+        assert ver.capabilities & M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT  # DroneKit's test
 
 
 @pytest.mark.timeout(60)
