@@ -89,8 +89,7 @@ class Missions(_Vehicle):
         self._home_item = self.p.mission_home_item  # see the module docstring
         self._reached: list[int] = []
         self._current_set = False  # MISSION_SET_CURRENT since the last upload
-        now = self._msg_mission_current()
-        self._current_sent = (now.seq, now.mission_state)  # the last reported (seq, state)
+        self._current_sent = self._mission_current_fields()  # the last reported
 
     # ------------------------------------------------------------------ wire numbering
     def _wire_items(self, mtype: int) -> list[Item]:
@@ -277,12 +276,12 @@ class Missions(_Vehicle):
         """Start the current item if needed (called every tick before the motion), then
         report a changed MISSION_CURRENT at once, as both autopilots do besides its stream."""
         self._mission_step()
-        now = self._msg_mission_current()
-        key = (now.seq, now.mission_state)
-        if key != self._current_sent:
-            self._current_sent = key
+        fields = self._mission_current_fields()
+        if fields != self._current_sent:  # a tuple compare per tick: the message only then
+            self._current_sent = fields
+            msg = M.MAVLink_mission_current_message(*fields, 0)
             for box in self.outbox.values():
-                box.append(now)
+                box.append(msg)
 
     def _mission_step(self) -> None:
         if self.behaviour != "mission" or not self.armed or self._mission_state != "start":
@@ -400,18 +399,21 @@ class Missions(_Vehicle):
         if self.in_air and self.p.mission_end_mode is not None:
             self._enter_mode(self.p.mission_end_mode)
 
-    def _msg_mission_current(self):
-        total = len(self._wire_items(MISSION))
+    def _mission_current_fields(self) -> tuple[int, int, int]:
+        """MISSION_CURRENT's (seq, total, mission_state). The total leaves ArduPilot's home
+        out (GCS_MAVLINK::send_mission_current, as the message defines it); its seq is 0
+        while no command is loaded (``get_current_nav_index``: a mission uploaded and neither
+        started nor pointed at with MISSION_SET_CURRENT)."""
+        total = len(self.missions[MISSION])
         state = {
             "idle": M.MISSION_STATE_NOT_STARTED if total else M.MISSION_STATE_NO_MISSION,
             "done": M.MISSION_STATE_COMPLETE,
         }.get(self._mission_state, M.MISSION_STATE_ACTIVE)
-        # ArduPilot's get_current_nav_index: 0 while no command is loaded (a mission uploaded
-        # and neither started nor pointed at with MISSION_SET_CURRENT)
         unloaded = self._home_item and self._mission_state == "idle" and not self._current_set
-        return M.MAVLink_mission_current_message(
-            0 if unloaded else self.mission_seq, total, state, 0
-        )
+        return (0 if unloaded else self.mission_seq), total, state
+
+    def _msg_mission_current(self):
+        return M.MAVLink_mission_current_message(*self._mission_current_fields(), 0)
 
 
 MISSION_HANDLERS: dict[str, Handler] = {

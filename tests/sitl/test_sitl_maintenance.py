@@ -316,3 +316,17 @@ def test_px4_reposition_climbs_to_its_altitude_even_mid_takeoff():
     assert res[0] == OK
     run_until(core, lambda: v.alt_m > 19.5, round(60 / core.dt_s))
     assert v.mode == "AUTO.LOITER" and v.pose()[1] > 15.0
+
+
+@pytest.mark.parametrize("personality", PERS)
+def test_mission_current_counts_the_mission_without_home_and_says_0_before_it_starts(personality):
+    core = core_of(personality)
+    c = Client(core)
+    lat, lon, _ = SITL_HOME[personality]
+    wp = (M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 16, (0, 0, 0, 0), lat, lon, 10)
+    home = personality == "ardupilot"
+    assert upload(c, [wp] * (2 + home)) == M.MAV_MISSION_ACCEPTED  # ArduPilot: home first
+    cur = first(c, core, "MISSION_CURRENT")
+    assert (cur.seq, cur.total, cur.mission_state) == (0, 2, M.MISSION_STATE_NOT_STARTED)
+    (cur,) = c.send(M.MAVLink_mission_set_current_message(1, 1, 1 + home))
+    assert (cur.seq, cur.total) == (1 + home, 2)  # pointed at: that item
