@@ -313,7 +313,9 @@ class Hostile:
             msg = M.MAVLink_param_set_message(1, 1, b"SIM_WIND_TYPE", rng.choice((99.0, 1e30)), 9)
             expect = Counter(rx_messages=1, param_rejected=1)  # echoed with the old value
         elif r < 0.85:
-            msg = M.MAVLink_param_request_read_message(1, 1, b"", rng.randrange(100, 30000))
+            # an index past the vehicle's table (ArduCopter's and PX4's are ~1,000 long)
+            first = len(self.core.vehicles[0].param_names)
+            msg = M.MAVLink_param_request_read_message(1, 1, b"", rng.randrange(first, 30000))
             expect = Counter(rx_messages=1, param_unknown=1)
         else:
             msg = M.MAVLink_request_data_stream_message(1, 1, rng.randrange(13, 256), 50, 1)
