@@ -280,6 +280,12 @@ def test_the_viewer_reads_the_swarm_through_the_router_and_may_write_nothing(pki
         assert _wait(real, 5.0) and victim.latest()[1].msg == st(1, 4)
         assert not _wait(lambda: 5 in victim.alive_agents(), 1.0)
     else:
-        assert _wait(lambda: victim.latest()[1].msg.tick >= 777, 5.0)
+        # the forgery lands: put again until it is the victim's latest (the two sessions'
+        # samples interleave at the router, so t1's tick 4 may arrive after the forged ones)
+        def forged() -> bool:
+            feed._session.put(state_key(SWARM, 1), encode(st(1, 780, 9.0)))
+            return victim.latest()[1].msg.tick >= 777
+
+        assert _wait(forged, 5.0)
         assert _wait(lambda: 5 in victim.alive_agents(), 5.0)
     token.undeclare()
