@@ -36,7 +36,7 @@ from typing import TYPE_CHECKING
 from sitl_sim.mav import M
 
 if TYPE_CHECKING:
-    from sitl_sim.mission import Item
+    from sitl_sim.mission_items import Item
     from sitl_sim.parts import VehicleParts as _Vehicle
 else:
     _Vehicle = object
