@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np
@@ -31,7 +31,7 @@ import numpy as np
 from swarm_ctl.agent.state import TickState
 from swarm_ctl.config import Scenario
 from swarm_ctl.core import controller, safety
-from transports import Flags, Transport
+from transports import Flags, StateMsg, Transport
 
 _NO_CONTROL = int(Flags.NO_CONTROL)
 CHANGED, INFEASIBLE = 1, 2  # the log's ``safety`` column: bits of this tick's outcome
@@ -75,21 +75,23 @@ class Separation:
         self.last_active_k = -(10**9)  # the last tick k the layer changed the command
         self.summary = SeparationSummary()
 
-    def _view(self, n: int) -> tuple[np.ndarray, ...]:
-        """(1, K, ·) the others' poses, point velocity estimates q̂ (m/s, world), whether
-        each runs the layer, whether it is usable this tick (SITL tick ``n``)."""
+    def _usable(self, n: int) -> Iterator[tuple[int, int, StateMsg]]:
+        """(index in ``others``, agent id, its latest state) of every other vehicle whose
+        state is usable at SITL tick ``n`` (within the neighbour age limit either way)."""
         around = self.tr.surroundings()
-        k = len(self.others)
-        pose, u = np.zeros((k, 3)), np.zeros((k, 2))
-        coop, valid = np.ones(k, dtype=bool), np.zeros(k, dtype=bool)
         limit = self.age_limit_ticks
         for c, j in enumerate(self.others):
             r = around.get(j)
-            if r is None:
-                continue
-            m = r.msg
-            if n - m.tick >= limit or m.tick > n + limit:
-                continue
+            if r is not None and not (n - r.msg.tick >= limit or r.msg.tick > n + limit):
+                yield c, j, r.msg
+
+    def _view(self, n: int) -> tuple[np.ndarray, ...]:
+        """(1, K, ·) the others' poses, point velocity estimates q̂ (m/s, world), whether
+        each runs the layer, whether it is usable this tick (SITL tick ``n``)."""
+        k = len(self.others)
+        pose, u = np.zeros((k, 3)), np.zeros((k, 2))
+        coop, valid = np.ones(k, dtype=bool), np.zeros(k, dtype=bool)
+        for c, j, m in self._usable(n):
             valid[c] = True
             pose[c] = (m.x_m, m.y_m, m.theta_rad)
             u[c] = (m.v_applied_m_s, m.w_applied_rad_s)
@@ -101,7 +103,7 @@ class Separation:
     def _quiet(self, ts: TickState, u: Sequence[float], d: Sequence[float]) -> bool:
         """Whether no other vehicle can constrain this tick's command u + d̂ (the module
         docstring: a sufficient test, in floats; False means "call the QP")."""
-        ell, n, limit = self.ell, ts.n, self.age_limit_ticks
+        ell = self.ell
         x, y, th = ts.pose
         lx, ly = x + ell * math.cos(th), y + ell * math.sin(th)
         if self.model == "unicycle":
@@ -109,14 +111,7 @@ class Separation:
         else:  # the lateral's expected velocity is 0 (core.safety)
             qi = abs(u[0] + d[0])
         r2_full, rng2 = self._radius**2, self.params.range_m**2
-        around = self.tr.surroundings()
-        for c, j in enumerate(self.others):
-            rec = around.get(j)
-            if rec is None:
-                continue
-            m = rec.msg
-            if n - m.tick >= limit or m.tick > n + limit:
-                continue
+        for c, j, m in self._usable(ts.n):
             r2 = r2_full - self._dz[c] ** 2
             if r2 <= 0.0:
                 continue
